@@ -1,0 +1,1 @@
+//! apf (to be written).

@@ -1,0 +1,2 @@
+//! api (to be written).
+pub mod cli;

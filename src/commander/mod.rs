@@ -1,0 +1,2 @@
+//! commander (to be written).
+pub mod cli;

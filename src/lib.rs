@@ -1,0 +1,18 @@
+//! swarmcore: a MAVLink ground-control swarm commander.
+//!
+//! The controller (`world`, `apf`, `swarm`) is pure and deterministic; the
+//! offline simulator (`sim`) and the commander (`commander`, over `link` to
+//! real or built-in `sitl` autopilots) are its two drivers. See DESIGN.md in
+//! the README's design section for the layout and its reasons.
+
+pub mod frame;
+pub mod logging;
+pub mod world;
+pub mod apf;
+pub mod swarm;
+pub mod sim;
+pub mod report;
+pub mod link;
+pub mod sitl;
+pub mod commander;
+pub mod api;

@@ -1,0 +1,49 @@
+//! swarmcore command line: each subcommand is a thin call into the library.
+
+use clap::{Parser, Subcommand};
+
+/// A MAVLink ground-control swarm commander (virtual-core APF).
+#[derive(Parser)]
+#[command(name = "swarmcore", version, about)]
+struct Cli {
+    /// Log format on stderr.
+    #[arg(long, global = true, value_enum, default_value = "text")]
+    log_format: swarmcore::logging::LogFormat,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run one offline simulation of a scenario file.
+    Sim(swarmcore::sim::cli::SimArgs),
+    /// Run an experiment matrix (`paper`: every experiment of the paper).
+    Experiments(swarmcore::sim::cli::ExperimentsArgs),
+    /// Validate a scenario file and print its resolved parameters.
+    Check(swarmcore::sim::cli::CheckArgs),
+    /// Re-render the plots and summary of a run folder.
+    Report(swarmcore::report::cli::ReportArgs),
+    /// Start built-in simulated autopilots on UDP ports.
+    Sitl(swarmcore::sitl::cli::SitlArgs),
+    /// Fly a mission against real or SITL autopilots.
+    Run(swarmcore::commander::cli::RunArgs),
+    /// Fly the built-in demo: simulated autopilots over loopback UDP.
+    Demo(swarmcore::commander::cli::DemoArgs),
+    /// Talk to a running commander's API.
+    Ctl(swarmcore::api::cli::CtlArgs),
+}
+
+fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    swarmcore::logging::init(cli.log_format);
+    match cli.command {
+        Command::Sim(a) => swarmcore::sim::cli::sim(a),
+        Command::Experiments(a) => swarmcore::sim::cli::experiments(a),
+        Command::Check(a) => swarmcore::sim::cli::check(a),
+        Command::Report(a) => swarmcore::report::cli::report(a),
+        Command::Sitl(a) => swarmcore::sitl::cli::sitl(a),
+        Command::Run(a) => swarmcore::commander::cli::run(a),
+        Command::Demo(a) => swarmcore::commander::cli::demo(a),
+        Command::Ctl(a) => swarmcore::api::cli::ctl(a),
+    }
+}

@@ -1,0 +1,5 @@
+//! Offline driver: kinematic quadrotors, a fixed step, scheduled events, and
+//! per-run outputs.
+
+pub mod quad;
+pub mod cli;

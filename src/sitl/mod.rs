@@ -1,0 +1,2 @@
+//! sitl (to be written).
+pub mod cli;
