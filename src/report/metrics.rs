@@ -1,0 +1,498 @@
+//! Run metrics, accumulated tick by tick so a live loop and `render` share
+//! one definition.
+
+use super::{Event, EventRecord, GroupRecord, RecorderOptions, RunMeta, TickRecord};
+use crate::frame::Vec2;
+use crate::swarm::{GroupId, UavId};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// Most plot samples kept in memory; beyond it the sampling interval doubles.
+const MAX_SAMPLES: usize = 20_000;
+
+/// The closest two live UAVs came.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MinSeparation {
+    /// Horizontal distance, metres.
+    pub distance_m: f64,
+    /// The pair.
+    pub uavs: [UavId; 2],
+    /// When, seconds.
+    pub t_s: f64,
+}
+
+/// The closest a live UAV came to an obstacle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MinClearance {
+    /// Distance, metres (negative: inside an obstacle).
+    pub distance_m: f64,
+    /// Which UAV.
+    pub uav: UavId,
+    /// When, seconds.
+    pub t_s: f64,
+}
+
+/// Mean and standard deviation of a distance over the formed part of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SpacingStats {
+    /// Mean, metres.
+    pub mean_m: f64,
+    /// Standard deviation, metres.
+    pub std_m: f64,
+    /// Largest value seen, metres.
+    pub max_m: f64,
+    /// Number of samples (pairs x ticks, or UAVs x ticks).
+    pub samples: u64,
+}
+
+/// Per-UAV figures.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct UavSummary {
+    /// Which UAV.
+    pub id: UavId,
+    /// False if it failed or was released.
+    pub live: bool,
+    /// Its group at the end.
+    pub group: Option<GroupId>,
+    /// Within the arrival radius of its group's target at the end.
+    pub arrived: bool,
+    /// Horizontal distance flown while live, metres.
+    pub path_length_m: f64,
+    /// Shortest obstacle-free path from its start to its final target
+    /// (8-connected grid wavefront), metres.
+    pub shortest_path_m: Option<f64>,
+    /// `path_length_m / shortest_path_m`.
+    pub path_ratio: Option<f64>,
+    /// Distance to its group's target at the end, metres.
+    pub final_distance_to_target_m: Option<f64>,
+    /// Its closest approach to an obstacle, metres.
+    pub min_clearance_m: f64,
+}
+
+/// Per-group figures.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GroupSummary {
+    /// Which group.
+    pub id: GroupId,
+    /// Its last target.
+    pub target: Vec2,
+    /// Its members at the end (live ones).
+    pub members: Vec<UavId>,
+    /// When every live member was first within the arrival radius of the
+    /// last target, seconds.
+    pub arrival_time_s: Option<f64>,
+    /// Distance the core travelled, metres.
+    pub core_path_length_m: f64,
+    /// Largest step back of the core's distance to its target from the best
+    /// distance so far, metres (0: the core never turned back).
+    pub core_max_backtrack_m: f64,
+}
+
+/// Everything `summary.json` holds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    /// Scenario or mission name.
+    pub name: String,
+    /// Every live UAV within the arrival radius of its target at the end, no
+    /// two UAVs closer than the collision distance, none inside an obstacle.
+    pub success: bool,
+    /// Two UAVs came closer than `collision_m`, or a UAV entered an obstacle.
+    pub collision: bool,
+    /// First time every live UAV was within the arrival radius, seconds.
+    pub time_to_arrive_s: Option<f64>,
+    /// Last recorded time, seconds.
+    pub duration_s: f64,
+    /// Arrival radius used, metres.
+    pub arrival_radius_m: f64,
+    /// Collision distance used, metres.
+    pub collision_m: f64,
+    /// Statistics below ignore the first this many seconds.
+    pub settle_s: f64,
+    /// Closest pair over the whole run.
+    pub min_separation: Option<MinSeparation>,
+    /// Closest pair after `settle_s`.
+    pub min_separation_settled: Option<MinSeparation>,
+    /// Pairwise distance within groups (formation members), after
+    /// `settle_s`, while the group is en route.
+    pub spacing: Option<SpacingStats>,
+    /// Mean pairwise distance within groups at the last tick, metres.
+    pub final_spacing_mean_m: Option<f64>,
+    /// Distance of each formation member to its core, after `settle_s`.
+    pub core_distance: Option<SpacingStats>,
+    /// Closest approach of any live UAV to an obstacle.
+    pub min_obstacle_clearance: Option<MinClearance>,
+    /// Mean of the UAVs' path ratios.
+    pub path_ratio_mean: Option<f64>,
+    /// Stall events.
+    pub stalls: u64,
+    /// Backtracking fills placed.
+    pub fills_placed: u64,
+    /// Fail, join, dispatch, release, set-target and preemption events.
+    pub reconfigurations: u64,
+    /// Per-UAV figures, by id.
+    pub uavs: Vec<UavSummary>,
+    /// Per-group figures, by id.
+    pub groups: Vec<GroupSummary>,
+}
+
+#[derive(Debug, Clone, Default)]
+struct Running {
+    sum: f64,
+    sumsq: f64,
+    max: f64,
+    n: u64,
+}
+
+impl Running {
+    fn push(&mut self, x: f64) {
+        self.sum += x;
+        self.sumsq += x * x;
+        if self.n == 0 || x > self.max {
+            self.max = x;
+        }
+        self.n += 1;
+    }
+    fn stats(&self) -> Option<SpacingStats> {
+        if self.n == 0 {
+            return None;
+        }
+        let n = self.n as f64;
+        let mean = self.sum / n;
+        let var = (self.sumsq / n - mean * mean).max(0.0);
+        Some(SpacingStats { mean_m: mean, std_m: var.sqrt(), max_m: self.max, samples: self.n })
+    }
+}
+
+#[derive(Debug, Clone)]
+struct UavAcc {
+    first: Vec2,
+    last: Vec2,
+    path_m: f64,
+    live: bool,
+    group: Option<GroupId>,
+    target: Option<Vec2>,
+    min_clear: f64,
+}
+
+#[derive(Debug, Clone)]
+struct GroupAcc {
+    target: Vec2,
+    members: Vec<UavId>,
+    arrived_at: Option<f64>,
+    last_core: Option<Vec2>,
+    core_path_m: f64,
+    best_dist: f64,
+    max_backtrack_m: f64,
+}
+
+/// Tick-by-tick metrics state.
+pub(super) struct Accumulator {
+    opts: RecorderOptions,
+    t_last: f64,
+    min_sep: Option<MinSeparation>,
+    min_sep_settled: Option<MinSeparation>,
+    min_clear: Option<MinClearance>,
+    spacing: Running,
+    core_dist: Running,
+    final_spacing: Option<f64>,
+    time_to_arrive: Option<f64>,
+    all_arrived_now: bool,
+    uavs: BTreeMap<UavId, UavAcc>,
+    groups: BTreeMap<GroupId, GroupAcc>,
+    events: Vec<EventRecord>,
+    samples: Vec<TickRecord>,
+    sample_every_s: f64,
+    last_sample_t: f64,
+    last: TickRecord,
+    index: Vec<(UavId, usize)>,
+}
+
+impl Accumulator {
+    pub(super) fn new(opts: &RecorderOptions) -> Self {
+        Self {
+            opts: opts.clone(),
+            t_last: 0.0,
+            min_sep: None,
+            min_sep_settled: None,
+            min_clear: None,
+            spacing: Running::default(),
+            core_dist: Running::default(),
+            final_spacing: None,
+            time_to_arrive: None,
+            all_arrived_now: false,
+            uavs: BTreeMap::new(),
+            groups: BTreeMap::new(),
+            events: Vec::new(),
+            samples: Vec::new(),
+            sample_every_s: opts.plot_every_s.max(0.0),
+            last_sample_t: f64::NEG_INFINITY,
+            last: TickRecord::default(),
+            index: Vec::new(),
+        }
+    }
+
+    pub(super) fn event(&mut self, e: &EventRecord) {
+        self.events.push(e.clone());
+    }
+
+    pub(super) fn events(&self) -> &[EventRecord] {
+        &self.events
+    }
+
+    /// Plot samples, the last tick always included.
+    pub(super) fn samples(&self) -> Vec<&TickRecord> {
+        let mut v: Vec<&TickRecord> = self.samples.iter().collect();
+        if v.last().map(|s| s.t_s) != Some(self.last.t_s) && !self.last.uavs.is_empty() {
+            v.push(&self.last);
+        }
+        v
+    }
+
+    /// (uav, start, final target) of every live UAV with a target.
+    pub(super) fn start_goal_pairs(&self) -> Vec<(UavId, Vec2, Vec2)> {
+        self.uavs
+            .iter()
+            .filter(|(_, u)| u.live)
+            .filter_map(|(id, u)| u.target.map(|t| (*id, u.first, t)))
+            .collect()
+    }
+
+    fn pos_of<'a>(&self, tick: &'a TickRecord, id: UavId) -> Option<&'a super::UavRecord> {
+        self.index.binary_search_by_key(&id, |(i, _)| *i).ok().map(|k| &tick.uavs[self.index[k].1])
+    }
+
+    /// Updates every metric with one tick; returns the groups that arrived
+    /// at their target this tick.
+    pub(super) fn tick(&mut self, tick: &TickRecord) -> Vec<GroupId> {
+        let t = tick.t_s;
+        self.t_last = t;
+        let settled = t >= self.opts.settle_s;
+        self.index.clear();
+        self.index.extend(tick.uavs.iter().enumerate().map(|(k, u)| (u.id, k)));
+        self.index.sort_unstable();
+
+        // Targets per group for this tick.
+        for g in &tick.groups {
+            let ga = self.groups.entry(g.id).or_insert_with(|| GroupAcc {
+                target: g.target,
+                members: Vec::new(),
+                arrived_at: None,
+                last_core: None,
+                core_path_m: 0.0,
+                best_dist: f64::INFINITY,
+                max_backtrack_m: 0.0,
+            });
+            if ga.target != g.target {
+                ga.target = g.target;
+                ga.arrived_at = None;
+                ga.best_dist = f64::INFINITY;
+            }
+            ga.members.clear();
+            ga.members.extend(g.members.iter().copied());
+        }
+
+        // UAVs: path, clearance.
+        for u in &tick.uavs {
+            let p = u.pos.xy();
+            let target = u.group.and_then(|g| tick.groups.iter().find(|x| x.id == g)).map(|g| g.target);
+            let e = self.uavs.entry(u.id).or_insert_with(|| UavAcc {
+                first: p,
+                last: p,
+                path_m: 0.0,
+                live: u.live,
+                group: u.group,
+                target,
+                min_clear: f64::INFINITY,
+            });
+            if u.live {
+                let step = (p - e.last).norm();
+                if step.is_finite() {
+                    e.path_m += step;
+                }
+                e.group = u.group;
+                if target.is_some() {
+                    e.target = target;
+                }
+                if u.clearance_m < e.min_clear {
+                    e.min_clear = u.clearance_m;
+                }
+                if self.min_clear.as_ref().map_or(true, |m| u.clearance_m < m.distance_m) {
+                    self.min_clear = Some(MinClearance { distance_m: u.clearance_m, uav: u.id, t_s: t });
+                }
+            }
+            e.last = p;
+            e.live = u.live;
+        }
+
+        // Pairwise separation over every live pair, any group.
+        let n = tick.uavs.len();
+        for i in 0..n {
+            let a = &tick.uavs[i];
+            if !a.live {
+                continue;
+            }
+            for b in &tick.uavs[i + 1..] {
+                if !b.live {
+                    continue;
+                }
+                let d = (a.pos.xy() - b.pos.xy()).norm();
+                let pair = if a.id < b.id { [a.id, b.id] } else { [b.id, a.id] };
+                if self.min_sep.as_ref().map_or(true, |m| d < m.distance_m) {
+                    self.min_sep = Some(MinSeparation { distance_m: d, uavs: pair, t_s: t });
+                }
+                if settled && self.min_sep_settled.as_ref().map_or(true, |m| d < m.distance_m) {
+                    self.min_sep_settled = Some(MinSeparation { distance_m: d, uavs: pair, t_s: t });
+                }
+            }
+        }
+
+        // Per group: spacing, core distance, arrival, core progress.
+        let mut arrivals = Vec::new();
+        let mut final_sum = 0.0;
+        let mut final_n = 0u64;
+        let mut all_arrived = true;
+        let mut any_live = false;
+        let r = self.opts.arrival_radius_m;
+        for g in &tick.groups {
+            let live: Vec<&super::UavRecord> =
+                g.members.iter().filter_map(|id| self.pos_of(tick, *id)).filter(|u| u.live).collect();
+            let formed: Vec<&super::UavRecord> =
+                live.iter().copied().filter(|u| !is_joining(g, u.id)).collect();
+            let arrived = !live.is_empty() && live.iter().all(|u| (u.pos.xy() - g.target).norm() <= r);
+            let Some(ga) = self.groups.get_mut(&g.id) else { continue };
+            let en_route = ga.arrived_at.is_none();
+            for (i, a) in formed.iter().enumerate() {
+                for b in &formed[i + 1..] {
+                    let d = (a.pos.xy() - b.pos.xy()).norm();
+                    final_sum += d;
+                    final_n += 1;
+                    if settled && en_route {
+                        self.spacing.push(d);
+                    }
+                }
+                if settled && en_route {
+                    self.core_dist.push((a.pos.xy() - g.core).norm());
+                }
+            }
+            if let Some(c) = ga.last_core {
+                let s = (g.core - c).norm();
+                if s.is_finite() {
+                    ga.core_path_m += s;
+                }
+            }
+            ga.last_core = Some(g.core);
+            if !formed.is_empty() {
+                let dist = (g.core - g.target).norm();
+                if dist < ga.best_dist {
+                    ga.best_dist = dist;
+                } else if dist - ga.best_dist > ga.max_backtrack_m {
+                    ga.max_backtrack_m = dist - ga.best_dist;
+                }
+            }
+            if arrived && ga.arrived_at.is_none() {
+                ga.arrived_at = Some(t);
+                arrivals.push(g.id);
+            }
+            if !live.is_empty() {
+                any_live = true;
+                all_arrived &= arrived;
+            }
+        }
+        // A live UAV outside every group has not arrived.
+        if tick.uavs.iter().any(|u| u.live && u.group.is_none()) {
+            all_arrived = false;
+        }
+        self.all_arrived_now = any_live && all_arrived;
+        if self.all_arrived_now && self.time_to_arrive.is_none() {
+            self.time_to_arrive = Some(t);
+        }
+        self.final_spacing = (final_n > 0).then(|| final_sum / final_n as f64);
+
+        // Plot samples.
+        if t - self.last_sample_t >= self.sample_every_s - 1e-9 {
+            self.last_sample_t = t;
+            self.samples.push(tick.clone());
+            if self.samples.len() >= MAX_SAMPLES {
+                let kept: Vec<TickRecord> = self.samples.drain(..).step_by(2).collect();
+                self.samples = kept;
+                self.sample_every_s = (self.sample_every_s * 2.0).max(1e-3);
+            }
+        }
+        self.last.clone_from(tick);
+        arrivals
+    }
+
+    pub(super) fn summary(&self, meta: &RunMeta) -> Summary {
+        let r = self.opts.arrival_radius_m;
+        let shortest: BTreeMap<UavId, Option<f64>> = meta.shortest_path_m.iter().copied().collect();
+        let group_target: BTreeMap<GroupId, Vec2> =
+            self.groups.iter().map(|(id, g)| (*id, g.target)).collect();
+        let uavs: Vec<UavSummary> = self
+            .uavs
+            .iter()
+            .map(|(id, u)| {
+                let target = u.group.and_then(|g| group_target.get(&g).copied());
+                let fd = target.map(|t| (u.last - t).norm());
+                let sp = shortest.get(id).copied().flatten();
+                UavSummary {
+                    id: *id,
+                    live: u.live,
+                    group: u.group,
+                    arrived: u.live && fd.is_some_and(|d| d <= r),
+                    path_length_m: u.path_m,
+                    shortest_path_m: sp,
+                    path_ratio: sp.filter(|s| *s > 1e-6).map(|s| u.path_m / s),
+                    final_distance_to_target_m: fd,
+                    min_clearance_m: u.min_clear.clamp(-1e6, 1e6),
+                }
+            })
+            .collect();
+        let sep_collision = self.min_sep.as_ref().is_some_and(|m| m.distance_m < self.opts.collision_m);
+        let obstacle_collision = self.min_clear.as_ref().is_some_and(|m| m.distance_m < 0.0);
+        let collision = sep_collision || obstacle_collision;
+        let all_live_arrived =
+            uavs.iter().any(|u| u.live) && uavs.iter().filter(|u| u.live).all(|u| u.arrived);
+        let ratios: Vec<f64> = uavs.iter().filter_map(|u| u.path_ratio).collect();
+        let count = |f: fn(&Event) -> bool| self.events.iter().filter(|e| f(&e.event)).count() as u64;
+        let live_members = |g: &GroupAcc| -> Vec<UavId> {
+            g.members.iter().copied().filter(|m| self.uavs.get(m).is_some_and(|u| u.live)).collect()
+        };
+        Summary {
+            name: meta.name.clone(),
+            success: all_live_arrived && !collision,
+            collision,
+            time_to_arrive_s: self.time_to_arrive,
+            duration_s: self.t_last,
+            arrival_radius_m: r,
+            collision_m: self.opts.collision_m,
+            settle_s: self.opts.settle_s,
+            min_separation: self.min_sep.clone(),
+            min_separation_settled: self.min_sep_settled.clone(),
+            spacing: self.spacing.stats(),
+            final_spacing_mean_m: self.final_spacing,
+            core_distance: self.core_dist.stats(),
+            min_obstacle_clearance: self.min_clear.clone(),
+            path_ratio_mean: (!ratios.is_empty()).then(|| ratios.iter().sum::<f64>() / ratios.len() as f64),
+            stalls: count(|e| matches!(e, Event::Stall { .. })),
+            fills_placed: count(|e| matches!(e, Event::FillPlaced { .. })),
+            reconfigurations: count(Event::is_reconfiguration),
+            uavs,
+            groups: self
+                .groups
+                .iter()
+                .map(|(id, g)| GroupSummary {
+                    id: *id,
+                    target: g.target,
+                    members: live_members(g),
+                    arrival_time_s: g.arrived_at,
+                    core_path_length_m: g.core_path_m,
+                    core_max_backtrack_m: g.max_backtrack_m,
+                })
+                .collect(),
+        }
+    }
+}
+
+fn is_joining(g: &GroupRecord, id: UavId) -> bool {
+    g.joining.contains(&id)
+}

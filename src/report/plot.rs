@@ -1,0 +1,307 @@
+//! SVG figures in the style of the paper: trajectories over the obstacles
+//! with each core's track (fig. 7/9/11/19), pairwise distances (fig. 8/10),
+//! distance to core (fig. 12/16), distance to target (fig. 14).
+//!
+//! Axes follow the paper: x (north) horizontal, y (east) vertical.
+
+use super::{Event, EventRecord, ReportError, RunMeta, TickRecord};
+use crate::swarm::{GroupId, UavId};
+use plotters::prelude::*;
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// Most pairs drawn one by one on the pairwise plot.
+const MAX_PAIRS: usize = 28;
+
+fn plot_err<E: std::fmt::Display>(path: &Path) -> impl Fn(E) -> ReportError + '_ {
+    move |e| ReportError::Plot { path: path.to_path_buf(), message: e.to_string() }
+}
+
+fn color(i: usize) -> RGBColor {
+    const C: [RGBColor; 10] = [
+        RGBColor(31, 119, 180),
+        RGBColor(255, 127, 14),
+        RGBColor(44, 160, 44),
+        RGBColor(214, 39, 40),
+        RGBColor(148, 103, 189),
+        RGBColor(140, 86, 75),
+        RGBColor(227, 119, 194),
+        RGBColor(127, 127, 127),
+        RGBColor(188, 189, 34),
+        RGBColor(23, 190, 207),
+    ];
+    C[i % C.len()]
+}
+
+/// Draws the four figures into `dir`.
+pub(super) fn draw_all(
+    dir: &Path,
+    meta: &RunMeta,
+    samples: Vec<&TickRecord>,
+    events: &[EventRecord],
+) -> Result<(), ReportError> {
+    trajectories(&dir.join("trajectories.svg"), meta, &samples, events)?;
+    let uav_ids: Vec<UavId> = {
+        let mut v: Vec<UavId> = samples.iter().flat_map(|s| s.uavs.iter().map(|u| u.id)).collect();
+        v.sort_unstable();
+        v.dedup();
+        v
+    };
+    let color_of = |id: UavId| color(uav_ids.iter().position(|x| *x == id).unwrap_or(0));
+
+    // Pairwise distances between live UAVs.
+    let mut pairs: BTreeMap<(UavId, UavId), Vec<(f64, f64)>> = BTreeMap::new();
+    for s in &samples {
+        for (i, a) in s.uavs.iter().enumerate() {
+            for b in &s.uavs[i + 1..] {
+                if a.live && b.live {
+                    let key = if a.id < b.id { (a.id, b.id) } else { (b.id, a.id) };
+                    if pairs.len() < MAX_PAIRS || pairs.contains_key(&key) {
+                        pairs.entry(key).or_default().push((s.t_s, (a.pos.xy() - b.pos.xy()).norm()));
+                    }
+                }
+            }
+        }
+    }
+    let series: Vec<(String, RGBColor, Vec<(f64, f64)>)> =
+        pairs.into_iter().enumerate().map(|(k, ((a, b), v))| (format!("UAV {a}-{b}"), color(k), v)).collect();
+    time_plot(
+        &dir.join("pairwise.svg"),
+        &format!("{}: distance between UAVs", meta.name),
+        "distance between UAVs, m",
+        &series,
+        Some(meta.options.collision_m),
+    )?;
+
+    // Distance to own core and to own target.
+    let mut core: BTreeMap<UavId, Vec<(f64, f64)>> = BTreeMap::new();
+    let mut target: BTreeMap<UavId, Vec<(f64, f64)>> = BTreeMap::new();
+    for s in &samples {
+        let groups: BTreeMap<GroupId, &super::GroupRecord> = s.groups.iter().map(|g| (g.id, g)).collect();
+        for u in s.uavs.iter().filter(|u| u.live) {
+            if let Some(g) = u.group.and_then(|g| groups.get(&g)) {
+                core.entry(u.id).or_default().push((s.t_s, (u.pos.xy() - g.core).norm()));
+                target.entry(u.id).or_default().push((s.t_s, (u.pos.xy() - g.target).norm()));
+            }
+        }
+    }
+    let to_series = |m: BTreeMap<UavId, Vec<(f64, f64)>>| -> Vec<(String, RGBColor, Vec<(f64, f64)>)> {
+        m.into_iter().map(|(id, v)| (format!("UAV {id}"), color_of(id), v)).collect()
+    };
+    time_plot(
+        &dir.join("core_distance.svg"),
+        &format!("{}: distance from each UAV to its virtual core", meta.name),
+        "distance to core, m",
+        &to_series(core),
+        None,
+    )?;
+    time_plot(
+        &dir.join("target_distance.svg"),
+        &format!("{}: distance from each UAV to its target", meta.name),
+        "distance to target, m",
+        &to_series(target),
+        Some(meta.options.arrival_radius_m),
+    )?;
+    Ok(())
+}
+
+fn trajectories(
+    path: &Path,
+    meta: &RunMeta,
+    samples: &[&TickRecord],
+    events: &[EventRecord],
+) -> Result<(), ReportError> {
+    let e = plot_err(path);
+    let [mut n0, mut e0, mut n1, mut e1] = meta.bounds;
+    for s in samples {
+        for u in &s.uavs {
+            n0 = n0.min(u.pos.x);
+            n1 = n1.max(u.pos.x);
+            e0 = e0.min(u.pos.y);
+            e1 = e1.max(u.pos.y);
+        }
+    }
+    if !(n1 > n0) || !(e1 > e0) || !n0.is_finite() || !e0.is_finite() || !n1.is_finite() || !e1.is_finite() {
+        n0 = 0.0;
+        e0 = 0.0;
+        n1 = 1.0;
+        e1 = 1.0;
+    }
+    let pad = 0.03 * (n1 - n0).max(e1 - e0);
+    let (n0, n1, e0, e1) = (n0 - pad, n1 + pad, e0 - pad, e1 + pad);
+    let plot_w = 760.0;
+    let plot_h = (plot_w * (e1 - e0) / (n1 - n0)).clamp(300.0, 1400.0);
+    let root = SVGBackend::new(path, (900, (plot_h + 110.0) as u32)).into_drawing_area();
+    root.fill(&WHITE).map_err(&e)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(format!("{}: trajectories", meta.name), ("sans-serif", 20))
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(60)
+        .build_cartesian_2d(n0..n1, e0..e1)
+        .map_err(&e)?;
+    chart
+        .configure_mesh()
+        .x_desc("x (north), m")
+        .y_desc("y (east), m")
+        .light_line_style(RGBColor(235, 235, 235))
+        .draw()
+        .map_err(&e)?;
+
+    let obstacle = RGBColor(110, 110, 110);
+    if let Some(r) = &meta.raster {
+        let c = r.cell_m;
+        let rects = r.runs.iter().map(|&(row, a, b)| {
+            let x0 = r.origin[0] + row as f64 * c;
+            let y0 = r.origin[1] + a as f64 * c;
+            Rectangle::new([(x0, y0), (x0 + c, y0 + (b + 1 - a) as f64 * c)], obstacle.filled())
+        });
+        chart
+            .draw_series(rects)
+            .map_err(&e)?
+            .label("obstacle")
+            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 20, y + 5)], obstacle.filled()));
+    }
+    let fill_color = RGBColor(255, 160, 60);
+    let fills: Vec<(f64, f64, f64)> = events
+        .iter()
+        .filter_map(|ev| match &ev.event {
+            Event::FillPlaced { center, radius_m, .. } => Some((center.x, center.y, *radius_m)),
+            _ => None,
+        })
+        .collect();
+    if !fills.is_empty() {
+        let polys = fills.iter().map(|&(cx, cy, rad)| {
+            let pts: Vec<(f64, f64)> = (0..36)
+                .map(|k| {
+                    let a = k as f64 * std::f64::consts::TAU / 36.0;
+                    (cx + rad * a.cos(), cy + rad * a.sin())
+                })
+                .collect();
+            Polygon::new(pts, fill_color.mix(0.6).filled())
+        });
+        chart.draw_series(polys).map_err(&e)?.label("virtual obstacle (fill)").legend(move |(x, y)| {
+            Rectangle::new([(x, y - 5), (x + 20, y + 5)], fill_color.mix(0.6).filled())
+        });
+    }
+
+    // UAV tracks.
+    let mut tracks: BTreeMap<UavId, Vec<(f64, f64)>> = BTreeMap::new();
+    let mut cores: BTreeMap<GroupId, Vec<(f64, f64)>> = BTreeMap::new();
+    let mut targets: Vec<(f64, f64)> = Vec::new();
+    for s in samples {
+        for u in s.uavs.iter().filter(|u| u.live) {
+            tracks.entry(u.id).or_default().push((u.pos.x, u.pos.y));
+        }
+        for g in &s.groups {
+            cores.entry(g.id).or_default().push((g.core.x, g.core.y));
+            let t = (g.target.x, g.target.y);
+            if !targets.contains(&t) {
+                targets.push(t);
+            }
+        }
+    }
+    for (k, (id, pts)) in tracks.iter().enumerate() {
+        let c = color(k);
+        chart
+            .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))
+            .map_err(&e)?
+            .label(format!("UAV {id}"))
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+        if let Some(&p0) = pts.first() {
+            chart.draw_series(std::iter::once(Circle::new(p0, 4, c.filled()))).map_err(&e)?;
+        }
+    }
+    for (k, (gid, pts)) in cores.iter().enumerate() {
+        let style = BLACK.stroke_width(1);
+        let s = chart.draw_series(DashedLineSeries::new(pts.iter().copied(), 6, 4, style)).map_err(&e)?;
+        if k == 0 {
+            s.label(if cores.len() == 1 { "virtual core".to_string() } else { "virtual cores".to_string() })
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(1)));
+        }
+        let _ = gid;
+    }
+    if !targets.is_empty() {
+        chart
+            .draw_series(targets.iter().map(|&t| Cross::new(t, 7, RED.stroke_width(3))))
+            .map_err(&e)?
+            .label("target")
+            .legend(|(x, y)| Cross::new((x + 10, y), 5, RED.stroke_width(3)));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperLeft)
+        .draw()
+        .map_err(&e)?;
+    root.present().map_err(&e)?;
+    Ok(())
+}
+
+fn time_plot(
+    path: &Path,
+    title: &str,
+    y_desc: &str,
+    series: &[(String, RGBColor, Vec<(f64, f64)>)],
+    reference: Option<f64>,
+) -> Result<(), ReportError> {
+    let e = plot_err(path);
+    let mut t1: f64 = 1.0;
+    let mut y1: f64 = reference.unwrap_or(1.0) * 1.2;
+    for (_, _, v) in series {
+        for &(t, y) in v {
+            if t.is_finite() {
+                t1 = t1.max(t);
+            }
+            if y.is_finite() {
+                y1 = y1.max(y);
+            }
+        }
+    }
+    let root = SVGBackend::new(path, (900, 500)).into_drawing_area();
+    root.fill(&WHITE).map_err(&e)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 20))
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..t1, 0.0..y1 * 1.05)
+        .map_err(&e)?;
+    chart
+        .configure_mesh()
+        .x_desc("time, s")
+        .y_desc(y_desc)
+        .light_line_style(RGBColor(235, 235, 235))
+        .draw()
+        .map_err(&e)?;
+    for (label, c, v) in series {
+        let c = *c;
+        chart
+            .draw_series(LineSeries::new(v.iter().copied(), c.stroke_width(2)))
+            .map_err(&e)?
+            .label(label.clone())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+    }
+    if let Some(r) = reference {
+        let s = RED.stroke_width(1);
+        chart
+            .draw_series(DashedLineSeries::new([(0.0, r), (t1, r)], 6, 4, s))
+            .map_err(&e)?
+            .label(if y_desc.starts_with("distance between") {
+                format!("collision distance {r} m")
+            } else {
+                format!("arrival radius {r} m")
+            })
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED.stroke_width(1)));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()
+        .map_err(&e)?;
+    root.present().map_err(&e)?;
+    Ok(())
+}
