@@ -1,2 +1,7 @@
-//! commander (to be written).
+//! The commander: the service that flies the swarm over MAVLink. A
+//! fixed-rate control loop, the mission lifecycle, the safety envelope, run
+//! logs and graceful shutdown.
+
 pub mod cli;
+pub mod config;
+pub mod safety;

@@ -1,0 +1,495 @@
+//! The mission file of `swarmcore run` (TOML): vehicles and their endpoints,
+//! groups with targets and cruise altitudes, the world map, controller
+//! parameters, safety limits, the API and the mission's end action.
+//!
+//! Every table denies unknown keys, and every error names the file, the key
+//! and the line, because an operator at a field edits this file under time
+//! pressure and must be told exactly what to fix.
+
+use super::safety::SafetyConfig;
+use crate::frame::{Geodetic, Vec2};
+use serde::{Deserialize, Serialize};
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use toml::Spanned;
+
+/// Errors of loading and validating a mission file; each names the file,
+/// the key and the line where one is known.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What went wrong.
+        source: std::io::Error,
+    },
+    /// The TOML is malformed, a key is unknown or a value has the wrong type.
+    #[error("{path}:{line}: {message}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line (0 when unknown).
+        line: usize,
+        /// The parser's message, naming the key.
+        message: String,
+    },
+    /// A value parses but is not usable (duplicate sysid, rate out of range,
+    /// target outside the geofence, ...).
+    #[error("{path}:{line}: {key}: {message}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line (0 when unknown).
+        line: usize,
+        /// The key at fault, e.g. `vehicles[2].sysid`.
+        key: String,
+        /// What is wrong with it.
+        message: String,
+    },
+}
+
+/// Where a vehicle (or a radio in front of several) is reached.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Endpoint {
+    /// We listen on this address; the vehicle sends first and we reply to
+    /// the address its datagrams come from.
+    UdpIn(SocketAddr),
+    /// We send to this address first.
+    UdpOut(SocketAddr),
+}
+
+impl Endpoint {
+    /// Parses `udpin:ADDR:PORT` or `udpout:ADDR:PORT`.
+    pub fn parse(s: &str) -> Result<Self, String> {
+        let (kind, rest) = s
+            .split_once(':')
+            .ok_or_else(|| format!("`{s}`: expected udpin:ADDR:PORT or udpout:ADDR:PORT"))?;
+        let addr: SocketAddr = rest.parse().map_err(|_| format!("`{s}`: `{rest}` is not an ADDR:PORT"))?;
+        match kind {
+            "udpin" => Ok(Self::UdpIn(addr)),
+            "udpout" => {
+                if addr.port() == 0 || addr.ip().is_unspecified() {
+                    return Err(format!("`{s}`: cannot send to {addr}"));
+                }
+                Ok(Self::UdpOut(addr))
+            }
+            _ => Err(format!("`{s}`: unknown endpoint kind `{kind}` (udpin or udpout)")),
+        }
+    }
+
+    /// The socket address in the endpoint.
+    pub fn addr(&self) -> SocketAddr {
+        match *self {
+            Self::UdpIn(a) | Self::UdpOut(a) => a,
+        }
+    }
+}
+
+impl std::fmt::Display for Endpoint {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::UdpIn(a) => write!(f, "udpin:{a}"),
+            Self::UdpOut(a) => write!(f, "udpout:{a}"),
+        }
+    }
+}
+
+/// How the mission starts once the vehicles are connected.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum StartMode {
+    /// Arm and take off as soon as the vehicles (or a quorum) are ready.
+    #[default]
+    Auto,
+    /// Wait for a `start` command (API or `swarmcore ctl start`).
+    Manual,
+}
+
+/// What the vehicles do when their group has arrived.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EndAction {
+    /// Hold at the target (brake, still in GUIDED / OFFBOARD).
+    #[default]
+    Hold,
+    /// Land where they are.
+    Land,
+    /// Return to launch (staggered).
+    Rtl,
+}
+
+/// The `[mission]` table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MissionSection {
+    /// A name for logs and the run folder.
+    pub name: String,
+    /// Control loop rate, Hz (1 to 50).
+    pub rate_hz: f64,
+    /// Mission frame origin; when absent, the first vehicle's EKF origin.
+    pub origin: Option<Geodetic>,
+    /// Auto start, or wait for `start`.
+    pub start: StartMode,
+    /// Fly with this many vehicles if not all have connected by
+    /// `connect_timeout_s` (default: all of them).
+    pub quorum: Option<usize>,
+    /// How long to wait for the expected vehicles, seconds.
+    pub connect_timeout_s: f64,
+    /// How long to wait for arming and takeoff of each vehicle, seconds.
+    pub takeoff_timeout_s: f64,
+    /// Delay between takeoffs of vehicles that share a base, seconds.
+    pub takeoff_stagger_s: f64,
+    /// Vehicles whose launch points are closer than this share a base, metres.
+    pub shared_base_m: f64,
+    /// A vehicle within this distance of its group's target has arrived, metres.
+    pub arrival_radius_m: f64,
+    /// What to do once every group has arrived.
+    pub end_action: EndAction,
+    /// Extra RTL altitude per vehicle, so returning vehicles do not converge, metres.
+    pub rtl_stagger_m: f64,
+    /// Our MAVLink system id (ArduPilot only heeds its `MAV_GCS_SYSID`).
+    pub gcs_sysid: u8,
+    /// Give up on the mission after this long (0 = never), seconds.
+    pub max_duration_s: f64,
+}
+
+impl Default for MissionSection {
+    fn default() -> Self {
+        Self {
+            name: "mission".into(),
+            rate_hz: 10.0,
+            origin: None,
+            start: StartMode::Auto,
+            quorum: None,
+            connect_timeout_s: 60.0,
+            takeoff_timeout_s: 60.0,
+            takeoff_stagger_s: 2.0,
+            shared_base_m: 6.0,
+            arrival_radius_m: 4.0,
+            end_action: EndAction::Hold,
+            rtl_stagger_m: 3.0,
+            gcs_sysid: 255,
+            max_duration_s: 0.0,
+        }
+    }
+}
+
+/// The `[api]` table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ApiSection {
+    /// Serve the API at all.
+    pub enabled: bool,
+    /// Address to bind; a non-loopback one needs a token.
+    pub bind: SocketAddr,
+    /// Bearer token mutating calls must carry (absent: none needed on loopback).
+    pub token: Option<String>,
+}
+
+impl Default for ApiSection {
+    fn default() -> Self {
+        Self { enabled: true, bind: SocketAddr::from(([127, 0, 0, 1], 8710)), token: None }
+    }
+}
+
+/// One `[[vehicles]]` entry.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VehicleSection {
+    /// The MAVLink sysid we expect on this endpoint.
+    pub sysid: Spanned<u8>,
+    /// `udpin:ADDR:PORT` or `udpout:ADDR:PORT`.
+    pub endpoint: Spanned<String>,
+    /// Which group it flies in (index into `[[groups]]` by `id`).
+    #[serde(default)]
+    pub group: u32,
+    /// True for a vehicle that joins later (not part of the start quorum).
+    #[serde(default)]
+    pub late: bool,
+}
+
+/// One `[[groups]]` entry.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GroupSection {
+    /// The group's number, referred to by vehicles and the API.
+    pub id: u32,
+    /// Target, `[north, east]` mission-frame metres.
+    pub target: Spanned<[f64; 2]>,
+    /// Altitude the group flies at, metres up.
+    #[serde(default = "default_cruise_alt")]
+    pub cruise_alt_m: f64,
+}
+
+fn default_cruise_alt() -> f64 {
+    10.0
+}
+
+/// The whole mission file as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawConfig {
+    #[serde(default)]
+    mission: MissionSection,
+    #[serde(default)]
+    api: ApiSection,
+    #[serde(default)]
+    safety: SafetyConfig,
+    #[serde(default)]
+    world: Option<toml::Table>,
+    #[serde(default)]
+    controller: Option<toml::Table>,
+    #[serde(default)]
+    vehicles: Vec<VehicleSection>,
+    #[serde(default)]
+    groups: Vec<GroupSection>,
+}
+
+/// One vehicle of a validated mission.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VehicleConfig {
+    /// Its sysid.
+    pub sysid: u8,
+    /// Where it is reached.
+    pub endpoint: Endpoint,
+    /// Its group.
+    pub group: u32,
+    /// Joins later; not needed for the start.
+    pub late: bool,
+}
+
+/// One group of a validated mission.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct GroupConfig {
+    /// Its number.
+    pub id: u32,
+    /// Its target, mission frame.
+    pub target: Vec2,
+    /// Its cruise altitude, metres up.
+    pub cruise_alt_m: f64,
+}
+
+/// A validated mission file.
+#[derive(Debug, Clone)]
+pub struct MissionConfig {
+    /// Where it was read from (for messages).
+    pub path: PathBuf,
+    /// `[mission]`.
+    pub mission: MissionSection,
+    /// `[api]`.
+    pub api: ApiSection,
+    /// `[safety]`.
+    pub safety: SafetyConfig,
+    /// `[world]`, as written (handed to the world module).
+    pub world: toml::Table,
+    /// `[controller]`, as written (handed to the controller).
+    pub controller: toml::Table,
+    /// `[[vehicles]]`.
+    pub vehicles: Vec<VehicleConfig>,
+    /// `[[groups]]`.
+    pub groups: Vec<GroupConfig>,
+}
+
+fn line_of(text: &str, offset: usize) -> usize {
+    text[..offset.min(text.len())].bytes().filter(|&b| b == b'\n').count() + 1
+}
+
+impl MissionConfig {
+    /// Reads and validates a mission file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| ConfigError::Io { path: path.to_path_buf(), source })?;
+        Self::parse(&text, path)
+    }
+
+    /// Parses and validates mission-file text; `path` names it in errors.
+    pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        let raw: RawConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: path.to_path_buf(),
+            line: e.span().map(|s| line_of(text, s.start)).unwrap_or(0),
+            message: e.message().trim().to_string(),
+        })?;
+        let invalid =
+            |span: Option<std::ops::Range<usize>>, key: String, message: String| ConfigError::Invalid {
+                path: path.to_path_buf(),
+                line: span.map(|s| line_of(text, s.start)).unwrap_or(0),
+                key,
+                message,
+            };
+        let m = &raw.mission;
+        if !(1.0..=50.0).contains(&m.rate_hz) {
+            return Err(invalid(
+                None,
+                "mission.rate_hz".into(),
+                format!("{} Hz is outside 1-50 Hz", m.rate_hz),
+            ));
+        }
+        if let Some(o) = &m.origin {
+            if !o.is_valid() {
+                return Err(invalid(None, "mission.origin".into(), "not a valid latitude/longitude".into()));
+            }
+        }
+        let s = &raw.safety;
+        if s.alt_floor_m >= s.alt_ceiling_m {
+            return Err(invalid(
+                None,
+                "safety.alt_floor_m".into(),
+                format!("floor {} m is not below ceiling {} m", s.alt_floor_m, s.alt_ceiling_m),
+            ));
+        }
+        for (k, v) in [
+            ("safety.speed_cap_mps", s.speed_cap_mps),
+            ("safety.link_timeout_s", s.link_timeout_s),
+            ("safety.stale_telemetry_s", s.stale_telemetry_s),
+            ("safety.climb_cap_mps", s.climb_cap_mps),
+        ] {
+            if !(v > 0.0 && v.is_finite()) {
+                return Err(invalid(None, k.into(), format!("{v} must be a positive number")));
+            }
+        }
+        if !s.geofence.is_empty() && s.geofence.len() < 3 {
+            return Err(invalid(None, "safety.geofence".into(), "a polygon needs at least 3 points".into()));
+        }
+        let envelope = super::safety::SafetyEnvelope::new(s.clone());
+        if raw.vehicles.is_empty() {
+            return Err(invalid(None, "vehicles".into(), "no [[vehicles]] in the mission".into()));
+        }
+        let mut groups = Vec::new();
+        for (i, g) in raw.groups.iter().enumerate() {
+            if groups.iter().any(|x: &GroupConfig| x.id == g.id) {
+                return Err(invalid(
+                    Some(g.target.span()),
+                    format!("groups[{i}].id"),
+                    format!("group {} twice", g.id),
+                ));
+            }
+            let t = Vec2::new(g.target.get_ref()[0], g.target.get_ref()[1]);
+            if !envelope.contains(t) {
+                return Err(invalid(
+                    Some(g.target.span()),
+                    format!("groups[{i}].target"),
+                    format!("target [{}, {}] is outside the geofence (less its margin)", t.x, t.y),
+                ));
+            }
+            if !(g.cruise_alt_m >= s.alt_floor_m && g.cruise_alt_m <= s.alt_ceiling_m) {
+                return Err(invalid(
+                    Some(g.target.span()),
+                    format!("groups[{i}].cruise_alt_m"),
+                    format!(
+                        "{} m is outside the altitude floor/ceiling {}-{} m",
+                        g.cruise_alt_m, s.alt_floor_m, s.alt_ceiling_m
+                    ),
+                ));
+            }
+            groups.push(GroupConfig { id: g.id, target: t, cruise_alt_m: g.cruise_alt_m });
+        }
+        if groups.is_empty() {
+            return Err(invalid(None, "groups".into(), "no [[groups]] in the mission".into()));
+        }
+        let mut vehicles: Vec<VehicleConfig> = Vec::new();
+        for (i, v) in raw.vehicles.iter().enumerate() {
+            let sysid = *v.sysid.get_ref();
+            if sysid == 0 || sysid == m.gcs_sysid {
+                return Err(invalid(
+                    Some(v.sysid.span()),
+                    format!("vehicles[{i}].sysid"),
+                    format!("sysid {sysid} is reserved (0, or our own GCS sysid {})", m.gcs_sysid),
+                ));
+            }
+            if let Some(j) = vehicles.iter().position(|x| x.sysid == sysid) {
+                return Err(invalid(
+                    Some(v.sysid.span()),
+                    format!("vehicles[{i}].sysid"),
+                    format!("duplicate sysid {sysid}: vehicles[{j}] has it too (one network, one sysid per vehicle)"),
+                ));
+            }
+            let endpoint = Endpoint::parse(v.endpoint.get_ref())
+                .map_err(|e| invalid(Some(v.endpoint.span()), format!("vehicles[{i}].endpoint"), e))?;
+            if !groups.iter().any(|g| g.id == v.group) {
+                return Err(invalid(
+                    Some(v.sysid.span()),
+                    format!("vehicles[{i}].group"),
+                    format!("no group {} in [[groups]]", v.group),
+                ));
+            }
+            vehicles.push(VehicleConfig { sysid, endpoint, group: v.group, late: v.late });
+        }
+        let on_time = vehicles.iter().filter(|v| !v.late).count();
+        if let Some(q) = m.quorum {
+            if q == 0 || q > on_time {
+                return Err(invalid(
+                    None,
+                    "mission.quorum".into(),
+                    format!("quorum {q} must be 1..={on_time} (the vehicles not marked late)"),
+                ));
+            }
+        }
+        if !raw.api.bind.ip().is_loopback() && raw.api.token.as_deref().is_none_or(str::is_empty) {
+            return Err(invalid(
+                None,
+                "api.token".into(),
+                format!("the API binds to non-loopback {} and needs a token", raw.api.bind),
+            ));
+        }
+        Ok(Self {
+            path: path.to_path_buf(),
+            mission: raw.mission,
+            api: raw.api,
+            safety: raw.safety,
+            world: raw.world.unwrap_or_default(),
+            controller: raw.controller.unwrap_or_default(),
+            vehicles,
+            groups,
+        })
+    }
+
+    /// The vehicles needed before the mission may start.
+    pub fn quorum(&self) -> usize {
+        self.mission.quorum.unwrap_or_else(|| self.vehicles.iter().filter(|v| !v.late).count())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const BASE: &str = r#"
+[mission]
+name = "t"
+[[groups]]
+id = 0
+target = [95.0, 97.0]
+[[vehicles]]
+sysid = 1
+endpoint = "udpin:127.0.0.1:14550"
+[[vehicles]]
+sysid = 2
+endpoint = "udpin:127.0.0.1:14551"
+"#;
+
+    #[test]
+    fn parses_a_minimal_mission() {
+        let c = MissionConfig::parse(BASE, Path::new("m.toml")).unwrap();
+        assert_eq!(c.vehicles.len(), 2);
+        assert_eq!(c.quorum(), 2);
+    }
+
+    #[test]
+    fn duplicate_sysid_names_file_key_and_line() {
+        let text = BASE.replace("sysid = 2", "sysid = 1");
+        let e = MissionConfig::parse(&text, Path::new("m.toml")).unwrap_err().to_string();
+        assert!(
+            e.contains("m.toml:11") && e.contains("vehicles[1].sysid") && e.contains("duplicate sysid 1"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn unknown_key_is_refused_with_its_line() {
+        let text = BASE.replace("name = \"t\"", "name = \"t\"\nrate = 5");
+        let e = MissionConfig::parse(&text, Path::new("m.toml")).unwrap_err().to_string();
+        assert!(e.contains("m.toml:4") && e.contains("rate"), "{e}");
+    }
+}
