@@ -187,6 +187,9 @@ class Received:
     msg: object
     raw: bytes
     silent: bool  # received while the fake was silent (link cut): ignored
+    #: The vehicle's own local NED position and custom mode when it arrived.
+    pos: Tuple[float, float, float] = (0.0, 0.0, 0.0)
+    mode: int = 0
 
     @property
     def type(self) -> str:
@@ -407,7 +410,9 @@ class FakeVehicle:
                 continue
             with self._lock:
                 silent = self._silent
-                self.received.append(Received(now, msg, bytes(msg.get_msgbuf()), silent))
+                self.received.append(
+                    Received(now, msg, bytes(msg.get_msgbuf()), silent, tuple(self.pos), self.custom_mode)
+                )
                 if silent:
                     continue
             self._handle(now, msg)
