@@ -5,3 +5,4 @@
 pub mod cli;
 pub mod config;
 pub mod safety;
+pub mod status;

@@ -1,0 +1,198 @@
+//! What the commander tells the outside world: the status snapshot the API
+//! serves and the terminal status line prints, the operator commands the API
+//! sends in, and the events it streams out.
+
+use serde::{Deserialize, Serialize};
+use tokio::sync::oneshot;
+
+/// The whole state of a running mission, published once per tick.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct Status {
+    /// The mission as a whole.
+    pub mission: MissionStatus,
+    /// Every configured vehicle, in sysid order.
+    pub vehicles: Vec<VehicleStatus>,
+    /// Every live group.
+    pub groups: Vec<GroupStatus>,
+    /// Virtual obstacles (backtracking fills), `[north, east, radius_m]`.
+    pub virtual_obstacles: Vec<[f64; 3]>,
+}
+
+/// The mission's phase and the loop's health.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct MissionStatus {
+    /// Mission name from the config.
+    pub name: String,
+    /// `connecting`, `waiting_start`, `taking_off`, `flying`, `ending`,
+    /// `done`, `shutdown`.
+    pub phase: String,
+    /// Mission time, seconds since the commander started.
+    pub t_s: f64,
+    /// Control ticks run.
+    pub ticks: u64,
+    /// Ticks that ran longer than their period (skipped ones follow).
+    pub overruns: u64,
+    /// Control rate, Hz.
+    pub rate_hz: f64,
+    /// Separation breaches so far.
+    pub separation_breaches: usize,
+    /// Smallest distance between two flying vehicles so far, metres.
+    pub min_separation_m: Option<f64>,
+    /// Setpoints the safety envelope corrected.
+    pub envelope_corrections: u64,
+}
+
+/// One vehicle as the operator sees it.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct VehicleStatus {
+    /// MAVLink system id (also its UAV id in the swarm).
+    pub sysid: u8,
+    /// `ardupilot`, `px4` or `unknown`.
+    pub autopilot: String,
+    /// Lifecycle state: `waiting`, `discovered`, `configured`, `ready`,
+    /// `armed`, `airborne`, `in_swarm`, `holding`, `landing`, `landed`,
+    /// `lost`, `recovered`, `preempted`, `released`.
+    pub state: String,
+    /// Mission-frame position, NED metres (absent before the first fix).
+    pub pos: Option<[f64; 3]>,
+    /// Mission-frame velocity, NED m/s.
+    pub vel: Option<[f64; 3]>,
+    /// The group it flies in, if any.
+    pub group: Option<u32>,
+    /// Distance to its group's target, metres.
+    pub distance_to_target_m: Option<f64>,
+    /// Link health.
+    pub link: LinkHealth,
+}
+
+/// Link health and counters of one vehicle.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct LinkHealth {
+    /// Seconds since its last heartbeat.
+    pub heartbeat_age_s: Option<f64>,
+    /// Seconds since its last position telemetry.
+    pub telemetry_age_s: Option<f64>,
+    /// True while the link is lost.
+    pub lost: bool,
+    /// True while its telemetry is stale (it holds, out of the core).
+    pub stale: bool,
+    /// Frames received from it.
+    pub frames_in: u64,
+    /// Frames sent to it.
+    pub frames_out: u64,
+}
+
+/// One group as the operator sees it.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct GroupStatus {
+    /// Its id.
+    pub id: u32,
+    /// Member sysids.
+    pub members: Vec<u32>,
+    /// Virtual core, `[north, east]`.
+    pub core: Option<[f64; 2]>,
+    /// Target, `[north, east]`.
+    pub target: [f64; 2],
+    /// Cruise altitude, metres up.
+    pub cruise_alt_m: f64,
+    /// Disturbance weight mu_t (eq. 29).
+    pub mu_t: f64,
+    /// Controller phase of the group (e.g. `flying`, `arrived`, `backtracking`).
+    pub phase: String,
+}
+
+/// Which vehicles a command applies to.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Selection {
+    /// Sysids; absent or empty means every vehicle under control.
+    #[serde(default)]
+    pub uavs: Vec<u32>,
+}
+
+/// An operator command (from the API, `swarmcore ctl`, or a test).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Command {
+    /// Start a mission waiting with `--start manual`.
+    Start,
+    /// Send `uavs` to `target`, as a new group.
+    Dispatch {
+        /// Vehicles to send.
+        uavs: Vec<u32>,
+        /// Target, `[north, east]`.
+        target: [f64; 2],
+    },
+    /// Give a group a new target.
+    SetTarget {
+        /// The group.
+        group: u32,
+        /// Target, `[north, east]`.
+        target: [f64; 2],
+    },
+    /// Bring vehicles (late, recovered, released) into a group.
+    Join {
+        /// Vehicles.
+        uavs: Vec<u32>,
+        /// Group (nearest when absent).
+        group: Option<u32>,
+    },
+    /// Take vehicles out of the swarm; they hold where they are.
+    Release(Selection),
+    /// Brake in place (still in GUIDED / OFFBOARD) until `resume`.
+    Hold(Selection),
+    /// Fly on after `hold`.
+    Resume(Selection),
+    /// Land (staggered).
+    Land(Selection),
+    /// Return to launch (staggered altitudes).
+    Rtl(Selection),
+}
+
+/// Why a command was refused: an HTTP status and a message naming the fault.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{message}")]
+pub struct CommandError {
+    /// HTTP status: 400 bad request, 404 unknown, 409 conflict (lost, wrong phase).
+    pub status: u16,
+    /// What is wrong, for the operator.
+    pub message: String,
+}
+
+impl CommandError {
+    /// 400: the request is malformed or a value is unusable.
+    pub fn bad(message: impl Into<String>) -> Self {
+        Self { status: 400, message: message.into() }
+    }
+    /// 404: it names something that does not exist.
+    pub fn unknown(message: impl Into<String>) -> Self {
+        Self { status: 404, message: message.into() }
+    }
+    /// 409: valid, but not now (UAV lost, mission not started, ...).
+    pub fn conflict(message: impl Into<String>) -> Self {
+        Self { status: 409, message: message.into() }
+    }
+}
+
+/// A command with the channel its answer goes back on.
+#[derive(Debug)]
+pub struct CommandRequest {
+    /// The command.
+    pub command: Command,
+    /// Where the control loop answers (a JSON result or the refusal).
+    pub reply: oneshot::Sender<Result<serde_json::Value, CommandError>>,
+}
+
+/// One mission event, streamed by `GET /v1/events` and written to
+/// `events.jsonl`'s neighbour log.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct MissionEvent {
+    /// Mission time, seconds.
+    pub t_s: f64,
+    /// Kind: `phase`, `lost`, `recovered`, `preempted`, `stale`, `fresh`,
+    /// `breach`, `command`, `arrived`, `hold_confirmed`, ...
+    pub kind: String,
+    /// The vehicle concerned, if one.
+    pub uav: Option<u32>,
+    /// Human-readable detail.
+    pub detail: String,
+}
