@@ -1,13 +1,47 @@
 //! Obstacles and maps in the mission frame's horizontal plane.
 //!
-//! OWNER: world helper. The signatures below are the contract the controller
-//! (`apf`, `swarm`), `sim` and `commander` build against; extend freely, change
-//! only with care.
+//! OWNER: world helper. The signatures of [`ObstacleHit`],
+//! [`World::obstacles_near`], [`World::clearance`] and
+//! [`World::add_virtual_circle`] are the contract the controller (`apf`,
+//! `swarm`), `sim` and `commander` build against.
+//!
+//! The controller is planar: it flies at a cruise altitude and an obstacle
+//! blocks when it is taller than that altitude minus a vertical clearance
+//! (`clearance_m`, default 5 m); lower ones are flown over. Distances are
+//! exact closest-point distances to circles, simple polygons (concave
+//! allowed) and boxes; occupancy grids (ROS map_server maps) are read
+//! through an exact Euclidean distance transform, interpolated.
+//!
+//! Pieces: [`geometry`] (boxes, segments, polygons), [`shape`] (obstacle
+//! shapes and queries), [`edt`] and [`grid`] (distance fields, rasters),
+//! [`ros`] (map_server loading), [`map`] (TOML / GeoJSON config),
+//! [`index`] (the spatial index).
 
-use crate::frame::Vec2;
+pub mod edt;
+pub mod error;
+pub mod geometry;
+pub mod grid;
+pub mod index;
+pub mod map;
+pub mod ros;
+pub mod shape;
 
-/// Index of an obstacle in a [`World`] (static or virtual).
+pub use error::MapError;
+pub use geometry::{Aabb, Polygon, PolygonError};
+pub use grid::{DistanceGrid, OccupancyRaster};
+pub use map::{GeoJsonOptions, GeoJsonUnits, MapConfig, ObstacleConfig, UnknownCells};
+pub use shape::{Obstacle, Shape, ShapeQuery};
+
+use crate::frame::{Geodetic, Vec2};
+use index::SpatialIndex;
+use std::path::Path;
+
+/// Index of an obstacle in a [`World`] (static or virtual). Ids are stable:
+/// removing a virtual obstacle never renumbers the others.
 pub type ObstacleId = usize;
+
+/// Default vertical clearance, metres.
+pub const DEFAULT_CLEARANCE_M: f64 = 5.0;
 
 /// What one obstacle looks like from a query point: the exact closest point
 /// of its boundary, the distance to it (0 inside), and the unit direction
@@ -27,30 +61,393 @@ pub struct ObstacleHit {
     pub is_virtual: bool,
 }
 
-/// The obstacles of a mission.
-#[derive(Debug, Clone, Default)]
-pub struct World {}
+/// One obstacle as the plotter and the report see it.
+#[derive(Debug, Clone, Copy)]
+pub struct ObstacleView<'a> {
+    /// Its id.
+    pub id: ObstacleId,
+    /// Shape, height and label (match on `obstacle.shape` to draw it).
+    pub obstacle: &'a Obstacle,
+    /// Added at run time.
+    pub is_virtual: bool,
+}
+
+#[derive(Debug, Clone)]
+struct Entry {
+    obstacle: Obstacle,
+    is_virtual: bool,
+    bbox: Option<Aabb>,
+}
+
+/// The obstacles of a mission: static ones from maps, virtual ones added at
+/// run time, and a spatial index over both.
+#[derive(Debug, Clone)]
+pub struct World {
+    entries: Vec<Option<Entry>>,
+    clearance_m: f64,
+    index: SpatialIndex,
+}
+
+impl Default for World {
+    fn default() -> Self {
+        Self::new(Vec::new())
+    }
+}
 
 impl World {
+    /// A world of static obstacles, vertical clearance 5 m.
+    pub fn new(obstacles: Vec<Obstacle>) -> Self {
+        Self::with_index_cell(obstacles, index::DEFAULT_CELL_M)
+    }
+
+    /// As [`World::new`] with a chosen spatial-index cell edge (metres).
+    pub fn with_index_cell(obstacles: Vec<Obstacle>, cell_m: f64) -> Self {
+        let entries: Vec<Option<Entry>> = obstacles
+            .into_iter()
+            .map(|obstacle| {
+                let bbox = obstacle.bbox();
+                Some(Entry { obstacle, is_virtual: false, bbox })
+            })
+            .collect();
+        // Size the table by the compact obstacles; huge ones go to overflow.
+        let extent = entries.iter().flatten().filter_map(|e| e.bbox).reduce(Aabb::union);
+        let mut index = SpatialIndex::new(extent, cell_m);
+        for (id, e) in entries.iter().enumerate() {
+            index.insert(id, e.as_ref().and_then(|e| e.bbox));
+        }
+        Self { entries, clearance_m: DEFAULT_CLEARANCE_M, index }
+    }
+
+    /// Builds the world a `[world]` table describes. Relative paths resolve
+    /// against `base_dir` (the config file's folder); `origin` is the
+    /// mission origin that lon/lat GeoJSON is converted about (falling back
+    /// to the table's `geojson_origin`).
+    pub fn from_config(cfg: &MapConfig, base_dir: &Path, origin: Option<Geodetic>) -> Result<Self, MapError> {
+        Self::from_config_at(cfg, &base_dir.join("[world]"), base_dir, origin)
+    }
+
+    /// As [`World::from_config`], naming `config_path` (the file holding
+    /// the table) in errors about inline obstacles.
+    pub fn from_config_at(
+        cfg: &MapConfig,
+        config_path: &Path,
+        base_dir: &Path,
+        origin: Option<Geodetic>,
+    ) -> Result<Self, MapError> {
+        let clearance = cfg.clearance_m();
+        if !(clearance.is_finite() && clearance >= 0.0) {
+            return Err(MapError::invalid(
+                config_path,
+                "clearance_m",
+                format!("must be >= 0 metres, got {clearance}"),
+            ));
+        }
+        let obstacles = map::build_obstacles(cfg, config_path, base_dir, origin, 0)?;
+        let mut w = Self::with_index_cell(obstacles, cfg.index_cell_m.unwrap_or(index::DEFAULT_CELL_M));
+        w.clearance_m = clearance;
+        Ok(w)
+    }
+
+    /// Loads a standalone map TOML file.
+    pub fn from_toml_file(path: &Path, origin: Option<Geodetic>) -> Result<Self, MapError> {
+        let cfg = MapConfig::from_toml_file(path)?;
+        let base = path.parent().unwrap_or(Path::new(""));
+        Self::from_config_at(&cfg, path, base, origin)
+    }
+
+    /// The vertical clearance, metres.
+    pub fn clearance_m(&self) -> f64 {
+        self.clearance_m
+    }
+
+    /// Sets the vertical clearance, metres (negative or NaN is taken as 0).
+    pub fn set_clearance_m(&mut self, clearance_m: f64) {
+        self.clearance_m = if clearance_m.is_finite() { clearance_m.max(0.0) } else { 0.0 };
+    }
+
+    /// The world with a different vertical clearance.
+    pub fn with_clearance_m(mut self, clearance_m: f64) -> Self {
+        self.set_clearance_m(clearance_m);
+        self
+    }
+
+    /// Number of live obstacles (static and virtual).
+    pub fn len(&self) -> usize {
+        self.entries.iter().flatten().count()
+    }
+
+    /// True when there is no obstacle at all.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The obstacle `id`, if it exists (removed virtual ones do not).
+    pub fn get(&self, id: ObstacleId) -> Option<&Obstacle> {
+        self.entries.get(id).and_then(|e| e.as_ref()).map(|e| &e.obstacle)
+    }
+
+    /// Every live obstacle, in id order, for plotting and reports.
+    pub fn obstacles(&self) -> impl Iterator<Item = ObstacleView<'_>> + '_ {
+        self.entries.iter().enumerate().filter_map(|(id, e)| {
+            e.as_ref().map(|e| ObstacleView { id, obstacle: &e.obstacle, is_virtual: e.is_virtual })
+        })
+    }
+
+    /// The bounding box of every obstacle (virtual ones included), `None`
+    /// for an empty world.
+    pub fn bounds(&self) -> Option<Aabb> {
+        self.entries.iter().flatten().filter_map(|e| e.bbox).reduce(Aabb::union)
+    }
+
+    /// Adds a static obstacle (map edits, tests).
+    pub fn push(&mut self, obstacle: Obstacle) -> ObstacleId {
+        self.push_entry(obstacle, false)
+    }
+
+    fn push_entry(&mut self, obstacle: Obstacle, is_virtual: bool) -> ObstacleId {
+        let id = self.entries.len();
+        let bbox = obstacle.bbox();
+        self.index.insert(id, bbox);
+        self.entries.push(Some(Entry { obstacle, is_virtual, bbox }));
+        id
+    }
+
     /// Every obstacle that blocks flight at `alt_m` metres up (its height is
     /// above `alt_m - clearance`) and lies within `range_m` of `p`, appended
     /// to `out`. Uses the spatial index: cost depends on the obstacles in
     /// range, not on the map's size.
     pub fn obstacles_near(&self, p: Vec2, alt_m: f64, range_m: f64, out: &mut Vec<ObstacleHit>) {
-        let _ = (p, alt_m, range_m, out);
+        self.for_each_near(p, alt_m, range_m, |id, e, q| {
+            out.push(ObstacleHit {
+                id,
+                distance_m: q.signed_distance_m.max(0.0),
+                closest: q.closest,
+                away: q.away,
+                is_virtual: e.is_virtual,
+            });
+        });
+    }
+
+    /// As [`World::obstacles_near`], with each hit's signed distance
+    /// (negative inside: how deep) beside it.
+    pub fn obstacles_near_signed(
+        &self,
+        p: Vec2,
+        alt_m: f64,
+        range_m: f64,
+        out: &mut Vec<(ObstacleHit, f64)>,
+    ) {
+        self.for_each_near(p, alt_m, range_m, |id, e, q| {
+            let hit = ObstacleHit {
+                id,
+                distance_m: q.signed_distance_m.max(0.0),
+                closest: q.closest,
+                away: q.away,
+                is_virtual: e.is_virtual,
+            };
+            out.push((hit, q.signed_distance_m));
+        });
+    }
+
+    fn for_each_near(
+        &self,
+        p: Vec2,
+        alt_m: f64,
+        range_m: f64,
+        mut f: impl FnMut(ObstacleId, &Entry, ShapeQuery),
+    ) {
+        if !(p.x.is_finite() && p.y.is_finite()) {
+            return;
+        }
+        self.index.for_each_near(p, range_m, |id| {
+            let Some(Some(e)) = self.entries.get(id) else { return };
+            if !e.obstacle.blocks_at(alt_m, self.clearance_m) {
+                return;
+            }
+            let q = e.obstacle.query(p);
+            if q.signed_distance_m.max(0.0) <= range_m {
+                f(id, e, q);
+            }
+        });
+    }
+
+    /// The nearest blocking obstacle at `alt_m` (any distance) and its
+    /// signed distance (negative inside); `None` when nothing blocks.
+    pub fn nearest(&self, p: Vec2, alt_m: f64) -> Option<(ObstacleHit, f64)> {
+        if !(p.x.is_finite() && p.y.is_finite()) {
+            return None;
+        }
+        let mut hits = Vec::new();
+        // Grow the search until a hit lies inside it; then no farther
+        // obstacle can be nearer. The last round covers everything.
+        let reach = self.bounds().map_or(0.0, |b| b.distance(p) + b.size().norm());
+        let mut r = self.index.cell_m();
+        loop {
+            hits.clear();
+            self.obstacles_near_signed(p, alt_m, r, &mut hits);
+            let best = hits.iter().min_by(|a, b| a.1.total_cmp(&b.1)).copied();
+            if best.is_some() || r > reach {
+                return best;
+            }
+            r *= 4.0;
+        }
     }
 
     /// Distance from `p` to the nearest blocking obstacle at `alt_m`,
     /// negative inside one, `f64::INFINITY` when there is none.
     pub fn clearance(&self, p: Vec2, alt_m: f64) -> f64 {
-        let _ = (p, alt_m);
-        f64::INFINITY
+        self.nearest(p, alt_m).map_or(f64::INFINITY, |h| h.1)
     }
 
     /// Adds a virtual circular obstacle (a backtracking fill, a no-fly zone)
-    /// at run time.
+    /// at run time. It blocks at every altitude.
     pub fn add_virtual_circle(&mut self, center: Vec2, radius_m: f64) -> ObstacleId {
-        let _ = (center, radius_m);
-        0
+        let radius_m = if radius_m.is_finite() { radius_m.max(0.0) } else { 0.0 };
+        self.push_entry(Obstacle::circle(center, radius_m, None).named("virtual"), true)
+    }
+
+    /// Removes a virtual obstacle; false if `id` is not a live virtual one
+    /// (static obstacles cannot be removed this way).
+    pub fn remove_virtual(&mut self, id: ObstacleId) -> bool {
+        match self.entries.get(id) {
+            Some(Some(e)) if e.is_virtual => {
+                self.entries[id] = None;
+                self.index.remove(id);
+                true
+            }
+            _ => false,
+        }
+    }
+
+    /// Removes every virtual obstacle.
+    pub fn clear_virtual(&mut self) {
+        let ids: Vec<ObstacleId> = self.virtual_circles().map(|(id, _, _)| id).collect();
+        for id in ids {
+            self.remove_virtual(id);
+        }
+    }
+
+    /// The live virtual circles: (id, centre, radius in metres).
+    pub fn virtual_circles(&self) -> impl Iterator<Item = (ObstacleId, Vec2, f64)> + '_ {
+        self.obstacles().filter(|v| v.is_virtual).filter_map(|v| match v.obstacle.shape {
+            Shape::Circle { center, radius_m } => Some((v.id, center, radius_m)),
+            _ => None,
+        })
+    }
+
+    /// Whether the straight segment `a`-`b` stays at least `margin_m` from
+    /// every obstacle blocking at `alt_m`. Exact for circles, polygons and
+    /// boxes; grids are sampled every quarter cell.
+    pub fn segment_clear(&self, a: Vec2, b: Vec2, alt_m: f64, margin_m: f64) -> bool {
+        if !(a.x.is_finite() && a.y.is_finite() && b.x.is_finite() && b.y.is_finite()) {
+            return false;
+        }
+        let mid = (a + b) / 2.0;
+        let reach = (b - a).norm() / 2.0 + margin_m.max(0.0);
+        let mut clear = true;
+        self.index.for_each_near(mid, reach, |id| {
+            if !clear {
+                return;
+            }
+            let Some(Some(e)) = self.entries.get(id) else { return };
+            if e.obstacle.blocks_at(alt_m, self.clearance_m)
+                && e.obstacle.segment_distance(a, b) < margin_m.max(0.0).max(f64::MIN_POSITIVE)
+            {
+                clear = false;
+            }
+        });
+        clear
+    }
+
+    /// Boolean occupancy of `bbox` at `alt_m`, with square cells of
+    /// `cell_m`: a cell is blocked when its centre is within `inflate_m` of
+    /// (or inside) a blocking obstacle. For the grid wavefront shortest
+    /// path; rows run north, columns east from `bbox.min`.
+    pub fn rasterize(&self, bbox: Aabb, cell_m: f64, alt_m: f64, inflate_m: f64) -> OccupancyRaster {
+        let cell_m = if cell_m.is_finite() && cell_m > 0.0 { cell_m } else { 1.0 };
+        let size = bbox.size();
+        let rows = ((size.x / cell_m).ceil().max(1.0) as usize).min(1 << 14);
+        let cols = ((size.y / cell_m).ceil().max(1.0) as usize).min(1 << 14);
+        let mut r = OccupancyRaster::new(bbox.min, cell_m, rows, cols);
+        let inflate_m = if inflate_m.is_finite() { inflate_m } else { 0.0 };
+        for e in self.entries.iter().flatten() {
+            if !e.obstacle.blocks_at(alt_m, self.clearance_m) {
+                continue;
+            }
+            let Some(ob) = e.bbox else { continue };
+            let ob = ob.inflate(inflate_m.max(0.0));
+            if !ob.intersects(&r.bbox()) {
+                continue;
+            }
+            let lo = ((ob.min - r.origin) / cell_m).map(|v| v.floor().max(0.0));
+            let hi = ((ob.max - r.origin) / cell_m).map(|v| v.ceil());
+            let (i0, j0) = (lo.x as usize, lo.y as usize);
+            let (i1, j1) = ((hi.x.max(0.0) as usize).min(rows), (hi.y.max(0.0) as usize).min(cols));
+            for i in i0..i1 {
+                for j in j0..j1 {
+                    if !r.cells[i * cols + j] && e.obstacle.signed_distance(r.cell_center(i, j)) <= inflate_m
+                    {
+                        r.cells[i * cols + j] = true;
+                    }
+                }
+            }
+        }
+        r
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn v(x: f64, y: f64) -> Vec2 {
+        Vec2::new(x, y)
+    }
+
+    #[test]
+    fn height_and_clearance_decide_blocking() {
+        let w = World::new(vec![
+            Obstacle::circle(v(0., 0.), 5.0, Some(20.0)),
+            Obstacle::circle(v(30., 0.), 5.0, None),
+        ]);
+        let mut hits = Vec::new();
+        // 20 m tall, cruise 30 m, clearance 5: flown over.
+        w.obstacles_near(v(10., 0.), 30.0, 100.0, &mut hits);
+        assert_eq!(hits.iter().map(|h| h.id).collect::<Vec<_>>(), vec![1]);
+        hits.clear();
+        // cruise 24 m: 20 > 19, blocks.
+        w.obstacles_near(v(10., 0.), 24.0, 100.0, &mut hits);
+        assert_eq!(hits.len(), 2);
+        assert!((w.clearance(v(10., 0.), 24.0) - 5.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn virtual_circles_are_indexed_and_removable() {
+        let mut w = World::new(vec![Obstacle::rect(v(0., 0.), v(10., 10.), None)]);
+        let id = w.add_virtual_circle(v(500., 500.), 3.0);
+        let mut hits = Vec::new();
+        w.obstacles_near(v(505., 500.), 10.0, 4.0, &mut hits);
+        assert_eq!(hits.len(), 1);
+        assert!(hits[0].is_virtual);
+        assert!((hits[0].distance_m - 2.0).abs() < 1e-12);
+        assert_eq!(w.virtual_circles().count(), 1);
+        assert!(w.remove_virtual(id));
+        assert!(!w.remove_virtual(id));
+        assert!(!w.remove_virtual(0));
+        hits.clear();
+        w.obstacles_near(v(505., 500.), 10.0, 4.0, &mut hits);
+        assert!(hits.is_empty());
+    }
+
+    #[test]
+    fn segment_and_raster() {
+        let w = World::new(vec![Obstacle::rect(v(10., -5.), v(20., 5.), None)]);
+        assert!(!w.segment_clear(v(0., 0.), v(30., 0.), 10.0, 0.0));
+        assert!(w.segment_clear(v(0., 10.), v(30., 10.), 10.0, 4.0));
+        assert!(!w.segment_clear(v(0., 10.), v(30., 10.), 10.0, 6.0));
+        let r = w.rasterize(Aabb::new(v(0., -10.), v(30., 10.)), 1.0, 10.0, 0.0);
+        assert_eq!(r.occupied_count(), 100);
+        assert!(r.is_occupied(15, 10));
+        assert!(!r.is_occupied(5, 10));
     }
 }
