@@ -82,9 +82,11 @@ def commander_config(mission: MissionSpec, vehicles: Sequence[VehicleSpec], api_
     lines: List[str] = []
     o = BASE_ORIGIN
     lines.append("[mission]")
-    lines.append(f"origin = [{o.lat_deg!r}, {o.lon_deg!r}, {o.alt_m!r}]")
+    lines.append('name = "harness"')
+    lines.append(f"origin = {{ lat_deg = {o.lat_deg!r}, lon_deg = {o.lon_deg!r}, alt_m = {o.alt_m!r} }}")
     lines.append(f"rate_hz = {mission.rate_hz!r}")
-    lines.append(f"on_arrival = {toml_value(mission.on_arrival)}")
+    lines.append(f"end_action = {toml_value(mission.on_arrival)}")
+    lines.append("connect_timeout_s = 30.0")
     lines.append("")
     lines.append("[api]")
     lines.append(f'bind = "127.0.0.1:{api_port}"')
@@ -100,15 +102,14 @@ def commander_config(mission: MissionSpec, vehicles: Sequence[VehicleSpec], api_
         lines.append("")
     lines.append("[[groups]]")
     lines.append("id = 0")
-    lines.append(f"uavs = {toml_value([v.sysid for v in vehicles])}")
-    lines.append(f"target = {toml_value(list(mission.target))}")
+    lines.append(f"target = {toml_value([float(x) for x in mission.target])}")
     lines.append(f"cruise_alt_m = {mission.cruise_alt_m!r}")
     lines.append("")
     for v in vehicles:
         lines.append("[[vehicles]]")
         lines.append(f"sysid = {v.sysid}")
         lines.append(f'endpoint = "udpin:127.0.0.1:{v.port}"')
-        lines.append('autopilot = "ardupilot"')
+        lines.append("group = 0")
         lines.append("")
     lines.append(mission.extra_toml)
     return "\n".join(lines) + "\n"
