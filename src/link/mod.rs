@@ -1,1 +1,20 @@
-//! link (to be written).
+//! MAVLink over UDP, in two halves (as quinn splits quinn-proto from its
+//! tokio glue): a sans-I/O codec and per-vehicle session that take bytes and
+//! a time and return events and frames, and thin tokio socket tasks.
+//!
+//! - [`codec`]: datagram -> checked frames, message -> MAVLink 2 frame, signing.
+//! - [`tlog`]: the tlog writer and reader.
+
+pub mod codec;
+pub mod tlog;
+
+pub use codec::{
+    encode_v2, DecodeCounters, Decoder, Encoder, Frame, MavMessage, SignatureStatus, SigningConfig,
+    SigningKey, GCS_COMPID_DEFAULT, GCS_SYSID_DEFAULT,
+};
+pub use tlog::{read_tlog, TlogRecord, TlogWriter};
+pub mod session;
+pub use session::{
+    build_setpoint_local, Autopilot, CommandId, CommandOutcome, Lifecycle, LocalTarget, Operation,
+    OriginSource, Session, SessionConfig, SessionCounters, SessionEvent, SetpointError, Target, VehicleState,
+};

@@ -1,0 +1,136 @@
+//! tlog: for every frame, an 8-byte big-endian UNIX timestamp in
+//! microseconds, then the raw MAVLink frame (the format pymavlink, MAVExplorer
+//! and QGC read).
+
+use std::fs::File;
+use std::io::{BufWriter, Read, Write};
+use std::path::Path;
+
+use super::codec::frame_len;
+
+/// Errors reading or writing a tlog.
+#[derive(Debug, thiserror::Error)]
+pub enum TlogError {
+    /// The file could not be opened, read or written.
+    #[error("tlog {path}: {source}")]
+    Io {
+        /// The tlog's path.
+        path: String,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// A record does not start with a MAVLink frame, or is cut short.
+    #[error("tlog record at byte {offset}: {what}")]
+    Malformed {
+        /// Byte offset of the record's timestamp.
+        offset: usize,
+        /// What is wrong.
+        what: &'static str,
+    },
+}
+
+/// Buffered tlog writer; call [`TlogWriter::flush`] at shutdown (it also
+/// flushes on drop, ignoring errors).
+pub struct TlogWriter<W: Write = File> {
+    out: BufWriter<W>,
+    /// Frames written so far.
+    pub frames: u64,
+}
+
+impl TlogWriter<File> {
+    /// Creates (truncates) the tlog at `path`.
+    pub fn create(path: &Path) -> Result<Self, TlogError> {
+        let file = File::create(path)
+            .map_err(|source| TlogError::Io { path: path.display().to_string(), source })?;
+        Ok(Self::new(file))
+    }
+}
+
+impl<W: Write> TlogWriter<W> {
+    /// A tlog writer over any sink.
+    pub fn new(sink: W) -> Self {
+        Self { out: BufWriter::with_capacity(64 * 1024, sink), frames: 0 }
+    }
+
+    /// Appends one frame stamped `unix_us`.
+    pub fn write_frame(&mut self, unix_us: u64, frame: &[u8]) -> std::io::Result<()> {
+        self.out.write_all(&unix_us.to_be_bytes())?;
+        self.out.write_all(frame)?;
+        self.frames += 1;
+        Ok(())
+    }
+
+    /// Flushes buffered records to the sink.
+    pub fn flush(&mut self) -> std::io::Result<()> {
+        self.out.flush()
+    }
+
+    /// Flushes and returns the sink.
+    pub fn into_inner(self) -> std::io::Result<W> {
+        self.out.into_inner().map_err(|e| e.into_error())
+    }
+}
+
+/// One tlog record.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TlogRecord {
+    /// UNIX time, microseconds.
+    pub unix_us: u64,
+    /// The raw frame.
+    pub frame: Vec<u8>,
+}
+
+/// Reads a whole tlog into records.
+pub fn read_tlog(path: &Path) -> Result<Vec<TlogRecord>, TlogError> {
+    let mut bytes = Vec::new();
+    File::open(path)
+        .and_then(|mut f| f.read_to_end(&mut bytes))
+        .map_err(|source| TlogError::Io { path: path.display().to_string(), source })?;
+    parse_tlog(&bytes)
+}
+
+/// Splits tlog bytes into records.
+pub fn parse_tlog(bytes: &[u8]) -> Result<Vec<TlogRecord>, TlogError> {
+    let mut out = Vec::new();
+    let mut i = 0;
+    while i < bytes.len() {
+        let offset = i;
+        let Some(ts) = bytes.get(i..i + 8) else {
+            return Err(TlogError::Malformed { offset, what: "truncated timestamp" });
+        };
+        let mut b = [0u8; 8];
+        b.copy_from_slice(ts);
+        i += 8;
+        let rest = &bytes[i..];
+        let Some(len) = frame_len(rest) else {
+            return Err(TlogError::Malformed { offset, what: "no MAVLink start marker after timestamp" });
+        };
+        let Some(frame) = rest.get(..len) else {
+            return Err(TlogError::Malformed { offset, what: "truncated frame" });
+        };
+        out.push(TlogRecord { unix_us: u64::from_be_bytes(b), frame: frame.to_vec() });
+        i += len;
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::link::codec::{encode_v2, MavMessage};
+    use mavlink::Message;
+
+    #[test]
+    fn write_then_read() {
+        let msg = MavMessage::default_message_from_id(0).unwrap_or_else(|| unreachable!());
+        let f = encode_v2(1, 1, 7, &msg);
+        let mut w = TlogWriter::new(Vec::new());
+        w.write_frame(1_700_000_000_000_000, &f).unwrap();
+        w.write_frame(1_700_000_000_100_000, &f).unwrap();
+        let bytes = w.into_inner().unwrap();
+        let recs = parse_tlog(&bytes).unwrap();
+        assert_eq!(recs.len(), 2);
+        assert_eq!(recs[1].unix_us, 1_700_000_000_100_000);
+        assert_eq!(recs[0].frame, f);
+    }
+}
