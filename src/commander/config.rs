@@ -8,6 +8,7 @@
 
 use super::safety::SafetyConfig;
 use crate::frame::{Geodetic, Vec2};
+use crate::world::MapConfig;
 use serde::{Deserialize, Serialize};
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -128,8 +129,9 @@ pub struct MissionSection {
     pub name: String,
     /// Control loop rate, Hz (1 to 50).
     pub rate_hz: f64,
-    /// Mission frame origin; when absent, the first vehicle's EKF origin.
-    pub origin: Option<Geodetic>,
+    /// Mission frame origin, `[lat_deg, lon_deg, alt_m]` or a table; when
+    /// absent, the first vehicle's EKF origin.
+    pub origin: Option<OriginValue>,
     /// Auto start, or wait for `start`.
     pub start: StartMode,
     /// Fly with this many vehicles if not all have connected by
@@ -145,8 +147,12 @@ pub struct MissionSection {
     pub shared_base_m: f64,
     /// A vehicle within this distance of its group's target has arrived, metres.
     pub arrival_radius_m: f64,
-    /// What to do once every group has arrived.
-    pub end_action: EndAction,
+    /// What to do once every group has arrived (`hold`, `land`, `rtl`).
+    #[serde(alias = "end_action")]
+    pub on_arrival: EndAction,
+    /// Stop the service once the end action is done (the demo and tests);
+    /// otherwise it keeps holding and serving the API until a signal.
+    pub exit_when_done: bool,
     /// Extra RTL altitude per vehicle, so returning vehicles do not converge, metres.
     pub rtl_stagger_m: f64,
     /// Our MAVLink system id (ArduPilot only heeds its `MAV_GCS_SYSID`).
@@ -168,12 +174,48 @@ impl Default for MissionSection {
             takeoff_stagger_s: 2.0,
             shared_base_m: 6.0,
             arrival_radius_m: 4.0,
-            end_action: EndAction::Hold,
+            on_arrival: EndAction::Hold,
+            exit_when_done: false,
             rtl_stagger_m: 3.0,
             gcs_sysid: 255,
             max_duration_s: 0.0,
         }
     }
+}
+
+/// A geodetic origin written as `[lat_deg, lon_deg, alt_m]` or as a table.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum OriginValue {
+    /// `[lat_deg, lon_deg, alt_m]`.
+    Array([f64; 3]),
+    /// `{ lat_deg = .., lon_deg = .., alt_m = .. }`.
+    Table(Geodetic),
+}
+
+impl OriginValue {
+    /// The origin as a geodetic point.
+    pub fn geodetic(&self) -> Geodetic {
+        match *self {
+            Self::Array([lat, lon, alt]) => Geodetic::new(lat, lon, alt),
+            Self::Table(g) => g,
+        }
+    }
+}
+
+/// The `[signing]` table: MAVLink 2 signing for every vehicle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SigningSection {
+    /// Passphrase; the key is its SHA-256 (as MAVProxy and pymavlink).
+    #[serde(default)]
+    pub passphrase: Option<String>,
+    /// A file with 32 raw bytes or 64 hex digits (relative to the config).
+    #[serde(default)]
+    pub key_file: Option<PathBuf>,
+    /// Drop unsigned frames from the vehicles.
+    #[serde(default)]
+    pub require_signed: bool,
 }
 
 /// The `[api]` table.
@@ -202,9 +244,14 @@ pub struct VehicleSection {
     pub sysid: Spanned<u8>,
     /// `udpin:ADDR:PORT` or `udpout:ADDR:PORT`.
     pub endpoint: Spanned<String>,
-    /// Which group it flies in (index into `[[groups]]` by `id`).
+    /// Which group it flies in (by `[[groups]]` `id`; or list it in the
+    /// group's `uavs`; default: the first group).
     #[serde(default)]
-    pub group: u32,
+    pub group: Option<u32>,
+    /// The flight stack we expect (`ardupilot`, `px4`); checked against its
+    /// heartbeat, a mismatch is logged.
+    #[serde(default)]
+    pub autopilot: Option<String>,
     /// True for a vehicle that joins later (not part of the start quorum).
     #[serde(default)]
     pub late: bool,
@@ -218,6 +265,9 @@ pub struct GroupSection {
     pub id: u32,
     /// Target, `[north, east]` mission-frame metres.
     pub target: Spanned<[f64; 2]>,
+    /// Its members' sysids (alternative to `group` in `[[vehicles]]`).
+    #[serde(default)]
+    pub uavs: Vec<u8>,
     /// Altitude the group flies at, metres up.
     #[serde(default = "default_cruise_alt")]
     pub cruise_alt_m: f64,
@@ -238,7 +288,9 @@ struct RawConfig {
     #[serde(default)]
     safety: SafetyConfig,
     #[serde(default)]
-    world: Option<toml::Table>,
+    signing: Option<SigningSection>,
+    #[serde(default)]
+    world: Option<MapConfig>,
     #[serde(default)]
     controller: Option<toml::Table>,
     #[serde(default)]
@@ -258,6 +310,8 @@ pub struct VehicleConfig {
     pub group: u32,
     /// Joins later; not needed for the start.
     pub late: bool,
+    /// The flight stack expected, if configured.
+    pub autopilot: Option<String>,
 }
 
 /// One group of a validated mission.
@@ -282,8 +336,10 @@ pub struct MissionConfig {
     pub api: ApiSection,
     /// `[safety]`.
     pub safety: SafetyConfig,
-    /// `[world]`, as written (handed to the world module).
-    pub world: toml::Table,
+    /// `[signing]`, when present.
+    pub signing: Option<SigningSection>,
+    /// `[world]` (relative paths are relative to the config file's folder).
+    pub world: MapConfig,
     /// `[controller]`, as written (handed to the controller).
     pub controller: toml::Table,
     /// `[[vehicles]]`.
@@ -327,7 +383,7 @@ impl MissionConfig {
             ));
         }
         if let Some(o) = &m.origin {
-            if !o.is_valid() {
+            if !o.geodetic().is_valid() {
                 return Err(invalid(None, "mission.origin".into(), "not a valid latitude/longitude".into()));
             }
         }
@@ -407,14 +463,51 @@ impl MissionConfig {
             }
             let endpoint = Endpoint::parse(v.endpoint.get_ref())
                 .map_err(|e| invalid(Some(v.endpoint.span()), format!("vehicles[{i}].endpoint"), e))?;
-            if !groups.iter().any(|g| g.id == v.group) {
+            let listed = raw.groups.iter().find(|g| g.uavs.contains(&sysid)).map(|g| g.id);
+            let group = match (v.group, listed) {
+                (Some(a), Some(b)) if a != b => {
+                    return Err(invalid(
+                        Some(v.sysid.span()),
+                        format!("vehicles[{i}].group"),
+                        format!("sysid {sysid} is in group {a} here but listed in group {b}'s uavs"),
+                    ))
+                }
+                (Some(a), _) => a,
+                (None, Some(b)) => b,
+                (None, None) => groups[0].id,
+            };
+            if !groups.iter().any(|g| g.id == group) {
                 return Err(invalid(
                     Some(v.sysid.span()),
                     format!("vehicles[{i}].group"),
-                    format!("no group {} in [[groups]]", v.group),
+                    format!("no group {group} in [[groups]]"),
                 ));
             }
-            vehicles.push(VehicleConfig { sysid, endpoint, group: v.group, late: v.late });
+            if let Some(a) = v.autopilot.as_deref() {
+                if a != "ardupilot" && a != "px4" {
+                    return Err(invalid(
+                        Some(v.sysid.span()),
+                        format!("vehicles[{i}].autopilot"),
+                        format!("`{a}`: expected ardupilot or px4"),
+                    ));
+                }
+            }
+            vehicles.push(VehicleConfig {
+                sysid,
+                endpoint,
+                group,
+                late: v.late,
+                autopilot: v.autopilot.clone(),
+            });
+        }
+        for (i, g) in raw.groups.iter().enumerate() {
+            if let Some(u) = g.uavs.iter().find(|u| !vehicles.iter().any(|v| v.sysid == **u)) {
+                return Err(invalid(
+                    Some(g.target.span()),
+                    format!("groups[{i}].uavs"),
+                    format!("sysid {u} is not in [[vehicles]]"),
+                ));
+            }
         }
         let on_time = vehicles.iter().filter(|v| !v.late).count();
         if let Some(q) = m.quorum {
@@ -438,6 +531,7 @@ impl MissionConfig {
             mission: raw.mission,
             api: raw.api,
             safety: raw.safety,
+            signing: raw.signing,
             world: raw.world.unwrap_or_default(),
             controller: raw.controller.unwrap_or_default(),
             vehicles,
