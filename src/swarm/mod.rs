@@ -3,10 +3,25 @@
 //!
 //! OWNER: controller helper. The signatures below are the contract `sim`,
 //! `commander` and `api` build against; extend freely, change only with care.
+//!
+//! One tick, for N UAVs in k groups, costs O(N) plus O(N log N) for sorting
+//! the neighbour grid: each group's virtual core is one centroid, every UAV
+//! looks only at the UAVs in the 3 x 3 grid cells (cell = rho_0) around it
+//! and at the obstacles the world's spatial index returns in range. The
+//! paper's all-pairs form is kept behind [`TickMethod`] as the reference.
 
+pub mod kmeans;
+pub mod params;
+pub mod wavefront;
+
+pub use params::ControllerParams;
+
+use crate::apf;
 use crate::frame::{Vec2, Vec3};
-use crate::world::World;
+use crate::world::{ObstacleHit, ObstacleId, World};
 use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, HashMap, VecDeque};
+use wavefront::BoolRaster;
 
 /// A UAV's identity in the swarm. In the commander it is the vehicle's
 /// MAVLink sysid (one network) or a fleet-wide number (several networks).
@@ -28,7 +43,7 @@ pub struct UavState {
 /// The four force terms of the paper acting on one UAV this tick (horizontal).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct Forces {
-    /// Goal attraction, (mu_p + mu_t) scaled (eq. 28).
+    /// Goal attraction, (mu_p + mu_t) scaled (eq. 28), with the stall nudge.
     pub attraction: Vec2,
     /// Obstacle repulsion (eq. 23-26).
     pub obstacle: Vec2,
@@ -36,6 +51,13 @@ pub struct Forces {
     pub uav: Vec2,
     /// Virtual-core attraction (eq. 12-13).
     pub core: Vec2,
+}
+
+impl Forces {
+    /// The resultant of the four terms.
+    pub fn total(&self) -> Vec2 {
+        self.attraction + self.obstacle + self.uav + self.core
+    }
 }
 
 /// What the controller asks one UAV to do: a position a short lead ahead and
@@ -69,52 +91,1175 @@ pub enum SwarmError {
     Invalid(String),
 }
 
+/// A group to create: who is in it, where it goes and how high it flies.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GroupSpec {
+    /// Its UAVs (unknown ids are registered).
+    pub members: Vec<UavId>,
+    /// Target, mission frame `[north, east]` metres.
+    pub target: Vec2,
+    /// Cruise altitude, metres up.
+    pub cruise_alt_m: f64,
+}
+
+/// What a group is doing, for logs, plots and the HTTP status.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum GroupPhase {
+    /// Some member is still converging on the core (take-off, join).
+    Forming,
+    /// In formation, making progress.
+    Cruising,
+    /// Little net progress toward the target over the stall window (mu_t grows).
+    Stalled,
+    /// Backing off along the members' trails after placing a fill.
+    Backtracking,
+    /// Every live member is within the arrival radius of the target.
+    Arrived,
+}
+
+/// A UAV's standing in the swarm.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum UavStatus {
+    /// Seen (or registered) but in no group: gets no setpoints.
+    Idle,
+    /// In a group, under control.
+    Active,
+    /// Failed (lost link, crash): never commanded again.
+    Failed,
+    /// Released by the operator or preempted: gets no setpoints until it joins.
+    Released,
+}
+
+/// How [`Swarm::tick`] computes the inter-UAV terms.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum TickMethod {
+    /// Neighbour grid for repulsion, virtual core for attraction: O(N).
+    #[default]
+    VirtualCore,
+    /// Every pair for repulsion, virtual core for attraction: O(N^2), the
+    /// reference the grid is tested against.
+    AllPairs,
+    /// The paper's way: every pair for repulsion and the pairwise springs of
+    /// eq. 10-11 for attraction, O(N^2). For tests and the benchmark.
+    Paper,
+}
+
+/// A backtracking fill placed by the swarm (a virtual obstacle).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Fill {
+    /// Its obstacle in the world.
+    pub obstacle: ObstacleId,
+    /// Centre, mission frame.
+    pub center: Vec2,
+    /// Radius R1, metres.
+    pub radius_m: f64,
+    /// The group whose stall placed it.
+    pub group: GroupId,
+    /// When, seconds.
+    pub t_s: f64,
+}
+
+/// One group as logs and the HTTP status show it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct GroupSnapshot {
+    /// Group id.
+    pub id: GroupId,
+    /// Live members, ascending.
+    pub members: Vec<UavId>,
+    /// Members not yet in formation (joining): pulled to the core, not pulling it.
+    pub joining: Vec<UavId>,
+    /// Virtual core (centroid of the members in formation), mission frame.
+    pub core: Vec2,
+    /// Target, mission frame.
+    pub target: Vec2,
+    /// Cruise altitude, metres up.
+    pub cruise_alt_m: f64,
+    /// Disturbance weight mu_t (eq. 28-29).
+    pub mu_t: f64,
+    /// What it is doing.
+    pub phase: GroupPhase,
+    /// Fills this group's stalls placed.
+    pub fills_placed: u32,
+}
+
+/// One UAV's membership.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct UavSnapshot {
+    /// UAV id.
+    pub id: UavId,
+    /// Its group, if any.
+    pub group: Option<GroupId>,
+    /// Standing.
+    pub status: UavStatus,
+    /// Whether it counts toward its group's core.
+    pub in_formation: bool,
+}
+
+/// The swarm's state for logs and the commander's HTTP status.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SwarmSnapshot {
+    /// Time of the last tick, seconds (None before the first).
+    pub t_s: Option<f64>,
+    /// Every group, ascending id.
+    pub groups: Vec<GroupSnapshot>,
+    /// Every known UAV, ascending id.
+    pub uavs: Vec<UavSnapshot>,
+    /// Every fill placed, in order.
+    pub fills: Vec<Fill>,
+    /// Fills considered and refused (would cover the goal, seal the only
+    /// corridor, or exceed the caps).
+    pub fills_refused: u32,
+}
+
+#[derive(Debug, Clone)]
+struct Group {
+    id: GroupId,
+    members: Vec<UavId>,
+    target: Vec2,
+    cruise_alt_m: f64,
+    core: Vec2,
+    n_formation: usize,
+    mu_t: f64,
+    phase: GroupPhase,
+    progress: VecDeque<(f64, f64)>,
+    stalled_since: Option<f64>,
+    cap_since: Option<f64>,
+    nudge_sign: f64,
+    fills_placed: u32,
+    from_kmeans: bool,
+    backtrack_since: Option<f64>,
+    backtrack_fill: Option<ObstacleId>,
+    fill_retry_after_s: f64,
+    last_probe_s: f64,
+    obstacle_sum: Vec2,
+    arrived: bool,
+}
+
+impl Group {
+    fn new(id: GroupId, members: Vec<UavId>, target: Vec2, cruise_alt_m: f64) -> Self {
+        Self {
+            id,
+            members,
+            target,
+            cruise_alt_m,
+            core: target,
+            n_formation: 0,
+            mu_t: 0.0,
+            phase: GroupPhase::Forming,
+            progress: VecDeque::new(),
+            stalled_since: None,
+            cap_since: None,
+            nudge_sign: 1.0,
+            fills_placed: 0,
+            from_kmeans: false,
+            backtrack_since: None,
+            backtrack_fill: None,
+            fill_retry_after_s: f64::NEG_INFINITY,
+            last_probe_s: f64::NEG_INFINITY,
+            obstacle_sum: Vec2::zeros(),
+            arrived: false,
+        }
+    }
+
+    fn reset_stall(&mut self) {
+        self.progress.clear();
+        self.stalled_since = None;
+        self.cap_since = None;
+        self.mu_t = 0.0;
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Backtrack {
+    target_index: usize,
+    next_index: usize,
+    done: bool,
+}
+
+#[derive(Debug, Clone)]
+struct Uav {
+    status: UavStatus,
+    group: Option<GroupId>,
+    in_formation: bool,
+    last_pos: Option<Vec2>,
+    cmd_vel: Option<Vec2>,
+    trail: VecDeque<Vec2>,
+    backtrack: Option<Backtrack>,
+}
+
+impl Uav {
+    fn new() -> Self {
+        Self {
+            status: UavStatus::Idle,
+            group: None,
+            in_formation: false,
+            last_pos: None,
+            cmd_vel: None,
+            trail: VecDeque::new(),
+            backtrack: None,
+        }
+    }
+}
+
+/// Uniform neighbour grid: UAV indices sorted by cell, cell side >= rho_0,
+/// so every neighbour within rho_0 is in the 3 x 3 cells around a UAV, and
+/// the three cells of one column are contiguous in the sort order.
+#[derive(Debug, Clone, Default)]
+struct NeighbourGrid {
+    cell_m: f64,
+    keys: Vec<(i64, i64, usize)>,
+}
+
+impl NeighbourGrid {
+    fn key(&self, p: Vec2) -> (i64, i64) {
+        ((p.x / self.cell_m).floor() as i64, (p.y / self.cell_m).floor() as i64)
+    }
+
+    fn build(&mut self, pos: &[Option<Vec2>], cell_m: f64) {
+        self.cell_m = if cell_m.is_finite() && cell_m > 0.0 { cell_m } else { 1.0 };
+        self.keys.clear();
+        for (i, p) in pos.iter().enumerate() {
+            if let Some(p) = p {
+                let (a, b) = self.key(*p);
+                self.keys.push((a, b, i));
+            }
+        }
+        self.keys.sort_unstable();
+    }
+
+    fn for_each_near(&self, p: Vec2, mut f: impl FnMut(usize)) {
+        let (cx, cy) = self.key(p);
+        for dx in -1i64..=1 {
+            let x = cx.saturating_add(dx);
+            let lo = (x, cy.saturating_sub(1));
+            let hi = (x, cy.saturating_add(1));
+            let a = self.keys.partition_point(|k| (k.0, k.1) < lo);
+            let b = self.keys.partition_point(|k| (k.0, k.1) <= hi);
+            for k in &self.keys[a..b] {
+                f(k.2);
+            }
+            if dx == 0 && x == cx.saturating_add(1) {
+                break; // saturated: the next column is this one again
+            }
+        }
+    }
+}
+
 /// The swarm: every group, its core and its target, and the world it flies in.
 #[derive(Debug, Clone)]
 pub struct Swarm {
     world: World,
+    params: ControllerParams,
+    groups: BTreeMap<GroupId, Group>,
+    uavs: HashMap<UavId, Uav>,
+    next_group: GroupId,
+    fills: Vec<Fill>,
+    fills_refused: u32,
+    last_t: Option<f64>,
+    last_recluster_s: f64,
+    method: TickMethod,
+    grid: NeighbourGrid,
+    hits: Vec<ObstacleHit>,
+}
+
+/// Fraction of `RAYS` directions around `p` that hit a blocking obstacle
+/// within `range_m` (sphere tracing on the world's clearance): the paper's
+/// "number of obstacles around" test for a dense concave trap.
+pub fn obstacle_coverage(world: &World, p: Vec2, alt_m: f64, range_m: f64) -> f64 {
+    const RAYS: usize = 16;
+    let mut hit = 0;
+    for k in 0..RAYS {
+        let a = k as f64 * std::f64::consts::TAU / RAYS as f64;
+        let dir = Vec2::new(a.cos(), a.sin());
+        let mut s = 0.0;
+        for _ in 0..64 {
+            let c = world.clearance(p + dir * s, alt_m);
+            if !(c > 0.25) {
+                hit += 1;
+                break;
+            }
+            s += c;
+            if s > range_m {
+                break;
+            }
+        }
+    }
+    hit as f64 / RAYS as f64
 }
 
 impl Swarm {
+    /// A swarm with no groups flying in `world` (which it owns: fills are
+    /// added to it).
+    pub fn new(params: ControllerParams, world: World) -> Self {
+        Self {
+            world,
+            params,
+            groups: BTreeMap::new(),
+            uavs: HashMap::new(),
+            next_group: 1,
+            fills: Vec::new(),
+            fills_refused: 0,
+            last_t: None,
+            last_recluster_s: f64::NEG_INFINITY,
+            method: TickMethod::default(),
+            grid: NeighbourGrid::default(),
+            hits: Vec::new(),
+        }
+    }
+
     /// The world (static and virtual obstacles) the swarm flies in.
     pub fn world(&self) -> &World {
         &self.world
     }
 
-    /// One control tick: `states` is a snapshot of every live UAV at time
-    /// `t_s` seconds; returns one setpoint per UAV under control.
-    pub fn tick(&mut self, states: &[UavState], t_s: f64) -> Vec<Setpoint> {
-        let _ = (states, t_s);
-        Vec::new()
+    /// The controller's parameters.
+    pub fn params(&self) -> &ControllerParams {
+        &self.params
+    }
+
+    /// Replaces the parameters (takes effect next tick).
+    pub fn set_params(&mut self, params: ControllerParams) {
+        self.params = params;
+    }
+
+    /// Chooses how inter-UAV terms are computed (tests and benchmarks).
+    pub fn set_method(&mut self, method: TickMethod) {
+        self.method = method;
+    }
+
+    /// Makes a UAV known (idle: in no group, no setpoints). UAVs seen in a
+    /// tick are registered automatically.
+    pub fn register(&mut self, uav: UavId) {
+        self.uavs.entry(uav).or_insert_with(Uav::new);
+    }
+
+    /// Creates a group; its members leave any group they were in (a failed
+    /// UAV is refused).
+    pub fn add_group(&mut self, spec: GroupSpec) -> Result<GroupId, SwarmError> {
+        check_target(spec.target)?;
+        if !(spec.cruise_alt_m.is_finite() && spec.cruise_alt_m > 0.0) {
+            return Err(SwarmError::Invalid(format!(
+                "cruise altitude {} m must be positive",
+                spec.cruise_alt_m
+            )));
+        }
+        if spec.members.is_empty() {
+            return Err(SwarmError::Invalid("a group needs at least one UAV".into()));
+        }
+        for m in &spec.members {
+            if let Some(u) = self.uavs.get(m) {
+                if u.status == UavStatus::Failed {
+                    return Err(SwarmError::UavFailed(*m));
+                }
+            }
+        }
+        let id = self.next_group;
+        self.next_group += 1;
+        let mut members = spec.members.clone();
+        members.sort_unstable();
+        members.dedup();
+        for m in &members {
+            self.detach(*m);
+            let u = self.uavs.entry(*m).or_insert_with(Uav::new);
+            u.status = UavStatus::Active;
+            u.group = Some(id);
+            u.in_formation = true;
+            u.backtrack = None;
+        }
+        self.groups.insert(id, Group::new(id, members, spec.target, spec.cruise_alt_m));
+        Ok(id)
+    }
+
+    /// Forms `specs.len()` groups by k-means over the positions in `states`
+    /// (UAVs not failed), seeded by `kmeans_seed`; each cluster takes the
+    /// target (and cruise altitude) nearest its centre. Returns the groups in
+    /// the order of `specs`. These groups are re-clustered every
+    /// `recluster_period_s` when that is positive.
+    pub fn add_groups_kmeans(
+        &mut self,
+        states: &[UavState],
+        specs: &[(Vec2, f64)],
+    ) -> Result<Vec<GroupId>, SwarmError> {
+        let pts: Vec<(UavId, Vec2)> = states
+            .iter()
+            .filter(|s| self.uavs.get(&s.id).map_or(true, |u| u.status != UavStatus::Failed))
+            .filter(|s| s.pos.x.is_finite() && s.pos.y.is_finite())
+            .map(|s| (s.id, s.pos.xy()))
+            .collect();
+        if specs.is_empty() || pts.len() < specs.len() {
+            return Err(SwarmError::Invalid(format!(
+                "k-means needs at least as many UAVs ({}) as groups ({})",
+                pts.len(),
+                specs.len()
+            )));
+        }
+        for (t, alt) in specs {
+            check_target(*t)?;
+            if !(alt.is_finite() && *alt > 0.0) {
+                return Err(SwarmError::Invalid(format!("cruise altitude {alt} m must be positive")));
+            }
+        }
+        let p: Vec<Vec2> = pts.iter().map(|x| x.1).collect();
+        let c = kmeans::kmeans(&p, specs.len(), self.params.kmeans_seed, None, 100);
+        let targets: Vec<Vec2> = specs.iter().map(|s| s.0).collect();
+        let to_spec = kmeans::match_labels(&targets, &c.centroids);
+        let mut ids = vec![0; specs.len()];
+        for (cluster, &spec_i) in to_spec.iter().enumerate() {
+            let members: Vec<UavId> =
+                pts.iter().zip(&c.labels).filter(|(_, &l)| l == cluster).map(|(x, _)| x.0).collect();
+            let (target, alt) = specs[spec_i.min(specs.len() - 1)];
+            let id = self.add_group(GroupSpec { members, target, cruise_alt_m: alt })?;
+            if let Some(g) = self.groups.get_mut(&id) {
+                g.from_kmeans = true;
+            }
+            ids[spec_i.min(specs.len() - 1)] = id;
+        }
+        Ok(ids)
+    }
+
+    /// Every group id, ascending.
+    pub fn group_ids(&self) -> Vec<GroupId> {
+        self.groups.keys().copied().collect()
+    }
+
+    /// The group a UAV is in, if any.
+    pub fn group_of(&self, uav: UavId) -> Option<GroupId> {
+        self.uavs.get(&uav).and_then(|u| u.group)
+    }
+
+    /// Whether every live member of `group` was within `arrival_radius_m` of
+    /// its target at the last tick.
+    pub fn has_arrived(&self, group: GroupId) -> Result<bool, SwarmError> {
+        self.groups.get(&group).map(|g| g.arrived).ok_or(SwarmError::UnknownGroup(group))
+    }
+
+    /// Whether every group has arrived (false with no groups).
+    pub fn all_arrived(&self) -> bool {
+        !self.groups.is_empty() && self.groups.values().all(|g| g.arrived)
+    }
+
+    /// The fills placed so far.
+    pub fn fills(&self) -> &[Fill] {
+        &self.fills
+    }
+
+    /// The swarm's state for logs and the HTTP status.
+    pub fn snapshot(&self) -> SwarmSnapshot {
+        let groups = self
+            .groups
+            .values()
+            .map(|g| GroupSnapshot {
+                id: g.id,
+                members: g.members.clone(),
+                joining: g
+                    .members
+                    .iter()
+                    .copied()
+                    .filter(|m| self.uavs.get(m).is_some_and(|u| !u.in_formation))
+                    .collect(),
+                core: g.core,
+                target: g.target,
+                cruise_alt_m: g.cruise_alt_m,
+                mu_t: g.mu_t,
+                phase: g.phase,
+                fills_placed: g.fills_placed,
+            })
+            .collect();
+        let mut ids: Vec<UavId> = self.uavs.keys().copied().collect();
+        ids.sort_unstable();
+        let uavs = ids
+            .iter()
+            .filter_map(|id| {
+                self.uavs.get(id).map(|u| UavSnapshot {
+                    id: *id,
+                    group: u.group,
+                    status: u.status,
+                    in_formation: u.in_formation,
+                })
+            })
+            .collect();
+        SwarmSnapshot {
+            t_s: self.last_t,
+            groups,
+            uavs,
+            fills: self.fills.clone(),
+            fills_refused: self.fills_refused,
+        }
+    }
+
+    /// Removes `uav` from its group (removing the group when it empties).
+    fn detach(&mut self, uav: UavId) {
+        let Some(u) = self.uavs.get_mut(&uav) else { return };
+        let Some(gid) = u.group.take() else { return };
+        u.in_formation = false;
+        u.backtrack = None;
+        if let Some(g) = self.groups.get_mut(&gid) {
+            g.members.retain(|m| *m != uav);
+            if g.members.is_empty() {
+                self.groups.remove(&gid);
+            }
+        }
     }
 
     /// A UAV has failed (lost link, crash): it leaves its group, which
     /// regroups around the rest on the next tick.
     pub fn fail(&mut self, uav: UavId) -> Result<(), SwarmError> {
-        Err(SwarmError::UnknownUav(uav))
+        if !self.uavs.contains_key(&uav) {
+            return Err(SwarmError::UnknownUav(uav));
+        }
+        self.detach(uav);
+        if let Some(u) = self.uavs.get_mut(&uav) {
+            u.status = UavStatus::Failed;
+        }
+        Ok(())
     }
 
     /// A UAV joins `group` (or the nearest group when `None`).
+    ///
+    /// It is pulled to the group's core at once but counts toward the core
+    /// only once within `formation_radius_m` of it, so the group does not
+    /// turn back for it.
     pub fn join(&mut self, uav: UavId, group: Option<GroupId>) -> Result<GroupId, SwarmError> {
-        let _ = group;
-        Err(SwarmError::UnknownUav(uav))
+        let u = self.uavs.get(&uav).ok_or(SwarmError::UnknownUav(uav))?;
+        if u.status == UavStatus::Failed {
+            return Err(SwarmError::UavFailed(uav));
+        }
+        let gid = match group {
+            Some(g) => {
+                if !self.groups.contains_key(&g) {
+                    return Err(SwarmError::UnknownGroup(g));
+                }
+                g
+            }
+            None => {
+                let pos = u.last_pos;
+                self.groups
+                    .values()
+                    .filter(|g| !g.members.contains(&uav))
+                    .min_by(|a, b| {
+                        let da = pos.map_or(0.0, |p| (a.core - p).norm());
+                        let db = pos.map_or(0.0, |p| (b.core - p).norm());
+                        da.total_cmp(&db).then(a.id.cmp(&b.id))
+                    })
+                    .map(|g| g.id)
+                    .or(u.group)
+                    .ok_or_else(|| SwarmError::Invalid("there is no group to join".into()))?
+            }
+        };
+        if self.uavs.get(&uav).and_then(|u| u.group) == Some(gid) {
+            return Ok(gid);
+        }
+        self.detach(uav);
+        if let Some(g) = self.groups.get_mut(&gid) {
+            g.members.push(uav);
+            g.members.sort_unstable();
+        }
+        if let Some(u) = self.uavs.get_mut(&uav) {
+            u.status = UavStatus::Active;
+            u.group = Some(gid);
+            u.in_formation = false;
+            u.backtrack = None;
+        }
+        Ok(gid)
     }
 
     /// Sends `uavs` to `target`: they leave their groups and form a new group
     /// with its own core.
     pub fn dispatch(&mut self, uavs: &[UavId], target: Vec2) -> Result<GroupId, SwarmError> {
-        let _ = (uavs, target);
-        Err(SwarmError::Invalid("not implemented".into()))
+        check_target(target)?;
+        if uavs.is_empty() {
+            return Err(SwarmError::Invalid("dispatch needs at least one UAV".into()));
+        }
+        let mut alt = None;
+        for id in uavs {
+            let u = self.uavs.get(id).ok_or(SwarmError::UnknownUav(*id))?;
+            if u.status == UavStatus::Failed {
+                return Err(SwarmError::UavFailed(*id));
+            }
+            if alt.is_none() {
+                alt = u.group.and_then(|g| self.groups.get(&g)).map(|g| g.cruise_alt_m);
+            }
+        }
+        let cruise_alt_m = alt.unwrap_or(self.params.default_cruise_alt_m);
+        self.add_group(GroupSpec { members: uavs.to_vec(), target, cruise_alt_m })
     }
 
     /// A UAV leaves the swarm under control (operator release, preemption).
     pub fn release(&mut self, uav: UavId) -> Result<(), SwarmError> {
-        Err(SwarmError::UnknownUav(uav))
+        let u = self.uavs.get(&uav).ok_or(SwarmError::UnknownUav(uav))?;
+        if u.status == UavStatus::Failed {
+            return Err(SwarmError::UavFailed(uav));
+        }
+        self.detach(uav);
+        if let Some(u) = self.uavs.get_mut(&uav) {
+            u.status = UavStatus::Released;
+        }
+        Ok(())
     }
 
     /// Gives `group` a new target.
     pub fn set_target(&mut self, group: GroupId, target: Vec2) -> Result<(), SwarmError> {
-        let _ = target;
-        Err(SwarmError::UnknownGroup(group))
+        check_target(target)?;
+        let g = self.groups.get_mut(&group).ok_or(SwarmError::UnknownGroup(group))?;
+        g.target = target;
+        g.reset_stall();
+        g.arrived = false;
+        Ok(())
     }
+
+    /// Changes a group's cruise altitude, metres up.
+    pub fn set_cruise_alt(&mut self, group: GroupId, cruise_alt_m: f64) -> Result<(), SwarmError> {
+        if !(cruise_alt_m.is_finite() && cruise_alt_m > 0.0) {
+            return Err(SwarmError::Invalid(format!("cruise altitude {cruise_alt_m} m must be positive")));
+        }
+        let g = self.groups.get_mut(&group).ok_or(SwarmError::UnknownGroup(group))?;
+        g.cruise_alt_m = cruise_alt_m;
+        Ok(())
+    }
+
+    /// One control tick: `states` is a snapshot of every live UAV at time
+    /// `t_s` seconds; returns one setpoint per UAV under control, in the
+    /// order of `states`. Every UAV in `states` (grouped or not) repels the
+    /// others: safety knows no groups.
+    pub fn tick(&mut self, states: &[UavState], t_s: f64) -> Vec<Setpoint> {
+        let t = if t_s.is_finite() { t_s } else { self.last_t.unwrap_or(0.0) };
+        let dt = match self.last_t {
+            Some(l) if t > l => (t - l).min(1.0),
+            Some(_) => 1e-3,
+            None => 0.1,
+        };
+        self.last_t = Some(t);
+
+        // 1. Positions; register newcomers.
+        let pos: Vec<Option<Vec2>> = states
+            .iter()
+            .map(|s| {
+                let p = s.pos.xy();
+                (p.x.is_finite() && p.y.is_finite() && p.norm() < 1e12).then_some(p)
+            })
+            .collect();
+        for (s, p) in states.iter().zip(&pos) {
+            let u = self.uavs.entry(s.id).or_insert_with(Uav::new);
+            if let Some(p) = p {
+                u.last_pos = Some(*p);
+            }
+        }
+        if self.params.recluster_period_s > 0.0 && t - self.last_recluster_s >= self.params.recluster_period_s
+        {
+            self.last_recluster_s = t;
+            self.recluster(states, &pos);
+        }
+
+        // 2. Cores and formation membership.
+        let mut gindex: BTreeMap<GroupId, usize> = BTreeMap::new();
+        let gids: Vec<GroupId> = self.groups.keys().copied().collect();
+        for (k, g) in gids.iter().enumerate() {
+            gindex.insert(*g, k);
+        }
+        let ng = gids.len();
+        let mut f_sum = vec![Vec2::zeros(); ng];
+        let mut f_n = vec![0usize; ng];
+        let mut all_sum = vec![Vec2::zeros(); ng];
+        let mut all_n = vec![0usize; ng];
+        let mut members_at: Vec<Vec<usize>> = vec![Vec::new(); ng];
+        // Per state: (group index) when under control.
+        let mut slot: Vec<Option<usize>> = vec![None; states.len()];
+        for (i, s) in states.iter().enumerate() {
+            let Some(u) = self.uavs.get(&s.id) else { continue };
+            if u.status != UavStatus::Active {
+                continue;
+            }
+            let Some(k) = u.group.and_then(|g| gindex.get(&g).copied()) else { continue };
+            slot[i] = Some(k);
+            if let Some(p) = pos[i] {
+                members_at[k].push(i);
+                all_sum[k] += p;
+                all_n[k] += 1;
+                if u.in_formation {
+                    f_sum[k] += p;
+                    f_n[k] += 1;
+                }
+            }
+        }
+        for k in 0..ng {
+            if f_n[k] == 0 && all_n[k] > 0 {
+                // Nobody in formation is present: the present members form it.
+                for &i in &members_at[k] {
+                    if let Some(u) = self.uavs.get_mut(&states[i].id) {
+                        u.in_formation = true;
+                    }
+                }
+                f_sum[k] = all_sum[k];
+                f_n[k] = all_n[k];
+            }
+        }
+        for (k, gid) in gids.iter().enumerate() {
+            let Some(g) = self.groups.get_mut(gid) else { continue };
+            if f_n[k] > 0 {
+                g.core = f_sum[k] / f_n[k] as f64;
+            }
+            g.n_formation = f_n[k];
+            // Joiners close enough start counting next tick.
+            for &i in &members_at[k] {
+                if let (Some(u), Some(p)) = (self.uavs.get_mut(&states[i].id), pos[i]) {
+                    if !u.in_formation && (p - g.core).norm() <= self.params.formation_radius_m {
+                        u.in_formation = true;
+                    }
+                }
+            }
+        }
+
+        // 3. Group logic: arrival, stall, disturbance, fills, backtracking.
+        for (k, gid) in gids.iter().enumerate() {
+            self.update_group(*gid, &members_at[k], states, &pos, t, dt);
+        }
+
+        // 4. Per-UAV forces and setpoints.
+        if self.method == TickMethod::VirtualCore {
+            let cell = self.params.rho0_uav_m;
+            self.grid.build(&pos, cell);
+        }
+        let mut formation_pos: Vec<Vec<Vec2>> = vec![Vec::new(); ng];
+        if self.method == TickMethod::Paper {
+            for k in 0..ng {
+                for &i in &members_at[k] {
+                    if self.uavs.get(&states[i].id).is_some_and(|u| u.in_formation) {
+                        if let Some(p) = pos[i] {
+                            formation_pos[k].push(p);
+                        }
+                    }
+                }
+            }
+        }
+        let mut obstacle_sums = vec![Vec2::zeros(); ng];
+        let mut out = Vec::with_capacity(states.len());
+        let mut hits = std::mem::take(&mut self.hits);
+        for (i, s) in states.iter().enumerate() {
+            let Some(k) = slot[i] else { continue };
+            let Some(g) = self.groups.get(&gids[k]) else { continue };
+            let alt = g.cruise_alt_m;
+            let Some(q) = pos[i] else {
+                // No usable position: hold where it was last seen.
+                let last = self.uavs.get(&s.id).and_then(|u| u.last_pos).unwrap_or_else(Vec2::zeros);
+                out.push(Setpoint {
+                    id: s.id,
+                    pos: Vec3::new(last.x, last.y, -alt),
+                    vel: Vec3::zeros(),
+                    forces: Forces::default(),
+                });
+                continue;
+            };
+            let u = self.uavs.get(&s.id);
+            let (goal, backtracking) = match u.and_then(|u| u.backtrack.map(|b| (b, &u.trail))) {
+                Some((b, trail)) if !b.done => (trail.get(b.next_index).copied().unwrap_or(q), true),
+                Some((b, trail)) => (trail.get(b.target_index).copied().unwrap_or(q), true),
+                None => (g.target, false),
+            };
+            let p = &self.params;
+            let mut f = Forces::default();
+            let mu = if backtracking { 1.0 } else { p.mu_p + if p.disturbance { g.mu_t } else { 0.0 } };
+            f.attraction = apf::goal_attraction(q, goal, p.xi_goal, mu, p.goal_saturation_m);
+            if !backtracking && p.disturbance && g.stalled_since.is_some() && p.nudge_fraction > 0.0 {
+                let a = f.attraction;
+                f.attraction += Vec2::new(-a.y, a.x) * (g.nudge_sign * p.nudge_fraction);
+            }
+            hits.clear();
+            self.world.obstacles_near(q, alt, p.rho0_obstacle_m, &mut hits);
+            for h in &hits {
+                if backtracking && Some(h.id) == g.backtrack_fill {
+                    continue; // the fill that sent us back: we are leaving it
+                }
+                f.obstacle += apf::obstacle_repulsion(
+                    q,
+                    h,
+                    g.target,
+                    p.eta_obstacle,
+                    p.rho0_obstacle_m,
+                    p.sigma,
+                    p.goal_factor_m,
+                );
+            }
+            f.obstacle = apf::cap_norm(f.obstacle, apf::MAX_FORCE);
+            obstacle_sums[k] += f.obstacle;
+            if p.uav_repulsion {
+                let mut acc = Vec2::zeros();
+                let mut add = |j: usize| {
+                    if j != i {
+                        if let Some(qj) = pos[j] {
+                            acc += apf::uav_repulsion(q, qj, s.id, states[j].id, p.eta_uav, p.rho0_uav_m);
+                        }
+                    }
+                };
+                match self.method {
+                    TickMethod::VirtualCore => self.grid.for_each_near(q, &mut add),
+                    TickMethod::AllPairs | TickMethod::Paper => (0..states.len()).for_each(&mut add),
+                }
+                f.uav = apf::cap_norm(acc, apf::MAX_FORCE);
+            }
+            if p.core_attraction && !backtracking && g.n_formation > 0 {
+                f.core = match self.method {
+                    TickMethod::Paper => apf::pairwise_attraction(q, &formation_pos[k], p.xi_core),
+                    _ => apf::core_attraction(q, g.core, g.n_formation, p.xi_core),
+                };
+            }
+            let v_prev = u.and_then(|u| u.cmd_vel).unwrap_or_else(|| apf::finite_or_zero(s.vel.xy()));
+            let v = output_velocity(p, f.total(), v_prev, q, goal, dt);
+            if let Some(u) = self.uavs.get_mut(&s.id) {
+                u.cmd_vel = Some(v);
+            }
+            let sp = q + v * p.lead_s.max(0.0);
+            out.push(Setpoint {
+                id: s.id,
+                pos: Vec3::new(sp.x, sp.y, -alt),
+                vel: Vec3::new(v.x, v.y, 0.0),
+                forces: f,
+            });
+        }
+        self.hits = hits;
+        for (k, gid) in gids.iter().enumerate() {
+            if let Some(g) = self.groups.get_mut(gid) {
+                g.obstacle_sum = obstacle_sums[k];
+            }
+        }
+        out
+    }
+
+    fn recluster(&mut self, states: &[UavState], pos: &[Option<Vec2>]) {
+        let kg: Vec<GroupId> = self.groups.values().filter(|g| g.from_kmeans).map(|g| g.id).collect();
+        if kg.len() < 2 {
+            return;
+        }
+        let mut ids = Vec::new();
+        let mut pts = Vec::new();
+        for (s, p) in states.iter().zip(pos) {
+            let (Some(u), Some(p)) = (self.uavs.get(&s.id), p) else { continue };
+            if u.status == UavStatus::Active
+                && u.group.is_some_and(|g| kg.contains(&g))
+                && u.backtrack.is_none()
+            {
+                ids.push(s.id);
+                pts.push(*p);
+            }
+        }
+        if pts.len() < kg.len() {
+            return;
+        }
+        let cores: Vec<Vec2> = kg.iter().filter_map(|g| self.groups.get(g).map(|g| g.core)).collect();
+        let c = kmeans::kmeans(&pts, kg.len(), self.params.kmeans_seed, Some(&cores), 50);
+        let m = kmeans::match_labels(&cores, &c.centroids);
+        for (id, &l) in ids.iter().zip(&c.labels) {
+            let Some(&new_g) = m.get(l).and_then(|&old| kg.get(old)) else { continue };
+            if self.group_of(*id) != Some(new_g) {
+                self.detach(*id);
+                if let Some(g) = self.groups.get_mut(&new_g) {
+                    g.members.push(*id);
+                    g.members.sort_unstable();
+                }
+                if let Some(u) = self.uavs.get_mut(id) {
+                    u.group = Some(new_g);
+                    u.status = UavStatus::Active;
+                    u.in_formation = true;
+                }
+            }
+        }
+    }
+
+    fn update_group(
+        &mut self,
+        gid: GroupId,
+        members: &[usize],
+        states: &[UavState],
+        pos: &[Option<Vec2>],
+        t: f64,
+        dt: f64,
+    ) {
+        let p = self.params.clone();
+        let Some(g) = self.groups.get_mut(&gid) else { return };
+        let present: Vec<(UavId, Vec2)> =
+            members.iter().filter_map(|&i| pos[i].map(|q| (states[i].id, q))).collect();
+        if present.is_empty() {
+            return;
+        }
+        g.arrived = present.iter().all(|(_, q)| (q - g.target).norm() <= p.arrival_radius_m);
+
+        // Trails (not while backing along them).
+        if g.backtrack_since.is_none() {
+            for (id, q) in &present {
+                if let Some(u) = self.uavs.get_mut(id) {
+                    if u.trail.back().map_or(true, |b| (b - q).norm() >= p.trail_spacing_m) {
+                        u.trail.push_back(*q);
+                        while u.trail.len() > p.trail_max_points.max(2) {
+                            u.trail.pop_front();
+                        }
+                    }
+                }
+            }
+        }
+
+        // Backtracking progress.
+        if let Some(since) = g.backtrack_since {
+            let mut all_done = true;
+            for (id, q) in &present {
+                let Some(u) = self.uavs.get_mut(id) else { continue };
+                let Some(b) = u.backtrack.as_mut() else { continue };
+                while !b.done {
+                    let Some(w) = u.trail.get(b.next_index) else {
+                        b.done = true;
+                        break;
+                    };
+                    if (w - q).norm() > 1.5 * p.trail_spacing_m.max(1.0) {
+                        break;
+                    }
+                    if b.next_index <= b.target_index {
+                        b.done = true;
+                    } else {
+                        b.next_index -= 1;
+                    }
+                }
+                all_done &= b.done;
+            }
+            if all_done || t - since > p.backtrack_timeout_s {
+                for (id, _) in &present {
+                    if let Some(u) = self.uavs.get_mut(id) {
+                        if let Some(b) = u.backtrack.take() {
+                            u.trail.truncate(b.target_index + 1);
+                        }
+                    }
+                }
+                g.backtrack_since = None;
+                g.backtrack_fill = None;
+                g.reset_stall();
+                tracing::debug!(group = gid, t_s = t, "backtracking done, resuming");
+            } else {
+                g.phase = GroupPhase::Backtracking;
+                return;
+            }
+        }
+
+        // Stall detection over the window (eq. 29, with the sign fixed).
+        let rho = (g.core - g.target).norm();
+        if g.arrived || rho < p.arrival_radius_m {
+            g.reset_stall();
+        } else {
+            g.progress.push_back((t, rho));
+            while g.progress.len() >= 2 && g.progress[1].0 <= t - p.stall_window_s {
+                g.progress.pop_front();
+            }
+            let (t0, r0) = g.progress[0];
+            let span = t - t0;
+            if span >= 0.95 * p.stall_window_s && span > 0.0 {
+                if r0 - rho < p.stall_speed_mps * span {
+                    if g.stalled_since.is_none() {
+                        g.stalled_since = Some(t);
+                        let a = g.target - g.core;
+                        let perp = Vec2::new(-a.y, a.x);
+                        let s = perp.dot(&g.obstacle_sum);
+                        g.nudge_sign = if s.abs() > 1e-9 { s.signum() } else { 1.0 };
+                        tracing::debug!(group = gid, t_s = t, "stalled");
+                    }
+                    if p.disturbance {
+                        g.mu_t = (g.mu_t + p.mu_t_rate_per_s * dt).min(p.mu_t_max);
+                        if g.mu_t >= p.mu_t_max {
+                            g.cap_since.get_or_insert(t);
+                        }
+                    }
+                } else {
+                    g.stalled_since = None;
+                    g.cap_since = None;
+                    g.mu_t = 0.0;
+                }
+            }
+        }
+
+        // Fill decision.
+        let mut want_fill = false;
+        if p.fill && !g.arrived && t >= g.fill_retry_after_s {
+            if let Some(since) = g.stalled_since {
+                let held = if p.disturbance {
+                    g.cap_since.is_some_and(|c| t - c >= p.fill_hold_s)
+                } else {
+                    t - since >= p.mu_t_max / p.mu_t_rate_per_s.max(1e-9) + p.fill_hold_s
+                };
+                let mut trapped = false;
+                if !held && t - g.last_probe_s >= 1.0 {
+                    g.last_probe_s = t;
+                    let lead = present
+                        .iter()
+                        .min_by(|a, b| (a.1 - g.target).norm().total_cmp(&(b.1 - g.target).norm()))
+                        .map(|x| x.1)
+                        .unwrap_or(g.core);
+                    trapped = obstacle_coverage(&self.world, lead, g.cruise_alt_m, p.trap_probe_m)
+                        >= p.trap_coverage;
+                }
+                want_fill = held || trapped;
+            }
+        }
+        if want_fill {
+            self.try_fill(gid, &present, t);
+        }
+        let Some(g) = self.groups.get_mut(&gid) else { return };
+        g.phase = if g.backtrack_since.is_some() {
+            GroupPhase::Backtracking
+        } else if g.arrived {
+            GroupPhase::Arrived
+        } else if g.stalled_since.is_some() {
+            GroupPhase::Stalled
+        } else if present.iter().any(|(id, q)| {
+            self.uavs.get(id).is_some_and(|u| !u.in_formation) || (q - g.core).norm() > p.formation_radius_m
+        }) {
+            GroupPhase::Forming
+        } else {
+            GroupPhase::Cruising
+        };
+    }
+
+    /// Places a fill for a stalled group and starts its backtracking, unless
+    /// it would cover the goal, seal the only corridor, or exceed the caps.
+    fn try_fill(&mut self, gid: GroupId, present: &[(UavId, Vec2)], t: f64) {
+        let p = self.params.clone();
+        let Some(g) = self.groups.get(&gid) else { return };
+        let (target, alt, center) = (g.target, g.cruise_alt_m, g.core);
+        let r1 = p.fill_radius_m;
+        let area: f64 = self.fills.iter().map(|f| std::f64::consts::PI * f.radius_m * f.radius_m).sum();
+        let refuse = |s: &mut Self, why: &str| {
+            s.fills_refused += 1;
+            if let Some(g) = s.groups.get_mut(&gid) {
+                g.fill_retry_after_s = t + 10.0;
+            }
+            tracing::info!(group = gid, t_s = t, reason = why, "fill refused");
+        };
+        if self.fills.len() as u32 >= p.max_fills
+            || area + std::f64::consts::PI * r1 * r1 > p.max_fill_area_m2
+        {
+            return refuse(self, "fill caps reached");
+        }
+        if (center - target).norm() <= r1 + p.arrival_radius_m {
+            return refuse(self, "the fill would cover the goal");
+        }
+        // Backtrack point of each member: first trail point (newest first)
+        // far enough from the fill and, when possible, from every obstacle.
+        let mut plans: Vec<(UavId, usize)> = Vec::new();
+        for (id, _) in present {
+            let Some(u) = self.uavs.get(id) else { continue };
+            if u.trail.is_empty() {
+                continue;
+            }
+            let far = |q: &Vec2| (q - center).norm() >= p.backtrack_radius_m;
+            let idx = (0..u.trail.len())
+                .rev()
+                .find(|&i| {
+                    far(&u.trail[i]) && self.world.clearance(u.trail[i], alt) >= p.backtrack_clearance_m
+                })
+                .or_else(|| (0..u.trail.len()).rev().find(|&i| far(&u.trail[i])))
+                .unwrap_or(0);
+            plans.push((*id, idx));
+        }
+        let Some(&(first, first_idx)) = plans.first() else { return refuse(self, "no trail to back along") };
+        let start = self.uavs.get(&first).and_then(|u| u.trail.get(first_idx).copied()).unwrap_or(center);
+        if !self.corridor_survives(start, target, center, r1, alt) {
+            return refuse(self, "the fill would seal the only corridor to the goal");
+        }
+        let obstacle = self.world.add_virtual_circle(center, r1);
+        self.fills.push(Fill { obstacle, center, radius_m: r1, group: gid, t_s: t });
+        for (id, idx) in plans {
+            if let Some(u) = self.uavs.get_mut(&id) {
+                let newest = u.trail.len().saturating_sub(1);
+                u.backtrack = Some(Backtrack { target_index: idx, next_index: newest.max(idx), done: false });
+            }
+        }
+        if let Some(g) = self.groups.get_mut(&gid) {
+            g.fills_placed += 1;
+            g.backtrack_since = Some(t);
+            g.backtrack_fill = Some(obstacle);
+            g.phase = GroupPhase::Backtracking;
+        }
+        tracing::info!(
+            group = gid,
+            t_s = t,
+            x = center.x,
+            y = center.y,
+            radius_m = r1,
+            "fill placed, backtracking"
+        );
+    }
+
+    /// Whether `goal` stays reachable from `start` with a circle (`center`,
+    /// `r`) added: a grid wavefront over the world's clearance around both.
+    fn corridor_survives(&self, start: Vec2, goal: Vec2, center: Vec2, r: f64, alt: f64) -> bool {
+        let p = &self.params;
+        let margin = 2.0 * p.rho0_obstacle_m + r;
+        let lo = Vec2::new(start.x.min(goal.x).min(center.x), start.y.min(goal.y).min(center.y))
+            - Vec2::new(margin, margin);
+        let hi = Vec2::new(start.x.max(goal.x).max(center.x), start.y.max(goal.y).max(center.y))
+            + Vec2::new(margin, margin);
+        let ext = hi - lo;
+        let mut res = p.fill_check_resolution_m.max(0.1);
+        const MAX_CELLS: f64 = 250_000.0;
+        if ext.x * ext.y / (res * res) > MAX_CELLS {
+            res = (ext.x * ext.y / MAX_CELLS).sqrt();
+        }
+        let (w, h) = ((ext.x / res).ceil() as usize, (ext.y / res).ceil() as usize);
+        let hw = p.corridor_half_width_m;
+        let base = BoolRaster::from_fn(lo, res, w, h, |c| self.world.clearance(c, alt) < hw);
+        let mut with = base.clone();
+        for iy in 0..h {
+            for ix in 0..w {
+                if (with.center(ix, iy) - center).norm() < r + hw {
+                    with.blocked[iy * w + ix] = true;
+                }
+            }
+        }
+        if wavefront::reachable(&with, start, goal) {
+            return true;
+        }
+        // Unreachable already without the fill: the fill cannot seal anything.
+        !wavefront::reachable(&base, start, goal)
+    }
+}
+
+fn check_target(t: Vec2) -> Result<(), SwarmError> {
+    if t.x.is_finite() && t.y.is_finite() && t.norm() < 1e9 {
+        Ok(())
+    } else {
+        Err(SwarmError::Invalid(format!("target [{}, {}] is not a usable point", t.x, t.y)))
+    }
+}
+
+/// The output law: speed `v_max * min(|F| / F_sat, 1)` along `F`, the change
+/// from `v_prev` limited to `a_max * dt`, and the component toward `goal`
+/// limited to what can still stop at the goal (`sqrt(2 a d)`) and to what
+/// reaches it within one lead (`d / lead`): never overshooting the goal.
+pub fn output_velocity(
+    p: &ControllerParams,
+    force: Vec2,
+    v_prev: Vec2,
+    q: Vec2,
+    goal: Vec2,
+    dt_s: f64,
+) -> Vec2 {
+    let force = apf::finite_or_zero(force);
+    let v_prev = apf::finite_or_zero(v_prev);
+    let fsat = if p.force_saturation > 0.0 { p.force_saturation } else { 1.0 };
+    let vmax = if p.v_max_mps.is_finite() { p.v_max_mps.max(0.0) } else { 0.0 };
+    let n = force.norm();
+    let mut v = if n > 0.0 { force * (vmax * (n / fsat).min(1.0) / n) } else { Vec2::zeros() };
+    let amax = if p.a_max_mps2.is_finite() { p.a_max_mps2.max(0.0) } else { 0.0 };
+    let dt = if dt_s.is_finite() { dt_s.clamp(0.0, 1.0) } else { 0.0 };
+    let dv = apf::cap_norm(v - v_prev, amax * dt);
+    v = v_prev + dv;
+    let to_goal = apf::finite_or_zero(goal - q);
+    let d = to_goal.norm();
+    if d > 1e-9 {
+        let u = to_goal / d;
+        let along = v.dot(&u);
+        let lead = p.lead_s.max(dt).max(1e-3);
+        let cap = (2.0 * amax * d).sqrt().min(d / lead);
+        if along > cap {
+            v -= u * (along - cap);
+        }
+    }
+    apf::cap_norm(v, vmax)
 }
