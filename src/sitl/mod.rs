@@ -1,2 +1,12 @@
-//! sitl (to be written).
+//! Built-in simulated autopilots (ArduPilot-like and PX4-like) speaking
+//! MAVLink over UDP, with fault injection.
+//!
+//! Split like the link: a pure, sans-I/O [`vehicle::SimVehicle`] (frames and
+//! time in, frames out: the autopilot logic, testable without sockets) and
+//! thin tokio glue ([`fleet::Fleet`]) that owns one UDP socket per vehicle.
+//! All timing goes through [`clock::SimClock`] so a fleet and a commander can
+//! share one scaled clock.
 pub mod cli;
+pub mod clock;
+pub mod vehicle;
+pub mod wire;

@@ -1,0 +1,1333 @@
+//! The sans-I/O simulated autopilot: frames and time in, frames out.
+//!
+//! [`SimVehicle`] is the autopilot logic of one built-in vehicle, ArduPilot
+//! Copter-like or PX4-like, written after what a real ArduCopter 4.7 SITL
+//! did on the wire (PROTOCOL.md, "Observed on a real ArduCopter SITL") and the
+//! PX4 commander's rules. It owns no socket and reads no clock: every call
+//! takes `now_s`, the simulated time in seconds, so tests drive it with a
+//! simulated clock and the tokio glue drives it with [`super::clock::SimClock`].
+//!
+//! It flies [`crate::sim::quad::Quad`] at a fixed physics step in a physics
+//! frame about its home; what it reports and accepts is in its own EKF frame
+//! (about its EKF origin, which is its home unless SET_GPS_GLOBAL_ORIGIN set
+//! another one before the EKF set its own).
+
+use super::wire;
+use crate::frame::{FrameMap, Geodetic, NedFrame, Vec3};
+use crate::sim::quad::{Quad, QuadParams, QuadTarget};
+use mavlink::dialects::ardupilotmega::*;
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+
+/// Which autopilot a built-in vehicle imitates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Autopilot {
+    /// ArduPilot Copter (HEARTBEAT.autopilot 3).
+    Ardupilot,
+    /// PX4 multicopter (HEARTBEAT.autopilot 12).
+    Px4,
+}
+
+/// ArduCopter flight mode numbers (HEARTBEAT.custom_mode).
+pub mod copter_mode {
+    /// STABILIZE: the mode ArduCopter boots in.
+    pub const STABILIZE: u32 = 0;
+    /// ALT_HOLD.
+    pub const ALT_HOLD: u32 = 2;
+    /// GUIDED: follows SET_POSITION_TARGET_* from a GCS.
+    pub const GUIDED: u32 = 4;
+    /// LOITER: holds position (a pilot's mode).
+    pub const LOITER: u32 = 5;
+    /// RTL: return to launch and land.
+    pub const RTL: u32 = 6;
+    /// LAND: land here and disarm.
+    pub const LAND: u32 = 9;
+    /// POSHOLD: holds position.
+    pub const POSHOLD: u32 = 16;
+    /// BRAKE: stops and holds.
+    pub const BRAKE: u32 = 17;
+}
+
+/// PX4 custom_mode values: main mode << 16 | sub mode << 24.
+pub mod px4_mode {
+    /// Builds a PX4 custom_mode from main and sub mode.
+    pub const fn custom(main: u32, sub: u32) -> u32 {
+        (main << 16) | (sub << 24)
+    }
+    /// MANUAL.
+    pub const MANUAL: u32 = custom(1, 0);
+    /// POSCTL.
+    pub const POSCTL: u32 = custom(3, 0);
+    /// AUTO.TAKEOFF.
+    pub const TAKEOFF: u32 = custom(4, 2);
+    /// AUTO.LOITER, PX4's hold mode.
+    pub const HOLD: u32 = custom(4, 3);
+    /// AUTO.RTL.
+    pub const RTL: u32 = custom(4, 5);
+    /// AUTO.LAND.
+    pub const LAND: u32 = custom(4, 6);
+    /// OFFBOARD (393216).
+    pub const OFFBOARD: u32 = custom(6, 0);
+}
+
+/// Timing and behaviour of one simulated autopilot. Defaults are those of
+/// the real firmware where one exists (parameter names in the docs).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AutopilotParams {
+    /// Seconds after boot before arming is allowed (the EKF using GPS). Real
+    /// ArduCopter SITL takes about 40 s; the default is short for tests.
+    pub startup_s: f64,
+    /// Seconds after boot when the EKF origin and home are set and announced
+    /// (real SITL: about 20 s). Must not exceed `startup_s`.
+    pub origin_set_s: f64,
+    /// ArduPilot DISARM_DELAY / PX4 COM_DISARM_PRFLT: disarms when armed on
+    /// the ground this long without taking off.
+    pub disarm_delay_s: f64,
+    /// Seconds between accepting NAV_TAKEOFF and leaving the ground (motor
+    /// spool-up; about 3.5 s observed). A setpoint in that window cancels
+    /// the ArduPilot takeoff.
+    pub takeoff_spool_s: f64,
+    /// ArduPilot GUID_TIMEOUT: a velocity target older than this is dropped.
+    pub guid_timeout_s: f64,
+    /// PX4 COM_OF_LOSS_T: OFFBOARD without a setpoint this long falls to hold.
+    pub offboard_loss_s: f64,
+    /// Final landing speed, m/s (ArduPilot LAND_SPEED 0.5, PX4 0.7).
+    pub land_speed_mps: f64,
+    /// Descent speed above 10 m, m/s (ArduPilot WPNAV_SPEED_DN 1.5).
+    pub land_speed_high_mps: f64,
+    /// Seconds on the ground after landing before disarming.
+    pub land_disarm_s: f64,
+    /// RTL altitude above home, m (ArduPilot RTL_ALT 15 m).
+    pub rtl_alt_m: f64,
+    /// PX4 takeoff altitude when NAV_TAKEOFF gives none, m (MIS_TAKEOFF_ALT).
+    pub px4_takeoff_alt_m: f64,
+    /// Fixed physics step, s.
+    pub physics_dt_s: f64,
+    /// GCS failsafe (ArduPilot FS_GCS_ENABLE, PX4 NAV_DLL_ACT): when set, an
+    /// armed airborne vehicle that has heard no GCS heartbeat for this long
+    /// returns to launch. Off by default, as in both firmwares' defaults.
+    pub gcs_failsafe_s: Option<f64>,
+    /// The GCS sysid whose heartbeats count (MAV_GCS_SYSID, default 255).
+    pub gcs_sysid: u8,
+    /// Vehicle performance.
+    pub quad: QuadParams,
+}
+
+impl AutopilotParams {
+    /// Defaults for `autopilot`.
+    pub fn for_autopilot(autopilot: Autopilot) -> Self {
+        match autopilot {
+            Autopilot::Ardupilot => Self::default(),
+            Autopilot::Px4 => Self {
+                startup_s: 2.0,
+                origin_set_s: 1.0,
+                takeoff_spool_s: 0.5,
+                land_speed_mps: 0.7,
+                ..Self::default()
+            },
+        }
+    }
+}
+
+impl Default for AutopilotParams {
+    fn default() -> Self {
+        Self {
+            startup_s: 5.0,
+            origin_set_s: 2.5,
+            disarm_delay_s: 10.0,
+            takeoff_spool_s: 3.0,
+            guid_timeout_s: 3.0,
+            offboard_loss_s: 1.0,
+            land_speed_mps: 0.5,
+            land_speed_high_mps: 1.5,
+            land_disarm_s: 2.0,
+            rtl_alt_m: 15.0,
+            px4_takeoff_alt_m: 2.5,
+            physics_dt_s: 0.02,
+            gcs_failsafe_s: None,
+            gcs_sysid: 255,
+            quad: QuadParams::default(),
+        }
+    }
+}
+
+/// Identity and behaviour of one built-in vehicle (what the model needs; the
+/// socket and the faults live in [`super::fleet::VehicleConfig`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct VehicleSpec {
+    /// MAVLink system id.
+    pub sysid: u8,
+    /// Which autopilot it imitates.
+    pub autopilot: Autopilot,
+    /// Home, which is also its EKF origin unless a GCS sets another.
+    pub home: Geodetic,
+    /// Timing and behaviour.
+    pub params: AutopilotParams,
+    /// MAVLink 2 signing key: when set, setpoints and commands must be
+    /// signed with it (others are dropped and counted) and every frame the
+    /// vehicle sends is signed.
+    pub signing_key: Option<[u8; 32]>,
+    /// Signing timestamp at model time 0, in 10 us units since
+    /// 2015-01-01 00:00 UTC (the glue sets it from the wall clock).
+    pub signing_epoch_10us: u64,
+}
+
+impl VehicleSpec {
+    /// A vehicle with the defaults of its autopilot.
+    pub fn new(sysid: u8, autopilot: Autopilot, home: Geodetic) -> Self {
+        Self {
+            sysid,
+            autopilot,
+            home,
+            params: AutopilotParams::for_autopilot(autopilot),
+            signing_key: None,
+            signing_epoch_10us: 0,
+        }
+    }
+}
+
+/// Counters a test or an operator can read.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct VehicleCounters {
+    /// Frames decoded.
+    pub frames_in: u64,
+    /// Datagram pieces dropped: bad CRC, junk, unparseable payloads.
+    pub bad_in: u64,
+    /// Frames addressed to another system.
+    pub not_for_us: u64,
+    /// Setpoints and commands dropped because signing was required.
+    pub signing_rejected: u64,
+    /// Setpoints received (addressed to us, signature fine).
+    pub setpoints: u64,
+    /// Setpoints not flown (wrong mode, landed, bad frame or values).
+    pub setpoints_ignored: u64,
+    /// Frames sent.
+    pub frames_out: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct GuidedTarget {
+    target: QuadTarget,
+    updated_s: f64,
+    braking: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum RtlPhase {
+    Climb,
+    Return,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Takeoff {
+    alt_m: f64,
+    liftoff_s: f64,
+    xy: (f64, f64),
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Stream {
+    interval_s: f64,
+    next_s: f64,
+}
+
+const MSG_HEARTBEAT: u32 = 0;
+const MSG_SYS_STATUS: u32 = 1;
+const MSG_LOCAL_POSITION_NED: u32 = 32;
+const MSG_GLOBAL_POSITION_INT: u32 = 33;
+const MSG_GPS_GLOBAL_ORIGIN: u32 = 49;
+const MSG_EKF_STATUS_REPORT: u32 = 193;
+const MSG_HOME_POSITION: u32 = 242;
+const STREAMABLE: [u32; 7] = [
+    MSG_HEARTBEAT,
+    MSG_SYS_STATUS,
+    MSG_LOCAL_POSITION_NED,
+    MSG_GLOBAL_POSITION_INT,
+    MSG_GPS_GLOBAL_ORIGIN,
+    MSG_EKF_STATUS_REPORT,
+    MSG_HOME_POSITION,
+];
+
+/// One simulated autopilot (see the module doc).
+#[derive(Debug, Clone)]
+pub struct SimVehicle {
+    spec: VehicleSpec,
+    boot_s: f64,
+    physics_home: NedFrame,
+    quad: Quad,
+    phys_t: f64,
+    custom_mode: u32,
+    armed: bool,
+    landed: bool,
+    armed_on_ground_since: f64,
+    touchdown_s: Option<f64>,
+    takeoff: Option<Takeoff>,
+    guided: Option<GuidedTarget>,
+    hold_pos: Vec3,
+    rtl: RtlPhase,
+    ekf_origin: Option<Geodetic>,
+    ekf_map: FrameMap,
+    origin_announced: bool,
+    ready_announced: bool,
+    home: Geodetic,
+    streams: HashMap<u32, Stream>,
+    sp_run_start_s: f64,
+    sp_last_s: f64,
+    last_gcs_heartbeat_s: f64,
+    seq: u8,
+    outbox: Vec<Vec<u8>>,
+    counters: VehicleCounters,
+    signing_last: HashMap<(u8, u8, u8), u64>,
+    sign_ts_last: u64,
+}
+
+/// Result of a command, as the COMMAND_ACK will carry it.
+type Ack = (MavResult, Vec<(MavSeverity, String)>);
+
+fn ack(result: MavResult) -> Ack {
+    (result, Vec::new())
+}
+
+impl SimVehicle {
+    /// A vehicle that boots at model time `boot_s`, landed and disarmed at
+    /// its home.
+    pub fn new(spec: VehicleSpec, boot_s: f64) -> Self {
+        let physics_home = NedFrame::new(spec.home);
+        let quad = Quad::new(spec.params.quad, Vec3::zeros());
+        let custom_mode = match spec.autopilot {
+            Autopilot::Ardupilot => copter_mode::STABILIZE,
+            Autopilot::Px4 => px4_mode::HOLD,
+        };
+        let mut v = Self {
+            home: spec.home,
+            physics_home,
+            quad,
+            phys_t: boot_s,
+            boot_s,
+            custom_mode,
+            armed: false,
+            landed: true,
+            armed_on_ground_since: boot_s,
+            touchdown_s: None,
+            takeoff: None,
+            guided: None,
+            hold_pos: Vec3::zeros(),
+            rtl: RtlPhase::Climb,
+            ekf_origin: None,
+            ekf_map: FrameMap::identity(),
+            origin_announced: false,
+            ready_announced: false,
+            streams: HashMap::new(),
+            sp_run_start_s: f64::NEG_INFINITY,
+            sp_last_s: f64::NEG_INFINITY,
+            last_gcs_heartbeat_s: boot_s,
+            seq: 0,
+            outbox: Vec::new(),
+            counters: VehicleCounters::default(),
+            signing_last: HashMap::new(),
+            sign_ts_last: 0,
+            spec,
+        };
+        v.reset_streams(boot_s);
+        v
+    }
+
+    fn reset_streams(&mut self, now_s: f64) {
+        self.streams.clear();
+        for id in STREAMABLE {
+            if let Some(iv) = self.default_interval_s(id) {
+                self.streams.insert(id, Stream { interval_s: iv, next_s: now_s });
+            }
+        }
+    }
+
+    /// The autopilot's own default rate: ArduPilot streams only HEARTBEAT
+    /// until asked (as the real SITL did); PX4 streams a few Hz of position.
+    fn default_interval_s(&self, id: u32) -> Option<f64> {
+        match (self.spec.autopilot, id) {
+            (_, MSG_HEARTBEAT) => Some(1.0),
+            (Autopilot::Px4, MSG_SYS_STATUS) => Some(1.0),
+            (Autopilot::Px4, MSG_LOCAL_POSITION_NED | MSG_GLOBAL_POSITION_INT) => Some(0.2),
+            (Autopilot::Px4, MSG_HOME_POSITION) => Some(2.0),
+            _ => None,
+        }
+    }
+
+    // ----- inspection -----
+
+    /// The vehicle's description.
+    pub fn spec(&self) -> &VehicleSpec {
+        &self.spec
+    }
+    /// MAVLink system id.
+    pub fn sysid(&self) -> u8 {
+        self.spec.sysid
+    }
+    /// HEARTBEAT.custom_mode now.
+    pub fn custom_mode(&self) -> u32 {
+        self.custom_mode
+    }
+    /// Whether the motors are armed.
+    pub fn armed(&self) -> bool {
+        self.armed
+    }
+    /// Whether it is on the ground.
+    pub fn landed(&self) -> bool {
+        self.landed
+    }
+    /// Position in the EKF frame (what LOCAL_POSITION_NED reports).
+    pub fn local_position(&self) -> Vec3 {
+        self.ekf_map.to_mission(self.quad.pos)
+    }
+    /// Velocity in the EKF frame.
+    pub fn local_velocity(&self) -> Vec3 {
+        self.ekf_map.vec_to_mission(self.quad.vel)
+    }
+    /// True geodetic position (ground truth for tests).
+    pub fn geodetic(&self) -> Geodetic {
+        self.physics_home.to_geodetic(self.quad.pos)
+    }
+    /// The EKF origin once set.
+    pub fn ekf_origin(&self) -> Option<Geodetic> {
+        self.ekf_origin
+    }
+    /// Home (RTL target).
+    pub fn home(&self) -> Geodetic {
+        self.home
+    }
+    /// Counters.
+    pub fn counters(&self) -> VehicleCounters {
+        self.counters
+    }
+    /// Whether the EKF is ready (arming allowed, LOCAL_POSITION_NED valid).
+    pub fn ekf_ready(&self, now_s: f64) -> bool {
+        now_s - self.boot_s >= self.spec.params.startup_s
+    }
+
+    // ----- I/O -----
+
+    /// Takes the frames produced so far, one datagram each.
+    pub fn take_output(&mut self) -> Vec<Vec<u8>> {
+        std::mem::take(&mut self.outbox)
+    }
+
+    /// The latest time at which [`advance`](Self::advance) should be called
+    /// again for telemetry and timers to stay on schedule.
+    pub fn next_deadline_s(&self, now_s: f64) -> f64 {
+        let mut t = now_s + if self.armed || !self.ready_announced { 0.05 } else { 0.25 };
+        for s in self.streams.values() {
+            t = t.min(s.next_s);
+        }
+        t.max(now_s)
+    }
+
+    /// Feeds one received datagram (any number of frames) at `now_s`.
+    pub fn handle_datagram(&mut self, now_s: f64, datagram: &[u8]) {
+        self.advance(now_s);
+        for r in wire::parse_datagram(datagram, self.spec.signing_key.as_ref()) {
+            match r {
+                Ok(f) => {
+                    self.counters.frames_in += 1;
+                    self.handle_frame(now_s, &f);
+                }
+                Err(_) => self.counters.bad_in += 1,
+            }
+        }
+    }
+
+    /// Convenience for sans-I/O tests: feeds `datagrams` at `now_s`, advances
+    /// and returns what the vehicle sent.
+    pub fn step(&mut self, now_s: f64, datagrams: &[&[u8]]) -> Vec<Vec<u8>> {
+        for d in datagrams {
+            self.handle_datagram(now_s, d);
+        }
+        self.advance(now_s);
+        self.take_output()
+    }
+
+    /// A pilot takes over on RC: the vehicle switches itself to its hold mode
+    /// (ArduPilot LOITER, PX4 AUTO.LOITER) without any GCS asking.
+    pub fn pilot_takeover(&mut self, now_s: f64) {
+        self.advance(now_s);
+        let mode = match self.spec.autopilot {
+            Autopilot::Ardupilot => copter_mode::LOITER,
+            Autopilot::Px4 => px4_mode::HOLD,
+        };
+        self.enter_mode(now_s, mode);
+        self.text(MavSeverity::MAV_SEVERITY_INFO, "RC override: pilot has control");
+    }
+
+    fn frame_signed_ok(&mut self, f: &wire::Frame, raw_ts: Option<(u8, u64)>) -> bool {
+        if self.spec.signing_key.is_none() {
+            return true;
+        }
+        if !f.signed_ok {
+            return false;
+        }
+        if let Some((link, ts)) = raw_ts {
+            let key = (f.sysid, f.compid, link);
+            let last = self.signing_last.get(&key).copied().unwrap_or(0);
+            if ts <= last {
+                return false;
+            }
+            self.signing_last.insert(key, ts);
+        }
+        true
+    }
+
+    #[allow(deprecated)] // SET_GPS_GLOBAL_ORIGIN: still what GCSs send.
+    fn handle_frame(&mut self, now_s: f64, f: &wire::Frame) {
+        let me = self.spec.sysid;
+        match &f.msg {
+            MavMessage::HEARTBEAT(_) => {
+                if f.sysid == self.spec.params.gcs_sysid {
+                    self.last_gcs_heartbeat_s = now_s;
+                }
+            }
+            MavMessage::COMMAND_LONG(c) => {
+                if !for_us(c.target_system, c.target_component, me) {
+                    self.counters.not_for_us += 1;
+                    return;
+                }
+                if !self.frame_signed_ok(f, f.sig) {
+                    self.counters.signing_rejected += 1;
+                    return;
+                }
+                let p = [c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7];
+                let (result, texts) = self.command(now_s, c.command as u32, p);
+                self.send(MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+                    command: c.command,
+                    result,
+                    progress: 0,
+                    result_param2: 0,
+                    target_system: f.sysid,
+                    target_component: f.compid,
+                }));
+                for (sev, t) in texts {
+                    self.text(sev, &t);
+                }
+                self.after_command(now_s, c.command as u32, p[0] as u32, result);
+            }
+            MavMessage::COMMAND_INT(c) => {
+                if !for_us(c.target_system, c.target_component, me) {
+                    self.counters.not_for_us += 1;
+                    return;
+                }
+                if !self.frame_signed_ok(f, f.sig) {
+                    self.counters.signing_rejected += 1;
+                    return;
+                }
+                let p = [c.param1, c.param2, c.param3, c.param4, c.x as f32 * 1e-7, c.y as f32 * 1e-7, c.z];
+                let (result, texts) = self.command(now_s, c.command as u32, p);
+                self.send(MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+                    command: c.command,
+                    result,
+                    progress: 0,
+                    result_param2: 0,
+                    target_system: f.sysid,
+                    target_component: f.compid,
+                }));
+                for (sev, t) in texts {
+                    self.text(sev, &t);
+                }
+                self.after_command(now_s, c.command as u32, p[0] as u32, result);
+            }
+            MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp) => {
+                if !for_us(sp.target_system, sp.target_component, me) {
+                    self.counters.not_for_us += 1;
+                    return;
+                }
+                if !self.frame_signed_ok(f, f.sig) {
+                    self.counters.signing_rejected += 1;
+                    return;
+                }
+                self.counters.setpoints += 1;
+                self.setpoint(now_s, sp);
+            }
+            MavMessage::SET_GPS_GLOBAL_ORIGIN(o) => {
+                if o.target_system != me && o.target_system != 0 {
+                    self.counters.not_for_us += 1;
+                    return;
+                }
+                let g = Geodetic::from_mavlink(o.latitude, o.longitude, o.altitude);
+                if self.ekf_origin.is_none() && g.is_valid() {
+                    self.set_ekf_origin(g);
+                }
+                // Whether or not it took, say what the origin is now.
+                self.send_origin();
+            }
+            _ => {}
+        }
+    }
+
+    fn set_ekf_origin(&mut self, g: Geodetic) {
+        self.ekf_origin = Some(g);
+        // Physics frame (about home) -> EKF frame (about the origin).
+        self.ekf_map = FrameMap::new(&NedFrame::new(g), self.spec.home);
+        self.origin_announced = true;
+    }
+
+    // ----- commands -----
+
+    fn command(&mut self, now_s: f64, cmd: u32, p: [f32; 7]) -> Ack {
+        let ap = self.spec.autopilot;
+        let reject = match ap {
+            Autopilot::Ardupilot => MavResult::MAV_RESULT_FAILED,
+            Autopilot::Px4 => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+        };
+        match cmd {
+            // MAV_CMD_SET_MESSAGE_INTERVAL
+            511 => {
+                let id = p[0] as u32;
+                if !STREAMABLE.contains(&id) || !p[0].is_finite() {
+                    return ack(reject);
+                }
+                let us = p[1];
+                if !us.is_finite() {
+                    return ack(MavResult::MAV_RESULT_DENIED);
+                }
+                if us < 0.0 {
+                    self.streams.remove(&id);
+                } else if us == 0.0 {
+                    match self.default_interval_s(id) {
+                        Some(iv) => {
+                            self.streams.insert(id, Stream { interval_s: iv, next_s: now_s });
+                        }
+                        None => {
+                            self.streams.remove(&id);
+                        }
+                    }
+                } else {
+                    let iv = (us as f64 * 1e-6).max(0.01);
+                    self.streams.insert(id, Stream { interval_s: iv, next_s: now_s });
+                }
+                ack(MavResult::MAV_RESULT_ACCEPTED)
+            }
+            // MAV_CMD_REQUEST_MESSAGE: answered after the ack.
+            512 => {
+                if STREAMABLE.contains(&(p[0] as u32)) {
+                    ack(MavResult::MAV_RESULT_ACCEPTED)
+                } else {
+                    ack(reject)
+                }
+            }
+            // MAV_CMD_DO_SET_MODE
+            176 => self.cmd_set_mode(now_s, p),
+            // MAV_CMD_COMPONENT_ARM_DISARM
+            400 => self.cmd_arm(now_s, p),
+            // MAV_CMD_NAV_TAKEOFF
+            22 => self.cmd_takeoff(now_s, p),
+            // MAV_CMD_NAV_LAND
+            21 => {
+                let m = if ap == Autopilot::Ardupilot { copter_mode::LAND } else { px4_mode::LAND };
+                self.enter_mode(now_s, m);
+                ack(MavResult::MAV_RESULT_ACCEPTED)
+            }
+            // MAV_CMD_NAV_RETURN_TO_LAUNCH
+            20 => {
+                let m = if ap == Autopilot::Ardupilot { copter_mode::RTL } else { px4_mode::RTL };
+                self.enter_mode(now_s, m);
+                ack(MavResult::MAV_RESULT_ACCEPTED)
+            }
+            // MAV_CMD_DO_SET_HOME
+            179 => {
+                let g = if p[0] >= 0.5 {
+                    self.geodetic()
+                } else {
+                    Geodetic::new(p[4] as f64, p[5] as f64, p[6] as f64)
+                };
+                if !g.is_valid() {
+                    return ack(reject);
+                }
+                self.home = g;
+                self.send_home();
+                ack(MavResult::MAV_RESULT_ACCEPTED)
+            }
+            _ => ack(MavResult::MAV_RESULT_UNSUPPORTED),
+        }
+    }
+
+    /// Replies that follow a command's ack (the requested message).
+    fn after_command(&mut self, now_s: f64, cmd: u32, p1: u32, result: MavResult) {
+        if result != MavResult::MAV_RESULT_ACCEPTED {
+            return;
+        }
+        if cmd == 512 {
+            self.send_message_id(now_s, p1);
+        }
+    }
+
+    fn cmd_set_mode(&mut self, now_s: f64, p: [f32; 7]) -> Ack {
+        if !p[0].is_finite() || !p[1].is_finite() || (p[0] as u32) & 1 == 0 {
+            return ack(MavResult::MAV_RESULT_UNSUPPORTED);
+        }
+        match self.spec.autopilot {
+            Autopilot::Ardupilot => {
+                let m = p[1] as u32;
+                use copter_mode::*;
+                if ![STABILIZE, ALT_HOLD, GUIDED, LOITER, RTL, LAND, POSHOLD, BRAKE].contains(&m) {
+                    return ack(MavResult::MAV_RESULT_FAILED);
+                }
+                self.enter_mode(now_s, m);
+                ack(MavResult::MAV_RESULT_ACCEPTED)
+            }
+            Autopilot::Px4 => {
+                let main = p[1] as u32;
+                let sub = if p[2].is_finite() { p[2] as u32 } else { 0 };
+                let m = match (main, sub) {
+                    (1 | 2 | 3 | 7, _) => px4_mode::custom(main, 0),
+                    (4, 2 | 3 | 5 | 6) => px4_mode::custom(4, sub),
+                    (6, _) => px4_mode::OFFBOARD,
+                    _ => return ack(MavResult::MAV_RESULT_TEMPORARILY_REJECTED),
+                };
+                if m == px4_mode::OFFBOARD && !self.offboard_stream_ok(now_s) {
+                    return (
+                        MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+                        vec![(
+                            MavSeverity::MAV_SEVERITY_CRITICAL,
+                            "Switching to Offboard is currently not available".into(),
+                        )],
+                    );
+                }
+                if m == px4_mode::TAKEOFF && !self.armed {
+                    return ack(MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
+                }
+                self.enter_mode(now_s, m);
+                ack(MavResult::MAV_RESULT_ACCEPTED)
+            }
+        }
+    }
+
+    fn cmd_arm(&mut self, now_s: f64, p: [f32; 7]) -> Ack {
+        let force = (p[1] - 21196.0).abs() < 0.5;
+        let ap = self.spec.autopilot;
+        if p[0] >= 0.5 {
+            if self.armed {
+                return ack(MavResult::MAV_RESULT_ACCEPTED);
+            }
+            if !force && !self.ekf_ready(now_s) {
+                return match ap {
+                    Autopilot::Ardupilot => (
+                        MavResult::MAV_RESULT_FAILED,
+                        vec![(MavSeverity::MAV_SEVERITY_CRITICAL, "Arm: Need Position Estimate".into())],
+                    ),
+                    Autopilot::Px4 => (
+                        MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+                        vec![(
+                            MavSeverity::MAV_SEVERITY_CRITICAL,
+                            "Arming denied: Preflight checks failed, position estimate".into(),
+                        )],
+                    ),
+                };
+            }
+            if ap == Autopilot::Ardupilot
+                && !force
+                && [copter_mode::RTL, copter_mode::LAND].contains(&self.custom_mode)
+            {
+                return (
+                    MavResult::MAV_RESULT_FAILED,
+                    vec![(MavSeverity::MAV_SEVERITY_CRITICAL, "Arm: Mode not armable".into())],
+                );
+            }
+            if !self.landed {
+                return ack(MavResult::MAV_RESULT_FAILED);
+            }
+            self.armed = true;
+            self.armed_on_ground_since = now_s;
+            self.touchdown_s = None;
+            // ArduPilot sets home at arming and announces origin and home.
+            if self.ekf_origin.is_none() {
+                self.set_ekf_origin(self.spec.home);
+            }
+            self.home = self.geodetic();
+            self.send_origin();
+            self.send_home();
+            (MavResult::MAV_RESULT_ACCEPTED, vec![(MavSeverity::MAV_SEVERITY_INFO, "Arming motors".into())])
+        } else {
+            if !self.armed {
+                return ack(MavResult::MAV_RESULT_ACCEPTED);
+            }
+            if !self.landed && !force {
+                return match ap {
+                    Autopilot::Ardupilot => ack(MavResult::MAV_RESULT_FAILED),
+                    Autopilot::Px4 => ack(MavResult::MAV_RESULT_TEMPORARILY_REJECTED),
+                };
+            }
+            self.disarm();
+            (
+                MavResult::MAV_RESULT_ACCEPTED,
+                vec![(MavSeverity::MAV_SEVERITY_INFO, "Disarming motors".into())],
+            )
+        }
+    }
+
+    fn cmd_takeoff(&mut self, now_s: f64, p: [f32; 7]) -> Ack {
+        let ap = self.spec.autopilot;
+        let reject = match ap {
+            Autopilot::Ardupilot => MavResult::MAV_RESULT_FAILED,
+            Autopilot::Px4 => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+        };
+        if !self.armed {
+            return ack(reject);
+        }
+        let alt_m = match ap {
+            Autopilot::Ardupilot => {
+                if self.custom_mode != copter_mode::GUIDED || !self.landed || !(p[6] > 0.0) {
+                    return ack(reject);
+                }
+                p[6] as f64
+            }
+            Autopilot::Px4 => {
+                if p[6].is_finite() {
+                    // AMSL altitude.
+                    (p[6] as f64 - self.home.alt_m).max(1.0)
+                } else {
+                    self.spec.params.px4_takeoff_alt_m
+                }
+            }
+        };
+        let pos = self.quad.pos;
+        let liftoff_s = if self.landed { now_s + self.spec.params.takeoff_spool_s } else { now_s };
+        self.takeoff = Some(Takeoff { alt_m, liftoff_s, xy: (pos.x, pos.y) });
+        self.guided = None;
+        if ap == Autopilot::Px4 {
+            self.set_mode_raw(px4_mode::TAKEOFF);
+        }
+        ack(MavResult::MAV_RESULT_ACCEPTED)
+    }
+
+    fn disarm(&mut self) {
+        self.armed = false;
+        self.takeoff = None;
+        self.guided = None;
+        self.touchdown_s = None;
+    }
+
+    fn set_mode_raw(&mut self, m: u32) {
+        if m != self.custom_mode {
+            self.custom_mode = m;
+            // The real ArduCopter sends a HEARTBEAT right after a mode change.
+            self.send_heartbeat();
+        }
+    }
+
+    fn enter_mode(&mut self, now_s: f64, m: u32) {
+        let _ = now_s;
+        let pos = self.quad.pos;
+        self.hold_pos = pos;
+        self.rtl = RtlPhase::Climb;
+        if m != self.custom_mode {
+            self.takeoff = match self.spec.autopilot {
+                // A mode change ends a takeoff in progress.
+                Autopilot::Ardupilot => None,
+                Autopilot::Px4 if m == px4_mode::TAKEOFF => self.takeoff,
+                Autopilot::Px4 => None,
+            };
+            self.guided = if self.landed {
+                None
+            } else {
+                Some(GuidedTarget { target: QuadTarget::Position(pos), updated_s: now_s, braking: false })
+            };
+        }
+        self.set_mode_raw(m);
+    }
+
+    fn is_guided(&self) -> bool {
+        match self.spec.autopilot {
+            Autopilot::Ardupilot => self.custom_mode == copter_mode::GUIDED,
+            Autopilot::Px4 => self.custom_mode == px4_mode::OFFBOARD,
+        }
+    }
+
+    fn is_landing(&self) -> bool {
+        match self.spec.autopilot {
+            Autopilot::Ardupilot => self.custom_mode == copter_mode::LAND,
+            Autopilot::Px4 => self.custom_mode == px4_mode::LAND,
+        }
+    }
+
+    fn is_rtl(&self) -> bool {
+        match self.spec.autopilot {
+            Autopilot::Ardupilot => self.custom_mode == copter_mode::RTL,
+            Autopilot::Px4 => self.custom_mode == px4_mode::RTL,
+        }
+    }
+
+    fn offboard_stream_ok(&self, now_s: f64) -> bool {
+        now_s - self.sp_last_s <= 0.5 && self.sp_last_s - self.sp_run_start_s >= 0.9
+    }
+
+    // ----- setpoints -----
+
+    fn setpoint(&mut self, now_s: f64, sp: &SET_POSITION_TARGET_LOCAL_NED_DATA) {
+        // PX4 counts every setpoint toward the offboard stream, in any mode.
+        if now_s - self.sp_last_s > 0.5 {
+            self.sp_run_start_s = now_s;
+        }
+        self.sp_last_s = now_s;
+
+        let mask = sp.type_mask.bits();
+        let pos_used = mask & 0b111 != 0b111;
+        let vel_used = mask & 0b111000 != 0b111000;
+        let offset = match sp.coordinate_frame {
+            MavFrame::MAV_FRAME_LOCAL_NED => false,
+            MavFrame::MAV_FRAME_LOCAL_OFFSET_NED => true,
+            _ => {
+                self.counters.setpoints_ignored += 1;
+                return;
+            }
+        };
+        let p = Vec3::new(sp.x as f64, sp.y as f64, sp.z as f64);
+        let v = Vec3::new(sp.vx as f64, sp.vy as f64, sp.vz as f64);
+        if (pos_used && !p.iter().all(|x| x.is_finite())) || (vel_used && !v.iter().all(|x| x.is_finite())) {
+            self.counters.setpoints_ignored += 1;
+            return;
+        }
+        if !pos_used && !vel_used {
+            self.counters.setpoints_ignored += 1;
+            return;
+        }
+        // EKF frame -> physics frame.
+        let p_phys =
+            if offset { self.quad.pos + self.ekf_map.vec_to_local(p) } else { self.ekf_map.to_local(p) };
+        let v_phys = self.ekf_map.vec_to_local(v);
+        let target = match (pos_used, vel_used) {
+            (true, true) => QuadTarget::PositionVelocity(p_phys, v_phys),
+            (true, false) => QuadTarget::Position(p_phys),
+            _ => QuadTarget::Velocity(v_phys),
+        };
+        if !self.is_guided() || !self.armed {
+            self.counters.setpoints_ignored += 1;
+            return;
+        }
+        match self.spec.autopilot {
+            Autopilot::Ardupilot => {
+                if self.landed {
+                    // Still on the ground: a target cancels a pending takeoff
+                    // and the copter stays landed (observed on real SITL).
+                    self.takeoff = None;
+                    self.counters.setpoints_ignored += 1;
+                    return;
+                }
+            }
+            Autopilot::Px4 => {
+                if self.landed {
+                    let climbs = match target {
+                        QuadTarget::Position(t) | QuadTarget::PositionVelocity(t, _) => {
+                            t.z < self.quad.pos.z - 0.3
+                        }
+                        QuadTarget::Velocity(v) => v.z < -0.1,
+                    };
+                    if !climbs {
+                        self.counters.setpoints_ignored += 1;
+                        return;
+                    }
+                    self.landed = false;
+                    self.touchdown_s = None;
+                }
+            }
+        }
+        self.takeoff = None;
+        self.guided = Some(GuidedTarget { target, updated_s: now_s, braking: false });
+    }
+
+    // ----- time -----
+
+    /// Advances physics, timers and telemetry to `now_s`.
+    pub fn advance(&mut self, now_s: f64) {
+        let dt = self.spec.params.physics_dt_s.max(1e-4);
+        // Bounded catch-up: a vehicle left alone for a long time jumps.
+        if now_s - self.phys_t > 60.0 {
+            self.phys_t = now_s - 60.0;
+        }
+        while self.phys_t + dt <= now_s + 1e-9 {
+            self.phys_t += dt;
+            let t = self.phys_t;
+            self.timers(t);
+            self.physics(t, dt);
+        }
+        self.timers(now_s);
+        self.telemetry(now_s);
+    }
+
+    fn timers(&mut self, now_s: f64) {
+        let p = self.spec.params.clone();
+        let since_boot = now_s - self.boot_s;
+        if !self.origin_announced && since_boot >= p.origin_set_s.min(p.startup_s) {
+            self.set_ekf_origin(self.spec.home);
+            self.send_origin();
+            self.send_home();
+            self.text(MavSeverity::MAV_SEVERITY_INFO, "EKF3 IMU0 origin set");
+        }
+        if !self.ready_announced && since_boot >= p.startup_s {
+            self.ready_announced = true;
+            self.text(MavSeverity::MAV_SEVERITY_INFO, "EKF3 IMU0 is using GPS");
+        }
+        if !self.armed {
+            return;
+        }
+        // Takeoff: leave the ground after the spool-up.
+        if let Some(tk) = self.takeoff {
+            if self.landed && now_s >= tk.liftoff_s {
+                self.landed = false;
+            }
+        }
+        // ArduPilot GUID_TIMEOUT on velocity targets.
+        if self.spec.autopilot == Autopilot::Ardupilot && self.is_guided() {
+            if let Some(g) = &mut self.guided {
+                if !g.braking && now_s - g.updated_s > p.guid_timeout_s {
+                    match g.target {
+                        QuadTarget::Velocity(_) => {
+                            g.target = QuadTarget::Velocity(Vec3::zeros());
+                            g.braking = true;
+                        }
+                        QuadTarget::PositionVelocity(t, _) => g.target = QuadTarget::Position(t),
+                        QuadTarget::Position(_) => {}
+                    }
+                }
+                if g.braking && self.quad.vel.norm() < 0.1 {
+                    g.target = QuadTarget::Position(self.quad.pos);
+                    g.braking = false;
+                }
+            }
+        }
+        // PX4 offboard loss -> hold.
+        if self.spec.autopilot == Autopilot::Px4
+            && self.custom_mode == px4_mode::OFFBOARD
+            && now_s - self.sp_last_s > p.offboard_loss_s
+        {
+            self.enter_mode(now_s, px4_mode::HOLD);
+            self.text(MavSeverity::MAV_SEVERITY_CRITICAL, "Failsafe activated: no offboard signal");
+        }
+        // GCS failsafe.
+        if let Some(fs) = p.gcs_failsafe_s {
+            if !self.landed && !self.is_rtl() && !self.is_landing() && now_s - self.last_gcs_heartbeat_s > fs
+            {
+                let m = match self.spec.autopilot {
+                    Autopilot::Ardupilot => copter_mode::RTL,
+                    Autopilot::Px4 => px4_mode::RTL,
+                };
+                self.enter_mode(now_s, m);
+                self.text(MavSeverity::MAV_SEVERITY_CRITICAL, "GCS Failsafe");
+            }
+        }
+        // Auto-disarm on the ground.
+        if self.landed {
+            let landing_disarm = self.touchdown_s.map(|t| now_s - t >= p.land_disarm_s).unwrap_or(false)
+                && (self.is_landing() || self.is_rtl());
+            let idle_disarm = self.takeoff.is_none()
+                && now_s - self.armed_on_ground_since.max(self.touchdown_s.unwrap_or(f64::NEG_INFINITY))
+                    >= p.disarm_delay_s;
+            let landing_on_ground = (self.is_rtl() || self.is_landing()) && self.touchdown_s.is_none();
+            if landing_on_ground {
+                self.touchdown_s = Some(now_s);
+            }
+            if landing_disarm || idle_disarm {
+                self.disarm();
+                self.text(MavSeverity::MAV_SEVERITY_INFO, "Disarming motors");
+            }
+        }
+    }
+
+    fn physics(&mut self, now_s: f64, dt: f64) {
+        if !self.armed {
+            if self.quad.pos.z < 0.0 {
+                // Motors off in the air: it falls.
+                self.quad.vel = Vec3::new(0.0, 0.0, self.quad.vel.z + 9.81 * dt);
+                self.quad.pos += self.quad.vel * dt;
+            }
+            self.ground_clamp(now_s);
+            return;
+        }
+        if self.landed {
+            self.quad.vel = Vec3::zeros();
+            return;
+        }
+        let p = &self.spec.params;
+        let pos = self.quad.pos;
+        let descend = |alt_m: f64| if alt_m > 10.0 { p.land_speed_high_mps } else { p.land_speed_mps };
+        let target = if let Some(tk) = self.takeoff {
+            let t = Vec3::new(tk.xy.0, tk.xy.1, -tk.alt_m);
+            if (pos.z - t.z).abs() < 0.1 {
+                // Takeoff complete: hold there (ArduPilot GUIDED, PX4 hold).
+                self.takeoff = None;
+                self.guided =
+                    Some(GuidedTarget { target: QuadTarget::Position(t), updated_s: now_s, braking: false });
+                if self.spec.autopilot == Autopilot::Px4 && self.custom_mode == px4_mode::TAKEOFF {
+                    self.hold_pos = t;
+                    self.set_mode_raw(px4_mode::HOLD);
+                }
+            }
+            QuadTarget::Position(t)
+        } else if self.is_landing() {
+            QuadTarget::PositionVelocity(
+                Vec3::new(self.hold_pos.x, self.hold_pos.y, pos.z),
+                Vec3::new(0.0, 0.0, descend(-pos.z)),
+            )
+        } else if self.is_rtl() {
+            let home = self.physics_home.to_ned(self.home);
+            let rtl_z = (-p.rtl_alt_m).min(self.hold_pos.z).min(home.z - p.rtl_alt_m.min(1.0));
+            match self.rtl {
+                RtlPhase::Climb => {
+                    if pos.z <= rtl_z + 0.2 {
+                        self.rtl = RtlPhase::Return;
+                    }
+                    QuadTarget::Position(Vec3::new(self.hold_pos.x, self.hold_pos.y, rtl_z))
+                }
+                RtlPhase::Return => {
+                    let d = Vec3::new(home.x - pos.x, home.y - pos.y, 0.0).norm();
+                    if d < 0.5 && self.quad.vel.norm() < 0.5 {
+                        QuadTarget::PositionVelocity(
+                            Vec3::new(home.x, home.y, pos.z),
+                            Vec3::new(0.0, 0.0, descend(-pos.z)),
+                        )
+                    } else {
+                        QuadTarget::Position(Vec3::new(home.x, home.y, rtl_z))
+                    }
+                }
+            }
+        } else if self.is_guided() {
+            match self.guided {
+                Some(g) => g.target,
+                None => QuadTarget::Position(self.hold_pos),
+            }
+        } else {
+            QuadTarget::Position(self.hold_pos)
+        };
+        self.quad.step(&target, dt);
+        self.ground_clamp(now_s);
+    }
+
+    fn ground_clamp(&mut self, now_s: f64) {
+        if self.quad.pos.z >= 0.0 {
+            self.quad.pos.z = 0.0;
+            if self.quad.vel.z > 0.0 {
+                self.quad.vel.z = 0.0;
+            }
+            if !self.landed && (self.takeoff.is_none() || !self.armed) {
+                self.landed = true;
+                self.quad.vel = Vec3::zeros();
+                self.touchdown_s = Some(now_s);
+                self.guided = None;
+            }
+        }
+    }
+
+    // ----- telemetry -----
+
+    fn telemetry(&mut self, now_s: f64) {
+        let mut due: Vec<u32> = Vec::new();
+        for (id, s) in self.streams.iter_mut() {
+            if now_s + 1e-9 >= s.next_s {
+                due.push(*id);
+                // Keep the phase; skip what was missed rather than burst.
+                s.next_s += s.interval_s;
+                if s.next_s < now_s {
+                    s.next_s = now_s + s.interval_s;
+                }
+            }
+        }
+        due.sort_unstable();
+        for id in due {
+            self.send_message_id(now_s, id);
+        }
+    }
+
+    fn send_message_id(&mut self, now_s: f64, id: u32) {
+        match id {
+            MSG_HEARTBEAT => self.send_heartbeat(),
+            MSG_SYS_STATUS => self.send_sys_status(),
+            MSG_LOCAL_POSITION_NED => {
+                // Only once the EKF has a horizontal position (observed).
+                if self.ekf_ready(now_s) {
+                    let p = self.local_position();
+                    let v = self.local_velocity();
+                    self.send(MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                        time_boot_ms: self.boot_ms(now_s),
+                        x: p.x as f32,
+                        y: p.y as f32,
+                        z: p.z as f32,
+                        vx: v.x as f32,
+                        vy: v.y as f32,
+                        vz: v.z as f32,
+                    }));
+                }
+            }
+            MSG_GLOBAL_POSITION_INT => {
+                let v = self.quad.vel;
+                let (lat, lon, alt) =
+                    if self.ekf_origin.is_some() { self.geodetic().to_mavlink() } else { (0, 0, 0) };
+                let rel = if self.ekf_origin.is_some() { ((-self.quad.pos.z) * 1000.0) as i32 } else { 0 };
+                let cm = |x: f64| (x * 100.0).clamp(i16::MIN as f64, i16::MAX as f64) as i16;
+                self.send(MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+                    time_boot_ms: self.boot_ms(now_s),
+                    lat,
+                    lon,
+                    alt,
+                    relative_alt: rel,
+                    vx: cm(v.x),
+                    vy: cm(v.y),
+                    vz: cm(v.z),
+                    hdg: 0,
+                }));
+            }
+            MSG_GPS_GLOBAL_ORIGIN => self.send_origin(),
+            MSG_HOME_POSITION => self.send_home(),
+            MSG_EKF_STATUS_REPORT => {
+                let mut flags = EkfStatusFlags::EKF_ATTITUDE
+                    | EkfStatusFlags::EKF_VELOCITY_HORIZ
+                    | EkfStatusFlags::EKF_VELOCITY_VERT
+                    | EkfStatusFlags::EKF_POS_VERT_ABS;
+                if self.ekf_ready(now_s) {
+                    flags |= EkfStatusFlags::EKF_POS_HORIZ_REL
+                        | EkfStatusFlags::EKF_POS_HORIZ_ABS
+                        | EkfStatusFlags::EKF_PRED_POS_HORIZ_REL
+                        | EkfStatusFlags::EKF_PRED_POS_HORIZ_ABS;
+                } else {
+                    flags |= EkfStatusFlags::EKF_CONST_POS_MODE;
+                }
+                self.send(MavMessage::EKF_STATUS_REPORT(EKF_STATUS_REPORT_DATA {
+                    velocity_variance: 0.02,
+                    pos_horiz_variance: 0.01,
+                    pos_vert_variance: 0.01,
+                    compass_variance: 0.01,
+                    terrain_alt_variance: 0.0,
+                    flags,
+                    airspeed_variance: 0.0,
+                }));
+            }
+            _ => {}
+        }
+    }
+
+    fn boot_ms(&self, now_s: f64) -> u32 {
+        ((now_s - self.boot_s).max(0.0) * 1000.0) as u32
+    }
+
+    fn send_heartbeat(&mut self) {
+        let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+        match self.spec.autopilot {
+            Autopilot::Ardupilot => {
+                base |= MavModeFlag::MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+                    | MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED;
+                if self.custom_mode != copter_mode::STABILIZE {
+                    base |= MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED;
+                }
+            }
+            Autopilot::Px4 => {
+                base |= MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED;
+                if self.custom_mode == px4_mode::OFFBOARD || (self.custom_mode >> 16) & 0xff == 4 {
+                    base |=
+                        MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED | MavModeFlag::MAV_MODE_FLAG_AUTO_ENABLED;
+                } else {
+                    base |= MavModeFlag::MAV_MODE_FLAG_MANUAL_INPUT_ENABLED;
+                }
+            }
+        }
+        if self.armed {
+            base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+        }
+        let status =
+            if self.armed && !self.landed { MavState::MAV_STATE_ACTIVE } else { MavState::MAV_STATE_STANDBY };
+        self.send(MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: self.custom_mode,
+            mavtype: MavType::MAV_TYPE_QUADROTOR,
+            autopilot: match self.spec.autopilot {
+                Autopilot::Ardupilot => MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+                Autopilot::Px4 => MavAutopilot::MAV_AUTOPILOT_PX4,
+            },
+            base_mode: base,
+            system_status: status,
+            mavlink_version: 3,
+        }));
+    }
+
+    fn send_sys_status(&mut self) {
+        let sensors = MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_GYRO
+            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_MAG
+            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+            | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_GPS;
+        self.send(MavMessage::SYS_STATUS(SYS_STATUS_DATA {
+            onboard_control_sensors_present: sensors,
+            onboard_control_sensors_enabled: sensors,
+            onboard_control_sensors_health: sensors,
+            load: 150,
+            voltage_battery: 12_600,
+            current_battery: if self.armed { 1_500 } else { 0 },
+            drop_rate_comm: 0,
+            errors_comm: 0,
+            errors_count1: 0,
+            errors_count2: 0,
+            errors_count3: 0,
+            errors_count4: 0,
+            battery_remaining: 100,
+            ..Default::default()
+        }));
+    }
+
+    fn send_origin(&mut self) {
+        if let Some(o) = self.ekf_origin {
+            let (lat, lon, alt) = o.to_mavlink();
+            self.send(MavMessage::GPS_GLOBAL_ORIGIN(GPS_GLOBAL_ORIGIN_DATA {
+                latitude: lat,
+                longitude: lon,
+                altitude: alt,
+                time_usec: 0,
+            }));
+        }
+    }
+
+    fn send_home(&mut self) {
+        if self.ekf_origin.is_none() {
+            return;
+        }
+        let (lat, lon, alt) = self.home.to_mavlink();
+        let local = self.ekf_map.to_mission(self.physics_home.to_ned(self.home));
+        self.send(MavMessage::HOME_POSITION(HOME_POSITION_DATA {
+            latitude: lat,
+            longitude: lon,
+            altitude: alt,
+            x: local.x as f32,
+            y: local.y as f32,
+            z: local.z as f32,
+            q: [1.0, 0.0, 0.0, 0.0],
+            approach_x: 0.0,
+            approach_y: 0.0,
+            approach_z: 0.0,
+            time_usec: 0,
+        }));
+    }
+
+    fn text(&mut self, severity: MavSeverity, text: &str) {
+        self.send(MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+            severity,
+            text: text.into(),
+            id: 0,
+            chunk_seq: 0,
+        }));
+    }
+
+    fn send(&mut self, msg: MavMessage) {
+        let seq = self.seq;
+        self.seq = self.seq.wrapping_add(1);
+        let bytes = match &self.spec.signing_key {
+            Some(k) => {
+                // Timestamps must increase: 10 us units, one tick per frame at least.
+                let ts = self.spec.signing_epoch_10us + ((self.phys_t - self.boot_s).max(0.0) * 1e5) as u64;
+                let ts = ts.max(self.sign_ts_last + 1);
+                self.sign_ts_last = ts;
+                wire::serialize_signed(self.spec.sysid, 1, seq, &msg, k, 0, ts)
+            }
+            None => wire::serialize(self.spec.sysid, 1, seq, &msg),
+        };
+        self.counters.frames_out += 1;
+        self.outbox.push(bytes);
+    }
+}
+
+fn for_us(target_system: u8, target_component: u8, me: u8) -> bool {
+    (target_system == me || target_system == 0) && (target_component == 1 || target_component == 0)
+}
