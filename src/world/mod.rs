@@ -86,6 +86,8 @@ pub struct World {
     entries: Vec<Option<Entry>>,
     clearance_m: f64,
     index: SpatialIndex,
+    /// Cached union of every live obstacle's box.
+    bounds: Option<Aabb>,
 }
 
 impl Default for World {
@@ -115,7 +117,7 @@ impl World {
         for (id, e) in entries.iter().enumerate() {
             index.insert(id, e.as_ref().and_then(|e| e.bbox));
         }
-        Self { entries, clearance_m: DEFAULT_CLEARANCE_M, index }
+        Self { entries, clearance_m: DEFAULT_CLEARANCE_M, index, bounds: extent }
     }
 
     /// Builds the world a `[world]` table describes. Relative paths resolve
@@ -196,7 +198,11 @@ impl World {
     /// The bounding box of every obstacle (virtual ones included), `None`
     /// for an empty world.
     pub fn bounds(&self) -> Option<Aabb> {
-        self.entries.iter().flatten().filter_map(|e| e.bbox).reduce(Aabb::union)
+        self.bounds
+    }
+
+    fn recompute_bounds(&mut self) {
+        self.bounds = self.entries.iter().flatten().filter_map(|e| e.bbox).reduce(Aabb::union);
     }
 
     /// Adds a static obstacle (map edits, tests).
@@ -209,6 +215,9 @@ impl World {
         let bbox = obstacle.bbox();
         self.index.insert(id, bbox);
         self.entries.push(Some(Entry { obstacle, is_virtual, bbox }));
+        if let Some(b) = bbox {
+            self.bounds = Some(self.bounds.map_or(b, |a| a.union(b)));
+        }
         id
     }
 
@@ -277,15 +286,24 @@ impl World {
         if !(p.x.is_finite() && p.y.is_finite()) {
             return None;
         }
-        let mut hits = Vec::new();
         // Grow the search until a hit lies inside it; then no farther
         // obstacle can be nearer. The last round covers everything.
         let reach = self.bounds().map_or(0.0, |b| b.distance(p) + b.size().norm());
         let mut r = self.index.cell_m();
         loop {
-            hits.clear();
-            self.obstacles_near_signed(p, alt_m, r, &mut hits);
-            let best = hits.iter().min_by(|a, b| a.1.total_cmp(&b.1)).copied();
+            let mut best: Option<(ObstacleHit, f64)> = None;
+            self.for_each_near(p, alt_m, r, |id, e, q| {
+                if best.is_none_or(|b| q.signed_distance_m < b.1) {
+                    let hit = ObstacleHit {
+                        id,
+                        distance_m: q.signed_distance_m.max(0.0),
+                        closest: q.closest,
+                        away: q.away,
+                        is_virtual: e.is_virtual,
+                    };
+                    best = Some((hit, q.signed_distance_m));
+                }
+            });
             if best.is_some() || r > reach {
                 return best;
             }
@@ -312,6 +330,7 @@ impl World {
         match self.entries.get(id) {
             Some(Some(e)) if e.is_virtual => {
                 self.entries[id] = None;
+                self.recompute_bounds();
                 self.index.remove(id);
                 true
             }
