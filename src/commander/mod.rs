@@ -4,5 +4,7 @@
 
 pub mod cli;
 pub mod config;
+pub mod mission;
 pub mod safety;
 pub mod status;
+pub mod vehicles;

@@ -1,0 +1,1292 @@
+//! The mission: lifecycle (connect, start, take off, fly, end), one control
+//! tick at a time, over the [`Vehicles`] boundary. No sockets and no clock:
+//! the service calls [`Mission::tick`] at the control rate with the mission
+//! time, so the whole lifecycle runs the same under a scaled clock.
+//!
+//! Per tick: the link timers run, vehicle events are applied (lost is a
+//! failure at once, preempted leaves the swarm, recovered waits for the
+//! rejoin policy), operator commands are applied, one snapshot of every
+//! vehicle is taken in the mission frame, [`Swarm::tick`] runs over the
+//! vehicles in the swarm, every setpoint passes the safety envelope, and
+//! vehicles out of the swarm but under control get a hold setpoint.
+//!
+//! UAV ids: the controller never lets a failed UAV back in, but a vehicle
+//! whose link recovers may rejoin; so a rejoining vehicle gets a fresh
+//! controller id (`sysid + 1000 x generation`). Status and logs name sysids.
+
+use super::config::{EndAction, MissionConfig, StartMode};
+use super::safety::{SafetyEnvelope, SeparationMonitor};
+use super::status::{
+    Command, CommandError, CommandRequest, GroupStatus, LinkHealth, MissionEvent, MissionStatus, Selection,
+    Status, VehicleStatus,
+};
+use super::vehicles::Vehicles;
+use crate::frame::{NedFrame, Vec2, Vec3};
+use crate::link::session::{Autopilot, Lifecycle, Operation, SessionEvent, Target, VehicleState};
+use crate::report::{Event, GroupRecord, TickRecord, UavRecord};
+use crate::swarm::{GroupId, GroupSpec, Setpoint, Swarm, SwarmError, UavId, UavState, UavStatus};
+use std::collections::BTreeMap;
+
+/// The mission's phase.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Phase {
+    /// Waiting for the expected vehicles to be ready (since `since_s`).
+    Connecting {
+        /// When the wait began.
+        since_s: f64,
+    },
+    /// Connected; waiting for `start` (`--start manual`).
+    WaitingStart,
+    /// Arming and taking off (since `since_s`).
+    TakingOff {
+        /// When the launches began.
+        since_s: f64,
+    },
+    /// The swarm flies.
+    Flying,
+    /// Every group arrived; the end action runs.
+    Ending,
+    /// The end action is done.
+    Done,
+    /// Shutting down: hold modes requested (since `since_s`).
+    Shutdown {
+        /// When shutdown began.
+        since_s: f64,
+    },
+    /// The mission could not go on (not enough vehicles).
+    Aborted,
+}
+
+impl Phase {
+    fn name(&self) -> &'static str {
+        match self {
+            Phase::Connecting { .. } => "connecting",
+            Phase::WaitingStart => "waiting_start",
+            Phase::TakingOff { .. } => "taking_off",
+            Phase::Flying => "flying",
+            Phase::Ending => "ending",
+            Phase::Done => "done",
+            Phase::Shutdown { .. } => "shutdown",
+            Phase::Aborted => "aborted",
+        }
+    }
+}
+
+/// What the commander is doing with one vehicle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Role {
+    /// Not flying for us (yet): on the ground, or not connected.
+    Idle,
+    /// Launch requested at this time; waiting for Airborne.
+    Launching { alt_m: f64 },
+    /// Launch scheduled for later (staggered takeoff).
+    LaunchAt { t_s: f64, alt_m: f64 },
+    /// Airborne, holding, waiting to be given to the swarm.
+    Ready,
+    /// Flying in the swarm.
+    Swarm,
+    /// Holding at a point (operator hold, stale telemetry, end hold).
+    Hold { pos: Vec3 },
+    /// Lost link: failed for the swarm.
+    Lost,
+    /// Link back; waits for the rejoin policy or an operator's join.
+    Recovered,
+    /// Someone else took it; never switched back.
+    Preempted,
+    /// Operator released it: it holds under our setpoints, out of the swarm.
+    Released { pos: Vec3 },
+    /// Climbing to its staggered RTL altitude, then RTL.
+    RtlClimb { pos: Vec3 },
+    /// Landing or RTL requested (at or after `t_s`); mode confirmed later.
+    Descending { rtl: bool, t_s: f64, sent: bool },
+    /// Hold mode requested on shutdown.
+    HoldMode { confirmed: Option<bool> },
+    /// Down and disarmed.
+    Landed,
+}
+
+#[derive(Debug, Clone)]
+struct Vehicle {
+    sysid: u8,
+    group: u32,
+    late: bool,
+    role: Role,
+    /// Controller generation (bumped when a failed vehicle rejoins).
+    gen: u32,
+    /// Group to (re)join once airborne / fresh.
+    join_group: Option<Option<GroupId>>,
+    /// Stale telemetry: held, out of the core.
+    stale: bool,
+    /// Held by the operator (resume flies on).
+    operator_hold: bool,
+    /// Last state snapshot.
+    state: Option<VehicleState>,
+    /// Last setpoint sent (mission frame), for the state log.
+    last_sp: Option<Setpoint>,
+    expected_autopilot: Option<String>,
+}
+
+impl Vehicle {
+    fn uav(&self) -> UavId {
+        self.sysid as UavId + 1000 * self.gen
+    }
+    fn pos(&self) -> Option<Vec3> {
+        self.state.as_ref().and_then(|s| s.position_m).map(|p| Vec3::new(p[0], p[1], p[2]))
+    }
+    fn vel(&self) -> Vec3 {
+        self.state
+            .as_ref()
+            .and_then(|s| s.velocity_mps)
+            .map(|p| Vec3::new(p[0], p[1], p[2]))
+            .unwrap_or_default()
+    }
+    fn lifecycle(&self) -> Lifecycle {
+        self.state.as_ref().map(|s| s.lifecycle).unwrap_or(Lifecycle::Waiting)
+    }
+    /// Under our control and in the air: gets setpoints from us.
+    fn controlled_airborne(&self) -> bool {
+        matches!(
+            self.role,
+            Role::Ready | Role::Swarm | Role::Hold { .. } | Role::Released { .. } | Role::RtlClimb { .. }
+        ) || matches!(self.role, Role::Descending { sent: false, .. })
+    }
+}
+
+/// What one tick produced, for the service to publish and record.
+#[derive(Debug, Default)]
+pub struct TickOutput {
+    /// Events that happened in this tick.
+    pub events: Vec<MissionEvent>,
+    /// Recorder events (reconfigurations, link loss, ...).
+    pub record_events: Vec<Event>,
+    /// The state log line (once flying).
+    pub record: Option<TickRecord>,
+}
+
+/// The mission logic: config, swarm, safety envelope and the per-vehicle roles.
+pub struct Mission {
+    cfg: MissionConfig,
+    envelope: SafetyEnvelope,
+    swarm: Swarm,
+    separation: SeparationMonitor,
+    vehicles: BTreeMap<u8, Vehicle>,
+    phase: Phase,
+    start_mode: StartMode,
+    start_requested: bool,
+    frame: Option<NedFrame>,
+    /// Mission group id (config) -> controller group id.
+    group_map: BTreeMap<u32, GroupId>,
+    /// Cruise altitude per config group.
+    cruise: BTreeMap<u32, f64>,
+    corrections: u64,
+    end_started_s: Option<f64>,
+    last_t_s: f64,
+    ticks: u64,
+    /// Overruns reported by the service, shown in the status.
+    pub overruns: u64,
+    rate_hz: f64,
+    missing_reported: bool,
+}
+
+fn ev(t_s: f64, kind: &str, uav: Option<u8>, detail: impl Into<String>) -> MissionEvent {
+    MissionEvent { t_s, kind: kind.into(), uav: uav.map(u32::from), detail: detail.into() }
+}
+
+fn lifecycle_name(l: Lifecycle) -> &'static str {
+    match l {
+        Lifecycle::Waiting => "waiting",
+        Lifecycle::Discovered => "discovered",
+        Lifecycle::Configured => "configured",
+        Lifecycle::Ready => "ready",
+        Lifecycle::Armed => "armed",
+        Lifecycle::Airborne => "airborne",
+        Lifecycle::InSwarm => "in_swarm",
+        Lifecycle::Holding => "holding",
+        Lifecycle::Landing => "landing",
+        Lifecycle::Landed => "landed",
+        Lifecycle::Lost => "lost",
+        Lifecycle::Recovered => "recovered",
+        Lifecycle::Preempted => "preempted",
+    }
+}
+
+fn swarm_err(e: SwarmError) -> CommandError {
+    match e {
+        SwarmError::UnknownUav(u) => CommandError::unknown(format!("unknown UAV {}", u % 1000)),
+        SwarmError::UavFailed(u) => CommandError::conflict(format!("UAV {} is lost (failed)", u % 1000)),
+        SwarmError::UnknownGroup(g) => CommandError::unknown(format!("unknown group {g}")),
+        SwarmError::Invalid(m) => CommandError::bad(m),
+    }
+}
+
+impl Mission {
+    /// A mission for `cfg`, flying in `swarm` (built from the config's world
+    /// and controller parameters).
+    pub fn new(cfg: MissionConfig, swarm: Swarm, start_mode: StartMode, now_s: f64) -> Self {
+        let envelope = SafetyEnvelope::new(cfg.safety.clone());
+        let separation = SeparationMonitor::new(cfg.safety.min_separation_m);
+        let vehicles = cfg
+            .vehicles
+            .iter()
+            .map(|v| {
+                (
+                    v.sysid,
+                    Vehicle {
+                        sysid: v.sysid,
+                        group: v.group,
+                        late: v.late,
+                        role: Role::Idle,
+                        gen: 0,
+                        join_group: None,
+                        stale: false,
+                        operator_hold: false,
+                        state: None,
+                        last_sp: None,
+                        expected_autopilot: v.autopilot.clone(),
+                    },
+                )
+            })
+            .collect();
+        let cruise = cfg.groups.iter().map(|g| (g.id, g.cruise_alt_m)).collect();
+        let rate_hz = cfg.mission.rate_hz;
+        let frame = cfg.mission.origin.map(|o| NedFrame::new(o.geodetic()));
+        Self {
+            cfg,
+            envelope,
+            swarm,
+            separation,
+            vehicles,
+            phase: Phase::Connecting { since_s: now_s },
+            start_mode,
+            start_requested: false,
+            frame,
+            group_map: BTreeMap::new(),
+            cruise,
+            corrections: 0,
+            end_started_s: None,
+            last_t_s: now_s,
+            ticks: 0,
+            overruns: 0,
+            rate_hz,
+            missing_reported: false,
+        }
+    }
+
+    /// The phase now.
+    pub fn phase(&self) -> Phase {
+        self.phase
+    }
+
+    /// The controller (for its world and snapshot).
+    pub fn swarm(&self) -> &Swarm {
+        &self.swarm
+    }
+
+    /// The separation monitor (every breach so far).
+    pub fn separation(&self) -> &SeparationMonitor {
+        &self.separation
+    }
+
+    /// The mission frame, once known.
+    pub fn frame(&self) -> Option<NedFrame> {
+        self.frame
+    }
+
+    /// True when the service may stop: the end action is done and the
+    /// config asks to exit, the mission aborted, or shutdown is complete.
+    pub fn finished(&self) -> bool {
+        match self.phase {
+            Phase::Done => self.cfg.mission.exit_when_done,
+            Phase::Aborted => true,
+            Phase::Shutdown { .. } => self.shutdown_complete(),
+            _ => false,
+        }
+    }
+
+    fn shutdown_complete(&self) -> bool {
+        self.vehicles.values().all(|v| !matches!(v.role, Role::HoldMode { confirmed: None }))
+    }
+
+    /// Per-vehicle result of the shutdown hold: (sysid, confirmed, detail).
+    pub fn shutdown_report(&self) -> Vec<(u8, bool, String)> {
+        self.vehicles
+            .values()
+            .filter_map(|v| match v.role {
+                Role::HoldMode { confirmed } => Some((
+                    v.sysid,
+                    confirmed == Some(true),
+                    match confirmed {
+                        Some(true) => "hold mode confirmed".to_string(),
+                        Some(false) => "hold mode NOT confirmed".to_string(),
+                        None => "hold mode requested, no confirmation yet".to_string(),
+                    },
+                )),
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// Starts the shutdown: every vehicle we control in the air is put in its
+    /// hold mode (ArduPilot LOITER, PX4 AUTO.LOITER).
+    pub fn begin_shutdown(&mut self, vehicles: &mut dyn Vehicles, now_s: f64) -> Vec<MissionEvent> {
+        let mut out =
+            vec![ev(now_s, "phase", None, "shutdown: putting every controlled vehicle in its hold mode")];
+        if matches!(self.phase, Phase::Shutdown { .. }) {
+            return out;
+        }
+        self.phase = Phase::Shutdown { since_s: now_s };
+        for v in self.vehicles.values_mut() {
+            let airborne = v.controlled_airborne()
+                || matches!(v.role, Role::Launching { .. })
+                || matches!(v.role, Role::Descending { sent: true, .. })
+                    && v.lifecycle() != Lifecycle::Landed;
+            let flying_state = v.state.as_ref().is_some_and(|s| s.armed);
+            if airborne && flying_state {
+                match vehicles.hold_mode(v.sysid, now_s) {
+                    Ok(()) => v.role = Role::HoldMode { confirmed: None },
+                    Err(e) => {
+                        out.push(ev(now_s, "hold_failed", Some(v.sysid), e));
+                        v.role = Role::HoldMode { confirmed: Some(false) };
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// Gives up waiting for shutdown confirmations (time limit reached).
+    pub fn shutdown_timeout(&mut self) {
+        for v in self.vehicles.values_mut() {
+            if v.role == (Role::HoldMode { confirmed: None }) {
+                v.role = Role::HoldMode { confirmed: Some(false) };
+            }
+        }
+    }
+
+    /// One control tick at mission time `now_s`.
+    pub fn tick(
+        &mut self,
+        vehicles: &mut dyn Vehicles,
+        commands: Vec<CommandRequest>,
+        now_s: f64,
+    ) -> TickOutput {
+        let mut out = TickOutput::default();
+        self.ticks += 1;
+        self.last_t_s = now_s;
+        vehicles.poll(now_s);
+        for (sysid, e) in vehicles.drain_events() {
+            self.on_session_event(sysid, e, now_s, &mut out);
+        }
+        for v in self.vehicles.values_mut() {
+            v.state = vehicles.state(v.sysid, now_s);
+        }
+        self.check_freshness(now_s, &mut out);
+        for req in commands {
+            let r = self.apply_command(vehicles, &req.command, now_s, &mut out);
+            match &r {
+                Ok(_) => out.events.push(ev(now_s, "command", None, format!("{:?}", req.command))),
+                Err(e) => {
+                    out.events.push(ev(now_s, "command_refused", None, format!("{:?}: {e}", req.command)))
+                }
+            }
+            let _ = req.reply.send(r);
+        }
+        self.advance_phase(vehicles, now_s, &mut out);
+        self.fly(vehicles, now_s, &mut out);
+        out
+    }
+
+    fn on_session_event(&mut self, sysid: u8, e: SessionEvent, now_s: f64, out: &mut TickOutput) {
+        let Some(v) = self.vehicles.get_mut(&sysid) else { return };
+        match e {
+            SessionEvent::Discovered { autopilot } => {
+                let name = autopilot_name(Some(autopilot));
+                if let Some(want) = &v.expected_autopilot {
+                    if want != name {
+                        tracing::warn!(sysid, expected = %want, got = name, "autopilot differs from the config");
+                    }
+                }
+                out.events.push(ev(now_s, "discovered", Some(sysid), name));
+            }
+            SessionEvent::Lost => {
+                let was = v.role;
+                out.events.push(ev(now_s, "lost", Some(sysid), "link lost (heartbeat timeout)"));
+                out.record_events.push(Event::LinkLost { uav: v.uav() });
+                if matches!(was, Role::Swarm | Role::Hold { .. } | Role::Ready | Role::Released { .. })
+                    || v.stale
+                {
+                    if self.swarm.fail(v.uav()).is_ok() {
+                        out.record_events.push(Event::Fail { uav: v.uav() });
+                    }
+                }
+                if !matches!(was, Role::Idle | Role::Landed | Role::Preempted) {
+                    v.role = Role::Lost;
+                }
+                if matches!(was, Role::HoldMode { confirmed: None }) {
+                    v.role = Role::HoldMode { confirmed: Some(false) };
+                }
+            }
+            SessionEvent::Recovered => {
+                out.events.push(ev(now_s, "recovered", Some(sysid), "heartbeat back"));
+                out.record_events.push(Event::LinkRecovered { uav: v.uav() });
+                if v.role == Role::Lost {
+                    v.role = Role::Recovered;
+                    if self.cfg.safety.rejoin == super::safety::RejoinPolicy::Auto
+                        && matches!(self.phase, Phase::Flying | Phase::Ending | Phase::Done)
+                    {
+                        v.join_group = Some(None);
+                    }
+                }
+            }
+            SessionEvent::Preempted { mode } => {
+                out.events.push(ev(
+                    now_s,
+                    "preempted",
+                    Some(sysid),
+                    format!("mode changed to {mode} by someone else"),
+                ));
+                out.record_events.push(Event::Preempted { uav: v.uav(), mode });
+                let _ = self.swarm.release(v.uav());
+                v.role = Role::Preempted;
+                v.join_group = None;
+            }
+            SessionEvent::OperationFinished { op, result } => match (op, &result, v.role) {
+                (Operation::Launch, Ok(()), Role::Launching { .. }) => {
+                    out.events.push(ev(now_s, "airborne", Some(sysid), "took off"));
+                    v.role = Role::Ready;
+                }
+                (Operation::Launch, Err(e), Role::Launching { .. }) => {
+                    out.events.push(ev(now_s, "launch_failed", Some(sysid), e.clone()));
+                    v.role = Role::Idle;
+                    v.join_group = None;
+                }
+                (Operation::Hold, r, Role::HoldMode { .. }) => {
+                    let ok = r.is_ok();
+                    out.events.push(ev(
+                        now_s,
+                        if ok { "hold_confirmed" } else { "hold_failed" },
+                        Some(sysid),
+                        r.clone().err().unwrap_or_else(|| "hold mode confirmed by heartbeat".into()),
+                    ));
+                    v.role = Role::HoldMode { confirmed: Some(ok) };
+                }
+                (Operation::Land | Operation::Rtl, Err(e), _) => {
+                    out.events.push(ev(now_s, "descend_failed", Some(sysid), e.clone()));
+                }
+                _ => {}
+            },
+            SessionEvent::StatusText { severity, text } if severity <= 4 => {
+                out.events.push(ev(now_s, "statustext", Some(sysid), text));
+            }
+            SessionEvent::Lifecycle { to: Lifecycle::Landed, .. } => {
+                if matches!(v.role, Role::Descending { .. }) {
+                    v.role = Role::Landed;
+                    out.events.push(ev(now_s, "landed", Some(sysid), "landed and disarmed"));
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// Stale telemetry: hold and out of the core until fresh again.
+    fn check_freshness(&mut self, now_s: f64, out: &mut TickOutput) {
+        let limit = self.cfg.safety.stale_telemetry_s;
+        for v in self.vehicles.values_mut() {
+            let age = v.state.as_ref().and_then(|s| s.telemetry_age_s).unwrap_or(f64::INFINITY);
+            let lost = v.lifecycle() == Lifecycle::Lost;
+            if !v.stale && v.role == Role::Swarm && age > limit && !lost {
+                v.stale = true;
+                let group = self.swarm.group_of(v.uav());
+                let _ = self.swarm.release(v.uav());
+                v.join_group = Some(group);
+                let pos = v.pos().unwrap_or_default();
+                v.role = Role::Hold { pos };
+                out.events.push(ev(
+                    now_s,
+                    "stale",
+                    Some(v.sysid),
+                    format!("telemetry {age:.1} s old: holding, out of the core"),
+                ));
+            } else if v.stale && age <= limit {
+                v.stale = false;
+                out.events.push(ev(now_s, "fresh", Some(v.sysid), "telemetry fresh again"));
+                if matches!(v.role, Role::Hold { .. }) && !v.operator_hold {
+                    v.role = Role::Ready;
+                }
+            }
+        }
+    }
+
+    fn advance_phase(&mut self, vehicles: &mut dyn Vehicles, now_s: f64, out: &mut TickOutput) {
+        match self.phase {
+            Phase::Connecting { since_s } => {
+                let ready: Vec<u8> = self
+                    .vehicles
+                    .values()
+                    .filter(|v| !v.late && matches!(v.lifecycle(), Lifecycle::Ready))
+                    .map(|v| v.sysid)
+                    .collect();
+                let expected = self.vehicles.values().filter(|v| !v.late).count();
+                let timed_out = now_s - since_s >= self.cfg.mission.connect_timeout_s;
+                let quorum = self.cfg.quorum();
+                if ready.len() == expected || (timed_out && ready.len() >= quorum) {
+                    if ready.len() < expected {
+                        let missing = self.missing(&ready);
+                        out.events.push(ev(
+                            now_s,
+                            "quorum",
+                            None,
+                            format!("starting with {} of {expected}; missing: {missing}", ready.len()),
+                        ));
+                    }
+                    self.ensure_frame(vehicles, &ready, now_s, out);
+                    if self.frame.is_none() {
+                        return;
+                    }
+                    self.phase = if self.start_mode == StartMode::Manual && !self.start_requested {
+                        Phase::WaitingStart
+                    } else {
+                        Phase::WaitingStart
+                    };
+                    out.events.push(ev(now_s, "phase", None, "connected"));
+                } else if timed_out {
+                    let missing = self.missing(&ready);
+                    out.events.push(ev(
+                        now_s,
+                        "aborted",
+                        None,
+                        format!(
+                            "only {} of {expected} vehicles ready after {:.0} s (quorum {quorum}); missing: {missing}",
+                            ready.len(),
+                            self.cfg.mission.connect_timeout_s
+                        ),
+                    ));
+                    self.phase = Phase::Aborted;
+                } else if !self.missing_reported && now_s - since_s > self.cfg.mission.connect_timeout_s / 2.0
+                {
+                    self.missing_reported = true;
+                    out.events.push(ev(
+                        now_s,
+                        "waiting",
+                        None,
+                        format!("still waiting for {}", self.missing(&ready)),
+                    ));
+                }
+            }
+            Phase::WaitingStart => {
+                if self.start_mode == StartMode::Auto || self.start_requested {
+                    self.schedule_launches(now_s);
+                    self.phase = Phase::TakingOff { since_s: now_s };
+                    out.events.push(ev(now_s, "phase", None, "taking off"));
+                }
+            }
+            Phase::TakingOff { since_s } => {
+                let pending = self
+                    .vehicles
+                    .values()
+                    .any(|v| matches!(v.role, Role::Launching { .. } | Role::LaunchAt { .. }));
+                let timed_out = now_s - since_s > self.cfg.mission.takeoff_timeout_s;
+                if !pending || timed_out {
+                    let ready: Vec<u8> =
+                        self.vehicles.values().filter(|v| v.role == Role::Ready).map(|v| v.sysid).collect();
+                    if ready.len() < self.cfg.quorum().min(self.vehicles.values().filter(|v| !v.late).count())
+                    {
+                        out.events.push(ev(
+                            now_s,
+                            "aborted",
+                            None,
+                            format!(
+                                "only {} vehicles airborne, below the quorum {}",
+                                ready.len(),
+                                self.cfg.quorum()
+                            ),
+                        ));
+                        for v in self.vehicles.values_mut() {
+                            if v.role == Role::Ready {
+                                v.role = Role::Hold { pos: v.pos().unwrap_or_default() };
+                            }
+                        }
+                        self.phase = Phase::Aborted;
+                        return;
+                    }
+                    self.form_groups(now_s, out);
+                    self.phase = Phase::Flying;
+                    out.events.push(ev(now_s, "phase", None, "flying"));
+                }
+            }
+            Phase::Flying => {
+                let any_active = self.vehicles.values().any(|v| v.role == Role::Swarm);
+                if any_active && self.swarm.all_arrived() {
+                    out.events.push(ev(now_s, "arrived", None, "every group has arrived"));
+                    self.begin_end_action(now_s);
+                    self.phase = Phase::Ending;
+                }
+            }
+            Phase::Ending => {
+                let busy = self.vehicles.values().any(|v| {
+                    matches!(v.role, Role::RtlClimb { .. })
+                        || matches!(v.role, Role::Descending { .. }) && v.lifecycle() != Lifecycle::Landed
+                });
+                if !busy {
+                    self.phase = Phase::Done;
+                    out.events.push(ev(now_s, "phase", None, "mission done"));
+                }
+            }
+            Phase::Done | Phase::Aborted => {}
+            Phase::Shutdown { .. } => {}
+        }
+        // Late or rejoining vehicles: launch when ready, join once airborne.
+        if matches!(self.phase, Phase::Flying | Phase::Ending | Phase::Done) {
+            let flying = self.phase == Phase::Flying;
+            for v in self.vehicles.values_mut() {
+                if v.late && v.role == Role::Idle && v.lifecycle() == Lifecycle::Ready && flying {
+                    v.join_group = Some(self.group_map.get(&v.group).copied());
+                }
+                if v.join_group.is_some() && v.role == Role::Idle && v.lifecycle() == Lifecycle::Ready {
+                    let alt_m = self.cruise.get(&v.group).copied().unwrap_or(10.0);
+                    match vehicles.launch(v.sysid, now_s, alt_m) {
+                        Ok(()) => {
+                            v.role = Role::Launching { alt_m };
+                            out.events.push(ev(
+                                now_s,
+                                "launch",
+                                Some(v.sysid),
+                                format!("taking off to {alt_m} m to join"),
+                            ));
+                        }
+                        Err(e) => {
+                            out.events.push(ev(now_s, "launch_failed", Some(v.sysid), e));
+                            v.join_group = None;
+                        }
+                    }
+                }
+                if v.role == Role::Recovered {
+                    if let Some(g) = v.join_group {
+                        vehicles.rejoin(v.sysid);
+                        v.gen += 1;
+                        v.role = Role::Ready;
+                        v.join_group = Some(g);
+                    }
+                }
+            }
+            // Hand airborne vehicles with a pending join to the swarm.
+            let ids: Vec<u8> = self
+                .vehicles
+                .values()
+                .filter(|v| v.role == Role::Ready && v.join_group.is_some() && !v.stale)
+                .map(|v| v.sysid)
+                .collect();
+            for id in ids {
+                let Some(v) = self.vehicles.get_mut(&id) else { continue };
+                let g = v.join_group.take().flatten();
+                let uav = v.uav();
+                if let Some(p) = v.pos() {
+                    // The controller needs a position to pick the nearest group.
+                    let _ = self.swarm.tick(&[UavState { id: uav, pos: p, vel: v.vel() }], now_s);
+                }
+                self.swarm.register(uav);
+                match self.swarm.join(uav, g) {
+                    Ok(gid) => {
+                        v.role = Role::Swarm;
+                        v.operator_hold = false;
+                        out.events.push(ev(now_s, "join", Some(id), format!("joined group {gid}")));
+                        out.record_events.push(Event::Join { uav, group: gid });
+                        if self.phase != Phase::Flying {
+                            self.phase = Phase::Flying;
+                        }
+                    }
+                    Err(e) => out.events.push(ev(now_s, "join_failed", Some(id), e.to_string())),
+                }
+            }
+        }
+    }
+
+    fn missing(&self, ready: &[u8]) -> String {
+        let m: Vec<String> = self
+            .vehicles
+            .values()
+            .filter(|v| !v.late && !ready.contains(&v.sysid))
+            .map(|v| {
+                format!(
+                    "sysid {} ({})",
+                    v.sysid,
+                    lifecycle_name(v.lifecycle()).replace("waiting", "no heartbeat")
+                )
+            })
+            .collect();
+        if m.is_empty() {
+            "none".into()
+        } else {
+            m.join(", ")
+        }
+    }
+
+    fn ensure_frame(&mut self, vehicles: &mut dyn Vehicles, ready: &[u8], now_s: f64, out: &mut TickOutput) {
+        if self.frame.is_none() {
+            let origin =
+                ready.iter().filter_map(|id| self.vehicles.get(id)).find_map(|v| v.state.as_ref()?.origin);
+            if let Some(o) = origin {
+                self.frame = Some(NedFrame::new(o));
+                out.events.push(ev(
+                    now_s,
+                    "origin",
+                    None,
+                    format!(
+                        "mission origin from the first vehicle's EKF origin: {:.7}, {:.7}",
+                        o.lat_deg, o.lon_deg
+                    ),
+                ));
+            }
+        }
+        if let Some(f) = self.frame {
+            vehicles.set_mission_frame(f);
+        }
+    }
+
+    /// Staggered takeoff: vehicles whose launch points are within
+    /// `shared_base_m` of an earlier one wait `takeoff_stagger_s` per
+    /// vehicle ahead of them on that base.
+    fn schedule_launches(&mut self, now_s: f64) {
+        let mut placed: Vec<Vec2> = Vec::new();
+        let share = self.cfg.mission.shared_base_m;
+        let stagger = self.cfg.mission.takeoff_stagger_s;
+        for v in self.vehicles.values_mut() {
+            if v.late || v.lifecycle() != Lifecycle::Ready {
+                continue;
+            }
+            let p = v.pos().map(|p| p.xy()).unwrap_or_default();
+            let ahead = placed.iter().filter(|q| (*q - p).norm() < share).count();
+            placed.push(p);
+            let alt_m = self.cruise.get(&v.group).copied().unwrap_or(10.0);
+            v.role = Role::LaunchAt { t_s: now_s + ahead as f64 * stagger, alt_m };
+        }
+    }
+
+    fn form_groups(&mut self, now_s: f64, out: &mut TickOutput) {
+        for g in &self.cfg.groups {
+            let members: Vec<UavId> = self
+                .vehicles
+                .values()
+                .filter(|v| v.group == g.id && v.role == Role::Ready)
+                .map(|v| v.uav())
+                .collect();
+            if members.is_empty() {
+                continue;
+            }
+            match self.swarm.add_group(GroupSpec {
+                members: members.clone(),
+                target: g.target,
+                cruise_alt_m: g.cruise_alt_m,
+            }) {
+                Ok(gid) => {
+                    self.group_map.insert(g.id, gid);
+                    out.events.push(ev(
+                        now_s,
+                        "group",
+                        None,
+                        format!("group {} formed with {members:?}", g.id),
+                    ));
+                }
+                Err(e) => out.events.push(ev(now_s, "group_failed", None, format!("group {}: {e}", g.id))),
+            }
+        }
+        for v in self.vehicles.values_mut() {
+            if v.role == Role::Ready && self.swarm.group_of(v.uav()).is_some() {
+                v.role = Role::Swarm;
+            }
+        }
+    }
+
+    fn begin_end_action(&mut self, now_s: f64) {
+        self.end_started_s = Some(now_s);
+        let stagger = self.cfg.mission.takeoff_stagger_s.max(0.5);
+        let mut k = 0.0;
+        for v in self.vehicles.values_mut() {
+            if v.role != Role::Swarm {
+                continue;
+            }
+            let pos = v.pos().unwrap_or_default();
+            match self.cfg.mission.on_arrival {
+                EndAction::Hold => v.role = Role::Hold { pos },
+                EndAction::Land => {
+                    v.role = Role::Descending { rtl: false, t_s: now_s + k * stagger, sent: false };
+                    k += 1.0;
+                }
+                EndAction::Rtl => {
+                    let climb = Vec3::new(pos.x, pos.y, pos.z - k * self.cfg.mission.rtl_stagger_m);
+                    v.role = Role::RtlClimb { pos: climb };
+                    k += 1.0;
+                }
+            }
+        }
+    }
+
+    /// The vehicles a selection names (all controlled ones when empty), or
+    /// the error naming the unknown or lost one.
+    fn select(&self, sel: &Selection) -> Result<Vec<u8>, CommandError> {
+        if sel.uavs.is_empty() {
+            return Ok(self
+                .vehicles
+                .values()
+                .filter(|v| v.controlled_airborne() || matches!(v.role, Role::Hold { .. }))
+                .map(|v| v.sysid)
+                .collect());
+        }
+        let mut out = Vec::new();
+        for &u in &sel.uavs {
+            let id = u8::try_from(u).map_err(|_| CommandError::unknown(format!("unknown UAV {u}")))?;
+            let v =
+                self.vehicles.get(&id).ok_or_else(|| CommandError::unknown(format!("unknown UAV {u}")))?;
+            match v.role {
+                Role::Lost => return Err(CommandError::conflict(format!("UAV {u} is lost (no link)"))),
+                Role::Preempted => {
+                    return Err(CommandError::conflict(format!(
+                        "UAV {u} was preempted (mode changed by someone else)"
+                    )))
+                }
+                _ => {}
+            }
+            out.push(id);
+        }
+        Ok(out)
+    }
+
+    fn check_target(&self, t: [f64; 2]) -> Result<Vec2, CommandError> {
+        let p = Vec2::new(t[0], t[1]);
+        if !p.iter().all(|x| x.is_finite()) {
+            return Err(CommandError::bad("target must be two finite numbers [north, east]"));
+        }
+        if !self.envelope.contains(p) {
+            return Err(CommandError::bad(format!(
+                "target [{}, {}] is outside the geofence (less its {} m margin)",
+                t[0], t[1], self.cfg.safety.geofence_margin_m
+            )));
+        }
+        if self.swarm.world().clearance(p, 10.0) < 0.0 {
+            return Err(CommandError::bad(format!("target [{}, {}] is inside an obstacle", t[0], t[1])));
+        }
+        Ok(p)
+    }
+
+    fn require_flying(&self) -> Result<(), CommandError> {
+        match self.phase {
+            Phase::Flying | Phase::Ending | Phase::Done => Ok(()),
+            p => Err(CommandError::conflict(format!("the mission is {}, not flying", p.name()))),
+        }
+    }
+
+    fn apply_command(
+        &mut self,
+        vehicles: &mut dyn Vehicles,
+        cmd: &Command,
+        now_s: f64,
+        out: &mut TickOutput,
+    ) -> Result<serde_json::Value, CommandError> {
+        use serde_json::json;
+        match cmd {
+            Command::Start => match self.phase {
+                Phase::Connecting { .. } | Phase::WaitingStart => {
+                    self.start_requested = true;
+                    Ok(json!({"ok": true, "phase": self.phase.name()}))
+                }
+                p => Err(CommandError::conflict(format!("the mission has already started ({})", p.name()))),
+            },
+            Command::Dispatch { uavs, target } => {
+                self.require_flying()?;
+                let t = self.check_target(*target)?;
+                let ids = self.select(&Selection { uavs: uavs.clone() })?;
+                let mut uav_ids = Vec::new();
+                for id in &ids {
+                    let v = &self.vehicles[id];
+                    if !matches!(
+                        v.role,
+                        Role::Swarm | Role::Hold { .. } | Role::Released { .. } | Role::Ready
+                    ) {
+                        return Err(CommandError::conflict(format!("UAV {id} is not flying under control")));
+                    }
+                    uav_ids.push(v.uav());
+                }
+                let gid = self.swarm.dispatch(&uav_ids, t).map_err(swarm_err)?;
+                for id in &ids {
+                    if let Some(v) = self.vehicles.get_mut(id) {
+                        v.role = Role::Swarm;
+                        v.operator_hold = false;
+                    }
+                }
+                if self.phase != Phase::Flying {
+                    self.phase = Phase::Flying;
+                }
+                out.record_events.push(Event::Dispatch { uavs: uav_ids, group: gid, target: t });
+                Ok(json!({"group": gid, "uavs": ids, "target": target}))
+            }
+            Command::SetTarget { group, target } => {
+                self.require_flying()?;
+                let t = self.check_target(*target)?;
+                self.swarm.set_target(*group, t).map_err(swarm_err)?;
+                out.record_events.push(Event::SetTarget { group: *group, target: t });
+                for v in self.vehicles.values_mut() {
+                    if self.swarm.group_of(v.uav()) == Some(*group)
+                        && matches!(v.role, Role::Hold { .. })
+                        && !v.operator_hold
+                    {
+                        v.role = Role::Swarm;
+                    }
+                }
+                self.phase = Phase::Flying;
+                Ok(json!({"group": group, "target": target}))
+            }
+            Command::Join { uavs, group } => {
+                self.require_flying()?;
+                if let Some(g) = group {
+                    if !self.swarm.group_ids().contains(g) {
+                        return Err(CommandError::unknown(format!("unknown group {g}")));
+                    }
+                }
+                let ids = self.select(&Selection { uavs: uavs.clone() })?;
+                for id in &ids {
+                    let v = self
+                        .vehicles
+                        .get_mut(id)
+                        .ok_or_else(|| CommandError::unknown(format!("unknown UAV {id}")))?;
+                    match v.role {
+                        Role::Swarm => {}
+                        Role::Idle if v.lifecycle() == Lifecycle::Ready => v.join_group = Some(*group),
+                        Role::Idle => {
+                            return Err(CommandError::conflict(format!(
+                                "UAV {id} is not ready to take off ({})",
+                                lifecycle_name(v.lifecycle())
+                            )))
+                        }
+                        Role::Recovered => v.join_group = Some(*group),
+                        Role::Ready | Role::Hold { .. } | Role::Released { .. } => {
+                            v.role = Role::Ready;
+                            v.operator_hold = false;
+                            v.join_group = Some(*group);
+                        }
+                        _ => return Err(CommandError::conflict(format!("UAV {id} cannot join now"))),
+                    }
+                }
+                Ok(json!({"uavs": ids, "group": group}))
+            }
+            Command::Release(sel) => {
+                let ids = self.select(sel)?;
+                for id in &ids {
+                    let v = self
+                        .vehicles
+                        .get_mut(id)
+                        .ok_or_else(|| CommandError::unknown(format!("unknown UAV {id}")))?;
+                    let _ = self.swarm.release(v.uav());
+                    out.record_events.push(Event::Release { uav: v.uav() });
+                    v.role = Role::Released { pos: v.pos().unwrap_or_default() };
+                }
+                Ok(json!({"released": ids}))
+            }
+            Command::Hold(sel) => {
+                let ids = self.select(sel)?;
+                for id in &ids {
+                    let Some(v) = self.vehicles.get_mut(id) else { continue };
+                    if let Some(p) = v.pos() {
+                        if v.controlled_airborne() {
+                            v.operator_hold = true;
+                            v.role = Role::Hold { pos: p };
+                        }
+                    }
+                }
+                out.record_events.push(Event::Other { name: "hold".into(), data: json!({"uavs": ids}) });
+                Ok(json!({"holding": ids}))
+            }
+            Command::Resume(sel) => {
+                let ids = self.select(sel)?;
+                for id in &ids {
+                    let Some(v) = self.vehicles.get_mut(id) else { continue };
+                    if matches!(v.role, Role::Hold { .. }) && !v.stale {
+                        v.operator_hold = false;
+                        v.role =
+                            if self.swarm.group_of(v.uav()).is_some() { Role::Swarm } else { Role::Ready };
+                    }
+                }
+                if self.phase == Phase::Done || self.phase == Phase::Ending {
+                    self.phase = Phase::Flying;
+                }
+                out.record_events.push(Event::Other { name: "resume".into(), data: json!({"uavs": ids}) });
+                Ok(json!({"resumed": ids}))
+            }
+            Command::Land(sel) | Command::Rtl(sel) => {
+                let rtl = matches!(cmd, Command::Rtl(_));
+                let ids = self.select(sel)?;
+                let stagger = self.cfg.mission.takeoff_stagger_s.max(0.5);
+                for (k, id) in ids.iter().enumerate() {
+                    let Some(v) = self.vehicles.get_mut(id) else { continue };
+                    if !v.controlled_airborne() {
+                        continue;
+                    }
+                    let _ = self.swarm.release(v.uav());
+                    let pos = v.pos().unwrap_or_default();
+                    v.role = if rtl {
+                        Role::RtlClimb {
+                            pos: Vec3::new(pos.x, pos.y, pos.z - k as f64 * self.cfg.mission.rtl_stagger_m),
+                        }
+                    } else {
+                        Role::Descending { rtl: false, t_s: now_s + k as f64 * stagger, sent: false }
+                    };
+                }
+                let _ = vehicles;
+                out.record_events.push(Event::Other {
+                    name: if rtl { "rtl" } else { "land" }.into(),
+                    data: json!({"uavs": ids}),
+                });
+                Ok(json!({ if rtl { "rtl" } else { "landing" }: ids }))
+            }
+        }
+    }
+
+    /// The per-tick flight: launches due, the controller, the envelope, the
+    /// hold setpoints, the descents.
+    fn fly(&mut self, vehicles: &mut dyn Vehicles, now_s: f64, out: &mut TickOutput) {
+        if matches!(self.phase, Phase::Shutdown { .. }) {
+            return;
+        }
+        // Launches due.
+        for v in self.vehicles.values_mut() {
+            if let Role::LaunchAt { t_s, alt_m } = v.role {
+                if now_s >= t_s {
+                    match vehicles.launch(v.sysid, now_s, alt_m) {
+                        Ok(()) => {
+                            v.role = Role::Launching { alt_m };
+                            out.events.push(ev(
+                                now_s,
+                                "launch",
+                                Some(v.sysid),
+                                format!("arming, takeoff to {alt_m} m"),
+                            ));
+                        }
+                        Err(e) => {
+                            v.role = Role::Idle;
+                            out.events.push(ev(now_s, "launch_failed", Some(v.sysid), e));
+                        }
+                    }
+                }
+            }
+        }
+        // One snapshot of every live vehicle in the mission frame.
+        let mut states: Vec<UavState> = Vec::new();
+        let mut by_uav: BTreeMap<UavId, u8> = BTreeMap::new();
+        for v in self.vehicles.values() {
+            let live =
+                matches!(v.role, Role::Swarm | Role::Hold { .. } | Role::Ready | Role::Released { .. })
+                    || matches!(v.role, Role::RtlClimb { .. } | Role::Descending { .. } | Role::Recovered);
+            if !live {
+                continue;
+            }
+            if let Some(p) = v.pos() {
+                states.push(UavState { id: v.uav(), pos: p, vel: v.vel() });
+                by_uav.insert(v.uav(), v.sysid);
+            }
+        }
+        let flying = matches!(self.phase, Phase::Flying | Phase::Ending | Phase::Done);
+        let setpoints =
+            if flying && !states.is_empty() { self.swarm.tick(&states, now_s) } else { Vec::new() };
+        if flying {
+            for b in self.separation.check(&states, now_s) {
+                let (a, c) = (b.pair.0 % 1000, b.pair.1 % 1000);
+                tracing::warn!(uav_a = a, uav_b = c, distance_m = b.min_distance_m, "separation breach");
+                out.events.push(ev(
+                    now_s,
+                    "breach",
+                    None,
+                    format!(
+                        "separation breach: UAVs {a} and {c} at {:.2} m (minimum {} m)",
+                        b.min_distance_m, self.cfg.safety.min_separation_m
+                    ),
+                ));
+                out.record_events.push(Event::Other {
+                    name: "separation_breach".into(),
+                    data: serde_json::json!({"uavs": [a, c], "distance_m": b.min_distance_m}),
+                });
+            }
+        }
+        let sp_by: BTreeMap<UavId, Setpoint> = setpoints.into_iter().map(|s| (s.id, s)).collect();
+        let stagger = self.cfg.mission.takeoff_stagger_s.max(0.5);
+        for v in self.vehicles.values_mut() {
+            let cur = v.pos();
+            let uav_id = v.uav();
+            let hold_at =
+                |p: Vec3| Setpoint { id: uav_id, pos: p, vel: Vec3::zeros(), forces: Default::default() };
+            let cruise_alt = self.cruise.get(&v.group).copied().unwrap_or(10.0);
+            let want: Option<Setpoint> = match v.role {
+                Role::Swarm => sp_by.get(&v.uav()).copied().or_else(|| cur.map(hold_at)),
+                Role::Hold { pos } | Role::Released { pos } => Some(hold_at(pos)),
+                Role::Ready => cur.map(|p| hold_at(Vec3::new(p.x, p.y, -cruise_alt.max(-p.z)))),
+                Role::RtlClimb { pos } => {
+                    let reached = cur.is_some_and(|c| (c.z - pos.z).abs() < 1.0);
+                    if reached {
+                        v.role = Role::Descending { rtl: true, t_s: now_s, sent: false };
+                    }
+                    Some(hold_at(pos))
+                }
+                Role::Descending { sent: false, .. } => cur.map(hold_at),
+                _ => None,
+            };
+            if let Role::Descending { rtl, t_s, sent: false } = v.role {
+                if now_s >= t_s {
+                    let r = if rtl { vehicles.rtl(v.sysid, now_s) } else { vehicles.land(v.sysid, now_s) };
+                    match r {
+                        Ok(()) => {
+                            v.role = Role::Descending { rtl, t_s, sent: true };
+                            out.events.push(ev(
+                                now_s,
+                                if rtl { "rtl" } else { "land" },
+                                Some(v.sysid),
+                                "requested",
+                            ));
+                        }
+                        Err(e) => {
+                            out.events.push(ev(now_s, "descend_failed", Some(v.sysid), e));
+                            v.role = Role::Descending { rtl, t_s: now_s + stagger, sent: false };
+                        }
+                    }
+                    continue;
+                }
+            }
+            let Some(sp) = want else { continue };
+            let (safe, fixes) = self.envelope.apply(&sp, cur.unwrap_or(sp.pos));
+            if !fixes.is_empty() {
+                self.corrections += 1;
+                tracing::debug!(sysid = v.sysid, ?fixes, "safety envelope corrected a setpoint");
+            }
+            let target = if safe.vel.norm() > 0.0 {
+                Target::PositionVelocity(safe.pos, safe.vel)
+            } else {
+                Target::Position(safe.pos)
+            };
+            if let Err(e) = vehicles.setpoint(v.sysid, now_s, target) {
+                tracing::debug!(sysid = v.sysid, error = %e, "setpoint not sent");
+            }
+            v.last_sp = Some(safe);
+        }
+        if flying {
+            out.record = Some(self.tick_record(now_s, &by_uav));
+        }
+    }
+
+    fn tick_record(&self, now_s: f64, live: &BTreeMap<UavId, u8>) -> TickRecord {
+        let snap = self.swarm.snapshot();
+        let mut uavs = Vec::new();
+        for v in self.vehicles.values() {
+            let Some(p) = v.pos() else { continue };
+            if !live.contains_key(&v.uav()) && !matches!(v.role, Role::Lost) {
+                continue;
+            }
+            let st = UavState { id: v.sysid as UavId, pos: p, vel: v.vel() };
+            let group = self.swarm.group_of(v.uav());
+            let mut rec = UavRecord::new(&st, group, v.last_sp.as_ref());
+            rec.live = !matches!(v.role, Role::Lost);
+            uavs.push(rec);
+        }
+        let groups = snap
+            .groups
+            .iter()
+            .map(|g| GroupRecord {
+                id: g.id,
+                core: g.core,
+                target: g.target,
+                alt_m: g.cruise_alt_m,
+                members: g.members.iter().map(|m| m % 1000).collect(),
+                joining: g.joining.iter().map(|m| m % 1000).collect(),
+            })
+            .collect();
+        TickRecord { t_s: now_s, uavs, groups }
+    }
+
+    /// The status snapshot for the API and the terminal.
+    pub fn status(&self) -> Status {
+        let snap = self.swarm.snapshot();
+        let targets: BTreeMap<GroupId, Vec2> = snap.groups.iter().map(|g| (g.id, g.target)).collect();
+        let vehicles = self
+            .vehicles
+            .values()
+            .map(|v| {
+                let s = v.state.as_ref();
+                let group = self.swarm.group_of(v.uav());
+                let pos = v.pos();
+                let state = match v.role {
+                    Role::Released { .. } => "released".to_string(),
+                    Role::Hold { .. } if v.lifecycle() == Lifecycle::InSwarm => "holding".to_string(),
+                    _ => lifecycle_name(v.lifecycle()).to_string(),
+                };
+                VehicleStatus {
+                    sysid: v.sysid,
+                    autopilot: autopilot_name(s.and_then(|s| s.autopilot)).to_string(),
+                    state,
+                    pos: pos.map(|p| [p.x, p.y, p.z]),
+                    vel: s.and_then(|s| s.velocity_mps),
+                    group,
+                    distance_to_target_m: match (group.and_then(|g| targets.get(&g)), pos) {
+                        (Some(t), Some(p)) => Some((p.xy() - t).norm()),
+                        _ => None,
+                    },
+                    link: LinkHealth {
+                        heartbeat_age_s: s.and_then(|s| s.heartbeat_age_s),
+                        telemetry_age_s: s.and_then(|s| s.telemetry_age_s),
+                        lost: v.lifecycle() == Lifecycle::Lost,
+                        stale: v.stale,
+                        frames_in: s.map(|s| s.counters.frames_in).unwrap_or(0),
+                        frames_out: s.map(|s| s.counters.frames_out).unwrap_or(0),
+                    },
+                }
+            })
+            .collect();
+        let groups = snap
+            .groups
+            .iter()
+            .map(|g| GroupStatus {
+                id: g.id,
+                members: g.members.iter().map(|m| m % 1000).collect(),
+                core: Some([g.core.x, g.core.y]),
+                target: [g.target.x, g.target.y],
+                cruise_alt_m: g.cruise_alt_m,
+                mu_t: g.mu_t,
+                phase: serde_json::to_value(g.phase)
+                    .ok()
+                    .and_then(|v| v.as_str().map(str::to_string))
+                    .unwrap_or_default(),
+            })
+            .collect();
+        let virtual_obstacles = snap.fills.iter().map(|f| [f.center.x, f.center.y, f.radius_m]).collect();
+        Status {
+            mission: MissionStatus {
+                name: self.cfg.mission.name.clone(),
+                phase: self.phase.name().into(),
+                t_s: self.last_t_s,
+                ticks: self.ticks,
+                overruns: self.overruns,
+                rate_hz: self.rate_hz,
+                separation_breaches: self.separation.breaches.len(),
+                min_separation_m: self
+                    .separation
+                    .min_seen_m
+                    .is_finite()
+                    .then_some(self.separation.min_seen_m),
+                envelope_corrections: self.corrections,
+            },
+            vehicles,
+            groups,
+            virtual_obstacles,
+        }
+    }
+
+    /// UAV statuses by sysid as the controller sees them (for tests and the summary).
+    pub fn uav_status(&self, sysid: u8) -> Option<UavStatus> {
+        let v = self.vehicles.get(&sysid)?;
+        self.swarm.snapshot().uavs.iter().find(|u| u.id == v.uav()).map(|u| u.status)
+    }
+}
+
+fn autopilot_name(a: Option<Autopilot>) -> &'static str {
+    match a {
+        Some(Autopilot::ArduPilot) => "ardupilot",
+        Some(Autopilot::Px4) => "px4",
+        Some(Autopilot::Other(_)) => "other",
+        None => "unknown",
+    }
+}
