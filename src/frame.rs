@@ -99,9 +99,10 @@ impl NedFrame {
     pub fn new(origin: Geodetic) -> Self {
         let (lat, lon) = (origin.lat_deg.to_radians(), origin.lon_deg.to_radians());
         let (sl, cl, so, co) = (lat.sin(), lat.cos(), lon.sin(), lon.cos());
+        #[rustfmt::skip]
         let rot = nalgebra::Matrix3::new(
-            -sl * co, -sl * so, cl, //
-            -so, co, 0.0, //
+            -sl * co, -sl * so, cl,
+            -so, co, 0.0,
             -cl * co, -cl * so, -sl,
         );
         Self { origin, origin_ecef: origin.to_ecef(), rot }

@@ -5,14 +5,14 @@
 //! real or built-in `sitl` autopilots) are its two drivers. See DESIGN.md in
 //! the README's design section for the layout and its reasons.
 
-pub mod frame;
-pub mod logging;
-pub mod world;
 pub mod apf;
-pub mod swarm;
-pub mod sim;
-pub mod report;
-pub mod link;
-pub mod sitl;
-pub mod commander;
 pub mod api;
+pub mod commander;
+pub mod frame;
+pub mod link;
+pub mod logging;
+pub mod report;
+pub mod sim;
+pub mod sitl;
+pub mod swarm;
+pub mod world;
