@@ -18,7 +18,7 @@ pub use params::ControllerParams;
 
 use crate::apf;
 use crate::frame::{Vec2, Vec3};
-use crate::world::{ObstacleHit, ObstacleId, World};
+use crate::world::{Aabb, ObstacleHit, ObstacleId, World};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashMap, VecDeque};
 use wavefront::BoolRaster;
@@ -1201,9 +1201,10 @@ impl Swarm {
         if ext.x * ext.y / (res * res) > MAX_CELLS {
             res = (ext.x * ext.y / MAX_CELLS).sqrt();
         }
-        let (w, h) = ((ext.x / res).ceil() as usize, (ext.y / res).ceil() as usize);
         let hw = p.corridor_half_width_m;
-        let base = BoolRaster::from_fn(lo, res, w, h, |c| self.world.clearance(c, alt) < hw);
+        let occ = self.world.rasterize(Aabb::new(lo, hi), res, alt, hw);
+        let base = BoolRaster::from_occupancy(&occ);
+        let (w, h) = (base.width, base.height);
         let mut with = base.clone();
         for iy in 0..h {
             for ix in 0..w {

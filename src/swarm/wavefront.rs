@@ -7,6 +7,7 @@
 //! shortest path in open space, exact along the axes and diagonals).
 
 use crate::frame::Vec2;
+use crate::world::OccupancyRaster;
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
@@ -70,6 +71,21 @@ impl BoolRaster {
         ix >= self.width
             || iy >= self.height
             || self.blocked.get(iy * self.width + ix).copied().unwrap_or(true)
+    }
+
+    /// The world's occupancy raster ([`crate::world::World::rasterize`]:
+    /// rows north, columns east) in this layout.
+    pub fn from_occupancy(r: &OccupancyRaster) -> Self {
+        let (w, h) = (r.rows, r.cols);
+        let mut blocked = vec![true; w * h];
+        if r.cells.len() == w * h {
+            for ix in 0..w {
+                for iy in 0..h {
+                    blocked[iy * w + ix] = r.cells[ix * h + iy];
+                }
+            }
+        }
+        Self { origin: r.origin, resolution_m: r.cell_m, width: w, height: h, blocked }
     }
 
     /// Marks a cell free (used to open the start and goal cells of a query).
