@@ -8,6 +8,7 @@
 
 use super::safety::SafetyConfig;
 use crate::frame::{Geodetic, Vec2};
+use crate::swarm::ControllerParams;
 use crate::world::MapConfig;
 use serde::{Deserialize, Serialize};
 use std::net::SocketAddr;
@@ -145,8 +146,6 @@ pub struct MissionSection {
     pub takeoff_stagger_s: f64,
     /// Vehicles whose launch points are closer than this share a base, metres.
     pub shared_base_m: f64,
-    /// A vehicle within this distance of its group's target has arrived, metres.
-    pub arrival_radius_m: f64,
     /// What to do once every group has arrived (`hold`, `land`, `rtl`).
     #[serde(alias = "end_action")]
     pub on_arrival: EndAction,
@@ -173,7 +172,6 @@ impl Default for MissionSection {
             takeoff_timeout_s: 60.0,
             takeoff_stagger_s: 2.0,
             shared_base_m: 6.0,
-            arrival_radius_m: 4.0,
             on_arrival: EndAction::Hold,
             exit_when_done: false,
             rtl_stagger_m: 3.0,
@@ -292,7 +290,7 @@ struct RawConfig {
     #[serde(default)]
     world: Option<MapConfig>,
     #[serde(default)]
-    controller: Option<toml::Table>,
+    controller: Option<ControllerParams>,
     #[serde(default)]
     vehicles: Vec<VehicleSection>,
     #[serde(default)]
@@ -340,8 +338,8 @@ pub struct MissionConfig {
     pub signing: Option<SigningSection>,
     /// `[world]` (relative paths are relative to the config file's folder).
     pub world: MapConfig,
-    /// `[controller]`, as written (handed to the controller).
-    pub controller: toml::Table,
+    /// `[controller]`: the controller's gains and limits.
+    pub controller: ControllerParams,
     /// `[[vehicles]]`.
     pub vehicles: Vec<VehicleConfig>,
     /// `[[groups]]`.

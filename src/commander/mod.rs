@@ -6,5 +6,7 @@ pub mod cli;
 pub mod config;
 pub mod mission;
 pub mod safety;
+pub mod service;
 pub mod status;
+pub mod transport;
 pub mod vehicles;

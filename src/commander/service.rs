@@ -1,0 +1,429 @@
+//! The running commander: opens the endpoints, the run folder and the API,
+//! then runs the fixed-rate control loop until the mission is finished or
+//! the service is cancelled (SIGINT / SIGTERM), putting every controlled
+//! vehicle in its hold mode on the way out.
+//!
+//! The loop is a tokio interval with `MissedTickBehavior::Skip`: a tick that
+//! runs late is counted as an overrun and the ticks it overlapped are
+//! skipped, never run in a burst (a burst would send stale setpoints). The
+//! GCS heartbeat is sent from the loop itself at 1 Hz of mission time, so a
+//! stalled loop stops it and the autopilots' own GCS failsafes can act.
+
+use super::config::{MissionConfig, StartMode};
+use super::mission::{Mission, Phase};
+use super::status::{CommandRequest, MissionEvent, Status};
+use super::transport::{Transport, TransportError};
+use super::vehicles::Vehicles;
+use crate::link::codec::{SigningConfig, SigningKey};
+use crate::link::session::{Session, SessionConfig};
+use crate::link::tlog::TlogWriter;
+use crate::report::{RecorderOptions, RunRecorder, Summary};
+use crate::sitl::clock::SimClock;
+use crate::swarm::Swarm;
+use crate::world::World;
+use std::collections::BTreeMap;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::Duration;
+use tokio::sync::{broadcast, mpsc, watch};
+use tokio::task::JoinHandle;
+use tokio_util::sync::CancellationToken;
+use tokio_util::task::TaskTracker;
+
+/// Errors that stop the commander before or while it flies.
+#[derive(Debug, thiserror::Error)]
+pub enum CommanderError {
+    /// A vehicle endpoint could not be opened.
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+    /// The `[world]` map could not be built.
+    #[error("{0}")]
+    World(#[from] crate::world::MapError),
+    /// The run folder or its files could not be written.
+    #[error("{0}")]
+    Report(#[from] crate::report::ReportError),
+    /// The tlog could not be created.
+    #[error("{path}: {message}")]
+    Tlog {
+        /// The tlog path.
+        path: PathBuf,
+        /// Why.
+        message: String,
+    },
+    /// The API could not start.
+    #[error(transparent)]
+    Api(#[from] crate::api::ApiError),
+    /// The signing key could not be read.
+    #[error("[signing] key_file: {0}")]
+    Signing(String),
+}
+
+/// How one run of the service is set up (beyond the mission file).
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// The run folder (mission.tlog, state/events jsonl, summary, plots).
+    pub out_dir: PathBuf,
+    /// Overrides `[mission] start`.
+    pub start: Option<StartMode>,
+    /// The mission clock (a sped-up one for the demo and tests).
+    pub clock: SimClock,
+    /// Overrides `[api] bind` (port 0 picks a free port); `None` keeps the config's.
+    pub api_bind: Option<SocketAddr>,
+    /// Print a live status line on stderr.
+    pub status_line: bool,
+    /// How long to wait for hold-mode confirmations at shutdown (mission time), seconds.
+    pub shutdown_timeout_s: f64,
+    /// Render SVG plots at the end.
+    pub plots: bool,
+}
+
+impl RunOptions {
+    /// Defaults: `runs/<UTC timestamp>/`, wall clock, status line on.
+    pub fn new(out_dir: PathBuf) -> Self {
+        Self {
+            out_dir,
+            start: None,
+            clock: SimClock::wall(),
+            api_bind: None,
+            status_line: true,
+            shutdown_timeout_s: 8.0,
+            plots: true,
+        }
+    }
+}
+
+/// The default run folder: `runs/<UTC timestamp>/`.
+pub fn default_out_dir() -> PathBuf {
+    PathBuf::from("runs").join(chrono::Utc::now().format("%Y%m%dT%H%M%SZ").to_string())
+}
+
+/// What a finished run reports.
+#[derive(Debug, Clone)]
+pub struct RunReport {
+    /// The recorder's summary (same metrics as an offline simulation).
+    pub summary: Option<Summary>,
+    /// The last status published.
+    pub status: Status,
+    /// Every mission event.
+    pub events: Vec<MissionEvent>,
+    /// Shutdown: (sysid, hold confirmed, detail) per vehicle put in hold mode.
+    pub shutdown: Vec<(u8, bool, String)>,
+    /// Ticks that overran their period.
+    pub overruns: u64,
+    /// The run folder.
+    pub out_dir: PathBuf,
+    /// Mission time at the end, seconds.
+    pub duration_s: f64,
+}
+
+/// A started commander.
+pub struct Handle {
+    /// Send operator commands (as the API does).
+    pub commands: mpsc::Sender<CommandRequest>,
+    /// The latest status, once per tick.
+    pub status: watch::Receiver<Status>,
+    /// Mission events.
+    pub events: broadcast::Sender<MissionEvent>,
+    /// Where the API listens, when enabled.
+    pub api_addr: Option<SocketAddr>,
+    /// The control loop; resolves when the run is over.
+    pub task: JoinHandle<RunReport>,
+}
+
+fn session_configs(
+    cfg: &MissionConfig,
+    signing: &Option<SigningConfig>,
+    unix_us: u64,
+) -> BTreeMap<u8, Session> {
+    cfg.vehicles
+        .iter()
+        .map(|v| {
+            let mut sc = SessionConfig::new(v.sysid);
+            sc.gcs_sysid = cfg.mission.gcs_sysid;
+            sc.telemetry_rate_hz = cfg.mission.rate_hz;
+            sc.link_timeout_s = cfg.safety.link_timeout_s;
+            sc.takeoff_timeout_s = cfg.mission.takeoff_timeout_s;
+            sc.mission_origin = cfg.mission.origin.map(|o| o.geodetic());
+            sc.signing = signing.clone();
+            sc.unix_us_at_start = unix_us;
+            sc.auto_rejoin = false;
+            (v.sysid, Session::new(sc, 0.0))
+        })
+        .collect()
+}
+
+/// Opens everything and starts the control loop. Errors here (an endpoint
+/// that cannot be bound or reached, a bad map, an API that cannot start)
+/// are reported before anything flies.
+pub async fn start(
+    cfg: MissionConfig,
+    opts: RunOptions,
+    cancel: CancellationToken,
+    tracker: &TaskTracker,
+) -> Result<Handle, CommanderError> {
+    let base_dir = cfg.path.parent().map(PathBuf::from).unwrap_or_default();
+    let origin = cfg.mission.origin.map(|o| o.geodetic());
+    let world = World::from_config_at(&cfg.world, &cfg.path, &base_dir, origin)?;
+    let swarm = Swarm::new(cfg.controller.clone(), world.clone());
+    let signing = match &cfg.signing {
+        None => None,
+        Some(s) => {
+            let key = match (&s.passphrase, &s.key_file) {
+                (Some(p), _) => SigningKey::from_passphrase(p),
+                (None, Some(f)) => SigningKey::from_file(&base_dir.join(f))
+                    .map_err(|e| CommanderError::Signing(e.to_string()))?,
+                (None, None) => return Err(CommanderError::Signing("give passphrase or key_file".into())),
+            };
+            let mut sc = SigningConfig::new(key);
+            sc.require_signed = s.require_signed;
+            Some(sc)
+        }
+    };
+    std::fs::create_dir_all(&opts.out_dir)
+        .map_err(|e| CommanderError::Tlog { path: opts.out_dir.clone(), message: e.to_string() })?;
+    let tlog_path = opts.out_dir.join("mission.tlog");
+    let tlog = TlogWriter::create(&tlog_path)
+        .map_err(|e| CommanderError::Tlog { path: tlog_path.clone(), message: e.to_string() })?;
+    let io_cancel = CancellationToken::new();
+    let transport = Transport::open(&cfg, signing.clone(), Some(tlog), io_cancel.clone(), tracker).await?;
+    let sessions = session_configs(&cfg, &signing, transport.unix_us_at_start());
+
+    let bounds = recorder_bounds(&cfg, &world);
+    let rec_opts = RecorderOptions {
+        arrival_radius_m: cfg.controller.arrival_radius_m,
+        collision_m: cfg.safety.min_separation_m.min(1.0),
+        settle_s: 0.0,
+        state_every_s: Some(0.0),
+        plots: opts.plots,
+        ..RecorderOptions::default()
+    };
+    let raster_alt = cfg.groups.first().map(|g| g.cruise_alt_m).unwrap_or(10.0);
+    let recorder =
+        RunRecorder::create(&opts.out_dir, &cfg.mission.name, rec_opts, &world, bounds, raster_alt)?;
+
+    let (cmd_tx, cmd_rx) = mpsc::channel(64);
+    let now0 = opts.clock.now_s();
+    let start_mode = opts.start.unwrap_or(cfg.mission.start);
+    let mission = Mission::new(cfg.clone(), swarm, start_mode, now0);
+    let (status_tx, status_rx) = watch::channel(mission.status());
+    let (events_tx, _) = broadcast::channel(1024);
+
+    let mut api_addr = None;
+    if cfg.api.enabled {
+        let state = crate::api::ApiState {
+            commands: cmd_tx.clone(),
+            status: status_rx.clone(),
+            events: events_tx.clone(),
+            token: cfg.api.token.clone(),
+        };
+        let bind = opts.api_bind.unwrap_or(cfg.api.bind);
+        api_addr = Some(crate::api::serve(bind, state, io_cancel.clone(), tracker).await?);
+    }
+    let lp = Loop {
+        cfg,
+        opts,
+        mission,
+        sessions,
+        transport,
+        recorder: Some(recorder),
+        world,
+        cmd_rx,
+        status_tx,
+        events_tx: events_tx.clone(),
+        cancel,
+        io_cancel,
+        events: Vec::new(),
+    };
+    let task = tokio::spawn(lp.run());
+    Ok(Handle { commands: cmd_tx, status: status_rx, events: events_tx, api_addr, task })
+}
+
+fn recorder_bounds(cfg: &MissionConfig, world: &World) -> [f64; 4] {
+    let mut pts: Vec<[f64; 2]> = cfg.safety.geofence.clone();
+    if pts.is_empty() {
+        if let Some(b) = world.bounds() {
+            pts.push([b.min.x, b.min.y]);
+            pts.push([b.max.x, b.max.y]);
+        }
+        pts.push([0.0, 0.0]);
+        for g in &cfg.groups {
+            pts.push([g.target.x, g.target.y]);
+        }
+    }
+    let (mut a, mut b) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for p in &pts {
+        for k in 0..2 {
+            a[k] = a[k].min(p[k]);
+            b[k] = b[k].max(p[k]);
+        }
+    }
+    let pad = if cfg.safety.geofence.is_empty() { 10.0 } else { 0.0 };
+    [a[0] - pad, a[1] - pad, b[0] + pad, b[1] + pad]
+}
+
+struct Loop {
+    cfg: MissionConfig,
+    opts: RunOptions,
+    mission: Mission,
+    sessions: BTreeMap<u8, Session>,
+    transport: Transport,
+    recorder: Option<RunRecorder>,
+    world: World,
+    cmd_rx: mpsc::Receiver<CommandRequest>,
+    status_tx: watch::Sender<Status>,
+    events_tx: broadcast::Sender<MissionEvent>,
+    cancel: CancellationToken,
+    io_cancel: CancellationToken,
+    events: Vec<MissionEvent>,
+}
+
+impl Loop {
+    async fn run(mut self) -> RunReport {
+        let clock = self.opts.clock;
+        let period_s = 1.0 / self.cfg.mission.rate_hz;
+        let wall_period = clock.to_wall(Duration::from_secs_f64(period_s));
+        let mut interval = tokio::time::interval(wall_period);
+        interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        let mut last_hb_s = f64::NEG_INFINITY;
+        let mut overruns = 0u64;
+        let mut shutdown_at: Option<f64> = None;
+        let mut last_line = std::time::Instant::now() - Duration::from_secs(1);
+        let max_s = self.cfg.mission.max_duration_s;
+        loop {
+            tokio::select! {
+                _ = interval.tick() => {}
+                _ = self.cancel.cancelled(), if shutdown_at.is_none() => {}
+            }
+            let started = tokio::time::Instant::now();
+            let now_s = clock.now_s();
+            let want_stop = self.cancel.is_cancelled() || (max_s > 0.0 && now_s > max_s);
+            if want_stop && shutdown_at.is_none() {
+                shutdown_at = Some(now_s);
+                let evs = self.mission.begin_shutdown(&mut self.sessions, now_s);
+                self.publish(evs, Vec::new(), now_s);
+            }
+            self.transport.receive(&mut self.sessions, now_s);
+            let mut cmds = Vec::new();
+            while let Ok(c) = self.cmd_rx.try_recv() {
+                cmds.push(c);
+            }
+            let out = self.mission.tick(&mut self.sessions, cmds, now_s);
+            if now_s - last_hb_s >= 1.0 {
+                last_hb_s = now_s;
+                self.sessions.gcs_heartbeat(now_s);
+            }
+            self.transport.transmit(&mut self.sessions);
+            if let (Some(rec), Some(mut tr)) = (self.recorder.as_mut(), out.record) {
+                if let Err(e) = rec.record_tick(&mut tr, &self.world) {
+                    tracing::warn!(error = %e, "state log write failed");
+                }
+            }
+            self.publish(out.events, out.record_events, now_s);
+            if let Some(t0) = shutdown_at {
+                if now_s - t0 > self.opts.shutdown_timeout_s {
+                    self.mission.shutdown_timeout();
+                }
+            }
+            if self.opts.status_line && last_line.elapsed() >= Duration::from_millis(500) {
+                last_line = std::time::Instant::now();
+                eprint!("\r{}\x1b[K", status_line(&self.status_tx.borrow()));
+            }
+            if self.mission.finished() {
+                break;
+            }
+            if started.elapsed() > wall_period {
+                overruns += 1;
+                self.mission.overruns = overruns;
+                if overruns.is_power_of_two() {
+                    tracing::warn!(
+                        overruns,
+                        tick_ms = started.elapsed().as_secs_f64() * 1e3,
+                        "control tick overran its period"
+                    );
+                }
+            }
+        }
+        if self.opts.status_line {
+            eprintln!();
+        }
+        let now_s = clock.now_s();
+        // Flush the last frames (hold-mode confirmations) and the logs.
+        self.transport.transmit(&mut self.sessions);
+        self.transport.flush();
+        self.io_cancel.cancel();
+        let shutdown = self.mission.shutdown_report();
+        for (sysid, ok, detail) in &shutdown {
+            if *ok {
+                tracing::info!(sysid, "{detail}");
+            } else {
+                tracing::warn!(sysid, "{detail}");
+            }
+        }
+        let summary = match self.recorder.take() {
+            Some(rec) => match rec.finish(&self.world) {
+                Ok(s) => Some(s),
+                Err(e) => {
+                    tracing::warn!(error = %e, "run summary failed");
+                    None
+                }
+            },
+            None => None,
+        };
+        let status = self.status_tx.borrow().clone();
+        RunReport {
+            summary,
+            status,
+            events: self.events,
+            shutdown,
+            overruns,
+            out_dir: self.opts.out_dir.clone(),
+            duration_s: now_s,
+        }
+    }
+
+    fn publish(&mut self, events: Vec<MissionEvent>, record: Vec<crate::report::Event>, now_s: f64) {
+        for e in events {
+            match e.kind.as_str() {
+                "breach" | "lost" | "preempted" | "stale" | "aborted" | "hold_failed" | "launch_failed" => {
+                    tracing::warn!(uav = e.uav, kind = %e.kind, "{}", e.detail)
+                }
+                "command" | "statustext" => tracing::debug!(uav = e.uav, kind = %e.kind, "{}", e.detail),
+                _ => tracing::info!(uav = e.uav, kind = %e.kind, "{}", e.detail),
+            }
+            let _ = self.events_tx.send(e.clone());
+            self.events.push(e);
+        }
+        if let Some(rec) = self.recorder.as_mut() {
+            for r in record {
+                if let Err(e) = rec.record_event(now_s, r) {
+                    tracing::warn!(error = %e, "event log write failed");
+                }
+            }
+        }
+        let st = self.mission.status();
+        let _ = self.status_tx.send(st);
+        let _ = Phase::Done;
+    }
+}
+
+/// One line of live status: phase, time, then per vehicle its state and
+/// distance to target.
+pub fn status_line(s: &Status) -> String {
+    let mut line = format!("[{:>6.1}s {}]", s.mission.t_s, s.mission.phase);
+    for v in &s.vehicles {
+        let d = v.distance_to_target_m.map(|d| format!("{d:.0}m")).unwrap_or_else(|| "-".into());
+        let link = if v.link.lost {
+            "LOST"
+        } else if v.link.stale {
+            "stale"
+        } else {
+            "ok"
+        };
+        line.push_str(&format!(" #{} {} {} {}", v.sysid, v.state, link, d));
+    }
+    line.push_str(&format!(" | groups {}", s.groups.len()));
+    if s.mission.separation_breaches > 0 {
+        line.push_str(&format!(" | BREACHES {}", s.mission.separation_breaches));
+    }
+    line
+}
