@@ -8,5 +8,8 @@
 //! share one scaled clock.
 pub mod cli;
 pub mod clock;
+pub mod config;
+pub mod fault;
+pub mod fleet;
 pub mod vehicle;
 pub mod wire;

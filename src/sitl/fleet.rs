@@ -1,0 +1,454 @@
+//! The tokio glue: one task and one UDP socket per built-in vehicle.
+//!
+//! Transport as real ArduPilot SITL's `udpclient`: the vehicle binds its own
+//! port, sends to a configured GCS address and accepts datagrams only from
+//! there ([`Transport::Client`]). [`Transport::Listen`] is the other way
+//! round (the vehicle binds, the GCS sends first, replies go to the last
+//! sender), for a commander configured with `udpout`.
+//!
+//! Embeddable: [`Fleet::spawn`] starts the vehicles in the caller's runtime
+//! and returns handles that read each vehicle's true state and inject
+//! faults by hand (cut, crash, restart, pilot takeover) on top of the
+//! scheduled ones.
+
+use super::clock::SimClock;
+use super::fault::{FaultConfig, FaultCounters, LinkFaults};
+use super::vehicle::{Autopilot, SimVehicle, VehicleCounters, VehicleSpec};
+use crate::frame::{Geodetic, Vec3};
+use std::net::SocketAddr;
+use std::time::Duration;
+use tokio::net::UdpSocket;
+use tokio::sync::{mpsc, watch};
+use tokio_util::sync::CancellationToken;
+use tokio_util::task::TaskTracker;
+
+/// How a vehicle's socket meets the GCS.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Transport {
+    /// Like SITL `udpclient`: bind `bind`, send to `gcs`, accept only from
+    /// `gcs` (the commander listens: `udpin`).
+    Client {
+        /// Our own address (port 0: any free port).
+        bind: SocketAddr,
+        /// Where the GCS listens.
+        gcs: SocketAddr,
+    },
+    /// Bind `bind` and wait: the GCS sends first (the commander's `udpout`);
+    /// replies go to the last sender.
+    Listen {
+        /// Our own address.
+        bind: SocketAddr,
+    },
+}
+
+impl Transport {
+    /// The address the vehicle binds.
+    pub fn bind(&self) -> SocketAddr {
+        match *self {
+            Transport::Client { bind, .. } | Transport::Listen { bind } => bind,
+        }
+    }
+}
+
+/// Everything one built-in vehicle needs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VehicleConfig {
+    /// Identity and autopilot behaviour.
+    pub spec: VehicleSpec,
+    /// Socket set-up.
+    pub transport: Transport,
+    /// Faults, steady and scheduled (times in fleet seconds).
+    pub faults: FaultConfig,
+    /// Seed of this vehicle's fault randomness.
+    pub seed: u64,
+}
+
+/// A whole fleet.
+#[derive(Debug, Clone)]
+pub struct FleetConfig {
+    /// The vehicles; sysids must differ.
+    pub vehicles: Vec<VehicleConfig>,
+    /// The clock every vehicle runs on (share it with the commander for a
+    /// sped-up run).
+    pub clock: SimClock,
+}
+
+/// Why a fleet did not start.
+#[derive(Debug, thiserror::Error)]
+pub enum SitlError {
+    /// A socket could not be bound.
+    #[error("vehicle sysid {sysid}: cannot bind UDP {addr}: {source}")]
+    Bind {
+        /// Vehicle.
+        sysid: u8,
+        /// Address asked for.
+        addr: SocketAddr,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// Two vehicles with one sysid on one fleet.
+    #[error("sysid {0} used by two vehicles")]
+    DuplicateSysid(u8),
+    /// A fault configuration out of range.
+    #[error("vehicle sysid {sysid}: {source}")]
+    Fault {
+        /// Vehicle.
+        sysid: u8,
+        /// What is wrong.
+        source: super::fault::FaultError,
+    },
+    /// A configuration file or option is wrong.
+    #[error("{0}")]
+    Config(String),
+}
+
+/// What a vehicle is doing, as ground truth (not what it reports).
+#[derive(Debug, Clone, PartialEq)]
+pub struct VehicleState {
+    /// Fleet time of this snapshot, s.
+    pub time_s: f64,
+    /// Whether the vehicle's "process" is running (false after a crash).
+    pub running: bool,
+    /// HEARTBEAT.custom_mode.
+    pub custom_mode: u32,
+    /// Armed.
+    pub armed: bool,
+    /// On the ground.
+    pub landed: bool,
+    /// Position in its EKF frame, NED m.
+    pub local_position: Vec3,
+    /// True position.
+    pub geodetic: Geodetic,
+    /// The EKF origin once set.
+    pub ekf_origin: Option<Geodetic>,
+    /// Where the GCS was last heard from (listen mode) or the configured GCS.
+    pub peer: Option<SocketAddr>,
+    /// The autopilot model's counters.
+    pub counters: VehicleCounters,
+    /// Fault counters, GCS -> vehicle.
+    pub faults_in: FaultCounters,
+    /// Fault counters, vehicle -> GCS.
+    pub faults_out: FaultCounters,
+    /// Datagrams from addresses other than the GCS (client mode), dropped.
+    pub unknown_sender: u64,
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Control {
+    PilotTakeover,
+    SetCut(bool),
+    Crash,
+    Restart,
+}
+
+/// A running built-in vehicle.
+#[derive(Debug, Clone)]
+pub struct VehicleHandle {
+    /// MAVLink system id.
+    pub sysid: u8,
+    /// Which autopilot it imitates.
+    pub autopilot: Autopilot,
+    /// The address its socket is bound to (where a `udpout` GCS sends).
+    pub local_addr: SocketAddr,
+    /// Its home (= its EKF origin unless a GCS set another).
+    pub home: Geodetic,
+    state: watch::Receiver<VehicleState>,
+    control: mpsc::UnboundedSender<Control>,
+}
+
+impl VehicleHandle {
+    /// The latest ground-truth snapshot.
+    pub fn state(&self) -> VehicleState {
+        self.state.borrow().clone()
+    }
+
+    /// A pilot takes over on RC now (LOITER / AUTO.LOITER).
+    pub fn pilot_takeover(&self) {
+        let _ = self.control.send(Control::PilotTakeover);
+    }
+
+    /// Cuts (true) or restores (false) the link by hand.
+    pub fn set_link_cut(&self, cut: bool) {
+        let _ = self.control.send(Control::SetCut(cut));
+    }
+
+    /// Crashes the vehicle: it stops answering until [`restart`](Self::restart).
+    pub fn crash(&self) {
+        let _ = self.control.send(Control::Crash);
+    }
+
+    /// Boots a crashed vehicle again from scratch (landed, disarmed, at its
+    /// home, streams back to the autopilot's defaults).
+    pub fn restart(&self) {
+        let _ = self.control.send(Control::Restart);
+    }
+
+    /// Waits until `pred` holds on a snapshot, at most `timeout` of wall time.
+    pub async fn wait_for(
+        &self,
+        timeout: Duration,
+        pred: impl Fn(&VehicleState) -> bool,
+    ) -> Option<VehicleState> {
+        let mut rx = self.state.clone();
+        let fut = async {
+            loop {
+                {
+                    let s = rx.borrow_and_update();
+                    if pred(&s) {
+                        return Some(s.clone());
+                    }
+                }
+                if rx.changed().await.is_err() {
+                    return None;
+                }
+            }
+        };
+        tokio::time::timeout(timeout, fut).await.ok().flatten()
+    }
+}
+
+/// A running fleet of built-in vehicles.
+#[derive(Debug)]
+pub struct Fleet {
+    handles: Vec<VehicleHandle>,
+    tracker: TaskTracker,
+    clock: SimClock,
+}
+
+impl Fleet {
+    /// Binds every vehicle's socket and starts its task; the tasks stop when
+    /// `cancel` is cancelled.
+    pub async fn spawn(config: FleetConfig, cancel: CancellationToken) -> Result<Fleet, SitlError> {
+        let mut seen = std::collections::HashSet::new();
+        for v in &config.vehicles {
+            if !seen.insert(v.spec.sysid) {
+                return Err(SitlError::DuplicateSysid(v.spec.sysid));
+            }
+            v.faults.validate().map_err(|source| SitlError::Fault { sysid: v.spec.sysid, source })?;
+        }
+        let mut sockets = Vec::with_capacity(config.vehicles.len());
+        for v in &config.vehicles {
+            let addr = v.transport.bind();
+            let sock = UdpSocket::bind(addr).await.map_err(|source| SitlError::Bind {
+                sysid: v.spec.sysid,
+                addr,
+                source,
+            })?;
+            sockets.push(sock);
+        }
+        let tracker = TaskTracker::new();
+        let clock = config.clock;
+        let epoch = signing_epoch_10us();
+        let mut handles = Vec::with_capacity(sockets.len());
+        for (mut v, sock) in config.vehicles.into_iter().zip(sockets) {
+            let local_addr = sock.local_addr().map_err(|source| SitlError::Bind {
+                sysid: v.spec.sysid,
+                addr: v.transport.bind(),
+                source,
+            })?;
+            v.spec.signing_epoch_10us = epoch;
+            let (state_tx, state_rx) = watch::channel(initial_state(&v));
+            let (ctl_tx, ctl_rx) = mpsc::unbounded_channel();
+            handles.push(VehicleHandle {
+                sysid: v.spec.sysid,
+                autopilot: v.spec.autopilot,
+                local_addr,
+                home: v.spec.home,
+                state: state_rx,
+                control: ctl_tx,
+            });
+            tracing::info!(sysid = v.spec.sysid, autopilot = ?v.spec.autopilot, %local_addr,
+                transport = ?v.transport, "built-in vehicle up");
+            tracker.spawn(run_vehicle(v, sock, clock, cancel.clone(), ctl_rx, state_tx));
+        }
+        tracker.close();
+        Ok(Fleet { handles, tracker, clock })
+    }
+
+    /// The vehicles, in configuration order.
+    pub fn handles(&self) -> &[VehicleHandle] {
+        &self.handles
+    }
+
+    /// The fleet's clock.
+    pub fn clock(&self) -> SimClock {
+        self.clock
+    }
+
+    /// Waits for every vehicle task to end (after the cancel token fired).
+    pub async fn join(self) {
+        self.tracker.wait().await;
+    }
+}
+
+fn signing_epoch_10us() -> u64 {
+    const UNIX_2015: u64 = 1_420_070_400;
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_micros() as u64 / 10)
+        .unwrap_or(0)
+        .saturating_sub(UNIX_2015 * 100_000)
+}
+
+fn initial_state(v: &VehicleConfig) -> VehicleState {
+    VehicleState {
+        time_s: 0.0,
+        running: true,
+        custom_mode: 0,
+        armed: false,
+        landed: true,
+        local_position: Vec3::zeros(),
+        geodetic: v.spec.home,
+        ekf_origin: None,
+        peer: match v.transport {
+            Transport::Client { gcs, .. } => Some(gcs),
+            Transport::Listen { .. } => None,
+        },
+        counters: VehicleCounters::default(),
+        faults_in: FaultCounters::default(),
+        faults_out: FaultCounters::default(),
+        unknown_sender: 0,
+    }
+}
+
+async fn run_vehicle(
+    cfg: VehicleConfig,
+    sock: UdpSocket,
+    clock: SimClock,
+    cancel: CancellationToken,
+    mut ctl_rx: mpsc::UnboundedReceiver<Control>,
+    state_tx: watch::Sender<VehicleState>,
+) {
+    let sysid = cfg.spec.sysid;
+    let mut inbound = LinkFaults::new(cfg.faults.clone(), cfg.seed.wrapping_mul(2).wrapping_add(1));
+    let mut outbound = LinkFaults::new(cfg.faults.clone(), cfg.seed.wrapping_mul(2).wrapping_add(2));
+    let mut now = clock.now_s();
+    let mut vehicle = Some(SimVehicle::new(cfg.spec.clone(), now));
+    let (client_gcs, mut peer) = match cfg.transport {
+        Transport::Client { gcs, .. } => (Some(gcs), Some(gcs)),
+        Transport::Listen { .. } => (None, None),
+    };
+    let pilot_times = cfg.faults.pilot_times();
+    let mut pilot_next = pilot_times.iter().position(|t| *t > now).unwrap_or(pilot_times.len());
+    let mut manual_cut = false;
+    let mut manual_crash = false;
+    let mut unknown_sender = 0u64;
+    let mut buf = vec![0u8; 65_536];
+    let mut last_publish = f64::NEG_INFINITY;
+    let mut pending_pilot = false;
+    let mut ctl_open = true;
+
+    loop {
+        let mut wake = now + 0.25;
+        if let Some(v) = &vehicle {
+            wake = wake.min(v.next_deadline_s(now));
+        }
+        for t in
+            [inbound.next_due_s(), outbound.next_due_s(), outbound.next_garbage_s(now)].into_iter().flatten()
+        {
+            wake = wake.min(t);
+        }
+        if let Some(t) = pilot_times.get(pilot_next) {
+            wake = wake.min(*t);
+        }
+        let wake = Duration::from_secs_f64(wake.max(0.0));
+        tokio::select! {
+            _ = cancel.cancelled() => break,
+            r = sock.recv_from(&mut buf) => {
+                now = clock.now_s();
+                match r {
+                    Ok((n, from)) => {
+                        let dead = manual_crash || cfg.faults.is_crashed(now);
+                        let accept = match client_gcs {
+                            Some(g) => from == g,
+                            None => true,
+                        };
+                        if !accept {
+                            unknown_sender += 1;
+                        } else if !dead && !manual_cut {
+                            if client_gcs.is_none() && !cfg.faults.is_cut(now) {
+                                peer = Some(from);
+                            }
+                            inbound.submit(now, buf[..n].to_vec());
+                        }
+                    }
+                    // ICMP port unreachable from an absent GCS shows up here.
+                    Err(e) => tracing::trace!(sysid, error = %e, "recv"),
+                }
+            }
+            _ = clock.sleep_until(wake) => {}
+            c = ctl_rx.recv(), if ctl_open => match c {
+                Some(Control::PilotTakeover) => pending_pilot = true,
+                Some(Control::SetCut(c)) => manual_cut = c,
+                Some(Control::Crash) => manual_crash = true,
+                Some(Control::Restart) => {
+                    manual_crash = false;
+                    vehicle = None;
+                }
+                // Every handle dropped: keep flying until cancelled.
+                None => ctl_open = false,
+            },
+        }
+        now = clock.now_s();
+        let dead = manual_crash || cfg.faults.is_crashed(now);
+        if dead {
+            if vehicle.take().is_some() {
+                tracing::info!(sysid, "built-in vehicle crashed");
+            }
+        } else {
+            let v = vehicle.get_or_insert_with(|| {
+                tracing::info!(sysid, "built-in vehicle boots");
+                SimVehicle::new(cfg.spec.clone(), now)
+            });
+            for d in inbound.due(now) {
+                v.handle_datagram(now, &d);
+            }
+            while pilot_times.get(pilot_next).is_some_and(|t| *t <= now) {
+                pilot_next += 1;
+                pending_pilot = true;
+            }
+            if std::mem::take(&mut pending_pilot) {
+                tracing::info!(sysid, "pilot takes over");
+                v.pilot_takeover(now);
+            }
+            v.advance(now);
+            for out in v.take_output() {
+                if !manual_cut {
+                    outbound.submit(now, out);
+                }
+            }
+        }
+        let mut to_send = outbound.garbage(now);
+        to_send.extend(outbound.due(now));
+        if let Some(p) = peer {
+            if !manual_cut {
+                for d in &to_send {
+                    if let Err(e) = sock.send_to(d, p).await {
+                        tracing::trace!(sysid, error = %e, "send");
+                    }
+                }
+            }
+        }
+        if now - last_publish >= 0.02 {
+            last_publish = now;
+            state_tx.send_modify(|s| {
+                s.time_s = now;
+                s.running = vehicle.is_some();
+                s.peer = peer;
+                s.unknown_sender = unknown_sender;
+                s.faults_in = inbound.counters;
+                s.faults_out = outbound.counters;
+                if let Some(v) = &vehicle {
+                    s.custom_mode = v.custom_mode();
+                    s.armed = v.armed();
+                    s.landed = v.landed();
+                    s.local_position = v.local_position();
+                    s.geodetic = v.geodetic();
+                    s.ekf_origin = v.ekf_origin();
+                    s.counters = v.counters();
+                }
+            });
+        }
+    }
+    tracing::debug!(sysid, "built-in vehicle stopped");
+}
