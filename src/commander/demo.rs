@@ -1,0 +1,329 @@
+//! The built-in demo, as a library call so the CLI and the tests run the
+//! same thing: built-in autopilots in-process (each with its own home, so
+//! its own EKF origin), the commander against them over loopback UDP, a
+//! mission file (default `configs/demo.toml`, or a paper scenario), a link
+//! cut halfway, and the commander's own shutdown (every vehicle to its hold
+//! mode) at the end.
+
+use super::config::{Endpoint, GroupConfig, MissionConfig, VehicleConfig};
+use super::service::{self, CommanderError, Handle, RunOptions, RunReport};
+use super::status::Status;
+use crate::frame::{NedFrame, Vec2, Vec3};
+use crate::sitl::clock::SimClock;
+use crate::sitl::fault::FaultConfig;
+use crate::sitl::fleet::{Fleet, FleetConfig, Transport, VehicleConfig as SimVehicleConfig};
+use crate::sitl::vehicle::{Autopilot, VehicleSpec};
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+use tokio_util::sync::CancellationToken;
+use tokio_util::task::TaskTracker;
+
+/// The demo's mission file, found from the working directory or the crate.
+pub fn default_config_path() -> PathBuf {
+    let local = PathBuf::from("configs/demo.toml");
+    if local.exists() {
+        local
+    } else {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/demo.toml")
+    }
+}
+
+/// Errors of setting the demo up.
+#[derive(Debug, thiserror::Error)]
+pub enum DemoError {
+    /// The mission file is bad.
+    #[error(transparent)]
+    Config(#[from] super::config::ConfigError),
+    /// The paper scenario is bad.
+    #[error(transparent)]
+    Scenario(#[from] crate::sim::scenario::ScenarioError),
+    /// The built-in fleet could not start.
+    #[error(transparent)]
+    Sitl(#[from] crate::sitl::fleet::SitlError),
+    /// The commander could not start.
+    #[error(transparent)]
+    Commander(#[from] CommanderError),
+    /// Something else about the set-up.
+    #[error("{0}")]
+    Setup(String),
+}
+
+/// A link fault the demo injects.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum DemoFault {
+    /// Fly clean.
+    None,
+    /// Cut this sysid's link when the swarm is halfway (by distance to target).
+    CutHalfway(u8),
+}
+
+/// How the demo runs.
+#[derive(Debug, Clone)]
+pub struct DemoOptions {
+    /// The mission file.
+    pub config: PathBuf,
+    /// A paper scenario (configs/paper/*.toml) whose map, starts and targets to fly.
+    pub scenario: Option<PathBuf>,
+    /// Number of vehicles (ignored with a scenario: it names its UAVs).
+    pub vehicles: usize,
+    /// Which autopilot the built-in vehicles imitate.
+    pub autopilot: Autopilot,
+    /// The fault to inject.
+    pub fault: DemoFault,
+    /// Clock speed-up for fleet and commander together.
+    pub speedup: f64,
+    /// Run folder.
+    pub out_dir: PathBuf,
+    /// API address (port 0: any free port; `None`: no API).
+    pub api: Option<SocketAddr>,
+    /// Live status line on stderr.
+    pub status_line: bool,
+    /// Give up after this much mission time, seconds.
+    pub max_mission_s: f64,
+    /// Hold this long after the mission is done before shutting down, seconds.
+    pub hold_after_s: f64,
+    /// Render SVG plots.
+    pub plots: bool,
+}
+
+impl DemoOptions {
+    /// The README's demo: 3 ArduPilot-like vehicles, a link cut halfway, real time.
+    pub fn new(out_dir: PathBuf) -> Self {
+        Self {
+            config: default_config_path(),
+            scenario: None,
+            vehicles: 3,
+            autopilot: Autopilot::Ardupilot,
+            fault: DemoFault::CutHalfway(3),
+            speedup: 1.0,
+            out_dir,
+            api: Some(SocketAddr::from(([127, 0, 0, 1], 0))),
+            status_line: true,
+            max_mission_s: 240.0,
+            hold_after_s: 1.0,
+            plots: true,
+        }
+    }
+}
+
+/// A running demo: the fleet (for fault injection and checks) and the commander.
+pub struct Running {
+    /// The built-in vehicles.
+    pub fleet: Fleet,
+    /// The commander.
+    pub commander: Handle,
+    /// Cancels the commander (shutdown path: hold modes).
+    pub cancel: CancellationToken,
+    /// Cancels the fleet (after the commander is done).
+    pub fleet_cancel: CancellationToken,
+    /// The mission as flown.
+    pub config: MissionConfig,
+    /// The shared clock.
+    pub clock: SimClock,
+}
+
+/// Builds the mission (file or scenario), starts the fleet and the commander.
+/// `late` lists sysids configured as late joiners (their vehicles start too).
+pub async fn launch(opts: &DemoOptions, tracker: &TaskTracker) -> Result<Running, DemoError> {
+    let mut cfg = MissionConfig::load(&opts.config)?;
+    let mut starts: Vec<(u8, Vec2)> = Vec::new();
+    if let Some(sc) = &opts.scenario {
+        let s = crate::sim::scenario::Scenario::load(sc)?;
+        let v_max = cfg.controller.v_max_mps;
+        let arrival = cfg.controller.arrival_radius_m;
+        cfg.controller = s.controller.clone();
+        cfg.controller.v_max_mps = v_max;
+        cfg.controller.arrival_radius_m = arrival;
+        cfg.world = s.world.clone();
+        cfg.path = s.path.clone();
+        cfg.mission.name = format!("demo: {}", s.name);
+        cfg.groups = s
+            .groups
+            .iter()
+            .enumerate()
+            .map(|(i, g)| GroupConfig {
+                id: i as u32,
+                target: Vec2::new(g.target[0], g.target[1]),
+                cruise_alt_m: g.alt_m.unwrap_or(cfg.controller.default_cruise_alt_m),
+            })
+            .collect();
+        for u in &s.uavs {
+            let id = u8::try_from(u.id)
+                .map_err(|_| DemoError::Setup(format!("UAV id {} is not a sysid", u.id)))?;
+            starts.push((id, Vec2::new(u.start[0], u.start[1])));
+        }
+        cfg.vehicles = s
+            .uavs
+            .iter()
+            .map(|u| {
+                let group = s.groups.iter().position(|g| g.uavs.contains(&u.id)).unwrap_or(0) as u32;
+                VehicleConfig {
+                    sysid: u.id as u8,
+                    endpoint: Endpoint::UdpOut(SocketAddr::from(([127, 0, 0, 1], 1))),
+                    group,
+                    late: false,
+                    autopilot: None,
+                }
+            })
+            .collect();
+        // A scenario's geofence: its bounds, widened.
+        if let Some(b) = s.bounds {
+            let m = 15.0;
+            cfg.safety.geofence =
+                vec![[b[0] - m, b[1] - m], [b[0] - m, b[3] + m], [b[2] + m, b[3] + m], [b[2] + m, b[1] - m]];
+        }
+    } else {
+        let n = opts.vehicles.clamp(1, 30);
+        let group = cfg.groups.first().map(|g| g.id).unwrap_or(0);
+        let template = cfg.vehicles.first().cloned();
+        cfg.vehicles = (0..n)
+            .map(|i| VehicleConfig {
+                sysid: (i + 1) as u8,
+                endpoint: Endpoint::UdpOut(SocketAddr::from(([127, 0, 0, 1], 1))),
+                group: template.as_ref().map(|t| t.group).unwrap_or(group),
+                late: false,
+                autopilot: None,
+            })
+            .collect();
+        // A small field of bases 5 m apart, a row of three per line.
+        for i in 0..n {
+            starts.push(((i + 1) as u8, Vec2::new((i / 3) as f64 * -5.0, (i % 3) as f64 * 5.0)));
+        }
+    }
+    if let DemoFault::CutHalfway(id) = opts.fault {
+        if !cfg.vehicles.iter().any(|v| v.sysid == id) {
+            return Err(DemoError::Setup(format!("no vehicle {id} to cut")));
+        }
+    }
+    cfg.mission.exit_when_done = false;
+    let origin = cfg
+        .mission
+        .origin
+        .map(|o| o.geodetic())
+        .ok_or_else(|| DemoError::Setup("the demo's mission file needs [mission] origin".into()))?;
+    let frame = NedFrame::new(origin);
+    let clock = SimClock::with_speedup(opts.speedup);
+    let fleet_cancel = CancellationToken::new();
+    let fleet_cfg = FleetConfig {
+        vehicles: starts
+            .iter()
+            .map(|(id, p)| SimVehicleConfig {
+                spec: VehicleSpec::new(*id, opts.autopilot, frame.to_geodetic(Vec3::new(p.x, p.y, 0.0))),
+                transport: Transport::Listen { bind: SocketAddr::from(([127, 0, 0, 1], 0)) },
+                faults: FaultConfig::default(),
+                seed: u64::from(*id),
+            })
+            .collect(),
+        clock,
+    };
+    let fleet = Fleet::spawn(fleet_cfg, fleet_cancel.clone()).await?;
+    for h in fleet.handles() {
+        if let Some(v) = cfg.vehicles.iter_mut().find(|v| v.sysid == h.sysid) {
+            v.endpoint = Endpoint::UdpOut(h.local_addr);
+        }
+    }
+    let cancel = CancellationToken::new();
+    let mut ro = RunOptions::new(opts.out_dir.clone());
+    ro.clock = clock;
+    ro.status_line = opts.status_line;
+    ro.plots = opts.plots;
+    cfg.api.enabled = opts.api.is_some();
+    ro.api_bind = opts.api;
+    let commander = service::start(cfg.clone(), ro, cancel.clone(), tracker).await?;
+    Ok(Running { fleet, commander, cancel, fleet_cancel, config: cfg, clock })
+}
+
+/// The mean distance to target of the vehicles in a group.
+pub fn mean_distance(st: &Status) -> Option<f64> {
+    let d: Vec<f64> = st.vehicles.iter().filter_map(|v| v.distance_to_target_m).collect();
+    (!d.is_empty()).then(|| d.iter().sum::<f64>() / d.len() as f64)
+}
+
+/// What the demo did.
+pub struct DemoReport {
+    /// The commander's report (summary, events, shutdown).
+    pub run: RunReport,
+    /// Mission time of the injected link cut, if one happened.
+    pub cut_at_s: Option<f64>,
+    /// The final custom_mode of every built-in vehicle: (sysid, mode, armed).
+    pub final_modes: Vec<(u8, u32, bool)>,
+    /// True when the mission reached `done` before the time limit.
+    pub completed: bool,
+}
+
+/// Runs the whole demo to the end.
+pub async fn run(opts: DemoOptions) -> Result<DemoReport, DemoError> {
+    let tracker = TaskTracker::new();
+    let r = launch(&opts, &tracker).await?;
+    let mut status = r.commander.status.clone();
+    let mut initial: Option<f64> = None;
+    let mut cut_at_s = None;
+    let mut done_at: Option<f64> = None;
+    let mut completed = false;
+    let wall_limit = r.clock.to_wall(Duration::from_secs_f64(opts.max_mission_s)) + Duration::from_secs(5);
+    let deadline = tokio::time::Instant::now() + wall_limit;
+    loop {
+        let changed = tokio::time::timeout_at(deadline, status.changed()).await;
+        if !matches!(changed, Ok(Ok(()))) {
+            break;
+        }
+        let st = status.borrow_and_update().clone();
+        let t = st.mission.t_s;
+        if st.mission.phase == "flying" {
+            if let Some(d) = mean_distance(&st) {
+                let d0 = *initial.get_or_insert(d);
+                if let DemoFault::CutHalfway(id) = opts.fault {
+                    if cut_at_s.is_none() && d < d0 / 2.0 {
+                        if let Some(h) = r.fleet.handles().iter().find(|h| h.sysid == id) {
+                            h.set_link_cut(true);
+                            cut_at_s = Some(t);
+                            tracing::warn!(
+                                sysid = id,
+                                t_s = t,
+                                "demo: cutting the link of one vehicle halfway"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+        if st.mission.phase == "done" && done_at.is_none() {
+            done_at = Some(t);
+            completed = true;
+        }
+        if st.mission.phase == "aborted" {
+            break;
+        }
+        if let Some(d) = done_at {
+            if t - d >= opts.hold_after_s {
+                break;
+            }
+        }
+        if t > opts.max_mission_s {
+            break;
+        }
+    }
+    r.cancel.cancel();
+    let run = match tokio::time::timeout(Duration::from_secs(60), r.commander.task).await {
+        Ok(Ok(rep)) => rep,
+        Ok(Err(e)) => return Err(DemoError::Setup(format!("the commander task failed: {e}"))),
+        Err(_) => return Err(DemoError::Setup("the commander did not stop within 60 s".into())),
+    };
+    // Let the vehicles publish their last state, then read their modes.
+    r.clock.sleep(Duration::from_millis(300)).await;
+    let final_modes = r
+        .fleet
+        .handles()
+        .iter()
+        .map(|h| {
+            let s = h.state();
+            (h.sysid, s.custom_mode, s.armed)
+        })
+        .collect();
+    r.fleet_cancel.cancel();
+    tracker.close();
+    let _ = tokio::time::timeout(Duration::from_secs(5), tracker.wait()).await;
+    let _ = tokio::time::timeout(Duration::from_secs(5), r.fleet.join()).await;
+    Ok(DemoReport { run, cut_at_s, final_modes, completed })
+}
