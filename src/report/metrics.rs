@@ -58,7 +58,7 @@ pub struct UavSummary {
     pub arrived: bool,
     /// Horizontal distance flown while live, metres.
     pub path_length_m: f64,
-    /// Shortest obstacle-free path from its start to its final target
+    /// Shortest obstacle-free path from its start to where it ended
     /// (8-connected grid wavefront), metres.
     pub shortest_path_m: Option<f64>,
     /// `path_length_m / shortest_path_m`.
@@ -248,13 +248,11 @@ impl Accumulator {
         v
     }
 
-    /// (uav, start, final target) of every live UAV with a target.
+    /// (uav, start, end) of every live UAV: the shortest path is measured
+    /// to where it ended (inside the arrival radius), not to the target
+    /// itself, so a UAV that flew straight scores 1.
     pub(super) fn start_goal_pairs(&self) -> Vec<(UavId, Vec2, Vec2)> {
-        self.uavs
-            .iter()
-            .filter(|(_, u)| u.live)
-            .filter_map(|(id, u)| u.target.map(|t| (*id, u.first, t)))
-            .collect()
+        self.uavs.iter().filter(|(_, u)| u.live).map(|(id, u)| (*id, u.first, u.last)).collect()
     }
 
     fn pos_of<'a>(&self, tick: &'a TickRecord, id: UavId) -> Option<&'a super::UavRecord> {

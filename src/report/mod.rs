@@ -311,7 +311,7 @@ pub struct RunMeta {
     /// Blocked cells of the map at start (static obstacles), for plots.
     pub raster: Option<Raster>,
     /// Shortest obstacle-free path per UAV, from its first recorded position
-    /// to its final target, metres (filled in at finish).
+    /// to where it ended, metres (filled in at finish).
     #[serde(default)]
     pub shortest_path_m: Vec<(UavId, Option<f64>)>,
 }

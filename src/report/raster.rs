@@ -7,8 +7,6 @@
 use crate::frame::Vec2;
 use crate::world::World;
 use serde::{Deserialize, Serialize};
-use std::cmp::Reverse;
-use std::collections::BinaryHeap;
 
 /// Blocked cells of the map at one altitude, stored as row runs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -79,76 +77,30 @@ impl Raster {
         }
         m
     }
-
-    fn cell_of(&self, p: Vec2) -> Option<(usize, usize)> {
-        let r = ((p.x - self.origin[0]) / self.cell_m).floor();
-        let c = ((p.y - self.origin[1]) / self.cell_m).floor();
-        if r.is_finite() && c.is_finite() && r >= 0.0 && c >= 0.0 {
-            let (r, c) = (r as usize, c as usize);
-            if r < self.rows && c < self.cols {
-                return Some((r, c));
-            }
-        }
-        None
-    }
 }
 
 /// Length of the shortest 8-connected path over the free cells of `grid`
-/// from `start` to `goal`, metres (no corner cutting past blocked cells), or
-/// `None` when either end is off the grid or blocked, or no path exists. An
-/// 8-connected path overestimates the any-angle shortest path by at most
-/// about 8%.
+/// from `start` to `goal`, metres, or `None` when either end is off the
+/// grid or no path exists: the controller's `swarm::wavefront` (octile
+/// steps, no corner cutting, within about 8% of the any-angle length),
+/// never shorter than the straight line.
 pub fn wavefront_length_m(grid: &Raster, start: Vec2, goal: Vec2) -> Option<f64> {
-    let (sr, sc) = grid.cell_of(start)?;
-    let (gr, gc) = grid.cell_of(goal)?;
+    use crate::swarm::wavefront::{shortest_path_length_m, BoolRaster};
     let mask = grid.mask();
-    let cols = grid.cols;
-    let idx = |r: usize, c: usize| r * cols + c;
-    if mask[idx(sr, sc)] || mask[idx(gr, gc)] {
-        return None;
-    }
-    let mut dist = vec![f64::INFINITY; mask.len()];
-    let mut heap = BinaryHeap::new();
-    dist[idx(sr, sc)] = 0.0;
-    // Non-negative f64 order equals its bit pattern's order.
-    heap.push(Reverse((0f64.to_bits(), idx(sr, sc))));
-    let diag = std::f64::consts::SQRT_2;
-    while let Some(Reverse((db, k))) = heap.pop() {
-        let d = f64::from_bits(db);
-        if d > dist[k] {
-            continue;
-        }
-        let (r, c) = (k / cols, k % cols);
-        if (r, c) == (gr, gc) {
-            // Grid steps between cell centres; never shorter than the straight line.
-            let exact = d * grid.cell_m;
-            return Some(exact.max((goal - start).norm()));
-        }
-        for (dr, dc) in [(-1i64, -1i64), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)] {
-            let nr = r as i64 + dr;
-            let nc = c as i64 + dc;
-            if nr < 0 || nc < 0 || nr >= grid.rows as i64 || nc >= cols as i64 {
-                continue;
-            }
-            let (nr, nc) = (nr as usize, nc as usize);
-            if mask[idx(nr, nc)] {
-                continue;
-            }
-            let step = if dr != 0 && dc != 0 {
-                if mask[idx(r, nc)] || mask[idx(nr, c)] {
-                    continue;
-                }
-                diag
-            } else {
-                1.0
-            };
-            let nd = d + step;
-            let nk = idx(nr, nc);
-            if nd < dist[nk] {
-                dist[nk] = nd;
-                heap.push(Reverse((nd.to_bits(), nk)));
-            }
+    // BoolRaster: x = north (ix, our row), y = east (iy, our column), blocked[iy * width + ix].
+    let (width, height) = (grid.rows, grid.cols);
+    let mut blocked = vec![false; width * height];
+    for r in 0..grid.rows {
+        for c in 0..grid.cols {
+            blocked[c * width + r] = mask[r * grid.cols + c];
         }
     }
-    None
+    let b = BoolRaster {
+        origin: Vec2::new(grid.origin[0], grid.origin[1]),
+        resolution_m: grid.cell_m,
+        width,
+        height,
+        blocked,
+    };
+    shortest_path_length_m(&b, start, goal).map(|d| d.max((goal - start).norm()))
 }

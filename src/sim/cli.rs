@@ -1,31 +1,145 @@
-//! `swarmcore` subcommands of this module (argument structs and entry points).
+//! `swarmcore sim`, `swarmcore experiments`, `swarmcore check`.
+
+use super::experiments::{self, Variant};
+use super::runner::{run, scenario_bounds, RunOptions};
+use super::scenario::Scenario;
+use crate::world::World;
+use std::path::PathBuf;
 
 /// Arguments of `swarmcore sim`.
 #[derive(Debug, clap::Args)]
-pub struct SimArgs {}
+pub struct SimArgs {
+    /// Scenario file (TOML).
+    #[arg(long)]
+    pub scenario: PathBuf,
+    /// Run folder (default `runs/sim-<scenario name>[-<variant>]`).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Turn off inter-UAV repulsion.
+    #[arg(long)]
+    pub no_uav_repulsion: bool,
+    /// Turn off the virtual-core attraction.
+    #[arg(long)]
+    pub no_core: bool,
+    /// Turn off backtracking-filling.
+    #[arg(long)]
+    pub no_fill: bool,
+    /// Turn off the disturbance mu_t.
+    #[arg(long)]
+    pub no_disturbance: bool,
+    /// Seed (start jitter, k-means); overrides the scenario's `sim.seed`.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Do not write state.jsonl.
+    #[arg(long)]
+    pub no_state: bool,
+}
 
-/// Entry point of `swarmcore sim`.
+/// Entry point of `swarmcore sim`: runs the scenario, prints summary.json.
 pub fn sim(args: SimArgs) -> anyhow::Result<()> {
-    let _ = args;
-    anyhow::bail!("`swarmcore sim` is not implemented yet")
+    let mut s = Scenario::load(&args.scenario)?;
+    let v = Variant {
+        uav_repulsion: !args.no_uav_repulsion,
+        core: !args.no_core,
+        fill: !args.no_fill,
+        disturbance: !args.no_disturbance,
+    };
+    v.apply(&mut s);
+    if let Some(seed) = args.seed {
+        s.sim.seed = seed;
+    }
+    let out = args.out.unwrap_or_else(|| {
+        let suffix = if v == Variant::FULL { String::new() } else { format!("-{}", v.slug()) };
+        PathBuf::from("runs").join(format!("sim-{}{suffix}", s.name))
+    });
+    let opts = RunOptions { write_state: !args.no_state, ..RunOptions::default() };
+    let summary = run(&s, &out, &opts)?;
+    println!("{}", serde_json::to_string_pretty(&summary)?);
+    eprintln!(
+        "{}: {} (time to arrive {}), run folder {}",
+        s.name,
+        if summary.success { "success" } else { "FAILED" },
+        summary.time_to_arrive_s.map_or("-".into(), |t| format!("{t:.1} s")),
+        out.display()
+    );
+    Ok(())
 }
 
 /// Arguments of `swarmcore experiments`.
 #[derive(Debug, clap::Args)]
-pub struct ExperimentsArgs {}
+pub struct ExperimentsArgs {
+    /// Which matrix: `paper` (every experiment of the paper's section IV).
+    pub matrix: String,
+    /// Output folder (default `runs/experiments-<matrix>`); each run gets a
+    /// sub-folder and the table goes to `experiments.md`.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Folder of the paper scenarios (default `configs/paper`).
+    #[arg(long)]
+    pub configs: Option<PathBuf>,
+    /// Run only the rows whose scenario name contains this.
+    #[arg(long)]
+    pub only: Option<String>,
+    /// Do not write state.jsonl files (faster, smaller).
+    #[arg(long)]
+    pub no_state: bool,
+}
 
-/// Entry point of `swarmcore experiments`.
+/// Entry point of `swarmcore experiments`: runs the matrix and prints one
+/// Markdown table beside the paper's figures.
 pub fn experiments(args: ExperimentsArgs) -> anyhow::Result<()> {
-    let _ = args;
-    anyhow::bail!("`swarmcore experiments` is not implemented yet")
+    if args.matrix != "paper" {
+        anyhow::bail!("unknown experiment matrix `{}` (known: paper)", args.matrix);
+    }
+    let configs = args.configs.unwrap_or_else(experiments::default_configs_dir);
+    let out = args.out.unwrap_or_else(|| PathBuf::from("runs/experiments-paper"));
+    let rows: Vec<_> = experiments::paper_matrix()
+        .into_iter()
+        .filter(|r| args.only.as_deref().is_none_or(|o| r.scenario.contains(o)))
+        .collect();
+    let opts = RunOptions { write_state: !args.no_state, ..RunOptions::default() };
+    let mut results = Vec::new();
+    for (i, row) in rows.iter().enumerate() {
+        eprintln!("[{}/{}] {} ({})", i + 1, rows.len(), row.scenario, row.variant.label());
+        let summary = experiments::run_row(&configs, &out, row, &opts)?;
+        results.push((row.clone(), summary));
+    }
+    let table = experiments::markdown_table(&results);
+    std::fs::create_dir_all(&out)?;
+    let path = out.join("experiments.md");
+    std::fs::write(&path, format!("# swarmcore: the paper's experiments\n\n{table}"))?;
+    println!("{table}");
+    eprintln!("wrote {} and one run folder per row under {}", path.display(), out.display());
+    Ok(())
 }
 
 /// Arguments of `swarmcore check`.
 #[derive(Debug, clap::Args)]
-pub struct CheckArgs {}
+pub struct CheckArgs {
+    /// Scenario file (TOML).
+    #[arg(long)]
+    pub scenario: PathBuf,
+}
 
-/// Entry point of `swarmcore check`.
+/// Entry point of `swarmcore check`: validates a scenario, prints the
+/// resolved parameters (every default filled in) and any warnings.
 pub fn check(args: CheckArgs) -> anyhow::Result<()> {
-    let _ = args;
-    anyhow::bail!("`swarmcore check` is not implemented yet")
+    let s = Scenario::load(&args.scenario)?;
+    let world = World::from_config_at(&s.world, &s.path, s.base_dir(), None)?;
+    let warnings = super::scenario::warnings(&s, &world);
+    println!("# {} resolved: every default filled in", args.scenario.display());
+    println!("{}", toml::to_string(&s)?);
+    println!(
+        "# obstacles: {}; bounds [min_n, min_e, max_n, max_e] = {:?}",
+        world.len(),
+        scenario_bounds(&s, &world)
+    );
+    if warnings.is_empty() {
+        println!("# no warnings");
+    } else {
+        for w in &warnings {
+            println!("warning: {w}");
+        }
+    }
+    Ok(())
 }

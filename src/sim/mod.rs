@@ -1,5 +1,15 @@
 //! Offline driver: kinematic quadrotors, a fixed step, scheduled events, and
-//! per-run outputs.
+//! per-run outputs (a `report::RunRecorder` folder).
+//!
+//! [`scenario`] reads a scenario file, [`runner::run`] flies it, and
+//! [`experiments`] runs the paper's matrix.
 
-pub mod quad;
+pub mod adapter;
 pub mod cli;
+pub mod experiments;
+pub mod quad;
+pub mod runner;
+pub mod scenario;
+
+pub use runner::{run, RunOptions, SimError};
+pub use scenario::{Scenario, ScenarioError};
