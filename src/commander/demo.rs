@@ -85,6 +85,10 @@ pub struct DemoOptions {
     pub hold_after_s: f64,
     /// Render SVG plots.
     pub plots: bool,
+    /// Extra vehicles configured `late`: their built-in autopilots start
+    /// with the link cut, so the commander hears them only when a test
+    /// restores it (`set_link_cut(false)`).
+    pub late: Vec<u8>,
 }
 
 impl DemoOptions {
@@ -103,6 +107,7 @@ impl DemoOptions {
             max_mission_s: 240.0,
             hold_after_s: 1.0,
             plots: true,
+            late: Vec::new(),
         }
     }
 }
@@ -191,6 +196,20 @@ pub async fn launch(opts: &DemoOptions, tracker: &TaskTracker) -> Result<Running
             starts.push(((i + 1) as u8, Vec2::new((i / 3) as f64 * -5.0, (i % 3) as f64 * 5.0)));
         }
     }
+    for (k, id) in opts.late.iter().enumerate() {
+        if cfg.vehicles.iter().any(|v| v.sysid == *id) {
+            return Err(DemoError::Setup(format!("late vehicle {id} is already in the mission")));
+        }
+        let group = cfg.groups.first().map(|g| g.id).unwrap_or(0);
+        cfg.vehicles.push(VehicleConfig {
+            sysid: *id,
+            endpoint: Endpoint::UdpOut(SocketAddr::from(([127, 0, 0, 1], 1))),
+            group,
+            late: true,
+            autopilot: None,
+        });
+        starts.push((*id, Vec2::new(-10.0, k as f64 * 5.0)));
+    }
     if let DemoFault::CutHalfway(id) = opts.fault {
         if !cfg.vehicles.iter().any(|v| v.sysid == id) {
             return Err(DemoError::Setup(format!("no vehicle {id} to cut")));
@@ -219,6 +238,9 @@ pub async fn launch(opts: &DemoOptions, tracker: &TaskTracker) -> Result<Running
     };
     let fleet = Fleet::spawn(fleet_cfg, fleet_cancel.clone()).await?;
     for h in fleet.handles() {
+        if opts.late.contains(&h.sysid) {
+            h.set_link_cut(true);
+        }
         if let Some(v) = cfg.vehicles.iter_mut().find(|v| v.sysid == h.sysid) {
             v.endpoint = Endpoint::UdpOut(h.local_addr);
         }
@@ -304,6 +326,17 @@ pub async fn run(opts: DemoOptions) -> Result<DemoReport, DemoError> {
             break;
         }
     }
+    finish(r, cut_at_s, completed, &tracker).await
+}
+
+/// Stops a running demo the way an operator's SIGINT does (every controlled
+/// vehicle to its hold mode), then the fleet; collects the report.
+pub async fn finish(
+    r: Running,
+    cut_at_s: Option<f64>,
+    completed: bool,
+    tracker: &TaskTracker,
+) -> Result<DemoReport, DemoError> {
     r.cancel.cancel();
     let run = match tokio::time::timeout(Duration::from_secs(60), r.commander.task).await {
         Ok(Ok(rep)) => rep,

@@ -892,9 +892,9 @@ impl Mission {
                 p => Err(CommandError::conflict(format!("the mission has already started ({})", p.name()))),
             },
             Command::Dispatch { uavs, target } => {
-                self.require_flying()?;
                 let t = self.check_target(*target)?;
                 let ids = self.select(&Selection { uavs: uavs.clone() })?;
+                self.require_flying()?;
                 let mut uav_ids = Vec::new();
                 for id in &ids {
                     let v = &self.vehicles[id];
@@ -920,8 +920,10 @@ impl Mission {
                 Ok(json!({"group": gid, "uavs": ids, "target": target}))
             }
             Command::SetTarget { group, target } => {
-                self.require_flying()?;
                 let t = self.check_target(*target)?;
+                if !self.swarm.group_ids().contains(group) {
+                    return Err(CommandError::unknown(format!("unknown group {group}")));
+                }
                 self.swarm.set_target(*group, t).map_err(swarm_err)?;
                 out.record_events.push(Event::SetTarget { group: *group, target: t });
                 for v in self.vehicles.values_mut() {
@@ -936,13 +938,13 @@ impl Mission {
                 Ok(json!({"group": group, "target": target}))
             }
             Command::Join { uavs, group } => {
+                let ids = self.select(&Selection { uavs: uavs.clone() })?;
                 self.require_flying()?;
                 if let Some(g) = group {
                     if !self.swarm.group_ids().contains(g) {
                         return Err(CommandError::unknown(format!("unknown group {g}")));
                     }
                 }
-                let ids = self.select(&Selection { uavs: uavs.clone() })?;
                 for id in &ids {
                     let v = self
                         .vehicles
