@@ -634,7 +634,8 @@ impl Session {
                     String::from_utf8_lossy(st.text.as_ref()).trim_end_matches('\0').trim().to_string();
                 let severity = st.severity as u8;
                 if severity <= 4 {
-                    for p in &mut self.pending {
+                    // The reason for a refusal follows its ack.
+                    for p in self.pending.iter_mut().filter(|p| p.refused.is_some()) {
                         p.reasons.push(text.clone());
                     }
                     if let Some(op) = &mut self.op {
@@ -721,6 +722,15 @@ impl Session {
             if mode == want {
                 self.requested_mode = None;
                 self.controlled_mode = Some(want);
+                // HEARTBEAT confirms the change even if its ack was lost.
+                if let Some(i) = self
+                    .pending
+                    .iter()
+                    .position(|p| p.cmd == MavCmd::MAV_CMD_DO_SET_MODE && p.refused.is_none())
+                {
+                    let p = self.pending.remove(i);
+                    self.finish_command(p, CommandOutcome::Accepted);
+                }
             }
         }
         if self.requested_mode.is_none() {
@@ -852,8 +862,13 @@ impl Session {
     fn send_command(&mut self, now_s: f64, cmd: MavCmd, params: [f32; 7], purpose: CmdPurpose) -> CommandId {
         let id = CommandId(self.next_cmd);
         self.next_cmd += 1;
-        // MAVLink acks name only the command: one outstanding per command id.
-        if let Some(i) = self.pending.iter().position(|p| p.cmd == cmd) {
+        // MAVLink acks name only the command: acks match the oldest pending
+        // command of that id; a new operation command replaces an older one.
+        if let Some(i) = self
+            .pending
+            .iter()
+            .position(|p| p.cmd == cmd && matches!((&p.purpose, &purpose), (CmdPurpose::Op, CmdPurpose::Op)))
+        {
             let old = self.pending.remove(i);
             self.finish_command(old, CommandOutcome::Cancelled);
         }
@@ -918,7 +933,10 @@ impl Session {
         }
         match p.purpose {
             CmdPurpose::Interval => self.intervals_done = self.intervals_done.saturating_add(1),
-            CmdPurpose::Op => self.on_op_command(p.cmd, outcome, reason.clone()),
+            CmdPurpose::Op => {
+                let at_s = p.refused.map(|(_, t)| t).unwrap_or(self.last_now_s);
+                self.on_op_command(p.cmd, outcome, reason.clone(), at_s)
+            }
             CmdPurpose::OriginRequest | CmdPurpose::User => {}
         }
         if !matches!(outcome, CommandOutcome::Accepted) {
@@ -1093,7 +1111,7 @@ impl Session {
         }
     }
 
-    fn on_op_command(&mut self, cmd: MavCmd, outcome: CommandOutcome, reason: Option<String>) {
+    fn on_op_command(&mut self, cmd: MavCmd, outcome: CommandOutcome, reason: Option<String>, at_s: f64) {
         let Some(op) = self.op.clone() else { return };
         let refused = !matches!(outcome, CommandOutcome::Accepted);
         match (op.launch, cmd) {
@@ -1101,7 +1119,8 @@ impl Session {
                 if refused {
                     // ArduPilot refuses arming until its EKF is ready: retry.
                     if let Some(o) = &mut self.op {
-                        o.launch = Some(LaunchStage::Arm { retry_s: Some(f64::NAN) });
+                        // Retry a period after the refusal, not after its reason arrived.
+                        o.launch = Some(LaunchStage::Arm { retry_s: Some(at_s + self.cfg.arm_retry_s) });
                         if reason.is_some() {
                             o.last_reason = reason;
                         }
@@ -1111,7 +1130,10 @@ impl Session {
                     self.send_takeoff(op.alt_m);
                 }
             }
-            (_, MavCmd::MAV_CMD_NAV_TAKEOFF) if refused && !self.flying => {
+            // A lost ack is not a refusal: the climb decides (Climb stage timeout).
+            (_, MavCmd::MAV_CMD_NAV_TAKEOFF)
+                if refused && outcome != CommandOutcome::TimedOut && !self.flying =>
+            {
                 let why = reason.or(op.last_reason).unwrap_or_else(|| format!("{outcome:?}"));
                 self.finish_op(Err(format!("takeoff refused: {why}")));
             }
