@@ -251,7 +251,9 @@ pub fn run(scenario: &Scenario, out: &Path, opts: &RunOptions) -> Result<Summary
                 tick.uavs.push(r);
             }
             std::mem::swap(&mut tick.groups, &mut groups);
-            rec.record_tick(&mut tick, swarm.world())?;
+            // Clearance to the real obstacles: a UAV beside (or inside) a virtual
+            // fill has not hit anything.
+            rec.record_tick(&mut tick, &world)?;
             std::mem::swap(&mut tick.groups, &mut groups);
 
             // Stop once everyone has arrived and nothing is pending.
@@ -296,5 +298,5 @@ pub fn run(scenario: &Scenario, out: &Path, opts: &RunOptions) -> Result<Summary
     if tty {
         eprintln!();
     }
-    Ok(rec.finish(swarm.world())?)
+    Ok(rec.finish(&world)?)
 }
