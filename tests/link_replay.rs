@@ -141,18 +141,7 @@ fn check_lifecycle(run: &Run, name: &str) {
             _ => None,
         })
         .collect();
-    for (t, e) in &run.events {
-        if matches!(
-            e,
-            SessionEvent::CommandFinished { .. }
-                | SessionEvent::ModeChanged { .. }
-                | SessionEvent::Lifecycle { .. }
-                | SessionEvent::OperationFinished { .. }
-        ) {
-            eprintln!("{t:.2} {e:?}");
-        }
-    }
-    assert!(refusals.len() >= 5, "{name}: {} arm refusals", refusals.len());
+    assert!(refusals.len() >= 30, "{name}: {} arm refusals", refusals.len());
     assert!(
         refusals.iter().all(|r| r.as_deref().is_some_and(|r| r.contains("Arm: "))),
         "{name}: refusal without reason: {refusals:?}"
