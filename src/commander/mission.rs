@@ -1074,9 +1074,11 @@ impl Mission {
         let mut states: Vec<UavState> = Vec::new();
         let mut by_uav: BTreeMap<UavId, u8> = BTreeMap::new();
         for v in self.vehicles.values() {
-            let live =
-                matches!(v.role, Role::Swarm | Role::Hold { .. } | Role::Ready | Role::Released { .. })
-                    || matches!(v.role, Role::RtlClimb { .. } | Role::Descending { .. } | Role::Recovered);
+            let live = matches!(v.role, Role::Swarm | Role::Hold { .. } | Role::Ready | Role::Released { .. })
+                    || matches!(v.role, Role::RtlClimb { .. } | Role::Descending { .. } | Role::Recovered)
+                // A lost vehicle still occupies the air at its last known
+                // position: the others keep avoiding it (safety knows no groups).
+                || v.role == Role::Lost;
             if !live {
                 continue;
             }
