@@ -4,6 +4,8 @@
 //!
 //! - [`codec`]: datagram -> checked frames, message -> MAVLink 2 frame, signing.
 //! - [`tlog`]: the tlog writer and reader.
+//! - [`session`]: the sans-I/O per-vehicle state machine.
+//! - [`net`]: tokio UDP endpoints and the [`Fleet`] handle the commander uses.
 
 pub mod codec;
 pub mod tlog;
@@ -18,3 +20,5 @@ pub use session::{
     build_setpoint_local, Autopilot, CommandId, CommandOutcome, Lifecycle, LocalTarget, Operation,
     OriginSource, Session, SessionConfig, SessionCounters, SessionEvent, SetpointError, Target, VehicleState,
 };
+pub mod net;
+pub use net::{EndpointConfig, EndpointSpec, Fleet, FleetConfig, FleetCounters, FleetEvent, LinkError};
