@@ -237,7 +237,7 @@ pub struct LinkFaults {
     rng: ChaCha8Rng,
     queue: BinaryHeap<Reverse<Pending>>,
     order: u64,
-    garbage_due_s: f64,
+    garbage_due_s: Option<f64>,
     /// What it did so far.
     pub counters: FaultCounters,
 }
@@ -250,7 +250,7 @@ impl LinkFaults {
             rng: ChaCha8Rng::seed_from_u64(seed),
             queue: BinaryHeap::new(),
             order: 0,
-            garbage_due_s: 0.0,
+            garbage_due_s: None,
             counters: FaultCounters::default(),
         }
     }
@@ -330,16 +330,15 @@ impl LinkFaults {
     pub fn garbage(&mut self, now_s: f64) -> Vec<Vec<u8>> {
         let hz = self.cfg.garbage_hz_at(now_s);
         if !(hz > 0.0) || self.cfg.is_crashed(now_s) {
-            self.garbage_due_s = now_s;
+            self.garbage_due_s = None;
             return Vec::new();
         }
         let period = 1.0 / hz;
-        if self.garbage_due_s < now_s - 1.0 {
-            self.garbage_due_s = now_s - 1.0;
-        }
+        // Start when garbage starts; never burst more than a second's worth.
+        let mut due = self.garbage_due_s.unwrap_or(now_s).max(now_s - 1.0);
         let mut out = Vec::new();
-        while self.garbage_due_s <= now_s && out.len() < 100_000 {
-            self.garbage_due_s += period;
+        while due <= now_s && out.len() < 100_000 {
+            due += period;
             let n = self.rng.random_range(1..=280usize);
             let mut b: Vec<u8> = (0..n).map(|_| self.rng.random()).collect();
             match self.rng.random_range(0..3) {
@@ -349,12 +348,13 @@ impl LinkFaults {
             }
             out.push(b);
         }
+        self.garbage_due_s = Some(due);
         self.counters.garbage += out.len() as u64;
         out
     }
 
     /// When the next garbage datagram is due, if garbage is on.
     pub fn next_garbage_s(&self, now_s: f64) -> Option<f64> {
-        (self.cfg.garbage_hz_at(now_s) > 0.0).then_some(self.garbage_due_s.max(now_s))
+        (self.cfg.garbage_hz_at(now_s) > 0.0).then_some(self.garbage_due_s.unwrap_or(now_s).max(now_s))
     }
 }
