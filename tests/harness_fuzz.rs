@@ -489,11 +489,11 @@ fn fuzz_one_million_datagrams() {
 const MISSION_SEED: &str = r#"[mission]
 name = "fuzz"
 rate_hz = 10.0
-origin = { lat_deg = -35.363261, lon_deg = 149.16523, alt_m = 584.0 }
+origin = [-35.363261, 149.16523, 584.0]
 start = "auto"
 quorum = 2
 connect_timeout_s = 30.0
-end_action = "hold"
+on_arrival = "hold"
 gcs_sysid = 255
 
 [api]

@@ -228,6 +228,10 @@ class VehicleSpec:
     withhold_acks: Dict[int, int] = field(default_factory=dict)
     #: Sign outgoing frames with this key (32 bytes) when set.
     signing_key: Optional[bytes] = None
+    #: Send a HEARTBEAT at once when mode or armed state changes. A real
+    #: ArduCopter does not (1 Hz only, so its climb can start before the GCS
+    #: sees it armed); False is the faithful setting.
+    heartbeat_on_change: bool = False
 
 
 class FakeVehicle:
@@ -259,6 +263,9 @@ class FakeVehicle:
         self.intervals_us: Dict[int, int] = {}
         self._next_send: Dict[int, float] = {}
         self._withhold = dict(spec.withhold_acks)
+        self._hb_now = False
+        #: When the last HEARTBEAT went out (monotonic s), for link-timeout checks.
+        self.last_heartbeat_sent = 0.0
         self.t0 = time.monotonic()
         self.conn = None
 
@@ -385,7 +392,8 @@ class FakeVehicle:
                     self._step(now, dt)
                     silent = self._silent
                 if not silent:
-                    if now >= next_hb:
+                    if now >= next_hb or self._hb_now:
+                        self._hb_now = False
                         next_hb = now + 1.0
                         self._send_heartbeat()
                         self._send_sys_status()
@@ -510,6 +518,7 @@ class FakeVehicle:
                     else:
                         self.armed = True
                         self.armed_at = now
+                        self._hb_now = self.spec.heartbeat_on_change
                         result = MAV_RESULT_ACCEPTED
                         self.events.append((now, "armed"))
                 elif p[0] == 0.0:
@@ -543,6 +552,7 @@ class FakeVehicle:
     def _set_mode(self, mode: int) -> None:
         """Enter ``mode`` (lock held). Holds brake where the vehicle is."""
         self.custom_mode = mode
+        self._hb_now = self.spec.heartbeat_on_change
         if mode in (LOITER, BRAKE, POSHOLD, GUIDED):
             self.hold_point = list(self.pos)
             self.target_pos = None if mode == GUIDED else self.target_pos
@@ -647,6 +657,7 @@ class FakeVehicle:
             mode = self.custom_mode
             status = MAV_STATE_ACTIVE if self.armed else MAV_STATE_STANDBY
         self.conn.mav.heartbeat_send(MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_ARDUPILOTMEGA, base, mode, status, 3)
+        self.last_heartbeat_sent = time.monotonic()
 
     def _send_sys_status(self) -> None:
         self.conn.mav.sys_status_send(0, 0, 0, 100, 12600, 100, 90, 0, 0, 0, 0, 0, 0)

@@ -83,9 +83,9 @@ def commander_config(mission: MissionSpec, vehicles: Sequence[VehicleSpec], api_
     o = BASE_ORIGIN
     lines.append("[mission]")
     lines.append('name = "harness"')
-    lines.append(f"origin = {{ lat_deg = {o.lat_deg!r}, lon_deg = {o.lon_deg!r}, alt_m = {o.alt_m!r} }}")
+    lines.append(f"origin = [{o.lat_deg!r}, {o.lon_deg!r}, {o.alt_m!r}]")
     lines.append(f"rate_hz = {mission.rate_hz!r}")
-    lines.append(f"end_action = {toml_value(mission.on_arrival)}")
+    lines.append(f"on_arrival = {toml_value(mission.on_arrival)}")
     lines.append("connect_timeout_s = 30.0")
     lines.append("")
     lines.append("[api]")
@@ -229,12 +229,21 @@ def start_run(tmp: Path, specs: List[VehicleSpec], mission: MissionSpec, extra_a
     return Run(fleet, cmd, mission, list(specs))
 
 
-def side_by_side_specs(n: int = 3, origin_spacing_m: float = 40.0, spacing_m: float = 5.0) -> List[VehicleSpec]:
+def side_by_side_specs(
+    n: int = 3, origin_spacing_m: float = 40.0, spacing_m: float = 5.0, prompt_heartbeat: bool = True
+) -> List[VehicleSpec]:
     """N fakes whose EKF origins are ``origin_spacing_m`` apart east, yet who
     stand ``spacing_m`` apart in the mission frame (a row of pads).
 
     Each one's local start is (mission position - its origin offset): local
     frames differ by the origin offset, the mission frame does not.
+
+    ``prompt_heartbeat`` (default) makes the fakes send a HEARTBEAT at once
+    when armed or mode changes, which a real ArduCopter does not: the link
+    session measures the ground height when it first SEES the vehicle armed,
+    so with the faithful 1 Hz heartbeat the climb has begun by then and the
+    takeoff is never confirmed. test_takeoff.py holds that case (strict xfail
+    until the link is fixed); the other tests get past it to test the rest.
     """
     port_list = [free_udp_port() for _ in range(n)]
     specs = []
@@ -243,7 +252,16 @@ def side_by_side_specs(n: int = 3, origin_spacing_m: float = 40.0, spacing_m: fl
         origin = BASE_ORIGIN.ned_to_geodetic((0.0, origin_east, 0.0))
         mission_east = i * spacing_m
         start = (0.0, mission_east - origin_east, 0.0)
-        specs.append(VehicleSpec(sysid=i + 1, port=port_list[i], origin=origin, start_ned=start, takeoff_spoolup_s=0.3))
+        specs.append(
+            VehicleSpec(
+                sysid=i + 1,
+                port=port_list[i],
+                origin=origin,
+                start_ned=start,
+                takeoff_spoolup_s=0.5,
+                heartbeat_on_change=prompt_heartbeat,
+            )
+        )
     return specs
 
 

@@ -38,6 +38,10 @@ def words(v: dict) -> str:
     return " ".join(out)
 
 
+def is_lost(v: dict) -> bool:
+    return v.get("link", {}).get("lost") is True or "lost" in words(v)
+
+
 def group_members(st: dict):
     members = set()
     for g in st.get("groups", []):
@@ -58,15 +62,22 @@ def test_silent_dropped_back_rejoins_and_pilot_is_never_fought(make_run):
     if st is None:
         run.fail(f"status never showed all four in a group: {cmd.status()}")
 
-    # --- fake 4 goes silent: dropped within the link timeout (+ one check period + a tick)
+    # --- fake 4 goes silent: out of its group within the link timeout (the
+    # commander may take it out earlier on stale telemetry), declared lost
+    # once its heartbeat is older than the timeout, not before.
     t_cut = time.monotonic()
     fleet[SILENT].go_silent()
-    st = cmd.wait_status(lambda s: SILENT not in group_members(s), mission.link_timeout_s + 1.5)
-    t_dropped = time.monotonic()
+    st = cmd.wait_status(lambda s: SILENT not in group_members(s), mission.link_timeout_s + 1.0)
     if st is None:
-        run.fail(f"fake {SILENT} still in a group {mission.link_timeout_s + 1.5} s after going silent: {cmd.status()}")
-    assert t_dropped - t_cut >= 0.5, "dropped before the link could have timed out (false loss)"
-    assert "lost" in words(vehicle_status(st, SILENT)), vehicle_status(st, SILENT)
+        run.fail(f"fake {SILENT} still in a group {mission.link_timeout_s + 1.0} s after going silent: {cmd.status()}")
+    st = cmd.wait_status(lambda s: is_lost(vehicle_status(s, SILENT)), mission.link_timeout_s + 1.5)
+    t_lost = time.monotonic()
+    if st is None:
+        run.fail(f"fake {SILENT} not declared lost {mission.link_timeout_s + 1.5} s after going silent: {cmd.status()}")
+    last_hb = fleet[SILENT].last_heartbeat_sent
+    assert t_lost - last_hb >= mission.link_timeout_s - 0.3, (
+        f"declared lost {t_lost - last_hb:.2f} s after its last heartbeat: before the link timeout (false loss)"
+    )
     assert {1, 2, 3} <= group_members(st), "the others must stay in the swarm"
     # the others' setpoints carry on without it: they fly on, it is left behind
     hover = to_mission(spec[SILENT], fleet[SILENT].state()["pos"])
