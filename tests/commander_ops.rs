@@ -1,0 +1,134 @@
+//! Operator actions mid-flight over the HTTP API, against the built-in
+//! autopilots on a sped-up clock: dispatch, a late vehicle joining, and the
+//! cancel (SIGINT) path mid-flight.
+
+use serde_json::json;
+use std::time::Duration;
+use swarmcore::api::cli::Client;
+use swarmcore::commander::demo::{self, DemoFault, DemoOptions, Running};
+use swarmcore::commander::status::Status;
+use tokio_util::task::TaskTracker;
+
+const SPEEDUP: f64 = 5.0;
+const AP_LOITER: u32 = 5;
+
+fn options(dir: &std::path::Path) -> DemoOptions {
+    let mut o = DemoOptions::new(dir.to_path_buf());
+    o.speedup = SPEEDUP;
+    o.status_line = false;
+    o.fault = DemoFault::None;
+    o.plots = false;
+    o.max_mission_s = 200.0;
+    o.api = Some(([127, 0, 0, 1], 0).into());
+    o
+}
+
+/// Waits (bounded) until `pred` holds for the status; returns it.
+async fn wait_status(r: &Running, wall_s: u64, pred: impl Fn(&Status) -> bool) -> Status {
+    let mut rx = r.commander.status.clone();
+    let fut = async {
+        loop {
+            {
+                let s = rx.borrow_and_update();
+                if pred(&s) {
+                    return s.clone();
+                }
+            }
+            if rx.changed().await.is_err() {
+                panic!("commander stopped");
+            }
+        }
+    };
+    tokio::time::timeout(Duration::from_secs(wall_s), fut).await.expect("status condition in time")
+}
+
+async fn post(r: &Running, path: &str, body: serde_json::Value) -> (u16, serde_json::Value) {
+    let base = format!("http://{}", r.commander.api_addr.expect("api"));
+    let path = path.to_string();
+    tokio::task::spawn_blocking(move || Client::new(&base, None).post(&path, &body).expect("http"))
+        .await
+        .expect("join")
+}
+
+fn dist(s: &Status, id: u8, to: [f64; 2]) -> f64 {
+    let v = s.vehicles.iter().find(|v| v.sysid == id).expect("vehicle");
+    let p = v.pos.expect("position");
+    ((p[0] - to[0]).powi(2) + (p[1] - to[1]).powi(2)).sqrt()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn dispatch_mid_flight_sends_the_named_uav_away_while_the_others_carry_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let tracker = TaskTracker::new();
+    let r = demo::launch(&options(dir.path()), &tracker).await.expect("launch");
+    // Mid-flight: the group is a third of the way.
+    wait_status(&r, 60, |s| {
+        s.mission.phase == "flying"
+            && s.vehicles.iter().all(|v| v.distance_to_target_m.is_some_and(|d| d < 100.0))
+    })
+    .await;
+    let away = [90.0, 10.0];
+    let (code, body) = post(&r, "/v1/dispatch", json!({"uavs": [3], "target": away})).await;
+    assert_eq!(code, 200, "{body}");
+    let new_group = body["group"].as_u64().expect("group id") as u32;
+    let st = wait_status(&r, 60, |s| s.mission.phase == "done").await;
+    let g = st.groups.iter().find(|g| g.id == new_group).expect("dispatched group");
+    assert_eq!(g.members, vec![3]);
+    assert!(dist(&st, 3, away) < 6.0, "UAV 3 is {:.1} m from its new target", dist(&st, 3, away));
+    for id in [1, 2] {
+        assert!(dist(&st, id, [95.0, 97.0]) < 6.0, "UAV {id} did not carry on to (95, 97)");
+    }
+    assert_eq!(st.mission.separation_breaches, 0);
+    let rep = demo::finish(r, None, true, &tracker).await.expect("finish");
+    assert!(rep.run.shutdown.iter().all(|(_, ok, _)| *ok), "{:?}", rep.run.shutdown);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn late_vehicle_takes_off_and_joins_the_group_in_flight() {
+    let dir = tempfile::tempdir().unwrap();
+    let tracker = TaskTracker::new();
+    let mut o = options(dir.path());
+    o.late = vec![4];
+    let r = demo::launch(&o, &tracker).await.expect("launch");
+    // The three on time fly without waiting for the late one.
+    wait_status(&r, 60, |s| s.mission.phase == "flying").await;
+    let late = r.fleet.handles().iter().find(|h| h.sysid == 4).expect("late vehicle").clone();
+    late.set_link_cut(false);
+    let st =
+        wait_status(&r, 60, |s| s.groups.iter().any(|g| g.members.contains(&4) && g.members.contains(&1)))
+            .await;
+    assert!(st.vehicles.iter().any(|v| v.sysid == 4 && v.group.is_some()));
+    let st = wait_status(&r, 90, |s| s.mission.phase == "done").await;
+    for id in [1, 2, 3, 4] {
+        assert!(
+            dist(&st, id, [95.0, 97.0]) < 8.0,
+            "UAV {id} did not arrive: {:.1} m",
+            dist(&st, id, [95.0, 97.0])
+        );
+    }
+    let rep = demo::finish(r, None, true, &tracker).await.expect("finish");
+    assert!(rep.final_modes.iter().all(|(_, m, armed)| *m == AP_LOITER && *armed), "{:?}", rep.final_modes);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn cancel_mid_flight_puts_every_vehicle_in_loiter_and_flushes_the_logs() {
+    let dir = tempfile::tempdir().unwrap();
+    let tracker = TaskTracker::new();
+    let r = demo::launch(&options(dir.path()), &tracker).await.expect("launch");
+    wait_status(&r, 60, |s| s.mission.phase == "flying" && s.mission.t_s > 25.0).await;
+    // What SIGINT does: cancel the commander's token.
+    let rep = demo::finish(r, None, false, &tracker).await.expect("finish");
+    assert_eq!(rep.run.shutdown.len(), 3, "{:?}", rep.run.shutdown);
+    for (id, ok, detail) in &rep.run.shutdown {
+        assert!(*ok, "UAV {id}: {detail}");
+    }
+    for (id, mode, armed) in &rep.final_modes {
+        assert_eq!(*mode, AP_LOITER, "UAV {id} not in LOITER");
+        assert!(*armed, "UAV {id} should hover in LOITER, not be disarmed");
+    }
+    let tlog = std::fs::metadata(dir.path().join("mission.tlog")).expect("tlog").len();
+    assert!(tlog > 10_000, "tlog only {tlog} bytes");
+    let events = std::fs::read_to_string(dir.path().join("events.jsonl")).expect("events");
+    let _ = events;
+    assert!(dir.path().join("summary.json").exists());
+}
