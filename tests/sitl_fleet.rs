@@ -4,10 +4,10 @@ use mavlink::dialects::ardupilotmega::*;
 use std::collections::BTreeMap;
 use std::time::Duration;
 use swarmcore::frame::{Geodetic, NedFrame};
+use swarmcore::link::codec::{encode_v2, Decoder};
 use swarmcore::sitl::config::{FleetFile, TransportMode};
 use swarmcore::sitl::fleet::Fleet;
 use swarmcore::sitl::vehicle::{copter_mode, Autopilot, AutopilotParams};
-use swarmcore::sitl::wire;
 use tokio::net::UdpSocket;
 use tokio_util::sync::CancellationToken;
 
@@ -60,9 +60,10 @@ async fn three_vehicles_three_sysids_three_origins_over_loopback() {
         else {
             continue;
         };
-        for f in wire::parse_datagram(&buf[..n], None) {
-            let f = f.expect("valid frame");
-            match f.msg {
+        let frames = Decoder::new().decode(&buf[..n]);
+        assert!(!frames.is_empty(), "every datagram is a valid frame");
+        for f in frames {
+            match f.message {
                 MavMessage::HEARTBEAT(h) => {
                     assert_eq!(h.mavtype, MavType::MAV_TYPE_QUADROTOR);
                     assert_eq!(h.autopilot, MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA);
@@ -74,7 +75,7 @@ async fn three_vehicles_three_sysids_three_origins_over_loopback() {
                         let m =
                             command(f.sysid, MavCmd::MAV_CMD_REQUEST_MESSAGE, [49.0, 0., 0., 0., 0., 0., 0.]);
                         seq = seq.wrapping_add(1);
-                        gcs.send_to(&wire::serialize(255, 190, seq, &m), from).await.expect("send");
+                        gcs.send_to(&encode_v2(255, 190, seq, &m), from).await.expect("send");
                     }
                 }
                 MavMessage::GPS_GLOBAL_ORIGIN(o) => {
@@ -119,10 +120,10 @@ async fn listen_mode_answers_the_gcs_that_spoke_first_and_pilot_takeover_shows()
         autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
         ..Default::default()
     });
-    gcs.send_to(&wire::serialize(255, 190, 0, &hb), h.local_addr).await.expect("send");
+    gcs.send_to(&encode_v2(255, 190, 0, &hb), h.local_addr).await.expect("send");
     let guided =
         command(1, MavCmd::MAV_CMD_DO_SET_MODE, [1.0, copter_mode::GUIDED as f32, 0., 0., 0., 0., 0.]);
-    gcs.send_to(&wire::serialize(255, 190, 1, &guided), h.local_addr).await.expect("send");
+    gcs.send_to(&encode_v2(255, 190, 1, &guided), h.local_addr).await.expect("send");
     let mut buf = vec![0u8; 2048];
     let mut acked = false;
     let mut loiter_seen = false;
@@ -133,8 +134,8 @@ async fn listen_mode_answers_the_gcs_that_spoke_first_and_pilot_takeover_shows()
         else {
             continue;
         };
-        for f in wire::parse_datagram(&buf[..n], None).into_iter().flatten() {
-            match f.msg {
+        for f in Decoder::new().decode(&buf[..n]) {
+            match f.message {
                 MavMessage::COMMAND_ACK(a) => {
                     assert_eq!(a.result, MavResult::MAV_RESULT_ACCEPTED);
                     acked = true;

@@ -3,13 +3,14 @@
 
 use mavlink::dialects::ardupilotmega::*;
 use swarmcore::frame::Geodetic;
+use swarmcore::link::codec::Decoder;
+use swarmcore::link::tlog::{parse_tlog, TlogRecord};
 use swarmcore::sitl::vehicle::{copter_mode, Autopilot, SimVehicle, VehicleSpec};
-use swarmcore::sitl::wire;
 
-fn tlog(name: &str) -> Vec<wire::TlogRecord> {
+fn tlog(name: &str) -> Vec<TlogRecord> {
     let path = format!("{}/../shared/data/ardupilot-copter-sitl/{name}", env!("CARGO_MANIFEST_DIR"));
     let data = std::fs::read(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
-    wire::read_tlog(&data)
+    parse_tlog(&data).unwrap_or_else(|e| panic!("{path}: {e}"))
 }
 
 struct Replay {
@@ -24,9 +25,10 @@ struct Replay {
 
 fn collect(out: &[Vec<u8>], t: f64, r: &mut Replay) {
     for d in out {
-        for f in wire::parse_datagram(d, None) {
-            let f = f.expect("the built-in autopilot sends only valid frames");
-            match f.msg {
+        let frames = Decoder::new().decode(d);
+        assert_eq!(frames.len(), 1, "the built-in autopilot sends one valid frame per datagram");
+        for f in frames {
+            match f.message {
                 MavMessage::COMMAND_ACK(a) => r.acks.push((a.command, a.result)),
                 MavMessage::STATUSTEXT(s) => {
                     r.texts.push((t, s.text.to_str().unwrap_or("").trim_end_matches('\0').to_string()))
@@ -54,12 +56,14 @@ fn collect(out: &[Vec<u8>], t: f64, r: &mut Replay) {
 fn replay(name: &str, sysid: u8) -> (Replay, Vec<(MavCmd, MavResult)>) {
     let recs = tlog(name);
     assert!(recs.len() > 2000, "{name}: {} records", recs.len());
-    let t0 = recs[0].time_us;
+    let t0 = recs[0].unix_us;
     let mut real_acks = Vec::new();
     let mut home = None;
     for rec in &recs {
-        let f = wire::parse_frame(&rec.bytes, None).expect("every recorded frame parses");
-        match f.msg {
+        let frames = Decoder::new().decode(&rec.frame);
+        assert_eq!(frames.len(), 1, "every recorded frame parses");
+        let f = &frames[0];
+        match &f.message {
             MavMessage::COMMAND_ACK(a) if f.sysid == sysid => real_acks.push((a.command, a.result)),
             MavMessage::GPS_GLOBAL_ORIGIN(o) if home.is_none() => {
                 home = Some(Geodetic::from_mavlink(o.latitude, o.longitude, o.altitude))
@@ -82,9 +86,9 @@ fn replay(name: &str, sysid: u8) -> (Replay, Vec<(MavCmd, MavResult)>) {
         vehicle: SimVehicle::new(spec, 0.0),
     };
     for rec in &recs {
-        let t = (rec.time_us - t0) as f64 * 1e-6;
-        let from_gcs = rec.bytes.len() > 6 && rec.bytes[0] == 0xFD && rec.bytes[5] == 255;
-        let out = if from_gcs { r.vehicle.step(t, &[&rec.bytes]) } else { r.vehicle.step(t, &[]) };
+        let t = (rec.unix_us - t0) as f64 * 1e-6;
+        let from_gcs = rec.frame.len() > 6 && rec.frame[0] == 0xFD && rec.frame[5] == 255;
+        let out = if from_gcs { r.vehicle.step(t, &[&rec.frame]) } else { r.vehicle.step(t, &[]) };
         collect(&out, t, &mut r);
     }
     (r, real_acks)

@@ -2,10 +2,10 @@
 
 use mavlink::dialects::ardupilotmega::*;
 use swarmcore::frame::{Geodetic, NedFrame, Vec3};
+use swarmcore::link::codec::{encode_v2, Decoder, Encoder, SigningConfig, SigningKey};
 use swarmcore::sitl::config::key_from_passphrase;
 use swarmcore::sitl::fault::{FaultConfig, FaultEvent, LinkFaults};
 use swarmcore::sitl::vehicle::{copter_mode, px4_mode, Autopilot, SimVehicle, VehicleSpec};
-use swarmcore::sitl::wire;
 
 const HOME: Geodetic = Geodetic { lat_deg: 47.397742, lon_deg: 8.545594, alt_m: 488.0 };
 
@@ -15,7 +15,8 @@ struct Bench {
     t: f64,
     seq: u8,
     key: Option<[u8; 32]>,
-    sign_ts: u64,
+    signer: Option<Encoder>,
+    decoder: Decoder,
     /// Everything received: (time, message).
     rx: Vec<(f64, MavMessage)>,
 }
@@ -29,25 +30,41 @@ impl Bench {
     }
 
     fn with_spec(spec: VehicleSpec) -> Self {
-        Self { v: SimVehicle::new(spec, 0.0), t: 0.0, seq: 0, key: None, sign_ts: 1, rx: Vec::new() }
+        let decoder = match spec.signing_key {
+            Some(k) => Decoder::with_signing(SigningConfig::new(SigningKey(k))),
+            None => Decoder::new(),
+        };
+        Self {
+            v: SimVehicle::new(spec, 0.0),
+            t: 0.0,
+            seq: 0,
+            key: None,
+            signer: None,
+            decoder,
+            rx: Vec::new(),
+        }
     }
 
     fn collect(&mut self, out: Vec<Vec<u8>>) {
         for d in out {
-            for f in wire::parse_datagram(&d, self.v.spec().signing_key.as_ref()) {
-                self.rx.push((self.t, f.expect("valid frame").msg));
+            let frames = self.decoder.decode(&d);
+            assert_eq!(frames.len(), 1, "one valid frame per datagram");
+            for f in frames {
+                self.rx.push((self.t, f.message));
             }
         }
     }
 
     fn send(&mut self, msg: MavMessage) {
         self.seq = self.seq.wrapping_add(1);
-        let bytes = match &self.key {
+        let bytes = match self.key {
             Some(k) => {
-                self.sign_ts += 1;
-                wire::serialize_signed(255, 190, self.seq, &msg, k, 0, self.sign_ts)
+                // A new key means a new signer (its own timestamp stream).
+                let s = self.signer.get_or_insert_with(|| Encoder::new(255, 190));
+                s.set_signing(Some(SigningConfig::new(SigningKey(k))));
+                s.encode(&msg, 1_700_000_000_000_000 + (self.t * 1e6) as u64)
             }
-            None => wire::serialize(255, 190, self.seq, &msg),
+            None => encode_v2(255, 190, self.seq, &msg),
         };
         let out = self.v.step(self.t, &[&bytes]);
         self.collect(out);

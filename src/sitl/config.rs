@@ -133,8 +133,7 @@ impl Default for FleetFile {
 
 /// A MAVLink signing key from a passphrase: SHA-256, as MAVProxy does.
 pub fn key_from_passphrase(passphrase: &str) -> [u8; 32] {
-    use sha2::Digest;
-    sha2::Sha256::digest(passphrase.as_bytes()).into()
+    crate::link::codec::SigningKey::from_passphrase(passphrase).0
 }
 
 /// `n` homes on a jittered grid about `origin`, `spacing_m` apart: distinct

@@ -238,7 +238,7 @@ impl Fleet {
         }
         let tracker = TaskTracker::new();
         let clock = config.clock;
-        let epoch = signing_epoch_10us();
+        let unix_us = unix_now_us();
         let mut handles = Vec::with_capacity(sockets.len());
         for (mut v, sock) in config.vehicles.into_iter().zip(sockets) {
             let local_addr = sock.local_addr().map_err(|source| SitlError::Bind {
@@ -246,7 +246,7 @@ impl Fleet {
                 addr: v.transport.bind(),
                 source,
             })?;
-            v.spec.signing_epoch_10us = epoch;
+            v.spec.signing_base_unix_us = unix_us;
             let (state_tx, state_rx) = watch::channel(initial_state(&v));
             let (ctl_tx, ctl_rx) = mpsc::unbounded_channel();
             handles.push(VehicleHandle {
@@ -281,13 +281,11 @@ impl Fleet {
     }
 }
 
-fn signing_epoch_10us() -> u64 {
-    const UNIX_2015: u64 = 1_420_070_400;
+fn unix_now_us() -> u64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_micros() as u64 / 10)
+        .map(|d| d.as_micros() as u64)
         .unwrap_or(0)
-        .saturating_sub(UNIX_2015 * 100_000)
 }
 
 fn initial_state(v: &VehicleConfig) -> VehicleState {

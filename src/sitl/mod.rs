@@ -12,4 +12,3 @@ pub mod config;
 pub mod fault;
 pub mod fleet;
 pub mod vehicle;
-pub mod wire;

@@ -12,8 +12,8 @@
 //! (about its EKF origin, which is its home unless SET_GPS_GLOBAL_ORIGIN set
 //! another one before the EKF set its own).
 
-use super::wire;
 use crate::frame::{FrameMap, Geodetic, NedFrame, Vec3};
+use crate::link::codec::{Decoder, Encoder, Frame, SigningConfig, SigningKey};
 use crate::sim::quad::{Quad, QuadParams, QuadTarget};
 use mavlink::dialects::ardupilotmega::*;
 use serde::{Deserialize, Serialize};
@@ -165,13 +165,13 @@ pub struct VehicleSpec {
     pub home: Geodetic,
     /// Timing and behaviour.
     pub params: AutopilotParams,
-    /// MAVLink 2 signing key: when set, setpoints and commands must be
-    /// signed with it (others are dropped and counted) and every frame the
-    /// vehicle sends is signed.
+    /// MAVLink 2 signing key: when set, every incoming frame must be signed
+    /// with it (others are dropped and counted, as a real autopilot with
+    /// signing enabled does) and every frame the vehicle sends is signed.
     pub signing_key: Option<[u8; 32]>,
-    /// Signing timestamp at model time 0, in 10 us units since
-    /// 2015-01-01 00:00 UTC (the glue sets it from the wall clock).
-    pub signing_epoch_10us: u64,
+    /// UNIX time in microseconds at model time 0, for signing timestamps
+    /// (the glue sets it from the wall clock).
+    pub signing_base_unix_us: u64,
 }
 
 impl VehicleSpec {
@@ -183,7 +183,7 @@ impl VehicleSpec {
             home,
             params: AutopilotParams::for_autopilot(autopilot),
             signing_key: None,
-            signing_epoch_10us: 0,
+            signing_base_unix_us: 0,
         }
     }
 }
@@ -251,7 +251,7 @@ const STREAMABLE: [u32; 7] = [
 ];
 
 /// One simulated autopilot (see the module doc).
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct SimVehicle {
     spec: VehicleSpec,
     boot_s: f64,
@@ -276,11 +276,10 @@ pub struct SimVehicle {
     sp_run_start_s: f64,
     sp_last_s: f64,
     last_gcs_heartbeat_s: f64,
-    seq: u8,
+    decoder: Decoder,
+    encoder: Encoder,
     outbox: Vec<Vec<u8>>,
     counters: VehicleCounters,
-    signing_last: HashMap<(u8, u8, u8), u64>,
-    sign_ts_last: u64,
 }
 
 /// Result of a command, as the COMMAND_ACK will carry it.
@@ -300,6 +299,18 @@ impl SimVehicle {
             Autopilot::Ardupilot => copter_mode::STABILIZE,
             Autopilot::Px4 => px4_mode::HOLD,
         };
+        let signing = spec.signing_key.map(|k| SigningConfig {
+            key: SigningKey(k),
+            link_id: 0,
+            sign_outgoing: true,
+            require_signed: true,
+        });
+        let decoder = match &signing {
+            Some(s) => Decoder::with_signing(s.clone()),
+            None => Decoder::new(),
+        };
+        let mut encoder = Encoder::new(spec.sysid, 1);
+        encoder.set_signing(signing);
         let mut v = Self {
             home: spec.home,
             physics_home,
@@ -323,11 +334,10 @@ impl SimVehicle {
             sp_run_start_s: f64::NEG_INFINITY,
             sp_last_s: f64::NEG_INFINITY,
             last_gcs_heartbeat_s: boot_s,
-            seq: 0,
+            decoder,
+            encoder,
             outbox: Vec::new(),
             counters: VehicleCounters::default(),
-            signing_last: HashMap::new(),
-            sign_ts_last: 0,
             spec,
         };
         v.reset_streams(boot_s);
@@ -399,7 +409,13 @@ impl SimVehicle {
     }
     /// Counters.
     pub fn counters(&self) -> VehicleCounters {
-        self.counters
+        let d = &self.decoder.counters;
+        VehicleCounters {
+            frames_in: d.frames,
+            bad_in: d.bad_crc + d.unparseable + d.unknown_message,
+            signing_rejected: d.bad_signature + d.unsigned_rejected,
+            ..self.counters
+        }
     }
     /// Whether the EKF is ready (arming allowed, LOCAL_POSITION_NED valid).
     pub fn ekf_ready(&self, now_s: f64) -> bool {
@@ -426,14 +442,10 @@ impl SimVehicle {
     /// Feeds one received datagram (any number of frames) at `now_s`.
     pub fn handle_datagram(&mut self, now_s: f64, datagram: &[u8]) {
         self.advance(now_s);
-        for r in wire::parse_datagram(datagram, self.spec.signing_key.as_ref()) {
-            match r {
-                Ok(f) => {
-                    self.counters.frames_in += 1;
-                    self.handle_frame(now_s, &f);
-                }
-                Err(_) => self.counters.bad_in += 1,
-            }
+        // The decoder checks CRC and, with a key, signatures (dropping and
+        // counting unsigned, wrongly signed and replayed frames).
+        for f in self.decoder.decode(datagram) {
+            self.handle_frame(now_s, &f);
         }
     }
 
@@ -459,28 +471,10 @@ impl SimVehicle {
         self.text(MavSeverity::MAV_SEVERITY_INFO, "RC override: pilot has control");
     }
 
-    fn frame_signed_ok(&mut self, f: &wire::Frame, raw_ts: Option<(u8, u64)>) -> bool {
-        if self.spec.signing_key.is_none() {
-            return true;
-        }
-        if !f.signed_ok {
-            return false;
-        }
-        if let Some((link, ts)) = raw_ts {
-            let key = (f.sysid, f.compid, link);
-            let last = self.signing_last.get(&key).copied().unwrap_or(0);
-            if ts <= last {
-                return false;
-            }
-            self.signing_last.insert(key, ts);
-        }
-        true
-    }
-
     #[allow(deprecated)] // SET_GPS_GLOBAL_ORIGIN: still what GCSs send.
-    fn handle_frame(&mut self, now_s: f64, f: &wire::Frame) {
+    fn handle_frame(&mut self, now_s: f64, f: &Frame) {
         let me = self.spec.sysid;
-        match &f.msg {
+        match &f.message {
             MavMessage::HEARTBEAT(_) => {
                 if f.sysid == self.spec.params.gcs_sysid {
                     self.last_gcs_heartbeat_s = now_s;
@@ -489,10 +483,6 @@ impl SimVehicle {
             MavMessage::COMMAND_LONG(c) => {
                 if !for_us(c.target_system, c.target_component, me) {
                     self.counters.not_for_us += 1;
-                    return;
-                }
-                if !self.frame_signed_ok(f, f.sig) {
-                    self.counters.signing_rejected += 1;
                     return;
                 }
                 let p = [c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7];
@@ -515,10 +505,6 @@ impl SimVehicle {
                     self.counters.not_for_us += 1;
                     return;
                 }
-                if !self.frame_signed_ok(f, f.sig) {
-                    self.counters.signing_rejected += 1;
-                    return;
-                }
                 let p = [c.param1, c.param2, c.param3, c.param4, c.x as f32 * 1e-7, c.y as f32 * 1e-7, c.z];
                 let (result, texts) = self.command(now_s, c.command as u32, p);
                 self.send(MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
@@ -537,10 +523,6 @@ impl SimVehicle {
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp) => {
                 if !for_us(sp.target_system, sp.target_component, me) {
                     self.counters.not_for_us += 1;
-                    return;
-                }
-                if !self.frame_signed_ok(f, f.sig) {
-                    self.counters.signing_rejected += 1;
                     return;
                 }
                 self.counters.setpoints += 1;
@@ -1311,18 +1293,8 @@ impl SimVehicle {
     }
 
     fn send(&mut self, msg: MavMessage) {
-        let seq = self.seq;
-        self.seq = self.seq.wrapping_add(1);
-        let bytes = match &self.spec.signing_key {
-            Some(k) => {
-                // Timestamps must increase: 10 us units, one tick per frame at least.
-                let ts = self.spec.signing_epoch_10us + ((self.phys_t - self.boot_s).max(0.0) * 1e5) as u64;
-                let ts = ts.max(self.sign_ts_last + 1);
-                self.sign_ts_last = ts;
-                wire::serialize_signed(self.spec.sysid, 1, seq, &msg, k, 0, ts)
-            }
-            None => wire::serialize(self.spec.sysid, 1, seq, &msg),
-        };
+        let unix_us = self.spec.signing_base_unix_us + ((self.phys_t - self.boot_s).max(0.0) * 1e6) as u64;
+        let bytes = self.encoder.encode(&msg, unix_us);
         self.counters.frames_out += 1;
         self.outbox.push(bytes);
     }
