@@ -82,29 +82,46 @@ impl OccupancyRaster {
 #[derive(Debug, Clone, PartialEq)]
 pub struct DistanceGrid {
     raster: OccupancyRaster,
-    /// Signed distance at each cell centre, metres, row-major.
+    /// Free cells added on every side before the transform, so the field is
+    /// exact for a margin around the map too.
+    pad: usize,
+    /// Padded dimensions.
+    prows: usize,
+    pcols: usize,
+    /// Signed distance at each padded cell centre, metres, row-major.
     field: Vec<f64>,
     /// Bounding box of the occupied cells (edges), `None` if none.
     occupied_bbox: Option<Aabb>,
 }
 
+/// Free margin around the raster, cells.
+const PAD_CELLS: usize = 32;
+
 impl DistanceGrid {
     /// Computes the distance field of `raster` (exact EDT, two passes: to
-    /// the occupied cells and, for the inside, to the free cells).
+    /// the occupied cells and, for the inside, to the free cells), over the
+    /// raster plus a free margin of 32 cells on every side (outside the map
+    /// counts as free).
     pub fn new(raster: OccupancyRaster) -> Self {
         let (rows, cols, res) = (raster.rows, raster.cols, raster.cell_m);
-        let outside = squared_edt(&raster.cells, rows, cols);
-        let free: Vec<bool> = raster.cells.iter().map(|c| !c).collect();
-        let inside = squared_edt(&free, rows, cols);
+        let pad = if rows == 0 || cols == 0 { 0 } else { PAD_CELLS };
+        let (prows, pcols) = (rows + 2 * pad, cols + 2 * pad);
+        let mut occ = vec![false; prows * pcols];
+        for i in 0..rows {
+            let src = &raster.cells[i * cols..(i + 1) * cols];
+            occ[(i + pad) * pcols + pad..(i + pad) * pcols + pad + cols].copy_from_slice(src);
+        }
+        let outside = squared_edt(&occ, prows, pcols);
+        let free: Vec<bool> = occ.iter().map(|c| !c).collect();
+        let inside = squared_edt(&free, prows, pcols);
         let half = 0.5 * res;
-        let field = raster
-            .cells
+        let field = occ
             .iter()
             .zip(outside.iter().zip(inside.iter()))
-            .map(|(&occ, (&o, &i))| {
-                if occ {
-                    // No free cell at all: deep inside, bounded by the raster size.
-                    let d = if i.is_finite() { i.sqrt() } else { (rows + cols) as f64 };
+            .map(|(&o_cell, (&o, &i))| {
+                if o_cell {
+                    // Every occupied cell has a free one in the margin.
+                    let d = if i.is_finite() { i.sqrt() } else { (prows + pcols) as f64 };
                     -(d * res - half)
                 } else if o.is_finite() {
                     o.sqrt() * res - half
@@ -115,15 +132,15 @@ impl DistanceGrid {
             .collect();
         let mut occupied_bbox: Option<Aabb> = None;
         for i in 0..rows {
-            for j in 0..cols {
-                if raster.cells[i * cols + j] {
-                    let lo = raster.origin + Vec2::new(i as f64, j as f64) * res;
-                    let cell = Aabb::new(lo, lo + Vec2::new(res, res));
-                    occupied_bbox = Some(occupied_bbox.map_or(cell, |b| b.union(cell)));
-                }
+            let row = &raster.cells[i * cols..(i + 1) * cols];
+            if let (Some(j0), Some(j1)) = (row.iter().position(|c| *c), row.iter().rposition(|c| *c)) {
+                let lo = raster.origin + Vec2::new(i as f64, j0 as f64) * res;
+                let hi = raster.origin + Vec2::new((i + 1) as f64, (j1 + 1) as f64) * res;
+                let cell = Aabb::new(lo, hi);
+                occupied_bbox = Some(occupied_bbox.map_or(cell, |b| b.union(cell)));
             }
         }
-        Self { raster, field, occupied_bbox }
+        Self { raster, pad, prows, pcols, field, occupied_bbox }
     }
 
     /// The occupancy the field was computed from (for plotting and paths).
@@ -144,26 +161,29 @@ impl DistanceGrid {
         })
     }
 
-    /// Signed distance at cell centre (i, j).
+    /// Signed distance at the centre of raster cell (i, j), metres.
     pub fn cell_value(&self, i: usize, j: usize) -> f64 {
-        self.field[i * self.raster.cols + j]
+        self.field[(i + self.pad) * self.pcols + j + self.pad]
     }
 
-    /// The interpolated signed distance inside the raster's centre lattice,
-    /// with `p` clamped onto it.
+    /// South-west corner of the padded lattice.
+    fn padded_origin(&self) -> Vec2 {
+        let m = self.pad as f64 * self.raster.cell_m;
+        self.raster.origin - Vec2::new(m, m)
+    }
+
+    /// The interpolated signed distance on the padded centre lattice, with
+    /// `p` clamped onto it.
     fn interp(&self, p: Vec2) -> f64 {
-        let r = &self.raster;
-        let u = ((p.x - r.origin.x) / r.cell_m - 0.5).clamp(0.0, (r.rows - 1) as f64);
-        let v = ((p.y - r.origin.y) / r.cell_m - 0.5).clamp(0.0, (r.cols - 1) as f64);
+        let o = self.padded_origin();
+        let res = self.raster.cell_m;
+        let u = ((p.x - o.x) / res - 0.5).clamp(0.0, (self.prows - 1) as f64);
+        let v = ((p.y - o.y) / res - 0.5).clamp(0.0, (self.pcols - 1) as f64);
         let (i0, j0) = (u.floor() as usize, v.floor() as usize);
-        let (i1, j1) = ((i0 + 1).min(r.rows - 1), (j0 + 1).min(r.cols - 1));
+        let (i1, j1) = ((i0 + 1).min(self.prows - 1), (j0 + 1).min(self.pcols - 1));
         let (fu, fv) = (u - i0 as f64, v - j0 as f64);
-        let (a, b, c, d) = (
-            self.cell_value(i0, j0),
-            self.cell_value(i0, j1),
-            self.cell_value(i1, j0),
-            self.cell_value(i1, j1),
-        );
+        let at = |i: usize, j: usize| self.field[i * self.pcols + j];
+        let (a, b, c, d) = (at(i0, j0), at(i0, j1), at(i1, j0), at(i1, j1));
         // Lerp written to keep 0-weight infinite corners out (inf * 0 = NaN).
         let lerp = |x: f64, y: f64, t: f64| {
             if t <= 0.0 {
@@ -178,21 +198,19 @@ impl DistanceGrid {
     }
 
     /// Signed distance from `p` to the occupied cells, metres (negative
-    /// inside, `INFINITY` for a grid with no occupied cell). Outside the
-    /// raster's cell-centre lattice the value at the nearest lattice point
-    /// plus the distance to it is returned: an upper bound, and never less
-    /// than the distance to the occupied cells' bounding box.
+    /// inside, `INFINITY` for a grid with no occupied cell). Exact at cell
+    /// centres (EDT) and bilinear between them, over the map and a 32-cell
+    /// margin; farther out, the value at the nearest lattice point plus the
+    /// distance to it (an upper bound, never below the distance to the
+    /// occupied cells' bounding box).
     pub fn signed_distance(&self, p: Vec2) -> f64 {
         let Some(obb) = self.occupied_bbox else {
             return f64::INFINITY;
         };
-        if self.raster.rows == 0 || self.raster.cols == 0 {
-            return f64::INFINITY;
-        }
-        let r = &self.raster;
-        let half = 0.5 * r.cell_m;
-        let lo = r.origin + Vec2::new(half, half);
-        let hi = r.origin + Vec2::new((r.rows as f64 - 0.5) * r.cell_m, (r.cols as f64 - 0.5) * r.cell_m);
+        let o = self.padded_origin();
+        let res = self.raster.cell_m;
+        let lo = o + Vec2::new(0.5 * res, 0.5 * res);
+        let hi = o + Vec2::new((self.prows as f64 - 0.5) * res, (self.pcols as f64 - 0.5) * res);
         let q = Vec2::new(p.x.clamp(lo.x, hi.x), p.y.clamp(lo.y, hi.y));
         let base = self.interp(q);
         if q == p {

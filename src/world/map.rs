@@ -57,47 +57,78 @@ pub enum UnknownCells {
     Occupied,
 }
 
-/// One inline obstacle. Points are `[north, east]` metres.
+/// Which shape an inline obstacle is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ObstacleKind {
+    /// `center` + `radius_m`.
+    Circle,
+    /// `points`.
+    Polygon,
+    /// `min` + `max`.
+    Box,
+}
+
+/// One inline obstacle (`[[obstacles]]` / `[[world.obstacles]]`). Points are
+/// `[north, east]` metres. A flat table rather than a tagged enum so that a
+/// misspelt key is reported at its own line.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
-pub enum ObstacleConfig {
-    /// A disc.
-    Circle {
-        /// `[north, east]`, metres.
-        center: [f64; 2],
-        /// Radius, metres (> 0).
-        radius_m: f64,
-        /// Height, metres; omitted = blocks at every altitude.
-        #[serde(default, skip_serializing_if = "Option::is_none")]
-        height_m: Option<f64>,
-        /// Label.
-        #[serde(default, skip_serializing_if = "Option::is_none")]
-        name: Option<String>,
-    },
-    /// A simple polygon, either orientation, open or closed.
-    Polygon {
-        /// `[[north, east], ...]`, metres.
-        points: Vec<[f64; 2]>,
-        /// Height, metres; omitted = blocks at every altitude.
-        #[serde(default, skip_serializing_if = "Option::is_none")]
-        height_m: Option<f64>,
-        /// Label.
-        #[serde(default, skip_serializing_if = "Option::is_none")]
-        name: Option<String>,
-    },
-    /// An axis-aligned rectangle.
-    Box {
-        /// South-west corner `[north, east]`.
-        min: [f64; 2],
-        /// North-east corner `[north, east]`.
-        max: [f64; 2],
-        /// Height, metres; omitted = blocks at every altitude.
-        #[serde(default, skip_serializing_if = "Option::is_none")]
-        height_m: Option<f64>,
-        /// Label.
-        #[serde(default, skip_serializing_if = "Option::is_none")]
-        name: Option<String>,
-    },
+#[serde(deny_unknown_fields)]
+pub struct ObstacleConfig {
+    /// `"circle"`, `"polygon"` or `"box"`.
+    pub kind: ObstacleKind,
+    /// Circle centre `[north, east]`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub center: Option<[f64; 2]>,
+    /// Circle radius, metres (> 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub radius_m: Option<f64>,
+    /// Polygon vertices `[[north, east], ...]`, either orientation, open or
+    /// closed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub points: Option<Vec<[f64; 2]>>,
+    /// Box south-west corner `[north, east]`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min: Option<[f64; 2]>,
+    /// Box north-east corner `[north, east]`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max: Option<[f64; 2]>,
+    /// Height, metres; omitted = blocks at every altitude.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub height_m: Option<f64>,
+    /// Label for plots and logs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+}
+
+impl ObstacleConfig {
+    /// A circle.
+    pub fn circle(center: [f64; 2], radius_m: f64, height_m: Option<f64>) -> Self {
+        Self { center: Some(center), radius_m: Some(radius_m), height_m, ..Self::empty(ObstacleKind::Circle) }
+    }
+
+    /// A polygon.
+    pub fn polygon(points: Vec<[f64; 2]>, height_m: Option<f64>) -> Self {
+        Self { points: Some(points), height_m, ..Self::empty(ObstacleKind::Polygon) }
+    }
+
+    /// A box.
+    pub fn rect(min: [f64; 2], max: [f64; 2], height_m: Option<f64>) -> Self {
+        Self { min: Some(min), max: Some(max), height_m, ..Self::empty(ObstacleKind::Box) }
+    }
+
+    fn empty(kind: ObstacleKind) -> Self {
+        Self {
+            kind,
+            center: None,
+            radius_m: None,
+            points: None,
+            min: None,
+            max: None,
+            height_m: None,
+            name: None,
+        }
+    }
 }
 
 /// The `[world]` table: where a mission's obstacles come from. Every source
@@ -195,36 +226,57 @@ fn check_height(path: &Path, what: &str, h: Option<f64>) -> Result<(), MapError>
 /// Turns one inline obstacle into an [`Obstacle`]; `path` and `index` name it
 /// in errors.
 pub fn build_obstacle(path: &Path, index: usize, cfg: &ObstacleConfig) -> Result<Obstacle, MapError> {
-    match cfg {
-        ObstacleConfig::Circle { center, radius_m, height_m, name } => {
-            let what = format!("obstacles[{index}] (circle)");
-            if !finite2(*center) {
+    let kind = match cfg.kind {
+        ObstacleKind::Circle => "circle",
+        ObstacleKind::Polygon => "polygon",
+        ObstacleKind::Box => "box",
+    };
+    let what = format!("obstacles[{index}] ({kind})");
+    let allowed: &[&str] = match cfg.kind {
+        ObstacleKind::Circle => &["center", "radius_m"],
+        ObstacleKind::Polygon => &["points"],
+        ObstacleKind::Box => &["min", "max"],
+    };
+    let present = [
+        ("center", cfg.center.is_some()),
+        ("radius_m", cfg.radius_m.is_some()),
+        ("points", cfg.points.is_some()),
+        ("min", cfg.min.is_some()),
+        ("max", cfg.max.is_some()),
+    ];
+    for (key, is) in present {
+        if is && !allowed.contains(&key) {
+            return Err(MapError::invalid(
+                path,
+                what,
+                format!("`{key}` does not apply to a {kind} (it takes {})", allowed.join(", ")),
+            ));
+        }
+    }
+    let need = |key: &str| MapError::invalid(path, what.clone(), format!("missing `{key}`"));
+    check_height(path, &what, cfg.height_m)?;
+    let o = match cfg.kind {
+        ObstacleKind::Circle => {
+            let center = cfg.center.ok_or_else(|| need("center"))?;
+            let radius_m = cfg.radius_m.ok_or_else(|| need("radius_m"))?;
+            if !finite2(center) {
                 return Err(MapError::invalid(path, what, "center must be finite"));
             }
-            if !(radius_m.is_finite() && *radius_m > 0.0) {
+            if !(radius_m.is_finite() && radius_m > 0.0) {
                 return Err(MapError::invalid(path, what, format!("radius_m must be > 0, got {radius_m}")));
             }
-            check_height(path, &what, *height_m)?;
-            let o = Obstacle::circle(Vec2::new(center[0], center[1]), *radius_m, *height_m);
-            Ok(match name {
-                Some(n) => o.named(n),
-                None => o,
-            })
+            Obstacle::circle(Vec2::new(center[0], center[1]), radius_m, cfg.height_m)
         }
-        ObstacleConfig::Polygon { points, height_m, name } => {
-            let what = format!("obstacles[{index}] (polygon)");
-            check_height(path, &what, *height_m)?;
+        ObstacleKind::Polygon => {
+            let points = cfg.points.as_ref().ok_or_else(|| need("points"))?;
             let poly = Polygon::new(points.iter().map(|p| Vec2::new(p[0], p[1])).collect())
-                .map_err(|e| MapError::invalid(path, what, e.to_string()))?;
-            let o = Obstacle::polygon(poly, *height_m);
-            Ok(match name {
-                Some(n) => o.named(n),
-                None => o,
-            })
+                .map_err(|e| MapError::invalid(path, what.clone(), e.to_string()))?;
+            Obstacle::polygon(poly, cfg.height_m)
         }
-        ObstacleConfig::Box { min, max, height_m, name } => {
-            let what = format!("obstacles[{index}] (box)");
-            if !finite2(*min) || !finite2(*max) {
+        ObstacleKind::Box => {
+            let min = cfg.min.ok_or_else(|| need("min"))?;
+            let max = cfg.max.ok_or_else(|| need("max"))?;
+            if !finite2(min) || !finite2(max) {
                 return Err(MapError::invalid(path, what, "min and max must be finite"));
             }
             if !(max[0] > min[0] && max[1] > min[1]) {
@@ -234,14 +286,13 @@ pub fn build_obstacle(path: &Path, index: usize, cfg: &ObstacleConfig) -> Result
                     format!("max {max:?} must exceed min {min:?} on both axes"),
                 ));
             }
-            check_height(path, &what, *height_m)?;
-            let o = Obstacle::rect(Vec2::new(min[0], min[1]), Vec2::new(max[0], max[1]), *height_m);
-            Ok(match name {
-                Some(n) => o.named(n),
-                None => o,
-            })
+            Obstacle::rect(Vec2::new(min[0], min[1]), Vec2::new(max[0], max[1]), cfg.height_m)
         }
-    }
+    };
+    Ok(match &cfg.name {
+        Some(n) => o.named(n),
+        None => o,
+    })
 }
 
 /// Options for reading GeoJSON footprints.

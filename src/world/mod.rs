@@ -29,7 +29,7 @@ pub mod shape;
 pub use error::MapError;
 pub use geometry::{Aabb, Polygon, PolygonError};
 pub use grid::{DistanceGrid, OccupancyRaster};
-pub use map::{GeoJsonOptions, GeoJsonUnits, MapConfig, ObstacleConfig, UnknownCells};
+pub use map::{GeoJsonOptions, GeoJsonUnits, MapConfig, ObstacleConfig, ObstacleKind, UnknownCells};
 pub use shape::{Obstacle, Shape, ShapeQuery};
 
 use crate::frame::{Geodetic, Vec2};

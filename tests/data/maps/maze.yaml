@@ -1,0 +1,7 @@
+# 40 x 40 m maze, 1 m cells (ROS map_server form)
+image: maze.pgm
+resolution: 1.0
+origin: [0.0, 0.0, 0.0]
+negate: 0
+occupied_thresh: 0.65
+free_thresh: 0.196
