@@ -224,7 +224,9 @@ struct Group {
     n_formation: usize,
     mu_t: f64,
     phase: GroupPhase,
-    progress: VecDeque<(f64, f64)>,
+    /// (t, best distance to target so far, core) over the stall window.
+    progress: VecDeque<(f64, f64, Vec2)>,
+    best_rho: f64,
     stalled_since: Option<f64>,
     cap_since: Option<f64>,
     nudge_sign: f64,
@@ -250,6 +252,7 @@ impl Group {
             mu_t: 0.0,
             phase: GroupPhase::Forming,
             progress: VecDeque::new(),
+            best_rho: f64::INFINITY,
             stalled_since: None,
             cap_since: None,
             nudge_sign: 1.0,
@@ -266,6 +269,7 @@ impl Group {
 
     fn reset_stall(&mut self) {
         self.progress.clear();
+        self.best_rho = f64::INFINITY;
         self.stalled_since = None;
         self.cap_since = None;
         self.mu_t = 0.0;
@@ -837,6 +841,7 @@ impl Swarm {
         let mut obstacle_sums = vec![Vec2::zeros(); ng];
         let mut out = Vec::with_capacity(states.len());
         let mut hits = std::mem::take(&mut self.hits);
+        let mut brakes: Vec<(Vec2, f64, f64)> = Vec::new();
         for (i, s) in states.iter().enumerate() {
             let Some(k) = slot[i] else { continue };
             let Some(g) = self.groups.get(&gids[k]) else { continue };
@@ -867,11 +872,13 @@ impl Swarm {
                 f.attraction += Vec2::new(-a.y, a.x) * (g.nudge_sign * p.nudge_fraction);
             }
             hits.clear();
+            brakes.clear();
             self.world.obstacles_near(q, alt, p.rho0_obstacle_m, &mut hits);
             for h in &hits {
                 if backtracking && Some(h.id) == g.backtrack_fill {
                     continue; // the fill that sent us back: we are leaving it
                 }
+                brakes.push((-h.away, h.distance_m - p.min_clearance_m, 2.0));
                 f.obstacle += apf::obstacle_repulsion(
                     q,
                     h,
@@ -890,6 +897,11 @@ impl Swarm {
                     if j != i {
                         if let Some(qj) = pos[j] {
                             acc += apf::uav_repulsion(q, qj, s.id, states[j].id, p.eta_uav, p.rho0_uav_m);
+                            let d = (qj - q).norm();
+                            if d > 1e-9 && d < p.rho0_uav_m {
+                                // Both UAVs brake: each takes half the closing speed.
+                                brakes.push(((qj - q) / d, d - p.min_separation_m, 1.0));
+                            }
                         }
                     }
                 };
@@ -907,6 +919,7 @@ impl Swarm {
             }
             let v_prev = u.and_then(|u| u.cmd_vel).unwrap_or_else(|| apf::finite_or_zero(s.vel.xy()));
             let v = output_velocity(p, f.total(), v_prev, q, goal, dt);
+            let v = brake(v, &brakes, p.a_max_mps2, dt);
             if let Some(u) = self.uavs.get_mut(&s.id) {
                 u.cmd_vel = Some(v);
             }
@@ -1019,6 +1032,24 @@ impl Swarm {
                         b.next_index -= 1;
                     }
                 }
+                // Cut the trail's loops (a stall bounces back and forth):
+                // jump to the oldest point up to the target that is in
+                // straight, free view (at most 16 probes per tick).
+                if !b.done && b.next_index > b.target_index {
+                    let span = b.next_index - b.target_index;
+                    let stride = span.div_ceil(16).max(1);
+                    let mut k = b.target_index;
+                    while k < b.next_index {
+                        if let Some(w) = u.trail.get(k) {
+                            let margin = 0.5 * p.min_clearance_m;
+                            if segment_free(&self.world, *q, *w, g.cruise_alt_m, margin, g.backtrack_fill) {
+                                b.next_index = k;
+                                break;
+                            }
+                        }
+                        k += stride;
+                    }
+                }
                 all_done &= b.done;
             }
             if all_done || t - since > p.backtrack_timeout_s {
@@ -1044,14 +1075,17 @@ impl Swarm {
         if g.arrived || rho < p.arrival_radius_m {
             g.reset_stall();
         } else {
-            g.progress.push_back((t, rho));
+            // Net progress is the improvement of the best distance reached:
+            // bouncing off a wall and coming back is not progress.
+            g.best_rho = g.best_rho.min(rho);
+            g.progress.push_back((t, g.best_rho, g.core));
             while g.progress.len() >= 2 && g.progress[1].0 <= t - p.stall_window_s {
                 g.progress.pop_front();
             }
-            let (t0, r0) = g.progress[0];
+            let (t0, r0, _) = g.progress[0];
             let span = t - t0;
             if span >= 0.95 * p.stall_window_s && span > 0.0 {
-                if r0 - rho < p.stall_speed_mps * span {
+                if r0 - g.best_rho < p.stall_speed_mps * span {
                     if g.stalled_since.is_none() {
                         g.stalled_since = Some(t);
                         let a = g.target - g.core;
@@ -1094,7 +1128,12 @@ impl Swarm {
                     trapped = obstacle_coverage(&self.world, lead, g.cruise_alt_m, p.trap_probe_m)
                         >= p.trap_coverage;
                 }
-                want_fill = held || trapped;
+                // A group detouring around an obstacle is not trapped: it
+                // must have stayed within R1 of one spot over the window.
+                let n = g.progress.len().max(1) as f64;
+                let mean = g.progress.iter().fold(Vec2::zeros(), |a, x| a + x.2) / n;
+                let confined = g.progress.iter().all(|x| (x.2 - mean).norm() <= p.fill_radius_m);
+                want_fill = (held || trapped) && confined;
             }
         }
         if want_fill {
@@ -1121,7 +1160,14 @@ impl Swarm {
     fn try_fill(&mut self, gid: GroupId, present: &[(UavId, Vec2)], t: f64) {
         let p = self.params.clone();
         let Some(g) = self.groups.get(&gid) else { return };
-        let (target, alt, center) = (g.target, g.cruise_alt_m, g.core);
+        let (target, alt) = (g.target, g.cruise_alt_m);
+        // Paper, step 2-3: centre the fill on the obstacle point nearest the
+        // stall, so the members are on its outer side and are pushed back
+        // toward where they came from, not into the obstacle.
+        let center = match self.world.nearest(g.core, alt) {
+            Some((hit, d)) if d < p.rho0_obstacle_m => hit.closest,
+            _ => g.core,
+        };
         let r1 = p.fill_radius_m;
         let area: f64 = self.fills.iter().map(|f| std::f64::consts::PI * f.radius_m * f.radius_m).sum();
         let refuse = |s: &mut Self, why: &str| {
@@ -1221,12 +1267,63 @@ impl Swarm {
     }
 }
 
+/// Whether the straight segment `a`-`b` stays `margin_m` clear of every
+/// blocking obstacle except `ignore`, sampled every metre.
+fn segment_free(
+    world: &World,
+    a: Vec2,
+    b: Vec2,
+    alt_m: f64,
+    margin_m: f64,
+    ignore: Option<ObstacleId>,
+) -> bool {
+    let len = (b - a).norm();
+    if !len.is_finite() {
+        return false;
+    }
+    let n = (len.ceil() as usize).clamp(1, 200);
+    let mut hits = Vec::new();
+    for k in 0..=n {
+        let p = a + (b - a) * (k as f64 / n as f64);
+        hits.clear();
+        world.obstacles_near(p, alt_m, margin_m, &mut hits);
+        if hits.iter().any(|h| Some(h.id) != ignore) {
+            return false;
+        }
+    }
+    true
+}
+
 fn check_target(t: Vec2) -> Result<(), SwarmError> {
     if t.x.is_finite() && t.y.is_finite() && t.norm() < 1e9 {
         Ok(())
     } else {
         Err(SwarmError::Invalid(format!("target [{}, {}] is not a usable point", t.x, t.y)))
     }
+}
+
+/// Limits the closing speed toward each constraint `(unit direction toward
+/// it, gap to the safety distance, share)` so the UAV can still stop before
+/// the safety distance, allowing one tick of reaction: closing speed <=
+/// `sqrt(share a gap + (a dt)^2) - a dt` (share 2 for a fixed obstacle, 1
+/// for another UAV that brakes too). Moving away or sideways is never limited.
+pub fn brake(v: Vec2, constraints: &[(Vec2, f64, f64)], a_max_mps2: f64, dt_s: f64) -> Vec2 {
+    let mut v = apf::finite_or_zero(v);
+    let a = if a_max_mps2.is_finite() { a_max_mps2.max(0.0) } else { 0.0 };
+    let dt = if dt_s.is_finite() { dt_s.clamp(0.0, 1.0) } else { 0.0 };
+    for _ in 0..2 {
+        for (e, gap, share) in constraints {
+            if !(e.x.is_finite() && e.y.is_finite() && gap.is_finite()) {
+                continue;
+            }
+            let cap = ((share * a * gap.max(0.0) + (a * dt).powi(2)).sqrt() - a * dt).max(0.0);
+            let closing = v.dot(e);
+            if closing > cap {
+                v -= e * (closing - cap);
+            }
+        }
+    }
+    v
 }
 
 /// The output law: speed `v_max * min(|F| / F_sat, 1)` along `F`, the change

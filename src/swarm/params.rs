@@ -44,6 +44,12 @@ pub struct ControllerParams {
     pub force_saturation: f64,
     /// Acceleration limit of the commanded velocity, m/s^2. Default 2 m/s^2.
     pub a_max_mps2: f64,
+    /// Safety distance between two UAVs, metres: each brakes its closing
+    /// speed so it can stop before it (on with `uav_repulsion`). Default 2 m.
+    pub min_separation_m: f64,
+    /// Safety distance to an obstacle, metres: the closing speed toward it
+    /// is braked so the UAV can stop before it. Default 1.5 m.
+    pub min_clearance_m: f64,
     /// How far ahead of the UAV the position setpoint is placed, seconds of
     /// commanded velocity. Default 0.1 s (one tick at 10 Hz).
     pub lead_s: f64,
@@ -70,11 +76,11 @@ pub struct ControllerParams {
     /// Tangential nudge while stalled, as a fraction of the attraction's
     /// magnitude: breaks the collinear obstacle-goal case. Default 0.3.
     pub nudge_fraction: f64,
-    /// Radius R1 of a backtracking fill (virtual obstacle), metres. Default 6 m.
+    /// Radius R1 of a backtracking fill (virtual obstacle), metres. Default 8 m.
     pub fill_radius_m: f64,
     /// Backtracking distance R2: each member backs off along its trail to a
     /// point at least this far from the fill's centre, metres. Must be
-    /// at least R1 + rho0_obstacle. Default 16 m.
+    /// at least R1 + rho0_obstacle. Default 18 m.
     pub backtrack_radius_m: f64,
     /// ... and at least this far from every obstacle, when its trail has
     /// such a point, metres. Default 3 m.
@@ -135,6 +141,8 @@ impl Default for ControllerParams {
             v_max_mps: 4.0,
             force_saturation: 5.0,
             a_max_mps2: 2.0,
+            min_separation_m: 2.0,
+            min_clearance_m: 1.5,
             lead_s: 0.1,
             arrival_radius_m: 5.0,
             default_cruise_alt_m: 10.0,
@@ -144,8 +152,8 @@ impl Default for ControllerParams {
             mu_t_rate_per_s: 0.2,
             mu_t_max: 3.0,
             nudge_fraction: 0.3,
-            fill_radius_m: 6.0,
-            backtrack_radius_m: 16.0,
+            fill_radius_m: 8.0,
+            backtrack_radius_m: 18.0,
             backtrack_clearance_m: 3.0,
             fill_hold_s: 5.0,
             trap_coverage: 0.6,
