@@ -708,10 +708,13 @@ impl Session {
                 armed,
             });
         }
-        if armed && !was_armed {
+        if armed && !was_armed && self.ground_z.is_none() {
+            // Armed by someone else: the ground is where it is now (a launch
+            // records it when it sends the arm command, before any climb).
             self.ground_z = self.local_pos.map(|(p, ..)| p.z);
         }
         if !armed && was_armed {
+            self.ground_z = None;
             self.flying = false;
             self.in_swarm = false;
             self.controlled_mode = None;
@@ -1342,6 +1345,9 @@ impl Session {
     }
 
     fn send_arm(&mut self, now_s: f64) {
+        if !self.armed {
+            self.ground_z = self.local_pos.map(|(p, ..)| p.z);
+        }
         self.send_command(
             now_s,
             MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
