@@ -155,3 +155,87 @@ async fn listen_mode_answers_the_gcs_that_spoke_first_and_pilot_takeover_shows()
     cancel.cancel();
     fleet.join().await;
 }
+
+/// Receives for `wall` and returns (fleet time, sysid, message) of every
+/// decodable frame, plus the count of datagrams that held none.
+async fn listen(gcs: &UdpSocket, fleet: &Fleet, wall: Duration) -> (Vec<(f64, u8, MavMessage)>, usize) {
+    let mut out = Vec::new();
+    let mut junk = 0;
+    let mut buf = vec![0u8; 65_536];
+    let end = tokio::time::Instant::now() + wall;
+    while tokio::time::Instant::now() < end {
+        let Ok(Ok((n, _))) = tokio::time::timeout(Duration::from_millis(200), gcs.recv_from(&mut buf)).await
+        else {
+            continue;
+        };
+        let t = fleet.clock().now_s();
+        let frames = Decoder::new().decode(&buf[..n]);
+        if frames.is_empty() {
+            junk += 1;
+        }
+        for f in frames {
+            out.push((t, f.sysid, f.message));
+        }
+    }
+    (out, junk)
+}
+
+#[tokio::test]
+async fn scheduled_cut_garbage_and_a_crash_with_reboot_show_on_the_wire() {
+    use swarmcore::sitl::config::VehicleOverride;
+    use swarmcore::sitl::fault::{FaultConfig, FaultEvent};
+    let gcs = UdpSocket::bind("127.0.0.1:0").await.expect("bind gcs");
+    let file = FleetFile {
+        vehicles: 2,
+        gcs: gcs.local_addr().expect("addr"),
+        base_port: 0,
+        // 4x: 12 s of fleet time in 3 s of wall time.
+        speedup: 4.0,
+        params: Some(fast_params()),
+        vehicle: vec![
+            VehicleOverride {
+                index: 0,
+                faults: Some(FaultConfig {
+                    garbage_hz: 20.0,
+                    events: vec![FaultEvent::Cut { at_s: 3.0, until_s: Some(7.0) }],
+                    ..Default::default()
+                }),
+                ..Default::default()
+            },
+            VehicleOverride {
+                index: 1,
+                faults: Some(FaultConfig {
+                    events: vec![FaultEvent::Crash { at_s: 3.0, restart_s: Some(7.0) }],
+                    ..Default::default()
+                }),
+                ..Default::default()
+            },
+        ],
+        ..FleetFile::default()
+    };
+    let cancel = CancellationToken::new();
+    let fleet = Fleet::spawn(file.build().expect("config"), cancel.clone()).await.expect("spawn");
+    let (rx, junk) = listen(&gcs, &fleet, Duration::from_millis(3000)).await;
+    let beats = |sysid: u8| -> Vec<f64> {
+        rx.iter()
+            .filter(|(_, s, m)| *s == sysid && matches!(m, MavMessage::HEARTBEAT(_)))
+            .map(|x| x.0)
+            .collect()
+    };
+    for sysid in [1u8, 2] {
+        let b = beats(sysid);
+        assert!(b.iter().any(|t| *t < 3.0), "sysid {sysid} heard before: {b:?}");
+        assert!(!b.iter().any(|t| (3.3..6.8).contains(t)), "sysid {sysid} silent in the window: {b:?}");
+        assert!(b.iter().any(|t| *t > 7.2), "sysid {sysid} heard again: {b:?}");
+    }
+    // Garbage only from vehicle 1, about 20 per fleet second outside the cut.
+    assert!(junk > 50, "garbage datagrams: {junk}");
+    // The rebooted vehicle announces a fresh boot: origin set again, and the
+    // state shows it running.
+    let texts_after: usize =
+        rx.iter().filter(|(t, s, m)| *s == 2 && *t > 7.0 && matches!(m, MavMessage::STATUSTEXT(_))).count();
+    assert!(texts_after >= 1, "boot messages after the reboot");
+    assert!(fleet.handles()[1].state().running);
+    cancel.cancel();
+    fleet.join().await;
+}

@@ -220,3 +220,46 @@ pub fn sitl(args: SitlArgs) -> anyhow::Result<()> {
         anyhow::Ok(())
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Wrap {
+        #[command(flatten)]
+        args: SitlArgs,
+    }
+
+    #[test]
+    fn flags_become_targeted_fault_events() {
+        let w = Wrap::try_parse_from([
+            "x",
+            "--vehicles",
+            "4",
+            "--autopilot",
+            "px4",
+            "--loss",
+            "0.1",
+            "--cut",
+            "2@10-20",
+            "--crash",
+            "3@5",
+            "--pilot",
+            "2@30",
+        ])
+        .expect("parses");
+        let f = resolve(&w.args).expect("resolves");
+        let c = f.build().expect("builds");
+        assert_eq!(c.vehicles.len(), 4);
+        assert!(c.vehicles.iter().all(|v| v.spec.autopilot == Autopilot::Px4));
+        let v2 = &c.vehicles[1].faults;
+        assert!(v2.is_cut(15.0) && !v2.is_cut(25.0) && v2.loss == 0.1);
+        assert_eq!(v2.pilot_times(), vec![30.0]);
+        assert!(c.vehicles[2].faults.is_crashed(100.0));
+        assert!(!c.vehicles[0].faults.is_cut(15.0));
+        let bad = Wrap::try_parse_from(["x", "--cut", "9@1-2"]).expect("parses");
+        assert!(resolve(&bad.args).is_err(), "no vehicle has sysid 9");
+    }
+}

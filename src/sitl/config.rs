@@ -247,6 +247,21 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_documented_example_parses() {
+        let doc: String = include_str!("config.rs")
+            .lines()
+            .skip_while(|l| !l.starts_with("//! ```toml"))
+            .skip(1)
+            .take_while(|l| !l.starts_with("//! ```"))
+            .map(|l| format!("{}\n", l.trim_start_matches("//!").trim_start()))
+            .collect();
+        let f: FleetFile = toml::from_str(&doc).expect("documented example");
+        let c = f.build().expect("builds");
+        assert_eq!(c.vehicles[1].spec.autopilot, Autopilot::Px4);
+        assert!(c.vehicles[1].faults.is_cut(31.0));
+    }
+
+    #[test]
     fn homes_differ_by_metres() {
         let o = Geodetic::new(47.0, 8.0, 400.0);
         let h = spread_homes(o, 9, 8.0, 3);
