@@ -132,3 +132,62 @@ async fn cancel_mid_flight_puts_every_vehicle_in_loiter_and_flushes_the_logs() {
     let _ = events;
     assert!(dir.path().join("summary.json").exists());
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn quorum_starts_without_a_missing_vehicle_and_names_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let tracker = TaskTracker::new();
+    let mut o = options(dir.path());
+    // Vehicle 4 is expected but never heard (its link stays cut).
+    o.late = vec![4];
+    o.tweak = Some(|c| {
+        for v in c.vehicles.iter_mut() {
+            v.late = false;
+        }
+        c.mission.quorum = Some(3);
+        c.mission.connect_timeout_s = 12.0;
+    });
+    let r = demo::launch(&o, &tracker).await.expect("launch");
+    let mut events = r.commander.events.subscribe();
+    let st = wait_status(&r, 60, |s| s.mission.phase == "flying").await;
+    assert!(st.mission.t_s >= 12.0, "started before the connect timeout");
+    let g = st.groups.first().expect("group");
+    assert_eq!(g.members, vec![1, 2, 3]);
+    let mut named = None;
+    while let Ok(e) = events.try_recv() {
+        if e.kind == "quorum" {
+            named = Some(e.detail);
+        }
+    }
+    let rep = demo::finish(r, None, false, &tracker).await.expect("finish");
+    let detail = named
+        .or_else(|| rep.run.events.iter().find(|e| e.kind == "quorum").map(|e| e.detail.clone()))
+        .expect("a quorum event");
+    assert!(detail.contains("3 of 4") && detail.contains("sysid 4"), "{detail}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn land_and_rtl_some_vehicles_mid_flight() {
+    let dir = tempfile::tempdir().unwrap();
+    let tracker = TaskTracker::new();
+    let r = demo::launch(&options(dir.path()), &tracker).await.expect("launch");
+    wait_status(&r, 60, |s| s.mission.phase == "flying" && s.mission.t_s > 25.0).await;
+    let (code, body) = post(&r, "/v1/land", json!({"uavs": [1]})).await;
+    assert_eq!(code, 200, "{body}");
+    let (code, body) = post(&r, "/v1/rtl", json!({"uavs": [2, 3]})).await;
+    assert_eq!(code, 200, "{body}");
+    let fleet: Vec<_> = r.fleet.handles().to_vec();
+    for h in &fleet {
+        let s = h.wait_for(Duration::from_secs(40), |s| s.landed && !s.armed).await;
+        assert!(s.is_some(), "UAV {} did not land and disarm", h.sysid);
+    }
+    // RTL comes home: its own launch point (each home differs).
+    for h in fleet.iter().filter(|h| h.sysid != 1) {
+        let p = h.state().local_position;
+        assert!(p.xy().norm() < 2.0, "UAV {} landed {:.1} m from home", h.sysid, p.xy().norm());
+    }
+    let p1 = fleet[0].state().local_position;
+    assert!(p1.xy().norm() > 20.0, "UAV 1 should land where it was, not at home");
+    let rep = demo::finish(r, None, false, &tracker).await.expect("finish");
+    assert!(rep.run.shutdown.is_empty(), "landed vehicles are not switched to hold: {:?}", rep.run.shutdown);
+}

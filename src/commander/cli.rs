@@ -179,13 +179,8 @@ pub fn demo(args: DemoArgs) -> anyhow::Result<()> {
             let id = s.uavs.iter().map(|u| u.id).max().unwrap_or(1);
             opts.fault = DemoFault::CutHalfway(id as u8);
         }
-        let fut = super::demo::run(opts);
-        tokio::select! {
-            r = fut => Ok(r?),
-            _ = cancel.cancelled() => {
-                anyhow::bail!("interrupted")
-            }
-        }
+        opts.stop = cancel;
+        anyhow::Ok(super::demo::run(opts).await?)
     });
     let report: DemoReport = report?;
     print_report(&report.run, Some(&report));

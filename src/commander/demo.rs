@@ -89,6 +89,12 @@ pub struct DemoOptions {
     /// with the link cut, so the commander hears them only when a test
     /// restores it (`set_link_cut(false)`).
     pub late: Vec<u8>,
+    /// A last change to the mission before it starts (tests: quorum,
+    /// timeouts, end action).
+    pub tweak: Option<fn(&mut MissionConfig)>,
+    /// Cancelled by the first SIGINT / SIGTERM: the demo stops the way the
+    /// commander always stops, every vehicle to its hold mode.
+    pub stop: CancellationToken,
 }
 
 impl DemoOptions {
@@ -108,6 +114,8 @@ impl DemoOptions {
             hold_after_s: 1.0,
             plots: true,
             late: Vec::new(),
+            tweak: None,
+            stop: CancellationToken::new(),
         }
     }
 }
@@ -216,6 +224,9 @@ pub async fn launch(opts: &DemoOptions, tracker: &TaskTracker) -> Result<Running
         }
     }
     cfg.mission.exit_when_done = false;
+    if let Some(t) = opts.tweak {
+        t(&mut cfg);
+    }
     let origin = cfg
         .mission
         .origin
@@ -286,7 +297,13 @@ pub async fn run(opts: DemoOptions) -> Result<DemoReport, DemoError> {
     let wall_limit = r.clock.to_wall(Duration::from_secs_f64(opts.max_mission_s)) + Duration::from_secs(5);
     let deadline = tokio::time::Instant::now() + wall_limit;
     loop {
-        let changed = tokio::time::timeout_at(deadline, status.changed()).await;
+        let changed = tokio::select! {
+            c = tokio::time::timeout_at(deadline, status.changed()) => c,
+            _ = opts.stop.cancelled() => {
+                tracing::warn!("demo interrupted: holding every vehicle");
+                break;
+            }
+        };
         if !matches!(changed, Ok(Ok(()))) {
             break;
         }

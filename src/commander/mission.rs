@@ -336,10 +336,9 @@ impl Mission {
         }
         self.phase = Phase::Shutdown { since_s: now_s };
         for v in self.vehicles.values_mut() {
-            let airborne = v.controlled_airborne()
-                || matches!(v.role, Role::Launching { .. })
-                || matches!(v.role, Role::Descending { sent: true, .. })
-                    && v.lifecycle() != Lifecycle::Landed;
+            // Vehicles already landing (LAND / RTL, the autopilot's own
+            // descent) are left to it; everything else we fly is held.
+            let airborne = v.controlled_airborne() || matches!(v.role, Role::Launching { .. });
             let flying_state = v.state.as_ref().is_some_and(|s| s.armed);
             if airborne && flying_state {
                 match vehicles.hold_mode(v.sysid, now_s) {
@@ -468,6 +467,10 @@ impl Mission {
                         Some(sysid),
                         r.clone().err().unwrap_or_else(|| "hold mode confirmed by heartbeat".into()),
                     ));
+                    out.record_events.push(Event::Other {
+                        name: "hold_mode".into(),
+                        data: serde_json::json!({"uav": sysid, "confirmed": ok}),
+                    });
                     v.role = Role::HoldMode { confirmed: Some(ok) };
                 }
                 (Operation::Land | Operation::Rtl, Err(e), _) => {
@@ -501,6 +504,10 @@ impl Mission {
                 v.join_group = Some(group);
                 let pos = v.pos().unwrap_or_default();
                 v.role = Role::Hold { pos };
+                out.record_events.push(Event::Other {
+                    name: "stale".into(),
+                    data: serde_json::json!({"uav": v.sysid, "telemetry_age_s": age}),
+                });
                 out.events.push(ev(
                     now_s,
                     "stale",
@@ -510,6 +517,8 @@ impl Mission {
             } else if v.stale && age <= limit {
                 v.stale = false;
                 out.events.push(ev(now_s, "fresh", Some(v.sysid), "telemetry fresh again"));
+                out.record_events
+                    .push(Event::Other { name: "fresh".into(), data: serde_json::json!({"uav": v.sysid}) });
                 if matches!(v.role, Role::Hold { .. }) && !v.operator_hold {
                     v.role = Role::Ready;
                 }
