@@ -25,7 +25,7 @@ pub use metrics::{GroupSummary, MinClearance, MinSeparation, SpacingStats, Summa
 pub use raster::{wavefront_length_m, Raster};
 
 use crate::frame::{Vec2, Vec3};
-use crate::swarm::{Forces, GroupId, Setpoint, UavId, UavState};
+use crate::swarm::{Forces, GroupId, GroupSnapshot, Setpoint, SwarmSnapshot, UavId, UavState, UavStatus};
 use crate::world::World;
 use serde::{Deserialize, Serialize};
 use std::fs::File;
@@ -141,6 +141,48 @@ pub struct TickRecord {
     pub uavs: Vec<UavRecord>,
     /// Every group with at least one member.
     pub groups: Vec<GroupRecord>,
+}
+
+impl From<&GroupSnapshot> for GroupRecord {
+    fn from(g: &GroupSnapshot) -> Self {
+        Self {
+            id: g.id,
+            core: g.core,
+            target: g.target,
+            alt_m: g.cruise_alt_m,
+            members: g.members.clone(),
+            joining: g.joining.clone(),
+        }
+    }
+}
+
+impl TickRecord {
+    /// Refills this record (reusing its buffers) from one control tick:
+    /// `states` holds every vehicle the driver knows (failed ones too, at
+    /// their last position), `setpoints` what the controller returned, and
+    /// `snapshot` the swarm after the tick. A UAV the swarm lists as failed
+    /// or released is recorded with `live = false` and no group.
+    pub fn fill_from_swarm(
+        &mut self,
+        t_s: f64,
+        states: &[UavState],
+        setpoints: &[Setpoint],
+        snapshot: &SwarmSnapshot,
+    ) {
+        self.t_s = t_s;
+        self.groups.clear();
+        self.groups.extend(snapshot.groups.iter().map(GroupRecord::from));
+        self.uavs.clear();
+        for s in states {
+            let sp = setpoints.iter().find(|p| p.id == s.id);
+            let info = snapshot.uavs.binary_search_by_key(&s.id, |u| u.id).ok().map(|k| &snapshot.uavs[k]);
+            let live = info.is_none_or(|u| !matches!(u.status, UavStatus::Failed | UavStatus::Released));
+            let group = if live { info.and_then(|u| u.group) } else { None };
+            let mut r = UavRecord::new(s, group, if live { sp } else { None });
+            r.live = live;
+            self.uavs.push(r);
+        }
+    }
 }
 
 /// Something that happened during a run. Serialized with a `kind` tag, e.g.

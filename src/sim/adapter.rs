@@ -3,8 +3,8 @@
 
 use super::scenario::{EventConfig, Scenario};
 use crate::frame::Vec2;
-use crate::report::{Event, GroupRecord};
-use crate::swarm::{GroupId, GroupPhase, GroupSpec, Swarm, SwarmError, UavId, UavState};
+use crate::report::Event;
+use crate::swarm::{GroupSpec, Swarm, SwarmError, UavId, UavState};
 use crate::world::World;
 
 /// A group the scenario asks for at the start.
@@ -114,23 +114,4 @@ pub fn apply(swarm: &mut Swarm, e: &EventConfig) -> Result<Vec<Event>, SwarmErro
             vec![Event::SetTarget { group: *group, target: t }]
         }
     })
-}
-
-/// The swarm's groups as the recorder wants them, and which are stalled.
-pub fn observe(swarm: &Swarm, groups: &mut Vec<GroupRecord>, stalled: &mut Vec<GroupId>) {
-    groups.clear();
-    stalled.clear();
-    for g in swarm.snapshot().groups {
-        if g.phase == GroupPhase::Stalled {
-            stalled.push(g.id);
-        }
-        groups.push(GroupRecord {
-            id: g.id,
-            core: g.core,
-            target: g.target,
-            alt_m: g.cruise_alt_m,
-            members: g.members,
-            joining: g.joining,
-        });
-    }
 }

@@ -7,9 +7,9 @@
 use super::adapter;
 use super::scenario::{EventConfig, Scenario, ScenarioError};
 use crate::frame::{Vec2, Vec3};
-use crate::report::{Event, GroupRecord, ReportError, RunRecorder, Summary, TickRecord, UavRecord};
+use crate::report::{Event, ReportError, RunRecorder, Summary, TickRecord};
 use crate::sim::quad::{Quad, QuadTarget};
-use crate::swarm::{Setpoint, SwarmError, UavId, UavState};
+use crate::swarm::{GroupId, GroupPhase, Setpoint, SwarmError, UavId, UavState};
 use crate::world::World;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -167,11 +167,11 @@ pub fn run(scenario: &Scenario, out: &Path, opts: &RunOptions) -> Result<Summary
     let steps = (sp.duration_s / sp.step_s).ceil() as u64;
     let tty = opts.progress && std::io::stderr().is_terminal();
     let mut states: Vec<UavState> = Vec::with_capacity(vehicles.len());
-    let mut groups: Vec<GroupRecord> = Vec::new();
+    let mut all_states: Vec<UavState> = Vec::with_capacity(vehicles.len());
     let mut tick = TickRecord::default();
     let mut fills_seen = 0usize;
-    let mut stalled_prev: Vec<u32> = Vec::new();
-    let mut stalled_now: Vec<u32> = Vec::new();
+    let mut stalled_prev: Vec<GroupId> = Vec::new();
+    let mut stalled_now: Vec<GroupId> = Vec::new();
     let mut arrived_since: Option<f64> = None;
     let mut last_progress = f64::NEG_INFINITY;
 
@@ -211,25 +211,27 @@ pub fn run(scenario: &Scenario, out: &Path, opts: &RunOptions) -> Result<Summary
             for v in vehicles.iter_mut() {
                 v.setpoint = None;
             }
-            for s in setpoints {
+            for s in &setpoints {
                 if let Some(ix) = index_of(s.id) {
                     let v = &mut vehicles[ix];
                     if v.status == Status::Active && s.pos.iter().chain(s.vel.iter()).all(|x| x.is_finite()) {
                         v.target = QuadTarget::PositionVelocity(s.pos, s.vel);
-                        v.setpoint = Some(s);
+                        v.setpoint = Some(*s);
                     }
                 }
             }
 
             // Fills and stalls the controller reports.
-            for f in swarm.fills().iter().skip(fills_seen) {
+            let snap = swarm.snapshot();
+            for f in snap.fills.iter().skip(fills_seen) {
                 rec.record_event(
                     t,
                     Event::FillPlaced { center: f.center, radius_m: f.radius_m, group: Some(f.group) },
                 )?;
             }
-            fills_seen = swarm.fills().len();
-            adapter::observe(&swarm, &mut groups, &mut stalled_now);
+            fills_seen = snap.fills.len();
+            stalled_now.clear();
+            stalled_now.extend(snap.groups.iter().filter(|g| g.phase == GroupPhase::Stalled).map(|g| g.id));
             for g in &stalled_now {
                 if !stalled_prev.contains(g) {
                     rec.record_event(t, Event::Stall { group: *g, uav: None })?;
@@ -237,24 +239,19 @@ pub fn run(scenario: &Scenario, out: &Path, opts: &RunOptions) -> Result<Summary
             }
             std::mem::swap(&mut stalled_prev, &mut stalled_now);
 
-            // Record.
-            tick.t_s = t;
-            tick.uavs.clear();
-            for v in &vehicles {
-                let state = UavState { id: v.id, pos: v.quad.pos, vel: v.quad.vel };
-                let group = groups.iter().find(|g| g.members.contains(&v.id)).map(|g| g.id);
-                let mut r = UavRecord::new(&state, group, v.setpoint.as_ref());
-                r.live = v.status == Status::Active;
-                if !r.live {
-                    r.group = None;
-                }
-                tick.uavs.push(r);
-            }
-            std::mem::swap(&mut tick.groups, &mut groups);
+            // Record every vehicle, failed ones at their last position, the
+            // way the commander records its fleet.
+            all_states.clear();
+            all_states.extend(vehicles.iter().map(|v| UavState {
+                id: v.id,
+                pos: v.quad.pos,
+                vel: v.quad.vel,
+            }));
+            tick.fill_from_swarm(t, &all_states, &setpoints, &snap);
             // Clearance to the real obstacles: a UAV beside (or inside) a virtual
             // fill has not hit anything.
             rec.record_tick(&mut tick, &world)?;
-            std::mem::swap(&mut tick.groups, &mut groups);
+            let groups = &tick.groups;
 
             // Stop once everyone has arrived and nothing is pending.
             let all_in = tick.uavs.iter().filter(|u| u.live).all(|u| {
