@@ -329,7 +329,7 @@ impl LinkFaults {
     /// starting with a MAVLink magic byte so a parser has to look further).
     pub fn garbage(&mut self, now_s: f64) -> Vec<Vec<u8>> {
         let hz = self.cfg.garbage_hz_at(now_s);
-        if !(hz > 0.0) || self.cfg.is_crashed(now_s) {
+        if hz.is_nan() || hz <= 0.0 || self.cfg.is_crashed(now_s) {
             self.garbage_due_s = None;
             return Vec::new();
         }

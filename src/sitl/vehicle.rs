@@ -475,10 +475,8 @@ impl SimVehicle {
     fn handle_frame(&mut self, now_s: f64, f: &Frame) {
         let me = self.spec.sysid;
         match &f.message {
-            MavMessage::HEARTBEAT(_) => {
-                if f.sysid == self.spec.params.gcs_sysid {
-                    self.last_gcs_heartbeat_s = now_s;
-                }
+            MavMessage::HEARTBEAT(_) if f.sysid == self.spec.params.gcs_sysid => {
+                self.last_gcs_heartbeat_s = now_s;
             }
             MavMessage::COMMAND_LONG(c) => {
                 if !for_us(c.target_system, c.target_component, me) {
@@ -756,7 +754,7 @@ impl SimVehicle {
         }
         let alt_m = match ap {
             Autopilot::Ardupilot => {
-                if self.custom_mode != copter_mode::GUIDED || !self.landed || !(p[6] > 0.0) {
+                if self.custom_mode != copter_mode::GUIDED || !self.landed || p[6].is_nan() || p[6] <= 0.0 {
                     return ack(reject);
                 }
                 p[6] as f64
@@ -1121,21 +1119,19 @@ impl SimVehicle {
         match id {
             MSG_HEARTBEAT => self.send_heartbeat(),
             MSG_SYS_STATUS => self.send_sys_status(),
-            MSG_LOCAL_POSITION_NED => {
-                // Only once the EKF has a horizontal position (observed).
-                if self.ekf_ready(now_s) {
-                    let p = self.local_position();
-                    let v = self.local_velocity();
-                    self.send(MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
-                        time_boot_ms: self.boot_ms(now_s),
-                        x: p.x as f32,
-                        y: p.y as f32,
-                        z: p.z as f32,
-                        vx: v.x as f32,
-                        vy: v.y as f32,
-                        vz: v.z as f32,
-                    }));
-                }
+            // Only once the EKF has a horizontal position (observed).
+            MSG_LOCAL_POSITION_NED if self.ekf_ready(now_s) => {
+                let p = self.local_position();
+                let v = self.local_velocity();
+                self.send(MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                    time_boot_ms: self.boot_ms(now_s),
+                    x: p.x as f32,
+                    y: p.y as f32,
+                    z: p.z as f32,
+                    vx: v.x as f32,
+                    vy: v.y as f32,
+                    vz: v.z as f32,
+                }));
             }
             MSG_GLOBAL_POSITION_INT => {
                 let v = self.quad.vel;
