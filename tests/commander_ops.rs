@@ -191,3 +191,37 @@ async fn land_and_rtl_some_vehicles_mid_flight() {
     let rep = demo::finish(r, None, false, &tracker).await.expect("finish");
     assert!(rep.run.shutdown.is_empty(), "landed vehicles are not switched to hold: {:?}", rep.run.shutdown);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn recovered_vehicle_rejoins_only_when_the_operator_says_so() {
+    let dir = tempfile::tempdir().unwrap();
+    let tracker = TaskTracker::new();
+    let r = demo::launch(&options(dir.path()), &tracker).await.expect("launch");
+    wait_status(&r, 60, |s| s.mission.phase == "flying" && s.mission.t_s > 22.0).await;
+    let h3 = r.fleet.handles().iter().find(|h| h.sysid == 3).expect("UAV 3").clone();
+    h3.set_link_cut(true);
+    wait_status(&r, 30, |s| s.vehicles.iter().any(|v| v.sysid == 3 && v.link.lost)).await;
+    let (code, body) = post(&r, "/v1/dispatch", json!({"uavs": [3], "target": [50.0, 20.0]})).await;
+    assert_eq!(code, 409, "{body}");
+    assert!(body["error"].as_str().unwrap_or_default().contains("UAV 3 is lost"), "{body}");
+    h3.set_link_cut(false);
+    let st = wait_status(&r, 30, |s| s.vehicles.iter().any(|v| v.sysid == 3 && v.state == "recovered")).await;
+    // The config says `rejoin = "operator"`: it stays out until told.
+    assert!(st.groups.iter().all(|g| !g.members.contains(&3)));
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    let st = r.commander.status.borrow().clone();
+    assert!(st.groups.iter().all(|g| !g.members.contains(&3)), "rejoined without being told");
+    let (code, body) = post(&r, "/v1/join", json!({"uavs": [3]})).await;
+    assert_eq!(code, 200, "{body}");
+    wait_status(&r, 30, |s| s.groups.iter().any(|g| g.members.contains(&3) && g.members.contains(&1))).await;
+    let st = wait_status(&r, 90, |s| s.mission.phase == "done").await;
+    for id in [1, 2, 3] {
+        assert!(
+            dist(&st, id, [95.0, 97.0]) < 8.0,
+            "UAV {id} did not arrive: {:.1} m",
+            dist(&st, id, [95.0, 97.0])
+        );
+    }
+    let rep = demo::finish(r, None, true, &tracker).await.expect("finish");
+    assert!(rep.final_modes.iter().all(|(_, m, _)| *m == AP_LOITER), "{:?}", rep.final_modes);
+}

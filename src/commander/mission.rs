@@ -421,6 +421,10 @@ impl Mission {
                 if !matches!(was, Role::Idle | Role::Landed | Role::Preempted) {
                     v.role = Role::Lost;
                 }
+                // A failure ends any pending (re)join, e.g. from stale telemetry
+                // just before: only the rejoin policy or an operator brings it back.
+                v.join_group = None;
+                v.stale = false;
                 if matches!(was, Role::HoldMode { confirmed: None }) {
                     v.role = Role::HoldMode { confirmed: Some(false) };
                 }
@@ -687,12 +691,18 @@ impl Mission {
                 .collect();
             for id in ids {
                 let Some(v) = self.vehicles.get_mut(&id) else { continue };
-                let g = v.join_group.take().flatten();
                 let uav = v.uav();
-                if let Some(p) = v.pos() {
-                    // The controller needs a position to pick the nearest group.
-                    let _ = self.swarm.tick(&[UavState { id: uav, pos: p, vel: v.vel() }], now_s);
-                }
+                // No group named: the nearest core (a fresh controller id has
+                // no position in the controller yet to pick one itself).
+                let g = v.join_group.take().flatten().or_else(|| {
+                    let p = v.pos()?.xy();
+                    self.swarm
+                        .snapshot()
+                        .groups
+                        .iter()
+                        .min_by(|a, b| (a.core - p).norm().total_cmp(&(b.core - p).norm()))
+                        .map(|g| g.id)
+                });
                 self.swarm.register(uav);
                 match self.swarm.join(uav, g) {
                     Ok(gid) => {
