@@ -1,58 +1,79 @@
 //! Exact Euclidean distance transform (Felzenszwalb and Huttenlocher,
 //! "Distance Transforms of Sampled Functions", 2012): the squared distance
 //! from every cell centre to the nearest feature cell, computed separably —
-//! one exact 1D pass along rows (a two-sweep scan, since the input is
-//! binary), then the 1D lower envelope of parabolas along columns. O(n) per
+//! one exact 1D pass along columns (a two-sweep scan, since the input is
+//! binary), then the 1D lower envelope of parabolas along rows. O(n) per
 //! cell, no approximation.
 
 /// Squared distance (in cells^2) from each cell to the nearest cell where
 /// `feature` is true; `f64::INFINITY` everywhere when there is no feature.
 /// `feature` is row-major with `cols` entries per row.
 pub fn squared_edt(feature: &[bool], rows: usize, cols: usize) -> Vec<f64> {
-    let mut out = vec![f64::INFINITY; rows * cols];
-    if rows == 0 || cols == 0 {
-        return out;
-    }
-    // Pass 1, along each row: distance to the nearest feature in that row.
-    for r in 0..rows {
-        let line = &feature[r * cols..(r + 1) * cols];
-        let dst = &mut out[r * cols..(r + 1) * cols];
-        let mut last: Option<usize> = None;
-        for c in 0..cols {
-            if line[c] {
-                last = Some(c);
-            }
-            if let Some(l) = last {
-                let d = (c - l) as f64;
-                dst[c] = d * d;
-            }
-        }
-        let mut next: Option<usize> = None;
-        for c in (0..cols).rev() {
-            if line[c] {
-                next = Some(c);
-            }
-            if let Some(n) = next {
-                let d = (n - c) as f64;
-                dst[c] = dst[c].min(d * d);
-            }
-        }
-    }
-    // Pass 2, along each column: lower envelope of parabolas.
-    let mut f = vec![0.0; rows];
-    let mut d = vec![0.0; rows];
-    let mut v = vec![0usize; rows];
-    let mut z = vec![0.0; rows + 1];
-    for c in 0..cols {
-        for r in 0..rows {
-            f[r] = out[r * cols + c];
-        }
-        lower_envelope(&f, &mut d, &mut v, &mut z);
-        for r in 0..rows {
-            out[r * cols + c] = d[r];
-        }
-    }
+    let mut out = Vec::new();
+    squared_edt_into(feature, true, rows, cols, &mut Vec::new(), &mut out);
     out
+}
+
+/// As [`squared_edt`], with the features being the cells equal to `want`,
+/// into `out`, using `lin` as scratch (both resized): lets a caller run the
+/// outside and inside transforms without fresh allocations.
+pub fn squared_edt_into(
+    feature: &[bool],
+    want: bool,
+    rows: usize,
+    cols: usize,
+    lin: &mut Vec<u32>,
+    out: &mut Vec<f64>,
+) {
+    out.clear();
+    out.resize(rows * cols, f64::INFINITY);
+    if rows == 0 || cols == 0 {
+        return;
+    }
+    // Pass 1, along each column: distance (in cells) to the nearest feature
+    // in that column, as two sweeps over whole rows (contiguous, so the
+    // compiler vectorises them).
+    const NONE: u32 = u32::MAX;
+    lin.clear();
+    lin.resize(rows * cols, NONE);
+    for r in 0..rows {
+        let (done, rest) = lin.split_at_mut(r * cols);
+        let cur = &mut rest[..cols];
+        let feat = &feature[r * cols..(r + 1) * cols];
+        if r == 0 {
+            for (d, &f) in cur.iter_mut().zip(feat) {
+                *d = if f == want { 0 } else { NONE };
+            }
+        } else {
+            let prev = &done[(r - 1) * cols..r * cols];
+            for ((d, &f), &p) in cur.iter_mut().zip(feat).zip(prev) {
+                *d = if f == want { 0 } else { p.saturating_add(1) };
+            }
+        }
+    }
+    for r in (0..rows.saturating_sub(1)).rev() {
+        let (head, tail) = lin.split_at_mut((r + 1) * cols);
+        let cur = &mut head[r * cols..];
+        let next = &tail[..cols];
+        for (d, &n) in cur.iter_mut().zip(next) {
+            *d = (*d).min(n.saturating_add(1));
+        }
+    }
+    // Pass 2, along each row (contiguous): lower envelope of parabolas.
+    let mut f = vec![0.0; cols];
+    let mut v = vec![0usize; cols];
+    let mut z = vec![0.0; cols + 1];
+    for r in 0..rows {
+        for (fc, &l) in f.iter_mut().zip(&lin[r * cols..(r + 1) * cols]) {
+            *fc = if l == NONE {
+                f64::INFINITY
+            } else {
+                let x = f64::from(l);
+                x * x
+            };
+        }
+        lower_envelope(&f, &mut out[r * cols..(r + 1) * cols], &mut v, &mut z);
+    }
 }
 
 /// The 1D squared distance transform of a sampled function `f` (entries
@@ -70,24 +91,27 @@ pub fn lower_envelope(f: &[f64], d: &mut [f64], v: &mut [usize], z: &mut [f64]) 
     z[0] = f64::NEG_INFINITY;
     z[1] = f64::INFINITY;
     for q in (first + 1)..n {
-        if !f[q].is_finite() {
+        let fq = f[q];
+        if !fq.is_finite() {
+            continue;
+        }
+        // Inside a run of zeros (feature cells) only the run's two ends can
+        // be nearest to a cell outside it; the run itself is 0 (set below).
+        // Skipping the interior keeps the result exact and makes the
+        // common case (long runs of features) cheap.
+        if fq == 0.0 && f[q - 1] == 0.0 && q + 1 < n && f[q + 1] == 0.0 {
             continue;
         }
         let qf = q as f64;
+        let gq = fq + qf * qf;
         loop {
             let p = v[k];
             let pf = p as f64;
-            let s = ((f[q] + qf * qf) - (f[p] + pf * pf)) / (2.0 * (qf - pf));
-            if s <= z[k] && k > 0 {
+            let s = (gq - (f[p] + pf * pf)) / (2.0 * (qf - pf));
+            // z[0] is -inf, so this never pops below the first parabola.
+            if s <= z[k] {
                 k -= 1;
                 continue;
-            }
-            if s <= z[k] {
-                // k == 0 and the new parabola dominates from -inf.
-                v[0] = q;
-                z[0] = f64::NEG_INFINITY;
-                z[1] = f64::INFINITY;
-                break;
             }
             k += 1;
             v[k] = q;
@@ -98,6 +122,10 @@ pub fn lower_envelope(f: &[f64], d: &mut [f64], v: &mut [usize], z: &mut [f64]) 
     }
     let mut k = 0usize;
     for (q, dq) in d.iter_mut().enumerate() {
+        if f[q] == 0.0 {
+            *dq = 0.0;
+            continue;
+        }
         let qf = q as f64;
         while z[k + 1] < qf {
             k += 1;

@@ -6,7 +6,7 @@
 //! south-west corner. ROS map loading (see [`crate::world::ros`]) flips the
 //! image rows into this order.
 
-use super::edt::squared_edt;
+use super::edt::squared_edt_into;
 use super::geometry::{Aabb, EPS_M};
 use crate::frame::Vec2;
 
@@ -111,25 +111,22 @@ impl DistanceGrid {
             let src = &raster.cells[i * cols..(i + 1) * cols];
             occ[(i + pad) * pcols + pad..(i + pad) * pcols + pad + cols].copy_from_slice(src);
         }
-        let outside = squared_edt(&occ, prows, pcols);
-        let free: Vec<bool> = occ.iter().map(|c| !c).collect();
-        let inside = squared_edt(&free, prows, pcols);
+        let (mut lin, mut field, mut inside) = (Vec::new(), Vec::new(), Vec::new());
+        squared_edt_into(&occ, true, prows, pcols, &mut lin, &mut field);
+        squared_edt_into(&occ, false, prows, pcols, &mut lin, &mut inside);
+        drop(lin);
         let half = 0.5 * res;
-        let field = occ
-            .iter()
-            .zip(outside.iter().zip(inside.iter()))
-            .map(|(&o_cell, (&o, &i))| {
-                if o_cell {
-                    // Every occupied cell has a free one in the margin.
-                    let d = if i.is_finite() { i.sqrt() } else { (prows + pcols) as f64 };
-                    -(d * res - half)
-                } else if o.is_finite() {
-                    o.sqrt() * res - half
-                } else {
-                    f64::INFINITY
-                }
-            })
-            .collect();
+        for ((f, &i), &o_cell) in field.iter_mut().zip(&inside).zip(&occ) {
+            *f = if o_cell {
+                // Every occupied cell has a free one in the margin.
+                let d = if i.is_finite() { i.sqrt() } else { (prows + pcols) as f64 };
+                -(d * res - half)
+            } else if f.is_finite() {
+                f.sqrt() * res - half
+            } else {
+                f64::INFINITY
+            };
+        }
         let mut occupied_bbox: Option<Aabb> = None;
         for i in 0..rows {
             let row = &raster.cells[i * cols..(i + 1) * cols];
