@@ -151,3 +151,47 @@ async fn non_loopback_api_without_token_does_not_start() {
     let e = MissionConfig::parse(text, Path::new("m.toml")).unwrap_err().to_string();
     assert!(e.contains("m.toml") && e.contains("api.token"), "{e}");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn events_stream_over_sse_carries_the_command() {
+    let dir = tempfile::tempdir().unwrap();
+    let cancel = CancellationToken::new();
+    let tracker = TaskTracker::new();
+    let mut ro = RunOptions::new(dir.path().to_path_buf());
+    ro.status_line = false;
+    ro.plots = false;
+    let h = service::start(mission(None), ro, cancel.clone(), &tracker).await.expect("start");
+    let addr = h.api_addr.expect("api");
+    let reader = tokio::task::spawn_blocking(move || {
+        use std::io::{BufRead, BufReader, Write};
+        let mut s = std::net::TcpStream::connect(addr).expect("connect");
+        s.set_read_timeout(Some(std::time::Duration::from_secs(10))).expect("timeout");
+        write!(s, "GET /v1/events HTTP/1.1\r\nHost: {addr}\r\nAccept: text/event-stream\r\n\r\n")
+            .expect("write");
+        let mut lines = Vec::new();
+        for line in BufReader::new(s).lines().take(200) {
+            let Ok(line) = line else { break };
+            let done = line.starts_with("data:") && line.contains("\"kind\":\"command\"");
+            lines.push(line);
+            if done {
+                break;
+            }
+        }
+        lines
+    });
+    // Give the stream a moment to subscribe, then act.
+    tokio::time::sleep(std::time::Duration::from_millis(300)).await;
+    let base = format!("http://{addr}");
+    let (code, _) = tokio::task::spawn_blocking(move || {
+        Client::new(&base, None).post("/v1/start", &json!({})).expect("http")
+    })
+    .await
+    .expect("client");
+    assert_eq!(code, 200);
+    let lines = reader.await.expect("reader");
+    assert!(lines.iter().any(|l| l.contains("text/event-stream")), "{lines:?}");
+    assert!(lines.iter().any(|l| l == "event: command"), "{lines:?}");
+    assert!(lines.iter().any(|l| l.starts_with("data:") && l.contains("Start")), "{lines:?}");
+    cancel.cancel();
+    let _ = tokio::time::timeout(std::time::Duration::from_secs(10), h.task).await;
+}
