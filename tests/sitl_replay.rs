@@ -59,24 +59,38 @@ fn replay(name: &str, sysid: u8) -> (Replay, Vec<(MavCmd, MavResult)>) {
     let t0 = recs[0].unix_us;
     let mut real_acks = Vec::new();
     let mut home = None;
+    let mut origin_s = None;
+    let (mut last_arm_refusal_s, mut arm_accepted_s) = (None, None);
     for rec in &recs {
+        let t = (rec.unix_us - t0) as f64 * 1e-6;
         let frames = Decoder::new().decode(&rec.frame);
         assert_eq!(frames.len(), 1, "every recorded frame parses");
         let f = &frames[0];
         match &f.message {
-            MavMessage::COMMAND_ACK(a) if f.sysid == sysid => real_acks.push((a.command, a.result)),
+            MavMessage::COMMAND_ACK(a) if f.sysid == sysid => {
+                real_acks.push((a.command, a.result));
+                if a.command == MavCmd::MAV_CMD_COMPONENT_ARM_DISARM && arm_accepted_s.is_none() {
+                    match a.result {
+                        MavResult::MAV_RESULT_ACCEPTED => arm_accepted_s = Some(t),
+                        _ => last_arm_refusal_s = Some(t),
+                    }
+                }
+            }
             MavMessage::GPS_GLOBAL_ORIGIN(o) if home.is_none() => {
-                home = Some(Geodetic::from_mavlink(o.latitude, o.longitude, o.altitude))
+                home = Some(Geodetic::from_mavlink(o.latitude, o.longitude, o.altitude));
+                origin_s = Some(t);
             }
             _ => {}
         }
     }
     let home = home.expect("the real vehicle announced its origin");
     let mut spec = VehicleSpec::new(sysid, Autopilot::Ardupilot, home);
-    // The real vehicle's start-up as seen from the GCS: last refusal at
-    // ~38.5 s, acceptance at ~39.5 s; origin announced at ~17.7 s.
-    spec.params.startup_s = 39.0;
-    spec.params.origin_set_s = 17.7;
+    // The real vehicle's start-up as seen from the GCS: between its last arm
+    // refusal (~38.5 s) and its acceptance (~39.5 s); origin at ~17.7 s.
+    let (refused, accepted) = (last_arm_refusal_s.expect("refusals"), arm_accepted_s.expect("acceptance"));
+    assert!(accepted - refused < 1.5 && (35.0..45.0).contains(&accepted), "{refused} {accepted}");
+    spec.params.startup_s = (refused + accepted) / 2.0;
+    spec.params.origin_set_s = origin_s.expect("origin announced");
     let mut r = Replay {
         acks: Vec::new(),
         texts: Vec::new(),
