@@ -186,3 +186,53 @@ fn bounds_cover_every_obstacle_and_follow_virtuals() {
     assert_eq!(w.bounds(), Some(Aabb::new(Vec2::new(-1.0, -1.0), Vec2::new(1.0, 1.0))));
     assert_eq!(w.obstacles().count(), 1);
 }
+
+#[test]
+fn rasterize_inflates_and_respects_height() {
+    let w = World::new(vec![
+        Obstacle::rect(Vec2::new(10.0, 10.0), Vec2::new(20.0, 20.0), Some(60.0)),
+        Obstacle::circle(Vec2::new(40.0, 40.0), 3.0, Some(10.0)),
+    ]);
+    let area = Aabb::new(Vec2::new(0.0, 0.0), Vec2::new(50.0, 50.0));
+    let r = w.rasterize(area, 1.0, 30.0, 0.0);
+    assert_eq!((r.rows, r.cols), (50, 50));
+    // The box's 10 x 10 cells; the 10 m circle is flown over at 30 m.
+    assert_eq!(r.occupied_count(), 100);
+    let inflated = w.rasterize(area, 1.0, 30.0, 2.0);
+    // Cell centres within 2 m of the box: a 14 x 14 square minus rounded corners.
+    assert!(inflated.occupied_count() > 100 && inflated.occupied_count() < 196);
+    assert!(inflated.is_occupied(8, 15) && !inflated.is_occupied(7, 15));
+    // At 10 m the circle blocks too.
+    assert!(w.rasterize(area, 1.0, 10.0, 0.0).is_occupied(40, 40));
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 100, ..ProptestConfig::default() })]
+
+    #[test]
+    fn segment_clear_agrees_with_dense_sampling(
+        (radii, jitter) in star_strategy(),
+        ax in -60.0f64..60.0, ay in -60.0f64..60.0, bx in -60.0f64..60.0, by in -60.0f64..60.0,
+        margin in 0.0f64..5.0,
+    ) {
+        let pts = star(Vec2::new(0.0, 0.0), &radii, &jitter);
+        let w = World::new(vec![
+            Obstacle::polygon(Polygon::new(pts).expect("simple"), None),
+            Obstacle::circle(Vec2::new(40.0, -40.0), 8.0, None),
+        ]);
+        let (a, b) = (Vec2::new(ax, ay), Vec2::new(bx, by));
+        let n = 4000;
+        let min_sampled = (0..=n)
+            .map(|k| w.clearance(a + (b - a) * (k as f64 / n as f64), 10.0))
+            .fold(f64::INFINITY, f64::min);
+        let step = (b - a).norm() / n as f64;
+        let clear = w.segment_clear(a, b, 10.0, margin);
+        // Sampling can only overestimate the true minimum, by under a step.
+        if min_sampled < margin {
+            prop_assert!(!clear);
+        }
+        if min_sampled > margin + step {
+            prop_assert!(clear);
+        }
+    }
+}

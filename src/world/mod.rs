@@ -17,6 +17,8 @@
 //! [`ros`] (map_server loading), [`map`] (TOML / GeoJSON config),
 //! [`index`] (the spatial index).
 
+#![warn(missing_docs)]
+
 pub mod edt;
 pub mod error;
 pub mod geometry;
