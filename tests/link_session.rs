@@ -31,6 +31,8 @@ struct Vehicle {
     last_pos: f64,
     streaming: bool,
     silent: bool,
+    /// Added to time_boot_ms (a reboot sets it back).
+    boot_offset_ms: i64,
     /// Every message the GCS sent us, with its time.
     received: Vec<(f64, MavMessage)>,
     decoder: Decoder,
@@ -54,6 +56,7 @@ impl Vehicle {
             last_pos: f64::NEG_INFINITY,
             streaming: false,
             silent: false,
+            boot_offset_ms: 1000,
             received: Vec::new(),
             decoder: Decoder::new(),
         }
@@ -235,7 +238,7 @@ impl Vehicle {
         if self.streaming && now - self.last_pos >= 0.1 - 1e-9 {
             self.last_pos = now;
             let msg = MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
-                time_boot_ms: (now * 1000.0) as u32 + 1000,
+                time_boot_ms: ((now * 1000.0) as i64 + self.boot_offset_ms).max(0) as u32,
                 x: self.pos.x as f32,
                 y: self.pos.y as f32,
                 z: self.pos.z as f32,
@@ -542,4 +545,46 @@ fn non_finite_setpoints_are_refused_and_counted() {
     assert!(!sim.v.received[n..]
         .iter()
         .any(|(_, m)| matches!(m, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_))));
+}
+
+#[test]
+fn reboot_is_detected_and_intervals_and_origin_are_requested_again() {
+    let mut sim = Sim::new(false);
+    sim.run_until(5.0, "ready", |s| s.s.lifecycle() == Lifecycle::Ready);
+    sim.run_until(10.0, "a few seconds of uptime", |s| s.now > 8.0);
+    let intervals = sim.commands_sent_after(0.0, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL);
+    let t = sim.now;
+    // The vehicle boots again: its time_boot_ms restarts near zero.
+    sim.v.boot_offset_ms = -((sim.now * 1000.0) as i64) + 200;
+    sim.run_until(1.0, "reboot seen", |s| s.events.iter().any(|(_, e)| matches!(e, SessionEvent::Rebooted)));
+    sim.run_until(1.0, "intervals again", |s| {
+        s.commands_sent_after(0.0, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL) >= intervals + 2
+    });
+    assert!(sim.commands_sent_after(t, MavCmd::MAV_CMD_REQUEST_MESSAGE) >= 1, "origin asked again");
+    sim.run_until(2.0, "origin back", |s| s.s.origin().is_some());
+}
+
+#[test]
+fn a_pilot_switching_mode_while_we_hold_is_preemption_and_launch_rejoins_in_the_air() {
+    let mut sim = Sim::new(false);
+    sim.run_until(5.0, "ready", |s| s.s.lifecycle() == Lifecycle::Ready);
+    sim.s.launch(sim.now, 8.0).expect("launch");
+    sim.run_until(30.0, "airborne", |s| s.launched().is_some());
+    sim.s.hold(sim.now).expect("hold");
+    sim.run_until(5.0, "holding", |s| {
+        s.s.lifecycle() == Lifecycle::Holding && s.s.state(s.now).operation.is_none()
+    });
+    // The pilot takes the sticks: ALT_HOLD.
+    sim.v.mode = 2;
+    sim.run_until(3.0, "preempted", |s| s.s.lifecycle() == Lifecycle::Preempted);
+    // The operator takes it back explicitly: GUIDED again, no new takeoff.
+    let t = sim.now;
+    sim.events.clear();
+    sim.s.launch(sim.now, 8.0).expect("launch again");
+    sim.run_until(5.0, "rejoined", |s| s.launched().is_some());
+    assert_eq!(sim.launched(), Some(Ok(())));
+    assert_eq!(sim.commands_sent_after(t, MavCmd::MAV_CMD_NAV_TAKEOFF), 0);
+    assert_eq!(sim.v.mode, ardupilot_mode::GUIDED);
+    sim.fly_to(Vec3::new(30.0, 35.0, -8.0), 20.0);
+    assert_eq!(sim.s.lifecycle(), Lifecycle::InSwarm);
 }

@@ -33,11 +33,16 @@ struct Rig {
 /// Starts the link on one udpin socket, then `n` built-in vehicles sending
 /// to it, homes spread a few to tens of metres apart.
 async fn rig(autopilot: Autopilot, n: u8, speedup: f64) -> Rig {
+    rig_with_tlog(autopilot, n, speedup, None).await
+}
+
+async fn rig_with_tlog(autopilot: Autopilot, n: u8, speedup: f64, tlog: Option<std::path::PathBuf>) -> Rig {
     let token = CancellationToken::new();
     let expected: Vec<u8> = (1..=n).collect();
     let mut cfg =
         FleetConfig::new(vec![EndpointConfig::parse("udpin:127.0.0.1:0", &expected).expect("endpoint")]);
     cfg.session.telemetry_rate_hz = 10.0;
+    cfg.tlog_path = tlog;
     let link = Fleet::spawn(cfg, token.clone()).await.expect("link binds");
     let gcs: SocketAddr = link.local_addrs()[0];
     let field = NedFrame::new(Geodetic::new(47.397742, 8.545594, 488.0));
@@ -275,4 +280,34 @@ async fn valid_frames_from_unexpected_sysids_are_counted_and_ignored() {
     // The real vehicle 1 is unaffected.
     assert!(r.link.vehicle(1).is_some_and(|v| v.heartbeat_age_s.is_some_and(|a| a < 2.0)));
     r.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_tlog_records_every_frame_in_and_out() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("run.tlog");
+    let mut r = rig_with_tlog(Autopilot::Ardupilot, 1, 1.0, Some(path.clone())).await;
+    r.until(20.0, "ready", |r| r.lifecycle(1) == Some(Lifecycle::Ready)).await;
+    let c = r.link.counters();
+    r.stop().await;
+    let recs = swarmcore::link::read_tlog(&path).expect("tlog readable");
+    let mut dec = swarmcore::link::Decoder::new();
+    let (mut ours, mut theirs) = (0u64, 0u64);
+    for rec in &recs {
+        for f in dec.decode(&rec.frame) {
+            if f.sysid == 255 {
+                ours += 1
+            } else {
+                theirs += 1
+            }
+        }
+    }
+    assert_eq!(dec.counters.frames as usize, recs.len(), "{:?}", dec.counters);
+    assert!(ours >= c.frames_out && ours > 0, "ours {ours}, sent {}", c.frames_out);
+    assert!(theirs >= c.frames_in && theirs > 0, "theirs {theirs}, received {}", c.frames_in);
+    let now_us = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_micros() as u64)
+        .unwrap_or(0);
+    assert!(recs.iter().all(|r| r.unix_us <= now_us && now_us - r.unix_us < 120_000_000));
 }

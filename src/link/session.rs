@@ -738,9 +738,19 @@ impl Session {
         }
         if self.requested_mode.is_none() {
             if let Some(ctl) = self.controlled_mode {
+                let op = self.op.as_ref().map(|o| o.op);
+                let hold_mode = self.mode_custom(Operation::Hold);
                 let ours_in_control = self.in_swarm
-                    || matches!(self.op.as_ref().map(|o| o.op), Some(Operation::Launch | Operation::Hold));
-                if mode != ctl && armed && ours_in_control && !self.preempted {
+                    || matches!(
+                        op,
+                        Some(Operation::Launch | Operation::Hold | Operation::Land | Operation::Rtl)
+                    )
+                    || (self.flying && ctl == hold_mode);
+                // RTL may end in the autopilot's own LAND mode.
+                let rtl_landing = op == Some(Operation::Rtl) && mode == self.mode_custom(Operation::Land);
+                if rtl_landing {
+                    self.controlled_mode = Some(mode);
+                } else if mode != ctl && armed && ours_in_control && !self.preempted {
                     self.preempt(now_s, mode);
                 } else if mode != ctl {
                     // An autopilot-driven change at the end of LAND / RTL, or while disarmed.
@@ -1259,7 +1269,10 @@ impl Session {
                 }
             }
             Some(LaunchStage::Arm { retry_s }) => {
-                if self.armed {
+                if self.armed && self.flying {
+                    // Already in the air (a rejoin): the mode change was all it took.
+                    self.finish_op(Ok(()));
+                } else if self.armed {
                     if self.autopilot == Some(Autopilot::Px4) {
                         let ground = self.launch_target_local.or(self.local_pos.map(|(p, ..)| p));
                         if let Some(g) = ground {
