@@ -314,7 +314,7 @@ impl Accumulator {
                 if u.clearance_m < e.min_clear {
                     e.min_clear = u.clearance_m;
                 }
-                if self.min_clear.as_ref().map_or(true, |m| u.clearance_m < m.distance_m) {
+                if self.min_clear.as_ref().is_none_or(|m| u.clearance_m < m.distance_m) {
                     self.min_clear = Some(MinClearance { distance_m: u.clearance_m, uav: u.id, t_s: t });
                 }
             }
@@ -335,10 +335,10 @@ impl Accumulator {
                 }
                 let d = (a.pos.xy() - b.pos.xy()).norm();
                 let pair = if a.id < b.id { [a.id, b.id] } else { [b.id, a.id] };
-                if self.min_sep.as_ref().map_or(true, |m| d < m.distance_m) {
+                if self.min_sep.as_ref().is_none_or(|m| d < m.distance_m) {
                     self.min_sep = Some(MinSeparation { distance_m: d, uavs: pair, t_s: t });
                 }
-                if settled && self.min_sep_settled.as_ref().map_or(true, |m| d < m.distance_m) {
+                if settled && self.min_sep_settled.as_ref().is_none_or(|m| d < m.distance_m) {
                     self.min_sep_settled = Some(MinSeparation { distance_m: d, uavs: pair, t_s: t });
                 }
             }

@@ -13,6 +13,9 @@ use std::path::Path;
 /// Most pairs drawn one by one on the pairwise plot.
 const MAX_PAIRS: usize = 28;
 
+/// One labelled, coloured line of (x, y) points.
+type Series = (String, RGBColor, Vec<(f64, f64)>);
+
 fn plot_err<E: std::fmt::Display>(path: &Path) -> impl Fn(E) -> ReportError + '_ {
     move |e| ReportError::Plot { path: path.to_path_buf(), message: e.to_string() }
 }
@@ -63,7 +66,7 @@ pub(super) fn draw_all(
             }
         }
     }
-    let series: Vec<(String, RGBColor, Vec<(f64, f64)>)> =
+    let series: Vec<Series> =
         pairs.into_iter().enumerate().map(|(k, ((a, b), v))| (format!("UAV {a}-{b}"), color(k), v)).collect();
     time_plot(
         &dir.join("pairwise.svg"),
@@ -85,7 +88,7 @@ pub(super) fn draw_all(
             }
         }
     }
-    let to_series = |m: BTreeMap<UavId, Vec<(f64, f64)>>| -> Vec<(String, RGBColor, Vec<(f64, f64)>)> {
+    let to_series = |m: BTreeMap<UavId, Vec<(f64, f64)>>| -> Vec<Series> {
         m.into_iter().map(|(id, v)| (format!("UAV {id}"), color_of(id), v)).collect()
     };
     time_plot(
@@ -121,7 +124,8 @@ fn trajectories(
             e1 = e1.max(u.pos.y);
         }
     }
-    if !(n1 > n0) || !(e1 > e0) || !n0.is_finite() || !e0.is_finite() || !n1.is_finite() || !e1.is_finite() {
+    let finite = [n0, e0, n1, e1].iter().all(|v| v.is_finite());
+    if !finite || n1 <= n0 || e1 <= e0 {
         n0 = 0.0;
         e0 = 0.0;
         n1 = 1.0;
@@ -243,7 +247,7 @@ fn time_plot(
     path: &Path,
     title: &str,
     y_desc: &str,
-    series: &[(String, RGBColor, Vec<(f64, f64)>)],
+    series: &[Series],
     reference: Option<f64>,
 ) -> Result<(), ReportError> {
     let e = plot_err(path);
