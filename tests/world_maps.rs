@@ -40,6 +40,19 @@ fn bad_toml_key_names_file_and_line() {
     assert!(s.contains("bad_key.toml"), "{s}");
     assert!(matches!(e, MapError::Toml { line: 7, .. }), "{s}");
     assert!(s.contains("radius"), "{s}");
+    // A misspelt top-level key and a wrong value type, each at its line.
+    let dir = tempfile::tempdir().expect("tempdir");
+    let p = dir.path().join("typo.toml");
+    std::fs::write(&p, "clearance_m = 5.0\ngeojson_unit = \"metres\"\n").expect("write");
+    let e = World::from_toml_file(&p, None).expect_err("typo");
+    assert!(matches!(e, MapError::Toml { line: 2, .. }) && e.to_string().contains("geojson_unit"), "{e}");
+    std::fs::write(&p, "[[obstacles]]\nkind = \"circle\"\ncenter = [0.0, 0.0]\nradius_m = \"six\"\n")
+        .expect("write");
+    let e = World::from_toml_file(&p, None).expect_err("type");
+    assert!(matches!(e, MapError::Toml { line: 4, .. }), "{e}");
+    std::fs::write(&p, "[[obstacles]]\nkind = \"triangle\"\n").expect("write");
+    let e = World::from_toml_file(&p, None).expect_err("kind");
+    assert!(matches!(e, MapError::Toml { line: 2, .. }) && e.to_string().contains("triangle"), "{e}");
 }
 
 #[test]
