@@ -225,3 +225,24 @@ async fn recovered_vehicle_rejoins_only_when_the_operator_says_so() {
     let rep = demo::finish(r, None, true, &tracker).await.expect("finish");
     assert!(rep.final_modes.iter().all(|(_, m, _)| *m == AP_LOITER), "{:?}", rep.final_modes);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn manual_start_waits_for_the_start_command() {
+    let dir = tempfile::tempdir().unwrap();
+    let tracker = TaskTracker::new();
+    let mut o = options(dir.path());
+    o.tweak = Some(|c| c.mission.start = swarmcore::commander::config::StartMode::Manual);
+    let r = demo::launch(&o, &tracker).await.expect("launch");
+    let st = wait_status(&r, 30, |s| s.mission.phase == "waiting_start").await;
+    let t0 = st.mission.t_s;
+    let st = wait_status(&r, 30, |s| s.mission.t_s > t0 + 5.0).await;
+    assert_eq!(st.mission.phase, "waiting_start", "took off without `start`");
+    assert!(r.fleet.handles().iter().all(|h| !h.state().armed), "armed without `start`");
+    let (code, body) = post(&r, "/v1/start", json!({})).await;
+    assert_eq!(code, 200, "{body}");
+    wait_status(&r, 60, |s| s.mission.phase == "flying").await;
+    let (code, body) = post(&r, "/v1/start", json!({})).await;
+    assert_eq!(code, 409, "a second start: {body}");
+    let rep = demo::finish(r, None, false, &tracker).await.expect("finish");
+    assert!(rep.run.shutdown.iter().all(|(_, ok, _)| *ok));
+}

@@ -165,7 +165,7 @@ pub fn demo(args: DemoArgs) -> anyhow::Result<()> {
     opts.api = Some(args.api);
     opts.status_line = !args.no_status;
     let n = if opts.scenario.is_some() { 0 } else { opts.vehicles };
-    opts.fault = if args.no_fault { DemoFault::None } else { DemoFault::CutHalfway(n.max(1).min(255) as u8) };
+    opts.fault = if args.no_fault { DemoFault::None } else { DemoFault::CutHalfway(n.clamp(1, 255) as u8) };
     let wall = std::time::Instant::now();
     let rt = runtime()?;
     let report = rt.block_on(async move {

@@ -411,12 +411,10 @@ impl Mission {
                 let was = v.role;
                 out.events.push(ev(now_s, "lost", Some(sysid), "link lost (heartbeat timeout)"));
                 out.record_events.push(Event::LinkLost { uav: v.uav() });
-                if matches!(was, Role::Swarm | Role::Hold { .. } | Role::Ready | Role::Released { .. })
-                    || v.stale
-                {
-                    if self.swarm.fail(v.uav()).is_ok() {
-                        out.record_events.push(Event::Fail { uav: v.uav() });
-                    }
+                // A lost link is a failure for the swarm, whatever the vehicle
+                // was doing (the controller refuses ids it never knew).
+                if self.swarm.fail(v.uav()).is_ok() {
+                    out.record_events.push(Event::Fail { uav: v.uav() });
                 }
                 if !matches!(was, Role::Idle | Role::Landed | Role::Preempted) {
                     v.role = Role::Lost;
@@ -556,11 +554,8 @@ impl Mission {
                     if self.frame.is_none() {
                         return;
                     }
-                    self.phase = if self.start_mode == StartMode::Manual && !self.start_requested {
-                        Phase::WaitingStart
-                    } else {
-                        Phase::WaitingStart
-                    };
+                    // WaitingStart moves on at once in auto mode.
+                    self.phase = Phase::WaitingStart;
                     out.events.push(ev(now_s, "phase", None, "connected"));
                 } else if timed_out {
                     let missing = self.missing(&ready);
