@@ -246,3 +246,29 @@ async fn manual_start_waits_for_the_start_command() {
     let rep = demo::finish(r, None, false, &tracker).await.expect("finish");
     assert!(rep.run.shutdown.iter().all(|(_, ok, _)| *ok));
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn preempted_vehicle_leaves_the_swarm_and_is_never_switched_back() {
+    let dir = tempfile::tempdir().unwrap();
+    let tracker = TaskTracker::new();
+    let r = demo::launch(&options(dir.path()), &tracker).await.expect("launch");
+    wait_status(&r, 60, |s| s.mission.phase == "flying" && s.mission.t_s > 25.0).await;
+    let h3 = r.fleet.handles().iter().find(|h| h.sysid == 3).expect("UAV 3").clone();
+    // A pilot on RC switches UAV 3 to LOITER.
+    h3.pilot_takeover();
+    let st = wait_status(&r, 30, |s| s.vehicles.iter().any(|v| v.sysid == 3 && v.state == "preempted")).await;
+    let g = st.groups.iter().find(|g| g.members.contains(&1)).expect("group");
+    assert_eq!(g.members, vec![1, 2], "the preempted vehicle is still in the group");
+    let (code, body) = post(&r, "/v1/join", json!({"uavs": [3]})).await;
+    assert_eq!(code, 409, "{body}");
+    assert!(body["error"].as_str().unwrap_or_default().contains("preempted"), "{body}");
+    let st = wait_status(&r, 90, |s| s.mission.phase == "done").await;
+    for id in [1, 2] {
+        assert!(dist(&st, id, [95.0, 97.0]) < 8.0, "UAV {id} did not arrive");
+    }
+    assert_eq!(h3.state().custom_mode, AP_LOITER, "the commander switched the pilot's vehicle back");
+    let rep = demo::finish(r, None, true, &tracker).await.expect("finish");
+    assert!(rep.run.shutdown.iter().all(|(id, ..)| *id != 3), "shutdown commanded the preempted vehicle");
+    let (_, mode, _) = rep.final_modes.iter().find(|(id, ..)| *id == 3).copied().expect("UAV 3");
+    assert_eq!(mode, AP_LOITER);
+}
