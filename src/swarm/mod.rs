@@ -230,6 +230,8 @@ struct Group {
     stalled_since: Option<f64>,
     cap_since: Option<f64>,
     nudge_sign: f64,
+    /// Where the last stall began and which way it nudged.
+    last_stall: Option<(Vec2, f64)>,
     fills_placed: u32,
     from_kmeans: bool,
     backtrack_since: Option<f64>,
@@ -256,6 +258,7 @@ impl Group {
             stalled_since: None,
             cap_since: None,
             nudge_sign: 1.0,
+            last_stall: None,
             fills_placed: 0,
             from_kmeans: false,
             backtrack_since: None,
@@ -875,8 +878,10 @@ impl Swarm {
             brakes.clear();
             self.world.obstacles_near(q, alt, p.rho0_obstacle_m, &mut hits);
             for h in &hits {
-                if backtracking && Some(h.id) == g.backtrack_fill {
-                    continue; // the fill that sent us back: we are leaving it
+                if backtracking && h.is_virtual {
+                    // Fills are not physical: backing along a trail recorded
+                    // before them must not be blocked by them.
+                    continue;
                 }
                 brakes.push((-h.away, h.distance_m - p.min_clearance_m, 2.0));
                 f.obstacle += apf::obstacle_repulsion(
@@ -1042,7 +1047,7 @@ impl Swarm {
                     while k < b.next_index {
                         if let Some(w) = u.trail.get(k) {
                             let margin = 0.5 * p.min_clearance_m;
-                            if segment_free(&self.world, *q, *w, g.cruise_alt_m, margin, g.backtrack_fill) {
+                            if segment_free(&self.world, *q, *w, g.cruise_alt_m, margin) {
                                 b.next_index = k;
                                 break;
                             }
@@ -1085,13 +1090,23 @@ impl Swarm {
             let (t0, r0, _) = g.progress[0];
             let span = t - t0;
             if span >= 0.95 * p.stall_window_s && span > 0.0 {
-                if r0 - g.best_rho < p.stall_speed_mps * span {
+                // v_0 never above 30% of the speed cap: a slow fleet is not stalled.
+                let v0 = p.stall_speed_mps.min(0.3 * p.v_max_mps);
+                if r0 - g.best_rho < v0 * span {
                     if g.stalled_since.is_none() {
                         g.stalled_since = Some(t);
                         let a = g.target - g.core;
                         let perp = Vec2::new(-a.y, a.x);
                         let s = perp.dot(&g.obstacle_sum);
-                        g.nudge_sign = if s.abs() > 1e-9 { s.signum() } else { 1.0 };
+                        let sign = if s.abs() > 1e-9 { s.signum() } else { 1.0 };
+                        // Stalling again where the last stall was (after a
+                        // fill, or a nudge that led nowhere): try the other
+                        // side, so repeated stalls explore both ways round.
+                        g.nudge_sign = match g.last_stall {
+                            Some((at, last)) if (at - g.core).norm() <= 2.0 * p.backtrack_radius_m => -last,
+                            _ => sign,
+                        };
+                        g.last_stall = Some((g.core, g.nudge_sign));
                         tracing::debug!(group = gid, t_s = t, "stalled");
                     }
                     if p.disturbance {
@@ -1268,15 +1283,8 @@ impl Swarm {
 }
 
 /// Whether the straight segment `a`-`b` stays `margin_m` clear of every
-/// blocking obstacle except `ignore`, sampled every metre.
-fn segment_free(
-    world: &World,
-    a: Vec2,
-    b: Vec2,
-    alt_m: f64,
-    margin_m: f64,
-    ignore: Option<ObstacleId>,
-) -> bool {
+/// blocking static obstacle (fills ignored), sampled every metre.
+fn segment_free(world: &World, a: Vec2, b: Vec2, alt_m: f64, margin_m: f64) -> bool {
     let len = (b - a).norm();
     if !len.is_finite() {
         return false;
@@ -1287,7 +1295,7 @@ fn segment_free(
         let p = a + (b - a) * (k as f64 / n as f64);
         hits.clear();
         world.obstacles_near(p, alt_m, margin_m, &mut hits);
-        if hits.iter().any(|h| Some(h.id) != ignore) {
+        if hits.iter().any(|h| !h.is_virtual) {
             return false;
         }
     }

@@ -66,7 +66,8 @@ pub struct ControllerParams {
     /// this long, seconds. Default 5 s.
     pub stall_window_s: f64,
     /// Stall threshold v_0 of eq. 29: less net approach than this speed over
-    /// the window is a stall, m/s. Default 0.3 m/s.
+    /// the window is a stall, m/s (never more than 30% of `v_max_mps`).
+    /// Default 0.3 m/s.
     pub stall_speed_mps: f64,
     /// Growth rate epsilon of the disturbance mu_t while stalled, 1/s.
     /// Default 0.2 /s.
