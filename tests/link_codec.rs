@@ -177,3 +177,55 @@ proptest! {
         }
     }
 }
+
+/// Runs a signed session against a built-in autopilot (sans-I/O) with
+/// `vehicle_key`; returns (session lifecycle, vehicle's rejected count,
+/// vehicle's setpoints flown count).
+fn signed_session_against(vehicle_key: &SigningKey) -> (Lifecycle, u64, u64) {
+    use swarmcore::frame::{Geodetic, Vec3};
+    use swarmcore::link::session::Target;
+    use swarmcore::sitl::vehicle::{Autopilot, SimVehicle, VehicleSpec};
+    let base = now_unix_us();
+    let our_key = SigningKey::from_passphrase("swarm field key");
+    let mut spec = VehicleSpec::new(1, Autopilot::Ardupilot, Geodetic::new(47.0, 8.0, 400.0));
+    spec.signing_key = Some(vehicle_key.0);
+    spec.signing_base_unix_us = base;
+    let mut v = SimVehicle::new(spec, 0.0);
+    let mut cfg = SessionConfig::new(1);
+    cfg.signing = Some(SigningConfig { require_signed: false, ..SigningConfig::new(our_key) });
+    cfg.unix_us_at_start = base;
+    // A configured origin offset lets setpoints go out before any reply.
+    cfg.origin_offset_m = Some(Vec3::zeros());
+    let mut s = Session::new(cfg, 0.0);
+    // Let the session stream a setpoint every tick once it has an origin.
+    let mut t = 0.0;
+    while t < 8.0 {
+        t += 0.05;
+        let to_vehicle = s.drain_transmit();
+        let refs: Vec<&[u8]> = to_vehicle.iter().map(|d| d.as_slice()).collect();
+        for d in v.step(t, &refs) {
+            s.handle_datagram(t, &d);
+        }
+        s.poll(t);
+        let _ = s.send_setpoint(t, Target::Position(Vec3::new(0.0, 0.0, -5.0)));
+        if (t * 20.0).round() as u64 % 20 == 0 {
+            s.send_gcs_heartbeat(t);
+        }
+    }
+    let c = v.counters();
+    (s.lifecycle(), c.signing_rejected, c.setpoints)
+}
+
+#[test]
+fn signed_commands_are_accepted_by_a_builtin_autopilot_with_the_key_and_rejected_with_another() {
+    let (life, rejected, setpoints) = signed_session_against(&SigningKey::from_passphrase("swarm field key"));
+    assert_eq!(rejected, 0);
+    assert!(setpoints > 0, "signed setpoints reached the vehicle");
+    assert!(matches!(life, Lifecycle::Ready | Lifecycle::Configured), "{life:?}");
+
+    // Another key: the vehicle drops what we send, and we drop what it sends.
+    let (life, rejected, setpoints) = signed_session_against(&SigningKey::from_passphrase("another key"));
+    assert_eq!(life, Lifecycle::Waiting);
+    assert!(rejected >= 100, "vehicle rejected {rejected} frames");
+    assert_eq!(setpoints, 0);
+}

@@ -349,6 +349,8 @@ impl Decoder {
     }
 }
 
+// Short-lived and private: boxing the frame would cost an allocation per frame.
+#[allow(clippy::large_enum_variant)]
 enum Step {
     Frame(Frame, usize),
     Skip(usize),
@@ -435,9 +437,9 @@ pub fn encode_v2(sysid: u8, compid: u8, seq: u8, message: &MavMessage) -> Vec<u8
 /// or `None` when `buf` does not start with a complete frame header.
 /// Used to split tlog records.
 pub fn frame_len(buf: &[u8]) -> Option<usize> {
-    match buf.first()? {
-        &STX_V1 => Some(V1_OVERHEAD + *buf.get(1)? as usize),
-        &STX_V2 => {
+    match *buf.first()? {
+        STX_V1 => Some(V1_OVERHEAD + *buf.get(1)? as usize),
+        STX_V2 => {
             let len = *buf.get(1)? as usize;
             let signed = buf.get(2)? & IFLAG_SIGNED != 0;
             Some(V2_OVERHEAD + len + if signed { SIGNATURE_LEN } else { 0 })

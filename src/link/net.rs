@@ -571,12 +571,10 @@ impl Fleet {
     /// Sends any message to one vehicle (for tools; setpoints and commands
     /// have their own methods).
     pub fn send_message(&self, sysid: u8, msg: &MavMessage) -> Result<(), LinkError> {
-        let now = self.now_s();
         let mut st = self.lock();
         let addr = st.peer_of(sysid).ok_or(LinkError::UnknownVehicle(sysid))?;
         let idx = *st.owner.get(&sysid).ok_or(LinkError::UnknownVehicle(sysid))?;
         let (gs, gc) = (st.cfg.session.gcs_sysid, st.cfg.session.gcs_compid);
-        let _ = now;
         let bytes = super::codec::encode_v2(gs, gc, 0, msg);
         st.send_to(idx, addr, &bytes);
         Ok(())
@@ -686,6 +684,17 @@ impl State {
                 self.counters.unknown_sender += 1; // another GCS, or our own echo
                 continue;
             }
+            // A vehicle with signing: verify before the frame may touch the
+            // peer table (an unsigned frame must not redirect our replies).
+            let mut f = f;
+            if let Some(sess) = self.sessions.get_mut(&f.sysid) {
+                if sess.config().signing.is_some() {
+                    match sess.verify_datagram(&f.raw).pop() {
+                        Some(checked) => f = checked,
+                        None => continue,
+                    }
+                }
+            }
             if !self.accept(idx, &f, addr, now, &mut events) {
                 self.counters.unknown_sender += 1;
                 continue;
@@ -694,11 +703,7 @@ impl State {
                 self.counters.unknown_sender += 1;
                 continue;
             };
-            if sess.config().signing.is_some() {
-                sess.handle_datagram(now, &f.raw);
-            } else {
-                sess.handle_frame(now, &f);
-            }
+            sess.handle_frame(now, &f);
             if !touched.contains(&f.sysid) {
                 touched.push(f.sysid);
             }

@@ -611,6 +611,18 @@ impl Session {
         }
     }
 
+    /// Checks a raw frame against this vehicle's signing policy with its own
+    /// decoder (counting rejections) and returns the accepted frames; the
+    /// socket layer calls it before trusting a frame's sender address.
+    pub fn verify_datagram(&mut self, datagram: &[u8]) -> Vec<Frame> {
+        let before = self.decoder.counters;
+        let frames = self.decoder.decode(datagram);
+        let after = self.decoder.counters;
+        self.counters.dropped += (after.bad_signature - before.bad_signature)
+            + (after.unsigned_rejected - before.unsigned_rejected);
+        frames
+    }
+
     /// Handles one already checked frame. Frames of other sysids are counted
     /// as unknown sender and ignored.
     pub fn handle_frame(&mut self, now_s: f64, frame: &Frame) {
@@ -719,7 +731,6 @@ impl Session {
             self.in_swarm = false;
             self.controlled_mode = None;
         }
-        let _ = hb.system_status == MavState::MAV_STATE_ACTIVE;
         // Mode confirmation and preemption.
         if let Some((want, _)) = self.requested_mode {
             if mode == want {
@@ -1163,11 +1174,9 @@ impl Session {
                     self.finish_op(Err(format!("mode change refused: {why}")));
                 }
             }
-            (_, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM) if op.op == Operation::Disarm => {
-                if refused {
-                    let why = reason.or(op.last_reason).unwrap_or_else(|| format!("{outcome:?}"));
-                    self.finish_op(Err(format!("disarm refused: {why}")));
-                }
+            (_, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM) if op.op == Operation::Disarm && refused => {
+                let why = reason.or(op.last_reason).unwrap_or_else(|| format!("{outcome:?}"));
+                self.finish_op(Err(format!("disarm refused: {why}")));
             }
             _ => {}
         }
@@ -1321,9 +1330,8 @@ impl Session {
                         && self.custom_mode == op.want_mode
                         && self.requested_mode.is_none()
                     {
-                        if op.op == Operation::Hold {
-                            self.finish_op(Ok(()));
-                        } else if !self.armed {
+                        // Hold is done once in the mode; land and RTL once disarmed.
+                        if op.op == Operation::Hold || !self.armed {
                             self.finish_op(Ok(()));
                         }
                     } else if self.requested_mode.is_some_and(|(_, t)| {
