@@ -130,7 +130,8 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         let mut ro = RunOptions::new(out);
         ro.start = args.start;
         ro.api_bind = args.api;
-        ro.status_line = !args.no_status;
+        // The status line is for people: only on a terminal (JSON logs stay clean).
+        ro.status_line = !args.no_status && std::io::IsTerminal::is_terminal(&std::io::stderr());
         let h = service::start(cfg, ro, cancel.clone(), &tracker).await?;
         if let Some(a) = h.api_addr {
             eprintln!("API on http://{a}/v1/status");
@@ -141,6 +142,10 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         anyhow::Ok(rep)
     })?;
     print_report(&report, None);
+    if report.status.mission.phase == "aborted" {
+        let why = report.events.iter().rev().find(|e| e.kind == "aborted").map(|e| e.detail.clone());
+        anyhow::bail!("mission aborted: {}", why.unwrap_or_default());
+    }
     let ok = report.shutdown.iter().all(|(_, ok, _)| *ok);
     if !ok {
         anyhow::bail!("some vehicles did not confirm their hold mode (see above)");
@@ -163,7 +168,7 @@ pub fn demo(args: DemoArgs) -> anyhow::Result<()> {
     };
     opts.speedup = args.speedup;
     opts.api = Some(args.api);
-    opts.status_line = !args.no_status;
+    opts.status_line = !args.no_status && std::io::IsTerminal::is_terminal(&std::io::stderr());
     let n = if opts.scenario.is_some() { 0 } else { opts.vehicles };
     opts.fault = if args.no_fault { DemoFault::None } else { DemoFault::CutHalfway(n.clamp(1, 255) as u8) };
     let wall = std::time::Instant::now();

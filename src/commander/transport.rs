@@ -74,6 +74,8 @@ pub struct Transport {
     /// Frames we had no reply address for, or whose send failed.
     pub dropped: u64,
     buf: Vec<crate::link::codec::Frame>,
+    /// (sysid, socket) pairs already reported as heard on the wrong endpoint.
+    reported: std::collections::BTreeSet<(u8, usize)>,
 }
 
 fn unix_us_now() -> u64 {
@@ -172,6 +174,7 @@ impl Transport {
             unknown_sender: 0,
             dropped: 0,
             buf: Vec::new(),
+            reported: Default::default(),
         })
     }
 
@@ -200,6 +203,9 @@ impl Transport {
                     }
                     Some(_) => {
                         self.unknown_sender += 1;
+                        if !self.reported.insert((f.sysid, idx)) {
+                            continue;
+                        }
                         tracing::warn!(
                             sysid = f.sysid,
                             endpoint = %sock.endpoint,
