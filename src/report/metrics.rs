@@ -205,6 +205,8 @@ pub(super) struct Accumulator {
     last_sample_t: f64,
     last: TickRecord,
     index: Vec<(UavId, usize)>,
+    scratch_live: Vec<usize>,
+    scratch_formed: Vec<usize>,
 }
 
 impl Accumulator {
@@ -228,6 +230,8 @@ impl Accumulator {
             last_sample_t: f64::NEG_INFINITY,
             last: TickRecord::default(),
             index: Vec::new(),
+            scratch_live: Vec::new(),
+            scratch_formed: Vec::new(),
         }
     }
 
@@ -253,10 +257,6 @@ impl Accumulator {
     /// itself, so a UAV that flew straight scores 1.
     pub(super) fn start_goal_pairs(&self) -> Vec<(UavId, Vec2, Vec2)> {
         self.uavs.iter().filter(|(_, u)| u.live).map(|(id, u)| (*id, u.first, u.last)).collect()
-    }
-
-    fn pos_of<'a>(&self, tick: &'a TickRecord, id: UavId) -> Option<&'a super::UavRecord> {
-        self.index.binary_search_by_key(&id, |(i, _)| *i).ok().map(|k| &tick.uavs[self.index[k].1])
     }
 
     /// Updates every metric with one tick; returns the groups that arrived
@@ -352,15 +352,35 @@ impl Accumulator {
         let mut any_live = false;
         let r = self.opts.arrival_radius_m;
         for g in &tick.groups {
-            let live: Vec<&super::UavRecord> =
-                g.members.iter().filter_map(|id| self.pos_of(tick, *id)).filter(|u| u.live).collect();
-            let formed: Vec<&super::UavRecord> =
-                live.iter().copied().filter(|u| !is_joining(g, u.id)).collect();
-            let arrived = !live.is_empty() && live.iter().all(|u| (u.pos.xy() - g.target).norm() <= r);
-            let Some(ga) = self.groups.get_mut(&g.id) else { continue };
+            // Indices into tick.uavs, in reused buffers: no allocation per tick.
+            let mut live = std::mem::take(&mut self.scratch_live);
+            let mut formed = std::mem::take(&mut self.scratch_formed);
+            live.clear();
+            formed.clear();
+            for id in &g.members {
+                if let Ok(k) = self.index.binary_search_by_key(id, |(i, _)| *i) {
+                    let ix = self.index[k].1;
+                    if tick.uavs[ix].live {
+                        live.push(ix);
+                        if !is_joining(g, *id) {
+                            formed.push(ix);
+                        }
+                    }
+                }
+            }
+            let arrived =
+                !live.is_empty() && live.iter().all(|&ix| (tick.uavs[ix].pos.xy() - g.target).norm() <= r);
+            let any_live_here = !live.is_empty();
+            self.scratch_live = live;
+            let Some(ga) = self.groups.get_mut(&g.id) else {
+                self.scratch_formed = formed;
+                continue;
+            };
             let en_route = ga.arrived_at.is_none();
-            for (i, a) in formed.iter().enumerate() {
-                for b in &formed[i + 1..] {
+            for (i, &ia) in formed.iter().enumerate() {
+                let a = &tick.uavs[ia];
+                for &ib in &formed[i + 1..] {
+                    let b = &tick.uavs[ib];
                     let d = (a.pos.xy() - b.pos.xy()).norm();
                     final_sum += d;
                     final_n += 1;
@@ -391,7 +411,8 @@ impl Accumulator {
                 ga.arrived_at = Some(t);
                 arrivals.push(g.id);
             }
-            if !live.is_empty() {
+            self.scratch_formed = formed;
+            if any_live_here {
                 any_live = true;
                 all_arrived &= arrived;
             }

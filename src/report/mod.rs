@@ -674,4 +674,27 @@ mod tests {
         let back: EventRecord = serde_json::from_str(&s).unwrap();
         assert_eq!(back, e);
     }
+
+    #[test]
+    fn a_tick_record_from_the_swarm_marks_failed_uavs_not_live() {
+        use crate::swarm::{ControllerParams, GroupSpec, Swarm};
+        let mut swarm = Swarm::new(ControllerParams::default(), World::default());
+        let g = swarm
+            .add_group(GroupSpec { members: vec![1, 2, 3], target: Vec2::new(50.0, 0.0), cruise_alt_m: 10.0 })
+            .unwrap();
+        let states: Vec<UavState> = (1..=3u32)
+            .map(|id| UavState { id, pos: Vec3::new(0.0, 3.0 * id as f64, -10.0), vel: Vec3::zeros() })
+            .collect();
+        let sp = swarm.tick(&states, 0.0);
+        swarm.fail(2).unwrap();
+        let mut t = TickRecord::default();
+        t.fill_from_swarm(0.1, &states, &sp, &swarm.snapshot());
+        assert_eq!(t.uavs.len(), 3);
+        let u2 = t.uavs.iter().find(|u| u.id == 2).unwrap();
+        assert!(!u2.live && u2.group.is_none() && u2.setpoint_pos.is_none());
+        let u1 = t.uavs.iter().find(|u| u.id == 1).unwrap();
+        assert!(u1.live && u1.group == Some(g) && u1.setpoint_pos.is_some());
+        assert_eq!(t.groups.len(), 1);
+        assert_eq!(t.groups[0].members, vec![1, 3]);
+    }
 }
