@@ -311,3 +311,53 @@ async fn the_tlog_records_every_frame_in_and_out() {
         .unwrap_or(0);
     assert!(recs.iter().all(|r| r.unix_us <= now_us && now_us - r.unix_us < 120_000_000));
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_garbage_flood_into_the_live_port_leaves_the_flight_unaffected() {
+    let mut r = rig(Autopilot::Ardupilot, 1, 2.0).await;
+    r.launch_all(&[1], 4.0).await;
+    let p = r.position(1).expect("position");
+    let hover = Vec3::new(p.x + 2.0, p.y, -4.0);
+    r.fly_to(&[(1, hover)], 20.0).await;
+    let gcs = r.link.local_addrs()[0];
+    let stop = CancellationToken::new();
+    let flood = {
+        let stop = stop.clone();
+        tokio::spawn(async move {
+            let sock = tokio::net::UdpSocket::bind("127.0.0.1:0").await.expect("bind");
+            let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
+            let mut sent = 0u64;
+            // About 5000 datagrams per second, random bytes with MAVLink start markers.
+            while !stop.is_cancelled() && sent < 50_000 {
+                for _ in 0..50 {
+                    let len = 8 + (x % 200) as usize;
+                    let mut d = Vec::with_capacity(len);
+                    for i in 0..len {
+                        x ^= x << 13;
+                        x ^= x >> 7;
+                        x ^= x << 17;
+                        d.push(if i % 37 == 0 { 0xFD } else { x as u8 });
+                    }
+                    let _ = sock.send_to(&d, gcs).await;
+                    sent += 1;
+                }
+                tokio::time::sleep(Duration::from_millis(10)).await;
+            }
+            sent
+        })
+    };
+    // Three seconds of flight under the flood: still tracking the target.
+    for _ in 0..30 {
+        r.link.send_setpoint(1, Target::Position(hover)).expect("setpoint");
+        r.tick().await;
+        let q = r.position(1).expect("position");
+        assert!((q - hover).norm() < 0.5, "drifted to {q:?}");
+        assert_eq!(r.lifecycle(1), Some(Lifecycle::InSwarm));
+    }
+    stop.cancel();
+    let sent = flood.await.expect("flood task");
+    let c = r.link.counters();
+    assert!(sent > 1000 && c.unparseable + c.bad_crc > 1000, "sent {sent}, counters {c:?}");
+    assert!(r.link.vehicle(1).is_some_and(|v| v.heartbeat_age_s.is_some_and(|a| a < 1.5)));
+    r.stop().await;
+}
