@@ -77,3 +77,26 @@ async fn unreachable_udpout_port_is_refused_naming_vehicle_and_port() {
     assert!(e.contains("vehicles[0].endpoint") && e.contains(&format!("127.0.0.1:{port}")), "{e}");
     assert!(e.contains("unreachable"), "{e}");
 }
+
+#[tokio::test]
+async fn vehicles_that_never_connect_abort_the_mission_naming_who_is_missing() {
+    let text = "[mission]\nconnect_timeout_s = 2.0\n[api]\nenabled = false\n[[groups]]\nid = 0\ntarget = [50.0, 50.0]\n\
+        [[vehicles]]\nsysid = 1\nendpoint = \"udpin:127.0.0.1:0\"\n[[vehicles]]\nsysid = 2\nendpoint = \"udpin:127.0.0.1:0\"\n";
+    let cfg = MissionConfig::parse(text, Path::new("m.toml")).expect("parses");
+    let dir = tempfile::tempdir().unwrap();
+    let mut ro = RunOptions::new(dir.path().to_path_buf());
+    ro.status_line = false;
+    ro.plots = false;
+    ro.clock = swarmcore::sitl::clock::SimClock::with_speedup(4.0);
+    let tracker = TaskTracker::new();
+    let h = service::start(cfg, ro, CancellationToken::new(), &tracker).await.expect("start");
+    let rep =
+        tokio::time::timeout(std::time::Duration::from_secs(20), h.task).await.expect("ends").expect("task");
+    let e = rep.events.iter().find(|e| e.kind == "aborted").expect("an abort");
+    assert!(e.detail.contains("0 of 2"), "{}", e.detail);
+    assert!(
+        e.detail.contains("sysid 1 (no heartbeat)") && e.detail.contains("sysid 2 (no heartbeat)"),
+        "{}",
+        e.detail
+    );
+}

@@ -142,9 +142,8 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         anyhow::Ok(rep)
     })?;
     print_report(&report, None);
-    if report.status.mission.phase == "aborted" {
-        let why = report.events.iter().rev().find(|e| e.kind == "aborted").map(|e| e.detail.clone());
-        anyhow::bail!("mission aborted: {}", why.unwrap_or_default());
+    if let Some(e) = report.events.iter().find(|e| e.kind == "aborted") {
+        anyhow::bail!("mission aborted: {}", e.detail);
     }
     let ok = report.shutdown.iter().all(|(_, ok, _)| *ok);
     if !ok {

@@ -328,7 +328,17 @@ impl Loop {
                 last_line = std::time::Instant::now();
                 eprint!("\r{}\x1b[K", status_line(&self.status_tx.borrow()));
             }
-            if self.mission.finished() {
+            // An aborted mission, or a finished one that should exit, ends
+            // like a signal does: every vehicle still flying for us to its
+            // hold mode first.
+            let phase = self.mission.phase();
+            let ending = phase == Phase::Aborted || (phase == Phase::Done && self.cfg.mission.exit_when_done);
+            if ending && shutdown_at.is_none() {
+                shutdown_at = Some(now_s);
+                let evs = self.mission.begin_shutdown(&mut self.sessions, now_s);
+                self.publish(evs, Vec::new(), now_s);
+                self.transport.transmit(&mut self.sessions);
+            } else if matches!(phase, Phase::Shutdown { .. }) && self.mission.finished() {
                 break;
             }
             if started.elapsed() > wall_period {
@@ -402,7 +412,6 @@ impl Loop {
         }
         let st = self.mission.status();
         let _ = self.status_tx.send(st);
-        let _ = Phase::Done;
     }
 }
 
