@@ -1,6 +1,15 @@
 //! The commander: the service that flies the swarm over MAVLink. A
 //! fixed-rate control loop, the mission lifecycle, the safety envelope, run
 //! logs and graceful shutdown.
+//!
+//! - [`config`]: the mission file (TOML; errors name file, key and line).
+//! - [`safety`]: the envelope every setpoint passes, and the separation monitor.
+//! - [`mission`]: the lifecycle, one tick at a time, sans-I/O over [`vehicles::Vehicles`].
+//! - [`service`]: the tokio loop (interval, `MissedTickBehavior::Skip`, 1 Hz GCS
+//!   heartbeat), the run folder, the API, shutdown to hold modes.
+//! - [`transport`]: UDP endpoints for the link's sessions (an adapter, see there).
+//! - [`status`]: status snapshot, operator commands and events shared with the API.
+//! - [`demo`]: built-in autopilots + commander in one process (`swarmcore demo`, tests).
 
 pub mod cli;
 pub mod config;
