@@ -1085,6 +1085,8 @@ impl Session {
         let m = self.mode_custom(op);
         self.in_swarm = false;
         self.caller_streams = false;
+        // No own stream in hold / land / RTL (PX4 would not use it anyway).
+        self.launch_target_local = None;
         self.request_mode(now_s, m);
         if let Some(o) = &mut self.op {
             o.want_mode = Some(m);
