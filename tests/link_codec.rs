@@ -229,3 +229,21 @@ fn signed_commands_are_accepted_by_a_builtin_autopilot_with_the_key_and_rejected
     assert!(rejected >= 100, "vehicle rejected {rejected} frames");
     assert_eq!(setpoints, 0);
 }
+
+#[test]
+fn signing_keys_load_from_raw_or_hex_files_and_bad_files_are_named() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let key = SigningKey::from_passphrase("field");
+    let raw = dir.path().join("raw.key");
+    std::fs::write(&raw, key.0).expect("write");
+    assert_eq!(SigningKey::from_file(&raw).expect("raw key"), key);
+    let hex = dir.path().join("hex.key");
+    let text: String = key.0.iter().map(|b| format!("{b:02x}")).collect();
+    std::fs::write(&hex, format!("{text}\n")).expect("write");
+    assert_eq!(SigningKey::from_file(&hex).expect("hex key"), key);
+    let bad = dir.path().join("bad.key");
+    std::fs::write(&bad, "too short").expect("write");
+    let err = SigningKey::from_file(&bad).expect_err("bad key refused").to_string();
+    assert!(err.contains("bad.key") && err.contains("32 raw bytes"), "{err}");
+    assert!(SigningKey::from_file(&dir.path().join("missing.key")).is_err());
+}
