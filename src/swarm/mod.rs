@@ -311,12 +311,26 @@ impl Uav {
     }
 }
 
-/// Uniform neighbour grid: UAV indices sorted by cell, cell side >= rho_0,
-/// so every neighbour within rho_0 is in the 3 x 3 cells around a UAV, and
-/// the three cells of one column are contiguous in the sort order.
+/// Uniform neighbour grid (cell side >= rho_0): every neighbour within rho_0
+/// of a UAV is in the 3 x 3 cells around it. Dense (a counting sort into
+/// `nx * ny` cells, O(1) per query) when the swarm's extent allows, else
+/// sparse (keys sorted by cell, three binary searches per query) so that
+/// one far outlier cannot blow up the memory.
 #[derive(Debug, Clone, Default)]
 struct NeighbourGrid {
     cell_m: f64,
+    dense: bool,
+    x0: i64,
+    y0: i64,
+    nx: usize,
+    ny: usize,
+    /// Dense: first item of each cell (len nx * ny + 1).
+    start: Vec<u32>,
+    /// Dense: UAV indices grouped by cell.
+    items: Vec<u32>,
+    /// Per UAV: its (cx, cy), or None.
+    cells: Vec<Option<(i64, i64)>>,
+    /// Sparse: (cx, cy, index) sorted.
     keys: Vec<(i64, i64, usize)>,
 }
 
@@ -327,20 +341,76 @@ impl NeighbourGrid {
 
     fn build(&mut self, pos: &[Option<Vec2>], cell_m: f64) {
         self.cell_m = if cell_m.is_finite() && cell_m > 0.0 { cell_m } else { 1.0 };
-        self.keys.clear();
-        for (i, p) in pos.iter().enumerate() {
-            if let Some(p) = p {
-                let (a, b) = self.key(*p);
-                self.keys.push((a, b, i));
+        self.cells.clear();
+        let (mut lo, mut hi) = ((i64::MAX, i64::MAX), (i64::MIN, i64::MIN));
+        let mut n = 0usize;
+        for p in pos {
+            let c = p.map(|p| self.key(p));
+            if let Some((a, b)) = c {
+                lo = (lo.0.min(a), lo.1.min(b));
+                hi = (hi.0.max(a), hi.1.max(b));
+                n += 1;
             }
+            self.cells.push(c);
         }
-        self.keys.sort_unstable();
+        let span = |a: i64, b: i64| (b as i128 - a as i128 + 1).max(0) as u128;
+        let area = if n > 0 { span(lo.0, hi.0) * span(lo.1, hi.1) } else { 0 };
+        self.dense = n > 0 && area <= (4 * n + 1024) as u128;
+        if self.dense {
+            self.x0 = lo.0;
+            self.y0 = lo.1;
+            self.nx = span(lo.0, hi.0) as usize;
+            self.ny = span(lo.1, hi.1) as usize;
+            let nc = self.nx * self.ny;
+            self.start.clear();
+            self.start.resize(nc + 1, 0);
+            for (a, b) in self.cells.iter().flatten() {
+                let c = (a - self.x0) as usize * self.ny + (b - self.y0) as usize;
+                self.start[c + 1] += 1;
+            }
+            for c in 0..nc {
+                self.start[c + 1] += self.start[c];
+            }
+            self.items.clear();
+            self.items.resize(n, 0);
+            let mut fill = self.start.clone();
+            for (i, cell) in self.cells.iter().enumerate() {
+                if let Some((a, b)) = cell {
+                    let c = (a - self.x0) as usize * self.ny + (b - self.y0) as usize;
+                    self.items[fill[c] as usize] = i as u32;
+                    fill[c] += 1;
+                }
+            }
+        } else {
+            self.keys.clear();
+            for (i, c) in self.cells.iter().enumerate() {
+                if let Some((a, b)) = c {
+                    self.keys.push((*a, *b, i));
+                }
+            }
+            self.keys.sort_unstable();
+        }
     }
 
     fn for_each_near(&self, p: Vec2, mut f: impl FnMut(usize)) {
         let (cx, cy) = self.key(p);
-        for dx in -1i64..=1 {
-            let x = cx.saturating_add(dx);
+        if self.dense {
+            let (xe, ye) = (self.x0 + self.nx as i64 - 1, self.y0 + self.ny as i64 - 1);
+            let (ylo, yhi) = (cy.saturating_sub(1).max(self.y0), cy.saturating_add(1).min(ye));
+            if ylo > yhi {
+                return;
+            }
+            for x in cx.saturating_sub(1).max(self.x0)..=cx.saturating_add(1).min(xe) {
+                let row = (x - self.x0) as usize * self.ny;
+                let a = self.start[row + (ylo - self.y0) as usize] as usize;
+                let b = self.start[row + (yhi - self.y0) as usize + 1] as usize;
+                for &i in &self.items[a..b] {
+                    f(i as usize);
+                }
+            }
+            return;
+        }
+        for x in [cx.saturating_sub(1), cx, cx.saturating_add(1)] {
             let lo = (x, cy.saturating_sub(1));
             let hi = (x, cy.saturating_add(1));
             let a = self.keys.partition_point(|k| (k.0, k.1) < lo);
@@ -348,8 +418,8 @@ impl NeighbourGrid {
             for k in &self.keys[a..b] {
                 f(k.2);
             }
-            if dx == 0 && x == cx.saturating_add(1) {
-                break; // saturated: the next column is this one again
+            if x == i64::MAX {
+                break;
             }
         }
     }
@@ -845,6 +915,12 @@ impl Swarm {
         let mut out = Vec::with_capacity(states.len());
         let mut hits = std::mem::take(&mut self.hits);
         let mut brakes: Vec<(Vec2, f64, f64)> = Vec::new();
+        let rho0_sq = self.params.rho0_uav_m * self.params.rho0_uav_m;
+        // Beyond this gap no brake can bind (its cap exceeds v_max).
+        let brake_gap_m = {
+            let (v, a) = (self.params.v_max_mps.max(0.0), self.params.a_max_mps2.max(1e-9));
+            (v + a * dt).powi(2) / a
+        };
         for (i, s) in states.iter().enumerate() {
             let Some(k) = slot[i] else { continue };
             let Some(g) = self.groups.get(&gids[k]) else { continue };
@@ -883,7 +959,9 @@ impl Swarm {
                     // before them must not be blocked by them.
                     continue;
                 }
-                brakes.push((-h.away, h.distance_m - p.min_clearance_m, 2.0));
+                if h.distance_m - p.min_clearance_m < brake_gap_m {
+                    brakes.push((-h.away, h.distance_m - p.min_clearance_m, 2.0));
+                }
                 f.obstacle += apf::obstacle_repulsion(
                     q,
                     h,
@@ -901,9 +979,13 @@ impl Swarm {
                 let mut add = |j: usize| {
                     if j != i {
                         if let Some(qj) = pos[j] {
+                            let d2 = (qj - q).norm_squared();
+                            if !(d2 < rho0_sq) {
+                                return; // cheap reject before any sqrt
+                            }
                             acc += apf::uav_repulsion(q, qj, s.id, states[j].id, p.eta_uav, p.rho0_uav_m);
-                            let d = (qj - q).norm();
-                            if d > 1e-9 && d < p.rho0_uav_m {
+                            let d = d2.sqrt();
+                            if d > 1e-9 && d - p.min_separation_m < brake_gap_m {
                                 // Both UAVs brake: each takes half the closing speed.
                                 brakes.push(((qj - q) / d, d - p.min_separation_m, 1.0));
                             }

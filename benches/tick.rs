@@ -1,0 +1,97 @@
+//! Cost of one `Swarm::tick` on the 1 km urban map for N = 10 ... 10000 UAVs
+//! in groups of ten, and beside it the same tick the paper's way (every pair
+//! of UAVs for repulsion, the pairwise springs of eq. 10-11 for attraction)
+//! for N up to 1000. Targets: N = 1000 under 1 ms, N = 10000 under 15 ms, the
+//! virtual-core tick at least 20x faster than the pairwise one at N = 1000.
+
+use criterion::{black_box, criterion_group, criterion_main, BenchmarkId, Criterion};
+use rand::{Rng, SeedableRng};
+use std::time::Duration;
+use swarmcore::frame::{Vec2, Vec3};
+use swarmcore::swarm::{ControllerParams, GroupSpec, Swarm, TickMethod, UavState};
+use swarmcore::world::{Obstacle, World};
+
+fn urban() -> World {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/maps/urban.toml");
+    World::from_toml_file(&path, None).unwrap_or_else(|_| {
+        // No map on disk: 24 building footprints on a 5 x 5 block grid.
+        let mut obs = Vec::new();
+        for k in 0..25 {
+            if k == 12 {
+                continue;
+            }
+            let (i, j) = ((k / 5) as f64, (k % 5) as f64);
+            let c = Vec2::new(130.0 + 170.0 * i, 130.0 + 170.0 * j);
+            obs.push(Obstacle::rect(c - Vec2::new(45.0, 45.0), c + Vec2::new(45.0, 45.0), Some(50.0)));
+        }
+        World::new(obs)
+    })
+}
+
+/// `n` UAVs spread over the map outside the buildings, in groups of ten
+/// (neighbouring ids, close together), each group with its own target.
+fn setup(n: usize, method: TickMethod) -> (Swarm, Vec<UavState>) {
+    let world = urban();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let mut states = Vec::with_capacity(n);
+    let mut id = 1u32;
+    while states.len() < n {
+        let base = Vec2::new(rng.random_range(0.0..1000.0), rng.random_range(0.0..1000.0));
+        for _ in 0..10 {
+            if states.len() == n {
+                break;
+            }
+            let p = base + Vec2::new(rng.random_range(-8.0..8.0), rng.random_range(-8.0..8.0));
+            if world.clearance(p, 15.0) > 2.0 {
+                states.push(UavState { id, pos: Vec3::new(p.x, p.y, -15.0), vel: Vec3::zeros() });
+                id += 1;
+            }
+        }
+    }
+    // The UAVs stand still between ticks, so every group would soon count
+    // as stalled and try fills (a rare, separately costed event in flight):
+    // measure the steady tick without them.
+    let params = ControllerParams { fill: false, ..ControllerParams::default() };
+    let mut swarm = Swarm::new(params, world);
+    swarm.set_method(method);
+    for chunk in states.chunks(10) {
+        let target = Vec2::new(900.0, 900.0);
+        swarm
+            .add_group(GroupSpec {
+                members: chunk.iter().map(|s| s.id).collect(),
+                target,
+                cruise_alt_m: 15.0,
+            })
+            .unwrap_or_else(|e| panic!("bench set-up: {e}"));
+    }
+    (swarm, states)
+}
+
+fn tick(c: &mut Criterion) {
+    let mut g = c.benchmark_group("swarm_tick");
+    g.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_millis(500)).sample_size(20);
+    for &n in &[10usize, 100, 1000, 10000] {
+        let (mut s, states) = setup(n, TickMethod::VirtualCore);
+        let mut t = 0.0;
+        g.bench_with_input(BenchmarkId::new("virtual_core", n), &n, |b, _| {
+            b.iter(|| {
+                t += 0.1;
+                black_box(s.tick(black_box(&states), t))
+            })
+        });
+        if n <= 1000 {
+            let (mut s, states) = setup(n, TickMethod::Paper);
+            let mut t = 0.0;
+            g.bench_with_input(BenchmarkId::new("paper_pairwise", n), &n, |b, _| {
+                b.iter(|| {
+                    t += 0.1;
+                    black_box(s.tick(black_box(&states), t))
+                })
+            });
+        }
+    }
+    g.finish();
+}
+
+criterion_group!(benches, tick);
+criterion_main!(benches);
