@@ -425,13 +425,34 @@ impl NeighbourGrid {
     }
 }
 
+/// A fast, deterministic hasher for UAV ids (the per-tick lookups of a
+/// large swarm; SipHash's DoS resistance buys nothing for our own ids).
+#[derive(Debug, Default, Clone, Copy)]
+struct IdHasher(u64);
+
+impl std::hash::Hasher for IdHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for b in bytes {
+            self.0 = (self.0.rotate_left(5) ^ u64::from(*b)).wrapping_mul(0x517c_c1b7_2722_0a95);
+        }
+    }
+    fn write_u32(&mut self, n: u32) {
+        self.0 = (self.0.rotate_left(5) ^ u64::from(n)).wrapping_mul(0x517c_c1b7_2722_0a95);
+    }
+}
+
+type IdMap<V> = HashMap<UavId, V, std::hash::BuildHasherDefault<IdHasher>>;
+
 /// The swarm: every group, its core and its target, and the world it flies in.
 #[derive(Debug, Clone)]
 pub struct Swarm {
     world: World,
     params: ControllerParams,
     groups: BTreeMap<GroupId, Group>,
-    uavs: HashMap<UavId, Uav>,
+    uavs: IdMap<Uav>,
     next_group: GroupId,
     fills: Vec<Fill>,
     fills_refused: u32,
@@ -475,7 +496,7 @@ impl Swarm {
             world,
             params,
             groups: BTreeMap::new(),
-            uavs: HashMap::new(),
+            uavs: IdMap::default(),
             next_group: 1,
             fills: Vec::new(),
             fills_refused: 0,
@@ -912,6 +933,10 @@ impl Swarm {
             }
         }
         let mut obstacle_sums = vec![Vec2::zeros(); ng];
+        let group_refs: Vec<Option<&Group>> = gids.iter().map(|g| self.groups.get(g)).collect();
+        // The paper's way evaluates eq. 19 (a norm) for every pair; ours
+        // rejects far pairs on the squared distance first (same result).
+        let cheap_reject = self.method != TickMethod::Paper;
         let mut out = Vec::with_capacity(states.len());
         let mut hits = std::mem::take(&mut self.hits);
         let mut brakes: Vec<(Vec2, f64, f64)> = Vec::new();
@@ -923,7 +948,7 @@ impl Swarm {
         };
         for (i, s) in states.iter().enumerate() {
             let Some(k) = slot[i] else { continue };
-            let Some(g) = self.groups.get(&gids[k]) else { continue };
+            let Some(g) = group_refs[k] else { continue };
             let alt = g.cruise_alt_m;
             let Some(q) = pos[i] else {
                 // No usable position: hold where it was last seen.
@@ -980,7 +1005,7 @@ impl Swarm {
                     if j != i {
                         if let Some(qj) = pos[j] {
                             let d2 = (qj - q).norm_squared();
-                            if !(d2 < rho0_sq) {
+                            if cheap_reject && !(d2 < rho0_sq) {
                                 return; // cheap reject before any sqrt
                             }
                             acc += apf::uav_repulsion(q, qj, s.id, states[j].id, p.eta_uav, p.rho0_uav_m);
