@@ -4,10 +4,12 @@
 //!
 //! - [`codec`]: datagram -> checked frames, message -> MAVLink 2 frame, signing.
 //! - [`tlog`]: the tlog writer and reader.
+//! - [`modes`]: ArduCopter and PX4 mode numbers (one definition, also used by `sitl`).
 //! - [`session`]: the sans-I/O per-vehicle state machine.
 //! - [`net`]: tokio UDP endpoints and the [`Fleet`] handle the commander uses.
 
 pub mod codec;
+pub mod modes;
 pub mod tlog;
 
 pub use codec::{

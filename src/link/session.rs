@@ -32,43 +32,10 @@ const MSG_LOCAL_POSITION_NED: u32 = 32;
 const MSG_GLOBAL_POSITION_INT: u32 = 33;
 const MSG_GPS_GLOBAL_ORIGIN: u32 = 49;
 
-/// ArduCopter custom modes.
-pub mod ardupilot_mode {
-    /// GUIDED: external position/velocity targets.
-    pub const GUIDED: u32 = 4;
-    /// LOITER: hold position (needs GPS).
-    pub const LOITER: u32 = 5;
-    /// RTL: return to launch.
-    pub const RTL: u32 = 6;
-    /// LAND: land here.
-    pub const LAND: u32 = 9;
-    /// POSHOLD.
-    pub const POSHOLD: u32 = 16;
-    /// BRAKE: stop and hold.
-    pub const BRAKE: u32 = 17;
-}
-
-/// PX4 custom modes: main_mode << 16 | sub_mode << 24.
-pub mod px4_mode {
-    /// PX4 custom_mode from main and sub mode.
-    pub const fn custom(main: u32, sub: u32) -> u32 {
-        (main << 16) | (sub << 24)
-    }
-    /// Main mode AUTO.
-    pub const MAIN_AUTO: u32 = 4;
-    /// Main mode OFFBOARD.
-    pub const MAIN_OFFBOARD: u32 = 6;
-    /// OFFBOARD (393216).
-    pub const OFFBOARD: u32 = custom(MAIN_OFFBOARD, 0);
-    /// AUTO.TAKEOFF.
-    pub const AUTO_TAKEOFF: u32 = custom(MAIN_AUTO, 2);
-    /// AUTO.LOITER (hold).
-    pub const AUTO_LOITER: u32 = custom(MAIN_AUTO, 3);
-    /// AUTO.RTL.
-    pub const AUTO_RTL: u32 = custom(MAIN_AUTO, 5);
-    /// AUTO.LAND.
-    pub const AUTO_LAND: u32 = custom(MAIN_AUTO, 6);
-}
+/// ArduCopter custom modes (the one definition is in [`super::modes`]).
+pub use super::modes::copter as ardupilot_mode;
+/// PX4 custom modes (the one definition is in [`super::modes`]).
+pub use super::modes::px4 as px4_mode;
 
 /// The flight stack, from HEARTBEAT.autopilot: it decides the mode numbers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]

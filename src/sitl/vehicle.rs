@@ -29,47 +29,10 @@ pub enum Autopilot {
     Px4,
 }
 
-/// ArduCopter flight mode numbers (HEARTBEAT.custom_mode).
-pub mod copter_mode {
-    /// STABILIZE: the mode ArduCopter boots in.
-    pub const STABILIZE: u32 = 0;
-    /// ALT_HOLD.
-    pub const ALT_HOLD: u32 = 2;
-    /// GUIDED: follows SET_POSITION_TARGET_* from a GCS.
-    pub const GUIDED: u32 = 4;
-    /// LOITER: holds position (a pilot's mode).
-    pub const LOITER: u32 = 5;
-    /// RTL: return to launch and land.
-    pub const RTL: u32 = 6;
-    /// LAND: land here and disarm.
-    pub const LAND: u32 = 9;
-    /// POSHOLD: holds position.
-    pub const POSHOLD: u32 = 16;
-    /// BRAKE: stops and holds.
-    pub const BRAKE: u32 = 17;
-}
-
-/// PX4 custom_mode values: main mode << 16 | sub mode << 24.
-pub mod px4_mode {
-    /// Builds a PX4 custom_mode from main and sub mode.
-    pub const fn custom(main: u32, sub: u32) -> u32 {
-        (main << 16) | (sub << 24)
-    }
-    /// MANUAL.
-    pub const MANUAL: u32 = custom(1, 0);
-    /// POSCTL.
-    pub const POSCTL: u32 = custom(3, 0);
-    /// AUTO.TAKEOFF.
-    pub const TAKEOFF: u32 = custom(4, 2);
-    /// AUTO.LOITER, PX4's hold mode.
-    pub const HOLD: u32 = custom(4, 3);
-    /// AUTO.RTL.
-    pub const RTL: u32 = custom(4, 5);
-    /// AUTO.LAND.
-    pub const LAND: u32 = custom(4, 6);
-    /// OFFBOARD (393216).
-    pub const OFFBOARD: u32 = custom(6, 0);
-}
+/// ArduCopter flight mode numbers (HEARTBEAT.custom_mode), defined once in the link.
+pub use crate::link::modes::copter as copter_mode;
+/// PX4 custom_mode values, defined once in the link.
+pub use crate::link::modes::px4 as px4_mode;
 
 /// Timing and behaviour of one simulated autopilot. Defaults are those of
 /// the real firmware where one exists (parameter names in the docs).
