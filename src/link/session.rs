@@ -285,7 +285,11 @@ pub struct SessionConfig {
     pub gcs_compid: u8,
     /// LOCAL_POSITION_NED / GLOBAL_POSITION_INT rate to request: the control rate.
     pub telemetry_rate_hz: f64,
-    /// Heartbeat silence after which the vehicle is lost.
+    /// Silence after which the vehicle is lost: no valid frame at all from
+    /// its sysid (heartbeat or telemetry) for this long. Judging by the 1 Hz
+    /// heartbeat alone declares a healthy vehicle lost whenever three
+    /// heartbeats in a row are dropped (p = 0.8% per second at 20% loss),
+    /// while its 10 Hz telemetry is still arriving.
     pub link_timeout_s: f64,
     /// Command retry period.
     pub command_retry_s: f64,
@@ -338,7 +342,7 @@ impl SessionConfig {
             telemetry_rate_hz: 10.0,
             link_timeout_s: 3.0,
             command_retry_s: 1.0,
-            command_attempts: 3,
+            command_attempts: 5,
             refusal_reason_grace_s: 0.25,
             arm_retry_s: 1.0,
             arm_give_up_s: 90.0,
@@ -420,6 +424,8 @@ pub struct Session {
     autopilot: Option<Autopilot>,
     autopilot_compid: u8,
     last_heartbeat_s: Option<f64>,
+    /// Last valid frame of any kind from the vehicle's autopilot: the link monitor's evidence.
+    last_frame_s: Option<f64>,
     custom_mode: Option<u32>,
     armed: bool,
     lost: bool,
@@ -477,6 +483,7 @@ impl Session {
             autopilot: None,
             autopilot_compid: cfg.target_compid,
             last_heartbeat_s: None,
+            last_frame_s: None,
             custom_mode: None,
             armed: false,
             lost: false,
@@ -603,6 +610,9 @@ impl Session {
     /// Handles one message from (this vehicle's sysid, `compid`).
     pub fn handle_message(&mut self, now_s: f64, compid: u8, msg: &MavMessage) {
         self.counters.frames_in += 1;
+        if self.autopilot.is_some() && compid == self.autopilot_compid {
+            self.last_frame_s = Some(now_s);
+        }
         match msg {
             MavMessage::HEARTBEAT(hb) => self.on_heartbeat(now_s, compid, hb),
             MavMessage::COMMAND_ACK(ack) => {
@@ -662,6 +672,7 @@ impl Session {
         let first = self.autopilot.is_none();
         self.autopilot_compid = compid;
         self.last_heartbeat_s = Some(now_s);
+        self.last_frame_s = Some(now_s);
         if first {
             let ap = Autopilot::from_heartbeat(hb.autopilot);
             self.autopilot = Some(ap);
@@ -923,6 +934,11 @@ impl Session {
             }
         }
         match p.purpose {
+            CmdPurpose::Interval if matches!(outcome, CommandOutcome::TimedOut) => {
+                // Every attempt was lost on a bad link: configure again rather than
+                // leave the vehicle without position telemetry.
+                self.pending_configure = true;
+            }
             CmdPurpose::Interval => self.intervals_done = self.intervals_done.saturating_add(1),
             CmdPurpose::Op => {
                 let at_s = p.refused.map(|(_, t)| t).unwrap_or(self.last_now_s);
@@ -1373,7 +1389,7 @@ impl Session {
     /// operations, PX4's launch stream. Call at 2 Hz or faster (the control
     /// loop's rate is best).
     pub fn poll(&mut self, now_s: f64) {
-        if let Some(hb) = self.last_heartbeat_s {
+        if let Some(hb) = self.last_frame_s {
             if !self.lost && now_s - hb > self.cfg.link_timeout_s {
                 self.lost = true;
                 self.in_swarm = false;
