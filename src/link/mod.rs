@@ -6,7 +6,11 @@
 //! - [`tlog`]: the tlog writer and reader.
 //! - [`modes`]: ArduCopter and PX4 mode numbers (one definition, also used by `sitl`).
 //! - [`session`]: the sans-I/O per-vehicle state machine.
-//! - [`net`]: tokio UDP endpoints and the [`Fleet`] handle the commander uses.
+//! - [`udp`]: the one UDP socket layer ([`Transport`]): endpoints, sysid -> peer
+//!   table, duplicate/unexpected sysid detection, counters, tlog; driven by the
+//!   caller's `now_s` (the commander's loop uses it directly).
+//! - [`net`]: [`Fleet`], a self-driving handle over that transport and the sessions
+//!   (its own receive tasks and wall-clock poll timer).
 
 pub mod codec;
 pub mod modes;
@@ -22,5 +26,7 @@ pub use session::{
     build_setpoint_local, Autopilot, CommandId, CommandOutcome, Lifecycle, LocalTarget, Operation,
     OriginSource, Session, SessionConfig, SessionCounters, SessionEvent, SetpointError, Target, VehicleState,
 };
+pub mod udp;
+pub use udp::{Transport, TransportConfig, TransportCounters, TransportEvent};
 pub mod net;
 pub use net::{EndpointConfig, EndpointSpec, Fleet, FleetConfig, FleetCounters, FleetEvent, LinkError};

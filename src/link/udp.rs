@@ -1,0 +1,610 @@
+//! The link's one UDP socket layer: our own `tokio::net::UdpSocket` per
+//! endpoint, a sysid -> peer-address table, the routing policy (duplicate
+//! and unexpected sysids are reported, never merged), counters, and the
+//! tlog of every frame in and out.
+//!
+//! It keeps no vehicle state and reads no clock: the caller owns the
+//! sans-I/O [`Session`]s and passes its own `now_s` (the commander's mission
+//! clock, or [`super::Fleet`]'s wall clock), so one layer serves both the
+//! self-driving [`super::Fleet`] and the commander's fixed-rate loop.
+
+use std::collections::{BTreeMap, HashMap, HashSet};
+use std::net::SocketAddr;
+use std::str::FromStr;
+use std::sync::Arc;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use tokio::net::UdpSocket;
+use tokio::sync::mpsc;
+use tokio_util::sync::CancellationToken;
+use tokio_util::task::TaskTracker;
+
+use super::codec::{DecodeCounters, Decoder, Frame, MavMessage};
+use super::session::{Session, SetpointError};
+use super::tlog::{TlogError, TlogWriter};
+
+/// Component id of a ground station (MAV_COMP_ID_MISSIONPLANNER): its frames
+/// never move a vehicle's reply address.
+const GCS_COMPID: u8 = 190;
+
+/// Errors of the link's socket half.
+#[derive(Debug, thiserror::Error)]
+pub enum LinkError {
+    /// An endpoint string is not `udpin:ADDR:PORT` or `udpout:ADDR:PORT`.
+    #[error("bad endpoint {0:?}: expected udpin:ADDR:PORT or udpout:ADDR:PORT")]
+    BadEndpoint(String),
+    /// The socket could not be bound.
+    #[error("endpoint {endpoint}: {source}")]
+    Bind {
+        /// Index of the endpoint in the config.
+        index: usize,
+        /// The endpoint string.
+        endpoint: String,
+        /// The local address we tried to bind.
+        addr: SocketAddr,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// A udpout address refuses datagrams (nothing listens there) or is
+    /// unroutable (only checked when [`TransportConfig::probe_udpout`] is set).
+    #[error("endpoint {endpoint}: {addr} is unreachable: {message}")]
+    Unreachable {
+        /// Index of the endpoint in the config.
+        index: usize,
+        /// The endpoint string.
+        endpoint: String,
+        /// The address.
+        addr: SocketAddr,
+        /// Why.
+        message: String,
+    },
+    /// One sysid listed as expected on two endpoints of one network.
+    #[error("sysid {sysid} expected on two endpoints: {first} and {second}")]
+    DuplicateExpectedSysid {
+        /// The sysid.
+        sysid: u8,
+        /// One endpoint.
+        first: String,
+        /// The other.
+        second: String,
+    },
+    /// No vehicle with that sysid.
+    #[error("no vehicle with sysid {0}")]
+    UnknownVehicle(u8),
+    /// The setpoint was not sent.
+    #[error("vehicle {sysid}: {source}")]
+    Setpoint {
+        /// The vehicle.
+        sysid: u8,
+        /// Why.
+        source: SetpointError,
+    },
+    /// An operation could not start.
+    #[error("vehicle {sysid}: {reason}")]
+    Operation {
+        /// The vehicle.
+        sysid: u8,
+        /// Why.
+        reason: String,
+    },
+    /// The tlog could not be created.
+    #[error(transparent)]
+    Tlog(#[from] TlogError),
+}
+
+/// Where and how to reach vehicles.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EndpointSpec {
+    /// We listen on ADDR:PORT; vehicles send first; we reply to their address.
+    UdpIn(SocketAddr),
+    /// We send to ADDR:PORT first (from an ephemeral local port).
+    UdpOut(SocketAddr),
+}
+
+impl FromStr for EndpointSpec {
+    type Err = LinkError;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let bad = || LinkError::BadEndpoint(s.to_string());
+        let (kind, addr) = s.split_once(':').ok_or_else(bad)?;
+        let addr: SocketAddr = addr.parse().map_err(|_| bad())?;
+        match kind {
+            "udpin" => Ok(Self::UdpIn(addr)),
+            "udpout" => Ok(Self::UdpOut(addr)),
+            _ => Err(bad()),
+        }
+    }
+}
+
+impl std::fmt::Display for EndpointSpec {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::UdpIn(a) => write!(f, "udpin:{a}"),
+            Self::UdpOut(a) => write!(f, "udpout:{a}"),
+        }
+    }
+}
+
+/// One endpoint and the sysids expected behind it.
+#[derive(Debug, Clone)]
+pub struct EndpointConfig {
+    /// The socket.
+    pub spec: EndpointSpec,
+    /// Sysids expected on it; empty accepts any sysid (discovered on its
+    /// first autopilot heartbeat).
+    pub expected_sysids: Vec<u8>,
+}
+
+impl EndpointConfig {
+    /// An endpoint from its config string and expected sysids.
+    pub fn parse(spec: &str, expected_sysids: &[u8]) -> Result<Self, LinkError> {
+        Ok(Self { spec: spec.parse()?, expected_sysids: expected_sysids.to_vec() })
+    }
+}
+
+/// How to open the sockets.
+#[derive(Default)]
+pub struct TransportConfig {
+    /// Sockets; all of them form one sysid namespace (network).
+    pub endpoints: Vec<EndpointConfig>,
+    /// Our own sysid: frames carrying it are another GCS or our echo.
+    pub gcs_sysid: u8,
+    /// Write every frame in and out here.
+    pub tlog: Option<TlogWriter>,
+    /// Refuse a udpout address that answers with ICMP port unreachable
+    /// (a config error worth reporting before anything flies).
+    pub probe_udpout: bool,
+}
+
+/// What the socket layer reports besides frames.
+#[derive(Debug, Clone, PartialEq)]
+pub enum TransportEvent {
+    /// A sysid was heard on a second endpoint (or from a second address
+    /// while the first still talks): a configuration error, never merged.
+    DuplicateSysid {
+        /// The sysid.
+        sysid: u8,
+        /// Where it was first heard.
+        first: String,
+        /// Where it was heard again.
+        second: String,
+    },
+    /// A sysid not in the endpoint's expected list: ignored.
+    UnexpectedSysid {
+        /// The sysid.
+        sysid: u8,
+        /// The endpoint.
+        endpoint: String,
+    },
+}
+
+/// Counters of the socket half.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct TransportCounters {
+    /// Datagrams received.
+    pub datagrams_in: u64,
+    /// Frames accepted by the decoders.
+    pub frames_in: u64,
+    /// Frames sent.
+    pub frames_out: u64,
+    /// Bad CRC.
+    pub bad_crc: u64,
+    /// Unparseable bytes or frames (including unknown message ids).
+    pub unparseable: u64,
+    /// Valid frames from an unknown address or sysid, ignored.
+    pub unknown_sender: u64,
+    /// Frames not sent (socket full, no peer address yet).
+    pub dropped: u64,
+}
+
+/// One received datagram: (endpoint index, sender, bytes).
+pub type Datagram = (usize, SocketAddr, Vec<u8>);
+
+struct Endpoint {
+    name: String,
+    spec: EndpointSpec,
+    socket: Arc<UdpSocket>,
+    expected: HashSet<u8>,
+    decoder: Decoder,
+    /// sysid -> (address, last heard).
+    peers: HashMap<u8, (SocketAddr, f64)>,
+}
+
+/// The open endpoints, the reply table and the tlog.
+pub struct Transport {
+    endpoints: Vec<Endpoint>,
+    /// sysid -> endpoint index that owns it.
+    owner: HashMap<u8, usize>,
+    reported: HashSet<(u8, u8)>,
+    gcs_sysid: u8,
+    counters: TransportCounters,
+    tlog: Option<TlogWriter>,
+    inbox: Option<mpsc::Receiver<Datagram>>,
+    scratch: Vec<Frame>,
+    unix_us_at_start: u64,
+}
+
+/// UNIX time now, microseconds (tlog timestamps).
+pub fn unix_us() -> u64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_micros() as u64).unwrap_or(0)
+}
+
+impl Transport {
+    /// Binds every endpoint in order (and probes udpout ones if asked).
+    pub async fn open(cfg: TransportConfig) -> Result<Self, LinkError> {
+        let mut endpoints = Vec::new();
+        let mut expected_at: HashMap<u8, String> = HashMap::new();
+        for (index, ep) in cfg.endpoints.iter().enumerate() {
+            let name = ep.spec.to_string();
+            for &s in &ep.expected_sysids {
+                if let Some(first) = expected_at.insert(s, name.clone()) {
+                    return Err(LinkError::DuplicateExpectedSysid { sysid: s, first, second: name });
+                }
+            }
+            let bind: SocketAddr = match ep.spec {
+                EndpointSpec::UdpIn(a) => a,
+                EndpointSpec::UdpOut(a) => any_local(a),
+            };
+            let socket = UdpSocket::bind(bind).await.map_err(|source| LinkError::Bind {
+                index,
+                endpoint: name.clone(),
+                addr: bind,
+                source,
+            })?;
+            if let (EndpointSpec::UdpOut(addr), true) = (ep.spec, cfg.probe_udpout) {
+                probe(addr).await.map_err(|message| LinkError::Unreachable {
+                    index,
+                    endpoint: name.clone(),
+                    addr,
+                    message,
+                })?;
+            }
+            endpoints.push(Endpoint {
+                name,
+                spec: ep.spec,
+                socket: Arc::new(socket),
+                expected: ep.expected_sysids.iter().copied().collect(),
+                decoder: Decoder::new(),
+                peers: HashMap::new(),
+            });
+        }
+        let mut owner = HashMap::new();
+        for (i, ep) in endpoints.iter().enumerate() {
+            for &s in &ep.expected {
+                owner.insert(s, i);
+            }
+        }
+        Ok(Self {
+            endpoints,
+            owner,
+            reported: HashSet::new(),
+            gcs_sysid: cfg.gcs_sysid,
+            counters: TransportCounters::default(),
+            tlog: cfg.tlog,
+            inbox: None,
+            scratch: Vec::new(),
+            unix_us_at_start: unix_us(),
+        })
+    }
+
+    /// UNIX time in microseconds when the sockets opened (signing and tlog base).
+    pub fn unix_us_at_start(&self) -> u64 {
+        self.unix_us_at_start
+    }
+
+    /// The sysids expected on some endpoint.
+    pub fn expected_sysids(&self) -> Vec<u8> {
+        let mut v: Vec<u8> = self.owner.keys().copied().collect();
+        v.sort_unstable();
+        v
+    }
+
+    /// The sockets, in config order (for callers that run their own receive tasks).
+    pub fn sockets(&self) -> Vec<Arc<UdpSocket>> {
+        self.endpoints.iter().map(|e| e.socket.clone()).collect()
+    }
+
+    /// Local addresses of the endpoints, in config order (for tests binding port 0).
+    pub fn local_addrs(&self) -> Vec<SocketAddr> {
+        self.endpoints.iter().filter_map(|e| e.socket.local_addr().ok()).collect()
+    }
+
+    /// Starts one receive task per socket (stopped by `cancel`) feeding an
+    /// inbox that [`Transport::receive`] drains: for a caller that polls at
+    /// its own rate.
+    pub fn spawn_receivers(&mut self, tracker: &TaskTracker, cancel: CancellationToken) {
+        let (tx, rx) = mpsc::channel(4096);
+        for (idx, ep) in self.endpoints.iter().enumerate() {
+            let socket = ep.socket.clone();
+            let tx = tx.clone();
+            let cancel = cancel.clone();
+            tracker.spawn(async move {
+                let mut buf = vec![0u8; 65_536];
+                loop {
+                    let r = tokio::select! {
+                        _ = cancel.cancelled() => break,
+                        r = socket.recv_from(&mut buf) => r,
+                    };
+                    match r {
+                        Ok((n, from)) => {
+                            // A full inbox drops (counted by the session as missing telemetry).
+                            let _ = tx.try_send((idx, from, buf[..n].to_vec()));
+                        }
+                        Err(e) => {
+                            // ICMP errors on unconnected sockets: keep listening.
+                            tracing::debug!(error = %e, "udp receive error");
+                            tokio::time::sleep(Duration::from_millis(5)).await;
+                        }
+                    }
+                }
+            });
+        }
+        self.inbox = Some(rx);
+    }
+
+    /// Hands every datagram queued by [`Transport::spawn_receivers`] to its
+    /// vehicle's session (no discovery: unknown sysids are reported).
+    pub fn receive(&mut self, sessions: &mut BTreeMap<u8, Session>, now_s: f64) -> Vec<TransportEvent> {
+        let mut events = Vec::new();
+        let Some(mut inbox) = self.inbox.take() else { return events };
+        while let Ok((idx, from, bytes)) = inbox.try_recv() {
+            self.on_datagram(idx, &bytes, from, now_s, sessions, &mut |_, _| None, &mut events);
+        }
+        self.inbox = Some(inbox);
+        events
+    }
+
+    /// Decodes one datagram from endpoint `idx`, logs every frame, applies
+    /// the routing policy and hands accepted frames to their sessions.
+    /// `discover` makes the session of a sysid first heard on an endpoint
+    /// with no expected list (`None` refuses it).
+    #[allow(clippy::too_many_arguments)]
+    pub fn on_datagram(
+        &mut self,
+        idx: usize,
+        data: &[u8],
+        addr: SocketAddr,
+        now_s: f64,
+        sessions: &mut BTreeMap<u8, Session>,
+        discover: &mut dyn FnMut(u8, f64) -> Option<Session>,
+        events: &mut Vec<TransportEvent>,
+    ) {
+        let Some(ep) = self.endpoints.get_mut(idx) else { return };
+        let mut frames = std::mem::take(&mut self.scratch);
+        frames.clear();
+        ep.decoder.decode_into(data, &mut frames);
+        for f in frames.drain(..) {
+            if let Some(t) = &mut self.tlog {
+                if let Err(e) = t.write_frame(unix_us(), &f.raw) {
+                    tracing::warn!(error = %e, "tlog write failed");
+                }
+            }
+            if f.sysid == self.gcs_sysid {
+                self.counters.unknown_sender += 1; // another GCS, or our own echo
+                continue;
+            }
+            // A vehicle with signing: verify before the frame may touch the
+            // peer table (an unsigned frame must not redirect our replies).
+            let mut f = f;
+            if let Some(sess) = sessions.get_mut(&f.sysid) {
+                if sess.config().signing.is_some() {
+                    match sess.verify_datagram(&f.raw).pop() {
+                        Some(checked) => f = checked,
+                        None => continue,
+                    }
+                }
+            }
+            if !self.accept(idx, &f, addr, now_s, sessions, discover, events) {
+                self.counters.unknown_sender += 1;
+                continue;
+            }
+            let Some(sess) = sessions.get_mut(&f.sysid) else {
+                self.counters.unknown_sender += 1;
+                continue;
+            };
+            sess.handle_frame(now_s, &f);
+        }
+        self.scratch = frames;
+    }
+
+    /// Routing policy: is this valid frame from a sender we serve?
+    #[allow(clippy::too_many_arguments)]
+    fn accept(
+        &mut self,
+        idx: usize,
+        f: &Frame,
+        addr: SocketAddr,
+        now: f64,
+        sessions: &mut BTreeMap<u8, Session>,
+        discover: &mut dyn FnMut(u8, f64) -> Option<Session>,
+        events: &mut Vec<TransportEvent>,
+    ) -> bool {
+        let sysid = f.sysid;
+        let ep_name = self.endpoints[idx].name.clone();
+        if let EndpointSpec::UdpOut(peer) = self.endpoints[idx].spec {
+            if addr != peer {
+                return false; // a frame from an address we never talked to
+            }
+        }
+        match self.owner.get(&sysid).copied() {
+            Some(o) if o != idx => {
+                if self.reported.insert((sysid, idx as u8)) {
+                    let first = self.endpoints[o].name.clone();
+                    tracing::error!(sysid, %first, second = %ep_name, "sysid heard on two endpoints: configuration error");
+                    events.push(TransportEvent::DuplicateSysid { sysid, first, second: ep_name });
+                }
+                return false;
+            }
+            Some(_) => {}
+            None => {
+                let ep = &self.endpoints[idx];
+                if !ep.expected.is_empty() || self.expects_elsewhere() {
+                    if self.reported.insert((sysid, 255)) {
+                        tracing::warn!(sysid, endpoint = %ep_name, "unexpected sysid ignored");
+                        events.push(TransportEvent::UnexpectedSysid { sysid, endpoint: ep_name });
+                    }
+                    return false;
+                }
+                // Discover only on an autopilot heartbeat.
+                let is_autopilot_hb = matches!(&f.message, MavMessage::HEARTBEAT(hb)
+                    if hb.autopilot != mavlink::dialects::ardupilotmega::MavAutopilot::MAV_AUTOPILOT_INVALID);
+                if !is_autopilot_hb {
+                    return false;
+                }
+                if !sessions.contains_key(&sysid) {
+                    match discover(sysid, now) {
+                        Some(s) => {
+                            sessions.insert(sysid, s);
+                        }
+                        None => return false,
+                    }
+                }
+                self.owner.insert(sysid, idx);
+            }
+        }
+        let ep = &mut self.endpoints[idx];
+        if let (EndpointSpec::UdpIn(_), false) = (ep.spec, f.compid == GCS_COMPID) {
+            match ep.peers.get(&sysid).copied() {
+                Some((old, last)) if old != addr && now - last < 1.0 => {
+                    // Two senders with one sysid at once: report, keep the first.
+                    if self.reported.insert((sysid, 254)) {
+                        let first = format!("{} from {old}", ep.name);
+                        let second = format!("{} from {addr}", ep.name);
+                        tracing::error!(sysid, %first, %second, "one sysid from two addresses: configuration error");
+                        events.push(TransportEvent::DuplicateSysid { sysid, first, second });
+                    }
+                    return false;
+                }
+                _ => {
+                    ep.peers.insert(sysid, (addr, now));
+                }
+            }
+        }
+        true
+    }
+
+    fn expects_elsewhere(&self) -> bool {
+        // When any endpoint lists expected sysids, the network is fully
+        // configured: sysids not listed anywhere are unexpected.
+        self.endpoints.iter().any(|e| !e.expected.is_empty())
+    }
+
+    /// The endpoint index and reply address of a vehicle, once known.
+    pub fn route(&self, sysid: u8) -> Option<(usize, SocketAddr)> {
+        let idx = *self.owner.get(&sysid)?;
+        let ep = &self.endpoints[idx];
+        match ep.spec {
+            EndpointSpec::UdpOut(a) => Some((idx, a)),
+            EndpointSpec::UdpIn(_) => ep.peers.get(&sysid).map(|(a, _)| (idx, *a)),
+        }
+    }
+
+    /// Udpout endpoints: (index, peer), which we may send to before any
+    /// vehicle answered.
+    pub fn udpout_peers(&self) -> Vec<(usize, SocketAddr)> {
+        self.endpoints
+            .iter()
+            .enumerate()
+            .filter_map(|(i, e)| match e.spec {
+                EndpointSpec::UdpOut(a) => Some((i, a)),
+                EndpointSpec::UdpIn(_) => None,
+            })
+            .collect()
+    }
+
+    /// Sends one frame from endpoint `idx` to `addr` (non-blocking), logging it.
+    pub fn send_to(&mut self, idx: usize, addr: SocketAddr, bytes: &[u8]) {
+        let Some(ep) = self.endpoints.get(idx) else {
+            self.counters.dropped += 1;
+            return;
+        };
+        match ep.socket.try_send_to(bytes, addr) {
+            Ok(_) => {
+                self.counters.frames_out += 1;
+                if let Some(t) = &mut self.tlog {
+                    if let Err(e) = t.write_frame(unix_us(), bytes) {
+                        tracing::warn!(error = %e, "tlog write failed");
+                    }
+                }
+            }
+            Err(e) => {
+                self.counters.dropped += 1;
+                tracing::debug!(error = %e, %addr, "udp send failed");
+            }
+        }
+    }
+
+    /// Sends every frame one session has queued to its vehicle.
+    pub fn flush_session(&mut self, sysid: u8, session: &mut Session) {
+        let frames = session.drain_transmit();
+        if frames.is_empty() {
+            return;
+        }
+        match self.route(sysid) {
+            Some((idx, addr)) => {
+                for f in frames {
+                    self.send_to(idx, addr, &f);
+                }
+            }
+            None => self.counters.dropped += frames.len() as u64,
+        }
+    }
+
+    /// Sends every frame the sessions have queued.
+    pub fn transmit(&mut self, sessions: &mut BTreeMap<u8, Session>) {
+        for (sysid, s) in sessions.iter_mut() {
+            self.flush_session(*sysid, s);
+        }
+    }
+
+    /// Socket-level counters (each vehicle's own are in its session).
+    pub fn counters(&self) -> TransportCounters {
+        let mut c = self.counters;
+        let mut d = DecodeCounters::default();
+        for e in &self.endpoints {
+            d.datagrams += e.decoder.counters.datagrams;
+            d.frames += e.decoder.counters.frames;
+            d.bad_crc += e.decoder.counters.bad_crc;
+            d.unparseable += e.decoder.counters.unparseable + e.decoder.counters.unknown_message;
+        }
+        c.datagrams_in = d.datagrams;
+        c.frames_in = d.frames;
+        c.bad_crc = d.bad_crc;
+        c.unparseable = d.unparseable;
+        c
+    }
+
+    /// Flushes the tlog now.
+    pub fn flush_tlog(&mut self) -> std::io::Result<()> {
+        match &mut self.tlog {
+            Some(t) => t.flush(),
+            None => Ok(()),
+        }
+    }
+}
+
+/// The wildcard local address of `peer`'s family, any port.
+fn any_local(peer: SocketAddr) -> SocketAddr {
+    if peer.is_ipv4() {
+        ([0, 0, 0, 0], 0).into()
+    } else {
+        ([0u16; 8], 0).into()
+    }
+}
+
+/// Sends an empty datagram to `addr` from a connected socket and waits
+/// briefly for an ICMP port-unreachable (which Linux reports on connected
+/// UDP sockets as ConnectionRefused).
+async fn probe(addr: SocketAddr) -> Result<(), String> {
+    let probe = UdpSocket::bind(any_local(addr)).await.map_err(|e| e.to_string())?;
+    probe.connect(addr).await.map_err(|e| e.to_string())?;
+    // A zero-length datagram is ignored by every MAVLink parser.
+    probe.send(&[]).await.map_err(|e| e.to_string())?;
+    let mut b = [0u8; 16];
+    match tokio::time::timeout(Duration::from_millis(150), probe.recv(&mut b)).await {
+        Ok(Err(e)) if e.kind() == std::io::ErrorKind::ConnectionRefused => {
+            Err("nothing listens there (ICMP port unreachable)".into())
+        }
+        _ => Ok(()),
+    }
+}
