@@ -1008,8 +1008,17 @@ impl Swarm {
                             if cheap_reject && !(d2 < rho0_sq) {
                                 return; // cheap reject before any sqrt
                             }
-                            acc += apf::uav_repulsion(q, qj, s.id, states[j].id, p.eta_uav, p.rho0_uav_m);
                             let d = d2.sqrt();
+                            if d > 1e-6 && d >= apf::MIN_DISTANCE_M {
+                                // Fast path of apf::uav_repulsion (same value).
+                                if d < p.rho0_uav_m {
+                                    let mag =
+                                        (p.eta_uav * (1.0 / d - 1.0 / p.rho0_uav_m) / d2).min(apf::MAX_FORCE);
+                                    acc += (q - qj) * (mag / d);
+                                }
+                            } else {
+                                acc += apf::uav_repulsion(q, qj, s.id, states[j].id, p.eta_uav, p.rho0_uav_m);
+                            }
                             if d > 1e-9 && d - p.min_separation_m < brake_gap_m {
                                 // Both UAVs brake: each takes half the closing speed.
                                 brakes.push(((qj - q) / d, d - p.min_separation_m, 1.0));
@@ -1426,16 +1435,15 @@ pub fn brake(v: Vec2, constraints: &[(Vec2, f64, f64)], a_max_mps2: f64, dt_s: f
     let mut v = apf::finite_or_zero(v);
     let a = if a_max_mps2.is_finite() { a_max_mps2.max(0.0) } else { 0.0 };
     let dt = if dt_s.is_finite() { dt_s.clamp(0.0, 1.0) } else { 0.0 };
-    for _ in 0..2 {
-        for (e, gap, share) in constraints {
-            if !(e.x.is_finite() && e.y.is_finite() && gap.is_finite()) {
-                continue;
-            }
-            let cap = ((share * a * gap.max(0.0) + (a * dt).powi(2)).sqrt() - a * dt).max(0.0);
-            let closing = v.dot(e);
-            if closing > cap {
-                v -= e * (closing - cap);
-            }
+    let ad2 = (a * dt).powi(2);
+    for (e, gap, share) in constraints {
+        let closing = v.dot(e);
+        if !(closing > 0.0) || !(e.x.is_finite() && e.y.is_finite() && gap.is_finite()) {
+            continue; // moving away or sideways: never limited
+        }
+        let cap = ((share * a * gap.max(0.0) + ad2).sqrt() - a * dt).max(0.0);
+        if closing > cap {
+            v -= e * (closing - cap);
         }
     }
     v
