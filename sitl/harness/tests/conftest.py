@@ -230,7 +230,7 @@ def start_run(tmp: Path, specs: List[VehicleSpec], mission: MissionSpec, extra_a
 
 
 def side_by_side_specs(
-    n: int = 3, origin_spacing_m: float = 40.0, spacing_m: float = 5.0, prompt_heartbeat: bool = True
+    n: int = 3, origin_spacing_m: float = 40.0, spacing_m: float = 5.0, prompt_heartbeat: bool = False
 ) -> List[VehicleSpec]:
     """N fakes whose EKF origins are ``origin_spacing_m`` apart east, yet who
     stand ``spacing_m`` apart in the mission frame (a row of pads).
@@ -238,12 +238,9 @@ def side_by_side_specs(
     Each one's local start is (mission position - its origin offset): local
     frames differ by the origin offset, the mission frame does not.
 
-    ``prompt_heartbeat`` (default) makes the fakes send a HEARTBEAT at once
-    when armed or mode changes, which a real ArduCopter does not: the link
-    session measures the ground height when it first SEES the vehicle armed,
-    so with the faithful 1 Hz heartbeat the climb has begun by then and the
-    takeoff is never confirmed. test_takeoff.py holds that case (strict xfail
-    until the link is fixed); the other tests get past it to test the rest.
+    ``prompt_heartbeat`` makes the fakes send a HEARTBEAT at once when armed
+    or mode changes, which a real ArduCopter does not; the default is the
+    faithful 1 Hz (see test_takeoff.py for the bug that timing exposed).
     """
     port_list = [free_udp_port() for _ in range(n)]
     specs = []

@@ -6,19 +6,16 @@ it armed) can come after the climb has begun. A GCS that measures the ground
 height when it first SEES the vehicle armed then thinks the vehicle is lower
 than it is and never confirms the takeoff: the swarm never flies.
 
-Found by this harness (2026-12-13): `link::session` sets `ground_z` on the
-armed heartbeat, so the fake stops at 10 m while the session waits for 10 m
-above a ground it measured at ~1.5 m: the mission aborts at its takeoff
-timeout. Marked strict xfail so CI stays green while it is open and turns red
-(XPASS) when it is fixed, to drop the marker then.
+Found by this harness (2026-12-13): `link::session` set `ground_z` on the
+armed heartbeat, so the fake stopped at 10 m while the session waited for
+10 m above a ground it measured at ~1.5 m, and the mission aborted at its
+takeoff timeout. Fixed in the link the same day (the ground is recorded when
+the arm command is sent); this test keeps it fixed.
 """
-
-import pytest
 
 from conftest import MissionSpec, side_by_side_specs
 
 
-@pytest.mark.xfail(strict=True, reason="link::session measures ground height at the armed HEARTBEAT, after the climb began")
 def test_takeoff_confirmed_with_faithful_heartbeat_timing(make_run):
     specs = side_by_side_specs(2, origin_spacing_m=10.0, spacing_m=6.0, prompt_heartbeat=False)
     run = make_run(specs, MissionSpec(target=(40.0, 3.0)))
