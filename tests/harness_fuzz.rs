@@ -229,14 +229,10 @@ fn datagrams_into_the_decoder_never_panic() {
 }
 
 /// A valid frame after stray bytes in the same datagram must still be found
-/// (resync one byte on, as pymavlink does). Known failure, reported to the
-/// link owner: `Decoder::decode_into` stops at the first start byte whose
-/// declared length runs past the datagram (`Step::Truncated => break`), and
-/// skips a declared length for an unknown message id without a CRC check,
-/// so one stray 0xFD before a good frame loses the frame. Run it with
-/// `-- --ignored` once that is fixed (then drop the `ignore`).
+/// (resync one byte on, as pymavlink does): a start byte whose declared
+/// length runs past the datagram, or an unknown message id that cannot be
+/// CRC-checked, must not swallow the good frame behind it.
 #[test]
-#[ignore = "known link decoder resync defect (see doc comment); reported"]
 fn a_valid_frame_after_stray_bytes_is_found() {
     let mut runner = TestRunner::new(config(cases(4096)));
     runner

@@ -246,7 +246,7 @@ impl Decoder {
                 i += 1;
                 continue;
             }
-            in_garbage = false;
+            let was_garbage = std::mem::replace(&mut in_garbage, false);
             match self.decode_one(&datagram[i..]) {
                 Step::Frame(f, len) => {
                     out.push(f);
@@ -255,8 +255,14 @@ impl Decoder {
                 Step::Skip(len) => i += len,
                 Step::Resync => i += 1,
                 Step::Truncated => {
-                    self.counters.unparseable += 1;
-                    break;
+                    // A start byte whose frame would run past the datagram: a
+                    // stray 0xFD/0xFE, or a frame cut short. A good frame may
+                    // follow it, so look one byte on (as pymavlink does).
+                    if !was_garbage {
+                        self.counters.unparseable += 1;
+                    }
+                    in_garbage = true;
+                    i += 1;
                 }
             }
         }
@@ -287,8 +293,10 @@ impl Decoder {
         }
         let extra_crc = MavMessage::extra_crc(msgid);
         if extra_crc == 0 && MavMessage::default_message_from_id(msgid).is_none() {
+            // Without its CRC_EXTRA the frame cannot be checked: it may be noise
+            // that happens to start with a start byte, so resync one byte on.
             self.counters.unknown_message += 1;
-            return Step::Skip(frame_len);
+            return Step::Resync;
         }
         let crc_end = hdr_len + payload_len;
         let crc = u16::from_le_bytes([buf[crc_end], buf[crc_end + 1]]);
