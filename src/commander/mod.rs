@@ -6,8 +6,9 @@
 //! - [`safety`]: the envelope every setpoint passes, and the separation monitor.
 //! - [`mission`]: the lifecycle, one tick at a time, sans-I/O over [`vehicles::Vehicles`].
 //! - [`service`]: the tokio loop (interval, `MissedTickBehavior::Skip`, 1 Hz GCS
-//!   heartbeat), the run folder, the API, shutdown to hold modes.
-//! - [`transport`]: UDP endpoints for the link's sessions (an adapter, see there).
+//!   heartbeat), the run folder, the API, shutdown to hold modes; it opens the
+//!   vehicles' endpoints on the link's one socket layer
+//!   ([`crate::link::udp::Transport`]) and drives it on the mission clock.
 //! - [`status`]: status snapshot, operator commands and events shared with the API.
 //! - [`demo`]: built-in autopilots + commander in one process (`swarmcore demo`, tests).
 
@@ -18,5 +19,4 @@ pub mod mission;
 pub mod safety;
 pub mod service;
 pub mod status;
-pub mod transport;
 pub mod vehicles;

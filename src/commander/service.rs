@@ -9,14 +9,14 @@
 //! GCS heartbeat is sent from the loop itself at 1 Hz of mission time, so a
 //! stalled loop stops it and the autopilots' own GCS failsafes can act.
 
-use super::config::{MissionConfig, StartMode};
+use super::config::{Endpoint, MissionConfig, StartMode};
 use super::mission::{Mission, Phase};
 use super::status::{CommandRequest, MissionEvent, Status};
-use super::transport::{Transport, TransportError};
 use super::vehicles::Vehicles;
 use crate::link::codec::{SigningConfig, SigningKey};
 use crate::link::session::{Session, SessionConfig};
 use crate::link::tlog::TlogWriter;
+use crate::link::udp::{EndpointConfig, EndpointSpec, LinkError, Transport, TransportConfig};
 use crate::report::{RecorderOptions, RunRecorder, Summary};
 use crate::sitl::clock::SimClock;
 use crate::swarm::Swarm;
@@ -56,6 +56,78 @@ pub enum CommanderError {
     /// The signing key could not be read.
     #[error("[signing] key_file: {0}")]
     Signing(String),
+}
+
+/// Errors of opening the vehicles' endpoints; each names the vehicle's key
+/// and the endpoint.
+#[derive(Debug, thiserror::Error)]
+pub enum TransportError {
+    /// A udpin address cannot be bound (in use, not local, privileged).
+    #[error("{key} = \"{endpoint}\": cannot bind {addr}: {source}")]
+    Bind {
+        /// The config key, e.g. `vehicles[1].endpoint`.
+        key: String,
+        /// The endpoint as configured.
+        endpoint: Endpoint,
+        /// The address.
+        addr: SocketAddr,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// A udpout address refuses datagrams (nothing listens there) or is
+    /// unroutable.
+    #[error("{key} = \"{endpoint}\": {addr} is unreachable: {message}")]
+    Unreachable {
+        /// The config key.
+        key: String,
+        /// The endpoint.
+        endpoint: Endpoint,
+        /// The address.
+        addr: SocketAddr,
+        /// Why.
+        message: String,
+    },
+    /// Any other refusal of the link's socket layer.
+    #[error(transparent)]
+    Link(#[from] LinkError),
+}
+
+/// Opens the link's UDP transport for the configured vehicles: one socket
+/// per distinct endpoint, the vehicles configured on it as its expected
+/// sysids, udpout peers probed; errors name the first vehicle's config key.
+async fn open_transport(cfg: &MissionConfig, tlog: TlogWriter) -> Result<Transport, TransportError> {
+    let mut endpoints: Vec<EndpointConfig> = Vec::new();
+    // Per endpoint: (configured endpoint, index of the first vehicle on it).
+    let mut first: Vec<(Endpoint, usize)> = Vec::new();
+    for (i, v) in cfg.vehicles.iter().enumerate() {
+        let idx = match first.iter().position(|(e, _)| *e == v.endpoint) {
+            Some(idx) => idx,
+            None => {
+                let spec = match v.endpoint {
+                    Endpoint::UdpIn(a) => EndpointSpec::UdpIn(a),
+                    Endpoint::UdpOut(a) => EndpointSpec::UdpOut(a),
+                };
+                endpoints.push(EndpointConfig { spec, expected_sysids: Vec::new() });
+                first.push((v.endpoint, i));
+                endpoints.len() - 1
+            }
+        };
+        endpoints[idx].expected_sysids.push(v.sysid);
+    }
+    let tc =
+        TransportConfig { endpoints, gcs_sysid: cfg.mission.gcs_sysid, tlog: Some(tlog), probe_udpout: true };
+    let key_of = |index: usize| first.get(index).map(|&(e, i)| (format!("vehicles[{i}].endpoint"), e));
+    Transport::open(tc).await.map_err(|e| match e {
+        LinkError::Bind { index, addr, source, .. } => match key_of(index) {
+            Some((key, endpoint)) => TransportError::Bind { key, endpoint, addr, source },
+            None => TransportError::Link(LinkError::Bind { index, endpoint: String::new(), addr, source }),
+        },
+        LinkError::Unreachable { index, addr, message, endpoint } => match key_of(index) {
+            Some((key, ep)) => TransportError::Unreachable { key, endpoint: ep, addr, message },
+            None => TransportError::Link(LinkError::Unreachable { index, endpoint, addr, message }),
+        },
+        other => TransportError::Link(other),
+    })
 }
 
 /// How one run of the service is set up (beyond the mission file).
@@ -185,7 +257,8 @@ pub async fn start(
     let tlog = TlogWriter::create(&tlog_path)
         .map_err(|e| CommanderError::Tlog { path: tlog_path.clone(), message: e.to_string() })?;
     let io_cancel = CancellationToken::new();
-    let transport = Transport::open(&cfg, signing.clone(), Some(tlog), io_cancel.clone(), tracker).await?;
+    let mut transport = open_transport(&cfg, tlog).await?;
+    transport.spawn_receivers(tracker, io_cancel.clone());
     let sessions = session_configs(&cfg, &signing, transport.unix_us_at_start());
 
     let bounds = recorder_bounds(&cfg, &world);
@@ -302,7 +375,8 @@ impl Loop {
                 let evs = self.mission.begin_shutdown(&mut self.sessions, now_s);
                 self.publish(evs, Vec::new(), now_s);
             }
-            self.transport.receive(&mut self.sessions, now_s);
+            // Duplicate / unexpected sysids are logged (once each) by the transport.
+            let _ = self.transport.receive(&mut self.sessions, now_s);
             let mut cmds = Vec::new();
             while let Ok(c) = self.cmd_rx.try_recv() {
                 cmds.push(c);
@@ -359,7 +433,9 @@ impl Loop {
         let now_s = clock.now_s();
         // Flush the last frames (hold-mode confirmations) and the logs.
         self.transport.transmit(&mut self.sessions);
-        self.transport.flush();
+        if let Err(e) = self.transport.flush_tlog() {
+            tracing::warn!(error = %e, "tlog flush failed");
+        }
         self.io_cancel.cancel();
         let shutdown = self.mission.shutdown_report();
         for (sysid, ok, detail) in &shutdown {

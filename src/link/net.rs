@@ -312,7 +312,8 @@ impl Fleet {
             transport.flush_session(*s, sess);
         }
         // udpout endpoints: we send first, even before any vehicle answered.
-        let bytes = super::codec::encode_v2(cfg.session.gcs_sysid, cfg.session.gcs_compid, 0, &gcs_heartbeat());
+        let bytes =
+            super::codec::encode_v2(cfg.session.gcs_sysid, cfg.session.gcs_compid, 0, &gcs_heartbeat());
         for (i, a) in transport.udpout_peers() {
             if !reached.contains(&a) {
                 transport.send_to(i, a, &bytes);
