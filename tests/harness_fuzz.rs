@@ -242,8 +242,20 @@ fn a_valid_frame_after_stray_bytes_is_found() {
                 let mut buf = d.clone();
                 buf.extend_from_slice(&f);
                 let got = dec.decode(&buf);
+                // The one legitimate loss: stray bytes that happen to form a
+                // frame whose CRC-16 matches (p = 2^-16 per candidate, found
+                // by the deep pass) and that runs into the good frame. Any
+                // MAVLink parser, pymavlink's too, takes that frame.
+                let straddles = |g: &swarmcore::link::Frame| {
+                    let n = g.raw.len();
+                    n > 0
+                        && buf
+                            .windows(n)
+                            .enumerate()
+                            .any(|(at, w)| at < d.len() && at + n > d.len() && w == g.raw.as_slice())
+                };
                 prop_assert!(
-                    got.iter().any(|g| g.raw == f),
+                    got.iter().any(|g| g.raw == f) || got.iter().any(straddles),
                     "a valid frame after {} bytes of other input was lost",
                     d.len()
                 );
