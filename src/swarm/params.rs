@@ -95,9 +95,9 @@ pub struct ControllerParams {
     pub trap_coverage: f64,
     /// Length of the trap probe rays, metres. Default 15 m.
     pub trap_probe_m: f64,
-    /// Most fills the swarm places in a mission. Default 20.
+    /// Most fills the swarm places in a mission. Default 40.
     pub max_fills: u32,
-    /// Most total fill area, m^2. Default 5000 m^2.
+    /// Most total fill area, m^2. Default 10000 m^2.
     pub max_fill_area_m2: f64,
     /// Cell size of the wavefront raster that checks a fill leaves a way to
     /// the goal, metres (coarsened on big maps). Default 1 m.
@@ -159,8 +159,8 @@ impl Default for ControllerParams {
             fill_hold_s: 5.0,
             trap_coverage: 0.6,
             trap_probe_m: 15.0,
-            max_fills: 20,
-            max_fill_area_m2: 5000.0,
+            max_fills: 40,
+            max_fill_area_m2: 10000.0,
             fill_check_resolution_m: 1.0,
             corridor_half_width_m: 1.0,
             backtrack_timeout_s: 60.0,
