@@ -561,6 +561,11 @@ const NASTY_VALUES: [&str; 24] = [
 /// The seed config with a few edits: values swapped for nasty ones, lines
 /// dropped or doubled, raw bytes inserted.
 fn mission_text() -> impl Strategy<Value = String> {
+    mutated(MISSION_SEED)
+}
+
+/// `seed` with a few edits (see [`mission_text`]).
+fn mutated(seed: &'static str) -> impl Strategy<Value = String> {
     #[derive(Debug, Clone)]
     enum Edit {
         Value(usize, usize),
@@ -576,7 +581,7 @@ fn mission_text() -> impl Strategy<Value = String> {
     ];
     prop_oneof![
         8 => proptest::collection::vec(edit, 0..6).prop_map(|edits| {
-            let mut lines: Vec<String> = MISSION_SEED.lines().map(str::to_string).collect();
+            let mut lines: Vec<String> = seed.lines().map(str::to_string).collect();
             for e in edits {
                 let n = lines.len().max(1);
                 match e {
@@ -625,6 +630,25 @@ fn mission_config_parsing_never_panics_and_accepts_only_sane_missions() {
                 prop_assert_eq!(ids.len(), c.vehicles.len(), "duplicate sysid accepted");
                 prop_assert!(c.groups.iter().all(|g| g.target.x.is_finite() && g.target.y.is_finite()));
             }
+            Ok(())
+        })
+        .unwrap_or_else(|e| panic!("{e}"));
+}
+
+/// A paper scenario (with a map include and every table the format has).
+const SCENARIO_SEED: &str = include_str!("../configs/paper/concave-group.toml");
+
+#[test]
+fn scenario_parsing_never_panics() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/paper/fuzz.toml");
+    assert!(
+        swarmcore::sim::scenario::Scenario::from_str_at(&path, SCENARIO_SEED).is_ok(),
+        "the seed scenario must parse"
+    );
+    let mut runner = TestRunner::new(config(cases(1024)));
+    runner
+        .run(&mutated(SCENARIO_SEED), |text| {
+            let _ = swarmcore::sim::scenario::Scenario::from_str_at(&path, &text);
             Ok(())
         })
         .unwrap_or_else(|e| panic!("{e}"));
