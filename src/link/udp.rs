@@ -451,10 +451,10 @@ impl Transport {
                 if !is_autopilot_hb {
                     return false;
                 }
-                if !sessions.contains_key(&sysid) {
+                if let std::collections::btree_map::Entry::Vacant(slot) = sessions.entry(sysid) {
                     match discover(sysid, now) {
                         Some(s) => {
-                            sessions.insert(sysid, s);
+                            slot.insert(s);
                         }
                         None => return false,
                     }
