@@ -1299,6 +1299,16 @@ impl Session {
                     self.flying = true;
                     self.has_flown = true;
                     self.finish_op(Ok(()));
+                } else if !self.armed
+                    && now_s - since_s > 2.0
+                    && now_s - op.started_s < self.cfg.arm_give_up_s
+                {
+                    // ArduCopter disarms itself when no takeoff follows the arming
+                    // soon enough (a NAV_TAKEOFF lost on a bad link): arm and take
+                    // off again while the launch has time left.
+                    tracing::info!(sysid = self.cfg.sysid, "disarmed before climbing: arming again");
+                    self.set_launch_stage(LaunchStage::Arm { retry_s: None });
+                    self.send_arm(now_s);
                 } else if !self.armed && now_s - since_s > 2.0 {
                     let why = op.last_reason.unwrap_or_else(|| "disarmed before climbing".into());
                     self.finish_op(Err(format!("takeoff failed: {why}")));
