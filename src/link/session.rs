@@ -419,6 +419,11 @@ pub struct Session {
     events: VecDeque<SessionEvent>,
     next_cmd: u64,
     pending: Vec<Pending>,
+    /// Commands waiting for an earlier command of the same id to finish.
+    /// COMMAND_ACK names only the command, so two of one id in flight (the
+    /// two SET_MESSAGE_INTERVAL requests) cannot be told apart: an ack for
+    /// the second would settle the first, which may have been lost.
+    deferred: VecDeque<Pending>,
     counters: SessionCounters,
 
     autopilot: Option<Autopilot>,
@@ -479,6 +484,7 @@ impl Session {
             events: VecDeque::new(),
             next_cmd: 1,
             pending: Vec::new(),
+            deferred: VecDeque::new(),
             counters: SessionCounters::default(),
             autopilot: None,
             autopilot_compid: cfg.target_compid,
@@ -874,6 +880,15 @@ impl Session {
             let old = self.pending.remove(i);
             self.finish_command(old, CommandOutcome::Cancelled);
         }
+        if let Some(i) = self
+            .deferred
+            .iter()
+            .position(|p| p.cmd == cmd && matches!((&p.purpose, &purpose), (CmdPurpose::Op, CmdPurpose::Op)))
+        {
+            if let Some(old) = self.deferred.remove(i) {
+                self.finish_command(old, CommandOutcome::Cancelled);
+            }
+        }
         let p = Pending {
             id,
             cmd,
@@ -884,11 +899,31 @@ impl Session {
             refused: None,
             reasons: Vec::new(),
         };
+        if self.pending.iter().any(|q| q.cmd == cmd) {
+            self.deferred.push_back(p);
+        } else {
+            self.start_command(p, now_s);
+        }
+        id
+    }
+
+    fn start_command(&mut self, mut p: Pending, now_s: f64) {
+        p.sent_s = now_s;
         self.transmit_command(&p, now_s);
-        let mut p = p;
         p.attempts = 1;
         self.pending.push(p);
-        id
+    }
+
+    /// Sends the next deferred command of id `cmd`, now that none is in flight.
+    fn release_deferred(&mut self, cmd: MavCmd) {
+        if self.pending.iter().any(|q| q.cmd == cmd) {
+            return;
+        }
+        if let Some(i) = self.deferred.iter().position(|q| q.cmd == cmd) {
+            if let Some(p) = self.deferred.remove(i) {
+                self.start_command(p, self.last_now_s);
+            }
+        }
     }
 
     fn transmit_command(&mut self, p: &Pending, now_s: f64) {
@@ -927,6 +962,7 @@ impl Session {
     }
 
     fn finish_command(&mut self, p: Pending, outcome: CommandOutcome) {
+        let cmd = p.cmd;
         let reason = if p.reasons.is_empty() { None } else { Some(p.reasons.join("; ")) };
         if let Some(r) = &reason {
             if let Some(op) = &mut self.op {
@@ -956,6 +992,7 @@ impl Session {
             attempts: p.attempts,
             reason,
         });
+        self.release_deferred(cmd);
     }
 
     fn poll_commands(&mut self, now_s: f64) {
