@@ -461,6 +461,8 @@ pub struct Swarm {
     method: TickMethod,
     grid: NeighbourGrid,
     hits: Vec<ObstacleHit>,
+    brakes: Vec<(Vec2, f64)>,
+    pair_brakes: Vec<(usize, Vec2, f64)>,
 }
 
 /// Fraction of `RAYS` directions around `p` that hit a blocking obstacle
@@ -505,6 +507,8 @@ impl Swarm {
             method: TickMethod::default(),
             grid: NeighbourGrid::default(),
             hits: Vec::new(),
+            brakes: Vec::new(),
+            pair_brakes: Vec::new(),
         }
     }
 
@@ -916,9 +920,33 @@ impl Swarm {
         }
 
         // 4. Per-UAV forces and setpoints.
+        // Braking (see `brake`), a velocity-obstacle style limit: toward an
+        // obstacle, the UAV's speed along the direction to it must let it
+        // stop (at a_max) before min_clearance; toward another UAV j (of any
+        // group, controlled or not), its speed along the direction to j may
+        // exceed j's own measured velocity along it only by what lets it
+        // stop before min_separation if j does not give way (j may be pinned
+        // against a wall, or idle). Each UAV of a pair takes the whole
+        // responsibility: sharing it half and half let a UAV run into a
+        // neighbour that could not move away (urban maps, 1.6-1.9 m).
+        // Reaction time: the vehicle's response lag, one tick, and the
+        // setpoint's lead (the position setpoint ahead adds k_p lead v).
+        let react_s = self.params.response_lag_s.max(0.0) + dt + self.params.lead_s.max(0.0);
+        let a_brake = self.params.a_max_mps2.max(1e-6);
+        // Beyond these gaps no brake can bind (its bound exceeds any speed
+        // the vehicles fly: up to 1.1 v_max each, the setpoint's lead).
+        let v_fly = 1.1 * self.params.v_max_mps.max(0.0);
+        let obstacle_reach_m = v_fly * react_s + v_fly * v_fly / (2.0 * a_brake);
+        let pair_reach_m = 2.0 * v_fly * react_s + (2.0 * v_fly).powi(2) / (2.0 * a_brake);
+        // Every UAV within rho_0 (repulsion) or within braking reach must be
+        // in the 3 x 3 cells around a UAV.
+        let uav_reach_m = self.params.rho0_uav_m.max(if self.params.uav_repulsion {
+            self.params.min_separation_m + pair_reach_m
+        } else {
+            0.0
+        });
         if self.method == TickMethod::VirtualCore {
-            let cell = self.params.rho0_uav_m;
-            self.grid.build(&pos, cell);
+            self.grid.build(&pos, uav_reach_m);
         }
         let mut formation_pos: Vec<Vec<Vec2>> = vec![Vec::new(); ng];
         if self.method == TickMethod::Paper {
@@ -939,13 +967,9 @@ impl Swarm {
         let cheap_reject = self.method != TickMethod::Paper;
         let mut out = Vec::with_capacity(states.len());
         let mut hits = std::mem::take(&mut self.hits);
-        let mut brakes: Vec<(Vec2, f64, f64)> = Vec::new();
-        let rho0_sq = self.params.rho0_uav_m * self.params.rho0_uav_m;
-        // Beyond this gap no brake can bind (its cap exceeds v_max).
-        let brake_gap_m = {
-            let (v, a) = (self.params.v_max_mps.max(0.0), self.params.a_max_mps2.max(1e-9));
-            (v + a * dt).powi(2) / a
-        };
+        let mut brakes: Vec<(Vec2, f64)> = std::mem::take(&mut self.brakes);
+        let mut pair_brakes: Vec<(usize, Vec2, f64)> = std::mem::take(&mut self.pair_brakes);
+        let reach_sq = uav_reach_m * uav_reach_m;
         for (i, s) in states.iter().enumerate() {
             let Some(k) = slot[i] else { continue };
             let Some(g) = group_refs[k] else { continue };
@@ -977,6 +1001,7 @@ impl Swarm {
             }
             hits.clear();
             brakes.clear();
+            pair_brakes.clear();
             self.world.obstacles_near(q, alt, p.rho0_obstacle_m, &mut hits);
             for h in &hits {
                 if backtracking && h.is_virtual {
@@ -984,8 +1009,9 @@ impl Swarm {
                     // before them must not be blocked by them.
                     continue;
                 }
-                if h.distance_m - p.min_clearance_m < brake_gap_m {
-                    brakes.push((-h.away, h.distance_m - p.min_clearance_m, 2.0));
+                let gap = h.distance_m - p.min_clearance_m;
+                if gap < obstacle_reach_m {
+                    brakes.push((-h.away, stopping_speed(gap, a_brake, react_s)));
                 }
                 f.obstacle += apf::obstacle_repulsion(
                     q,
@@ -998,6 +1024,7 @@ impl Swarm {
                 );
             }
             f.obstacle = apf::cap_norm(f.obstacle, apf::MAX_FORCE);
+            let n_hard = brakes.len();
             obstacle_sums[k] += f.obstacle;
             if p.uav_repulsion {
                 let mut acc = Vec2::zeros();
@@ -1005,10 +1032,21 @@ impl Swarm {
                     if j != i {
                         if let Some(qj) = pos[j] {
                             let d2 = (qj - q).norm_squared();
-                            if cheap_reject && !(d2 < rho0_sq) {
+                            if cheap_reject && !(d2 < reach_sq) {
                                 return; // cheap reject before any sqrt
                             }
                             let d = d2.sqrt();
+                            if d > 1e-9 && d - p.min_separation_m < pair_reach_m {
+                                // Velocity-obstacle style limit on the closing
+                                // speed, from both UAVs' actual velocities.
+                                let e = (qj - q) / d;
+                                let vj = apf::finite_or_zero(states[j].vel.xy());
+                                let gap = d - p.min_separation_m;
+                                pair_brakes.push((j, e, vj.dot(&e) + stopping_speed(gap, a_brake, react_s)));
+                            }
+                            if !(d < p.rho0_uav_m) {
+                                return;
+                            }
                             if d > 1e-6 && d >= apf::MIN_DISTANCE_M {
                                 // Fast path of apf::uav_repulsion (same value).
                                 if d < p.rho0_uav_m {
@@ -1018,10 +1056,6 @@ impl Swarm {
                                 }
                             } else {
                                 acc += apf::uav_repulsion(q, qj, s.id, states[j].id, p.eta_uav, p.rho0_uav_m);
-                            }
-                            if d > 1e-9 && d - p.min_separation_m < brake_gap_m {
-                                // Both UAVs brake: each takes half the closing speed.
-                                brakes.push(((qj - q) / d, d - p.min_separation_m, 1.0));
                             }
                         }
                     }
@@ -1040,7 +1074,11 @@ impl Swarm {
             }
             let v_prev = u.and_then(|u| u.cmd_vel).unwrap_or_else(|| apf::finite_or_zero(s.vel.xy()));
             let v = output_velocity(p, f.total(), v_prev, q, goal, dt);
-            let v = brake(v, &brakes, p.a_max_mps2, dt);
+            // In index order, so the neighbour grid and the all-pairs
+            // reference give the same result.
+            pair_brakes.sort_unstable_by_key(|b| b.0);
+            brakes.extend(pair_brakes.iter().map(|b| (b.1, b.2)));
+            let v = brake(v, &brakes, n_hard);
             if let Some(u) = self.uavs.get_mut(&s.id) {
                 u.cmd_vel = Some(v);
             }
@@ -1053,6 +1091,8 @@ impl Swarm {
             });
         }
         self.hits = hits;
+        self.brakes = brakes;
+        self.pair_brakes = pair_brakes;
         for (k, gid) in gids.iter().enumerate() {
             if let Some(g) = self.groups.get_mut(gid) {
                 g.obstacle_sum = obstacle_sums[k];
@@ -1306,7 +1346,7 @@ impl Swarm {
             if let Some(g) = s.groups.get_mut(&gid) {
                 g.fill_retry_after_s = t + 10.0;
             }
-            tracing::info!(group = gid, t_s = t, reason = why, "fill refused");
+            tracing::debug!(group = gid, t_s = t, reason = why, "fill refused");
         };
         if self.fills.len() as u32 >= p.max_fills
             || area + std::f64::consts::PI * r1 * r1 > p.max_fill_area_m2
@@ -1353,7 +1393,7 @@ impl Swarm {
             g.backtrack_fill = Some(obstacle);
             g.phase = GroupPhase::Backtracking;
         }
-        tracing::info!(
+        tracing::debug!(
             group = gid,
             t_s = t,
             x = center.x,
@@ -1426,26 +1466,53 @@ fn check_target(t: Vec2) -> Result<(), SwarmError> {
     }
 }
 
-/// Limits the closing speed toward each constraint `(unit direction toward
-/// it, gap to the safety distance, share)` so the UAV can still stop before
-/// the safety distance, allowing one tick of reaction: closing speed <=
-/// `sqrt(share a gap + (a dt)^2) - a dt` (share 2 for a fixed obstacle, 1
-/// for another UAV that brakes too). Moving away or sideways is never limited.
-pub fn brake(v: Vec2, constraints: &[(Vec2, f64, f64)], a_max_mps2: f64, dt_s: f64) -> Vec2 {
-    let mut v = apf::finite_or_zero(v);
-    let a = if a_max_mps2.is_finite() { a_max_mps2.max(0.0) } else { 0.0 };
-    let dt = if dt_s.is_finite() { dt_s.clamp(0.0, 1.0) } else { 0.0 };
-    let ad2 = (a * dt).powi(2);
-    for (e, gap, share) in constraints {
-        let closing = v.dot(e);
-        if !(closing > 0.0) || !(e.x.is_finite() && e.y.is_finite() && gap.is_finite()) {
-            continue; // moving away or sideways: never limited
+/// The highest closing speed from which a vehicle (or a pair) can still
+/// stop within `gap_m`, m/s: it keeps closing for `react_s` seconds (the
+/// vehicle's response lag plus one control tick) and then decelerates at
+/// `a_mps2`: `c react + c^2 / (2 a) = gap`. Negative inside the safety
+/// distance (`gap_m / react_s`: open the gap back up within one reaction
+/// time), so a pair already too close is driven apart, not just held.
+pub fn stopping_speed(gap_m: f64, a_mps2: f64, react_s: f64) -> f64 {
+    let a = if a_mps2.is_finite() { a_mps2.max(1e-6) } else { 1e-6 };
+    let r = if react_s.is_finite() { react_s.max(1e-3) } else { 1e-3 };
+    if !gap_m.is_finite() {
+        return if gap_m > 0.0 { f64::INFINITY } else { 0.0 };
+    }
+    if gap_m <= 0.0 {
+        return gap_m / r;
+    }
+    a * ((r * r + 2.0 * gap_m / a).sqrt() - r)
+}
+
+/// Limits the commanded velocity `v` by half-planes `(e, bound)`: the
+/// component of `v` along the unit vector `e` (toward an obstacle or another
+/// UAV) at most `bound` m/s. Moving away or sideways is never limited. The
+/// half-planes are applied in turn, three passes, so a UAV squeezed between
+/// two constraints ends up (nearly) satisfying both; then the first `hard`
+/// of them (the obstacles: a wall does not give way, another UAV does) once
+/// more, so that when they cannot all hold, the obstacles win.
+pub fn brake(v: Vec2, constraints: &[(Vec2, f64)], hard: usize) -> Vec2 {
+    fn apply(v: &mut Vec2, cs: &[(Vec2, f64)]) -> bool {
+        let mut moved = false;
+        for (e, bound) in cs {
+            if !(e.x.is_finite() && e.y.is_finite() && bound.is_finite()) {
+                continue;
+            }
+            let along = v.dot(e);
+            if along > *bound {
+                *v -= e * (along - bound);
+                moved = true;
+            }
         }
-        let cap = ((share * a * gap.max(0.0) + ad2).sqrt() - a * dt).max(0.0);
-        if closing > cap {
-            v -= e * (closing - cap);
+        moved
+    }
+    let mut v = apf::finite_or_zero(v);
+    for _ in 0..3 {
+        if !apply(&mut v, constraints) {
+            return v;
         }
     }
+    apply(&mut v, &constraints[..hard.min(constraints.len())]);
     v
 }
 

@@ -50,6 +50,12 @@ pub struct ControllerParams {
     /// Safety distance to an obstacle, metres: the closing speed toward it
     /// is braked so the UAV can stop before it. Default 1.5 m.
     pub min_clearance_m: f64,
+    /// Velocity response lag of the vehicles, seconds: how long a changed
+    /// velocity setpoint takes to show (sim::quad's first-order tau_s, about
+    /// 0.3 s for ArduCopter/PX4 position control). The braking law adds it,
+    /// plus one control tick, to the distance covered before braking starts.
+    /// Default 0.3 s.
+    pub response_lag_s: f64,
     /// How far ahead of the UAV the position setpoint is placed, seconds of
     /// commanded velocity. Default 0.1 s (one tick at 10 Hz).
     pub lead_s: f64,
@@ -144,6 +150,7 @@ impl Default for ControllerParams {
             a_max_mps2: 2.0,
             min_separation_m: 2.0,
             min_clearance_m: 1.5,
+            response_lag_s: 0.3,
             lead_s: 0.1,
             arrival_radius_m: 5.0,
             default_cruise_alt_m: 10.0,
