@@ -228,7 +228,7 @@ fn bad_radio() -> FaultConfig {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "known failing (1 of 10 seeds passes): false losses at 20% loss, failed takeoffs, separation breaches; see sitl/harness/RELIABILITY.md"]
+#[ignore = "known failing: at 20% loss, 50 +- 30 ms delay, 5% duplicates and reordering every seed now completes with no false loss, but the formation dips to 2.5-2.9 m against the 3 m minimum separation; see README, Reliability"]
 async fn lossy_delayed_duplicated_reordered_links_ten_seeded_runs_all_complete() {
     const SEEDS: [u64; 10] = [1, 2, 3, 4, 5, 6, 7, 8, 9, 10];
     let dir = tempfile::tempdir().expect("tempdir");
@@ -375,7 +375,6 @@ async fn a_two_second_cut_is_no_failure_a_ten_second_cut_is_and_the_return_is_ha
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "known failing: vehicles declared lost and the mission not completed under 10 000/s into every port; see sitl/harness/RELIABILITY.md"]
 async fn garbage_flood_into_every_port_mission_completes_and_counters_show_drops() {
     // 10 000 garbage datagrams per second from every vehicle's side to the
     // commander (the sitl fault), and the same rate into every vehicle's
@@ -470,6 +469,15 @@ async fn garbage_flood_into_every_port_mission_completes_and_counters_show_drops
         "chaos garbage counters (sysid, garbage sent to commander, junk dropped by vehicle): {counters:?}"
     ));
     assert!(garbage_out > 10_000, "the vehicles sent the commander only {garbage_out} garbage datagrams");
+    // The commander's own counters (GET /v1/status `link`) show what it dropped.
+    let link = rep.run.status.link;
+    say(&format!("chaos garbage commander link counters: {link:?}"));
+    assert!(
+        link.unparseable + link.bad_crc > 10_000,
+        "the commander counted only {} unparseable + {} bad CRC of {garbage_out} garbage datagrams",
+        link.unparseable,
+        link.bad_crc
+    );
     assert!(
         !flood_vehicles || dropped_in > 10_000,
         "the vehicles counted only {dropped_in} dropped junk datagrams of {sent_in} sent"

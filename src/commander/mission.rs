@@ -1290,6 +1290,8 @@ impl Mission {
             vehicles,
             groups,
             virtual_obstacles,
+            // The sockets are the service's: it fills these in.
+            link: Default::default(),
         }
     }
 

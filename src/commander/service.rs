@@ -486,7 +486,8 @@ impl Loop {
                 }
             }
         }
-        let st = self.mission.status();
+        let mut st = self.mission.status();
+        st.link = self.transport.counters();
         let _ = self.status_tx.send(st);
     }
 }

@@ -16,6 +16,10 @@ pub struct Status {
     pub groups: Vec<GroupStatus>,
     /// Virtual obstacles (backtracking fills), `[north, east, radius_m]`.
     pub virtual_obstacles: Vec<[f64; 3]>,
+    /// The sockets' counters: datagrams in, bad CRC, unparseable, unknown
+    /// sender, dropped (what a garbage flood or a misrouted vehicle shows as).
+    #[serde(default)]
+    pub link: crate::link::udp::TransportCounters,
 }
 
 /// The mission's phase and the loop's health.

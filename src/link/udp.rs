@@ -179,7 +179,7 @@ pub enum TransportEvent {
 }
 
 /// Counters of the socket half.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct TransportCounters {
     /// Datagrams received.
     pub datagrams_in: u64,
