@@ -447,19 +447,7 @@ impl SimVehicle {
                     return;
                 }
                 let p = [c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7];
-                let (result, texts) = self.command(now_s, c.command as u32, p);
-                self.send(MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
-                    command: c.command,
-                    result,
-                    progress: 0,
-                    result_param2: 0,
-                    target_system: f.sysid,
-                    target_component: f.compid,
-                }));
-                for (sev, t) in texts {
-                    self.text(sev, &t);
-                }
-                self.after_command(now_s, c.command as u32, p[0] as u32, result);
+                self.answer_command(now_s, f, c.command, p);
             }
             MavMessage::COMMAND_INT(c) => {
                 if !for_us(c.target_system, c.target_component, me) {
@@ -467,19 +455,7 @@ impl SimVehicle {
                     return;
                 }
                 let p = [c.param1, c.param2, c.param3, c.param4, c.x as f32 * 1e-7, c.y as f32 * 1e-7, c.z];
-                let (result, texts) = self.command(now_s, c.command as u32, p);
-                self.send(MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
-                    command: c.command,
-                    result,
-                    progress: 0,
-                    result_param2: 0,
-                    target_system: f.sysid,
-                    target_component: f.compid,
-                }));
-                for (sev, t) in texts {
-                    self.text(sev, &t);
-                }
-                self.after_command(now_s, c.command as u32, p[0] as u32, result);
+                self.answer_command(now_s, f, c.command, p);
             }
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp) => {
                 if !for_us(sp.target_system, sp.target_component, me) {
@@ -593,6 +569,24 @@ impl SimVehicle {
     }
 
     /// Replies that follow a command's ack (the requested message).
+    /// Runs one COMMAND_LONG / COMMAND_INT and answers it: COMMAND_ACK to
+    /// the sender, then any STATUSTEXT explaining a refusal.
+    fn answer_command(&mut self, now_s: f64, f: &Frame, command: MavCmd, p: [f32; 7]) {
+        let (result, texts) = self.command(now_s, command as u32, p);
+        self.send(MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+            command,
+            result,
+            progress: 0,
+            result_param2: 0,
+            target_system: f.sysid,
+            target_component: f.compid,
+        }));
+        for (sev, t) in texts {
+            self.text(sev, &t);
+        }
+        self.after_command(now_s, command as u32, p[0] as u32, result);
+    }
+
     fn after_command(&mut self, now_s: f64, cmd: u32, p1: u32, result: MavResult) {
         if result != MavResult::MAV_RESULT_ACCEPTED {
             return;
