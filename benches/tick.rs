@@ -1,8 +1,16 @@
-//! Cost of one `Swarm::tick` on the 1 km urban map for N = 10 ... 10000 UAVs
-//! in groups of ten, and beside it the same tick the paper's way (every pair
-//! of UAVs for repulsion, the pairwise springs of eq. 10-11 for attraction)
-//! for N up to 1000. Targets: N = 1000 under 1 ms, N = 10000 under 15 ms, the
-//! virtual-core tick at least 20x faster than the pairwise one at N = 1000.
+//! Cost of one `Swarm::tick` on the 1 km urban map.
+//!
+//! - `swarm_tick/virtual_core/N`: N = 10 ... 10000 UAVs in groups of ten
+//!   (the scaling targets: N = 1000 under 1 ms, N = 10000 under 15 ms).
+//! - `paper_vs_core/{virtual_core,paper_pairwise}/N`, N up to 1000: the
+//!   comparison with the paper. The paper computes eq. 10-11 (attraction)
+//!   and eq. 17-20 (repulsion) between every pair of UAVs of a group, so the
+//!   comparison flies all N UAVs as ONE group: `paper_pairwise` sums the
+//!   pairwise springs over all N - 1 others and the repulsion over every
+//!   other UAV, O(N^2); `virtual_core` does one centroid and the neighbour
+//!   grid, O(N). (With 100 groups of 10 the springs would cost only 9 terms
+//!   per UAV, which makes the paper artificially cheap.) Target: the
+//!   virtual-core tick at least 20x faster at N = 1000.
 
 use criterion::{black_box, criterion_group, criterion_main, BenchmarkId, Criterion};
 use rand::{Rng, SeedableRng};
@@ -30,7 +38,7 @@ fn urban() -> World {
 
 /// `n` UAVs spread over the map outside the buildings, in groups of ten
 /// (neighbouring ids, close together), each group with its own target.
-fn setup(n: usize, method: TickMethod) -> (Swarm, Vec<UavState>) {
+fn setup(n: usize, method: TickMethod, group_size: usize) -> (Swarm, Vec<UavState>) {
     let world = urban();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
     let mut states = Vec::with_capacity(n);
@@ -54,7 +62,7 @@ fn setup(n: usize, method: TickMethod) -> (Swarm, Vec<UavState>) {
     let params = ControllerParams { fill: false, ..ControllerParams::default() };
     let mut swarm = Swarm::new(params, world);
     swarm.set_method(method);
-    for chunk in states.chunks(10) {
+    for chunk in states.chunks(group_size) {
         let target = Vec2::new(900.0, 900.0);
         swarm
             .add_group(GroupSpec {
@@ -71,7 +79,7 @@ fn tick(c: &mut Criterion) {
     let mut g = c.benchmark_group("swarm_tick");
     g.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_millis(500)).sample_size(20);
     for &n in &[10usize, 100, 1000, 10000] {
-        let (mut s, states) = setup(n, TickMethod::VirtualCore);
+        let (mut s, states) = setup(n, TickMethod::VirtualCore, 10);
         let mut t = 0.0;
         g.bench_with_input(BenchmarkId::new("virtual_core", n), &n, |b, _| {
             b.iter(|| {
@@ -79,10 +87,18 @@ fn tick(c: &mut Criterion) {
                 black_box(s.tick(black_box(&states), t))
             })
         });
-        if n <= 1000 {
-            let (mut s, states) = setup(n, TickMethod::Paper);
+    }
+    g.finish();
+    let mut g = c.benchmark_group("paper_vs_core");
+    g.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_millis(500)).sample_size(20);
+    for &n in &[100usize, 1000] {
+        for (name, method) in
+            [("virtual_core", TickMethod::VirtualCore), ("paper_pairwise", TickMethod::Paper)]
+        {
+            // One group of all N: the paper's every pair of UAVs.
+            let (mut s, states) = setup(n, method, n);
             let mut t = 0.0;
-            g.bench_with_input(BenchmarkId::new("paper_pairwise", n), &n, |b, _| {
+            g.bench_with_input(BenchmarkId::new(name, n), &n, |b, _| {
                 b.iter(|| {
                     t += 0.1;
                     black_box(s.tick(black_box(&states), t))

@@ -936,6 +936,8 @@ impl Swarm {
         // Beyond these gaps no brake can bind (its bound exceeds any speed
         // the vehicles fly: up to 1.1 v_max each, the setpoint's lead).
         let v_fly = 1.1 * self.params.v_max_mps.max(0.0);
+        // The commanded speed never exceeds v_max (output_velocity caps it).
+        let v_cmd_max = self.params.v_max_mps.max(0.0);
         let obstacle_reach_m = v_fly * react_s + v_fly * v_fly / (2.0 * a_brake);
         let pair_reach_m = 2.0 * v_fly * react_s + (2.0 * v_fly).powi(2) / (2.0 * a_brake);
         // Every UAV within rho_0 (repulsion) or within braking reach must be
@@ -1011,7 +1013,10 @@ impl Swarm {
                 }
                 let gap = h.distance_m - p.min_clearance_m;
                 if gap < obstacle_reach_m {
-                    brakes.push((-h.away, stopping_speed(gap, a_brake, react_s)));
+                    let bound = stopping_speed(gap, a_brake, react_s);
+                    if bound < v_cmd_max {
+                        brakes.push((-h.away, bound));
+                    }
                 }
                 f.obstacle += apf::obstacle_repulsion(
                     q,
@@ -1042,7 +1047,11 @@ impl Swarm {
                                 let e = (qj - q) / d;
                                 let vj = apf::finite_or_zero(states[j].vel.xy());
                                 let gap = d - p.min_separation_m;
-                                pair_brakes.push((j, e, vj.dot(&e) + stopping_speed(gap, a_brake, react_s)));
+                                let bound = vj.dot(&e) + stopping_speed(gap, a_brake, react_s);
+                                if bound < v_cmd_max {
+                                    // (a bound above the speed cap cannot bind)
+                                    pair_brakes.push((j, e, bound));
+                                }
                             }
                             if !(d < p.rho0_uav_m) {
                                 return;
@@ -1076,7 +1085,9 @@ impl Swarm {
             let v = output_velocity(p, f.total(), v_prev, q, goal, dt);
             // In index order, so the neighbour grid and the all-pairs
             // reference give the same result.
-            pair_brakes.sort_unstable_by_key(|b| b.0);
+            if pair_brakes.len() > 1 {
+                pair_brakes.sort_unstable_by_key(|b| b.0);
+            }
             brakes.extend(pair_brakes.iter().map(|b| (b.1, b.2)));
             let v = brake(v, &brakes, n_hard);
             if let Some(u) = self.uavs.get_mut(&s.id) {
