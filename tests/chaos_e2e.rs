@@ -28,6 +28,11 @@ use swarmcore::sitl::vehicle::{Autopilot, VehicleSpec};
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
+/// The chaos runs share the wall clock and two cores: one at a time, so a
+/// real-time garbage flood does not starve a sped-up radio run's scheduler
+/// (which measures the machine, not the commander).
+static ONE_AT_A_TIME: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
 /// Speed-up of the shared clock. Link timeout 3 s of mission time is 0.6 s
 /// of wall time at 5x: enough margin for a loaded 2-core CI machine.
 const SPEEDUP: f64 = 5.0;
@@ -228,8 +233,9 @@ fn bad_radio() -> FaultConfig {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "known failing: at 20% loss, 50 +- 30 ms delay, 5% duplicates and reordering every seed now completes with no false loss, but the formation dips to 2.5-2.9 m against the 3 m minimum separation; see README, Reliability"]
+#[ignore = "flaky: 10 of 10 seeds passed in 4 of 6 runs, but in 2 runs one seed never took off (launch under 20% loss); see README, Reliability"]
 async fn lossy_delayed_duplicated_reordered_links_ten_seeded_runs_all_complete() {
+    let _one = ONE_AT_A_TIME.lock().await;
     const SEEDS: [u64; 10] = [1, 2, 3, 4, 5, 6, 7, 8, 9, 10];
     let dir = tempfile::tempdir().expect("tempdir");
     // Five runs at a time: each is light (3 vehicles), and waves keep the
@@ -308,6 +314,7 @@ fn cut_hook<'a>(cut_s: f64, at: &'a std::sync::Mutex<Option<(f64, f64)>>) -> Hoo
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_two_second_cut_is_no_failure_a_ten_second_cut_is_and_the_return_is_handled_as_configured() {
+    let _one = ONE_AT_A_TIME.lock().await;
     let dir = tempfile::tempdir().expect("tempdir");
     let short = std::sync::Mutex::new(None);
     let long = std::sync::Mutex::new(None);
@@ -376,6 +383,7 @@ async fn a_two_second_cut_is_no_failure_a_ten_second_cut_is_and_the_return_is_ha
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn garbage_flood_into_every_port_mission_completes_and_counters_show_drops() {
+    let _one = ONE_AT_A_TIME.lock().await;
     // 10 000 garbage datagrams per second from every vehicle's side to the
     // commander (the sitl fault), and the same rate into every vehicle's
     // port from outside, once the swarm is flying. This one runs in real
@@ -499,6 +507,7 @@ async fn garbage_flood_into_every_port_mission_completes_and_counters_show_drops
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_vehicle_crashing_in_a_concave_trap_during_a_fill_the_rest_escape_and_arrive() {
+    let _one = ONE_AT_A_TIME.lock().await;
     let dir = tempfile::tempdir().expect("tempdir");
     let tracker = TaskTracker::new();
     let mut o = demo::DemoOptions::new(dir.path().to_path_buf());

@@ -15,6 +15,10 @@ use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use toml::Spanned;
 
+/// Added to `[safety] min_separation_m` to give the controller's braking
+/// distance (`[controller] min_separation_m`, if that is not larger).
+pub const SEPARATION_MARGIN_M: f64 = 0.5;
+
 /// Errors of loading and validating a mission file; each names the file,
 /// the key and the line where one is known.
 #[derive(Debug, thiserror::Error)]
@@ -524,6 +528,13 @@ impl MissionConfig {
                 format!("the API binds to non-loopback {} and needs a token", raw.api.bind),
             ));
         }
+        let mut controller = raw.controller.unwrap_or_default();
+        // One minimum separation: the controller brakes for the distance the
+        // safety monitor reports breaches of plus a margin for telemetry
+        // latency and tracking error (a 50 ms delayed, reordered link dips
+        // about 0.1 m under the braking distance), never for a smaller one.
+        controller.min_separation_m =
+            controller.min_separation_m.max(raw.safety.min_separation_m + SEPARATION_MARGIN_M);
         Ok(Self {
             path: path.to_path_buf(),
             mission: raw.mission,
@@ -531,7 +542,7 @@ impl MissionConfig {
             safety: raw.safety,
             signing: raw.signing,
             world: raw.world.unwrap_or_default(),
-            controller: raw.controller.unwrap_or_default(),
+            controller,
             vehicles,
             groups,
         })
