@@ -978,7 +978,7 @@ impl Session {
             CmdPurpose::Interval => self.intervals_done = self.intervals_done.saturating_add(1),
             CmdPurpose::Op => {
                 let at_s = p.refused.map(|(_, t)| t).unwrap_or(self.last_now_s);
-                self.on_op_command(p.cmd, outcome, reason.clone(), at_s)
+                self.on_op_command(p.cmd, outcome, reason.clone(), at_s, p.attempts)
             }
             CmdPurpose::OriginRequest | CmdPurpose::User => {}
         }
@@ -1157,7 +1157,14 @@ impl Session {
         }
     }
 
-    fn on_op_command(&mut self, cmd: MavCmd, outcome: CommandOutcome, reason: Option<String>, at_s: f64) {
+    fn on_op_command(
+        &mut self,
+        cmd: MavCmd,
+        outcome: CommandOutcome,
+        reason: Option<String>,
+        at_s: f64,
+        attempts: u32,
+    ) {
         let Some(op) = self.op.clone() else { return };
         let refused = !matches!(outcome, CommandOutcome::Accepted);
         match (op.launch, cmd) {
@@ -1177,8 +1184,14 @@ impl Session {
                 }
             }
             // A lost ack is not a refusal: the climb decides (Climb stage timeout).
+            // Nor is a refusal of a retry while armed: the first attempt may
+            // have been accepted (its ack lost) and the copter, already
+            // spooling up, refuses the second as "already flying".
             (_, MavCmd::MAV_CMD_NAV_TAKEOFF)
-                if refused && outcome != CommandOutcome::TimedOut && !self.flying =>
+                if refused
+                    && outcome != CommandOutcome::TimedOut
+                    && !self.flying
+                    && !(attempts > 1 && self.armed) =>
             {
                 let why = reason.or(op.last_reason).unwrap_or_else(|| format!("{outcome:?}"));
                 self.finish_op(Err(format!("takeoff refused: {why}")));
