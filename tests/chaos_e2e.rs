@@ -233,7 +233,7 @@ fn bad_radio() -> FaultConfig {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "flaky: 10 of 10 seeds passed in 4 of 6 runs, but in 2 runs one seed never took off (launch under 20% loss); see README, Reliability"]
+#[ignore = "flaky: after the launch fixes it passes most runs (every seed completes, no false loss, no breach), but not every run yet; see README, Reliability"]
 async fn lossy_delayed_duplicated_reordered_links_ten_seeded_runs_all_complete() {
     let _one = ONE_AT_A_TIME.lock().await;
     const SEEDS: [u64; 10] = [1, 2, 3, 4, 5, 6, 7, 8, 9, 10];

@@ -1187,9 +1187,10 @@ impl Session {
             // Nor is a refusal of a retry while armed: the first attempt may
             // have been accepted (its ack lost) and the copter, already
             // spooling up, refuses the second as "already flying".
+            // A Cancelled one was replaced by our own newer NAV_TAKEOFF.
             (_, MavCmd::MAV_CMD_NAV_TAKEOFF)
                 if refused
-                    && outcome != CommandOutcome::TimedOut
+                    && !matches!(outcome, CommandOutcome::TimedOut | CommandOutcome::Cancelled)
                     && !self.flying
                     && !(attempts > 1 && self.armed) =>
             {
