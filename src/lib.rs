@@ -8,6 +8,7 @@
 pub mod apf;
 pub mod api;
 pub mod commander;
+pub mod files;
 pub mod frame;
 pub mod link;
 pub mod logging;

@@ -33,10 +33,40 @@ enum Command {
     Ctl(swarmcore::api::cli::CtlArgs),
 }
 
-fn main() -> anyhow::Result<()> {
+/// A failed command prints its error chain on one line and exits 1; never a
+/// stack trace (RUST_BACKTRACE is often set on development machines, and a
+/// bad file is the user's to fix, not a crash).
+fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     swarmcore::logging::init(cli.log_format);
-    match cli.command {
+    match run(cli.command) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {}", one_line(&e));
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+/// The error and its causes, `: `-joined, leaving out a cause whose text
+/// the message already carries (our errors name their cause in their own
+/// text, as a user reads them in logs too).
+fn one_line(e: &anyhow::Error) -> String {
+    let mut line = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if !line.contains(&text) {
+            if !line.is_empty() {
+                line.push_str(": ");
+            }
+            line.push_str(&text);
+        }
+    }
+    line
+}
+
+fn run(command: Command) -> anyhow::Result<()> {
+    match command {
         Command::Sim(a) => swarmcore::sim::cli::sim(a),
         Command::Experiments(a) => swarmcore::sim::cli::experiments(a),
         Command::Check(a) => swarmcore::sim::cli::check(a),

@@ -7,6 +7,7 @@
 //! pressure and must be told exactly what to fix.
 
 use super::safety::SafetyConfig;
+use crate::files::line_col;
 use crate::frame::{Geodetic, Vec2};
 use crate::swarm::ControllerParams;
 use crate::world::MapConfig;
@@ -19,42 +20,10 @@ use toml::Spanned;
 /// distance (`[controller] min_separation_m`, if that is not larger).
 pub const SEPARATION_MARGIN_M: f64 = 0.5;
 
-/// Errors of loading and validating a mission file; each names the file,
-/// the key and the line where one is known.
-#[derive(Debug, thiserror::Error)]
-pub enum ConfigError {
-    /// The file could not be read.
-    #[error("{path}: {source}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// What went wrong.
-        source: std::io::Error,
-    },
-    /// The TOML is malformed, a key is unknown or a value has the wrong type.
-    #[error("{path}:{line}: {message}")]
-    Parse {
-        /// The file.
-        path: PathBuf,
-        /// 1-based line (0 when unknown).
-        line: usize,
-        /// The parser's message, naming the key.
-        message: String,
-    },
-    /// A value parses but is not usable (duplicate sysid, rate out of range,
-    /// target outside the geofence, ...).
-    #[error("{path}:{line}: {key}: {message}")]
-    Invalid {
-        /// The file.
-        path: PathBuf,
-        /// 1-based line (0 when unknown).
-        line: usize,
-        /// The key at fault, e.g. `vehicles[2].sysid`.
-        key: String,
-        /// What is wrong with it.
-        message: String,
-    },
-}
+/// Errors of loading and validating a mission file (the crate's one
+/// user-file error): each names the file, the key and the line where one is
+/// known.
+pub type ConfigError = crate::files::FileError;
 
 /// Where a vehicle (or a radio in front of several) is reached.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -350,32 +319,19 @@ pub struct MissionConfig {
     pub groups: Vec<GroupConfig>,
 }
 
-fn line_of(text: &str, offset: usize) -> usize {
-    text[..offset.min(text.len())].bytes().filter(|&b| b == b'\n').count() + 1
-}
-
 impl MissionConfig {
     /// Reads and validates a mission file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| ConfigError::Io { path: path.to_path_buf(), source })?;
+        let text = ConfigError::read(path)?;
         Self::parse(&text, path)
     }
 
     /// Parses and validates mission-file text; `path` names it in errors.
     pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
-        let raw: RawConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
-            path: path.to_path_buf(),
-            line: e.span().map(|s| line_of(text, s.start)).unwrap_or(0),
-            message: e.message().trim().to_string(),
-        })?;
-        let invalid =
-            |span: Option<std::ops::Range<usize>>, key: String, message: String| ConfigError::Invalid {
-                path: path.to_path_buf(),
-                line: span.map(|s| line_of(text, s.start)).unwrap_or(0),
-                key,
-                message,
-            };
+        let raw: RawConfig = toml::from_str(text).map_err(|e| ConfigError::from_toml(path, text, &e))?;
+        let invalid = |span: Option<std::ops::Range<usize>>, key: String, reason: String| {
+            ConfigError::invalid_at(path, span.map_or(0, |s| line_col(text, s.start).0), key, reason)
+        };
         let m = &raw.mission;
         if !(1.0..=50.0).contains(&m.rate_hz) {
             return Err(invalid(

@@ -32,12 +32,9 @@ pub fn default_config_path() -> PathBuf {
 /// Errors of setting the demo up.
 #[derive(Debug, thiserror::Error)]
 pub enum DemoError {
-    /// The mission file is bad.
+    /// The mission file, or the map or scenario it names, is bad.
     #[error(transparent)]
-    Config(#[from] super::config::ConfigError),
-    /// The paper scenario is bad.
-    #[error(transparent)]
-    Scenario(#[from] crate::sim::scenario::ScenarioError),
+    File(#[from] crate::files::FileError),
     /// The built-in fleet could not start.
     #[error(transparent)]
     Sitl(#[from] crate::sitl::fleet::SitlError),

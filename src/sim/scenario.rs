@@ -44,46 +44,9 @@ use crate::world::MapConfig;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-/// A scenario that cannot be used, naming the file, the key and the line.
-#[derive(Debug, thiserror::Error)]
-pub enum ScenarioError {
-    /// The file cannot be read.
-    #[error("{}: cannot read: {source}", path.display())]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// Why.
-        source: std::io::Error,
-    },
-    /// A TOML syntax error, an unknown key or a value of the wrong type.
-    #[error("{}:{line}:{column}: {message}", path.display())]
-    Toml {
-        /// The file.
-        path: PathBuf,
-        /// 1-based line.
-        line: usize,
-        /// 1-based column.
-        column: usize,
-        /// The parser's message (it names the key).
-        message: String,
-    },
-    /// A well-formed value that makes no sense (an unknown UAV in a group,
-    /// a negative step...).
-    #[error("{}:{line}: {key}: {reason}", path.display())]
-    Invalid {
-        /// The file.
-        path: PathBuf,
-        /// Best-effort 1-based line of the key (0 when unknown).
-        line: usize,
-        /// The key, e.g. `group[1].uavs`.
-        key: String,
-        /// What is wrong.
-        reason: String,
-    },
-    /// The `[world]` table's map cannot be loaded.
-    #[error(transparent)]
-    Map(#[from] crate::world::MapError),
-}
+/// A scenario that cannot be used, naming the file, the key and the line
+/// (the crate's one user-file error; a map it names reports the same way).
+pub type ScenarioError = crate::files::FileError;
 
 /// Timing, stop conditions and randomness of a run (`[sim]`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -300,26 +263,14 @@ pub struct Scenario {
 impl Scenario {
     /// Reads and validates a scenario file.
     pub fn load(path: &Path) -> Result<Self, ScenarioError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| ScenarioError::Io { path: path.to_path_buf(), source })?;
+        let text = ScenarioError::read(path)?;
         Self::from_str_at(path, &text)
     }
 
     /// Parses and validates scenario text; `path` names it in errors and
     /// anchors relative map paths.
     pub fn from_str_at(path: &Path, text: &str) -> Result<Self, ScenarioError> {
-        let mut s: Scenario = toml::from_str(text).map_err(|e| {
-            let (line, column) = match e.span() {
-                Some(span) => crate::world::error::line_col(text, span.start),
-                None => (0, 0),
-            };
-            ScenarioError::Toml {
-                path: path.to_path_buf(),
-                line,
-                column,
-                message: e.message().trim().to_string(),
-            }
-        })?;
+        let mut s: Scenario = toml::from_str(text).map_err(|e| ScenarioError::from_toml(path, text, &e))?;
         s.path = path.to_path_buf();
         s.text = text.to_string();
         s.validate()?;
@@ -367,12 +318,7 @@ impl Scenario {
     }
 
     fn invalid(&self, header: &str, nth: usize, key: &str, label: String, reason: String) -> ScenarioError {
-        ScenarioError::Invalid {
-            path: self.path.clone(),
-            line: self.line_of(header, nth, key),
-            key: label,
-            reason,
-        }
+        ScenarioError::invalid_at(&self.path, self.line_of(header, nth, key), label, reason)
     }
 
     fn validate(&self) -> Result<(), ScenarioError> {

@@ -182,8 +182,7 @@ impl MapConfig {
     /// Reads a map TOML file (the `[world]` table's keys at top level, or
     /// under `[world]`). Errors name the file, line and column.
     pub fn from_toml_file(path: &Path) -> Result<Self, MapError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| MapError::Io { path: path.to_path_buf(), source })?;
+        let text = MapError::read(path)?;
         Self::from_toml_str(path, &text)
     }
 
@@ -321,8 +320,7 @@ impl Default for GeoJsonOptions {
 
 /// Reads a GeoJSON file of building footprints (see [`parse_geojson`]).
 pub fn load_geojson(path: &Path, opts: &GeoJsonOptions) -> Result<Vec<Obstacle>, MapError> {
-    let text =
-        std::fs::read_to_string(path).map_err(|source| MapError::Io { path: path.to_path_buf(), source })?;
+    let text = MapError::read(path)?;
     parse_geojson(path, &text, opts)
 }
 

@@ -41,9 +41,10 @@ pub struct RosMapYaml {
 }
 
 fn parse_scalar(path: &Path, key: &str, line: usize, v: &str) -> Result<f64, MapError> {
-    v.parse::<f64>().ok().filter(|x| x.is_finite()).ok_or_else(|| {
-        MapError::invalid(path, format!("line {line}: {key}"), format!("expected a number, got `{v}`"))
-    })
+    v.parse::<f64>()
+        .ok()
+        .filter(|x| x.is_finite())
+        .ok_or_else(|| MapError::invalid_at(path, line, key, format!("expected a number, got `{v}`")))
 }
 
 /// Parses a map_server yaml. It is a flat `key: value` file; we read it by
@@ -62,9 +63,10 @@ pub fn parse_yaml(path: &Path, text: &str) -> Result<RosMapYaml, MapError> {
             continue;
         }
         let Some((key, value)) = l.split_once(':') else {
-            return Err(MapError::invalid(
+            return Err(MapError::invalid_at(
                 path,
-                format!("line {line}"),
+                line,
+                "yaml",
                 format!("expected `key: value`, got `{l}`"),
             ));
         };
@@ -74,19 +76,16 @@ pub fn parse_yaml(path: &Path, text: &str) -> Result<RosMapYaml, MapError> {
             "resolution" => resolution = Some(parse_scalar(path, key, line, value)?),
             "origin" => {
                 let inner = value.strip_prefix('[').and_then(|v| v.strip_suffix(']')).ok_or_else(|| {
-                    MapError::invalid(
-                        path,
-                        format!("line {line}: origin"),
-                        format!("expected [x, y, yaw], got `{value}`"),
-                    )
+                    MapError::invalid_at(path, line, "origin", format!("expected [x, y, yaw], got `{value}`"))
                 })?;
                 let nums: Result<Vec<f64>, _> =
                     inner.split(',').map(|s| parse_scalar(path, key, line, s.trim())).collect();
                 let nums = nums?;
                 if nums.len() != 3 {
-                    return Err(MapError::invalid(
+                    return Err(MapError::invalid_at(
                         path,
-                        format!("line {line}: origin"),
+                        line,
+                        "origin",
                         format!("expected 3 numbers [x, y, yaw], got {}", nums.len()),
                     ));
                 }
@@ -97,9 +96,10 @@ pub fn parse_yaml(path: &Path, text: &str) -> Result<RosMapYaml, MapError> {
                     "0" | "false" | "False" => false,
                     "1" | "true" | "True" => true,
                     _ => {
-                        return Err(MapError::invalid(
+                        return Err(MapError::invalid_at(
                             path,
-                            format!("line {line}: negate"),
+                            line,
+                            "negate",
                             format!("expected 0 or 1, got `{value}`"),
                         ))
                     }
@@ -159,8 +159,7 @@ pub fn parse_yaml(path: &Path, text: &str) -> Result<RosMapYaml, MapError> {
 /// frame (see the module doc for the axes). `unknown_occupied` decides
 /// what the grey "unknown" pixels are.
 pub fn load_ros_map(yaml_path: &Path, unknown_occupied: bool) -> Result<OccupancyRaster, MapError> {
-    let text = std::fs::read_to_string(yaml_path)
-        .map_err(|source| MapError::Io { path: yaml_path.to_path_buf(), source })?;
+    let text = MapError::read(yaml_path)?;
     let y = parse_yaml(yaml_path, &text)?;
     if !y.image.exists() {
         return Err(MapError::invalid(yaml_path, "image", format!("{} does not exist", y.image.display())));
