@@ -178,22 +178,41 @@ impl Fleet {
 
     async fn recv_loop(self, idx: usize, socket: Arc<UdpSocket>) {
         let mut buf = vec![0u8; 65_536];
+        let mut batch = Batch::default();
+        let mut touched = Vec::new();
         loop {
             let r = tokio::select! {
                 _ = self.token.cancelled() => break,
-                r = socket.recv_from(&mut buf) => r,
+                r = socket.readable() => r,
             };
-            match r {
-                Ok((n, addr)) => {
-                    let now = self.now_s();
-                    let evs = self.lock().on_datagram(idx, &buf[..n], addr, now);
-                    self.emit(evs);
+            if let Err(e) = r {
+                tracing::debug!(error = %e, "udp readiness error");
+                tokio::time::sleep(Duration::from_millis(10)).await;
+                continue;
+            }
+            // Drain what the socket holds (bounded, so a flood cannot starve
+            // the other tasks), then hand the batch over under one lock.
+            batch.clear();
+            let mut failed = false;
+            while batch.len() < MAX_BATCH {
+                match socket.try_recv_from(&mut buf) {
+                    Ok((n, addr)) => batch.push(&buf[..n], addr),
+                    Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break,
+                    Err(e) => {
+                        // ICMP port unreachable on a udpout peer that is not up yet, etc.
+                        tracing::debug!(error = %e, "udp recv error");
+                        failed = true;
+                        break;
+                    }
                 }
-                Err(e) => {
-                    // ICMP port unreachable on a udpout peer that is not up yet, etc.
-                    tracing::debug!(error = %e, "udp recv error");
-                    tokio::time::sleep(Duration::from_millis(10)).await;
-                }
+            }
+            if batch.len() > 0 {
+                let now = self.now_s();
+                let evs = self.lock().on_datagrams(idx, &batch, now, &mut touched);
+                self.emit(evs);
+            }
+            if failed {
+                tokio::time::sleep(Duration::from_millis(10)).await;
             }
         }
     }
@@ -283,7 +302,8 @@ impl Fleet {
         let sess = sessions.get_mut(&sysid).ok_or(LinkError::UnknownVehicle(sysid))?;
         let r = f(sess, now);
         transport.flush_session(sysid, sess);
-        let evs = st.collect_events();
+        // Only this session was touched: collect its events alone.
+        let evs = st.collect_events_of(&[sysid]);
         drop(st);
         self.emit(evs);
         r
@@ -390,20 +410,70 @@ fn new_session(cfg: &FleetConfig, mission: Option<NedFrame>, sysid: u8, now: f64
     Session::new(sc, now)
 }
 
+/// Most datagrams one receive wake-up drains before it hands them over.
+const MAX_BATCH: usize = 64;
+
+/// Datagrams drained from one socket in one wake-up: their bytes back to
+/// back in one reused buffer (no allocation per datagram once warm).
+#[derive(Default)]
+struct Batch {
+    bytes: Vec<u8>,
+    /// (end offset in `bytes`, sender) of each datagram.
+    ends: Vec<(usize, SocketAddr)>,
+}
+
+impl Batch {
+    fn clear(&mut self) {
+        self.bytes.clear();
+        self.ends.clear();
+    }
+
+    fn len(&self) -> usize {
+        self.ends.len()
+    }
+
+    fn push(&mut self, data: &[u8], from: SocketAddr) {
+        self.bytes.extend_from_slice(data);
+        self.ends.push((self.bytes.len(), from));
+    }
+
+    fn iter(&self) -> impl Iterator<Item = (&[u8], SocketAddr)> {
+        let mut start = 0;
+        self.ends.iter().map(move |&(end, from)| {
+            let d = &self.bytes[start..end];
+            start = end;
+            (d, from)
+        })
+    }
+}
+
 impl State {
+    /// Events of every session (after the poll timer visited them all).
     fn collect_events(&mut self) -> Vec<FleetEvent> {
         let mut out = Vec::new();
         let mut learned: Option<Geodetic> = None;
         for (s, sess) in self.sessions.iter_mut() {
-            for e in sess.drain_events() {
-                if let SessionEvent::OriginLearned { origin: Some(o), .. } = &e {
-                    if self.mission.is_none() && learned.is_none() {
-                        learned = Some(*o);
-                    }
-                }
-                out.push(FleetEvent::Vehicle { sysid: *s, event: e });
+            drain_session_events(*s, sess, self.mission.is_none(), &mut learned, &mut out);
+        }
+        self.finish_events(learned, out)
+    }
+
+    /// Events of these sessions only: the ones a datagram or a call touched
+    /// (no other session can have new events), so a datagram costs the same
+    /// whether the network holds 3 vehicles or 250.
+    fn collect_events_of(&mut self, sysids: &[u8]) -> Vec<FleetEvent> {
+        let mut out = Vec::new();
+        let mut learned: Option<Geodetic> = None;
+        for s in sysids {
+            if let Some(sess) = self.sessions.get_mut(s) {
+                drain_session_events(*s, sess, self.mission.is_none(), &mut learned, &mut out);
             }
         }
+        self.finish_events(learned, out)
+    }
+
+    /// Sets the mission origin from the first learned EKF origin.
+    fn finish_events(&mut self, learned: Option<Geodetic>, mut out: Vec<FleetEvent>) -> Vec<FleetEvent> {
         if let Some(o) = learned {
             // The first vehicle's EKF origin becomes the mission origin.
             let m = NedFrame::new(o);
@@ -421,25 +491,88 @@ impl State {
         out
     }
 
-    fn on_datagram(&mut self, idx: usize, data: &[u8], addr: SocketAddr, now: f64) -> Vec<FleetEvent> {
+    /// Hands a batch of datagrams from endpoint `idx` to the sessions, then
+    /// sends what the touched sessions queued and collects their events.
+    /// `touched` is scratch space kept by the caller.
+    fn on_datagrams(
+        &mut self,
+        idx: usize,
+        batch: &Batch,
+        now: f64,
+        touched: &mut Vec<u8>,
+    ) -> Vec<FleetEvent> {
+        let mut events = Vec::new();
+        for (data, addr) in batch.iter() {
+            self.on_datagram(idx, data, addr, now, &mut events);
+            if self.mission.is_none() {
+                // Until the mission origin is known, settle after every
+                // datagram: the first learned EKF origin must become every
+                // session's mission frame before the next vehicle's arrives.
+                self.settle(touched, &mut events);
+            }
+        }
+        self.settle(touched, &mut events);
+        events
+    }
+
+    /// Decodes one datagram and hands its frames to their sessions
+    /// (discovering new vehicles); routing events go to `events`.
+    fn on_datagram(
+        &mut self,
+        idx: usize,
+        data: &[u8],
+        addr: SocketAddr,
+        now: f64,
+        events: &mut Vec<FleetEvent>,
+    ) {
         let mut transport_events = Vec::new();
         let State { transport, sessions, mission, cfg } = self;
         let mission = *mission;
         let mut discover = |sysid: u8, now: f64| Some(new_session(cfg, mission, sysid, now));
         transport.on_datagram(idx, data, addr, now, sessions, &mut discover, &mut transport_events);
-        transport.transmit(sessions);
-        let mut events: Vec<FleetEvent> = transport_events
-            .into_iter()
-            .map(|e| match e {
-                TransportEvent::DuplicateSysid { sysid, first, second } => {
-                    FleetEvent::DuplicateSysid { sysid, first, second }
-                }
-                TransportEvent::UnexpectedSysid { sysid, endpoint } => {
-                    FleetEvent::UnexpectedSysid { sysid, endpoint }
-                }
-            })
-            .collect();
-        events.extend(self.collect_events());
-        events
+        events.extend(transport_events.into_iter().map(|e| match e {
+            TransportEvent::DuplicateSysid { sysid, first, second } => {
+                FleetEvent::DuplicateSysid { sysid, first, second }
+            }
+            TransportEvent::UnexpectedSysid { sysid, endpoint } => {
+                FleetEvent::UnexpectedSysid { sysid, endpoint }
+            }
+        }));
+    }
+
+    /// Sends what the sessions touched since the last settle queued, and
+    /// collects their events.
+    fn settle(&mut self, touched: &mut Vec<u8>, events: &mut Vec<FleetEvent>) {
+        touched.clear();
+        self.transport.take_touched(touched);
+        if touched.is_empty() {
+            return;
+        }
+        let State { transport, sessions, .. } = self;
+        for s in touched.iter() {
+            if let Some(sess) = sessions.get_mut(s) {
+                transport.flush_session(*s, sess);
+            }
+        }
+        events.extend(self.collect_events_of(touched));
+    }
+}
+
+/// Moves one session's events into `out`; notes the first learned EKF
+/// origin while the mission frame is still unset.
+fn drain_session_events(
+    sysid: u8,
+    sess: &mut Session,
+    mission_unset: bool,
+    learned: &mut Option<Geodetic>,
+    out: &mut Vec<FleetEvent>,
+) {
+    while let Some(e) = sess.poll_event() {
+        if let SessionEvent::OriginLearned { origin: Some(o), .. } = &e {
+            if mission_unset && learned.is_none() {
+                *learned = Some(*o);
+            }
+        }
+        out.push(FleetEvent::Vehicle { sysid, event: e });
     }
 }

@@ -221,6 +221,13 @@ pub struct Transport {
     tlog: Option<TlogWriter>,
     inbox: Option<mpsc::Receiver<Datagram>>,
     scratch: Vec<Frame>,
+    /// Sysids whose sessions took a frame since the last
+    /// [`Transport::take_touched`] (or full [`Transport::transmit`]): only
+    /// those can have new frames to send or events, so a caller need not
+    /// visit every session per datagram.
+    touched: Vec<u8>,
+    /// Membership bitmap of `touched` (one bit per sysid).
+    touched_mask: [u64; 4],
     unix_us_at_start: u64,
 }
 
@@ -283,6 +290,8 @@ impl Transport {
             tlog: cfg.tlog,
             inbox: None,
             scratch: Vec::new(),
+            touched: Vec::new(),
+            touched_mask: [0; 4],
             unix_us_at_start: unix_us(),
         })
     }
@@ -403,8 +412,25 @@ impl Transport {
                 continue;
             };
             sess.handle_frame(now_s, &f);
+            self.mark_touched(f.sysid);
         }
         self.scratch = frames;
+    }
+
+    fn mark_touched(&mut self, sysid: u8) {
+        let (word, bit) = (usize::from(sysid) / 64, 1u64 << (sysid % 64));
+        if self.touched_mask[word] & bit == 0 {
+            self.touched_mask[word] |= bit;
+            self.touched.push(sysid);
+        }
+    }
+
+    /// Moves the sysids whose sessions took a frame since the last call into
+    /// `out` (appended, each once, in the order first heard): the sessions
+    /// that may have frames to send or events after [`Transport::on_datagram`].
+    pub fn take_touched(&mut self, out: &mut Vec<u8>) {
+        out.append(&mut self.touched);
+        self.touched_mask = [0; 4];
     }
 
     /// Routing policy: is this valid frame from a sender we serve?
@@ -420,7 +446,6 @@ impl Transport {
         events: &mut Vec<TransportEvent>,
     ) -> bool {
         let sysid = f.sysid;
-        let ep_name = self.endpoints[idx].name.clone();
         if let EndpointSpec::UdpOut(peer) = self.endpoints[idx].spec {
             if addr != peer {
                 return false; // a frame from an address we never talked to
@@ -429,6 +454,7 @@ impl Transport {
         match self.owner.get(&sysid).copied() {
             Some(o) if o != idx => {
                 if self.reported.insert((sysid, idx as u8)) {
+                    let ep_name = self.endpoints[idx].name.clone();
                     let first = self.endpoints[o].name.clone();
                     tracing::error!(sysid, %first, second = %ep_name, "sysid heard on two endpoints: configuration error");
                     events.push(TransportEvent::DuplicateSysid { sysid, first, second: ep_name });
@@ -440,6 +466,7 @@ impl Transport {
                 let ep = &self.endpoints[idx];
                 if !ep.expected.is_empty() || self.expects_elsewhere() {
                     if self.reported.insert((sysid, 255)) {
+                        let ep_name = ep.name.clone();
                         tracing::warn!(sysid, endpoint = %ep_name, "unexpected sysid ignored");
                         events.push(TransportEvent::UnexpectedSysid { sysid, endpoint: ep_name });
                     }
@@ -536,25 +563,32 @@ impl Transport {
 
     /// Sends every frame one session has queued to its vehicle.
     pub fn flush_session(&mut self, sysid: u8, session: &mut Session) {
-        let frames = session.drain_transmit();
-        if frames.is_empty() {
-            return;
-        }
+        // Frame by frame: no list allocated per flush (this runs per setpoint).
+        let Some(first) = session.poll_transmit() else { return };
         match self.route(sysid) {
             Some((idx, addr)) => {
-                for f in frames {
+                self.send_to(idx, addr, &first);
+                while let Some(f) = session.poll_transmit() {
                     self.send_to(idx, addr, &f);
                 }
             }
-            None => self.counters.dropped += frames.len() as u64,
+            None => {
+                self.counters.dropped += 1;
+                while session.poll_transmit().is_some() {
+                    self.counters.dropped += 1;
+                }
+            }
         }
     }
 
-    /// Sends every frame the sessions have queued.
+    /// Sends every frame the sessions have queued (and forgets which
+    /// sessions were touched: every one has been visited).
     pub fn transmit(&mut self, sessions: &mut BTreeMap<u8, Session>) {
         for (sysid, s) in sessions.iter_mut() {
             self.flush_session(*sysid, s);
         }
+        self.touched.clear();
+        self.touched_mask = [0; 4];
     }
 
     /// Socket-level counters (each vehicle's own are in its session).
