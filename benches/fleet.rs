@@ -20,9 +20,16 @@ const PER_NETWORK: u8 = 250;
 const RATE_HZ: f64 = 10.0;
 const MEASURE_S: f64 = 10.0;
 
-/// User + system CPU seconds of this process so far (Linux).
+/// User + system CPU seconds of this process so far, every thread, never
+/// its children (Linux).
 fn cpu_s() -> f64 {
-    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    proc_cpu_s("self")
+}
+
+/// User + system CPU seconds of process `pid` ("self" or a number) so far,
+/// from /proc/PID/stat (utime and stime; cutime and cstime are not added).
+fn proc_cpu_s(pid: &str) -> f64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
     // Fields after the parenthesised command name: utime is the 14th field, stime the 15th.
     let rest = stat.rsplit_once(')').map(|(_, r)| r).unwrap_or("");
     let f: Vec<&str> = rest.split_whitespace().collect();
@@ -87,7 +94,14 @@ async fn main() {
     // 10 Hz setpoints to every vehicle: hold where it is, in the mission frame.
     let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / RATE_HZ));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    let (t0, c0) = (Instant::now(), cpu_s());
+    let totals = |fleets: &[Fleet]| {
+        fleets.iter().map(Fleet::counters).fold((0u64, 0u64, 0u64, 0u64), |a, c| {
+            (a.0 + c.datagrams_in, a.1 + c.frames_in, a.2 + c.frames_out, a.3 + c.dropped)
+        })
+    };
+    let before = totals(&fleets);
+    let children_cpu_s = |c: &Children| c.0.iter().map(|ch| proc_cpu_s(&ch.id().to_string())).sum::<f64>();
+    let (t0, c0, k0) = (Instant::now(), cpu_s(), children_cpu_s(&children));
     let mut sent = 0u64;
     let mut refused = 0u64;
     while t0.elapsed().as_secs_f64() < MEASURE_S {
@@ -108,13 +122,26 @@ async fn main() {
     }
     let wall = t0.elapsed().as_secs_f64();
     let cpu = cpu_s() - c0;
-    let frames_in: u64 = fleets.iter().map(|f| f.counters().frames_in).sum();
+    let autopilots_cpu = children_cpu_s(&children) - k0;
+    let after = totals(&fleets);
+    // What the link really did in the measured window: every frame in was
+    // parsed and handed to its session, every frame out built and sent.
+    let rate = |a: u64, b: u64| (a - b) as f64 / wall;
     println!(
-        "fleet: {n_ready} vehicles, {wall:.1} s: {:.0} setpoints/s sent ({refused} refused), {:.0} frames/s in since start",
+        "fleet: {n_ready} vehicles, {wall:.1} s: {:.0} setpoints/s ({refused} refused); \
+         {:.0} datagrams/s and {:.0} frames/s in, {:.0} frames/s out, {} not sent",
         sent as f64 / wall,
-        frames_in as f64 / (wall + 1.0),
+        rate(after.0, before.0),
+        rate(after.1, before.1),
+        rate(after.2, before.2),
+        after.3 - before.3,
     );
     println!("fleet: link CPU {:.3} core-seconds per second of flight (target < 0.25)", cpu / wall);
+    println!(
+        "fleet: (not counted: the {} autopilot processes used {:.3} core)",
+        children.0.len(),
+        autopilots_cpu / wall
+    );
     token.cancel();
     for f in &fleets {
         f.wait().await;
