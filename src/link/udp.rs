@@ -23,6 +23,9 @@ use super::codec::{DecodeCounters, Decoder, Frame, MavMessage};
 use super::session::{Session, SetpointError};
 use super::tlog::{TlogError, TlogWriter};
 
+/// Number of MAVLink system ids (the size of the per-sysid tables).
+const SYSIDS: usize = 256;
+
 /// Component id of a ground station (MAV_COMP_ID_MISSIONPLANNER): its frames
 /// never move a vehicle's reply address.
 const GCS_COMPID: u8 = 190;
@@ -207,14 +210,16 @@ struct Endpoint {
     expected: HashSet<u8>,
     decoder: Decoder,
     /// sysid -> (address, last heard).
-    peers: HashMap<u8, (SocketAddr, f64)>,
+    /// Indexed by sysid (a table, not a hash map: it is read per frame).
+    peers: Vec<Option<(SocketAddr, f64)>>,
 }
 
 /// The open endpoints, the reply table and the tlog.
 pub struct Transport {
     endpoints: Vec<Endpoint>,
     /// sysid -> endpoint index that owns it.
-    owner: HashMap<u8, usize>,
+    /// Indexed by sysid (read per frame and per send).
+    owner: Vec<Option<usize>>,
     reported: HashSet<(u8, u8)>,
     gcs_sysid: u8,
     counters: TransportCounters,
@@ -272,13 +277,13 @@ impl Transport {
                 socket: Arc::new(socket),
                 expected: ep.expected_sysids.iter().copied().collect(),
                 decoder: Decoder::new(),
-                peers: HashMap::new(),
+                peers: vec![None; SYSIDS],
             });
         }
-        let mut owner = HashMap::new();
+        let mut owner = vec![None; SYSIDS];
         for (i, ep) in endpoints.iter().enumerate() {
             for &s in &ep.expected {
-                owner.insert(s, i);
+                owner[usize::from(s)] = Some(i);
             }
         }
         Ok(Self {
@@ -303,9 +308,7 @@ impl Transport {
 
     /// The sysids expected on some endpoint.
     pub fn expected_sysids(&self) -> Vec<u8> {
-        let mut v: Vec<u8> = self.owner.keys().copied().collect();
-        v.sort_unstable();
-        v
+        (0..=u8::MAX).filter(|&s| self.owner[usize::from(s)].is_some()).collect()
     }
 
     /// The sockets, in config order (for callers that run their own receive tasks).
@@ -451,7 +454,7 @@ impl Transport {
                 return false; // a frame from an address we never talked to
             }
         }
-        match self.owner.get(&sysid).copied() {
+        match self.owner[usize::from(sysid)] {
             Some(o) if o != idx => {
                 if self.reported.insert((sysid, idx as u8)) {
                     let ep_name = self.endpoints[idx].name.clone();
@@ -486,12 +489,13 @@ impl Transport {
                         None => return false,
                     }
                 }
-                self.owner.insert(sysid, idx);
+                self.owner[usize::from(sysid)] = Some(idx);
             }
         }
         let ep = &mut self.endpoints[idx];
         if let (EndpointSpec::UdpIn(_), false) = (ep.spec, f.compid == GCS_COMPID) {
-            match ep.peers.get(&sysid).copied() {
+            let peer = &mut ep.peers[usize::from(sysid)];
+            match *peer {
                 Some((old, last)) if old != addr && now - last < 1.0 => {
                     // Two senders with one sysid at once: report, keep the first.
                     if self.reported.insert((sysid, 254)) {
@@ -503,7 +507,7 @@ impl Transport {
                     return false;
                 }
                 _ => {
-                    ep.peers.insert(sysid, (addr, now));
+                    *peer = Some((addr, now));
                 }
             }
         }
@@ -518,11 +522,11 @@ impl Transport {
 
     /// The endpoint index and reply address of a vehicle, once known.
     pub fn route(&self, sysid: u8) -> Option<(usize, SocketAddr)> {
-        let idx = *self.owner.get(&sysid)?;
+        let idx = self.owner[usize::from(sysid)]?;
         let ep = &self.endpoints[idx];
         match ep.spec {
             EndpointSpec::UdpOut(a) => Some((idx, a)),
-            EndpointSpec::UdpIn(_) => ep.peers.get(&sysid).map(|(a, _)| (idx, *a)),
+            EndpointSpec::UdpIn(_) => ep.peers[usize::from(sysid)].map(|(a, _)| (idx, a)),
         }
     }
 
