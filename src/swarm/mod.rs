@@ -311,11 +311,18 @@ impl Uav {
     }
 }
 
-/// Uniform neighbour grid (cell side >= rho_0): every neighbour within rho_0
-/// of a UAV is in the 3 x 3 cells around it. Dense (a counting sort into
-/// `nx * ny` cells, O(1) per query) when the swarm's extent allows, else
-/// sparse (keys sorted by cell, three binary searches per query) so that
+/// Uniform neighbour grid (cell side >= the query reach): every neighbour
+/// within reach of a UAV is in the 3 x 3 cells around it, and a query
+/// visits only those of them that the reach's box around the point
+/// touches. Built each tick by a counting sort into flat arrays reused
+/// across ticks (no per-tick allocation once warm): the UAVs' positions lie
+/// in cell order in one contiguous array, so a query scans memory linearly.
+/// Dense (`nx * ny` cells, O(1) per query) when the swarm's extent allows,
+/// else sparse (keys sorted by cell, two binary searches per row) so that
 /// one far outlier cannot blow up the memory.
+///
+/// Visiting order, which fixes the order forces are summed in: cell rows
+/// by ascending x, then ascending y, then ascending UAV index within a cell.
 #[derive(Debug, Clone, Default)]
 struct NeighbourGrid {
     cell_m: f64,
@@ -324,14 +331,27 @@ struct NeighbourGrid {
     y0: i64,
     nx: usize,
     ny: usize,
-    /// Dense: first item of each cell (len nx * ny + 1).
+    /// Dense: first slot of each cell (len nx * ny + 1).
     start: Vec<u32>,
-    /// Dense: UAV indices grouped by cell.
-    items: Vec<u32>,
-    /// Per UAV: its (cx, cy), or None.
+    /// Dense: scratch cursor of the counting sort (len nx * ny).
+    cursor: Vec<u32>,
+    /// Per slot (cell order): the UAV's index in the tick's states.
+    order: Vec<u32>,
+    /// Per slot: the UAV's position.
+    pts: Vec<Vec2>,
+    /// Per UAV (state index): its cell, or None without a usable position.
     cells: Vec<Option<(i64, i64)>>,
-    /// Sparse: (cx, cy, index) sorted.
-    keys: Vec<(i64, i64, usize)>,
+    /// Sparse: per slot, its cell (sorted), and the sort's scratch.
+    keys: Vec<(i64, i64)>,
+    sort: Vec<(i64, i64, u32)>,
+    /// Per slot: the UAV's velocity (made finite), for the pair brake.
+    vel: Vec<Vec2>,
+    /// Per slot: squared distance from which on this UAV's brake cannot
+    /// bind on a neighbour, whatever the direction (see `set_cuts`).
+    brake_sq: Vec<f64>,
+    /// Per slot: squared distance from which on the UAV neither repels nor
+    /// brakes a neighbour (at most the query reach squared).
+    cut_sq: Vec<f64>,
 }
 
 impl NeighbourGrid {
@@ -356,6 +376,8 @@ impl NeighbourGrid {
         let span = |a: i64, b: i64| (b as i128 - a as i128 + 1).max(0) as u128;
         let area = if n > 0 { span(lo.0, hi.0) * span(lo.1, hi.1) } else { 0 };
         self.dense = n > 0 && area <= (4 * n + 1024) as u128;
+        self.order.clear();
+        self.pts.clear();
         if self.dense {
             self.x0 = lo.0;
             self.y0 = lo.1;
@@ -371,56 +393,130 @@ impl NeighbourGrid {
             for c in 0..nc {
                 self.start[c + 1] += self.start[c];
             }
-            self.items.clear();
-            self.items.resize(n, 0);
-            let mut fill = self.start.clone();
-            for (i, cell) in self.cells.iter().enumerate() {
-                if let Some((a, b)) = cell {
+            self.order.resize(n, 0);
+            self.pts.resize(n, Vec2::zeros());
+            self.cursor.clear();
+            self.cursor.extend_from_slice(&self.start[..nc]);
+            for (i, (cell, p)) in self.cells.iter().zip(pos).enumerate() {
+                if let (Some((a, b)), Some(p)) = (cell, p) {
                     let c = (a - self.x0) as usize * self.ny + (b - self.y0) as usize;
-                    self.items[fill[c] as usize] = i as u32;
-                    fill[c] += 1;
+                    let k = self.cursor[c] as usize;
+                    self.order[k] = i as u32;
+                    self.pts[k] = *p;
+                    self.cursor[c] += 1;
                 }
             }
         } else {
-            self.keys.clear();
+            self.sort.clear();
             for (i, c) in self.cells.iter().enumerate() {
                 if let Some((a, b)) = c {
-                    self.keys.push((*a, *b, i));
+                    self.sort.push((*a, *b, i as u32));
                 }
             }
-            self.keys.sort_unstable();
+            self.sort.sort_unstable();
+            self.keys.clear();
+            for &(a, b, i) in &self.sort {
+                self.keys.push((a, b));
+                self.order.push(i);
+                self.pts.push(pos[i as usize].unwrap_or_else(Vec2::zeros));
+            }
         }
     }
 
-    fn for_each_near(&self, p: Vec2, mut f: impl FnMut(usize)) {
+    /// Fills each slot's velocity and cuts. The pair brake of UAV `i` on
+    /// neighbour `j` at distance `d` binds only if `v_j . e +
+    /// stopping_speed(d - min_sep) < v_cmd_max`, and `v_j . e >= -|v_j|`:
+    /// with `c = v_cmd_max + |v_j|` (widened by a rounding margin) it cannot
+    /// bind once the gap reaches `c react + c^2 / (2 a)`, where
+    /// `stopping_speed` reaches `c`. Repulsion acts only below rho_0. So a
+    /// neighbour beyond both is skipped on its squared distance, with the
+    /// same result as evaluating it.
+    fn set_cuts(
+        &mut self,
+        states: &[UavState],
+        p: &ControllerParams,
+        reach_sq: f64,
+        v_cmd_max: f64,
+        a_mps2: f64,
+        react_s: f64,
+    ) {
+        // The same floors as `stopping_speed`.
+        let a = if a_mps2.is_finite() { a_mps2.max(1e-6) } else { 1e-6 };
+        let r = if react_s.is_finite() { react_s.max(1e-3) } else { 1e-3 };
+        let rho0_sq = p.rho0_uav_m * p.rho0_uav_m * (1.0 + 1e-12);
+        self.vel.clear();
+        self.brake_sq.clear();
+        self.cut_sq.clear();
+        for &j in &self.order {
+            let vj = apf::finite_or_zero(states[j as usize].vel.xy());
+            let c = (v_cmd_max + vj.norm()) * (1.0 + 1e-9) + 1e-9 * (1.0 + a * r);
+            let gap = (c * r + c * c / (2.0 * a)) * (1.0 + 1e-9) + 1e-9;
+            let rb = p.min_separation_m + gap;
+            let brake_sq =
+                if rb.is_finite() && rb > 0.0 { rb * rb * (1.0 + 1e-9) + 1e-9 } else { f64::INFINITY };
+            let m = rho0_sq.max(brake_sq);
+            // (NaN reach: nothing passes, as in the unfiltered test.)
+            let cut = if m < reach_sq { m } else { reach_sq };
+            self.vel.push(vj);
+            self.brake_sq.push(brake_sq);
+            self.cut_sq.push(cut);
+        }
+    }
+
+    /// Cell range `[lo, hi]` along one axis that a reach of `r_m` around
+    /// coordinate `x` touches, within the 3 x 3 block around cell `c`
+    /// (widened by a rounding margin: an extra cell only costs a scan).
+    fn axis_range(&self, x: f64, r_m: f64, c: i64) -> (i64, i64) {
+        let (lo3, hi3) = (c.saturating_sub(1), c.saturating_add(1));
+        if !(r_m.is_finite() && r_m >= 0.0) {
+            return (lo3, hi3);
+        }
+        let u = x / self.cell_m;
+        let w = r_m / self.cell_m;
+        let margin = 1e-9 * (1.0 + u.abs() + w);
+        let lo = (u - w - margin).floor();
+        let hi = (u + w + margin).floor();
+        // (Float to int casts saturate; NaN casts to 0 but cannot occur for
+        // finite x and r_m.)
+        (lo3.max(lo as i64), hi3.min(hi as i64))
+    }
+
+    /// Calls `f(a, b)` for every run of slots `a..b` holding the UAVs of the
+    /// cells around `p` that a reach of `r_m` touches, in visiting order.
+    fn for_each_run(&self, p: Vec2, r_m: f64, mut f: impl FnMut(usize, usize)) {
         let (cx, cy) = self.key(p);
+        let (xlo, xhi) = self.axis_range(p.x, r_m, cx);
+        let (ylo, yhi) = self.axis_range(p.y, r_m, cy);
+        if xlo > xhi || ylo > yhi {
+            return;
+        }
         if self.dense {
             let (xe, ye) = (self.x0 + self.nx as i64 - 1, self.y0 + self.ny as i64 - 1);
-            let (ylo, yhi) = (cy.saturating_sub(1).max(self.y0), cy.saturating_add(1).min(ye));
+            let (ylo, yhi) = (ylo.max(self.y0), yhi.min(ye));
             if ylo > yhi {
                 return;
             }
-            for x in cx.saturating_sub(1).max(self.x0)..=cx.saturating_add(1).min(xe) {
+            for x in xlo.max(self.x0)..=xhi.min(xe) {
                 let row = (x - self.x0) as usize * self.ny;
                 let a = self.start[row + (ylo - self.y0) as usize] as usize;
                 let b = self.start[row + (yhi - self.y0) as usize + 1] as usize;
-                for &i in &self.items[a..b] {
-                    f(i as usize);
+                if a < b {
+                    f(a, b);
                 }
             }
             return;
         }
-        for x in [cx.saturating_sub(1), cx, cx.saturating_add(1)] {
-            let lo = (x, cy.saturating_sub(1));
-            let hi = (x, cy.saturating_add(1));
-            let a = self.keys.partition_point(|k| (k.0, k.1) < lo);
-            let b = self.keys.partition_point(|k| (k.0, k.1) <= hi);
-            for k in &self.keys[a..b] {
-                f(k.2);
+        let mut x = xlo;
+        loop {
+            let a = self.keys.partition_point(|k| *k < (x, ylo));
+            let b = self.keys.partition_point(|k| *k <= (x, yhi));
+            if a < b {
+                f(a, b);
             }
-            if x == i64::MAX {
+            if x >= xhi {
                 break;
             }
+            x += 1;
         }
     }
 }
@@ -446,13 +542,73 @@ impl std::hash::Hasher for IdHasher {
 
 type IdMap<V> = HashMap<UavId, V, std::hash::BuildHasherDefault<IdHasher>>;
 
+/// Every known UAV, in a flat table addressed by a slot that never changes
+/// (UAVs are never forgotten), with a hash index from the id. The tick
+/// looks each state's id up once and then works on slots; the other paths
+/// use the map-like `get` / `get_mut` / `entry`.
+#[derive(Debug, Clone, Default)]
+struct UavTable {
+    index: IdMap<u32>,
+    ids: Vec<UavId>,
+    uavs: Vec<Uav>,
+}
+
+/// The `entry(id).or_insert_with(f)` idiom of a map, for [`UavTable`].
+struct UavEntry<'a> {
+    table: &'a mut UavTable,
+    id: UavId,
+}
+
+impl<'a> UavEntry<'a> {
+    fn or_insert_with(self, f: impl FnOnce() -> Uav) -> &'a mut Uav {
+        let k = self.table.slot_or_insert_with(self.id, f);
+        &mut self.table.uavs[k]
+    }
+}
+
+impl UavTable {
+    fn slot(&self, id: UavId) -> Option<usize> {
+        self.index.get(&id).map(|&k| k as usize)
+    }
+
+    fn slot_or_insert_with(&mut self, id: UavId, f: impl FnOnce() -> Uav) -> usize {
+        let next = self.uavs.len() as u32;
+        let k = *self.index.entry(id).or_insert(next);
+        if k == next {
+            self.ids.push(id);
+            self.uavs.push(f());
+        }
+        k as usize
+    }
+
+    fn get(&self, id: &UavId) -> Option<&Uav> {
+        self.slot(*id).map(|k| &self.uavs[k])
+    }
+
+    fn get_mut(&mut self, id: &UavId) -> Option<&mut Uav> {
+        self.slot(*id).map(|k| &mut self.uavs[k])
+    }
+
+    fn entry(&mut self, id: UavId) -> UavEntry<'_> {
+        UavEntry { table: self, id }
+    }
+
+    fn contains_key(&self, id: &UavId) -> bool {
+        self.index.contains_key(id)
+    }
+
+    fn keys(&self) -> impl Iterator<Item = &UavId> + '_ {
+        self.ids.iter()
+    }
+}
+
 /// The swarm: every group, its core and its target, and the world it flies in.
 #[derive(Debug, Clone)]
 pub struct Swarm {
     world: World,
     params: ControllerParams,
     groups: BTreeMap<GroupId, Group>,
-    uavs: IdMap<Uav>,
+    uavs: UavTable,
     next_group: GroupId,
     fills: Vec<Fill>,
     fills_refused: u32,
@@ -498,7 +654,7 @@ impl Swarm {
             world,
             params,
             groups: BTreeMap::new(),
-            uavs: IdMap::default(),
+            uavs: UavTable::default(),
             next_group: 1,
             fills: Vec::new(),
             fills_refused: 0,
@@ -843,11 +999,14 @@ impl Swarm {
                 (p.x.is_finite() && p.y.is_finite() && p.norm() < 1e12).then_some(p)
             })
             .collect();
+        // Per state: its UAV's slot in the table (one id lookup per tick).
+        let mut uix: Vec<u32> = Vec::with_capacity(states.len());
         for (s, p) in states.iter().zip(&pos) {
-            let u = self.uavs.entry(s.id).or_insert_with(Uav::new);
+            let k = self.uavs.slot_or_insert_with(s.id, Uav::new);
             if let Some(p) = p {
-                u.last_pos = Some(*p);
+                self.uavs.uavs[k].last_pos = Some(*p);
             }
+            uix.push(k as u32);
         }
         if self.params.recluster_period_s > 0.0 && t - self.last_recluster_s >= self.params.recluster_period_s
         {
@@ -856,28 +1015,32 @@ impl Swarm {
         }
 
         // 2. Cores and formation membership.
-        let mut gindex: BTreeMap<GroupId, usize> = BTreeMap::new();
         let gids: Vec<GroupId> = self.groups.keys().copied().collect();
-        for (k, g) in gids.iter().enumerate() {
-            gindex.insert(*g, k);
-        }
         let ng = gids.len();
         let mut f_sum = vec![Vec2::zeros(); ng];
         let mut f_n = vec![0usize; ng];
         let mut all_sum = vec![Vec2::zeros(); ng];
         let mut all_n = vec![0usize; ng];
-        let mut members_at: Vec<Vec<usize>> = vec![Vec::new(); ng];
         // Per state: (group index) when under control.
         let mut slot: Vec<Option<usize>> = vec![None; states.len()];
-        for (i, s) in states.iter().enumerate() {
-            let Some(u) = self.uavs.get(&s.id) else { continue };
+        // Consecutive states mostly share a group: remember the last one.
+        let mut last_group: Option<(GroupId, usize)> = None;
+        for (i, p) in pos.iter().enumerate() {
+            let u = &self.uavs.uavs[uix[i] as usize];
             if u.status != UavStatus::Active {
                 continue;
             }
-            let Some(k) = u.group.and_then(|g| gindex.get(&g).copied()) else { continue };
+            let Some(g) = u.group else { continue };
+            let k = match last_group {
+                Some((lg, lk)) if lg == g => lk,
+                _ => match gids.binary_search(&g) {
+                    Ok(k) => k,
+                    Err(_) => continue,
+                },
+            };
+            last_group = Some((g, k));
             slot[i] = Some(k);
-            if let Some(p) = pos[i] {
-                members_at[k].push(i);
+            if let Some(p) = p {
                 all_sum[k] += p;
                 all_n[k] += 1;
                 if u.in_formation {
@@ -886,13 +1049,28 @@ impl Swarm {
                 }
             }
         }
+        // Each group's present members (state indices, ascending): one flat
+        // array, group k at `members[member_start[k]..member_start[k + 1]]`.
+        let mut member_start = vec![0usize; ng + 1];
+        for k in 0..ng {
+            member_start[k + 1] = member_start[k] + all_n[k];
+        }
+        let mut members = vec![0usize; member_start[ng]];
+        {
+            let mut cursor = member_start.clone();
+            for (i, k) in slot.iter().enumerate() {
+                if let (Some(k), Some(_)) = (k, pos[i]) {
+                    members[cursor[*k]] = i;
+                    cursor[*k] += 1;
+                }
+            }
+        }
+        let members_at = |k: usize| &members[member_start[k]..member_start[k + 1]];
         for k in 0..ng {
             if f_n[k] == 0 && all_n[k] > 0 {
                 // Nobody in formation is present: the present members form it.
-                for &i in &members_at[k] {
-                    if let Some(u) = self.uavs.get_mut(&states[i].id) {
-                        u.in_formation = true;
-                    }
+                for &i in members_at(k) {
+                    self.uavs.uavs[uix[i] as usize].in_formation = true;
                 }
                 f_sum[k] = all_sum[k];
                 f_n[k] = all_n[k];
@@ -905,8 +1083,9 @@ impl Swarm {
             }
             g.n_formation = f_n[k];
             // Joiners close enough start counting next tick.
-            for &i in &members_at[k] {
-                if let (Some(u), Some(p)) = (self.uavs.get_mut(&states[i].id), pos[i]) {
+            for &i in members_at(k) {
+                let u = &mut self.uavs.uavs[uix[i] as usize];
+                if let Some(p) = pos[i] {
                     if !u.in_formation && (p - g.core).norm() <= self.params.formation_radius_m {
                         u.in_formation = true;
                     }
@@ -916,7 +1095,7 @@ impl Swarm {
 
         // 3. Group logic: arrival, stall, disturbance, fills, backtracking.
         for (k, gid) in gids.iter().enumerate() {
-            self.update_group(*gid, &members_at[k], states, &pos, t, dt);
+            self.update_group(*gid, members_at(k), states, &pos, t, dt);
         }
 
         // 4. Per-UAV forces and setpoints.
@@ -947,14 +1126,16 @@ impl Swarm {
         } else {
             0.0
         });
-        if self.method == TickMethod::VirtualCore {
+        let reach_sq = uav_reach_m * uav_reach_m;
+        if self.method == TickMethod::VirtualCore && self.params.uav_repulsion {
             self.grid.build(&pos, uav_reach_m);
+            self.grid.set_cuts(states, &self.params, reach_sq, v_cmd_max, a_brake, react_s);
         }
         let mut formation_pos: Vec<Vec<Vec2>> = vec![Vec::new(); ng];
         if self.method == TickMethod::Paper {
             for k in 0..ng {
-                for &i in &members_at[k] {
-                    if self.uavs.get(&states[i].id).is_some_and(|u| u.in_formation) {
+                for &i in members_at(k) {
+                    if self.uavs.uavs[uix[i] as usize].in_formation {
                         if let Some(p) = pos[i] {
                             formation_pos[k].push(p);
                         }
@@ -971,14 +1152,13 @@ impl Swarm {
         let mut hits = std::mem::take(&mut self.hits);
         let mut brakes: Vec<(Vec2, f64)> = std::mem::take(&mut self.brakes);
         let mut pair_brakes: Vec<(usize, Vec2, f64)> = std::mem::take(&mut self.pair_brakes);
-        let reach_sq = uav_reach_m * uav_reach_m;
         for (i, s) in states.iter().enumerate() {
             let Some(k) = slot[i] else { continue };
             let Some(g) = group_refs[k] else { continue };
             let alt = g.cruise_alt_m;
             let Some(q) = pos[i] else {
                 // No usable position: hold where it was last seen.
-                let last = self.uavs.get(&s.id).and_then(|u| u.last_pos).unwrap_or_else(Vec2::zeros);
+                let last = self.uavs.uavs[uix[i] as usize].last_pos.unwrap_or_else(Vec2::zeros);
                 out.push(Setpoint {
                     id: s.id,
                     pos: Vec3::new(last.x, last.y, -alt),
@@ -987,8 +1167,8 @@ impl Swarm {
                 });
                 continue;
             };
-            let u = self.uavs.get(&s.id);
-            let (goal, backtracking) = match u.and_then(|u| u.backtrack.map(|b| (b, &u.trail))) {
+            let u = &self.uavs.uavs[uix[i] as usize];
+            let (goal, backtracking) = match u.backtrack.map(|b| (b, &u.trail)) {
                 Some((b, trail)) if !b.done => (trail.get(b.next_index).copied().unwrap_or(q), true),
                 Some((b, trail)) => (trail.get(b.target_index).copied().unwrap_or(q), true),
                 None => (g.target, false),
@@ -1031,7 +1211,46 @@ impl Swarm {
             f.obstacle = apf::cap_norm(f.obstacle, apf::MAX_FORCE);
             let n_hard = brakes.len();
             obstacle_sums[k] += f.obstacle;
-            if p.uav_repulsion {
+            if p.uav_repulsion && self.method == TickMethod::VirtualCore {
+                // The neighbour grid's scan: the same terms as the closure
+                // below, in the grid's visiting order, with each slot's
+                // cut (see `NeighbourGrid::set_cuts`) rejecting before any
+                // sqrt the pairs that can neither repel nor brake.
+                let grid = &self.grid;
+                let mut acc = Vec2::zeros();
+                grid.for_each_run(q, uav_reach_m, |a, b| {
+                    for k in a..b {
+                        let qj = grid.pts[k];
+                        let d2 = (qj - q).norm_squared();
+                        if !(d2 < grid.cut_sq[k]) {
+                            continue;
+                        }
+                        let j = grid.order[k] as usize;
+                        if j == i {
+                            continue;
+                        }
+                        let d = d2.sqrt();
+                        if d2 < grid.brake_sq[k] && d > 1e-9 && d - p.min_separation_m < pair_reach_m {
+                            let e = (qj - q) / d;
+                            let gap = d - p.min_separation_m;
+                            let bound = grid.vel[k].dot(&e) + stopping_speed(gap, a_brake, react_s);
+                            if bound < v_cmd_max {
+                                pair_brakes.push((j, e, bound));
+                            }
+                        }
+                        if !(d < p.rho0_uav_m) {
+                            continue;
+                        }
+                        if d > 1e-6 && d >= apf::MIN_DISTANCE_M {
+                            let mag = (p.eta_uav * (1.0 / d - 1.0 / p.rho0_uav_m) / d2).min(apf::MAX_FORCE);
+                            acc += (q - qj) * (mag / d);
+                        } else {
+                            acc += apf::uav_repulsion(q, qj, s.id, states[j].id, p.eta_uav, p.rho0_uav_m);
+                        }
+                    }
+                });
+                f.uav = apf::cap_norm(acc, apf::MAX_FORCE);
+            } else if p.uav_repulsion {
                 let mut acc = Vec2::zeros();
                 let mut add = |j: usize| {
                     if j != i {
@@ -1069,10 +1288,7 @@ impl Swarm {
                         }
                     }
                 };
-                match self.method {
-                    TickMethod::VirtualCore => self.grid.for_each_near(q, &mut add),
-                    TickMethod::AllPairs | TickMethod::Paper => (0..states.len()).for_each(&mut add),
-                }
+                (0..states.len()).for_each(&mut add);
                 f.uav = apf::cap_norm(acc, apf::MAX_FORCE);
             }
             if p.core_attraction && !backtracking && g.n_formation > 0 {
@@ -1081,7 +1297,7 @@ impl Swarm {
                     _ => apf::core_attraction(q, g.core, g.n_formation, p.xi_core),
                 };
             }
-            let v_prev = u.and_then(|u| u.cmd_vel).unwrap_or_else(|| apf::finite_or_zero(s.vel.xy()));
+            let v_prev = u.cmd_vel.unwrap_or_else(|| apf::finite_or_zero(s.vel.xy()));
             let v = output_velocity(p, f.total(), v_prev, q, goal, dt);
             // In index order, so the neighbour grid and the all-pairs
             // reference give the same result.
@@ -1090,9 +1306,7 @@ impl Swarm {
             }
             brakes.extend(pair_brakes.iter().map(|b| (b.1, b.2)));
             let v = brake(v, &brakes, n_hard);
-            if let Some(u) = self.uavs.get_mut(&s.id) {
-                u.cmd_vel = Some(v);
-            }
+            self.uavs.uavs[uix[i] as usize].cmd_vel = Some(v);
             let sp = q + v * p.lead_s.max(0.0);
             out.push(Setpoint {
                 id: s.id,
