@@ -43,6 +43,36 @@ fn say(line: &str) {
     let _ = writeln!(std::io::stderr(), "{line}");
 }
 
+/// Where the runs write their folders: a temporary one, removed after the
+/// test, or a new folder under `CHAOS_KEEP` (to read the tlogs and state
+/// files afterwards).
+struct RunDir {
+    _tmp: Option<tempfile::TempDir>,
+    path: PathBuf,
+}
+
+impl RunDir {
+    fn path(&self) -> &Path {
+        &self.path
+    }
+}
+
+fn run_dir() -> RunDir {
+    let tmp = match std::env::var_os("CHAOS_KEEP") {
+        Some(p) => {
+            let _ = std::fs::create_dir_all(&p);
+            let path = tempfile::Builder::new()
+                .prefix("chaos")
+                .tempdir_in(p)
+                .expect("CHAOS_KEEP is writable")
+                .keep();
+            return RunDir { _tmp: None, path };
+        }
+        None => tempfile::tempdir().expect("tempdir"),
+    };
+    RunDir { path: tmp.path().to_path_buf(), _tmp: Some(tmp) }
+}
+
 fn demo_config() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/demo.toml")
 }
@@ -205,6 +235,17 @@ fn notable(rep: &DemoReport) -> String {
         .join(" ")
 }
 
+/// Each separation breach: when, which pair, how close.
+fn breach_notes(rep: &DemoReport) -> String {
+    rep.run
+        .events
+        .iter()
+        .filter(|e| e.kind == "breach")
+        .map(|e| format!("[{:.1} s {}]", e.t_s, e.detail))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
 fn arrived(rep: &DemoReport) -> Vec<(u32, bool)> {
     rep.run
         .summary
@@ -233,11 +274,10 @@ fn bad_radio() -> FaultConfig {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "flaky: after the launch fixes it passes most runs (every seed completes, no false loss, no breach), but not every run yet; see README, Reliability"]
 async fn lossy_delayed_duplicated_reordered_links_ten_seeded_runs_all_complete() {
     let _one = ONE_AT_A_TIME.lock().await;
     const SEEDS: [u64; 10] = [1, 2, 3, 4, 5, 6, 7, 8, 9, 10];
-    let dir = tempfile::tempdir().expect("tempdir");
+    let dir = run_dir();
     // Five runs at a time: each is light (3 vehicles), and waves keep the
     // whole test to about a minute of wall time.
     let mut results = Vec::new();
@@ -315,7 +355,7 @@ fn cut_hook<'a>(cut_s: f64, at: &'a std::sync::Mutex<Option<(f64, f64)>>) -> Hoo
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_two_second_cut_is_no_failure_a_ten_second_cut_is_and_the_return_is_handled_as_configured() {
     let _one = ONE_AT_A_TIME.lock().await;
-    let dir = tempfile::tempdir().expect("tempdir");
+    let dir = run_dir();
     let short = std::sync::Mutex::new(None);
     let long = std::sync::Mutex::new(None);
     let (rep_short, rep_long) = {
@@ -329,11 +369,12 @@ async fn a_two_second_cut_is_no_failure_a_ten_second_cut_is_and_the_return_is_ha
     assert!(cut_short.is_some(), "the 2 s cut never happened");
     let lost = lost_events(&rep_short);
     say(&format!(
-        "chaos cut 2 s seed 21: completed {} false_losses {} arrived {:?} breaches {}",
+        "chaos cut 2 s seed 21: completed {} false_losses {} arrived {:?} breaches {} {}",
         rep_short.completed,
         lost.len(),
         arrived(&rep_short),
-        rep_short.run.status.mission.separation_breaches
+        rep_short.run.status.mission.separation_breaches,
+        breach_notes(&rep_short)
     ));
     assert!(lost.is_empty(), "a 2 s cut (timeout 3 s) was declared a failure: {lost:?}");
     assert!(
@@ -350,13 +391,14 @@ async fn a_two_second_cut_is_no_failure_a_ten_second_cut_is_and_the_return_is_ha
     let recovered: Vec<_> = rep_long.run.events.iter().filter(|e| e.kind == "recovered").collect();
     let final3 = rep_long.run.status.vehicles.iter().find(|v| v.sysid == 3).cloned();
     say(&format!(
-        "chaos cut 10 s seed 22: completed {} lost {:?} recovered {} arrived {:?} breaches {} uav3 {:?}",
+        "chaos cut 10 s seed 22: completed {} lost {:?} recovered {} arrived {:?} breaches {} uav3 {:?} {}",
         rep_long.completed,
         lost,
         recovered.len(),
         arrived(&rep_long),
         rep_long.run.status.mission.separation_breaches,
-        final3.as_ref().map(|v| (&v.state, v.group))
+        final3.as_ref().map(|v| (&v.state, v.group)),
+        breach_notes(&rep_long)
     ));
     assert_eq!(
         lost.iter().filter(|(_, u)| *u == Some(3)).count(),
@@ -394,7 +436,7 @@ async fn garbage_flood_into_every_port_mission_completes_and_counters_show_drops
     const FLOOD_FROM_S: f64 = 18.0;
     /// Ten seconds of flood, as the link issue's own test (10 s at 10 000/s).
     const FLOOD_S: f64 = 10.0;
-    let dir = tempfile::tempdir().expect("tempdir");
+    let dir = run_dir();
     let tracker = TaskTracker::new();
     let mut c = Chaos::new(31);
     c.target = Some([30.0, 30.0]);
@@ -492,12 +534,13 @@ async fn garbage_flood_into_every_port_mission_completes_and_counters_show_drops
     );
     let lost = lost_events(&rep);
     say(&format!(
-        "chaos garbage seed 31: completed {} arrived {:?} false_losses {} garbage_into_vehicles {} breaches {}",
+        "chaos garbage seed 31: completed {} arrived {:?} false_losses {} garbage_into_vehicles {} breaches {} {}",
         rep.completed,
         arrived(&rep),
         lost.len(),
         sent_in,
-        rep.run.status.mission.separation_breaches
+        rep.run.status.mission.separation_breaches,
+        breach_notes(&rep)
     ));
     assert!(!flood_vehicles || sent_in > 10_000, "the flood did not run ({sent_in} datagrams)");
     assert!(rep.completed, "mission under a garbage flood did not complete: {:?}", rep.run.status.mission);
@@ -508,7 +551,7 @@ async fn garbage_flood_into_every_port_mission_completes_and_counters_show_drops
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_vehicle_crashing_in_a_concave_trap_during_a_fill_the_rest_escape_and_arrive() {
     let _one = ONE_AT_A_TIME.lock().await;
-    let dir = tempfile::tempdir().expect("tempdir");
+    let dir = run_dir();
     let tracker = TaskTracker::new();
     let mut o = demo::DemoOptions::new(dir.path().to_path_buf());
     o.scenario = Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/paper/concave-group.toml"));
@@ -533,10 +576,11 @@ async fn a_vehicle_crashing_in_a_concave_trap_during_a_fill_the_rest_escape_and_
     let rep = fly_for(r, tracker, 600.0, &mut hook).await;
     let crashed_at = crashed.lock().map(|g| *g).unwrap_or(None);
     say(&format!(
-        "chaos crash in concave trap: crashed_at {crashed_at:?} completed {} arrived {:?} breaches {}",
+        "chaos crash in concave trap: crashed_at {crashed_at:?} completed {} arrived {:?} breaches {} {}",
         rep.completed,
         arrived(&rep),
-        rep.run.status.mission.separation_breaches
+        rep.run.status.mission.separation_breaches,
+        breach_notes(&rep)
     ));
     assert!(crashed_at.is_some(), "no fill was ever in progress, so nothing crashed: {}", notable(&rep));
     for (id, a) in arrived(&rep) {

@@ -124,21 +124,42 @@ struct Vehicle {
     /// Last setpoint sent (mission frame), for the state log.
     last_sp: Option<Setpoint>,
     expected_autopilot: Option<String>,
+    /// How far the position estimate runs the last velocity, seconds
+    /// (`[safety] stale_telemetry_s`: beyond it the vehicle is held).
+    dead_reckon_s: f64,
 }
 
 impl Vehicle {
     fn uav(&self) -> UavId {
         self.sysid as UavId + 1000 * self.gen
     }
-    fn pos(&self) -> Option<Vec3> {
-        self.state.as_ref().and_then(|s| s.position_m).map(|p| Vec3::new(p[0], p[1], p[2]))
+    /// Telemetry age and the reported velocity, as the estimate uses them.
+    fn age_and_reported_vel(&self) -> (f64, Vec3) {
+        let s = self.state.as_ref();
+        let age = s.and_then(|s| s.telemetry_age_s).unwrap_or(0.0).max(0.0);
+        let v = s.and_then(|s| s.velocity_mps).map(|p| Vec3::new(p[0], p[1], p[2])).unwrap_or_default();
+        (age, v)
     }
+    /// Where the vehicle is now, as best we know: the last report run
+    /// forward by its velocity for the telemetry's age, up to
+    /// `dead_reckon_s`. A frozen report with a live velocity would tell the
+    /// others' brake it is moving away from a point it has long left (a
+    /// lost datagram or a cut link); planning with the estimate keeps the
+    /// separation on what the vehicle most likely does: fly on.
+    fn pos(&self) -> Option<Vec3> {
+        let p = self.state.as_ref().and_then(|s| s.position_m).map(|p| Vec3::new(p[0], p[1], p[2]))?;
+        let (age, v) = self.age_and_reported_vel();
+        Some(p + v * age.min(self.dead_reckon_s))
+    }
+    /// The velocity of the estimate: the reported one, zero once the
+    /// telemetry is older than `dead_reckon_s` (the estimate stops there).
     fn vel(&self) -> Vec3 {
-        self.state
-            .as_ref()
-            .and_then(|s| s.velocity_mps)
-            .map(|p| Vec3::new(p[0], p[1], p[2]))
-            .unwrap_or_default()
+        let (age, v) = self.age_and_reported_vel();
+        if age < self.dead_reckon_s {
+            v
+        } else {
+            Vec3::zeros()
+        }
     }
     fn lifecycle(&self) -> Lifecycle {
         self.state.as_ref().map(|s| s.lifecycle).unwrap_or(Lifecycle::Waiting)
@@ -186,6 +207,32 @@ pub struct Mission {
     pub overruns: u64,
     rate_hz: f64,
     missing_reported: bool,
+}
+
+/// Starts one vehicle's arm and takeoff to `alt_m` (`joining`: a late or
+/// rejoining vehicle): `Launching` and a `launch` event, or a
+/// `launch_failed` event and false (the caller decides what the vehicle
+/// does instead).
+fn launch(
+    v: &mut Vehicle,
+    vehicles: &mut dyn Vehicles,
+    now_s: f64,
+    alt_m: f64,
+    joining: bool,
+    out: &mut TickOutput,
+) -> bool {
+    match vehicles.launch(v.sysid, now_s, alt_m) {
+        Ok(()) => {
+            v.role = Role::Launching { alt_m };
+            let why = if joining { " to join" } else { "" };
+            out.events.push(ev(now_s, "launch", Some(v.sysid), format!("arming, takeoff to {alt_m} m{why}")));
+            true
+        }
+        Err(e) => {
+            out.events.push(ev(now_s, "launch_failed", Some(v.sysid), e));
+            false
+        }
+    }
 }
 
 fn ev(t_s: f64, kind: &str, uav: Option<u8>, detail: impl Into<String>) -> MissionEvent {
@@ -243,6 +290,7 @@ impl Mission {
                         state: None,
                         last_sp: None,
                         expected_autopilot: v.autopilot.clone(),
+                        dead_reckon_s: cfg.safety.stale_telemetry_s,
                     },
                 )
             })
@@ -409,7 +457,12 @@ impl Mission {
             }
             SessionEvent::Lost => {
                 let was = v.role;
-                out.events.push(ev(now_s, "lost", Some(sysid), "link lost (heartbeat timeout)"));
+                out.events.push(ev(
+                    now_s,
+                    "lost",
+                    Some(sysid),
+                    "link lost (no valid frame within the link timeout)",
+                ));
                 out.record_events.push(Event::LinkLost { uav: v.uav() });
                 // A lost link is a failure for the swarm, whatever the vehicle
                 // was doing (the controller refuses ids it never knew).
@@ -652,20 +705,8 @@ impl Mission {
                 }
                 if v.join_group.is_some() && v.role == Role::Idle && v.lifecycle() == Lifecycle::Ready {
                     let alt_m = self.cruise.get(&v.group).copied().unwrap_or(10.0);
-                    match vehicles.launch(v.sysid, now_s, alt_m) {
-                        Ok(()) => {
-                            v.role = Role::Launching { alt_m };
-                            out.events.push(ev(
-                                now_s,
-                                "launch",
-                                Some(v.sysid),
-                                format!("taking off to {alt_m} m to join"),
-                            ));
-                        }
-                        Err(e) => {
-                            out.events.push(ev(now_s, "launch_failed", Some(v.sysid), e));
-                            v.join_group = None;
-                        }
+                    if !launch(v, vehicles, now_s, alt_m, true, out) {
+                        v.join_group = None;
                     }
                 }
                 if v.role == Role::Recovered {
@@ -1065,22 +1106,8 @@ impl Mission {
         // Launches due.
         for v in self.vehicles.values_mut() {
             if let Role::LaunchAt { t_s, alt_m } = v.role {
-                if now_s >= t_s {
-                    match vehicles.launch(v.sysid, now_s, alt_m) {
-                        Ok(()) => {
-                            v.role = Role::Launching { alt_m };
-                            out.events.push(ev(
-                                now_s,
-                                "launch",
-                                Some(v.sysid),
-                                format!("arming, takeoff to {alt_m} m"),
-                            ));
-                        }
-                        Err(e) => {
-                            v.role = Role::Idle;
-                            out.events.push(ev(now_s, "launch_failed", Some(v.sysid), e));
-                        }
-                    }
+                if now_s >= t_s && !launch(v, vehicles, now_s, alt_m, false, out) {
+                    v.role = Role::Idle;
                 }
             }
         }

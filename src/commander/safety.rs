@@ -35,7 +35,9 @@ pub struct SafetyConfig {
     /// Heartbeat older than this: the link is lost (a failure), seconds.
     pub link_timeout_s: f64,
     /// Position telemetry older than this: the vehicle holds and leaves its
-    /// group's core until it is fresh again, seconds.
+    /// group's core until it is fresh again, seconds. Up to this age the
+    /// commander plans with the last report run forward by its velocity
+    /// (dead reckoning over lost datagrams and short cuts).
     pub stale_telemetry_s: f64,
     /// What happens when a lost vehicle's link comes back.
     pub rejoin: RejoinPolicy,
