@@ -12,8 +12,10 @@ use std::collections::VecDeque;
 
 use mavlink::dialects::ardupilotmega::{
     MavAutopilot, MavCmd, MavFrame, MavModeFlag, MavResult, MavState, MavType, PositionTargetTypemask,
-    COMMAND_LONG_DATA, HEARTBEAT_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
+    COMMAND_LONG_DATA, GLOBAL_POSITION_INT_DATA, GPS_GLOBAL_ORIGIN_DATA, HEARTBEAT_DATA,
+    LOCAL_POSITION_NED_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
+use mavlink::MessageData;
 
 use super::codec::{
     Decoder, Encoder, Frame, MavMessage, SigningConfig, GCS_COMPID_DEFAULT, GCS_SYSID_DEFAULT,
@@ -27,10 +29,10 @@ pub const TYPE_MASK_VELOCITY: u16 = 3527;
 /// type_mask for position + velocity feed-forward: 0x0DC0.
 pub const TYPE_MASK_POSITION_VELOCITY: u16 = 3520;
 
-/// Message ids we ask for.
-const MSG_LOCAL_POSITION_NED: u32 = 32;
-const MSG_GLOBAL_POSITION_INT: u32 = 33;
-const MSG_GPS_GLOBAL_ORIGIN: u32 = 49;
+/// Message ids we ask for (rust-mavlink's).
+const MSG_LOCAL_POSITION_NED: u32 = LOCAL_POSITION_NED_DATA::ID;
+const MSG_GLOBAL_POSITION_INT: u32 = GLOBAL_POSITION_INT_DATA::ID;
+const MSG_GPS_GLOBAL_ORIGIN: u32 = GPS_GLOBAL_ORIGIN_DATA::ID;
 
 /// ArduCopter custom modes (the one definition is in [`super::modes`]).
 pub use super::modes::copter as ardupilot_mode;

@@ -16,6 +16,7 @@ use crate::frame::{FrameMap, Geodetic, NedFrame, Vec3};
 use crate::link::codec::{Decoder, Encoder, Frame, SigningConfig, SigningKey};
 use crate::sim::quad::{Quad, QuadParams, QuadTarget};
 use mavlink::dialects::ardupilotmega::*;
+use mavlink::MessageData;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 
@@ -196,21 +197,15 @@ struct Stream {
     next_s: f64,
 }
 
-const MSG_HEARTBEAT: u32 = 0;
-const MSG_SYS_STATUS: u32 = 1;
-const MSG_LOCAL_POSITION_NED: u32 = 32;
-const MSG_GLOBAL_POSITION_INT: u32 = 33;
-const MSG_GPS_GLOBAL_ORIGIN: u32 = 49;
-const MSG_EKF_STATUS_REPORT: u32 = 193;
-const MSG_HOME_POSITION: u32 = 242;
+/// The messages SET_MESSAGE_INTERVAL may set (rust-mavlink's ids).
 const STREAMABLE: [u32; 7] = [
-    MSG_HEARTBEAT,
-    MSG_SYS_STATUS,
-    MSG_LOCAL_POSITION_NED,
-    MSG_GLOBAL_POSITION_INT,
-    MSG_GPS_GLOBAL_ORIGIN,
-    MSG_EKF_STATUS_REPORT,
-    MSG_HOME_POSITION,
+    HEARTBEAT_DATA::ID,
+    SYS_STATUS_DATA::ID,
+    LOCAL_POSITION_NED_DATA::ID,
+    GLOBAL_POSITION_INT_DATA::ID,
+    GPS_GLOBAL_ORIGIN_DATA::ID,
+    EKF_STATUS_REPORT_DATA::ID,
+    HOME_POSITION_DATA::ID,
 ];
 
 /// One simulated autopilot (see the module doc).
@@ -320,10 +315,10 @@ impl SimVehicle {
     /// until asked (as the real SITL did); PX4 streams a few Hz of position.
     fn default_interval_s(&self, id: u32) -> Option<f64> {
         match (self.spec.autopilot, id) {
-            (_, MSG_HEARTBEAT) => Some(1.0),
-            (Autopilot::Px4, MSG_SYS_STATUS) => Some(1.0),
-            (Autopilot::Px4, MSG_LOCAL_POSITION_NED | MSG_GLOBAL_POSITION_INT) => Some(0.2),
-            (Autopilot::Px4, MSG_HOME_POSITION) => Some(2.0),
+            (_, HEARTBEAT_DATA::ID) => Some(1.0),
+            (Autopilot::Px4, SYS_STATUS_DATA::ID) => Some(1.0),
+            (Autopilot::Px4, LOCAL_POSITION_NED_DATA::ID | GLOBAL_POSITION_INT_DATA::ID) => Some(0.2),
+            (Autopilot::Px4, HOME_POSITION_DATA::ID) => Some(2.0),
             _ => None,
         }
     }
@@ -1074,10 +1069,10 @@ impl SimVehicle {
 
     fn send_message_id(&mut self, now_s: f64, id: u32) {
         match id {
-            MSG_HEARTBEAT => self.send_heartbeat(),
-            MSG_SYS_STATUS => self.send_sys_status(),
+            HEARTBEAT_DATA::ID => self.send_heartbeat(),
+            SYS_STATUS_DATA::ID => self.send_sys_status(),
             // Only once the EKF has a horizontal position (observed).
-            MSG_LOCAL_POSITION_NED if self.ekf_ready(now_s) => {
+            LOCAL_POSITION_NED_DATA::ID if self.ekf_ready(now_s) => {
                 let p = self.local_position();
                 let v = self.local_velocity();
                 self.send(MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
@@ -1090,7 +1085,7 @@ impl SimVehicle {
                     vz: v.z as f32,
                 }));
             }
-            MSG_GLOBAL_POSITION_INT => {
+            GLOBAL_POSITION_INT_DATA::ID => {
                 let v = self.quad.vel;
                 let (lat, lon, alt) =
                     if self.ekf_origin.is_some() { self.geodetic().to_mavlink() } else { (0, 0, 0) };
@@ -1108,9 +1103,9 @@ impl SimVehicle {
                     hdg: 0,
                 }));
             }
-            MSG_GPS_GLOBAL_ORIGIN => self.send_origin(),
-            MSG_HOME_POSITION => self.send_home(),
-            MSG_EKF_STATUS_REPORT => {
+            GPS_GLOBAL_ORIGIN_DATA::ID => self.send_origin(),
+            HOME_POSITION_DATA::ID => self.send_home(),
+            EKF_STATUS_REPORT_DATA::ID => {
                 let mut flags = EkfStatusFlags::EKF_ATTITUDE
                     | EkfStatusFlags::EKF_VELOCITY_HORIZ
                     | EkfStatusFlags::EKF_VELOCITY_VERT
