@@ -5,6 +5,12 @@
 //! Shared state is one plain struct behind a `std::sync::Mutex`; nothing
 //! awaits while holding it (sends use the non-blocking `try_send_to`), so the
 //! handle's methods are synchronous and cheap to call from the control loop.
+//!
+//! Cost per datagram does not grow with the fleet: a receive task drains its
+//! socket (up to 64 datagrams per wake-up) into one reused buffer,
+//! takes the lock once for the batch, and then sends and collects events for
+//! only the sessions the batch touched; a setpoint touches only its own
+//! session. Only the poll timer visits every session.
 
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::net::SocketAddr;
