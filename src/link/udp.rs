@@ -646,3 +646,65 @@ async fn probe(addr: SocketAddr) -> Result<(), String> {
         _ => Ok(()),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::link::codec::encode_v2;
+    use crate::link::session::SessionConfig;
+    use mavlink::dialects::ardupilotmega::{MavAutopilot, MavModeFlag, MavState, MavType, HEARTBEAT_DATA};
+
+    fn autopilot_heartbeat(sysid: u8) -> Vec<u8> {
+        let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: MavType::MAV_TYPE_QUADROTOR,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+            base_mode: MavModeFlag::empty(),
+            system_status: MavState::MAV_STATE_STANDBY,
+            mavlink_version: 3,
+        });
+        encode_v2(sysid, 1, 0, &hb)
+    }
+
+    /// Flushing only the touched sessions sends everything a datagram made
+    /// any session queue (the fleet relies on it instead of visiting all).
+    #[tokio::test]
+    async fn flushing_the_touched_sessions_leaves_nothing_queued_anywhere() {
+        let cfg = TransportConfig {
+            endpoints: vec![EndpointConfig::parse("udpin:127.0.0.1:0", &[1, 2, 3]).expect("endpoint")],
+            gcs_sysid: 255,
+            ..TransportConfig::default()
+        };
+        let mut t = Transport::open(cfg).await.expect("binds loopback");
+        // Let the reactor see the socket writable (sends are non-blocking tries).
+        t.sockets()[0].writable().await.expect("writable");
+        let mut sessions: BTreeMap<u8, Session> =
+            [1u8, 2, 3].into_iter().map(|s| (s, Session::new(SessionConfig::new(s), 0.0))).collect();
+        // The vehicles' replies go to this (silent) socket.
+        let vehicle = std::net::UdpSocket::bind("127.0.0.1:0").expect("bind");
+        let from = vehicle.local_addr().expect("addr");
+        let mut events = Vec::new();
+        let mut none = |_: u8, _: f64| None;
+        let mut datagram = autopilot_heartbeat(3);
+        datagram.extend(autopilot_heartbeat(1));
+        datagram.extend(autopilot_heartbeat(9)); // unexpected: no session touched
+        t.on_datagram(0, &datagram, from, 0.1, &mut sessions, &mut none, &mut events);
+        t.on_datagram(0, &autopilot_heartbeat(3), from, 0.2, &mut sessions, &mut none, &mut events);
+        let mut touched = Vec::new();
+        t.take_touched(&mut touched);
+        assert_eq!(touched, vec![3, 1], "each touched sysid once, in the order heard");
+        for s in &touched {
+            let sess = sessions.get_mut(s).expect("session");
+            t.flush_session(*s, sess);
+        }
+        for (s, sess) in sessions.iter_mut() {
+            assert_eq!(sess.poll_transmit(), None, "sysid {s} still has a frame queued");
+        }
+        let c = t.counters();
+        assert!(c.frames_out > 0 && c.dropped == 0, "the first heartbeats' replies all went out: {c:?}");
+        touched.clear();
+        t.take_touched(&mut touched);
+        assert!(touched.is_empty(), "taken once");
+        assert_eq!(events.len(), 1, "the unexpected sysid is reported: {events:?}");
+    }
+}
