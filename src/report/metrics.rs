@@ -207,6 +207,7 @@ pub(super) struct Accumulator {
     index: Vec<(UavId, usize)>,
     scratch_live: Vec<usize>,
     scratch_formed: Vec<usize>,
+    scratch_by_x: Vec<usize>,
 }
 
 impl Accumulator {
@@ -232,6 +233,7 @@ impl Accumulator {
             index: Vec::new(),
             scratch_live: Vec::new(),
             scratch_formed: Vec::new(),
+            scratch_by_x: Vec::new(),
         }
     }
 
@@ -322,27 +324,38 @@ impl Accumulator {
             e.live = u.live;
         }
 
-        // Pairwise separation over every live pair, any group.
-        let n = tick.uavs.len();
-        for i in 0..n {
-            let a = &tick.uavs[i];
-            if !a.live {
-                continue;
-            }
-            for b in &tick.uavs[i + 1..] {
-                if !b.live {
-                    continue;
+        // Closest live pair, any group: a sweep over x, so only the pairs
+        // that can beat the minima so far are measured (O(N log N) per tick
+        // once a minimum is known, not every pair).
+        let mut by_x = std::mem::take(&mut self.scratch_by_x);
+        by_x.clear();
+        by_x.extend(tick.uavs.iter().enumerate().filter(|(_, u)| u.live).map(|(k, _)| k));
+        by_x.sort_by(|&a, &b| tick.uavs[a].pos.x.total_cmp(&tick.uavs[b].pos.x).then(a.cmp(&b)));
+        let best = |m: &Option<MinSeparation>| m.as_ref().map_or(f64::INFINITY, |m| m.distance_m);
+        // Replaces `m` by a closer pair, or by an equally close smaller pair
+        // found in this same tick (the result does not hang on the sweep order).
+        let better = |m: &Option<MinSeparation>, d: f64, pair: [UavId; 2]| {
+            m.as_ref().is_none_or(|m| d < m.distance_m || (d == m.distance_m && m.t_s == t && pair < m.uavs))
+        };
+        for (i, &ia) in by_x.iter().enumerate() {
+            let a = &tick.uavs[ia];
+            for &ib in &by_x[i + 1..] {
+                let b = &tick.uavs[ib];
+                let reach = if settled { best(&self.min_sep_settled) } else { best(&self.min_sep) };
+                if b.pos.x - a.pos.x > reach {
+                    break;
                 }
                 let d = (a.pos.xy() - b.pos.xy()).norm();
                 let pair = if a.id < b.id { [a.id, b.id] } else { [b.id, a.id] };
-                if self.min_sep.as_ref().is_none_or(|m| d < m.distance_m) {
+                if better(&self.min_sep, d, pair) {
                     self.min_sep = Some(MinSeparation { distance_m: d, uavs: pair, t_s: t });
                 }
-                if settled && self.min_sep_settled.as_ref().is_none_or(|m| d < m.distance_m) {
+                if settled && better(&self.min_sep_settled, d, pair) {
                     self.min_sep_settled = Some(MinSeparation { distance_m: d, uavs: pair, t_s: t });
                 }
             }
         }
+        self.scratch_by_x = by_x;
 
         // Per group: spacing, core distance, arrival, core progress.
         let mut arrivals = Vec::new();
@@ -514,4 +527,68 @@ impl Accumulator {
 
 fn is_joining(g: &GroupRecord, id: UavId) -> bool {
     g.joining.contains(&id)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frame::Vec3;
+    use crate::report::UavRecord;
+    use crate::swarm::UavState;
+    use rand::{Rng, SeedableRng};
+
+    /// The sweep finds the same closest pair (distance, pair, time) as
+    /// measuring every pair, over random flocks with ties, dead UAVs and
+    /// the settle time crossed.
+    #[test]
+    fn closest_pair_sweep_matches_every_pair() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        for run in 0..40 {
+            let opts = RecorderOptions { settle_s: 5.0, ..RecorderOptions::default() };
+            let mut acc = Accumulator::new(&opts);
+            let (mut brute, mut brute_settled): (Option<MinSeparation>, Option<MinSeparation>) = (None, None);
+            let n = rng.random_range(2..60usize);
+            let spread = if run % 2 == 0 { 30.0 } else { 400.0 };
+            for k in 0..12 {
+                let t = k as f64;
+                let uavs: Vec<UavRecord> = (0..n)
+                    .map(|i| {
+                        // Whole metres: many exactly equal distances.
+                        let p = Vec3::new(
+                            rng.random_range(0..spread as i64) as f64,
+                            rng.random_range(0..spread as i64) as f64,
+                            -10.0,
+                        );
+                        let mut u = UavRecord::new(
+                            &UavState { id: i as u32 + 1, pos: p, vel: Vec3::zeros() },
+                            None,
+                            None,
+                        );
+                        u.live = rng.random_range(0..10) != 0;
+                        u
+                    })
+                    .collect();
+                for i in 0..n {
+                    for j in i + 1..n {
+                        let (a, b) = (&uavs[i], &uavs[j]);
+                        if !(a.live && b.live) {
+                            continue;
+                        }
+                        let d = (a.pos.xy() - b.pos.xy()).norm();
+                        let m = MinSeparation { distance_m: d, uavs: [a.id, b.id], t_s: t };
+                        if brute.as_ref().is_none_or(|x| d < x.distance_m) {
+                            brute = Some(m.clone());
+                        }
+                        if t >= opts.settle_s && brute_settled.as_ref().is_none_or(|x| d < x.distance_m) {
+                            brute_settled = Some(m);
+                        }
+                    }
+                }
+                acc.tick(&TickRecord { t_s: t, uavs, groups: vec![] });
+                let key = |m: &Option<MinSeparation>| m.as_ref().map(|m| (m.distance_m, m.uavs, m.t_s));
+                assert_eq!(key(&acc.min_sep), key(&brute), "run {run} tick {k}");
+                assert_eq!(key(&acc.min_sep_settled), key(&brute_settled), "run {run} tick {k} (settled)");
+            }
+        }
+    }
 }
