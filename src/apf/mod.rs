@@ -34,6 +34,12 @@ pub fn finite_or_zero(v: Vec2) -> Vec2 {
 #[inline]
 pub fn cap_norm(v: Vec2, max: f64) -> Vec2 {
     let v = finite_or_zero(v);
+    // Fast path, the same result: below max^2 (shrunk by a few ulps, so
+    // that the rounding of max * max cannot matter) the norm is at most
+    // max, and no square root is needed to know it.
+    if max > 0.0 && v.norm_squared() < max * max * (1.0 - 4.0 * f64::EPSILON) {
+        return v;
+    }
     let n = v.norm();
     if n > max && n > 0.0 {
         v * (max / n)

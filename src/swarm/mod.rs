@@ -311,6 +311,18 @@ impl Uav {
     }
 }
 
+/// `v.floor() as i64` (saturating, NaN to 0) without a call into libm
+/// (the baseline x86-64 target has no rounding instruction).
+#[inline]
+fn floor_i64(v: f64) -> i64 {
+    let t = v as i64;
+    if (t as f64) > v {
+        t.saturating_sub(1)
+    } else {
+        t
+    }
+}
+
 /// Uniform neighbour grid (cell side >= the query reach): every neighbour
 /// within reach of a UAV is in the 3 x 3 cells around it, and a query
 /// visits only those of them that the reach's box around the point
@@ -352,11 +364,14 @@ struct NeighbourGrid {
     /// Per slot: squared distance from which on the UAV neither repels nor
     /// brakes a neighbour (at most the query reach squared).
     cut_sq: Vec<f64>,
+    /// The largest of `cut_sq`: no UAV matters to a neighbour farther than
+    /// its square root this tick, so queries are clipped to it.
+    max_cut_sq: f64,
 }
 
 impl NeighbourGrid {
     fn key(&self, p: Vec2) -> (i64, i64) {
-        ((p.x / self.cell_m).floor() as i64, (p.y / self.cell_m).floor() as i64)
+        (floor_i64(p.x / self.cell_m), floor_i64(p.y / self.cell_m))
     }
 
     fn build(&mut self, pos: &[Option<Vec2>], cell_m: f64) {
@@ -447,6 +462,7 @@ impl NeighbourGrid {
         self.vel.clear();
         self.brake_sq.clear();
         self.cut_sq.clear();
+        let mut max_cut_sq = 0.0f64;
         for &j in &self.order {
             let vj = apf::finite_or_zero(states[j as usize].vel.xy());
             let c = (v_cmd_max + vj.norm()) * (1.0 + 1e-9) + 1e-9 * (1.0 + a * r);
@@ -460,7 +476,15 @@ impl NeighbourGrid {
             self.vel.push(vj);
             self.brake_sq.push(brake_sq);
             self.cut_sq.push(cut);
+            // (NaN cuts leave it: they let nothing pass.)
+            max_cut_sq = max_cut_sq.max(cut);
         }
+        self.max_cut_sq = max_cut_sq;
+    }
+
+    /// How far a query must look this tick, metres (see `max_cut_sq`).
+    fn query_reach_m(&self) -> f64 {
+        self.max_cut_sq.sqrt()
     }
 
     /// Cell range `[lo, hi]` along one axis that a reach of `r_m` around
@@ -474,11 +498,7 @@ impl NeighbourGrid {
         let u = x / self.cell_m;
         let w = r_m / self.cell_m;
         let margin = 1e-9 * (1.0 + u.abs() + w);
-        let lo = (u - w - margin).floor();
-        let hi = (u + w + margin).floor();
-        // (Float to int casts saturate; NaN casts to 0 but cannot occur for
-        // finite x and r_m.)
-        (lo3.max(lo as i64), hi3.min(hi as i64))
+        (lo3.max(floor_i64(u - w - margin)), hi3.min(floor_i64(u + w + margin)))
     }
 
     /// Calls `f(a, b)` for every run of slots `a..b` holding the UAVs of the
@@ -1131,6 +1151,7 @@ impl Swarm {
             self.grid.build(&pos, uav_reach_m);
             self.grid.set_cuts(states, &self.params, reach_sq, v_cmd_max, a_brake, react_s);
         }
+        let grid_query_m = self.grid.query_reach_m();
         let mut formation_pos: Vec<Vec<Vec2>> = vec![Vec::new(); ng];
         if self.method == TickMethod::Paper {
             for k in 0..ng {
@@ -1218,7 +1239,7 @@ impl Swarm {
                 // sqrt the pairs that can neither repel nor brake.
                 let grid = &self.grid;
                 let mut acc = Vec2::zeros();
-                grid.for_each_run(q, uav_reach_m, |a, b| {
+                grid.for_each_run(q, grid_query_m, |a, b| {
                     for k in a..b {
                         let qj = grid.pts[k];
                         let d2 = (qj - q).norm_squared();
@@ -1769,9 +1790,18 @@ pub fn output_velocity(
         let u = to_goal / d;
         let along = v.dot(&u);
         let lead = p.lead_s.max(dt).max(1e-3);
-        let cap = (2.0 * amax * d).sqrt().min(d / lead);
-        if along > cap {
-            v -= u * (along - cap);
+        let stop2 = 2.0 * amax * d;
+        // The cap binds only if along > sqrt(stop2) or along > d / lead;
+        // far from the goal neither can (checked without the square root,
+        // a few ulps conservative), and the exact test below decides.
+        let far = !(along > 0.0)
+            || (along * along < stop2 * (1.0 - 4.0 * f64::EPSILON)
+                && along * lead < d * (1.0 - 4.0 * f64::EPSILON));
+        if !far {
+            let cap = stop2.sqrt().min(d / lead);
+            if along > cap {
+                v -= u * (along - cap);
+            }
         }
     }
     apf::cap_norm(v, vmax)
