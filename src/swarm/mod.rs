@@ -4,11 +4,14 @@
 //! OWNER: controller helper. The signatures below are the contract `sim`,
 //! `commander` and `api` build against; extend freely, change only with care.
 //!
-//! One tick, for N UAVs in k groups, costs O(N) plus O(N log N) for sorting
-//! the neighbour grid: each group's virtual core is one centroid, every UAV
-//! looks only at the UAVs in the 3 x 3 grid cells (cell = rho_0) around it
-//! and at the obstacles the world's spatial index returns in range. The
-//! paper's all-pairs form is kept behind [`TickMethod`] as the reference.
+//! One tick, for N UAVs in k groups, costs O(N) (a counting sort builds the
+//! neighbour grid; only a swarm too spread out for a dense grid sorts, O(N
+//! log N)): each group's virtual core is one centroid, every UAV looks only
+//! at the UAVs of the grid cells around it (cell = the widest reach of the
+//! repulsion and the pair brake, query clipped to the farthest neighbour
+//! that can matter this tick) and at the obstacles the world's spatial index
+//! returns in range. The paper's all-pairs form is kept behind
+//! [`TickMethod`] as the reference.
 
 pub mod kmeans;
 pub mod params;
