@@ -11,7 +11,7 @@ use swarmcore::frame::{Geodetic, NedFrame, Vec3};
 use swarmcore::link::session::{ardupilot_mode, px4_mode, Target};
 use swarmcore::link::{
     encode_v2, CommandOutcome, EndpointConfig, Fleet, FleetConfig, FleetEvent, Lifecycle, MavMessage,
-    Operation, SessionEvent,
+    Operation, SessionEvent, TransportEvent,
 };
 use swarmcore::sitl::clock::SimClock;
 use swarmcore::sitl::fleet::{Fleet as SitlFleet, FleetConfig as SitlConfig, Transport, VehicleConfig};
@@ -275,8 +275,14 @@ async fn valid_frames_from_unexpected_sysids_are_counted_and_ignored() {
     }
     assert!(r.link.vehicle(99).is_none());
     assert!(r.link.counters().unknown_sender >= 5);
-    assert!(r.log.iter().any(|(_, e)| matches!(e, FleetEvent::UnexpectedSysid { sysid: 99, .. })));
-    assert!(r.log.iter().any(|(_, e)| matches!(e, FleetEvent::DuplicateSysid { sysid: 1, .. })));
+    assert!(r
+        .log
+        .iter()
+        .any(|(_, e)| matches!(e, FleetEvent::Transport(TransportEvent::UnexpectedSysid { sysid: 99, .. }))));
+    assert!(r
+        .log
+        .iter()
+        .any(|(_, e)| matches!(e, FleetEvent::Transport(TransportEvent::DuplicateSysid { sysid: 1, .. }))));
     // The real vehicle 1 is unaffected.
     assert!(r.link.vehicle(1).is_some_and(|v| v.heartbeat_age_s.is_some_and(|a| a < 2.0)));
     r.stop().await;

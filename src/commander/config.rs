@@ -25,51 +25,9 @@ pub const SEPARATION_MARGIN_M: f64 = 0.5;
 /// known.
 pub type ConfigError = crate::files::FileError;
 
-/// Where a vehicle (or a radio in front of several) is reached.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum Endpoint {
-    /// We listen on this address; the vehicle sends first and we reply to
-    /// the address its datagrams come from.
-    UdpIn(SocketAddr),
-    /// We send to this address first.
-    UdpOut(SocketAddr),
-}
-
-impl Endpoint {
-    /// Parses `udpin:ADDR:PORT` or `udpout:ADDR:PORT`.
-    pub fn parse(s: &str) -> Result<Self, String> {
-        let (kind, rest) = s
-            .split_once(':')
-            .ok_or_else(|| format!("`{s}`: expected udpin:ADDR:PORT or udpout:ADDR:PORT"))?;
-        let addr: SocketAddr = rest.parse().map_err(|_| format!("`{s}`: `{rest}` is not an ADDR:PORT"))?;
-        match kind {
-            "udpin" => Ok(Self::UdpIn(addr)),
-            "udpout" => {
-                if addr.port() == 0 || addr.ip().is_unspecified() {
-                    return Err(format!("`{s}`: cannot send to {addr}"));
-                }
-                Ok(Self::UdpOut(addr))
-            }
-            _ => Err(format!("`{s}`: unknown endpoint kind `{kind}` (udpin or udpout)")),
-        }
-    }
-
-    /// The socket address in the endpoint.
-    pub fn addr(&self) -> SocketAddr {
-        match *self {
-            Self::UdpIn(a) | Self::UdpOut(a) => a,
-        }
-    }
-}
-
-impl std::fmt::Display for Endpoint {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            Self::UdpIn(a) => write!(f, "udpin:{a}"),
-            Self::UdpOut(a) => write!(f, "udpout:{a}"),
-        }
-    }
-}
+/// Where a vehicle (or a radio in front of several) is reached: the link's
+/// endpoint, parsed and checked there.
+pub type Endpoint = crate::link::EndpointSpec;
 
 /// How the mission starts once the vehicles are connected.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
@@ -419,8 +377,9 @@ impl MissionConfig {
                     format!("duplicate sysid {sysid}: vehicles[{j}] has it too (one network, one sysid per vehicle)"),
                 ));
             }
-            let endpoint = Endpoint::parse(v.endpoint.get_ref())
-                .map_err(|e| invalid(Some(v.endpoint.span()), format!("vehicles[{i}].endpoint"), e))?;
+            let endpoint: Endpoint = v.endpoint.get_ref().parse().map_err(|e: crate::link::LinkError| {
+                invalid(Some(v.endpoint.span()), format!("vehicles[{i}].endpoint"), e.to_string())
+            })?;
             let listed = raw.groups.iter().find(|g| g.uavs.contains(&sysid)).map(|g| g.id);
             let group = match (v.group, listed) {
                 (Some(a), Some(b)) if a != b => {

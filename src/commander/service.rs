@@ -16,7 +16,7 @@ use super::vehicles::Vehicles;
 use crate::link::codec::{SigningConfig, SigningKey};
 use crate::link::session::{Session, SessionConfig};
 use crate::link::tlog::TlogWriter;
-use crate::link::udp::{EndpointConfig, EndpointSpec, LinkError, Transport, TransportConfig};
+use crate::link::udp::{EndpointConfig, LinkError, Transport, TransportConfig};
 use crate::report::{RecorderOptions, RunRecorder, Summary};
 use crate::sitl::clock::SimClock;
 use crate::swarm::Swarm;
@@ -103,11 +103,7 @@ async fn open_transport(cfg: &MissionConfig, tlog: TlogWriter) -> Result<Transpo
         let idx = match first.iter().position(|(e, _)| *e == v.endpoint) {
             Some(idx) => idx,
             None => {
-                let spec = match v.endpoint {
-                    Endpoint::UdpIn(a) => EndpointSpec::UdpIn(a),
-                    Endpoint::UdpOut(a) => EndpointSpec::UdpOut(a),
-                };
-                endpoints.push(EndpointConfig { spec, expected_sysids: Vec::new() });
+                endpoints.push(EndpointConfig { spec: v.endpoint, expected_sysids: Vec::new() });
                 first.push((v.endpoint, i));
                 endpoints.len() - 1
             }

@@ -75,23 +75,8 @@ pub enum FleetEvent {
         /// What happened.
         event: SessionEvent,
     },
-    /// A sysid was heard on a second endpoint (or from a second address
-    /// while the first still talks): a configuration error, never merged.
-    DuplicateSysid {
-        /// The sysid.
-        sysid: u8,
-        /// Where it was first heard.
-        first: String,
-        /// Where it was heard again.
-        second: String,
-    },
-    /// A sysid not in the endpoint's expected list: ignored.
-    UnexpectedSysid {
-        /// The sysid.
-        sysid: u8,
-        /// The endpoint.
-        endpoint: String,
-    },
+    /// The socket layer's news: a duplicate or an unexpected sysid.
+    Transport(TransportEvent),
     /// The mission origin was set (from config or the first vehicle).
     MissionOrigin {
         /// The origin.
@@ -536,14 +521,7 @@ impl State {
         let mission = *mission;
         let mut discover = |sysid: u8, now: f64| Some(new_session(cfg, mission, sysid, now));
         transport.on_datagram(idx, data, addr, now, sessions, &mut discover, &mut transport_events);
-        events.extend(transport_events.into_iter().map(|e| match e {
-            TransportEvent::DuplicateSysid { sysid, first, second } => {
-                FleetEvent::DuplicateSysid { sysid, first, second }
-            }
-            TransportEvent::UnexpectedSysid { sysid, endpoint } => {
-                FleetEvent::UnexpectedSysid { sysid, endpoint }
-            }
-        }));
+        events.extend(transport_events.into_iter().map(FleetEvent::Transport));
     }
 
     /// Sends what the sessions touched since the last settle queued, and

@@ -33,8 +33,9 @@ const GCS_COMPID: u8 = 190;
 /// Errors of the link's socket half.
 #[derive(Debug, thiserror::Error)]
 pub enum LinkError {
-    /// An endpoint string is not `udpin:ADDR:PORT` or `udpout:ADDR:PORT`.
-    #[error("bad endpoint {0:?}: expected udpin:ADDR:PORT or udpout:ADDR:PORT")]
+    /// An endpoint string is not `udpin:ADDR:PORT` or `udpout:ADDR:PORT`,
+    /// or a udpout one names no place to send to (what is wrong, quoted).
+    #[error("{0}")]
     BadEndpoint(String),
     /// The socket could not be bound.
     #[error("endpoint {endpoint}: {source}")]
@@ -95,8 +96,9 @@ pub enum LinkError {
     Tlog(#[from] TlogError),
 }
 
-/// Where and how to reach vehicles.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// Where and how to reach vehicles (a vehicle, or a radio in front of
+/// several).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum EndpointSpec {
     /// We listen on ADDR:PORT; vehicles send first; we reply to their address.
     UdpIn(SocketAddr),
@@ -104,17 +106,32 @@ pub enum EndpointSpec {
     UdpOut(SocketAddr),
 }
 
+impl EndpointSpec {
+    /// The socket address in the endpoint.
+    pub fn addr(&self) -> SocketAddr {
+        match *self {
+            Self::UdpIn(a) | Self::UdpOut(a) => a,
+        }
+    }
+}
+
 impl FromStr for EndpointSpec {
     type Err = LinkError;
 
+    /// Parses `udpin:ADDR:PORT` or `udpout:ADDR:PORT`; the error says what
+    /// is wrong with the string.
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        let bad = || LinkError::BadEndpoint(s.to_string());
-        let (kind, addr) = s.split_once(':').ok_or_else(bad)?;
-        let addr: SocketAddr = addr.parse().map_err(|_| bad())?;
+        let bad = |why: String| LinkError::BadEndpoint(format!("`{s}`: {why}"));
+        let (kind, rest) =
+            s.split_once(':').ok_or_else(|| bad("expected udpin:ADDR:PORT or udpout:ADDR:PORT".into()))?;
+        let addr: SocketAddr = rest.parse().map_err(|_| bad(format!("`{rest}` is not an ADDR:PORT")))?;
         match kind {
             "udpin" => Ok(Self::UdpIn(addr)),
+            "udpout" if addr.port() == 0 || addr.ip().is_unspecified() => {
+                Err(bad(format!("cannot send to {addr}")))
+            }
             "udpout" => Ok(Self::UdpOut(addr)),
-            _ => Err(bad()),
+            _ => Err(bad(format!("unknown endpoint kind `{kind}` (udpin or udpout)"))),
         }
     }
 }
@@ -160,7 +177,7 @@ pub struct TransportConfig {
 }
 
 /// What the socket layer reports besides frames.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub enum TransportEvent {
     /// A sysid was heard on a second endpoint (or from a second address
     /// while the first still talks): a configuration error, never merged.
