@@ -2,6 +2,8 @@
 //!
 //! - `swarm_tick/virtual_core/N`: N = 10 ... 10000 UAVs in groups of ten
 //!   (the scaling targets: N = 1000 under 1 ms, N = 10000 under 15 ms).
+//!   They stand still; `swarm_tick_moving/virtual_core/N` is the same
+//!   swarm flying at 4 m/s (a longer brake reach, more pairs to look at).
 //! - `paper_vs_core/{virtual_core,paper_pairwise}/N`, N up to 1000: the
 //!   comparison with the paper. The paper computes eq. 10-11 (attraction)
 //!   and eq. 17-20 (repulsion) between every pair of UAVs of a group, so the
@@ -80,6 +82,28 @@ fn tick(c: &mut Criterion) {
     g.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_millis(500)).sample_size(20);
     for &n in &[10usize, 100, 1000, 10000] {
         let (mut s, states) = setup(n, TickMethod::VirtualCore, 10);
+        let mut t = 0.0;
+        g.bench_with_input(BenchmarkId::new("virtual_core", n), &n, |b, _| {
+            b.iter(|| {
+                t += 0.1;
+                black_box(s.tick(black_box(&states), t))
+            })
+        });
+    }
+    g.finish();
+    // The same swarms in flight: every UAV at 4 m/s (v_max) in a random
+    // direction. The standing swarms above let the neighbour grid clip its
+    // queries to rho_0 (no brake can bind between UAVs at rest beyond it);
+    // moving ones need the pair brake's longer reach.
+    let mut g = c.benchmark_group("swarm_tick_moving");
+    g.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_millis(500)).sample_size(20);
+    for &n in &[1000usize, 10000] {
+        let (mut s, mut states) = setup(n, TickMethod::VirtualCore, 10);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        for x in &mut states {
+            let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+            x.vel = Vec3::new(4.0 * a.cos(), 4.0 * a.sin(), 0.0);
+        }
         let mut t = 0.0;
         g.bench_with_input(BenchmarkId::new("virtual_core", n), &n, |b, _| {
             b.iter(|| {
