@@ -281,8 +281,13 @@ impl Group {
 
 #[derive(Debug, Clone, Copy)]
 struct Backtrack {
+    /// The member's own backtrack point (paper step 4).
     target_index: usize,
+    /// Where the member is along its trail (its nearest trail point).
     next_index: usize,
+    /// The trail point it is pulled toward.
+    aim_index: usize,
+    /// Whether it has reached its own backtrack point.
     done: bool,
 }
 
@@ -989,8 +994,7 @@ impl Swarm {
             };
             let u = self.uavs.get(&s.id);
             let (goal, backtracking) = match u.and_then(|u| u.backtrack.map(|b| (b, &u.trail))) {
-                Some((b, trail)) if !b.done => (trail.get(b.next_index).copied().unwrap_or(q), true),
-                Some((b, trail)) => (trail.get(b.target_index).copied().unwrap_or(q), true),
+                Some((b, trail)) => (trail.get(b.aim_index).copied().unwrap_or(q), true),
                 None => (g.target, false),
             };
             let p = &self.params;
@@ -1190,23 +1194,37 @@ impl Swarm {
             for (id, q) in &present {
                 let Some(u) = self.uavs.get_mut(id) else { continue };
                 let Some(b) = u.backtrack.as_mut() else { continue };
-                while !b.done {
-                    let Some(w) = u.trail.get(b.next_index) else {
-                        b.done = true;
-                        break;
-                    };
-                    if (w - q).norm() > 1.5 * p.trail_spacing_m.max(1.0) {
-                        break;
-                    }
-                    if b.next_index <= b.target_index {
-                        b.done = true;
-                    } else {
-                        b.next_index -= 1;
+                // Progress: the trail point nearest the member, searched
+                // back from where it was (at most 1024 points per tick). A
+                // member pushed off its trail by its neighbours still
+                // progresses; a 1.5 m "reached the waypoint" test never
+                // fired for a member pushed past it.
+                let lo = b.aim_index.min(b.next_index).max(b.next_index.saturating_sub(1024));
+                let mut best = (b.next_index, f64::INFINITY);
+                for i in (lo..=b.next_index).rev() {
+                    if let Some(w) = u.trail.get(i) {
+                        let d = (w - q).norm();
+                        if d < best.1 {
+                            best = (i, d);
+                        }
                     }
                 }
-                // Cut the trail's loops (a stall bounces back and forth):
-                // jump to the oldest point up to the target that is in
-                // straight, free view (at most 16 probes per tick).
+                b.next_index = best.0;
+                b.done |= b.next_index <= b.target_index || u.trail.is_empty();
+                // Aim: the oldest point up to its own backtrack point in
+                // straight, free view (cutting the trail's loops: a stall
+                // bounces back and forth; at most 16 probes per tick), and
+                // at least `goal_saturation_m` back along the trail, so the
+                // member backs off with the attraction's full pull: not a
+                // spring to a point a metre away, which the repulsion of a
+                // neighbour a formation spacing off outweighs, and which
+                // slows the last metres before the backtrack point to a
+                // crawl. The aim may lie beyond the member's own point: it
+                // keeps giving way along its trail until every member has
+                // reached its own (the group backs off together; a member
+                // holding at its point blocked the members backing behind
+                // it until the backtrack timed out).
+                let mut aim = b.next_index;
                 if !b.done && b.next_index > b.target_index {
                     let span = b.next_index - b.target_index;
                     let stride = span.div_ceil(16).max(1);
@@ -1215,20 +1233,24 @@ impl Swarm {
                         if let Some(w) = u.trail.get(k) {
                             let margin = 0.5 * p.min_clearance_m;
                             if segment_free(&self.world, *q, *w, g.cruise_alt_m, margin) {
-                                b.next_index = k;
+                                aim = k;
                                 break;
                             }
                         }
                         k += stride;
                     }
                 }
+                while aim > 0 && u.trail.get(aim).is_some_and(|w| (w - q).norm() < p.goal_saturation_m) {
+                    aim -= 1;
+                }
+                b.aim_index = aim;
                 all_done &= b.done;
             }
             if all_done || t - since > p.backtrack_timeout_s {
                 for (id, _) in &present {
                     if let Some(u) = self.uavs.get_mut(id) {
                         if let Some(b) = u.backtrack.take() {
-                            u.trail.truncate(b.target_index + 1);
+                            u.trail.truncate(b.next_index.min(b.target_index) + 1);
                         }
                     }
                 }
@@ -1274,7 +1296,7 @@ impl Swarm {
                             _ => sign,
                         };
                         g.last_stall = Some((g.core, g.nudge_sign));
-                        tracing::debug!(group = gid, t_s = t, "stalled");
+                        tracing::debug!(group = gid, t_s = t, nudge_sign = g.nudge_sign, "stalled");
                     }
                     if p.disturbance {
                         g.mu_t = (g.mu_t + p.mu_t_rate_per_s * dt).min(p.mu_t_max);
@@ -1337,81 +1359,155 @@ impl Swarm {
         };
     }
 
-    /// Places a fill for a stalled group and starts its backtracking, unless
-    /// it would cover the goal, seal the only corridor, or exceed the caps.
+    /// Places fills for a stalled group and starts its backtracking. Paper,
+    /// steps 2-3, for each member: "the UAVs in the group fill virtual
+    /// obstacles at the local minimum ... respectively". Each member in
+    /// formation (within `formation_radius_m` of the core: it stalls with
+    /// the group) and in an obstacle's field (nearest obstacle within
+    /// `rho0_obstacle_m`) is at its own local minimum: deepest member (nearest the target) first, a
+    /// fill is centred on the obstacle point nearest it in the APF updated
+    /// with this episode's earlier fills (step 3: "then the APF is
+    /// updated"), unless one of them already covers the member (within
+    /// R1: "other UAVs will not fall into the local minimum point
+    /// again"). One stall
+    /// episode and one backtrack then fill what a lone UAV needs one
+    /// episode per fill for. A member in free space fills nothing; with no
+    /// member in a field, the fill goes on the obstacle point nearest the
+    /// core (or on the core). Each fill is refused if it would cover the
+    /// goal, seal the only corridor (checked with this episode's earlier
+    /// fills in place), or exceed the caps.
     fn try_fill(&mut self, gid: GroupId, present: &[(UavId, Vec2)], t: f64) {
         let p = self.params.clone();
         let Some(g) = self.groups.get(&gid) else { return };
-        let (target, alt) = (g.target, g.cruise_alt_m);
-        // Paper, step 2-3: centre the fill on the obstacle point nearest the
-        // stall, so the members are on its outer side and are pushed back
-        // toward where they came from, not into the obstacle.
-        let center = match self.world.nearest(g.core, alt) {
-            Some((hit, d)) if d < p.rho0_obstacle_m => hit.closest,
-            _ => g.core,
-        };
+        let (target, alt, core) = (g.target, g.cruise_alt_m, g.core);
         let r1 = p.fill_radius_m;
-        let area: f64 = self.fills.iter().map(|f| std::f64::consts::PI * f.radius_m * f.radius_m).sum();
-        let refuse = |s: &mut Self, why: &str| {
-            s.fills_refused += 1;
-            if let Some(g) = s.groups.get_mut(&gid) {
-                g.fill_retry_after_s = t + 10.0;
-            }
-            tracing::debug!(group = gid, t_s = t, reason = why, "fill refused");
-        };
-        if self.fills.len() as u32 >= p.max_fills
-            || area + std::f64::consts::PI * r1 * r1 > p.max_fill_area_m2
-        {
-            return refuse(self, "fill caps reached");
-        }
-        if (center - target).norm() <= r1 + p.arrival_radius_m {
-            return refuse(self, "the fill would cover the goal");
-        }
-        // Backtrack point of each member: first trail point (newest first)
-        // far enough from the fill and, when possible, from every obstacle.
-        let mut plans: Vec<(UavId, usize)> = Vec::new();
-        for (id, _) in present {
-            let Some(u) = self.uavs.get(id) else { continue };
-            if u.trail.is_empty() {
+        // Centre each fill on the obstacle point nearest the member, so the
+        // members are on its outer side and are pushed back toward where
+        // they came from, not into the obstacle.
+        // Only members in formation (within `formation_radius_m` of the
+        // core) stall with the group; one still flying to the core (from
+        // another base, joining) is not at a minimum of its own.
+        let mut by_depth: Vec<Vec2> =
+            present.iter().map(|x| x.1).filter(|q| (q - core).norm() <= p.formation_radius_m).collect();
+        by_depth.sort_by(|a, b| (a - target).norm().total_cmp(&(b - target).norm()));
+        let mut placed: Vec<Vec2> = Vec::new();
+        let n_members = by_depth.len();
+        let mut considered = 0usize;
+        for k in 0..=n_members {
+            let center = if k < n_members {
+                let q = by_depth[k];
+                if placed.iter().any(|c| (q - c).norm() < r1) {
+                    continue; // its minimum is filled already
+                }
+                // In the APF updated with this episode's earlier fills.
+                match self.world.nearest(q, alt) {
+                    Some((hit, d)) if d < p.rho0_obstacle_m => hit.closest,
+                    _ => continue, // in free space: not at an obstacle's minimum
+                }
+            } else if considered == 0 {
+                // No member in formation in an obstacle's field: the obstacle
+                // point nearest the core, or the core.
+                match self.world.nearest(core, alt) {
+                    Some((hit, d)) if d < p.rho0_obstacle_m => hit.closest,
+                    _ => core,
+                }
+            } else {
+                break;
+            };
+            considered += 1;
+            let area: f64 = self.fills.iter().map(|f| std::f64::consts::PI * f.radius_m * f.radius_m).sum();
+            let why = if self.fills.len() as u32 >= p.max_fills
+                || area + std::f64::consts::PI * r1 * r1 > p.max_fill_area_m2
+            {
+                Some("fill caps reached")
+            } else if (center - target).norm() <= r1 + p.arrival_radius_m {
+                Some("the fill would cover the goal")
+            } else {
+                let mut with: Vec<Vec2> = placed.clone();
+                with.push(center);
+                let start = present.iter().find_map(|(id, _)| {
+                    let u = self.uavs.get(id)?;
+                    let i = self.backtrack_point(&u.trail, &with, alt)?;
+                    u.trail.get(i).copied()
+                });
+                match start {
+                    None => Some("no trail to back along"),
+                    Some(start) if !self.corridor_survives(start, target, center, r1, alt) => {
+                        Some("the fill would seal the only corridor to the goal")
+                    }
+                    Some(_) => None,
+                }
+            };
+            if let Some(why) = why {
+                self.fills_refused += 1;
+                tracing::debug!(group = gid, t_s = t, x = center.x, y = center.y, reason = why, "fill refused");
                 continue;
             }
-            let far = |q: &Vec2| (q - center).norm() >= p.backtrack_radius_m;
-            let idx = (0..u.trail.len())
-                .rev()
-                .find(|&i| {
-                    far(&u.trail[i]) && self.world.clearance(u.trail[i], alt) >= p.backtrack_clearance_m
-                })
-                .or_else(|| (0..u.trail.len()).rev().find(|&i| far(&u.trail[i])))
-                .unwrap_or(0);
-            plans.push((*id, idx));
+            let obstacle = self.world.add_virtual_circle(center, r1);
+            self.fills.push(Fill { obstacle, center, radius_m: r1, group: gid, t_s: t });
+            placed.push(center);
+            if let Some(g) = self.groups.get_mut(&gid) {
+                g.fills_placed += 1;
+                g.backtrack_fill.get_or_insert(obstacle);
+            }
+            tracing::debug!(
+                group = gid,
+                t_s = t,
+                x = center.x,
+                y = center.y,
+                radius_m = r1,
+                "fill placed, backtracking"
+            );
         }
-        let Some(&(first, first_idx)) = plans.first() else { return refuse(self, "no trail to back along") };
-        let start = self.uavs.get(&first).and_then(|u| u.trail.get(first_idx).copied()).unwrap_or(center);
-        if !self.corridor_survives(start, target, center, r1, alt) {
-            return refuse(self, "the fill would seal the only corridor to the goal");
+        if placed.is_empty() {
+            if let Some(g) = self.groups.get_mut(&gid) {
+                g.fill_retry_after_s = t + 10.0;
+            }
+            return;
         }
-        let obstacle = self.world.add_virtual_circle(center, r1);
-        self.fills.push(Fill { obstacle, center, radius_m: r1, group: gid, t_s: t });
+        // Paper, step 4: each member back along its own path to the first
+        // point (newest first) at least R2 from every fill of this episode
+        // and, when possible, `backtrack_clearance_m` from every obstacle.
+        let plans: Vec<(UavId, usize)> = present
+            .iter()
+            .filter_map(|(id, _)| {
+                let u = self.uavs.get(id)?;
+                Some((*id, self.backtrack_point(&u.trail, &placed, alt)?))
+            })
+            .collect();
         for (id, idx) in plans {
             if let Some(u) = self.uavs.get_mut(&id) {
                 let newest = u.trail.len().saturating_sub(1);
-                u.backtrack = Some(Backtrack { target_index: idx, next_index: newest.max(idx), done: false });
+                u.backtrack = Some(Backtrack {
+                    target_index: idx,
+                    next_index: newest.max(idx),
+                    aim_index: newest.max(idx),
+                    done: false,
+                });
             }
         }
         if let Some(g) = self.groups.get_mut(&gid) {
-            g.fills_placed += 1;
             g.backtrack_since = Some(t);
-            g.backtrack_fill = Some(obstacle);
             g.phase = GroupPhase::Backtracking;
         }
-        tracing::debug!(
-            group = gid,
-            t_s = t,
-            x = center.x,
-            y = center.y,
-            radius_m = r1,
-            "fill placed, backtracking"
-        );
+    }
+
+    /// A member's backtrack point: the newest point of its trail at least
+    /// R2 from every centre in `fills` and, when there is one,
+    /// `backtrack_clearance_m` from every obstacle; else the newest at
+    /// least R2 away; else the trail's oldest. None for an empty trail.
+    fn backtrack_point(&self, trail: &VecDeque<Vec2>, fills: &[Vec2], alt: f64) -> Option<usize> {
+        if trail.is_empty() {
+            return None;
+        }
+        let p = &self.params;
+        let far = |q: &Vec2| fills.iter().all(|c| (q - c).norm() >= p.backtrack_radius_m);
+        let idx = (0..trail.len())
+            .rev()
+            .find(|&i| far(&trail[i]) && self.world.clearance(trail[i], alt) >= p.backtrack_clearance_m)
+            .or_else(|| (0..trail.len()).rev().find(|&i| far(&trail[i])))
+            .unwrap_or(0);
+        Some(idx)
     }
 
     /// Whether `goal` stays reachable from `start` with a circle (`center`,
