@@ -1296,7 +1296,14 @@ impl Swarm {
                             _ => sign,
                         };
                         g.last_stall = Some((g.core, g.nudge_sign));
-                        tracing::debug!(group = gid, t_s = t, nudge_sign = g.nudge_sign, "stalled");
+                        tracing::debug!(
+                            group = gid,
+                            t_s = t,
+                            x = g.core.x,
+                            y = g.core.y,
+                            nudge_sign = g.nudge_sign,
+                            "stalled"
+                        );
                     }
                     if p.disturbance {
                         g.mu_t = (g.mu_t + p.mu_t_rate_per_s * dt).min(p.mu_t_max);
@@ -1401,8 +1408,10 @@ impl Swarm {
                 }
                 // In the APF updated with this episode's earlier fills.
                 match self.world.nearest(q, alt) {
-                    Some((hit, d)) if d < p.rho0_obstacle_m => hit.closest,
-                    _ => continue, // in free space: not at an obstacle's minimum
+                    Some((hit, d)) if d < p.rho0_obstacle_m && (hit.closest - q).dot(&(target - q)) > 0.0 => {
+                        hit.closest
+                    }
+                    _ => continue, // in free space, or the obstacle is not in its way
                 }
             } else if considered == 0 {
                 // No member in formation in an obstacle's field: the obstacle
@@ -1440,7 +1449,14 @@ impl Swarm {
             };
             if let Some(why) = why {
                 self.fills_refused += 1;
-                tracing::debug!(group = gid, t_s = t, x = center.x, y = center.y, reason = why, "fill refused");
+                tracing::debug!(
+                    group = gid,
+                    t_s = t,
+                    x = center.x,
+                    y = center.y,
+                    reason = why,
+                    "fill refused"
+                );
                 continue;
             }
             let obstacle = self.world.add_virtual_circle(center, r1);
