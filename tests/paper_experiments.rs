@@ -158,18 +158,92 @@ fn a_group_is_stuck_without_filling_and_escapes_with_it() {
 }
 
 /// The paper (fig. 17b vs 17d): the group escapes faster than the single
-/// UAV, because a fill placed for one member serves all. With the current
-/// controller and this trap the group is slower (about 930 s against 640 s;
-/// with the trap turned 10 degrees it is faster, 850 s against 1180 s): a
-/// known gap, reported to the controller owner, kept visible here.
+/// UAV, because its members fill at their own minima in one episode and a
+/// fill placed for one serves all. With the symmetric trap of
+/// `configs/maps/concave.toml` facing the start-target line head-on the two
+/// now take about the same time (641 s against 636 s; 1054 s before the
+/// group backed off together): which way round the filled trap each goes
+/// is decided by the tangential nudge, and that choice, not the filling,
+/// decides this one geometry. The claim is asserted over the trap's
+/// orientations below; this exact geometry is kept visible here.
 #[test]
-#[ignore = "known gap: the group escapes the symmetric trap slower than the single UAV"]
+#[ignore = "known gap: on the head-on symmetric trap the group ties the single UAV (641 s vs 636 s)"]
 fn a_group_escapes_the_trap_faster_than_a_single_uav() {
     let group = run("concave-group", Variant::FULL);
     let single = run("concave-single", Variant::FULL);
     let (tg, ts) =
         (group.time_to_arrive_s.unwrap_or(f64::INFINITY), single.time_to_arrive_s.unwrap_or(f64::INFINITY));
     assert!(tg < ts, "group {tg} s, single {ts} s: the paper's group is faster");
+}
+
+/// Runs `configs/paper/concave-{who}.toml` with the trap of
+/// `configs/maps/concave.toml` turned `deg` degrees about (50, 50).
+fn run_turned_trap(who: &str, deg: f64) -> Summary {
+    const TRAP: [[f64; 2]; 8] = [
+        [50.2, 28.8],
+        [71.2, 50.2],
+        [49.8, 71.2],
+        [28.8, 49.8],
+        [31.6, 47.0],
+        [50.5, 66.3],
+        [66.3, 50.9],
+        [47.4, 31.6],
+    ];
+    let (s, c) = deg.to_radians().sin_cos();
+    let pts: Vec<String> = TRAP
+        .iter()
+        .map(|[x, y]| {
+            format!(
+                "[{}, {}]",
+                50.0 + (x - 50.0) * c - (y - 50.0) * s,
+                50.0 + (x - 50.0) * s + (y - 50.0) * c
+            )
+        })
+        .collect();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let map =
+        format!("[[obstacles]]\nkind = \"polygon\"\nname = \"U trap\"\npoints = [{}]\n", pts.join(", "));
+    std::fs::write(dir.path().join("trap.toml"), map).expect("write map");
+    let text = std::fs::read_to_string(configs().join(format!("concave-{who}.toml"))).expect("scenario");
+    let text = text.replace("include = \"../maps/concave.toml\"", "include = \"trap.toml\"");
+    assert!(text.contains("trap.toml"), "the scenario includes the concave map");
+    let path = dir.path().join(format!("concave-{who}.toml"));
+    std::fs::write(&path, &text).expect("write scenario");
+    let scenario = swarmcore::sim::Scenario::load(&path).unwrap_or_else(|e| panic!("{e}"));
+    let opts = RunOptions { write_state: false, plots: false, progress: false };
+    swarmcore::sim::run(&scenario, &dir.path().join("out"), &opts).unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// The paper's fig. 17 claim over the trap's orientation (turned -20 to
+/// +20 degrees, the head-on case included): the group always escapes and
+/// arrives without a collision, and is faster than the single UAV in most
+/// orientations and over all of them together (a run that does not arrive
+/// counts its whole duration). Which orientations it wins varies: each
+/// escape's way round the filled trap is a close call of the nudge. Before
+/// the group backed off together and its members filled at their own
+/// minima, it did not arrive at -10 degrees and was slower in most.
+#[test]
+fn a_group_escapes_the_trap_faster_than_a_single_uav_over_its_orientations() {
+    let (mut faster, mut t_group, mut t_single) = (0, 0.0, 0.0);
+    let mut seen = Vec::new();
+    for deg in [-20.0, -10.0, -5.0, 0.0, 5.0, 10.0, 20.0] {
+        let group = run_turned_trap("group", deg);
+        let single = run_turned_trap("single", deg);
+        assert!(group.success && !group.collision, "turned {deg}: the group escapes and arrives: {group:#?}");
+        let tg = group.time_to_arrive_s.unwrap_or(group.duration_s);
+        let ts = single.time_to_arrive_s.unwrap_or(single.duration_s);
+        if tg < ts {
+            faster += 1;
+        }
+        t_group += tg;
+        t_single += ts;
+        seen.push((deg, tg, ts));
+    }
+    assert!(
+        faster >= 4,
+        "group faster in only {faster} of 7 orientations (deg, group s, single s): {seen:?}"
+    );
+    assert!(t_group < t_single, "group {t_group} s in all, single {t_single} s: {seen:?}");
 }
 
 #[test]

@@ -236,6 +236,8 @@ struct Group {
     from_kmeans: bool,
     backtrack_since: Option<f64>,
     backtrack_fill: Option<ObstacleId>,
+    /// Centres of the fills the current backtrack backs away from.
+    backtrack_centers: Vec<Vec2>,
     fill_retry_after_s: f64,
     last_probe_s: f64,
     obstacle_sum: Vec2,
@@ -263,6 +265,7 @@ impl Group {
             from_kmeans: false,
             backtrack_since: None,
             backtrack_fill: None,
+            backtrack_centers: Vec::new(),
             fill_retry_after_s: f64::NEG_INFINITY,
             last_probe_s: f64::NEG_INFINITY,
             obstacle_sum: Vec2::zeros(),
@@ -1190,6 +1193,7 @@ impl Swarm {
 
         // Backtracking progress.
         if let Some(since) = g.backtrack_since {
+            let centers = g.backtrack_centers.clone();
             let mut all_done = true;
             for (id, q) in &present {
                 let Some(u) = self.uavs.get_mut(id) else { continue };
@@ -1210,7 +1214,15 @@ impl Swarm {
                     }
                 }
                 b.next_index = best.0;
-                b.done |= b.next_index <= b.target_index || u.trail.is_empty();
+                // Done at its own backtrack point, and only once actually
+                // out of the fills' way (R2 from each, less a trail step):
+                // a trail crossing itself near the fills (a stall dithers
+                // in front of a trap) must not end the backtrack there,
+                // which made the next stall, and fill, land on the near
+                // side of this one, chaining fills back toward the start.
+                let tol_m = 1.5 * p.trail_spacing_m.max(1.0);
+                let out = centers.iter().all(|c| (q - c).norm() >= p.backtrack_radius_m - tol_m);
+                b.done |= (b.next_index <= b.target_index && out) || b.next_index == 0 || u.trail.is_empty();
                 // Aim: the oldest point up to its own backtrack point in
                 // straight, free view (cutting the trail's loops: a stall
                 // bounces back and forth; at most 16 probes per tick), and
@@ -1504,6 +1516,7 @@ impl Swarm {
         }
         if let Some(g) = self.groups.get_mut(&gid) {
             g.backtrack_since = Some(t);
+            g.backtrack_centers = placed;
             g.phase = GroupPhase::Backtracking;
         }
     }
