@@ -1383,7 +1383,9 @@ impl Swarm {
     /// obstacles at the local minimum ... respectively". Each member in
     /// formation (within `formation_radius_m` of the core: it stalls with
     /// the group) and in an obstacle's field (nearest obstacle within
-    /// `rho0_obstacle_m`) is at its own local minimum: deepest member (nearest the target) first, a
+    /// `rho0_obstacle_m`) with that obstacle in its way (ahead of it,
+    /// toward the target: its repulsion opposes the attraction) is at its
+    /// own local minimum: deepest member (nearest the target) first, a
     /// fill is centred on the obstacle point nearest it in the APF updated
     /// with this episode's earlier fills (step 3: "then the APF is
     /// updated"), unless one of them already covers the member (within
