@@ -7,6 +7,7 @@
 //! pressure and must be told exactly what to fix.
 
 use super::safety::SafetyConfig;
+use crate::files::line_col;
 use crate::frame::{Geodetic, Vec2};
 use crate::swarm::ControllerParams;
 use crate::world::MapConfig;
@@ -19,88 +20,14 @@ use toml::Spanned;
 /// distance (`[controller] min_separation_m`, if that is not larger).
 pub const SEPARATION_MARGIN_M: f64 = 0.5;
 
-/// Errors of loading and validating a mission file; each names the file,
-/// the key and the line where one is known.
-#[derive(Debug, thiserror::Error)]
-pub enum ConfigError {
-    /// The file could not be read.
-    #[error("{path}: {source}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// What went wrong.
-        source: std::io::Error,
-    },
-    /// The TOML is malformed, a key is unknown or a value has the wrong type.
-    #[error("{path}:{line}: {message}")]
-    Parse {
-        /// The file.
-        path: PathBuf,
-        /// 1-based line (0 when unknown).
-        line: usize,
-        /// The parser's message, naming the key.
-        message: String,
-    },
-    /// A value parses but is not usable (duplicate sysid, rate out of range,
-    /// target outside the geofence, ...).
-    #[error("{path}:{line}: {key}: {message}")]
-    Invalid {
-        /// The file.
-        path: PathBuf,
-        /// 1-based line (0 when unknown).
-        line: usize,
-        /// The key at fault, e.g. `vehicles[2].sysid`.
-        key: String,
-        /// What is wrong with it.
-        message: String,
-    },
-}
+/// Errors of loading and validating a mission file (the crate's one
+/// user-file error): each names the file, the key and the line where one is
+/// known.
+pub type ConfigError = crate::files::FileError;
 
-/// Where a vehicle (or a radio in front of several) is reached.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum Endpoint {
-    /// We listen on this address; the vehicle sends first and we reply to
-    /// the address its datagrams come from.
-    UdpIn(SocketAddr),
-    /// We send to this address first.
-    UdpOut(SocketAddr),
-}
-
-impl Endpoint {
-    /// Parses `udpin:ADDR:PORT` or `udpout:ADDR:PORT`.
-    pub fn parse(s: &str) -> Result<Self, String> {
-        let (kind, rest) = s
-            .split_once(':')
-            .ok_or_else(|| format!("`{s}`: expected udpin:ADDR:PORT or udpout:ADDR:PORT"))?;
-        let addr: SocketAddr = rest.parse().map_err(|_| format!("`{s}`: `{rest}` is not an ADDR:PORT"))?;
-        match kind {
-            "udpin" => Ok(Self::UdpIn(addr)),
-            "udpout" => {
-                if addr.port() == 0 || addr.ip().is_unspecified() {
-                    return Err(format!("`{s}`: cannot send to {addr}"));
-                }
-                Ok(Self::UdpOut(addr))
-            }
-            _ => Err(format!("`{s}`: unknown endpoint kind `{kind}` (udpin or udpout)")),
-        }
-    }
-
-    /// The socket address in the endpoint.
-    pub fn addr(&self) -> SocketAddr {
-        match *self {
-            Self::UdpIn(a) | Self::UdpOut(a) => a,
-        }
-    }
-}
-
-impl std::fmt::Display for Endpoint {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            Self::UdpIn(a) => write!(f, "udpin:{a}"),
-            Self::UdpOut(a) => write!(f, "udpout:{a}"),
-        }
-    }
-}
+/// Where a vehicle (or a radio in front of several) is reached: the link's
+/// endpoint, parsed and checked there.
+pub type Endpoint = crate::link::EndpointSpec;
 
 /// How the mission starts once the vehicles are connected.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
@@ -350,32 +277,19 @@ pub struct MissionConfig {
     pub groups: Vec<GroupConfig>,
 }
 
-fn line_of(text: &str, offset: usize) -> usize {
-    text[..offset.min(text.len())].bytes().filter(|&b| b == b'\n').count() + 1
-}
-
 impl MissionConfig {
     /// Reads and validates a mission file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| ConfigError::Io { path: path.to_path_buf(), source })?;
+        let text = ConfigError::read(path)?;
         Self::parse(&text, path)
     }
 
     /// Parses and validates mission-file text; `path` names it in errors.
     pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
-        let raw: RawConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
-            path: path.to_path_buf(),
-            line: e.span().map(|s| line_of(text, s.start)).unwrap_or(0),
-            message: e.message().trim().to_string(),
-        })?;
-        let invalid =
-            |span: Option<std::ops::Range<usize>>, key: String, message: String| ConfigError::Invalid {
-                path: path.to_path_buf(),
-                line: span.map(|s| line_of(text, s.start)).unwrap_or(0),
-                key,
-                message,
-            };
+        let raw: RawConfig = toml::from_str(text).map_err(|e| ConfigError::from_toml(path, text, &e))?;
+        let invalid = |span: Option<std::ops::Range<usize>>, key: String, reason: String| {
+            ConfigError::invalid_at(path, span.map_or(0, |s| line_col(text, s.start).0), key, reason)
+        };
         let m = &raw.mission;
         if !(1.0..=50.0).contains(&m.rate_hz) {
             return Err(invalid(
@@ -463,8 +377,9 @@ impl MissionConfig {
                     format!("duplicate sysid {sysid}: vehicles[{j}] has it too (one network, one sysid per vehicle)"),
                 ));
             }
-            let endpoint = Endpoint::parse(v.endpoint.get_ref())
-                .map_err(|e| invalid(Some(v.endpoint.span()), format!("vehicles[{i}].endpoint"), e))?;
+            let endpoint: Endpoint = v.endpoint.get_ref().parse().map_err(|e: crate::link::LinkError| {
+                invalid(Some(v.endpoint.span()), format!("vehicles[{i}].endpoint"), e.to_string())
+            })?;
             let listed = raw.groups.iter().find(|g| g.uavs.contains(&sysid)).map(|g| g.id);
             let group = match (v.group, listed) {
                 (Some(a), Some(b)) if a != b => {

@@ -23,6 +23,9 @@ use super::codec::{DecodeCounters, Decoder, Frame, MavMessage};
 use super::session::{Session, SetpointError};
 use super::tlog::{TlogError, TlogWriter};
 
+/// Number of MAVLink system ids (the size of the per-sysid tables).
+const SYSIDS: usize = 256;
+
 /// Component id of a ground station (MAV_COMP_ID_MISSIONPLANNER): its frames
 /// never move a vehicle's reply address.
 const GCS_COMPID: u8 = 190;
@@ -30,8 +33,9 @@ const GCS_COMPID: u8 = 190;
 /// Errors of the link's socket half.
 #[derive(Debug, thiserror::Error)]
 pub enum LinkError {
-    /// An endpoint string is not `udpin:ADDR:PORT` or `udpout:ADDR:PORT`.
-    #[error("bad endpoint {0:?}: expected udpin:ADDR:PORT or udpout:ADDR:PORT")]
+    /// An endpoint string is not `udpin:ADDR:PORT` or `udpout:ADDR:PORT`,
+    /// or a udpout one names no place to send to (what is wrong, quoted).
+    #[error("{0}")]
     BadEndpoint(String),
     /// The socket could not be bound.
     #[error("endpoint {endpoint}: {source}")]
@@ -92,8 +96,9 @@ pub enum LinkError {
     Tlog(#[from] TlogError),
 }
 
-/// Where and how to reach vehicles.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// Where and how to reach vehicles (a vehicle, or a radio in front of
+/// several).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum EndpointSpec {
     /// We listen on ADDR:PORT; vehicles send first; we reply to their address.
     UdpIn(SocketAddr),
@@ -101,17 +106,32 @@ pub enum EndpointSpec {
     UdpOut(SocketAddr),
 }
 
+impl EndpointSpec {
+    /// The socket address in the endpoint.
+    pub fn addr(&self) -> SocketAddr {
+        match *self {
+            Self::UdpIn(a) | Self::UdpOut(a) => a,
+        }
+    }
+}
+
 impl FromStr for EndpointSpec {
     type Err = LinkError;
 
+    /// Parses `udpin:ADDR:PORT` or `udpout:ADDR:PORT`; the error says what
+    /// is wrong with the string.
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        let bad = || LinkError::BadEndpoint(s.to_string());
-        let (kind, addr) = s.split_once(':').ok_or_else(bad)?;
-        let addr: SocketAddr = addr.parse().map_err(|_| bad())?;
+        let bad = |why: String| LinkError::BadEndpoint(format!("`{s}`: {why}"));
+        let (kind, rest) =
+            s.split_once(':').ok_or_else(|| bad("expected udpin:ADDR:PORT or udpout:ADDR:PORT".into()))?;
+        let addr: SocketAddr = rest.parse().map_err(|_| bad(format!("`{rest}` is not an ADDR:PORT")))?;
         match kind {
             "udpin" => Ok(Self::UdpIn(addr)),
+            "udpout" if addr.port() == 0 || addr.ip().is_unspecified() => {
+                Err(bad(format!("cannot send to {addr}")))
+            }
             "udpout" => Ok(Self::UdpOut(addr)),
-            _ => Err(bad()),
+            _ => Err(bad(format!("unknown endpoint kind `{kind}` (udpin or udpout)"))),
         }
     }
 }
@@ -157,7 +177,7 @@ pub struct TransportConfig {
 }
 
 /// What the socket layer reports besides frames.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub enum TransportEvent {
     /// A sysid was heard on a second endpoint (or from a second address
     /// while the first still talks): a configuration error, never merged.
@@ -207,20 +227,29 @@ struct Endpoint {
     expected: HashSet<u8>,
     decoder: Decoder,
     /// sysid -> (address, last heard).
-    peers: HashMap<u8, (SocketAddr, f64)>,
+    /// Indexed by sysid (a table, not a hash map: it is read per frame).
+    peers: Vec<Option<(SocketAddr, f64)>>,
 }
 
 /// The open endpoints, the reply table and the tlog.
 pub struct Transport {
     endpoints: Vec<Endpoint>,
     /// sysid -> endpoint index that owns it.
-    owner: HashMap<u8, usize>,
+    /// Indexed by sysid (read per frame and per send).
+    owner: Vec<Option<usize>>,
     reported: HashSet<(u8, u8)>,
     gcs_sysid: u8,
     counters: TransportCounters,
     tlog: Option<TlogWriter>,
     inbox: Option<mpsc::Receiver<Datagram>>,
     scratch: Vec<Frame>,
+    /// Sysids whose sessions took a frame since the last
+    /// [`Transport::take_touched`] (or full [`Transport::transmit`]): only
+    /// those can have new frames to send or events, so a caller need not
+    /// visit every session per datagram.
+    touched: Vec<u8>,
+    /// Membership bitmap of `touched` (one bit per sysid).
+    touched_mask: [u64; 4],
     unix_us_at_start: u64,
 }
 
@@ -265,13 +294,13 @@ impl Transport {
                 socket: Arc::new(socket),
                 expected: ep.expected_sysids.iter().copied().collect(),
                 decoder: Decoder::new(),
-                peers: HashMap::new(),
+                peers: vec![None; SYSIDS],
             });
         }
-        let mut owner = HashMap::new();
+        let mut owner = vec![None; SYSIDS];
         for (i, ep) in endpoints.iter().enumerate() {
             for &s in &ep.expected {
-                owner.insert(s, i);
+                owner[usize::from(s)] = Some(i);
             }
         }
         Ok(Self {
@@ -283,6 +312,8 @@ impl Transport {
             tlog: cfg.tlog,
             inbox: None,
             scratch: Vec::new(),
+            touched: Vec::new(),
+            touched_mask: [0; 4],
             unix_us_at_start: unix_us(),
         })
     }
@@ -294,9 +325,7 @@ impl Transport {
 
     /// The sysids expected on some endpoint.
     pub fn expected_sysids(&self) -> Vec<u8> {
-        let mut v: Vec<u8> = self.owner.keys().copied().collect();
-        v.sort_unstable();
-        v
+        (0..=u8::MAX).filter(|&s| self.owner[usize::from(s)].is_some()).collect()
     }
 
     /// The sockets, in config order (for callers that run their own receive tasks).
@@ -403,8 +432,25 @@ impl Transport {
                 continue;
             };
             sess.handle_frame(now_s, &f);
+            self.mark_touched(f.sysid);
         }
         self.scratch = frames;
+    }
+
+    fn mark_touched(&mut self, sysid: u8) {
+        let (word, bit) = (usize::from(sysid) / 64, 1u64 << (sysid % 64));
+        if self.touched_mask[word] & bit == 0 {
+            self.touched_mask[word] |= bit;
+            self.touched.push(sysid);
+        }
+    }
+
+    /// Moves the sysids whose sessions took a frame since the last call into
+    /// `out` (appended, each once, in the order first heard): the sessions
+    /// that may have frames to send or events after [`Transport::on_datagram`].
+    pub fn take_touched(&mut self, out: &mut Vec<u8>) {
+        out.append(&mut self.touched);
+        self.touched_mask = [0; 4];
     }
 
     /// Routing policy: is this valid frame from a sender we serve?
@@ -420,15 +466,15 @@ impl Transport {
         events: &mut Vec<TransportEvent>,
     ) -> bool {
         let sysid = f.sysid;
-        let ep_name = self.endpoints[idx].name.clone();
         if let EndpointSpec::UdpOut(peer) = self.endpoints[idx].spec {
             if addr != peer {
                 return false; // a frame from an address we never talked to
             }
         }
-        match self.owner.get(&sysid).copied() {
+        match self.owner[usize::from(sysid)] {
             Some(o) if o != idx => {
                 if self.reported.insert((sysid, idx as u8)) {
+                    let ep_name = self.endpoints[idx].name.clone();
                     let first = self.endpoints[o].name.clone();
                     tracing::error!(sysid, %first, second = %ep_name, "sysid heard on two endpoints: configuration error");
                     events.push(TransportEvent::DuplicateSysid { sysid, first, second: ep_name });
@@ -440,6 +486,7 @@ impl Transport {
                 let ep = &self.endpoints[idx];
                 if !ep.expected.is_empty() || self.expects_elsewhere() {
                     if self.reported.insert((sysid, 255)) {
+                        let ep_name = ep.name.clone();
                         tracing::warn!(sysid, endpoint = %ep_name, "unexpected sysid ignored");
                         events.push(TransportEvent::UnexpectedSysid { sysid, endpoint: ep_name });
                     }
@@ -459,12 +506,13 @@ impl Transport {
                         None => return false,
                     }
                 }
-                self.owner.insert(sysid, idx);
+                self.owner[usize::from(sysid)] = Some(idx);
             }
         }
         let ep = &mut self.endpoints[idx];
         if let (EndpointSpec::UdpIn(_), false) = (ep.spec, f.compid == GCS_COMPID) {
-            match ep.peers.get(&sysid).copied() {
+            let peer = &mut ep.peers[usize::from(sysid)];
+            match *peer {
                 Some((old, last)) if old != addr && now - last < 1.0 => {
                     // Two senders with one sysid at once: report, keep the first.
                     if self.reported.insert((sysid, 254)) {
@@ -476,7 +524,7 @@ impl Transport {
                     return false;
                 }
                 _ => {
-                    ep.peers.insert(sysid, (addr, now));
+                    *peer = Some((addr, now));
                 }
             }
         }
@@ -491,11 +539,11 @@ impl Transport {
 
     /// The endpoint index and reply address of a vehicle, once known.
     pub fn route(&self, sysid: u8) -> Option<(usize, SocketAddr)> {
-        let idx = *self.owner.get(&sysid)?;
+        let idx = self.owner[usize::from(sysid)]?;
         let ep = &self.endpoints[idx];
         match ep.spec {
             EndpointSpec::UdpOut(a) => Some((idx, a)),
-            EndpointSpec::UdpIn(_) => ep.peers.get(&sysid).map(|(a, _)| (idx, *a)),
+            EndpointSpec::UdpIn(_) => ep.peers[usize::from(sysid)].map(|(a, _)| (idx, a)),
         }
     }
 
@@ -536,25 +584,32 @@ impl Transport {
 
     /// Sends every frame one session has queued to its vehicle.
     pub fn flush_session(&mut self, sysid: u8, session: &mut Session) {
-        let frames = session.drain_transmit();
-        if frames.is_empty() {
-            return;
-        }
+        // Frame by frame: no list allocated per flush (this runs per setpoint).
+        let Some(first) = session.poll_transmit() else { return };
         match self.route(sysid) {
             Some((idx, addr)) => {
-                for f in frames {
+                self.send_to(idx, addr, &first);
+                while let Some(f) = session.poll_transmit() {
                     self.send_to(idx, addr, &f);
                 }
             }
-            None => self.counters.dropped += frames.len() as u64,
+            None => {
+                self.counters.dropped += 1;
+                while session.poll_transmit().is_some() {
+                    self.counters.dropped += 1;
+                }
+            }
         }
     }
 
-    /// Sends every frame the sessions have queued.
+    /// Sends every frame the sessions have queued (and forgets which
+    /// sessions were touched: every one has been visited).
     pub fn transmit(&mut self, sessions: &mut BTreeMap<u8, Session>) {
         for (sysid, s) in sessions.iter_mut() {
             self.flush_session(*sysid, s);
         }
+        self.touched.clear();
+        self.touched_mask = [0; 4];
     }
 
     /// Socket-level counters (each vehicle's own are in its session).
@@ -606,5 +661,67 @@ async fn probe(addr: SocketAddr) -> Result<(), String> {
             Err("nothing listens there (ICMP port unreachable)".into())
         }
         _ => Ok(()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::link::codec::encode_v2;
+    use crate::link::session::SessionConfig;
+    use mavlink::dialects::ardupilotmega::{MavAutopilot, MavModeFlag, MavState, MavType, HEARTBEAT_DATA};
+
+    fn autopilot_heartbeat(sysid: u8) -> Vec<u8> {
+        let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: MavType::MAV_TYPE_QUADROTOR,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+            base_mode: MavModeFlag::empty(),
+            system_status: MavState::MAV_STATE_STANDBY,
+            mavlink_version: 3,
+        });
+        encode_v2(sysid, 1, 0, &hb)
+    }
+
+    /// Flushing only the touched sessions sends everything a datagram made
+    /// any session queue (the fleet relies on it instead of visiting all).
+    #[tokio::test]
+    async fn flushing_the_touched_sessions_leaves_nothing_queued_anywhere() {
+        let cfg = TransportConfig {
+            endpoints: vec![EndpointConfig::parse("udpin:127.0.0.1:0", &[1, 2, 3]).expect("endpoint")],
+            gcs_sysid: 255,
+            ..TransportConfig::default()
+        };
+        let mut t = Transport::open(cfg).await.expect("binds loopback");
+        // Let the reactor see the socket writable (sends are non-blocking tries).
+        t.sockets()[0].writable().await.expect("writable");
+        let mut sessions: BTreeMap<u8, Session> =
+            [1u8, 2, 3].into_iter().map(|s| (s, Session::new(SessionConfig::new(s), 0.0))).collect();
+        // The vehicles' replies go to this (silent) socket.
+        let vehicle = std::net::UdpSocket::bind("127.0.0.1:0").expect("bind");
+        let from = vehicle.local_addr().expect("addr");
+        let mut events = Vec::new();
+        let mut none = |_: u8, _: f64| None;
+        let mut datagram = autopilot_heartbeat(3);
+        datagram.extend(autopilot_heartbeat(1));
+        datagram.extend(autopilot_heartbeat(9)); // unexpected: no session touched
+        t.on_datagram(0, &datagram, from, 0.1, &mut sessions, &mut none, &mut events);
+        t.on_datagram(0, &autopilot_heartbeat(3), from, 0.2, &mut sessions, &mut none, &mut events);
+        let mut touched = Vec::new();
+        t.take_touched(&mut touched);
+        assert_eq!(touched, vec![3, 1], "each touched sysid once, in the order heard");
+        for s in &touched {
+            let sess = sessions.get_mut(s).expect("session");
+            t.flush_session(*s, sess);
+        }
+        for (s, sess) in sessions.iter_mut() {
+            assert_eq!(sess.poll_transmit(), None, "sysid {s} still has a frame queued");
+        }
+        let c = t.counters();
+        assert!(c.frames_out > 0 && c.dropped == 0, "the first heartbeats' replies all went out: {c:?}");
+        touched.clear();
+        t.take_touched(&mut touched);
+        assert!(touched.is_empty(), "taken once");
+        assert_eq!(events.len(), 1, "the unexpected sysid is reported: {events:?}");
     }
 }
