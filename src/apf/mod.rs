@@ -170,6 +170,33 @@ pub fn uav_repulsion(qi: Vec2, qj: Vec2, id_i: u32, id_j: u32, eta: f64, rho0_m:
     dir * mag
 }
 
+/// [`uav_repulsion`] for a pair whose distance `d` and its square `d2` the
+/// caller already has (the neighbour scans measure them to reject pairs):
+/// the force without measuring again. Close or coincident pairs take
+/// [`uav_repulsion`] itself.
+#[inline]
+#[allow(clippy::too_many_arguments)]
+pub fn uav_repulsion_at(
+    qi: Vec2,
+    qj: Vec2,
+    d: f64,
+    d2: f64,
+    id_i: u32,
+    id_j: u32,
+    eta: f64,
+    rho0_m: f64,
+) -> Vec2 {
+    if d >= MIN_DISTANCE_M {
+        if !(d < rho0_m) {
+            return Vec2::zeros();
+        }
+        let mag = (eta * (1.0 / d - 1.0 / rho0_m) / d2).min(MAX_FORCE);
+        (qi - qj) * (mag / d)
+    } else {
+        uav_repulsion(qi, qj, id_i, id_j, eta, rho0_m)
+    }
+}
+
 /// Virtual-core attraction on a UAV at `q` (eq. 12-13 with xi_0 = n xi).
 ///
 /// `n xi (core - q)`, with `core` the centroid of the `n` members in

@@ -1272,12 +1272,8 @@ impl Swarm {
                         if !(d < p.rho0_uav_m) {
                             continue;
                         }
-                        if d > 1e-6 && d >= apf::MIN_DISTANCE_M {
-                            let mag = (p.eta_uav * (1.0 / d - 1.0 / p.rho0_uav_m) / d2).min(apf::MAX_FORCE);
-                            acc += (q - qj) * (mag / d);
-                        } else {
-                            acc += apf::uav_repulsion(q, qj, s.id, states[j].id, p.eta_uav, p.rho0_uav_m);
-                        }
+                        acc +=
+                            apf::uav_repulsion_at(q, qj, d, d2, s.id, states[j].id, p.eta_uav, p.rho0_uav_m);
                     }
                 });
                 f.uav = apf::cap_norm(acc, apf::MAX_FORCE);
@@ -1306,16 +1302,16 @@ impl Swarm {
                             if !(d < p.rho0_uav_m) {
                                 return;
                             }
-                            if d > 1e-6 && d >= apf::MIN_DISTANCE_M {
-                                // Fast path of apf::uav_repulsion (same value).
-                                if d < p.rho0_uav_m {
-                                    let mag =
-                                        (p.eta_uav * (1.0 / d - 1.0 / p.rho0_uav_m) / d2).min(apf::MAX_FORCE);
-                                    acc += (q - qj) * (mag / d);
-                                }
-                            } else {
-                                acc += apf::uav_repulsion(q, qj, s.id, states[j].id, p.eta_uav, p.rho0_uav_m);
-                            }
+                            acc += apf::uav_repulsion_at(
+                                q,
+                                qj,
+                                d,
+                                d2,
+                                s.id,
+                                states[j].id,
+                                p.eta_uav,
+                                p.rho0_uav_m,
+                            );
                         }
                     }
                 };
