@@ -104,8 +104,7 @@ pub fn scenario_bounds(s: &Scenario, world: &World) -> [f64; 4] {
 
 /// Runs `scenario` and writes its run folder `out`; returns the summary.
 pub fn run(scenario: &Scenario, out: &Path, opts: &RunOptions) -> Result<Summary, SimError> {
-    let world = World::from_config_at(&scenario.world, &scenario.path, scenario.base_dir(), None)
-        .map_err(ScenarioError::from)?;
+    let world = World::from_config_at(&scenario.world, &scenario.path, scenario.base_dir(), None)?;
     let sp = &scenario.sim;
     let swarm_err = |what: String| {
         let path = scenario.path.clone();

@@ -4,5 +4,3 @@
 /// the crate's one user-file error, so a map inside a scenario or a
 /// mission file reports the same way as the file around it.
 pub type MapError = crate::files::FileError;
-
-pub use crate::files::line_col;
