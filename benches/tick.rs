@@ -77,11 +77,11 @@ fn setup(n: usize, method: TickMethod, group_size: usize) -> (Swarm, Vec<UavStat
     (swarm, states)
 }
 
-fn tick(c: &mut Criterion) {
-    let mut g = c.benchmark_group("swarm_tick");
+/// One `virtual_core/N` measurement per swarm, in its own group.
+fn bench_swarms(c: &mut Criterion, group: &str, swarms: Vec<(usize, Swarm, Vec<UavState>)>) {
+    let mut g = c.benchmark_group(group);
     g.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_millis(500)).sample_size(20);
-    for &n in &[10usize, 100, 1000, 10000] {
-        let (mut s, states) = setup(n, TickMethod::VirtualCore, 10);
+    for (n, mut s, states) in swarms {
         let mut t = 0.0;
         g.bench_with_input(BenchmarkId::new("virtual_core", n), &n, |b, _| {
             b.iter(|| {
@@ -91,28 +91,34 @@ fn tick(c: &mut Criterion) {
         });
     }
     g.finish();
+}
+
+fn tick(c: &mut Criterion) {
+    let standing = [10usize, 100, 1000, 10000]
+        .iter()
+        .map(|&n| {
+            let (s, states) = setup(n, TickMethod::VirtualCore, 10);
+            (n, s, states)
+        })
+        .collect();
+    bench_swarms(c, "swarm_tick", standing);
     // The same swarms in flight: every UAV at 4 m/s (v_max) in a random
     // direction. The standing swarms above let the neighbour grid clip its
     // queries to rho_0 (no brake can bind between UAVs at rest beyond it);
     // moving ones need the pair brake's longer reach.
-    let mut g = c.benchmark_group("swarm_tick_moving");
-    g.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_millis(500)).sample_size(20);
-    for &n in &[1000usize, 10000] {
-        let (mut s, mut states) = setup(n, TickMethod::VirtualCore, 10);
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-        for x in &mut states {
-            let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);
-            x.vel = Vec3::new(4.0 * a.cos(), 4.0 * a.sin(), 0.0);
-        }
-        let mut t = 0.0;
-        g.bench_with_input(BenchmarkId::new("virtual_core", n), &n, |b, _| {
-            b.iter(|| {
-                t += 0.1;
-                black_box(s.tick(black_box(&states), t))
-            })
-        });
-    }
-    g.finish();
+    let moving = [1000usize, 10000]
+        .iter()
+        .map(|&n| {
+            let (s, mut states) = setup(n, TickMethod::VirtualCore, 10);
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+            for x in &mut states {
+                let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+                x.vel = Vec3::new(4.0 * a.cos(), 4.0 * a.sin(), 0.0);
+            }
+            (n, s, states)
+        })
+        .collect();
+    bench_swarms(c, "swarm_tick_moving", moving);
     let mut g = c.benchmark_group("paper_vs_core");
     g.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_millis(500)).sample_size(20);
     for &n in &[100usize, 1000] {
