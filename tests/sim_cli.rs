@@ -11,6 +11,22 @@ fn paper(name: &str) -> PathBuf {
     PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/paper")).join(format!("{name}.toml"))
 }
 
+/// Runs `swarmcore sim` on a paper scenario with `flags`, writing to `run`;
+/// asserts it succeeded and returns the summary it printed.
+fn sim(flags: &[&str], scenario: &str, run: &std::path::Path) -> serde_json::Value {
+    let out = bin()
+        .arg("sim")
+        .args(flags)
+        .arg("--scenario")
+        .arg(paper(scenario))
+        .arg("--out")
+        .arg(run)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
 #[test]
 fn check_prints_resolved_parameters() {
     let out = bin().args(["check", "--scenario"]).arg(paper("three-join")).output().unwrap();
@@ -54,15 +70,7 @@ fn a_bad_scenario_fails_with_file_and_line() {
 fn sim_writes_a_run_folder_and_report_re_renders_it() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
-    let out = bin()
-        .args(["sim", "--scenario"])
-        .arg(paper("two-irregular"))
-        .arg("--out")
-        .arg(&run)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let summary = sim(&[], "two-irregular", &run);
     assert_eq!(summary["success"], true);
     std::fs::remove_file(run.join("pairwise.svg")).unwrap();
     let out = bin().arg("report").arg(&run).output().unwrap();
@@ -74,15 +82,7 @@ fn sim_writes_a_run_folder_and_report_re_renders_it() {
 fn sim_switches_turn_force_terms_off() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
-    let out = bin()
-        .args(["sim", "--no-uav-repulsion", "--no-state", "--scenario"])
-        .arg(paper("three-same-start"))
-        .arg("--out")
-        .arg(&run)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let summary = sim(&["--no-uav-repulsion", "--no-state"], "three-same-start", &run);
     assert_eq!(summary["collision"], true, "without repulsion the UAVs collide");
     assert!(!run.join("state.jsonl").exists());
 }
