@@ -159,15 +159,11 @@ fn a_group_is_stuck_without_filling_and_escapes_with_it() {
 
 /// The paper (fig. 17b vs 17d): the group escapes faster than the single
 /// UAV, because its members fill at their own minima in one episode and a
-/// fill placed for one serves all. With the symmetric trap of
-/// `configs/maps/concave.toml` facing the start-target line head-on the two
-/// now take about the same time (641 s against 636 s; 1054 s before the
-/// group backed off together): which way round the filled trap each goes
-/// is decided by the tangential nudge, and that choice, not the filling,
-/// decides this one geometry. The claim is asserted over the trap's
-/// orientations below; this exact geometry is kept visible here.
+/// fill placed for one serves all. Head-on symmetric trap of
+/// `configs/maps/concave.toml`: 596 s against 676 s (it was a tie, 641 s
+/// against 636 s, before a stall in a trap held until a fill or real
+/// progress and before fills stopped chaining in front of the filled trap).
 #[test]
-#[ignore = "known gap: on the head-on symmetric trap the group ties the single UAV (641 s vs 636 s)"]
 fn a_group_escapes_the_trap_faster_than_a_single_uav() {
     let group = run("concave-group", Variant::FULL);
     let single = run("concave-single", Variant::FULL);
@@ -215,20 +211,20 @@ fn run_turned_trap(who: &str, deg: f64) -> Summary {
 }
 
 /// The paper's fig. 17 claim over the trap's orientation (turned -20 to
-/// +20 degrees, the head-on case included), as far as we reproduce it: the
-/// group escapes and arrives at every orientation without a collision, and
-/// its worst case is better than the single UAV's (a single that does not
-/// arrive is worse than any arrival). "Faster" per orientation we do not
-/// claim: each escape round the filled trap is a close call of the nudge,
-/// the median times are within a few per cent of each other (713 s group,
-/// 699 s single), and the single does not arrive at +20 degrees. Before
-/// the group backed off together and its members filled at their own
-/// minima, the group did not arrive at -10 degrees.
+/// +20 degrees, the head-on case included): the group escapes and arrives
+/// at every orientation without a collision, it is faster than the single
+/// UAV at most of them (6 of 7 as measured: 596-728 s against 650-762 s;
+/// at +20 degrees the single wins, 655 s against 728 s), and its worst case
+/// is better than the single's (a single that does not arrive is worse
+/// than any arrival). Each escape round the filled trap is still a close
+/// call of the nudge, so one orientation may go either way.
 #[test]
-fn a_group_always_escapes_the_turned_trap_and_its_worst_case_beats_a_single_uav() {
+fn a_group_always_escapes_the_turned_trap_and_is_mostly_faster_than_a_single_uav() {
     let mut seen = Vec::new();
     let (mut worst_group, mut worst_single) = (0.0f64, 0.0f64);
-    for deg in [-20.0, -10.0, -5.0, 0.0, 5.0, 10.0, 20.0] {
+    let mut group_faster = 0;
+    let orientations = [-20.0, -10.0, -5.0, 0.0, 5.0, 10.0, 20.0];
+    for deg in orientations {
         let group = run_turned_trap("group", deg);
         let single = run_turned_trap("single", deg);
         assert!(group.success && !group.collision, "turned {deg}: the group escapes and arrives: {group:#?}");
@@ -237,12 +233,18 @@ fn a_group_always_escapes_the_turned_trap_and_its_worst_case_beats_a_single_uav(
             if single.success { single.time_to_arrive_s.unwrap_or(f64::INFINITY) } else { f64::INFINITY };
         worst_group = worst_group.max(tg);
         worst_single = worst_single.max(ts);
+        group_faster += usize::from(tg < ts);
         seen.push((deg, tg, ts));
     }
     eprintln!("turned trap (deg, group s, single s): {seen:?}");
     assert!(
         worst_group < worst_single,
         "group worst {worst_group} s, single worst {worst_single} s: {seen:?}"
+    );
+    assert!(
+        group_faster >= 5,
+        "the group is faster at {group_faster} of {} orientations: {seen:?}",
+        orientations.len()
     );
 }
 

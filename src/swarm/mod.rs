@@ -231,6 +231,12 @@ struct Group {
     progress: VecDeque<(f64, f64, Vec2)>,
     best_rho: f64,
     stalled_since: Option<f64>,
+    /// best_rho when the current stall began.
+    stall_rho: f64,
+    /// Side switches of the current stall.
+    sweep_k: u32,
+    /// Obstacle coverage around the lead member at the last probe.
+    coverage: f64,
     cap_since: Option<f64>,
     nudge_sign: f64,
     /// Where the last stall began and which way it nudged.
@@ -261,6 +267,9 @@ impl Group {
             progress: VecDeque::new(),
             best_rho: f64::INFINITY,
             stalled_since: None,
+            stall_rho: f64::INFINITY,
+            sweep_k: 0,
+            coverage: 0.0,
             cap_since: None,
             nudge_sign: 1.0,
             last_stall: None,
@@ -282,6 +291,7 @@ impl Group {
         self.stalled_since = None;
         self.cap_since = None;
         self.mu_t = 0.0;
+        self.coverage = 0.0;
     }
 }
 
@@ -1530,6 +1540,8 @@ impl Swarm {
                 if r0 - g.best_rho < v0 * span {
                     if g.stalled_since.is_none() {
                         g.stalled_since = Some(t);
+                        g.stall_rho = g.best_rho;
+                        g.sweep_k = 0;
                         let a = g.target - g.core;
                         let perp = Vec2::new(-a.y, a.x);
                         let s = perp.dot(&g.obstacle_sum);
@@ -1557,16 +1569,29 @@ impl Swarm {
                             g.cap_since.get_or_insert(t);
                         }
                     }
+                } else if g.stalled_since.is_some()
+                    && g.coverage >= p.dense_coverage
+                    && g.stall_rho - g.best_rho < p.stall_exit_m
+                {
+                    // Dense surroundings: still stalled (see `stall_exit_m`).
+                    if p.disturbance {
+                        g.mu_t = (g.mu_t + p.mu_t_rate_per_s * dt).min(p.mu_t_max);
+                        if g.mu_t >= p.mu_t_max {
+                            g.cap_since.get_or_insert(t);
+                        }
+                    }
                 } else {
                     g.stalled_since = None;
                     g.cap_since = None;
                     g.mu_t = 0.0;
+                    g.coverage = 0.0;
                 }
             }
         }
 
         // Fill decision.
         let mut want_fill = false;
+        let mut dense = true;
         if p.fill && !g.arrived && t >= g.fill_retry_after_s {
             if let Some(since) = g.stalled_since {
                 let held = if p.disturbance {
@@ -1574,29 +1599,46 @@ impl Swarm {
                 } else {
                     t - since >= p.mu_t_max / p.mu_t_rate_per_s.max(1e-9) + p.fill_hold_s
                 };
+                // Probe the lead member's surroundings once a second: a
+                // dense trap fills at once; the coverage also decides how
+                // the stall ends and where a fill after the cap may go.
                 let mut trapped = false;
-                if !held && t - g.last_probe_s >= 1.0 {
+                if t - g.last_probe_s >= 1.0 {
                     g.last_probe_s = t;
                     let lead = present
                         .iter()
                         .min_by(|a, b| (a.1 - g.target).norm().total_cmp(&(b.1 - g.target).norm()))
                         .map(|x| x.1)
                         .unwrap_or(g.core);
-                    trapped = obstacle_coverage(&self.world, lead, g.cruise_alt_m, p.trap_probe_m)
-                        >= p.trap_coverage;
+                    g.coverage = obstacle_coverage(&self.world, lead, g.cruise_alt_m, p.trap_probe_m);
+                    trapped = g.coverage >= p.trap_coverage;
                 }
                 // A group detouring around an obstacle is not trapped: it
                 // must have stayed within R1 of one spot over the window.
                 let n = g.progress.len().max(1) as f64;
                 let mean = g.progress.iter().fold(Vec2::zeros(), |a, x| a + x.2) / n;
                 let confined = g.progress.iter().all(|x| (x.2 - mean).norm() <= p.fill_radius_m);
+                dense = g.coverage >= p.dense_coverage;
                 want_fill = (held || trapped) && confined;
             }
         }
         if want_fill {
-            self.try_fill(gid, &present, t);
+            self.try_fill(gid, &present, t, dense);
         }
         let Some(g) = self.groups.get_mut(&gid) else { return };
+        // Still stalled at the cap (no fill, or a sparse spot): sweep the
+        // nudge from side to side, each leg twice as long as the last, so
+        // a wall of any width is eventually rounded one way or the other.
+        if g.backtrack_since.is_none() && g.stalled_since.is_some() {
+            if let Some(c) = g.cap_since {
+                if t - c >= p.fill_hold_s * 2f64.powi(g.sweep_k.min(30) as i32) {
+                    g.nudge_sign = -g.nudge_sign;
+                    g.sweep_k += 1;
+                    g.cap_since = Some(t);
+                    tracing::debug!(t_s = t, sign = g.nudge_sign, k = g.sweep_k, "sweep flip");
+                }
+            }
+        }
         g.phase = if g.backtrack_since.is_some() {
             GroupPhase::Backtracking
         } else if g.arrived {
@@ -1630,8 +1672,10 @@ impl Swarm {
     /// member in a field, the fill goes on the obstacle point nearest the
     /// core (or on the core). Each fill is refused if it would cover the
     /// goal, seal the only corridor (checked with this episode's earlier
-    /// fills in place), or exceed the caps.
-    fn try_fill(&mut self, gid: GroupId, present: &[(UavId, Vec2)], t: f64) {
+    /// fills in place), or exceed the caps. In sparse surroundings (not
+    /// `dense`, see `dense_coverage`) no fill goes within R2 of an earlier
+    /// one: in front of a filled trap a fill only moves the minimum back.
+    fn try_fill(&mut self, gid: GroupId, present: &[(UavId, Vec2)], t: f64, dense: bool) {
         let p = self.params.clone();
         let Some(g) = self.groups.get(&gid) else { return };
         let (target, alt, core) = (g.target, g.cruise_alt_m, g.core);
@@ -1656,7 +1700,15 @@ impl Swarm {
                 }
                 // In the APF updated with this episode's earlier fills.
                 match self.world.nearest(q, alt) {
-                    Some((hit, d)) if d < p.rho0_obstacle_m && (hit.closest - q).dot(&(target - q)) > 0.0 => {
+                    Some((hit, d))
+                        if d < p.rho0_obstacle_m
+                            && (hit.closest - q).dot(&(target - q)) > 0.0
+                            && (dense
+                                || self
+                                    .fills
+                                    .iter()
+                                    .all(|f| (f.center - q).norm() > p.backtrack_radius_m)) =>
+                    {
                         hit.closest
                     }
                     _ => continue, // in free space, or the obstacle is not in its way
@@ -1665,6 +1717,11 @@ impl Swarm {
                 // No member in formation in an obstacle's field: the obstacle
                 // point nearest the core, or the core.
                 match self.world.nearest(core, alt) {
+                    _ if !dense
+                        && self.fills.iter().any(|f| (f.center - core).norm() <= p.backtrack_radius_m) =>
+                    {
+                        break
+                    }
                     Some((hit, d)) if d < p.rho0_obstacle_m => hit.closest,
                     _ => core,
                 }

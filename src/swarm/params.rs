@@ -101,6 +101,20 @@ pub struct ControllerParams {
     pub trap_coverage: f64,
     /// Length of the trap probe rays, metres. Default 15 m.
     pub trap_probe_m: f64,
+    /// Probe-ray fraction from which a stalled group's surroundings count
+    /// as dense (the paper judges the kind of minimum "by searching the
+    /// number of obstacles around"). Dense: the stall holds until a fill
+    /// or real progress (`stall_exit_m`), and a fill may go in front of
+    /// earlier fills. Sparse: a fill after the cap goes only where no fill
+    /// lies within R2 (fills in front of a filled trap chained back toward
+    /// the start), and the nudge sweeps from side to side instead.
+    /// Default 0.5.
+    pub dense_coverage: f64,
+    /// In dense surroundings a stall ends only once the group's best
+    /// distance to the target has improved this much since it began,
+    /// metres: sliding along a wall in a trap is not progress (each reset
+    /// restarted the disturbance and delayed the fill). Default 3 m.
+    pub stall_exit_m: f64,
     /// Most fills the swarm places in a mission. Default 40.
     pub max_fills: u32,
     /// Most total fill area, m^2. Default 10000 m^2.
@@ -166,6 +180,8 @@ impl Default for ControllerParams {
             fill_hold_s: 5.0,
             trap_coverage: 0.6,
             trap_probe_m: 15.0,
+            dense_coverage: 0.5,
+            stall_exit_m: 3.0,
             max_fills: 40,
             max_fill_area_m2: 10000.0,
             fill_check_resolution_m: 1.0,
