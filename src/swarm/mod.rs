@@ -1618,7 +1618,11 @@ impl Swarm {
                 let n = g.progress.len().max(1) as f64;
                 let mean = g.progress.iter().fold(Vec2::zeros(), |a, x| a + x.2) / n;
                 let confined = g.progress.iter().all(|x| (x.2 - mean).norm() <= p.fill_radius_m);
-                dense = g.coverage >= p.dense_coverage;
+                // A spot the sweeping nudge has not left in its first
+                // legs (5 + 10 + 20 + 40 s at the defaults) is a minimum
+                // the disturbance cannot solve (wedged between a wall end
+                // and a fill): it may be filled like a dense one.
+                dense = g.coverage >= p.dense_coverage || g.sweep_k >= SWEEP_LEGS_BEFORE_FILL;
                 want_fill = (held || trapped) && confined;
             }
         }
@@ -1894,6 +1898,10 @@ fn check_target(t: Vec2) -> Result<(), SwarmError> {
         Err(SwarmError::Invalid(format!("target [{}, {}] is not a usable point", t.x, t.y)))
     }
 }
+
+/// Legs of the sweeping nudge (see `Swarm::update_group`) after which a
+/// sparse spot may be filled too.
+const SWEEP_LEGS_BEFORE_FILL: u32 = 4;
 
 /// The highest closing speed from which a vehicle (or a pair) can still
 /// stop within `gap_m`, m/s: it keeps closing for `react_s` seconds (the
