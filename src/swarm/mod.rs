@@ -378,6 +378,33 @@ struct NeighbourGrid {
     /// The largest of `cut_sq`: no UAV matters to a neighbour farther than
     /// its square root this tick, so queries are clipped to it.
     max_cut_sq: f64,
+    /// Per UAV (state index): its slot, or `u32::MAX` without a position.
+    slot_of: Vec<u32>,
+    /// Per slot: the UAV's position in cell units (`pos / cell_m`, the
+    /// quotient its cell came from), so a query divides nothing.
+    pts_cell: Vec<Vec2>,
+    /// Per slot: the inter-UAV repulsion on it, summed by `pair_pass` in
+    /// visiting order.
+    acc: Vec<Vec2>,
+    /// Per slot: its pair brakes `(neighbour state index, e, bound)`, at
+    /// `brakes[brake_start[k]..brake_start[k + 1]]` (unordered).
+    brakes: Vec<(usize, Vec2, f64)>,
+    brake_start: Vec<u32>,
+    /// `pair_pass` scratch: `(owner slot, neighbour, e, bound)` as found.
+    found: Vec<(u32, u32, Vec2, f64)>,
+}
+
+/// What one UAV of a pair does to the other in the pair pass: the
+/// constants of the tick that [`NeighbourGrid::pair_pass`] needs.
+#[derive(Debug, Clone, Copy)]
+struct PairLaw {
+    min_separation_m: f64,
+    pair_reach_m: f64,
+    rho0_m: f64,
+    eta: f64,
+    v_cmd_max: f64,
+    a_mps2: f64,
+    react_s: f64,
 }
 
 impl NeighbourGrid {
@@ -399,6 +426,8 @@ impl NeighbourGrid {
             }
             self.cells.push(c);
         }
+        self.slot_of.clear();
+        self.slot_of.resize(pos.len(), u32::MAX);
         let span = |a: i64, b: i64| (b as i128 - a as i128 + 1).max(0) as u128;
         let area = if n > 0 { span(lo.0, hi.0) * span(lo.1, hi.1) } else { 0 };
         self.dense = n > 0 && area <= (4 * n + 1024) as u128;
@@ -429,6 +458,7 @@ impl NeighbourGrid {
                     let k = self.cursor[c] as usize;
                     self.order[k] = i as u32;
                     self.pts[k] = *p;
+                    self.slot_of[i] = k as u32;
                     self.cursor[c] += 1;
                 }
             }
@@ -441,12 +471,17 @@ impl NeighbourGrid {
             }
             self.sort.sort_unstable();
             self.keys.clear();
-            for &(a, b, i) in &self.sort {
+            for (k, &(a, b, i)) in self.sort.iter().enumerate() {
                 self.keys.push((a, b));
                 self.order.push(i);
                 self.pts.push(pos[i as usize].unwrap_or_else(Vec2::zeros));
+                self.slot_of[i as usize] = k as u32;
             }
         }
+        // (The same quotients `key` took the floor of.)
+        let cell_m = self.cell_m;
+        self.pts_cell.clear();
+        self.pts_cell.extend(self.pts.iter().map(|p| Vec2::new(p.x / cell_m, p.y / cell_m)));
     }
 
     /// Fills each slot's velocity and cuts. The pair brake of UAV `i` on
@@ -498,57 +533,158 @@ impl NeighbourGrid {
         self.max_cut_sq.sqrt()
     }
 
-    /// Cell range `[lo, hi]` along one axis that a reach of `r_m` around
-    /// coordinate `x` touches, within the 3 x 3 block around cell `c`
-    /// (widened by a rounding margin: an extra cell only costs a scan).
-    fn axis_range(&self, x: f64, r_m: f64, c: i64) -> (i64, i64) {
+    /// Cell range `[lo, hi]` along one axis that a reach of `w` cells
+    /// around coordinate `u` (in cells) touches, within the 3 x 3 block
+    /// around cell `c` (widened by a rounding margin: an extra cell only
+    /// costs a scan).
+    fn axis_range(u: f64, w: f64, c: i64) -> (i64, i64) {
         let (lo3, hi3) = (c.saturating_sub(1), c.saturating_add(1));
-        if !(r_m.is_finite() && r_m >= 0.0) {
+        if !(w.is_finite() && w >= 0.0) {
             return (lo3, hi3);
         }
-        let u = x / self.cell_m;
-        let w = r_m / self.cell_m;
         let margin = 1e-9 * (1.0 + u.abs() + w);
         (lo3.max(floor_i64(u - w - margin)), hi3.min(floor_i64(u + w + margin)))
     }
 
-    /// Calls `f(a, b)` for every run of slots `a..b` holding the UAVs of the
-    /// cells around `p` that a reach of `r_m` touches, in visiting order.
-    fn for_each_run(&self, p: Vec2, r_m: f64, mut f: impl FnMut(usize, usize)) {
-        let (cx, cy) = self.key(p);
-        let (xlo, xhi) = self.axis_range(p.x, r_m, cx);
-        let (ylo, yhi) = self.axis_range(p.y, r_m, cy);
+    /// The runs of slots `a..b` (at most three, ascending) holding the UAVs
+    /// of the cells around slot `k` that a reach of `w` cells touches.
+    fn runs(&self, k: usize, w: f64) -> ([(usize, usize); 3], usize) {
+        let mut out = [(0, 0); 3];
+        let mut n = 0;
+        let Some((cx, cy)) = self.cells[self.order[k] as usize] else { return (out, 0) };
+        let u = self.pts_cell[k];
+        let (xlo, xhi) = Self::axis_range(u.x, w, cx);
+        let (ylo, yhi) = Self::axis_range(u.y, w, cy);
         if xlo > xhi || ylo > yhi {
-            return;
+            return (out, 0);
         }
         if self.dense {
             let (xe, ye) = (self.x0 + self.nx as i64 - 1, self.y0 + self.ny as i64 - 1);
             let (ylo, yhi) = (ylo.max(self.y0), yhi.min(ye));
             if ylo > yhi {
-                return;
+                return (out, 0);
             }
             for x in xlo.max(self.x0)..=xhi.min(xe) {
                 let row = (x - self.x0) as usize * self.ny;
                 let a = self.start[row + (ylo - self.y0) as usize] as usize;
                 let b = self.start[row + (yhi - self.y0) as usize + 1] as usize;
                 if a < b {
-                    f(a, b);
+                    out[n] = (a, b);
+                    n += 1;
                 }
             }
-            return;
+            return (out, n);
         }
         let mut x = xlo;
         loop {
             let a = self.keys.partition_point(|k| *k < (x, ylo));
             let b = self.keys.partition_point(|k| *k <= (x, yhi));
             if a < b {
-                f(a, b);
+                out[n] = (a, b);
+                n += 1;
             }
             if x >= xhi {
                 break;
             }
             x += 1;
         }
+        (out, n)
+    }
+
+    /// Every pair's inter-UAV terms, each pair evaluated once for both of
+    /// its UAVs (the distance, direction, stopping speed and repulsion are
+    /// the same up to sign): fills `acc` and the pair brakes. UAV `i` takes
+    /// neighbour `j` when their squared distance is below `j`'s cut (see
+    /// `set_cuts`), as a scan of `i`'s cells would. Slots are visited in
+    /// ascending order and each takes its pairs with the slots after it,
+    /// so every slot's repulsion is summed in ascending neighbour slot
+    /// order, the order a scan of its own cells visits them in: the same
+    /// sums, to the bit.
+    fn pair_pass(&mut self, states: &[UavState], law: &PairLaw) {
+        let n = self.pts.len();
+        let w = self.query_reach_m() / self.cell_m;
+        self.acc.clear();
+        self.acc.resize(n, Vec2::zeros());
+        self.found.clear();
+        let mut count = std::mem::take(&mut self.brake_start);
+        count.clear();
+        count.resize(n + 1, 0);
+        let mut found = std::mem::take(&mut self.found);
+        for a in 0..n {
+            let (runs, nr) = self.runs(a, w);
+            let qa = self.pts[a];
+            let (cut_a, brake_a) = (self.cut_sq[a], self.brake_sq[a]);
+            let ja = self.order[a];
+            for &(lo, hi) in &runs[..nr] {
+                for b in lo.max(a + 1)..hi {
+                    let qb = self.pts[b];
+                    let d2 = (qb - qa).norm_squared();
+                    // Does a take b, does b take a?
+                    let (ta, tb) = (d2 < self.cut_sq[b], d2 < cut_a);
+                    if !(ta || tb) {
+                        continue;
+                    }
+                    let jb = self.order[b];
+                    let d = d2.sqrt();
+                    let near = d > 1e-9 && d - law.min_separation_m < law.pair_reach_m;
+                    let (ba, bb) = (ta && near && d2 < self.brake_sq[b], tb && near && d2 < brake_a);
+                    if ba || bb {
+                        let e = (qb - qa) / d;
+                        let ss = stopping_speed(d - law.min_separation_m, law.a_mps2, law.react_s);
+                        if ba {
+                            let bound = self.vel[b].dot(&e) + ss;
+                            if bound < law.v_cmd_max {
+                                found.push((a as u32, jb, e, bound));
+                                count[a + 1] += 1;
+                            }
+                        }
+                        if bb {
+                            let e = -e;
+                            let bound = self.vel[a].dot(&e) + ss;
+                            if bound < law.v_cmd_max {
+                                found.push((b as u32, ja, e, bound));
+                                count[b + 1] += 1;
+                            }
+                        }
+                    }
+                    if !(d < law.rho0_m) {
+                        continue;
+                    }
+                    let (ia, ib) = (states[ja as usize].id, states[jb as usize].id);
+                    if d >= apf::MIN_DISTANCE_M {
+                        // The force on b is exactly the negative.
+                        let f = apf::uav_repulsion_at(qa, qb, d, d2, ia, ib, law.eta, law.rho0_m);
+                        if ta {
+                            self.acc[a] += f;
+                        }
+                        if tb {
+                            self.acc[b] -= f;
+                        }
+                    } else {
+                        if ta {
+                            self.acc[a] += apf::uav_repulsion_at(qa, qb, d, d2, ia, ib, law.eta, law.rho0_m);
+                        }
+                        if tb {
+                            self.acc[b] += apf::uav_repulsion_at(qb, qa, d, d2, ib, ia, law.eta, law.rho0_m);
+                        }
+                    }
+                }
+            }
+        }
+        for k in 0..n {
+            count[k + 1] += count[k];
+        }
+        self.brakes.clear();
+        self.brakes.resize(found.len(), (0, Vec2::zeros(), 0.0));
+        self.cursor.clear();
+        self.cursor.extend_from_slice(&count[..n]);
+        for &(k, j, e, bound) in &found {
+            let c = &mut self.cursor[k as usize];
+            self.brakes[*c as usize] = (j as usize, e, bound);
+            *c += 1;
+        }
+        self.brake_start = count;
+        self.found = found;
     }
 }
 
@@ -1161,8 +1297,17 @@ impl Swarm {
         if self.method == TickMethod::VirtualCore && self.params.uav_repulsion {
             self.grid.build(&pos, uav_reach_m);
             self.grid.set_cuts(states, &self.params, reach_sq, v_cmd_max, a_brake, react_s);
+            let law = PairLaw {
+                min_separation_m: self.params.min_separation_m,
+                pair_reach_m,
+                rho0_m: self.params.rho0_uav_m,
+                eta: self.params.eta_uav,
+                v_cmd_max,
+                a_mps2: a_brake,
+                react_s,
+            };
+            self.grid.pair_pass(states, &law);
         }
-        let grid_query_m = self.grid.query_reach_m();
         let mut formation_pos: Vec<Vec<Vec2>> = vec![Vec::new(); ng];
         if self.method == TickMethod::Paper {
             for k in 0..ng {
@@ -1243,40 +1388,13 @@ impl Swarm {
             let n_hard = brakes.len();
             obstacle_sums[k] += f.obstacle;
             if p.uav_repulsion && self.method == TickMethod::VirtualCore {
-                // The neighbour grid's scan: the same terms as the closure
-                // below, in the grid's visiting order, with each slot's
-                // cut (see `NeighbourGrid::set_cuts`) rejecting before any
-                // sqrt the pairs that can neither repel nor brake.
+                // The neighbour grid's pair pass (the same terms as the
+                // closure below, see `NeighbourGrid::pair_pass`).
                 let grid = &self.grid;
-                let mut acc = Vec2::zeros();
-                grid.for_each_run(q, grid_query_m, |a, b| {
-                    for k in a..b {
-                        let qj = grid.pts[k];
-                        let d2 = (qj - q).norm_squared();
-                        if !(d2 < grid.cut_sq[k]) {
-                            continue;
-                        }
-                        let j = grid.order[k] as usize;
-                        if j == i {
-                            continue;
-                        }
-                        let d = d2.sqrt();
-                        if d2 < grid.brake_sq[k] && d > 1e-9 && d - p.min_separation_m < pair_reach_m {
-                            let e = (qj - q) / d;
-                            let gap = d - p.min_separation_m;
-                            let bound = grid.vel[k].dot(&e) + stopping_speed(gap, a_brake, react_s);
-                            if bound < v_cmd_max {
-                                pair_brakes.push((j, e, bound));
-                            }
-                        }
-                        if !(d < p.rho0_uav_m) {
-                            continue;
-                        }
-                        acc +=
-                            apf::uav_repulsion_at(q, qj, d, d2, s.id, states[j].id, p.eta_uav, p.rho0_uav_m);
-                    }
-                });
-                f.uav = apf::cap_norm(acc, apf::MAX_FORCE);
+                let k = grid.slot_of[i] as usize;
+                f.uav = apf::cap_norm(grid.acc[k], apf::MAX_FORCE);
+                let (a, b) = (grid.brake_start[k] as usize, grid.brake_start[k + 1] as usize);
+                pair_brakes.extend_from_slice(&grid.brakes[a..b]);
             } else if p.uav_repulsion {
                 let mut acc = Vec2::zeros();
                 let mut add = |j: usize| {
