@@ -603,46 +603,46 @@ impl NeighbourGrid {
     fn pair_pass(&mut self, states: &[UavState], law: &PairLaw) {
         let n = self.pts.len();
         let w = self.query_reach_m() / self.cell_m;
-        self.acc.clear();
-        self.acc.resize(n, Vec2::zeros());
-        self.found.clear();
+        let mut acc = std::mem::take(&mut self.acc);
+        acc.clear();
+        acc.resize(n, Vec2::zeros());
         let mut count = std::mem::take(&mut self.brake_start);
         count.clear();
         count.resize(n + 1, 0);
         let mut found = std::mem::take(&mut self.found);
+        found.clear();
+        let (pts, order, vel) = (&self.pts[..n], &self.order[..n], &self.vel[..n]);
+        let (cut_sq, brake_sq) = (&self.cut_sq[..n], &self.brake_sq[..n]);
         for a in 0..n {
             let (runs, nr) = self.runs(a, w);
-            let qa = self.pts[a];
-            let (cut_a, brake_a) = (self.cut_sq[a], self.brake_sq[a]);
-            let ja = self.order[a];
+            let (qa, cut_a, brake_a) = (pts[a], cut_sq[a], brake_sq[a]);
             for &(lo, hi) in &runs[..nr] {
-                for b in lo.max(a + 1)..hi {
-                    let qb = self.pts[b];
+                for b in lo.max(a + 1)..hi.min(n) {
+                    let qb = pts[b];
                     let d2 = (qb - qa).norm_squared();
                     // Does a take b, does b take a?
-                    let (ta, tb) = (d2 < self.cut_sq[b], d2 < cut_a);
+                    let (ta, tb) = (d2 < cut_sq[b], d2 < cut_a);
                     if !(ta || tb) {
                         continue;
                     }
-                    let jb = self.order[b];
                     let d = d2.sqrt();
                     let near = d > 1e-9 && d - law.min_separation_m < law.pair_reach_m;
-                    let (ba, bb) = (ta && near && d2 < self.brake_sq[b], tb && near && d2 < brake_a);
+                    let (ba, bb) = (ta && near && d2 < brake_sq[b], tb && near && d2 < brake_a);
                     if ba || bb {
                         let e = (qb - qa) / d;
                         let ss = stopping_speed(d - law.min_separation_m, law.a_mps2, law.react_s);
                         if ba {
-                            let bound = self.vel[b].dot(&e) + ss;
+                            let bound = vel[b].dot(&e) + ss;
                             if bound < law.v_cmd_max {
-                                found.push((a as u32, jb, e, bound));
+                                found.push((a as u32, order[b], e, bound));
                                 count[a + 1] += 1;
                             }
                         }
                         if bb {
                             let e = -e;
-                            let bound = self.vel[a].dot(&e) + ss;
+                            let bound = vel[a].dot(&e) + ss;
                             if bound < law.v_cmd_max {
-                                found.push((b as u32, ja, e, bound));
+                                found.push((b as u32, order[a], e, bound));
                                 count[b + 1] += 1;
                             }
                         }
@@ -650,22 +650,23 @@ impl NeighbourGrid {
                     if !(d < law.rho0_m) {
                         continue;
                     }
-                    let (ia, ib) = (states[ja as usize].id, states[jb as usize].id);
                     if d >= apf::MIN_DISTANCE_M {
-                        // The force on b is exactly the negative.
-                        let f = apf::uav_repulsion_at(qa, qb, d, d2, ia, ib, law.eta, law.rho0_m);
+                        // The force on b is exactly the negative (the ids
+                        // only matter to coincident pairs).
+                        let f = apf::uav_repulsion_at(qa, qb, d, d2, 0, 0, law.eta, law.rho0_m);
                         if ta {
-                            self.acc[a] += f;
+                            acc[a] += f;
                         }
                         if tb {
-                            self.acc[b] -= f;
+                            acc[b] -= f;
                         }
                     } else {
+                        let (ia, ib) = (states[order[a] as usize].id, states[order[b] as usize].id);
                         if ta {
-                            self.acc[a] += apf::uav_repulsion_at(qa, qb, d, d2, ia, ib, law.eta, law.rho0_m);
+                            acc[a] += apf::uav_repulsion_at(qa, qb, d, d2, ia, ib, law.eta, law.rho0_m);
                         }
                         if tb {
-                            self.acc[b] += apf::uav_repulsion_at(qb, qa, d, d2, ib, ia, law.eta, law.rho0_m);
+                            acc[b] += apf::uav_repulsion_at(qb, qa, d, d2, ib, ia, law.eta, law.rho0_m);
                         }
                     }
                 }
@@ -683,6 +684,7 @@ impl NeighbourGrid {
             self.brakes[*c as usize] = (j as usize, e, bound);
             *c += 1;
         }
+        self.acc = acc;
         self.brake_start = count;
         self.found = found;
     }

@@ -137,10 +137,12 @@ impl SpatialIndex {
         if !(hi.x >= 0.0 && hi.y >= 0.0 && lo.x < self.rows as f64 && lo.y < self.cols as f64) {
             return;
         }
-        let i0 = lo.x.max(0.0).floor() as usize;
-        let j0 = lo.y.max(0.0).floor() as usize;
-        let i1 = (hi.x.floor().min((self.rows - 1) as f64)) as usize;
-        let j1 = (hi.y.floor().min((self.cols - 1) as f64)) as usize;
+        // Non-negative here (NaN: 0), so the truncating casts are floors
+        // (no call into libm: the baseline x86-64 has no rounding instruction).
+        let i0 = lo.x.max(0.0) as usize;
+        let j0 = lo.y.max(0.0) as usize;
+        let i1 = (hi.x as usize).min(self.rows - 1);
+        let j1 = (hi.y as usize).min(self.cols - 1);
         let query_cells = (i1 - i0 + 1).saturating_mul(j1 - j0 + 1);
         if query_cells > self.spans.len().max(16) {
             // A query wider than the obstacle count: a scan is cheaper.
