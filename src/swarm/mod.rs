@@ -386,12 +386,15 @@ struct NeighbourGrid {
     /// Per slot: the inter-UAV repulsion on it, summed by `pair_pass` in
     /// visiting order.
     acc: Vec<Vec2>,
-    /// Per slot: its pair brakes `(neighbour state index, e, bound)`, at
-    /// `brakes[brake_start[k]..brake_start[k + 1]]` (unordered).
-    brakes: Vec<(usize, Vec2, f64)>,
+    /// Per slot: its pair brakes `(e, bound)` in ascending neighbour state
+    /// index, at `brakes[brake_start[k]..brake_start[k + 1]]`.
+    brakes: Vec<(Vec2, f64)>,
     brake_start: Vec<u32>,
-    /// `pair_pass` scratch: `(owner slot, neighbour, e, bound)` as found.
+    /// `pair_pass` scratch: `(owner slot, neighbour, e, bound)` as found,
+    /// and the same ordered by neighbour.
     found: Vec<(u32, u32, Vec2, f64)>,
+    by_j: Vec<(u32, u32, Vec2, f64)>,
+    count_j: Vec<u32>,
 }
 
 /// What one UAV of a pair does to the other in the pair pass: the
@@ -675,15 +678,37 @@ impl NeighbourGrid {
         for k in 0..n {
             count[k + 1] += count[k];
         }
-        self.brakes.clear();
-        self.brakes.resize(found.len(), (0, Vec2::zeros(), 0.0));
-        self.cursor.clear();
-        self.cursor.extend_from_slice(&count[..n]);
-        for &(k, j, e, bound) in &found {
-            let c = &mut self.cursor[k as usize];
-            self.brakes[*c as usize] = (j as usize, e, bound);
+        // Two stable counting sorts, by neighbour then by owner: each
+        // slot's brakes in ascending neighbour state index.
+        let ns = states.len();
+        let mut count_j = std::mem::take(&mut self.count_j);
+        count_j.clear();
+        count_j.resize(ns + 1, 0);
+        for f in &found {
+            count_j[f.1 as usize + 1] += 1;
+        }
+        for j in 0..ns {
+            count_j[j + 1] += count_j[j];
+        }
+        let mut by_j = std::mem::take(&mut self.by_j);
+        by_j.clear();
+        by_j.resize(found.len(), (0, 0, Vec2::zeros(), 0.0));
+        for f in &found {
+            let c = &mut count_j[f.1 as usize];
+            by_j[*c as usize] = *f;
             *c += 1;
         }
+        self.brakes.clear();
+        self.brakes.resize(found.len(), (Vec2::zeros(), 0.0));
+        self.cursor.clear();
+        self.cursor.extend_from_slice(&count[..n]);
+        for &(k, _, e, bound) in &by_j {
+            let c = &mut self.cursor[k as usize];
+            self.brakes[*c as usize] = (e, bound);
+            *c += 1;
+        }
+        self.count_j = count_j;
+        self.by_j = by_j;
         self.acc = acc;
         self.brake_start = count;
         self.found = found;
@@ -788,6 +813,28 @@ pub struct Swarm {
     hits: Vec<ObstacleHit>,
     brakes: Vec<(Vec2, f64)>,
     pair_brakes: Vec<(usize, Vec2, f64)>,
+    pending: Vec<Pending>,
+}
+
+/// One UAV between the two passes of the tick's last step: what its
+/// velocity is computed from.
+#[derive(Debug, Clone, Copy)]
+struct Pending {
+    /// Its setpoint's index in the output.
+    out: usize,
+    /// Its slot in the UAV table.
+    uav: u32,
+    /// Its index in the tick's states.
+    state: usize,
+    q: Vec2,
+    goal: Vec2,
+    /// The resultant of its forces.
+    force: Vec2,
+    /// Its obstacle brakes, a range of the tick's list.
+    hard: (usize, usize),
+    /// Its pair brakes: a range of the neighbour grid's (`Ok`) or of the
+    /// tick's list (`Err`).
+    soft: Result<(usize, usize), (usize, usize)>,
 }
 
 /// Fraction of `RAYS` directions around `p` that hit a blocking obstacle
@@ -834,6 +881,7 @@ impl Swarm {
             hits: Vec::new(),
             brakes: Vec::new(),
             pair_brakes: Vec::new(),
+            pending: Vec::new(),
         }
     }
 
@@ -1329,8 +1377,16 @@ impl Swarm {
         let cheap_reject = self.method != TickMethod::Paper;
         let mut out = Vec::with_capacity(states.len());
         let mut hits = std::mem::take(&mut self.hits);
+        // Every UAV's brakes, one after the other (see `Pending`).
         let mut brakes: Vec<(Vec2, f64)> = std::mem::take(&mut self.brakes);
+        brakes.clear();
         let mut pair_brakes: Vec<(usize, Vec2, f64)> = std::mem::take(&mut self.pair_brakes);
+        let mut pending: Vec<Pending> = std::mem::take(&mut self.pending);
+        pending.clear();
+        // Forces and brakes of every UAV first, then each one's velocity:
+        // the two passes do the same arithmetic as one, but the second's
+        // long chains of dependent operations (norms, divisions, brake
+        // passes) of consecutive UAVs can overlap.
         for (i, s) in states.iter().enumerate() {
             let Some(k) = slot[i] else { continue };
             let Some(g) = group_refs[k] else { continue };
@@ -1360,7 +1416,7 @@ impl Swarm {
                 f.attraction += Vec2::new(-a.y, a.x) * (g.nudge_sign * p.nudge_fraction);
             }
             hits.clear();
-            brakes.clear();
+            let b0 = brakes.len();
             pair_brakes.clear();
             self.world.obstacles_near(q, alt, p.rho0_obstacle_m, &mut hits);
             for h in &hits {
@@ -1387,7 +1443,9 @@ impl Swarm {
                 );
             }
             f.obstacle = apf::cap_norm(f.obstacle, apf::MAX_FORCE);
-            let n_hard = brakes.len();
+            let n_hard = brakes.len() - b0;
+            // The grid's pair brakes stay in the grid (see `Pending`).
+            let mut soft = None;
             obstacle_sums[k] += f.obstacle;
             if p.uav_repulsion && self.method == TickMethod::VirtualCore {
                 // The neighbour grid's pair pass (the same terms as the
@@ -1395,8 +1453,7 @@ impl Swarm {
                 let grid = &self.grid;
                 let k = grid.slot_of[i] as usize;
                 f.uav = apf::cap_norm(grid.acc[k], apf::MAX_FORCE);
-                let (a, b) = (grid.brake_start[k] as usize, grid.brake_start[k + 1] as usize);
-                pair_brakes.extend_from_slice(&grid.brakes[a..b]);
+                soft = Some((grid.brake_start[k] as usize, grid.brake_start[k + 1] as usize));
             } else if p.uav_repulsion {
                 let mut acc = Vec2::zeros();
                 let mut add = |j: usize| {
@@ -1444,27 +1501,45 @@ impl Swarm {
                     _ => apf::core_attraction(q, g.core, g.n_formation, p.xi_core),
                 };
             }
-            let v_prev = u.cmd_vel.unwrap_or_else(|| apf::finite_or_zero(s.vel.xy()));
-            let v = output_velocity(p, f.total(), v_prev, q, goal, dt);
             // In index order, so the neighbour grid and the all-pairs
             // reference give the same result.
             if pair_brakes.len() > 1 {
                 pair_brakes.sort_unstable_by_key(|b| b.0);
             }
             brakes.extend(pair_brakes.iter().map(|b| (b.1, b.2)));
-            let v = brake(v, &brakes, n_hard);
-            self.uavs.uavs[uix[i] as usize].cmd_vel = Some(v);
-            let sp = q + v * p.lead_s.max(0.0);
-            out.push(Setpoint {
-                id: s.id,
-                pos: Vec3::new(sp.x, sp.y, -alt),
-                vel: Vec3::new(v.x, v.y, 0.0),
-                forces: f,
+            pending.push(Pending {
+                out: out.len(),
+                uav: uix[i],
+                state: i,
+                q,
+                goal,
+                force: f.total(),
+                hard: (b0, b0 + n_hard),
+                soft: soft.ok_or((b0 + n_hard, brakes.len())),
             });
+            out.push(Setpoint { id: s.id, pos: Vec3::new(q.x, q.y, -alt), vel: Vec3::zeros(), forces: f });
+        }
+        let p = &self.params;
+        for w in &pending {
+            let uav = &mut self.uavs.uavs[w.uav as usize];
+            let v_prev = uav.cmd_vel.unwrap_or_else(|| apf::finite_or_zero(states[w.state].vel.xy()));
+            let v = output_velocity(p, w.force, v_prev, w.q, w.goal, dt);
+            let soft = match w.soft {
+                Ok((a, b)) => &self.grid.brakes[a..b],
+                Err((a, b)) => &brakes[a..b],
+            };
+            let v = brake_parts(v, &brakes[w.hard.0..w.hard.1], soft);
+            uav.cmd_vel = Some(v);
+            let sp = w.q + v * p.lead_s.max(0.0);
+            let o = &mut out[w.out];
+            o.pos.x = sp.x;
+            o.pos.y = sp.y;
+            o.vel = Vec3::new(v.x, v.y, 0.0);
         }
         self.hits = hits;
         self.brakes = brakes;
         self.pair_brakes = pair_brakes;
+        self.pending = pending;
         for (k, gid) in gids.iter().enumerate() {
             if let Some(g) = self.groups.get_mut(gid) {
                 g.obstacle_sum = obstacle_sums[k];
@@ -1984,6 +2059,13 @@ pub fn stopping_speed(gap_m: f64, a_mps2: f64, react_s: f64) -> f64 {
 /// of them (the obstacles: a wall does not give way, another UAV does) once
 /// more, so that when they cannot all hold, the obstacles win.
 pub fn brake(v: Vec2, constraints: &[(Vec2, f64)], hard: usize) -> Vec2 {
+    let h = hard.min(constraints.len());
+    brake_parts(v, &constraints[..h], &constraints[h..])
+}
+
+/// [`brake`] with the hard constraints and the others in two slices (as
+/// if `hard` were followed by `soft` in one).
+fn brake_parts(v: Vec2, hard: &[(Vec2, f64)], soft: &[(Vec2, f64)]) -> Vec2 {
     fn apply(v: &mut Vec2, cs: &[(Vec2, f64)]) -> bool {
         let mut moved = false;
         for (e, bound) in cs {
@@ -2000,11 +2082,12 @@ pub fn brake(v: Vec2, constraints: &[(Vec2, f64)], hard: usize) -> Vec2 {
     }
     let mut v = apf::finite_or_zero(v);
     for _ in 0..3 {
-        if !apply(&mut v, constraints) {
+        let moved = apply(&mut v, hard);
+        if !(apply(&mut v, soft) || moved) {
             return v;
         }
     }
-    apply(&mut v, &constraints[..hard.min(constraints.len())]);
+    apply(&mut v, hard);
     v
 }
 
