@@ -381,8 +381,10 @@ struct NeighbourGrid {
     /// Per UAV (state index): its slot, or `u32::MAX` without a position.
     slot_of: Vec<u32>,
     /// Per slot: the UAV's position in cell units (`pos / cell_m`, the
-    /// quotient its cell came from), so a query divides nothing.
+    /// quotient its cell came from), so a query divides nothing; `quot`
+    /// the same per state (zero without a position).
     pts_cell: Vec<Vec2>,
+    quot: Vec<Vec2>,
     /// Per slot: the inter-UAV repulsion on it, summed by `pair_pass` in
     /// visiting order.
     acc: Vec<Vec2>,
@@ -411,8 +413,9 @@ struct PairLaw {
 }
 
 impl NeighbourGrid {
-    fn key(&self, p: Vec2) -> (i64, i64) {
-        (floor_i64(p.x / self.cell_m), floor_i64(p.y / self.cell_m))
+    /// A position in cell units, `p / cell_m`: its cell is the floor.
+    fn quotient(&self, p: Vec2) -> Vec2 {
+        Vec2::new(p.x / self.cell_m, p.y / self.cell_m)
     }
 
     fn build(&mut self, pos: &[Option<Vec2>], cell_m: f64) {
@@ -420,8 +423,11 @@ impl NeighbourGrid {
         self.cells.clear();
         let (mut lo, mut hi) = ((i64::MAX, i64::MAX), (i64::MIN, i64::MIN));
         let mut n = 0usize;
+        self.quot.clear();
         for p in pos {
-            let c = p.map(|p| self.key(p));
+            let u = p.map(|p| self.quotient(p)).unwrap_or_else(Vec2::zeros);
+            self.quot.push(u);
+            let c = p.map(|_| (floor_i64(u.x), floor_i64(u.y)));
             if let Some((a, b)) = c {
                 lo = (lo.0.min(a), lo.1.min(b));
                 hi = (hi.0.max(a), hi.1.max(b));
@@ -481,10 +487,8 @@ impl NeighbourGrid {
                 self.slot_of[i as usize] = k as u32;
             }
         }
-        // (The same quotients `key` took the floor of.)
-        let cell_m = self.cell_m;
         self.pts_cell.clear();
-        self.pts_cell.extend(self.pts.iter().map(|p| Vec2::new(p.x / cell_m, p.y / cell_m)));
+        self.pts_cell.extend(self.order.iter().map(|&i| self.quot[i as usize]));
     }
 
     /// Fills each slot's velocity and cuts. The pair brake of UAV `i` on
@@ -814,6 +818,16 @@ pub struct Swarm {
     brakes: Vec<(Vec2, f64)>,
     pair_brakes: Vec<(usize, Vec2, f64)>,
     pending: Vec<Pending>,
+    scratch: TickScratch,
+}
+
+/// Per-state buffers of [`Swarm::tick`], kept between ticks.
+#[derive(Debug, Clone, Default)]
+struct TickScratch {
+    pos: Vec<Option<Vec2>>,
+    uix: Vec<u32>,
+    slot: Vec<Option<usize>>,
+    members: Vec<usize>,
 }
 
 /// One UAV between the two passes of the tick's last step: what its
@@ -882,6 +896,7 @@ impl Swarm {
             brakes: Vec::new(),
             pair_brakes: Vec::new(),
             pending: Vec::new(),
+            scratch: TickScratch::default(),
         }
     }
 
@@ -1208,16 +1223,22 @@ impl Swarm {
         };
         self.last_t = Some(t);
 
-        // 1. Positions; register newcomers.
-        let pos: Vec<Option<Vec2>> = states
-            .iter()
-            .map(|s| {
-                let p = s.pos.xy();
-                (p.x.is_finite() && p.y.is_finite() && p.norm() < 1e12).then_some(p)
-            })
-            .collect();
+        // 1. Positions; register newcomers. (Per-state buffers are reused
+        // across ticks: no allocation once warm.)
+        let mut scratch = std::mem::take(&mut self.scratch);
+        let mut pos = std::mem::take(&mut scratch.pos);
+        pos.clear();
+        pos.extend(states.iter().map(|s| {
+            let p = s.pos.xy();
+            // |p| < 1e12, the square root only taken where rounding could
+            // decide it.
+            let n2 = p.norm_squared();
+            let near = n2 < 1e24 * (1.0 - 1e-12) || (n2 < 1e24 * (1.0 + 1e-12) && n2.sqrt() < 1e12);
+            (p.x.is_finite() && p.y.is_finite() && near).then_some(p)
+        }));
         // Per state: its UAV's slot in the table (one id lookup per tick).
-        let mut uix: Vec<u32> = Vec::with_capacity(states.len());
+        let mut uix = std::mem::take(&mut scratch.uix);
+        uix.clear();
         for (s, p) in states.iter().zip(&pos) {
             let k = self.uavs.slot_or_insert_with(s.id, Uav::new);
             if let Some(p) = p {
@@ -1239,7 +1260,9 @@ impl Swarm {
         let mut all_sum = vec![Vec2::zeros(); ng];
         let mut all_n = vec![0usize; ng];
         // Per state: (group index) when under control.
-        let mut slot: Vec<Option<usize>> = vec![None; states.len()];
+        let mut slot = std::mem::take(&mut scratch.slot);
+        slot.clear();
+        slot.resize(states.len(), None);
         // Consecutive states mostly share a group: remember the last one.
         let mut last_group: Option<(GroupId, usize)> = None;
         for (i, p) in pos.iter().enumerate() {
@@ -1272,7 +1295,9 @@ impl Swarm {
         for k in 0..ng {
             member_start[k + 1] = member_start[k] + all_n[k];
         }
-        let mut members = vec![0usize; member_start[ng]];
+        let mut members = std::mem::take(&mut scratch.members);
+        members.clear();
+        members.resize(member_start[ng], 0);
         {
             let mut cursor = member_start.clone();
             for (i, k) in slot.iter().enumerate() {
@@ -1545,6 +1570,11 @@ impl Swarm {
                 g.obstacle_sum = obstacle_sums[k];
             }
         }
+        scratch.pos = pos;
+        scratch.uix = uix;
+        scratch.slot = slot;
+        scratch.members = members;
+        self.scratch = scratch;
         out
     }
 
