@@ -1237,14 +1237,20 @@ impl Swarm {
             (p.x.is_finite() && p.y.is_finite() && near).then_some(p)
         }));
         // Per state: its UAV's slot in the table (one id lookup per tick).
+        // Snapshots mostly list the UAVs in the same order tick after tick:
+        // last tick's slot at the same index, when it is this id's, spares
+        // the hash lookup (slots never change).
         let mut uix = std::mem::take(&mut scratch.uix);
-        uix.clear();
-        for (s, p) in states.iter().zip(&pos) {
-            let k = self.uavs.slot_or_insert_with(s.id, Uav::new);
+        uix.resize(states.len(), u32::MAX);
+        for (i, (s, p)) in states.iter().zip(&pos).enumerate() {
+            let k = match self.uavs.ids.get(uix[i] as usize) {
+                Some(&id) if id == s.id => uix[i] as usize,
+                _ => self.uavs.slot_or_insert_with(s.id, Uav::new),
+            };
             if let Some(p) = p {
                 self.uavs.uavs[k].last_pos = Some(*p);
             }
-            uix.push(k as u32);
+            uix[i] = k as u32;
         }
         if self.params.recluster_period_s > 0.0 && t - self.last_recluster_s >= self.params.recluster_period_s
         {
