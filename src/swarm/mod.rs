@@ -9,8 +9,8 @@
 //! log N)): each group's virtual core is one centroid, every UAV looks only
 //! at the UAVs of the grid cells around it (cell = the widest reach of the
 //! repulsion and the pair brake, query clipped to the farthest neighbour
-//! that can matter this tick) and at the obstacles the world's spatial index
-//! returns in range. The paper's all-pairs form is kept behind
+//! that can matter this tick; each pair evaluated once for both of its
+//! UAVs) and at the obstacles the world's spatial index returns in range. The paper's all-pairs form is kept behind
 //! [`TickMethod`] as the reference.
 
 pub mod kmeans;
@@ -399,8 +399,8 @@ struct NeighbourGrid {
     count_j: Vec<u32>,
 }
 
-/// What one UAV of a pair does to the other in the pair pass: the
-/// constants of the tick that [`NeighbourGrid::pair_pass`] needs.
+/// The tick's constants of the pair terms (repulsion and pair brake) that
+/// [`NeighbourGrid::pair_pass`] needs.
 #[derive(Debug, Clone, Copy)]
 struct PairLaw {
     min_separation_m: f64,
