@@ -9,8 +9,8 @@
 //! log N)): each group's virtual core is one centroid, every UAV looks only
 //! at the UAVs of the grid cells around it (cell = the widest reach of the
 //! repulsion and the pair brake, query clipped to the farthest neighbour
-//! that can matter this tick) and at the obstacles the world's spatial index
-//! returns in range. The paper's all-pairs form is kept behind
+//! that can matter this tick; each pair evaluated once for both of its
+//! UAVs) and at the obstacles the world's spatial index returns in range. The paper's all-pairs form is kept behind
 //! [`TickMethod`] as the reference.
 
 pub mod kmeans;
@@ -388,11 +388,44 @@ struct NeighbourGrid {
     /// The largest of `cut_sq`: no UAV matters to a neighbour farther than
     /// its square root this tick, so queries are clipped to it.
     max_cut_sq: f64,
+    /// Per UAV (state index): its slot, or `u32::MAX` without a position.
+    slot_of: Vec<u32>,
+    /// Per slot: the UAV's position in cell units (`pos / cell_m`, the
+    /// quotient its cell came from), so a query divides nothing; `quot`
+    /// the same per state (zero without a position).
+    pts_cell: Vec<Vec2>,
+    quot: Vec<Vec2>,
+    /// Per slot: the inter-UAV repulsion on it, summed by `pair_pass` in
+    /// visiting order.
+    acc: Vec<Vec2>,
+    /// Per slot: its pair brakes `(e, bound)` in ascending neighbour state
+    /// index, at `brakes[brake_start[k]..brake_start[k + 1]]`.
+    brakes: Vec<(Vec2, f64)>,
+    brake_start: Vec<u32>,
+    /// `pair_pass` scratch: `(owner slot, neighbour, e, bound)` as found,
+    /// and the same ordered by neighbour.
+    found: Vec<(u32, u32, Vec2, f64)>,
+    by_j: Vec<(u32, u32, Vec2, f64)>,
+    count_j: Vec<u32>,
+}
+
+/// The tick's constants of the pair terms (repulsion and pair brake) that
+/// [`NeighbourGrid::pair_pass`] needs.
+#[derive(Debug, Clone, Copy)]
+struct PairLaw {
+    min_separation_m: f64,
+    pair_reach_m: f64,
+    rho0_m: f64,
+    eta: f64,
+    v_cmd_max: f64,
+    a_mps2: f64,
+    react_s: f64,
 }
 
 impl NeighbourGrid {
-    fn key(&self, p: Vec2) -> (i64, i64) {
-        (floor_i64(p.x / self.cell_m), floor_i64(p.y / self.cell_m))
+    /// A position in cell units, `p / cell_m`: its cell is the floor.
+    fn quotient(&self, p: Vec2) -> Vec2 {
+        Vec2::new(p.x / self.cell_m, p.y / self.cell_m)
     }
 
     fn build(&mut self, pos: &[Option<Vec2>], cell_m: f64) {
@@ -400,8 +433,11 @@ impl NeighbourGrid {
         self.cells.clear();
         let (mut lo, mut hi) = ((i64::MAX, i64::MAX), (i64::MIN, i64::MIN));
         let mut n = 0usize;
+        self.quot.clear();
         for p in pos {
-            let c = p.map(|p| self.key(p));
+            let u = p.map(|p| self.quotient(p)).unwrap_or_else(Vec2::zeros);
+            self.quot.push(u);
+            let c = p.map(|_| (floor_i64(u.x), floor_i64(u.y)));
             if let Some((a, b)) = c {
                 lo = (lo.0.min(a), lo.1.min(b));
                 hi = (hi.0.max(a), hi.1.max(b));
@@ -409,6 +445,8 @@ impl NeighbourGrid {
             }
             self.cells.push(c);
         }
+        self.slot_of.clear();
+        self.slot_of.resize(pos.len(), u32::MAX);
         let span = |a: i64, b: i64| (b as i128 - a as i128 + 1).max(0) as u128;
         let area = if n > 0 { span(lo.0, hi.0) * span(lo.1, hi.1) } else { 0 };
         self.dense = n > 0 && area <= (4 * n + 1024) as u128;
@@ -439,6 +477,7 @@ impl NeighbourGrid {
                     let k = self.cursor[c] as usize;
                     self.order[k] = i as u32;
                     self.pts[k] = *p;
+                    self.slot_of[i] = k as u32;
                     self.cursor[c] += 1;
                 }
             }
@@ -451,12 +490,15 @@ impl NeighbourGrid {
             }
             self.sort.sort_unstable();
             self.keys.clear();
-            for &(a, b, i) in &self.sort {
+            for (k, &(a, b, i)) in self.sort.iter().enumerate() {
                 self.keys.push((a, b));
                 self.order.push(i);
                 self.pts.push(pos[i as usize].unwrap_or_else(Vec2::zeros));
+                self.slot_of[i as usize] = k as u32;
             }
         }
+        self.pts_cell.clear();
+        self.pts_cell.extend(self.order.iter().map(|&i| self.quot[i as usize]));
     }
 
     /// Fills each slot's velocity and cuts. The pair brake of UAV `i` on
@@ -508,57 +550,182 @@ impl NeighbourGrid {
         self.max_cut_sq.sqrt()
     }
 
-    /// Cell range `[lo, hi]` along one axis that a reach of `r_m` around
-    /// coordinate `x` touches, within the 3 x 3 block around cell `c`
-    /// (widened by a rounding margin: an extra cell only costs a scan).
-    fn axis_range(&self, x: f64, r_m: f64, c: i64) -> (i64, i64) {
+    /// Cell range `[lo, hi]` along one axis that a reach of `w` cells
+    /// around coordinate `u` (in cells) touches, within the 3 x 3 block
+    /// around cell `c` (widened by a rounding margin: an extra cell only
+    /// costs a scan).
+    fn axis_range(u: f64, w: f64, c: i64) -> (i64, i64) {
         let (lo3, hi3) = (c.saturating_sub(1), c.saturating_add(1));
-        if !(r_m.is_finite() && r_m >= 0.0) {
+        if !(w.is_finite() && w >= 0.0) {
             return (lo3, hi3);
         }
-        let u = x / self.cell_m;
-        let w = r_m / self.cell_m;
         let margin = 1e-9 * (1.0 + u.abs() + w);
         (lo3.max(floor_i64(u - w - margin)), hi3.min(floor_i64(u + w + margin)))
     }
 
-    /// Calls `f(a, b)` for every run of slots `a..b` holding the UAVs of the
-    /// cells around `p` that a reach of `r_m` touches, in visiting order.
-    fn for_each_run(&self, p: Vec2, r_m: f64, mut f: impl FnMut(usize, usize)) {
-        let (cx, cy) = self.key(p);
-        let (xlo, xhi) = self.axis_range(p.x, r_m, cx);
-        let (ylo, yhi) = self.axis_range(p.y, r_m, cy);
+    /// The runs of slots `a..b` (at most three, ascending) holding the UAVs
+    /// of the cells around slot `k` that a reach of `w` cells touches.
+    fn runs(&self, k: usize, w: f64) -> ([(usize, usize); 3], usize) {
+        let mut out = [(0, 0); 3];
+        let mut n = 0;
+        let Some((cx, cy)) = self.cells[self.order[k] as usize] else { return (out, 0) };
+        let u = self.pts_cell[k];
+        let (xlo, xhi) = Self::axis_range(u.x, w, cx);
+        let (ylo, yhi) = Self::axis_range(u.y, w, cy);
         if xlo > xhi || ylo > yhi {
-            return;
+            return (out, 0);
         }
         if self.dense {
             let (xe, ye) = (self.x0 + self.nx as i64 - 1, self.y0 + self.ny as i64 - 1);
             let (ylo, yhi) = (ylo.max(self.y0), yhi.min(ye));
             if ylo > yhi {
-                return;
+                return (out, 0);
             }
             for x in xlo.max(self.x0)..=xhi.min(xe) {
                 let row = (x - self.x0) as usize * self.ny;
                 let a = self.start[row + (ylo - self.y0) as usize] as usize;
                 let b = self.start[row + (yhi - self.y0) as usize + 1] as usize;
                 if a < b {
-                    f(a, b);
+                    out[n] = (a, b);
+                    n += 1;
                 }
             }
-            return;
+            return (out, n);
         }
         let mut x = xlo;
         loop {
             let a = self.keys.partition_point(|k| *k < (x, ylo));
             let b = self.keys.partition_point(|k| *k <= (x, yhi));
             if a < b {
-                f(a, b);
+                out[n] = (a, b);
+                n += 1;
             }
             if x >= xhi {
                 break;
             }
             x += 1;
         }
+        (out, n)
+    }
+
+    /// Every pair's inter-UAV terms, each pair evaluated once for both of
+    /// its UAVs (the distance, direction, stopping speed and repulsion are
+    /// the same up to sign): fills `acc` and the pair brakes. UAV `i` takes
+    /// neighbour `j` when their squared distance is below `j`'s cut (see
+    /// `set_cuts`), as a scan of `i`'s cells would. Slots are visited in
+    /// ascending order and each takes its pairs with the slots after it,
+    /// so every slot's repulsion is summed in ascending neighbour slot
+    /// order, the order a scan of its own cells visits them in: the same
+    /// sums, to the bit.
+    fn pair_pass(&mut self, states: &[UavState], law: &PairLaw) {
+        let n = self.pts.len();
+        let w = self.query_reach_m() / self.cell_m;
+        let mut acc = std::mem::take(&mut self.acc);
+        acc.clear();
+        acc.resize(n, Vec2::zeros());
+        let mut count = std::mem::take(&mut self.brake_start);
+        count.clear();
+        count.resize(n + 1, 0);
+        let mut found = std::mem::take(&mut self.found);
+        found.clear();
+        let (pts, order, vel) = (&self.pts[..n], &self.order[..n], &self.vel[..n]);
+        let (cut_sq, brake_sq) = (&self.cut_sq[..n], &self.brake_sq[..n]);
+        for a in 0..n {
+            let (runs, nr) = self.runs(a, w);
+            let (qa, cut_a, brake_a) = (pts[a], cut_sq[a], brake_sq[a]);
+            for &(lo, hi) in &runs[..nr] {
+                for b in lo.max(a + 1)..hi.min(n) {
+                    let qb = pts[b];
+                    let d2 = (qb - qa).norm_squared();
+                    // Does a take b, does b take a?
+                    let (ta, tb) = (d2 < cut_sq[b], d2 < cut_a);
+                    if !(ta || tb) {
+                        continue;
+                    }
+                    let d = d2.sqrt();
+                    let near = d > 1e-9 && d - law.min_separation_m < law.pair_reach_m;
+                    let (ba, bb) = (ta && near && d2 < brake_sq[b], tb && near && d2 < brake_a);
+                    if ba || bb {
+                        let e = (qb - qa) / d;
+                        let ss = stopping_speed(d - law.min_separation_m, law.a_mps2, law.react_s);
+                        if ba {
+                            let bound = vel[b].dot(&e) + ss;
+                            if bound < law.v_cmd_max {
+                                found.push((a as u32, order[b], e, bound));
+                                count[a + 1] += 1;
+                            }
+                        }
+                        if bb {
+                            let e = -e;
+                            let bound = vel[a].dot(&e) + ss;
+                            if bound < law.v_cmd_max {
+                                found.push((b as u32, order[a], e, bound));
+                                count[b + 1] += 1;
+                            }
+                        }
+                    }
+                    if !(d < law.rho0_m) {
+                        continue;
+                    }
+                    if d >= apf::MIN_DISTANCE_M {
+                        // The force on b is exactly the negative (the ids
+                        // only matter to coincident pairs).
+                        let f = apf::uav_repulsion_at(qa, qb, d, d2, 0, 0, law.eta, law.rho0_m);
+                        if ta {
+                            acc[a] += f;
+                        }
+                        if tb {
+                            acc[b] -= f;
+                        }
+                    } else {
+                        let (ia, ib) = (states[order[a] as usize].id, states[order[b] as usize].id);
+                        if ta {
+                            acc[a] += apf::uav_repulsion_at(qa, qb, d, d2, ia, ib, law.eta, law.rho0_m);
+                        }
+                        if tb {
+                            acc[b] += apf::uav_repulsion_at(qb, qa, d, d2, ib, ia, law.eta, law.rho0_m);
+                        }
+                    }
+                }
+            }
+        }
+        for k in 0..n {
+            count[k + 1] += count[k];
+        }
+        // Two stable counting sorts, by neighbour then by owner: each
+        // slot's brakes in ascending neighbour state index.
+        let ns = states.len();
+        let mut count_j = std::mem::take(&mut self.count_j);
+        count_j.clear();
+        count_j.resize(ns + 1, 0);
+        for f in &found {
+            count_j[f.1 as usize + 1] += 1;
+        }
+        for j in 0..ns {
+            count_j[j + 1] += count_j[j];
+        }
+        let mut by_j = std::mem::take(&mut self.by_j);
+        by_j.clear();
+        by_j.resize(found.len(), (0, 0, Vec2::zeros(), 0.0));
+        for f in &found {
+            let c = &mut count_j[f.1 as usize];
+            by_j[*c as usize] = *f;
+            *c += 1;
+        }
+        self.brakes.clear();
+        self.brakes.resize(found.len(), (Vec2::zeros(), 0.0));
+        self.cursor.clear();
+        self.cursor.extend_from_slice(&count[..n]);
+        for &(k, _, e, bound) in &by_j {
+            let c = &mut self.cursor[k as usize];
+            self.brakes[*c as usize] = (e, bound);
+            *c += 1;
+        }
+        self.count_j = count_j;
+        self.by_j = by_j;
+        self.acc = acc;
+        self.brake_start = count;
+        self.found = found;
     }
 }
 
@@ -660,6 +827,38 @@ pub struct Swarm {
     hits: Vec<ObstacleHit>,
     brakes: Vec<(Vec2, f64)>,
     pair_brakes: Vec<(usize, Vec2, f64)>,
+    pending: Vec<Pending>,
+    scratch: TickScratch,
+}
+
+/// Per-state buffers of [`Swarm::tick`], kept between ticks.
+#[derive(Debug, Clone, Default)]
+struct TickScratch {
+    pos: Vec<Option<Vec2>>,
+    uix: Vec<u32>,
+    slot: Vec<Option<usize>>,
+    members: Vec<usize>,
+}
+
+/// One UAV between the two passes of the tick's last step: what its
+/// velocity is computed from.
+#[derive(Debug, Clone, Copy)]
+struct Pending {
+    /// Its setpoint's index in the output.
+    out: usize,
+    /// Its slot in the UAV table.
+    uav: u32,
+    /// Its index in the tick's states.
+    state: usize,
+    q: Vec2,
+    goal: Vec2,
+    /// The resultant of its forces.
+    force: Vec2,
+    /// Its obstacle brakes, a range of the tick's list.
+    hard: (usize, usize),
+    /// Its pair brakes: a range of the neighbour grid's (`Ok`) or of the
+    /// tick's list (`Err`).
+    soft: Result<(usize, usize), (usize, usize)>,
 }
 
 /// Fraction of `RAYS` directions around `p` that hit a blocking obstacle
@@ -706,6 +905,8 @@ impl Swarm {
             hits: Vec::new(),
             brakes: Vec::new(),
             pair_brakes: Vec::new(),
+            pending: Vec::new(),
+            scratch: TickScratch::default(),
         }
     }
 
@@ -1032,22 +1233,34 @@ impl Swarm {
         };
         self.last_t = Some(t);
 
-        // 1. Positions; register newcomers.
-        let pos: Vec<Option<Vec2>> = states
-            .iter()
-            .map(|s| {
-                let p = s.pos.xy();
-                (p.x.is_finite() && p.y.is_finite() && p.norm() < 1e12).then_some(p)
-            })
-            .collect();
+        // 1. Positions; register newcomers. (Per-state buffers are reused
+        // across ticks: no allocation once warm.)
+        let mut scratch = std::mem::take(&mut self.scratch);
+        let mut pos = std::mem::take(&mut scratch.pos);
+        pos.clear();
+        pos.extend(states.iter().map(|s| {
+            let p = s.pos.xy();
+            // |p| < 1e12, the square root only taken where rounding could
+            // decide it.
+            let n2 = p.norm_squared();
+            let near = n2 < 1e24 * (1.0 - 1e-12) || (n2 < 1e24 * (1.0 + 1e-12) && n2.sqrt() < 1e12);
+            (p.x.is_finite() && p.y.is_finite() && near).then_some(p)
+        }));
         // Per state: its UAV's slot in the table (one id lookup per tick).
-        let mut uix: Vec<u32> = Vec::with_capacity(states.len());
-        for (s, p) in states.iter().zip(&pos) {
-            let k = self.uavs.slot_or_insert_with(s.id, Uav::new);
+        // Snapshots mostly list the UAVs in the same order tick after tick:
+        // last tick's slot at the same index, when it is this id's, spares
+        // the hash lookup (slots never change).
+        let mut uix = std::mem::take(&mut scratch.uix);
+        uix.resize(states.len(), u32::MAX);
+        for (i, (s, p)) in states.iter().zip(&pos).enumerate() {
+            let k = match self.uavs.ids.get(uix[i] as usize) {
+                Some(&id) if id == s.id => uix[i] as usize,
+                _ => self.uavs.slot_or_insert_with(s.id, Uav::new),
+            };
             if let Some(p) = p {
                 self.uavs.uavs[k].last_pos = Some(*p);
             }
-            uix.push(k as u32);
+            uix[i] = k as u32;
         }
         if self.params.recluster_period_s > 0.0 && t - self.last_recluster_s >= self.params.recluster_period_s
         {
@@ -1063,7 +1276,9 @@ impl Swarm {
         let mut all_sum = vec![Vec2::zeros(); ng];
         let mut all_n = vec![0usize; ng];
         // Per state: (group index) when under control.
-        let mut slot: Vec<Option<usize>> = vec![None; states.len()];
+        let mut slot = std::mem::take(&mut scratch.slot);
+        slot.clear();
+        slot.resize(states.len(), None);
         // Consecutive states mostly share a group: remember the last one.
         let mut last_group: Option<(GroupId, usize)> = None;
         for (i, p) in pos.iter().enumerate() {
@@ -1096,7 +1311,9 @@ impl Swarm {
         for k in 0..ng {
             member_start[k + 1] = member_start[k] + all_n[k];
         }
-        let mut members = vec![0usize; member_start[ng]];
+        let mut members = std::mem::take(&mut scratch.members);
+        members.clear();
+        members.resize(member_start[ng], 0);
         {
             let mut cursor = member_start.clone();
             for (i, k) in slot.iter().enumerate() {
@@ -1171,8 +1388,17 @@ impl Swarm {
         if self.method == TickMethod::VirtualCore && self.params.uav_repulsion {
             self.grid.build(&pos, uav_reach_m);
             self.grid.set_cuts(states, &self.params, reach_sq, v_cmd_max, a_brake, react_s);
+            let law = PairLaw {
+                min_separation_m: self.params.min_separation_m,
+                pair_reach_m,
+                rho0_m: self.params.rho0_uav_m,
+                eta: self.params.eta_uav,
+                v_cmd_max,
+                a_mps2: a_brake,
+                react_s,
+            };
+            self.grid.pair_pass(states, &law);
         }
-        let grid_query_m = self.grid.query_reach_m();
         let mut formation_pos: Vec<Vec<Vec2>> = vec![Vec::new(); ng];
         if self.method == TickMethod::Paper {
             for k in 0..ng {
@@ -1192,8 +1418,16 @@ impl Swarm {
         let cheap_reject = self.method != TickMethod::Paper;
         let mut out = Vec::with_capacity(states.len());
         let mut hits = std::mem::take(&mut self.hits);
+        // Every UAV's brakes, one after the other (see `Pending`).
         let mut brakes: Vec<(Vec2, f64)> = std::mem::take(&mut self.brakes);
+        brakes.clear();
         let mut pair_brakes: Vec<(usize, Vec2, f64)> = std::mem::take(&mut self.pair_brakes);
+        let mut pending: Vec<Pending> = std::mem::take(&mut self.pending);
+        pending.clear();
+        // Forces and brakes of every UAV first, then each one's velocity:
+        // the two passes do the same arithmetic as one, but the second's
+        // long chains of dependent operations (norms, divisions, brake
+        // passes) of consecutive UAVs can overlap.
         for (i, s) in states.iter().enumerate() {
             let Some(k) = slot[i] else { continue };
             let Some(g) = group_refs[k] else { continue };
@@ -1223,7 +1457,7 @@ impl Swarm {
                 f.attraction += Vec2::new(-a.y, a.x) * (g.nudge_sign * p.nudge_fraction);
             }
             hits.clear();
-            brakes.clear();
+            let b0 = brakes.len();
             pair_brakes.clear();
             self.world.obstacles_near(q, alt, p.rho0_obstacle_m, &mut hits);
             for h in &hits {
@@ -1250,43 +1484,17 @@ impl Swarm {
                 );
             }
             f.obstacle = apf::cap_norm(f.obstacle, apf::MAX_FORCE);
-            let n_hard = brakes.len();
+            let n_hard = brakes.len() - b0;
+            // The grid's pair brakes stay in the grid (see `Pending`).
+            let mut soft = None;
             obstacle_sums[k] += f.obstacle;
             if p.uav_repulsion && self.method == TickMethod::VirtualCore {
-                // The neighbour grid's scan: the same terms as the closure
-                // below, in the grid's visiting order, with each slot's
-                // cut (see `NeighbourGrid::set_cuts`) rejecting before any
-                // sqrt the pairs that can neither repel nor brake.
+                // The neighbour grid's pair pass (the same terms as the
+                // closure below, see `NeighbourGrid::pair_pass`).
                 let grid = &self.grid;
-                let mut acc = Vec2::zeros();
-                grid.for_each_run(q, grid_query_m, |a, b| {
-                    for k in a..b {
-                        let qj = grid.pts[k];
-                        let d2 = (qj - q).norm_squared();
-                        if !(d2 < grid.cut_sq[k]) {
-                            continue;
-                        }
-                        let j = grid.order[k] as usize;
-                        if j == i {
-                            continue;
-                        }
-                        let d = d2.sqrt();
-                        if d2 < grid.brake_sq[k] && d > 1e-9 && d - p.min_separation_m < pair_reach_m {
-                            let e = (qj - q) / d;
-                            let gap = d - p.min_separation_m;
-                            let bound = grid.vel[k].dot(&e) + stopping_speed(gap, a_brake, react_s);
-                            if bound < v_cmd_max {
-                                pair_brakes.push((j, e, bound));
-                            }
-                        }
-                        if !(d < p.rho0_uav_m) {
-                            continue;
-                        }
-                        acc +=
-                            apf::uav_repulsion_at(q, qj, d, d2, s.id, states[j].id, p.eta_uav, p.rho0_uav_m);
-                    }
-                });
-                f.uav = apf::cap_norm(acc, apf::MAX_FORCE);
+                let k = grid.slot_of[i] as usize;
+                f.uav = apf::cap_norm(grid.acc[k], apf::MAX_FORCE);
+                soft = Some((grid.brake_start[k] as usize, grid.brake_start[k + 1] as usize));
             } else if p.uav_repulsion {
                 let mut acc = Vec2::zeros();
                 let mut add = |j: usize| {
@@ -1334,32 +1542,55 @@ impl Swarm {
                     _ => apf::core_attraction(q, g.core, g.n_formation, p.xi_core),
                 };
             }
-            let v_prev = u.cmd_vel.unwrap_or_else(|| apf::finite_or_zero(s.vel.xy()));
-            let v = output_velocity(p, f.total(), v_prev, q, goal, dt);
             // In index order, so the neighbour grid and the all-pairs
             // reference give the same result.
             if pair_brakes.len() > 1 {
                 pair_brakes.sort_unstable_by_key(|b| b.0);
             }
             brakes.extend(pair_brakes.iter().map(|b| (b.1, b.2)));
-            let v = brake(v, &brakes, n_hard);
-            self.uavs.uavs[uix[i] as usize].cmd_vel = Some(v);
-            let sp = q + v * p.lead_s.max(0.0);
-            out.push(Setpoint {
-                id: s.id,
-                pos: Vec3::new(sp.x, sp.y, -alt),
-                vel: Vec3::new(v.x, v.y, 0.0),
-                forces: f,
+            pending.push(Pending {
+                out: out.len(),
+                uav: uix[i],
+                state: i,
+                q,
+                goal,
+                force: f.total(),
+                hard: (b0, b0 + n_hard),
+                soft: soft.ok_or((b0 + n_hard, brakes.len())),
             });
+            out.push(Setpoint { id: s.id, pos: Vec3::new(q.x, q.y, -alt), vel: Vec3::zeros(), forces: f });
+        }
+        let p = &self.params;
+        for w in &pending {
+            let uav = &mut self.uavs.uavs[w.uav as usize];
+            let v_prev = uav.cmd_vel.unwrap_or_else(|| apf::finite_or_zero(states[w.state].vel.xy()));
+            let v = output_velocity(p, w.force, v_prev, w.q, w.goal, dt);
+            let soft = match w.soft {
+                Ok((a, b)) => &self.grid.brakes[a..b],
+                Err((a, b)) => &brakes[a..b],
+            };
+            let v = brake_parts(v, &brakes[w.hard.0..w.hard.1], soft);
+            uav.cmd_vel = Some(v);
+            let sp = w.q + v * p.lead_s.max(0.0);
+            let o = &mut out[w.out];
+            o.pos.x = sp.x;
+            o.pos.y = sp.y;
+            o.vel = Vec3::new(v.x, v.y, 0.0);
         }
         self.hits = hits;
         self.brakes = brakes;
         self.pair_brakes = pair_brakes;
+        self.pending = pending;
         for (k, gid) in gids.iter().enumerate() {
             if let Some(g) = self.groups.get_mut(gid) {
                 g.obstacle_sum = obstacle_sums[k];
             }
         }
+        scratch.pos = pos;
+        scratch.uix = uix;
+        scratch.slot = slot;
+        scratch.members = members;
+        self.scratch = scratch;
         out
     }
 
@@ -1929,6 +2160,13 @@ pub fn stopping_speed(gap_m: f64, a_mps2: f64, react_s: f64) -> f64 {
 /// of them (the obstacles: a wall does not give way, another UAV does) once
 /// more, so that when they cannot all hold, the obstacles win.
 pub fn brake(v: Vec2, constraints: &[(Vec2, f64)], hard: usize) -> Vec2 {
+    let h = hard.min(constraints.len());
+    brake_parts(v, &constraints[..h], &constraints[h..])
+}
+
+/// [`brake`] with the hard constraints and the others in two slices (as
+/// if `hard` were followed by `soft` in one).
+fn brake_parts(v: Vec2, hard: &[(Vec2, f64)], soft: &[(Vec2, f64)]) -> Vec2 {
     fn apply(v: &mut Vec2, cs: &[(Vec2, f64)]) -> bool {
         let mut moved = false;
         for (e, bound) in cs {
@@ -1945,11 +2183,12 @@ pub fn brake(v: Vec2, constraints: &[(Vec2, f64)], hard: usize) -> Vec2 {
     }
     let mut v = apf::finite_or_zero(v);
     for _ in 0..3 {
-        if !apply(&mut v, constraints) {
+        let moved = apply(&mut v, hard);
+        if !(apply(&mut v, soft) || moved) {
             return v;
         }
     }
-    apply(&mut v, &constraints[..hard.min(constraints.len())]);
+    apply(&mut v, hard);
     v
 }
 
