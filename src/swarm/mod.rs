@@ -1569,7 +1569,7 @@ impl Swarm {
                 Ok((a, b)) => &self.grid.brakes[a..b],
                 Err((a, b)) => &brakes[a..b],
             };
-            let v = brake_parts(v, &brakes[w.hard.0..w.hard.1], soft);
+            let v = brake(v, &brakes[w.hard.0..w.hard.1], soft);
             uav.cmd_vel = Some(v);
             let sp = w.q + v * p.lead_s.max(0.0);
             let o = &mut out[w.out];
@@ -1768,7 +1768,12 @@ impl Swarm {
             if span >= 0.95 * p.stall_window_s && span > 0.0 {
                 // v_0 never above 30% of the speed cap: a slow fleet is not stalled.
                 let v0 = p.stall_speed_mps.min(0.3 * p.v_max_mps);
-                if r0 - g.best_rho < v0 * span {
+                // In dense surroundings a stall holds until real progress
+                // (see `stall_exit_m`).
+                let holds = g.stalled_since.is_some()
+                    && g.coverage >= p.dense_coverage
+                    && g.stall_rho - g.best_rho < p.stall_exit_m;
+                if r0 - g.best_rho < v0 * span || holds {
                     if g.stalled_since.is_none() {
                         g.stalled_since = Some(t);
                         g.stall_rho = g.best_rho;
@@ -1794,17 +1799,6 @@ impl Swarm {
                             "stalled"
                         );
                     }
-                    if p.disturbance {
-                        g.mu_t = (g.mu_t + p.mu_t_rate_per_s * dt).min(p.mu_t_max);
-                        if g.mu_t >= p.mu_t_max {
-                            g.cap_since.get_or_insert(t);
-                        }
-                    }
-                } else if g.stalled_since.is_some()
-                    && g.coverage >= p.dense_coverage
-                    && g.stall_rho - g.best_rho < p.stall_exit_m
-                {
-                    // Dense surroundings: still stalled (see `stall_exit_m`).
                     if p.disturbance {
                         g.mu_t = (g.mu_t + p.mu_t_rate_per_s * dt).min(p.mu_t_max);
                         if g.mu_t >= p.mu_t_max {
@@ -1914,6 +1908,10 @@ impl Swarm {
         let p = self.params.clone();
         let Some(g) = self.groups.get(&gid) else { return };
         let (target, alt, core) = (g.target, g.cruise_alt_m, g.core);
+        // Where a sparse spot may not be filled (see `dense_coverage`).
+        let barred = |fills: &[Fill], q: Vec2| {
+            !dense && fills.iter().any(|f| (f.center - q).norm() <= p.backtrack_radius_m)
+        };
         let r1 = p.fill_radius_m;
         // Centre each fill on the obstacle point nearest the member, so the
         // members are on its outer side and are pushed back toward where
@@ -1938,11 +1936,7 @@ impl Swarm {
                     Some((hit, d))
                         if d < p.rho0_obstacle_m
                             && (hit.closest - q).dot(&(target - q)) > 0.0
-                            && (dense
-                                || self
-                                    .fills
-                                    .iter()
-                                    .all(|f| (f.center - q).norm() > p.backtrack_radius_m)) =>
+                            && !barred(&self.fills, q) =>
                     {
                         hit.closest
                     }
@@ -1952,11 +1946,7 @@ impl Swarm {
                 // No member in formation in an obstacle's field: the obstacle
                 // point nearest the core, or the core.
                 match self.world.nearest(core, alt) {
-                    _ if !dense
-                        && self.fills.iter().any(|f| (f.center - core).norm() <= p.backtrack_radius_m) =>
-                    {
-                        break
-                    }
+                    _ if barred(&self.fills, core) => break,
                     Some((hit, d)) if d < p.rho0_obstacle_m => hit.closest,
                     _ => core,
                 }
@@ -2156,17 +2146,12 @@ pub fn stopping_speed(gap_m: f64, a_mps2: f64, react_s: f64) -> f64 {
 /// component of `v` along the unit vector `e` (toward an obstacle or another
 /// UAV) at most `bound` m/s. Moving away or sideways is never limited. The
 /// half-planes are applied in turn, three passes, so a UAV squeezed between
-/// two constraints ends up (nearly) satisfying both; then the first `hard`
-/// of them (the obstacles: a wall does not give way, another UAV does) once
-/// more, so that when they cannot all hold, the obstacles win.
-pub fn brake(v: Vec2, constraints: &[(Vec2, f64)], hard: usize) -> Vec2 {
-    let h = hard.min(constraints.len());
-    brake_parts(v, &constraints[..h], &constraints[h..])
-}
-
-/// [`brake`] with the hard constraints and the others in two slices (as
-/// if `hard` were followed by `soft` in one).
-fn brake_parts(v: Vec2, hard: &[(Vec2, f64)], soft: &[(Vec2, f64)]) -> Vec2 {
+/// two constraints ends up (nearly) satisfying both; then the hard ones
+/// (the obstacles: a wall does not give way, another UAV does) once
+/// more, so that when they cannot all hold, the obstacles win. The hard
+/// ones come in `hard`, the others in `soft` (the tick keeps a UAV's pair
+/// brakes where the neighbour grid found them).
+pub fn brake(v: Vec2, hard: &[(Vec2, f64)], soft: &[(Vec2, f64)]) -> Vec2 {
     fn apply(v: &mut Vec2, cs: &[(Vec2, f64)]) -> bool {
         let mut moved = false;
         for (e, bound) in cs {
