@@ -50,9 +50,35 @@ impl Aabb {
     /// to anything the box holds, which is what lets the spatial index skip
     /// obstacles.
     pub fn distance(&self, p: Vec2) -> f64 {
+        let (dx, dy) = self.gaps(p);
+        dx.hypot(dy)
+    }
+
+    /// `self.distance(p) <= r`, deciding most boxes without the `hypot`
+    /// (a call into libm, on a hot path of the spatial index): the
+    /// distance is at least each axis gap (rounding cannot take `hypot`
+    /// below the larger one) and is exactly the other gap when one is zero.
+    #[inline]
+    pub fn within(&self, p: Vec2, r: f64) -> bool {
+        let (dx, dy) = self.gaps(p);
+        if dx > r || dy > r {
+            return false;
+        }
+        if dx == 0.0 {
+            return dy <= r;
+        }
+        if dy == 0.0 {
+            return dx <= r;
+        }
+        dx.hypot(dy) <= r
+    }
+
+    /// How far `p` is outside the box along each axis (0 inside its span).
+    #[inline]
+    fn gaps(&self, p: Vec2) -> (f64, f64) {
         let dx = (self.min.x - p.x).max(p.x - self.max.x).max(0.0);
         let dy = (self.min.y - p.y).max(p.y - self.max.y).max(0.0);
-        dx.hypot(dy)
+        (dx, dy)
     }
 
     /// True when the boxes overlap (touching counts).

@@ -124,9 +124,8 @@ impl SpatialIndex {
     /// `range_m` of `p` (by box distance), in a deterministic order.
     pub fn for_each_near(&self, p: Vec2, range_m: f64, mut f: impl FnMut(ObstacleId)) {
         let range_m = if range_m.is_nan() { 0.0 } else { range_m.max(0.0) };
-        let near = |id: ObstacleId| {
-            self.boxes.get(id).copied().flatten().is_some_and(|b| box_within(&b, p, range_m))
-        };
+        let near =
+            |id: ObstacleId| self.boxes.get(id).copied().flatten().is_some_and(|b| b.within(p, range_m));
         for &id in &self.overflow {
             if near(id) {
                 f(id);
@@ -167,24 +166,4 @@ impl SpatialIndex {
             }
         }
     }
-}
-
-/// `b.distance(p) <= r`, deciding most boxes without the `hypot` (a call
-/// into libm): the distance is at least each axis gap (rounding cannot
-/// take `hypot` below the larger one) and is exactly the other gap when
-/// one is zero.
-#[inline]
-fn box_within(b: &Aabb, p: Vec2, r: f64) -> bool {
-    let dx = (b.min.x - p.x).max(p.x - b.max.x).max(0.0);
-    let dy = (b.min.y - p.y).max(p.y - b.max.y).max(0.0);
-    if dx > r || dy > r {
-        return false;
-    }
-    if dx == 0.0 {
-        return dy <= r;
-    }
-    if dy == 0.0 {
-        return dx <= r;
-    }
-    b.distance(p) <= r
 }
