@@ -856,9 +856,16 @@ struct Pending {
     force: Vec2,
     /// Its obstacle brakes, a range of the tick's list.
     hard: (usize, usize),
-    /// Its pair brakes: a range of the neighbour grid's (`Ok`) or of the
-    /// tick's list (`Err`).
-    soft: Result<(usize, usize), (usize, usize)>,
+    /// Its pair brakes.
+    soft: PairBrakes,
+}
+
+/// Where a UAV's pair brakes are between the tick's two passes: a range
+/// of the neighbour grid's list, or of the tick's own (all-pairs way).
+#[derive(Debug, Clone, Copy)]
+enum PairBrakes {
+    Grid(usize, usize),
+    Tick(usize, usize),
 }
 
 /// Fraction of `RAYS` directions around `p` that hit a blocking obstacle
@@ -1494,7 +1501,7 @@ impl Swarm {
                 let grid = &self.grid;
                 let k = grid.slot_of[i] as usize;
                 f.uav = apf::cap_norm(grid.acc[k], apf::MAX_FORCE);
-                soft = Some((grid.brake_start[k] as usize, grid.brake_start[k + 1] as usize));
+                soft = Some(PairBrakes::Grid(grid.brake_start[k] as usize, grid.brake_start[k + 1] as usize));
             } else if p.uav_repulsion {
                 let mut acc = Vec2::zeros();
                 let mut add = |j: usize| {
@@ -1556,7 +1563,7 @@ impl Swarm {
                 goal,
                 force: f.total(),
                 hard: (b0, b0 + n_hard),
-                soft: soft.ok_or((b0 + n_hard, brakes.len())),
+                soft: soft.unwrap_or(PairBrakes::Tick(b0 + n_hard, brakes.len())),
             });
             out.push(Setpoint { id: s.id, pos: Vec3::new(q.x, q.y, -alt), vel: Vec3::zeros(), forces: f });
         }
@@ -1566,8 +1573,8 @@ impl Swarm {
             let v_prev = uav.cmd_vel.unwrap_or_else(|| apf::finite_or_zero(states[w.state].vel.xy()));
             let v = output_velocity(p, w.force, v_prev, w.q, w.goal, dt);
             let soft = match w.soft {
-                Ok((a, b)) => &self.grid.brakes[a..b],
-                Err((a, b)) => &brakes[a..b],
+                PairBrakes::Grid(a, b) => &self.grid.brakes[a..b],
+                PairBrakes::Tick(a, b) => &brakes[a..b],
             };
             let v = brake(v, &brakes[w.hard.0..w.hard.1], soft);
             uav.cmd_vel = Some(v);
