@@ -17,7 +17,7 @@
 #   SPEEDUP      SITL --speedup (default 1)
 #   WORKDIR      where each instance keeps its eeprom/logs (default /tmp/swarmcore-ap)
 #
-# Recommended for a commander crash (PROTOCOL.md): FS_GCS_ENABLE=1 (RTL
+# Recommended for a commander crash (docs/PROTOCOL.md): FS_GCS_ENABLE=1 (RTL
 # about 5 s after the last GCS heartbeat from MAV_GCS_SYSID 255).
 set -euo pipefail
 N="${1:-3}"

@@ -16,7 +16,7 @@
 #   PX4_MODEL     `sih` (default) or a Gazebo model such as `gz_x500`
 #   WORKDIR       per-instance working folders (default /tmp/swarmcore-px4)
 #
-# Recommended for a commander crash (PROTOCOL.md): COM_OBL_RC_ACT and
+# Recommended for a commander crash (docs/PROTOCOL.md): COM_OBL_RC_ACT and
 # NAV_DLL_ACT (data-link loss action, e.g. 2 = hold / 3 = RTL).
 set -euo pipefail
 N="${1:-4}"

@@ -194,7 +194,7 @@ mod tests {
 
     #[test]
     fn recorded_sitl_homes_are_eight_metres_apart_east() {
-        // The two ArduCopter SITL homes of shared/data (lon 116.39 and 116.3900938).
+        // The two recorded ArduCopter SITL homes of tests/data (lon 116.39 and 116.3900938).
         let m = NedFrame::new(Geodetic::new(39.99, 116.39, 50.0));
         let p = m.to_ned(Geodetic::new(39.99, 116.390_093_8, 50.0));
         assert!((p.y - 8.0).abs() < 0.05 && p.x.abs() < 0.01, "{p:?}");

@@ -2,8 +2,9 @@
 //!
 //! The controller (`world`, `apf`, `swarm`) is pure and deterministic; the
 //! offline simulator (`sim`) and the commander (`commander`, over `link` to
-//! real or built-in `sitl` autopilots) are its two drivers. See DESIGN.md in
-//! the README's design section for the layout and its reasons.
+//! real or built-in `sitl` autopilots) are its two drivers. The layers and
+//! their reasons: `docs/ARCHITECTURE.md`; the MAVLink facts the link keeps:
+//! `docs/PROTOCOL.md`; the controller's equations: `docs/MODEL.md`.
 
 pub mod apf;
 pub mod api;

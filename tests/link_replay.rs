@@ -1,4 +1,4 @@
-//! Replays the two real ArduCopter SITL sessions of shared/data into the
+//! Replays the two real ArduCopter SITL sessions of tests/data into the
 //! link: every frame parses, the session follows the lifecycle the marks
 //! file describes, and the two learned origins are 8 m apart east.
 
@@ -11,7 +11,7 @@ use swarmcore::link::{
 };
 
 fn data(name: &str) -> PathBuf {
-    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/ardupilot-copter-sitl/")).join(name)
+    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/ardupilot-copter-sitl/")).join(name)
 }
 
 /// (seconds since the tlog's first record, frame) for every record.

@@ -8,7 +8,7 @@ use swarmcore::link::tlog::{parse_tlog, TlogRecord};
 use swarmcore::sitl::vehicle::{copter_mode, Autopilot, SimVehicle, VehicleSpec};
 
 fn tlog(name: &str) -> Vec<TlogRecord> {
-    let path = format!("{}/../shared/data/ardupilot-copter-sitl/{name}", env!("CARGO_MANIFEST_DIR"));
+    let path = format!("{}/tests/data/ardupilot-copter-sitl/{name}", env!("CARGO_MANIFEST_DIR"));
     let data = std::fs::read(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
     parse_tlog(&data).unwrap_or_else(|e| panic!("{path}: {e}"))
 }

@@ -3,7 +3,7 @@
 Why: swarmcore's built-in autopilots are written by the same team as the
 commander, so they can share its mistakes. These fakes are written only
 against pymavlink (the reference implementation ArduPilot's own tools use)
-and the ArduCopter behaviour documented in PROTOCOL.md, and they record every
+and the ArduCopter behaviour documented in docs/PROTOCOL.md, and they record every
 frame they receive so tests can assert on the wire.
 
 Each fake vehicle:
@@ -215,7 +215,7 @@ class VehicleSpec:
     #: Refuse to arm for this long after start (ArduPilot's EKF settling).
     arm_refuse_s: float = 0.0
     #: A setpoint during this spool-up after NAV_TAKEOFF cancels the takeoff
-    #: (PROTOCOL.md: observed on a real ArduCopter).
+    #: (docs/PROTOCOL.md: observed on a real ArduCopter).
     takeoff_spoolup_s: float = 0.5
     #: Disarm if armed and landed with no takeoff for this long.
     auto_disarm_s: float = 10.0

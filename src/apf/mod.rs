@@ -65,7 +65,7 @@ pub fn separating_direction(i: u32, j: u32) -> Vec2 {
 /// Eq. 22 gives `F = xi * (q_goal - q)`, a spring whose magnitude grows with
 /// distance; eq. 28 multiplies it by `(mu_p + mu_t)` = `scale`. Beyond
 /// `saturation_m` metres the magnitude is held at `xi * saturation_m`, so a
-/// far target does not swamp every repulsion (DESIGN.md). Returns the force
+/// far target does not swamp every repulsion (docs/MODEL.md). Returns the force
 /// on a UAV at `q`.
 pub fn goal_attraction(q: Vec2, goal: Vec2, xi: f64, scale: f64, saturation_m: f64) -> Vec2 {
     let d = finite_or_zero(goal - q);

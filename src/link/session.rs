@@ -60,7 +60,7 @@ impl Autopilot {
     }
 }
 
-/// A vehicle's place in the lifecycle of DESIGN.md.
+/// A vehicle's place in the lifecycle of docs/ARCHITECTURE.md.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 pub enum Lifecycle {
     /// Expected from config, no heartbeat yet.

@@ -2,7 +2,7 @@
 //!
 //! [`SimVehicle`] is the autopilot logic of one built-in vehicle, ArduPilot
 //! Copter-like or PX4-like, written after what a real ArduCopter 4.7 SITL
-//! did on the wire (PROTOCOL.md, "Observed on a real ArduCopter SITL") and the
+//! did on the wire (docs/PROTOCOL.md, "What a real ArduCopter SITL did") and the
 //! PX4 commander's rules. It owns no socket and reads no clock: every call
 //! takes `now_s`, the simulated time in seconds, so tests drive it with a
 //! simulated clock and the tokio glue drives it with [`super::clock::SimClock`].

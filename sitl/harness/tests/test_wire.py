@@ -2,7 +2,7 @@
 
 Why: a GCS that speaks MAVLink only to our own autopilots can be wrong in
 ways both sides agree on. Here pymavlink decodes every frame, and the fakes
-answer as ArduCopter does (PROTOCOL.md). One flight is shared by the tests of
+answer as ArduCopter does (docs/PROTOCOL.md). One flight is shared by the tests of
 this module (it takes tens of seconds); the tlog test, last, stops it.
 
 The three fakes stand 5 m apart in the mission frame but their EKF origins
