@@ -86,3 +86,11 @@ pub fn line_col(text: &str, offset: usize) -> (usize, usize) {
     let column = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
     (line, column)
 }
+
+/// Parses a name as the files spell it (`ardupilot`, `px4`, `manual`, ...):
+/// the command line takes the same words as the files, through the types'
+/// own serde names, so a domain type needs no command-line derive.
+pub fn parse_name<T: serde::de::DeserializeOwned>(s: &str) -> Result<T, String> {
+    use serde::de::IntoDeserializer;
+    T::deserialize(s.into_deserializer()).map_err(|e: serde::de::value::Error| e.to_string())
+}

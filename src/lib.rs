@@ -8,7 +8,9 @@
 
 pub mod apf;
 pub mod api;
+pub mod clock;
 pub mod commander;
+pub mod demo;
 pub mod files;
 pub mod frame;
 pub mod link;

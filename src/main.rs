@@ -28,7 +28,7 @@ enum Command {
     /// Fly a mission against real or SITL autopilots.
     Run(swarmcore::commander::cli::RunArgs),
     /// Fly the built-in demo: simulated autopilots over loopback UDP.
-    Demo(swarmcore::commander::cli::DemoArgs),
+    Demo(swarmcore::demo::cli::DemoArgs),
     /// Talk to a running commander's API.
     Ctl(swarmcore::api::cli::CtlArgs),
 }
@@ -73,7 +73,7 @@ fn run(command: Command) -> anyhow::Result<()> {
         Command::Report(a) => swarmcore::report::cli::report(a),
         Command::Sitl(a) => swarmcore::sitl::cli::sitl(a),
         Command::Run(a) => swarmcore::commander::cli::run(a),
-        Command::Demo(a) => swarmcore::commander::cli::demo(a),
+        Command::Demo(a) => swarmcore::demo::cli::demo(a),
         Command::Ctl(a) => swarmcore::api::cli::ctl(a),
     }
 }

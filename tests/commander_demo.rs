@@ -2,7 +2,7 @@
 //! autopilots (3 vehicles, different homes), on a sped-up shared clock:
 //! a clean flight, a link cut halfway, and a PX4-like fleet.
 
-use swarmcore::commander::demo::{self, DemoFault, DemoOptions, DemoReport};
+use swarmcore::demo::{self, DemoFault, DemoOptions, DemoReport};
 use swarmcore::report::TickRecord;
 use swarmcore::sitl::vehicle::Autopilot;
 

@@ -5,8 +5,8 @@
 use serde_json::json;
 use std::time::Duration;
 use swarmcore::api::cli::Client;
-use swarmcore::commander::demo::{self, DemoFault, DemoOptions, Running};
-use swarmcore::commander::status::Status;
+use swarmcore::api::status::Status;
+use swarmcore::demo::{self, DemoFault, DemoOptions, Running};
 use tokio_util::task::TaskTracker;
 
 const SPEEDUP: f64 = 5.0;

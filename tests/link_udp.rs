@@ -7,13 +7,13 @@ use std::net::SocketAddr;
 use std::time::{Duration, Instant};
 
 use mavlink::dialects::ardupilotmega::*;
+use swarmcore::clock::SimClock;
 use swarmcore::frame::{Geodetic, NedFrame, Vec3};
 use swarmcore::link::session::{ardupilot_mode, px4_mode, Target};
 use swarmcore::link::{
     encode_v2, CommandOutcome, EndpointConfig, Fleet, FleetConfig, FleetEvent, Lifecycle, MavMessage,
     Operation, SessionEvent, TransportEvent,
 };
-use swarmcore::sitl::clock::SimClock;
 use swarmcore::sitl::fleet::{Fleet as SitlFleet, FleetConfig as SitlConfig, Transport, VehicleConfig};
 use swarmcore::sitl::vehicle::{Autopilot, VehicleSpec};
 use tokio::sync::broadcast::error::TryRecvError;

@@ -11,8 +11,8 @@
 //! Every error is a 4xx/5xx with `{"error": "..."}` naming what is wrong.
 
 pub mod cli;
+pub mod status;
 
-use crate::commander::status::{Command, CommandError, CommandRequest, MissionEvent, Selection, Status};
 use axum::body::Bytes;
 use axum::extract::{Path, State};
 use axum::http::{HeaderMap, StatusCode};
@@ -21,6 +21,7 @@ use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Json, Router};
 use serde::Deserialize;
+use status::{Command, CommandError, CommandRequest, MissionEvent, Selection, Status};
 use std::net::SocketAddr;
 use std::time::Duration;
 use tokio::sync::{broadcast, mpsc, oneshot, watch};

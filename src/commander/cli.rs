@@ -1,10 +1,9 @@
-//! `swarmcore run` and `swarmcore demo`: argument structs, signal handling
-//! and the user-facing summary on stdout.
+//! `swarmcore run`: its arguments, signal handling and the user-facing
+//! summary on stdout (the demo's CLI reuses the last two).
 
 use super::config::{MissionConfig, StartMode};
-use super::demo::{DemoFault, DemoOptions, DemoReport};
 use super::service::{self, RunOptions, RunReport};
-use crate::sitl::vehicle::Autopilot;
+use crate::files::parse_name;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use tokio_util::sync::CancellationToken;
@@ -20,7 +19,7 @@ pub struct RunArgs {
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// `auto` takes off once connected; `manual` waits for `swarmcore ctl start`.
-    #[arg(long, value_enum)]
+    #[arg(long, value_name = "auto|manual", value_parser = parse_name::<StartMode>)]
     pub start: Option<StartMode>,
     /// Override `[api] bind`.
     #[arg(long)]
@@ -30,54 +29,13 @@ pub struct RunArgs {
     pub no_status: bool,
 }
 
-/// Arguments of `swarmcore demo`.
-#[derive(Debug, clap::Args)]
-pub struct DemoArgs {
-    /// Number of built-in vehicles.
-    #[arg(long, default_value_t = 3)]
-    pub vehicles: usize,
-    /// Which autopilot the built-in vehicles imitate.
-    #[arg(long, value_enum, default_value = "ardupilot")]
-    pub autopilot: DemoAutopilot,
-    /// A paper scenario to fly instead (its map, starts and targets), e.g.
-    /// configs/paper/three-different-starts.toml.
-    #[arg(long)]
-    pub scenario: Option<PathBuf>,
-    /// Fly clean: no link cut halfway.
-    #[arg(long)]
-    pub no_fault: bool,
-    /// Simulated-time speed-up of fleet and commander together.
-    #[arg(long, default_value_t = 1.0)]
-    pub speedup: f64,
-    /// The mission file (default configs/demo.toml).
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Run folder (default `runs/<UTC timestamp>/`).
-    #[arg(long)]
-    pub out: Option<PathBuf>,
-    /// API address (default 127.0.0.1:8710; port 0 picks a free one).
-    #[arg(long, default_value = "127.0.0.1:8710")]
-    pub api: SocketAddr,
-    /// No live status line.
-    #[arg(long)]
-    pub no_status: bool,
-}
-
-/// The autopilot of the built-in fleet.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum DemoAutopilot {
-    /// ArduPilot Copter-like.
-    Ardupilot,
-    /// PX4-like.
-    Px4,
-}
-
-fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+/// The multi-threaded tokio runtime the commands run on.
+pub fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
     Ok(tokio::runtime::Builder::new_multi_thread().enable_all().build()?)
 }
 
 /// Cancels `cancel` on the first SIGINT / SIGTERM; exits at once on the second.
-fn spawn_signals(cancel: CancellationToken) {
+pub fn spawn_signals(cancel: CancellationToken) {
     tokio::spawn(async move {
         let mut count = 0;
         loop {
@@ -141,7 +99,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         let _ = tokio::time::timeout(std::time::Duration::from_secs(3), tracker.wait()).await;
         anyhow::Ok(rep)
     })?;
-    print_report(&report, None);
+    print_report(&report, None, None);
     if let Some(e) = report.events.iter().find(|e| e.kind == "aborted") {
         anyhow::bail!("mission aborted: {}", e.detail);
     }
@@ -152,61 +110,18 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Entry point of `swarmcore demo`.
-pub fn demo(args: DemoArgs) -> anyhow::Result<()> {
-    let out = args.out.unwrap_or_else(service::default_out_dir);
-    let mut opts = DemoOptions::new(out);
-    if let Some(c) = args.config {
-        opts.config = c;
-    }
-    opts.scenario = args.scenario;
-    opts.vehicles = args.vehicles;
-    opts.autopilot = match args.autopilot {
-        DemoAutopilot::Ardupilot => Autopilot::Ardupilot,
-        DemoAutopilot::Px4 => Autopilot::Px4,
-    };
-    opts.speedup = args.speedup;
-    opts.api = Some(args.api);
-    opts.status_line = !args.no_status && std::io::IsTerminal::is_terminal(&std::io::stderr());
-    let n = if opts.scenario.is_some() { 0 } else { opts.vehicles };
-    opts.fault = if args.no_fault { DemoFault::None } else { DemoFault::CutHalfway(n.clamp(1, 255) as u8) };
-    let wall = std::time::Instant::now();
-    let rt = runtime()?;
-    let report = rt.block_on(async move {
-        let cancel = CancellationToken::new();
-        spawn_signals(cancel.clone());
-        if opts.scenario.is_some() && !args.no_fault {
-            // Cut the highest sysid of the scenario.
-            let s = crate::sim::scenario::Scenario::load(
-                opts.scenario.as_deref().unwrap_or(std::path::Path::new("")),
-            )?;
-            let id = s.uavs.iter().map(|u| u.id).max().unwrap_or(1);
-            opts.fault = DemoFault::CutHalfway(id as u8);
-        }
-        opts.stop = cancel;
-        anyhow::Ok(super::demo::run(opts).await?)
-    });
-    let report: DemoReport = report?;
-    print_report(&report.run, Some(&report));
-    println!("wall time: {:.1} s", wall.elapsed().as_secs_f64());
-    if !report.completed {
-        anyhow::bail!("the demo mission did not complete");
-    }
-    Ok(())
-}
-
-fn print_report(r: &RunReport, demo: Option<&DemoReport>) {
+/// Prints a run's report on stdout. `fault` is a line said after the
+/// mission line, `final_modes` one said before the run folder (the demo
+/// knows both; a real run knows neither).
+pub fn print_report(r: &RunReport, fault: Option<&str>, final_modes: Option<&str>) {
     println!();
     println!("== {} ==", r.status.mission.name);
     println!(
         "mission phase: {}   mission time: {:.1} s   ticks: {}   overruns: {}",
         r.status.mission.phase, r.duration_s, r.status.mission.ticks, r.overruns
     );
-    if let Some(d) = demo {
-        match d.cut_at_s {
-            Some(t) => println!("fault: link cut at t = {t:.1} s"),
-            None => println!("fault: none"),
-        }
+    if let Some(f) = fault {
+        println!("{f}");
     }
     for e in r
         .events
@@ -251,10 +166,8 @@ fn print_report(r: &RunReport, demo: Option<&DemoReport>) {
     for (id, ok, detail) in &r.shutdown {
         println!("shutdown: UAV {id}: {}{detail}", if *ok { "" } else { "WARNING " });
     }
-    if let Some(d) = demo {
-        let modes: Vec<String> =
-            d.final_modes.iter().map(|(id, m, armed)| format!("#{id} mode {m} armed {armed}")).collect();
-        println!("final vehicle modes: {}", modes.join(", "));
+    if let Some(m) = final_modes {
+        println!("{m}");
     }
     println!("run folder: {}", r.out_dir.display());
 }

@@ -30,7 +30,7 @@ pub type ConfigError = crate::files::FileError;
 pub type Endpoint = crate::link::EndpointSpec;
 
 /// How the mission starts once the vehicles are connected.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum StartMode {
     /// Arm and take off as soon as the vehicles (or a quorum) are ready.

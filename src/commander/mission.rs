@@ -16,11 +16,11 @@
 
 use super::config::{EndAction, MissionConfig, StartMode};
 use super::safety::{SafetyEnvelope, SeparationMonitor};
-use super::status::{
+use super::vehicles::Vehicles;
+use crate::api::status::{
     Command, CommandError, CommandRequest, GroupStatus, LinkHealth, MissionEvent, MissionStatus, Selection,
     Status, VehicleStatus,
 };
-use super::vehicles::Vehicles;
 use crate::frame::{NedFrame, Vec2, Vec3};
 use crate::link::session::{Autopilot, Lifecycle, Operation, SessionEvent, Target, VehicleState};
 use crate::report::{Event, GroupRecord, TickRecord, UavRecord};

@@ -9,14 +9,10 @@
 //!   heartbeat), the run folder, the API, shutdown to hold modes; it opens the
 //!   vehicles' endpoints on the link's one socket layer
 //!   ([`crate::link::udp::Transport`]) and drives it on the mission clock.
-//! - [`status`]: status snapshot, operator commands and events shared with the API.
-//! - [`demo`]: built-in autopilots + commander in one process (`swarmcore demo`, tests).
 
 pub mod cli;
 pub mod config;
-pub mod demo;
 pub mod mission;
 pub mod safety;
 pub mod service;
-pub mod status;
 pub mod vehicles;

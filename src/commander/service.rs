@@ -11,14 +11,14 @@
 
 use super::config::{Endpoint, MissionConfig, StartMode};
 use super::mission::{Mission, Phase};
-use super::status::{CommandRequest, MissionEvent, Status};
 use super::vehicles::Vehicles;
+use crate::api::status::{CommandRequest, MissionEvent, Status};
+use crate::clock::SimClock;
 use crate::link::codec::{SigningConfig, SigningKey};
 use crate::link::session::{Session, SessionConfig};
 use crate::link::tlog::TlogWriter;
 use crate::link::udp::{EndpointConfig, LinkError, Transport, TransportConfig};
 use crate::report::{RecorderOptions, RunRecorder, Summary};
-use crate::sitl::clock::SimClock;
 use crate::swarm::Swarm;
 use crate::world::World;
 use std::collections::BTreeMap;

@@ -4,6 +4,7 @@ use super::config::{FleetFile, TransportMode};
 use super::fault::FaultEvent;
 use super::fleet::{Fleet, Transport};
 use super::vehicle::Autopilot;
+use crate::files::parse_name;
 use crate::frame::NedFrame;
 use anyhow::Context;
 use std::net::{IpAddr, SocketAddr};
@@ -19,14 +20,14 @@ pub struct SitlArgs {
     #[arg(long)]
     pub vehicles: Option<usize>,
     /// Autopilot every vehicle imitates.
-    #[arg(long, value_enum)]
+    #[arg(long, value_name = "ardupilot|px4", value_parser = parse_name::<Autopilot>)]
     pub autopilot: Option<Autopilot>,
     /// Vehicle i binds base_port + i (0: any free port).
     #[arg(long)]
     pub base_port: Option<u16>,
     /// `client`: vehicles send to --gcs (SITL udpclient; commander udpin).
     /// `listen`: vehicles wait for the GCS (commander udpout).
-    #[arg(long, value_enum)]
+    #[arg(long, value_name = "client|listen", value_parser = parse_name::<TransportMode>)]
     pub mode: Option<TransportMode>,
     /// Where the GCS listens (client mode).
     #[arg(long)]

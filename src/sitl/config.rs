@@ -26,17 +26,17 @@
 //! faults = { loss = 0.1, events = [{ kind = "cut", at_s = 30, until_s = 35 }] }
 //! ```
 
-use super::clock::SimClock;
 use super::fault::FaultConfig;
 use super::fleet::{FleetConfig, SitlError, Transport, VehicleConfig};
 use super::vehicle::{Autopilot, AutopilotParams, VehicleSpec};
+use crate::clock::SimClock;
 use crate::frame::{Geodetic, NedFrame, Vec3};
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 use std::net::{IpAddr, SocketAddr};
 
 /// How the vehicles' sockets meet the GCS.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum TransportMode {
     /// Vehicles send to the GCS address (SITL `udpclient`; commander `udpin`).

@@ -11,9 +11,9 @@
 //! faults by hand (cut, crash, restart, pilot takeover) on top of the
 //! scheduled ones.
 
-use super::clock::SimClock;
 use super::fault::{FaultConfig, FaultCounters, LinkFaults};
 use super::vehicle::{Autopilot, SimVehicle, VehicleCounters, VehicleSpec};
+use crate::clock::SimClock;
 use crate::frame::{Geodetic, Vec3};
 use std::net::SocketAddr;
 use std::time::Duration;

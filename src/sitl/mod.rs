@@ -4,10 +4,9 @@
 //! Split like the link: a pure, sans-I/O [`vehicle::SimVehicle`] (frames and
 //! time in, frames out: the autopilot logic, testable without sockets) and
 //! thin tokio glue ([`fleet::Fleet`]) that owns one UDP socket per vehicle.
-//! All timing goes through [`clock::SimClock`] so a fleet and a commander can
+//! All timing goes through [`crate::clock::SimClock`] so a fleet and a commander can
 //! share one scaled clock.
 pub mod cli;
-pub mod clock;
 pub mod config;
 pub mod fault;
 pub mod fleet;

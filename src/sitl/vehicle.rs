@@ -5,7 +5,7 @@
 //! did on the wire (docs/PROTOCOL.md, "What a real ArduCopter SITL did") and the
 //! PX4 commander's rules. It owns no socket and reads no clock: every call
 //! takes `now_s`, the simulated time in seconds, so tests drive it with a
-//! simulated clock and the tokio glue drives it with [`super::clock::SimClock`].
+//! simulated clock and the tokio glue drives it with [`crate::clock::SimClock`].
 //!
 //! It flies [`crate::sim::quad::Quad`] at a fixed physics step in a physics
 //! frame about its home; what it reports and accepts is in its own EKF frame
@@ -21,7 +21,7 @@ use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 
 /// Which autopilot a built-in vehicle imitates.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Autopilot {
     /// ArduPilot Copter (HEARTBEAT.autopilot 3).

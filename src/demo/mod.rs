@@ -4,12 +4,17 @@
 //! mission file (default `configs/demo.toml`, or a paper scenario), a link
 //! cut halfway, and the commander's own shutdown (every vehicle to its hold
 //! mode) at the end.
+//!
+//! It sits above `commander`, `sim` and `sitl` because it wires all three
+//! together; none of them knows it.
 
-use super::config::{Endpoint, GroupConfig, MissionConfig, VehicleConfig};
-use super::service::{self, CommanderError, Handle, RunOptions, RunReport};
-use super::status::Status;
+pub mod cli;
+
+use crate::api::status::Status;
+use crate::clock::SimClock;
+use crate::commander::config::{Endpoint, GroupConfig, MissionConfig, VehicleConfig};
+use crate::commander::service::{self, CommanderError, Handle, RunOptions, RunReport};
 use crate::frame::{NedFrame, Vec2, Vec3};
-use crate::sitl::clock::SimClock;
 use crate::sitl::fault::FaultConfig;
 use crate::sitl::fleet::{Fleet, FleetConfig, Transport, VehicleConfig as SimVehicleConfig};
 use crate::sitl::vehicle::{Autopilot, VehicleSpec};
