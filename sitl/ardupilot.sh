@@ -1,74 +1,144 @@
 #!/usr/bin/env bash
-# Start N ArduCopter SITL instances for `swarmcore run --config
+# Start N real ArduCopter SITL instances for `swarmcore run --config
 # configs/sitl/ardupilot-3.toml` (not run by CI; needs an ArduPilot build).
 #
-# Instance I (0-based): sysid I+1 (MAV_SYSID / SYSID_THISMAV), home 9 m
-# east per instance of CMAC (so every vehicle has its own EKF origin), and
-# SERIAL0 as a UDP client to 127.0.0.1:$((BASE_PORT + I)) -- the commander
-# listens there (udpin) and answers from the same socket, as SITL requires.
+#   sitl/ardupilot.sh [N=3] [--first I] [--port P] [--home LAT,LON,ALT]
+#                     [--spacing M] [--speedup X] [--workdir DIR]
 #
-#   sitl/ardupilot.sh [N=3]
+# The k-th instance started (k = 0..N-1) is SITL instance i = I+k (-I i):
+#   sysid i+1 (MAV_SYSID in 4.7, SYSID_THISMAV before; both are written),
+#   home M metres east of the previous one (default 9 m east of CMAC per
+#   instance, so each vehicle has its own EKF origin), SERIAL0 a UDP client
+#   to 127.0.0.1:P+k (default P = 14550: the commander listens there, udpin),
+#   SERIAL1 a spare MAVLink TCP server on 5762+10*i (SITL's own numbering).
+# Two fleets side by side need distinct instance numbers (--first) and
+# distinct ports (--port), e.g. `sitl/ardupilot.sh 3 --first 10 --port 14650`.
+#
+# Each instance runs in its own writable folder DIR/<i> (default
+# /tmp/swarmcore-ap/<i>: eeprom, logs, sitl.log); the pids are written to
+# DIR/pids ("instance pid" per line). The recorded pid is the arducopter
+# process itself (exec), started under `setpriv --pdeathsig KILL` so it dies
+# with this script even on SIGKILL; on exit, Ctrl-C or SIGTERM the script
+# kills every recorded pid and waits for them.
 #
 # Environment:
-#   ARDUCOPTER   the arducopter SITL binary (default: `arducopter` on PATH,
-#                else $ARDUPILOT_HOME/build/sitl/bin/arducopter)
-#   SIM_VEHICLE  use sim_vehicle.py instead of the binary (set to its path)
-#   BASE_PORT    first GCS port (default 14550)
-#   SPEEDUP      SITL --speedup (default 1)
-#   WORKDIR      where each instance keeps its eeprom/logs (default /tmp/swarmcore-ap)
+#   ARDUPILOT_HOME  the ArduPilot tree: $ARDUPILOT_HOME/build/sitl/bin/arducopter
+#                   and $ARDUPILOT_HOME/Tools/autotest/default_params/copter.parm
+#   ARDUCOPTER      the arducopter binary, if not under ARDUPILOT_HOME (else
+#                   `arducopter` on PATH)
 #
-# Recommended for a commander crash (docs/PROTOCOL.md): FS_GCS_ENABLE=1 (RTL
-# about 5 s after the last GCS heartbeat from MAV_GCS_SYSID 255).
+# Real ArduCopter SITL refuses to arm for about 40-45 s after boot; the
+# commander retries. Recommended for a commander crash (docs/PROTOCOL.md):
+# FS_GCS_ENABLE=1 (RTL about 5 s after the last GCS heartbeat from
+# MAV_GCS_SYSID 255).
 set -euo pipefail
-N="${1:-3}"
-BASE_PORT="${BASE_PORT:-14550}"
-SPEEDUP="${SPEEDUP:-1}"
-WORKDIR="${WORKDIR:-/tmp/swarmcore-ap}"
+
+usage() { sed -n '2,14p' "$0" | sed 's/^# \{0,1\}//' >&2; exit 2; }
+
+N=3
+FIRST=0
+PORT=14550
 HOME_LAT=-35.363261
 HOME_LON=149.165230
 HOME_ALT=584
-# 9 m east at this latitude, in degrees of longitude.
-DLON=0.0000990
+SPACING=9
+SPEEDUP=1
+WORKDIR="${WORKDIR:-/tmp/swarmcore-ap}"
+while [[ $# -gt 0 ]]; do
+  case "$1" in
+    --first) FIRST="$2"; shift 2 ;;
+    --port) PORT="$2"; shift 2 ;;
+    --home) IFS=, read -r HOME_LAT HOME_LON HOME_ALT <<< "$2"; shift 2 ;;
+    --spacing) SPACING="$2"; shift 2 ;;
+    --speedup) SPEEDUP="$2"; shift 2 ;;
+    --workdir) WORKDIR="$2"; shift 2 ;;
+    -h|--help) usage ;;
+    [0-9]*) N="$1"; shift ;;
+    *) echo "unknown argument: $1" >&2; usage ;;
+  esac
+done
+for v in N FIRST PORT; do
+  [[ "${!v}" =~ ^[0-9]+$ ]] || { echo "$v must be a whole number, got '${!v}'" >&2; exit 2; }
+done
+if ((N < 1 || FIRST + N > 255 || PORT + N > 65536)); then
+  echo "bad fleet: $N instances from $FIRST on ports $PORT.." >&2
+  exit 2
+fi
 
 BIN="${ARDUCOPTER:-}"
-if [[ -z "${SIM_VEHICLE:-}" && -z "$BIN" ]]; then
-  if command -v arducopter >/dev/null 2>&1; then
-    BIN="$(command -v arducopter)"
-  elif [[ -n "${ARDUPILOT_HOME:-}" && -x "$ARDUPILOT_HOME/build/sitl/bin/arducopter" ]]; then
+if [[ -z "$BIN" ]]; then
+  if [[ -n "${ARDUPILOT_HOME:-}" && -x "$ARDUPILOT_HOME/build/sitl/bin/arducopter" ]]; then
     BIN="$ARDUPILOT_HOME/build/sitl/bin/arducopter"
+  elif command -v arducopter >/dev/null 2>&1; then
+    BIN="$(command -v arducopter)"
   else
-    echo "arducopter SITL not found: set ARDUCOPTER, ARDUPILOT_HOME or SIM_VEHICLE" >&2
+    echo "arducopter SITL not found: set ARDUPILOT_HOME (with build/sitl/bin/arducopter) or ARDUCOPTER" >&2
     exit 1
   fi
 fi
+COPTER_PARM=""
+if [[ -n "${ARDUPILOT_HOME:-}" && -f "$ARDUPILOT_HOME/Tools/autotest/default_params/copter.parm" ]]; then
+  COPTER_PARM="$ARDUPILOT_HOME/Tools/autotest/default_params/copter.parm"
+else
+  echo "warning: no \$ARDUPILOT_HOME/Tools/autotest/default_params/copter.parm; SITL's built-in defaults only" >&2
+fi
 
+PDEATH=()
+if command -v setpriv >/dev/null 2>&1 && setpriv --help 2>&1 | grep -q pdeathsig; then
+  PDEATH=(setpriv --pdeathsig KILL)
+else
+  echo "warning: no setpriv --pdeathsig (util-linux): the instances survive a SIGKILL of this script" >&2
+fi
+
+mkdir -p "$WORKDIR"
+PIDFILE="$WORKDIR/pids"
+: > "$PIDFILE"
 pids=()
-cleanup() { for p in "${pids[@]}"; do kill "$p" 2>/dev/null || true; done; }
+cleanup() {
+  trap - EXIT INT TERM
+  ((${#pids[@]})) || exit 0
+  kill -TERM "${pids[@]}" 2>/dev/null || true
+  for _ in 1 2 3 4 5 6 7 8 9 10; do
+    kill -0 "${pids[@]}" 2>/dev/null || break
+    sleep 0.3
+  done
+  kill -KILL "${pids[@]}" 2>/dev/null || true
+  wait 2>/dev/null || true
+  echo "stopped ${#pids[@]} ArduCopter SITL instances" >&2
+  exit 0
+}
 trap cleanup EXIT INT TERM
 
-for ((i = 0; i < N; i++)); do
+for ((k = 0; k < N; k++)); do
+  i=$((FIRST + k))
   dir="$WORKDIR/$i"
   mkdir -p "$dir"
-  lon=$(awk -v a="$HOME_LON" -v d="$DLON" -v i="$i" 'BEGIN { printf "%.7f", a + d * i }')
-  port=$((BASE_PORT + i))
+  # Metres east to degrees of longitude at the home latitude.
+  lon=$(awk -v a="$HOME_LON" -v lat="$HOME_LAT" -v m="$SPACING" -v k="$k" \
+    'BEGIN { printf "%.7f", a + k * m / (111319.49 * cos(lat * 3.14159265358979 / 180)) }')
+  port=$((PORT + k))
   sysid=$((i + 1))
-  # The sysid is a parameter: give it through a defaults file per instance.
+  # The sysid is a parameter: give it through a defaults file per instance
+  # (4.7 names it MAV_SYSID, earlier versions SYSID_THISMAV; the unknown one
+  # is ignored).
   parm="$dir/swarmcore.parm"
   printf 'SYSID_THISMAV %d\nMAV_SYSID %d\n' "$sysid" "$sysid" > "$parm"
-  if [[ -n "${SIM_VEHICLE:-}" ]]; then
-    (cd "$dir" && "$SIM_VEHICLE" -v ArduCopter -I "$i" --sysid "$sysid" --no-mavproxy \
-      --custom-location="$HOME_LAT,$lon,$HOME_ALT,0" --speedup "$SPEEDUP" \
-      -A "--serial0 udpclient:127.0.0.1:$port" > "$dir/sitl.log" 2>&1) &
-  else
-    defaults="$parm"
-    if [[ -n "${ARDUPILOT_HOME:-}" && -f "$ARDUPILOT_HOME/Tools/autotest/default_params/copter.parm" ]]; then
-      defaults="$ARDUPILOT_HOME/Tools/autotest/default_params/copter.parm,$parm"
-    fi
-    (cd "$dir" && "$BIN" --model + --speedup "$SPEEDUP" -I "$i" --defaults "$defaults" \
-      --home "$HOME_LAT,$lon,$HOME_ALT,0" --serial0 "udpclient:127.0.0.1:$port" > "$dir/sitl.log" 2>&1) &
-  fi
+  defaults="$parm"
+  [[ -n "$COPTER_PARM" ]] && defaults="$COPTER_PARM,$parm"
+  # exec: the pid recorded is arducopter itself, not a subshell.
+  (cd "$dir" && exec "${PDEATH[@]}" "$BIN" --model + --speedup "$SPEEDUP" -I "$i" --defaults "$defaults" \
+    --home "$HOME_LAT,$lon,$HOME_ALT,0" --serial0 "udpclient:127.0.0.1:$port" > "$dir/sitl.log" 2>&1) &
   pids+=("$!")
-  echo "instance $i: sysid $sysid, home $HOME_LAT,$lon, sends to udp 127.0.0.1:$port (commander: udpin:127.0.0.1:$port)"
+  echo "$i $!" >> "$PIDFILE"
+  echo "instance $i (pid $!): sysid $sysid, home $HOME_LAT,$lon,$HOME_ALT, SERIAL0 -> udp 127.0.0.1:$port (commander: udpin:127.0.0.1:$port), SERIAL1 tcp 127.0.0.1:$((5762 + 10 * i)), folder $dir"
 done
-echo "started $N ArduCopter SITL instances; Ctrl-C stops them"
-wait
+echo "started $N ArduCopter SITL instances (pids in $PIDFILE); Ctrl-C stops them"
+# Until a signal, or until every instance has exited by itself.
+while ((${#pids[@]})); do
+  if wait -n "${pids[@]}" 2>/dev/null; then rc=0; else rc=$?; fi
+  alive=()
+  for p in "${pids[@]}"; do
+    if kill -0 "$p" 2>/dev/null; then alive+=("$p"); else echo "pid $p exited (status $rc)" >&2; fi
+  done
+  pids=("${alive[@]}")
+done
