@@ -1,0 +1,6 @@
+//! Helpers shared by integration tests (each test file that needs them
+//! declares `mod common;`).
+
+#![allow(dead_code)]
+
+pub mod autopilots;

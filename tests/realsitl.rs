@@ -1,0 +1,536 @@
+//! Real autopilots flown by the commander binary: ArduCopter SITL and PX4
+//! SIH processes (found through `ARDUPILOT_HOME` and `PX4_HOME_DIR`), one
+//! mission with obstacles each, a copter SIGKILLed in flight in the
+//! single-stack fleets.
+//!
+//! Why: the built-in autopilots share our assumptions; these are the real
+//! flight stacks' arming, mode, frame and failsafe behaviour. Each flight is
+//! judged twice: by the commander's run folder and exit status, and by a
+//! channel the commander does not use (ArduCopter's SERIAL1 TCP port, PX4's
+//! GCS link): final positions within the arrival radius + 1 m of the target,
+//! no pair closer than `min_separation_m` (sampled at 10 Hz, each report run
+//! forward by its own velocity to the common instant), every survivor armed
+//! in its hold mode (LOITER / AUTO.LOITER) after the commander exits, the
+//! kill declared lost within `link_timeout_s` + 0.5 s.
+//!
+//! The loss delay: the kill instant is taken just before SIGKILL; the loss
+//! instant is when the commander's `lost` log line (JSON on stderr, read
+//! line by line by a thread) reached this process. Both are this process's
+//! monotonic clock, so no clock is related to another; the pipe adds
+//! microseconds, and the measured delay is an upper bound.
+//!
+//! Without the builds each test prints `SKIPPED: <test>: <why>` on stderr
+//! (uncaptured, so it shows in a passing run) and passes. Each flight
+//! prints one result line with its figures.
+
+mod common;
+
+use common::autopilots::*;
+use std::io::{BufRead, BufReader, Read, Write};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+/// The mission frame origin and instance 0's home (ArduPilot's CMAC).
+const ORIGIN: Home = Home { lat: -35.363261, lon: 149.165230, alt: 584.0 };
+/// Homes are this far apart, east (more than the minimum separation).
+const HOME_SPACING_M: f64 = 8.0;
+/// The group's target, `[north, east]` metres (about 60 m from the homes).
+const TARGET: (f64, f64) = (50.0, 45.0);
+const ARRIVAL_RADIUS_M: f64 = 6.0;
+const MIN_SEPARATION_M: f64 = 3.0;
+const LINK_TIMEOUT_S: f64 = 3.0;
+/// The kill comes this long after the group formed (the group is under way).
+const KILL_AFTER_FORMED: Duration = Duration::from_secs(8);
+/// Wall-time bound of one flight (the commander stops itself at
+/// `max_duration_s` = 300 s of mission time before this).
+const FLIGHT_LIMIT: Duration = Duration::from_secs(360);
+/// A truth report older than this is not used for separation.
+const FRESH: Duration = Duration::from_millis(600);
+
+/// ArduCopter's LOITER custom mode.
+const AP_LOITER: u32 = 5;
+/// PX4's AUTO.LOITER: main mode AUTO (4) in bits 16-23, sub mode LOITER (3)
+/// in bits 24-31.
+const PX4_AUTO_LOITER: u32 = (3 << 24) | (4 << 16);
+
+fn say(line: &str) {
+    // The raw stderr handle, which libtest does not capture.
+    let _ = writeln!(std::io::stderr(), "{line}");
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Stack {
+    ArduCopter,
+    Px4,
+}
+
+/// One vehicle of a flight: its stack and instance number (sysid = instance + 1).
+#[derive(Debug, Clone, Copy)]
+struct Spec {
+    stack: Stack,
+    instance: u8,
+}
+
+struct Vehicle {
+    spec: Spec,
+    sysid: u8,
+    port: u16,
+    home: Home,
+    // Dropped before the instance: the reader stops, then the process dies.
+    truth: Truth,
+    proc: Instance,
+}
+
+fn mission_toml(name: &str, vehicles: &[Vehicle]) -> String {
+    let mut s = format!(
+        r#"# Written by tests/realsitl.rs.
+[mission]
+name = "{name}"
+rate_hz = 10.0
+origin = [{lat}, {lon}, {alt}]
+start = "auto"
+connect_timeout_s = 120.0
+takeoff_timeout_s = 120.0
+takeoff_stagger_s = 2.0
+on_arrival = "hold"
+exit_when_done = true
+max_duration_s = 300.0
+
+[api]
+bind = "127.0.0.1:0"
+
+[safety]
+geofence = [[-20.0, -20.0], [-20.0, 80.0], [80.0, 80.0], [80.0, -20.0]]
+geofence_margin_m = 3.0
+alt_floor_m = 3.0
+alt_ceiling_m = 40.0
+speed_cap_mps = 5.0
+min_separation_m = {MIN_SEPARATION_M}
+link_timeout_s = {LINK_TIMEOUT_S}
+stale_telemetry_s = 1.5
+rejoin = "operator"
+
+[world]
+# Two obstacles across the way from the homes to the target.
+[[world.obstacles]]
+kind = "circle"
+center = [20.0, 21.0]
+radius_m = 4.0
+
+[[world.obstacles]]
+kind = "box"
+min = [32.0, 36.0]
+max = [38.0, 42.0]
+
+[controller]
+v_max_mps = 3.0
+a_max_mps2 = 2.5
+arrival_radius_m = {ARRIVAL_RADIUS_M}
+
+[[groups]]
+id = 0
+target = [{tn}, {te}]
+cruise_alt_m = 10.0
+"#,
+        lat = ORIGIN.lat,
+        lon = ORIGIN.lon,
+        alt = ORIGIN.alt,
+        tn = TARGET.0,
+        te = TARGET.1,
+    );
+    for v in vehicles {
+        let ap = match v.spec.stack {
+            Stack::ArduCopter => "ardupilot",
+            Stack::Px4 => "px4",
+        };
+        s.push_str(&format!(
+            "\n[[vehicles]]\nsysid = {}\nendpoint = \"udpin:127.0.0.1:{}\"\nautopilot = \"{ap}\"\n",
+            v.sysid, v.port
+        ));
+    }
+    s
+}
+
+/// A line of the commander's stderr and when it arrived.
+struct Line {
+    at: Instant,
+    text: String,
+}
+
+fn spawn_commander(
+    config: &Path,
+    out: &Path,
+) -> Result<(Child, mpsc::Receiver<Line>, std::thread::JoinHandle<String>), String> {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_swarmcore"))
+        .args(["--log-format", "json", "run", "--no-status", "--api", "127.0.0.1:0", "--config"])
+        .arg(config)
+        .arg("--out")
+        .arg(out)
+        .env("RUST_LOG", "info")
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .map_err(|e| format!("cannot start the commander: {e}"))?;
+    let (tx, rx) = mpsc::channel();
+    let stderr = child.stderr.take().ok_or("no commander stderr")?;
+    std::thread::spawn(move || {
+        for text in BufReader::new(stderr).lines().map_while(Result::ok) {
+            if tx.send(Line { at: Instant::now(), text }).is_err() {
+                break;
+            }
+        }
+    });
+    let mut stdout = child.stdout.take().ok_or("no commander stdout")?;
+    let out_thread = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = stdout.read_to_string(&mut s);
+        s
+    });
+    Ok((child, rx, out_thread))
+}
+
+/// What one flight measured.
+#[derive(Default)]
+struct Measured {
+    failures: Vec<String>,
+    notes: Vec<String>,
+}
+
+impl Measured {
+    fn check(&mut self, ok: bool, what: String) {
+        if ok {
+            self.notes.push(what);
+        } else {
+            self.failures.push(what);
+        }
+    }
+}
+
+fn position(fix: &Fix, now: Instant) -> [f64; 3] {
+    let (n, e) = ORIGIN.ne_of(fix.lat, fix.lon);
+    let dt = now.saturating_duration_since(fix.at).as_secs_f64();
+    [n + fix.vn * dt, e + fix.ve * dt, fix.rel_alt_m]
+}
+
+fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+fn fly(test: &str, specs: &[Spec], kill: Option<usize>) {
+    let wall = Instant::now();
+    // The builds this flight needs, or the skip notice.
+    let need_ap = specs.iter().any(|s| s.stack == Stack::ArduCopter);
+    let need_px4 = specs.iter().any(|s| s.stack == Stack::Px4);
+    let ap = if need_ap {
+        match ArduPilotBuild::from_env() {
+            Ok(b) => Some(b),
+            Err(why) => return say(&format!("SKIPPED: {test}: {why}")),
+        }
+    } else {
+        None
+    };
+    let px4 = if need_px4 {
+        match Px4Build::from_env() {
+            Ok(b) => Some(b),
+            Err(why) => return say(&format!("SKIPPED: {test}: {why}")),
+        }
+    } else {
+        None
+    };
+
+    let work =
+        tempfile::Builder::new().prefix(&format!("realsitl-{test}-")).tempdir_in("/tmp").expect("temp dir");
+    let mut vehicles: Vec<Vehicle> = Vec::new();
+    for (k, spec) in specs.iter().enumerate() {
+        let sysid = spec.instance + 1;
+        let home = ORIGIN.offset(0.0, HOME_SPACING_M * k as f64);
+        let port = free_udp_port();
+        let (proc, truth) = match (spec.stack, &ap, &px4) {
+            (Stack::ArduCopter, Some(b), _) => {
+                let p = start_arducopter(b, spec.instance, sysid, home, port).expect("start arducopter");
+                (p, Truth::ardupilot_serial1(spec.instance, sysid))
+            }
+            (Stack::Px4, _, Some(b)) => {
+                let sock = truth_socket().expect("truth socket");
+                let gcs = sock.local_addr().expect("truth addr").port();
+                let p = start_px4(b, spec.instance, home, port, gcs).expect("start px4");
+                (p, Truth::udp(sock, sysid))
+            }
+            _ => unreachable!("builds resolved above"),
+        };
+        vehicles.push(Vehicle { spec: *spec, sysid, port, home, truth, proc });
+    }
+    let config = work.path().join("mission.toml");
+    std::fs::write(&config, mission_toml(test, &vehicles)).expect("write mission");
+    let run_dir = work.path().join("run");
+    let (mut commander, lines, out_thread) = spawn_commander(&config, &run_dir).expect("commander");
+
+    let mut m = Measured::default();
+    let mut log: Vec<Line> = Vec::new();
+    let mut formed_at: Option<Instant> = None;
+    let mut killed: Option<(usize, Instant)> = None;
+    let mut lost: Vec<(u8, Instant)> = Vec::new();
+    let mut closest: Option<(f64, u8, u8, f64)> = None;
+    let mut samples = 0u64;
+    let mut exit = None;
+    // Bounded: FLIGHT_LIMIT of wall time, 10 Hz.
+    while wall.elapsed() < FLIGHT_LIMIT {
+        while let Ok(l) = lines.try_recv() {
+            if let Ok(v) = serde_json::from_str::<serde_json::Value>(&l.text) {
+                let f = &v["fields"];
+                let msg = f["message"].as_str().unwrap_or_default();
+                if f["kind"] == "lost" {
+                    lost.push((f["uav"].as_u64().unwrap_or(0) as u8, l.at));
+                }
+                if msg.contains("formed with") && formed_at.is_none() {
+                    formed_at = Some(l.at);
+                }
+            }
+            log.push(l);
+        }
+        let now = Instant::now();
+        // Separation over the vehicles still flying (the killed one until its kill).
+        let fixes: Vec<(u8, Option<Fix>)> = vehicles
+            .iter()
+            .enumerate()
+            .filter(|(k, _)| killed.is_none_or(|(kk, _)| kk != *k))
+            .map(|(_, v)| (v.sysid, v.truth.seen().fix.filter(|f| now.duration_since(f.at) < FRESH)))
+            .collect();
+        for (a, (ia, fa)) in fixes.iter().enumerate() {
+            for (ib, fb) in &fixes[a + 1..] {
+                if let (Some(fa), Some(fb)) = (fa, fb) {
+                    samples += 1;
+                    let d = dist(position(fa, now), position(fb, now));
+                    if closest.is_none_or(|c| d < c.0) {
+                        closest = Some((d, *ia, *ib, wall.elapsed().as_secs_f64()));
+                    }
+                }
+            }
+        }
+        if let (Some(k), Some(t), None) = (kill, formed_at, killed) {
+            if now.duration_since(t) >= KILL_AFTER_FORMED {
+                killed = Some((k, vehicles[k].proc.kill()));
+            }
+        }
+        match commander.try_wait() {
+            Ok(Some(status)) => {
+                exit = Some(status);
+                break;
+            }
+            Ok(None) => {}
+            Err(e) => {
+                m.failures.push(format!("waiting for the commander: {e}"));
+                break;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    if exit.is_none() {
+        m.failures.push(format!("the commander did not finish within {FLIGHT_LIMIT:?}; killed"));
+        let _ = commander.kill();
+        let _ = commander.wait();
+    }
+    let stdout = out_thread.join().unwrap_or_default();
+    while let Ok(l) = lines.recv_timeout(Duration::from_millis(500)) {
+        if let Ok(v) = serde_json::from_str::<serde_json::Value>(&l.text) {
+            if v["fields"]["kind"] == "lost" {
+                lost.push((v["fields"]["uav"].as_u64().unwrap_or(0) as u8, l.at));
+            }
+        }
+        log.push(l);
+    }
+    let flight_s = wall.elapsed().as_secs_f64();
+    // The hold mode is held by the autopilots now: give their heartbeats and
+    // position reports a moment to show it.
+    std::thread::sleep(Duration::from_millis(1500));
+
+    if let Some(s) = exit {
+        m.check(s.success(), format!("commander exit {s}"));
+    }
+    m.check(
+        formed_at.is_some(),
+        format!(
+            "group formed at {:.0} s",
+            formed_at.map(|t| t.duration_since(wall).as_secs_f64()).unwrap_or(f64::NAN)
+        ),
+    );
+
+    // The kill and its loss.
+    let killed_sysid = killed.map(|(k, _)| vehicles[k].sysid);
+    match (kill, killed) {
+        (Some(_), None) => m.failures.push("the planned kill never came (no group formed?)".into()),
+        (_, Some((k, t_kill))) => {
+            let sysid = vehicles[k].sysid;
+            match lost.iter().find(|(u, t)| *u == sysid && *t >= t_kill) {
+                Some((_, t_lost)) => {
+                    let d = t_lost.duration_since(t_kill).as_secs_f64();
+                    m.check(
+                        d <= LINK_TIMEOUT_S + 0.5,
+                        format!(
+                            "#{sysid} SIGKILLed at {:.0} s, declared lost {d:.2} s later (limit {:.1})",
+                            t_kill.duration_since(wall).as_secs_f64(),
+                            LINK_TIMEOUT_S + 0.5
+                        ),
+                    );
+                }
+                None => m.failures.push(format!("#{sysid} was killed but never declared lost")),
+            }
+        }
+        (None, None) => {}
+    }
+    let false_losses: Vec<u8> = lost.iter().map(|(u, _)| *u).filter(|u| Some(*u) != killed_sysid).collect();
+    m.check(false_losses.is_empty(), format!("false losses: {false_losses:?}"));
+
+    // The commander's own account: the run folder.
+    let events = std::fs::read_to_string(run_dir.join("events.jsonl")).unwrap_or_default();
+    let lost_in_log: Vec<u64> = events
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| v["kind"] == "link_lost")
+        .filter_map(|v| v["uav"].as_u64())
+        .collect();
+    let want: Vec<u64> = killed_sysid.map(u64::from).into_iter().collect();
+    m.check(lost_in_log == want, format!("events.jsonl link_lost {lost_in_log:?} (want {want:?})"));
+    match std::fs::read_to_string(run_dir.join("summary.json"))
+        .ok()
+        .and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok())
+    {
+        Some(sum) => {
+            let uavs = sum["uavs"].as_array().cloned().unwrap_or_default();
+            let live: Vec<&serde_json::Value> = uavs.iter().filter(|u| u["live"] == true).collect();
+            let arrived = live.iter().filter(|u| u["arrived"] == true).count();
+            m.check(
+                arrived == live.len() && live.len() + want.len() == vehicles.len(),
+                format!(
+                    "run folder: {arrived}/{} live arrived, time to arrive {}",
+                    live.len(),
+                    sum["time_to_arrive_s"].as_f64().map(|t| format!("{t:.0} s")).unwrap_or("-".into())
+                ),
+            );
+            if let Some(ms) = sum["min_separation"]["distance_m"].as_f64() {
+                m.notes.push(format!("commander's own closest pair {ms:.2} m"));
+            }
+        }
+        None => m.failures.push("no readable summary.json in the run folder".into()),
+    }
+
+    // The truth channel, at the end: every survivor armed in its hold mode,
+    // within the arrival radius + 1 m of the target.
+    let now = Instant::now();
+    for (k, v) in vehicles.iter().enumerate() {
+        if killed.is_some_and(|(kk, _)| kk == k) {
+            continue;
+        }
+        let seen = v.truth.seen();
+        let hold = match v.spec.stack {
+            Stack::ArduCopter => AP_LOITER,
+            Stack::Px4 => PX4_AUTO_LOITER,
+        };
+        match seen.beat.filter(|b| now.duration_since(b.at) < Duration::from_secs(3)) {
+            Some(b) => m.check(
+                b.custom_mode == hold && b.armed,
+                format!("#{} truth: mode {:#x} (hold {hold:#x}), armed {}", v.sysid, b.custom_mode, b.armed),
+            ),
+            None => m.failures.push(format!(
+                "#{}: no fresh heartbeat on its truth channel ({} frames)",
+                v.sysid, seen.frames
+            )),
+        }
+        match seen.fix.filter(|f| now.duration_since(f.at) < Duration::from_secs(3)) {
+            Some(f) => {
+                let p = position(&f, f.at);
+                let d = ((p[0] - TARGET.0).powi(2) + (p[1] - TARGET.1).powi(2)).sqrt();
+                m.check(
+                    d <= ARRIVAL_RADIUS_M + 1.0,
+                    format!(
+                        "#{} truth: final ({:.1}, {:.1}, {:.1}) m, {d:.1} m from the target (limit {:.1})",
+                        v.sysid,
+                        p[0],
+                        p[1],
+                        p[2],
+                        ARRIVAL_RADIUS_M + 1.0
+                    ),
+                );
+            }
+            None => m.failures.push(format!("#{}: no fresh position on its truth channel", v.sysid)),
+        }
+    }
+    // Not asserted: how each survivor holds its altitude in the hold mode
+    // the commander left it in (no RC sticks in SITL).
+    let before: Vec<Option<f64>> = vehicles.iter().map(|v| v.truth.seen().fix.map(|f| f.rel_alt_m)).collect();
+    std::thread::sleep(Duration::from_secs(3));
+    for ((k, v), b) in vehicles.iter().enumerate().zip(before) {
+        if killed.is_some_and(|(kk, _)| kk == k) {
+            continue;
+        }
+        if let (Some(b), Some(a)) = (b, v.truth.seen().fix.map(|f| f.rel_alt_m)) {
+            m.notes.push(format!("#{} in hold: {b:.1} -> {a:.1} m above home over 3 s", v.sysid));
+        }
+    }
+    match closest {
+        Some((d, a, b, t)) => m.check(
+            d >= MIN_SEPARATION_M,
+            format!("truth: closest pair #{a}-#{b} {d:.2} m at {t:.0} s (min {MIN_SEPARATION_M}; {samples} pair samples)"),
+        ),
+        None => m.failures.push("truth: no position pair sampled".into()),
+    }
+    m.check(samples > 100, format!("{samples} separation samples"));
+
+    let stacks: Vec<String> =
+        vehicles.iter().map(|v| format!("#{} {} (pid {})", v.sysid, v.proc.name, v.proc.pid)).collect();
+    say(&format!(
+        "realsitl {test}: {}; flight {flight_s:.0} s wall; {}{}",
+        stacks.join(", "),
+        m.notes.join("; "),
+        if m.failures.is_empty() { String::new() } else { format!("; FAILED: {}", m.failures.join("; ")) }
+    ));
+    if !m.failures.is_empty() {
+        let tail: Vec<&str> = log
+            .iter()
+            .rev()
+            .take(40)
+            .map(|l| l.text.as_str())
+            .collect::<Vec<_>>()
+            .into_iter()
+            .rev()
+            .collect();
+        let mut why = format!(
+            "{test} failed: {}\n--- commander stdout\n{stdout}\n--- commander stderr (last 40)\n{}",
+            m.failures.join("\n"),
+            tail.join("\n")
+        );
+        for v in &vehicles {
+            why.push_str(&format!(
+                "\n--- {} (home {:.7},{:.7}) log tail\n{}",
+                v.proc.name,
+                v.home.lat,
+                v.home.lon,
+                v.proc.log_tail(15)
+            ));
+        }
+        panic!("{why}");
+    }
+    drop(vehicles);
+}
+
+#[test]
+fn arducopter_three_one_killed_the_others_arrive_in_loiter() {
+    let s = |i| Spec { stack: Stack::ArduCopter, instance: i };
+    fly("arducopter_three_one_killed_the_others_arrive_in_loiter", &[s(0), s(1), s(2)], Some(1));
+}
+
+#[test]
+fn px4_three_one_killed_the_others_arrive_in_auto_loiter() {
+    let s = |i| Spec { stack: Stack::Px4, instance: i };
+    fly("px4_three_one_killed_the_others_arrive_in_auto_loiter", &[s(0), s(1), s(2)], Some(1));
+}
+
+#[test]
+fn mixed_two_arducopter_two_px4_one_mission() {
+    let a = |i| Spec { stack: Stack::ArduCopter, instance: i };
+    let p = |i| Spec { stack: Stack::Px4, instance: i };
+    fly("mixed_two_arducopter_two_px4_one_mission", &[a(3), p(5), a(4), p(6)], None);
+}
