@@ -19,6 +19,10 @@
 //! monotonic clock, so no clock is related to another; the pipe adds
 //! microseconds, and the measured delay is an upper bound.
 //!
+//! Reported, not asserted: each survivor's height over 3 s in its hold mode.
+//! ArduCopter's LOITER in SITL (no RC, throttle channel low) descends at the
+//! pilot's full rate and lands; PX4's AUTO.LOITER holds.
+//!
 //! Without the builds each test prints `SKIPPED: <test>: <why>` on stderr
 //! (uncaptured, so it shows in a passing run) and passes. Each flight
 //! prints one result line with its figures.
