@@ -470,8 +470,12 @@ fn fly(test: &str, specs: &[Spec], kill: Option<usize>) {
         if killed.is_some_and(|(kk, _)| kk == k) {
             continue;
         }
-        if let (Some(b), Some(a)) = (b, v.truth.seen().fix.map(|f| f.rel_alt_m)) {
-            m.notes.push(format!("#{} in hold: {b:.1} -> {a:.1} m above home over 3 s", v.sysid));
+        let seen = v.truth.seen();
+        if let (Some(b), Some(a)) = (b, seen.fix.map(|f| f.rel_alt_m)) {
+            let mode =
+                seen.beat.map(|h| format!("mode {:#x} armed {}", h.custom_mode, h.armed)).unwrap_or_default();
+            m.notes
+                .push(format!("#{} in hold: {b:.1} -> {a:.1} m above home over 3 s, then {mode}", v.sysid));
         }
     }
     match closest {
