@@ -16,6 +16,8 @@ pub type Vec3 = nalgebra::Vector3<f64>;
 const WGS84_A: f64 = 6_378_137.0;
 const WGS84_F: f64 = 1.0 / 298.257_223_563;
 const WGS84_E2: f64 = WGS84_F * (2.0 - WGS84_F);
+/// The Earth's mean radius (IUGG), metres: for great-circle distances.
+const MEAN_EARTH_RADIUS_M: f64 = 6_371_008.8;
 
 /// A point on the WGS84 ellipsoid: degrees, and metres above mean sea level.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -57,6 +59,17 @@ impl Geodetic {
             && self.alt_m.is_finite()
             && self.lat_deg.abs() <= 90.0
             && self.lon_deg.abs() <= 180.0
+    }
+
+    /// Great-circle distance to `other` along the surface, metres (a
+    /// sphere of the Earth's mean radius: 0.5 % at worst, enough to tell a
+    /// field from another continent; altitude ignored).
+    pub fn surface_distance_m(&self, other: &Geodetic) -> f64 {
+        let (la1, la2) = (self.lat_deg.to_radians(), other.lat_deg.to_radians());
+        let dla = la2 - la1;
+        let dlo = (other.lon_deg - self.lon_deg).to_radians();
+        let h = (dla / 2.0).sin().powi(2) + la1.cos() * la2.cos() * (dlo / 2.0).sin().powi(2);
+        2.0 * MEAN_EARTH_RADIUS_M * h.sqrt().min(1.0).asin()
     }
 
     fn to_ecef(self) -> Vec3 {
@@ -198,6 +211,16 @@ mod tests {
         let m = NedFrame::new(Geodetic::new(39.99, 116.39, 50.0));
         let p = m.to_ned(Geodetic::new(39.99, 116.390_093_8, 50.0));
         assert!((p.y - 8.0).abs() < 0.05 && p.x.abs() < 0.01, "{p:?}");
+    }
+
+    #[test]
+    fn surface_distance_of_a_field_and_of_a_wrong_unit_home() {
+        let zurich = Geodetic::new(47.397742, 8.545594, 488.0);
+        let east = NedFrame::new(zurich).to_geodetic(Vec3::new(0.0, 900.0, 0.0));
+        assert!((zurich.surface_distance_m(&east) - 900.0).abs() < 5.0);
+        // Degrees written where degrees x 1e7 were expected: near 0 N 0 E.
+        let d = zurich.surface_distance_m(&Geodetic::new(47e-7, 8e-7, 0.0));
+        assert!((d / 1e3 - 5335.1).abs() < 1.0, "{d}");
     }
 
     #[test]
