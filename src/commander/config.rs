@@ -5,6 +5,14 @@
 //! Every table denies unknown keys, and every error names the file, the key
 //! and the line, because an operator at a field edits this file under time
 //! pressure and must be told exactly what to fix.
+//!
+//! Before arming, every vehicle passes a pre-flight check (see
+//! `commander::mission`): its position in the mission frame inside
+//! `[safety] geofence` (the polygon itself; `geofence_margin_m` applies to
+//! setpoints), and its EKF origin within `[safety] max_origin_distance_m`
+//! (metres, great-circle, default 5000) of `[mission] origin`, or of the
+//! first vehicle's EKF origin when no origin is configured. A vehicle that
+//! fails is not armed; the mission then follows `[mission] quorum`.
 
 use super::safety::SafetyConfig;
 use crate::files::line_col;
@@ -316,6 +324,7 @@ impl MissionConfig {
             ("safety.link_timeout_s", s.link_timeout_s),
             ("safety.stale_telemetry_s", s.stale_telemetry_s),
             ("safety.climb_cap_mps", s.climb_cap_mps),
+            ("safety.max_origin_distance_m", s.max_origin_distance_m),
         ] {
             if !(v > 0.0 && v.is_finite()) {
                 return Err(invalid(None, k.into(), format!("{v} must be a positive number")));

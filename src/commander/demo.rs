@@ -8,7 +8,7 @@
 use super::config::{Endpoint, GroupConfig, MissionConfig, VehicleConfig};
 use super::service::{self, CommanderError, Handle, RunOptions, RunReport};
 use super::status::Status;
-use crate::frame::{NedFrame, Vec2, Vec3};
+use crate::frame::{Geodetic, NedFrame, Vec2, Vec3};
 use crate::sitl::clock::SimClock;
 use crate::sitl::fault::FaultConfig;
 use crate::sitl::fleet::{Fleet, FleetConfig, Transport, VehicleConfig as SimVehicleConfig};
@@ -86,6 +86,10 @@ pub struct DemoOptions {
     /// with the link cut, so the commander hears them only when a test
     /// restores it (`set_link_cut(false)`).
     pub late: Vec<u8>,
+    /// Vehicles given their own home instead of a spot on the demo's
+    /// field (tests: a home in the wrong place, which the pre-flight check
+    /// must refuse).
+    pub homes: Vec<(u8, Geodetic)>,
     /// A last change to the mission before it starts (tests: quorum,
     /// timeouts, end action).
     pub tweak: Option<fn(&mut MissionConfig)>,
@@ -111,6 +115,7 @@ impl DemoOptions {
             hold_after_s: 1.0,
             plots: true,
             late: Vec::new(),
+            homes: Vec::new(),
             tweak: None,
             stop: CancellationToken::new(),
         }
@@ -236,7 +241,14 @@ pub async fn launch(opts: &DemoOptions, tracker: &TaskTracker) -> Result<Running
         vehicles: starts
             .iter()
             .map(|(id, p)| SimVehicleConfig {
-                spec: VehicleSpec::new(*id, opts.autopilot, frame.to_geodetic(Vec3::new(p.x, p.y, 0.0))),
+                spec: VehicleSpec::new(
+                    *id,
+                    opts.autopilot,
+                    opts.homes
+                        .iter()
+                        .find(|(h, _)| h == id)
+                        .map_or_else(|| frame.to_geodetic(Vec3::new(p.x, p.y, 0.0)), |(_, g)| *g),
+                ),
                 transport: Transport::Listen { bind: SocketAddr::from(([127, 0, 0, 1], 0)) },
                 faults: FaultConfig::default(),
                 seed: u64::from(*id),

@@ -10,6 +10,15 @@
 //! vehicles in the swarm, every setpoint passes the safety envelope, and
 //! vehicles out of the swarm but under control get a hold setpoint.
 //!
+//! Before a vehicle is armed it passes a pre-flight check: its position in
+//! the mission frame inside the geofence and its EKF origin within
+//! `[safety] max_origin_distance_m` of the mission origin. A home given in
+//! the wrong unit puts a vehicle thousands of kilometres away, where the
+//! mission frame means nothing; such a vehicle is refused (named, with where
+//! it is and the likely cause) and the mission follows its quorum. "Took
+//! off" is the vehicle's own height near the altitude asked for, not the
+//! link's word alone.
+//!
 //! UAV ids: the controller never lets a failed UAV back in, but a vehicle
 //! whose link recovers may rejoin; so a rejoining vehicle gets a fresh
 //! controller id (`sysid + 1000 x generation`). Status and logs name sysids.
@@ -21,7 +30,7 @@ use super::status::{
     Status, VehicleStatus,
 };
 use super::vehicles::Vehicles;
-use crate::frame::{NedFrame, Vec2, Vec3};
+use crate::frame::{Geodetic, NedFrame, Vec2, Vec3};
 use crate::link::session::{Autopilot, Lifecycle, Operation, SessionEvent, Target, VehicleState};
 use crate::report::{Event, GroupRecord, TickRecord, UavRecord};
 use crate::swarm::{GroupId, GroupSpec, Setpoint, Swarm, SwarmError, UavId, UavState, UavStatus};
@@ -77,8 +86,9 @@ impl Phase {
 enum Role {
     /// Not flying for us (yet): on the ground, or not connected.
     Idle,
-    /// Launch requested at this time; waiting for Airborne.
-    Launching { alt_m: f64 },
+    /// Launch requested; waiting for the vehicle's own height to reach
+    /// `alt_m` (`reported`: the link already said the launch is done).
+    Launching { alt_m: f64, reported: bool },
     /// Launch scheduled for later (staggered takeoff).
     LaunchAt { t_s: f64, alt_m: f64 },
     /// Airborne, holding, waiting to be given to the swarm.
@@ -103,6 +113,8 @@ enum Role {
     HoldMode { confirmed: Option<bool> },
     /// Down and disarmed.
     Landed,
+    /// Failed its pre-flight check: never armed in this mission.
+    Refused,
 }
 
 #[derive(Debug, Clone)]
@@ -127,6 +139,12 @@ struct Vehicle {
     /// How far the position estimate runs the last velocity, seconds
     /// (`[safety] stale_telemetry_s`: beyond it the vehicle is held).
     dead_reckon_s: f64,
+    /// Why the pre-flight check refused it (with `Role::Refused`).
+    refused: Option<String>,
+    /// A launch reported done below its altitude was announced once.
+    climb_wait_reported: bool,
+    /// When its last launch was requested, mission seconds.
+    launch_s: f64,
 }
 
 impl Vehicle {
@@ -223,7 +241,9 @@ fn launch(
 ) -> bool {
     match vehicles.launch(v.sysid, now_s, alt_m) {
         Ok(()) => {
-            v.role = Role::Launching { alt_m };
+            v.climb_wait_reported = false;
+            v.launch_s = now_s;
+            v.role = Role::Launching { alt_m, reported: false };
             let why = if joining { " to join" } else { "" };
             out.events.push(ev(now_s, "launch", Some(v.sysid), format!("arming, takeoff to {alt_m} m{why}")));
             true
@@ -233,6 +253,125 @@ fn launch(
             false
         }
     }
+}
+
+/// The pre-flight check of one vehicle on the ground, before it is armed:
+/// its position in the mission frame inside the geofence, and its EKF
+/// origin within `[safety] max_origin_distance_m` of the mission origin.
+/// `Err` is the operator's message: which sysid, where it is (lat, lon, km
+/// from the origin) and the likely cause.
+fn preflight(
+    v: &Vehicle,
+    frame: &NedFrame,
+    origin_configured: bool,
+    envelope: &SafetyEnvelope,
+) -> Result<(), String> {
+    let max_m = envelope.config().max_origin_distance_m;
+    let o = frame.origin();
+    let first = if origin_configured { "" } else { ", the first vehicle's EKF origin" };
+    let (Some(pos), Some(ekf)) = (v.pos(), v.state.as_ref().and_then(|s| s.origin)) else {
+        return Err(format!("sysid {}: not armed: its position or EKF origin is not known", v.sysid));
+    };
+    let here = frame.to_geodetic(pos);
+    let origin_off_m = o.surface_distance_m(&ekf);
+    let origin_ok = origin_off_m <= max_m;
+    let in_fence = envelope.inside_fence(pos.xy());
+    if origin_ok && in_fence {
+        return Ok(());
+    }
+    let autopilot = v.state.as_ref().and_then(|s| s.autopilot);
+    let cause = if origin_ok {
+        // The origin is on the field, so the frame is right and the vehicle
+        // really stands outside the fence.
+        format!(
+            "it stands outside the geofence (its EKF origin is {} from the mission origin, so the \
+             origin looks right): move it inside, or widen [safety] geofence",
+            distance_text(origin_off_m)
+        )
+    } else {
+        format!(
+            "its home or EKF origin is wrong (EKF origin {} from the mission origin, more than \
+             [safety] max_origin_distance_m = {max_m} m){}",
+            distance_text(origin_off_m),
+            unit_hint(here, ekf, o, autopilot)
+        )
+    };
+    Err(format!(
+        "sysid {}: not armed: at {}, {} from the mission origin ({:.7}, {:.7}{first}): {cause}",
+        v.sysid,
+        lat_lon_text(here),
+        distance_text(o.surface_distance_m(&here)),
+        o.lat_deg,
+        o.lon_deg,
+    ))
+}
+
+/// `0.0000047 N 0.0000008 E`.
+fn lat_lon_text(g: Geodetic) -> String {
+    let ns = if g.lat_deg < 0.0 { 'S' } else { 'N' };
+    let ew = if g.lon_deg < 0.0 { 'W' } else { 'E' };
+    format!("{:.7} {ns} {:.7} {ew}", g.lat_deg.abs(), g.lon_deg.abs())
+}
+
+/// `5335.1 km` or `250 m`.
+fn distance_text(m: f64) -> String {
+    if m >= 1000.0 {
+        format!("{:.1} km", m / 1000.0)
+    } else {
+        format!("{m:.0} m")
+    }
+}
+
+/// What a far-away position suggests, when it suggests something: degrees
+/// written where degrees x 1e7 are expected (the mission origin's latitude
+/// and longitude divided by 1e7: PX4 v1.15 SITL copies `PX4_HOME_LAT/LON`
+/// into the integer parameters `SIH_LOC_LAT0/LON0`), or a home never set
+/// (0 N 0 E). PX4 is named only for a PX4 vehicle.
+fn unit_hint(here: Geodetic, ekf: Geodetic, origin: Geodetic, autopilot: Option<Autopilot>) -> String {
+    let px4 = autopilot == Some(Autopilot::Px4);
+    // Within a kilometre of the origin's degrees read as degrees x 1e7 (a
+    // real PX4 SIH's EKF origin wanders metres from that point; the integer
+    // parameter also truncates).
+    let divided = Geodetic::new(origin.lat_deg * 1e-7, origin.lon_deg * 1e-7, origin.alt_m);
+    let scaled = |g: Geodetic| g.surface_distance_m(&divided) < 1000.0;
+    let near_null = |g: Geodetic| g.lat_deg.abs() < 0.01 && g.lon_deg.abs() < 0.01;
+    if scaled(here) || scaled(ekf) {
+        if px4 {
+            " (PX4 SIH_LOC_LAT0/LON0 are deg x 1e7: degrees given there put it near 0 N 0 E)".into()
+        } else {
+            " (its latitude and longitude are the mission origin's divided by 1e7: degrees given where \
+             degrees x 1e7 are expected)"
+                .into()
+        }
+    } else if near_null(here) || near_null(ekf) {
+        if px4 {
+            " (near 0 N 0 E: a home never set, or PX4 SIH_LOC_LAT0/LON0 given in degrees; they are deg x 1e7)"
+                .into()
+        } else {
+            " (near 0 N 0 E: a home never set, or given in the wrong unit)".into()
+        }
+    } else {
+        String::new()
+    }
+}
+
+/// Marks a vehicle refused by the pre-flight check: never armed in this
+/// mission, named in the events, the run log and the status.
+fn refuse(v: &mut Vehicle, why: String, now_s: f64, out: &mut TickOutput) {
+    v.role = Role::Refused;
+    v.join_group = None;
+    out.record_events.push(Event::Other {
+        name: "preflight_refused".into(),
+        data: serde_json::json!({"uav": v.sysid, "reason": why}),
+    });
+    out.events.push(ev(now_s, "preflight_refused", Some(v.sysid), why.clone()));
+    v.refused = Some(why);
+}
+
+/// Near enough to the altitude asked for to call it a takeoff: within 10 %
+/// or 1 m, whichever is more (autopilots settle a little short).
+fn near_altitude(height_m: f64, alt_m: f64) -> bool {
+    height_m >= alt_m - (0.1 * alt_m).max(1.0)
 }
 
 fn ev(t_s: f64, kind: &str, uav: Option<u8>, detail: impl Into<String>) -> MissionEvent {
@@ -291,6 +430,9 @@ impl Mission {
                         last_sp: None,
                         expected_autopilot: v.autopilot.clone(),
                         dead_reckon_s: cfg.safety.stale_telemetry_s,
+                        refused: None,
+                        climb_wait_reported: false,
+                        launch_s: 0.0,
                     },
                 )
             })
@@ -427,6 +569,7 @@ impl Mission {
         for v in self.vehicles.values_mut() {
             v.state = vehicles.state(v.sysid, now_s);
         }
+        self.check_climbs(vehicles, now_s, &mut out);
         self.check_freshness(now_s, &mut out);
         for req in commands {
             let r = self.apply_command(vehicles, &req.command, now_s, &mut out);
@@ -505,9 +648,11 @@ impl Mission {
                 v.join_group = None;
             }
             SessionEvent::OperationFinished { op, result } => match (op, &result, v.role) {
-                (Operation::Launch, Ok(()), Role::Launching { .. }) => {
-                    out.events.push(ev(now_s, "airborne", Some(sysid), "took off"));
-                    v.role = Role::Ready;
+                (Operation::Launch, Ok(()), Role::Launching { alt_m, .. }) => {
+                    // The vehicle's own height decides, here or in a later tick
+                    // (`check_climbs`): a launch the link calls done while the
+                    // vehicle sits near the ground is not a takeoff.
+                    v.role = Role::Launching { alt_m, reported: true };
                 }
                 (Operation::Launch, Err(e), Role::Launching { .. }) => {
                     out.events.push(ev(now_s, "launch_failed", Some(sysid), e.clone()));
@@ -543,6 +688,58 @@ impl Mission {
                 }
             }
             _ => {}
+        }
+    }
+
+    /// "Took off" for each launch the link called done once the vehicle's
+    /// own height (its telemetry, above where it armed) is near the
+    /// altitude asked for. One that has not got there `takeoff_timeout_s`
+    /// after its launch is landed: armed near the ground under nobody's
+    /// setpoints is the worst place for it.
+    fn check_climbs(&mut self, vehicles: &mut dyn Vehicles, now_s: f64, out: &mut TickOutput) {
+        let timeout_s = self.cfg.mission.takeoff_timeout_s;
+        for v in self.vehicles.values_mut() {
+            let Role::Launching { alt_m, reported: true } = v.role else { continue };
+            let h = v.state.as_ref().and_then(|s| s.height_m);
+            if h.is_some_and(|h| near_altitude(h, alt_m)) {
+                let h = h.unwrap_or(alt_m);
+                out.events.push(ev(
+                    now_s,
+                    "airborne",
+                    Some(v.sysid),
+                    format!("took off: {h:.1} m of {alt_m} m"),
+                ));
+                v.role = Role::Ready;
+            } else if now_s - v.launch_s > timeout_s {
+                let h = h.map_or("an unknown height".to_string(), |h| format!("{h:.1} m"));
+                out.events.push(ev(
+                    now_s,
+                    "launch_failed",
+                    Some(v.sysid),
+                    format!("still at {h} of {alt_m} m {timeout_s:.0} s after its launch: landing it"),
+                ));
+                match vehicles.land(v.sysid, now_s) {
+                    Ok(()) => v.role = Role::Descending { rtl: false, t_s: now_s, sent: true },
+                    Err(e) => {
+                        out.events.push(ev(now_s, "descend_failed", Some(v.sysid), e));
+                        v.role = Role::Descending { rtl: false, t_s: now_s, sent: false };
+                    }
+                }
+            } else if let (Some(h), false) = (h, v.climb_wait_reported) {
+                v.climb_wait_reported = true;
+                tracing::info!(
+                    sysid = v.sysid,
+                    height_m = h,
+                    alt_m,
+                    "launch reported done below its altitude"
+                );
+                out.events.push(ev(
+                    now_s,
+                    "climbing",
+                    Some(v.sysid),
+                    format!("launch reported done at {h:.1} m of {alt_m} m: waiting for its height"),
+                ));
+            }
         }
     }
 
@@ -636,6 +833,10 @@ impl Mission {
             }
             Phase::WaitingStart => {
                 if self.start_mode == StartMode::Auto || self.start_requested {
+                    if !self.preflight_all(now_s, out) {
+                        self.phase = Phase::Aborted;
+                        return;
+                    }
                     self.schedule_launches(now_s);
                     self.phase = Phase::TakingOff { since_s: now_s };
                     out.events.push(ev(now_s, "phase", None, "taking off"));
@@ -704,6 +905,14 @@ impl Mission {
                     v.join_group = Some(self.group_map.get(&v.group).copied());
                 }
                 if v.join_group.is_some() && v.role == Role::Idle && v.lifecycle() == Lifecycle::Ready {
+                    // A late vehicle is checked like the others before it is armed.
+                    let origin_configured = self.cfg.mission.origin.is_some();
+                    if let Some(frame) = &self.frame {
+                        if let Err(why) = preflight(v, frame, origin_configured, &self.envelope) {
+                            refuse(v, why, now_s, out);
+                            continue;
+                        }
+                    }
                     let alt_m = self.cruise.get(&v.group).copied().unwrap_or(10.0);
                     if !launch(v, vehicles, now_s, alt_m, true, out) {
                         v.join_group = None;
@@ -798,6 +1007,43 @@ impl Mission {
         }
     }
 
+    /// The pre-flight check of every vehicle about to be launched; refused
+    /// ones are marked and named. False (after an `aborted` event) when
+    /// fewer pass than the quorum needs: then none is armed.
+    fn preflight_all(&mut self, now_s: f64, out: &mut TickOutput) -> bool {
+        let Some(frame) = self.frame else { return true };
+        let origin_configured = self.cfg.mission.origin.is_some();
+        let (mut passed, mut refused) = (0usize, Vec::new());
+        for v in self.vehicles.values_mut() {
+            if v.late || v.lifecycle() != Lifecycle::Ready || v.role != Role::Idle {
+                continue;
+            }
+            match preflight(v, &frame, origin_configured, &self.envelope) {
+                Ok(()) => passed += 1,
+                Err(why) => {
+                    refused.push(format!("sysid {}", v.sysid));
+                    refuse(v, why, now_s, out);
+                }
+            }
+        }
+        let expected = self.vehicles.values().filter(|v| !v.late).count();
+        let need = self.cfg.quorum().min(expected);
+        if passed >= need {
+            return true;
+        }
+        out.events.push(ev(
+            now_s,
+            "aborted",
+            None,
+            format!(
+                "only {passed} vehicles passed the pre-flight check, below the quorum {need}; \
+                 refused: {}; none armed",
+                refused.join(", ")
+            ),
+        ));
+        false
+    }
+
     /// Staggered takeoff: vehicles whose launch points are within
     /// `shared_base_m` of an earlier one wait `takeoff_stagger_s` per
     /// vehicle ahead of them on that base.
@@ -806,7 +1052,7 @@ impl Mission {
         let share = self.cfg.mission.shared_base_m;
         let stagger = self.cfg.mission.takeoff_stagger_s;
         for v in self.vehicles.values_mut() {
-            if v.late || v.lifecycle() != Lifecycle::Ready {
+            if v.late || v.lifecycle() != Lifecycle::Ready || v.role == Role::Refused {
                 continue;
             }
             let p = v.pos().map(|p| p.xy()).unwrap_or_default();
@@ -1015,6 +1261,12 @@ impl Mission {
                             )))
                         }
                         Role::Recovered => v.join_group = Some(*group),
+                        Role::Refused => {
+                            return Err(CommandError::conflict(format!(
+                                "UAV {id} failed its pre-flight check: {}",
+                                v.refused.as_deref().unwrap_or("refused")
+                            )))
+                        }
                         Role::Ready | Role::Hold { .. } | Role::Released { .. } => {
                             v.role = Role::Ready;
                             v.operator_hold = false;
@@ -1256,6 +1508,7 @@ impl Mission {
                 let pos = v.pos();
                 let state = match v.role {
                     Role::Released { .. } => "released".to_string(),
+                    Role::Refused => "refused".to_string(),
                     Role::Hold { .. } if v.lifecycle() == Lifecycle::InSwarm => "holding".to_string(),
                     _ => lifecycle_name(v.lifecycle()).to_string(),
                 };
@@ -1266,6 +1519,7 @@ impl Mission {
                     pos: pos.map(|p| [p.x, p.y, p.z]),
                     vel: s.and_then(|s| s.velocity_mps),
                     group,
+                    preflight: v.refused.clone(),
                     distance_to_target_m: match (group.and_then(|g| targets.get(&g)), pos) {
                         (Some(t), Some(p)) => Some((p.xy() - t).norm()),
                         _ => None,

@@ -41,6 +41,11 @@ pub struct SafetyConfig {
     pub stale_telemetry_s: f64,
     /// What happens when a lost vehicle's link comes back.
     pub rejoin: RejoinPolicy,
+    /// Pre-flight: a vehicle whose EKF origin is farther than this from the
+    /// mission origin (great-circle, metres) is not armed. A home given in
+    /// the wrong unit puts a vehicle thousands of kilometres away, where
+    /// the mission frame means nothing; a real field is a few kilometres.
+    pub max_origin_distance_m: f64,
 }
 
 impl Default for SafetyConfig {
@@ -56,6 +61,7 @@ impl Default for SafetyConfig {
             link_timeout_s: 3.0,
             stale_telemetry_s: 1.0,
             rejoin: RejoinPolicy::Operator,
+            max_origin_distance_m: 5000.0,
         }
     }
 }
@@ -103,6 +109,13 @@ impl SafetyEnvelope {
     /// The limits in force.
     pub fn config(&self) -> &SafetyConfig {
         &self.cfg
+    }
+
+    /// True when `p` is inside the geofence polygon itself, margin or not
+    /// (always true without a geofence): where a vehicle may stand before
+    /// it is armed.
+    pub fn inside_fence(&self, p: Vec2) -> bool {
+        p.iter().all(|v| v.is_finite()) && (self.fence.len() < 3 || point_in_polygon(p, &self.fence))
     }
 
     /// True when `p` is inside the geofence by at least its margin (always

@@ -466,7 +466,8 @@ impl Loop {
     fn publish(&mut self, events: Vec<MissionEvent>, record: Vec<crate::report::Event>, now_s: f64) {
         for e in events {
             match e.kind.as_str() {
-                "breach" | "lost" | "preempted" | "stale" | "aborted" | "hold_failed" | "launch_failed" => {
+                "breach" | "lost" | "preempted" | "stale" | "aborted" | "hold_failed" | "launch_failed"
+                | "preflight_refused" => {
                     tracing::warn!(uav = e.uav, kind = %e.kind, "{}", e.detail)
                 }
                 "command" | "statustext" => tracing::debug!(uav = e.uav, kind = %e.kind, "{}", e.detail),

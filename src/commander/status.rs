@@ -55,8 +55,13 @@ pub struct VehicleStatus {
     pub autopilot: String,
     /// Lifecycle state: `waiting`, `discovered`, `configured`, `ready`,
     /// `armed`, `airborne`, `in_swarm`, `holding`, `landing`, `landed`,
-    /// `lost`, `recovered`, `preempted`, `released`.
+    /// `lost`, `recovered`, `preempted`, `released`, `refused` (failed the
+    /// pre-flight check: never armed; `preflight` says why).
     pub state: String,
+    /// Why the pre-flight check refused it (absent when it passed or was
+    /// not checked yet).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub preflight: Option<String>,
     /// Mission-frame position, NED metres (absent before the first fix).
     pub pos: Option<[f64; 3]>,
     /// Mission-frame velocity, NED m/s.

@@ -262,6 +262,10 @@ pub struct VehicleState {
     pub telemetry_age_s: Option<f64>,
     /// Age of the last heartbeat, seconds.
     pub heartbeat_age_s: Option<f64>,
+    /// Height above the ground where it armed (before arming: above its
+    /// EKF origin), metres, from the vehicle's own telemetry: what says it
+    /// has taken off, whatever the mission frame makes of its position.
+    pub height_m: Option<f64>,
     /// The EKF origin, when known as a geodetic point.
     pub origin: Option<Geodetic>,
     /// Where the origin came from.
@@ -1637,6 +1641,7 @@ impl Session {
             velocity_mps: pos.and_then(|(_, v, _)| v.map(|v| [v.x, v.y, v.z])),
             telemetry_age_s: pos.map(|(.., t)| now_s - t),
             heartbeat_age_s: self.last_heartbeat_s.map(|t| now_s - t),
+            height_m: self.height_m(),
             origin: self.origin,
             origin_source: self.origin_source,
             last_statustext: self.last_statustext.clone(),

@@ -1,0 +1,384 @@
+//! The commander's pre-flight check and its take-off rule, sans-I/O: a
+//! [`Mission`] driven over a fake [`Vehicles`] (no socket, no clock).
+//!
+//! Before arming, a vehicle must stand inside the geofence and have its EKF
+//! origin within `[safety] max_origin_distance_m` of the mission origin; one
+//! that fails is not armed and is named, and the mission follows its quorum.
+//! "Took off" is declared from the vehicle's own height telemetry only.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use swarmcore::commander::config::{MissionConfig, StartMode};
+use swarmcore::commander::mission::{Mission, Phase};
+use swarmcore::commander::status::MissionEvent;
+use swarmcore::commander::vehicles::Vehicles;
+use swarmcore::frame::{Geodetic, NedFrame, Vec3};
+use swarmcore::link::session::{
+    Autopilot, Lifecycle, Operation, SessionCounters, SessionEvent, Target, VehicleState,
+};
+use swarmcore::swarm::Swarm;
+use swarmcore::world::World;
+
+const ZURICH: [f64; 3] = [47.397742, 8.545594, 488.0];
+
+/// One fake vehicle: where it stands (its own EKF origin and the local
+/// position about it), and a launch that climbs at 2 m/s to its altitude,
+/// or, when `stuck_at_m` is set, reports the launch done but stays there.
+struct Fake {
+    autopilot: Autopilot,
+    origin: Geodetic,
+    local: Vec3,
+    lifecycle: Lifecycle,
+    armed: bool,
+    launch: Option<(f64, f64)>,
+    stuck_at_m: Option<f64>,
+    reported_done: bool,
+}
+
+struct Fleet {
+    v: BTreeMap<u8, Fake>,
+    mission: NedFrame,
+    events: Vec<(u8, SessionEvent)>,
+    launched: Vec<u8>,
+}
+
+impl Fleet {
+    fn new(mission_origin: Geodetic) -> Self {
+        Self {
+            v: BTreeMap::new(),
+            mission: NedFrame::new(mission_origin),
+            events: Vec::new(),
+            launched: Vec::new(),
+        }
+    }
+
+    /// A vehicle standing at its own EKF origin, which is `origin`.
+    fn add(&mut self, sysid: u8, autopilot: Autopilot, origin: Geodetic) {
+        let f = Fake {
+            autopilot,
+            origin,
+            local: Vec3::zeros(),
+            lifecycle: Lifecycle::Ready,
+            armed: false,
+            launch: None,
+            stuck_at_m: None,
+            reported_done: false,
+        };
+        self.v.insert(sysid, f);
+    }
+
+    /// A vehicle whose EKF origin is `north, east` metres from the mission origin.
+    fn add_at(&mut self, sysid: u8, north: f64, east: f64) {
+        let o = self.mission.to_geodetic(Vec3::new(north, east, 0.0));
+        self.add(sysid, Autopilot::ArduPilot, o);
+    }
+}
+
+impl Vehicles for Fleet {
+    fn sysids(&self) -> Vec<u8> {
+        self.v.keys().copied().collect()
+    }
+    fn poll(&mut self, now_s: f64) {
+        for (id, f) in self.v.iter_mut() {
+            let Some((t0, alt)) = f.launch else { continue };
+            let climbed = ((now_s - t0) * 2.0).min(alt);
+            let h = f.stuck_at_m.map_or(climbed, |s| s.min(climbed));
+            f.local.z = -h;
+            let done = match f.stuck_at_m {
+                // The autopilot side says "done" at once: what the mission
+                // must not believe without the height to show for it.
+                Some(_) => now_s - t0 > 1.0,
+                None => h >= alt - 0.5,
+            };
+            if done && !f.reported_done {
+                f.reported_done = true;
+                f.lifecycle = Lifecycle::Airborne;
+                self.events
+                    .push((*id, SessionEvent::OperationFinished { op: Operation::Launch, result: Ok(()) }));
+            }
+        }
+    }
+    fn state(&self, sysid: u8, _now_s: f64) -> Option<VehicleState> {
+        let f = self.v.get(&sysid)?;
+        let p = self.mission.to_ned(NedFrame::new(f.origin).to_geodetic(f.local));
+        Some(VehicleState {
+            sysid,
+            lifecycle: f.lifecycle,
+            autopilot: Some(f.autopilot),
+            custom_mode: None,
+            mode: String::new(),
+            armed: f.armed,
+            position_m: Some([p.x, p.y, p.z]),
+            velocity_mps: Some([0.0; 3]),
+            telemetry_age_s: Some(0.0),
+            heartbeat_age_s: Some(0.0),
+            origin: Some(f.origin),
+            origin_source: None,
+            height_m: f.armed.then_some(-f.local.z),
+            last_statustext: None,
+            operation: f.launch.filter(|_| !f.reported_done).map(|_| Operation::Launch),
+            counters: SessionCounters::default(),
+        })
+    }
+    fn drain_events(&mut self) -> Vec<(u8, SessionEvent)> {
+        std::mem::take(&mut self.events)
+    }
+    fn set_mission_frame(&mut self, frame: NedFrame) {
+        self.mission = frame;
+    }
+    fn launch(&mut self, sysid: u8, now_s: f64, alt_m: f64) -> Result<(), String> {
+        let f = self.v.get_mut(&sysid).ok_or("no such vehicle")?;
+        f.armed = true;
+        f.lifecycle = Lifecycle::Armed;
+        f.launch = Some((now_s, alt_m));
+        self.launched.push(sysid);
+        Ok(())
+    }
+    fn hold_mode(&mut self, _: u8, _: f64) -> Result<(), String> {
+        Ok(())
+    }
+    fn land(&mut self, _: u8, _: f64) -> Result<(), String> {
+        Ok(())
+    }
+    fn rtl(&mut self, _: u8, _: f64) -> Result<(), String> {
+        Ok(())
+    }
+    fn rejoin(&mut self, _: u8) {}
+    fn setpoint(&mut self, _: u8, _: f64, _: Target) -> Result<(), String> {
+        Ok(())
+    }
+    fn gcs_heartbeat(&mut self, _: f64) {}
+}
+
+/// A mission over sysids 1..=n, cruise 10 m, a 140 m square fence.
+fn config(n: u8, quorum: Option<usize>, origin: bool) -> MissionConfig {
+    let mut t =
+        String::from("[mission]\nname = \"preflight\"\ntakeoff_stagger_s = 0.5\ntakeoff_timeout_s = 30.0\n");
+    if origin {
+        t += &format!("origin = [{}, {}, {}]\n", ZURICH[0], ZURICH[1], ZURICH[2]);
+    }
+    if let Some(q) = quorum {
+        t += &format!("quorum = {q}\n");
+    }
+    t += "[safety]\ngeofence = [[-20.0, -20.0], [-20.0, 120.0], [120.0, 120.0], [120.0, -20.0]]\n";
+    t += "[[groups]]\nid = 0\ntarget = [60.0, 60.0]\ncruise_alt_m = 10.0\n";
+    for i in 1..=n {
+        t += &format!("[[vehicles]]\nsysid = {i}\nendpoint = \"udpin:127.0.0.1:{}\"\n", 14600 + u16::from(i));
+    }
+    MissionConfig::parse(&t, Path::new("preflight.toml")).expect("mission parses")
+}
+
+/// Ticks the mission at 10 Hz until `until` holds or `max_s` passes; every event.
+fn run(m: &mut Mission, f: &mut Fleet, max_s: f64, until: impl Fn(&Mission) -> bool) -> Vec<MissionEvent> {
+    let mut events = Vec::new();
+    for k in 0..(max_s * 10.0) as usize {
+        let out = m.tick(f, Vec::new(), k as f64 * 0.1);
+        events.extend(out.events);
+        if until(m) {
+            break;
+        }
+    }
+    events
+}
+
+fn mission(cfg: MissionConfig) -> Mission {
+    let swarm = Swarm::new(cfg.controller.clone(), World::default());
+    Mission::new(cfg, swarm, StartMode::Auto, 0.0)
+}
+
+fn zurich() -> Geodetic {
+    Geodetic::new(ZURICH[0], ZURICH[1], ZURICH[2])
+}
+
+fn refused(events: &[MissionEvent]) -> Vec<(u32, String)> {
+    events
+        .iter()
+        .filter(|e| e.kind == "preflight_refused")
+        .map(|e| (e.uav.unwrap_or(0), e.detail.clone()))
+        .collect()
+}
+
+#[test]
+fn a_vehicle_outside_the_fence_is_not_armed_and_named_and_the_others_fly() {
+    let mut f = Fleet::new(zurich());
+    f.add_at(1, 0.0, 0.0);
+    f.add_at(2, 0.0, 6.0);
+    f.add_at(3, 300.0, 0.0); // on the field (origin 300 m away) but outside the fence
+    let mut m = mission(config(3, Some(2), true));
+    let events = run(&mut m, &mut f, 60.0, |m| m.phase() == Phase::Flying);
+    assert_eq!(m.phase(), Phase::Flying);
+    assert_eq!(f.launched, vec![1, 2], "only the two inside the fence are armed");
+    let r = refused(&events);
+    assert_eq!(r.len(), 1, "{r:?}");
+    assert_eq!(r[0].0, 3);
+    let why = &r[0].1;
+    assert!(why.starts_with("sysid 3: not armed: at 47.400"), "{why}");
+    assert!(why.contains("300 m from the mission origin (47.3977420, 8.5455940)"), "{why}");
+    assert!(why.contains("outside the geofence") && !why.contains("PX4"), "{why}");
+    let st = m.status();
+    let v3 = st.vehicles.iter().find(|v| v.sysid == 3).expect("vehicle 3");
+    assert_eq!(v3.state, "refused");
+    assert_eq!(v3.preflight.as_deref(), Some(why.as_str()));
+    assert_eq!(st.groups.len(), 1);
+    assert_eq!(st.groups[0].members, vec![1, 2]);
+}
+
+#[test]
+fn too_many_refused_abort_the_mission_per_its_quorum_and_arm_none() {
+    let mut f = Fleet::new(zurich());
+    f.add_at(1, 0.0, 0.0);
+    f.add_at(2, 0.0, 200.0);
+    f.add_at(3, -150.0, 0.0);
+    let mut m = mission(config(3, Some(2), true));
+    let events = run(&mut m, &mut f, 30.0, |m| m.phase() == Phase::Aborted);
+    assert_eq!(m.phase(), Phase::Aborted);
+    assert!(f.launched.is_empty(), "armed {:?}", f.launched);
+    assert_eq!(refused(&events).iter().map(|r| r.0).collect::<Vec<_>>(), vec![2, 3]);
+    let abort = events.iter().find(|e| e.kind == "aborted").expect("an aborted event");
+    assert!(
+        abort.detail.contains("only 1 vehicles passed") && abort.detail.contains("quorum 2"),
+        "{}",
+        abort.detail
+    );
+    assert!(
+        abort.detail.contains("sysid 2, sysid 3") && abort.detail.contains("none armed"),
+        "{}",
+        abort.detail
+    );
+    // Without a quorum every vehicle is needed: one refusal aborts.
+    let mut f = Fleet::new(zurich());
+    f.add_at(1, 0.0, 0.0);
+    f.add_at(2, 0.0, 200.0);
+    let mut m = mission(config(2, None, true));
+    run(&mut m, &mut f, 30.0, |m| m.phase() == Phase::Aborted);
+    assert_eq!(m.phase(), Phase::Aborted);
+    assert!(f.launched.is_empty());
+}
+
+#[test]
+fn an_ekf_origin_thousands_of_km_away_is_refused_with_the_likely_cause() {
+    // PX4 v1.15 SITL given PX4_HOME_LAT/LON in degrees: SIH_LOC_LAT0/LON0
+    // are integers in degrees x 1e7, so 47.397742 became 47 (47e-7 degrees).
+    let wrong = Geodetic::new(47e-7, 8e-7, 488.0);
+    for ap in [Autopilot::Px4, Autopilot::ArduPilot] {
+        let mut f = Fleet::new(zurich());
+        f.add(1, ap, zurich());
+        f.add(2, ap, NedFrame::new(zurich()).to_geodetic(Vec3::new(0.0, 6.0, 0.0)));
+        f.add(3, ap, wrong);
+        let mut m = mission(config(3, Some(2), true));
+        let events = run(&mut m, &mut f, 60.0, |m| m.phase() == Phase::Flying);
+        assert_eq!(f.launched, vec![1, 2], "{ap:?}");
+        let r = refused(&events);
+        assert_eq!(r.len(), 1, "{r:?}");
+        let why = &r[0].1;
+        assert!(
+            why.starts_with(
+                "sysid 3: not armed: at 0.0000047 N 0.0000008 E, 5335.1 km from the mission origin (47.3977420, 8.5455940): its home or EKF origin is wrong"
+            ),
+            "{why}"
+        );
+        assert!(why.contains("max_origin_distance_m = 5000 m"), "{why}");
+        match ap {
+            Autopilot::Px4 => assert!(why.contains("PX4 SIH_LOC_LAT0/LON0 are deg x 1e7"), "{why}"),
+            _ => assert!(!why.contains("PX4") && why.contains("divided by 1e7"), "{why}"),
+        }
+    }
+}
+
+#[test]
+fn an_origin_just_beyond_the_limit_is_refused_even_without_a_fence_and_one_inside_it_passes() {
+    let mut cfg = config(2, Some(1), true);
+    cfg.safety.geofence.clear();
+    cfg.safety.max_origin_distance_m = 2000.0;
+    let mut f = Fleet::new(zurich());
+    f.add_at(1, 0.0, 1900.0);
+    f.add_at(2, 2100.0, 0.0);
+    let mut m = mission(cfg);
+    let events = run(&mut m, &mut f, 60.0, |m| m.phase() == Phase::Flying);
+    assert_eq!(f.launched, vec![1]);
+    let r = refused(&events);
+    assert_eq!(r.len(), 1);
+    assert!(r[0].1.contains("2.1 km from the mission origin") && r[0].1.contains("= 2000 m"), "{}", r[0].1);
+}
+
+#[test]
+fn without_a_configured_origin_each_vehicle_is_compared_with_the_first_ones() {
+    let mut f = Fleet::new(zurich());
+    f.add(1, Autopilot::Px4, zurich());
+    f.add(2, Autopilot::Px4, Geodetic::new(47e-7, 8e-7, 488.0));
+    f.add(3, Autopilot::Px4, NedFrame::new(zurich()).to_geodetic(Vec3::new(5.0, 0.0, 0.0)));
+    let mut m = mission(config(3, Some(2), false));
+    let events = run(&mut m, &mut f, 60.0, |m| m.phase() == Phase::Flying);
+    assert_eq!(f.launched, vec![1, 3]);
+    let r = refused(&events);
+    assert_eq!(r.len(), 1);
+    assert!(r[0].1.contains("(47.3977420, 8.5455940, the first vehicle's EKF origin)"), "{}", r[0].1);
+}
+
+#[test]
+fn took_off_is_declared_from_the_vehicles_own_height_near_its_cruise_altitude() {
+    let mut f = Fleet::new(zurich());
+    f.add_at(1, 0.0, 0.0);
+    f.add_at(2, 0.0, 6.0);
+    // Vehicle 2's launch "finishes" while it sits at 0.3 m, then climbs on
+    // only once released (below).
+    f.v.get_mut(&2).expect("2").stuck_at_m = Some(0.3);
+    let mut m = mission(config(2, None, true));
+    let mut events = run(&mut m, &mut f, 20.0, |_| false);
+    let airborne: Vec<u32> = events.iter().filter(|e| e.kind == "airborne").filter_map(|e| e.uav).collect();
+    assert_eq!(airborne, vec![1], "vehicle 2 at 0.3 m of 10 m must not be declared airborne");
+    assert!(matches!(m.phase(), Phase::TakingOff { .. }), "{:?}", m.phase());
+    // Now it climbs: declared once near 10 m, and the group forms.
+    f.v.get_mut(&2).expect("2").stuck_at_m = None;
+    for k in 200..600 {
+        let out = m.tick(&mut f, Vec::new(), k as f64 * 0.1);
+        events.extend(out.events);
+        if m.phase() == Phase::Flying {
+            break;
+        }
+    }
+    assert_eq!(m.phase(), Phase::Flying);
+    let took_off = events.iter().find(|e| e.kind == "airborne" && e.uav == Some(2)).expect("2 took off");
+    let h = -f.v[&2].local.z;
+    assert!(h >= 9.0, "declared at {h} m");
+    assert!(took_off.detail.contains("took off"), "{}", took_off.detail);
+}
+
+/// The built-in fleet over loopback UDP: vehicle 3's home is the demo
+/// origin's latitude and longitude divided by 1e7 (degrees written where
+/// degrees x 1e7 were expected), 3 900 km away. It is never armed, the
+/// other two fly the mission to its end.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn built_in_fleet_flies_without_the_vehicle_whose_home_is_far_away() {
+    use swarmcore::commander::demo::{self, DemoFault, DemoOptions};
+    let dir = tempfile::tempdir().expect("tempdir");
+    let mut o = DemoOptions::new(dir.path().to_path_buf());
+    o.speedup = 5.0;
+    o.status_line = false;
+    o.fault = DemoFault::None;
+    o.plots = false;
+    o.api = None;
+    o.max_mission_s = 200.0;
+    o.hold_after_s = 0.5;
+    o.homes = vec![(3, Geodetic::new(-35.363261e-7, 149.165230e-7, 584.0))];
+    o.tweak = Some(|c| c.mission.quorum = Some(2));
+    let rep = demo::run(o).await.expect("demo runs");
+    assert!(rep.completed, "the mission did not complete: {:?}", rep.run.events.last());
+    let refused: Vec<_> = rep.run.events.iter().filter(|e| e.kind == "preflight_refused").collect();
+    assert_eq!(refused.len(), 1, "{refused:?}");
+    assert_eq!(refused[0].uav, Some(3));
+    let why = &refused[0].detail;
+    assert!(why.starts_with("sysid 3: not armed: at 0.0000035 S 0.0000149 E"), "{why}");
+    assert!(why.contains("its home or EKF origin is wrong") && !why.contains("PX4"), "{why}");
+    let v3 = rep.run.status.vehicles.iter().find(|v| v.sysid == 3).expect("vehicle 3 in the status");
+    assert_eq!(v3.state, "refused");
+    assert!(!rep.final_modes.iter().any(|&(id, _, armed)| id == 3 && armed), "{:?}", rep.final_modes);
+    let airborne: Vec<u32> =
+        rep.run.events.iter().filter(|e| e.kind == "airborne").filter_map(|e| e.uav).collect();
+    assert_eq!(airborne, vec![1, 2]);
+    let log = std::fs::read_to_string(dir.path().join("events.jsonl")).expect("events.jsonl");
+    assert!(
+        log.lines().any(|l| l.contains("preflight_refused") && l.contains("sysid 3: not armed")),
+        "{log}"
+    );
+}
