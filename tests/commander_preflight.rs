@@ -382,3 +382,18 @@ async fn built_in_fleet_flies_without_the_vehicle_whose_home_is_far_away() {
         "{log}"
     );
 }
+
+#[test]
+fn the_origin_distance_is_a_safety_key_with_a_default_and_must_be_positive() {
+    let c = config(1, None, true);
+    assert_eq!(c.safety.max_origin_distance_m, 5000.0);
+    let text = "[mission]\nname = \"m\"\n[safety]\nmax_origin_distance_m = 0.0\n[[groups]]\nid = 0\ntarget = [1.0, 1.0]\n[[vehicles]]\nsysid = 1\nendpoint = \"udpin:127.0.0.1:14601\"\n";
+    let e = MissionConfig::parse(text, Path::new("m.toml")).unwrap_err().to_string();
+    assert!(
+        e.contains("m.toml") && e.contains("safety.max_origin_distance_m") && e.contains("positive"),
+        "{e}"
+    );
+    let ok = text.replace("= 0.0", "= 1500.0");
+    let c = MissionConfig::parse(&ok, Path::new("m.toml")).expect("parses");
+    assert_eq!(c.safety.max_origin_distance_m, 1500.0);
+}
