@@ -1,0 +1,408 @@
+//! The uniform neighbour grid and its pair pass: the inter-UAV repulsion
+//! (docs/MODEL.md, "Repulsion between UAVs (eq. 17-20)") and the pair brakes
+//! ("Step constraints and output"), each pair evaluated once for both of
+//! its UAVs. Apart because it is the tick's one O(N) data structure, with
+//! its own invariants (cell order, cuts) that the all-pairs reference in
+//! `tick` is tested against.
+
+use super::motion::stopping_speed;
+use super::{ControllerParams, UavState};
+use crate::apf;
+use crate::frame::Vec2;
+
+/// `v.floor() as i64` (saturating, NaN to 0) without a call into libm
+/// (the baseline x86-64 target has no rounding instruction).
+#[inline]
+pub(super) fn floor_i64(v: f64) -> i64 {
+    let t = v as i64;
+    if (t as f64) > v {
+        t.saturating_sub(1)
+    } else {
+        t
+    }
+}
+
+/// Uniform neighbour grid (cell side >= the query reach): every neighbour
+/// within reach of a UAV is in the 3 x 3 cells around it, and a query
+/// visits only those of them that the reach's box around the point
+/// touches. Built each tick by a counting sort into flat arrays reused
+/// across ticks (no per-tick allocation once warm): the UAVs' positions lie
+/// in cell order in one contiguous array, so a query scans memory linearly.
+/// Dense (`nx * ny` cells, O(1) per query) when the swarm's extent allows,
+/// else sparse (keys sorted by cell, two binary searches per row) so that
+/// one far outlier cannot blow up the memory.
+///
+/// Visiting order, which fixes the order forces are summed in: cell rows
+/// by ascending x, then ascending y, then ascending UAV index within a cell.
+#[derive(Debug, Clone, Default)]
+pub(super) struct NeighbourGrid {
+    pub(super) cell_m: f64,
+    pub(super) dense: bool,
+    pub(super) x0: i64,
+    pub(super) y0: i64,
+    pub(super) nx: usize,
+    pub(super) ny: usize,
+    /// Dense: first slot of each cell (len nx * ny + 1).
+    pub(super) start: Vec<u32>,
+    /// Dense: scratch cursor of the counting sort (len nx * ny).
+    pub(super) cursor: Vec<u32>,
+    /// Per slot (cell order): the UAV's index in the tick's states.
+    pub(super) order: Vec<u32>,
+    /// Per slot: the UAV's position.
+    pub(super) pts: Vec<Vec2>,
+    /// Per UAV (state index): its cell, or None without a usable position.
+    pub(super) cells: Vec<Option<(i64, i64)>>,
+    /// Sparse: per slot, its cell (sorted), and the sort's scratch.
+    pub(super) keys: Vec<(i64, i64)>,
+    pub(super) sort: Vec<(i64, i64, u32)>,
+    /// Per slot: the UAV's velocity (made finite), for the pair brake.
+    pub(super) vel: Vec<Vec2>,
+    /// Per slot: squared distance from which on this UAV's brake cannot
+    /// bind on a neighbour, whatever the direction (see `set_cuts`).
+    pub(super) brake_sq: Vec<f64>,
+    /// Per slot: squared distance from which on the UAV neither repels nor
+    /// brakes a neighbour (at most the query reach squared).
+    pub(super) cut_sq: Vec<f64>,
+    /// The largest of `cut_sq`: no UAV matters to a neighbour farther than
+    /// its square root this tick, so queries are clipped to it.
+    pub(super) max_cut_sq: f64,
+    /// Per UAV (state index): its slot, or `u32::MAX` without a position.
+    pub(super) slot_of: Vec<u32>,
+    /// Per slot: the UAV's position in cell units (`pos / cell_m`, the
+    /// quotient its cell came from), so a query divides nothing; `quot`
+    /// the same per state (zero without a position).
+    pub(super) pts_cell: Vec<Vec2>,
+    pub(super) quot: Vec<Vec2>,
+    /// Per slot: the inter-UAV repulsion on it, summed by `pair_pass` in
+    /// visiting order.
+    pub(super) acc: Vec<Vec2>,
+    /// Per slot: its pair brakes `(e, bound)` in ascending neighbour state
+    /// index, at `brakes[brake_start[k]..brake_start[k + 1]]`.
+    pub(super) brakes: Vec<(Vec2, f64)>,
+    pub(super) brake_start: Vec<u32>,
+    /// `pair_pass` scratch: `(owner slot, neighbour, e, bound)` as found,
+    /// and the same ordered by neighbour.
+    pub(super) found: Vec<(u32, u32, Vec2, f64)>,
+    pub(super) by_j: Vec<(u32, u32, Vec2, f64)>,
+    pub(super) count_j: Vec<u32>,
+}
+
+/// The tick's constants of the pair terms (repulsion and pair brake) that
+/// [`NeighbourGrid::pair_pass`] needs.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct PairLaw {
+    pub(super) min_separation_m: f64,
+    pub(super) pair_reach_m: f64,
+    pub(super) rho0_m: f64,
+    pub(super) eta: f64,
+    pub(super) v_cmd_max: f64,
+    pub(super) a_mps2: f64,
+    pub(super) react_s: f64,
+}
+
+impl NeighbourGrid {
+    /// A position in cell units, `p / cell_m`: its cell is the floor.
+    pub(super) fn quotient(&self, p: Vec2) -> Vec2 {
+        Vec2::new(p.x / self.cell_m, p.y / self.cell_m)
+    }
+
+    pub(super) fn build(&mut self, pos: &[Option<Vec2>], cell_m: f64) {
+        self.cell_m = if cell_m.is_finite() && cell_m > 0.0 { cell_m } else { 1.0 };
+        self.cells.clear();
+        let (mut lo, mut hi) = ((i64::MAX, i64::MAX), (i64::MIN, i64::MIN));
+        let mut n = 0usize;
+        self.quot.clear();
+        for p in pos {
+            let u = p.map(|p| self.quotient(p)).unwrap_or_else(Vec2::zeros);
+            self.quot.push(u);
+            let c = p.map(|_| (floor_i64(u.x), floor_i64(u.y)));
+            if let Some((a, b)) = c {
+                lo = (lo.0.min(a), lo.1.min(b));
+                hi = (hi.0.max(a), hi.1.max(b));
+                n += 1;
+            }
+            self.cells.push(c);
+        }
+        self.slot_of.clear();
+        self.slot_of.resize(pos.len(), u32::MAX);
+        let span = |a: i64, b: i64| (b as i128 - a as i128 + 1).max(0) as u128;
+        let area = if n > 0 { span(lo.0, hi.0) * span(lo.1, hi.1) } else { 0 };
+        self.dense = n > 0 && area <= (4 * n + 1024) as u128;
+        self.order.clear();
+        self.pts.clear();
+        if self.dense {
+            self.x0 = lo.0;
+            self.y0 = lo.1;
+            self.nx = span(lo.0, hi.0) as usize;
+            self.ny = span(lo.1, hi.1) as usize;
+            let nc = self.nx * self.ny;
+            self.start.clear();
+            self.start.resize(nc + 1, 0);
+            for (a, b) in self.cells.iter().flatten() {
+                let c = (a - self.x0) as usize * self.ny + (b - self.y0) as usize;
+                self.start[c + 1] += 1;
+            }
+            for c in 0..nc {
+                self.start[c + 1] += self.start[c];
+            }
+            self.order.resize(n, 0);
+            self.pts.resize(n, Vec2::zeros());
+            self.cursor.clear();
+            self.cursor.extend_from_slice(&self.start[..nc]);
+            for (i, (cell, p)) in self.cells.iter().zip(pos).enumerate() {
+                if let (Some((a, b)), Some(p)) = (cell, p) {
+                    let c = (a - self.x0) as usize * self.ny + (b - self.y0) as usize;
+                    let k = self.cursor[c] as usize;
+                    self.order[k] = i as u32;
+                    self.pts[k] = *p;
+                    self.slot_of[i] = k as u32;
+                    self.cursor[c] += 1;
+                }
+            }
+        } else {
+            self.sort.clear();
+            for (i, c) in self.cells.iter().enumerate() {
+                if let Some((a, b)) = c {
+                    self.sort.push((*a, *b, i as u32));
+                }
+            }
+            self.sort.sort_unstable();
+            self.keys.clear();
+            for (k, &(a, b, i)) in self.sort.iter().enumerate() {
+                self.keys.push((a, b));
+                self.order.push(i);
+                self.pts.push(pos[i as usize].unwrap_or_else(Vec2::zeros));
+                self.slot_of[i as usize] = k as u32;
+            }
+        }
+        self.pts_cell.clear();
+        self.pts_cell.extend(self.order.iter().map(|&i| self.quot[i as usize]));
+    }
+
+    /// Fills each slot's velocity and cuts. The pair brake of UAV `i` on
+    /// neighbour `j` at distance `d` binds only if `v_j . e +
+    /// stopping_speed(d - min_sep) < v_cmd_max`, and `v_j . e >= -|v_j|`:
+    /// with `c = v_cmd_max + |v_j|` (widened by a rounding margin) it cannot
+    /// bind once the gap reaches `c react + c^2 / (2 a)`, where
+    /// `stopping_speed` reaches `c`. Repulsion acts only below rho_0. So a
+    /// neighbour beyond both is skipped on its squared distance, with the
+    /// same result as evaluating it.
+    pub(super) fn set_cuts(
+        &mut self,
+        states: &[UavState],
+        p: &ControllerParams,
+        reach_sq: f64,
+        v_cmd_max: f64,
+        a_mps2: f64,
+        react_s: f64,
+    ) {
+        // The same floors as `stopping_speed`.
+        let a = if a_mps2.is_finite() { a_mps2.max(1e-6) } else { 1e-6 };
+        let r = if react_s.is_finite() { react_s.max(1e-3) } else { 1e-3 };
+        let rho0_sq = p.rho0_uav_m * p.rho0_uav_m * (1.0 + 1e-12);
+        self.vel.clear();
+        self.brake_sq.clear();
+        self.cut_sq.clear();
+        let mut max_cut_sq = 0.0f64;
+        for &j in &self.order {
+            let vj = apf::finite_or_zero(states[j as usize].vel.xy());
+            let c = (v_cmd_max + vj.norm()) * (1.0 + 1e-9) + 1e-9 * (1.0 + a * r);
+            let gap = (c * r + c * c / (2.0 * a)) * (1.0 + 1e-9) + 1e-9;
+            let rb = p.min_separation_m + gap;
+            let brake_sq =
+                if rb.is_finite() && rb > 0.0 { rb * rb * (1.0 + 1e-9) + 1e-9 } else { f64::INFINITY };
+            let m = rho0_sq.max(brake_sq);
+            // (NaN reach: nothing passes, as in the unfiltered test.)
+            let cut = if m < reach_sq { m } else { reach_sq };
+            self.vel.push(vj);
+            self.brake_sq.push(brake_sq);
+            self.cut_sq.push(cut);
+            // (NaN cuts leave it: they let nothing pass.)
+            max_cut_sq = max_cut_sq.max(cut);
+        }
+        self.max_cut_sq = max_cut_sq;
+    }
+
+    /// How far a query must look this tick, metres (see `max_cut_sq`).
+    pub(super) fn query_reach_m(&self) -> f64 {
+        self.max_cut_sq.sqrt()
+    }
+
+    /// Cell range `[lo, hi]` along one axis that a reach of `w` cells
+    /// around coordinate `u` (in cells) touches, within the 3 x 3 block
+    /// around cell `c` (widened by a rounding margin: an extra cell only
+    /// costs a scan).
+    pub(super) fn axis_range(u: f64, w: f64, c: i64) -> (i64, i64) {
+        let (lo3, hi3) = (c.saturating_sub(1), c.saturating_add(1));
+        if !(w.is_finite() && w >= 0.0) {
+            return (lo3, hi3);
+        }
+        let margin = 1e-9 * (1.0 + u.abs() + w);
+        (lo3.max(floor_i64(u - w - margin)), hi3.min(floor_i64(u + w + margin)))
+    }
+
+    /// The runs of slots `a..b` (at most three, ascending) holding the UAVs
+    /// of the cells around slot `k` that a reach of `w` cells touches.
+    pub(super) fn runs(&self, k: usize, w: f64) -> ([(usize, usize); 3], usize) {
+        let mut out = [(0, 0); 3];
+        let mut n = 0;
+        let Some((cx, cy)) = self.cells[self.order[k] as usize] else { return (out, 0) };
+        let u = self.pts_cell[k];
+        let (xlo, xhi) = Self::axis_range(u.x, w, cx);
+        let (ylo, yhi) = Self::axis_range(u.y, w, cy);
+        if xlo > xhi || ylo > yhi {
+            return (out, 0);
+        }
+        if self.dense {
+            let (xe, ye) = (self.x0 + self.nx as i64 - 1, self.y0 + self.ny as i64 - 1);
+            let (ylo, yhi) = (ylo.max(self.y0), yhi.min(ye));
+            if ylo > yhi {
+                return (out, 0);
+            }
+            for x in xlo.max(self.x0)..=xhi.min(xe) {
+                let row = (x - self.x0) as usize * self.ny;
+                let a = self.start[row + (ylo - self.y0) as usize] as usize;
+                let b = self.start[row + (yhi - self.y0) as usize + 1] as usize;
+                if a < b {
+                    out[n] = (a, b);
+                    n += 1;
+                }
+            }
+            return (out, n);
+        }
+        let mut x = xlo;
+        loop {
+            let a = self.keys.partition_point(|k| *k < (x, ylo));
+            let b = self.keys.partition_point(|k| *k <= (x, yhi));
+            if a < b {
+                out[n] = (a, b);
+                n += 1;
+            }
+            if x >= xhi {
+                break;
+            }
+            x += 1;
+        }
+        (out, n)
+    }
+
+    /// Every pair's inter-UAV terms, each pair evaluated once for both of
+    /// its UAVs (the distance, direction, stopping speed and repulsion are
+    /// the same up to sign): fills `acc` and the pair brakes. UAV `i` takes
+    /// neighbour `j` when their squared distance is below `j`'s cut (see
+    /// `set_cuts`), as a scan of `i`'s cells would. Slots are visited in
+    /// ascending order and each takes its pairs with the slots after it,
+    /// so every slot's repulsion is summed in ascending neighbour slot
+    /// order, the order a scan of its own cells visits them in: the same
+    /// sums, to the bit.
+    pub(super) fn pair_pass(&mut self, states: &[UavState], law: &PairLaw) {
+        let n = self.pts.len();
+        let w = self.query_reach_m() / self.cell_m;
+        let mut acc = std::mem::take(&mut self.acc);
+        acc.clear();
+        acc.resize(n, Vec2::zeros());
+        let mut count = std::mem::take(&mut self.brake_start);
+        count.clear();
+        count.resize(n + 1, 0);
+        let mut found = std::mem::take(&mut self.found);
+        found.clear();
+        let (pts, order, vel) = (&self.pts[..n], &self.order[..n], &self.vel[..n]);
+        let (cut_sq, brake_sq) = (&self.cut_sq[..n], &self.brake_sq[..n]);
+        for a in 0..n {
+            let (runs, nr) = self.runs(a, w);
+            let (qa, cut_a, brake_a) = (pts[a], cut_sq[a], brake_sq[a]);
+            for &(lo, hi) in &runs[..nr] {
+                for b in lo.max(a + 1)..hi.min(n) {
+                    let qb = pts[b];
+                    let d2 = (qb - qa).norm_squared();
+                    // Does a take b, does b take a?
+                    let (ta, tb) = (d2 < cut_sq[b], d2 < cut_a);
+                    if !(ta || tb) {
+                        continue;
+                    }
+                    let d = d2.sqrt();
+                    let near = d > 1e-9 && d - law.min_separation_m < law.pair_reach_m;
+                    let (ba, bb) = (ta && near && d2 < brake_sq[b], tb && near && d2 < brake_a);
+                    if ba || bb {
+                        let e = (qb - qa) / d;
+                        let ss = stopping_speed(d - law.min_separation_m, law.a_mps2, law.react_s);
+                        if ba {
+                            let bound = vel[b].dot(&e) + ss;
+                            if bound < law.v_cmd_max {
+                                found.push((a as u32, order[b], e, bound));
+                                count[a + 1] += 1;
+                            }
+                        }
+                        if bb {
+                            let e = -e;
+                            let bound = vel[a].dot(&e) + ss;
+                            if bound < law.v_cmd_max {
+                                found.push((b as u32, order[a], e, bound));
+                                count[b + 1] += 1;
+                            }
+                        }
+                    }
+                    if !(d < law.rho0_m) {
+                        continue;
+                    }
+                    if d >= apf::MIN_DISTANCE_M {
+                        // The force on b is exactly the negative (the ids
+                        // only matter to coincident pairs).
+                        let f = apf::uav_repulsion_at(qa, qb, d, d2, 0, 0, law.eta, law.rho0_m);
+                        if ta {
+                            acc[a] += f;
+                        }
+                        if tb {
+                            acc[b] -= f;
+                        }
+                    } else {
+                        let (ia, ib) = (states[order[a] as usize].id, states[order[b] as usize].id);
+                        if ta {
+                            acc[a] += apf::uav_repulsion_at(qa, qb, d, d2, ia, ib, law.eta, law.rho0_m);
+                        }
+                        if tb {
+                            acc[b] += apf::uav_repulsion_at(qb, qa, d, d2, ib, ia, law.eta, law.rho0_m);
+                        }
+                    }
+                }
+            }
+        }
+        for k in 0..n {
+            count[k + 1] += count[k];
+        }
+        // Two stable counting sorts, by neighbour then by owner: each
+        // slot's brakes in ascending neighbour state index.
+        let ns = states.len();
+        let mut count_j = std::mem::take(&mut self.count_j);
+        count_j.clear();
+        count_j.resize(ns + 1, 0);
+        for f in &found {
+            count_j[f.1 as usize + 1] += 1;
+        }
+        for j in 0..ns {
+            count_j[j + 1] += count_j[j];
+        }
+        let mut by_j = std::mem::take(&mut self.by_j);
+        by_j.clear();
+        by_j.resize(found.len(), (0, 0, Vec2::zeros(), 0.0));
+        for f in &found {
+            let c = &mut count_j[f.1 as usize];
+            by_j[*c as usize] = *f;
+            *c += 1;
+        }
+        self.brakes.clear();
+        self.brakes.resize(found.len(), (Vec2::zeros(), 0.0));
+        self.cursor.clear();
+        self.cursor.extend_from_slice(&count[..n]);
+        for &(k, _, e, bound) in &by_j {
+            let c = &mut self.cursor[k as usize];
+            self.brakes[*c as usize] = (e, bound);
+            *c += 1;
+        }
+        self.count_j = count_j;
+        self.by_j = by_j;
+        self.acc = acc;
+        self.brake_start = count;
+        self.found = found;
+    }
+}

@@ -1,0 +1,280 @@
+//! Reconfiguration (docs/MODEL.md, "Attraction between UAVs and the
+//! virtual core": who counts toward which core): groups created directly
+//! or by k-means, UAVs failing, joining, dispatched and released, targets
+//! and altitudes changed, and the periodic re-clustering. Apart because
+//! these are the operator's and the commander's operations, outside the
+//! tick.
+
+use super::table::Uav;
+use super::{kmeans, Group, GroupId, GroupSpec, Swarm, SwarmError, UavId, UavState, UavStatus};
+use crate::frame::Vec2;
+
+impl Swarm {
+    /// Makes a UAV known (idle: in no group, no setpoints). UAVs seen in a
+    /// tick are registered automatically.
+    pub fn register(&mut self, uav: UavId) {
+        self.uavs.entry(uav).or_insert_with(Uav::new);
+    }
+
+    /// Creates a group; its members leave any group they were in (a failed
+    /// UAV is refused).
+    pub fn add_group(&mut self, spec: GroupSpec) -> Result<GroupId, SwarmError> {
+        check_target(spec.target)?;
+        if !(spec.cruise_alt_m.is_finite() && spec.cruise_alt_m > 0.0) {
+            return Err(SwarmError::Invalid(format!(
+                "cruise altitude {} m must be positive",
+                spec.cruise_alt_m
+            )));
+        }
+        if spec.members.is_empty() {
+            return Err(SwarmError::Invalid("a group needs at least one UAV".into()));
+        }
+        for m in &spec.members {
+            if let Some(u) = self.uavs.get(m) {
+                if u.status == UavStatus::Failed {
+                    return Err(SwarmError::UavFailed(*m));
+                }
+            }
+        }
+        let id = self.next_group;
+        self.next_group += 1;
+        let mut members = spec.members.clone();
+        members.sort_unstable();
+        members.dedup();
+        for m in &members {
+            self.detach(*m);
+            let u = self.uavs.entry(*m).or_insert_with(Uav::new);
+            u.status = UavStatus::Active;
+            u.group = Some(id);
+            u.in_formation = true;
+            u.backtrack = None;
+        }
+        self.groups.insert(id, Group::new(id, members, spec.target, spec.cruise_alt_m));
+        Ok(id)
+    }
+
+    /// Forms `specs.len()` groups by k-means over the positions in `states`
+    /// (UAVs not failed), seeded by `kmeans_seed`; each cluster takes the
+    /// target (and cruise altitude) nearest its centre. Returns the groups in
+    /// the order of `specs`. These groups are re-clustered every
+    /// `recluster_period_s` when that is positive.
+    pub fn add_groups_kmeans(
+        &mut self,
+        states: &[UavState],
+        specs: &[(Vec2, f64)],
+    ) -> Result<Vec<GroupId>, SwarmError> {
+        let pts: Vec<(UavId, Vec2)> = states
+            .iter()
+            .filter(|s| self.uavs.get(&s.id).map_or(true, |u| u.status != UavStatus::Failed))
+            .filter(|s| s.pos.x.is_finite() && s.pos.y.is_finite())
+            .map(|s| (s.id, s.pos.xy()))
+            .collect();
+        if specs.is_empty() || pts.len() < specs.len() {
+            return Err(SwarmError::Invalid(format!(
+                "k-means needs at least as many UAVs ({}) as groups ({})",
+                pts.len(),
+                specs.len()
+            )));
+        }
+        for (t, alt) in specs {
+            check_target(*t)?;
+            if !(alt.is_finite() && *alt > 0.0) {
+                return Err(SwarmError::Invalid(format!("cruise altitude {alt} m must be positive")));
+            }
+        }
+        let p: Vec<Vec2> = pts.iter().map(|x| x.1).collect();
+        let c = kmeans::kmeans(&p, specs.len(), self.params.kmeans_seed, None, 100);
+        let targets: Vec<Vec2> = specs.iter().map(|s| s.0).collect();
+        let to_spec = kmeans::match_labels(&targets, &c.centroids);
+        let mut ids = vec![0; specs.len()];
+        for (cluster, &spec_i) in to_spec.iter().enumerate() {
+            let members: Vec<UavId> =
+                pts.iter().zip(&c.labels).filter(|(_, &l)| l == cluster).map(|(x, _)| x.0).collect();
+            let (target, alt) = specs[spec_i.min(specs.len() - 1)];
+            let id = self.add_group(GroupSpec { members, target, cruise_alt_m: alt })?;
+            if let Some(g) = self.groups.get_mut(&id) {
+                g.from_kmeans = true;
+            }
+            ids[spec_i.min(specs.len() - 1)] = id;
+        }
+        Ok(ids)
+    }
+
+    /// Removes `uav` from its group (removing the group when it empties).
+    fn detach(&mut self, uav: UavId) {
+        let Some(u) = self.uavs.get_mut(&uav) else { return };
+        let Some(gid) = u.group.take() else { return };
+        u.in_formation = false;
+        u.backtrack = None;
+        if let Some(g) = self.groups.get_mut(&gid) {
+            g.members.retain(|m| *m != uav);
+            if g.members.is_empty() {
+                self.groups.remove(&gid);
+            }
+        }
+    }
+
+    /// A UAV has failed (lost link, crash): it leaves its group, which
+    /// regroups around the rest on the next tick.
+    pub fn fail(&mut self, uav: UavId) -> Result<(), SwarmError> {
+        if !self.uavs.contains_key(&uav) {
+            return Err(SwarmError::UnknownUav(uav));
+        }
+        self.detach(uav);
+        if let Some(u) = self.uavs.get_mut(&uav) {
+            u.status = UavStatus::Failed;
+        }
+        Ok(())
+    }
+
+    /// A UAV joins `group` (or the nearest group when `None`).
+    ///
+    /// It is pulled to the group's core at once but counts toward the core
+    /// only once within `formation_radius_m` of it, so the group does not
+    /// turn back for it.
+    pub fn join(&mut self, uav: UavId, group: Option<GroupId>) -> Result<GroupId, SwarmError> {
+        let u = self.uavs.get(&uav).ok_or(SwarmError::UnknownUav(uav))?;
+        if u.status == UavStatus::Failed {
+            return Err(SwarmError::UavFailed(uav));
+        }
+        let gid = match group {
+            Some(g) => {
+                if !self.groups.contains_key(&g) {
+                    return Err(SwarmError::UnknownGroup(g));
+                }
+                g
+            }
+            None => {
+                let pos = u.last_pos;
+                self.groups
+                    .values()
+                    .filter(|g| !g.members.contains(&uav))
+                    .min_by(|a, b| {
+                        let da = pos.map_or(0.0, |p| (a.core - p).norm());
+                        let db = pos.map_or(0.0, |p| (b.core - p).norm());
+                        da.total_cmp(&db).then(a.id.cmp(&b.id))
+                    })
+                    .map(|g| g.id)
+                    .or(u.group)
+                    .ok_or_else(|| SwarmError::Invalid("there is no group to join".into()))?
+            }
+        };
+        if self.uavs.get(&uav).and_then(|u| u.group) == Some(gid) {
+            return Ok(gid);
+        }
+        self.detach(uav);
+        if let Some(g) = self.groups.get_mut(&gid) {
+            g.members.push(uav);
+            g.members.sort_unstable();
+        }
+        if let Some(u) = self.uavs.get_mut(&uav) {
+            u.status = UavStatus::Active;
+            u.group = Some(gid);
+            u.in_formation = false;
+            u.backtrack = None;
+        }
+        Ok(gid)
+    }
+
+    /// Sends `uavs` to `target`: they leave their groups and form a new group
+    /// with its own core.
+    pub fn dispatch(&mut self, uavs: &[UavId], target: Vec2) -> Result<GroupId, SwarmError> {
+        check_target(target)?;
+        if uavs.is_empty() {
+            return Err(SwarmError::Invalid("dispatch needs at least one UAV".into()));
+        }
+        let mut alt = None;
+        for id in uavs {
+            let u = self.uavs.get(id).ok_or(SwarmError::UnknownUav(*id))?;
+            if u.status == UavStatus::Failed {
+                return Err(SwarmError::UavFailed(*id));
+            }
+            if alt.is_none() {
+                alt = u.group.and_then(|g| self.groups.get(&g)).map(|g| g.cruise_alt_m);
+            }
+        }
+        let cruise_alt_m = alt.unwrap_or(self.params.default_cruise_alt_m);
+        self.add_group(GroupSpec { members: uavs.to_vec(), target, cruise_alt_m })
+    }
+
+    /// A UAV leaves the swarm under control (operator release, preemption).
+    pub fn release(&mut self, uav: UavId) -> Result<(), SwarmError> {
+        let u = self.uavs.get(&uav).ok_or(SwarmError::UnknownUav(uav))?;
+        if u.status == UavStatus::Failed {
+            return Err(SwarmError::UavFailed(uav));
+        }
+        self.detach(uav);
+        if let Some(u) = self.uavs.get_mut(&uav) {
+            u.status = UavStatus::Released;
+        }
+        Ok(())
+    }
+
+    /// Gives `group` a new target.
+    pub fn set_target(&mut self, group: GroupId, target: Vec2) -> Result<(), SwarmError> {
+        check_target(target)?;
+        let g = self.groups.get_mut(&group).ok_or(SwarmError::UnknownGroup(group))?;
+        g.target = target;
+        g.reset_stall();
+        g.arrived = false;
+        Ok(())
+    }
+
+    /// Changes a group's cruise altitude, metres up.
+    pub fn set_cruise_alt(&mut self, group: GroupId, cruise_alt_m: f64) -> Result<(), SwarmError> {
+        if !(cruise_alt_m.is_finite() && cruise_alt_m > 0.0) {
+            return Err(SwarmError::Invalid(format!("cruise altitude {cruise_alt_m} m must be positive")));
+        }
+        let g = self.groups.get_mut(&group).ok_or(SwarmError::UnknownGroup(group))?;
+        g.cruise_alt_m = cruise_alt_m;
+        Ok(())
+    }
+
+    pub(super) fn recluster(&mut self, states: &[UavState], pos: &[Option<Vec2>]) {
+        let kg: Vec<GroupId> = self.groups.values().filter(|g| g.from_kmeans).map(|g| g.id).collect();
+        if kg.len() < 2 {
+            return;
+        }
+        let mut ids = Vec::new();
+        let mut pts = Vec::new();
+        for (s, p) in states.iter().zip(pos) {
+            let (Some(u), Some(p)) = (self.uavs.get(&s.id), p) else { continue };
+            if u.status == UavStatus::Active
+                && u.group.is_some_and(|g| kg.contains(&g))
+                && u.backtrack.is_none()
+            {
+                ids.push(s.id);
+                pts.push(*p);
+            }
+        }
+        if pts.len() < kg.len() {
+            return;
+        }
+        let cores: Vec<Vec2> = kg.iter().filter_map(|g| self.groups.get(g).map(|g| g.core)).collect();
+        let c = kmeans::kmeans(&pts, kg.len(), self.params.kmeans_seed, Some(&cores), 50);
+        let m = kmeans::match_labels(&cores, &c.centroids);
+        for (id, &l) in ids.iter().zip(&c.labels) {
+            let Some(&new_g) = m.get(l).and_then(|&old| kg.get(old)) else { continue };
+            if self.group_of(*id) != Some(new_g) {
+                self.detach(*id);
+                if let Some(g) = self.groups.get_mut(&new_g) {
+                    g.members.push(*id);
+                    g.members.sort_unstable();
+                }
+                if let Some(u) = self.uavs.get_mut(id) {
+                    u.group = Some(new_g);
+                    u.status = UavStatus::Active;
+                    u.in_formation = true;
+                }
+            }
+        }
+    }
+}
+
+pub(super) fn check_target(t: Vec2) -> Result<(), SwarmError> {
+    if t.x.is_finite() && t.y.is_finite() && t.norm() < 1e9 {
+        Ok(())
+    } else {
+        Err(SwarmError::Invalid(format!("target [{}, {}] is not a usable point", t.x, t.y)))
+    }
+}
