@@ -13,7 +13,7 @@ use crate::frame::Vec2;
 /// `v.floor() as i64` (saturating, NaN to 0) without a call into libm
 /// (the baseline x86-64 target has no rounding instruction).
 #[inline]
-pub(super) fn floor_i64(v: f64) -> i64 {
+fn floor_i64(v: f64) -> i64 {
     let t = v as i64;
     if (t as f64) > v {
         t.saturating_sub(1)
@@ -36,55 +36,55 @@ pub(super) fn floor_i64(v: f64) -> i64 {
 /// by ascending x, then ascending y, then ascending UAV index within a cell.
 #[derive(Debug, Clone, Default)]
 pub(super) struct NeighbourGrid {
-    pub(super) cell_m: f64,
-    pub(super) dense: bool,
-    pub(super) x0: i64,
-    pub(super) y0: i64,
-    pub(super) nx: usize,
-    pub(super) ny: usize,
+    cell_m: f64,
+    dense: bool,
+    x0: i64,
+    y0: i64,
+    nx: usize,
+    ny: usize,
     /// Dense: first slot of each cell (len nx * ny + 1).
-    pub(super) start: Vec<u32>,
+    start: Vec<u32>,
     /// Dense: scratch cursor of the counting sort (len nx * ny).
-    pub(super) cursor: Vec<u32>,
+    cursor: Vec<u32>,
     /// Per slot (cell order): the UAV's index in the tick's states.
-    pub(super) order: Vec<u32>,
+    order: Vec<u32>,
     /// Per slot: the UAV's position.
-    pub(super) pts: Vec<Vec2>,
+    pts: Vec<Vec2>,
     /// Per UAV (state index): its cell, or None without a usable position.
-    pub(super) cells: Vec<Option<(i64, i64)>>,
+    cells: Vec<Option<(i64, i64)>>,
     /// Sparse: per slot, its cell (sorted), and the sort's scratch.
-    pub(super) keys: Vec<(i64, i64)>,
-    pub(super) sort: Vec<(i64, i64, u32)>,
+    keys: Vec<(i64, i64)>,
+    sort: Vec<(i64, i64, u32)>,
     /// Per slot: the UAV's velocity (made finite), for the pair brake.
-    pub(super) vel: Vec<Vec2>,
+    vel: Vec<Vec2>,
     /// Per slot: squared distance from which on this UAV's brake cannot
     /// bind on a neighbour, whatever the direction (see `set_cuts`).
-    pub(super) brake_sq: Vec<f64>,
+    brake_sq: Vec<f64>,
     /// Per slot: squared distance from which on the UAV neither repels nor
     /// brakes a neighbour (at most the query reach squared).
-    pub(super) cut_sq: Vec<f64>,
+    cut_sq: Vec<f64>,
     /// The largest of `cut_sq`: no UAV matters to a neighbour farther than
     /// its square root this tick, so queries are clipped to it.
-    pub(super) max_cut_sq: f64,
+    max_cut_sq: f64,
     /// Per UAV (state index): its slot, or `u32::MAX` without a position.
-    pub(super) slot_of: Vec<u32>,
+    slot_of: Vec<u32>,
     /// Per slot: the UAV's position in cell units (`pos / cell_m`, the
     /// quotient its cell came from), so a query divides nothing; `quot`
     /// the same per state (zero without a position).
-    pub(super) pts_cell: Vec<Vec2>,
-    pub(super) quot: Vec<Vec2>,
+    pts_cell: Vec<Vec2>,
+    quot: Vec<Vec2>,
     /// Per slot: the inter-UAV repulsion on it, summed by `pair_pass` in
     /// visiting order.
-    pub(super) acc: Vec<Vec2>,
+    acc: Vec<Vec2>,
     /// Per slot: its pair brakes `(e, bound)` in ascending neighbour state
     /// index, at `brakes[brake_start[k]..brake_start[k + 1]]`.
-    pub(super) brakes: Vec<(Vec2, f64)>,
-    pub(super) brake_start: Vec<u32>,
+    brakes: Vec<(Vec2, f64)>,
+    brake_start: Vec<u32>,
     /// `pair_pass` scratch: `(owner slot, neighbour, e, bound)` as found,
     /// and the same ordered by neighbour.
-    pub(super) found: Vec<(u32, u32, Vec2, f64)>,
-    pub(super) by_j: Vec<(u32, u32, Vec2, f64)>,
-    pub(super) count_j: Vec<u32>,
+    found: Vec<(u32, u32, Vec2, f64)>,
+    by_j: Vec<(u32, u32, Vec2, f64)>,
+    count_j: Vec<u32>,
 }
 
 /// The tick's constants of the pair terms (repulsion and pair brake) that
@@ -102,7 +102,7 @@ pub(super) struct PairLaw {
 
 impl NeighbourGrid {
     /// A position in cell units, `p / cell_m`: its cell is the floor.
-    pub(super) fn quotient(&self, p: Vec2) -> Vec2 {
+    fn quotient(&self, p: Vec2) -> Vec2 {
         Vec2::new(p.x / self.cell_m, p.y / self.cell_m)
     }
 
@@ -223,8 +223,23 @@ impl NeighbourGrid {
         self.max_cut_sq = max_cut_sq;
     }
 
+    /// What the pair pass found for the UAV of state index `i` (which has
+    /// a position): the repulsion on it, and the range of its pair brakes
+    /// for [`Self::brakes`].
+    #[inline]
+    pub(super) fn pair_terms(&self, i: usize) -> (Vec2, (usize, usize)) {
+        let k = self.slot_of[i] as usize;
+        (self.acc[k], (self.brake_start[k] as usize, self.brake_start[k + 1] as usize))
+    }
+
+    /// The pair brakes `(e, bound)` at `a..b` (a range from `pair_terms`).
+    #[inline]
+    pub(super) fn brakes(&self, a: usize, b: usize) -> &[(Vec2, f64)] {
+        &self.brakes[a..b]
+    }
+
     /// How far a query must look this tick, metres (see `max_cut_sq`).
-    pub(super) fn query_reach_m(&self) -> f64 {
+    fn query_reach_m(&self) -> f64 {
         self.max_cut_sq.sqrt()
     }
 
@@ -232,7 +247,7 @@ impl NeighbourGrid {
     /// around coordinate `u` (in cells) touches, within the 3 x 3 block
     /// around cell `c` (widened by a rounding margin: an extra cell only
     /// costs a scan).
-    pub(super) fn axis_range(u: f64, w: f64, c: i64) -> (i64, i64) {
+    fn axis_range(u: f64, w: f64, c: i64) -> (i64, i64) {
         let (lo3, hi3) = (c.saturating_sub(1), c.saturating_add(1));
         if !(w.is_finite() && w >= 0.0) {
             return (lo3, hi3);
@@ -243,7 +258,7 @@ impl NeighbourGrid {
 
     /// The runs of slots `a..b` (at most three, ascending) holding the UAVs
     /// of the cells around slot `k` that a reach of `w` cells touches.
-    pub(super) fn runs(&self, k: usize, w: f64) -> ([(usize, usize); 3], usize) {
+    fn runs(&self, k: usize, w: f64) -> ([(usize, usize); 3], usize) {
         let mut out = [(0, 0); 3];
         let mut n = 0;
         let Some((cx, cy)) = self.cells[self.order[k] as usize] else { return (out, 0) };

@@ -2,92 +2,95 @@
 //! disturbance mu_t (eq. 29)" and "Local minima: backtracking-filling
 //! (Section III-E)"): arrival, trails, stall detection, mu_t and the
 //! sweeping nudge, the fill decision and placement, the backtrack. Apart
-//! because it is the one part of the controller with memory across ticks.
+//! because it is the one part of the controller with memory across ticks;
+//! its state is split by concern ([`Stall`], [`GroupBacktrack`],
+//! [`FillBook`]) and its logic borrows the parameters and the world beside
+//! the group ([`GroupEnv`]) instead of cloning them.
 
-use super::minimum::{obstacle_coverage, segment_free};
-use super::{Fill, GroupId, GroupPhase, Swarm, UavId, UavState};
+use super::minimum::{backtrack_point, corridor_survives, obstacle_coverage, segment_free};
+use super::table::UavTable;
+use super::{ControllerParams, Fill, GroupId, GroupPhase, Swarm, UavId, UavState};
 use crate::frame::Vec2;
-use crate::world::ObstacleId;
+use crate::world::World;
 use std::collections::VecDeque;
 
+/// Legs of the sweeping nudge (see `Group::sweep`) after which a sparse
+/// spot may be filled too.
+const SWEEP_LEGS_BEFORE_FILL: u32 = 4;
+
+/// One group: its mission, its formation as of the last tick, and its
+/// local-minimum state.
 #[derive(Debug, Clone)]
 pub(super) struct Group {
     pub(super) id: GroupId,
+    /// Its members, ascending.
     pub(super) members: Vec<UavId>,
     pub(super) target: Vec2,
     pub(super) cruise_alt_m: f64,
-    pub(super) core: Vec2,
-    pub(super) n_formation: usize,
-    pub(super) mu_t: f64,
-    pub(super) phase: GroupPhase,
-    /// (t, best distance to target so far, core) over the stall window.
-    pub(super) progress: VecDeque<(f64, f64, Vec2)>,
-    pub(super) best_rho: f64,
-    pub(super) stalled_since: Option<f64>,
-    /// best_rho when the current stall began.
-    pub(super) stall_rho: f64,
-    /// Side switches of the current stall.
-    pub(super) sweep_k: u32,
-    /// Obstacle coverage around the lead member at the last probe.
-    pub(super) coverage: f64,
-    pub(super) cap_since: Option<f64>,
-    pub(super) nudge_sign: f64,
-    /// Where the last stall began and which way it nudged.
-    pub(super) last_stall: Option<(Vec2, f64)>,
-    pub(super) fills_placed: u32,
+    /// Formed by k-means, so re-clustered with the other such groups.
     pub(super) from_kmeans: bool,
-    pub(super) backtrack_since: Option<f64>,
-    pub(super) backtrack_fill: Option<ObstacleId>,
-    /// Centres of the fills the current backtrack backs away from.
-    pub(super) backtrack_centers: Vec<Vec2>,
-    pub(super) fill_retry_after_s: f64,
-    pub(super) last_probe_s: f64,
+    /// The virtual core: the centroid of the members in formation.
+    pub(super) core: Vec2,
+    /// How many members the core is the centroid of.
+    pub(super) n_formation: usize,
+    /// The members' obstacle forces summed over the last tick (which side
+    /// a stall nudges to).
     pub(super) obstacle_sum: Vec2,
     pub(super) arrived: bool,
+    pub(super) phase: GroupPhase,
+    /// Stall detection, the disturbance and the nudge.
+    pub(super) stall: Stall,
+    /// The backtrack under way (paper step 4), if any.
+    pub(super) backtrack: Option<GroupBacktrack>,
+    /// What this group's stalls filled, and when it may try again.
+    pub(super) fill: FillBook,
 }
 
-impl Group {
-    pub(super) fn new(id: GroupId, members: Vec<UavId>, target: Vec2, cruise_alt_m: f64) -> Self {
-        Self {
-            id,
-            members,
-            target,
-            cruise_alt_m,
-            core: target,
-            n_formation: 0,
-            mu_t: 0.0,
-            phase: GroupPhase::Forming,
-            progress: VecDeque::new(),
-            best_rho: f64::INFINITY,
-            stalled_since: None,
-            stall_rho: f64::INFINITY,
-            sweep_k: 0,
-            coverage: 0.0,
-            cap_since: None,
-            nudge_sign: 1.0,
-            last_stall: None,
-            fills_placed: 0,
-            from_kmeans: false,
-            backtrack_since: None,
-            backtrack_fill: None,
-            backtrack_centers: Vec::new(),
-            fill_retry_after_s: f64::NEG_INFINITY,
-            last_probe_s: f64::NEG_INFINITY,
-            obstacle_sum: Vec2::zeros(),
-            arrived: false,
-        }
-    }
-
-    pub(super) fn reset_stall(&mut self) {
-        self.progress.clear();
-        self.best_rho = f64::INFINITY;
-        self.stalled_since = None;
-        self.cap_since = None;
-        self.mu_t = 0.0;
-        self.coverage = 0.0;
-    }
+/// Stall detection over the window, the disturbance mu_t (eq. 29) and the
+/// tangential nudge; also the last probe of the surroundings.
+#[derive(Debug, Clone)]
+pub(super) struct Stall {
+    /// Disturbance weight mu_t.
+    pub(super) mu_t: f64,
+    /// (t, best distance to target so far, core) over the stall window.
+    progress: VecDeque<(f64, f64, Vec2)>,
+    best_rho: f64,
+    /// When the current stall began.
+    pub(super) since: Option<f64>,
+    /// `best_rho` when the current stall began.
+    start_rho: f64,
+    /// Side switches of the current stall.
+    sweep_k: u32,
+    /// Obstacle coverage around the lead member at the last probe.
+    coverage: f64,
+    /// Since when mu_t has been at its cap (or the current sweep leg began).
+    cap_since: Option<f64>,
+    /// Which side the nudge pushes to, +1 or -1.
+    pub(super) nudge_sign: f64,
+    /// Where the last stall began and which way it nudged.
+    last: Option<(Vec2, f64)>,
+    last_probe_s: f64,
 }
 
+/// A group's backtrack under way.
+#[derive(Debug, Clone)]
+pub(super) struct GroupBacktrack {
+    /// When it began, seconds.
+    since: f64,
+    /// Centres of the fills it backs away from.
+    centers: Vec<Vec2>,
+}
+
+/// A group's fill bookkeeping.
+#[derive(Debug, Clone)]
+pub(super) struct FillBook {
+    /// Fills this group's stalls placed.
+    pub(super) placed: u32,
+    /// No fill is tried before this time, seconds (after one found nothing).
+    retry_after_s: f64,
+}
+
+/// One member's backtrack (paper step 4), kept with the member.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct Backtrack {
     /// The member's own backtrack point (paper step 4).
@@ -100,258 +103,282 @@ pub(super) struct Backtrack {
     pub(super) done: bool,
 }
 
-/// Legs of the sweeping nudge (see `Swarm::update_group`) after which a
-/// sparse spot may be filled too.
-pub(super) const SWEEP_LEGS_BEFORE_FILL: u32 = 4;
+/// What a group's logic works on besides the group: the swarm's other
+/// fields, borrowed apart from its groups.
+pub(super) struct GroupEnv<'a> {
+    pub(super) p: &'a ControllerParams,
+    pub(super) world: &'a mut World,
+    pub(super) uavs: &'a mut UavTable,
+    pub(super) fills: &'a mut Vec<Fill>,
+    pub(super) fills_refused: &'a mut u32,
+}
 
-impl Swarm {
-    pub(super) fn update_group(
+impl Stall {
+    fn new() -> Self {
+        Self {
+            mu_t: 0.0,
+            progress: VecDeque::new(),
+            best_rho: f64::INFINITY,
+            since: None,
+            start_rho: f64::INFINITY,
+            sweep_k: 0,
+            coverage: 0.0,
+            cap_since: None,
+            nudge_sign: 1.0,
+            last: None,
+            last_probe_s: f64::NEG_INFINITY,
+        }
+    }
+
+    /// Forgets the window and ends any stall (progress, a new target, a
+    /// backtrack done).
+    fn reset(&mut self) {
+        self.progress.clear();
+        self.best_rho = f64::INFINITY;
+        self.end();
+    }
+
+    /// Ends any stall (mu_t back to zero), keeping the window.
+    fn end(&mut self) {
+        self.since = None;
+        self.cap_since = None;
+        self.mu_t = 0.0;
+        self.coverage = 0.0;
+    }
+
+    /// A stall begins at `core`: which way to nudge.
+    fn begin(
         &mut self,
+        p: &ControllerParams,
         gid: GroupId,
-        members: &[usize],
-        states: &[UavState],
-        pos: &[Option<Vec2>],
         t: f64,
-        dt: f64,
+        core: Vec2,
+        target: Vec2,
+        obstacle_sum: Vec2,
     ) {
-        let p = self.params.clone();
-        let Some(g) = self.groups.get_mut(&gid) else { return };
-        let present: Vec<(UavId, Vec2)> =
-            members.iter().filter_map(|&i| pos[i].map(|q| (states[i].id, q))).collect();
-        if present.is_empty() {
+        self.since = Some(t);
+        self.start_rho = self.best_rho;
+        self.sweep_k = 0;
+        let a = target - core;
+        let perp = Vec2::new(-a.y, a.x);
+        let s = perp.dot(&obstacle_sum);
+        let sign = if s.abs() > 1e-9 { s.signum() } else { 1.0 };
+        // Stalling again where the last stall was (after a fill, or a nudge
+        // that led nowhere): try the other side, so repeated stalls explore
+        // both ways round.
+        self.nudge_sign = match self.last {
+            Some((at, last)) if (at - core).norm() <= 2.0 * p.backtrack_radius_m => -last,
+            _ => sign,
+        };
+        self.last = Some((core, self.nudge_sign));
+        tracing::debug!(
+            group = gid,
+            t_s = t,
+            x = core.x,
+            y = core.y,
+            nudge_sign = self.nudge_sign,
+            "stalled"
+        );
+    }
+}
+
+impl Group {
+    /// A new group, forming, with no stall history.
+    pub(super) fn new(id: GroupId, members: Vec<UavId>, target: Vec2, cruise_alt_m: f64) -> Self {
+        Self {
+            id,
+            members,
+            target,
+            cruise_alt_m,
+            from_kmeans: false,
+            core: target,
+            n_formation: 0,
+            obstacle_sum: Vec2::zeros(),
+            arrived: false,
+            phase: GroupPhase::Forming,
+            stall: Stall::new(),
+            backtrack: None,
+            fill: FillBook { placed: 0, retry_after_s: f64::NEG_INFINITY },
+        }
+    }
+
+    /// Forgets the stall window (see [`Stall::reset`]).
+    pub(super) fn reset_stall(&mut self) {
+        self.stall.reset();
+    }
+
+    /// One tick of the group's logic, for its `present` members (id and
+    /// position): arrival, trails, backtrack, stall, fill, sweep, phase.
+    fn update(&mut self, env: &mut GroupEnv<'_>, present: &[(UavId, Vec2)], t: f64, dt: f64) {
+        let p = env.p;
+        self.arrived = present.iter().all(|(_, q)| (q - self.target).norm() <= p.arrival_radius_m);
+        // Trails (not while backing along them).
+        if self.backtrack.is_none() {
+            record_trails(env.uavs, p, present);
+        }
+        if self.advance_backtrack(env, present, t) {
+            self.phase = GroupPhase::Backtracking;
             return;
         }
-        g.arrived = present.iter().all(|(_, q)| (q - g.target).norm() <= p.arrival_radius_m);
+        self.detect_stall(p, t, dt);
+        if let Some(dense) = self.wants_fill(p, env.world, present, t) {
+            self.try_fill(env, present, t, dense);
+        }
+        self.sweep(p, t);
+        self.phase = self.current_phase(p, env.uavs, present);
+    }
 
-        // Trails (not while backing along them).
-        if g.backtrack_since.is_none() {
-            for (id, q) in &present {
-                if let Some(u) = self.uavs.get_mut(id) {
-                    if u.trail.back().map_or(true, |b| (b - q).norm() >= p.trail_spacing_m) {
-                        u.trail.push_back(*q);
-                        while u.trail.len() > p.trail_max_points.max(2) {
-                            u.trail.pop_front();
-                        }
-                    }
+    /// The backtrack's progress, member by member; true while the group is
+    /// still backing off (false with no backtrack, or once it has ended and
+    /// the group resumes).
+    fn advance_backtrack(&mut self, env: &mut GroupEnv<'_>, present: &[(UavId, Vec2)], t: f64) -> bool {
+        let Some(bt) = self.backtrack.as_ref() else { return false };
+        let p = env.p;
+        let mut all_done = true;
+        for (id, q) in present {
+            let Some(u) = env.uavs.get_mut(id) else { continue };
+            let Some(b) = u.backtrack.as_mut() else { continue };
+            advance_member(b, &u.trail, q, &bt.centers, p, env.world, self.cruise_alt_m);
+            all_done &= b.done;
+        }
+        if !(all_done || t - bt.since > p.backtrack_timeout_s) {
+            return true;
+        }
+        for (id, _) in present {
+            if let Some(u) = env.uavs.get_mut(id) {
+                if let Some(b) = u.backtrack.take() {
+                    u.trail.truncate(b.next_index.min(b.target_index) + 1);
                 }
             }
         }
+        self.backtrack = None;
+        self.reset_stall();
+        tracing::debug!(group = self.id, t_s = t, "backtracking done, resuming");
+        false
+    }
 
-        // Backtracking progress.
-        if let Some(since) = g.backtrack_since {
-            let centers = g.backtrack_centers.clone();
-            let mut all_done = true;
-            for (id, q) in &present {
-                let Some(u) = self.uavs.get_mut(id) else { continue };
-                let Some(b) = u.backtrack.as_mut() else { continue };
-                // Progress: the trail point nearest the member, searched
-                // back from where it was (at most 1024 points per tick). A
-                // member pushed off its trail by its neighbours still
-                // progresses; a 1.5 m "reached the waypoint" test never
-                // fired for a member pushed past it.
-                let lo = b.aim_index.min(b.next_index).max(b.next_index.saturating_sub(1024));
-                let mut best = (b.next_index, f64::INFINITY);
-                for i in (lo..=b.next_index).rev() {
-                    if let Some(w) = u.trail.get(i) {
-                        let d = (w - q).norm();
-                        if d < best.1 {
-                            best = (i, d);
-                        }
-                    }
-                }
-                b.next_index = best.0;
-                // Done at its own backtrack point, and only once actually
-                // out of the fills' way (R2 from each, less a trail step):
-                // a trail crossing itself near the fills (a stall dithers
-                // in front of a trap) must not end the backtrack there,
-                // which made the next stall, and fill, land on the near
-                // side of this one, chaining fills back toward the start.
-                let tol_m = 1.5 * p.trail_spacing_m.max(1.0);
-                let out = centers.iter().all(|c| (q - c).norm() >= p.backtrack_radius_m - tol_m);
-                b.done |= (b.next_index <= b.target_index && out) || b.next_index == 0 || u.trail.is_empty();
-                // Aim: the oldest point up to its own backtrack point in
-                // straight, free view (cutting the trail's loops: a stall
-                // bounces back and forth; at most 16 probes per tick), and
-                // at least `goal_saturation_m` back along the trail, so the
-                // member backs off with the attraction's full pull: not a
-                // spring to a point a metre away, which the repulsion of a
-                // neighbour a formation spacing off outweighs, and which
-                // slows the last metres before the backtrack point to a
-                // crawl. The aim may lie beyond the member's own point: it
-                // keeps giving way along its trail until every member has
-                // reached its own (the group backs off together; a member
-                // holding at its point blocked the members backing behind
-                // it until the backtrack timed out).
-                let mut aim = b.next_index;
-                if !b.done && b.next_index > b.target_index {
-                    let span = b.next_index - b.target_index;
-                    let stride = span.div_ceil(16).max(1);
-                    let mut k = b.target_index;
-                    while k < b.next_index {
-                        if let Some(w) = u.trail.get(k) {
-                            let margin = 0.5 * p.min_clearance_m;
-                            if segment_free(&self.world, *q, *w, g.cruise_alt_m, margin) {
-                                aim = k;
-                                break;
-                            }
-                        }
-                        k += stride;
-                    }
-                }
-                while aim > 0 && u.trail.get(aim).is_some_and(|w| (w - q).norm() < p.goal_saturation_m) {
-                    aim -= 1;
-                }
-                b.aim_index = aim;
-                all_done &= b.done;
-            }
-            if all_done || t - since > p.backtrack_timeout_s {
-                for (id, _) in &present {
-                    if let Some(u) = self.uavs.get_mut(id) {
-                        if let Some(b) = u.backtrack.take() {
-                            u.trail.truncate(b.next_index.min(b.target_index) + 1);
-                        }
-                    }
-                }
-                g.backtrack_since = None;
-                g.backtrack_fill = None;
-                g.reset_stall();
-                tracing::debug!(group = gid, t_s = t, "backtracking done, resuming");
-            } else {
-                g.phase = GroupPhase::Backtracking;
-                return;
-            }
+    /// Stall detection over the window (eq. 29, with the sign fixed), and
+    /// mu_t's ramp while stalled.
+    fn detect_stall(&mut self, p: &ControllerParams, t: f64, dt: f64) {
+        let rho = (self.core - self.target).norm();
+        let s = &mut self.stall;
+        if self.arrived || rho < p.arrival_radius_m {
+            s.reset();
+            return;
         }
-
-        // Stall detection over the window (eq. 29, with the sign fixed).
-        let rho = (g.core - g.target).norm();
-        if g.arrived || rho < p.arrival_radius_m {
-            g.reset_stall();
+        // Net progress is the improvement of the best distance reached:
+        // bouncing off a wall and coming back is not progress.
+        s.best_rho = s.best_rho.min(rho);
+        s.progress.push_back((t, s.best_rho, self.core));
+        while s.progress.len() >= 2 && s.progress[1].0 <= t - p.stall_window_s {
+            s.progress.pop_front();
+        }
+        let (t0, r0, _) = s.progress[0];
+        let span = t - t0;
+        if !(span >= 0.95 * p.stall_window_s && span > 0.0) {
+            return;
+        }
+        // v_0 never above 30% of the speed cap: a slow fleet is not stalled.
+        let v0 = p.stall_speed_mps.min(0.3 * p.v_max_mps);
+        // In dense surroundings a stall holds until real progress (see
+        // `stall_exit_m`).
+        let holds =
+            s.since.is_some() && s.coverage >= p.dense_coverage && s.start_rho - s.best_rho < p.stall_exit_m;
+        if r0 - s.best_rho < v0 * span || holds {
+            if s.since.is_none() {
+                s.begin(p, self.id, t, self.core, self.target, self.obstacle_sum);
+            }
+            if p.disturbance {
+                s.mu_t = (s.mu_t + p.mu_t_rate_per_s * dt).min(p.mu_t_max);
+                if s.mu_t >= p.mu_t_max {
+                    s.cap_since.get_or_insert(t);
+                }
+            }
         } else {
-            // Net progress is the improvement of the best distance reached:
-            // bouncing off a wall and coming back is not progress.
-            g.best_rho = g.best_rho.min(rho);
-            g.progress.push_back((t, g.best_rho, g.core));
-            while g.progress.len() >= 2 && g.progress[1].0 <= t - p.stall_window_s {
-                g.progress.pop_front();
-            }
-            let (t0, r0, _) = g.progress[0];
-            let span = t - t0;
-            if span >= 0.95 * p.stall_window_s && span > 0.0 {
-                // v_0 never above 30% of the speed cap: a slow fleet is not stalled.
-                let v0 = p.stall_speed_mps.min(0.3 * p.v_max_mps);
-                // In dense surroundings a stall holds until real progress
-                // (see `stall_exit_m`).
-                let holds = g.stalled_since.is_some()
-                    && g.coverage >= p.dense_coverage
-                    && g.stall_rho - g.best_rho < p.stall_exit_m;
-                if r0 - g.best_rho < v0 * span || holds {
-                    if g.stalled_since.is_none() {
-                        g.stalled_since = Some(t);
-                        g.stall_rho = g.best_rho;
-                        g.sweep_k = 0;
-                        let a = g.target - g.core;
-                        let perp = Vec2::new(-a.y, a.x);
-                        let s = perp.dot(&g.obstacle_sum);
-                        let sign = if s.abs() > 1e-9 { s.signum() } else { 1.0 };
-                        // Stalling again where the last stall was (after a
-                        // fill, or a nudge that led nowhere): try the other
-                        // side, so repeated stalls explore both ways round.
-                        g.nudge_sign = match g.last_stall {
-                            Some((at, last)) if (at - g.core).norm() <= 2.0 * p.backtrack_radius_m => -last,
-                            _ => sign,
-                        };
-                        g.last_stall = Some((g.core, g.nudge_sign));
-                        tracing::debug!(
-                            group = gid,
-                            t_s = t,
-                            x = g.core.x,
-                            y = g.core.y,
-                            nudge_sign = g.nudge_sign,
-                            "stalled"
-                        );
-                    }
-                    if p.disturbance {
-                        g.mu_t = (g.mu_t + p.mu_t_rate_per_s * dt).min(p.mu_t_max);
-                        if g.mu_t >= p.mu_t_max {
-                            g.cap_since.get_or_insert(t);
-                        }
-                    }
-                } else {
-                    g.stalled_since = None;
-                    g.cap_since = None;
-                    g.mu_t = 0.0;
-                    g.coverage = 0.0;
-                }
-            }
+            s.end();
         }
+    }
 
-        // Fill decision.
-        let mut want_fill = false;
-        let mut dense = true;
-        if p.fill && !g.arrived && t >= g.fill_retry_after_s {
-            if let Some(since) = g.stalled_since {
-                let held = if p.disturbance {
-                    g.cap_since.is_some_and(|c| t - c >= p.fill_hold_s)
-                } else {
-                    t - since >= p.mu_t_max / p.mu_t_rate_per_s.max(1e-9) + p.fill_hold_s
-                };
-                // Probe the lead member's surroundings once a second: a
-                // dense trap fills at once; the coverage also decides how
-                // the stall ends and where a fill after the cap may go.
-                let mut trapped = false;
-                if t - g.last_probe_s >= 1.0 {
-                    g.last_probe_s = t;
-                    let lead = present
-                        .iter()
-                        .min_by(|a, b| (a.1 - g.target).norm().total_cmp(&(b.1 - g.target).norm()))
-                        .map(|x| x.1)
-                        .unwrap_or(g.core);
-                    g.coverage = obstacle_coverage(&self.world, lead, g.cruise_alt_m, p.trap_probe_m);
-                    trapped = g.coverage >= p.trap_coverage;
+    /// The fill decision: `Some(dense)` when a stalled group should try a
+    /// fill now (`dense`: see `dense_coverage`). Probes the surroundings of
+    /// the lead member once a second while stalled.
+    fn wants_fill(
+        &mut self,
+        p: &ControllerParams,
+        world: &World,
+        present: &[(UavId, Vec2)],
+        t: f64,
+    ) -> Option<bool> {
+        if !(p.fill && !self.arrived && t >= self.fill.retry_after_s) {
+            return None;
+        }
+        let since = self.stall.since?;
+        let s = &mut self.stall;
+        let held = if p.disturbance {
+            s.cap_since.is_some_and(|c| t - c >= p.fill_hold_s)
+        } else {
+            t - since >= p.mu_t_max / p.mu_t_rate_per_s.max(1e-9) + p.fill_hold_s
+        };
+        // Probe the lead member's surroundings once a second: a dense trap
+        // fills at once; the coverage also decides how the stall ends and
+        // where a fill after the cap may go.
+        let mut trapped = false;
+        if t - s.last_probe_s >= 1.0 {
+            s.last_probe_s = t;
+            let target = self.target;
+            let lead = present
+                .iter()
+                .min_by(|a, b| (a.1 - target).norm().total_cmp(&(b.1 - target).norm()))
+                .map(|x| x.1)
+                .unwrap_or(self.core);
+            s.coverage = obstacle_coverage(world, lead, self.cruise_alt_m, p.trap_probe_m);
+            trapped = s.coverage >= p.trap_coverage;
+        }
+        // A group detouring around an obstacle is not trapped: it must have
+        // stayed within R1 of one spot over the window.
+        let n = s.progress.len().max(1) as f64;
+        let mean = s.progress.iter().fold(Vec2::zeros(), |a, x| a + x.2) / n;
+        let confined = s.progress.iter().all(|x| (x.2 - mean).norm() <= p.fill_radius_m);
+        // A spot the sweeping nudge has not left in its first legs (5 + 10
+        // + 20 + 40 s at the defaults) is a minimum the disturbance cannot
+        // solve (wedged between a wall end and a fill): it may be filled
+        // like a dense one.
+        let dense = s.coverage >= p.dense_coverage || s.sweep_k >= SWEEP_LEGS_BEFORE_FILL;
+        ((held || trapped) && confined).then_some(dense)
+    }
+
+    /// Still stalled at the cap (no fill, or a sparse spot): sweeps the
+    /// nudge from side to side, each leg twice as long as the last, so a
+    /// wall of any width is eventually rounded one way or the other.
+    fn sweep(&mut self, p: &ControllerParams, t: f64) {
+        let s = &mut self.stall;
+        if self.backtrack.is_none() && s.since.is_some() {
+            if let Some(c) = s.cap_since {
+                if t - c >= p.fill_hold_s * 2f64.powi(s.sweep_k.min(30) as i32) {
+                    s.nudge_sign = -s.nudge_sign;
+                    s.sweep_k += 1;
+                    s.cap_since = Some(t);
+                    tracing::debug!(t_s = t, sign = s.nudge_sign, k = s.sweep_k, "sweep flip");
                 }
-                // A group detouring around an obstacle is not trapped: it
-                // must have stayed within R1 of one spot over the window.
-                let n = g.progress.len().max(1) as f64;
-                let mean = g.progress.iter().fold(Vec2::zeros(), |a, x| a + x.2) / n;
-                let confined = g.progress.iter().all(|x| (x.2 - mean).norm() <= p.fill_radius_m);
-                // A spot the sweeping nudge has not left in its first
-                // legs (5 + 10 + 20 + 40 s at the defaults) is a minimum
-                // the disturbance cannot solve (wedged between a wall end
-                // and a fill): it may be filled like a dense one.
-                dense = g.coverage >= p.dense_coverage || g.sweep_k >= SWEEP_LEGS_BEFORE_FILL;
-                want_fill = (held || trapped) && confined;
             }
         }
-        if want_fill {
-            self.try_fill(gid, &present, t, dense);
-        }
-        let Some(g) = self.groups.get_mut(&gid) else { return };
-        // Still stalled at the cap (no fill, or a sparse spot): sweep the
-        // nudge from side to side, each leg twice as long as the last, so
-        // a wall of any width is eventually rounded one way or the other.
-        if g.backtrack_since.is_none() && g.stalled_since.is_some() {
-            if let Some(c) = g.cap_since {
-                if t - c >= p.fill_hold_s * 2f64.powi(g.sweep_k.min(30) as i32) {
-                    g.nudge_sign = -g.nudge_sign;
-                    g.sweep_k += 1;
-                    g.cap_since = Some(t);
-                    tracing::debug!(t_s = t, sign = g.nudge_sign, k = g.sweep_k, "sweep flip");
-                }
-            }
-        }
-        g.phase = if g.backtrack_since.is_some() {
+    }
+
+    /// What the group is doing, after this tick's logic.
+    fn current_phase(&self, p: &ControllerParams, uavs: &UavTable, present: &[(UavId, Vec2)]) -> GroupPhase {
+        if self.backtrack.is_some() {
             GroupPhase::Backtracking
-        } else if g.arrived {
+        } else if self.arrived {
             GroupPhase::Arrived
-        } else if g.stalled_since.is_some() {
+        } else if self.stall.since.is_some() {
             GroupPhase::Stalled
         } else if present.iter().any(|(id, q)| {
-            self.uavs.get(id).is_some_and(|u| !u.in_formation) || (q - g.core).norm() > p.formation_radius_m
+            uavs.get(id).is_some_and(|u| !u.in_formation) || (q - self.core).norm() > p.formation_radius_m
         }) {
             GroupPhase::Forming
         } else {
             GroupPhase::Cruising
-        };
+        }
     }
 
     /// Places fills for a stalled group and starts its backtracking. Paper,
@@ -375,10 +402,10 @@ impl Swarm {
     /// fills in place), or exceed the caps. In sparse surroundings (not
     /// `dense`, see `dense_coverage`) no fill goes within R2 of an earlier
     /// one: in front of a filled trap a fill only moves the minimum back.
-    pub(super) fn try_fill(&mut self, gid: GroupId, present: &[(UavId, Vec2)], t: f64, dense: bool) {
-        let p = self.params.clone();
-        let Some(g) = self.groups.get(&gid) else { return };
-        let (target, alt, core) = (g.target, g.cruise_alt_m, g.core);
+    fn try_fill(&mut self, env: &mut GroupEnv<'_>, present: &[(UavId, Vec2)], t: f64, dense: bool) {
+        let p = env.p;
+        let gid = self.id;
+        let (target, alt, core) = (self.target, self.cruise_alt_m, self.core);
         // Where a sparse spot may not be filled (see `dense_coverage`).
         let barred = |fills: &[Fill], q: Vec2| {
             !dense && fills.iter().any(|f| (f.center - q).norm() <= p.backtrack_radius_m)
@@ -403,11 +430,11 @@ impl Swarm {
                     continue; // its minimum is filled already
                 }
                 // In the APF updated with this episode's earlier fills.
-                match self.world.nearest(q, alt) {
+                match env.world.nearest(q, alt) {
                     Some((hit, d))
                         if d < p.rho0_obstacle_m
                             && (hit.closest - q).dot(&(target - q)) > 0.0
-                            && !barred(&self.fills, q) =>
+                            && !barred(env.fills, q) =>
                     {
                         hit.closest
                     }
@@ -416,8 +443,8 @@ impl Swarm {
             } else if considered == 0 {
                 // No member in formation in an obstacle's field: the obstacle
                 // point nearest the core, or the core.
-                match self.world.nearest(core, alt) {
-                    _ if barred(&self.fills, core) => break,
+                match env.world.nearest(core, alt) {
+                    _ if barred(env.fills, core) => break,
                     Some((hit, d)) if d < p.rho0_obstacle_m => hit.closest,
                     _ => core,
                 }
@@ -425,31 +452,8 @@ impl Swarm {
                 break;
             };
             considered += 1;
-            let area: f64 = self.fills.iter().map(|f| std::f64::consts::PI * f.radius_m * f.radius_m).sum();
-            let why = if self.fills.len() as u32 >= p.max_fills
-                || area + std::f64::consts::PI * r1 * r1 > p.max_fill_area_m2
-            {
-                Some("fill caps reached")
-            } else if (center - target).norm() <= r1 + p.arrival_radius_m {
-                Some("the fill would cover the goal")
-            } else {
-                let mut with: Vec<Vec2> = placed.clone();
-                with.push(center);
-                let start = present.iter().find_map(|(id, _)| {
-                    let u = self.uavs.get(id)?;
-                    let i = self.backtrack_point(&u.trail, &with, alt)?;
-                    u.trail.get(i).copied()
-                });
-                match start {
-                    None => Some("no trail to back along"),
-                    Some(start) if !self.corridor_survives(start, target, center, r1, alt) => {
-                        Some("the fill would seal the only corridor to the goal")
-                    }
-                    Some(_) => None,
-                }
-            };
-            if let Some(why) = why {
-                self.fills_refused += 1;
+            if let Some(why) = fill_refusal(env, present, &placed, center, target, alt) {
+                *env.fills_refused += 1;
                 tracing::debug!(
                     group = gid,
                     t_s = t,
@@ -460,13 +464,10 @@ impl Swarm {
                 );
                 continue;
             }
-            let obstacle = self.world.add_virtual_circle(center, r1);
-            self.fills.push(Fill { obstacle, center, radius_m: r1, group: gid, t_s: t });
+            let obstacle = env.world.add_virtual_circle(center, r1);
+            env.fills.push(Fill { obstacle, center, radius_m: r1, group: gid, t_s: t });
             placed.push(center);
-            if let Some(g) = self.groups.get_mut(&gid) {
-                g.fills_placed += 1;
-                g.backtrack_fill.get_or_insert(obstacle);
-            }
+            self.fill.placed += 1;
             tracing::debug!(
                 group = gid,
                 t_s = t,
@@ -477,23 +478,33 @@ impl Swarm {
             );
         }
         if placed.is_empty() {
-            if let Some(g) = self.groups.get_mut(&gid) {
-                g.fill_retry_after_s = t + 10.0;
-            }
+            self.fill.retry_after_s = t + 10.0;
             return;
         }
-        // Paper, step 4: each member back along its own path to the first
-        // point (newest first) at least R2 from every fill of this episode
-        // and, when possible, `backtrack_clearance_m` from every obstacle.
+        self.start_backtrack(env, present, placed, t);
+    }
+
+    /// Paper, step 4: each member back along its own path to the first
+    /// point (newest first) at least R2 from every fill of this episode
+    /// (`placed`) and, when possible, `backtrack_clearance_m` from every
+    /// obstacle.
+    fn start_backtrack(
+        &mut self,
+        env: &mut GroupEnv<'_>,
+        present: &[(UavId, Vec2)],
+        placed: Vec<Vec2>,
+        t: f64,
+    ) {
+        let alt = self.cruise_alt_m;
         let plans: Vec<(UavId, usize)> = present
             .iter()
             .filter_map(|(id, _)| {
-                let u = self.uavs.get(id)?;
-                Some((*id, self.backtrack_point(&u.trail, &placed, alt)?))
+                let u = env.uavs.get(id)?;
+                Some((*id, backtrack_point(env.world, env.p, &u.trail, &placed, alt)?))
             })
             .collect();
         for (id, idx) in plans {
-            if let Some(u) = self.uavs.get_mut(&id) {
+            if let Some(u) = env.uavs.get_mut(&id) {
                 let newest = u.trail.len().saturating_sub(1);
                 u.backtrack = Some(Backtrack {
                     target_index: idx,
@@ -503,10 +514,155 @@ impl Swarm {
                 });
             }
         }
-        if let Some(g) = self.groups.get_mut(&gid) {
-            g.backtrack_since = Some(t);
-            g.backtrack_centers = placed;
-            g.phase = GroupPhase::Backtracking;
+        self.backtrack = Some(GroupBacktrack { since: t, centers: placed });
+        self.phase = GroupPhase::Backtracking;
+    }
+}
+
+/// Why a fill at `center` is refused (after this episode's fills
+/// `placed`), or None: the caps, the goal covered, no trail to back along,
+/// the only corridor to the goal sealed.
+fn fill_refusal(
+    env: &GroupEnv<'_>,
+    present: &[(UavId, Vec2)],
+    placed: &[Vec2],
+    center: Vec2,
+    target: Vec2,
+    alt: f64,
+) -> Option<&'static str> {
+    let p = env.p;
+    let r1 = p.fill_radius_m;
+    let area: f64 = env.fills.iter().map(|f| std::f64::consts::PI * f.radius_m * f.radius_m).sum();
+    if env.fills.len() as u32 >= p.max_fills || area + std::f64::consts::PI * r1 * r1 > p.max_fill_area_m2 {
+        return Some("fill caps reached");
+    }
+    if (center - target).norm() <= r1 + p.arrival_radius_m {
+        return Some("the fill would cover the goal");
+    }
+    let mut with: Vec<Vec2> = placed.to_vec();
+    with.push(center);
+    let start = present.iter().find_map(|(id, _)| {
+        let u = env.uavs.get(id)?;
+        let i = backtrack_point(env.world, p, &u.trail, &with, alt)?;
+        u.trail.get(i).copied()
+    });
+    match start {
+        None => Some("no trail to back along"),
+        Some(start) if !corridor_survives(env.world, p, start, target, center, r1, alt) => {
+            Some("the fill would seal the only corridor to the goal")
         }
+        Some(_) => None,
+    }
+}
+
+/// Appends each present member's position to its trail, once it is
+/// `trail_spacing_m` from the last point (at most `trail_max_points`).
+fn record_trails(uavs: &mut UavTable, p: &ControllerParams, present: &[(UavId, Vec2)]) {
+    for (id, q) in present {
+        if let Some(u) = uavs.get_mut(id) {
+            if u.trail.back().map_or(true, |b| (b - q).norm() >= p.trail_spacing_m) {
+                u.trail.push_back(*q);
+                while u.trail.len() > p.trail_max_points.max(2) {
+                    u.trail.pop_front();
+                }
+            }
+        }
+    }
+}
+
+/// One member's backtrack progress at `q`: its nearest trail point, whether
+/// it is done, and the trail point it aims at. `centers`: the fills backed
+/// away from.
+fn advance_member(
+    b: &mut Backtrack,
+    trail: &VecDeque<Vec2>,
+    q: &Vec2,
+    centers: &[Vec2],
+    p: &ControllerParams,
+    world: &World,
+    alt: f64,
+) {
+    // Progress: the trail point nearest the member, searched back from
+    // where it was (at most 1024 points per tick). A member pushed off its
+    // trail by its neighbours still progresses; a 1.5 m "reached the
+    // waypoint" test never fired for a member pushed past it.
+    let lo = b.aim_index.min(b.next_index).max(b.next_index.saturating_sub(1024));
+    let mut best = (b.next_index, f64::INFINITY);
+    for i in (lo..=b.next_index).rev() {
+        if let Some(w) = trail.get(i) {
+            let d = (w - q).norm();
+            if d < best.1 {
+                best = (i, d);
+            }
+        }
+    }
+    b.next_index = best.0;
+    // Done at its own backtrack point, and only once actually out of the
+    // fills' way (R2 from each, less a trail step): a trail crossing itself
+    // near the fills (a stall dithers in front of a trap) must not end the
+    // backtrack there, which made the next stall, and fill, land on the
+    // near side of this one, chaining fills back toward the start.
+    let tol_m = 1.5 * p.trail_spacing_m.max(1.0);
+    let out = centers.iter().all(|c| (q - c).norm() >= p.backtrack_radius_m - tol_m);
+    b.done |= (b.next_index <= b.target_index && out) || b.next_index == 0 || trail.is_empty();
+    // Aim: the oldest point up to its own backtrack point in straight, free
+    // view (cutting the trail's loops: a stall bounces back and forth; at
+    // most 16 probes per tick), and at least `goal_saturation_m` back along
+    // the trail, so the member backs off with the attraction's full pull:
+    // not a spring to a point a metre away, which the repulsion of a
+    // neighbour a formation spacing off outweighs, and which slows the last
+    // metres before the backtrack point to a crawl. The aim may lie beyond
+    // the member's own point: it keeps giving way along its trail until
+    // every member has reached its own (the group backs off together; a
+    // member holding at its point blocked the members backing behind it
+    // until the backtrack timed out).
+    let mut aim = b.next_index;
+    if !b.done && b.next_index > b.target_index {
+        let span = b.next_index - b.target_index;
+        let stride = span.div_ceil(16).max(1);
+        let mut k = b.target_index;
+        while k < b.next_index {
+            if let Some(w) = trail.get(k) {
+                let margin = 0.5 * p.min_clearance_m;
+                if segment_free(world, *q, *w, alt, margin) {
+                    aim = k;
+                    break;
+                }
+            }
+            k += stride;
+        }
+    }
+    while aim > 0 && trail.get(aim).is_some_and(|w| (w - q).norm() < p.goal_saturation_m) {
+        aim -= 1;
+    }
+    b.aim_index = aim;
+}
+
+impl Swarm {
+    /// One tick of group `gid`'s logic, for its present `members` (state
+    /// indices into `states` and `pos`).
+    pub(super) fn update_group(
+        &mut self,
+        gid: GroupId,
+        members: &[usize],
+        states: &[UavState],
+        pos: &[Option<Vec2>],
+        t: f64,
+        dt: f64,
+    ) {
+        let Some(g) = self.groups.get_mut(&gid) else { return };
+        let present: Vec<(UavId, Vec2)> =
+            members.iter().filter_map(|&i| pos[i].map(|q| (states[i].id, q))).collect();
+        if present.is_empty() {
+            return;
+        }
+        let mut env = GroupEnv {
+            p: &self.params,
+            world: &mut self.world,
+            uavs: &mut self.uavs,
+            fills: &mut self.fills,
+            fills_refused: &mut self.fills_refused,
+        };
+        g.update(&mut env, &present, t, dt);
     }
 }

@@ -6,7 +6,7 @@
 //! world that the group's logic asks, testable without a swarm.
 
 use super::wavefront::{self, BoolRaster};
-use super::Swarm;
+use super::ControllerParams;
 use crate::frame::Vec2;
 use crate::world::{Aabb, World};
 use std::collections::VecDeque;
@@ -36,58 +36,68 @@ pub fn obstacle_coverage(world: &World, p: Vec2, alt_m: f64, range_m: f64) -> f6
     hit as f64 / RAYS as f64
 }
 
-impl Swarm {
-    /// A member's backtrack point: the newest point of its trail at least
-    /// R2 from every centre in `fills` and, when there is one,
-    /// `backtrack_clearance_m` from every obstacle; else the newest at
-    /// least R2 away; else the trail's oldest. None for an empty trail.
-    pub(super) fn backtrack_point(&self, trail: &VecDeque<Vec2>, fills: &[Vec2], alt: f64) -> Option<usize> {
-        if trail.is_empty() {
-            return None;
-        }
-        let p = &self.params;
-        let far = |q: &Vec2| fills.iter().all(|c| (q - c).norm() >= p.backtrack_radius_m);
-        let idx = (0..trail.len())
-            .rev()
-            .find(|&i| far(&trail[i]) && self.world.clearance(trail[i], alt) >= p.backtrack_clearance_m)
-            .or_else(|| (0..trail.len()).rev().find(|&i| far(&trail[i])))
-            .unwrap_or(0);
-        Some(idx)
+/// A member's backtrack point: the newest point of its trail at least
+/// R2 from every centre in `fills` and, when there is one,
+/// `backtrack_clearance_m` from every obstacle; else the newest at
+/// least R2 away; else the trail's oldest. None for an empty trail.
+pub(super) fn backtrack_point(
+    world: &World,
+    p: &ControllerParams,
+    trail: &VecDeque<Vec2>,
+    fills: &[Vec2],
+    alt: f64,
+) -> Option<usize> {
+    if trail.is_empty() {
+        return None;
     }
+    let far = |q: &Vec2| fills.iter().all(|c| (q - c).norm() >= p.backtrack_radius_m);
+    let idx = (0..trail.len())
+        .rev()
+        .find(|&i| far(&trail[i]) && world.clearance(trail[i], alt) >= p.backtrack_clearance_m)
+        .or_else(|| (0..trail.len()).rev().find(|&i| far(&trail[i])))
+        .unwrap_or(0);
+    Some(idx)
+}
 
-    /// Whether `goal` stays reachable from `start` with a circle (`center`,
-    /// `r`) added: a grid wavefront over the world's clearance around both.
-    pub(super) fn corridor_survives(&self, start: Vec2, goal: Vec2, center: Vec2, r: f64, alt: f64) -> bool {
-        let p = &self.params;
-        let margin = 2.0 * p.rho0_obstacle_m + r;
-        let lo = Vec2::new(start.x.min(goal.x).min(center.x), start.y.min(goal.y).min(center.y))
-            - Vec2::new(margin, margin);
-        let hi = Vec2::new(start.x.max(goal.x).max(center.x), start.y.max(goal.y).max(center.y))
-            + Vec2::new(margin, margin);
-        let ext = hi - lo;
-        let mut res = p.fill_check_resolution_m.max(0.1);
-        const MAX_CELLS: f64 = 250_000.0;
-        if ext.x * ext.y / (res * res) > MAX_CELLS {
-            res = (ext.x * ext.y / MAX_CELLS).sqrt();
-        }
-        let hw = p.corridor_half_width_m;
-        let occ = self.world.rasterize(Aabb::new(lo, hi), res, alt, hw);
-        let base = BoolRaster::from_occupancy(&occ);
-        let (w, h) = (base.width, base.height);
-        let mut with = base.clone();
-        for iy in 0..h {
-            for ix in 0..w {
-                if (with.center(ix, iy) - center).norm() < r + hw {
-                    with.blocked[iy * w + ix] = true;
-                }
+/// Whether `goal` stays reachable from `start` with a circle (`center`,
+/// `r`) added: a grid wavefront over the world's clearance around both.
+pub(super) fn corridor_survives(
+    world: &World,
+    p: &ControllerParams,
+    start: Vec2,
+    goal: Vec2,
+    center: Vec2,
+    r: f64,
+    alt: f64,
+) -> bool {
+    let margin = 2.0 * p.rho0_obstacle_m + r;
+    let lo = Vec2::new(start.x.min(goal.x).min(center.x), start.y.min(goal.y).min(center.y))
+        - Vec2::new(margin, margin);
+    let hi = Vec2::new(start.x.max(goal.x).max(center.x), start.y.max(goal.y).max(center.y))
+        + Vec2::new(margin, margin);
+    let ext = hi - lo;
+    let mut res = p.fill_check_resolution_m.max(0.1);
+    const MAX_CELLS: f64 = 250_000.0;
+    if ext.x * ext.y / (res * res) > MAX_CELLS {
+        res = (ext.x * ext.y / MAX_CELLS).sqrt();
+    }
+    let hw = p.corridor_half_width_m;
+    let occ = world.rasterize(Aabb::new(lo, hi), res, alt, hw);
+    let base = BoolRaster::from_occupancy(&occ);
+    let (w, h) = (base.width, base.height);
+    let mut with = base.clone();
+    for iy in 0..h {
+        for ix in 0..w {
+            if (with.center(ix, iy) - center).norm() < r + hw {
+                with.blocked[iy * w + ix] = true;
             }
         }
-        if wavefront::reachable(&with, start, goal) {
-            return true;
-        }
-        // Unreachable already without the fill: the fill cannot seal anything.
-        !wavefront::reachable(&base, start, goal)
     }
+    if wavefront::reachable(&with, start, goal) {
+        return true;
+    }
+    // Unreachable already without the fill: the fill cannot seal anything.
+    !wavefront::reachable(&base, start, goal)
 }
 
 /// Whether the straight segment `a`-`b` stays `margin_m` clear of every

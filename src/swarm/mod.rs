@@ -43,13 +43,12 @@ pub use types::{
     TickMethod, UavId, UavSnapshot, UavState, UavStatus,
 };
 
-use crate::frame::Vec2;
-use crate::world::{ObstacleHit, World};
+use crate::world::World;
 use grid::NeighbourGrid;
 use group::Group;
 use std::collections::BTreeMap;
 use table::UavTable;
-use tick::{Pending, TickScratch};
+use tick::TickScratch;
 
 /// The swarm: every group, its core and its target, and the world it flies in.
 #[derive(Debug, Clone)]
@@ -65,10 +64,6 @@ pub struct Swarm {
     last_recluster_s: f64,
     method: TickMethod,
     grid: NeighbourGrid,
-    hits: Vec<ObstacleHit>,
-    brakes: Vec<(Vec2, f64)>,
-    pair_brakes: Vec<(usize, Vec2, f64)>,
-    pending: Vec<Pending>,
     scratch: TickScratch,
 }
 
@@ -88,10 +83,6 @@ impl Swarm {
             last_recluster_s: f64::NEG_INFINITY,
             method: TickMethod::default(),
             grid: NeighbourGrid::default(),
-            hits: Vec::new(),
-            brakes: Vec::new(),
-            pair_brakes: Vec::new(),
-            pending: Vec::new(),
             scratch: TickScratch::default(),
         }
     }
@@ -159,9 +150,9 @@ impl Swarm {
                 core: g.core,
                 target: g.target,
                 cruise_alt_m: g.cruise_alt_m,
-                mu_t: g.mu_t,
+                mu_t: g.stall.mu_t,
                 phase: g.phase,
-                fills_placed: g.fills_placed,
+                fills_placed: g.fill.placed,
             })
             .collect();
         let mut ids: Vec<UavId> = self.uavs.keys().copied().collect();

@@ -37,7 +37,7 @@ impl Uav {
 /// A fast, deterministic hasher for UAV ids (the per-tick lookups of a
 /// large swarm; SipHash's DoS resistance buys nothing for our own ids).
 #[derive(Debug, Default, Clone, Copy)]
-pub(super) struct IdHasher(u64);
+struct IdHasher(u64);
 
 impl std::hash::Hasher for IdHasher {
     fn finish(&self) -> u64 {
@@ -53,7 +53,7 @@ impl std::hash::Hasher for IdHasher {
     }
 }
 
-pub(super) type IdMap<V> = HashMap<UavId, V, std::hash::BuildHasherDefault<IdHasher>>;
+type IdMap<V> = HashMap<UavId, V, std::hash::BuildHasherDefault<IdHasher>>;
 
 /// Every known UAV, in a flat table addressed by a slot that never changes
 /// (UAVs are never forgotten), with a hash index from the id. The tick
@@ -61,15 +61,15 @@ pub(super) type IdMap<V> = HashMap<UavId, V, std::hash::BuildHasherDefault<IdHas
 /// use the map-like `get` / `get_mut` / `entry`.
 #[derive(Debug, Clone, Default)]
 pub(super) struct UavTable {
-    pub(super) index: IdMap<u32>,
+    index: IdMap<u32>,
     pub(super) ids: Vec<UavId>,
     pub(super) uavs: Vec<Uav>,
 }
 
 /// The `entry(id).or_insert_with(f)` idiom of a map, for [`UavTable`].
 pub(super) struct UavEntry<'a> {
-    pub(super) table: &'a mut UavTable,
-    pub(super) id: UavId,
+    table: &'a mut UavTable,
+    id: UavId,
 }
 
 impl<'a> UavEntry<'a> {

@@ -1,51 +1,128 @@
-//! One control tick, [`Swarm::tick`]: positions, cores, group logic, forces
-//! and velocities (docs/MODEL.md, every section in that order: the
-//! attraction to the core, eq. 7-16; the repulsions, eq. 17-27; the output,
-//! eq. 30-36). Apart because it is the controller's hot path: it owns the
-//! per-tick buffers and only orchestrates what the other files compute.
+//! One control tick, [`Swarm::tick`], as five named stages: locate (the
+//! positions), cores (docs/MODEL.md, "Attraction between UAVs and the
+//! virtual core (eq. 7-16)"), groups (the local minima, in `group`),
+//! forces (eq. 17-28: goal, obstacles, the other UAVs, the core) and
+//! velocities ("Step constraints and output (eq. 30-36)"). Apart because it
+//! is the controller's hot path: it owns the per-tick buffers and only
+//! orchestrates what the other files compute, in an order that fixes every
+//! floating-point sum.
 
 use super::grid::PairLaw;
 use super::motion::{brake, output_velocity, stopping_speed};
 use super::table::Uav;
-use super::{Forces, Group, GroupId, Setpoint, Swarm, TickMethod, UavState, UavStatus};
+use super::{ControllerParams, Forces, Group, GroupId, Setpoint, Swarm, TickMethod, UavState, UavStatus};
 use crate::apf;
 use crate::frame::{Vec2, Vec3};
+use crate::world::{ObstacleHit, World};
 
-/// Per-state buffers of [`Swarm::tick`], kept between ticks.
+/// Buffers of [`Swarm::tick`], kept between ticks (no allocation once
+/// warm).
 #[derive(Debug, Clone, Default)]
 pub(super) struct TickScratch {
-    pub(super) pos: Vec<Option<Vec2>>,
-    pub(super) uix: Vec<u32>,
-    pub(super) slot: Vec<Option<usize>>,
-    pub(super) members: Vec<usize>,
+    /// Per state: its usable horizontal position.
+    pos: Vec<Option<Vec2>>,
+    /// Per state: its UAV's slot in the table (also a cache for the next
+    /// tick, see `locate`).
+    uix: Vec<u32>,
+    /// Per state: its group's index among the tick's groups, when under
+    /// control.
+    slot: Vec<Option<usize>>,
+    /// Every group's present members, one after the other (see
+    /// [`TickGroups`]).
+    members: Vec<usize>,
+    /// One UAV's obstacles in range.
+    hits: Vec<ObstacleHit>,
+    /// Every UAV's brakes, one after the other (see `Pending`).
+    brakes: Vec<(Vec2, f64)>,
+    /// One UAV's pair brakes (the all-pairs way), with the neighbour's index.
+    pair_brakes: Vec<(usize, Vec2, f64)>,
+    /// Every controlled UAV between the forces and the velocities.
+    pending: Vec<Pending>,
 }
 
 /// One UAV between the two passes of the tick's last step: what its
 /// velocity is computed from.
 #[derive(Debug, Clone, Copy)]
-pub(super) struct Pending {
+struct Pending {
     /// Its setpoint's index in the output.
-    pub(super) out: usize,
+    out: usize,
     /// Its slot in the UAV table.
-    pub(super) uav: u32,
+    uav: u32,
     /// Its index in the tick's states.
-    pub(super) state: usize,
-    pub(super) q: Vec2,
-    pub(super) goal: Vec2,
+    state: usize,
+    q: Vec2,
+    goal: Vec2,
     /// The resultant of its forces.
-    pub(super) force: Vec2,
+    force: Vec2,
     /// Its obstacle brakes, a range of the tick's list.
-    pub(super) hard: (usize, usize),
+    hard: (usize, usize),
     /// Its pair brakes.
-    pub(super) soft: PairBrakes,
+    soft: PairBrakes,
 }
 
 /// Where a UAV's pair brakes are between the tick's two passes: a range
 /// of the neighbour grid's list, or of the tick's own (all-pairs way).
 #[derive(Debug, Clone, Copy)]
-pub(super) enum PairBrakes {
+enum PairBrakes {
     Grid(usize, usize),
     Tick(usize, usize),
+}
+
+/// The tick's groups, ascending id, and where each one's present members
+/// are in [`TickScratch::members`].
+struct TickGroups {
+    gids: Vec<GroupId>,
+    /// Group k's present members (state indices, ascending) are
+    /// `members[member_start[k]..member_start[k + 1]]`.
+    member_start: Vec<usize>,
+}
+
+impl TickGroups {
+    fn members<'a>(&self, members: &'a [usize], k: usize) -> &'a [usize] {
+        &members[self.member_start[k]..self.member_start[k + 1]]
+    }
+}
+
+/// The tick's braking constants (see `brake`), a velocity-obstacle style
+/// limit: toward an obstacle, the UAV's speed along the direction to it
+/// must let it stop (at a_max) before min_clearance; toward another UAV j
+/// (of any group, controlled or not), its speed along the direction to j
+/// may exceed j's own measured velocity along it only by what lets it stop
+/// before min_separation if j does not give way (j may be pinned against a
+/// wall, or idle). Each UAV of a pair takes the whole responsibility:
+/// sharing it half and half let a UAV run into a neighbour that could not
+/// move away (urban maps, 1.6-1.9 m).
+#[derive(Debug, Clone, Copy)]
+struct BrakeLaw {
+    /// Reaction time: the vehicle's response lag, one tick, and the
+    /// setpoint's lead (the position setpoint ahead adds k_p lead v).
+    react_s: f64,
+    a_brake: f64,
+    /// The commanded speed never exceeds v_max (output_velocity caps it).
+    v_cmd_max: f64,
+    /// Beyond these gaps no brake can bind (its bound exceeds any speed the
+    /// vehicles fly: up to 1.1 v_max each, the setpoint's lead).
+    obstacle_reach_m: f64,
+    pair_reach_m: f64,
+    /// Every UAV within rho_0 (repulsion) or within braking reach must be in
+    /// the 3 x 3 cells around a UAV.
+    uav_reach_m: f64,
+    reach_sq: f64,
+}
+
+impl BrakeLaw {
+    fn new(p: &ControllerParams, dt: f64) -> Self {
+        let react_s = p.response_lag_s.max(0.0) + dt + p.lead_s.max(0.0);
+        let a_brake = p.a_max_mps2.max(1e-6);
+        let v_fly = 1.1 * p.v_max_mps.max(0.0);
+        let v_cmd_max = p.v_max_mps.max(0.0);
+        let obstacle_reach_m = v_fly * react_s + v_fly * v_fly / (2.0 * a_brake);
+        let pair_reach_m = 2.0 * v_fly * react_s + (2.0 * v_fly).powi(2) / (2.0 * a_brake);
+        let uav_reach_m =
+            p.rho0_uav_m.max(if p.uav_repulsion { p.min_separation_m + pair_reach_m } else { 0.0 });
+        let reach_sq = uav_reach_m * uav_reach_m;
+        Self { react_s, a_brake, v_cmd_max, obstacle_reach_m, pair_reach_m, uav_reach_m, reach_sq }
+    }
 }
 
 impl Swarm {
@@ -54,6 +131,35 @@ impl Swarm {
     /// order of `states`. Every UAV in `states` (grouped or not) repels the
     /// others: safety knows no groups.
     pub fn tick(&mut self, states: &[UavState], t_s: f64) -> Vec<Setpoint> {
+        let (t, dt) = self.advance_clock(t_s);
+        let mut scratch = std::mem::take(&mut self.scratch);
+        // 1. Positions; register newcomers; re-cluster when due.
+        self.locate(states, &mut scratch);
+        if self.params.recluster_period_s > 0.0 && t - self.last_recluster_s >= self.params.recluster_period_s
+        {
+            self.last_recluster_s = t;
+            self.recluster(states, &scratch.pos);
+        }
+        // 2. Cores and formation membership.
+        let groups = self.cores(&mut scratch);
+        // 3. Group logic: arrival, stall, disturbance, fills, backtracking.
+        for (k, gid) in groups.gids.iter().enumerate() {
+            self.update_group(*gid, groups.members(&scratch.members, k), states, &scratch.pos, t, dt);
+        }
+        // 4. Every UAV's forces and brakes, then 5. each one's velocity: the
+        // two passes do the same arithmetic as one, but the second's long
+        // chains of dependent operations (norms, divisions, brake passes)
+        // of consecutive UAVs can overlap.
+        let law = BrakeLaw::new(&self.params, dt);
+        let mut out = self.forces(states, &mut scratch, &groups, &law);
+        self.velocities(states, &scratch, &mut out, dt);
+        self.scratch = scratch;
+        out
+    }
+
+    /// The tick's time (the last one's when `t_s` is not finite) and the
+    /// step since the last tick, at most a second.
+    fn advance_clock(&mut self, t_s: f64) -> (f64, f64) {
         let t = if t_s.is_finite() { t_s } else { self.last_t.unwrap_or(0.0) };
         let dt = match self.last_t {
             Some(l) if t > l => (t - l).min(1.0),
@@ -61,11 +167,13 @@ impl Swarm {
             None => 0.1,
         };
         self.last_t = Some(t);
+        (t, dt)
+    }
 
-        // 1. Positions; register newcomers. (Per-state buffers are reused
-        // across ticks: no allocation once warm.)
-        let mut scratch = std::mem::take(&mut self.scratch);
-        let mut pos = std::mem::take(&mut scratch.pos);
+    /// Stage 1: every state's usable position and its UAV's slot in the
+    /// table (registering newcomers, recording where each was last seen).
+    fn locate(&mut self, states: &[UavState], scratch: &mut TickScratch) {
+        let pos = &mut scratch.pos;
         pos.clear();
         pos.extend(states.iter().map(|s| {
             let p = s.pos.xy();
@@ -79,9 +187,9 @@ impl Swarm {
         // Snapshots mostly list the UAVs in the same order tick after tick:
         // last tick's slot at the same index, when it is this id's, spares
         // the hash lookup (slots never change).
-        let mut uix = std::mem::take(&mut scratch.uix);
+        let uix = &mut scratch.uix;
         uix.resize(states.len(), u32::MAX);
-        for (i, (s, p)) in states.iter().zip(&pos).enumerate() {
+        for (i, (s, p)) in states.iter().zip(pos.iter()).enumerate() {
             let k = match self.uavs.ids.get(uix[i] as usize) {
                 Some(&id) if id == s.id => uix[i] as usize,
                 _ => self.uavs.slot_or_insert_with(s.id, Uav::new),
@@ -91,23 +199,77 @@ impl Swarm {
             }
             uix[i] = k as u32;
         }
-        if self.params.recluster_period_s > 0.0 && t - self.last_recluster_s >= self.params.recluster_period_s
-        {
-            self.last_recluster_s = t;
-            self.recluster(states, &pos);
-        }
+    }
 
-        // 2. Cores and formation membership.
+    /// Stage 2: each group's virtual core, the centroid of its present
+    /// members in formation (of all present members when none of those is
+    /// there), and the joiners that start counting toward it next tick.
+    fn cores(&mut self, scratch: &mut TickScratch) -> TickGroups {
         let gids: Vec<GroupId> = self.groups.keys().copied().collect();
+        let ng = gids.len();
+        let ([mut f_sum, all_sum], [mut f_n, all_n]) = self.assign_groups(&gids, scratch);
+        // Each group's present members (state indices, ascending): one flat
+        // array, group k at `members[member_start[k]..member_start[k + 1]]`.
+        let mut member_start = vec![0usize; ng + 1];
+        for k in 0..ng {
+            member_start[k + 1] = member_start[k] + all_n[k];
+        }
+        let TickScratch { pos, uix, slot, members, .. } = scratch;
+        members.clear();
+        members.resize(member_start[ng], 0);
+        let mut cursor = member_start.clone();
+        for (i, k) in slot.iter().enumerate() {
+            if let (Some(k), Some(_)) = (k, pos[i]) {
+                members[cursor[*k]] = i;
+                cursor[*k] += 1;
+            }
+        }
+        let groups = TickGroups { gids, member_start };
+        for k in 0..ng {
+            if f_n[k] == 0 && all_n[k] > 0 {
+                // Nobody in formation is present: the present members form it.
+                for &i in groups.members(members, k) {
+                    self.uavs.uavs[uix[i] as usize].in_formation = true;
+                }
+                f_sum[k] = all_sum[k];
+                f_n[k] = all_n[k];
+            }
+        }
+        for (k, gid) in groups.gids.iter().enumerate() {
+            let Some(g) = self.groups.get_mut(gid) else { continue };
+            if f_n[k] > 0 {
+                g.core = f_sum[k] / f_n[k] as f64;
+            }
+            g.n_formation = f_n[k];
+            // Joiners close enough start counting next tick.
+            for &i in groups.members(members, k) {
+                let u = &mut self.uavs.uavs[uix[i] as usize];
+                if let Some(p) = pos[i] {
+                    if !u.in_formation && (p - g.core).norm() <= self.params.formation_radius_m {
+                        u.in_formation = true;
+                    }
+                }
+            }
+        }
+        groups
+    }
+
+    /// Each state's group index (`scratch.slot`, for the UAVs under
+    /// control), and per group the sum and count of the present members'
+    /// positions: `([in formation, all], [in formation, all])`.
+    fn assign_groups(
+        &self,
+        gids: &[GroupId],
+        scratch: &mut TickScratch,
+    ) -> ([Vec<Vec2>; 2], [Vec<usize>; 2]) {
         let ng = gids.len();
         let mut f_sum = vec![Vec2::zeros(); ng];
         let mut f_n = vec![0usize; ng];
         let mut all_sum = vec![Vec2::zeros(); ng];
         let mut all_n = vec![0usize; ng];
-        // Per state: (group index) when under control.
-        let mut slot = std::mem::take(&mut scratch.slot);
+        let TickScratch { pos, uix, slot, .. } = scratch;
         slot.clear();
-        slot.resize(states.len(), None);
+        slot.resize(pos.len(), None);
         // Consecutive states mostly share a group: remember the last one.
         let mut last_group: Option<(GroupId, usize)> = None;
         for (i, p) in pos.iter().enumerate() {
@@ -134,129 +296,51 @@ impl Swarm {
                 }
             }
         }
-        // Each group's present members (state indices, ascending): one flat
-        // array, group k at `members[member_start[k]..member_start[k + 1]]`.
-        let mut member_start = vec![0usize; ng + 1];
-        for k in 0..ng {
-            member_start[k + 1] = member_start[k] + all_n[k];
-        }
-        let mut members = std::mem::take(&mut scratch.members);
-        members.clear();
-        members.resize(member_start[ng], 0);
-        {
-            let mut cursor = member_start.clone();
-            for (i, k) in slot.iter().enumerate() {
-                if let (Some(k), Some(_)) = (k, pos[i]) {
-                    members[cursor[*k]] = i;
-                    cursor[*k] += 1;
-                }
-            }
-        }
-        let members_at = |k: usize| &members[member_start[k]..member_start[k + 1]];
-        for k in 0..ng {
-            if f_n[k] == 0 && all_n[k] > 0 {
-                // Nobody in formation is present: the present members form it.
-                for &i in members_at(k) {
-                    self.uavs.uavs[uix[i] as usize].in_formation = true;
-                }
-                f_sum[k] = all_sum[k];
-                f_n[k] = all_n[k];
-            }
-        }
-        for (k, gid) in gids.iter().enumerate() {
-            let Some(g) = self.groups.get_mut(gid) else { continue };
-            if f_n[k] > 0 {
-                g.core = f_sum[k] / f_n[k] as f64;
-            }
-            g.n_formation = f_n[k];
-            // Joiners close enough start counting next tick.
-            for &i in members_at(k) {
-                let u = &mut self.uavs.uavs[uix[i] as usize];
-                if let Some(p) = pos[i] {
-                    if !u.in_formation && (p - g.core).norm() <= self.params.formation_radius_m {
-                        u.in_formation = true;
-                    }
-                }
-            }
-        }
+        ([f_sum, all_sum], [f_n, all_n])
+    }
 
-        // 3. Group logic: arrival, stall, disturbance, fills, backtracking.
-        for (k, gid) in gids.iter().enumerate() {
-            self.update_group(*gid, members_at(k), states, &pos, t, dt);
+    /// The neighbour grid's pair pass (the fast way's inter-UAV terms).
+    fn pair_pass(&mut self, states: &[UavState], pos: &[Option<Vec2>], law: &BrakeLaw) {
+        if !(self.method == TickMethod::VirtualCore && self.params.uav_repulsion) {
+            return;
         }
+        self.grid.build(pos, law.uav_reach_m);
+        self.grid.set_cuts(states, &self.params, law.reach_sq, law.v_cmd_max, law.a_brake, law.react_s);
+        let pair = PairLaw {
+            min_separation_m: self.params.min_separation_m,
+            pair_reach_m: law.pair_reach_m,
+            rho0_m: self.params.rho0_uav_m,
+            eta: self.params.eta_uav,
+            v_cmd_max: law.v_cmd_max,
+            a_mps2: law.a_brake,
+            react_s: law.react_s,
+        };
+        self.grid.pair_pass(states, &pair);
+    }
 
-        // 4. Per-UAV forces and setpoints.
-        // Braking (see `brake`), a velocity-obstacle style limit: toward an
-        // obstacle, the UAV's speed along the direction to it must let it
-        // stop (at a_max) before min_clearance; toward another UAV j (of any
-        // group, controlled or not), its speed along the direction to j may
-        // exceed j's own measured velocity along it only by what lets it
-        // stop before min_separation if j does not give way (j may be pinned
-        // against a wall, or idle). Each UAV of a pair takes the whole
-        // responsibility: sharing it half and half let a UAV run into a
-        // neighbour that could not move away (urban maps, 1.6-1.9 m).
-        // Reaction time: the vehicle's response lag, one tick, and the
-        // setpoint's lead (the position setpoint ahead adds k_p lead v).
-        let react_s = self.params.response_lag_s.max(0.0) + dt + self.params.lead_s.max(0.0);
-        let a_brake = self.params.a_max_mps2.max(1e-6);
-        // Beyond these gaps no brake can bind (its bound exceeds any speed
-        // the vehicles fly: up to 1.1 v_max each, the setpoint's lead).
-        let v_fly = 1.1 * self.params.v_max_mps.max(0.0);
-        // The commanded speed never exceeds v_max (output_velocity caps it).
-        let v_cmd_max = self.params.v_max_mps.max(0.0);
-        let obstacle_reach_m = v_fly * react_s + v_fly * v_fly / (2.0 * a_brake);
-        let pair_reach_m = 2.0 * v_fly * react_s + (2.0 * v_fly).powi(2) / (2.0 * a_brake);
-        // Every UAV within rho_0 (repulsion) or within braking reach must be
-        // in the 3 x 3 cells around a UAV.
-        let uav_reach_m = self.params.rho0_uav_m.max(if self.params.uav_repulsion {
-            self.params.min_separation_m + pair_reach_m
-        } else {
-            0.0
-        });
-        let reach_sq = uav_reach_m * uav_reach_m;
-        if self.method == TickMethod::VirtualCore && self.params.uav_repulsion {
-            self.grid.build(&pos, uav_reach_m);
-            self.grid.set_cuts(states, &self.params, reach_sq, v_cmd_max, a_brake, react_s);
-            let law = PairLaw {
-                min_separation_m: self.params.min_separation_m,
-                pair_reach_m,
-                rho0_m: self.params.rho0_uav_m,
-                eta: self.params.eta_uav,
-                v_cmd_max,
-                a_mps2: a_brake,
-                react_s,
-            };
-            self.grid.pair_pass(states, &law);
-        }
-        let mut formation_pos: Vec<Vec<Vec2>> = vec![Vec::new(); ng];
-        if self.method == TickMethod::Paper {
-            for k in 0..ng {
-                for &i in members_at(k) {
-                    if self.uavs.uavs[uix[i] as usize].in_formation {
-                        if let Some(p) = pos[i] {
-                            formation_pos[k].push(p);
-                        }
-                    }
-                }
-            }
-        }
-        let mut obstacle_sums = vec![Vec2::zeros(); ng];
-        let group_refs: Vec<Option<&Group>> = gids.iter().map(|g| self.groups.get(g)).collect();
+    /// Stage 4: every controlled UAV's four force terms and its brakes, as
+    /// a setpoint without its velocity yet (a UAV without a usable position
+    /// holds where it was last seen), and what stage 5 needs in
+    /// `scratch.pending`.
+    fn forces(
+        &mut self,
+        states: &[UavState],
+        scratch: &mut TickScratch,
+        groups: &TickGroups,
+        law: &BrakeLaw,
+    ) -> Vec<Setpoint> {
+        self.pair_pass(states, &scratch.pos, law);
+        let formation_pos = self.formation_positions(scratch, groups);
+        let mut obstacle_sums = vec![Vec2::zeros(); groups.gids.len()];
+        let group_refs: Vec<Option<&Group>> = groups.gids.iter().map(|g| self.groups.get(g)).collect();
         // The paper's way evaluates eq. 19 (a norm) for every pair; ours
         // rejects far pairs on the squared distance first (same result).
         let cheap_reject = self.method != TickMethod::Paper;
         let mut out = Vec::with_capacity(states.len());
-        let mut hits = std::mem::take(&mut self.hits);
-        // Every UAV's brakes, one after the other (see `Pending`).
-        let mut brakes: Vec<(Vec2, f64)> = std::mem::take(&mut self.brakes);
+        let TickScratch { pos, uix, slot, hits, brakes, pair_brakes, pending, .. } = scratch;
         brakes.clear();
-        let mut pair_brakes: Vec<(usize, Vec2, f64)> = std::mem::take(&mut self.pair_brakes);
-        let mut pending: Vec<Pending> = std::mem::take(&mut self.pending);
         pending.clear();
-        // Forces and brakes of every UAV first, then each one's velocity:
-        // the two passes do the same arithmetic as one, but the second's
-        // long chains of dependent operations (norms, divisions, brake
-        // passes) of consecutive UAVs can overlap.
+        let p = &self.params;
         for (i, s) in states.iter().enumerate() {
             let Some(k) = slot[i] else { continue };
             let Some(g) = group_refs[k] else { continue };
@@ -277,93 +361,23 @@ impl Swarm {
                 Some((b, trail)) => (trail.get(b.aim_index).copied().unwrap_or(q), true),
                 None => (g.target, false),
             };
-            let p = &self.params;
-            let mut f = Forces::default();
-            let mu = if backtracking { 1.0 } else { p.mu_p + if p.disturbance { g.mu_t } else { 0.0 } };
-            f.attraction = apf::goal_attraction(q, goal, p.xi_goal, mu, p.goal_saturation_m);
-            if !backtracking && p.disturbance && g.stalled_since.is_some() && p.nudge_fraction > 0.0 {
-                let a = f.attraction;
-                f.attraction += Vec2::new(-a.y, a.x) * (g.nudge_sign * p.nudge_fraction);
-            }
+            let mut f = Forces { attraction: goal_term(p, g, q, goal, backtracking), ..Forces::default() };
             hits.clear();
             let b0 = brakes.len();
             pair_brakes.clear();
-            self.world.obstacles_near(q, alt, p.rho0_obstacle_m, &mut hits);
-            for h in &hits {
-                if backtracking && h.is_virtual {
-                    // Fills are not physical: backing along a trail recorded
-                    // before them must not be blocked by them.
-                    continue;
-                }
-                let gap = h.distance_m - p.min_clearance_m;
-                if gap < obstacle_reach_m {
-                    let bound = stopping_speed(gap, a_brake, react_s);
-                    if bound < v_cmd_max {
-                        brakes.push((-h.away, bound));
-                    }
-                }
-                f.obstacle += apf::obstacle_repulsion(
-                    q,
-                    h,
-                    g.target,
-                    p.eta_obstacle,
-                    p.rho0_obstacle_m,
-                    p.sigma,
-                    p.goal_factor_m,
-                );
-            }
-            f.obstacle = apf::cap_norm(f.obstacle, apf::MAX_FORCE);
+            f.obstacle = obstacle_term(&self.world, p, law, g, q, backtracking, hits, brakes);
             let n_hard = brakes.len() - b0;
             // The grid's pair brakes stay in the grid (see `Pending`).
             let mut soft = None;
             obstacle_sums[k] += f.obstacle;
             if p.uav_repulsion && self.method == TickMethod::VirtualCore {
-                // The neighbour grid's pair pass (the same terms as the
-                // closure below, see `NeighbourGrid::pair_pass`).
-                let grid = &self.grid;
-                let k = grid.slot_of[i] as usize;
-                f.uav = apf::cap_norm(grid.acc[k], apf::MAX_FORCE);
-                soft = Some(PairBrakes::Grid(grid.brake_start[k] as usize, grid.brake_start[k + 1] as usize));
-            } else if p.uav_repulsion {
-                let mut acc = Vec2::zeros();
-                let mut add = |j: usize| {
-                    if j != i {
-                        if let Some(qj) = pos[j] {
-                            let d2 = (qj - q).norm_squared();
-                            if cheap_reject && !(d2 < reach_sq) {
-                                return; // cheap reject before any sqrt
-                            }
-                            let d = d2.sqrt();
-                            if d > 1e-9 && d - p.min_separation_m < pair_reach_m {
-                                // Velocity-obstacle style limit on the closing
-                                // speed, from both UAVs' actual velocities.
-                                let e = (qj - q) / d;
-                                let vj = apf::finite_or_zero(states[j].vel.xy());
-                                let gap = d - p.min_separation_m;
-                                let bound = vj.dot(&e) + stopping_speed(gap, a_brake, react_s);
-                                if bound < v_cmd_max {
-                                    // (a bound above the speed cap cannot bind)
-                                    pair_brakes.push((j, e, bound));
-                                }
-                            }
-                            if !(d < p.rho0_uav_m) {
-                                return;
-                            }
-                            acc += apf::uav_repulsion_at(
-                                q,
-                                qj,
-                                d,
-                                d2,
-                                s.id,
-                                states[j].id,
-                                p.eta_uav,
-                                p.rho0_uav_m,
-                            );
-                        }
-                    }
-                };
-                (0..states.len()).for_each(&mut add);
+                // The neighbour grid's pair pass (the same terms as
+                // `all_pairs_term`, see `NeighbourGrid::pair_pass`).
+                let (acc, (a, b)) = self.grid.pair_terms(i);
                 f.uav = apf::cap_norm(acc, apf::MAX_FORCE);
+                soft = Some(PairBrakes::Grid(a, b));
+            } else if p.uav_repulsion {
+                f.uav = all_pairs_term(p, law, states, pos, i, q, cheap_reject, pair_brakes);
             }
             if p.core_attraction && !backtracking && g.n_formation > 0 {
                 f.core = match self.method {
@@ -389,16 +403,45 @@ impl Swarm {
             });
             out.push(Setpoint { id: s.id, pos: Vec3::new(q.x, q.y, -alt), vel: Vec3::zeros(), forces: f });
         }
+        for (k, gid) in groups.gids.iter().enumerate() {
+            if let Some(g) = self.groups.get_mut(gid) {
+                g.obstacle_sum = obstacle_sums[k];
+            }
+        }
+        out
+    }
+
+    /// Per group, the positions of its present members in formation: the
+    /// paper's pairwise springs need them (empty for the other methods).
+    fn formation_positions(&self, scratch: &TickScratch, groups: &TickGroups) -> Vec<Vec<Vec2>> {
+        let mut formation_pos: Vec<Vec<Vec2>> = vec![Vec::new(); groups.gids.len()];
+        if self.method == TickMethod::Paper {
+            for (k, fp) in formation_pos.iter_mut().enumerate() {
+                for &i in groups.members(&scratch.members, k) {
+                    if self.uavs.uavs[scratch.uix[i] as usize].in_formation {
+                        if let Some(p) = scratch.pos[i] {
+                            fp.push(p);
+                        }
+                    }
+                }
+            }
+        }
+        formation_pos
+    }
+
+    /// Stage 5: each pending UAV's velocity (the output law, then its
+    /// brakes) and its position setpoint a lead ahead.
+    fn velocities(&mut self, states: &[UavState], scratch: &TickScratch, out: &mut [Setpoint], dt: f64) {
         let p = &self.params;
-        for w in &pending {
+        for w in &scratch.pending {
             let uav = &mut self.uavs.uavs[w.uav as usize];
             let v_prev = uav.cmd_vel.unwrap_or_else(|| apf::finite_or_zero(states[w.state].vel.xy()));
             let v = output_velocity(p, w.force, v_prev, w.q, w.goal, dt);
             let soft = match w.soft {
-                PairBrakes::Grid(a, b) => &self.grid.brakes[a..b],
-                PairBrakes::Tick(a, b) => &brakes[a..b],
+                PairBrakes::Grid(a, b) => self.grid.brakes(a, b),
+                PairBrakes::Tick(a, b) => &scratch.brakes[a..b],
             };
-            let v = brake(v, &brakes[w.hard.0..w.hard.1], soft);
+            let v = brake(v, &scratch.brakes[w.hard.0..w.hard.1], soft);
             uav.cmd_vel = Some(v);
             let sp = w.q + v * p.lead_s.max(0.0);
             let o = &mut out[w.out];
@@ -406,20 +449,103 @@ impl Swarm {
             o.pos.y = sp.y;
             o.vel = Vec3::new(v.x, v.y, 0.0);
         }
-        self.hits = hits;
-        self.brakes = brakes;
-        self.pair_brakes = pair_brakes;
-        self.pending = pending;
-        for (k, gid) in gids.iter().enumerate() {
-            if let Some(g) = self.groups.get_mut(gid) {
-                g.obstacle_sum = obstacle_sums[k];
+    }
+}
+
+/// The goal attraction (eq. 28: (mu_p + mu_t) scaled, or plain toward the
+/// trail while backtracking), with the stall's tangential nudge.
+fn goal_term(p: &ControllerParams, g: &Group, q: Vec2, goal: Vec2, backtracking: bool) -> Vec2 {
+    let mu = if backtracking { 1.0 } else { p.mu_p + if p.disturbance { g.stall.mu_t } else { 0.0 } };
+    let mut attraction = apf::goal_attraction(q, goal, p.xi_goal, mu, p.goal_saturation_m);
+    if !backtracking && p.disturbance && g.stall.since.is_some() && p.nudge_fraction > 0.0 {
+        let a = attraction;
+        attraction += Vec2::new(-a.y, a.x) * (g.stall.nudge_sign * p.nudge_fraction);
+    }
+    attraction
+}
+
+/// The obstacle repulsion on a UAV at `q` (capped), and its obstacle
+/// brakes appended to `brakes`. Fills are skipped while backtracking.
+#[allow(clippy::too_many_arguments)]
+fn obstacle_term(
+    world: &World,
+    p: &ControllerParams,
+    law: &BrakeLaw,
+    g: &Group,
+    q: Vec2,
+    backtracking: bool,
+    hits: &mut Vec<ObstacleHit>,
+    brakes: &mut Vec<(Vec2, f64)>,
+) -> Vec2 {
+    let mut obstacle = Vec2::zeros();
+    world.obstacles_near(q, g.cruise_alt_m, p.rho0_obstacle_m, hits);
+    for h in hits.iter() {
+        if backtracking && h.is_virtual {
+            // Fills are not physical: backing along a trail recorded
+            // before them must not be blocked by them.
+            continue;
+        }
+        let gap = h.distance_m - p.min_clearance_m;
+        if gap < law.obstacle_reach_m {
+            let bound = stopping_speed(gap, law.a_brake, law.react_s);
+            if bound < law.v_cmd_max {
+                brakes.push((-h.away, bound));
             }
         }
-        scratch.pos = pos;
-        scratch.uix = uix;
-        scratch.slot = slot;
-        scratch.members = members;
-        self.scratch = scratch;
-        out
+        obstacle += apf::obstacle_repulsion(
+            q,
+            h,
+            g.target,
+            p.eta_obstacle,
+            p.rho0_obstacle_m,
+            p.sigma,
+            p.goal_factor_m,
+        );
     }
+    apf::cap_norm(obstacle, apf::MAX_FORCE)
+}
+
+/// The all-pairs way's inter-UAV repulsion on state `i` at `q` (capped),
+/// and its pair brakes in `pair_brakes` (unsorted): the reference the
+/// neighbour grid is tested against, and the paper's way.
+#[allow(clippy::too_many_arguments)]
+fn all_pairs_term(
+    p: &ControllerParams,
+    law: &BrakeLaw,
+    states: &[UavState],
+    pos: &[Option<Vec2>],
+    i: usize,
+    q: Vec2,
+    cheap_reject: bool,
+    pair_brakes: &mut Vec<(usize, Vec2, f64)>,
+) -> Vec2 {
+    let mut acc = Vec2::zeros();
+    for j in 0..states.len() {
+        if j == i {
+            continue;
+        }
+        let Some(qj) = pos[j] else { continue };
+        let d2 = (qj - q).norm_squared();
+        if cheap_reject && !(d2 < law.reach_sq) {
+            continue; // cheap reject before any sqrt
+        }
+        let d = d2.sqrt();
+        if d > 1e-9 && d - p.min_separation_m < law.pair_reach_m {
+            // Velocity-obstacle style limit on the closing speed, from both
+            // UAVs' actual velocities.
+            let e = (qj - q) / d;
+            let vj = apf::finite_or_zero(states[j].vel.xy());
+            let gap = d - p.min_separation_m;
+            let bound = vj.dot(&e) + stopping_speed(gap, law.a_brake, law.react_s);
+            if bound < law.v_cmd_max {
+                // (a bound above the speed cap cannot bind)
+                pair_brakes.push((j, e, bound));
+            }
+        }
+        if !(d < p.rho0_uav_m) {
+            continue;
+        }
+        acc += apf::uav_repulsion_at(q, qj, d, d2, states[i].id, states[j].id, p.eta_uav, p.rho0_uav_m);
+    }
+    apf::cap_norm(acc, apf::MAX_FORCE)
 }
