@@ -421,3 +421,103 @@ impl NeighbourGrid {
         self.found = found;
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frame::Vec3;
+
+    fn lcg(s: &mut u64) -> f64 {
+        *s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (*s >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// `n` UAVs over a 40 m square at up to 4 m/s, and with `outlier` one
+    /// more 100 km away (which makes the grid sparse).
+    fn scene(n: u32, seed: u64, outlier: bool) -> Vec<UavState> {
+        let mut s = seed;
+        let mut out: Vec<UavState> = (1..=n)
+            .map(|id| UavState {
+                id,
+                pos: Vec3::new(40.0 * lcg(&mut s), 40.0 * lcg(&mut s), -15.0),
+                vel: Vec3::new(8.0 * lcg(&mut s) - 4.0, 8.0 * lcg(&mut s) - 4.0, 0.0),
+            })
+            .collect();
+        if outlier {
+            out.push(UavState { id: n + 1, pos: Vec3::new(1e5, -1e5, -15.0), vel: Vec3::zeros() });
+        }
+        out
+    }
+
+    /// The pair terms of UAV `i` summed over every other UAV in index
+    /// order: its repulsion and its pair brakes.
+    fn all_pairs(states: &[UavState], i: usize, law: &PairLaw) -> (Vec2, Vec<(Vec2, f64)>) {
+        let (mut acc, mut brakes) = (Vec2::zeros(), Vec::new());
+        let qi = states[i].pos.xy();
+        for (j, sj) in states.iter().enumerate().filter(|(j, _)| *j != i) {
+            let qj = sj.pos.xy();
+            let d2 = (qj - qi).norm_squared();
+            let d = d2.sqrt();
+            if d > 1e-9 && d - law.min_separation_m < law.pair_reach_m {
+                let e = (qj - qi) / d;
+                let bound =
+                    sj.vel.xy().dot(&e) + stopping_speed(d - law.min_separation_m, law.a_mps2, law.react_s);
+                if bound < law.v_cmd_max {
+                    brakes.push((e, bound));
+                }
+            }
+            if d < law.rho0_m {
+                acc += apf::uav_repulsion_at(qi, qj, d, d2, states[i].id, states[j].id, law.eta, law.rho0_m);
+            }
+        }
+        (acc, brakes)
+    }
+
+    #[test]
+    fn pair_pass_equals_the_all_pairs_reference_dense_and_sparse() {
+        let p = ControllerParams::default();
+        let (v_fly, a, react) = (1.1 * p.v_max_mps, p.a_max_mps2, 0.7);
+        let law = PairLaw {
+            min_separation_m: p.min_separation_m,
+            pair_reach_m: 2.0 * v_fly * react + (2.0 * v_fly).powi(2) / (2.0 * a),
+            rho0_m: p.rho0_uav_m,
+            eta: p.eta_uav,
+            v_cmd_max: p.v_max_mps,
+            a_mps2: a,
+            react_s: react,
+        };
+        let reach = p.rho0_uav_m.max(p.min_separation_m + law.pair_reach_m);
+        for (seed, outlier) in [(1, false), (2, true), (3, false)] {
+            let states = scene(60, seed, outlier);
+            let pos: Vec<Option<Vec2>> = states.iter().map(|s| Some(s.pos.xy())).collect();
+            let mut g = NeighbourGrid::default();
+            g.build(&pos, reach);
+            assert_eq!(g.dense, !outlier);
+            g.set_cuts(&states, &p, reach * reach, law.v_cmd_max, law.a_mps2, law.react_s);
+            g.pair_pass(&states, &law);
+            let mut n_brakes = 0;
+            for i in 0..states.len() {
+                let (acc, (lo, hi)) = g.pair_terms(i);
+                let (want, brakes) = all_pairs(&states, i, &law);
+                assert!((acc - want).norm() <= 1e-9 * (1.0 + want.norm()), "UAV {i}: {acc:?} vs {want:?}");
+                let got = g.brakes(lo, hi);
+                assert_eq!(got.len(), brakes.len(), "UAV {i}'s pair brakes");
+                for ((e, b), (we, wb)) in got.iter().zip(&brakes) {
+                    assert!((e - we).norm() < 1e-12 && (b - wb).abs() < 1e-9, "UAV {i}");
+                }
+                n_brakes += got.len();
+            }
+            assert!(n_brakes > 0, "the scene must exercise the brakes");
+        }
+    }
+
+    #[test]
+    fn floor_i64_is_floor_saturating_and_nan_to_zero() {
+        for v in [-2.5, -2.0, -0.0, 0.3, 1.0, 7.99, -1e-300] {
+            assert_eq!(floor_i64(v), v.floor() as i64, "{v}");
+        }
+        assert_eq!(floor_i64(f64::NAN), 0);
+        assert_eq!(floor_i64(1e300), i64::MAX);
+        assert_eq!(floor_i64(-1e300), i64::MIN);
+    }
+}

@@ -666,3 +666,74 @@ impl Swarm {
         g.update(&mut env, &present, t, dt);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn group_at(core: Vec2, target: Vec2) -> Group {
+        let mut g = Group::new(1, vec![1], target, 15.0);
+        g.core = core;
+        g
+    }
+
+    #[test]
+    fn a_core_that_stays_put_stalls_ramps_mu_t_to_the_cap_and_sweeps() {
+        let p = ControllerParams::default();
+        let mut g = group_at(Vec2::zeros(), Vec2::new(100.0, 0.0));
+        let dt = 0.1;
+        let mut t = 0.0;
+        let mut stalled_at = None;
+        // Bounded: the window, the ramp to the cap and a sweep leg.
+        let steps = ((p.stall_window_s + p.mu_t_max / p.mu_t_rate_per_s + 2.0 * p.fill_hold_s) / dt) as usize;
+        for _ in 0..steps {
+            g.detect_stall(&p, t, dt);
+            g.sweep(&p, t);
+            if stalled_at.is_none() && g.stall.since.is_some() {
+                stalled_at = Some(t);
+                assert!(t >= 0.95 * p.stall_window_s, "not before the window: {t}");
+            }
+            assert!(g.stall.mu_t <= p.mu_t_max);
+            t += dt;
+        }
+        assert!(stalled_at.is_some());
+        assert_eq!(g.stall.mu_t, p.mu_t_max);
+        assert!(g.stall.sweep_k >= 1, "held at the cap for a leg: the nudge flipped");
+        // Real progress ends the stall and resets mu_t.
+        g.core = Vec2::new(60.0, 0.0);
+        g.detect_stall(&p, t, dt);
+        assert_eq!((g.stall.since, g.stall.mu_t), (None, 0.0));
+    }
+
+    #[test]
+    fn a_core_that_progresses_never_stalls() {
+        let p = ControllerParams::default();
+        let mut g = group_at(Vec2::zeros(), Vec2::new(500.0, 0.0));
+        let dt = 0.1;
+        for k in 0..(4.0 * p.stall_window_s / dt) as usize {
+            g.core = Vec2::new(2.0 * p.stall_speed_mps * k as f64 * dt, 0.0);
+            g.detect_stall(&p, k as f64 * dt, dt);
+            assert_eq!(g.stall.since, None, "step {k}");
+        }
+    }
+
+    #[test]
+    fn a_member_backs_along_its_trail_and_is_done_past_r2() {
+        let p = ControllerParams::default();
+        let world = World::new(vec![]);
+        let trail: VecDeque<Vec2> = (0..=40).map(|i| Vec2::new(i as f64, 0.0)).collect();
+        let fill = Vec2::new(40.0, 0.0);
+        let mut b = Backtrack { target_index: 20, next_index: 40, aim_index: 40, done: false };
+        let q = Vec2::new(35.2, 0.3);
+        advance_member(&mut b, &trail, &q, &[fill], &p, &world, 15.0);
+        // Progress is searched between the aim and where it was; the aim is
+        // its own backtrack point, in free view and far enough back.
+        assert_eq!((b.next_index, b.aim_index, b.done), (40, 20, false));
+        advance_member(&mut b, &trail, &q, &[fill], &p, &world, 15.0);
+        assert_eq!((b.next_index, b.done), (35, false));
+        advance_member(&mut b, &trail, &Vec2::new(19.9, 0.0), &[fill], &p, &world, 15.0);
+        assert_eq!((b.next_index, b.done), (20, true));
+        // Done, it still aims at least `goal_saturation_m` back.
+        assert!((trail[b.aim_index] - Vec2::new(19.9, 0.0)).norm() >= p.goal_saturation_m);
+    }
+}

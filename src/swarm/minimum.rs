@@ -119,3 +119,72 @@ pub(super) fn segment_free(world: &World, a: Vec2, b: Vec2, alt_m: f64, margin_m
     }
     true
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::world::Obstacle;
+
+    const ALT: f64 = 15.0;
+
+    fn wall(a: (f64, f64), b: (f64, f64)) -> Obstacle {
+        Obstacle::rect(Vec2::new(a.0, a.1), Vec2::new(b.0, b.1), Some(100.0))
+    }
+
+    #[test]
+    fn the_backtrack_point_is_the_newest_past_r2() {
+        let world = World::new(vec![]);
+        let p = ControllerParams::default();
+        let trail: VecDeque<Vec2> = (0..=50).map(|i| Vec2::new(i as f64, 0.0)).collect();
+        let fill = Vec2::new(50.0, 0.0);
+        let i = backtrack_point(&world, &p, &trail, &[fill], ALT).unwrap_or(usize::MAX);
+        assert!((trail[i] - fill).norm() >= p.backtrack_radius_m);
+        assert!((trail[i + 1] - fill).norm() < p.backtrack_radius_m);
+        // Nowhere far enough: the oldest point; no trail: none.
+        let short: VecDeque<Vec2> = trail.iter().copied().skip(45).collect();
+        assert_eq!(backtrack_point(&world, &p, &short, &[fill], ALT), Some(0));
+        assert_eq!(backtrack_point(&world, &p, &VecDeque::new(), &[fill], ALT), None);
+        // A wall beside the first candidate: the next one clear of it.
+        let walled = World::new(vec![wall((i as f64 - 1.0, 1.0), (i as f64 + 1.0, 3.0))]);
+        let j = backtrack_point(&walled, &p, &trail, &[fill], ALT).unwrap_or(usize::MAX);
+        assert!(j < i && walled.clearance(trail[j], ALT) >= p.backtrack_clearance_m);
+    }
+
+    #[test]
+    fn coverage_counts_the_blocked_directions() {
+        let open = World::new(vec![]);
+        assert_eq!(obstacle_coverage(&open, Vec2::zeros(), ALT, 20.0), 0.0);
+        let north = wall((5.0, -6.0), (6.0, 6.0));
+        let one = World::new(vec![north.clone()]);
+        let c = obstacle_coverage(&one, Vec2::zeros(), ALT, 20.0);
+        assert!(c > 0.0 && c < 0.5, "one wall: {c}");
+        let boxed = World::new(vec![
+            north,
+            wall((-6.0, -6.0), (-5.0, 6.0)),
+            wall((-6.0, 5.0), (6.0, 6.0)),
+            wall((-6.0, -6.0), (6.0, -5.0)),
+        ]);
+        assert_eq!(obstacle_coverage(&boxed, Vec2::zeros(), ALT, 20.0), 1.0);
+    }
+
+    #[test]
+    fn segments_see_static_obstacles_only() {
+        let mut world = World::new(vec![wall((10.0, -5.0), (11.0, 5.0))]);
+        assert!(!segment_free(&world, Vec2::zeros(), Vec2::new(20.0, 0.0), ALT, 0.5));
+        world.add_virtual_circle(Vec2::new(10.0, 20.0), 3.0);
+        assert!(segment_free(&world, Vec2::new(0.0, 20.0), Vec2::new(20.0, 20.0), ALT, 0.5));
+        assert!(!segment_free(&world, Vec2::zeros(), Vec2::new(f64::INFINITY, 0.0), ALT, 0.5));
+    }
+
+    #[test]
+    fn a_fill_in_the_only_gap_seals_the_corridor() {
+        let p = ControllerParams::default();
+        let world = World::new(vec![wall((10.0, -60.0), (12.0, -5.0)), wall((10.0, 5.0), (12.0, 60.0))]);
+        let (start, goal) = (Vec2::new(0.0, 0.0), Vec2::new(30.0, 0.0));
+        assert!(!corridor_survives(&world, &p, start, goal, Vec2::new(11.0, 0.0), 6.0, ALT));
+        assert!(corridor_survives(&world, &p, start, goal, Vec2::new(0.0, -30.0), 6.0, ALT));
+        // Closed already: the fill seals nothing.
+        let closed = World::new(vec![wall((10.0, -60.0), (12.0, 60.0))]);
+        assert!(corridor_survives(&closed, &p, start, goal, Vec2::new(11.0, 0.0), 6.0, ALT));
+    }
+}

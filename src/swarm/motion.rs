@@ -105,3 +105,64 @@ pub fn output_velocity(
     }
     apf::cap_norm(v, vmax)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A small deterministic generator (the tests need no crate for it).
+    fn lcg(s: &mut u64) -> f64 {
+        *s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (*s >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    #[test]
+    fn stopping_speed_solves_its_equation_and_is_negative_inside() {
+        let (a, r) = (3.0, 0.4);
+        for gap in [0.1, 1.0, 7.5, 40.0] {
+            let c = stopping_speed(gap, a, r);
+            assert!((c * r + c * c / (2.0 * a) - gap).abs() < 1e-9, "gap {gap}: c {c}");
+        }
+        assert!(stopping_speed(-0.5, a, r) < 0.0);
+        assert_eq!(stopping_speed(0.0, a, r), 0.0);
+    }
+
+    #[test]
+    fn brake_never_speeds_up_and_holds_a_lone_limit() {
+        let mut s = 42u64;
+        for _ in 0..500 {
+            let v = Vec2::new(8.0 * lcg(&mut s) - 4.0, 8.0 * lcg(&mut s) - 4.0);
+            let mut cs = Vec::new();
+            for _ in 0..(lcg(&mut s) * 5.0) as usize {
+                let a = lcg(&mut s) * std::f64::consts::TAU;
+                cs.push((Vec2::new(a.cos(), a.sin()), 3.0 * lcg(&mut s)));
+            }
+            let (hard, soft) = cs.split_at(cs.len() / 2);
+            let out = brake(v, hard, soft);
+            // Each half-plane holds the origin (bound >= 0): projecting onto
+            // it never lengthens the velocity.
+            assert!(out.norm() <= v.norm() + 1e-12, "{v:?} -> {out:?}");
+            if let [(e, bound)] = cs.as_slice() {
+                assert!(out.dot(e) <= bound + 1e-12);
+                if v.dot(e) <= *bound {
+                    assert_eq!(out, v, "moving away or slowly is never limited");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn output_velocity_is_capped_rate_limited_and_stops_at_the_goal() {
+        let p = ControllerParams::default();
+        let dt = 0.1;
+        let v =
+            output_velocity(&p, Vec2::new(1e6, 0.0), Vec2::zeros(), Vec2::zeros(), Vec2::new(500.0, 0.0), dt);
+        assert!((v.norm() - p.a_max_mps2 * dt).abs() < 1e-9, "one tick of acceleration: {v:?}");
+        let fast = Vec2::new(p.v_max_mps, 0.0);
+        let v = output_velocity(&p, Vec2::new(1e6, 0.0), fast, Vec2::zeros(), Vec2::new(500.0, 0.0), dt);
+        assert!(v.norm() <= p.v_max_mps + 1e-12);
+        // At 0.1 m from the goal: no faster than reaches it within one lead.
+        let v = output_velocity(&p, Vec2::new(1e6, 0.0), fast, Vec2::zeros(), Vec2::new(0.1, 0.0), dt);
+        assert!(v.x <= 0.1 / p.lead_s.max(dt).max(1e-3) + 1e-12, "{v:?}");
+    }
+}

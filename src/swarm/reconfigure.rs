@@ -278,3 +278,56 @@ pub(super) fn check_target(t: Vec2) -> Result<(), SwarmError> {
         Err(SwarmError::Invalid(format!("target [{}, {}] is not a usable point", t.x, t.y)))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::world::World;
+
+    fn swarm() -> Swarm {
+        Swarm::new(super::super::ControllerParams::default(), World::new(vec![]))
+    }
+
+    fn spec(members: Vec<UavId>, alt: f64) -> GroupSpec {
+        GroupSpec { members, target: Vec2::new(100.0, 0.0), cruise_alt_m: alt }
+    }
+
+    #[test]
+    fn a_joiner_is_pulled_in_but_does_not_count_toward_the_core_yet() {
+        let mut s = swarm();
+        let g = s.add_group(spec(vec![2, 1, 2], 15.0)).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(s.groups[&g].members, vec![1, 2], "sorted, deduplicated");
+        s.register(3);
+        assert_eq!(s.join(3, None), Ok(g));
+        assert_eq!(s.groups[&g].members, vec![1, 2, 3]);
+        let u = s.uavs.get(&3).map(|u| (u.status, u.group, u.in_formation));
+        assert_eq!(u, Some((UavStatus::Active, Some(g), false)));
+        assert!(s.uavs.get(&1).is_some_and(|u| u.in_formation));
+    }
+
+    #[test]
+    fn an_emptied_group_goes_and_a_failed_uav_is_refused() {
+        let mut s = swarm();
+        let g = s.add_group(spec(vec![1], 15.0)).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(s.fail(1), Ok(()));
+        assert!(!s.groups.contains_key(&g));
+        assert_eq!(s.add_group(spec(vec![1], 15.0)), Err(SwarmError::UavFailed(1)));
+        assert_eq!(s.join(1, None), Err(SwarmError::UavFailed(1)));
+        assert_eq!(s.release(9), Err(SwarmError::UnknownUav(9)));
+        assert_eq!(s.dispatch(&[9], Vec2::zeros()), Err(SwarmError::UnknownUav(9)));
+    }
+
+    #[test]
+    fn dispatch_keeps_the_altitude_and_targets_must_be_usable_points() {
+        let mut s = swarm();
+        let g = s.add_group(spec(vec![1, 2], 22.0)).unwrap_or_else(|e| panic!("{e}"));
+        let d = s.dispatch(&[2], Vec2::new(5.0, 5.0)).unwrap_or_else(|e| panic!("{e}"));
+        assert_ne!(d, g);
+        assert_eq!((s.groups[&d].members.clone(), s.groups[&d].cruise_alt_m), (vec![2], 22.0));
+        assert_eq!(s.groups[&g].members, vec![1]);
+        assert!(check_target(Vec2::new(1.0, 2.0)).is_ok());
+        assert!(check_target(Vec2::new(f64::NAN, 0.0)).is_err());
+        assert!(check_target(Vec2::new(2e9, 0.0)).is_err());
+        assert!(s.set_target(g, Vec2::new(f64::INFINITY, 0.0)).is_err());
+    }
+}

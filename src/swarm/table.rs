@@ -114,3 +114,41 @@ impl UavTable {
         self.ids.iter()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::hash::Hasher;
+
+    #[test]
+    fn slots_are_stable_and_never_reused() {
+        let mut t = UavTable::default();
+        let a = t.slot_or_insert_with(50, Uav::new);
+        let b = t.slot_or_insert_with(7, Uav::new);
+        assert_eq!((a, b), (0, 1));
+        t.entry(7).or_insert_with(|| panic!("7 is known")).in_formation = true;
+        assert_eq!(t.slot_or_insert_with(7, || panic!("7 is known")), 1);
+        assert_eq!(t.slot(50), Some(0));
+        assert_eq!(t.slot(8), None);
+        assert!(t.get(&7).is_some_and(|u| u.in_formation));
+        assert!(t.get(&50).is_some_and(|u| !u.in_formation));
+        t.entry(9).or_insert_with(Uav::new);
+        assert_eq!(t.keys().copied().collect::<Vec<_>>(), vec![50, 7, 9]);
+        assert_eq!(t.slot(9), Some(2));
+        assert!(t.contains_key(&9) && !t.contains_key(&10));
+    }
+
+    #[test]
+    fn id_hasher_is_deterministic_and_spreads_ids() {
+        let h = |n: u32| {
+            let mut s = IdHasher::default();
+            s.write_u32(n);
+            s.finish()
+        };
+        assert_eq!(h(12), h(12));
+        let mut all: Vec<u64> = (0..1000).map(h).collect();
+        all.sort_unstable();
+        all.dedup();
+        assert_eq!(all.len(), 1000);
+    }
+}

@@ -549,3 +549,56 @@ fn all_pairs_term(
     }
     apf::cap_norm(acc, apf::MAX_FORCE)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::swarm::GroupSpec;
+
+    fn st(id: u32, x: f64, y: f64) -> UavState {
+        UavState { id, pos: Vec3::new(x, y, -15.0), vel: Vec3::zeros() }
+    }
+
+    fn swarm() -> Swarm {
+        let mut s = Swarm::new(ControllerParams::default(), World::new(vec![]));
+        let spec = GroupSpec { members: vec![1, 2], target: Vec2::new(100.0, 0.0), cruise_alt_m: 15.0 };
+        s.add_group(spec).unwrap_or_else(|e| panic!("{e}"));
+        s
+    }
+
+    #[test]
+    fn the_clock_steps_by_the_time_since_the_last_tick_at_most_a_second() {
+        let mut s = swarm();
+        assert_eq!(s.advance_clock(5.0), (5.0, 0.1));
+        assert_eq!(s.advance_clock(5.25), (5.25, 0.25));
+        assert_eq!(s.advance_clock(9.0), (9.0, 1.0));
+        assert_eq!(s.advance_clock(8.0), (8.0, 1e-3));
+        assert_eq!(s.advance_clock(f64::NAN), (8.0, 1e-3));
+    }
+
+    #[test]
+    fn a_uav_without_a_position_holds_where_it_was_last_seen() {
+        let mut s = swarm();
+        let out = s.tick(&[st(1, 0.0, 0.0), st(2, 0.0, 30.0), st(3, 50.0, 50.0)], 0.0);
+        // UAV 3 is registered but in no group: no setpoint.
+        assert_eq!(out.iter().map(|o| o.id).collect::<Vec<_>>(), vec![1, 2]);
+        assert!(out[0].vel.x > 0.0, "toward the target: {:?}", out[0].vel);
+        let out = s.tick(&[st(1, f64::NAN, 0.0), st(2, 0.0, 30.0)], 0.1);
+        assert_eq!(out[0].pos, Vec3::new(0.0, 0.0, -15.0));
+        assert_eq!((out[0].vel, out[0].forces), (Vec3::zeros(), Forces::default()));
+        assert!(out[1].vel.x > 0.0);
+    }
+
+    #[test]
+    fn the_neighbour_reach_covers_repulsion_and_the_pair_brake() {
+        let p = ControllerParams::default();
+        let law = BrakeLaw::new(&p, 0.1);
+        assert!((law.react_s - (p.response_lag_s + 0.1 + p.lead_s)).abs() < 1e-12);
+        assert!(law.uav_reach_m >= p.rho0_uav_m && law.uav_reach_m >= p.min_separation_m + law.pair_reach_m);
+        // The stopping distance from 2 x 1.1 v_max is the pair's reach.
+        let c = 2.0 * 1.1 * p.v_max_mps;
+        assert!((stopping_speed(law.pair_reach_m, law.a_brake, law.react_s) - c).abs() < 1e-9);
+        let off = BrakeLaw::new(&ControllerParams { uav_repulsion: false, ..p.clone() }, 0.1);
+        assert_eq!(off.uav_reach_m, p.rho0_uav_m);
+    }
+}

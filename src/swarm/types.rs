@@ -197,3 +197,31 @@ pub struct SwarmSnapshot {
     /// corridor, or exceed the caps).
     pub fills_refused: u32,
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn forces_total_is_the_sum_of_the_four_terms() {
+        let f = Forces {
+            attraction: Vec2::new(1.0, 0.0),
+            obstacle: Vec2::new(0.0, 2.0),
+            uav: Vec2::new(-4.0, 0.0),
+            core: Vec2::new(0.0, -8.0),
+        };
+        assert_eq!(f.total(), Vec2::new(-3.0, -6.0));
+    }
+
+    #[test]
+    fn group_spec_refuses_unknown_fields_and_phases_are_lowercase() {
+        let ok = r#"{"members":[1,2],"target":[10.0,5.0],"cruise_alt_m":15.0}"#;
+        let spec: GroupSpec = serde_json::from_str(ok).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(spec.members, vec![1, 2]);
+        let typo = r#"{"members":[1],"target":[0.0,0.0],"cruise_alt":15.0,"cruise_alt_m":15.0}"#;
+        assert!(serde_json::from_str::<GroupSpec>(typo).is_err());
+        let phase = serde_json::to_string(&GroupPhase::Backtracking).unwrap_or_default();
+        assert_eq!(phase, "\"backtracking\"");
+        assert_eq!(SwarmError::UnknownUav(7).to_string(), "unknown UAV 7");
+    }
+}

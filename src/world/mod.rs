@@ -1,9 +1,8 @@
 //! Obstacles and maps in the mission frame's horizontal plane.
 //!
-//! OWNER: world helper. The signatures of [`ObstacleHit`],
-//! [`World::obstacles_near`], [`World::clearance`] and
-//! [`World::add_virtual_circle`] are the contract the controller (`apf`,
-//! `swarm`), `sim` and `commander` build against.
+//! The signatures of [`ObstacleHit`], [`World::obstacles_near`],
+//! [`World::clearance`] and [`World::add_virtual_circle`] are the contract
+//! the controller (`apf`, `swarm`), `sim` and `commander` build against.
 //!
 //! The controller is planar: it flies at a cruise altitude and an obstacle
 //! blocks when it is taller than that altitude minus a vertical clearance
