@@ -89,6 +89,7 @@ impl AutopilotParams {
                 origin_set_s: 1.0,
                 takeoff_spool_s: 0.5,
                 land_speed_mps: 0.7,
+                quad: QuadParams::PX4,
                 ..Self::default()
             },
         }
@@ -112,7 +113,7 @@ impl Default for AutopilotParams {
             physics_dt_s: 0.02,
             gcs_failsafe_s: None,
             gcs_sysid: 255,
-            quad: QuadParams::default(),
+            quad: QuadParams::ARDUCOPTER,
         }
     }
 }
