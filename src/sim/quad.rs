@@ -62,17 +62,21 @@ impl QuadParams {
     /// The ArduCopter-like vehicle: fitted to real ArduCopter 4.7 SITL's
     /// response to the commander's setpoints (`tests/data/response/`, checked by
     /// `tests/response_fit.rs`): 5 m/s (WPNAV_SPEED), a square-root position
-    /// loop and an acceleration ramped at 3 m/s^3 up to 2.2 m/s^2, so a 20 m
-    /// step takes 5.2 s to 90 % and overshoots 0.55 m, and a target moving at
-    /// 2.5 m/s that stops is overshot by about 2 m.
+    /// loop and an acceleration ramped at 8 m/s^3 up to 2 m/s^2, so a 20 m
+    /// step takes 5.1 s to 90 % and overshoots 0.61 m, and a target moving
+    /// at 2.5 m/s that stops is overshot by 1.8 m (real: 2.1 m).
+    /// Chosen among the fits within the figures' tolerances for the smallest
+    /// position and velocity error over the whole recordings: a fit to the
+    /// figures alone rang (it reversed a second late), and a swarm of
+    /// ringing vehicles oscillated.
     pub const ARDUCOPTER: Self = Self {
         max_speed_mps: 5.0,
         max_climb_mps: 2.5,
-        max_accel_mps2: 2.2,
-        tau_s: 0.3,
-        pos_gain: 1.2,
-        max_jerk_mps3: Some(3.0),
-        sqrt_decel_mps2: Some(2.0),
+        max_accel_mps2: 2.0,
+        tau_s: 0.1,
+        pos_gain: 1.0,
+        max_jerk_mps3: Some(8.0),
+        sqrt_decel_mps2: Some(2.5),
     };
 
     /// The PX4-like vehicle: fitted to real PX4 v1.15 SIH's response to the
