@@ -9,6 +9,7 @@
 use super::safety::SafetyConfig;
 use crate::files::line_col;
 use crate::frame::{Geodetic, Vec2};
+use crate::sim::quad::QuadParams;
 use crate::swarm::ControllerParams;
 use crate::world::MapConfig;
 use serde::{Deserialize, Serialize};
@@ -19,6 +20,17 @@ use toml::Spanned;
 /// Added to `[safety] min_separation_m` to give the controller's braking
 /// distance (`[controller] min_separation_m`, if that is not larger).
 pub const SEPARATION_MARGIN_M: f64 = 0.5;
+
+/// The response lag the controller's brake allows for in live flight, s:
+/// the larger of the fitted ArduCopter-like and PX4-like vehicles'
+/// [`QuadParams::braking_lag_s`] for the controller's deceleration and
+/// speed (a fleet may mix both, and a vehicle's autopilot is known only once
+/// it is heard). The fits are to real SITL responses, `tests/response_fit.rs`.
+pub fn live_response_lag_s(a_brake_mps2: f64, v_max_mps: f64) -> f64 {
+    QuadParams::ARDUCOPTER
+        .braking_lag_s(a_brake_mps2, v_max_mps)
+        .max(QuadParams::PX4.braking_lag_s(a_brake_mps2, v_max_mps))
+}
 
 /// Errors of loading and validating a mission file (the crate's one
 /// user-file error): each names the file, the key and the line where one is
@@ -443,14 +455,8 @@ impl MissionConfig {
                 format!("the API binds to non-loopback {} and needs a token", raw.api.bind),
             ));
         }
-        let mut controller = raw.controller.unwrap_or_default();
-        // One minimum separation: the controller brakes for the distance the
-        // safety monitor reports breaches of plus a margin for telemetry
-        // latency and tracking error (a 50 ms delayed, reordered link dips
-        // about 0.1 m under the braking distance), never for a smaller one.
-        controller.min_separation_m =
-            controller.min_separation_m.max(raw.safety.min_separation_m + SEPARATION_MARGIN_M);
-        Ok(Self {
+        let controller = raw.controller.unwrap_or_default();
+        let mut cfg = Self {
             path: path.to_path_buf(),
             mission: raw.mission,
             api: raw.api,
@@ -460,7 +466,30 @@ impl MissionConfig {
             controller,
             vehicles,
             groups,
-        })
+        };
+        cfg.apply_safety_to_controller();
+        Ok(cfg)
+    }
+
+    /// The live-flight floors of the controller's brake: its braking
+    /// distance at least `[safety] min_separation_m` +
+    /// [`SEPARATION_MARGIN_M`], and its response lag at least
+    /// [`live_response_lag_s`]. `parse` applies them; a caller that replaces
+    /// `controller` afterwards (the demo flying a paper scenario's
+    /// controller) must apply them again, or the controller brakes for the
+    /// scenario's 2 m while breaches are counted under 3 m.
+    pub fn apply_safety_to_controller(&mut self) {
+        // One minimum separation: the controller brakes for the distance the
+        // safety monitor reports breaches of plus a margin for telemetry
+        // latency and tracking error (a 50 ms delayed, reordered link dips
+        // about 0.1 m under the braking distance), never for a smaller one.
+        self.controller.min_separation_m =
+            self.controller.min_separation_m.max(self.safety.min_separation_m + SEPARATION_MARGIN_M);
+        // The offline default (0.3 s, the simulator's quad) is kinder than a
+        // real ArduCopter or PX4, which ramp their acceleration and keep
+        // closing for longer after a slower setpoint.
+        let lag = live_response_lag_s(self.controller.a_max_mps2, self.controller.v_max_mps);
+        self.controller.response_lag_s = self.controller.response_lag_s.max(lag);
     }
 
     /// The vehicles needed before the mission may start.

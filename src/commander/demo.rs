@@ -145,6 +145,7 @@ pub async fn launch(opts: &DemoOptions, tracker: &TaskTracker) -> Result<Running
         cfg.controller = s.controller.clone();
         cfg.controller.v_max_mps = v_max;
         cfg.controller.arrival_radius_m = arrival;
+        cfg.apply_safety_to_controller();
         cfg.world = s.world.clone();
         cfg.path = s.path.clone();
         cfg.mission.name = format!("demo: {}", s.name);
