@@ -76,7 +76,8 @@ pub struct DemoOptions {
     pub api: Option<SocketAddr>,
     /// Live status line on stderr.
     pub status_line: bool,
-    /// Give up after this much mission time, seconds.
+    /// Give up after this much mission time, seconds (with a scenario, at
+    /// least its `[sim] duration_s`).
     pub max_mission_s: f64,
     /// Hold this long after the mission is done before shutting down, seconds.
     pub hold_after_s: f64,
@@ -133,6 +134,30 @@ pub struct Running {
     pub clock: SimClock,
 }
 
+/// Spreads a scenario's start points about their centroid so no two are
+/// closer than `min_m` (the controller's braking distance). The paper's
+/// scenarios start their UAVs exactly 3 m apart, the offline simulator's
+/// layout under its 2 m safety distance; flown live with `[safety]
+/// min_separation_m = 3`, vehicles standing there are a breach (2.996 m
+/// after the geodetic round trip) before the first setpoint.
+fn spread_starts(starts: &mut [(u8, Vec2)], min_m: f64) {
+    let mut closest = f64::INFINITY;
+    for (i, a) in starts.iter().enumerate() {
+        for b in &starts[i + 1..] {
+            closest = closest.min((a.1 - b.1).norm());
+        }
+    }
+    if !(closest > 1e-6 && closest < min_m && min_m.is_finite()) {
+        return;
+    }
+    let n = starts.len() as f64;
+    let centroid = starts.iter().fold(Vec2::zeros(), |c, (_, p)| c + p) / n;
+    let scale = min_m / closest;
+    for (_, p) in starts.iter_mut() {
+        *p = centroid + (*p - centroid) * scale;
+    }
+}
+
 /// Builds the mission (file or scenario), starts the fleet and the commander.
 /// `late` lists sysids configured as late joiners (their vehicles start too).
 pub async fn launch(opts: &DemoOptions, tracker: &TaskTracker) -> Result<Running, DemoError> {
@@ -164,6 +189,7 @@ pub async fn launch(opts: &DemoOptions, tracker: &TaskTracker) -> Result<Running
                 .map_err(|_| DemoError::Setup(format!("UAV id {} is not a sysid", u.id)))?;
             starts.push((id, Vec2::new(u.start[0], u.start[1])));
         }
+        spread_starts(&mut starts, cfg.controller.min_separation_m);
         cfg.vehicles = s
             .uavs
             .iter()
@@ -287,12 +313,19 @@ pub struct DemoReport {
 pub async fn run(opts: DemoOptions) -> Result<DemoReport, DemoError> {
     let tracker = TaskTracker::new();
     let r = launch(&opts, &tracker).await?;
+    // A paper scenario says how long its flight may take (the concave trap's
+    // escape varies by a minute or more between runs); never less than asked.
+    let max_mission_s = match &opts.scenario {
+        Some(sc) => crate::sim::scenario::Scenario::load(sc)
+            .map_or(opts.max_mission_s, |s| opts.max_mission_s.max(s.sim.duration_s)),
+        None => opts.max_mission_s,
+    };
     let mut status = r.commander.status.clone();
     let mut initial: Option<f64> = None;
     let mut cut_at_s = None;
     let mut done_at: Option<f64> = None;
     let mut completed = false;
-    let wall_limit = r.clock.to_wall(Duration::from_secs_f64(opts.max_mission_s)) + Duration::from_secs(5);
+    let wall_limit = r.clock.to_wall(Duration::from_secs_f64(max_mission_s)) + Duration::from_secs(5);
     let deadline = tokio::time::Instant::now() + wall_limit;
     loop {
         let changed = tokio::select! {
@@ -337,7 +370,7 @@ pub async fn run(opts: DemoOptions) -> Result<DemoReport, DemoError> {
                 break;
             }
         }
-        if t > opts.max_mission_s {
+        if t > max_mission_s {
             break;
         }
     }
