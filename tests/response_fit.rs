@@ -5,10 +5,8 @@
 //! autopilot's quadrotor (`AutopilotParams::for_autopilot(..).quad`, at its
 //! physics step), and the response figures must match the recorded ones:
 //! time to 90 % of the 20 m step and its overshoot within 10 %, the lag
-//! behind a target moving at 2.5 m/s within 0.25 m (the built-in holds a
-//! setpoint until the next, ArduCopter runs it forward by its velocity), and
-//! the overshoot when that target stops within 20 % (the ArduCopter-like
-//! fit with the smallest error over the whole recordings stops 15 % short).
+//! behind a target moving at 2.5 m/s within 0.25 m, and the overshoot when
+//! that target stops within 15 %.
 
 use std::path::{Path, PathBuf};
 
@@ -51,8 +49,9 @@ fn load(name: &str) -> Vec<Row> {
 }
 
 /// The model's trajectory (time, position) under the recorded setpoints,
-/// each in force from the sample that first carries it, as the built-in
-/// autopilot holds a setpoint until the next.
+/// each in force from the sample that first carries it, handled as the
+/// built-in autopilot does: PX4 holds a setpoint until the next, ArduCopter
+/// runs a position + velocity target forward by its velocity.
 fn replay(rows: &[Row], autopilot: Autopilot) -> Vec<(f64, Vec3)> {
     let params = AutopilotParams::for_autopilot(autopilot);
     let dt = params.physics_dt_s;
@@ -60,15 +59,23 @@ fn replay(rows: &[Row], autopilot: Autopilot) -> Vec<(f64, Vec3)> {
     let end = rows.last().map_or(0.0, |r| r.t_s);
     let mut out = Vec::new();
     let mut i = 0;
+    let mut since = rows.first().map_or(0.0, |r| r.t_s);
     let steps = (end / dt).ceil() as usize;
     for k in 0..steps {
         let t = k as f64 * dt;
         while i + 1 < rows.len() && rows[i + 1].t_s <= t {
             i += 1;
+            if rows[i].sp != rows[i - 1].sp || rows[i].sp_v != rows[i - 1].sp_v {
+                since = rows[i].t_s;
+            }
         }
         let r = rows[i];
         let target = match r.mask {
             3576 => QuadTarget::Position(r.sp),
+            3520 if autopilot == Autopilot::Ardupilot => {
+                let age = (t - since).clamp(0.0, params.guid_timeout_s);
+                QuadTarget::PositionVelocity(r.sp + r.sp_v * age, r.sp_v)
+            }
             3520 => QuadTarget::PositionVelocity(r.sp, r.sp_v),
             m => panic!("type_mask {m} is not one the commander sends"),
         };
@@ -140,7 +147,7 @@ fn check(autopilot: Autopilot, name: &str) {
     );
     assert!((model.lag_m - real.lag_m).abs() <= 0.25, "{name}: moving lag {model:?} vs real {real:?}");
     assert!(
-        within(model.stop_overshoot_m, real.stop_overshoot_m, 0.20),
+        within(model.stop_overshoot_m, real.stop_overshoot_m, 0.15),
         "{name}: stop overshoot {model:?} vs real {real:?}"
     );
 }

@@ -916,7 +916,10 @@ impl SimVehicle {
                             g.target = QuadTarget::Velocity(Vec3::zeros());
                             g.braking = true;
                         }
-                        QuadTarget::PositionVelocity(t, _) => g.target = QuadTarget::Position(t),
+                        // Where the run-forward target had got to.
+                        QuadTarget::PositionVelocity(t, v) => {
+                            g.target = QuadTarget::Position(t + v * p.guid_timeout_s.max(0.0))
+                        }
                         QuadTarget::Position(_) => {}
                     }
                 }
@@ -1022,9 +1025,22 @@ impl SimVehicle {
                 }
             }
         } else if self.is_guided() {
-            match self.guided {
-                Some(g) => g.target,
-                None => QuadTarget::Position(self.hold_pos),
+            match (self.spec.autopilot, self.guided) {
+                // ArduCopter runs a position + velocity target forward by its
+                // velocity until the next one arrives (up to GUID_TIMEOUT):
+                // the recorded real SITL tracks a 2.5 m/s target with no lag,
+                // where holding the target until the next lagged 0.23 m, and
+                // a vehicle behind a cut link keeps flying as the commander's
+                // dead reckoning assumes instead of stopping short.
+                (
+                    Autopilot::Ardupilot,
+                    Some(GuidedTarget { target: QuadTarget::PositionVelocity(t, v), updated_s, .. }),
+                ) => {
+                    let age = (now_s - updated_s).clamp(0.0, p.guid_timeout_s.max(0.0));
+                    QuadTarget::PositionVelocity(t + v * age, v)
+                }
+                (_, Some(g)) => g.target,
+                (_, None) => QuadTarget::Position(self.hold_pos),
             }
         } else {
             QuadTarget::Position(self.hold_pos)
