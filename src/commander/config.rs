@@ -19,7 +19,7 @@ use toml::Spanned;
 
 /// Added to `[safety] min_separation_m` to give the controller's braking
 /// distance (`[controller] min_separation_m`, if that is not larger).
-pub const SEPARATION_MARGIN_M: f64 = 0.5;
+pub const SEPARATION_MARGIN_M: f64 = 0.75;
 
 /// The response lag the controller's brake allows for in live flight, s:
 /// the larger of the fitted ArduCopter-like and PX4-like vehicles'
@@ -481,8 +481,10 @@ impl MissionConfig {
     pub fn apply_safety_to_controller(&mut self) {
         // One minimum separation: the controller brakes for the distance the
         // safety monitor reports breaches of plus a margin for telemetry
-        // latency and tracking error (a 50 ms delayed, reordered link dips
-        // about 0.1 m under the braking distance), never for a smaller one.
+        // latency and tracking error, never for a smaller one. With vehicles
+        // that respond as the real ones (the fitted built-ins), a 20 % lossy
+        // 50 +- 30 ms link dipped 0.51 m and a garbage-flooded link 0.68 m
+        // under a 3.5 m braking distance: 0.5 m was not enough.
         self.controller.min_separation_m =
             self.controller.min_separation_m.max(self.safety.min_separation_m + SEPARATION_MARGIN_M);
         // The offline default (0.3 s, the simulator's quad) is kinder than a
