@@ -276,12 +276,13 @@ fn velocity_targets_time_out_after_guid_timeout_but_a_position_is_held_forever()
     assert!((b.v.local_position() - goal).norm() < 0.1, "{:?}", b.v.local_position());
     assert_eq!(b.last_heartbeat().custom_mode, copter_mode::GUIDED);
 
-    // Position + velocity: the feed-forward stops after GUID_TIMEOUT, the
-    // position stays.
+    // Position + velocity: ArduCopter runs the target forward by its
+    // velocity until GUID_TIMEOUT (3 s), then holds where it had got to.
     let goal2 = Vec3::new(0.0, 0.0, -10.0);
     b.setpoint(POS_VEL, goal2, Vec3::new(1.0, 0.0, 0.0));
     b.idle(b.t + 30.0);
-    assert!((b.v.local_position() - goal2).norm() < 0.1, "{:?}", b.v.local_position());
+    let held = goal2 + Vec3::new(3.0, 0.0, 0.0);
+    assert!((b.v.local_position() - held).norm() < 0.1, "{:?}", b.v.local_position());
 }
 
 #[test]
