@@ -27,7 +27,7 @@ use toml::Spanned;
 
 /// Added to `[safety] min_separation_m` to give the controller's braking
 /// distance (`[controller] min_separation_m`, if that is not larger).
-pub const SEPARATION_MARGIN_M: f64 = 0.75;
+pub const SEPARATION_MARGIN_M: f64 = 1.0;
 
 /// The response lag the controller's brake allows for in live flight, s:
 /// the larger of the fitted ArduCopter-like and PX4-like vehicles'
@@ -493,7 +493,9 @@ impl MissionConfig {
         // latency and tracking error, never for a smaller one. With vehicles
         // that respond as the real ones (the fitted built-ins), a 20 % lossy
         // 50 +- 30 ms link dipped 0.51 m and a garbage-flooded link 0.68 m
-        // under a 3.5 m braking distance: 0.5 m was not enough.
+        // under a 3.5 m braking distance: 0.5 m was not enough; with 0.75 m
+        // the lossy link still dipped to 2.54 m in one seeded run of three,
+        // and a real mixed ArduCopter + PX4 fleet to 2.82 m.
         self.controller.min_separation_m =
             self.controller.min_separation_m.max(self.safety.min_separation_m + SEPARATION_MARGIN_M);
         // The offline default (0.3 s, the simulator's quad) is kinder than a
