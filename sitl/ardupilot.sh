@@ -83,39 +83,18 @@ else
   echo "warning: no \$ARDUPILOT_HOME/Tools/autotest/default_params/copter.parm; SITL's built-in defaults only" >&2
 fi
 
-PDEATH=()
-if command -v setpriv >/dev/null 2>&1 && setpriv --help 2>&1 | grep -q pdeathsig; then
-  PDEATH=(setpriv --pdeathsig KILL)
-else
-  echo "warning: no setpriv --pdeathsig (util-linux): the instances survive a SIGKILL of this script" >&2
-fi
+# shellcheck source=sitl/fleet-lib.sh
+source "$(dirname "${BASH_SOURCE[0]}")/fleet-lib.sh"
 
 mkdir -p "$WORKDIR"
-PIDFILE="$WORKDIR/pids"
-: > "$PIDFILE"
-pids=()
-cleanup() {
-  trap - EXIT INT TERM
-  ((${#pids[@]})) || exit 0
-  kill -TERM "${pids[@]}" 2>/dev/null || true
-  for _ in 1 2 3 4 5 6 7 8 9 10; do
-    kill -0 "${pids[@]}" 2>/dev/null || break
-    sleep 0.3
-  done
-  kill -KILL "${pids[@]}" 2>/dev/null || true
-  wait 2>/dev/null || true
-  echo "stopped ${#pids[@]} ArduCopter SITL instances" >&2
-  exit 0
-}
-trap cleanup EXIT INT TERM
+fleet_begin "$WORKDIR" "ArduCopter SITL"
 
 for ((k = 0; k < N; k++)); do
   i=$((FIRST + k))
   dir="$WORKDIR/$i"
   mkdir -p "$dir"
   # Metres east to degrees of longitude at the home latitude.
-  lon=$(awk -v a="$HOME_LON" -v lat="$HOME_LAT" -v m="$SPACING" -v k="$k" \
-    'BEGIN { printf "%.7f", a + k * m / (111319.49 * cos(lat * 3.14159265358979 / 180)) }')
+  lon=$(east_lon "$HOME_LAT" "$HOME_LON" "$SPACING" "$k")
   port=$((PORT + k))
   sysid=$((i + 1))
   # The sysid is a parameter: give it through a defaults file per instance
@@ -128,17 +107,8 @@ for ((k = 0; k < N; k++)); do
   # exec: the pid recorded is arducopter itself, not a subshell.
   (cd "$dir" && exec "${PDEATH[@]}" "$BIN" --model + --speedup "$SPEEDUP" -I "$i" --defaults "$defaults" \
     --home "$HOME_LAT,$lon,$HOME_ALT,0" --serial0 "udpclient:127.0.0.1:$port" > "$dir/sitl.log" 2>&1) &
-  pids+=("$!")
-  echo "$i $!" >> "$PIDFILE"
+  fleet_record "$i" "$!"
   echo "instance $i (pid $!): sysid $sysid, home $HOME_LAT,$lon,$HOME_ALT, SERIAL0 -> udp 127.0.0.1:$port (commander: udpin:127.0.0.1:$port), SERIAL1 tcp 127.0.0.1:$((5762 + 10 * i)), folder $dir"
 done
 echo "started $N ArduCopter SITL instances (pids in $PIDFILE); Ctrl-C stops them"
-# Until a signal, or until every instance has exited by itself.
-while ((${#pids[@]})); do
-  if wait -n "${pids[@]}" 2>/dev/null; then rc=0; else rc=$?; fi
-  alive=()
-  for p in "${pids[@]}"; do
-    if kill -0 "$p" 2>/dev/null; then alive+=("$p"); else echo "pid $p exited (status $rc)" >&2; fi
-  done
-  pids=("${alive[@]}")
-done
+fleet_wait

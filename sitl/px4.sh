@@ -132,12 +132,8 @@ home_unit() {
 }
 UNIT="$(home_unit)" || exit 1
 
-PDEATH=()
-if command -v setpriv >/dev/null 2>&1 && setpriv --help 2>&1 | grep -q pdeathsig; then
-  PDEATH=(setpriv --pdeathsig KILL)
-else
-  echo "warning: no setpriv --pdeathsig (util-linux): the instances survive a SIGKILL of this script" >&2
-fi
+# shellcheck source=sitl/fleet-lib.sh
+source "$(dirname "${BASH_SOURCE[0]}")/fleet-lib.sh"
 
 mkdir -p "$WORKDIR"
 # rcS runs PX4's commands as px4-<module> found on PATH, each a symlink to
@@ -154,23 +150,7 @@ for f in "$BUILD"/bin/px4-*; do
     ln -sfn "$BIN" "$MODBIN/$name"
   fi
 done
-PIDFILE="$WORKDIR/pids"
-: > "$PIDFILE"
-pids=()
-cleanup() {
-  trap - EXIT INT TERM
-  ((${#pids[@]})) || exit 0
-  kill -TERM "${pids[@]}" 2>/dev/null || true
-  for _ in 1 2 3 4 5 6 7 8 9 10; do
-    kill -0 "${pids[@]}" 2>/dev/null || break
-    sleep 0.3
-  done
-  kill -KILL "${pids[@]}" 2>/dev/null || true
-  wait 2>/dev/null || true
-  echo "stopped ${#pids[@]} PX4 SITL instances" >&2
-  exit 0
-}
-trap cleanup EXIT INT TERM
+fleet_begin "$WORKDIR" "PX4 SITL"
 
 # The simulator's home comes from the parameters below, never from these.
 unset PX4_HOME_LAT PX4_HOME_LON PX4_HOME_ALT
@@ -179,8 +159,7 @@ for ((k = 0; k < N; k++)); do
   i=$((FIRST + k))
   dir="$WORKDIR/$i"
   mkdir -p "$dir"
-  lon=$(awk -v a="$HOME_LON" -v lat="$HOME_LAT" -v m="$SPACING" -v k="$k" \
-    'BEGIN { printf "%.7f", a + k * m / (111319.49 * cos(lat * 3.14159265358979 / 180)) }')
+  lon=$(east_lon "$HOME_LAT" "$HOME_LON" "$SPACING" "$k")
   if [[ "$UNIT" == e7 ]]; then
     lat_p=$(awk -v d="$HOME_LAT" 'BEGIN { printf "%.0f", d * 1e7 }')
     lon_p=$(awk -v d="$lon" 'BEGIN { printf "%.0f", d * 1e7 }')
@@ -220,16 +199,8 @@ EOF
   # exec: the pid recorded is px4 itself, not a subshell.
   (cd "$dir" && PATH="$dir:$MODBIN:$PATH" PX4_SYS_AUTOSTART=10040 PX4_SIMULATOR=sihsim \
     exec "${PDEATH[@]}" "$BIN" -i "$i" -d "$ETC" > "$dir/px4.log" 2>&1) &
-  pids+=("$!")
-  echo "$i $!" >> "$PIDFILE"
+  fleet_record "$i" "$!"
   echo "instance $i (pid $!): sysid $((i + 1)), SIH home $HOME_LAT,$lon,$HOME_ALT, offboard link -> udp 127.0.0.1:$port (commander: udpin:127.0.0.1:$port), GCS link -> udp $gcs_note, folder $dir"
 done
 echo "started $N PX4 SITL instances ($VERSION, SIH home in ${UNIT/e7/deg x 1e7}; pids in $PIDFILE); Ctrl-C stops them"
-while ((${#pids[@]})); do
-  if wait -n "${pids[@]}" 2>/dev/null; then rc=0; else rc=$?; fi
-  alive=()
-  for p in "${pids[@]}"; do
-    if kill -0 "$p" 2>/dev/null; then alive+=("$p"); else echo "pid $p exited (status $rc)" >&2; fi
-  done
-  pids=("${alive[@]}")
-done
+fleet_wait
