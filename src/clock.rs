@@ -118,9 +118,13 @@ mod tests {
         // Never earlier than asked, in simulated time.
         assert!(c.now() >= Duration::from_secs(2));
         assert_eq!(c.to_wall(Duration::from_secs(2)), Duration::from_millis(20));
+        // Ticks keep their schedule (first at once, then one period apart):
+        // never earlier than scheduled, whatever the machine's load. (How
+        // late they come is load, not a property: no bound on that.)
+        let t0 = c.now();
         let mut iv = c.interval(Duration::from_secs(1));
         let a = iv.tick().await;
         let b = iv.tick().await;
-        assert!(b >= a + Duration::from_millis(999), "{a:?} {b:?}");
+        assert!(a >= t0 && b >= t0 + Duration::from_secs(1) && b > a, "{t0:?} {a:?} {b:?}");
     }
 }
