@@ -254,6 +254,26 @@ fn arrived(rep: &DemoReport) -> Vec<(u32, bool)> {
         .unwrap_or_default()
 }
 
+/// Each live UAV: (id, within the arrival radius + 1 m of its target at the
+/// end, that final distance in metres).
+fn within_hold_slack(rep: &DemoReport) -> Vec<(u32, bool, f64)> {
+    const ARRIVAL_RADIUS_M: f64 = 6.0; // configs/demo.toml
+    rep.run
+        .summary
+        .as_ref()
+        .map(|s| {
+            s.uavs
+                .iter()
+                .filter(|u| u.live)
+                .map(|u| {
+                    let d = u.final_distance_to_target_m.unwrap_or(f64::INFINITY);
+                    (u.id as u32, d <= ARRIVAL_RADIUS_M + 1.0, d)
+                })
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
 fn min_sep(rep: &DemoReport) -> f64 {
     rep.run.summary.as_ref().and_then(|s| s.min_separation.as_ref()).map(|m| m.distance_m).unwrap_or(f64::NAN)
 }
@@ -307,7 +327,12 @@ async fn lossy_delayed_duplicated_reordered_links_ten_seeded_runs_all_complete()
     for (seed, rep) in &results {
         let lost = lost_events(rep);
         let arr = arrived(rep);
-        let all_arrived = !arr.is_empty() && arr.iter().all(|(_, a)| *a);
+        // Judged as the real-SITL tests judge: a vehicle told to hold as its
+        // group arrives stops within its braking distance, so within the
+        // arrival radius + 1 m of the target at the end (the fitted ArduCopter
+        // overshoots a stopped target by about 2 m at 2.5 m/s).
+        let near = within_hold_slack(rep);
+        let all_arrived = !near.is_empty() && near.iter().all(|(_, ok, _)| *ok);
         let breaches = rep.run.status.mission.separation_breaches;
         let t = rep.run.summary.as_ref().and_then(|s| s.time_to_arrive_s);
         say(&format!(
@@ -325,7 +350,7 @@ async fn lossy_delayed_duplicated_reordered_links_ten_seeded_runs_all_complete()
         let sep_ok = min_sep(rep) >= LOSSY_FLOOR_M;
         if !(rep.completed && all_arrived && lost.is_empty() && sep_ok) {
             failures.push(format!(
-                "seed {seed}: completed {} arrived {arr:?} lost {lost:?} breaches {breaches}; phase {} at {:.1} s; events: {}",
+                "seed {seed}: completed {} arrived {arr:?} final distance to target {near:?} lost {lost:?} breaches {breaches}; phase {} at {:.1} s; events: {}",
                 rep.completed,
                 rep.run.status.mission.phase,
                 rep.run.status.mission.t_s,
