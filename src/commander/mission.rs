@@ -374,6 +374,24 @@ fn near_altitude(height_m: f64, alt_m: f64) -> bool {
     height_m >= alt_m - (0.1 * alt_m).max(1.0)
 }
 
+/// ArduCopter's GUID_TIMEOUT default: how long it flies on a position +
+/// velocity target (running it forward by its velocity) when no new one
+/// comes, before it brakes.
+const ARDUPILOT_GUID_TIMEOUT_S: f64 = 3.0;
+
+/// How long a vehicle's estimate is run forward from its last report. An
+/// ArduCopter behind a cut link keeps flying its last target for
+/// GUID_TIMEOUT, so its neighbours must plan it moving that long (planned
+/// standing after `stale_telemetry_s`, a neighbour's brake closed on it:
+/// 2.87 m against 3 m in a link-cut demo); PX4 holds `COM_OF_LOSS_T` (1 s)
+/// after its setpoints stop. An unnamed autopilot is planned as the longer.
+fn dead_reckon_s(autopilot: Option<&str>, stale_telemetry_s: f64) -> f64 {
+    match autopilot {
+        Some("px4") => stale_telemetry_s,
+        _ => stale_telemetry_s.max(ARDUPILOT_GUID_TIMEOUT_S),
+    }
+}
+
 fn ev(t_s: f64, kind: &str, uav: Option<u8>, detail: impl Into<String>) -> MissionEvent {
     MissionEvent { t_s, kind: kind.into(), uav: uav.map(u32::from), detail: detail.into() }
 }
@@ -429,7 +447,7 @@ impl Mission {
                         state: None,
                         last_sp: None,
                         expected_autopilot: v.autopilot.clone(),
-                        dead_reckon_s: cfg.safety.stale_telemetry_s,
+                        dead_reckon_s: dead_reckon_s(v.autopilot.as_deref(), cfg.safety.stale_telemetry_s),
                         refused: None,
                         climb_wait_reported: false,
                         launch_s: 0.0,
