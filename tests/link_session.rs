@@ -366,7 +366,8 @@ fn full_lifecycle(px4: bool) {
     assert_eq!(sim.launched(), Some(Ok(())));
     assert_eq!(sim.s.lifecycle(), Lifecycle::Airborne);
     let p = sim.s.position_m().expect("position");
-    assert!((p.z + 10.0).abs() <= 0.51, "climbed near 10 m: {p:?}");
+    // Done within 1 m of 10 m (`reached_takeoff_altitude`), never early.
+    assert!((-11.0..=-8.99).contains(&p.z), "climbed near 10 m: {p:?}");
     // It took off from its own origin, 30 m N / 40 m E in the mission frame.
     assert!((p.x - 30.0).abs() < 0.1 && (p.y - 40.0).abs() < 0.1, "{p:?}");
 

@@ -368,12 +368,6 @@ fn refuse(v: &mut Vehicle, why: String, now_s: f64, out: &mut TickOutput) {
     v.refused = Some(why);
 }
 
-/// Near enough to the altitude asked for to call it a takeoff: within 10 %
-/// or 1 m, whichever is more (autopilots settle a little short).
-fn near_altitude(height_m: f64, alt_m: f64) -> bool {
-    height_m >= alt_m - (0.1 * alt_m).max(1.0)
-}
-
 /// ArduCopter's GUID_TIMEOUT default: how long it flies on a position +
 /// velocity target (running it forward by its velocity) when no new one
 /// comes, before it brakes.
@@ -719,7 +713,7 @@ impl Mission {
         for v in self.vehicles.values_mut() {
             let Role::Launching { alt_m, reported: true } = v.role else { continue };
             let h = v.state.as_ref().and_then(|s| s.height_m);
-            if h.is_some_and(|h| near_altitude(h, alt_m)) {
+            if h.is_some_and(|h| crate::link::session::reached_takeoff_altitude(h, alt_m)) {
                 let h = h.unwrap_or(alt_m);
                 out.events.push(ev(
                     now_s,

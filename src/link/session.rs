@@ -307,8 +307,6 @@ pub struct SessionConfig {
     pub arm_retry_s: f64,
     /// Give up arming after this long.
     pub arm_give_up_s: f64,
-    /// Takeoff is done within this of the altitude.
-    pub takeoff_tolerance_m: f64,
     /// Give up a takeoff that has not climbed after this long.
     pub takeoff_timeout_s: f64,
     /// Re-ask GPS_GLOBAL_ORIGIN this often until known.
@@ -352,7 +350,6 @@ impl SessionConfig {
             refusal_reason_grace_s: 0.25,
             arm_retry_s: 1.0,
             arm_give_up_s: 90.0,
-            takeoff_tolerance_m: 0.5,
             takeoff_timeout_s: 60.0,
             origin_retry_s: 5.0,
             origin_fallback_after_s: 5.0,
@@ -1352,7 +1349,7 @@ impl Session {
                 }
             }
             Some(LaunchStage::Climb { since_s }) => {
-                if height.is_some_and(|h| h >= op.alt_m - self.cfg.takeoff_tolerance_m) && self.armed {
+                if height.is_some_and(|h| reached_takeoff_altitude(h, op.alt_m)) && self.armed {
                     self.flying = true;
                     self.has_flown = true;
                     self.finish_op(Ok(()));
@@ -1782,4 +1779,31 @@ pub fn mode_name(autopilot: Autopilot, custom_mode: u32) -> String {
         _ => return format!("MODE({custom_mode})"),
     };
     s.to_string()
+}
+
+/// Whether a climbing vehicle is near enough to the altitude asked for to
+/// call its takeoff done: within 10 % or 1 m, whichever is more. Autopilots
+/// settle short of it: PX4 ends its takeoff within NAV_MC_ALT_RAD (0.8 m by
+/// default) and a real PX4 SIH was seen holding 9.4 m of 10 m, which a
+/// 0.5 m tolerance never accepted (the mission then aborted on its quorum).
+pub fn reached_takeoff_altitude(height_m: f64, alt_m: f64) -> bool {
+    height_m >= alt_m - (0.1 * alt_m).max(1.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::reached_takeoff_altitude;
+
+    #[test]
+    fn takeoff_altitude_allows_what_autopilots_settle_at() {
+        // The real PX4 SIH that stalled a mission: 9.4 m of 10 m.
+        assert!(reached_takeoff_altitude(9.4, 10.0));
+        assert!(reached_takeoff_altitude(9.0, 10.0));
+        assert!(!reached_takeoff_altitude(8.9, 10.0));
+        // 10 % above 10 m: 27 m of 30 m is done, 26.9 m is not.
+        assert!(reached_takeoff_altitude(27.0, 30.0));
+        assert!(!reached_takeoff_altitude(26.9, 30.0));
+        // Near the ground nothing counts as a takeoff.
+        assert!(!reached_takeoff_altitude(0.3, 10.0));
+    }
 }
