@@ -368,6 +368,15 @@ fn refuse(v: &mut Vehicle, why: String, now_s: f64, out: &mut TickOutput) {
     v.refused = Some(why);
 }
 
+/// Horizontal speed under which a vehicle holding at the end of a mission
+/// counts as settled.
+const SETTLED_MPS: f64 = 0.3;
+
+/// The longest the end of a mission waits for its holding vehicles to
+/// settle (a real PX4 overshoots a stop by about 1.2 m and is back within
+/// a few seconds; a vehicle that never settles must not keep the mission open).
+const END_SETTLE_MAX_S: f64 = 10.0;
+
 /// ArduCopter's GUID_TIMEOUT default: how long it flies on a position +
 /// velocity target (running it forward by its velocity) when no new one
 /// comes, before it brakes.
@@ -897,10 +906,22 @@ impl Mission {
                 }
             }
             Phase::Ending => {
-                let busy = self.vehicles.values().any(|v| {
-                    matches!(v.role, Role::RtlClimb { .. })
-                        || matches!(v.role, Role::Descending { .. }) && v.lifecycle() != Lifecycle::Landed
-                });
+                // Told to hold as its group arrived, a vehicle is still
+                // braking: done (and, with `exit_when_done`, handed to its
+                // hold mode, which stops wherever it is) once each has
+                // settled on its hold point, or after END_SETTLE_MAX_S.
+                let settling = self.end_started_s.is_some_and(|t| now_s - t < END_SETTLE_MAX_S)
+                    && self.vehicles.values().any(|v| {
+                        matches!(v.role, Role::Hold { .. })
+                            && !v.operator_hold
+                            && !v.stale
+                            && v.vel().xy().norm() > SETTLED_MPS
+                    });
+                let busy = settling
+                    || self.vehicles.values().any(|v| {
+                        matches!(v.role, Role::RtlClimb { .. })
+                            || matches!(v.role, Role::Descending { .. }) && v.lifecycle() != Lifecycle::Landed
+                    });
                 if !busy {
                     self.phase = Phase::Done;
                     out.events.push(ev(now_s, "phase", None, "mission done"));
