@@ -8,8 +8,9 @@
 //! judged twice: by the commander's run folder and exit status, and by a
 //! channel the commander does not use (ArduCopter's SERIAL1 TCP port, PX4's
 //! GCS link): final positions within the arrival radius + 1 m of the target,
-//! no pair closer than `min_separation_m` (sampled at 10 Hz, each report run
-//! forward by its own velocity to the common instant), every survivor armed
+//! no pair closer than `min_separation_m` while both are flying (2 m up or
+//! more; sampled at 10 Hz, each report run forward by its own velocity to
+//! the common instant), every survivor armed
 //! in its hold mode (LOITER / AUTO.LOITER) after the commander exits, the
 //! kill declared lost within `link_timeout_s` + 0.5 s.
 //!
@@ -50,6 +51,10 @@ const KILL_AFTER_FORMED: Duration = Duration::from_secs(8);
 /// Wall-time bound of one flight (the commander stops itself at
 /// `max_duration_s` = 300 s of mission time before this).
 const FLIGHT_LIMIT: Duration = Duration::from_secs(360);
+/// Height above home from which a vehicle counts as flying for the
+/// separation check.
+const AIRBORNE_M: f64 = 2.0;
+
 /// A truth report older than this is not used for separation.
 const FRESH: Duration = Duration::from_millis(600);
 
@@ -278,6 +283,9 @@ fn fly(test: &str, specs: &[Spec], kill: Option<usize>) {
     let mut killed: Option<(usize, Instant)> = None;
     let mut lost: Vec<(u8, Instant)> = Vec::new();
     let mut closest: Option<(f64, u8, u8, f64)> = None;
+    // Both truth fixes at the closest approach, to tell a real approach
+    // from an estimate's jump in the report.
+    let mut closest_fixes: Option<(Fix, Fix, Instant)> = None;
     let mut samples = 0u64;
     let mut exit = None;
     // Bounded: FLIGHT_LIMIT of wall time, 10 Hz.
@@ -305,11 +313,16 @@ fn fly(test: &str, specs: &[Spec], kill: Option<usize>) {
             .collect();
         for (a, (ia, fa)) in fixes.iter().enumerate() {
             for (ib, fb) in &fixes[a + 1..] {
-                if let (Some(fa), Some(fb)) = (fa, fb) {
+                // In flight only: on the ground before take-off a PX4 SIH's
+                // position estimate wanders by metres (seen 3.87 m apart at
+                // 0.0 / 0.5 m up for homes 8 m apart) while the vehicle stands.
+                let flying = |f: &Fix| f.rel_alt_m >= AIRBORNE_M;
+                if let (Some(fa), Some(fb)) = (fa.filter(flying), fb.filter(flying)) {
                     samples += 1;
                     let d = dist(position(fa, now), position(fb, now));
                     if closest.is_none_or(|c| d < c.0) {
                         closest = Some((d, *ia, *ib, wall.elapsed().as_secs_f64()));
+                        closest_fixes = Some((*fa, *fb, now));
                     }
                 }
             }
@@ -478,10 +491,29 @@ fn fly(test: &str, specs: &[Spec], kill: Option<usize>) {
                 .push(format!("#{} in hold: {b:.1} -> {a:.1} m above home over 3 s, then {mode}", v.sysid));
         }
     }
+    let at_closest = |f: &Fix, now: Instant| {
+        let p = position(f, now);
+        format!(
+            "({:.1}, {:.1}, {:.1}) m, v ({:.1}, {:.1}) m/s, {:.2} s old",
+            p[0],
+            p[1],
+            p[2],
+            f.vn,
+            f.ve,
+            now.saturating_duration_since(f.at).as_secs_f64()
+        )
+    };
     match closest {
         Some((d, a, b, t)) => m.check(
             d >= MIN_SEPARATION_M,
-            format!("truth: closest pair #{a}-#{b} {d:.2} m at {t:.0} s (min {MIN_SEPARATION_M}; {samples} pair samples)"),
+            format!(
+                "truth: closest pair #{a}-#{b} {d:.2} m at {t:.0} s (min {MIN_SEPARATION_M}; {samples} pair samples){}",
+                closest_fixes.map_or(String::new(), |(fa, fb, now)| format!(
+                    ": #{a} {}, #{b} {}",
+                    at_closest(&fa, now),
+                    at_closest(&fb, now)
+                ))
+            ),
         ),
         None => m.failures.push("truth: no position pair sampled".into()),
     }
@@ -519,7 +551,12 @@ fn fly(test: &str, specs: &[Spec], kill: Option<usize>) {
                 v.proc.log_tail(15)
             ));
         }
-        panic!("{why}");
+        // The run folder stays for the post-mortem (tlog, events, state).
+        let kept = work.keep();
+        panic!("{why}\nrun folder kept: {}", kept.display());
+    }
+    if std::env::var_os("REALSITL_KEEP").is_some() {
+        say(&format!("{test}: run folder kept (REALSITL_KEEP): {}", work.keep().display()));
     }
     drop(vehicles);
 }
