@@ -7,6 +7,7 @@ use std::time::Duration;
 use swarmcore::api::cli::Client;
 use swarmcore::api::status::Status;
 use swarmcore::demo::{self, DemoFault, DemoOptions, Running};
+use swarmcore::frame::NedFrame;
 use tokio_util::task::TaskTracker;
 
 const SPEEDUP: f64 = 5.0;
@@ -248,27 +249,70 @@ async fn manual_start_waits_for_the_start_command() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn preempted_vehicle_leaves_the_swarm_and_is_never_switched_back() {
+async fn preempted_vehicle_leaves_the_swarm_is_never_switched_back_and_stays_an_obstacle() {
     let dir = tempfile::tempdir().unwrap();
     let tracker = TaskTracker::new();
     let r = demo::launch(&options(dir.path()), &tracker).await.expect("launch");
-    wait_status(&r, 60, |s| s.mission.phase == "flying" && s.mission.t_s > 25.0).await;
-    let h3 = r.fleet.handles().iter().find(|h| h.sysid == 3).expect("UAV 3").clone();
-    // A pilot on RC switches UAV 3 to LOITER.
-    h3.pilot_takeover();
-    let st = wait_status(&r, 30, |s| s.vehicles.iter().any(|v| v.sysid == 3 && v.state == "preempted")).await;
-    let g = st.groups.iter().find(|g| g.members.contains(&1)).expect("group");
-    assert_eq!(g.members, vec![1, 2], "the preempted vehicle is still in the group");
-    let (code, body) = post(&r, "/v1/join", json!({"uavs": [3]})).await;
+    let st = wait_status(&r, 60, |s| s.mission.phase == "flying" && s.mission.t_s > 25.0).await;
+    // The group's leader (nearest the target) is taken: it stops in LOITER
+    // right in the way of the two behind it, which must go round it.
+    let lead = st
+        .vehicles
+        .iter()
+        .min_by(|a, b| dist(&st, a.sysid, [95.0, 97.0]).total_cmp(&dist(&st, b.sysid, [95.0, 97.0])))
+        .map(|v| v.sysid)
+        .expect("vehicles");
+    let others: Vec<u8> = [1, 2, 3].into_iter().filter(|id| *id != lead).collect();
+    let handles = r.fleet.handles().to_vec();
+    let h = handles.iter().find(|h| h.sysid == lead).expect("the leader").clone();
+    // The fleet's own positions (not the commander's), sampled every 50 ms
+    // until the mission is done (bounded: 4000 samples, 200 s of wall time).
+    let frame = NedFrame::new(h.state().geodetic);
+    let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let sampler = {
+        let (handles, done) = (handles.clone(), done.clone());
+        tokio::spawn(async move {
+            let mut closest = f64::INFINITY;
+            for _ in 0..4000 {
+                if done.load(std::sync::atomic::Ordering::Relaxed) {
+                    break;
+                }
+                let pos =
+                    |id: u8| handles.iter().find(|h| h.sysid == id).map(|h| frame.to_ned(h.state().geodetic));
+                if let Some(p) = pos(lead) {
+                    for id in [1u8, 2, 3].into_iter().filter(|id| *id != lead) {
+                        if let Some(q) = pos(id) {
+                            closest = closest.min((p - q).norm());
+                        }
+                    }
+                }
+                tokio::time::sleep(Duration::from_millis(50)).await;
+            }
+            closest
+        })
+    };
+    // A pilot on RC switches the leader to LOITER.
+    h.pilot_takeover();
+    let st =
+        wait_status(&r, 30, |s| s.vehicles.iter().any(|v| v.sysid == lead && v.state == "preempted")).await;
+    let g = st.groups.iter().find(|g| g.members.iter().any(|m| u32::from(others[0]) == *m)).expect("group");
+    let want: Vec<u32> = others.iter().map(|id| u32::from(*id)).collect();
+    assert_eq!(g.members, want, "the preempted vehicle is still in the group");
+    let (code, body) = post(&r, "/v1/join", json!({"uavs": [lead]})).await;
     assert_eq!(code, 409, "{body}");
     assert!(body["error"].as_str().unwrap_or_default().contains("preempted"), "{body}");
     let st = wait_status(&r, 90, |s| s.mission.phase == "done").await;
-    for id in [1, 2] {
-        assert!(dist(&st, id, [95.0, 97.0]) < 8.0, "UAV {id} did not arrive");
+    done.store(true, std::sync::atomic::Ordering::Relaxed);
+    let closest = sampler.await.expect("sampler");
+    for id in &others {
+        assert!(dist(&st, *id, [95.0, 97.0]) < 8.0, "UAV {id} did not arrive");
     }
-    assert_eq!(h3.state().custom_mode, AP_LOITER, "the commander switched the pilot's vehicle back");
+    // The demo's minimum separation is 3 m.
+    assert!(closest >= 3.0, "a neighbour came {closest:.2} m from the preempted UAV {lead}");
+    eprintln!("preempted UAV {lead}: its neighbours' closest approach {closest:.2} m (fleet truth)");
+    assert_eq!(h.state().custom_mode, AP_LOITER, "the commander switched the pilot's vehicle back");
     let rep = demo::finish(r, None, true, &tracker).await.expect("finish");
-    assert!(rep.run.shutdown.iter().all(|(id, ..)| *id != 3), "shutdown commanded the preempted vehicle");
-    let (_, mode, _) = rep.final_modes.iter().find(|(id, ..)| *id == 3).copied().expect("UAV 3");
+    assert!(rep.run.shutdown.iter().all(|(id, ..)| *id != lead), "shutdown commanded the preempted vehicle");
+    let (_, mode, _) = rep.final_modes.iter().find(|(id, ..)| *id == lead).copied().expect("the leader");
     assert_eq!(mode, AP_LOITER);
 }

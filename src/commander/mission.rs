@@ -1389,7 +1389,12 @@ impl Mission {
                     || matches!(v.role, Role::RtlClimb { .. } | Role::Descending { .. } | Role::Recovered)
                 // A lost vehicle still occupies the air at its last known
                 // position: the others keep avoiding it (safety knows no groups).
-                || v.role == Role::Lost;
+                || v.role == Role::Lost
+                // So does one a pilot took over, until it is seen disarmed on
+                // the ground: it gets no setpoints from us, but it is in the air
+                // beside its old group (and its estimate stops where its
+                // telemetry does, as a lost one's).
+                || (v.role == Role::Preempted && v.lifecycle() != Lifecycle::Landed);
             if !live {
                 continue;
             }
@@ -1495,7 +1500,9 @@ impl Mission {
             let st = UavState { id: v.sysid as UavId, pos: p, vel: v.vel() };
             let group = self.swarm.group_of(v.uav());
             let mut rec = UavRecord::new(&st, group, v.last_sp.as_ref());
-            rec.live = !matches!(v.role, Role::Lost);
+            // A preempted vehicle is recorded (it is an obstacle) but is no
+            // longer ours to bring to a target.
+            rec.live = !matches!(v.role, Role::Lost | Role::Preempted);
             uavs.push(rec);
         }
         let groups = snap
