@@ -1,7 +1,10 @@
 //! Real autopilots flown by the commander binary: ArduCopter SITL and PX4
 //! SIH processes (found through `ARDUPILOT_HOME` and `PX4_HOME_DIR`), one
 //! mission with obstacles each, a copter SIGKILLed in flight in the
-//! single-stack fleets.
+//! single-stack fleets; and real faults: a pilot's second ground station
+//! taking one vehicle over mid-flight (ArduCopter LOITER, PX4 AUTO.LOITER,
+//! sent on the truth channel), and the ArduCopter mission flown in a 6 m/s
+//! gusting wind (`SIM_WIND_*`).
 //!
 //! Why: the built-in autopilots share our assumptions; these are the real
 //! flight stacks' arming, mode, frame and failsafe behaviour. Each flight is
@@ -18,6 +21,15 @@
 //! line by line by a thread) reached this process. Both are this process's
 //! monotonic clock, so no clock is related to another; the pipe adds
 //! microseconds, and the measured delay is an upper bound.
+//!
+//! The takeover: the preempted vehicle must stay in the pilot's mode on its
+//! own channel to the end (never switched back), the commander must log it
+//! preempted within one heartbeat period (1 s) + 0.5 s of the mode command
+//! being sent (an upper bound: the vehicle switches when the command
+//! arrives), and it stays in the separation check with the others (it is
+//! still in the air: the commander must keep its neighbours clear of it).
+//! An ArduCopter in LOITER without RC descends and lands (see below): it is
+//! an obstacle until it is down.
 //!
 //! Reported, not asserted: each survivor's height over 3 s in its hold mode.
 //! ArduCopter's LOITER in SITL (no RC, throttle channel low) descends at the
@@ -47,6 +59,16 @@ const MIN_SEPARATION_M: f64 = 3.0;
 const LINK_TIMEOUT_S: f64 = 3.0;
 /// The kill comes this long after the group formed (the group is under way).
 const KILL_AFTER_FORMED: Duration = Duration::from_secs(8);
+/// So does the pilot's takeover.
+const TAKEOVER_AFTER_FORMED: Duration = Duration::from_secs(8);
+/// The commander must see a takeover within one heartbeat period (1 s)
+/// and this margin (its control tick, the scheduler) after the command.
+const PREEMPT_LIMIT_S: f64 = 1.0 + 0.5;
+/// The wind: 6 m/s from the west-north-west, gusting +-2 m/s, the same
+/// at every height (SIM_WIND_T 1: no square-law reduction below
+/// SIM_WIND_T_ALT, which would leave about 2.4 m/s at 10 m).
+const WIND: &[(&str, f64)] =
+    &[("SIM_WIND_SPD", 6.0), ("SIM_WIND_DIR", 290.0), ("SIM_WIND_TURB", 2.0), ("SIM_WIND_T", 1.0)];
 /// Wall-time bound of one flight (the commander stops itself at
 /// `max_duration_s` = 300 s of mission time before this).
 const FLIGHT_LIMIT: Duration = Duration::from_secs(360);
@@ -75,6 +97,18 @@ enum Stack {
 struct Spec {
     stack: Stack,
     instance: u8,
+}
+
+/// The faults of one flight.
+#[derive(Debug, Clone, Copy, Default)]
+struct Plan {
+    /// SIGKILL this vehicle (index into the specs) after the group formed.
+    kill: Option<usize>,
+    /// A pilot switches this vehicle to its LOITER after the group formed.
+    takeover: Option<usize>,
+    /// More ArduCopter parameters (the simulator's wind), checked back on
+    /// each copter's truth channel.
+    ap_params: &'static [(&'static str, f64)],
 }
 
 struct Vehicle {
@@ -223,15 +257,32 @@ fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
 }
 
-fn fly(test: &str, specs: &[Spec], kill: Option<usize>) {
-    let wall = Instant::now();
+fn hold_mode(stack: Stack) -> u32 {
+    match stack {
+        Stack::ArduCopter => AP_LOITER,
+        Stack::Px4 => PX4_AUTO_LOITER,
+    }
+}
+
+/// Starts the fleet of `specs` (ArduCopter with `ap_params`, PX4 with
+/// `px4_params` more), each with its truth channel; `None` (after the skip
+/// notice) when a build it needs is missing.
+fn start_fleet(
+    test: &str,
+    specs: &[Spec],
+    ap_params: &[(&str, f64)],
+    px4_params: &[(&str, f64)],
+) -> Option<(tempfile::TempDir, Vec<Vehicle>)> {
     // The builds this flight needs, or the skip notice.
     let need_ap = specs.iter().any(|s| s.stack == Stack::ArduCopter);
     let need_px4 = specs.iter().any(|s| s.stack == Stack::Px4);
     let ap = if need_ap {
         match ArduPilotBuild::from_env() {
             Ok(b) => Some(b),
-            Err(why) => return say(&format!("SKIPPED: {test}: {why}")),
+            Err(why) => {
+                say(&format!("SKIPPED: {test}: {why}"));
+                return None;
+            }
         }
     } else {
         None
@@ -239,7 +290,10 @@ fn fly(test: &str, specs: &[Spec], kill: Option<usize>) {
     let px4 = if need_px4 {
         match Px4Build::from_env() {
             Ok(b) => Some(b),
-            Err(why) => return say(&format!("SKIPPED: {test}: {why}")),
+            Err(why) => {
+                say(&format!("SKIPPED: {test}: {why}"));
+                return None;
+            }
         }
     } else {
         None
@@ -254,19 +308,27 @@ fn fly(test: &str, specs: &[Spec], kill: Option<usize>) {
         let port = free_udp_port();
         let (proc, truth) = match (spec.stack, &ap, &px4) {
             (Stack::ArduCopter, Some(b), _) => {
-                let p = start_arducopter(b, spec.instance, sysid, home, port).expect("start arducopter");
+                let p = start_arducopter_with(b, spec.instance, sysid, home, port, ap_params)
+                    .expect("start arducopter");
                 (p, Truth::ardupilot_serial1(spec.instance, sysid))
             }
             (Stack::Px4, _, Some(b)) => {
                 let sock = truth_socket().expect("truth socket");
                 let gcs = sock.local_addr().expect("truth addr").port();
-                let p = start_px4(b, spec.instance, home, port, gcs).expect("start px4");
+                let p = start_px4_with(b, spec.instance, home, port, gcs, px4_params).expect("start px4");
                 (p, Truth::udp(sock, sysid))
             }
             _ => unreachable!("builds resolved above"),
         };
         vehicles.push(Vehicle { spec: *spec, sysid, port, home, truth, proc });
     }
+    Some((work, vehicles))
+}
+
+fn fly(test: &str, specs: &[Spec], plan: Plan) {
+    let kill = plan.kill;
+    let wall = Instant::now();
+    let Some((work, mut vehicles)) = start_fleet(test, specs, plan.ap_params, &[]) else { return };
     let config = work.path().join("mission.toml");
     std::fs::write(&config, mission_toml(test, &vehicles)).expect("write mission");
     let run_dir = work.path().join("run");
@@ -276,6 +338,12 @@ fn fly(test: &str, specs: &[Spec], kill: Option<usize>) {
     let mut log: Vec<Line> = Vec::new();
     let mut formed_at: Option<Instant> = None;
     let mut killed: Option<(usize, Instant)> = None;
+    // The takeover: the vehicle, when its mode command was first sent, and
+    // the last send (repeated every 0.5 s until its channel shows the mode).
+    let mut took: Option<(usize, Instant, Instant)> = None;
+    let mut preempted: Vec<(u8, Instant)> = Vec::new();
+    let mut arrived_at: Option<Instant> = None;
+    let mut last_param_ask: Option<Instant> = None;
     let mut lost: Vec<(u8, Instant)> = Vec::new();
     let mut closest: Option<(f64, u8, u8, f64)> = None;
     let mut samples = 0u64;
@@ -288,6 +356,12 @@ fn fly(test: &str, specs: &[Spec], kill: Option<usize>) {
                 let msg = f["message"].as_str().unwrap_or_default();
                 if f["kind"] == "lost" {
                     lost.push((f["uav"].as_u64().unwrap_or(0) as u8, l.at));
+                }
+                if f["kind"] == "preempted" {
+                    preempted.push((f["uav"].as_u64().unwrap_or(0) as u8, l.at));
+                }
+                if f["kind"] == "arrived" && arrived_at.is_none() {
+                    arrived_at = Some(l.at);
                 }
                 if msg.contains("formed with") && formed_at.is_none() {
                     formed_at = Some(l.at);
@@ -319,6 +393,46 @@ fn fly(test: &str, specs: &[Spec], kill: Option<usize>) {
                 killed = Some((k, vehicles[k].proc.kill()));
             }
         }
+        // The pilot's ground station on the truth channel: DO_SET_MODE to
+        // LOITER, again every 0.5 s (for 5 s at most) until the vehicle's
+        // own heartbeat shows it.
+        if let (Some(k), Some(t)) = (plan.takeover, formed_at) {
+            let v = &vehicles[k];
+            let want = hold_mode(v.spec.stack);
+            let shown = took.is_some_and(|(_, t0, _)| {
+                v.truth.seen().changes.iter().any(|b| b.at >= t0 && b.custom_mode == want)
+            });
+            let due = match took {
+                None => now.duration_since(t) >= TAKEOVER_AFTER_FORMED,
+                Some((_, t0, last)) => {
+                    !shown
+                        && now.duration_since(last) >= Duration::from_millis(500)
+                        && now.duration_since(t0) < Duration::from_secs(5)
+                }
+            };
+            if due {
+                let sent = Instant::now();
+                if let Err(e) = v.truth.set_mode(v.spec.stack == Stack::Px4, want) {
+                    m.notes.push(format!("takeover send: {e}"));
+                }
+                took = Some(took.map_or((k, sent, sent), |(k, t0, _)| (k, t0, sent)));
+            }
+        }
+        // The wind parameters, read back from each copter (every 2 s until
+        // every one has answered).
+        if !plan.ap_params.is_empty()
+            && last_param_ask.is_none_or(|t| now.duration_since(t) > Duration::from_secs(2))
+        {
+            last_param_ask = Some(now);
+            for v in vehicles.iter().filter(|v| v.spec.stack == Stack::ArduCopter) {
+                let seen = v.truth.seen();
+                for (name, _) in plan.ap_params {
+                    if seen.param(name).is_none() {
+                        let _ = v.truth.request_param(name);
+                    }
+                }
+            }
+        }
         match commander.try_wait() {
             Ok(Some(status)) => {
                 exit = Some(status);
@@ -343,6 +457,9 @@ fn fly(test: &str, specs: &[Spec], kill: Option<usize>) {
             if v["fields"]["kind"] == "lost" {
                 lost.push((v["fields"]["uav"].as_u64().unwrap_or(0) as u8, l.at));
             }
+            if v["fields"]["kind"] == "preempted" {
+                preempted.push((v["fields"]["uav"].as_u64().unwrap_or(0) as u8, l.at));
+            }
         }
         log.push(l);
     }
@@ -361,6 +478,19 @@ fn fly(test: &str, specs: &[Spec], kill: Option<usize>) {
             formed_at.map(|t| t.duration_since(wall).as_secs_f64()).unwrap_or(f64::NAN)
         ),
     );
+    if let (Some(f), Some(a)) = (formed_at, arrived_at) {
+        m.notes.push(format!("arrived {:.1} s after the group formed", a.duration_since(f).as_secs_f64()));
+        // How hard the copters leaned on the way (the wind's mark, beside
+        // the calm run's): mean tilt from the group's forming to arrival.
+        for v in vehicles.iter().filter(|v| v.spec.stack == Stack::ArduCopter) {
+            let t: Vec<f64> =
+                v.truth.seen().tilt.iter().filter(|(at, _)| *at >= f && *at <= a).map(|(_, d)| *d).collect();
+            if !t.is_empty() {
+                let mean = t.iter().sum::<f64>() / t.len() as f64;
+                m.notes.push(format!("#{} mean tilt {mean:.1} deg ({} samples)", v.sysid, t.len()));
+            }
+        }
+    }
 
     // The kill and its loss.
     let killed_sysid = killed.map(|(k, _)| vehicles[k].sysid);
@@ -388,6 +518,78 @@ fn fly(test: &str, specs: &[Spec], kill: Option<usize>) {
     let false_losses: Vec<u8> = lost.iter().map(|(u, _)| *u).filter(|u| Some(*u) != killed_sysid).collect();
     m.check(false_losses.is_empty(), format!("false losses: {false_losses:?}"));
 
+    // The takeover, by the vehicle's own channel and the commander's log.
+    let took_sysid = took.map(|(k, ..)| vehicles[k].sysid);
+    match (plan.takeover, took) {
+        (Some(_), None) => m.failures.push("the planned takeover never came (no group formed?)".into()),
+        (_, Some((k, t_sent, _))) => {
+            let v = &vehicles[k];
+            let want = hold_mode(v.spec.stack);
+            let seen = v.truth.seen();
+            let after: Vec<&Beat> = seen.changes.iter().filter(|b| b.at >= t_sent).collect();
+            match after.iter().position(|b| b.custom_mode == want) {
+                Some(i) => {
+                    let t_mode = after[i].at.duration_since(t_sent).as_secs_f64();
+                    let later: Vec<String> = after[i + 1..]
+                        .iter()
+                        .filter(|b| b.custom_mode != want)
+                        .map(|b| {
+                            format!(
+                                "{:#x} at {:.0} s",
+                                b.custom_mode,
+                                b.at.duration_since(wall).as_secs_f64()
+                            )
+                        })
+                        .collect();
+                    m.check(
+                        later.is_empty(),
+                        format!(
+                            "#{} truth: in {want:#x} {t_mode:.2} s after the pilot's command at {:.0} s, never switched back (later modes {later:?})",
+                            v.sysid,
+                            t_sent.duration_since(wall).as_secs_f64()
+                        ),
+                    );
+                }
+                None => m.failures.push(format!(
+                    "#{}: its channel never showed the pilot's mode {want:#x} (mode changes {:?})",
+                    v.sysid,
+                    after.iter().map(|b| b.custom_mode).collect::<Vec<_>>()
+                )),
+            }
+            match preempted.iter().find(|(u, t)| *u == v.sysid && *t >= t_sent) {
+                Some((_, t_p)) => {
+                    let d = t_p.duration_since(t_sent).as_secs_f64();
+                    m.check(
+                        d <= PREEMPT_LIMIT_S,
+                        format!("#{} preempted in the commander's log {d:.2} s after the command (limit {PREEMPT_LIMIT_S:.1})", v.sysid),
+                    );
+                }
+                None => m
+                    .failures
+                    .push(format!("#{} was taken over but the commander never logged it preempted", v.sysid)),
+            }
+            let others: Vec<u8> = preempted.iter().map(|(u, _)| *u).filter(|u| *u != v.sysid).collect();
+            m.check(others.is_empty(), format!("other preemptions: {others:?}"));
+        }
+        (None, None) => {
+            m.check(
+                preempted.is_empty(),
+                format!("preemptions: {:?}", preempted.iter().map(|(u, _)| *u).collect::<Vec<_>>()),
+            );
+        }
+    }
+    // The wind, as the copters report their own parameters.
+    for v in vehicles.iter().filter(|v| v.spec.stack == Stack::ArduCopter && !plan.ap_params.is_empty()) {
+        let seen = v.truth.seen();
+        let got: Vec<String> =
+            plan.ap_params.iter().map(|(n, _)| format!("{n} {:?}", seen.param(n))).collect();
+        let ok = plan
+            .ap_params
+            .iter()
+            .all(|(n, want)| seen.param(n).is_some_and(|g| (f64::from(g) - want).abs() < 1e-3));
+        m.check(ok, format!("#{} truth params: {}", v.sysid, got.join(", ")));
+    }
+
     // The commander's own account: the run folder.
     let events = std::fs::read_to_string(run_dir.join("events.jsonl")).unwrap_or_default();
     let lost_in_log: Vec<u64> = events
@@ -398,6 +600,17 @@ fn fly(test: &str, specs: &[Spec], kill: Option<usize>) {
         .collect();
     let want: Vec<u64> = killed_sysid.map(u64::from).into_iter().collect();
     m.check(lost_in_log == want, format!("events.jsonl link_lost {lost_in_log:?} (want {want:?})"));
+    let preempted_in_log: Vec<u64> = events
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| v["kind"] == "preempted")
+        .filter_map(|v| v["uav"].as_u64())
+        .collect();
+    let want_preempted: Vec<u64> = took_sysid.map(u64::from).into_iter().collect();
+    m.check(
+        preempted_in_log == want_preempted,
+        format!("events.jsonl preempted {preempted_in_log:?} (want {want_preempted:?})"),
+    );
     match std::fs::read_to_string(run_dir.join("summary.json"))
         .ok()
         .and_then(|s| serde_json::from_str::<serde_json::Value>(&s).ok())
@@ -407,7 +620,7 @@ fn fly(test: &str, specs: &[Spec], kill: Option<usize>) {
             let live: Vec<&serde_json::Value> = uavs.iter().filter(|u| u["live"] == true).collect();
             let arrived = live.iter().filter(|u| u["arrived"] == true).count();
             m.check(
-                arrived == live.len() && live.len() + want.len() == vehicles.len(),
+                arrived == live.len() && live.len() + want.len() + want_preempted.len() == vehicles.len(),
                 format!(
                     "run folder: {arrived}/{} live arrived, time to arrive {}",
                     live.len(),
@@ -422,17 +635,15 @@ fn fly(test: &str, specs: &[Spec], kill: Option<usize>) {
     }
 
     // The truth channel, at the end: every survivor armed in its hold mode,
-    // within the arrival radius + 1 m of the target.
+    // within the arrival radius + 1 m of the target (the preempted one was
+    // checked above: it is the pilot's, wherever the pilot left it).
     let now = Instant::now();
     for (k, v) in vehicles.iter().enumerate() {
-        if killed.is_some_and(|(kk, _)| kk == k) {
+        if killed.is_some_and(|(kk, _)| kk == k) || took.is_some_and(|(kk, ..)| kk == k) {
             continue;
         }
         let seen = v.truth.seen();
-        let hold = match v.spec.stack {
-            Stack::ArduCopter => AP_LOITER,
-            Stack::Px4 => PX4_AUTO_LOITER,
-        };
+        let hold = hold_mode(v.spec.stack);
         match seen.beat.filter(|b| now.duration_since(b.at) < Duration::from_secs(3)) {
             Some(b) => m.check(
                 b.custom_mode == hold && b.armed,
@@ -527,18 +738,61 @@ fn fly(test: &str, specs: &[Spec], kill: Option<usize>) {
 #[test]
 fn arducopter_three_one_killed_the_others_arrive_in_loiter() {
     let s = |i| Spec { stack: Stack::ArduCopter, instance: i };
-    fly("arducopter_three_one_killed_the_others_arrive_in_loiter", &[s(0), s(1), s(2)], Some(1));
+    fly(
+        "arducopter_three_one_killed_the_others_arrive_in_loiter",
+        &[s(0), s(1), s(2)],
+        Plan { kill: Some(1), ..Plan::default() },
+    );
 }
 
 #[test]
 fn px4_three_one_killed_the_others_arrive_in_auto_loiter() {
     let s = |i| Spec { stack: Stack::Px4, instance: i };
-    fly("px4_three_one_killed_the_others_arrive_in_auto_loiter", &[s(0), s(1), s(2)], Some(1));
+    fly(
+        "px4_three_one_killed_the_others_arrive_in_auto_loiter",
+        &[s(0), s(1), s(2)],
+        Plan { kill: Some(1), ..Plan::default() },
+    );
 }
 
 #[test]
 fn mixed_two_arducopter_two_px4_one_mission() {
     let a = |i| Spec { stack: Stack::ArduCopter, instance: i };
     let p = |i| Spec { stack: Stack::Px4, instance: i };
-    fly("mixed_two_arducopter_two_px4_one_mission", &[a(3), p(5), a(4), p(6)], None);
+    fly("mixed_two_arducopter_two_px4_one_mission", &[a(3), p(5), a(4), p(6)], Plan::default());
+}
+
+// The fault tests use instances 10-19 of each stack (the tests above and
+// hand-flown fleets use 0-9).
+
+#[test]
+fn arducopter_pilot_takes_one_over_the_others_keep_clear_and_arrive() {
+    let s = |i| Spec { stack: Stack::ArduCopter, instance: i };
+    fly(
+        "arducopter_pilot_takes_one_over_the_others_keep_clear_and_arrive",
+        &[s(10), s(11), s(12)],
+        Plan { takeover: Some(1), ..Plan::default() },
+    );
+}
+
+#[test]
+fn px4_pilot_takes_one_over_the_others_keep_clear_and_arrive() {
+    let s = |i| Spec { stack: Stack::Px4, instance: i };
+    fly(
+        "px4_pilot_takes_one_over_the_others_keep_clear_and_arrive",
+        &[s(10), s(11), s(12)],
+        Plan { takeover: Some(1), ..Plan::default() },
+    );
+}
+
+/// The ArduCopter flight above (same mission, same kill) in wind, to set
+/// its figures beside the calm one's.
+#[test]
+fn arducopter_three_in_gusting_wind_one_killed_the_others_arrive() {
+    let s = |i| Spec { stack: Stack::ArduCopter, instance: i };
+    fly(
+        "arducopter_three_in_gusting_wind_one_killed_the_others_arrive",
+        &[s(13), s(14), s(15)],
+        Plan { kill: Some(1), ap_params: WIND, ..Plan::default() },
+    );
 }

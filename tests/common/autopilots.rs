@@ -328,12 +328,28 @@ pub fn start_arducopter(
     home: Home,
     gcs_port: u16,
 ) -> Result<Instance, String> {
+    start_arducopter_with(b, instance, sysid, home, gcs_port, &[])
+}
+
+/// [`start_arducopter`] with more parameters in its defaults file (e.g.
+/// the simulator's wind, `SIM_WIND_SPD`, or a failsafe, `FS_GCS_ENABLE`).
+pub fn start_arducopter_with(
+    b: &ArduPilotBuild,
+    instance: u8,
+    sysid: u8,
+    home: Home,
+    gcs_port: u16,
+    params: &[(&str, f64)],
+) -> Result<Instance, String> {
     let dir = instance_dir(&format!("ap{instance}"))?;
     let extra = dir.path().join("extra.parm");
     // 4.7 calls the sysid MAV_SYSID, earlier versions SYSID_THISMAV; the
     // unknown one is ignored.
-    std::fs::write(&extra, format!("SYSID_THISMAV {sysid}\nMAV_SYSID {sysid}\n"))
-        .map_err(|e| format!("{}: {e}", extra.display()))?;
+    let mut text = format!("SYSID_THISMAV {sysid}\nMAV_SYSID {sysid}\n");
+    for (name, value) in params {
+        text.push_str(&format!("{name} {value}\n"));
+    }
+    std::fs::write(&extra, text).map_err(|e| format!("{}: {e}", extra.display()))?;
     let args = vec![
         "--model".into(),
         "+".into(),
@@ -363,6 +379,20 @@ pub fn start_px4(
     offboard_port: u16,
     gcs_port: u16,
 ) -> Result<Instance, String> {
+    start_px4_with(b, instance, home, offboard_port, gcs_port, &[])
+}
+
+/// [`start_px4`] with more parameters set in its `px4-rc.params` (e.g. the
+/// failsafes `NAV_DLL_ACT`, `COM_OBL_RC_ACT`); whole numbers are written
+/// as integers (PX4's int32 parameters refuse `2.0`).
+pub fn start_px4_with(
+    b: &Px4Build,
+    instance: u8,
+    home: Home,
+    offboard_port: u16,
+    gcs_port: u16,
+    params: &[(&str, f64)],
+) -> Result<Instance, String> {
     let dir = instance_dir(&format!("px4-{instance}"))?;
     let io = |p: &Path, e: std::io::Error| format!("{}: {e}", p.display());
     let modbin = dir.path().join("bin");
@@ -377,15 +407,19 @@ pub fn start_px4(
         }
         HomeUnit::Deg => (format!("{:.8}", home.lat), format!("{:.8}", home.lon)),
     };
+    let mut text = format!(
+        "param set SIH_LOC_LAT0 {lat}\nparam set SIH_LOC_LON0 {lon}\nparam set SIH_LOC_H0 {:.2}\nparam set SDLOG_MODE -1\n",
+        home.alt
+    );
+    for (name, value) in params {
+        if value.fract() == 0.0 {
+            text.push_str(&format!("param set {name} {}\n", *value as i64));
+        } else {
+            text.push_str(&format!("param set {name} {value}\n"));
+        }
+    }
     let params = dir.path().join("px4-rc.params");
-    std::fs::write(
-        &params,
-        format!(
-            "param set SIH_LOC_LAT0 {lat}\nparam set SIH_LOC_LON0 {lon}\nparam set SIH_LOC_H0 {:.2}\nparam set SDLOG_MODE -1\n",
-            home.alt
-        ),
-    )
-    .map_err(|e| io(&params, e))?;
+    std::fs::write(&params, text).map_err(|e| io(&params, e))?;
     let gcs_local = 18570 + u32::from(instance);
     let mav = dir.path().join("px4-rc.mavlink");
     std::fs::write(
@@ -451,8 +485,23 @@ pub struct Seen {
     pub fix: Option<Fix>,
     /// Latest HEARTBEAT of the autopilot component.
     pub beat: Option<Beat>,
+    /// Every heartbeat whose mode or armed flag differs from the one
+    /// before (the first one included): the vehicle's own mode history.
+    pub changes: Vec<Beat>,
+    /// PARAM_VALUEs received, by name.
+    pub params: Vec<(String, f32)>,
+    /// Tilt from the vertical (ATTITUDE roll and pitch), degrees, with
+    /// when it came: how hard the vehicle leans (into a wind, say).
+    pub tilt: Vec<(Instant, f64)>,
     /// Frames from the vehicle so far.
     pub frames: u64,
+}
+
+impl Seen {
+    /// The last PARAM_VALUE of `name`, if one came.
+    pub fn param(&self, name: &str) -> Option<f32> {
+        self.params.iter().rev().find(|(n, _)| n == name).map(|(_, v)| *v)
+    }
 }
 
 /// A reader thread on one vehicle's truth channel.
@@ -460,7 +509,21 @@ pub struct Truth {
     seen: Arc<Mutex<Seen>>,
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
+    /// The way back to the vehicle, once the channel is up.
+    writer: Arc<Mutex<Option<Writer>>>,
+    sysid: u8,
 }
+
+/// The sending half of a truth channel.
+enum Writer {
+    Tcp(TcpStream),
+    Udp(UdpSocket, SocketAddr),
+}
+
+/// The truth channel's own MAVLink identity: a second ground station, not
+/// the commander (255), so ArduPilot's GCS failsafe does not count it.
+const TRUTH_SYSID: u8 = 253;
+const TRUTH_COMPID: u8 = 190;
 
 /// How long a truth reader may live at most (every loop bounded).
 const TRUTH_MAX: Duration = Duration::from_secs(900);
@@ -487,7 +550,8 @@ impl Truth {
     fn spawn(mut chan: Chan, sysid: u8) -> Truth {
         let seen = Arc::new(Mutex::new(Seen::default()));
         let stop = Arc::new(AtomicBool::new(false));
-        let (s2, st2) = (seen.clone(), stop.clone());
+        let writer: Arc<Mutex<Option<Writer>>> = Arc::new(Mutex::new(None));
+        let (s2, st2, w2) = (seen.clone(), stop.clone(), writer.clone());
         let thread = std::thread::spawn(move || {
             let start = Instant::now();
             let mut dec = Decoder::new();
@@ -496,8 +560,15 @@ impl Truth {
             let mut seq = 0u8;
             while !st2.load(Ordering::Relaxed) && start.elapsed() < TRUTH_MAX {
                 let n = match &mut chan {
-                    Chan::Udp(s) => match s.recv(&mut buf) {
-                        Ok(n) => n,
+                    Chan::Udp(s) => match s.recv_from(&mut buf) {
+                        Ok((n, from)) => {
+                            if let Ok(mut w) = w2.lock() {
+                                if w.is_none() {
+                                    *w = s.try_clone().ok().map(|c| Writer::Udp(c, from));
+                                }
+                            }
+                            n
+                        }
                         Err(_) => continue, // read timeout: check the stop flag
                     },
                     Chan::Tcp(port, stream) => {
@@ -506,6 +577,9 @@ impl Truth {
                             match TcpStream::connect_timeout(&addr, Duration::from_millis(300)) {
                                 Ok(s) => {
                                     let _ = s.set_read_timeout(Some(Duration::from_millis(200)));
+                                    if let Ok(mut w) = w2.lock() {
+                                        *w = s.try_clone().ok().map(Writer::Tcp);
+                                    }
                                     *stream = Some(s);
                                 }
                                 Err(_) => {
@@ -518,17 +592,22 @@ impl Truth {
                         let has_fix = s2.lock().map(|g| g.fix.is_some()).unwrap_or(false);
                         if !has_fix && last_ask.is_none_or(|t| t.elapsed() > Duration::from_secs(3)) {
                             last_ask = Some(Instant::now());
-                            let ask = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-                                param1: GLOBAL_POSITION_INT_DATA::ID as f32,
-                                param2: 100_000.0,
-                                command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-                                target_system: sysid,
-                                target_component: 1,
-                                ..Default::default()
-                            });
-                            seq = seq.wrapping_add(1);
-                            // A sysid of its own (not the commander's 255).
-                            let _ = s.write_all(&encode_v2(253, 190, seq, &ask));
+                            // Positions at 10 Hz, attitude at 4 Hz.
+                            for (id, us) in
+                                [(GLOBAL_POSITION_INT_DATA::ID, 100_000.0), (ATTITUDE_DATA::ID, 250_000.0)]
+                            {
+                                let ask = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                                    param1: id as f32,
+                                    param2: us,
+                                    command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+                                    target_system: sysid,
+                                    target_component: 1,
+                                    ..Default::default()
+                                });
+                                seq = seq.wrapping_add(1);
+                                // A sysid of its own (not the commander's 255).
+                                let _ = s.write_all(&encode_v2(TRUTH_SYSID, TRUTH_COMPID, seq, &ask));
+                            }
                         }
                         match s.read(&mut buf) {
                             Ok(0) => {
@@ -563,11 +642,26 @@ impl Truth {
                     g.frames += 1;
                     match f.message {
                         MavMessage::HEARTBEAT(h) => {
-                            g.beat = Some(Beat {
+                            let b = Beat {
                                 custom_mode: h.custom_mode,
                                 armed: h.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED),
                                 at: now,
-                            })
+                            };
+                            if g.changes
+                                .last()
+                                .is_none_or(|l| (l.custom_mode, l.armed) != (b.custom_mode, b.armed))
+                            {
+                                g.changes.push(b);
+                            }
+                            g.beat = Some(b);
+                        }
+                        MavMessage::ATTITUDE(a) => {
+                            let tilt = (a.roll.cos() * a.pitch.cos()).clamp(-1.0, 1.0).acos().to_degrees();
+                            g.tilt.push((now, f64::from(tilt)));
+                        }
+                        MavMessage::PARAM_VALUE(p) => {
+                            let name = p.param_id.to_str().unwrap_or_default().to_string();
+                            g.params.push((name, p.param_value));
                         }
                         MavMessage::GLOBAL_POSITION_INT(p) if p.lat != 0 || p.lon != 0 => {
                             g.fix = Some(Fix {
@@ -584,12 +678,58 @@ impl Truth {
                 }
             }
         });
-        Truth { seen, stop, thread: Some(thread) }
+        Truth { seen, stop, thread: Some(thread), writer, sysid }
     }
 
     /// What the channel has seen so far.
     pub fn seen(&self) -> Seen {
         self.seen.lock().map(|g| g.clone()).unwrap_or_default()
+    }
+
+    /// Sends `msg` to the vehicle on this channel, as a second ground
+    /// station (sysid 253); an error until the channel is up.
+    pub fn send(&self, msg: &MavMessage) -> Result<(), String> {
+        static SEQ: std::sync::atomic::AtomicU8 = std::sync::atomic::AtomicU8::new(0);
+        let frame = encode_v2(TRUTH_SYSID, TRUTH_COMPID, SEQ.fetch_add(1, Ordering::Relaxed), msg);
+        let mut w = self.writer.lock().map_err(|_| "truth writer poisoned".to_string())?;
+        match w.as_mut() {
+            Some(Writer::Tcp(s)) => s.write_all(&frame).map_err(|e| format!("truth tcp: {e}")),
+            Some(Writer::Udp(s, to)) => {
+                s.send_to(&frame, *to).map(|_| ()).map_err(|e| format!("truth udp: {e}"))
+            }
+            None => Err(format!("#{}: the truth channel is not up yet", self.sysid)),
+        }
+    }
+
+    /// Asks the vehicle to switch to `custom_mode` (MAV_CMD_DO_SET_MODE,
+    /// custom mode enabled; PX4's main and sub mode are bits 16-23 and
+    /// 24-31 of `custom_mode`, sent as param2 and param3), as a pilot's
+    /// ground station would.
+    pub fn set_mode(&self, autopilot_is_px4: bool, custom_mode: u32) -> Result<(), String> {
+        let (p2, p3) = if autopilot_is_px4 {
+            (f32::from(((custom_mode >> 16) & 0xff) as u8), f32::from(((custom_mode >> 24) & 0xff) as u8))
+        } else {
+            (custom_mode as f32, 0.0)
+        };
+        self.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            command: MavCmd::MAV_CMD_DO_SET_MODE,
+            param1: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as f32,
+            param2: p2,
+            param3: p3,
+            target_system: self.sysid,
+            target_component: 1,
+            ..Default::default()
+        }))
+    }
+
+    /// Asks for one parameter's value (it comes back into [`Seen::params`]).
+    pub fn request_param(&self, name: &str) -> Result<(), String> {
+        self.send(&MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+            param_index: -1,
+            target_system: self.sysid,
+            target_component: 1,
+            param_id: name.into(),
+        }))
     }
 }
 
