@@ -28,9 +28,9 @@
 #                   `arducopter` on PATH)
 #
 # Real ArduCopter SITL refuses to arm for about 40-45 s after boot; the
-# commander retries. Recommended for a commander crash (docs/PROTOCOL.md):
-# FS_GCS_ENABLE=1 (RTL about 5 s after the last GCS heartbeat from
-# MAV_GCS_SYSID 255).
+# commander retries. The GCS failsafe is set for a commander crash
+# (docs/PROTOCOL.md): FS_GCS_ENABLE=1, RTL FS_GCS_TIMEOUT (5 s) after the
+# last heartbeat from MAV_GCS_SYSID (255, the commander's sysid).
 set -euo pipefail
 
 usage() { sed -n '2,15p' "$0" | sed 's/^# \{0,1\}//' >&2; exit 2; }
@@ -101,7 +101,9 @@ for ((k = 0; k < N; k++)); do
   # (4.7 names it MAV_SYSID, earlier versions SYSID_THISMAV; the unknown one
   # is ignored).
   parm="$dir/swarmcore.parm"
-  printf 'SYSID_THISMAV %d\nMAV_SYSID %d\n' "$sysid" "$sysid" > "$parm"
+  # FS_GCS_ENABLE 1: if the commander dies, the copter flies home (RTL)
+  # on its own 5 s after its last heartbeat.
+  printf 'SYSID_THISMAV %d\nMAV_SYSID %d\nFS_GCS_ENABLE 1\nFS_GCS_TIMEOUT 5\n' "$sysid" "$sysid" > "$parm"
   defaults="$parm"
   [[ -n "$COPTER_PARM" ]] && defaults="$COPTER_PARM,$parm"
   # exec: the pid recorded is arducopter itself, not a subshell.

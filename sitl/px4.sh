@@ -37,8 +37,10 @@
 #   PX4_HOME_DIR  the PX4-Autopilot tree: $PX4_HOME_DIR/build/px4_sitl_default/{bin/px4,etc}
 #
 # PX4 refuses to arm for about 33-38 s after boot; the commander retries.
-# Recommended for a commander crash (docs/PROTOCOL.md): COM_OBL_RC_ACT and
-# NAV_DLL_ACT (data-link loss action, e.g. 2 = hold / 3 = RTL).
+# The failsafes are set for a commander crash (docs/PROTOCOL.md):
+# COM_OBL_RC_ACT=5 (offboard loss: Hold, COM_OF_LOSS_T = 1 s after the last
+# setpoint) and NAV_DLL_ACT=2 (data-link loss: Return, COM_DL_LOSS_T = 10 s
+# after the last GCS heartbeat).
 set -euo pipefail
 
 usage() { sed -n '2,19p' "$0" | sed 's/^# \{0,1\}//' >&2; exit 2; }
@@ -180,6 +182,10 @@ for ((k = 0; k < N; k++)); do
     echo "param set SIH_LOC_LON0 $lon_p"
     echo "param set SIH_LOC_H0 $HOME_ALT"
     ((LOG)) || echo "param set SDLOG_MODE -1"
+    # If the commander dies: Hold 1 s after its last setpoint, Return 10 s
+    # after its last heartbeat.
+    echo "param set COM_OBL_RC_ACT 5"
+    echo "param set NAV_DLL_ACT 2"
   } > "$dir/px4-rc.params"
   # The stock file's GCS and offboard links, with our remote ports; the
   # payload, gimbal and SIH-display links are left out (nothing listens).
