@@ -397,3 +397,44 @@ fn the_origin_distance_is_a_safety_key_with_a_default_and_must_be_positive() {
     let c = MissionConfig::parse(&ok, Path::new("m.toml")).expect("parses");
     assert_eq!(c.safety.max_origin_distance_m, 1500.0);
 }
+
+#[test]
+fn a_vehicle_found_armed_in_the_air_is_reported_uncontrolled_and_never_launched() {
+    // A restarted commander: vehicle 3 is already flying (its failsafe's
+    // RTL, or a pilot's), armed, 12 m up; 1 and 2 stand on the ground.
+    let mut f = Fleet::new(zurich());
+    f.add_at(1, 0.0, 0.0);
+    f.add_at(2, 0.0, 6.0);
+    f.add_at(3, 0.0, 12.0);
+    if let Some(v3) = f.v.get_mut(&3) {
+        v3.armed = true;
+        v3.lifecycle = Lifecycle::Armed;
+        v3.local = Vec3::new(0.0, 0.0, -12.0);
+    }
+    let mut m = mission(config(3, Some(2), true));
+    let events = run(&mut m, &mut f, 200.0, |m| m.phase() == Phase::Flying);
+    assert_eq!(m.phase(), Phase::Flying, "the two on the ground fly (quorum 2)");
+    assert_eq!(f.launched, vec![1, 2], "the one in the air was launched");
+    let u: Vec<&MissionEvent> = events.iter().filter(|e| e.kind == "uncontrolled").collect();
+    assert_eq!(u.len(), 1, "{u:?}");
+    assert_eq!(u[0].uav, Some(3));
+    assert!(
+        u[0].detail.contains("not under our control") && u[0].detail.contains("12.0 m"),
+        "{}",
+        u[0].detail
+    );
+    let state = |m: &Mission| m.status().vehicles.iter().find(|v| v.sysid == 3).map(|v| v.state.clone());
+    assert_eq!(state(&m).as_deref(), Some("uncontrolled"));
+    // It lands on its own and disarms: still not ours, never armed by us.
+    if let Some(v3) = f.v.get_mut(&3) {
+        v3.armed = false;
+        v3.lifecycle = Lifecycle::Ready;
+        v3.local = Vec3::zeros();
+    }
+    let t0 = m.status().mission.t_s;
+    for k in 1..=300 {
+        m.tick(&mut f, Vec::new(), t0 + k as f64 * 0.1);
+    }
+    assert_eq!(f.launched, vec![1, 2], "the landed uncontrolled vehicle was armed");
+    assert_eq!(state(&m).as_deref(), Some("uncontrolled"));
+}

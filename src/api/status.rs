@@ -56,7 +56,9 @@ pub struct VehicleStatus {
     /// Lifecycle state: `waiting`, `discovered`, `configured`, `ready`,
     /// `armed`, `airborne`, `in_swarm`, `holding`, `landing`, `landed`,
     /// `lost`, `recovered`, `preempted`, `released`, `refused` (failed the
-    /// pre-flight check: never armed; `preflight` says why).
+    /// pre-flight check: never armed; `preflight` says why), `uncontrolled`
+    /// (found armed before we launched it: never armed, launched or
+    /// switched by us).
     pub state: String,
     /// Why the pre-flight check refused it (absent when it passed or was
     /// not checked yet).

@@ -123,11 +123,9 @@ pub fn print_report(r: &RunReport, fault: Option<&str>, final_modes: Option<&str
     if let Some(f) = fault {
         println!("{f}");
     }
-    for e in r
-        .events
-        .iter()
-        .filter(|e| matches!(e.kind.as_str(), "lost" | "arrived" | "breach" | "preempted" | "aborted"))
-    {
+    for e in r.events.iter().filter(|e| {
+        matches!(e.kind.as_str(), "lost" | "arrived" | "breach" | "preempted" | "aborted" | "uncontrolled")
+    }) {
         println!(
             "  t={:>6.1}s {:<10} {}{}",
             e.t_s,

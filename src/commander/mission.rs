@@ -115,6 +115,10 @@ enum Role {
     Landed,
     /// Failed its pre-flight check: never armed in this mission.
     Refused,
+    /// Found armed before we ever launched it (e.g. flying on its own
+    /// failsafe after a commander crash, or by a pilot): not ours. Never
+    /// armed, launched, switched or held by us; an obstacle while armed.
+    Uncontrolled,
 }
 
 #[derive(Debug, Clone)]
@@ -145,6 +149,8 @@ struct Vehicle {
     climb_wait_reported: bool,
     /// When its last launch was requested, mission seconds.
     launch_s: f64,
+    /// We asked it to launch at least once in this run.
+    launched: bool,
 }
 
 impl Vehicle {
@@ -243,6 +249,7 @@ fn launch(
         Ok(()) => {
             v.climb_wait_reported = false;
             v.launch_s = now_s;
+            v.launched = true;
             v.role = Role::Launching { alt_m, reported: false };
             let why = if joining { " to join" } else { "" };
             out.events.push(ev(now_s, "launch", Some(v.sysid), format!("arming, takeoff to {alt_m} m{why}")));
@@ -451,6 +458,7 @@ impl Mission {
                         refused: None,
                         climb_wait_reported: false,
                         launch_s: 0.0,
+                        launched: false,
                     },
                 )
             })
@@ -587,6 +595,7 @@ impl Mission {
         for v in self.vehicles.values_mut() {
             v.state = vehicles.state(v.sysid, now_s);
         }
+        self.check_uncontrolled(now_s, &mut out);
         self.check_climbs(vehicles, now_s, &mut out);
         self.check_freshness(now_s, &mut out);
         for req in commands {
@@ -706,6 +715,33 @@ impl Mission {
                 }
             }
             _ => {}
+        }
+    }
+
+    /// A vehicle found armed that we never launched (a restarted commander
+    /// finding the fleet in the air on its failsafes, or a pilot's) is not
+    /// ours: it is reported once, with its mode and height, and never armed,
+    /// launched, switched or held by us in this run (the operator lands it
+    /// or flies it by hand). Its neighbours avoid it while it is armed.
+    fn check_uncontrolled(&mut self, now_s: f64, out: &mut TickOutput) {
+        for v in self.vehicles.values_mut() {
+            let Some(s) = v.state.as_ref() else { continue };
+            if v.role != Role::Idle || v.launched || !s.armed || v.lifecycle() == Lifecycle::Lost {
+                continue;
+            }
+            let height = s.height_m.map_or("an unknown height".to_string(), |h| format!("{h:.1} m"));
+            let why = format!(
+                "airborne, not under our control: armed in {} at {height} before we launched it; \
+                 never armed, launched or switched by us",
+                if s.mode.is_empty() { "an unknown mode" } else { s.mode.as_str() }
+            );
+            out.events.push(ev(now_s, "uncontrolled", Some(v.sysid), why));
+            out.record_events.push(Event::Other {
+                name: "uncontrolled".into(),
+                data: serde_json::json!({"uav": v.sysid, "mode": s.mode, "height_m": s.height_m}),
+            });
+            v.role = Role::Uncontrolled;
+            v.join_group = None;
         }
     }
 
@@ -1070,7 +1106,10 @@ impl Mission {
         let share = self.cfg.mission.shared_base_m;
         let stagger = self.cfg.mission.takeoff_stagger_s;
         for v in self.vehicles.values_mut() {
-            if v.late || v.lifecycle() != Lifecycle::Ready || v.role == Role::Refused {
+            if v.late
+                || v.lifecycle() != Lifecycle::Ready
+                || matches!(v.role, Role::Refused | Role::Uncontrolled)
+            {
                 continue;
             }
             let p = v.pos().map(|p| p.xy()).unwrap_or_default();
@@ -1285,6 +1324,12 @@ impl Mission {
                                 v.refused.as_deref().unwrap_or("refused")
                             )))
                         }
+                        Role::Uncontrolled => {
+                            return Err(CommandError::conflict(format!(
+                                "UAV {id} is airborne and not under our control; taking over a vehicle \
+                                 in the air is not supported yet: land it or fly it by hand"
+                            )))
+                        }
                         Role::Ready | Role::Hold { .. } | Role::Released { .. } => {
                             v.role = Role::Ready;
                             v.operator_hold = false;
@@ -1394,7 +1439,9 @@ impl Mission {
                 // the ground: it gets no setpoints from us, but it is in the air
                 // beside its old group (and its estimate stops where its
                 // telemetry does, as a lost one's).
-                || (v.role == Role::Preempted && v.lifecycle() != Lifecycle::Landed);
+                || (v.role == Role::Preempted && v.lifecycle() != Lifecycle::Landed)
+                // And one found in the air that is not ours, while armed.
+                || (v.role == Role::Uncontrolled && v.state.as_ref().is_some_and(|s| s.armed));
             if !live {
                 continue;
             }
@@ -1502,7 +1549,7 @@ impl Mission {
             let mut rec = UavRecord::new(&st, group, v.last_sp.as_ref());
             // A preempted vehicle is recorded (it is an obstacle) but is no
             // longer ours to bring to a target.
-            rec.live = !matches!(v.role, Role::Lost | Role::Preempted);
+            rec.live = !matches!(v.role, Role::Lost | Role::Preempted | Role::Uncontrolled);
             uavs.push(rec);
         }
         let groups = snap
@@ -1534,6 +1581,7 @@ impl Mission {
                 let state = match v.role {
                     Role::Released { .. } => "released".to_string(),
                     Role::Refused => "refused".to_string(),
+                    Role::Uncontrolled => "uncontrolled".to_string(),
                     Role::Hold { .. } if v.lifecycle() == Lifecycle::InSwarm => "holding".to_string(),
                     _ => lifecycle_name(v.lifecycle()).to_string(),
                 };

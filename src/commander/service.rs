@@ -467,7 +467,7 @@ impl Loop {
         for e in events {
             match e.kind.as_str() {
                 "breach" | "lost" | "preempted" | "stale" | "aborted" | "hold_failed" | "launch_failed"
-                | "preflight_refused" => {
+                | "preflight_refused" | "uncontrolled" => {
                     tracing::warn!(uav = e.uav, kind = %e.kind, "{}", e.detail)
                 }
                 "command" | "statustext" => tracing::debug!(uav = e.uav, kind = %e.kind, "{}", e.detail),
