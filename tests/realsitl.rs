@@ -3,8 +3,10 @@
 //! mission with obstacles each, a copter SIGKILLed in flight in the
 //! single-stack fleets; and real faults: a pilot's second ground station
 //! taking one vehicle over mid-flight (ArduCopter LOITER, PX4 AUTO.LOITER,
-//! sent on the truth channel), and the ArduCopter mission flown in a 6 m/s
-//! gusting wind (`SIM_WIND_*`).
+//! sent on the truth channel), the ArduCopter mission flown in a 6 m/s
+//! gusting wind (`SIM_WIND_*`), and the commander SIGKILLed mid-flight
+//! (each vehicle's own failsafe takes it; a restarted commander leaves the
+//! vehicles in the air alone and names them uncontrolled).
 //!
 //! Why: the built-in autopilots share our assumptions; these are the real
 //! flight stacks' arming, mode, frame and failsafe behaviour. Each flight is
@@ -77,6 +79,23 @@ const FRESH: Duration = Duration::from_millis(600);
 
 /// ArduCopter's LOITER custom mode.
 const AP_LOITER: u32 = 5;
+/// ArduCopter's GUIDED and RTL custom modes.
+const AP_GUIDED: u32 = 4;
+const AP_RTL: u32 = 6;
+/// PX4's OFFBOARD (main mode 6) and AUTO.RTL (main 4, sub 5).
+const PX4_OFFBOARD: u32 = 6 << 16;
+const PX4_AUTO_RTL: u32 = (5 << 24) | (4 << 16);
+/// The failsafes sitl/ardupilot.sh and sitl/px4.sh set for a commander
+/// crash: ArduCopter RTL 5 s after the last GCS heartbeat; PX4 Hold 1 s
+/// (COM_OF_LOSS_T) after the last setpoint, Return 10 s (COM_DL_LOSS_T)
+/// after the last GCS heartbeat.
+const AP_FAILSAFE: &[(&str, f64)] = &[("FS_GCS_ENABLE", 1.0), ("FS_GCS_TIMEOUT", 5.0)];
+const PX4_FAILSAFE: &[(&str, f64)] = &[("COM_OBL_RC_ACT", 5.0), ("NAV_DLL_ACT", 2.0)];
+/// The commander dies this long after the group formed.
+const COMMANDER_KILL_AFTER_FORMED: Duration = Duration::from_secs(8);
+/// The restarted commander starts this long after the kill and runs this long.
+const RESTART_AFTER_KILL: Duration = Duration::from_secs(15);
+const RESTART_RUNS: Duration = Duration::from_secs(25);
 /// PX4's AUTO.LOITER: main mode AUTO (4) in bits 16-23, sub mode LOITER (3)
 /// in bits 24-31.
 const PX4_AUTO_LOITER: u32 = (3 << 24) | (4 << 16);
@@ -794,5 +813,245 @@ fn arducopter_three_in_gusting_wind_one_killed_the_others_arrive() {
         "arducopter_three_in_gusting_wind_one_killed_the_others_arrive",
         &[s(13), s(14), s(15)],
         Plan { kill: Some(1), ap_params: WIND, ..Plan::default() },
+    );
+}
+
+/// The commander SIGKILLed mid-flight: each vehicle's own failsafe must
+/// take it (ArduCopter RTL within FS_GCS_TIMEOUT + 2 s, flying home; PX4
+/// out of OFFBOARD into Hold or Return within COM_OF_LOSS_T + 2 s, and
+/// stopping or flying home), never back to GUIDED / OFFBOARD; then
+/// `swarmcore run` restarted on the same mission (start = auto) against the
+/// vehicles still in the air must not arm, launch or switch any of them,
+/// and must name each armed one `uncontrolled`. All judged on the
+/// vehicles' own channels; the restarted commander's log and run folder
+/// must name the sysids.
+fn commander_dies(test: &str, specs: &[Spec]) {
+    let wall = Instant::now();
+    let Some((work, vehicles)) = start_fleet(test, specs, AP_FAILSAFE, PX4_FAILSAFE) else { return };
+    let config = work.path().join("mission.toml");
+    std::fs::write(&config, mission_toml(test, &vehicles)).expect("write mission");
+    let (mut commander, lines, out_thread) =
+        spawn_commander(&config, &work.path().join("run")).expect("commander");
+    let mut m = Measured::default();
+    let mut formed_at: Option<Instant> = None;
+    let mut t_kill: Option<Instant> = None;
+    // Bounded: FLIGHT_LIMIT of wall time, 10 Hz.
+    while wall.elapsed() < FLIGHT_LIMIT && t_kill.is_none() {
+        while let Ok(l) = lines.try_recv() {
+            if l.text.contains("formed with") && formed_at.is_none() {
+                formed_at = Some(l.at);
+            }
+        }
+        if let Ok(Some(status)) = commander.try_wait() {
+            m.failures.push(format!("the commander exited before its kill: {status}"));
+            break;
+        }
+        if formed_at.is_some_and(|t| t.elapsed() >= COMMANDER_KILL_AFTER_FORMED) {
+            t_kill = Some(Instant::now());
+            let _ = commander.kill();
+            let _ = commander.wait();
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    if t_kill.is_none() {
+        let _ = commander.kill();
+        let _ = commander.wait();
+    }
+    let _ = out_thread.join();
+    let Some(t_kill) = t_kill else {
+        panic!("{test}: the group never formed or the commander ended early: {:?}", m.failures);
+    };
+    // Positions after the kill, every 0.5 s until the restart.
+    let mut track: Vec<Vec<(Instant, [f64; 3])>> = vec![Vec::new(); vehicles.len()];
+    let sample = |track: &mut Vec<Vec<(Instant, [f64; 3])>>| {
+        for (k, v) in vehicles.iter().enumerate() {
+            if let Some(f) = v.truth.seen().fix {
+                if track[k].last().is_none_or(|(t, _)| *t != f.at) {
+                    track[k].push((f.at, position(&f, f.at)));
+                }
+            }
+        }
+    };
+    while t_kill.elapsed() < RESTART_AFTER_KILL {
+        sample(&mut track);
+        std::thread::sleep(Duration::from_millis(500));
+    }
+    let mut armed_at_restart: Vec<u8> =
+        vehicles.iter().filter(|v| v.truth.seen().beat.is_some_and(|b| b.armed)).map(|v| v.sysid).collect();
+    armed_at_restart.sort_unstable();
+    // The restart, on the same mission.
+    let run2 = work.path().join("run2");
+    let t_restart = Instant::now();
+    let (mut commander2, lines2, out2) = spawn_commander(&config, &run2).expect("commander restart");
+    let mut uncontrolled: Vec<(u8, Instant)> = Vec::new();
+    let mut log2: Vec<String> = Vec::new();
+    while t_restart.elapsed() < RESTART_RUNS {
+        while let Ok(l) = lines2.try_recv() {
+            if let Ok(v) = serde_json::from_str::<serde_json::Value>(&l.text) {
+                if v["fields"]["kind"] == "uncontrolled" {
+                    uncontrolled.push((v["fields"]["uav"].as_u64().unwrap_or(0) as u8, l.at));
+                }
+            }
+            log2.push(l.text);
+        }
+        sample(&mut track);
+        if let Ok(Some(status)) = commander2.try_wait() {
+            m.notes.push(format!("the restarted commander exited by itself: {status}"));
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    // A clean stop (SIGINT): it must not put anything of ours in hold either.
+    let _ = Command::new("kill").args(["-INT", &commander2.id().to_string()]).status();
+    let stop = Instant::now();
+    while stop.elapsed() < Duration::from_secs(15) {
+        if let Ok(Some(_)) = commander2.try_wait() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    if let Ok(None) = commander2.try_wait() {
+        m.failures.push("the restarted commander did not stop within 15 s of SIGINT; killed".into());
+        let _ = commander2.kill();
+        let _ = commander2.wait();
+    }
+    let _ = out2.join();
+    while let Ok(l) = lines2.recv_timeout(Duration::from_millis(300)) {
+        if let Ok(v) = serde_json::from_str::<serde_json::Value>(&l.text) {
+            if v["fields"]["kind"] == "uncontrolled" {
+                uncontrolled.push((v["fields"]["uav"].as_u64().unwrap_or(0) as u8, l.at));
+            }
+        }
+        log2.push(l.text);
+    }
+    std::thread::sleep(Duration::from_secs(1));
+
+    // Each vehicle's own account.
+    for (k, v) in vehicles.iter().enumerate() {
+        let seen = v.truth.seen();
+        let after: Vec<&Beat> = seen.changes.iter().filter(|b| b.at > t_kill).collect();
+        let t = |b: &Beat| b.at.duration_since(t_kill).as_secs_f64();
+        let (fs_modes, limit_s, ours) = match v.spec.stack {
+            Stack::ArduCopter => (vec![AP_RTL], 5.0 + 2.0, AP_GUIDED),
+            Stack::Px4 => (vec![PX4_AUTO_LOITER, PX4_AUTO_RTL], 1.0 + 2.0, PX4_OFFBOARD),
+        };
+        let history: Vec<String> = after
+            .iter()
+            .map(|b| {
+                format!("{:#x}{} at {:.1} s", b.custom_mode, if b.armed { "" } else { " disarmed" }, t(b))
+            })
+            .collect();
+        match after.iter().find(|b| fs_modes.contains(&b.custom_mode)) {
+            Some(b) => {
+                m.check(
+                    t(b) <= limit_s,
+                    format!("#{} truth: failsafe {:#x} {:.1} s after the commander's kill (limit {limit_s:.0}); then {history:?}", v.sysid, b.custom_mode, t(b)),
+                );
+                // Motion from its own reports: RTL flies home (3 m closer
+                // within 12 s, or climbing first); Hold stops (under 1 m/s
+                // 4 s after it began).
+                let from = b.at;
+                let pts: Vec<&(Instant, [f64; 3])> = track[k].iter().filter(|(ta, _)| *ta >= from).collect();
+                let home = {
+                    let (n, e) = ORIGIN.ne_of(v.home.lat, v.home.lon);
+                    [n, e]
+                };
+                let dh = |p: &[f64; 3]| ((p[0] - home[0]).powi(2) + (p[1] - home[1]).powi(2)).sqrt();
+                if b.custom_mode == PX4_AUTO_LOITER {
+                    let later = pts.iter().find(|(ta, _)| ta.duration_since(from) >= Duration::from_secs(4));
+                    let speed = later.and_then(|(ta, _)| {
+                        let prev = pts
+                            .iter()
+                            .rev()
+                            .find(|(tb, _)| ta.duration_since(*tb) >= Duration::from_millis(900))?;
+                        let dt = ta.duration_since(prev.0).as_secs_f64();
+                        let (p, q) = (later?.1, prev.1);
+                        Some(((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt() / dt)
+                    });
+                    m.check(
+                        speed.is_some_and(|s| s < 1.0),
+                        format!(
+                            "#{} truth: holding, {:.2} m/s 4 s into Hold",
+                            v.sysid,
+                            speed.unwrap_or(f64::NAN)
+                        ),
+                    );
+                } else {
+                    let first = pts.first().map(|(_, p)| *p);
+                    let later = pts
+                        .iter()
+                        .find(|(ta, _)| ta.duration_since(from) >= Duration::from_secs(12))
+                        .map(|(_, p)| *p);
+                    match (first, later) {
+                        (Some(a), Some(c)) => m.check(
+                            dh(&c) < dh(&a) - 3.0 || c[2] > a[2] + 2.0,
+                            format!("#{} truth: returning, {:.1} -> {:.1} m from home, {:.1} -> {:.1} m up over 12 s", v.sysid, dh(&a), dh(&c), a[2], c[2]),
+                        ),
+                        _ => m.failures.push(format!("#{}: too few positions after its failsafe", v.sysid)),
+                    }
+                }
+            }
+            None => m
+                .failures
+                .push(format!("#{}: no failsafe mode after the commander's kill: {history:?}", v.sysid)),
+        }
+        m.check(
+            !after.iter().any(|b| b.custom_mode == ours),
+            format!("#{} truth: never back in {ours:#x} after the kill", v.sysid),
+        );
+        let rearmed = after.windows(2).any(|w| !w[0].armed && w[1].armed);
+        m.check(!rearmed, format!("#{} truth: never armed again", v.sysid));
+    }
+    // The restarted commander's account: each vehicle armed at the restart
+    // named uncontrolled, in its log and its run folder.
+    let mut named: Vec<u8> = uncontrolled.iter().map(|(u, _)| *u).collect();
+    named.sort_unstable();
+    named.dedup();
+    m.check(
+        named == armed_at_restart,
+        format!("restart: uncontrolled {named:?} (armed at the restart {armed_at_restart:?})"),
+    );
+    if let Some((_, t)) = uncontrolled.iter().max_by_key(|(_, t)| *t) {
+        m.notes.push(format!(
+            "the last named {:.1} s after the restart",
+            t.duration_since(t_restart).as_secs_f64()
+        ));
+    }
+    let events = std::fs::read_to_string(run2.join("events.jsonl")).unwrap_or_default();
+    let mut in_folder: Vec<u8> = events
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| v["kind"] == "other" && v["name"] == "uncontrolled")
+        .filter_map(|v| v["data"]["uav"].as_u64().map(|u| u as u8))
+        .collect();
+    in_folder.sort_unstable();
+    m.check(in_folder == armed_at_restart, format!("restart run folder: uncontrolled {in_folder:?}"));
+    let launches = log2.iter().filter(|l| l.contains("\"kind\":\"launch\"")).count();
+    m.check(launches == 0, format!("restart: {launches} launches"));
+
+    say(&format!(
+        "realsitl {test}: commander SIGKILLed at {:.0} s, restarted 15 s later; {}{}",
+        t_kill.duration_since(wall).as_secs_f64(),
+        m.notes.join("; "),
+        if m.failures.is_empty() { String::new() } else { format!("; FAILED: {}", m.failures.join("; ")) }
+    ));
+    if !m.failures.is_empty() {
+        let tail: Vec<&String> = log2.iter().rev().take(30).collect();
+        panic!(
+            "{test} failed: {}\n--- restarted commander (last 30, newest first)\n{:?}",
+            m.failures.join("\n"),
+            tail
+        );
+    }
+    drop(vehicles);
+}
+
+#[test]
+fn commander_killed_each_vehicle_fails_safe_and_a_restart_leaves_them_alone() {
+    let a = |i| Spec { stack: Stack::ArduCopter, instance: i };
+    let p = |i| Spec { stack: Stack::Px4, instance: i };
+    commander_dies(
+        "commander_killed_each_vehicle_fails_safe_and_a_restart_leaves_them_alone",
+        &[a(16), p(13), a(17), p(14)],
     );
 }
