@@ -40,6 +40,7 @@ struct Fleet {
     mission: NedFrame,
     events: Vec<(u8, SessionEvent)>,
     launched: Vec<u8>,
+    held: Vec<u8>,
 }
 
 impl Fleet {
@@ -49,6 +50,7 @@ impl Fleet {
             mission: NedFrame::new(mission_origin),
             events: Vec::new(),
             launched: Vec::new(),
+            held: Vec::new(),
         }
     }
 
@@ -134,7 +136,8 @@ impl Vehicles for Fleet {
         self.launched.push(sysid);
         Ok(())
     }
-    fn hold_mode(&mut self, _: u8, _: f64) -> Result<(), String> {
+    fn hold_mode(&mut self, sysid: u8, _: f64) -> Result<(), String> {
+        self.held.push(sysid);
         Ok(())
     }
     fn land(&mut self, _: u8, _: f64) -> Result<(), String> {
@@ -437,4 +440,26 @@ fn a_vehicle_found_armed_in_the_air_is_reported_uncontrolled_and_never_launched(
     }
     assert_eq!(f.launched, vec![1, 2], "the landed uncontrolled vehicle was armed");
     assert_eq!(state(&m).as_deref(), Some("uncontrolled"));
+}
+
+#[test]
+fn a_vehicle_we_launched_whose_link_came_back_is_held_at_shutdown() {
+    // Vehicle 3 is lost during its takeoff and heard again (rejoin =
+    // operator: it stays out of the swarm); at shutdown it is still ours.
+    let mut f = Fleet::new(zurich());
+    f.add_at(1, 0.0, 0.0);
+    f.add_at(2, 0.0, 6.0);
+    f.add_at(3, 0.0, 12.0);
+    let mut m = mission(config(3, Some(2), true));
+    run(&mut m, &mut f, 60.0, |_| false);
+    assert_eq!(f.launched, vec![1, 2, 3]);
+    f.events.push((3, SessionEvent::Lost));
+    f.events.push((3, SessionEvent::Recovered));
+    let t0 = m.status().mission.t_s;
+    for k in 1..=5 {
+        m.tick(&mut f, Vec::new(), t0 + k as f64 * 0.1);
+    }
+    m.begin_shutdown(&mut f, t0 + 1.0);
+    f.held.sort_unstable();
+    assert_eq!(f.held, vec![1, 2, 3], "the recovered vehicle was left armed on its last setpoint");
 }

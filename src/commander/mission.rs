@@ -553,8 +553,14 @@ impl Mission {
         self.phase = Phase::Shutdown { since_s: now_s };
         for v in self.vehicles.values_mut() {
             // Vehicles already landing (LAND / RTL, the autopilot's own
-            // descent) are left to it; everything else we fly is held.
-            let airborne = v.controlled_airborne() || matches!(v.role, Role::Launching { .. });
+            // descent) are left to it; everything else we fly is held, and so
+            // is one we launched whose link came back (held out of the swarm
+            // by the rejoin policy, it is still ours: leaving it armed on its
+            // last setpoint left a real PX4 lost during its takeoff sinking in
+            // POSCTL after the commander exited).
+            let airborne = v.controlled_airborne()
+                || matches!(v.role, Role::Launching { .. })
+                || (v.role == Role::Recovered && v.launched);
             let flying_state = v.state.as_ref().is_some_and(|s| s.armed);
             if airborne && flying_state {
                 match vehicles.hold_mode(v.sysid, now_s) {
