@@ -115,6 +115,10 @@ enum Role {
     Landed,
     /// Failed its pre-flight check: never armed in this mission.
     Refused,
+    /// Found armed before we ever launched it (e.g. flying on its own
+    /// failsafe after a commander crash, or by a pilot): not ours. Never
+    /// armed, launched, switched or held by us; an obstacle while armed.
+    Uncontrolled,
 }
 
 #[derive(Debug, Clone)]
@@ -145,6 +149,8 @@ struct Vehicle {
     climb_wait_reported: bool,
     /// When its last launch was requested, mission seconds.
     launch_s: f64,
+    /// We asked it to launch at least once in this run.
+    launched: bool,
 }
 
 impl Vehicle {
@@ -243,6 +249,7 @@ fn launch(
         Ok(()) => {
             v.climb_wait_reported = false;
             v.launch_s = now_s;
+            v.launched = true;
             v.role = Role::Launching { alt_m, reported: false };
             let why = if joining { " to join" } else { "" };
             out.events.push(ev(now_s, "launch", Some(v.sysid), format!("arming, takeoff to {alt_m} m{why}")));
@@ -454,6 +461,7 @@ impl Mission {
                         refused: None,
                         climb_wait_reported: false,
                         launch_s: 0.0,
+                        launched: false,
                     },
                 )
             })
@@ -548,8 +556,14 @@ impl Mission {
         self.phase = Phase::Shutdown { since_s: now_s };
         for v in self.vehicles.values_mut() {
             // Vehicles already landing (LAND / RTL, the autopilot's own
-            // descent) are left to it; everything else we fly is held.
-            let airborne = v.controlled_airborne() || matches!(v.role, Role::Launching { .. });
+            // descent) are left to it; everything else we fly is held, and so
+            // is one we launched whose link came back (held out of the swarm
+            // by the rejoin policy, it is still ours: leaving it armed on its
+            // last setpoint left a real PX4 lost during its takeoff sinking in
+            // POSCTL after the commander exited).
+            let airborne = v.controlled_airborne()
+                || matches!(v.role, Role::Launching { .. })
+                || (v.role == Role::Recovered && v.launched);
             let flying_state = v.state.as_ref().is_some_and(|s| s.armed);
             if airborne && flying_state {
                 match vehicles.hold_mode(v.sysid, now_s) {
@@ -590,6 +604,7 @@ impl Mission {
         for v in self.vehicles.values_mut() {
             v.state = vehicles.state(v.sysid, now_s);
         }
+        self.check_uncontrolled(now_s, &mut out);
         self.check_climbs(vehicles, now_s, &mut out);
         self.check_freshness(now_s, &mut out);
         for req in commands {
@@ -709,6 +724,33 @@ impl Mission {
                 }
             }
             _ => {}
+        }
+    }
+
+    /// A vehicle found armed that we never launched (a restarted commander
+    /// finding the fleet in the air on its failsafes, or a pilot's) is not
+    /// ours: it is reported once, with its mode and height, and never armed,
+    /// launched, switched or held by us in this run (the operator lands it
+    /// or flies it by hand). Its neighbours avoid it while it is armed.
+    fn check_uncontrolled(&mut self, now_s: f64, out: &mut TickOutput) {
+        for v in self.vehicles.values_mut() {
+            let Some(s) = v.state.as_ref() else { continue };
+            if v.role != Role::Idle || v.launched || !s.armed || v.lifecycle() == Lifecycle::Lost {
+                continue;
+            }
+            let height = s.height_m.map_or("an unknown height".to_string(), |h| format!("{h:.1} m"));
+            let why = format!(
+                "airborne, not under our control: armed in {} at {height} before we launched it; \
+                 never armed, launched or switched by us",
+                if s.mode.is_empty() { "an unknown mode" } else { s.mode.as_str() }
+            );
+            out.events.push(ev(now_s, "uncontrolled", Some(v.sysid), why));
+            out.record_events.push(Event::Other {
+                name: "uncontrolled".into(),
+                data: serde_json::json!({"uav": v.sysid, "mode": s.mode, "height_m": s.height_m}),
+            });
+            v.role = Role::Uncontrolled;
+            v.join_group = None;
         }
     }
 
@@ -1085,7 +1127,10 @@ impl Mission {
         let share = self.cfg.mission.shared_base_m;
         let stagger = self.cfg.mission.takeoff_stagger_s;
         for v in self.vehicles.values_mut() {
-            if v.late || v.lifecycle() != Lifecycle::Ready || v.role == Role::Refused {
+            if v.late
+                || v.lifecycle() != Lifecycle::Ready
+                || matches!(v.role, Role::Refused | Role::Uncontrolled)
+            {
                 continue;
             }
             let p = v.pos().map(|p| p.xy()).unwrap_or_default();
@@ -1300,6 +1345,12 @@ impl Mission {
                                 v.refused.as_deref().unwrap_or("refused")
                             )))
                         }
+                        Role::Uncontrolled => {
+                            return Err(CommandError::conflict(format!(
+                                "UAV {id} is airborne and not under our control; taking over a vehicle \
+                                 in the air is not supported yet: land it or fly it by hand"
+                            )))
+                        }
                         Role::Ready | Role::Hold { .. } | Role::Released { .. } => {
                             v.role = Role::Ready;
                             v.operator_hold = false;
@@ -1404,7 +1455,14 @@ impl Mission {
                     || matches!(v.role, Role::RtlClimb { .. } | Role::Descending { .. } | Role::Recovered)
                 // A lost vehicle still occupies the air at its last known
                 // position: the others keep avoiding it (safety knows no groups).
-                || v.role == Role::Lost;
+                || v.role == Role::Lost
+                // So does one a pilot took over, until it is seen disarmed on
+                // the ground: it gets no setpoints from us, but it is in the air
+                // beside its old group (and its estimate stops where its
+                // telemetry does, as a lost one's).
+                || (v.role == Role::Preempted && v.lifecycle() != Lifecycle::Landed)
+                // And one found in the air that is not ours, while armed.
+                || (v.role == Role::Uncontrolled && v.state.as_ref().is_some_and(|s| s.armed));
             if !live {
                 continue;
             }
@@ -1510,7 +1568,9 @@ impl Mission {
             let st = UavState { id: v.sysid as UavId, pos: p, vel: v.vel() };
             let group = self.swarm.group_of(v.uav());
             let mut rec = UavRecord::new(&st, group, v.last_sp.as_ref());
-            rec.live = !matches!(v.role, Role::Lost);
+            // A preempted vehicle is recorded (it is an obstacle) but is no
+            // longer ours to bring to a target.
+            rec.live = !matches!(v.role, Role::Lost | Role::Preempted | Role::Uncontrolled);
             uavs.push(rec);
         }
         let groups = snap
@@ -1542,6 +1602,7 @@ impl Mission {
                 let state = match v.role {
                     Role::Released { .. } => "released".to_string(),
                     Role::Refused => "refused".to_string(),
+                    Role::Uncontrolled => "uncontrolled".to_string(),
                     Role::Hold { .. } if v.lifecycle() == Lifecycle::InSwarm => "holding".to_string(),
                     _ => lifecycle_name(v.lifecycle()).to_string(),
                 };
