@@ -21,7 +21,7 @@ use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Json, Router};
 use serde::Deserialize;
-use status::{Command, CommandError, CommandRequest, MissionEvent, Selection, Status};
+use status::{Command, CommandError, CommandRequest, MapView, MissionEvent, Selection, Status};
 use std::net::SocketAddr;
 use std::time::Duration;
 use tokio::sync::{broadcast, mpsc, oneshot, watch};
@@ -50,6 +50,8 @@ pub enum ApiError {
 /// What the handlers share.
 #[derive(Clone)]
 pub struct ApiState {
+    /// The mission's fixed picture for the live view.
+    pub map: std::sync::Arc<MapView>,
     /// Commands to the control loop.
     pub commands: mpsc::Sender<CommandRequest>,
     /// The latest status snapshot.
@@ -58,6 +60,74 @@ pub struct ApiState {
     pub events: broadcast::Sender<MissionEvent>,
     /// Bearer token mutating calls need, if any.
     pub token: Option<String>,
+    /// The recent events, for a client that joins late (the live view);
+    /// filled once [`serve`] runs.
+    pub history: EventHistory,
+}
+
+/// The last [`EventHistory::CAPACITY`] mission events, and a stream that
+/// continues them without a gap or a repeat: one task is the only reader of
+/// the mission's events, and it records and forwards each under one lock.
+#[derive(Clone, Default)]
+pub struct EventHistory {
+    inner: std::sync::Arc<std::sync::Mutex<HistoryInner>>,
+}
+
+#[derive(Default)]
+struct HistoryInner {
+    recent: std::collections::VecDeque<MissionEvent>,
+    forward: Option<broadcast::Sender<MissionEvent>>,
+}
+
+impl EventHistory {
+    /// Events kept.
+    pub const CAPACITY: usize = 500;
+
+    /// Starts recording `events` until `cancel`.
+    fn spawn(
+        events: &broadcast::Sender<MissionEvent>,
+        cancel: CancellationToken,
+        tracker: &tokio_util::task::TaskTracker,
+    ) -> Self {
+        let history = Self::default();
+        let (forward, _) = broadcast::channel(1024);
+        if let Ok(mut h) = history.inner.lock() {
+            h.forward = Some(forward);
+        }
+        let mut rx = events.subscribe();
+        let inner = history.inner.clone();
+        tracker.spawn(async move {
+            loop {
+                let ev = tokio::select! {
+                    _ = cancel.cancelled() => break,
+                    ev = rx.recv() => ev,
+                };
+                match ev {
+                    Ok(ev) => {
+                        let Ok(mut h) = inner.lock() else { break };
+                        if h.recent.len() == Self::CAPACITY {
+                            h.recent.pop_front();
+                        }
+                        h.recent.push_back(ev.clone());
+                        if let Some(f) = &h.forward {
+                            let _ = f.send(ev);
+                        }
+                    }
+                    Err(broadcast::error::RecvError::Lagged(_)) => continue,
+                    Err(broadcast::error::RecvError::Closed) => break,
+                }
+            }
+        });
+        history
+    }
+
+    /// The recent events and a receiver of the ones after them (None
+    /// before [`serve`] started the recorder).
+    fn subscribe(&self) -> Option<(Vec<MissionEvent>, broadcast::Receiver<MissionEvent>)> {
+        let h = self.inner.lock().ok()?;
+        let rx = h.forward.as_ref()?.subscribe();
+        Some((h.recent.iter().cloned().collect(), rx))
+    }
 }
 
 /// A JSON error response.
@@ -86,6 +156,8 @@ pub async fn serve(
     let listener =
         tokio::net::TcpListener::bind(addr).await.map_err(|source| ApiError::Bind { addr, source })?;
     let local = listener.local_addr().map_err(|source| ApiError::Bind { addr, source })?;
+    let mut state = state;
+    state.history = EventHistory::spawn(&state.events, cancel.clone(), tracker);
     let app = router(state);
     tracker.spawn(async move {
         let r =
@@ -101,6 +173,11 @@ pub async fn serve(
 /// The API's routes.
 pub fn router(state: ApiState) -> Router {
     Router::new()
+        .route("/", get(live_view))
+        .route(
+            "/v1/map",
+            get(|s: State<ApiState>| async move { Json(s.map.as_ref().clone()).into_response() }),
+        )
         .route("/v1/status", get(status))
         .route("/v1/events", get(events))
         .route(
@@ -138,17 +215,79 @@ async fn status(State(s): State<ApiState>) -> Response {
     Json(snap).into_response()
 }
 
+/// The live view: one page, built into the binary (operators fly where
+/// there is no network: no CDN, no tiles).
+async fn live_view() -> Response {
+    (
+        [
+            (axum::http::header::CONTENT_TYPE, "text/html; charset=utf-8"),
+            (axum::http::header::CACHE_CONTROL, "no-cache"),
+        ],
+        LIVE_VIEW_HTML,
+    )
+        .into_response()
+}
+
+/// The live view's page.
+const LIVE_VIEW_HTML: &str = include_str!("live_view.html");
+
+/// `GET /v1/events` query.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct EventsQuery {
+    /// Also stream the status snapshot this many times a second (1-20), as
+    /// `event: status` frames: the live view's only feed, no polling.
+    status_hz: Option<f64>,
+    /// Start with the recent events (up to [`EventHistory::CAPACITY`]).
+    #[serde(default)]
+    history: bool,
+}
+
 async fn events(
     State(s): State<ApiState>,
-) -> Sse<impl futures::Stream<Item = Result<Event, std::convert::Infallible>>> {
+    query: Result<axum::extract::Query<EventsQuery>, axum::extract::rejection::QueryRejection>,
+) -> Response {
     use futures::StreamExt;
-    let rx = tokio_stream::wrappers::BroadcastStream::new(s.events.subscribe());
-    let stream = rx.filter_map(|item| async move {
-        let ev = item.ok()?;
-        let data = serde_json::to_string(&ev).ok()?;
-        Some(Ok(Event::default().event(ev.kind.clone()).data(data)))
+    let (status_hz, history) = match query {
+        Ok(q) => (q.0.status_hz, q.0.history),
+        Err(e) => return error(400, format!("bad query: {e} (known: status_hz, history)")),
+    };
+    let period = match status_hz {
+        None => None,
+        Some(hz) if hz.is_finite() && (1.0..=20.0).contains(&hz) => Some(Duration::from_secs_f64(1.0 / hz)),
+        Some(hz) => return error(400, format!("status_hz must be 1 to 20, not {hz}")),
+    };
+    let frame = |ev: &MissionEvent| {
+        let data = serde_json::to_string(ev).ok()?;
+        Some(Ok::<_, std::convert::Infallible>(Event::default().event(ev.kind.clone()).data(data)))
+    };
+    let (recent, rx) = match history.then(|| s.history.subscribe()).flatten() {
+        Some((recent, rx)) => (recent, rx),
+        None => (Vec::new(), s.events.subscribe()),
+    };
+    let recent: Vec<_> = recent.iter().filter_map(frame).collect();
+    let live = tokio_stream::wrappers::BroadcastStream::new(rx).filter_map(move |item| {
+        // A lagging client loses the oldest events, never the stream.
+        let f = item.ok().and_then(|ev| frame(&ev));
+        async move { f }
     });
-    Sse::new(stream).keep_alive(KeepAlive::new().interval(Duration::from_secs(5)))
+    let events = futures::stream::iter(recent).chain(live).boxed();
+    let stream = match period {
+        None => events,
+        Some(period) => {
+            let status = s.status.clone();
+            let mut every = tokio::time::interval(period);
+            every.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+            let snapshots = tokio_stream::wrappers::IntervalStream::new(every)
+                .filter_map(move |_| {
+                    let data = serde_json::to_string(&*status.borrow()).ok();
+                    async move { data.map(|d| Ok(Event::default().event("status").data(d))) }
+                })
+                .boxed();
+            futures::stream::select(events, snapshots).boxed()
+        }
+    };
+    Sse::new(stream).keep_alive(KeepAlive::new().interval(Duration::from_secs(5))).into_response()
 }
 
 fn authorize(s: &ApiState, headers: &HeaderMap) -> Result<(), Response> {

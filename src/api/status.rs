@@ -62,6 +62,12 @@ pub struct VehicleStatus {
     /// not checked yet).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub preflight: Option<String>,
+    /// Flight mode from its last heartbeat (`GUIDED`, `AUTO.LOITER`, ...).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mode: Option<String>,
+    /// Armed flag from its last heartbeat (absent before one).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub armed: Option<bool>,
     /// Mission-frame position, NED metres (absent before the first fix).
     pub pos: Option<[f64; 3]>,
     /// Mission-frame velocity, NED m/s.
@@ -108,6 +114,53 @@ pub struct GroupStatus {
     pub mu_t: f64,
     /// Controller phase of the group (e.g. `flying`, `arrived`, `backtracking`).
     pub phase: String,
+}
+
+/// The mission's fixed picture, for the live view: obstacles rasterized at
+/// the cruise altitude (so a building map and drawn shapes look the same),
+/// the geofence and the mission's distances. Served once by `GET /v1/map`;
+/// what moves comes with the status.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct MapView {
+    /// Mission name.
+    pub name: String,
+    /// `[north_min, east_min, north_max, east_max]`, metres.
+    pub bounds: [f64; 4],
+    /// Cell edge of `blocked`, metres.
+    pub cell_m: f64,
+    /// Cells along north.
+    pub rows: usize,
+    /// Cells along east.
+    pub cols: usize,
+    /// South-west corner of cell (0, 0), `[north, east]`.
+    pub raster_origin: [f64; 2],
+    /// Row-major run lengths of the raster, starting with a free run
+    /// (free, blocked, free, ...): a 400 x 400 map in a few hundred numbers.
+    pub blocked_runs: Vec<u32>,
+    /// The geofence polygon, `[north, east]` (empty: none).
+    pub geofence: Vec<[f64; 2]>,
+    /// `[safety] min_separation_m`.
+    pub min_separation_m: f64,
+    /// The controller's arrival radius, metres.
+    pub arrival_radius_m: f64,
+}
+
+impl MapView {
+    /// Run-length encodes a row-major raster (`true` = blocked).
+    pub fn encode_runs(cells: &[bool]) -> Vec<u32> {
+        let mut runs = Vec::new();
+        let (mut current, mut n) = (false, 0u32);
+        for &c in cells {
+            if c != current {
+                runs.push(n);
+                current = c;
+                n = 0;
+            }
+            n += 1;
+        }
+        runs.push(n);
+        runs
+    }
 }
 
 /// Which vehicles a command applies to.

@@ -92,7 +92,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         ro.status_line = !args.no_status && std::io::IsTerminal::is_terminal(&std::io::stderr());
         let h = service::start(cfg, ro, cancel.clone(), &tracker).await?;
         if let Some(a) = h.api_addr {
-            eprintln!("API on http://{a}/v1/status");
+            eprintln!("live view: http://{a}/   (API: http://{a}/v1/status)");
         }
         let rep = h.task.await?;
         tracker.close();

@@ -1528,6 +1528,8 @@ impl Mission {
                     sysid: v.sysid,
                     autopilot: autopilot_name(s.and_then(|s| s.autopilot)).to_string(),
                     state,
+                    mode: s.map(|s| s.mode.clone()).filter(|m| !m.is_empty()),
+                    armed: s.filter(|s| s.heartbeat_age_s.is_some()).map(|s| s.armed),
                     pos: pos.map(|p| [p.x, p.y, p.z]),
                     vel: s.and_then(|s| s.velocity_mps),
                     group,

@@ -12,15 +12,16 @@
 use super::config::{Endpoint, MissionConfig, StartMode};
 use super::mission::{Mission, Phase};
 use super::vehicles::Vehicles;
-use crate::api::status::{CommandRequest, MissionEvent, Status};
+use crate::api::status::{CommandRequest, MapView, MissionEvent, Status};
 use crate::clock::SimClock;
+use crate::frame::Vec2;
 use crate::link::codec::{SigningConfig, SigningKey};
 use crate::link::session::{Session, SessionConfig};
 use crate::link::tlog::TlogWriter;
 use crate::link::udp::{EndpointConfig, LinkError, Transport, TransportConfig};
 use crate::report::{RecorderOptions, RunRecorder, Summary};
 use crate::swarm::Swarm;
-use crate::world::World;
+use crate::world::{Aabb, World};
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -280,10 +281,12 @@ pub async fn start(
     let mut api_addr = None;
     if cfg.api.enabled {
         let state = crate::api::ApiState {
+            map: std::sync::Arc::new(map_view(&cfg, &world, bounds, raster_alt)),
             commands: cmd_tx.clone(),
             status: status_rx.clone(),
             events: events_tx.clone(),
             token: cfg.api.token.clone(),
+            history: Default::default(),
         };
         let bind = opts.api_bind.unwrap_or(cfg.api.bind);
         api_addr = Some(crate::api::serve(bind, state, io_cancel.clone(), tracker).await?);
@@ -305,6 +308,28 @@ pub async fn start(
     };
     let task = tokio::spawn(lp.run());
     Ok(Handle { commands: cmd_tx, status: status_rx, events: events_tx, api_addr, task })
+}
+
+/// The live view's fixed picture: the world rasterized at the cruise
+/// altitude over the recorder's bounds, at most about 400 cells a side
+/// (and no finer than 0.5 m), so any map is a few kilobytes.
+fn map_view(cfg: &MissionConfig, world: &World, bounds: [f64; 4], alt_m: f64) -> MapView {
+    let bbox = Aabb::new(Vec2::new(bounds[0], bounds[1]), Vec2::new(bounds[2], bounds[3]));
+    let size = bbox.size();
+    let cell_m = (size.x.max(size.y) / 400.0).max(0.5);
+    let raster = world.rasterize(bbox, cell_m, alt_m, 0.0);
+    MapView {
+        name: cfg.mission.name.clone(),
+        bounds,
+        cell_m: raster.cell_m,
+        rows: raster.rows,
+        cols: raster.cols,
+        raster_origin: [raster.origin.x, raster.origin.y],
+        blocked_runs: MapView::encode_runs(&raster.cells),
+        geofence: cfg.safety.geofence.clone(),
+        min_separation_m: cfg.safety.min_separation_m,
+        arrival_radius_m: cfg.controller.arrival_radius_m,
+    }
 }
 
 fn recorder_bounds(cfg: &MissionConfig, world: &World) -> [f64; 4] {

@@ -54,6 +54,7 @@ pub fn demo(args: DemoArgs) -> anyhow::Result<()> {
     opts.autopilot = args.autopilot;
     opts.speedup = args.speedup;
     opts.api = Some(args.api);
+    opts.on_api = Some(|a| eprintln!("live view: http://{a}/   (API: http://{a}/v1/status)"));
     opts.status_line = !args.no_status && std::io::IsTerminal::is_terminal(&std::io::stderr());
     let n = if opts.scenario.is_some() { 0 } else { opts.vehicles };
     opts.fault = if args.no_fault { DemoFault::None } else { DemoFault::CutHalfway(n.clamp(1, 255) as u8) };

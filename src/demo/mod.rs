@@ -99,6 +99,9 @@ pub struct DemoOptions {
     /// A last change to the mission before it starts (tests: quorum,
     /// timeouts, end action).
     pub tweak: Option<fn(&mut MissionConfig)>,
+    /// Told the API's bound address once it listens (the CLI prints the
+    /// live view's URL; the library prints nothing).
+    pub on_api: Option<fn(SocketAddr)>,
     /// Cancelled by the first SIGINT / SIGTERM: the demo stops the way the
     /// commander always stops, every vehicle to its hold mode.
     pub stop: CancellationToken,
@@ -123,6 +126,7 @@ impl DemoOptions {
             late: Vec::new(),
             homes: Vec::new(),
             tweak: None,
+            on_api: None,
             stop: CancellationToken::new(),
         }
     }
@@ -330,6 +334,9 @@ pub struct DemoReport {
 pub async fn run(opts: DemoOptions) -> Result<DemoReport, DemoError> {
     let tracker = TaskTracker::new();
     let r = launch(&opts, &tracker).await?;
+    if let (Some(tell), Some(addr)) = (opts.on_api, r.commander.api_addr) {
+        tell(addr);
+    }
     // A paper scenario says how long its flight may take (the concave trap's
     // escape varies by a minute or more between runs); never less than asked.
     let max_mission_s = match &opts.scenario {
