@@ -412,10 +412,10 @@ fn fly(test: &str, specs: &[Spec], plan: Plan) {
                 let flying = |f: &Fix| f.rel_alt_m >= AIRBORNE_M;
                 if let (Some(fa), Some(fb)) = (fa.filter(flying), fb.filter(flying)) {
                     samples += 1;
-                    let d = dist(position(fa, now), position(fb, now));
+                    let d = dist(position(&fa, now), position(&fb, now));
                     if closest.is_none_or(|c| d < c.0) {
                         closest = Some((d, *ia, *ib, wall.elapsed().as_secs_f64()));
-                        closest_fixes = Some((*fa, *fb, now));
+                        closest_fixes = Some((fa, fb, now));
                     }
                 }
             }
