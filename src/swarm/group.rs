@@ -7,9 +7,10 @@
 //! [`FillBook`]) and its logic borrows the parameters and the world beside
 //! the group ([`GroupEnv`]) instead of cloning them.
 
+use super::events::EventQueue;
 use super::minimum::{backtrack_point, corridor_survives, obstacle_coverage, segment_free};
 use super::table::UavTable;
-use super::{ControllerParams, Fill, GroupId, GroupPhase, Swarm, UavId, UavState};
+use super::{ControllerParams, Fill, GroupId, GroupPhase, Swarm, SwarmEvent, UavId, UavState};
 use crate::frame::Vec2;
 use crate::world::World;
 use std::collections::VecDeque;
@@ -111,6 +112,8 @@ pub(super) struct GroupEnv<'a> {
     pub(super) uavs: &'a mut UavTable,
     pub(super) fills: &'a mut Vec<Fill>,
     pub(super) fills_refused: &'a mut u32,
+    /// Where what happened is queued for the driver.
+    pub(super) events: &'a mut EventQueue,
 }
 
 impl Stall {
@@ -211,7 +214,11 @@ impl Group {
     /// position): arrival, trails, backtrack, stall, fill, sweep, phase.
     fn update(&mut self, env: &mut GroupEnv<'_>, present: &[(UavId, Vec2)], t: f64, dt: f64) {
         let p = env.p;
+        let was_arrived = self.arrived;
         self.arrived = present.iter().all(|(_, q)| (q - self.target).norm() <= p.arrival_radius_m);
+        if self.arrived && !was_arrived {
+            env.events.push(SwarmEvent::Arrived { group: self.id });
+        }
         // Trails (not while backing along them).
         if self.backtrack.is_none() {
             record_trails(env.uavs, p, present);
@@ -220,7 +227,9 @@ impl Group {
             self.phase = GroupPhase::Backtracking;
             return;
         }
-        self.detect_stall(p, t, dt);
+        if self.detect_stall(p, t, dt) {
+            env.events.push(SwarmEvent::Stalled { group: self.id, core: self.core });
+        }
         if let Some(dense) = self.wants_fill(p, env.world, present, t) {
             self.try_fill(env, present, t, dense);
         }
@@ -253,18 +262,19 @@ impl Group {
         }
         self.backtrack = None;
         self.reset_stall();
+        env.events.push(SwarmEvent::BacktrackEnded { group: self.id, timed_out: !all_done });
         tracing::debug!(group = self.id, t_s = t, "backtracking done, resuming");
         false
     }
 
     /// Stall detection over the window (eq. 29, with the sign fixed), and
-    /// mu_t's ramp while stalled.
-    fn detect_stall(&mut self, p: &ControllerParams, t: f64, dt: f64) {
+    /// mu_t's ramp while stalled; true when a stall began this tick.
+    fn detect_stall(&mut self, p: &ControllerParams, t: f64, dt: f64) -> bool {
         let rho = (self.core - self.target).norm();
         let s = &mut self.stall;
         if self.arrived || rho < p.arrival_radius_m {
             s.reset();
-            return;
+            return false;
         }
         // Net progress is the improvement of the best distance reached:
         // bouncing off a wall and coming back is not progress.
@@ -276,7 +286,7 @@ impl Group {
         let (t0, r0, _) = s.progress[0];
         let span = t - t0;
         if !(span >= 0.95 * p.stall_window_s && span > 0.0) {
-            return;
+            return false;
         }
         // v_0 never above 30% of the speed cap: a slow fleet is not stalled.
         let v0 = p.stall_speed_mps.min(0.3 * p.v_max_mps);
@@ -284,9 +294,11 @@ impl Group {
         // `stall_exit_m`).
         let holds =
             s.since.is_some() && s.coverage >= p.dense_coverage && s.start_rho - s.best_rho < p.stall_exit_m;
+        let mut began = false;
         if r0 - s.best_rho < v0 * span || holds {
             if s.since.is_none() {
                 s.begin(p, self.id, t, self.core, self.target, self.obstacle_sum);
+                began = true;
             }
             if p.disturbance {
                 s.mu_t = (s.mu_t + p.mu_t_rate_per_s * dt).min(p.mu_t_max);
@@ -297,6 +309,7 @@ impl Group {
         } else {
             s.end();
         }
+        began
     }
 
     /// The fill decision: `Some(dense)` when a stalled group should try a
@@ -454,6 +467,7 @@ impl Group {
             considered += 1;
             if let Some(why) = fill_refusal(env, present, &placed, center, target, alt) {
                 *env.fills_refused += 1;
+                env.events.push(SwarmEvent::FillRefused { group: gid, center, reason: why });
                 tracing::debug!(
                     group = gid,
                     t_s = t,
@@ -465,7 +479,9 @@ impl Group {
                 continue;
             }
             let obstacle = env.world.add_virtual_circle(center, r1);
-            env.fills.push(Fill { obstacle, center, radius_m: r1, group: gid, t_s: t });
+            let fill = Fill { obstacle, center, radius_m: r1, group: gid, t_s: t };
+            env.fills.push(fill);
+            env.events.push(SwarmEvent::FillPlaced { group: gid, fill });
             placed.push(center);
             self.fill.placed += 1;
             tracing::debug!(
@@ -514,6 +530,7 @@ impl Group {
                 });
             }
         }
+        env.events.push(SwarmEvent::BacktrackStarted { group: self.id, fills: placed.len() });
         self.backtrack = Some(GroupBacktrack { since: t, centers: placed });
         self.phase = GroupPhase::Backtracking;
     }
@@ -662,6 +679,7 @@ impl Swarm {
             uavs: &mut self.uavs,
             fills: &mut self.fills,
             fills_refused: &mut self.fills_refused,
+            events: &mut self.events,
         };
         g.update(&mut env, &present, t, dt);
     }
@@ -686,8 +704,9 @@ mod tests {
         let mut stalled_at = None;
         // Bounded: the window, the ramp to the cap and a sweep leg.
         let steps = ((p.stall_window_s + p.mu_t_max / p.mu_t_rate_per_s + 2.0 * p.fill_hold_s) / dt) as usize;
+        let mut began = 0;
         for _ in 0..steps {
-            g.detect_stall(&p, t, dt);
+            began += usize::from(g.detect_stall(&p, t, dt));
             g.sweep(&p, t);
             if stalled_at.is_none() && g.stall.since.is_some() {
                 stalled_at = Some(t);
@@ -697,6 +716,7 @@ mod tests {
             t += dt;
         }
         assert!(stalled_at.is_some());
+        assert_eq!(began, 1, "one stall, reported once as it began");
         assert_eq!(g.stall.mu_t, p.mu_t_max);
         assert!(g.stall.sweep_k >= 1, "held at the cap for a leg: the nudge flipped");
         // Real progress ends the stall and resets mu_t.

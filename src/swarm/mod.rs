@@ -14,7 +14,8 @@
 //! reference.
 //!
 //! One concept a file, each a section of docs/MODEL.md: `types` (the
-//! public data), `tick` (one tick as named stages), `grid` (the neighbour
+//! public data), `events` (what the swarm did, drained with
+//! [`Swarm::poll_event`]), `tick` (one tick as named stages), `grid` (the neighbour
 //! grid and the pair pass: repulsion between UAVs, eq. 17-20), `table`
 //! (every known UAV), `group` (a group's stall, disturbance, fill and
 //! backtrack logic: local minima, eq. 29 and Section III-E), `minimum` (the
@@ -23,6 +24,7 @@
 //! dispatched, released, re-clustered), [`kmeans`] (eq. 14-16), [`params`]
 //! and [`wavefront`].
 
+mod events;
 mod grid;
 mod group;
 pub mod kmeans;
@@ -35,6 +37,7 @@ mod tick;
 mod types;
 pub mod wavefront;
 
+pub use events::{SwarmEvent, MAX_QUEUED_EVENTS};
 pub use minimum::obstacle_coverage;
 pub use motion::{brake, output_velocity, stopping_speed};
 pub use params::ControllerParams;
@@ -44,6 +47,7 @@ pub use types::{
 };
 
 use crate::world::World;
+use events::EventQueue;
 use grid::NeighbourGrid;
 use group::Group;
 use std::collections::BTreeMap;
@@ -65,6 +69,8 @@ pub struct Swarm {
     method: TickMethod,
     grid: NeighbourGrid,
     scratch: TickScratch,
+    /// What happened, not yet drained by the driver.
+    events: EventQueue,
 }
 
 impl Swarm {
@@ -84,6 +90,7 @@ impl Swarm {
             method: TickMethod::default(),
             grid: NeighbourGrid::default(),
             scratch: TickScratch::default(),
+            events: EventQueue::default(),
         }
     }
 

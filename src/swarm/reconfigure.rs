@@ -6,7 +6,7 @@
 //! tick.
 
 use super::table::Uav;
-use super::{kmeans, Group, GroupId, GroupSpec, Swarm, SwarmError, UavId, UavState, UavStatus};
+use super::{kmeans, Group, GroupId, GroupSpec, Swarm, SwarmError, SwarmEvent, UavId, UavState, UavStatus};
 use crate::frame::Vec2;
 
 impl Swarm {
@@ -255,7 +255,8 @@ impl Swarm {
         let m = kmeans::match_labels(&cores, &c.centroids);
         for (id, &l) in ids.iter().zip(&c.labels) {
             let Some(&new_g) = m.get(l).and_then(|&old| kg.get(old)) else { continue };
-            if self.group_of(*id) != Some(new_g) {
+            let from = self.group_of(*id);
+            if from != Some(new_g) {
                 self.detach(*id);
                 if let Some(g) = self.groups.get_mut(&new_g) {
                     g.members.push(*id);
@@ -266,6 +267,7 @@ impl Swarm {
                     u.status = UavStatus::Active;
                     u.in_formation = true;
                 }
+                self.events.push(SwarmEvent::Reclustered { uav: *id, from, to: new_g });
             }
         }
     }
