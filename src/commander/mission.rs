@@ -32,7 +32,7 @@ use crate::api::status::{
 };
 use crate::frame::{Geodetic, NedFrame, Vec2, Vec3};
 use crate::link::session::{Autopilot, Lifecycle, Operation, SessionEvent, Target, VehicleState};
-use crate::report::{Event, GroupRecord, TickRecord, UavRecord};
+use crate::report::{self, Event, GroupRecord, TickRecord, UavRecord};
 use crate::swarm::{GroupId, GroupSpec, Setpoint, Swarm, SwarmError, UavId, UavState, UavStatus};
 use std::collections::BTreeMap;
 
@@ -1401,6 +1401,9 @@ impl Mission {
         let flying = matches!(self.phase, Phase::Flying | Phase::Ending | Phase::Done);
         let setpoints =
             if flying && !states.is_empty() { self.swarm.tick(&states, now_s) } else { Vec::new() };
+        // What the controller did (stalls, fills, ...), recorded as the
+        // offline simulator records it.
+        out.record_events.extend(report::swarm_events(&mut self.swarm));
         if flying {
             for b in self.separation.check(&states, now_s) {
                 let (a, c) = (b.pair.0 % 1000, b.pair.1 % 1000);

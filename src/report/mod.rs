@@ -25,7 +25,9 @@ pub use metrics::{GroupSummary, MinClearance, MinSeparation, SpacingStats, Summa
 pub use raster::{wavefront_length_m, Raster};
 
 use crate::frame::{Vec2, Vec3};
-use crate::swarm::{Forces, GroupId, GroupSnapshot, Setpoint, SwarmSnapshot, UavId, UavState, UavStatus};
+use crate::swarm::{
+    Forces, GroupId, GroupSnapshot, Setpoint, Swarm, SwarmEvent, SwarmSnapshot, UavId, UavState, UavStatus,
+};
 use crate::world::World;
 use serde::{Deserialize, Serialize};
 use std::fs::File;
@@ -272,9 +274,68 @@ pub enum Event {
         #[serde(default)]
         data: serde_json::Value,
     },
+    /// Backtracking-filling considered a fill and refused it.
+    FillRefused {
+        /// The stalled group.
+        group: GroupId,
+        /// Where it would have gone, mission frame.
+        center: Vec2,
+        /// Why, in words.
+        reason: String,
+    },
+    /// A group began backing off along its trails after placing fills.
+    BacktrackStarted {
+        /// The group.
+        group: GroupId,
+        /// Fills placed in this episode.
+        fills: usize,
+    },
+    /// A group's backtrack ended; it resumes toward its target.
+    BacktrackEnded {
+        /// The group.
+        group: GroupId,
+        /// Ended on the backtrack timeout.
+        timed_out: bool,
+    },
+    /// The periodic re-clustering moved a UAV to another group.
+    Reclustered {
+        /// The UAV.
+        uav: UavId,
+        /// The group it left.
+        from: Option<GroupId>,
+        /// The group it is in now.
+        to: GroupId,
+    },
 }
 
 impl Event {
+    /// The record of what the swarm reported, or None for what the recorder
+    /// judges itself: a group's arrival is [`Event::Arrival`], emitted by the
+    /// recorder with the run's own arrival radius (once per group and
+    /// target), so the controller's own arrival (at its `arrival_radius_m`)
+    /// is not recorded a second time.
+    pub fn from_swarm(e: &SwarmEvent) -> Option<Event> {
+        Some(match e {
+            SwarmEvent::Stalled { group, .. } => Event::Stall { group: *group, uav: None },
+            SwarmEvent::FillPlaced { group, fill } => {
+                Event::FillPlaced { center: fill.center, radius_m: fill.radius_m, group: Some(*group) }
+            }
+            SwarmEvent::FillRefused { group, center, reason } => {
+                Event::FillRefused { group: *group, center: *center, reason: (*reason).to_string() }
+            }
+            SwarmEvent::BacktrackStarted { group, fills } => {
+                Event::BacktrackStarted { group: *group, fills: *fills }
+            }
+            SwarmEvent::BacktrackEnded { group, timed_out } => {
+                Event::BacktrackEnded { group: *group, timed_out: *timed_out }
+            }
+            SwarmEvent::Reclustered { uav, from, to } => {
+                Event::Reclustered { uav: *uav, from: *from, to: *to }
+            }
+            SwarmEvent::Arrived { .. } => return None,
+        })
+    }
+
     /// True for the operations that change the swarm's groups.
     pub fn is_reconfiguration(&self) -> bool {
         matches!(
@@ -287,6 +348,16 @@ impl Event {
                 | Event::Preempted { .. }
         )
     }
+}
+
+/// Drains the swarm's events (see [`Swarm::poll_event`]) as records: the
+/// one path by which both drivers (`sim` and the commander) learn what the
+/// controller did (stalls, fills, backtracks, re-clustering) for
+/// `events.jsonl`, the summary's counts and the fills drawn in
+/// `trajectories.svg`. Call after every tick and record each at the tick's
+/// time.
+pub fn swarm_events(swarm: &mut Swarm) -> impl Iterator<Item = Event> + '_ {
+    std::iter::from_fn(move || swarm.poll_event()).filter_map(|e| Event::from_swarm(&e))
 }
 
 /// One line of `events.jsonl`.
@@ -429,6 +500,11 @@ impl RunRecorder {
     /// The run folder.
     pub fn dir(&self) -> &Path {
         &self.dir
+    }
+
+    /// How the run is judged and what is written.
+    pub fn options(&self) -> &RecorderOptions {
+        &self.meta.options
     }
 
     /// Records one tick. Fills in each UAV's `clearance_m` from `world` (at

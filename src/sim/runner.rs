@@ -7,9 +7,9 @@
 use super::adapter;
 use super::scenario::{EventConfig, Scenario, ScenarioError};
 use crate::frame::{Vec2, Vec3};
-use crate::report::{Event, ReportError, RunRecorder, Summary, TickRecord};
+use crate::report::{self, Event, ReportError, RunRecorder, Summary, TickRecord};
 use crate::sim::quad::{Quad, QuadTarget};
-use crate::swarm::{GroupId, GroupPhase, Setpoint, SwarmError, UavId, UavState};
+use crate::swarm::{Setpoint, Swarm, SwarmError, UavId, UavState};
 use crate::world::World;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -105,17 +105,43 @@ pub fn scenario_bounds(s: &Scenario, world: &World) -> [f64; 4] {
 /// Runs `scenario` and writes its run folder `out`; returns the summary.
 pub fn run(scenario: &Scenario, out: &Path, opts: &RunOptions) -> Result<Summary, SimError> {
     let world = World::from_config_at(&scenario.world, &scenario.path, scenario.base_dir(), None)?;
-    let sp = &scenario.sim;
-    let swarm_err = |what: String| {
-        let path = scenario.path.clone();
-        move |source| SimError::Swarm { scenario: path, what, source }
-    };
-
-    // Start positions, seeded jitter.
-    let mut rng = ChaCha8Rng::seed_from_u64(sp.seed);
     let plan = adapter::initial_groups(scenario);
+    let vehicles = start_vehicles(scenario, &plan);
+    let rec = start_recorder(scenario, out, opts, &world, &plan)?;
+    let states0: Vec<UavState> =
+        vehicles.iter().map(|v| UavState { id: v.id, pos: v.quad.pos, vel: v.quad.vel }).collect();
+    let swarm = adapter::build(scenario, world.clone(), &plan, &states0)
+        .map_err(swarm_err(scenario, "set-up ([[group]] / [kmeans])".into()))?;
+    let mut flight = Flight::new(scenario, opts, world, vehicles, swarm, rec);
+    let sp = &scenario.sim;
+    let ctrl_every = ((1.0 / (sp.control_hz * sp.step_s)).round() as u64).max(1);
+    let steps = (sp.duration_s / sp.step_s).ceil() as u64;
+    for k in 0..=steps {
+        let t = k as f64 * sp.step_s;
+        if k % ctrl_every == 0 && flight.control(t)? == Next::Stop {
+            break;
+        }
+        flight.physics(sp.step_s);
+    }
+    if flight.tty {
+        eprintln!();
+    }
+    let Flight { rec, world, .. } = flight;
+    Ok(rec.finish(&world)?)
+}
+
+/// Maps a controller refusal of `what` to a [`SimError`] naming the scenario.
+fn swarm_err(scenario: &Scenario, what: String) -> impl FnOnce(SwarmError) -> SimError {
+    let path = scenario.path.clone();
+    move |source| SimError::Swarm { scenario: path, what, source }
+}
+
+/// Every UAV at its start (seeded jitter), at its group's altitude.
+fn start_vehicles(scenario: &Scenario, plan: &[adapter::PlannedGroup]) -> Vec<Vehicle> {
+    let sp = &scenario.sim;
+    let mut rng = ChaCha8Rng::seed_from_u64(sp.seed);
     let default_alt = scenario.controller.default_cruise_alt_m;
-    let mut vehicles: Vec<Vehicle> = scenario
+    scenario
         .uavs
         .iter()
         .map(|u| {
@@ -137,162 +163,221 @@ pub fn run(scenario: &Scenario, out: &Path, opts: &RunOptions) -> Result<Summary
                 setpoint: None,
             }
         })
-        .collect();
-    // Lookup from id to vehicle index.
-    let mut by_id: Vec<(UavId, usize)> = vehicles.iter().enumerate().map(|(k, v)| (v.id, k)).collect();
-    by_id.sort_unstable();
-    let index_of = |id: UavId| by_id.binary_search_by_key(&id, |(i, _)| *i).ok().map(|k| by_id[k].1);
+        .collect()
+}
 
-    let bounds = scenario_bounds(scenario, &world);
-    let raster_alt = plan.first().map_or(default_alt, |g| g.alt_m);
+/// The run folder's recorder, with the scenario's options and what `opts`
+/// leaves out.
+fn start_recorder(
+    scenario: &Scenario,
+    out: &Path,
+    opts: &RunOptions,
+    world: &World,
+    plan: &[adapter::PlannedGroup],
+) -> Result<RunRecorder, SimError> {
+    let bounds = scenario_bounds(scenario, world);
+    let raster_alt = plan.first().map_or(scenario.controller.default_cruise_alt_m, |g| g.alt_m);
     let mut ropts = scenario.recorder_options();
     if !opts.write_state {
         ropts.state_every_s = None;
     }
     ropts.plots = opts.plots;
-    let arrival_r = ropts.arrival_radius_m;
-    let mut rec = RunRecorder::create(out, &scenario.name, ropts, &world, bounds, raster_alt)?;
+    Ok(RunRecorder::create(out, &scenario.name, ropts, world, bounds, raster_alt)?)
+}
 
-    let states0: Vec<UavState> =
-        vehicles.iter().map(|v| UavState { id: v.id, pos: v.quad.pos, vel: v.quad.vel }).collect();
-    let mut swarm = adapter::build(scenario, world.clone(), &plan, &states0)
-        .map_err(swarm_err("set-up ([[group]] / [kmeans])".into()))?;
+/// Whether the run goes on after a control step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Next {
+    Go,
+    Stop,
+}
 
-    let mut events: Vec<(usize, &EventConfig)> = scenario.events.iter().enumerate().collect();
-    events.sort_by(|a, b| a.1.t_s().total_cmp(&b.1.t_s()));
-    let mut next_event = 0usize;
+/// One run in flight: the vehicles, the controller, the schedule, the
+/// recorder, and the buffers reused from tick to tick.
+struct Flight<'a> {
+    scenario: &'a Scenario,
+    world: World,
+    vehicles: Vec<Vehicle>,
+    /// Id -> index into `vehicles`, sorted by id.
+    by_id: Vec<(UavId, usize)>,
+    swarm: Swarm,
+    rec: RunRecorder,
+    /// The scheduled operations in time order, with their index in the file.
+    events: Vec<(usize, &'a EventConfig)>,
+    next_event: usize,
+    arrival_r: f64,
+    tty: bool,
+    states: Vec<UavState>,
+    all_states: Vec<UavState>,
+    tick: TickRecord,
+    arrived_since: Option<f64>,
+    last_progress: f64,
+}
 
-    let ctrl_every = ((1.0 / (sp.control_hz * sp.step_s)).round() as u64).max(1);
-    let steps = (sp.duration_s / sp.step_s).ceil() as u64;
-    let tty = opts.progress && std::io::stderr().is_terminal();
-    let mut states: Vec<UavState> = Vec::with_capacity(vehicles.len());
-    let mut all_states: Vec<UavState> = Vec::with_capacity(vehicles.len());
-    let mut tick = TickRecord::default();
-    let mut fills_seen = 0usize;
-    let mut stalled_prev: Vec<GroupId> = Vec::new();
-    let mut stalled_now: Vec<GroupId> = Vec::new();
-    let mut arrived_since: Option<f64> = None;
-    let mut last_progress = f64::NEG_INFINITY;
+impl<'a> Flight<'a> {
+    fn new(
+        scenario: &'a Scenario,
+        opts: &RunOptions,
+        world: World,
+        vehicles: Vec<Vehicle>,
+        swarm: Swarm,
+        rec: RunRecorder,
+    ) -> Self {
+        let mut by_id: Vec<(UavId, usize)> = vehicles.iter().enumerate().map(|(k, v)| (v.id, k)).collect();
+        by_id.sort_unstable();
+        let mut events: Vec<(usize, &EventConfig)> = scenario.events.iter().enumerate().collect();
+        events.sort_by(|a, b| a.1.t_s().total_cmp(&b.1.t_s()));
+        let n = vehicles.len();
+        Self {
+            scenario,
+            world,
+            vehicles,
+            by_id,
+            swarm,
+            arrival_r: rec.options().arrival_radius_m,
+            rec,
+            events,
+            next_event: 0,
+            tty: opts.progress && std::io::stderr().is_terminal(),
+            states: Vec::with_capacity(n),
+            all_states: Vec::with_capacity(n),
+            tick: TickRecord::default(),
+            arrived_since: None,
+            last_progress: f64::NEG_INFINITY,
+        }
+    }
 
-    for k in 0..=steps {
-        let t = k as f64 * sp.step_s;
-        if k % ctrl_every == 0 {
-            // Scheduled operations.
-            while next_event < events.len() && events[next_event].1.t_s() <= t + 1e-9 {
-                let (i, e) = events[next_event];
-                next_event += 1;
-                let what = format!("event[{i}] ({} at {} s)", adapter::kind(e), e.t_s());
-                for ev in adapter::apply(&mut swarm, e).map_err(swarm_err(what))? {
-                    if let Event::Fail { uav } | Event::Release { uav } = ev {
-                        if let Some(ix) = index_of(uav) {
-                            let v = &mut vehicles[ix];
-                            v.status = if matches!(ev, Event::Fail { .. }) {
-                                Status::Failed
-                            } else {
-                                Status::Released
-                            };
-                            v.setpoint = None;
-                            v.target = QuadTarget::Position(v.quad.pos);
-                        }
+    fn index_of(&self, id: UavId) -> Option<usize> {
+        self.by_id.binary_search_by_key(&id, |(i, _)| *i).ok().map(|k| self.by_id[k].1)
+    }
+
+    /// One control step at `t`: the operations due, the controller's tick,
+    /// the records, then whether the run is over.
+    fn control(&mut self, t: f64) -> Result<Next, SimError> {
+        self.apply_due_events(t)?;
+        let setpoints = self.controller_tick(t);
+        // What the controller did (stalls, fills, ...), as it reports it.
+        for ev in report::swarm_events(&mut self.swarm) {
+            self.rec.record_event(t, ev)?;
+        }
+        self.record_tick(t, &setpoints)?;
+        let next = self.arrival(t);
+        self.progress(t);
+        Ok(next)
+    }
+
+    /// Stage 1: the scheduled operations due at `t`, applied and recorded;
+    /// a failed or released vehicle leaves the controller's view.
+    fn apply_due_events(&mut self, t: f64) -> Result<(), SimError> {
+        while self.next_event < self.events.len() && self.events[self.next_event].1.t_s() <= t + 1e-9 {
+            let (i, e) = self.events[self.next_event];
+            self.next_event += 1;
+            let what = format!("event[{i}] ({} at {} s)", adapter::kind(e), e.t_s());
+            for ev in adapter::apply(&mut self.swarm, e).map_err(swarm_err(self.scenario, what))? {
+                if let Event::Fail { uav } | Event::Release { uav } = ev {
+                    if let Some(ix) = self.index_of(uav) {
+                        let v = &mut self.vehicles[ix];
+                        v.status =
+                            if matches!(ev, Event::Fail { .. }) { Status::Failed } else { Status::Released };
+                        v.setpoint = None;
+                        v.target = QuadTarget::Position(v.quad.pos);
                     }
-                    rec.record_event(t, ev)?;
                 }
-            }
-
-            // Controller tick.
-            states.clear();
-            states.extend(vehicles.iter().filter(|v| v.status == Status::Active).map(|v| UavState {
-                id: v.id,
-                pos: v.quad.pos,
-                vel: v.quad.vel,
-            }));
-            let setpoints = swarm.tick(&states, t);
-            for v in vehicles.iter_mut() {
-                v.setpoint = None;
-            }
-            for s in &setpoints {
-                if let Some(ix) = index_of(s.id) {
-                    let v = &mut vehicles[ix];
-                    if v.status == Status::Active && s.pos.iter().chain(s.vel.iter()).all(|x| x.is_finite()) {
-                        v.target = QuadTarget::PositionVelocity(s.pos, s.vel);
-                        v.setpoint = Some(*s);
-                    }
-                }
-            }
-
-            // Fills and stalls the controller reports.
-            let snap = swarm.snapshot();
-            for f in snap.fills.iter().skip(fills_seen) {
-                rec.record_event(
-                    t,
-                    Event::FillPlaced { center: f.center, radius_m: f.radius_m, group: Some(f.group) },
-                )?;
-            }
-            fills_seen = snap.fills.len();
-            stalled_now.clear();
-            stalled_now.extend(snap.groups.iter().filter(|g| g.phase == GroupPhase::Stalled).map(|g| g.id));
-            for g in &stalled_now {
-                if !stalled_prev.contains(g) {
-                    rec.record_event(t, Event::Stall { group: *g, uav: None })?;
-                }
-            }
-            std::mem::swap(&mut stalled_prev, &mut stalled_now);
-
-            // Record every vehicle, failed ones at their last position, the
-            // way the commander records its fleet.
-            all_states.clear();
-            all_states.extend(vehicles.iter().map(|v| UavState {
-                id: v.id,
-                pos: v.quad.pos,
-                vel: v.quad.vel,
-            }));
-            tick.fill_from_swarm(t, &all_states, &setpoints, &snap);
-            // Clearance to the real obstacles: a UAV beside (or inside) a virtual
-            // fill has not hit anything.
-            rec.record_tick(&mut tick, &world)?;
-            let groups = &tick.groups;
-
-            // Stop once everyone has arrived and nothing is pending.
-            let all_in = tick.uavs.iter().filter(|u| u.live).all(|u| {
-                u.group
-                    .and_then(|g| groups.iter().find(|x| x.id == g))
-                    .is_some_and(|g| (u.pos.xy() - g.target).norm() <= arrival_r)
-            }) && tick.uavs.iter().any(|u| u.live);
-            if all_in && next_event >= events.len() {
-                let since = *arrived_since.get_or_insert(t);
-                if sp.stop_on_arrival && t - since >= sp.arrival_hold_s {
-                    break;
-                }
-            } else {
-                arrived_since = None;
-            }
-            if tty && t - last_progress >= 5.0 {
-                last_progress = t;
-                let live = tick.uavs.iter().filter(|u| u.live).count();
-                let mut e = std::io::stderr().lock();
-                let _ = write!(
-                    e,
-                    "\r{}: t = {:6.1} / {:.0} s, {} UAVs live, {} groups   ",
-                    scenario.name,
-                    t,
-                    sp.duration_s,
-                    live,
-                    groups.len()
-                );
-                let _ = e.flush();
+                self.rec.record_event(t, ev)?;
             }
         }
+        Ok(())
+    }
 
-        // Physics.
-        for v in vehicles.iter_mut() {
+    /// Stage 2: the controller's tick over the active vehicles; each one
+    /// with a finite setpoint flies to it.
+    fn controller_tick(&mut self, t: f64) -> Vec<Setpoint> {
+        self.states.clear();
+        self.states.extend(self.vehicles.iter().filter(|v| v.status == Status::Active).map(|v| UavState {
+            id: v.id,
+            pos: v.quad.pos,
+            vel: v.quad.vel,
+        }));
+        let setpoints = self.swarm.tick(&self.states, t);
+        for v in self.vehicles.iter_mut() {
+            v.setpoint = None;
+        }
+        for s in &setpoints {
+            if let Some(ix) = self.index_of(s.id) {
+                let v = &mut self.vehicles[ix];
+                if v.status == Status::Active && s.pos.iter().chain(s.vel.iter()).all(|x| x.is_finite()) {
+                    v.target = QuadTarget::PositionVelocity(s.pos, s.vel);
+                    v.setpoint = Some(*s);
+                }
+            }
+        }
+        setpoints
+    }
+
+    /// Stage 3: every vehicle recorded, failed ones at their last position,
+    /// the way the commander records its fleet; clearance is to the real
+    /// obstacles (a UAV beside or inside a virtual fill has hit nothing).
+    fn record_tick(&mut self, t: f64, setpoints: &[Setpoint]) -> Result<(), SimError> {
+        self.all_states.clear();
+        self.all_states.extend(self.vehicles.iter().map(|v| UavState {
+            id: v.id,
+            pos: v.quad.pos,
+            vel: v.quad.vel,
+        }));
+        self.tick.fill_from_swarm(t, &self.all_states, setpoints, &self.swarm.snapshot());
+        self.rec.record_tick(&mut self.tick, &self.world)?;
+        Ok(())
+    }
+
+    /// Stage 4: stop once every live UAV is within the arrival radius of
+    /// its group's target, nothing is pending, and that has held for
+    /// `arrival_hold_s`.
+    fn arrival(&mut self, t: f64) -> Next {
+        let sp = &self.scenario.sim;
+        let (uavs, groups) = (&self.tick.uavs, &self.tick.groups);
+        let all_in = uavs.iter().filter(|u| u.live).all(|u| {
+            u.group
+                .and_then(|g| groups.iter().find(|x| x.id == g))
+                .is_some_and(|g| (u.pos.xy() - g.target).norm() <= self.arrival_r)
+        }) && uavs.iter().any(|u| u.live);
+        if all_in && self.next_event >= self.events.len() {
+            let since = *self.arrived_since.get_or_insert(t);
+            if sp.stop_on_arrival && t - since >= sp.arrival_hold_s {
+                return Next::Stop;
+            }
+        } else {
+            self.arrived_since = None;
+        }
+        Next::Go
+    }
+
+    /// The progress line on a terminal, every 5 s of simulated time.
+    fn progress(&mut self, t: f64) {
+        if !(self.tty && t - self.last_progress >= 5.0) {
+            return;
+        }
+        self.last_progress = t;
+        let live = self.tick.uavs.iter().filter(|u| u.live).count();
+        let mut e = std::io::stderr().lock();
+        let _ = write!(
+            e,
+            "\r{}: t = {:6.1} / {:.0} s, {} UAVs live, {} groups   ",
+            self.scenario.name,
+            t,
+            self.scenario.sim.duration_s,
+            live,
+            self.tick.groups.len()
+        );
+        let _ = e.flush();
+    }
+
+    /// One physics step; a failed vehicle stays where it failed.
+    fn physics(&mut self, step_s: f64) {
+        for v in self.vehicles.iter_mut() {
             match v.status {
                 Status::Failed => {}
-                _ => v.quad.step(&v.target, sp.step_s),
+                _ => v.quad.step(&v.target, step_s),
             }
         }
     }
-    if tty {
-        eprintln!();
-    }
-    Ok(rec.finish(&world)?)
 }
