@@ -270,8 +270,17 @@ impl Accumulator {
         self.index.clear();
         self.index.extend(tick.uavs.iter().enumerate().map(|(k, u)| (u.id, k)));
         self.index.sort_unstable();
+        self.track_groups(tick);
+        self.track_uavs(tick);
+        self.closest_pairs(tick, settled);
+        let arrivals = self.formations(tick, settled);
+        self.sample(tick);
+        arrivals
+    }
 
-        // Targets per group for this tick.
+    /// Each group's target and members this tick (a new target restarts
+    /// its arrival and progress).
+    fn track_groups(&mut self, tick: &TickRecord) {
         for g in &tick.groups {
             let ga = self.groups.entry(g.id).or_insert_with(|| GroupAcc {
                 target: g.target,
@@ -290,8 +299,11 @@ impl Accumulator {
             ga.members.clear();
             ga.members.extend(g.members.iter().copied());
         }
+    }
 
-        // UAVs: path, clearance.
+    /// Each UAV's path flown and closest approach to an obstacle.
+    fn track_uavs(&mut self, tick: &TickRecord) {
+        let t = tick.t_s;
         for u in &tick.uavs {
             let p = u.pos.xy();
             let target = u.group.and_then(|g| tick.groups.iter().find(|x| x.id == g)).map(|g| g.target);
@@ -323,10 +335,13 @@ impl Accumulator {
             e.last = p;
             e.live = u.live;
         }
+    }
 
-        // Closest live pair, any group: a sweep over x, so only the pairs
-        // that can beat the minima so far are measured (O(N log N) per tick
-        // once a minimum is known, not every pair).
+    /// The closest live pair, any group: a sweep over x, so only the pairs
+    /// that can beat the minima so far are measured (O(N log N) per tick
+    /// once a minimum is known, not every pair).
+    fn closest_pairs(&mut self, tick: &TickRecord, settled: bool) {
+        let t = tick.t_s;
         let mut by_x = std::mem::take(&mut self.scratch_by_x);
         by_x.clear();
         by_x.extend(tick.uavs.iter().enumerate().filter(|(_, u)| u.live).map(|(k, _)| k));
@@ -356,8 +371,13 @@ impl Accumulator {
             }
         }
         self.scratch_by_x = by_x;
+    }
 
-        // Per group: spacing, core distance, arrival, core progress.
+    /// Per group: spacing, core distance, arrival, core progress; then
+    /// whether every live UAV has arrived. Returns the groups that arrived
+    /// this tick.
+    fn formations(&mut self, tick: &TickRecord, settled: bool) -> Vec<GroupId> {
+        let t = tick.t_s;
         let mut arrivals = Vec::new();
         let mut final_sum = 0.0;
         let mut final_n = 0u64;
@@ -368,19 +388,7 @@ impl Accumulator {
             // Indices into tick.uavs, in reused buffers: no allocation per tick.
             let mut live = std::mem::take(&mut self.scratch_live);
             let mut formed = std::mem::take(&mut self.scratch_formed);
-            live.clear();
-            formed.clear();
-            for id in &g.members {
-                if let Ok(k) = self.index.binary_search_by_key(id, |(i, _)| *i) {
-                    let ix = self.index[k].1;
-                    if tick.uavs[ix].live {
-                        live.push(ix);
-                        if !is_joining(g, *id) {
-                            formed.push(ix);
-                        }
-                    }
-                }
-            }
+            self.members_present(tick, g, &mut live, &mut formed);
             let arrived =
                 !live.is_empty() && live.iter().all(|&ix| (tick.uavs[ix].pos.xy() - g.target).norm() <= r);
             let any_live_here = !live.is_empty();
@@ -405,21 +413,7 @@ impl Accumulator {
                     self.core_dist.push((a.pos.xy() - g.core).norm());
                 }
             }
-            if let Some(c) = ga.last_core {
-                let s = (g.core - c).norm();
-                if s.is_finite() {
-                    ga.core_path_m += s;
-                }
-            }
-            ga.last_core = Some(g.core);
-            if !formed.is_empty() {
-                let dist = (g.core - g.target).norm();
-                if dist < ga.best_dist {
-                    ga.best_dist = dist;
-                } else if dist - ga.best_dist > ga.max_backtrack_m {
-                    ga.max_backtrack_m = dist - ga.best_dist;
-                }
-            }
+            core_progress(ga, g, !formed.is_empty());
             if arrived && ga.arrived_at.is_none() {
                 ga.arrived_at = Some(t);
                 arrivals.push(g.id);
@@ -439,8 +433,36 @@ impl Accumulator {
             self.time_to_arrive = Some(t);
         }
         self.final_spacing = (final_n > 0).then(|| final_sum / final_n as f64);
+        arrivals
+    }
 
-        // Plot samples.
+    /// Group `g`'s live members (`live`) and, of those, the ones in
+    /// formation (`formed`), as indices into `tick.uavs`.
+    fn members_present(
+        &self,
+        tick: &TickRecord,
+        g: &GroupRecord,
+        live: &mut Vec<usize>,
+        formed: &mut Vec<usize>,
+    ) {
+        live.clear();
+        formed.clear();
+        for id in &g.members {
+            if let Ok(k) = self.index.binary_search_by_key(id, |(i, _)| *i) {
+                let ix = self.index[k].1;
+                if tick.uavs[ix].live {
+                    live.push(ix);
+                    if !is_joining(g, *id) {
+                        formed.push(ix);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Keeps a plot sample when due (halving the samples kept when full).
+    fn sample(&mut self, tick: &TickRecord) {
+        let t = tick.t_s;
         if t - self.last_sample_t >= self.sample_every_s - 1e-9 {
             self.last_sample_t = t;
             self.samples.push(tick.clone());
@@ -451,7 +473,6 @@ impl Accumulator {
             }
         }
         self.last.clone_from(tick);
-        arrivals
     }
 
     pub(super) fn summary(&self, meta: &RunMeta) -> Summary {
@@ -527,6 +548,26 @@ impl Accumulator {
 
 fn is_joining(g: &GroupRecord, id: UavId) -> bool {
     g.joining.contains(&id)
+}
+
+/// The core's path flown and its largest step back from the best distance
+/// to the target so far (only while some member is in formation).
+fn core_progress(ga: &mut GroupAcc, g: &GroupRecord, any_formed: bool) {
+    if let Some(c) = ga.last_core {
+        let s = (g.core - c).norm();
+        if s.is_finite() {
+            ga.core_path_m += s;
+        }
+    }
+    ga.last_core = Some(g.core);
+    if any_formed {
+        let dist = (g.core - g.target).norm();
+        if dist < ga.best_dist {
+            ga.best_dist = dist;
+        } else if dist - ga.best_dist > ga.max_backtrack_m {
+            ga.max_backtrack_m = dist - ga.best_dist;
+        }
+    }
 }
 
 #[cfg(test)]

@@ -22,6 +22,7 @@ mod plot;
 mod raster;
 
 pub use metrics::{GroupSummary, MinClearance, MinSeparation, SpacingStats, Summary, UavSummary};
+pub use plot::FILL_LABEL;
 pub use raster::{wavefront_length_m, Raster};
 
 use crate::frame::{Vec2, Vec3};

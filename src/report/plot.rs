@@ -6,12 +6,17 @@
 
 use super::{Event, EventRecord, ReportError, RunMeta, TickRecord};
 use crate::swarm::{GroupId, UavId};
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use std::collections::BTreeMap;
 use std::path::Path;
 
 /// Most pairs drawn one by one on the pairwise plot.
 const MAX_PAIRS: usize = 28;
+
+/// The legend of the fills on `trajectories.svg` (what a reader, or a
+/// test, finds there when the run placed any).
+pub const FILL_LABEL: &str = "virtual obstacle (fill)";
 
 /// One labelled, coloured line of (x, y) points.
 type Series = (String, RGBColor, Vec<(f64, f64)>);
@@ -108,6 +113,9 @@ pub(super) fn draw_all(
     Ok(())
 }
 
+/// The trajectories chart's drawing context (north horizontal, east vertical).
+type Chart<'a, 'b> = ChartContext<'a, SVGBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
 fn trajectories(
     path: &Path,
     meta: &RunMeta,
@@ -115,24 +123,7 @@ fn trajectories(
     events: &[EventRecord],
 ) -> Result<(), ReportError> {
     let e = plot_err(path);
-    let [mut n0, mut e0, mut n1, mut e1] = meta.bounds;
-    for s in samples {
-        for u in &s.uavs {
-            n0 = n0.min(u.pos.x);
-            n1 = n1.max(u.pos.x);
-            e0 = e0.min(u.pos.y);
-            e1 = e1.max(u.pos.y);
-        }
-    }
-    let finite = [n0, e0, n1, e1].iter().all(|v| v.is_finite());
-    if !finite || n1 <= n0 || e1 <= e0 {
-        n0 = 0.0;
-        e0 = 0.0;
-        n1 = 1.0;
-        e1 = 1.0;
-    }
-    let pad = 0.03 * (n1 - n0).max(e1 - e0);
-    let (n0, n1, e0, e1) = (n0 - pad, n1 + pad, e0 - pad, e1 + pad);
+    let (n0, n1, e0, e1) = extent(meta, samples);
     let plot_w = 760.0;
     let plot_h = (plot_w * (e1 - e0) / (n1 - n0)).clamp(300.0, 1400.0);
     let root = SVGBackend::new(path, (900, (plot_h + 110.0) as u32)).into_drawing_area();
@@ -151,21 +142,63 @@ fn trajectories(
         .light_line_style(RGBColor(235, 235, 235))
         .draw()
         .map_err(&e)?;
+    draw_obstacles(&mut chart, meta, path)?;
+    draw_fills(&mut chart, events, path)?;
+    draw_tracks(&mut chart, samples, path)?;
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperLeft)
+        .draw()
+        .map_err(&e)?;
+    root.present().map_err(&e)?;
+    Ok(())
+}
 
-    let obstacle = RGBColor(110, 110, 110);
-    if let Some(r) = &meta.raster {
-        let c = r.cell_m;
-        let rects = r.runs.iter().map(|&(row, a, b)| {
-            let x0 = r.origin[0] + row as f64 * c;
-            let y0 = r.origin[1] + a as f64 * c;
-            Rectangle::new([(x0, y0), (x0 + c, y0 + (b + 1 - a) as f64 * c)], obstacle.filled())
-        });
-        chart
-            .draw_series(rects)
-            .map_err(&e)?
-            .label("obstacle")
-            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 20, y + 5)], obstacle.filled()));
+/// The map's extent grown to every recorded position, padded 3 %:
+/// `(min_n, max_n, min_e, max_e)`.
+fn extent(meta: &RunMeta, samples: &[&TickRecord]) -> (f64, f64, f64, f64) {
+    let [mut n0, mut e0, mut n1, mut e1] = meta.bounds;
+    for s in samples {
+        for u in &s.uavs {
+            n0 = n0.min(u.pos.x);
+            n1 = n1.max(u.pos.x);
+            e0 = e0.min(u.pos.y);
+            e1 = e1.max(u.pos.y);
+        }
     }
+    let finite = [n0, e0, n1, e1].iter().all(|v| v.is_finite());
+    if !finite || n1 <= n0 || e1 <= e0 {
+        n0 = 0.0;
+        e0 = 0.0;
+        n1 = 1.0;
+        e1 = 1.0;
+    }
+    let pad = 0.03 * (n1 - n0).max(e1 - e0);
+    (n0 - pad, n1 + pad, e0 - pad, e1 + pad)
+}
+
+/// The static obstacles, from the map raster.
+fn draw_obstacles(chart: &mut Chart<'_, '_>, meta: &RunMeta, path: &Path) -> Result<(), ReportError> {
+    let Some(r) = &meta.raster else { return Ok(()) };
+    let obstacle = RGBColor(110, 110, 110);
+    let c = r.cell_m;
+    let rects = r.runs.iter().map(|&(row, a, b)| {
+        let x0 = r.origin[0] + row as f64 * c;
+        let y0 = r.origin[1] + a as f64 * c;
+        Rectangle::new([(x0, y0), (x0 + c, y0 + (b + 1 - a) as f64 * c)], obstacle.filled())
+    });
+    chart
+        .draw_series(rects)
+        .map_err(plot_err(path))?
+        .label("obstacle")
+        .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 20, y + 5)], obstacle.filled()));
+    Ok(())
+}
+
+/// Every fill the run recorded (`fill_placed` events), as a disc.
+fn draw_fills(chart: &mut Chart<'_, '_>, events: &[EventRecord], path: &Path) -> Result<(), ReportError> {
     let fill_color = RGBColor(255, 160, 60);
     let fills: Vec<(f64, f64, f64)> = events
         .iter()
@@ -174,22 +207,30 @@ fn trajectories(
             _ => None,
         })
         .collect();
-    if !fills.is_empty() {
-        let polys = fills.iter().map(|&(cx, cy, rad)| {
-            let pts: Vec<(f64, f64)> = (0..36)
-                .map(|k| {
-                    let a = k as f64 * std::f64::consts::TAU / 36.0;
-                    (cx + rad * a.cos(), cy + rad * a.sin())
-                })
-                .collect();
-            Polygon::new(pts, fill_color.mix(0.6).filled())
-        });
-        chart.draw_series(polys).map_err(&e)?.label("virtual obstacle (fill)").legend(move |(x, y)| {
-            Rectangle::new([(x, y - 5), (x + 20, y + 5)], fill_color.mix(0.6).filled())
-        });
+    if fills.is_empty() {
+        return Ok(());
     }
+    let polys = fills.iter().map(|&(cx, cy, rad)| {
+        let pts: Vec<(f64, f64)> = (0..36)
+            .map(|k| {
+                let a = k as f64 * std::f64::consts::TAU / 36.0;
+                (cx + rad * a.cos(), cy + rad * a.sin())
+            })
+            .collect();
+        Polygon::new(pts, fill_color.mix(0.6).filled())
+    });
+    chart
+        .draw_series(polys)
+        .map_err(plot_err(path))?
+        .label(FILL_LABEL)
+        .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 20, y + 5)], fill_color.mix(0.6).filled()));
+    Ok(())
+}
 
-    // UAV tracks.
+/// Each live UAV's track (a dot at its start), each core's track, dashed,
+/// and the targets.
+fn draw_tracks(chart: &mut Chart<'_, '_>, samples: &[&TickRecord], path: &Path) -> Result<(), ReportError> {
+    let e = plot_err(path);
     let mut tracks: BTreeMap<UavId, Vec<(f64, f64)>> = BTreeMap::new();
     let mut cores: BTreeMap<GroupId, Vec<(f64, f64)>> = BTreeMap::new();
     let mut targets: Vec<(f64, f64)> = Vec::new();
@@ -216,14 +257,13 @@ fn trajectories(
             chart.draw_series(std::iter::once(Circle::new(p0, 4, c.filled()))).map_err(&e)?;
         }
     }
-    for (k, (gid, pts)) in cores.iter().enumerate() {
+    for (k, pts) in cores.values().enumerate() {
         let style = BLACK.stroke_width(1);
         let s = chart.draw_series(DashedLineSeries::new(pts.iter().copied(), 6, 4, style)).map_err(&e)?;
         if k == 0 {
             s.label(if cores.len() == 1 { "virtual core".to_string() } else { "virtual cores".to_string() })
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(1)));
         }
-        let _ = gid;
     }
     if !targets.is_empty() {
         chart
@@ -232,14 +272,6 @@ fn trajectories(
             .label("target")
             .legend(|(x, y)| Cross::new((x + 10, y), 5, RED.stroke_width(3)));
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperLeft)
-        .draw()
-        .map_err(&e)?;
-    root.present().map_err(&e)?;
     Ok(())
 }
 
