@@ -594,7 +594,6 @@ async fn a_vehicle_crashing_in_a_concave_trap_during_a_fill_the_rest_escape_and_
     o.speedup = 10.0;
     o.status_line = false;
     o.api = None;
-    o.plots = false;
     let r = demo::launch(&o, &tracker).await.expect("concave demo starts");
     let crashed = std::sync::Mutex::new(None::<f64>);
     let mut hook = |st: &Status, r: &Running| {
@@ -623,4 +622,27 @@ async fn a_vehicle_crashing_in_a_concave_trap_during_a_fill_the_rest_escape_and_
             assert!(a, "UAV {id} did not escape the trap and arrive after UAV 3 crashed: {}", notable(&rep));
         }
     }
+    assert_run_folder_shows_the_fills(dir.path(), &rep);
+}
+
+/// A live run's folder records what the swarm did, as an offline run's
+/// does: `summary.json` counts every fill the controller placed (the
+/// status's virtual obstacles) and the stalls that led to them,
+/// `events.jsonl` lists them, and `trajectories.svg` draws them.
+fn assert_run_folder_shows_the_fills(dir: &Path, rep: &DemoReport) {
+    let text = std::fs::read_to_string(dir.join("summary.json")).expect("summary.json");
+    let s: swarmcore::report::Summary = serde_json::from_str(&text).expect("summary.json parses");
+    let placed = rep.run.status.virtual_obstacles.len();
+    assert!(placed > 0, "the controller placed no fill");
+    assert_eq!(s.fills_placed as usize, placed, "summary.json fills vs the controller's");
+    assert!(s.stalls > 0, "summary.json counts no stall before {placed} fills");
+    let events = std::fs::read_to_string(dir.join("events.jsonl")).expect("events.jsonl");
+    let fill_lines = events.lines().filter(|l| l.contains(r#""kind":"fill_placed""#)).count();
+    assert_eq!(fill_lines, placed, "fill_placed lines in events.jsonl");
+    let svg = std::fs::read_to_string(dir.join("trajectories.svg")).expect("trajectories.svg");
+    assert!(svg.contains(swarmcore::report::FILL_LABEL), "trajectories.svg does not draw the fills");
+    say(&format!(
+        "chaos crash in concave trap: summary fills {} stalls {}, {placed} placed by the controller",
+        s.fills_placed, s.stalls
+    ));
 }

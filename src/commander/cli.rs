@@ -138,11 +138,13 @@ pub fn print_report(r: &RunReport, fault: Option<&str>, final_modes: Option<&str
     }
     if let Some(s) = &r.summary {
         println!(
-            "success: {}   collision: {}   time to arrive: {}   reconfigurations: {}",
+            "success: {}   collision: {}   time to arrive: {}   reconfigurations: {}   stalls: {}   fills: {}",
             s.success,
             s.collision,
             s.time_to_arrive_s.map(|t| format!("{t:.1} s")).unwrap_or_else(|| "-".into()),
-            s.reconfigurations
+            s.reconfigurations,
+            s.stalls,
+            s.fills_placed
         );
         if let Some(m) = &s.min_separation {
             println!("closest pair: UAVs {:?} at {:.2} m (t = {:.1} s)", m.uavs, m.distance_m, m.t_s);
