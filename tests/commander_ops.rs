@@ -222,8 +222,29 @@ async fn recovered_vehicle_rejoins_only_when_the_operator_says_so() {
             dist(&st, id, [95.0, 97.0])
         );
     }
+    let v3 = st.vehicles.iter().find(|v| v.sysid == 3).expect("UAV 3");
+    assert_eq!(v3.generation, 1, "rejoined once: its second controller generation");
     let rep = demo::finish(r, None, true, &tracker).await.expect("finish");
     assert!(rep.final_modes.iter().all(|(_, m, _)| *m == AP_LOITER), "{:?}", rep.final_modes);
+    // events.jsonl names the sysid before and after the rejoin (as
+    // state.jsonl does), and the rejoin carries its generation.
+    let text = std::fs::read_to_string(rep.run.out_dir.join("events.jsonl")).expect("events.jsonl");
+    let lines: Vec<serde_json::Value> =
+        text.lines().map(|l| serde_json::from_str(l).expect("an events.jsonl line")).collect();
+    let of = |kind: &str| -> Vec<&serde_json::Value> {
+        lines.iter().filter(|e| e["kind"] == kind || e["name"] == kind).collect()
+    };
+    for kind in ["link_lost", "fail", "link_recovered"] {
+        let uavs: Vec<_> = of(kind).iter().map(|e| e["uav"].clone()).collect();
+        assert_eq!(uavs, [json!(3)], "{kind}: {text}");
+    }
+    assert!(of("join").iter().any(|e| e["uav"] == 3), "no join of sysid 3: {text}");
+    let rejoin = of("rejoin");
+    assert_eq!(rejoin.len(), 1, "{text}");
+    assert_eq!(rejoin[0]["data"], json!({"uav": 3, "generation": 1}), "{text}");
+    assert!(lines.iter().all(|e| e["uav"].as_u64().is_none_or(|u| u <= 255)), "a controller id: {text}");
+    let ev = rep.run.events.iter().find(|e| e.kind == "rejoin").expect("a rejoin mission event");
+    assert_eq!(ev.uav, Some(3));
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

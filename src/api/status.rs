@@ -49,8 +49,13 @@ pub struct MissionStatus {
 /// One vehicle as the operator sees it.
 #[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
 pub struct VehicleStatus {
-    /// MAVLink system id (also its UAV id in the swarm).
+    /// MAVLink system id (its UAV id in the swarm until it rejoins after a
+    /// failure; status and logs always name the sysid).
     pub sysid: u8,
+    /// How many times it rejoined the swarm after a failure (each rejoin
+    /// flies under a fresh controller id).
+    #[serde(default)]
+    pub generation: u32,
     /// `ardupilot`, `px4` or `unknown`.
     pub autopilot: String,
     /// Lifecycle state: `waiting`, `discovered`, `configured`, `ready`,

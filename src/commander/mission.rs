@@ -21,7 +21,9 @@
 //!
 //! UAV ids: the controller never lets a failed UAV back in, but a vehicle
 //! whose link recovers may rejoin; so a rejoining vehicle gets a fresh
-//! controller id (`sysid + 1000 x generation`). Status and logs name sysids.
+//! controller id, a [`ControllerId`] of its sysid and a generation bumped at
+//! each rejoin. Status, `events.jsonl`, `state.jsonl` and logs name sysids
+//! (a rejoin is logged with its generation).
 
 use super::config::{EndAction, MissionConfig, StartMode};
 use super::safety::{SafetyEnvelope, SeparationMonitor};
@@ -35,6 +37,68 @@ use crate::link::session::{Autopilot, Lifecycle, Operation, SessionEvent, Target
 use crate::report::{Event, GroupRecord, TickRecord, UavRecord};
 use crate::swarm::{GroupId, GroupSpec, Setpoint, Swarm, SwarmError, UavId, UavState, UavStatus};
 use std::collections::BTreeMap;
+
+/// The controller's id of one vehicle: its sysid and its generation, which
+/// is bumped each time the vehicle rejoins after a failure, because the
+/// swarm never lets a failed UAV id back in. Generation 0 is the sysid
+/// itself, so a vehicle that never failed has the same id in the controller
+/// as in every log.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct ControllerId {
+    /// The vehicle's MAVLink system id.
+    pub sysid: u8,
+    /// How many times it rejoined after a failure.
+    pub generation: u32,
+}
+
+impl ControllerId {
+    /// Swarm ids per generation; every sysid is below it, so an id decodes.
+    const PER_GENERATION: UavId = 1000;
+
+    /// The id of `sysid` in its `generation`.
+    pub fn new(sysid: u8, generation: u32) -> Self {
+        Self { sysid, generation }
+    }
+
+    /// The swarm's UAV id: `sysid + 1000 x generation`.
+    pub fn uav_id(self) -> UavId {
+        UavId::from(self.sysid) + Self::PER_GENERATION * self.generation
+    }
+
+    /// The vehicle behind a swarm UAV id, or `None` for one no
+    /// [`ControllerId`] makes.
+    pub fn from_uav_id(id: UavId) -> Option<Self> {
+        let sysid = u8::try_from(id % Self::PER_GENERATION).ok()?;
+        Some(Self { sysid, generation: id / Self::PER_GENERATION })
+    }
+
+    /// The id it rejoins under after a failure.
+    pub fn next_generation(self) -> Self {
+        Self { sysid: self.sysid, generation: self.generation + 1 }
+    }
+}
+
+impl std::fmt::Display for ControllerId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.generation == 0 {
+            write!(f, "{}", self.sysid)
+        } else {
+            write!(f, "{} (generation {})", self.sysid, self.generation)
+        }
+    }
+}
+
+/// The sysid behind a swarm UAV id, as logs and the status name it (an id
+/// no [`ControllerId`] makes is passed through as it is).
+fn sysid_of(id: UavId) -> UavId {
+    ControllerId::from_uav_id(id).map_or(id, |c| UavId::from(c.sysid))
+}
+
+/// A swarm UAV id as the operator knows it: the sysid, with its generation
+/// after a rejoin.
+fn uav_text(id: UavId) -> String {
+    ControllerId::from_uav_id(id).map_or_else(|| id.to_string(), |c| c.to_string())
+}
 
 /// The mission's phase.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -119,12 +183,12 @@ enum Role {
 
 #[derive(Debug, Clone)]
 struct Vehicle {
+    /// Its sysid and controller generation (bumped when it rejoins after a failure).
+    id: ControllerId,
     sysid: u8,
     group: u32,
     late: bool,
     role: Role,
-    /// Controller generation (bumped when a failed vehicle rejoins).
-    gen: u32,
     /// Group to (re)join once airborne / fresh.
     join_group: Option<Option<GroupId>>,
     /// Stale telemetry: held, out of the core.
@@ -148,8 +212,9 @@ struct Vehicle {
 }
 
 impl Vehicle {
+    /// Its id in the swarm now.
     fn uav(&self) -> UavId {
-        self.sysid as UavId + 1000 * self.gen
+        self.id.uav_id()
     }
     /// Telemetry age and the reported velocity, as the estimate uses them.
     fn age_and_reported_vel(&self) -> (f64, Vec3) {
@@ -416,8 +481,8 @@ fn lifecycle_name(l: Lifecycle) -> &'static str {
 
 fn swarm_err(e: SwarmError) -> CommandError {
     match e {
-        SwarmError::UnknownUav(u) => CommandError::unknown(format!("unknown UAV {}", u % 1000)),
-        SwarmError::UavFailed(u) => CommandError::conflict(format!("UAV {} is lost (failed)", u % 1000)),
+        SwarmError::UnknownUav(u) => CommandError::unknown(format!("unknown UAV {}", uav_text(u))),
+        SwarmError::UavFailed(u) => CommandError::conflict(format!("UAV {} is lost (failed)", uav_text(u))),
         SwarmError::UnknownGroup(g) => CommandError::unknown(format!("unknown group {g}")),
         SwarmError::Invalid(m) => CommandError::bad(m),
     }
@@ -436,11 +501,11 @@ impl Mission {
                 (
                     v.sysid,
                     Vehicle {
+                        id: ControllerId::new(v.sysid, 0),
                         sysid: v.sysid,
                         group: v.group,
                         late: v.late,
                         role: Role::Idle,
-                        gen: 0,
                         join_group: None,
                         stale: false,
                         operator_hold: false,
@@ -624,11 +689,11 @@ impl Mission {
                     Some(sysid),
                     "link lost (no valid frame within the link timeout)",
                 ));
-                out.record_events.push(Event::LinkLost { uav: v.uav() });
+                out.record_events.push(Event::LinkLost { uav: sysid.into() });
                 // A lost link is a failure for the swarm, whatever the vehicle
                 // was doing (the controller refuses ids it never knew).
                 if self.swarm.fail(v.uav()).is_ok() {
-                    out.record_events.push(Event::Fail { uav: v.uav() });
+                    out.record_events.push(Event::Fail { uav: sysid.into() });
                 }
                 if !matches!(was, Role::Idle | Role::Landed | Role::Preempted) {
                     v.role = Role::Lost;
@@ -643,7 +708,7 @@ impl Mission {
             }
             SessionEvent::Recovered => {
                 out.events.push(ev(now_s, "recovered", Some(sysid), "heartbeat back"));
-                out.record_events.push(Event::LinkRecovered { uav: v.uav() });
+                out.record_events.push(Event::LinkRecovered { uav: sysid.into() });
                 if v.role == Role::Lost {
                     v.role = Role::Recovered;
                     if self.cfg.safety.rejoin == super::safety::RejoinPolicy::Auto
@@ -660,7 +725,7 @@ impl Mission {
                     Some(sysid),
                     format!("mode changed to {mode} by someone else"),
                 ));
-                out.record_events.push(Event::Preempted { uav: v.uav(), mode });
+                out.record_events.push(Event::Preempted { uav: sysid.into(), mode });
                 let _ = self.swarm.release(v.uav());
                 v.role = Role::Preempted;
                 v.join_group = None;
@@ -939,7 +1004,18 @@ impl Mission {
                 if v.role == Role::Recovered {
                     if let Some(g) = v.join_group {
                         vehicles.rejoin(v.sysid);
-                        v.gen += 1;
+                        v.id = v.id.next_generation();
+                        let generation = v.id.generation;
+                        out.events.push(ev(
+                            now_s,
+                            "rejoin",
+                            Some(v.sysid),
+                            format!("rejoining the swarm under controller generation {generation}"),
+                        ));
+                        out.record_events.push(Event::Other {
+                            name: "rejoin".into(),
+                            data: serde_json::json!({"uav": v.sysid, "generation": generation}),
+                        });
                         v.role = Role::Ready;
                         v.join_group = Some(g);
                     }
@@ -972,7 +1048,7 @@ impl Mission {
                         v.role = Role::Swarm;
                         v.operator_hold = false;
                         out.events.push(ev(now_s, "join", Some(id), format!("joined group {gid}")));
-                        out.record_events.push(Event::Join { uav, group: gid });
+                        out.record_events.push(Event::Join { uav: id.into(), group: gid });
                         if self.phase != Phase::Flying {
                             self.phase = Phase::Flying;
                         }
@@ -1235,7 +1311,8 @@ impl Mission {
                 if self.phase != Phase::Flying {
                     self.phase = Phase::Flying;
                 }
-                out.record_events.push(Event::Dispatch { uavs: uav_ids, group: gid, target: t });
+                let uavs = ids.iter().map(|&id| UavId::from(id)).collect();
+                out.record_events.push(Event::Dispatch { uavs, group: gid, target: t });
                 Ok(json!({"group": gid, "uavs": ids, "target": target}))
             }
             Command::SetTarget { group, target } => {
@@ -1303,7 +1380,7 @@ impl Mission {
                         .get_mut(id)
                         .ok_or_else(|| CommandError::unknown(format!("unknown UAV {id}")))?;
                     let _ = self.swarm.release(v.uav());
-                    out.record_events.push(Event::Release { uav: v.uav() });
+                    out.record_events.push(Event::Release { uav: (*id).into() });
                     v.role = Role::Released { pos: v.pos().unwrap_or_default() };
                 }
                 Ok(json!({"released": ids}))
@@ -1403,7 +1480,7 @@ impl Mission {
             if flying && !states.is_empty() { self.swarm.tick(&states, now_s) } else { Vec::new() };
         if flying {
             for b in self.separation.check(&states, now_s) {
-                let (a, c) = (b.pair.0 % 1000, b.pair.1 % 1000);
+                let (a, c) = (sysid_of(b.pair.0), sysid_of(b.pair.1));
                 tracing::warn!(uav_a = a, uav_b = c, distance_m = b.min_distance_m, "separation breach");
                 out.events.push(ev(
                     now_s,
@@ -1506,8 +1583,8 @@ impl Mission {
                 core: g.core,
                 target: g.target,
                 alt_m: g.cruise_alt_m,
-                members: g.members.iter().map(|m| m % 1000).collect(),
-                joining: g.joining.iter().map(|m| m % 1000).collect(),
+                members: g.members.iter().map(|&m| sysid_of(m)).collect(),
+                joining: g.joining.iter().map(|&m| sysid_of(m)).collect(),
             })
             .collect();
         TickRecord { t_s: now_s, uavs, groups }
@@ -1532,6 +1609,7 @@ impl Mission {
                 };
                 VehicleStatus {
                     sysid: v.sysid,
+                    generation: v.id.generation,
                     autopilot: autopilot_name(s.and_then(|s| s.autopilot)).to_string(),
                     state,
                     pos: pos.map(|p| [p.x, p.y, p.z]),
@@ -1558,7 +1636,7 @@ impl Mission {
             .iter()
             .map(|g| GroupStatus {
                 id: g.id,
-                members: g.members.iter().map(|m| m % 1000).collect(),
+                members: g.members.iter().map(|&m| sysid_of(m)).collect(),
                 core: Some([g.core.x, g.core.y]),
                 target: [g.target.x, g.target.y],
                 cruise_alt_m: g.cruise_alt_m,
@@ -1607,5 +1685,24 @@ fn autopilot_name(a: Option<Autopilot>) -> &'static str {
         Some(Autopilot::Px4) => "px4",
         Some(Autopilot::Other(_)) => "other",
         None => "unknown",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_controller_id_is_the_sysid_until_a_rejoin_and_decodes_back() {
+        let first = ControllerId::new(7, 0);
+        assert_eq!(first.uav_id(), 7);
+        let again = first.next_generation().next_generation();
+        assert_eq!(again, ControllerId::new(7, 2));
+        assert_eq!(again.uav_id(), 2007);
+        assert_eq!(ControllerId::from_uav_id(2007), Some(again));
+        assert_eq!(ControllerId::from_uav_id(255), Some(ControllerId::new(255, 0)));
+        assert_eq!(ControllerId::from_uav_id(1999), None);
+        assert_eq!((sysid_of(2007), sysid_of(1999)), (7, 1999));
+        assert_eq!((first.to_string(), again.to_string()), ("7".to_string(), "7 (generation 2)".to_string()));
     }
 }
