@@ -16,7 +16,7 @@ use std::io::Write;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
-use swarmcore::api::status::Status;
+use swarmcore::api::status::{MissionEventKind, Status};
 use swarmcore::clock::SimClock;
 use swarmcore::commander::config::{Endpoint, MissionConfig, VehicleConfig};
 use swarmcore::commander::service::{self, RunOptions};
@@ -218,7 +218,7 @@ async fn fly_for(
 }
 
 fn lost_events(rep: &DemoReport) -> Vec<(f64, Option<u32>)> {
-    rep.run.events.iter().filter(|e| e.kind == "lost").map(|e| (e.t_s, e.uav)).collect()
+    rep.run.events.iter().filter(|e| e.kind == MissionEventKind::Lost).map(|e| (e.t_s, e.uav)).collect()
 }
 
 /// The events that explain a failed run (not the routine ones).
@@ -227,7 +227,8 @@ fn notable(rep: &DemoReport) -> String {
         .events
         .iter()
         .filter(|e| {
-            !matches!(e.kind.as_str(), "discovered" | "command" | "statustext" | "fresh" | "airborne")
+            use MissionEventKind as K;
+            !matches!(e.kind, K::Discovered | K::Command | K::Statustext | K::Fresh | K::Airborne)
         })
         .take(12)
         .map(|e| format!("[{:.1} {} {:?} {}]", e.t_s, e.kind, e.uav, e.detail))
@@ -240,7 +241,7 @@ fn breach_notes(rep: &DemoReport) -> String {
     rep.run
         .events
         .iter()
-        .filter(|e| e.kind == "breach")
+        .filter(|e| e.kind == MissionEventKind::Breach)
         .map(|e| format!("[{:.1} s {}]", e.t_s, e.detail))
         .collect::<Vec<_>>()
         .join(" ")
@@ -423,7 +424,8 @@ async fn a_two_second_cut_is_no_failure_a_ten_second_cut_is_and_the_return_is_ha
     // others regroup and arrive; on its return the vehicle is "recovered" and,
     // as configs/demo.toml says (rejoin = "operator"), does not rejoin on its own.
     let lost = lost_events(&rep_long);
-    let recovered: Vec<_> = rep_long.run.events.iter().filter(|e| e.kind == "recovered").collect();
+    let recovered: Vec<_> =
+        rep_long.run.events.iter().filter(|e| e.kind == MissionEventKind::Recovered).collect();
     let final3 = rep_long.run.status.vehicles.iter().find(|v| v.sysid == 3).cloned();
     say(&format!(
         "chaos cut 10 s seed 22: completed {} lost {:?} recovered {} arrived {:?} breaches {} uav3 {:?} {}",

@@ -2,6 +2,7 @@
 //! the key, the line and the value at fault.
 
 use std::path::Path;
+use swarmcore::api::status::MissionEventKind;
 use swarmcore::commander::config::MissionConfig;
 use swarmcore::commander::service::{self, RunOptions};
 use tokio_util::sync::CancellationToken;
@@ -92,7 +93,7 @@ async fn vehicles_that_never_connect_abort_the_mission_naming_who_is_missing() {
     let h = service::start(cfg, ro, CancellationToken::new(), &tracker).await.expect("start");
     let rep =
         tokio::time::timeout(std::time::Duration::from_secs(20), h.task).await.expect("ends").expect("task");
-    let e = rep.events.iter().find(|e| e.kind == "aborted").expect("an abort");
+    let e = rep.events.iter().find(|e| e.kind == MissionEventKind::Aborted).expect("an abort");
     assert!(e.detail.contains("0 of 2"), "{}", e.detail);
     assert!(
         e.detail.contains("sysid 1 (no heartbeat)") && e.detail.contains("sysid 2 (no heartbeat)"),

@@ -2,6 +2,7 @@
 //! autopilots (3 vehicles, different homes), on a sped-up shared clock:
 //! a clean flight, a link cut halfway, and a PX4-like fleet.
 
+use swarmcore::api::status::MissionEventKind;
 use swarmcore::demo::{self, DemoFault, DemoOptions, DemoReport};
 use swarmcore::report::TickRecord;
 use swarmcore::sitl::vehicle::Autopilot;
@@ -69,8 +70,12 @@ async fn link_cut_halfway_fails_the_vehicle_and_the_rest_regroup_in_one_tick_and
     let rep = fly(o).await;
     assert!(rep.cut_at_s.is_some(), "the link was never cut");
     assert!(rep.completed, "mission did not complete: {:?}", rep.run.status.mission);
-    let lost =
-        rep.run.events.iter().find(|e| e.kind == "lost" && e.uav == Some(3)).expect("UAV 3 reported lost");
+    let lost = rep
+        .run
+        .events
+        .iter()
+        .find(|e| e.kind == MissionEventKind::Lost && e.uav == Some(3))
+        .expect("UAV 3 reported lost");
     let cut = rep.cut_at_s.unwrap_or_default();
     assert!(lost.t_s - cut <= 3.0 / 1.0 + 1.0, "lost {:.1} s after the cut", lost.t_s - cut);
     // The first tick that noticed (stale telemetry or lost link) already
@@ -79,7 +84,7 @@ async fn link_cut_halfway_fails_the_vehicle_and_the_rest_regroup_in_one_tick_and
         .run
         .events
         .iter()
-        .find(|e| (e.kind == "stale" || e.kind == "lost") && e.uav == Some(3))
+        .find(|e| (e.kind == MissionEventKind::Stale || e.kind == MissionEventKind::Lost) && e.uav == Some(3))
         .map(|e| e.t_s)
         .unwrap_or(lost.t_s);
     let text = std::fs::read_to_string(dir.path().join("state.jsonl")).unwrap();

@@ -5,7 +5,7 @@
 use serde_json::json;
 use std::time::Duration;
 use swarmcore::api::cli::Client;
-use swarmcore::api::status::Status;
+use swarmcore::api::status::{MissionEventKind, Status};
 use swarmcore::demo::{self, DemoFault, DemoOptions, Running};
 use tokio_util::task::TaskTracker;
 
@@ -155,13 +155,15 @@ async fn quorum_starts_without_a_missing_vehicle_and_names_it() {
     assert_eq!(g.members, vec![1, 2, 3]);
     let mut named = None;
     while let Ok(e) = events.try_recv() {
-        if e.kind == "quorum" {
+        if e.kind == MissionEventKind::Quorum {
             named = Some(e.detail);
         }
     }
     let rep = demo::finish(r, None, false, &tracker).await.expect("finish");
     let detail = named
-        .or_else(|| rep.run.events.iter().find(|e| e.kind == "quorum").map(|e| e.detail.clone()))
+        .or_else(|| {
+            rep.run.events.iter().find(|e| e.kind == MissionEventKind::Quorum).map(|e| e.detail.clone())
+        })
         .expect("a quorum event");
     assert!(detail.contains("3 of 4") && detail.contains("sysid 4"), "{detail}");
 }
@@ -243,7 +245,8 @@ async fn recovered_vehicle_rejoins_only_when_the_operator_says_so() {
     assert_eq!(rejoin.len(), 1, "{text}");
     assert_eq!(rejoin[0]["data"], json!({"uav": 3, "generation": 1}), "{text}");
     assert!(lines.iter().all(|e| e["uav"].as_u64().is_none_or(|u| u <= 255)), "a controller id: {text}");
-    let ev = rep.run.events.iter().find(|e| e.kind == "rejoin").expect("a rejoin mission event");
+    let ev =
+        rep.run.events.iter().find(|e| e.kind == MissionEventKind::Rejoin).expect("a rejoin mission event");
     assert_eq!(ev.uav, Some(3));
 }
 

@@ -8,7 +8,7 @@
 
 use std::collections::BTreeMap;
 use std::path::Path;
-use swarmcore::api::status::MissionEvent;
+use swarmcore::api::status::{MissionEvent, MissionEventKind};
 use swarmcore::commander::config::{MissionConfig, StartMode};
 use swarmcore::commander::mission::{Mission, Phase};
 use swarmcore::commander::vehicles::Vehicles;
@@ -193,7 +193,7 @@ fn zurich() -> Geodetic {
 fn refused(events: &[MissionEvent]) -> Vec<(u32, String)> {
     events
         .iter()
-        .filter(|e| e.kind == "preflight_refused")
+        .filter(|e| e.kind == MissionEventKind::PreflightRefused)
         .map(|e| (e.uav.unwrap_or(0), e.detail.clone()))
         .collect()
 }
@@ -234,7 +234,7 @@ fn too_many_refused_abort_the_mission_per_its_quorum_and_arm_none() {
     assert_eq!(m.phase(), Phase::Aborted);
     assert!(f.launched.is_empty(), "armed {:?}", f.launched);
     assert_eq!(refused(&events).iter().map(|r| r.0).collect::<Vec<_>>(), vec![2, 3]);
-    let abort = events.iter().find(|e| e.kind == "aborted").expect("an aborted event");
+    let abort = events.iter().find(|e| e.kind == MissionEventKind::Aborted).expect("an aborted event");
     assert!(
         abort.detail.contains("only 1 vehicles passed") && abort.detail.contains("quorum 2"),
         "{}",
@@ -325,7 +325,8 @@ fn took_off_is_declared_from_the_vehicles_own_height_near_its_cruise_altitude() 
     f.v.get_mut(&2).expect("2").stuck_at_m = Some(0.3);
     let mut m = mission(config(2, None, true));
     let mut events = run(&mut m, &mut f, 20.0, |_| false);
-    let airborne: Vec<u32> = events.iter().filter(|e| e.kind == "airborne").filter_map(|e| e.uav).collect();
+    let airborne: Vec<u32> =
+        events.iter().filter(|e| e.kind == MissionEventKind::Airborne).filter_map(|e| e.uav).collect();
     assert_eq!(airborne, vec![1], "vehicle 2 at 0.3 m of 10 m must not be declared airborne");
     assert!(matches!(m.phase(), Phase::TakingOff { .. }), "{:?}", m.phase());
     // Now it climbs: declared once near 10 m, and the group forms.
@@ -338,7 +339,8 @@ fn took_off_is_declared_from_the_vehicles_own_height_near_its_cruise_altitude() 
         }
     }
     assert_eq!(m.phase(), Phase::Flying);
-    let took_off = events.iter().find(|e| e.kind == "airborne" && e.uav == Some(2)).expect("2 took off");
+    let took_off =
+        events.iter().find(|e| e.kind == MissionEventKind::Airborne && e.uav == Some(2)).expect("2 took off");
     let h = -f.v[&2].local.z;
     assert!(h >= 9.0, "declared at {h} m");
     assert!(took_off.detail.contains("took off"), "{}", took_off.detail);
@@ -364,7 +366,8 @@ async fn built_in_fleet_flies_without_the_vehicle_whose_home_is_far_away() {
     o.tweak = Some(|c| c.mission.quorum = Some(2));
     let rep = demo::run(o).await.expect("demo runs");
     assert!(rep.completed, "the mission did not complete: {:?}", rep.run.events.last());
-    let refused: Vec<_> = rep.run.events.iter().filter(|e| e.kind == "preflight_refused").collect();
+    let refused: Vec<_> =
+        rep.run.events.iter().filter(|e| e.kind == MissionEventKind::PreflightRefused).collect();
     assert_eq!(refused.len(), 1, "{refused:?}");
     assert_eq!(refused[0].uav, Some(3));
     let why = &refused[0].detail;
@@ -373,8 +376,13 @@ async fn built_in_fleet_flies_without_the_vehicle_whose_home_is_far_away() {
     let v3 = rep.run.status.vehicles.iter().find(|v| v.sysid == 3).expect("vehicle 3 in the status");
     assert_eq!(v3.state, "refused");
     assert!(!rep.final_modes.iter().any(|&(id, _, armed)| id == 3 && armed), "{:?}", rep.final_modes);
-    let airborne: Vec<u32> =
-        rep.run.events.iter().filter(|e| e.kind == "airborne").filter_map(|e| e.uav).collect();
+    let airborne: Vec<u32> = rep
+        .run
+        .events
+        .iter()
+        .filter(|e| e.kind == MissionEventKind::Airborne)
+        .filter_map(|e| e.uav)
+        .collect();
     assert_eq!(airborne, vec![1, 2]);
     let log = std::fs::read_to_string(dir.path().join("events.jsonl")).expect("events.jsonl");
     assert!(

@@ -146,7 +146,7 @@ async fn events(
     let stream = rx.filter_map(|item| async move {
         let ev = item.ok()?;
         let data = serde_json::to_string(&ev).ok()?;
-        Some(Ok(Event::default().event(ev.kind.clone()).data(data)))
+        Some(Ok(Event::default().event(ev.kind.as_str()).data(data)))
     });
     Sse::new(stream).keep_alive(KeepAlive::new().interval(Duration::from_secs(5)))
 }

@@ -196,17 +196,189 @@ pub struct CommandRequest {
     pub reply: oneshot::Sender<Result<serde_json::Value, CommandError>>,
 }
 
+/// What a [`MissionEvent`] is about. Serialized in snake_case (`lost`,
+/// `hold_confirmed`, ...): the strings of `GET /v1/events` and the run report.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MissionEventKind {
+    /// The mission's phase changed (`detail` says to what).
+    Phase,
+    /// A vehicle's first heartbeat (`detail`: its autopilot).
+    Discovered,
+    /// Still waiting for vehicles, halfway through the connect timeout.
+    Waiting,
+    /// Starting with a quorum; `detail` names the missing vehicles.
+    Quorum,
+    /// The mission origin was taken from the first vehicle's EKF origin.
+    Origin,
+    /// The mission cannot go on (quorum not met at connect, pre-flight or takeoff).
+    Aborted,
+    /// A vehicle failed its pre-flight check: never armed.
+    PreflightRefused,
+    /// Arming and takeoff requested.
+    Launch,
+    /// A launch could not start, failed, or did not climb in time.
+    LaunchFailed,
+    /// The link called a launch done below its altitude: waiting for the height.
+    Climbing,
+    /// The vehicle's own height is near the altitude asked for.
+    Airborne,
+    /// A group was formed.
+    Group,
+    /// A group could not be formed.
+    GroupFailed,
+    /// A vehicle joined a group in flight.
+    Join,
+    /// A join was refused by the controller.
+    JoinFailed,
+    /// A recovered vehicle rejoins under a new controller generation.
+    Rejoin,
+    /// The link was lost (a failure for the swarm).
+    Lost,
+    /// A lost vehicle's heartbeat came back.
+    Recovered,
+    /// Someone else changed the vehicle's mode: it left the swarm.
+    Preempted,
+    /// Telemetry too old: the vehicle holds, out of the core.
+    Stale,
+    /// Telemetry fresh again.
+    Fresh,
+    /// Two vehicles closer than the minimum separation.
+    Breach,
+    /// Every group has arrived.
+    Arrived,
+    /// An operator command was applied.
+    Command,
+    /// An operator command was refused (`detail` says why).
+    CommandRefused,
+    /// The shutdown hold mode was confirmed by heartbeat.
+    HoldConfirmed,
+    /// The shutdown hold mode could not be requested or was not confirmed.
+    HoldFailed,
+    /// Landing requested.
+    Land,
+    /// Return to launch requested.
+    Rtl,
+    /// A land or RTL request failed.
+    DescendFailed,
+    /// Landed and disarmed.
+    Landed,
+    /// A STATUSTEXT of severity warning or worse from the vehicle.
+    Statustext,
+}
+
+impl MissionEventKind {
+    /// Every kind, in declaration order.
+    pub const ALL: [MissionEventKind; 32] = [
+        MissionEventKind::Phase,
+        MissionEventKind::Discovered,
+        MissionEventKind::Waiting,
+        MissionEventKind::Quorum,
+        MissionEventKind::Origin,
+        MissionEventKind::Aborted,
+        MissionEventKind::PreflightRefused,
+        MissionEventKind::Launch,
+        MissionEventKind::LaunchFailed,
+        MissionEventKind::Climbing,
+        MissionEventKind::Airborne,
+        MissionEventKind::Group,
+        MissionEventKind::GroupFailed,
+        MissionEventKind::Join,
+        MissionEventKind::JoinFailed,
+        MissionEventKind::Rejoin,
+        MissionEventKind::Lost,
+        MissionEventKind::Recovered,
+        MissionEventKind::Preempted,
+        MissionEventKind::Stale,
+        MissionEventKind::Fresh,
+        MissionEventKind::Breach,
+        MissionEventKind::Arrived,
+        MissionEventKind::Command,
+        MissionEventKind::CommandRefused,
+        MissionEventKind::HoldConfirmed,
+        MissionEventKind::HoldFailed,
+        MissionEventKind::Land,
+        MissionEventKind::Rtl,
+        MissionEventKind::DescendFailed,
+        MissionEventKind::Landed,
+        MissionEventKind::Statustext,
+    ];
+
+    /// Its name, as serialized (the SSE event name of `GET /v1/events`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            MissionEventKind::Phase => "phase",
+            MissionEventKind::Discovered => "discovered",
+            MissionEventKind::Waiting => "waiting",
+            MissionEventKind::Quorum => "quorum",
+            MissionEventKind::Origin => "origin",
+            MissionEventKind::Aborted => "aborted",
+            MissionEventKind::PreflightRefused => "preflight_refused",
+            MissionEventKind::Launch => "launch",
+            MissionEventKind::LaunchFailed => "launch_failed",
+            MissionEventKind::Climbing => "climbing",
+            MissionEventKind::Airborne => "airborne",
+            MissionEventKind::Group => "group",
+            MissionEventKind::GroupFailed => "group_failed",
+            MissionEventKind::Join => "join",
+            MissionEventKind::JoinFailed => "join_failed",
+            MissionEventKind::Rejoin => "rejoin",
+            MissionEventKind::Lost => "lost",
+            MissionEventKind::Recovered => "recovered",
+            MissionEventKind::Preempted => "preempted",
+            MissionEventKind::Stale => "stale",
+            MissionEventKind::Fresh => "fresh",
+            MissionEventKind::Breach => "breach",
+            MissionEventKind::Arrived => "arrived",
+            MissionEventKind::Command => "command",
+            MissionEventKind::CommandRefused => "command_refused",
+            MissionEventKind::HoldConfirmed => "hold_confirmed",
+            MissionEventKind::HoldFailed => "hold_failed",
+            MissionEventKind::Land => "land",
+            MissionEventKind::Rtl => "rtl",
+            MissionEventKind::DescendFailed => "descend_failed",
+            MissionEventKind::Landed => "landed",
+            MissionEventKind::Statustext => "statustext",
+        }
+    }
+}
+
+impl std::fmt::Display for MissionEventKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.pad(self.as_str())
+    }
+}
+
 /// One mission event, streamed by `GET /v1/events` and written to
 /// `events.jsonl`'s neighbour log.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct MissionEvent {
     /// Mission time, seconds.
     pub t_s: f64,
-    /// Kind: `phase`, `lost`, `recovered`, `preempted`, `stale`, `fresh`,
-    /// `breach`, `command`, `arrived`, `hold_confirmed`, ...
-    pub kind: String,
+    /// What it is about.
+    pub kind: MissionEventKind,
     /// The vehicle concerned, if one.
     pub uav: Option<u32>,
     /// Human-readable detail.
     pub detail: String,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_event_kind_serializes_as_its_name() {
+        for k in MissionEventKind::ALL {
+            assert_eq!(serde_json::to_value(k).ok(), Some(serde_json::json!(k.as_str())), "{k:?}");
+            let back: MissionEventKind =
+                serde_json::from_value(serde_json::json!(k.as_str())).expect("parses");
+            assert_eq!(back, k);
+        }
+        let mut names: Vec<&str> = MissionEventKind::ALL.iter().map(|k| k.as_str()).collect();
+        names.sort_unstable();
+        names.dedup();
+        assert_eq!(names.len(), MissionEventKind::ALL.len());
+        assert_eq!(format!("[{:<8}]", MissionEventKind::Lost), "[lost    ]");
+    }
 }

@@ -3,6 +3,7 @@
 
 use super::config::{MissionConfig, StartMode};
 use super::service::{self, RunOptions, RunReport};
+use crate::api::status::MissionEventKind;
 use crate::files::parse_name;
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -100,7 +101,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         anyhow::Ok(rep)
     })?;
     print_report(&report, None, None);
-    if let Some(e) = report.events.iter().find(|e| e.kind == "aborted") {
+    if let Some(e) = report.events.iter().find(|e| e.kind == MissionEventKind::Aborted) {
         anyhow::bail!("mission aborted: {}", e.detail);
     }
     let ok = report.shutdown.iter().all(|(_, ok, _)| *ok);
@@ -123,11 +124,10 @@ pub fn print_report(r: &RunReport, fault: Option<&str>, final_modes: Option<&str
     if let Some(f) = fault {
         println!("{f}");
     }
-    for e in r
-        .events
-        .iter()
-        .filter(|e| matches!(e.kind.as_str(), "lost" | "arrived" | "breach" | "preempted" | "aborted"))
-    {
+    for e in r.events.iter().filter(|e| {
+        use MissionEventKind as K;
+        matches!(e.kind, K::Lost | K::Arrived | K::Breach | K::Preempted | K::Aborted)
+    }) {
         println!(
             "  t={:>6.1}s {:<10} {}{}",
             e.t_s,

@@ -29,8 +29,8 @@ use super::config::{EndAction, MissionConfig, StartMode};
 use super::safety::{SafetyEnvelope, SeparationMonitor};
 use super::vehicles::Vehicles;
 use crate::api::status::{
-    Command, CommandError, CommandRequest, GroupStatus, LinkHealth, MissionEvent, MissionStatus, Selection,
-    Status, VehicleStatus,
+    Command, CommandError, CommandRequest, GroupStatus, LinkHealth, MissionEvent, MissionEventKind as K,
+    MissionStatus, Selection, Status, VehicleStatus,
 };
 use crate::frame::{Geodetic, NedFrame, Vec2, Vec3};
 use crate::link::session::{Autopilot, Lifecycle, Operation, SessionEvent, Target, VehicleState};
@@ -310,11 +310,16 @@ fn launch(
             v.launch_s = now_s;
             v.role = Role::Launching { alt_m, reported: false };
             let why = if joining { " to join" } else { "" };
-            out.events.push(ev(now_s, "launch", Some(v.sysid), format!("arming, takeoff to {alt_m} m{why}")));
+            out.events.push(ev(
+                now_s,
+                K::Launch,
+                Some(v.sysid),
+                format!("arming, takeoff to {alt_m} m{why}"),
+            ));
             true
         }
         Err(e) => {
-            out.events.push(ev(now_s, "launch_failed", Some(v.sysid), e));
+            out.events.push(ev(now_s, K::LaunchFailed, Some(v.sysid), e));
             false
         }
     }
@@ -429,7 +434,7 @@ fn refuse(v: &mut Vehicle, why: String, now_s: f64, out: &mut TickOutput) {
         name: "preflight_refused".into(),
         data: serde_json::json!({"uav": v.sysid, "reason": why}),
     });
-    out.events.push(ev(now_s, "preflight_refused", Some(v.sysid), why.clone()));
+    out.events.push(ev(now_s, K::PreflightRefused, Some(v.sysid), why.clone()));
     v.refused = Some(why);
 }
 
@@ -457,8 +462,8 @@ fn dead_reckon_s(autopilot: Option<&str>, stale_telemetry_s: f64) -> f64 {
     }
 }
 
-fn ev(t_s: f64, kind: &str, uav: Option<u8>, detail: impl Into<String>) -> MissionEvent {
-    MissionEvent { t_s, kind: kind.into(), uav: uav.map(u32::from), detail: detail.into() }
+fn ev(t_s: f64, kind: K, uav: Option<u8>, detail: impl Into<String>) -> MissionEvent {
+    MissionEvent { t_s, kind, uav: uav.map(u32::from), detail: detail.into() }
 }
 
 fn lifecycle_name(l: Lifecycle) -> &'static str {
@@ -603,7 +608,7 @@ impl Mission {
     /// hold mode (ArduPilot LOITER, PX4 AUTO.LOITER).
     pub fn begin_shutdown(&mut self, vehicles: &mut dyn Vehicles, now_s: f64) -> Vec<MissionEvent> {
         let mut out =
-            vec![ev(now_s, "phase", None, "shutdown: putting every controlled vehicle in its hold mode")];
+            vec![ev(now_s, K::Phase, None, "shutdown: putting every controlled vehicle in its hold mode")];
         if matches!(self.phase, Phase::Shutdown { .. }) {
             return out;
         }
@@ -617,7 +622,7 @@ impl Mission {
                 match vehicles.hold_mode(v.sysid, now_s) {
                     Ok(()) => v.role = Role::HoldMode { confirmed: None },
                     Err(e) => {
-                        out.push(ev(now_s, "hold_failed", Some(v.sysid), e));
+                        out.push(ev(now_s, K::HoldFailed, Some(v.sysid), e));
                         v.role = Role::HoldMode { confirmed: Some(false) };
                     }
                 }
@@ -657,9 +662,9 @@ impl Mission {
         for req in commands {
             let r = self.apply_command(vehicles, &req.command, now_s, &mut out);
             match &r {
-                Ok(_) => out.events.push(ev(now_s, "command", None, format!("{:?}", req.command))),
+                Ok(_) => out.events.push(ev(now_s, K::Command, None, format!("{:?}", req.command))),
                 Err(e) => {
-                    out.events.push(ev(now_s, "command_refused", None, format!("{:?}: {e}", req.command)))
+                    out.events.push(ev(now_s, K::CommandRefused, None, format!("{:?}: {e}", req.command)))
                 }
             }
             let _ = req.reply.send(r);
@@ -679,13 +684,13 @@ impl Mission {
                         tracing::warn!(sysid, expected = %want, got = name, "autopilot differs from the config");
                     }
                 }
-                out.events.push(ev(now_s, "discovered", Some(sysid), name));
+                out.events.push(ev(now_s, K::Discovered, Some(sysid), name));
             }
             SessionEvent::Lost => {
                 let was = v.role;
                 out.events.push(ev(
                     now_s,
-                    "lost",
+                    K::Lost,
                     Some(sysid),
                     "link lost (no valid frame within the link timeout)",
                 ));
@@ -707,7 +712,7 @@ impl Mission {
                 }
             }
             SessionEvent::Recovered => {
-                out.events.push(ev(now_s, "recovered", Some(sysid), "heartbeat back"));
+                out.events.push(ev(now_s, K::Recovered, Some(sysid), "heartbeat back"));
                 out.record_events.push(Event::LinkRecovered { uav: sysid.into() });
                 if v.role == Role::Lost {
                     v.role = Role::Recovered;
@@ -721,7 +726,7 @@ impl Mission {
             SessionEvent::Preempted { mode } => {
                 out.events.push(ev(
                     now_s,
-                    "preempted",
+                    K::Preempted,
                     Some(sysid),
                     format!("mode changed to {mode} by someone else"),
                 ));
@@ -738,7 +743,7 @@ impl Mission {
                     v.role = Role::Launching { alt_m, reported: true };
                 }
                 (Operation::Launch, Err(e), Role::Launching { .. }) => {
-                    out.events.push(ev(now_s, "launch_failed", Some(sysid), e.clone()));
+                    out.events.push(ev(now_s, K::LaunchFailed, Some(sysid), e.clone()));
                     v.role = Role::Idle;
                     v.join_group = None;
                 }
@@ -746,7 +751,7 @@ impl Mission {
                     let ok = r.is_ok();
                     out.events.push(ev(
                         now_s,
-                        if ok { "hold_confirmed" } else { "hold_failed" },
+                        if ok { K::HoldConfirmed } else { K::HoldFailed },
                         Some(sysid),
                         r.clone().err().unwrap_or_else(|| "hold mode confirmed by heartbeat".into()),
                     ));
@@ -757,17 +762,17 @@ impl Mission {
                     v.role = Role::HoldMode { confirmed: Some(ok) };
                 }
                 (Operation::Land | Operation::Rtl, Err(e), _) => {
-                    out.events.push(ev(now_s, "descend_failed", Some(sysid), e.clone()));
+                    out.events.push(ev(now_s, K::DescendFailed, Some(sysid), e.clone()));
                 }
                 _ => {}
             },
             SessionEvent::StatusText { severity, text } if severity <= 4 => {
-                out.events.push(ev(now_s, "statustext", Some(sysid), text));
+                out.events.push(ev(now_s, K::Statustext, Some(sysid), text));
             }
             SessionEvent::Lifecycle { to: Lifecycle::Landed, .. } => {
                 if matches!(v.role, Role::Descending { .. }) {
                     v.role = Role::Landed;
-                    out.events.push(ev(now_s, "landed", Some(sysid), "landed and disarmed"));
+                    out.events.push(ev(now_s, K::Landed, Some(sysid), "landed and disarmed"));
                 }
             }
             _ => {}
@@ -788,7 +793,7 @@ impl Mission {
                 let h = h.unwrap_or(alt_m);
                 out.events.push(ev(
                     now_s,
-                    "airborne",
+                    K::Airborne,
                     Some(v.sysid),
                     format!("took off: {h:.1} m of {alt_m} m"),
                 ));
@@ -797,14 +802,14 @@ impl Mission {
                 let h = h.map_or("an unknown height".to_string(), |h| format!("{h:.1} m"));
                 out.events.push(ev(
                     now_s,
-                    "launch_failed",
+                    K::LaunchFailed,
                     Some(v.sysid),
                     format!("still at {h} of {alt_m} m {timeout_s:.0} s after its launch: landing it"),
                 ));
                 match vehicles.land(v.sysid, now_s) {
                     Ok(()) => v.role = Role::Descending { rtl: false, t_s: now_s, sent: true },
                     Err(e) => {
-                        out.events.push(ev(now_s, "descend_failed", Some(v.sysid), e));
+                        out.events.push(ev(now_s, K::DescendFailed, Some(v.sysid), e));
                         v.role = Role::Descending { rtl: false, t_s: now_s, sent: false };
                     }
                 }
@@ -818,7 +823,7 @@ impl Mission {
                 );
                 out.events.push(ev(
                     now_s,
-                    "climbing",
+                    K::Climbing,
                     Some(v.sysid),
                     format!("launch reported done at {h:.1} m of {alt_m} m: waiting for its height"),
                 ));
@@ -845,13 +850,13 @@ impl Mission {
                 });
                 out.events.push(ev(
                     now_s,
-                    "stale",
+                    K::Stale,
                     Some(v.sysid),
                     format!("telemetry {age:.1} s old: holding, out of the core"),
                 ));
             } else if v.stale && age <= limit {
                 v.stale = false;
-                out.events.push(ev(now_s, "fresh", Some(v.sysid), "telemetry fresh again"));
+                out.events.push(ev(now_s, K::Fresh, Some(v.sysid), "telemetry fresh again"));
                 out.record_events
                     .push(Event::Other { name: "fresh".into(), data: serde_json::json!({"uav": v.sysid}) });
                 if matches!(v.role, Role::Hold { .. }) && !v.operator_hold {
@@ -878,7 +883,7 @@ impl Mission {
                         let missing = self.missing(&ready);
                         out.events.push(ev(
                             now_s,
-                            "quorum",
+                            K::Quorum,
                             None,
                             format!("starting with {} of {expected}; missing: {missing}", ready.len()),
                         ));
@@ -889,12 +894,12 @@ impl Mission {
                     }
                     // WaitingStart moves on at once in auto mode.
                     self.phase = Phase::WaitingStart;
-                    out.events.push(ev(now_s, "phase", None, "connected"));
+                    out.events.push(ev(now_s, K::Phase, None, "connected"));
                 } else if timed_out {
                     let missing = self.missing(&ready);
                     out.events.push(ev(
                         now_s,
-                        "aborted",
+                        K::Aborted,
                         None,
                         format!(
                             "only {} of {expected} vehicles ready after {:.0} s (quorum {quorum}); missing: {missing}",
@@ -908,7 +913,7 @@ impl Mission {
                     self.missing_reported = true;
                     out.events.push(ev(
                         now_s,
-                        "waiting",
+                        K::Waiting,
                         None,
                         format!("still waiting for {}", self.missing(&ready)),
                     ));
@@ -922,7 +927,7 @@ impl Mission {
                     }
                     self.schedule_launches(now_s);
                     self.phase = Phase::TakingOff { since_s: now_s };
-                    out.events.push(ev(now_s, "phase", None, "taking off"));
+                    out.events.push(ev(now_s, K::Phase, None, "taking off"));
                 }
             }
             Phase::TakingOff { since_s } => {
@@ -938,7 +943,7 @@ impl Mission {
                     {
                         out.events.push(ev(
                             now_s,
-                            "aborted",
+                            K::Aborted,
                             None,
                             format!(
                                 "only {} vehicles airborne, below the quorum {}",
@@ -956,13 +961,13 @@ impl Mission {
                     }
                     self.form_groups(now_s, out);
                     self.phase = Phase::Flying;
-                    out.events.push(ev(now_s, "phase", None, "flying"));
+                    out.events.push(ev(now_s, K::Phase, None, "flying"));
                 }
             }
             Phase::Flying => {
                 let any_active = self.vehicles.values().any(|v| v.role == Role::Swarm);
                 if any_active && self.swarm.all_arrived() {
-                    out.events.push(ev(now_s, "arrived", None, "every group has arrived"));
+                    out.events.push(ev(now_s, K::Arrived, None, "every group has arrived"));
                     self.begin_end_action(now_s);
                     self.phase = Phase::Ending;
                 }
@@ -974,7 +979,7 @@ impl Mission {
                 });
                 if !busy {
                     self.phase = Phase::Done;
-                    out.events.push(ev(now_s, "phase", None, "mission done"));
+                    out.events.push(ev(now_s, K::Phase, None, "mission done"));
                 }
             }
             Phase::Done | Phase::Aborted => {}
@@ -1008,7 +1013,7 @@ impl Mission {
                         let generation = v.id.generation;
                         out.events.push(ev(
                             now_s,
-                            "rejoin",
+                            K::Rejoin,
                             Some(v.sysid),
                             format!("rejoining the swarm under controller generation {generation}"),
                         ));
@@ -1047,13 +1052,13 @@ impl Mission {
                     Ok(gid) => {
                         v.role = Role::Swarm;
                         v.operator_hold = false;
-                        out.events.push(ev(now_s, "join", Some(id), format!("joined group {gid}")));
+                        out.events.push(ev(now_s, K::Join, Some(id), format!("joined group {gid}")));
                         out.record_events.push(Event::Join { uav: id.into(), group: gid });
                         if self.phase != Phase::Flying {
                             self.phase = Phase::Flying;
                         }
                     }
-                    Err(e) => out.events.push(ev(now_s, "join_failed", Some(id), e.to_string())),
+                    Err(e) => out.events.push(ev(now_s, K::JoinFailed, Some(id), e.to_string())),
                 }
             }
         }
@@ -1087,7 +1092,7 @@ impl Mission {
                 self.frame = Some(NedFrame::new(o));
                 out.events.push(ev(
                     now_s,
-                    "origin",
+                    K::Origin,
                     None,
                     format!(
                         "mission origin from the first vehicle's EKF origin: {:.7}, {:.7}",
@@ -1127,7 +1132,7 @@ impl Mission {
         }
         out.events.push(ev(
             now_s,
-            "aborted",
+            K::Aborted,
             None,
             format!(
                 "only {passed} vehicles passed the pre-flight check, below the quorum {need}; \
@@ -1177,12 +1182,12 @@ impl Mission {
                     self.group_map.insert(g.id, gid);
                     out.events.push(ev(
                         now_s,
-                        "group",
+                        K::Group,
                         None,
                         format!("group {} formed with {members:?}", g.id),
                     ));
                 }
-                Err(e) => out.events.push(ev(now_s, "group_failed", None, format!("group {}: {e}", g.id))),
+                Err(e) => out.events.push(ev(now_s, K::GroupFailed, None, format!("group {}: {e}", g.id))),
             }
         }
         for v in self.vehicles.values_mut() {
@@ -1484,7 +1489,7 @@ impl Mission {
                 tracing::warn!(uav_a = a, uav_b = c, distance_m = b.min_distance_m, "separation breach");
                 out.events.push(ev(
                     now_s,
-                    "breach",
+                    K::Breach,
                     None,
                     format!(
                         "separation breach: UAVs {a} and {c} at {:.2} m (minimum {} m)",
@@ -1527,13 +1532,13 @@ impl Mission {
                             v.role = Role::Descending { rtl, t_s, sent: true };
                             out.events.push(ev(
                                 now_s,
-                                if rtl { "rtl" } else { "land" },
+                                if rtl { K::Rtl } else { K::Land },
                                 Some(v.sysid),
                                 "requested",
                             ));
                         }
                         Err(e) => {
-                            out.events.push(ev(now_s, "descend_failed", Some(v.sysid), e));
+                            out.events.push(ev(now_s, K::DescendFailed, Some(v.sysid), e));
                             v.role = Role::Descending { rtl, t_s: now_s + stagger, sent: false };
                         }
                     }

@@ -465,12 +465,19 @@ impl Loop {
 
     fn publish(&mut self, events: Vec<MissionEvent>, record: Vec<crate::report::Event>, now_s: f64) {
         for e in events {
-            match e.kind.as_str() {
-                "breach" | "lost" | "preempted" | "stale" | "aborted" | "hold_failed" | "launch_failed"
-                | "preflight_refused" => {
+            use crate::api::status::MissionEventKind as K;
+            match e.kind {
+                K::Breach
+                | K::Lost
+                | K::Preempted
+                | K::Stale
+                | K::Aborted
+                | K::HoldFailed
+                | K::LaunchFailed
+                | K::PreflightRefused => {
                     tracing::warn!(uav = e.uav, kind = %e.kind, "{}", e.detail)
                 }
-                "command" | "statustext" => tracing::debug!(uav = e.uav, kind = %e.kind, "{}", e.detail),
+                K::Command | K::Statustext => tracing::debug!(uav = e.uav, kind = %e.kind, "{}", e.detail),
                 _ => tracing::info!(uav = e.uav, kind = %e.kind, "{}", e.detail),
             }
             let _ = self.events_tx.send(e.clone());
