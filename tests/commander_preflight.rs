@@ -11,7 +11,7 @@ use std::path::Path;
 use swarmcore::api::status::{MissionEvent, MissionEventKind};
 use swarmcore::commander::config::{MissionConfig, StartMode};
 use swarmcore::commander::mission::{Mission, Phase};
-use swarmcore::commander::vehicles::Vehicles;
+use swarmcore::commander::vehicles::{VehicleError, Vehicles};
 use swarmcore::frame::{Geodetic, NedFrame, Vec3};
 use swarmcore::link::session::{
     Autopilot, Lifecycle, Operation, SessionCounters, SessionEvent, Target, VehicleState,
@@ -126,25 +126,25 @@ impl Vehicles for Fleet {
     fn set_mission_frame(&mut self, frame: NedFrame) {
         self.mission = frame;
     }
-    fn launch(&mut self, sysid: u8, now_s: f64, alt_m: f64) -> Result<(), String> {
-        let f = self.v.get_mut(&sysid).ok_or("no such vehicle")?;
+    fn launch(&mut self, sysid: u8, now_s: f64, alt_m: f64) -> Result<(), VehicleError> {
+        let f = self.v.get_mut(&sysid).ok_or(VehicleError::Unknown(sysid))?;
         f.armed = true;
         f.lifecycle = Lifecycle::Armed;
         f.launch = Some((now_s, alt_m));
         self.launched.push(sysid);
         Ok(())
     }
-    fn hold_mode(&mut self, _: u8, _: f64) -> Result<(), String> {
+    fn hold_mode(&mut self, _: u8, _: f64) -> Result<(), VehicleError> {
         Ok(())
     }
-    fn land(&mut self, _: u8, _: f64) -> Result<(), String> {
+    fn land(&mut self, _: u8, _: f64) -> Result<(), VehicleError> {
         Ok(())
     }
-    fn rtl(&mut self, _: u8, _: f64) -> Result<(), String> {
+    fn rtl(&mut self, _: u8, _: f64) -> Result<(), VehicleError> {
         Ok(())
     }
     fn rejoin(&mut self, _: u8) {}
-    fn setpoint(&mut self, _: u8, _: f64, _: Target) -> Result<(), String> {
+    fn setpoint(&mut self, _: u8, _: f64, _: Target) -> Result<(), VehicleError> {
         Ok(())
     }
     fn gcs_heartbeat(&mut self, _: f64) {}

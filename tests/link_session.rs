@@ -4,7 +4,7 @@
 
 use mavlink::dialects::ardupilotmega::*;
 use swarmcore::frame::{Geodetic, NedFrame, Vec3};
-use swarmcore::link::session::{ardupilot_mode, px4_mode, Target, TYPE_MASK_POSITION};
+use swarmcore::link::session::{ardupilot_mode, px4_mode, OperationError, Target, TYPE_MASK_POSITION};
 use swarmcore::link::{
     encode_v2, CommandOutcome, Decoder, Lifecycle, MavMessage, Operation, Session, SessionConfig,
     SessionEvent,
@@ -308,7 +308,7 @@ impl Sim {
         );
     }
 
-    fn launched(&self) -> Option<Result<(), String>> {
+    fn launched(&self) -> Option<Result<(), OperationError>> {
         self.events.iter().find_map(|(_, e)| match e {
             SessionEvent::OperationFinished { op: Operation::Launch, result } => Some(result.clone()),
             _ => None,

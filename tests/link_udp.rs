@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use mavlink::dialects::ardupilotmega::*;
 use swarmcore::clock::SimClock;
 use swarmcore::frame::{Geodetic, NedFrame, Vec3};
-use swarmcore::link::session::{ardupilot_mode, px4_mode, Target};
+use swarmcore::link::session::{ardupilot_mode, px4_mode, OperationError, Target};
 use swarmcore::link::{
     encode_v2, CommandOutcome, EndpointConfig, Fleet, FleetConfig, FleetEvent, Lifecycle, MavMessage,
     Operation, SessionEvent, TransportEvent,
@@ -99,7 +99,7 @@ impl Rig {
         self.link.vehicle(sysid).map(|v| v.lifecycle)
     }
 
-    fn launch_result(&self, sysid: u8) -> Option<Result<(), String>> {
+    fn launch_result(&self, sysid: u8) -> Option<Result<(), OperationError>> {
         self.log.iter().find_map(|(_, e)| match e {
             FleetEvent::Vehicle {
                 sysid: s,

@@ -319,7 +319,7 @@ fn launch(
             true
         }
         Err(e) => {
-            out.events.push(ev(now_s, K::LaunchFailed, Some(v.sysid), e));
+            out.events.push(ev(now_s, K::LaunchFailed, Some(v.sysid), e.to_string()));
             false
         }
     }
@@ -622,7 +622,7 @@ impl Mission {
                 match vehicles.hold_mode(v.sysid, now_s) {
                     Ok(()) => v.role = Role::HoldMode { confirmed: None },
                     Err(e) => {
-                        out.push(ev(now_s, K::HoldFailed, Some(v.sysid), e));
+                        out.push(ev(now_s, K::HoldFailed, Some(v.sysid), e.to_string()));
                         v.role = Role::HoldMode { confirmed: Some(false) };
                     }
                 }
@@ -743,7 +743,7 @@ impl Mission {
                     v.role = Role::Launching { alt_m, reported: true };
                 }
                 (Operation::Launch, Err(e), Role::Launching { .. }) => {
-                    out.events.push(ev(now_s, K::LaunchFailed, Some(sysid), e.clone()));
+                    out.events.push(ev(now_s, K::LaunchFailed, Some(sysid), e.to_string()));
                     v.role = Role::Idle;
                     v.join_group = None;
                 }
@@ -753,7 +753,9 @@ impl Mission {
                         now_s,
                         if ok { K::HoldConfirmed } else { K::HoldFailed },
                         Some(sysid),
-                        r.clone().err().unwrap_or_else(|| "hold mode confirmed by heartbeat".into()),
+                        r.as_ref()
+                            .err()
+                            .map_or_else(|| "hold mode confirmed by heartbeat".into(), ToString::to_string),
                     ));
                     out.record_events.push(Event::Other {
                         name: "hold_mode".into(),
@@ -762,7 +764,7 @@ impl Mission {
                     v.role = Role::HoldMode { confirmed: Some(ok) };
                 }
                 (Operation::Land | Operation::Rtl, Err(e), _) => {
-                    out.events.push(ev(now_s, K::DescendFailed, Some(sysid), e.clone()));
+                    out.events.push(ev(now_s, K::DescendFailed, Some(sysid), e.to_string()));
                 }
                 _ => {}
             },
@@ -809,7 +811,7 @@ impl Mission {
                 match vehicles.land(v.sysid, now_s) {
                     Ok(()) => v.role = Role::Descending { rtl: false, t_s: now_s, sent: true },
                     Err(e) => {
-                        out.events.push(ev(now_s, K::DescendFailed, Some(v.sysid), e));
+                        out.events.push(ev(now_s, K::DescendFailed, Some(v.sysid), e.to_string()));
                         v.role = Role::Descending { rtl: false, t_s: now_s, sent: false };
                     }
                 }
@@ -1538,7 +1540,7 @@ impl Mission {
                             ));
                         }
                         Err(e) => {
-                            out.events.push(ev(now_s, K::DescendFailed, Some(v.sysid), e));
+                            out.events.push(ev(now_s, K::DescendFailed, Some(v.sysid), e.to_string()));
                             v.role = Role::Descending { rtl, t_s: now_s + stagger, sent: false };
                         }
                     }

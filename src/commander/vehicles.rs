@@ -5,8 +5,23 @@
 //! with no socket.
 
 use crate::frame::NedFrame;
-use crate::link::session::{Session, SessionEvent, Target, VehicleState};
+use crate::link::session::{OperationError, Session, SessionEvent, SetpointError, Target, VehicleState};
 use std::collections::BTreeMap;
+
+/// Why the vehicles could not do what the mission asked.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum VehicleError {
+    /// No vehicle with that sysid is configured.
+    #[error("no vehicle {0}")]
+    Unknown(u8),
+    /// The operation could not start (its later failure comes as
+    /// [`SessionEvent::OperationFinished`]).
+    #[error(transparent)]
+    Operation(#[from] OperationError),
+    /// The setpoint was not sent.
+    #[error(transparent)]
+    Setpoint(#[from] SetpointError),
+}
 
 /// What the mission asks of the vehicles. Every call takes the mission
 /// time `now_s` (the sessions' clock).
@@ -22,17 +37,17 @@ pub trait Vehicles {
     /// Sets the common mission frame on every vehicle.
     fn set_mission_frame(&mut self, frame: NedFrame);
     /// Arms and takes off to `alt_m` above home.
-    fn launch(&mut self, sysid: u8, now_s: f64, alt_m: f64) -> Result<(), String>;
+    fn launch(&mut self, sysid: u8, now_s: f64, alt_m: f64) -> Result<(), VehicleError>;
     /// Hold mode (ArduPilot LOITER, PX4 AUTO.LOITER).
-    fn hold_mode(&mut self, sysid: u8, now_s: f64) -> Result<(), String>;
+    fn hold_mode(&mut self, sysid: u8, now_s: f64) -> Result<(), VehicleError>;
     /// Land here.
-    fn land(&mut self, sysid: u8, now_s: f64) -> Result<(), String>;
+    fn land(&mut self, sysid: u8, now_s: f64) -> Result<(), VehicleError>;
     /// Return to launch.
-    fn rtl(&mut self, sysid: u8, now_s: f64) -> Result<(), String>;
+    fn rtl(&mut self, sysid: u8, now_s: f64) -> Result<(), VehicleError>;
     /// Lets a recovered vehicle be commanded again (operator's or config's call).
     fn rejoin(&mut self, sysid: u8);
     /// Streams one mission-frame setpoint.
-    fn setpoint(&mut self, sysid: u8, now_s: f64, target: Target) -> Result<(), String>;
+    fn setpoint(&mut self, sysid: u8, now_s: f64, target: Target) -> Result<(), VehicleError>;
     /// One GCS heartbeat to every vehicle (the loop calls it at 1 Hz).
     fn gcs_heartbeat(&mut self, now_s: f64);
 }
@@ -61,28 +76,28 @@ impl Vehicles for BTreeMap<u8, Session> {
             s.set_mission_frame(frame);
         }
     }
-    fn launch(&mut self, sysid: u8, now_s: f64, alt_m: f64) -> Result<(), String> {
-        self.get_mut(&sysid).ok_or_else(|| format!("no vehicle {sysid}"))?.launch(now_s, alt_m)
+    fn launch(&mut self, sysid: u8, now_s: f64, alt_m: f64) -> Result<(), VehicleError> {
+        self.get_mut(&sysid).ok_or(VehicleError::Unknown(sysid))?.launch(now_s, alt_m).map_err(Into::into)
     }
-    fn hold_mode(&mut self, sysid: u8, now_s: f64) -> Result<(), String> {
-        self.get_mut(&sysid).ok_or_else(|| format!("no vehicle {sysid}"))?.hold(now_s)
+    fn hold_mode(&mut self, sysid: u8, now_s: f64) -> Result<(), VehicleError> {
+        self.get_mut(&sysid).ok_or(VehicleError::Unknown(sysid))?.hold(now_s).map_err(Into::into)
     }
-    fn land(&mut self, sysid: u8, now_s: f64) -> Result<(), String> {
-        self.get_mut(&sysid).ok_or_else(|| format!("no vehicle {sysid}"))?.land(now_s)
+    fn land(&mut self, sysid: u8, now_s: f64) -> Result<(), VehicleError> {
+        self.get_mut(&sysid).ok_or(VehicleError::Unknown(sysid))?.land(now_s).map_err(Into::into)
     }
-    fn rtl(&mut self, sysid: u8, now_s: f64) -> Result<(), String> {
-        self.get_mut(&sysid).ok_or_else(|| format!("no vehicle {sysid}"))?.rtl(now_s)
+    fn rtl(&mut self, sysid: u8, now_s: f64) -> Result<(), VehicleError> {
+        self.get_mut(&sysid).ok_or(VehicleError::Unknown(sysid))?.rtl(now_s).map_err(Into::into)
     }
     fn rejoin(&mut self, sysid: u8) {
         if let Some(s) = self.get_mut(&sysid) {
             s.rejoin();
         }
     }
-    fn setpoint(&mut self, sysid: u8, now_s: f64, target: Target) -> Result<(), String> {
+    fn setpoint(&mut self, sysid: u8, now_s: f64, target: Target) -> Result<(), VehicleError> {
         self.get_mut(&sysid)
-            .ok_or_else(|| format!("no vehicle {sysid}"))?
+            .ok_or(VehicleError::Unknown(sysid))?
             .send_setpoint(now_s, target)
-            .map_err(|e| e.to_string())
+            .map_err(Into::into)
     }
     fn gcs_heartbeat(&mut self, now_s: f64) {
         for s in self.values_mut() {

@@ -188,7 +188,7 @@ pub enum SessionEvent {
         /// Which.
         op: Operation,
         /// Ok, or the reason it failed (with the vehicle's STATUSTEXT if any).
-        result: Result<(), String>,
+        result: Result<(), OperationError>,
     },
     /// Mode or armed state changed, seen in HEARTBEAT.
     ModeChanged {
@@ -770,7 +770,7 @@ impl Session {
         if let Some(op) = self.op.take() {
             self.events.push_back(SessionEvent::OperationFinished {
                 op: op.op,
-                result: Err(format!("preempted: mode changed to {name}")),
+                result: Err(OperationError::Preempted { mode: name.clone() }),
             });
         }
         self.events.push_back(SessionEvent::Preempted { mode: name });
@@ -1058,14 +1058,14 @@ impl Session {
         self.send_command(now_s, MavCmd::MAV_CMD_DO_SET_MODE, params, CmdPurpose::Op);
     }
 
-    fn start_op(&mut self, now_s: f64, op: Operation, alt_m: f64) -> Result<(), String> {
+    fn start_op(&mut self, now_s: f64, op: Operation, alt_m: f64) -> Result<(), OperationError> {
         if self.autopilot.is_none() || self.lost {
-            return Err("no heartbeat from the vehicle".into());
+            return Err(OperationError::NoHeartbeat);
         }
         if let Some(old) = self.op.take() {
             self.events.push_back(SessionEvent::OperationFinished {
                 op: old.op,
-                result: Err(format!("superseded by {op:?}")),
+                result: Err(OperationError::Superseded(op)),
             });
         }
         // The operator acted: a preempted or recovered vehicle is ours again.
@@ -1080,9 +1080,9 @@ impl Session {
     /// refused during start-up), NAV_TAKEOFF, wait for the climb. PX4: stream
     /// setpoints, OFFBOARD, arm, climb by setpoint. Ends with
     /// [`SessionEvent::OperationFinished`] and the Airborne lifecycle.
-    pub fn launch(&mut self, now_s: f64, alt_m: f64) -> Result<(), String> {
+    pub fn launch(&mut self, now_s: f64, alt_m: f64) -> Result<(), OperationError> {
         if !(alt_m.is_finite() && alt_m > 0.0) {
-            return Err(format!("takeoff altitude must be positive, got {alt_m}"));
+            return Err(OperationError::BadAltitude(alt_m));
         }
         self.start_op(now_s, Operation::Launch, alt_m)?;
         let stage = if self.autopilot == Some(Autopilot::Px4) {
@@ -1106,7 +1106,7 @@ impl Session {
         Ok(())
     }
 
-    fn mode_op(&mut self, now_s: f64, op: Operation) -> Result<(), String> {
+    fn mode_op(&mut self, now_s: f64, op: Operation) -> Result<(), OperationError> {
         self.start_op(now_s, op, 0.0)?;
         let m = self.mode_custom(op);
         self.in_swarm = false;
@@ -1121,22 +1121,22 @@ impl Session {
     }
 
     /// Holds position: ArduPilot LOITER (or BRAKE, by config), PX4 AUTO.LOITER.
-    pub fn hold(&mut self, now_s: f64) -> Result<(), String> {
+    pub fn hold(&mut self, now_s: f64) -> Result<(), OperationError> {
         self.mode_op(now_s, Operation::Hold)
     }
 
     /// Lands here: ArduPilot LAND, PX4 AUTO.LAND.
-    pub fn land(&mut self, now_s: f64) -> Result<(), String> {
+    pub fn land(&mut self, now_s: f64) -> Result<(), OperationError> {
         self.mode_op(now_s, Operation::Land)
     }
 
     /// Returns to launch: ArduPilot RTL, PX4 AUTO.RTL.
-    pub fn rtl(&mut self, now_s: f64) -> Result<(), String> {
+    pub fn rtl(&mut self, now_s: f64) -> Result<(), OperationError> {
         self.mode_op(now_s, Operation::Rtl)
     }
 
     /// Disarms; `force` kills the motors even in flight (param2 = 21196).
-    pub fn disarm(&mut self, now_s: f64, force: bool) -> Result<(), String> {
+    pub fn disarm(&mut self, now_s: f64, force: bool) -> Result<(), OperationError> {
         self.start_op(now_s, Operation::Disarm, 0.0)?;
         let p2 = if force { 21196.0 } else { 0.0 };
         self.send_command(
@@ -1154,7 +1154,7 @@ impl Session {
         self.preempted = false;
     }
 
-    fn finish_op(&mut self, result: Result<(), String>) {
+    fn finish_op(&mut self, result: Result<(), OperationError>) {
         if let Some(op) = self.op.take() {
             if let Err(e) = &result {
                 tracing::warn!(sysid = self.cfg.sysid, op = ?op.op, error = %e, "operation failed");
@@ -1201,7 +1201,7 @@ impl Session {
                     && !(attempts > 1 && self.armed) =>
             {
                 let why = reason.or(op.last_reason).unwrap_or_else(|| format!("{outcome:?}"));
-                self.finish_op(Err(format!("takeoff refused: {why}")));
+                self.finish_op(Err(OperationError::TakeoffRefused(why)));
             }
             (_, MavCmd::MAV_CMD_DO_SET_MODE) if refused => {
                 let why = reason.or(op.last_reason).unwrap_or_else(|| format!("{outcome:?}"));
@@ -1213,12 +1213,12 @@ impl Session {
                         o.last_reason = Some(why);
                     }
                 } else {
-                    self.finish_op(Err(format!("mode change refused: {why}")));
+                    self.finish_op(Err(OperationError::ModeRefused(why)));
                 }
             }
             (_, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM) if op.op == Operation::Disarm && refused => {
                 let why = reason.or(op.last_reason).unwrap_or_else(|| format!("{outcome:?}"));
-                self.finish_op(Err(format!("disarm refused: {why}")));
+                self.finish_op(Err(OperationError::DisarmRefused(why)));
             }
             _ => {}
         }
@@ -1288,7 +1288,7 @@ impl Session {
                         + self.cfg.command_retry_s * self.cfg.command_attempts as f64
                 {
                     let why = op.last_reason.unwrap_or_else(|| "mode not confirmed by HEARTBEAT".into());
-                    self.finish_op(Err(format!("GUIDED not entered: {why}")));
+                    self.finish_op(Err(OperationError::NotEntered { mode: "GUIDED".into(), why }));
                 }
             }
             Some(LaunchStage::PreStream { since_s }) => {
@@ -1310,7 +1310,7 @@ impl Session {
                 }
                 if now_s - op.started_s > self.cfg.arm_give_up_s {
                     let why = op.last_reason.unwrap_or_else(|| "no position estimate".into());
-                    self.finish_op(Err(format!("OFFBOARD not entered: {why}")));
+                    self.finish_op(Err(OperationError::NotEntered { mode: "OFFBOARD".into(), why }));
                 }
             }
             Some(LaunchStage::SetOffboard) => {
@@ -1336,7 +1336,7 @@ impl Session {
                     }
                 } else if now_s - op.started_s > self.cfg.arm_give_up_s {
                     let why = op.last_reason.unwrap_or_else(|| "no reason given".into());
-                    self.finish_op(Err(format!("arming refused: {why}")));
+                    self.finish_op(Err(OperationError::ArmingRefused(why)));
                 } else if let Some(t) = retry_s {
                     let t = if t.is_nan() {
                         let at = now_s + self.cfg.arm_retry_s;
@@ -1368,12 +1368,12 @@ impl Session {
                     self.send_arm(now_s);
                 } else if !self.armed && now_s - since_s > 2.0 {
                     let why = op.last_reason.unwrap_or_else(|| "disarmed before climbing".into());
-                    self.finish_op(Err(format!("takeoff failed: {why}")));
+                    self.finish_op(Err(OperationError::TakeoffFailed(why)));
                 } else if now_s - since_s > self.cfg.takeoff_timeout_s {
-                    self.finish_op(Err(format!(
-                        "did not climb to {:.1} m within {:.0} s",
-                        op.alt_m, self.cfg.takeoff_timeout_s
-                    )));
+                    self.finish_op(Err(OperationError::NoClimb {
+                        alt_m: op.alt_m,
+                        timeout_s: self.cfg.takeoff_timeout_s,
+                    }));
                 }
             }
             None => match op.op {
@@ -1393,7 +1393,7 @@ impl Session {
                     }) {
                         self.requested_mode = None;
                         let why = op.last_reason.unwrap_or_else(|| "mode not confirmed by HEARTBEAT".into());
-                        self.finish_op(Err(format!("{:?} not entered: {why}", op.op)));
+                        self.finish_op(Err(OperationError::NotEntered { mode: format!("{:?}", op.op), why }));
                     }
                 }
                 Operation::Disarm => {
@@ -1403,7 +1403,7 @@ impl Session {
                         > self.cfg.mode_confirm_timeout_s
                             + self.cfg.command_retry_s * self.cfg.command_attempts as f64
                     {
-                        self.finish_op(Err("still armed".into()));
+                        self.finish_op(Err(OperationError::StillArmed));
                     }
                 }
                 Operation::Launch => {}
@@ -1465,7 +1465,7 @@ impl Session {
                 if let Some(op) = self.op.take() {
                     self.events.push_back(SessionEvent::OperationFinished {
                         op: op.op,
-                        result: Err("link lost".into()),
+                        result: Err(OperationError::LinkLost),
                     });
                 }
             }
@@ -1666,6 +1666,66 @@ impl Session {
     pub fn counters(&self) -> SessionCounters {
         self.counters
     }
+}
+
+/// Why an operation (launch, hold, land, RTL, disarm) could not start or
+/// did not finish. The texts are the operator's (`launch_failed` and the
+/// like carry them); a reason the vehicle gave (its STATUSTEXT, or the
+/// command's outcome) is kept verbatim.
+#[derive(Debug, Clone, PartialEq, thiserror::Error, serde::Serialize)]
+pub enum OperationError {
+    /// Not heard from (no heartbeat yet, or the link is lost).
+    #[error("no heartbeat from the vehicle")]
+    NoHeartbeat,
+    /// A takeoff altitude that is not a positive number, metres.
+    #[error("takeoff altitude must be positive, got {0}")]
+    BadAltitude(f64),
+    /// A newer operation replaced it.
+    #[error("superseded by {0:?}")]
+    Superseded(Operation),
+    /// Someone else changed the mode (named as the autopilot names it).
+    #[error("preempted: mode changed to {mode}")]
+    Preempted {
+        /// The mode it was put in.
+        mode: String,
+    },
+    /// The link was lost while it ran.
+    #[error("link lost")]
+    LinkLost,
+    /// NAV_TAKEOFF refused.
+    #[error("takeoff refused: {0}")]
+    TakeoffRefused(String),
+    /// DO_SET_MODE refused.
+    #[error("mode change refused: {0}")]
+    ModeRefused(String),
+    /// Disarm refused.
+    #[error("disarm refused: {0}")]
+    DisarmRefused(String),
+    /// The mode asked for was not confirmed by heartbeat in time.
+    #[error("{mode} not entered: {why}")]
+    NotEntered {
+        /// The mode (`GUIDED`, `OFFBOARD`) or the operation (`Hold`, `Land`, `Rtl`).
+        mode: String,
+        /// The vehicle's reason, or what was missing.
+        why: String,
+    },
+    /// Arming refused until the launch gave up.
+    #[error("arming refused: {0}")]
+    ArmingRefused(String),
+    /// Disarmed before climbing, with no time left to arm again.
+    #[error("takeoff failed: {0}")]
+    TakeoffFailed(String),
+    /// Did not reach the takeoff altitude in time.
+    #[error("did not climb to {alt_m:.1} m within {timeout_s:.0} s")]
+    NoClimb {
+        /// The altitude asked for, metres.
+        alt_m: f64,
+        /// The takeoff timeout, seconds.
+        timeout_s: f64,
+    },
+    /// Still armed when the disarm timed out.
+    #[error("still armed")]
+    StillArmed,
 }
 
 /// Why a setpoint was not sent.

@@ -20,7 +20,7 @@ use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
 use super::codec::{DecodeCounters, Decoder, Frame, MavMessage};
-use super::session::{Session, SetpointError};
+use super::session::{OperationError, Session, SetpointError};
 use super::tlog::{TlogError, TlogWriter};
 
 /// Number of MAVLink system ids (the size of the per-sysid tables).
@@ -89,7 +89,7 @@ pub enum LinkError {
         /// The vehicle.
         sysid: u8,
         /// Why.
-        reason: String,
+        reason: OperationError,
     },
     /// The tlog could not be created.
     #[error(transparent)]
