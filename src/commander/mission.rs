@@ -660,7 +660,7 @@ impl Mission {
         self.check_climbs(vehicles, now_s, &mut out);
         self.check_freshness(now_s, &mut out);
         for req in commands {
-            let r = self.apply_command(vehicles, &req.command, now_s, &mut out);
+            let r = self.apply_command(&req.command, now_s, &mut out);
             match &r {
                 Ok(_) => out.events.push(ev(now_s, K::Command, None, format!("{:?}", req.command))),
                 Err(e) => {
@@ -868,200 +868,227 @@ impl Mission {
         }
     }
 
+    /// Moves the mission on from its phase, then admits late and rejoining
+    /// vehicles once it flies.
     fn advance_phase(&mut self, vehicles: &mut dyn Vehicles, now_s: f64, out: &mut TickOutput) {
         match self.phase {
-            Phase::Connecting { since_s } => {
-                let ready: Vec<u8> = self
-                    .vehicles
-                    .values()
-                    .filter(|v| !v.late && matches!(v.lifecycle(), Lifecycle::Ready))
-                    .map(|v| v.sysid)
-                    .collect();
-                let expected = self.vehicles.values().filter(|v| !v.late).count();
-                let timed_out = now_s - since_s >= self.cfg.mission.connect_timeout_s;
-                let quorum = self.cfg.quorum();
-                if ready.len() == expected || (timed_out && ready.len() >= quorum) {
-                    if ready.len() < expected {
-                        let missing = self.missing(&ready);
-                        out.events.push(ev(
-                            now_s,
-                            K::Quorum,
-                            None,
-                            format!("starting with {} of {expected}; missing: {missing}", ready.len()),
-                        ));
-                    }
-                    self.ensure_frame(vehicles, &ready, now_s, out);
-                    if self.frame.is_none() {
-                        return;
-                    }
-                    // WaitingStart moves on at once in auto mode.
-                    self.phase = Phase::WaitingStart;
-                    out.events.push(ev(now_s, K::Phase, None, "connected"));
-                } else if timed_out {
-                    let missing = self.missing(&ready);
-                    out.events.push(ev(
-                        now_s,
-                        K::Aborted,
-                        None,
-                        format!(
-                            "only {} of {expected} vehicles ready after {:.0} s (quorum {quorum}); missing: {missing}",
-                            ready.len(),
-                            self.cfg.mission.connect_timeout_s
-                        ),
-                    ));
-                    self.phase = Phase::Aborted;
-                } else if !self.missing_reported && now_s - since_s > self.cfg.mission.connect_timeout_s / 2.0
-                {
-                    self.missing_reported = true;
-                    out.events.push(ev(
-                        now_s,
-                        K::Waiting,
-                        None,
-                        format!("still waiting for {}", self.missing(&ready)),
-                    ));
-                }
-            }
-            Phase::WaitingStart => {
-                if self.start_mode == StartMode::Auto || self.start_requested {
-                    if !self.preflight_all(now_s, out) {
-                        self.phase = Phase::Aborted;
-                        return;
-                    }
-                    self.schedule_launches(now_s);
-                    self.phase = Phase::TakingOff { since_s: now_s };
-                    out.events.push(ev(now_s, K::Phase, None, "taking off"));
-                }
-            }
-            Phase::TakingOff { since_s } => {
-                let pending = self
-                    .vehicles
-                    .values()
-                    .any(|v| matches!(v.role, Role::Launching { .. } | Role::LaunchAt { .. }));
-                let timed_out = now_s - since_s > self.cfg.mission.takeoff_timeout_s;
-                if !pending || timed_out {
-                    let ready: Vec<u8> =
-                        self.vehicles.values().filter(|v| v.role == Role::Ready).map(|v| v.sysid).collect();
-                    if ready.len() < self.cfg.quorum().min(self.vehicles.values().filter(|v| !v.late).count())
-                    {
-                        out.events.push(ev(
-                            now_s,
-                            K::Aborted,
-                            None,
-                            format!(
-                                "only {} vehicles airborne, below the quorum {}",
-                                ready.len(),
-                                self.cfg.quorum()
-                            ),
-                        ));
-                        for v in self.vehicles.values_mut() {
-                            if v.role == Role::Ready {
-                                v.role = Role::Hold { pos: v.pos().unwrap_or_default() };
-                            }
-                        }
-                        self.phase = Phase::Aborted;
-                        return;
-                    }
-                    self.form_groups(now_s, out);
-                    self.phase = Phase::Flying;
-                    out.events.push(ev(now_s, K::Phase, None, "flying"));
-                }
-            }
-            Phase::Flying => {
-                let any_active = self.vehicles.values().any(|v| v.role == Role::Swarm);
-                if any_active && self.swarm.all_arrived() {
-                    out.events.push(ev(now_s, K::Arrived, None, "every group has arrived"));
-                    self.begin_end_action(now_s);
-                    self.phase = Phase::Ending;
-                }
-            }
-            Phase::Ending => {
-                let busy = self.vehicles.values().any(|v| {
-                    matches!(v.role, Role::RtlClimb { .. })
-                        || matches!(v.role, Role::Descending { .. }) && v.lifecycle() != Lifecycle::Landed
-                });
-                if !busy {
-                    self.phase = Phase::Done;
-                    out.events.push(ev(now_s, K::Phase, None, "mission done"));
-                }
-            }
-            Phase::Done | Phase::Aborted => {}
-            Phase::Shutdown { .. } => {}
+            Phase::Connecting { since_s } => self.advance_connecting(since_s, vehicles, now_s, out),
+            Phase::WaitingStart => self.advance_waiting_start(now_s, out),
+            Phase::TakingOff { since_s } => self.advance_taking_off(since_s, now_s, out),
+            Phase::Flying => self.advance_flying(now_s, out),
+            Phase::Ending => self.advance_ending(now_s, out),
+            Phase::Done | Phase::Aborted | Phase::Shutdown { .. } => {}
         }
-        // Late or rejoining vehicles: launch when ready, join once airborne.
         if matches!(self.phase, Phase::Flying | Phase::Ending | Phase::Done) {
-            let flying = self.phase == Phase::Flying;
-            for v in self.vehicles.values_mut() {
-                if v.late && v.role == Role::Idle && v.lifecycle() == Lifecycle::Ready && flying {
-                    v.join_group = Some(self.group_map.get(&v.group).copied());
+            self.launch_joining(vehicles, now_s, out);
+            self.hand_joins_to_swarm(now_s, out);
+        }
+    }
+
+    /// Connecting: on with every expected vehicle ready (or a quorum at the
+    /// timeout) once the mission frame is known; aborted below the quorum;
+    /// the missing ones named halfway.
+    fn advance_connecting(
+        &mut self,
+        since_s: f64,
+        vehicles: &mut dyn Vehicles,
+        now_s: f64,
+        out: &mut TickOutput,
+    ) {
+        let ready: Vec<u8> = self
+            .vehicles
+            .values()
+            .filter(|v| !v.late && matches!(v.lifecycle(), Lifecycle::Ready))
+            .map(|v| v.sysid)
+            .collect();
+        let expected = self.vehicles.values().filter(|v| !v.late).count();
+        let timed_out = now_s - since_s >= self.cfg.mission.connect_timeout_s;
+        let quorum = self.cfg.quorum();
+        if ready.len() == expected || (timed_out && ready.len() >= quorum) {
+            if ready.len() < expected {
+                let missing = self.missing(&ready);
+                out.events.push(ev(
+                    now_s,
+                    K::Quorum,
+                    None,
+                    format!("starting with {} of {expected}; missing: {missing}", ready.len()),
+                ));
+            }
+            self.ensure_frame(vehicles, &ready, now_s, out);
+            if self.frame.is_none() {
+                return;
+            }
+            // WaitingStart moves on at once in auto mode.
+            self.phase = Phase::WaitingStart;
+            out.events.push(ev(now_s, K::Phase, None, "connected"));
+        } else if timed_out {
+            let missing = self.missing(&ready);
+            out.events.push(ev(
+                now_s,
+                K::Aborted,
+                None,
+                format!(
+                    "only {} of {expected} vehicles ready after {:.0} s (quorum {quorum}); missing: {missing}",
+                    ready.len(),
+                    self.cfg.mission.connect_timeout_s
+                ),
+            ));
+            self.phase = Phase::Aborted;
+        } else if !self.missing_reported && now_s - since_s > self.cfg.mission.connect_timeout_s / 2.0 {
+            self.missing_reported = true;
+            out.events.push(ev(
+                now_s,
+                K::Waiting,
+                None,
+                format!("still waiting for {}", self.missing(&ready)),
+            ));
+        }
+    }
+
+    /// Waiting for start: on `start` (or at once in auto mode) the
+    /// pre-flight check, the launch schedule, and taking off.
+    fn advance_waiting_start(&mut self, now_s: f64, out: &mut TickOutput) {
+        if self.start_mode == StartMode::Auto || self.start_requested {
+            if !self.preflight_all(now_s, out) {
+                self.phase = Phase::Aborted;
+                return;
+            }
+            self.schedule_launches(now_s);
+            self.phase = Phase::TakingOff { since_s: now_s };
+            out.events.push(ev(now_s, K::Phase, None, "taking off"));
+        }
+    }
+
+    /// Taking off: once no launch is pending (or at the timeout) the groups
+    /// form and the swarm flies, or the mission aborts below the quorum.
+    fn advance_taking_off(&mut self, since_s: f64, now_s: f64, out: &mut TickOutput) {
+        let pending =
+            self.vehicles.values().any(|v| matches!(v.role, Role::Launching { .. } | Role::LaunchAt { .. }));
+        let timed_out = now_s - since_s > self.cfg.mission.takeoff_timeout_s;
+        if !pending || timed_out {
+            let ready: Vec<u8> =
+                self.vehicles.values().filter(|v| v.role == Role::Ready).map(|v| v.sysid).collect();
+            if ready.len() < self.cfg.quorum().min(self.vehicles.values().filter(|v| !v.late).count()) {
+                out.events.push(ev(
+                    now_s,
+                    K::Aborted,
+                    None,
+                    format!("only {} vehicles airborne, below the quorum {}", ready.len(), self.cfg.quorum()),
+                ));
+                for v in self.vehicles.values_mut() {
+                    if v.role == Role::Ready {
+                        v.role = Role::Hold { pos: v.pos().unwrap_or_default() };
+                    }
                 }
-                if v.join_group.is_some() && v.role == Role::Idle && v.lifecycle() == Lifecycle::Ready {
-                    // A late vehicle is checked like the others before it is armed.
-                    let origin_configured = self.cfg.mission.origin.is_some();
-                    if let Some(frame) = &self.frame {
-                        if let Err(why) = preflight(v, frame, origin_configured, &self.envelope) {
-                            refuse(v, why, now_s, out);
-                            continue;
-                        }
-                    }
-                    let alt_m = self.cruise.get(&v.group).copied().unwrap_or(10.0);
-                    if !launch(v, vehicles, now_s, alt_m, true, out) {
-                        v.join_group = None;
+                self.phase = Phase::Aborted;
+                return;
+            }
+            self.form_groups(now_s, out);
+            self.phase = Phase::Flying;
+            out.events.push(ev(now_s, K::Phase, None, "flying"));
+        }
+    }
+
+    /// Flying: every group arrived starts the end action.
+    fn advance_flying(&mut self, now_s: f64, out: &mut TickOutput) {
+        let any_active = self.vehicles.values().any(|v| v.role == Role::Swarm);
+        if any_active && self.swarm.all_arrived() {
+            out.events.push(ev(now_s, K::Arrived, None, "every group has arrived"));
+            self.begin_end_action(now_s);
+            self.phase = Phase::Ending;
+        }
+    }
+
+    /// Ending: done once no vehicle is still climbing for RTL or descending.
+    fn advance_ending(&mut self, now_s: f64, out: &mut TickOutput) {
+        let busy = self.vehicles.values().any(|v| {
+            matches!(v.role, Role::RtlClimb { .. })
+                || matches!(v.role, Role::Descending { .. }) && v.lifecycle() != Lifecycle::Landed
+        });
+        if !busy {
+            self.phase = Phase::Done;
+            out.events.push(ev(now_s, K::Phase, None, "mission done"));
+        }
+    }
+
+    /// Late or rejoining vehicles: launched when ready (after the pre-flight
+    /// check), a recovered one with a join pending under its next generation.
+    fn launch_joining(&mut self, vehicles: &mut dyn Vehicles, now_s: f64, out: &mut TickOutput) {
+        let flying = self.phase == Phase::Flying;
+        for v in self.vehicles.values_mut() {
+            if v.late && v.role == Role::Idle && v.lifecycle() == Lifecycle::Ready && flying {
+                v.join_group = Some(self.group_map.get(&v.group).copied());
+            }
+            if v.join_group.is_some() && v.role == Role::Idle && v.lifecycle() == Lifecycle::Ready {
+                // A late vehicle is checked like the others before it is armed.
+                let origin_configured = self.cfg.mission.origin.is_some();
+                if let Some(frame) = &self.frame {
+                    if let Err(why) = preflight(v, frame, origin_configured, &self.envelope) {
+                        refuse(v, why, now_s, out);
+                        continue;
                     }
                 }
-                if v.role == Role::Recovered {
-                    if let Some(g) = v.join_group {
-                        vehicles.rejoin(v.sysid);
-                        v.id = v.id.next_generation();
-                        let generation = v.id.generation;
-                        out.events.push(ev(
-                            now_s,
-                            K::Rejoin,
-                            Some(v.sysid),
-                            format!("rejoining the swarm under controller generation {generation}"),
-                        ));
-                        out.record_events.push(Event::Other {
-                            name: "rejoin".into(),
-                            data: serde_json::json!({"uav": v.sysid, "generation": generation}),
-                        });
-                        v.role = Role::Ready;
-                        v.join_group = Some(g);
-                    }
+                let alt_m = self.cruise.get(&v.group).copied().unwrap_or(10.0);
+                if !launch(v, vehicles, now_s, alt_m, true, out) {
+                    v.join_group = None;
                 }
             }
-            // Hand airborne vehicles with a pending join to the swarm.
-            let ids: Vec<u8> = self
-                .vehicles
-                .values()
-                .filter(|v| v.role == Role::Ready && v.join_group.is_some() && !v.stale)
-                .map(|v| v.sysid)
-                .collect();
-            for id in ids {
-                let Some(v) = self.vehicles.get_mut(&id) else { continue };
-                let uav = v.uav();
-                // No group named: the nearest core (a fresh controller id has
-                // no position in the controller yet to pick one itself).
-                let g = v.join_group.take().flatten().or_else(|| {
-                    let p = v.pos()?.xy();
-                    self.swarm
-                        .snapshot()
-                        .groups
-                        .iter()
-                        .min_by(|a, b| (a.core - p).norm().total_cmp(&(b.core - p).norm()))
-                        .map(|g| g.id)
-                });
-                self.swarm.register(uav);
-                match self.swarm.join(uav, g) {
-                    Ok(gid) => {
-                        v.role = Role::Swarm;
-                        v.operator_hold = false;
-                        out.events.push(ev(now_s, K::Join, Some(id), format!("joined group {gid}")));
-                        out.record_events.push(Event::Join { uav: id.into(), group: gid });
-                        if self.phase != Phase::Flying {
-                            self.phase = Phase::Flying;
-                        }
-                    }
-                    Err(e) => out.events.push(ev(now_s, K::JoinFailed, Some(id), e.to_string())),
+            if v.role == Role::Recovered {
+                if let Some(g) = v.join_group {
+                    vehicles.rejoin(v.sysid);
+                    v.id = v.id.next_generation();
+                    let generation = v.id.generation;
+                    out.events.push(ev(
+                        now_s,
+                        K::Rejoin,
+                        Some(v.sysid),
+                        format!("rejoining the swarm under controller generation {generation}"),
+                    ));
+                    out.record_events.push(Event::Other {
+                        name: "rejoin".into(),
+                        data: serde_json::json!({"uav": v.sysid, "generation": generation}),
+                    });
+                    v.role = Role::Ready;
+                    v.join_group = Some(g);
                 }
+            }
+        }
+    }
+
+    /// Hands airborne vehicles with a pending join to the swarm.
+    fn hand_joins_to_swarm(&mut self, now_s: f64, out: &mut TickOutput) {
+        let ids: Vec<u8> = self
+            .vehicles
+            .values()
+            .filter(|v| v.role == Role::Ready && v.join_group.is_some() && !v.stale)
+            .map(|v| v.sysid)
+            .collect();
+        for id in ids {
+            let Some(v) = self.vehicles.get_mut(&id) else { continue };
+            let uav = v.uav();
+            // No group named: the nearest core (a fresh controller id has
+            // no position in the controller yet to pick one itself).
+            let g = v.join_group.take().flatten().or_else(|| {
+                let p = v.pos()?.xy();
+                self.swarm
+                    .snapshot()
+                    .groups
+                    .iter()
+                    .min_by(|a, b| (a.core - p).norm().total_cmp(&(b.core - p).norm()))
+                    .map(|g| g.id)
+            });
+            self.swarm.register(uav);
+            match self.swarm.join(uav, g) {
+                Ok(gid) => {
+                    v.role = Role::Swarm;
+                    v.operator_hold = false;
+                    out.events.push(ev(now_s, K::Join, Some(id), format!("joined group {gid}")));
+                    out.record_events.push(Event::Join { uav: id.into(), group: gid });
+                    if self.phase != Phase::Flying {
+                        self.phase = Phase::Flying;
+                    }
+                }
+                Err(e) => out.events.push(ev(now_s, K::JoinFailed, Some(id), e.to_string())),
             }
         }
     }
@@ -1279,7 +1306,6 @@ impl Mission {
 
     fn apply_command(
         &mut self,
-        vehicles: &mut dyn Vehicles,
         cmd: &Command,
         now_s: f64,
         out: &mut TickOutput,
@@ -1293,92 +1319,9 @@ impl Mission {
                 }
                 p => Err(CommandError::conflict(format!("the mission has already started ({})", p.name()))),
             },
-            Command::Dispatch { uavs, target } => {
-                let t = self.check_target(*target)?;
-                let ids = self.select(&Selection { uavs: uavs.clone() })?;
-                self.require_flying()?;
-                let mut uav_ids = Vec::new();
-                for id in &ids {
-                    let v = &self.vehicles[id];
-                    if !matches!(
-                        v.role,
-                        Role::Swarm | Role::Hold { .. } | Role::Released { .. } | Role::Ready
-                    ) {
-                        return Err(CommandError::conflict(format!("UAV {id} is not flying under control")));
-                    }
-                    uav_ids.push(v.uav());
-                }
-                let gid = self.swarm.dispatch(&uav_ids, t).map_err(swarm_err)?;
-                for id in &ids {
-                    if let Some(v) = self.vehicles.get_mut(id) {
-                        v.role = Role::Swarm;
-                        v.operator_hold = false;
-                    }
-                }
-                if self.phase != Phase::Flying {
-                    self.phase = Phase::Flying;
-                }
-                let uavs = ids.iter().map(|&id| UavId::from(id)).collect();
-                out.record_events.push(Event::Dispatch { uavs, group: gid, target: t });
-                Ok(json!({"group": gid, "uavs": ids, "target": target}))
-            }
-            Command::SetTarget { group, target } => {
-                let t = self.check_target(*target)?;
-                if !self.swarm.group_ids().contains(group) {
-                    return Err(CommandError::unknown(format!("unknown group {group}")));
-                }
-                self.swarm.set_target(*group, t).map_err(swarm_err)?;
-                out.record_events.push(Event::SetTarget { group: *group, target: t });
-                for v in self.vehicles.values_mut() {
-                    if self.swarm.group_of(v.uav()) == Some(*group)
-                        && matches!(v.role, Role::Hold { .. })
-                        && !v.operator_hold
-                    {
-                        v.role = Role::Swarm;
-                    }
-                }
-                self.phase = Phase::Flying;
-                Ok(json!({"group": group, "target": target}))
-            }
-            Command::Join { uavs, group } => {
-                let ids = self.select(&Selection { uavs: uavs.clone() })?;
-                self.require_flying()?;
-                if let Some(g) = group {
-                    if !self.swarm.group_ids().contains(g) {
-                        return Err(CommandError::unknown(format!("unknown group {g}")));
-                    }
-                }
-                for id in &ids {
-                    let v = self
-                        .vehicles
-                        .get_mut(id)
-                        .ok_or_else(|| CommandError::unknown(format!("unknown UAV {id}")))?;
-                    match v.role {
-                        Role::Swarm => {}
-                        Role::Idle if v.lifecycle() == Lifecycle::Ready => v.join_group = Some(*group),
-                        Role::Idle => {
-                            return Err(CommandError::conflict(format!(
-                                "UAV {id} is not ready to take off ({})",
-                                lifecycle_name(v.lifecycle())
-                            )))
-                        }
-                        Role::Recovered => v.join_group = Some(*group),
-                        Role::Refused => {
-                            return Err(CommandError::conflict(format!(
-                                "UAV {id} failed its pre-flight check: {}",
-                                v.refused.as_deref().unwrap_or("refused")
-                            )))
-                        }
-                        Role::Ready | Role::Hold { .. } | Role::Released { .. } => {
-                            v.role = Role::Ready;
-                            v.operator_hold = false;
-                            v.join_group = Some(*group);
-                        }
-                        _ => return Err(CommandError::conflict(format!("UAV {id} cannot join now"))),
-                    }
-                }
-                Ok(json!({"uavs": ids, "group": group}))
-            }
+            Command::Dispatch { uavs, target } => self.dispatch(uavs, *target, out),
+            Command::SetTarget { group, target } => self.set_target(*group, *target, out),
+            Command::Join { uavs, group } => self.join(uavs, *group),
             Command::Release(sel) => {
                 let ids = self.select(sel)?;
                 for id in &ids {
@@ -1406,49 +1349,165 @@ impl Mission {
                 out.record_events.push(Event::Other { name: "hold".into(), data: json!({"uavs": ids}) });
                 Ok(json!({"holding": ids}))
             }
-            Command::Resume(sel) => {
-                let ids = self.select(sel)?;
-                for id in &ids {
-                    let Some(v) = self.vehicles.get_mut(id) else { continue };
-                    if matches!(v.role, Role::Hold { .. }) && !v.stale {
-                        v.operator_hold = false;
-                        v.role =
-                            if self.swarm.group_of(v.uav()).is_some() { Role::Swarm } else { Role::Ready };
-                    }
-                }
-                if self.phase == Phase::Done || self.phase == Phase::Ending {
-                    self.phase = Phase::Flying;
-                }
-                out.record_events.push(Event::Other { name: "resume".into(), data: json!({"uavs": ids}) });
-                Ok(json!({"resumed": ids}))
+            Command::Resume(sel) => self.resume(sel, out),
+            Command::Land(sel) => self.descend(sel, false, now_s, out),
+            Command::Rtl(sel) => self.descend(sel, true, now_s, out),
+        }
+    }
+
+    /// `dispatch`: the named vehicles, flying under control, leave their groups
+    /// for `target` as a new group.
+    fn dispatch(
+        &mut self,
+        uavs: &[u32],
+        target: [f64; 2],
+        out: &mut TickOutput,
+    ) -> Result<serde_json::Value, CommandError> {
+        use serde_json::json;
+        let t = self.check_target(target)?;
+        let ids = self.select(&Selection { uavs: uavs.to_vec() })?;
+        self.require_flying()?;
+        let mut uav_ids = Vec::new();
+        for id in &ids {
+            let v = &self.vehicles[id];
+            if !matches!(v.role, Role::Swarm | Role::Hold { .. } | Role::Released { .. } | Role::Ready) {
+                return Err(CommandError::conflict(format!("UAV {id} is not flying under control")));
             }
-            Command::Land(sel) | Command::Rtl(sel) => {
-                let rtl = matches!(cmd, Command::Rtl(_));
-                let ids = self.select(sel)?;
-                let stagger = self.cfg.mission.takeoff_stagger_s.max(0.5);
-                for (k, id) in ids.iter().enumerate() {
-                    let Some(v) = self.vehicles.get_mut(id) else { continue };
-                    if !v.controlled_airborne() {
-                        continue;
-                    }
-                    let _ = self.swarm.release(v.uav());
-                    let pos = v.pos().unwrap_or_default();
-                    v.role = if rtl {
-                        Role::RtlClimb {
-                            pos: Vec3::new(pos.x, pos.y, pos.z - k as f64 * self.cfg.mission.rtl_stagger_m),
-                        }
-                    } else {
-                        Role::Descending { rtl: false, t_s: now_s + k as f64 * stagger, sent: false }
-                    };
-                }
-                let _ = vehicles;
-                out.record_events.push(Event::Other {
-                    name: if rtl { "rtl" } else { "land" }.into(),
-                    data: json!({"uavs": ids}),
-                });
-                Ok(json!({ if rtl { "rtl" } else { "landing" }: ids }))
+            uav_ids.push(v.uav());
+        }
+        let gid = self.swarm.dispatch(&uav_ids, t).map_err(swarm_err)?;
+        for id in &ids {
+            if let Some(v) = self.vehicles.get_mut(id) {
+                v.role = Role::Swarm;
+                v.operator_hold = false;
             }
         }
+        if self.phase != Phase::Flying {
+            self.phase = Phase::Flying;
+        }
+        let uavs = ids.iter().map(|&id| UavId::from(id)).collect();
+        out.record_events.push(Event::Dispatch { uavs, group: gid, target: t });
+        Ok(json!({"group": gid, "uavs": ids, "target": target}))
+    }
+
+    /// `target`: a group's new target; its members held by the safety logic
+    /// (not by the operator) fly on.
+    fn set_target(
+        &mut self,
+        group: GroupId,
+        target: [f64; 2],
+        out: &mut TickOutput,
+    ) -> Result<serde_json::Value, CommandError> {
+        use serde_json::json;
+        let t = self.check_target(target)?;
+        if !self.swarm.group_ids().contains(&group) {
+            return Err(CommandError::unknown(format!("unknown group {group}")));
+        }
+        self.swarm.set_target(group, t).map_err(swarm_err)?;
+        out.record_events.push(Event::SetTarget { group, target: t });
+        for v in self.vehicles.values_mut() {
+            if self.swarm.group_of(v.uav()) == Some(group)
+                && matches!(v.role, Role::Hold { .. })
+                && !v.operator_hold
+            {
+                v.role = Role::Swarm;
+            }
+        }
+        self.phase = Phase::Flying;
+        Ok(json!({"group": group, "target": target}))
+    }
+
+    /// `join`: the named vehicles (re)join `group` (nearest when `None`):
+    /// airborne ones at once, ready or recovered ones after their launch.
+    fn join(&mut self, uavs: &[u32], group: Option<GroupId>) -> Result<serde_json::Value, CommandError> {
+        use serde_json::json;
+        let ids = self.select(&Selection { uavs: uavs.to_vec() })?;
+        self.require_flying()?;
+        if let Some(g) = group {
+            if !self.swarm.group_ids().contains(&g) {
+                return Err(CommandError::unknown(format!("unknown group {g}")));
+            }
+        }
+        for id in &ids {
+            let v = self
+                .vehicles
+                .get_mut(id)
+                .ok_or_else(|| CommandError::unknown(format!("unknown UAV {id}")))?;
+            match v.role {
+                Role::Swarm => {}
+                Role::Idle if v.lifecycle() == Lifecycle::Ready => v.join_group = Some(group),
+                Role::Idle => {
+                    return Err(CommandError::conflict(format!(
+                        "UAV {id} is not ready to take off ({})",
+                        lifecycle_name(v.lifecycle())
+                    )))
+                }
+                Role::Recovered => v.join_group = Some(group),
+                Role::Refused => {
+                    return Err(CommandError::conflict(format!(
+                        "UAV {id} failed its pre-flight check: {}",
+                        v.refused.as_deref().unwrap_or("refused")
+                    )))
+                }
+                Role::Ready | Role::Hold { .. } | Role::Released { .. } => {
+                    v.role = Role::Ready;
+                    v.operator_hold = false;
+                    v.join_group = Some(group);
+                }
+                _ => return Err(CommandError::conflict(format!("UAV {id} cannot join now"))),
+            }
+        }
+        Ok(json!({"uavs": ids, "group": group}))
+    }
+
+    /// `resume`: vehicles the operator held fly on (in the swarm if they are in a group).
+    fn resume(&mut self, sel: &Selection, out: &mut TickOutput) -> Result<serde_json::Value, CommandError> {
+        use serde_json::json;
+        let ids = self.select(sel)?;
+        for id in &ids {
+            let Some(v) = self.vehicles.get_mut(id) else { continue };
+            if matches!(v.role, Role::Hold { .. }) && !v.stale {
+                v.operator_hold = false;
+                v.role = if self.swarm.group_of(v.uav()).is_some() { Role::Swarm } else { Role::Ready };
+            }
+        }
+        if self.phase == Phase::Done || self.phase == Phase::Ending {
+            self.phase = Phase::Flying;
+        }
+        out.record_events.push(Event::Other { name: "resume".into(), data: json!({"uavs": ids}) });
+        Ok(json!({"resumed": ids}))
+    }
+
+    /// `land` / `rtl` (`rtl`): staggered, the selected vehicles leave the swarm;
+    /// RTL climbs to a staggered altitude first.
+    fn descend(
+        &mut self,
+        sel: &Selection,
+        rtl: bool,
+        now_s: f64,
+        out: &mut TickOutput,
+    ) -> Result<serde_json::Value, CommandError> {
+        use serde_json::json;
+        let ids = self.select(sel)?;
+        let stagger = self.cfg.mission.takeoff_stagger_s.max(0.5);
+        for (k, id) in ids.iter().enumerate() {
+            let Some(v) = self.vehicles.get_mut(id) else { continue };
+            if !v.controlled_airborne() {
+                continue;
+            }
+            let _ = self.swarm.release(v.uav());
+            let pos = v.pos().unwrap_or_default();
+            v.role = if rtl {
+                Role::RtlClimb {
+                    pos: Vec3::new(pos.x, pos.y, pos.z - k as f64 * self.cfg.mission.rtl_stagger_m),
+                }
+            } else {
+                Role::Descending { rtl: false, t_s: now_s + k as f64 * stagger, sent: false }
+            };
+        }
+        out.record_events
+            .push(Event::Other { name: if rtl { "rtl" } else { "land" }.into(), data: json!({"uavs": ids}) });
+        Ok(json!({ if rtl { "rtl" } else { "landing" }: ids }))
     }
 
     /// The per-tick flight: launches due, the controller, the envelope, the
