@@ -19,13 +19,13 @@ fn duplicate_sysid_is_refused_naming_file_key_line_and_sysid() {
     );
     let e = MissionConfig::parse(&text, Path::new("fleet.toml")).unwrap_err().to_string();
     assert!(e.starts_with("fleet.toml:13:"), "{e}");
-    assert!(e.contains("vehicles[1].sysid") && e.contains("duplicate sysid 7"), "{e}");
+    assert!(e.contains("uav[1].sysid") && e.contains("duplicate sysid 7"), "{e}");
 }
 
 #[test]
 fn bad_keys_and_values_are_refused_with_their_line() {
     let cases = [
-        ("[[vehicles]]\nsysid = 1\nendpoint = \"tcp:127.0.0.1:5760\"\n", "vehicles[0].endpoint", 10),
+        ("[[vehicles]]\nsysid = 1\nendpoint = \"tcp:127.0.0.1:5760\"\n", "uav[0].endpoint", 10),
         ("[[vehicles]]\nsysid = 1\nendpoint = \"udpin:127.0.0.1:14550\"\nspeed = 3\n", "speed", 11),
         ("[[vehicles]]\nsysid = 1\nendpoint = \"udpout:127.0.0.1:0\"\n", "cannot send", 10),
     ];
@@ -36,7 +36,7 @@ fn bad_keys_and_values_are_refused_with_their_line() {
     let far = mission("[[vehicles]]\nsysid = 1\nendpoint = \"udpin:127.0.0.1:14550\"\n")
         + "\n[safety]\ngeofence = [[0.0, 0.0], [0.0, 20.0], [20.0, 20.0], [20.0, 0.0]]\n";
     let e = MissionConfig::parse(&far, Path::new("m.toml")).unwrap_err().to_string();
-    assert!(e.contains("groups[0].target") && e.contains("outside the geofence"), "{e}");
+    assert!(e.contains("group[0].target") && e.contains("outside the geofence"), "{e}");
     let rate = mission("[[vehicles]]\nsysid = 1\nendpoint = \"udpin:127.0.0.1:14550\"\n")
         .replace("name = \"cfg\"", "rate_hz = 80.0");
     let e = MissionConfig::parse(&rate, Path::new("m.toml")).unwrap_err().to_string();
@@ -65,7 +65,7 @@ async fn unbindable_udpin_port_is_refused_naming_vehicle_and_port() {
     ))
     .replace("14999", &std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port().to_string());
     let e = start_error(&text).await;
-    assert!(e.contains("vehicles[1].endpoint") && e.contains(&format!("udpin:127.0.0.1:{port}")), "{e}");
+    assert!(e.contains("uav[1].endpoint") && e.contains(&format!("udpin:127.0.0.1:{port}")), "{e}");
     assert!(e.contains("cannot bind"), "{e}");
 }
 
@@ -75,7 +75,7 @@ async fn unreachable_udpout_port_is_refused_naming_vehicle_and_port() {
     let port = std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let text = mission(&format!("[[vehicles]]\nsysid = 3\nendpoint = \"udpout:127.0.0.1:{port}\"\n"));
     let e = start_error(&text).await;
-    assert!(e.contains("vehicles[0].endpoint") && e.contains(&format!("127.0.0.1:{port}")), "{e}");
+    assert!(e.contains("uav[0].endpoint") && e.contains(&format!("127.0.0.1:{port}")), "{e}");
     assert!(e.contains("unreachable"), "{e}");
 }
 

@@ -47,6 +47,20 @@ fn a_good_scenario_parses_and_arrives() {
 }
 
 #[test]
+fn the_mission_files_spellings_are_aliases_and_errors_find_their_lines() {
+    let chosen = parse(&GOOD.replace("alt_m", "cruise_alt_m")).expect("the chosen spelling");
+    let alias = GOOD.replace("[[uav]]", "[[vehicles]]").replace("[[group]]", "[[groups]]");
+    let alias = parse(&alias).expect("the aliases");
+    assert_eq!((&chosen.uavs, &chosen.groups), (&alias.uavs, &alias.groups));
+    assert_eq!(chosen.groups[0].alt_m, Some(10.0));
+    let bad = GOOD.replace("[[group]]", "[[groups]]").replace("alt_m = 10.0", "alt_m = -1.0");
+    let msg = parse(&bad).expect_err("negative altitude").to_string();
+    assert!(msg.starts_with("bad.toml:17:") && msg.contains("group[0].cruise_alt_m"), "{msg}");
+    let both = format!("{GOOD}\n[[vehicles]]\nid = 3\nstart = [6.0, 0.0]\n");
+    assert!(parse(&both).is_err(), "[[uav]] and [[vehicles]] in one file");
+}
+
+#[test]
 fn an_unknown_key_names_file_key_and_line() {
     let text = GOOD.replace("duration_s = 60.0", "duration_s = 60.0\nstep_size = 0.1");
     let e = parse(&text).expect_err("unknown key");

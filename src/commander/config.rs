@@ -6,6 +6,11 @@
 //! and the line, because an operator at a field edits this file under time
 //! pressure and must be told exactly what to fix.
 //!
+//! Table names are spelled as in scenario files: `[[uav]]` (sysid,
+//! endpoint, ...) and `[[group]]` (id, target, `cruise_alt_m`, uavs);
+//! `[[vehicles]]`, `[[groups]]` and `alt_m` are accepted as aliases (see
+//! docs/CONFIG.md).
+//!
 //! Before arming, every vehicle passes a pre-flight check (see
 //! `commander::mission`): its position in the mission frame inside
 //! `[safety] geofence` (the polygon itself; `geofence_margin_m` applies to
@@ -185,7 +190,7 @@ impl Default for ApiSection {
     }
 }
 
-/// One `[[vehicles]]` entry.
+/// One `[[uav]]` entry (also spelled `[[vehicles]]`).
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct VehicleSection {
@@ -193,7 +198,7 @@ pub struct VehicleSection {
     pub sysid: Spanned<u8>,
     /// `udpin:ADDR:PORT` or `udpout:ADDR:PORT`.
     pub endpoint: Spanned<String>,
-    /// Which group it flies in (by `[[groups]]` `id`; or list it in the
+    /// Which group it flies in (by `[[group]]` `id`; or list it in the
     /// group's `uavs`; default: the first group).
     #[serde(default)]
     pub group: Option<u32>,
@@ -206,7 +211,7 @@ pub struct VehicleSection {
     pub late: bool,
 }
 
-/// One `[[groups]]` entry.
+/// One `[[group]]` entry (also spelled `[[groups]]`).
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GroupSection {
@@ -214,11 +219,11 @@ pub struct GroupSection {
     pub id: u32,
     /// Target, `[north, east]` mission-frame metres.
     pub target: Spanned<[f64; 2]>,
-    /// Its members' sysids (alternative to `group` in `[[vehicles]]`).
+    /// Its members' sysids (alternative to `group` in `[[uav]]`).
     #[serde(default)]
     pub uavs: Vec<u8>,
-    /// Altitude the group flies at, metres up.
-    #[serde(default = "default_cruise_alt")]
+    /// Altitude the group flies at, metres up (`alt_m` is accepted too).
+    #[serde(default = "default_cruise_alt", alias = "alt_m")]
     pub cruise_alt_m: f64,
 }
 
@@ -242,9 +247,11 @@ struct RawConfig {
     world: Option<MapConfig>,
     #[serde(default)]
     controller: Option<ControllerParams>,
-    #[serde(default)]
+    /// `[[uav]]` (`[[vehicles]]` is accepted too).
+    #[serde(default, rename = "uav", alias = "vehicles")]
     vehicles: Vec<VehicleSection>,
-    #[serde(default)]
+    /// `[[group]]` (`[[groups]]` is accepted too).
+    #[serde(default, rename = "group", alias = "groups")]
     groups: Vec<GroupSection>,
 }
 
@@ -291,9 +298,9 @@ pub struct MissionConfig {
     pub world: MapConfig,
     /// `[controller]`: the controller's gains and limits.
     pub controller: ControllerParams,
-    /// `[[vehicles]]`.
+    /// `[[uav]]`.
     pub vehicles: Vec<VehicleConfig>,
-    /// `[[groups]]`.
+    /// `[[group]]`.
     pub groups: Vec<GroupConfig>,
 }
 
@@ -307,163 +314,15 @@ impl MissionConfig {
     /// Parses and validates mission-file text; `path` names it in errors.
     pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
         let raw: RawConfig = toml::from_str(text).map_err(|e| ConfigError::from_toml(path, text, &e))?;
-        let invalid = |span: Option<std::ops::Range<usize>>, key: String, reason: String| {
-            ConfigError::invalid_at(path, span.map_or(0, |s| line_col(text, s.start).0), key, reason)
-        };
-        let m = &raw.mission;
-        if !(1.0..=50.0).contains(&m.rate_hz) {
-            return Err(invalid(
-                None,
-                "mission.rate_hz".into(),
-                format!("{} Hz is outside 1-50 Hz", m.rate_hz),
-            ));
-        }
-        if let Some(o) = &m.origin {
-            if !o.geodetic().is_valid() {
-                return Err(invalid(None, "mission.origin".into(), "not a valid latitude/longitude".into()));
-            }
-        }
-        let s = &raw.safety;
-        if s.alt_floor_m >= s.alt_ceiling_m {
-            return Err(invalid(
-                None,
-                "safety.alt_floor_m".into(),
-                format!("floor {} m is not below ceiling {} m", s.alt_floor_m, s.alt_ceiling_m),
-            ));
-        }
-        for (k, v) in [
-            ("safety.speed_cap_mps", s.speed_cap_mps),
-            ("safety.link_timeout_s", s.link_timeout_s),
-            ("safety.stale_telemetry_s", s.stale_telemetry_s),
-            ("safety.climb_cap_mps", s.climb_cap_mps),
-            ("safety.max_origin_distance_m", s.max_origin_distance_m),
-        ] {
-            if !(v > 0.0 && v.is_finite()) {
-                return Err(invalid(None, k.into(), format!("{v} must be a positive number")));
-            }
-        }
-        if !s.geofence.is_empty() && s.geofence.len() < 3 {
-            return Err(invalid(None, "safety.geofence".into(), "a polygon needs at least 3 points".into()));
-        }
-        let envelope = super::safety::SafetyEnvelope::new(s.clone());
+        let at = Locator { path, text };
+        check_mission(&raw.mission, &at)?;
+        check_safety(&raw.safety, &at)?;
         if raw.vehicles.is_empty() {
-            return Err(invalid(None, "vehicles".into(), "no [[vehicles]] in the mission".into()));
+            return Err(at.invalid(None, "uav", "no [[uav]] in the mission"));
         }
-        let mut groups = Vec::new();
-        for (i, g) in raw.groups.iter().enumerate() {
-            if groups.iter().any(|x: &GroupConfig| x.id == g.id) {
-                return Err(invalid(
-                    Some(g.target.span()),
-                    format!("groups[{i}].id"),
-                    format!("group {} twice", g.id),
-                ));
-            }
-            let t = Vec2::new(g.target.get_ref()[0], g.target.get_ref()[1]);
-            if !envelope.contains(t) {
-                return Err(invalid(
-                    Some(g.target.span()),
-                    format!("groups[{i}].target"),
-                    format!("target [{}, {}] is outside the geofence (less its margin)", t.x, t.y),
-                ));
-            }
-            if !(g.cruise_alt_m >= s.alt_floor_m && g.cruise_alt_m <= s.alt_ceiling_m) {
-                return Err(invalid(
-                    Some(g.target.span()),
-                    format!("groups[{i}].cruise_alt_m"),
-                    format!(
-                        "{} m is outside the altitude floor/ceiling {}-{} m",
-                        g.cruise_alt_m, s.alt_floor_m, s.alt_ceiling_m
-                    ),
-                ));
-            }
-            groups.push(GroupConfig { id: g.id, target: t, cruise_alt_m: g.cruise_alt_m });
-        }
-        if groups.is_empty() {
-            return Err(invalid(None, "groups".into(), "no [[groups]] in the mission".into()));
-        }
-        let mut vehicles: Vec<VehicleConfig> = Vec::new();
-        for (i, v) in raw.vehicles.iter().enumerate() {
-            let sysid = *v.sysid.get_ref();
-            if sysid == 0 || sysid == m.gcs_sysid {
-                return Err(invalid(
-                    Some(v.sysid.span()),
-                    format!("vehicles[{i}].sysid"),
-                    format!("sysid {sysid} is reserved (0, or our own GCS sysid {})", m.gcs_sysid),
-                ));
-            }
-            if let Some(j) = vehicles.iter().position(|x| x.sysid == sysid) {
-                return Err(invalid(
-                    Some(v.sysid.span()),
-                    format!("vehicles[{i}].sysid"),
-                    format!("duplicate sysid {sysid}: vehicles[{j}] has it too (one network, one sysid per vehicle)"),
-                ));
-            }
-            let endpoint: Endpoint = v.endpoint.get_ref().parse().map_err(|e: crate::link::LinkError| {
-                invalid(Some(v.endpoint.span()), format!("vehicles[{i}].endpoint"), e.to_string())
-            })?;
-            let listed = raw.groups.iter().find(|g| g.uavs.contains(&sysid)).map(|g| g.id);
-            let group = match (v.group, listed) {
-                (Some(a), Some(b)) if a != b => {
-                    return Err(invalid(
-                        Some(v.sysid.span()),
-                        format!("vehicles[{i}].group"),
-                        format!("sysid {sysid} is in group {a} here but listed in group {b}'s uavs"),
-                    ))
-                }
-                (Some(a), _) => a,
-                (None, Some(b)) => b,
-                (None, None) => groups[0].id,
-            };
-            if !groups.iter().any(|g| g.id == group) {
-                return Err(invalid(
-                    Some(v.sysid.span()),
-                    format!("vehicles[{i}].group"),
-                    format!("no group {group} in [[groups]]"),
-                ));
-            }
-            if let Some(a) = v.autopilot.as_deref() {
-                if a != "ardupilot" && a != "px4" {
-                    return Err(invalid(
-                        Some(v.sysid.span()),
-                        format!("vehicles[{i}].autopilot"),
-                        format!("`{a}`: expected ardupilot or px4"),
-                    ));
-                }
-            }
-            vehicles.push(VehicleConfig {
-                sysid,
-                endpoint,
-                group,
-                late: v.late,
-                autopilot: v.autopilot.clone(),
-            });
-        }
-        for (i, g) in raw.groups.iter().enumerate() {
-            if let Some(u) = g.uavs.iter().find(|u| !vehicles.iter().any(|v| v.sysid == **u)) {
-                return Err(invalid(
-                    Some(g.target.span()),
-                    format!("groups[{i}].uavs"),
-                    format!("sysid {u} is not in [[vehicles]]"),
-                ));
-            }
-        }
-        let on_time = vehicles.iter().filter(|v| !v.late).count();
-        if let Some(q) = m.quorum {
-            if q == 0 || q > on_time {
-                return Err(invalid(
-                    None,
-                    "mission.quorum".into(),
-                    format!("quorum {q} must be 1..={on_time} (the vehicles not marked late)"),
-                ));
-            }
-        }
-        if !raw.api.bind.ip().is_loopback() && raw.api.token.as_deref().is_none_or(str::is_empty) {
-            return Err(invalid(
-                None,
-                "api.token".into(),
-                format!("the API binds to non-loopback {} and needs a token", raw.api.bind),
-            ));
-        }
+        let groups = parse_groups(&raw, &at)?;
+        let vehicles = parse_vehicles(&raw, &groups, &at)?;
+        check_quorum_and_api(&raw, &vehicles, &at)?;
         let controller = raw.controller.unwrap_or_default();
         let mut cfg = Self {
             path: path.to_path_buf(),
@@ -511,6 +370,211 @@ impl MissionConfig {
     }
 }
 
+/// Where a mission file's errors point: the file, and its text to turn a
+/// key's byte span into a line.
+struct Locator<'a> {
+    path: &'a Path,
+    text: &'a str,
+}
+
+impl Locator<'_> {
+    /// The error for `key` at `span` (the file's start when unknown).
+    fn invalid(
+        &self,
+        span: Option<std::ops::Range<usize>>,
+        key: impl Into<String>,
+        reason: impl Into<String>,
+    ) -> ConfigError {
+        ConfigError::invalid_at(self.path, span.map_or(0, |s| line_col(self.text, s.start).0), key, reason)
+    }
+}
+
+/// `[mission]`: the control rate and the origin.
+fn check_mission(m: &MissionSection, at: &Locator) -> Result<(), ConfigError> {
+    if !(1.0..=50.0).contains(&m.rate_hz) {
+        return Err(at.invalid(None, "mission.rate_hz", format!("{} Hz is outside 1-50 Hz", m.rate_hz)));
+    }
+    if let Some(o) = &m.origin {
+        if !o.geodetic().is_valid() {
+            return Err(at.invalid(None, "mission.origin", "not a valid latitude/longitude"));
+        }
+    }
+    Ok(())
+}
+
+/// `[safety]`: altitudes, positive limits, the geofence polygon.
+fn check_safety(s: &SafetyConfig, at: &Locator) -> Result<(), ConfigError> {
+    if s.alt_floor_m >= s.alt_ceiling_m {
+        return Err(at.invalid(
+            None,
+            "safety.alt_floor_m",
+            format!("floor {} m is not below ceiling {} m", s.alt_floor_m, s.alt_ceiling_m),
+        ));
+    }
+    for (k, v) in [
+        ("safety.speed_cap_mps", s.speed_cap_mps),
+        ("safety.link_timeout_s", s.link_timeout_s),
+        ("safety.stale_telemetry_s", s.stale_telemetry_s),
+        ("safety.climb_cap_mps", s.climb_cap_mps),
+        ("safety.max_origin_distance_m", s.max_origin_distance_m),
+    ] {
+        if !(v > 0.0 && v.is_finite()) {
+            return Err(at.invalid(None, k, format!("{v} must be a positive number")));
+        }
+    }
+    if !s.geofence.is_empty() && s.geofence.len() < 3 {
+        return Err(at.invalid(None, "safety.geofence", "a polygon needs at least 3 points"));
+    }
+    Ok(())
+}
+
+/// `[[group]]`: unique ids, targets inside the geofence, cruise altitudes
+/// between the floor and the ceiling; at least one group.
+fn parse_groups(raw: &RawConfig, at: &Locator) -> Result<Vec<GroupConfig>, ConfigError> {
+    let s = &raw.safety;
+    let envelope = super::safety::SafetyEnvelope::new(s.clone());
+    let mut groups: Vec<GroupConfig> = Vec::new();
+    for (i, g) in raw.groups.iter().enumerate() {
+        let span = Some(g.target.span());
+        if groups.iter().any(|x| x.id == g.id) {
+            return Err(at.invalid(span, format!("group[{i}].id"), format!("group {} twice", g.id)));
+        }
+        let t = Vec2::new(g.target.get_ref()[0], g.target.get_ref()[1]);
+        if !envelope.contains(t) {
+            return Err(at.invalid(
+                span,
+                format!("group[{i}].target"),
+                format!("target [{}, {}] is outside the geofence (less its margin)", t.x, t.y),
+            ));
+        }
+        if !(g.cruise_alt_m >= s.alt_floor_m && g.cruise_alt_m <= s.alt_ceiling_m) {
+            return Err(at.invalid(
+                span,
+                format!("group[{i}].cruise_alt_m"),
+                format!(
+                    "{} m is outside the altitude floor/ceiling {}-{} m",
+                    g.cruise_alt_m, s.alt_floor_m, s.alt_ceiling_m
+                ),
+            ));
+        }
+        groups.push(GroupConfig { id: g.id, target: t, cruise_alt_m: g.cruise_alt_m });
+    }
+    if groups.is_empty() {
+        return Err(at.invalid(None, "group", "no [[group]] in the mission"));
+    }
+    Ok(groups)
+}
+
+/// `[[uav]]`: each vehicle checked ([`parse_vehicle`]), then every sysid a
+/// group lists must be one of them.
+fn parse_vehicles(
+    raw: &RawConfig,
+    groups: &[GroupConfig],
+    at: &Locator,
+) -> Result<Vec<VehicleConfig>, ConfigError> {
+    let mut vehicles: Vec<VehicleConfig> = Vec::new();
+    for (i, v) in raw.vehicles.iter().enumerate() {
+        let parsed = parse_vehicle(i, v, raw, groups, &vehicles, at)?;
+        vehicles.push(parsed);
+    }
+    for (i, g) in raw.groups.iter().enumerate() {
+        if let Some(u) = g.uavs.iter().find(|u| !vehicles.iter().any(|v| v.sysid == **u)) {
+            return Err(at.invalid(
+                Some(g.target.span()),
+                format!("group[{i}].uavs"),
+                format!("sysid {u} is not in [[uav]]"),
+            ));
+        }
+    }
+    Ok(vehicles)
+}
+
+/// One `[[uav]]` (the `i`th; `before` are the ones already read): a free
+/// sysid, a valid endpoint, one group (its own `group` or a group's `uavs`,
+/// default the first group), a known autopilot.
+fn parse_vehicle(
+    i: usize,
+    v: &VehicleSection,
+    raw: &RawConfig,
+    groups: &[GroupConfig],
+    before: &[VehicleConfig],
+    at: &Locator,
+) -> Result<VehicleConfig, ConfigError> {
+    let sysid = *v.sysid.get_ref();
+    let span = Some(v.sysid.span());
+    let gcs = raw.mission.gcs_sysid;
+    if sysid == 0 || sysid == gcs {
+        return Err(at.invalid(
+            span,
+            format!("uav[{i}].sysid"),
+            format!("sysid {sysid} is reserved (0, or our own GCS sysid {gcs})"),
+        ));
+    }
+    if let Some(j) = before.iter().position(|x| x.sysid == sysid) {
+        return Err(at.invalid(
+            span,
+            format!("uav[{i}].sysid"),
+            format!("duplicate sysid {sysid}: uav[{j}] has it too (one network, one sysid per vehicle)"),
+        ));
+    }
+    let endpoint: Endpoint = v.endpoint.get_ref().parse().map_err(|e: crate::link::LinkError| {
+        at.invalid(Some(v.endpoint.span()), format!("uav[{i}].endpoint"), e.to_string())
+    })?;
+    let listed = raw.groups.iter().find(|g| g.uavs.contains(&sysid)).map(|g| g.id);
+    let group = match (v.group, listed) {
+        (Some(a), Some(b)) if a != b => {
+            return Err(at.invalid(
+                span,
+                format!("uav[{i}].group"),
+                format!("sysid {sysid} is in group {a} here but listed in group {b}'s uavs"),
+            ))
+        }
+        (Some(a), _) => a,
+        (None, Some(b)) => b,
+        (None, None) => groups[0].id,
+    };
+    if !groups.iter().any(|g| g.id == group) {
+        return Err(at.invalid(span, format!("uav[{i}].group"), format!("no group {group} in [[group]]")));
+    }
+    if let Some(a) = v.autopilot.as_deref() {
+        if a != "ardupilot" && a != "px4" {
+            return Err(at.invalid(
+                span,
+                format!("uav[{i}].autopilot"),
+                format!("`{a}`: expected ardupilot or px4"),
+            ));
+        }
+    }
+    Ok(VehicleConfig { sysid, endpoint, group, late: v.late, autopilot: v.autopilot.clone() })
+}
+
+/// `[mission] quorum` within the vehicles not marked late, and a token for
+/// an API bound beyond loopback.
+fn check_quorum_and_api(
+    raw: &RawConfig,
+    vehicles: &[VehicleConfig],
+    at: &Locator,
+) -> Result<(), ConfigError> {
+    let on_time = vehicles.iter().filter(|v| !v.late).count();
+    if let Some(q) = raw.mission.quorum {
+        if q == 0 || q > on_time {
+            return Err(at.invalid(
+                None,
+                "mission.quorum",
+                format!("quorum {q} must be 1..={on_time} (the vehicles not marked late)"),
+            ));
+        }
+    }
+    if !raw.api.bind.ip().is_loopback() && raw.api.token.as_deref().is_none_or(str::is_empty) {
+        return Err(at.invalid(
+            None,
+            "api.token",
+            format!("the API binds to non-loopback {} and needs a token", raw.api.bind),
+        ));
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -541,8 +605,24 @@ endpoint = "udpin:127.0.0.1:14551"
         let text = BASE.replace("sysid = 2", "sysid = 1");
         let e = MissionConfig::parse(&text, Path::new("m.toml")).unwrap_err().to_string();
         assert!(
-            e.contains("m.toml:11") && e.contains("vehicles[1].sysid") && e.contains("duplicate sysid 1"),
+            e.contains("m.toml:11") && e.contains("uav[1].sysid") && e.contains("duplicate sysid 1"),
             "{e}"
+        );
+    }
+
+    #[test]
+    fn uav_and_group_tables_read_as_their_aliases() {
+        let chosen = BASE.replace("[[groups]]", "[[group]]").replace("[[vehicles]]", "[[uav]]");
+        let chosen = chosen.replace("target = [95.0, 97.0]", "target = [95.0, 97.0]\ncruise_alt_m = 12.0");
+        let alias = BASE.replace("target = [95.0, 97.0]", "target = [95.0, 97.0]\nalt_m = 12.0");
+        let a = MissionConfig::parse(&chosen, Path::new("m.toml")).unwrap();
+        let b = MissionConfig::parse(&alias, Path::new("m.toml")).unwrap();
+        assert_eq!((a.vehicles.clone(), a.groups.clone()), (b.vehicles, b.groups));
+        assert_eq!(a.groups[0].cruise_alt_m, 12.0);
+        let both = format!("{chosen}[[vehicles]]\nsysid = 3\nendpoint = \"udpin:127.0.0.1:14552\"\n");
+        assert!(
+            MissionConfig::parse(&both, Path::new("m.toml")).is_err(),
+            "[[uav]] and [[vehicles]] in one file"
         );
     }
 

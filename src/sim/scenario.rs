@@ -26,7 +26,7 @@
 //!
 //! [[group]]                # or a [kmeans] table
 //! target = [95.0, 97.0]
-//! alt_m = 10.0
+//! cruise_alt_m = 10.0
 //! uavs = [1, 2, 3]
 //!
 //! [[event]]
@@ -36,6 +36,9 @@
 //! ```
 //!
 //! Unknown keys are errors; every error names the file, the key and the line.
+//! Mission files spell their tables the same way; `[[vehicles]]`,
+//! `[[groups]]` and a group's `alt_m` are accepted as aliases (see
+//! docs/CONFIG.md).
 
 use crate::report::RecorderOptions;
 use crate::sim::quad::QuadParams;
@@ -127,8 +130,9 @@ pub struct UavConfig {
 pub struct GroupConfig {
     /// Target `[north, east]`, metres.
     pub target: [f64; 2],
-    /// Cruise altitude, metres up (default: the controller's default).
-    #[serde(default)]
+    /// Cruise altitude, metres up (default: the controller's default);
+    /// `cruise_alt_m` in the file (`alt_m` is accepted too).
+    #[serde(default, rename = "cruise_alt_m", alias = "alt_m")]
     pub alt_m: Option<f64>,
     /// Members.
     pub uavs: Vec<UavId>,
@@ -142,8 +146,9 @@ pub struct KmeansConfig {
     /// deterministic with the seed) gets the target nearest its centre,
     /// greedily.
     pub targets: Vec<[f64; 2]>,
-    /// Cruise altitude, metres up.
-    #[serde(default)]
+    /// Cruise altitude, metres up; `cruise_alt_m` in the file (`alt_m` is
+    /// accepted too).
+    #[serde(default, rename = "cruise_alt_m", alias = "alt_m")]
     pub alt_m: Option<f64>,
     /// UAVs to cluster (default: every UAV).
     #[serde(default)]
@@ -240,11 +245,11 @@ pub struct Scenario {
     /// Controller gains and toggles.
     #[serde(default)]
     pub controller: ControllerParams,
-    /// UAVs.
-    #[serde(default, rename = "uav")]
+    /// UAVs (`[[uav]]`; `[[vehicles]]` is accepted too).
+    #[serde(default, rename = "uav", alias = "vehicles")]
     pub uavs: Vec<UavConfig>,
-    /// Groups at the start.
-    #[serde(default, rename = "group")]
+    /// Groups at the start (`[[group]]`; `[[groups]]` is accepted too).
+    #[serde(default, rename = "group", alias = "groups")]
     pub groups: Vec<GroupConfig>,
     /// Or k-means grouping.
     #[serde(default)]
@@ -289,7 +294,8 @@ impl Scenario {
         let mut in_it = header.is_empty();
         for (i, l) in self.text.lines().enumerate() {
             let t = l.trim();
-            if !header.is_empty() && (t == format!("[[{header}]]") || t == format!("[{header}]")) {
+            let named = |h: &str| t == format!("[[{h}]]") || t == format!("[{h}]");
+            if !header.is_empty() && (named(header) || alias(header).is_some_and(named)) {
                 in_it = seen == nth;
                 seen += 1;
                 if in_it && key.is_empty() {
@@ -304,10 +310,9 @@ impl Scenario {
                 }
             }
             if in_it && !key.is_empty() {
-                if let Some(rest) = t.strip_prefix(key) {
-                    if rest.trim_start().starts_with('=') {
-                        return i + 1;
-                    }
+                let set = |k: &str| t.strip_prefix(k).is_some_and(|rest| rest.trim_start().starts_with('='));
+                if set(key) || alias(key).is_some_and(set) {
+                    return i + 1;
                 }
             }
         }
@@ -321,7 +326,30 @@ impl Scenario {
         ScenarioError::invalid_at(&self.path, self.line_of(header, nth, key), label, reason)
     }
 
+    /// Every check, in the order its first error is reported.
     fn validate(&self) -> Result<(), ScenarioError> {
+        self.check_sim()?;
+        let ids = self.check_uavs()?;
+        self.check_groups(&ids)?;
+        self.check_kmeans(&ids)?;
+        if self.groups.is_empty() && self.kmeans.is_none() {
+            return Err(self.invalid(
+                "",
+                0,
+                "",
+                "group".into(),
+                "the scenario has no [[group]] and no [kmeans]".into(),
+            ));
+        }
+        for (i, e) in self.events.iter().enumerate() {
+            self.check_event(i, e, &ids)?;
+        }
+        self.check_bounds()
+    }
+
+    /// `[sim]`: positive step, rate and duration, a rate no faster than
+    /// the step, a non-negative jitter.
+    fn check_sim(&self) -> Result<(), ScenarioError> {
         let sp = &self.sim;
         let pos = |v: f64| v.is_finite() && v > 0.0;
         for (key, v) in [("step_s", sp.step_s), ("control_hz", sp.control_hz), ("duration_s", sp.duration_s)]
@@ -354,10 +382,14 @@ impl Scenario {
                 "must be >= 0".into(),
             ));
         }
+        Ok(())
+    }
+
+    /// `[[uav]]`: at least one, unique ids, finite starts. Returns the ids.
+    fn check_uavs(&self) -> Result<Vec<UavId>, ScenarioError> {
         if self.uavs.is_empty() {
             return Err(self.invalid("", 0, "", "uav".into(), "the scenario has no [[uav]]".into()));
         }
-        let finite2 = |p: [f64; 2]| p[0].is_finite() && p[1].is_finite();
         let mut ids: Vec<UavId> = Vec::new();
         for (i, u) in self.uavs.iter().enumerate() {
             if ids.contains(&u.id) {
@@ -380,6 +412,12 @@ impl Scenario {
                 ));
             }
         }
+        Ok(ids)
+    }
+
+    /// `[[group]]` (not with `[kmeans]`): finite targets, known members in
+    /// one group each, positive altitudes.
+    fn check_groups(&self, ids: &[UavId]) -> Result<(), ScenarioError> {
         if !self.groups.is_empty() && self.kmeans.is_some() {
             return Err(self.invalid(
                 "kmeans",
@@ -391,156 +429,88 @@ impl Scenario {
         }
         let mut grouped: Vec<UavId> = Vec::new();
         for (i, g) in self.groups.iter().enumerate() {
+            let bad = |key: &str, reason: String| {
+                self.invalid("group", i, key, format!("group[{i}].{key}"), reason)
+            };
             if !finite2(g.target) {
-                return Err(self.invalid(
-                    "group",
-                    i,
-                    "target",
-                    format!("group[{i}].target"),
-                    "must be finite".into(),
-                ));
+                return Err(bad("target", "must be finite".into()));
             }
             if g.uavs.is_empty() {
-                return Err(self.invalid(
-                    "group",
-                    i,
-                    "uavs",
-                    format!("group[{i}].uavs"),
-                    "a group needs a UAV".into(),
-                ));
+                return Err(bad("uavs", "a group needs a UAV".into()));
             }
             for u in &g.uavs {
                 if !ids.contains(u) {
-                    return Err(self.invalid(
-                        "group",
-                        i,
-                        "uavs",
-                        format!("group[{i}].uavs"),
-                        format!("unknown UAV {u}"),
-                    ));
+                    return Err(bad("uavs", format!("unknown UAV {u}")));
                 }
                 if grouped.contains(u) {
-                    return Err(self.invalid(
-                        "group",
-                        i,
-                        "uavs",
-                        format!("group[{i}].uavs"),
-                        format!("UAV {u} is in two groups"),
-                    ));
+                    return Err(bad("uavs", format!("UAV {u} is in two groups")));
                 }
                 grouped.push(*u);
             }
             if let Some(a) = g.alt_m {
                 if !(a.is_finite() && a > 0.0) {
-                    return Err(self.invalid(
-                        "group",
-                        i,
-                        "alt_m",
-                        format!("group[{i}].alt_m"),
-                        "must be > 0".into(),
-                    ));
+                    return Err(bad("cruise_alt_m", "must be > 0".into()));
                 }
             }
         }
-        if let Some(k) = &self.kmeans {
-            if k.targets.is_empty() || !k.targets.iter().all(|t| finite2(*t)) {
-                return Err(self.invalid(
-                    "kmeans",
-                    0,
-                    "targets",
-                    "kmeans.targets".into(),
-                    "needs one finite target per group".into(),
-                ));
-            }
-            let n = k.uavs.as_ref().map_or(self.uavs.len(), |v| v.len());
-            if k.targets.len() > n {
-                return Err(self.invalid(
-                    "kmeans",
-                    0,
-                    "targets",
-                    "kmeans.targets".into(),
-                    format!("{} groups for {n} UAVs", k.targets.len()),
-                ));
-            }
-            for u in k.uavs.iter().flatten() {
-                if !ids.contains(u) {
-                    return Err(self.invalid(
-                        "kmeans",
-                        0,
-                        "uavs",
-                        "kmeans.uavs".into(),
-                        format!("unknown UAV {u}"),
-                    ));
-                }
-            }
+        Ok(())
+    }
+
+    /// `[kmeans]`: finite targets, no more groups than UAVs, known UAVs.
+    fn check_kmeans(&self, ids: &[UavId]) -> Result<(), ScenarioError> {
+        let Some(k) = &self.kmeans else { return Ok(()) };
+        let bad = |key: &str, reason: String| self.invalid("kmeans", 0, key, format!("kmeans.{key}"), reason);
+        if k.targets.is_empty() || !k.targets.iter().all(|t| finite2(*t)) {
+            return Err(bad("targets", "needs one finite target per group".into()));
         }
-        if self.groups.is_empty() && self.kmeans.is_none() {
-            return Err(self.invalid(
-                "",
-                0,
-                "",
-                "group".into(),
-                "the scenario has no [[group]] and no [kmeans]".into(),
-            ));
+        let n = k.uavs.as_ref().map_or(self.uavs.len(), |v| v.len());
+        if k.targets.len() > n {
+            return Err(bad("targets", format!("{} groups for {n} UAVs", k.targets.len())));
         }
-        for (i, e) in self.events.iter().enumerate() {
-            let t = e.t_s();
-            if !(t.is_finite() && t >= 0.0) {
-                return Err(self.invalid(
-                    "event",
-                    i,
-                    "t_s",
-                    format!("event[{i}].t_s"),
-                    "must be >= 0".into(),
-                ));
-            }
-            let check = |u: &UavId| -> Result<(), ScenarioError> {
-                if ids.contains(u) {
-                    Ok(())
-                } else {
-                    Err(self.invalid("event", i, "uav", format!("event[{i}]"), format!("unknown UAV {u}")))
-                }
-            };
-            match e {
-                EventConfig::Fail { uav, .. }
-                | EventConfig::Join { uav, .. }
-                | EventConfig::Release { uav, .. } => check(uav)?,
-                EventConfig::Dispatch { uavs, target, .. } => {
-                    if uavs.is_empty() {
-                        return Err(self.invalid(
-                            "event",
-                            i,
-                            "uavs",
-                            format!("event[{i}].uavs"),
-                            "empty".into(),
-                        ));
-                    }
-                    for u in uavs {
-                        check(u)?;
-                    }
-                    if !finite2(*target) {
-                        return Err(self.invalid(
-                            "event",
-                            i,
-                            "target",
-                            format!("event[{i}].target"),
-                            "must be finite".into(),
-                        ));
-                    }
-                }
-                EventConfig::SetTarget { target, .. } => {
-                    if !finite2(*target) {
-                        return Err(self.invalid(
-                            "event",
-                            i,
-                            "target",
-                            format!("event[{i}].target"),
-                            "must be finite".into(),
-                        ));
-                    }
-                }
-            }
+        if let Some(u) = k.uavs.iter().flatten().find(|u| !ids.contains(u)) {
+            return Err(bad("uavs", format!("unknown UAV {u}")));
         }
+        Ok(())
+    }
+
+    /// The `i`th `[[event]]`: a time >= 0, known UAVs, finite targets.
+    fn check_event(&self, i: usize, e: &EventConfig, ids: &[UavId]) -> Result<(), ScenarioError> {
+        let bad = |key: &str, label: String, reason: String| self.invalid("event", i, key, label, reason);
+        let t = e.t_s();
+        if !(t.is_finite() && t >= 0.0) {
+            return Err(bad("t_s", format!("event[{i}].t_s"), "must be >= 0".into()));
+        }
+        let check = |u: &UavId| -> Result<(), ScenarioError> {
+            if ids.contains(u) {
+                Ok(())
+            } else {
+                Err(bad("uav", format!("event[{i}]"), format!("unknown UAV {u}")))
+            }
+        };
+        let target_ok = |target: &[f64; 2]| -> Result<(), ScenarioError> {
+            if finite2(*target) {
+                Ok(())
+            } else {
+                Err(bad("target", format!("event[{i}].target"), "must be finite".into()))
+            }
+        };
+        match e {
+            EventConfig::Fail { uav, .. }
+            | EventConfig::Join { uav, .. }
+            | EventConfig::Release { uav, .. } => check(uav),
+            EventConfig::Dispatch { uavs, target, .. } => {
+                if uavs.is_empty() {
+                    return Err(bad("uavs", format!("event[{i}].uavs"), "empty".into()));
+                }
+                uavs.iter().try_for_each(check)?;
+                target_ok(target)
+            }
+            EventConfig::SetTarget { target, .. } => target_ok(target),
+        }
+    }
+
+    /// `bounds`, when given: finite, max above min.
+    fn check_bounds(&self) -> Result<(), ScenarioError> {
         if let Some(b) = self.bounds {
             if !(b.iter().all(|v| v.is_finite()) && b[2] > b[0] && b[3] > b[1]) {
                 return Err(self.invalid(
@@ -571,6 +541,21 @@ impl Scenario {
             plots: true,
         }
     }
+}
+
+/// The other spelling a table or key may have in a file (serde's alias).
+fn alias(name: &str) -> Option<&'static str> {
+    match name {
+        "uav" => Some("vehicles"),
+        "group" => Some("groups"),
+        "cruise_alt_m" => Some("alt_m"),
+        _ => None,
+    }
+}
+
+/// Both coordinates finite.
+fn finite2(p: [f64; 2]) -> bool {
+    p[0].is_finite() && p[1].is_finite()
 }
 
 /// Problems worth a word before flying `s` in `world`: the controller's own
