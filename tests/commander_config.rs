@@ -2,6 +2,7 @@
 //! the key, the line and the value at fault.
 
 use std::path::Path;
+use swarmcore::api::status::MissionEventKind;
 use swarmcore::commander::config::MissionConfig;
 use swarmcore::commander::service::{self, RunOptions};
 use tokio_util::sync::CancellationToken;
@@ -18,13 +19,13 @@ fn duplicate_sysid_is_refused_naming_file_key_line_and_sysid() {
     );
     let e = MissionConfig::parse(&text, Path::new("fleet.toml")).unwrap_err().to_string();
     assert!(e.starts_with("fleet.toml:13:"), "{e}");
-    assert!(e.contains("vehicles[1].sysid") && e.contains("duplicate sysid 7"), "{e}");
+    assert!(e.contains("uav[1].sysid") && e.contains("duplicate sysid 7"), "{e}");
 }
 
 #[test]
 fn bad_keys_and_values_are_refused_with_their_line() {
     let cases = [
-        ("[[vehicles]]\nsysid = 1\nendpoint = \"tcp:127.0.0.1:5760\"\n", "vehicles[0].endpoint", 10),
+        ("[[vehicles]]\nsysid = 1\nendpoint = \"tcp:127.0.0.1:5760\"\n", "uav[0].endpoint", 10),
         ("[[vehicles]]\nsysid = 1\nendpoint = \"udpin:127.0.0.1:14550\"\nspeed = 3\n", "speed", 11),
         ("[[vehicles]]\nsysid = 1\nendpoint = \"udpout:127.0.0.1:0\"\n", "cannot send", 10),
     ];
@@ -35,7 +36,7 @@ fn bad_keys_and_values_are_refused_with_their_line() {
     let far = mission("[[vehicles]]\nsysid = 1\nendpoint = \"udpin:127.0.0.1:14550\"\n")
         + "\n[safety]\ngeofence = [[0.0, 0.0], [0.0, 20.0], [20.0, 20.0], [20.0, 0.0]]\n";
     let e = MissionConfig::parse(&far, Path::new("m.toml")).unwrap_err().to_string();
-    assert!(e.contains("groups[0].target") && e.contains("outside the geofence"), "{e}");
+    assert!(e.contains("group[0].target") && e.contains("outside the geofence"), "{e}");
     let rate = mission("[[vehicles]]\nsysid = 1\nendpoint = \"udpin:127.0.0.1:14550\"\n")
         .replace("name = \"cfg\"", "rate_hz = 80.0");
     let e = MissionConfig::parse(&rate, Path::new("m.toml")).unwrap_err().to_string();
@@ -64,6 +65,8 @@ async fn unbindable_udpin_port_is_refused_naming_vehicle_and_port() {
     ))
     .replace("14999", &std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port().to_string());
     let e = start_error(&text).await;
+    // The endpoint-opening error (commander::service) still names the
+    // table `vehicles[i]`, unlike the file checks' `uav[i]`.
     assert!(e.contains("vehicles[1].endpoint") && e.contains(&format!("udpin:127.0.0.1:{port}")), "{e}");
     assert!(e.contains("cannot bind"), "{e}");
 }
@@ -92,7 +95,7 @@ async fn vehicles_that_never_connect_abort_the_mission_naming_who_is_missing() {
     let h = service::start(cfg, ro, CancellationToken::new(), &tracker).await.expect("start");
     let rep =
         tokio::time::timeout(std::time::Duration::from_secs(20), h.task).await.expect("ends").expect("task");
-    let e = rep.events.iter().find(|e| e.kind == "aborted").expect("an abort");
+    let e = rep.events.iter().find(|e| e.kind == MissionEventKind::Aborted).expect("an abort");
     assert!(e.detail.contains("0 of 2"), "{}", e.detail);
     assert!(
         e.detail.contains("sysid 1 (no heartbeat)") && e.detail.contains("sysid 2 (no heartbeat)"),

@@ -8,10 +8,10 @@
 
 use std::collections::BTreeMap;
 use std::path::Path;
-use swarmcore::api::status::MissionEvent;
+use swarmcore::api::status::{MissionEvent, MissionEventKind};
 use swarmcore::commander::config::{MissionConfig, StartMode};
 use swarmcore::commander::mission::{Mission, Phase};
-use swarmcore::commander::vehicles::Vehicles;
+use swarmcore::commander::vehicles::{VehicleError, Vehicles};
 use swarmcore::frame::{Geodetic, NedFrame, Vec3};
 use swarmcore::link::session::{
     Autopilot, Lifecycle, Operation, SessionCounters, SessionEvent, Target, VehicleState,
@@ -128,26 +128,26 @@ impl Vehicles for Fleet {
     fn set_mission_frame(&mut self, frame: NedFrame) {
         self.mission = frame;
     }
-    fn launch(&mut self, sysid: u8, now_s: f64, alt_m: f64) -> Result<(), String> {
-        let f = self.v.get_mut(&sysid).ok_or("no such vehicle")?;
+    fn launch(&mut self, sysid: u8, now_s: f64, alt_m: f64) -> Result<(), VehicleError> {
+        let f = self.v.get_mut(&sysid).ok_or(VehicleError::Unknown(sysid))?;
         f.armed = true;
         f.lifecycle = Lifecycle::Armed;
         f.launch = Some((now_s, alt_m));
         self.launched.push(sysid);
         Ok(())
     }
-    fn hold_mode(&mut self, sysid: u8, _: f64) -> Result<(), String> {
+    fn hold_mode(&mut self, sysid: u8, _: f64) -> Result<(), VehicleError> {
         self.held.push(sysid);
         Ok(())
     }
-    fn land(&mut self, _: u8, _: f64) -> Result<(), String> {
+    fn land(&mut self, _: u8, _: f64) -> Result<(), VehicleError> {
         Ok(())
     }
-    fn rtl(&mut self, _: u8, _: f64) -> Result<(), String> {
+    fn rtl(&mut self, _: u8, _: f64) -> Result<(), VehicleError> {
         Ok(())
     }
     fn rejoin(&mut self, _: u8) {}
-    fn setpoint(&mut self, _: u8, _: f64, _: Target) -> Result<(), String> {
+    fn setpoint(&mut self, _: u8, _: f64, _: Target) -> Result<(), VehicleError> {
         Ok(())
     }
     fn gcs_heartbeat(&mut self, _: f64) {}
@@ -196,7 +196,7 @@ fn zurich() -> Geodetic {
 fn refused(events: &[MissionEvent]) -> Vec<(u32, String)> {
     events
         .iter()
-        .filter(|e| e.kind == "preflight_refused")
+        .filter(|e| e.kind == MissionEventKind::PreflightRefused)
         .map(|e| (e.uav.unwrap_or(0), e.detail.clone()))
         .collect()
 }
@@ -237,7 +237,7 @@ fn too_many_refused_abort_the_mission_per_its_quorum_and_arm_none() {
     assert_eq!(m.phase(), Phase::Aborted);
     assert!(f.launched.is_empty(), "armed {:?}", f.launched);
     assert_eq!(refused(&events).iter().map(|r| r.0).collect::<Vec<_>>(), vec![2, 3]);
-    let abort = events.iter().find(|e| e.kind == "aborted").expect("an aborted event");
+    let abort = events.iter().find(|e| e.kind == MissionEventKind::Aborted).expect("an aborted event");
     assert!(
         abort.detail.contains("only 1 vehicles passed") && abort.detail.contains("quorum 2"),
         "{}",
@@ -328,7 +328,8 @@ fn took_off_is_declared_from_the_vehicles_own_height_near_its_cruise_altitude() 
     f.v.get_mut(&2).expect("2").stuck_at_m = Some(0.3);
     let mut m = mission(config(2, None, true));
     let mut events = run(&mut m, &mut f, 20.0, |_| false);
-    let airborne: Vec<u32> = events.iter().filter(|e| e.kind == "airborne").filter_map(|e| e.uav).collect();
+    let airborne: Vec<u32> =
+        events.iter().filter(|e| e.kind == MissionEventKind::Airborne).filter_map(|e| e.uav).collect();
     assert_eq!(airborne, vec![1], "vehicle 2 at 0.3 m of 10 m must not be declared airborne");
     assert!(matches!(m.phase(), Phase::TakingOff { .. }), "{:?}", m.phase());
     // Now it climbs: declared once near 10 m, and the group forms.
@@ -341,7 +342,8 @@ fn took_off_is_declared_from_the_vehicles_own_height_near_its_cruise_altitude() 
         }
     }
     assert_eq!(m.phase(), Phase::Flying);
-    let took_off = events.iter().find(|e| e.kind == "airborne" && e.uav == Some(2)).expect("2 took off");
+    let took_off =
+        events.iter().find(|e| e.kind == MissionEventKind::Airborne && e.uav == Some(2)).expect("2 took off");
     let h = -f.v[&2].local.z;
     assert!(h >= 9.0, "declared at {h} m");
     assert!(took_off.detail.contains("took off"), "{}", took_off.detail);
@@ -367,7 +369,8 @@ async fn built_in_fleet_flies_without_the_vehicle_whose_home_is_far_away() {
     o.tweak = Some(|c| c.mission.quorum = Some(2));
     let rep = demo::run(o).await.expect("demo runs");
     assert!(rep.completed, "the mission did not complete: {:?}", rep.run.events.last());
-    let refused: Vec<_> = rep.run.events.iter().filter(|e| e.kind == "preflight_refused").collect();
+    let refused: Vec<_> =
+        rep.run.events.iter().filter(|e| e.kind == MissionEventKind::PreflightRefused).collect();
     assert_eq!(refused.len(), 1, "{refused:?}");
     assert_eq!(refused[0].uav, Some(3));
     let why = &refused[0].detail;
@@ -376,8 +379,13 @@ async fn built_in_fleet_flies_without_the_vehicle_whose_home_is_far_away() {
     let v3 = rep.run.status.vehicles.iter().find(|v| v.sysid == 3).expect("vehicle 3 in the status");
     assert_eq!(v3.state, "refused");
     assert!(!rep.final_modes.iter().any(|&(id, _, armed)| id == 3 && armed), "{:?}", rep.final_modes);
-    let airborne: Vec<u32> =
-        rep.run.events.iter().filter(|e| e.kind == "airborne").filter_map(|e| e.uav).collect();
+    let airborne: Vec<u32> = rep
+        .run
+        .events
+        .iter()
+        .filter(|e| e.kind == MissionEventKind::Airborne)
+        .filter_map(|e| e.uav)
+        .collect();
     assert_eq!(airborne, vec![1, 2]);
     let log = std::fs::read_to_string(dir.path().join("events.jsonl")).expect("events.jsonl");
     assert!(
@@ -418,7 +426,8 @@ fn a_vehicle_found_armed_in_the_air_is_reported_uncontrolled_and_never_launched(
     let events = run(&mut m, &mut f, 200.0, |m| m.phase() == Phase::Flying);
     assert_eq!(m.phase(), Phase::Flying, "the two on the ground fly (quorum 2)");
     assert_eq!(f.launched, vec![1, 2], "the one in the air was launched");
-    let u: Vec<&MissionEvent> = events.iter().filter(|e| e.kind == "uncontrolled").collect();
+    let u: Vec<&MissionEvent> =
+        events.iter().filter(|e| e.kind == swarmcore::api::status::MissionEventKind::Uncontrolled).collect();
     assert_eq!(u.len(), 1, "{u:?}");
     assert_eq!(u[0].uav, Some(3));
     assert!(

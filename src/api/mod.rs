@@ -259,7 +259,7 @@ async fn events(
     };
     let frame = |ev: &MissionEvent| {
         let data = serde_json::to_string(ev).ok()?;
-        Some(Ok::<_, std::convert::Infallible>(Event::default().event(ev.kind.clone()).data(data)))
+        Some(Ok::<_, std::convert::Infallible>(Event::default().event(ev.kind.as_str()).data(data)))
     };
     let (recent, rx) = match history.then(|| s.history.subscribe()).flatten() {
         Some((recent, rx)) => (recent, rx),

@@ -21,20 +21,84 @@
 //!
 //! UAV ids: the controller never lets a failed UAV back in, but a vehicle
 //! whose link recovers may rejoin; so a rejoining vehicle gets a fresh
-//! controller id (`sysid + 1000 x generation`). Status and logs name sysids.
+//! controller id, a [`ControllerId`] of its sysid and a generation bumped at
+//! each rejoin. Status, `events.jsonl`, `state.jsonl` and logs name sysids
+//! (a rejoin is logged with its generation).
 
 use super::config::{EndAction, MissionConfig, StartMode};
 use super::safety::{SafetyEnvelope, SeparationMonitor};
 use super::vehicles::Vehicles;
 use crate::api::status::{
-    Command, CommandError, CommandRequest, GroupStatus, LinkHealth, MissionEvent, MissionStatus, Selection,
-    Status, VehicleStatus,
+    Command, CommandError, CommandRequest, GroupStatus, LinkHealth, MissionEvent, MissionEventKind as K,
+    MissionStatus, Selection, Status, VehicleStatus,
 };
 use crate::frame::{Geodetic, NedFrame, Vec2, Vec3};
 use crate::link::session::{Autopilot, Lifecycle, Operation, SessionEvent, Target, VehicleState};
 use crate::report::{self, Event, GroupRecord, TickRecord, UavRecord};
 use crate::swarm::{GroupId, GroupSpec, Setpoint, Swarm, SwarmError, UavId, UavState, UavStatus};
 use std::collections::BTreeMap;
+
+/// The controller's id of one vehicle: its sysid and its generation, which
+/// is bumped each time the vehicle rejoins after a failure, because the
+/// swarm never lets a failed UAV id back in. Generation 0 is the sysid
+/// itself, so a vehicle that never failed has the same id in the controller
+/// as in every log.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct ControllerId {
+    /// The vehicle's MAVLink system id.
+    pub sysid: u8,
+    /// How many times it rejoined after a failure.
+    pub generation: u32,
+}
+
+impl ControllerId {
+    /// Swarm ids per generation; every sysid is below it, so an id decodes.
+    const PER_GENERATION: UavId = 1000;
+
+    /// The id of `sysid` in its `generation`.
+    pub fn new(sysid: u8, generation: u32) -> Self {
+        Self { sysid, generation }
+    }
+
+    /// The swarm's UAV id: `sysid + 1000 x generation`.
+    pub fn uav_id(self) -> UavId {
+        UavId::from(self.sysid) + Self::PER_GENERATION * self.generation
+    }
+
+    /// The vehicle behind a swarm UAV id, or `None` for one no
+    /// [`ControllerId`] makes.
+    pub fn from_uav_id(id: UavId) -> Option<Self> {
+        let sysid = u8::try_from(id % Self::PER_GENERATION).ok()?;
+        Some(Self { sysid, generation: id / Self::PER_GENERATION })
+    }
+
+    /// The id it rejoins under after a failure.
+    pub fn next_generation(self) -> Self {
+        Self { sysid: self.sysid, generation: self.generation + 1 }
+    }
+}
+
+impl std::fmt::Display for ControllerId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.generation == 0 {
+            write!(f, "{}", self.sysid)
+        } else {
+            write!(f, "{} (generation {})", self.sysid, self.generation)
+        }
+    }
+}
+
+/// The sysid behind a swarm UAV id, as logs and the status name it (an id
+/// no [`ControllerId`] makes is passed through as it is).
+fn sysid_of(id: UavId) -> UavId {
+    ControllerId::from_uav_id(id).map_or(id, |c| UavId::from(c.sysid))
+}
+
+/// A swarm UAV id as the operator knows it: the sysid, with its generation
+/// after a rejoin.
+fn uav_text(id: UavId) -> String {
+    ControllerId::from_uav_id(id).map_or_else(|| id.to_string(), |c| c.to_string())
+}
 
 /// The mission's phase.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -123,12 +187,12 @@ enum Role {
 
 #[derive(Debug, Clone)]
 struct Vehicle {
+    /// Its sysid and controller generation (bumped when it rejoins after a failure).
+    id: ControllerId,
     sysid: u8,
     group: u32,
     late: bool,
     role: Role,
-    /// Controller generation (bumped when a failed vehicle rejoins).
-    gen: u32,
     /// Group to (re)join once airborne / fresh.
     join_group: Option<Option<GroupId>>,
     /// Stale telemetry: held, out of the core.
@@ -154,8 +218,9 @@ struct Vehicle {
 }
 
 impl Vehicle {
+    /// Its id in the swarm now.
     fn uav(&self) -> UavId {
-        self.sysid as UavId + 1000 * self.gen
+        self.id.uav_id()
     }
     /// Telemetry age and the reported velocity, as the estimate uses them.
     fn age_and_reported_vel(&self) -> (f64, Vec3) {
@@ -252,11 +317,16 @@ fn launch(
             v.launched = true;
             v.role = Role::Launching { alt_m, reported: false };
             let why = if joining { " to join" } else { "" };
-            out.events.push(ev(now_s, "launch", Some(v.sysid), format!("arming, takeoff to {alt_m} m{why}")));
+            out.events.push(ev(
+                now_s,
+                K::Launch,
+                Some(v.sysid),
+                format!("arming, takeoff to {alt_m} m{why}"),
+            ));
             true
         }
         Err(e) => {
-            out.events.push(ev(now_s, "launch_failed", Some(v.sysid), e));
+            out.events.push(ev(now_s, K::LaunchFailed, Some(v.sysid), e.to_string()));
             false
         }
     }
@@ -371,7 +441,7 @@ fn refuse(v: &mut Vehicle, why: String, now_s: f64, out: &mut TickOutput) {
         name: "preflight_refused".into(),
         data: serde_json::json!({"uav": v.sysid, "reason": why}),
     });
-    out.events.push(ev(now_s, "preflight_refused", Some(v.sysid), why.clone()));
+    out.events.push(ev(now_s, K::PreflightRefused, Some(v.sysid), why.clone()));
     v.refused = Some(why);
 }
 
@@ -402,8 +472,8 @@ fn dead_reckon_s(autopilot: Option<&str>, stale_telemetry_s: f64) -> f64 {
     }
 }
 
-fn ev(t_s: f64, kind: &str, uav: Option<u8>, detail: impl Into<String>) -> MissionEvent {
-    MissionEvent { t_s, kind: kind.into(), uav: uav.map(u32::from), detail: detail.into() }
+fn ev(t_s: f64, kind: K, uav: Option<u8>, detail: impl Into<String>) -> MissionEvent {
+    MissionEvent { t_s, kind, uav: uav.map(u32::from), detail: detail.into() }
 }
 
 fn lifecycle_name(l: Lifecycle) -> &'static str {
@@ -426,8 +496,8 @@ fn lifecycle_name(l: Lifecycle) -> &'static str {
 
 fn swarm_err(e: SwarmError) -> CommandError {
     match e {
-        SwarmError::UnknownUav(u) => CommandError::unknown(format!("unknown UAV {}", u % 1000)),
-        SwarmError::UavFailed(u) => CommandError::conflict(format!("UAV {} is lost (failed)", u % 1000)),
+        SwarmError::UnknownUav(u) => CommandError::unknown(format!("unknown UAV {}", uav_text(u))),
+        SwarmError::UavFailed(u) => CommandError::conflict(format!("UAV {} is lost (failed)", uav_text(u))),
         SwarmError::UnknownGroup(g) => CommandError::unknown(format!("unknown group {g}")),
         SwarmError::Invalid(m) => CommandError::bad(m),
     }
@@ -446,11 +516,11 @@ impl Mission {
                 (
                     v.sysid,
                     Vehicle {
+                        id: ControllerId::new(v.sysid, 0),
                         sysid: v.sysid,
                         group: v.group,
                         late: v.late,
                         role: Role::Idle,
-                        gen: 0,
                         join_group: None,
                         stale: false,
                         operator_hold: false,
@@ -549,7 +619,7 @@ impl Mission {
     /// hold mode (ArduPilot LOITER, PX4 AUTO.LOITER).
     pub fn begin_shutdown(&mut self, vehicles: &mut dyn Vehicles, now_s: f64) -> Vec<MissionEvent> {
         let mut out =
-            vec![ev(now_s, "phase", None, "shutdown: putting every controlled vehicle in its hold mode")];
+            vec![ev(now_s, K::Phase, None, "shutdown: putting every controlled vehicle in its hold mode")];
         if matches!(self.phase, Phase::Shutdown { .. }) {
             return out;
         }
@@ -569,7 +639,7 @@ impl Mission {
                 match vehicles.hold_mode(v.sysid, now_s) {
                     Ok(()) => v.role = Role::HoldMode { confirmed: None },
                     Err(e) => {
-                        out.push(ev(now_s, "hold_failed", Some(v.sysid), e));
+                        out.push(ev(now_s, K::HoldFailed, Some(v.sysid), e.to_string()));
                         v.role = Role::HoldMode { confirmed: Some(false) };
                     }
                 }
@@ -608,11 +678,11 @@ impl Mission {
         self.check_climbs(vehicles, now_s, &mut out);
         self.check_freshness(now_s, &mut out);
         for req in commands {
-            let r = self.apply_command(vehicles, &req.command, now_s, &mut out);
+            let r = self.apply_command(&req.command, now_s, &mut out);
             match &r {
-                Ok(_) => out.events.push(ev(now_s, "command", None, format!("{:?}", req.command))),
+                Ok(_) => out.events.push(ev(now_s, K::Command, None, format!("{:?}", req.command))),
                 Err(e) => {
-                    out.events.push(ev(now_s, "command_refused", None, format!("{:?}: {e}", req.command)))
+                    out.events.push(ev(now_s, K::CommandRefused, None, format!("{:?}: {e}", req.command)))
                 }
             }
             let _ = req.reply.send(r);
@@ -632,21 +702,21 @@ impl Mission {
                         tracing::warn!(sysid, expected = %want, got = name, "autopilot differs from the config");
                     }
                 }
-                out.events.push(ev(now_s, "discovered", Some(sysid), name));
+                out.events.push(ev(now_s, K::Discovered, Some(sysid), name));
             }
             SessionEvent::Lost => {
                 let was = v.role;
                 out.events.push(ev(
                     now_s,
-                    "lost",
+                    K::Lost,
                     Some(sysid),
                     "link lost (no valid frame within the link timeout)",
                 ));
-                out.record_events.push(Event::LinkLost { uav: v.uav() });
+                out.record_events.push(Event::LinkLost { uav: sysid.into() });
                 // A lost link is a failure for the swarm, whatever the vehicle
                 // was doing (the controller refuses ids it never knew).
                 if self.swarm.fail(v.uav()).is_ok() {
-                    out.record_events.push(Event::Fail { uav: v.uav() });
+                    out.record_events.push(Event::Fail { uav: sysid.into() });
                 }
                 if !matches!(was, Role::Idle | Role::Landed | Role::Preempted) {
                     v.role = Role::Lost;
@@ -660,8 +730,8 @@ impl Mission {
                 }
             }
             SessionEvent::Recovered => {
-                out.events.push(ev(now_s, "recovered", Some(sysid), "heartbeat back"));
-                out.record_events.push(Event::LinkRecovered { uav: v.uav() });
+                out.events.push(ev(now_s, K::Recovered, Some(sysid), "heartbeat back"));
+                out.record_events.push(Event::LinkRecovered { uav: sysid.into() });
                 if v.role == Role::Lost {
                     v.role = Role::Recovered;
                     if self.cfg.safety.rejoin == super::safety::RejoinPolicy::Auto
@@ -674,11 +744,11 @@ impl Mission {
             SessionEvent::Preempted { mode } => {
                 out.events.push(ev(
                     now_s,
-                    "preempted",
+                    K::Preempted,
                     Some(sysid),
                     format!("mode changed to {mode} by someone else"),
                 ));
-                out.record_events.push(Event::Preempted { uav: v.uav(), mode });
+                out.record_events.push(Event::Preempted { uav: sysid.into(), mode });
                 let _ = self.swarm.release(v.uav());
                 v.role = Role::Preempted;
                 v.join_group = None;
@@ -691,7 +761,7 @@ impl Mission {
                     v.role = Role::Launching { alt_m, reported: true };
                 }
                 (Operation::Launch, Err(e), Role::Launching { .. }) => {
-                    out.events.push(ev(now_s, "launch_failed", Some(sysid), e.clone()));
+                    out.events.push(ev(now_s, K::LaunchFailed, Some(sysid), e.to_string()));
                     v.role = Role::Idle;
                     v.join_group = None;
                 }
@@ -699,9 +769,11 @@ impl Mission {
                     let ok = r.is_ok();
                     out.events.push(ev(
                         now_s,
-                        if ok { "hold_confirmed" } else { "hold_failed" },
+                        if ok { K::HoldConfirmed } else { K::HoldFailed },
                         Some(sysid),
-                        r.clone().err().unwrap_or_else(|| "hold mode confirmed by heartbeat".into()),
+                        r.as_ref()
+                            .err()
+                            .map_or_else(|| "hold mode confirmed by heartbeat".into(), ToString::to_string),
                     ));
                     out.record_events.push(Event::Other {
                         name: "hold_mode".into(),
@@ -710,17 +782,17 @@ impl Mission {
                     v.role = Role::HoldMode { confirmed: Some(ok) };
                 }
                 (Operation::Land | Operation::Rtl, Err(e), _) => {
-                    out.events.push(ev(now_s, "descend_failed", Some(sysid), e.clone()));
+                    out.events.push(ev(now_s, K::DescendFailed, Some(sysid), e.to_string()));
                 }
                 _ => {}
             },
             SessionEvent::StatusText { severity, text } if severity <= 4 => {
-                out.events.push(ev(now_s, "statustext", Some(sysid), text));
+                out.events.push(ev(now_s, K::Statustext, Some(sysid), text));
             }
             SessionEvent::Lifecycle { to: Lifecycle::Landed, .. } => {
                 if matches!(v.role, Role::Descending { .. }) {
                     v.role = Role::Landed;
-                    out.events.push(ev(now_s, "landed", Some(sysid), "landed and disarmed"));
+                    out.events.push(ev(now_s, K::Landed, Some(sysid), "landed and disarmed"));
                 }
             }
             _ => {}
@@ -744,7 +816,7 @@ impl Mission {
                  never armed, launched or switched by us",
                 if s.mode.is_empty() { "an unknown mode" } else { s.mode.as_str() }
             );
-            out.events.push(ev(now_s, "uncontrolled", Some(v.sysid), why));
+            out.events.push(ev(now_s, K::Uncontrolled, Some(v.sysid), why));
             out.record_events.push(Event::Other {
                 name: "uncontrolled".into(),
                 data: serde_json::json!({"uav": v.sysid, "mode": s.mode, "height_m": s.height_m}),
@@ -768,7 +840,7 @@ impl Mission {
                 let h = h.unwrap_or(alt_m);
                 out.events.push(ev(
                     now_s,
-                    "airborne",
+                    K::Airborne,
                     Some(v.sysid),
                     format!("took off: {h:.1} m of {alt_m} m"),
                 ));
@@ -777,14 +849,14 @@ impl Mission {
                 let h = h.map_or("an unknown height".to_string(), |h| format!("{h:.1} m"));
                 out.events.push(ev(
                     now_s,
-                    "launch_failed",
+                    K::LaunchFailed,
                     Some(v.sysid),
                     format!("still at {h} of {alt_m} m {timeout_s:.0} s after its launch: landing it"),
                 ));
                 match vehicles.land(v.sysid, now_s) {
                     Ok(()) => v.role = Role::Descending { rtl: false, t_s: now_s, sent: true },
                     Err(e) => {
-                        out.events.push(ev(now_s, "descend_failed", Some(v.sysid), e));
+                        out.events.push(ev(now_s, K::DescendFailed, Some(v.sysid), e.to_string()));
                         v.role = Role::Descending { rtl: false, t_s: now_s, sent: false };
                     }
                 }
@@ -798,7 +870,7 @@ impl Mission {
                 );
                 out.events.push(ev(
                     now_s,
-                    "climbing",
+                    K::Climbing,
                     Some(v.sysid),
                     format!("launch reported done at {h:.1} m of {alt_m} m: waiting for its height"),
                 ));
@@ -825,13 +897,13 @@ impl Mission {
                 });
                 out.events.push(ev(
                     now_s,
-                    "stale",
+                    K::Stale,
                     Some(v.sysid),
                     format!("telemetry {age:.1} s old: holding, out of the core"),
                 ));
             } else if v.stale && age <= limit {
                 v.stale = false;
-                out.events.push(ev(now_s, "fresh", Some(v.sysid), "telemetry fresh again"));
+                out.events.push(ev(now_s, K::Fresh, Some(v.sysid), "telemetry fresh again"));
                 out.record_events
                     .push(Event::Other { name: "fresh".into(), data: serde_json::json!({"uav": v.sysid}) });
                 if matches!(v.role, Role::Hold { .. }) && !v.operator_hold {
@@ -841,201 +913,239 @@ impl Mission {
         }
     }
 
+    /// Moves the mission on from its phase, then admits late and rejoining
+    /// vehicles once it flies.
     fn advance_phase(&mut self, vehicles: &mut dyn Vehicles, now_s: f64, out: &mut TickOutput) {
         match self.phase {
-            Phase::Connecting { since_s } => {
-                let ready: Vec<u8> = self
-                    .vehicles
-                    .values()
-                    .filter(|v| !v.late && matches!(v.lifecycle(), Lifecycle::Ready))
-                    .map(|v| v.sysid)
-                    .collect();
-                let expected = self.vehicles.values().filter(|v| !v.late).count();
-                let timed_out = now_s - since_s >= self.cfg.mission.connect_timeout_s;
-                let quorum = self.cfg.quorum();
-                if ready.len() == expected || (timed_out && ready.len() >= quorum) {
-                    if ready.len() < expected {
-                        let missing = self.missing(&ready);
-                        out.events.push(ev(
-                            now_s,
-                            "quorum",
-                            None,
-                            format!("starting with {} of {expected}; missing: {missing}", ready.len()),
-                        ));
-                    }
-                    self.ensure_frame(vehicles, &ready, now_s, out);
-                    if self.frame.is_none() {
-                        return;
-                    }
-                    // WaitingStart moves on at once in auto mode.
-                    self.phase = Phase::WaitingStart;
-                    out.events.push(ev(now_s, "phase", None, "connected"));
-                } else if timed_out {
-                    let missing = self.missing(&ready);
-                    out.events.push(ev(
-                        now_s,
-                        "aborted",
-                        None,
-                        format!(
-                            "only {} of {expected} vehicles ready after {:.0} s (quorum {quorum}); missing: {missing}",
-                            ready.len(),
-                            self.cfg.mission.connect_timeout_s
-                        ),
-                    ));
-                    self.phase = Phase::Aborted;
-                } else if !self.missing_reported && now_s - since_s > self.cfg.mission.connect_timeout_s / 2.0
-                {
-                    self.missing_reported = true;
-                    out.events.push(ev(
-                        now_s,
-                        "waiting",
-                        None,
-                        format!("still waiting for {}", self.missing(&ready)),
-                    ));
-                }
-            }
-            Phase::WaitingStart => {
-                if self.start_mode == StartMode::Auto || self.start_requested {
-                    if !self.preflight_all(now_s, out) {
-                        self.phase = Phase::Aborted;
-                        return;
-                    }
-                    self.schedule_launches(now_s);
-                    self.phase = Phase::TakingOff { since_s: now_s };
-                    out.events.push(ev(now_s, "phase", None, "taking off"));
-                }
-            }
-            Phase::TakingOff { since_s } => {
-                let pending = self
-                    .vehicles
-                    .values()
-                    .any(|v| matches!(v.role, Role::Launching { .. } | Role::LaunchAt { .. }));
-                let timed_out = now_s - since_s > self.cfg.mission.takeoff_timeout_s;
-                if !pending || timed_out {
-                    let ready: Vec<u8> =
-                        self.vehicles.values().filter(|v| v.role == Role::Ready).map(|v| v.sysid).collect();
-                    if ready.len() < self.cfg.quorum().min(self.vehicles.values().filter(|v| !v.late).count())
-                    {
-                        out.events.push(ev(
-                            now_s,
-                            "aborted",
-                            None,
-                            format!(
-                                "only {} vehicles airborne, below the quorum {}",
-                                ready.len(),
-                                self.cfg.quorum()
-                            ),
-                        ));
-                        for v in self.vehicles.values_mut() {
-                            if v.role == Role::Ready {
-                                v.role = Role::Hold { pos: v.pos().unwrap_or_default() };
-                            }
-                        }
-                        self.phase = Phase::Aborted;
-                        return;
-                    }
-                    self.form_groups(now_s, out);
-                    self.phase = Phase::Flying;
-                    out.events.push(ev(now_s, "phase", None, "flying"));
-                }
-            }
-            Phase::Flying => {
-                let any_active = self.vehicles.values().any(|v| v.role == Role::Swarm);
-                if any_active && self.swarm.all_arrived() {
-                    out.events.push(ev(now_s, "arrived", None, "every group has arrived"));
-                    self.begin_end_action(now_s);
-                    self.phase = Phase::Ending;
-                }
-            }
-            Phase::Ending => {
-                // Told to hold as its group arrived, a vehicle is still
-                // braking: done (and, with `exit_when_done`, handed to its
-                // hold mode, which stops wherever it is) once each has
-                // settled on its hold point, or after END_SETTLE_MAX_S.
-                let settling = self.end_started_s.is_some_and(|t| now_s - t < END_SETTLE_MAX_S)
-                    && self.vehicles.values().any(|v| {
-                        matches!(v.role, Role::Hold { .. })
-                            && !v.operator_hold
-                            && !v.stale
-                            && v.vel().xy().norm() > SETTLED_MPS
-                    });
-                let busy = settling
-                    || self.vehicles.values().any(|v| {
-                        matches!(v.role, Role::RtlClimb { .. })
-                            || matches!(v.role, Role::Descending { .. }) && v.lifecycle() != Lifecycle::Landed
-                    });
-                if !busy {
-                    self.phase = Phase::Done;
-                    out.events.push(ev(now_s, "phase", None, "mission done"));
-                }
-            }
-            Phase::Done | Phase::Aborted => {}
-            Phase::Shutdown { .. } => {}
+            Phase::Connecting { since_s } => self.advance_connecting(since_s, vehicles, now_s, out),
+            Phase::WaitingStart => self.advance_waiting_start(now_s, out),
+            Phase::TakingOff { since_s } => self.advance_taking_off(since_s, now_s, out),
+            Phase::Flying => self.advance_flying(now_s, out),
+            Phase::Ending => self.advance_ending(now_s, out),
+            Phase::Done | Phase::Aborted | Phase::Shutdown { .. } => {}
         }
-        // Late or rejoining vehicles: launch when ready, join once airborne.
         if matches!(self.phase, Phase::Flying | Phase::Ending | Phase::Done) {
-            let flying = self.phase == Phase::Flying;
-            for v in self.vehicles.values_mut() {
-                if v.late && v.role == Role::Idle && v.lifecycle() == Lifecycle::Ready && flying {
-                    v.join_group = Some(self.group_map.get(&v.group).copied());
+            self.launch_joining(vehicles, now_s, out);
+            self.hand_joins_to_swarm(now_s, out);
+        }
+    }
+
+    /// Connecting: on with every expected vehicle ready (or a quorum at the
+    /// timeout) once the mission frame is known; aborted below the quorum;
+    /// the missing ones named halfway.
+    fn advance_connecting(
+        &mut self,
+        since_s: f64,
+        vehicles: &mut dyn Vehicles,
+        now_s: f64,
+        out: &mut TickOutput,
+    ) {
+        let ready: Vec<u8> = self
+            .vehicles
+            .values()
+            .filter(|v| !v.late && matches!(v.lifecycle(), Lifecycle::Ready))
+            .map(|v| v.sysid)
+            .collect();
+        let expected = self.vehicles.values().filter(|v| !v.late).count();
+        let timed_out = now_s - since_s >= self.cfg.mission.connect_timeout_s;
+        let quorum = self.cfg.quorum();
+        if ready.len() == expected || (timed_out && ready.len() >= quorum) {
+            if ready.len() < expected {
+                let missing = self.missing(&ready);
+                out.events.push(ev(
+                    now_s,
+                    K::Quorum,
+                    None,
+                    format!("starting with {} of {expected}; missing: {missing}", ready.len()),
+                ));
+            }
+            self.ensure_frame(vehicles, &ready, now_s, out);
+            if self.frame.is_none() {
+                return;
+            }
+            // WaitingStart moves on at once in auto mode.
+            self.phase = Phase::WaitingStart;
+            out.events.push(ev(now_s, K::Phase, None, "connected"));
+        } else if timed_out {
+            let missing = self.missing(&ready);
+            out.events.push(ev(
+                now_s,
+                K::Aborted,
+                None,
+                format!(
+                    "only {} of {expected} vehicles ready after {:.0} s (quorum {quorum}); missing: {missing}",
+                    ready.len(),
+                    self.cfg.mission.connect_timeout_s
+                ),
+            ));
+            self.phase = Phase::Aborted;
+        } else if !self.missing_reported && now_s - since_s > self.cfg.mission.connect_timeout_s / 2.0 {
+            self.missing_reported = true;
+            out.events.push(ev(
+                now_s,
+                K::Waiting,
+                None,
+                format!("still waiting for {}", self.missing(&ready)),
+            ));
+        }
+    }
+
+    /// Waiting for start: on `start` (or at once in auto mode) the
+    /// pre-flight check, the launch schedule, and taking off.
+    fn advance_waiting_start(&mut self, now_s: f64, out: &mut TickOutput) {
+        if self.start_mode == StartMode::Auto || self.start_requested {
+            if !self.preflight_all(now_s, out) {
+                self.phase = Phase::Aborted;
+                return;
+            }
+            self.schedule_launches(now_s);
+            self.phase = Phase::TakingOff { since_s: now_s };
+            out.events.push(ev(now_s, K::Phase, None, "taking off"));
+        }
+    }
+
+    /// Taking off: once no launch is pending (or at the timeout) the groups
+    /// form and the swarm flies, or the mission aborts below the quorum.
+    fn advance_taking_off(&mut self, since_s: f64, now_s: f64, out: &mut TickOutput) {
+        let pending =
+            self.vehicles.values().any(|v| matches!(v.role, Role::Launching { .. } | Role::LaunchAt { .. }));
+        let timed_out = now_s - since_s > self.cfg.mission.takeoff_timeout_s;
+        if !pending || timed_out {
+            let ready: Vec<u8> =
+                self.vehicles.values().filter(|v| v.role == Role::Ready).map(|v| v.sysid).collect();
+            if ready.len() < self.cfg.quorum().min(self.vehicles.values().filter(|v| !v.late).count()) {
+                out.events.push(ev(
+                    now_s,
+                    K::Aborted,
+                    None,
+                    format!("only {} vehicles airborne, below the quorum {}", ready.len(), self.cfg.quorum()),
+                ));
+                for v in self.vehicles.values_mut() {
+                    if v.role == Role::Ready {
+                        v.role = Role::Hold { pos: v.pos().unwrap_or_default() };
+                    }
                 }
-                if v.join_group.is_some() && v.role == Role::Idle && v.lifecycle() == Lifecycle::Ready {
-                    // A late vehicle is checked like the others before it is armed.
-                    let origin_configured = self.cfg.mission.origin.is_some();
-                    if let Some(frame) = &self.frame {
-                        if let Err(why) = preflight(v, frame, origin_configured, &self.envelope) {
-                            refuse(v, why, now_s, out);
-                            continue;
-                        }
-                    }
-                    let alt_m = self.cruise.get(&v.group).copied().unwrap_or(10.0);
-                    if !launch(v, vehicles, now_s, alt_m, true, out) {
-                        v.join_group = None;
+                self.phase = Phase::Aborted;
+                return;
+            }
+            self.form_groups(now_s, out);
+            self.phase = Phase::Flying;
+            out.events.push(ev(now_s, K::Phase, None, "flying"));
+        }
+    }
+
+    /// Flying: every group arrived starts the end action.
+    fn advance_flying(&mut self, now_s: f64, out: &mut TickOutput) {
+        let any_active = self.vehicles.values().any(|v| v.role == Role::Swarm);
+        if any_active && self.swarm.all_arrived() {
+            out.events.push(ev(now_s, K::Arrived, None, "every group has arrived"));
+            self.begin_end_action(now_s);
+            self.phase = Phase::Ending;
+        }
+    }
+
+    /// Ending: done once no vehicle is still climbing for RTL or descending.
+    fn advance_ending(&mut self, now_s: f64, out: &mut TickOutput) {
+        // Told to hold as its group arrived, a vehicle is still braking:
+        // done (and, with `exit_when_done`, handed to its hold mode, which
+        // stops wherever it is) once each has settled on its hold point, or
+        // after END_SETTLE_MAX_S.
+        let settling = self.end_started_s.is_some_and(|t| now_s - t < END_SETTLE_MAX_S)
+            && self.vehicles.values().any(|v| {
+                matches!(v.role, Role::Hold { .. })
+                    && !v.operator_hold
+                    && !v.stale
+                    && v.vel().xy().norm() > SETTLED_MPS
+            });
+        let busy = settling
+            || self.vehicles.values().any(|v| {
+                matches!(v.role, Role::RtlClimb { .. })
+                    || matches!(v.role, Role::Descending { .. }) && v.lifecycle() != Lifecycle::Landed
+            });
+        if !busy {
+            self.phase = Phase::Done;
+            out.events.push(ev(now_s, K::Phase, None, "mission done"));
+        }
+    }
+
+    /// Late or rejoining vehicles: launched when ready (after the pre-flight
+    /// check), a recovered one with a join pending under its next generation.
+    fn launch_joining(&mut self, vehicles: &mut dyn Vehicles, now_s: f64, out: &mut TickOutput) {
+        let flying = self.phase == Phase::Flying;
+        for v in self.vehicles.values_mut() {
+            if v.late && v.role == Role::Idle && v.lifecycle() == Lifecycle::Ready && flying {
+                v.join_group = Some(self.group_map.get(&v.group).copied());
+            }
+            if v.join_group.is_some() && v.role == Role::Idle && v.lifecycle() == Lifecycle::Ready {
+                // A late vehicle is checked like the others before it is armed.
+                let origin_configured = self.cfg.mission.origin.is_some();
+                if let Some(frame) = &self.frame {
+                    if let Err(why) = preflight(v, frame, origin_configured, &self.envelope) {
+                        refuse(v, why, now_s, out);
+                        continue;
                     }
                 }
-                if v.role == Role::Recovered {
-                    if let Some(g) = v.join_group {
-                        vehicles.rejoin(v.sysid);
-                        v.gen += 1;
-                        v.role = Role::Ready;
-                        v.join_group = Some(g);
-                    }
+                let alt_m = self.cruise.get(&v.group).copied().unwrap_or(10.0);
+                if !launch(v, vehicles, now_s, alt_m, true, out) {
+                    v.join_group = None;
                 }
             }
-            // Hand airborne vehicles with a pending join to the swarm.
-            let ids: Vec<u8> = self
-                .vehicles
-                .values()
-                .filter(|v| v.role == Role::Ready && v.join_group.is_some() && !v.stale)
-                .map(|v| v.sysid)
-                .collect();
-            for id in ids {
-                let Some(v) = self.vehicles.get_mut(&id) else { continue };
-                let uav = v.uav();
-                // No group named: the nearest core (a fresh controller id has
-                // no position in the controller yet to pick one itself).
-                let g = v.join_group.take().flatten().or_else(|| {
-                    let p = v.pos()?.xy();
-                    self.swarm
-                        .snapshot()
-                        .groups
-                        .iter()
-                        .min_by(|a, b| (a.core - p).norm().total_cmp(&(b.core - p).norm()))
-                        .map(|g| g.id)
-                });
-                self.swarm.register(uav);
-                match self.swarm.join(uav, g) {
-                    Ok(gid) => {
-                        v.role = Role::Swarm;
-                        v.operator_hold = false;
-                        out.events.push(ev(now_s, "join", Some(id), format!("joined group {gid}")));
-                        out.record_events.push(Event::Join { uav, group: gid });
-                        if self.phase != Phase::Flying {
-                            self.phase = Phase::Flying;
-                        }
-                    }
-                    Err(e) => out.events.push(ev(now_s, "join_failed", Some(id), e.to_string())),
+            if v.role == Role::Recovered {
+                if let Some(g) = v.join_group {
+                    vehicles.rejoin(v.sysid);
+                    v.id = v.id.next_generation();
+                    let generation = v.id.generation;
+                    out.events.push(ev(
+                        now_s,
+                        K::Rejoin,
+                        Some(v.sysid),
+                        format!("rejoining the swarm under controller generation {generation}"),
+                    ));
+                    out.record_events.push(Event::Other {
+                        name: "rejoin".into(),
+                        data: serde_json::json!({"uav": v.sysid, "generation": generation}),
+                    });
+                    v.role = Role::Ready;
+                    v.join_group = Some(g);
                 }
+            }
+        }
+    }
+
+    /// Hands airborne vehicles with a pending join to the swarm.
+    fn hand_joins_to_swarm(&mut self, now_s: f64, out: &mut TickOutput) {
+        let ids: Vec<u8> = self
+            .vehicles
+            .values()
+            .filter(|v| v.role == Role::Ready && v.join_group.is_some() && !v.stale)
+            .map(|v| v.sysid)
+            .collect();
+        for id in ids {
+            let Some(v) = self.vehicles.get_mut(&id) else { continue };
+            let uav = v.uav();
+            // No group named: the nearest core (a fresh controller id has
+            // no position in the controller yet to pick one itself).
+            let g = v.join_group.take().flatten().or_else(|| {
+                let p = v.pos()?.xy();
+                self.swarm
+                    .snapshot()
+                    .groups
+                    .iter()
+                    .min_by(|a, b| (a.core - p).norm().total_cmp(&(b.core - p).norm()))
+                    .map(|g| g.id)
+            });
+            self.swarm.register(uav);
+            match self.swarm.join(uav, g) {
+                Ok(gid) => {
+                    v.role = Role::Swarm;
+                    v.operator_hold = false;
+                    out.events.push(ev(now_s, K::Join, Some(id), format!("joined group {gid}")));
+                    out.record_events.push(Event::Join { uav: id.into(), group: gid });
+                    if self.phase != Phase::Flying {
+                        self.phase = Phase::Flying;
+                    }
+                }
+                Err(e) => out.events.push(ev(now_s, K::JoinFailed, Some(id), e.to_string())),
             }
         }
     }
@@ -1068,7 +1178,7 @@ impl Mission {
                 self.frame = Some(NedFrame::new(o));
                 out.events.push(ev(
                     now_s,
-                    "origin",
+                    K::Origin,
                     None,
                     format!(
                         "mission origin from the first vehicle's EKF origin: {:.7}, {:.7}",
@@ -1108,7 +1218,7 @@ impl Mission {
         }
         out.events.push(ev(
             now_s,
-            "aborted",
+            K::Aborted,
             None,
             format!(
                 "only {passed} vehicles passed the pre-flight check, below the quorum {need}; \
@@ -1161,12 +1271,12 @@ impl Mission {
                     self.group_map.insert(g.id, gid);
                     out.events.push(ev(
                         now_s,
-                        "group",
+                        K::Group,
                         None,
                         format!("group {} formed with {members:?}", g.id),
                     ));
                 }
-                Err(e) => out.events.push(ev(now_s, "group_failed", None, format!("group {}: {e}", g.id))),
+                Err(e) => out.events.push(ev(now_s, K::GroupFailed, None, format!("group {}: {e}", g.id))),
             }
         }
         for v in self.vehicles.values_mut() {
@@ -1256,7 +1366,6 @@ impl Mission {
 
     fn apply_command(
         &mut self,
-        vehicles: &mut dyn Vehicles,
         cmd: &Command,
         now_s: f64,
         out: &mut TickOutput,
@@ -1270,97 +1379,9 @@ impl Mission {
                 }
                 p => Err(CommandError::conflict(format!("the mission has already started ({})", p.name()))),
             },
-            Command::Dispatch { uavs, target } => {
-                let t = self.check_target(*target)?;
-                let ids = self.select(&Selection { uavs: uavs.clone() })?;
-                self.require_flying()?;
-                let mut uav_ids = Vec::new();
-                for id in &ids {
-                    let v = &self.vehicles[id];
-                    if !matches!(
-                        v.role,
-                        Role::Swarm | Role::Hold { .. } | Role::Released { .. } | Role::Ready
-                    ) {
-                        return Err(CommandError::conflict(format!("UAV {id} is not flying under control")));
-                    }
-                    uav_ids.push(v.uav());
-                }
-                let gid = self.swarm.dispatch(&uav_ids, t).map_err(swarm_err)?;
-                for id in &ids {
-                    if let Some(v) = self.vehicles.get_mut(id) {
-                        v.role = Role::Swarm;
-                        v.operator_hold = false;
-                    }
-                }
-                if self.phase != Phase::Flying {
-                    self.phase = Phase::Flying;
-                }
-                out.record_events.push(Event::Dispatch { uavs: uav_ids, group: gid, target: t });
-                Ok(json!({"group": gid, "uavs": ids, "target": target}))
-            }
-            Command::SetTarget { group, target } => {
-                let t = self.check_target(*target)?;
-                if !self.swarm.group_ids().contains(group) {
-                    return Err(CommandError::unknown(format!("unknown group {group}")));
-                }
-                self.swarm.set_target(*group, t).map_err(swarm_err)?;
-                out.record_events.push(Event::SetTarget { group: *group, target: t });
-                for v in self.vehicles.values_mut() {
-                    if self.swarm.group_of(v.uav()) == Some(*group)
-                        && matches!(v.role, Role::Hold { .. })
-                        && !v.operator_hold
-                    {
-                        v.role = Role::Swarm;
-                    }
-                }
-                self.phase = Phase::Flying;
-                Ok(json!({"group": group, "target": target}))
-            }
-            Command::Join { uavs, group } => {
-                let ids = self.select(&Selection { uavs: uavs.clone() })?;
-                self.require_flying()?;
-                if let Some(g) = group {
-                    if !self.swarm.group_ids().contains(g) {
-                        return Err(CommandError::unknown(format!("unknown group {g}")));
-                    }
-                }
-                for id in &ids {
-                    let v = self
-                        .vehicles
-                        .get_mut(id)
-                        .ok_or_else(|| CommandError::unknown(format!("unknown UAV {id}")))?;
-                    match v.role {
-                        Role::Swarm => {}
-                        Role::Idle if v.lifecycle() == Lifecycle::Ready => v.join_group = Some(*group),
-                        Role::Idle => {
-                            return Err(CommandError::conflict(format!(
-                                "UAV {id} is not ready to take off ({})",
-                                lifecycle_name(v.lifecycle())
-                            )))
-                        }
-                        Role::Recovered => v.join_group = Some(*group),
-                        Role::Refused => {
-                            return Err(CommandError::conflict(format!(
-                                "UAV {id} failed its pre-flight check: {}",
-                                v.refused.as_deref().unwrap_or("refused")
-                            )))
-                        }
-                        Role::Uncontrolled => {
-                            return Err(CommandError::conflict(format!(
-                                "UAV {id} is airborne and not under our control; taking over a vehicle \
-                                 in the air is not supported yet: land it or fly it by hand"
-                            )))
-                        }
-                        Role::Ready | Role::Hold { .. } | Role::Released { .. } => {
-                            v.role = Role::Ready;
-                            v.operator_hold = false;
-                            v.join_group = Some(*group);
-                        }
-                        _ => return Err(CommandError::conflict(format!("UAV {id} cannot join now"))),
-                    }
-                }
-                Ok(json!({"uavs": ids, "group": group}))
-            }
+            Command::Dispatch { uavs, target } => self.dispatch(uavs, *target, out),
+            Command::SetTarget { group, target } => self.set_target(*group, *target, out),
+            Command::Join { uavs, group } => self.join(uavs, *group),
             Command::Release(sel) => {
                 let ids = self.select(sel)?;
                 for id in &ids {
@@ -1369,7 +1390,7 @@ impl Mission {
                         .get_mut(id)
                         .ok_or_else(|| CommandError::unknown(format!("unknown UAV {id}")))?;
                     let _ = self.swarm.release(v.uav());
-                    out.record_events.push(Event::Release { uav: v.uav() });
+                    out.record_events.push(Event::Release { uav: (*id).into() });
                     v.role = Role::Released { pos: v.pos().unwrap_or_default() };
                 }
                 Ok(json!({"released": ids}))
@@ -1388,49 +1409,171 @@ impl Mission {
                 out.record_events.push(Event::Other { name: "hold".into(), data: json!({"uavs": ids}) });
                 Ok(json!({"holding": ids}))
             }
-            Command::Resume(sel) => {
-                let ids = self.select(sel)?;
-                for id in &ids {
-                    let Some(v) = self.vehicles.get_mut(id) else { continue };
-                    if matches!(v.role, Role::Hold { .. }) && !v.stale {
-                        v.operator_hold = false;
-                        v.role =
-                            if self.swarm.group_of(v.uav()).is_some() { Role::Swarm } else { Role::Ready };
-                    }
-                }
-                if self.phase == Phase::Done || self.phase == Phase::Ending {
-                    self.phase = Phase::Flying;
-                }
-                out.record_events.push(Event::Other { name: "resume".into(), data: json!({"uavs": ids}) });
-                Ok(json!({"resumed": ids}))
+            Command::Resume(sel) => self.resume(sel, out),
+            Command::Land(sel) => self.descend(sel, false, now_s, out),
+            Command::Rtl(sel) => self.descend(sel, true, now_s, out),
+        }
+    }
+
+    /// `dispatch`: the named vehicles, flying under control, leave their groups
+    /// for `target` as a new group.
+    fn dispatch(
+        &mut self,
+        uavs: &[u32],
+        target: [f64; 2],
+        out: &mut TickOutput,
+    ) -> Result<serde_json::Value, CommandError> {
+        use serde_json::json;
+        let t = self.check_target(target)?;
+        let ids = self.select(&Selection { uavs: uavs.to_vec() })?;
+        self.require_flying()?;
+        let mut uav_ids = Vec::new();
+        for id in &ids {
+            let v = &self.vehicles[id];
+            if !matches!(v.role, Role::Swarm | Role::Hold { .. } | Role::Released { .. } | Role::Ready) {
+                return Err(CommandError::conflict(format!("UAV {id} is not flying under control")));
             }
-            Command::Land(sel) | Command::Rtl(sel) => {
-                let rtl = matches!(cmd, Command::Rtl(_));
-                let ids = self.select(sel)?;
-                let stagger = self.cfg.mission.takeoff_stagger_s.max(0.5);
-                for (k, id) in ids.iter().enumerate() {
-                    let Some(v) = self.vehicles.get_mut(id) else { continue };
-                    if !v.controlled_airborne() {
-                        continue;
-                    }
-                    let _ = self.swarm.release(v.uav());
-                    let pos = v.pos().unwrap_or_default();
-                    v.role = if rtl {
-                        Role::RtlClimb {
-                            pos: Vec3::new(pos.x, pos.y, pos.z - k as f64 * self.cfg.mission.rtl_stagger_m),
-                        }
-                    } else {
-                        Role::Descending { rtl: false, t_s: now_s + k as f64 * stagger, sent: false }
-                    };
-                }
-                let _ = vehicles;
-                out.record_events.push(Event::Other {
-                    name: if rtl { "rtl" } else { "land" }.into(),
-                    data: json!({"uavs": ids}),
-                });
-                Ok(json!({ if rtl { "rtl" } else { "landing" }: ids }))
+            uav_ids.push(v.uav());
+        }
+        let gid = self.swarm.dispatch(&uav_ids, t).map_err(swarm_err)?;
+        for id in &ids {
+            if let Some(v) = self.vehicles.get_mut(id) {
+                v.role = Role::Swarm;
+                v.operator_hold = false;
             }
         }
+        if self.phase != Phase::Flying {
+            self.phase = Phase::Flying;
+        }
+        let uavs = ids.iter().map(|&id| UavId::from(id)).collect();
+        out.record_events.push(Event::Dispatch { uavs, group: gid, target: t });
+        Ok(json!({"group": gid, "uavs": ids, "target": target}))
+    }
+
+    /// `target`: a group's new target; its members held by the safety logic
+    /// (not by the operator) fly on.
+    fn set_target(
+        &mut self,
+        group: GroupId,
+        target: [f64; 2],
+        out: &mut TickOutput,
+    ) -> Result<serde_json::Value, CommandError> {
+        use serde_json::json;
+        let t = self.check_target(target)?;
+        if !self.swarm.group_ids().contains(&group) {
+            return Err(CommandError::unknown(format!("unknown group {group}")));
+        }
+        self.swarm.set_target(group, t).map_err(swarm_err)?;
+        out.record_events.push(Event::SetTarget { group, target: t });
+        for v in self.vehicles.values_mut() {
+            if self.swarm.group_of(v.uav()) == Some(group)
+                && matches!(v.role, Role::Hold { .. })
+                && !v.operator_hold
+            {
+                v.role = Role::Swarm;
+            }
+        }
+        self.phase = Phase::Flying;
+        Ok(json!({"group": group, "target": target}))
+    }
+
+    /// `join`: the named vehicles (re)join `group` (nearest when `None`):
+    /// airborne ones at once, ready or recovered ones after their launch.
+    fn join(&mut self, uavs: &[u32], group: Option<GroupId>) -> Result<serde_json::Value, CommandError> {
+        use serde_json::json;
+        let ids = self.select(&Selection { uavs: uavs.to_vec() })?;
+        self.require_flying()?;
+        if let Some(g) = group {
+            if !self.swarm.group_ids().contains(&g) {
+                return Err(CommandError::unknown(format!("unknown group {g}")));
+            }
+        }
+        for id in &ids {
+            let v = self
+                .vehicles
+                .get_mut(id)
+                .ok_or_else(|| CommandError::unknown(format!("unknown UAV {id}")))?;
+            match v.role {
+                Role::Swarm => {}
+                Role::Idle if v.lifecycle() == Lifecycle::Ready => v.join_group = Some(group),
+                Role::Idle => {
+                    return Err(CommandError::conflict(format!(
+                        "UAV {id} is not ready to take off ({})",
+                        lifecycle_name(v.lifecycle())
+                    )))
+                }
+                Role::Recovered => v.join_group = Some(group),
+                Role::Refused => {
+                    return Err(CommandError::conflict(format!(
+                        "UAV {id} failed its pre-flight check: {}",
+                        v.refused.as_deref().unwrap_or("refused")
+                    )))
+                }
+                Role::Uncontrolled => {
+                    return Err(CommandError::conflict(format!(
+                        "UAV {id} is airborne and not under our control; taking over a vehicle \
+                         in the air is not supported yet: land it or fly it by hand"
+                    )))
+                }
+                Role::Ready | Role::Hold { .. } | Role::Released { .. } => {
+                    v.role = Role::Ready;
+                    v.operator_hold = false;
+                    v.join_group = Some(group);
+                }
+                _ => return Err(CommandError::conflict(format!("UAV {id} cannot join now"))),
+            }
+        }
+        Ok(json!({"uavs": ids, "group": group}))
+    }
+
+    /// `resume`: vehicles the operator held fly on (in the swarm if they are in a group).
+    fn resume(&mut self, sel: &Selection, out: &mut TickOutput) -> Result<serde_json::Value, CommandError> {
+        use serde_json::json;
+        let ids = self.select(sel)?;
+        for id in &ids {
+            let Some(v) = self.vehicles.get_mut(id) else { continue };
+            if matches!(v.role, Role::Hold { .. }) && !v.stale {
+                v.operator_hold = false;
+                v.role = if self.swarm.group_of(v.uav()).is_some() { Role::Swarm } else { Role::Ready };
+            }
+        }
+        if self.phase == Phase::Done || self.phase == Phase::Ending {
+            self.phase = Phase::Flying;
+        }
+        out.record_events.push(Event::Other { name: "resume".into(), data: json!({"uavs": ids}) });
+        Ok(json!({"resumed": ids}))
+    }
+
+    /// `land` / `rtl` (`rtl`): staggered, the selected vehicles leave the swarm;
+    /// RTL climbs to a staggered altitude first.
+    fn descend(
+        &mut self,
+        sel: &Selection,
+        rtl: bool,
+        now_s: f64,
+        out: &mut TickOutput,
+    ) -> Result<serde_json::Value, CommandError> {
+        use serde_json::json;
+        let ids = self.select(sel)?;
+        let stagger = self.cfg.mission.takeoff_stagger_s.max(0.5);
+        for (k, id) in ids.iter().enumerate() {
+            let Some(v) = self.vehicles.get_mut(id) else { continue };
+            if !v.controlled_airborne() {
+                continue;
+            }
+            let _ = self.swarm.release(v.uav());
+            let pos = v.pos().unwrap_or_default();
+            v.role = if rtl {
+                Role::RtlClimb {
+                    pos: Vec3::new(pos.x, pos.y, pos.z - k as f64 * self.cfg.mission.rtl_stagger_m),
+                }
+            } else {
+                Role::Descending { rtl: false, t_s: now_s + k as f64 * stagger, sent: false }
+            };
+        }
+        out.record_events
+            .push(Event::Other { name: if rtl { "rtl" } else { "land" }.into(), data: json!({"uavs": ids}) });
+        Ok(json!({ if rtl { "rtl" } else { "landing" }: ids }))
     }
 
     /// The per-tick flight: launches due, the controller, the envelope, the
@@ -1479,11 +1622,11 @@ impl Mission {
         out.record_events.extend(report::swarm_events(&mut self.swarm));
         if flying {
             for b in self.separation.check(&states, now_s) {
-                let (a, c) = (b.pair.0 % 1000, b.pair.1 % 1000);
+                let (a, c) = (sysid_of(b.pair.0), sysid_of(b.pair.1));
                 tracing::warn!(uav_a = a, uav_b = c, distance_m = b.min_distance_m, "separation breach");
                 out.events.push(ev(
                     now_s,
-                    "breach",
+                    K::Breach,
                     None,
                     format!(
                         "separation breach: UAVs {a} and {c} at {:.2} m (minimum {} m)",
@@ -1526,13 +1669,13 @@ impl Mission {
                             v.role = Role::Descending { rtl, t_s, sent: true };
                             out.events.push(ev(
                                 now_s,
-                                if rtl { "rtl" } else { "land" },
+                                if rtl { K::Rtl } else { K::Land },
                                 Some(v.sysid),
                                 "requested",
                             ));
                         }
                         Err(e) => {
-                            out.events.push(ev(now_s, "descend_failed", Some(v.sysid), e));
+                            out.events.push(ev(now_s, K::DescendFailed, Some(v.sysid), e.to_string()));
                             v.role = Role::Descending { rtl, t_s: now_s + stagger, sent: false };
                         }
                     }
@@ -1584,8 +1727,8 @@ impl Mission {
                 core: g.core,
                 target: g.target,
                 alt_m: g.cruise_alt_m,
-                members: g.members.iter().map(|m| m % 1000).collect(),
-                joining: g.joining.iter().map(|m| m % 1000).collect(),
+                members: g.members.iter().map(|&m| sysid_of(m)).collect(),
+                joining: g.joining.iter().map(|&m| sysid_of(m)).collect(),
             })
             .collect();
         TickRecord { t_s: now_s, uavs, groups }
@@ -1611,6 +1754,7 @@ impl Mission {
                 };
                 VehicleStatus {
                     sysid: v.sysid,
+                    generation: v.id.generation,
                     autopilot: autopilot_name(s.and_then(|s| s.autopilot)).to_string(),
                     state,
                     mode: s.map(|s| s.mode.clone()).filter(|m| !m.is_empty()),
@@ -1639,7 +1783,7 @@ impl Mission {
             .iter()
             .map(|g| GroupStatus {
                 id: g.id,
-                members: g.members.iter().map(|m| m % 1000).collect(),
+                members: g.members.iter().map(|&m| sysid_of(m)).collect(),
                 core: Some([g.core.x, g.core.y]),
                 target: [g.target.x, g.target.y],
                 cruise_alt_m: g.cruise_alt_m,
@@ -1688,5 +1832,24 @@ fn autopilot_name(a: Option<Autopilot>) -> &'static str {
         Some(Autopilot::Px4) => "px4",
         Some(Autopilot::Other(_)) => "other",
         None => "unknown",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_controller_id_is_the_sysid_until_a_rejoin_and_decodes_back() {
+        let first = ControllerId::new(7, 0);
+        assert_eq!(first.uav_id(), 7);
+        let again = first.next_generation().next_generation();
+        assert_eq!(again, ControllerId::new(7, 2));
+        assert_eq!(again.uav_id(), 2007);
+        assert_eq!(ControllerId::from_uav_id(2007), Some(again));
+        assert_eq!(ControllerId::from_uav_id(255), Some(ControllerId::new(255, 0)));
+        assert_eq!(ControllerId::from_uav_id(1999), None);
+        assert_eq!((sysid_of(2007), sysid_of(1999)), (7, 1999));
+        assert_eq!((first.to_string(), again.to_string()), ("7".to_string(), "7 (generation 2)".to_string()));
     }
 }
