@@ -2,12 +2,15 @@
 //!
 //! The controller (`world`, `apf`, `swarm`) is pure and deterministic; the
 //! offline simulator (`sim`) and the commander (`commander`, over `link` to
-//! real or built-in `sitl` autopilots) are its two drivers. The layers and
+//! real or built-in `sitl` autopilots) are its two drivers; `autopilot` is
+//! the MAVLink vocabulary (flight stacks, mode numbers and names) both the
+//! link and `sitl` speak. The layers and
 //! their reasons: `docs/ARCHITECTURE.md`; the MAVLink facts the link keeps:
 //! `docs/PROTOCOL.md`; the controller's equations: `docs/MODEL.md`.
 
 pub mod apf;
 pub mod api;
+pub mod autopilot;
 pub mod clock;
 pub mod commander;
 pub mod demo;

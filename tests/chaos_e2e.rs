@@ -17,14 +17,15 @@ use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 use swarmcore::api::status::Status;
+use swarmcore::autopilot::Autopilot;
 use swarmcore::clock::SimClock;
 use swarmcore::commander::config::{Endpoint, MissionConfig, VehicleConfig};
 use swarmcore::commander::service::{self, RunOptions};
 use swarmcore::demo::{self, DemoReport, Running};
 use swarmcore::frame::{NedFrame, Vec2, Vec3};
 use swarmcore::sitl::fault::{FaultConfig, FaultEvent};
-use swarmcore::sitl::fleet::{Fleet, FleetConfig, Transport, VehicleConfig as SimVehicleConfig};
-use swarmcore::sitl::vehicle::{Autopilot, VehicleSpec};
+use swarmcore::sitl::fleet::{SimFleet, SimFleetConfig, SimTransport, SimVehicleConfig};
+use swarmcore::sitl::vehicle::VehicleSpec;
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
@@ -139,7 +140,7 @@ async fn launch(c: &Chaos, out: &Path, tracker: &TaskTracker) -> Running {
     let frame = NedFrame::new(origin);
     let clock = SimClock::with_speedup(c.speedup);
     let fleet_cancel = CancellationToken::new();
-    let fleet_cfg = FleetConfig {
+    let fleet_cfg = SimFleetConfig {
         vehicles: (0..n)
             .map(|i| {
                 // A row of bases 5 m apart (as the demo), so each has its own EKF origin.
@@ -147,10 +148,10 @@ async fn launch(c: &Chaos, out: &Path, tracker: &TaskTracker) -> Running {
                 SimVehicleConfig {
                     spec: VehicleSpec::new(
                         (i + 1) as u8,
-                        Autopilot::Ardupilot,
+                        Autopilot::ArduPilot,
                         frame.to_geodetic(Vec3::new(p.x, p.y, 0.0)),
                     ),
-                    transport: Transport::Listen { bind: SocketAddr::from(([127, 0, 0, 1], 0)) },
+                    transport: SimTransport::Listen { bind: SocketAddr::from(([127, 0, 0, 1], 0)) },
                     faults: c.faults.clone(),
                     seed: c.seed * 100 + i as u64,
                 }
@@ -158,7 +159,7 @@ async fn launch(c: &Chaos, out: &Path, tracker: &TaskTracker) -> Running {
             .collect(),
         clock,
     };
-    let fleet = Fleet::spawn(fleet_cfg, fleet_cancel.clone()).await.expect("built-in fleet starts");
+    let fleet = SimFleet::spawn(fleet_cfg, fleet_cancel.clone()).await.expect("built-in fleet starts");
     for h in fleet.handles() {
         if let Some(v) = cfg.vehicles.iter_mut().find(|v| v.sysid == h.sysid) {
             v.endpoint = Endpoint::UdpOut(h.local_addr);

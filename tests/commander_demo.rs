@@ -2,9 +2,9 @@
 //! autopilots (3 vehicles, different homes), on a sped-up shared clock:
 //! a clean flight, a link cut halfway, and a PX4-like fleet.
 
+use swarmcore::autopilot::Autopilot;
 use swarmcore::demo::{self, DemoFault, DemoOptions, DemoReport};
 use swarmcore::report::TickRecord;
-use swarmcore::sitl::vehicle::Autopilot;
 
 const SPEEDUP: f64 = 5.0;
 /// ArduCopter LOITER.

@@ -9,13 +9,12 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 use swarmcore::api::status::MissionEvent;
+use swarmcore::autopilot::Autopilot;
 use swarmcore::commander::config::{MissionConfig, StartMode};
 use swarmcore::commander::mission::{Mission, Phase};
 use swarmcore::commander::vehicles::Vehicles;
 use swarmcore::frame::{Geodetic, NedFrame, Vec3};
-use swarmcore::link::session::{
-    Autopilot, Lifecycle, Operation, SessionCounters, SessionEvent, Target, VehicleState,
-};
+use swarmcore::link::session::{Lifecycle, Operation, SessionCounters, SessionEvent, Target, VehicleState};
 use swarmcore::swarm::Swarm;
 use swarmcore::world::World;
 

@@ -3,8 +3,9 @@
 //! built here from the codec.
 
 use mavlink::dialects::ardupilotmega::*;
+use swarmcore::autopilot::{copter as ardupilot_mode, px4 as px4_mode};
 use swarmcore::frame::{Geodetic, NedFrame, Vec3};
-use swarmcore::link::session::{ardupilot_mode, px4_mode, Target, TYPE_MASK_POSITION};
+use swarmcore::link::session::{Target, TYPE_MASK_POSITION};
 use swarmcore::link::{
     encode_v2, CommandOutcome, Decoder, Lifecycle, MavMessage, Operation, Session, SessionConfig,
     SessionEvent,

@@ -7,15 +7,18 @@ use std::net::SocketAddr;
 use std::time::{Duration, Instant};
 
 use mavlink::dialects::ardupilotmega::*;
+use swarmcore::autopilot::{copter as ardupilot_mode, px4 as px4_mode, Autopilot};
 use swarmcore::clock::SimClock;
 use swarmcore::frame::{Geodetic, NedFrame, Vec3};
-use swarmcore::link::session::{ardupilot_mode, px4_mode, Target};
+use swarmcore::link::session::Target;
 use swarmcore::link::{
     encode_v2, CommandOutcome, EndpointConfig, Fleet, FleetConfig, FleetEvent, Lifecycle, MavMessage,
     Operation, SessionEvent, TransportEvent,
 };
-use swarmcore::sitl::fleet::{Fleet as SitlFleet, FleetConfig as SitlConfig, Transport, VehicleConfig};
-use swarmcore::sitl::vehicle::{Autopilot, VehicleSpec};
+use swarmcore::sitl::fleet::{
+    SimFleet as SitlFleet, SimFleetConfig as SitlConfig, SimTransport, SimVehicleConfig,
+};
+use swarmcore::sitl::vehicle::VehicleSpec;
 use tokio::sync::broadcast::error::TryRecvError;
 use tokio_util::sync::CancellationToken;
 
@@ -50,9 +53,9 @@ async fn rig_with_tlog(autopilot: Autopilot, n: u8, speedup: f64, tlog: Option<s
     let vehicles = (1..=n)
         .map(|s| {
             let home = field.to_geodetic(homes[(s as usize - 1) % 3]);
-            VehicleConfig {
+            SimVehicleConfig {
                 spec: VehicleSpec::new(s, autopilot, home),
-                transport: Transport::Client { bind: "127.0.0.1:0".parse().expect("addr"), gcs },
+                transport: SimTransport::Client { bind: "127.0.0.1:0".parse().expect("addr"), gcs },
                 faults: Default::default(),
                 seed: s as u64,
             }
@@ -155,7 +158,7 @@ impl Rig {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn three_ardupilot_vehicles_align_take_off_and_fly_a_square_in_the_mission_frame() {
-    let mut r = rig(Autopilot::Ardupilot, 3, 2.0).await;
+    let mut r = rig(Autopilot::ArduPilot, 3, 2.0).await;
     r.until(20.0, "3 origins", |r| r.link.vehicles().iter().filter(|v| v.origin.is_some()).count() == 3)
         .await;
     let vs = r.link.vehicles();
@@ -215,7 +218,7 @@ async fn px4_refuses_offboard_without_a_stream_and_accepts_it_after() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_cut_link_is_lost_within_the_timeout_and_recovered_when_it_returns() {
-    let mut r = rig(Autopilot::Ardupilot, 1, 1.0).await;
+    let mut r = rig(Autopilot::ArduPilot, 1, 1.0).await;
     r.until(20.0, "discovered", |r| r.lifecycle(1).is_some_and(|l| l != Lifecycle::Waiting)).await;
     let h = r.sitl.handles()[0].clone();
     h.set_link_cut(true);
@@ -236,7 +239,7 @@ async fn a_cut_link_is_lost_within_the_timeout_and_recovered_when_it_returns() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_preempted_vehicle_is_reported_and_never_switched_back() {
-    let mut r = rig(Autopilot::Ardupilot, 1, 2.0).await;
+    let mut r = rig(Autopilot::ArduPilot, 1, 2.0).await;
     r.launch_all(&[1], 4.0).await;
     let p = r.position(1).expect("position");
     r.fly_to(&[(1, Vec3::new(p.x + 2.0, p.y, -4.0))], 20.0).await;
@@ -255,7 +258,7 @@ async fn a_preempted_vehicle_is_reported_and_never_switched_back() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn valid_frames_from_unexpected_sysids_are_counted_and_ignored() {
-    let mut r = rig(Autopilot::Ardupilot, 1, 1.0).await;
+    let mut r = rig(Autopilot::ArduPilot, 1, 1.0).await;
     r.until(20.0, "discovered", |r| r.lifecycle(1).is_some_and(|l| l != Lifecycle::Waiting)).await;
     let intruder = tokio::net::UdpSocket::bind("127.0.0.1:0").await.expect("bind");
     let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
@@ -292,7 +295,7 @@ async fn valid_frames_from_unexpected_sysids_are_counted_and_ignored() {
 async fn the_tlog_records_every_frame_in_and_out() {
     let dir = tempfile::tempdir().expect("tempdir");
     let path = dir.path().join("run.tlog");
-    let mut r = rig_with_tlog(Autopilot::Ardupilot, 1, 1.0, Some(path.clone())).await;
+    let mut r = rig_with_tlog(Autopilot::ArduPilot, 1, 1.0, Some(path.clone())).await;
     r.until(20.0, "ready", |r| r.lifecycle(1) == Some(Lifecycle::Ready)).await;
     let c = r.link.counters();
     r.stop().await;
@@ -320,7 +323,7 @@ async fn the_tlog_records_every_frame_in_and_out() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_garbage_flood_into_the_live_port_leaves_the_flight_unaffected() {
-    let mut r = rig(Autopilot::Ardupilot, 1, 2.0).await;
+    let mut r = rig(Autopilot::ArduPilot, 1, 2.0).await;
     r.launch_all(&[1], 4.0).await;
     let p = r.position(1).expect("position");
     let hover = Vec3::new(p.x + 2.0, p.y, -4.0);

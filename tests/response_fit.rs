@@ -10,10 +10,11 @@
 
 use std::path::{Path, PathBuf};
 
+use swarmcore::autopilot::Autopilot;
 use swarmcore::commander::config::{live_response_lag_s, MissionConfig, SEPARATION_MARGIN_M};
 use swarmcore::frame::Vec3;
 use swarmcore::sim::quad::{Quad, QuadParams, QuadTarget};
-use swarmcore::sitl::vehicle::{Autopilot, AutopilotParams};
+use swarmcore::sitl::vehicle::AutopilotParams;
 use swarmcore::swarm::ControllerParams;
 
 /// One LOCAL_POSITION_NED of a recording with the setpoint then in force,
@@ -72,7 +73,7 @@ fn replay(rows: &[Row], autopilot: Autopilot) -> Vec<(f64, Vec3)> {
         let r = rows[i];
         let target = match r.mask {
             3576 => QuadTarget::Position(r.sp),
-            3520 if autopilot == Autopilot::Ardupilot => {
+            3520 if autopilot == Autopilot::ArduPilot => {
                 let age = (t - since).clamp(0.0, params.guid_timeout_s);
                 QuadTarget::PositionVelocity(r.sp + r.sp_v * age, r.sp_v)
             }
@@ -154,7 +155,7 @@ fn check(autopilot: Autopilot, name: &str) {
 
 #[test]
 fn ardupilot_like_vehicle_responds_as_real_arducopter() {
-    check(Autopilot::Ardupilot, "ardupilot");
+    check(Autopilot::ArduPilot, "ardupilot");
 }
 
 #[test]

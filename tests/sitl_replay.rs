@@ -2,10 +2,11 @@
 //! ArduCopter SITL sessions, answers every command as the real one did.
 
 use mavlink::dialects::ardupilotmega::*;
+use swarmcore::autopilot::{copter as copter_mode, Autopilot};
 use swarmcore::frame::Geodetic;
 use swarmcore::link::codec::Decoder;
 use swarmcore::link::tlog::{parse_tlog, TlogRecord};
-use swarmcore::sitl::vehicle::{copter_mode, Autopilot, SimVehicle, VehicleSpec};
+use swarmcore::sitl::vehicle::{SimVehicle, VehicleSpec};
 
 fn tlog(name: &str) -> Vec<TlogRecord> {
     let path = format!("{}/tests/data/ardupilot-copter-sitl/{name}", env!("CARGO_MANIFEST_DIR"));
@@ -84,7 +85,7 @@ fn replay(name: &str, sysid: u8) -> (Replay, Vec<(MavCmd, MavResult)>) {
         }
     }
     let home = home.expect("the real vehicle announced its origin");
-    let mut spec = VehicleSpec::new(sysid, Autopilot::Ardupilot, home);
+    let mut spec = VehicleSpec::new(sysid, Autopilot::ArduPilot, home);
     // The real vehicle's start-up as seen from the GCS: between its last arm
     // refusal (~38.5 s) and its acceptance (~39.5 s); origin at ~17.7 s.
     let (refused, accepted) = (last_arm_refusal_s.expect("refusals"), arm_accepted_s.expect("acceptance"));

@@ -1,11 +1,12 @@
 //! The pure autopilot model on a simulated clock: what a GCS would see.
 
 use mavlink::dialects::ardupilotmega::*;
+use swarmcore::autopilot::{copter as copter_mode, px4 as px4_mode, Autopilot};
 use swarmcore::frame::{Geodetic, NedFrame, Vec3};
 use swarmcore::link::codec::{encode_v2, Decoder, Encoder, SigningConfig, SigningKey};
 use swarmcore::sitl::config::key_from_passphrase;
 use swarmcore::sitl::fault::{FaultConfig, FaultEvent, LinkFaults};
-use swarmcore::sitl::vehicle::{copter_mode, px4_mode, Autopilot, SimVehicle, VehicleSpec};
+use swarmcore::sitl::vehicle::{SimVehicle, VehicleSpec};
 
 const HOME: Geodetic = Geodetic { lat_deg: 47.397742, lon_deg: 8.545594, alt_m: 488.0 };
 
@@ -191,7 +192,7 @@ const POS_VEL: u16 = 3520;
 
 #[test]
 fn ardupilot_refuses_to_arm_until_the_ekf_is_ready() {
-    let mut b = Bench::new(Autopilot::Ardupilot, 5.0);
+    let mut b = Bench::new(Autopilot::ArduPilot, 5.0);
     b.idle(1.0);
     // GUIDED is accepted while disarmed, early on, as on the real SITL.
     assert_eq!(b.set_mode(copter_mode::GUIDED), MavResult::MAV_RESULT_ACCEPTED);
@@ -212,7 +213,7 @@ fn ardupilot_refuses_to_arm_until_the_ekf_is_ready() {
 
 #[test]
 fn ardupilot_takes_off_only_in_guided_armed_and_landed() {
-    let mut b = Bench::new(Autopilot::Ardupilot, 1.0);
+    let mut b = Bench::new(Autopilot::ArduPilot, 1.0);
     b.idle(1.5);
     assert_eq!(b.takeoff(10.0), MavResult::MAV_RESULT_FAILED, "disarmed");
     assert_eq!(b.arm(), MavResult::MAV_RESULT_ACCEPTED);
@@ -227,7 +228,7 @@ fn ardupilot_takes_off_only_in_guided_armed_and_landed() {
 
 #[test]
 fn ardupilot_disarms_itself_when_no_takeoff_follows() {
-    let mut b = Bench::new(Autopilot::Ardupilot, 1.0);
+    let mut b = Bench::new(Autopilot::ArduPilot, 1.0);
     b.idle(1.5);
     b.set_mode(copter_mode::GUIDED);
     assert_eq!(b.arm(), MavResult::MAV_RESULT_ACCEPTED);
@@ -241,7 +242,7 @@ fn ardupilot_disarms_itself_when_no_takeoff_follows() {
 
 #[test]
 fn a_target_while_still_on_the_ground_cancels_the_takeoff() {
-    let mut b = Bench::new(Autopilot::Ardupilot, 1.0);
+    let mut b = Bench::new(Autopilot::ArduPilot, 1.0);
     b.idle(1.5);
     b.set_mode(copter_mode::GUIDED);
     b.arm();
@@ -255,7 +256,7 @@ fn a_target_while_still_on_the_ground_cancels_the_takeoff() {
 
 #[test]
 fn velocity_targets_time_out_after_guid_timeout_but_a_position_is_held_forever() {
-    let mut b = Bench::new(Autopilot::Ardupilot, 1.0);
+    let mut b = Bench::new(Autopilot::ArduPilot, 1.0);
     b.airborne_guided(10.0);
     // 2 m/s north for 1 s of targets, then silence.
     let start = b.v.local_position();
@@ -287,7 +288,7 @@ fn velocity_targets_time_out_after_guid_timeout_but_a_position_is_held_forever()
 
 #[test]
 fn setpoints_for_another_sysid_are_ignored() {
-    let mut b = Bench::new(Autopilot::Ardupilot, 1.0);
+    let mut b = Bench::new(Autopilot::ArduPilot, 1.0);
     b.airborne_guided(10.0);
     let here = b.v.local_position();
     b.run(b.t + 3.0, |b| b.setpoint_to(2, POS, Vec3::new(30.0, 0.0, -10.0), Vec3::zeros()));
@@ -297,7 +298,7 @@ fn setpoints_for_another_sysid_are_ignored() {
 
 #[test]
 fn land_lands_and_disarms_and_rtl_returns_home() {
-    let mut b = Bench::new(Autopilot::Ardupilot, 1.0);
+    let mut b = Bench::new(Autopilot::ArduPilot, 1.0);
     b.airborne_guided(10.0);
     b.setpoint(POS, Vec3::new(25.0, -10.0, -10.0), Vec3::zeros());
     b.idle(b.t + 20.0);
@@ -307,7 +308,7 @@ fn land_lands_and_disarms_and_rtl_returns_home() {
     assert!(p.xy().norm() < 1.0 && p.z.abs() < 0.01, "home and down: {p:?}");
     assert!(!b.armed_by_heartbeat(), "disarmed after RTL");
 
-    let mut b = Bench::new(Autopilot::Ardupilot, 1.0);
+    let mut b = Bench::new(Autopilot::ArduPilot, 1.0);
     b.airborne_guided(8.0);
     assert_eq!(b.set_mode(copter_mode::LAND), MavResult::MAV_RESULT_ACCEPTED);
     b.idle(b.t + 25.0);
@@ -316,7 +317,7 @@ fn land_lands_and_disarms_and_rtl_returns_home() {
 
 #[test]
 fn ardupilot_streams_nothing_but_heartbeat_until_asked() {
-    let mut b = Bench::new(Autopilot::Ardupilot, 2.0);
+    let mut b = Bench::new(Autopilot::ArduPilot, 2.0);
     b.idle(5.0);
     let pos =
         |m: &MavMessage| matches!(m, MavMessage::LOCAL_POSITION_NED(_) | MavMessage::GLOBAL_POSITION_INT(_));
@@ -348,7 +349,7 @@ fn ardupilot_streams_nothing_but_heartbeat_until_asked() {
 #[test]
 #[allow(deprecated)]
 fn set_gps_global_origin_before_the_ekf_moves_the_local_frame() {
-    let mut b = Bench::new(Autopilot::Ardupilot, 4.0);
+    let mut b = Bench::new(Autopilot::ArduPilot, 4.0);
     let origin = NedFrame::new(HOME).to_geodetic(Vec3::new(-10.0, 5.0, 0.0));
     let (lat, lon, alt) = origin.to_mavlink();
     b.send(MavMessage::SET_GPS_GLOBAL_ORIGIN(SET_GPS_GLOBAL_ORIGIN_DATA {
@@ -398,7 +399,7 @@ fn px4_refuses_offboard_without_a_stream_and_accepts_after_one() {
 
 #[test]
 fn pilot_takeover_switches_to_the_hold_mode() {
-    let mut b = Bench::new(Autopilot::Ardupilot, 1.0);
+    let mut b = Bench::new(Autopilot::ArduPilot, 1.0);
     b.airborne_guided(5.0);
     b.v.pilot_takeover(b.t);
     b.idle(b.t + 0.1);
@@ -412,7 +413,7 @@ fn pilot_takeover_switches_to_the_hold_mode() {
 #[test]
 fn signing_accepts_the_key_and_rejects_others() {
     let key = key_from_passphrase("swarm");
-    let mut spec = VehicleSpec::new(1, Autopilot::Ardupilot, HOME);
+    let mut spec = VehicleSpec::new(1, Autopilot::ArduPilot, HOME);
     spec.params.startup_s = 1.0;
     spec.params.origin_set_s = 0.5;
     spec.signing_key = Some(key);

@@ -30,8 +30,9 @@ use crate::api::status::{
     Command, CommandError, CommandRequest, GroupStatus, LinkHealth, MissionEvent, MissionStatus, Selection,
     Status, VehicleStatus,
 };
+use crate::autopilot::Autopilot;
 use crate::frame::{Geodetic, NedFrame, Vec2, Vec3};
-use crate::link::session::{Autopilot, Lifecycle, Operation, SessionEvent, Target, VehicleState};
+use crate::link::session::{Lifecycle, Operation, SessionEvent, Target, VehicleState};
 use crate::report::{Event, GroupRecord, TickRecord, UavRecord};
 use crate::swarm::{GroupId, GroupSpec, Setpoint, Swarm, SwarmError, UavId, UavState, UavStatus};
 use std::collections::BTreeMap;
@@ -1602,10 +1603,5 @@ impl Mission {
 }
 
 fn autopilot_name(a: Option<Autopilot>) -> &'static str {
-    match a {
-        Some(Autopilot::ArduPilot) => "ardupilot",
-        Some(Autopilot::Px4) => "px4",
-        Some(Autopilot::Other(_)) => "other",
-        None => "unknown",
-    }
+    a.map_or("unknown", Autopilot::name)
 }

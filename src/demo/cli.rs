@@ -1,10 +1,10 @@
 //! `swarmcore demo`: its arguments and entry point.
 
 use super::{DemoFault, DemoOptions, DemoReport};
+use crate::autopilot::Autopilot;
 use crate::commander::cli::{print_report, runtime, spawn_signals};
 use crate::commander::service;
 use crate::files::parse_name;
-use crate::sitl::vehicle::Autopilot;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use tokio_util::sync::CancellationToken;

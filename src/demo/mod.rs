@@ -11,13 +11,14 @@
 pub mod cli;
 
 use crate::api::status::Status;
+use crate::autopilot::Autopilot;
 use crate::clock::SimClock;
 use crate::commander::config::{Endpoint, GroupConfig, MissionConfig, VehicleConfig};
 use crate::commander::service::{self, CommanderError, Handle, RunOptions, RunReport};
 use crate::frame::{Geodetic, NedFrame, Vec2, Vec3};
 use crate::sitl::fault::FaultConfig;
-use crate::sitl::fleet::{Fleet, FleetConfig, Transport, VehicleConfig as SimVehicleConfig};
-use crate::sitl::vehicle::{Autopilot, VehicleSpec};
+use crate::sitl::fleet::{SimFleet, SimFleetConfig, SimTransport, SimVehicleConfig};
+use crate::sitl::vehicle::VehicleSpec;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -111,7 +112,7 @@ impl DemoOptions {
             config: default_config_path(),
             scenario: None,
             vehicles: 3,
-            autopilot: Autopilot::Ardupilot,
+            autopilot: Autopilot::ArduPilot,
             fault: DemoFault::CutHalfway(3),
             speedup: 1.0,
             out_dir,
@@ -131,7 +132,7 @@ impl DemoOptions {
 /// A running demo: the fleet (for fault injection and checks) and the commander.
 pub struct Running {
     /// The built-in vehicles.
-    pub fleet: Fleet,
+    pub fleet: SimFleet,
     /// The commander.
     pub commander: Handle,
     /// Cancels the commander (shutdown path: hold modes).
@@ -269,7 +270,7 @@ pub async fn launch(opts: &DemoOptions, tracker: &TaskTracker) -> Result<Running
     let frame = NedFrame::new(origin);
     let clock = SimClock::with_speedup(opts.speedup);
     let fleet_cancel = CancellationToken::new();
-    let fleet_cfg = FleetConfig {
+    let fleet_cfg = SimFleetConfig {
         vehicles: starts
             .iter()
             .map(|(id, p)| SimVehicleConfig {
@@ -281,14 +282,14 @@ pub async fn launch(opts: &DemoOptions, tracker: &TaskTracker) -> Result<Running
                         .find(|(h, _)| h == id)
                         .map_or_else(|| frame.to_geodetic(Vec3::new(p.x, p.y, 0.0)), |(_, g)| *g),
                 ),
-                transport: Transport::Listen { bind: SocketAddr::from(([127, 0, 0, 1], 0)) },
+                transport: SimTransport::Listen { bind: SocketAddr::from(([127, 0, 0, 1], 0)) },
                 faults: FaultConfig::default(),
                 seed: u64::from(*id),
             })
             .collect(),
         clock,
     };
-    let fleet = Fleet::spawn(fleet_cfg, fleet_cancel.clone()).await?;
+    let fleet = SimFleet::spawn(fleet_cfg, fleet_cancel.clone()).await?;
     for h in fleet.handles() {
         if opts.late.contains(&h.sysid) {
             h.set_link_cut(true);

@@ -4,7 +4,7 @@
 //!
 //! - [`codec`]: datagram -> checked frames, message -> MAVLink 2 frame, signing.
 //! - [`tlog`]: the tlog writer and reader.
-//! - [`modes`]: ArduCopter and PX4 mode numbers (one definition, also used by `sitl`).
+//! - mode numbers and names: [`crate::autopilot`] (shared with `sitl`).
 //! - [`session`]: the sans-I/O per-vehicle state machine.
 //! - [`udp`]: the one UDP socket layer ([`Transport`]): endpoints, sysid -> peer
 //!   table, duplicate/unexpected sysid detection, counters, tlog; driven by the
@@ -13,7 +13,6 @@
 //!   (its own receive tasks and wall-clock poll timer).
 
 pub mod codec;
-pub mod modes;
 pub mod tlog;
 
 pub use codec::{
@@ -23,8 +22,8 @@ pub use codec::{
 pub use tlog::{read_tlog, TlogRecord, TlogWriter};
 pub mod session;
 pub use session::{
-    build_setpoint_local, Autopilot, CommandId, CommandOutcome, Lifecycle, LocalTarget, Operation,
-    OriginSource, Session, SessionConfig, SessionCounters, SessionEvent, SetpointError, Target, VehicleState,
+    build_setpoint_local, CommandId, CommandOutcome, Lifecycle, LocalTarget, Operation, OriginSource,
+    Session, SessionConfig, SessionCounters, SessionEvent, SetpointError, Target, VehicleState,
 };
 pub mod udp;
 pub use udp::{Transport, TransportConfig, TransportCounters, TransportEvent};

@@ -34,31 +34,7 @@ const MSG_LOCAL_POSITION_NED: u32 = LOCAL_POSITION_NED_DATA::ID;
 const MSG_GLOBAL_POSITION_INT: u32 = GLOBAL_POSITION_INT_DATA::ID;
 const MSG_GPS_GLOBAL_ORIGIN: u32 = GPS_GLOBAL_ORIGIN_DATA::ID;
 
-/// ArduCopter custom modes (the one definition is in [`super::modes`]).
-pub use super::modes::copter as ardupilot_mode;
-/// PX4 custom modes (the one definition is in [`super::modes`]).
-pub use super::modes::px4 as px4_mode;
-
-/// The flight stack, from HEARTBEAT.autopilot: it decides the mode numbers.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-pub enum Autopilot {
-    /// MAV_AUTOPILOT_ARDUPILOTMEGA (3).
-    ArduPilot,
-    /// MAV_AUTOPILOT_PX4 (12).
-    Px4,
-    /// Anything else (we treat it like ArduPilot where we must choose).
-    Other(u8),
-}
-
-impl Autopilot {
-    fn from_heartbeat(a: MavAutopilot) -> Self {
-        match a as u8 {
-            3 => Self::ArduPilot,
-            12 => Self::Px4,
-            n => Self::Other(n),
-        }
-    }
-}
+use crate::autopilot::{copter, px4, Autopilot};
 
 /// A vehicle's place in the lifecycle of docs/ARCHITECTURE.md.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -358,7 +334,7 @@ impl SessionConfig {
             origin_fallback_after_s: 5.0,
             origin_offset_m: None,
             mission_origin: None,
-            ardupilot_hold_mode: ardupilot_mode::LOITER,
+            ardupilot_hold_mode: copter::LOITER,
             px4_prestream_s: 1.0,
             px4_stream_rate_hz: 10.0,
             mode_confirm_timeout_s: 3.0,
@@ -686,7 +662,16 @@ impl Session {
         self.last_heartbeat_s = Some(now_s);
         self.last_frame_s = Some(now_s);
         if first {
-            let ap = Autopilot::from_heartbeat(hb.autopilot);
+            let ap = Autopilot::from_heartbeat(hb.autopilot).unwrap_or_else(|| {
+                // Neither ArduPilot nor PX4: flown by ArduPilot's rules and
+                // mode numbers, as before the stack had a name of its own.
+                tracing::warn!(
+                    sysid = self.cfg.sysid,
+                    heartbeat_autopilot = hb.autopilot as u8,
+                    "unknown autopilot: treated as ArduPilot"
+                );
+                Autopilot::ArduPilot
+            });
             self.autopilot = Some(ap);
             self.events.push_back(SessionEvent::Discovered { autopilot: ap });
             self.configure(now_s);
@@ -1031,29 +1016,27 @@ impl Session {
 
     // ----- operations -----
 
+    /// The stack whose mode numbers we use: ArduPilot's until a heartbeat
+    /// names the vehicle's.
+    fn stack(&self) -> Autopilot {
+        self.autopilot.unwrap_or(Autopilot::ArduPilot)
+    }
+
     fn mode_custom(&self, which: Operation) -> u32 {
-        let px4 = self.autopilot == Some(Autopilot::Px4);
-        match (which, px4) {
-            (Operation::Launch, false) => ardupilot_mode::GUIDED,
-            (Operation::Launch, true) => px4_mode::OFFBOARD,
-            (Operation::Hold, false) => self.cfg.ardupilot_hold_mode,
-            (Operation::Hold, true) => px4_mode::AUTO_LOITER,
-            (Operation::Land, false) => ardupilot_mode::LAND,
-            (Operation::Land, true) => px4_mode::AUTO_LAND,
-            (Operation::Rtl, false) => ardupilot_mode::RTL,
-            (Operation::Rtl, true) => px4_mode::AUTO_RTL,
-            (Operation::Disarm, _) => self.custom_mode.unwrap_or(0),
+        let ap = self.stack();
+        match which {
+            Operation::Launch => ap.guided_mode(),
+            Operation::Hold if ap == Autopilot::ArduPilot => self.cfg.ardupilot_hold_mode,
+            Operation::Hold => ap.hold_mode(),
+            Operation::Land => ap.land_mode(),
+            Operation::Rtl => ap.rtl_mode(),
+            Operation::Disarm => self.custom_mode.unwrap_or(0),
         }
     }
 
     fn request_mode(&mut self, now_s: f64, custom_mode: u32) {
-        let params = if self.autopilot == Some(Autopilot::Px4) {
-            let main = (custom_mode >> 16) & 0xFF;
-            let sub = (custom_mode >> 24) & 0xFF;
-            [1.0, main as f32, sub as f32, 0.0, 0.0, 0.0, 0.0]
-        } else {
-            [1.0, custom_mode as f32, 0.0, 0.0, 0.0, 0.0, 0.0]
-        };
+        let (p2, p3) = self.stack().set_mode_params(custom_mode);
+        let params = [1.0, p2, p3, 0.0, 0.0, 0.0, 0.0];
         self.requested_mode = Some((custom_mode, now_s));
         self.send_command(now_s, MavCmd::MAV_CMD_DO_SET_MODE, params, CmdPurpose::Op);
     }
@@ -1088,13 +1071,13 @@ impl Session {
         let stage = if self.autopilot == Some(Autopilot::Px4) {
             LaunchStage::PreStream { since_s: now_s }
         } else {
-            self.request_mode(now_s, ardupilot_mode::GUIDED);
+            self.request_mode(now_s, copter::GUIDED);
             LaunchStage::SetGuided
         };
         if let Some(op) = &mut self.op {
             op.launch = Some(stage);
             if !matches!(stage, LaunchStage::PreStream { .. }) {
-                op.want_mode = Some(ardupilot_mode::GUIDED);
+                op.want_mode = Some(copter::GUIDED);
             }
         }
         if matches!(stage, LaunchStage::PreStream { .. }) {
@@ -1303,9 +1286,9 @@ impl Session {
                 }
                 if now_s - since_s >= self.cfg.px4_prestream_s && self.launch_target_local.is_some() {
                     self.set_launch_stage(LaunchStage::SetOffboard);
-                    self.request_mode(now_s, px4_mode::OFFBOARD);
+                    self.request_mode(now_s, px4::OFFBOARD);
                     if let Some(o) = &mut self.op {
-                        o.want_mode = Some(px4_mode::OFFBOARD);
+                        o.want_mode = Some(px4::OFFBOARD);
                     }
                 }
                 if now_s - op.started_s > self.cfg.arm_give_up_s {
@@ -1512,10 +1495,7 @@ impl Session {
         let launching = self.op.as_ref().is_some_and(|o| o.op == Operation::Launch);
         if !launching {
             self.caller_streams = true;
-            let control_mode = match self.autopilot {
-                Some(Autopilot::Px4) => px4_mode::OFFBOARD,
-                _ => ardupilot_mode::GUIDED,
-            };
+            let control_mode = self.stack().guided_mode();
             if self.armed && self.flying && self.custom_mode == Some(control_mode) && !self.recovered {
                 self.in_swarm = true;
                 self.controlled_mode = Some(control_mode);
@@ -1618,7 +1598,7 @@ impl Session {
     }
 
     fn mode_name(&self, custom_mode: u32) -> String {
-        mode_name(self.autopilot.unwrap_or(Autopilot::ArduPilot), custom_mode)
+        self.stack().mode_name(custom_mode)
     }
 
     /// A snapshot for the controller and the API.
@@ -1743,43 +1723,4 @@ pub fn gcs_heartbeat() -> MavMessage {
         system_status: MavState::MAV_STATE_ACTIVE,
         mavlink_version: 3,
     })
-}
-
-/// A mode's name for logs and the API.
-pub fn mode_name(autopilot: Autopilot, custom_mode: u32) -> String {
-    if autopilot == Autopilot::Px4 {
-        let main = (custom_mode >> 16) & 0xFF;
-        let sub = (custom_mode >> 24) & 0xFF;
-        let s = match (main, sub) {
-            (1, _) => "MANUAL",
-            (2, _) => "ALTCTL",
-            (3, _) => "POSCTL",
-            (4, 2) => "AUTO.TAKEOFF",
-            (4, 3) => "AUTO.LOITER",
-            (4, 4) => "AUTO.MISSION",
-            (4, 5) => "AUTO.RTL",
-            (4, 6) => "AUTO.LAND",
-            (4, _) => "AUTO",
-            (5, _) => "ACRO",
-            (6, _) => "OFFBOARD",
-            (7, _) => "STABILIZED",
-            _ => return format!("PX4({main}.{sub})"),
-        };
-        return s.to_string();
-    }
-    let s = match custom_mode {
-        0 => "STABILIZE",
-        1 => "ACRO",
-        2 => "ALT_HOLD",
-        3 => "AUTO",
-        4 => "GUIDED",
-        5 => "LOITER",
-        6 => "RTL",
-        7 => "CIRCLE",
-        9 => "LAND",
-        16 => "POSHOLD",
-        17 => "BRAKE",
-        _ => return format!("MODE({custom_mode})"),
-    };
-    s.to_string()
 }

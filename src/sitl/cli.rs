@@ -2,8 +2,8 @@
 
 use super::config::{FleetFile, TransportMode};
 use super::fault::FaultEvent;
-use super::fleet::{Fleet, Transport};
-use super::vehicle::Autopilot;
+use super::fleet::{SimFleet, SimTransport};
+use crate::autopilot::Autopilot;
 use crate::files::parse_name;
 use crate::frame::NedFrame;
 use anyhow::Context;
@@ -181,7 +181,7 @@ pub fn sitl(args: SitlArgs) -> anyhow::Result<()> {
     let rt = tokio::runtime::Runtime::new().context("tokio runtime")?;
     rt.block_on(async move {
         let cancel = tokio_util::sync::CancellationToken::new();
-        let fleet = Fleet::spawn(config.clone(), cancel.clone()).await?;
+        let fleet = SimFleet::spawn(config.clone(), cancel.clone()).await?;
         let first = NedFrame::new(fleet.handles()[0].home);
         println!(
             "{:>5}  {:<9}  {:<21}  {:<21}  {:>12}  {:>12}  {:>8}  {:>8}",
@@ -189,8 +189,8 @@ pub fn sitl(args: SitlArgs) -> anyhow::Result<()> {
         );
         for (h, v) in fleet.handles().iter().zip(&config.vehicles) {
             let gcs = match v.transport {
-                Transport::Client { gcs, .. } => gcs.to_string(),
-                Transport::Listen { .. } => "(listens)".into(),
+                SimTransport::Client { gcs, .. } => gcs.to_string(),
+                SimTransport::Listen { .. } => "(listens)".into(),
             };
             let d = first.to_ned(h.home);
             println!(

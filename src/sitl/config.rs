@@ -27,8 +27,9 @@
 //! ```
 
 use super::fault::FaultConfig;
-use super::fleet::{FleetConfig, SitlError, Transport, VehicleConfig};
-use super::vehicle::{Autopilot, AutopilotParams, VehicleSpec};
+use super::fleet::{SimFleetConfig, SimTransport, SimVehicleConfig, SitlError};
+use super::vehicle::{AutopilotParams, VehicleSpec};
+use crate::autopilot::Autopilot;
 use crate::clock::SimClock;
 use crate::frame::{Geodetic, NedFrame, Vec3};
 use rand::{Rng, SeedableRng};
@@ -111,7 +112,7 @@ impl Default for FleetFile {
     fn default() -> Self {
         Self {
             vehicles: 3,
-            autopilot: Autopilot::Ardupilot,
+            autopilot: Autopilot::ArduPilot,
             mode: TransportMode::Client,
             gcs: SocketAddr::from(([127, 0, 0, 1], 14550)),
             gcs_port_per_vehicle: false,
@@ -162,7 +163,7 @@ impl FleetFile {
     }
 
     /// Resolves the file into one configuration per vehicle.
-    pub fn build(&self) -> Result<FleetConfig, SitlError> {
+    pub fn build(&self) -> Result<SimFleetConfig, SitlError> {
         let n = self.vehicles;
         if n == 0 {
             return Err(SitlError::Config("vehicles: at least one vehicle".into()));
@@ -225,20 +226,20 @@ impl FleetFile {
                     if self.gcs_port_per_vehicle {
                         gcs.set_port(self.gcs.port().saturating_add(i as u16));
                     }
-                    Transport::Client { bind, gcs }
+                    SimTransport::Client { bind, gcs }
                 }
-                TransportMode::Listen => Transport::Listen { bind },
+                TransportMode::Listen => SimTransport::Listen { bind },
             };
             let faults = ov.faults.unwrap_or_else(|| self.faults.clone());
             faults.validate().map_err(|e| SitlError::Config(format!("vehicle {i} faults: {e}")))?;
-            vehicles.push(VehicleConfig {
+            vehicles.push(SimVehicleConfig {
                 spec,
                 transport,
                 faults,
                 seed: self.seed.wrapping_mul(1_000_003).wrapping_add(i as u64),
             });
         }
-        Ok(FleetConfig { vehicles, clock: SimClock::with_speedup(self.speedup) })
+        Ok(SimFleetConfig { vehicles, clock: SimClock::with_speedup(self.speedup) })
     }
 }
 

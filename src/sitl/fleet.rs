@@ -2,17 +2,18 @@
 //!
 //! Transport as real ArduPilot SITL's `udpclient`: the vehicle binds its own
 //! port, sends to a configured GCS address and accepts datagrams only from
-//! there ([`Transport::Client`]). [`Transport::Listen`] is the other way
+//! there ([`SimTransport::Client`]). [`SimTransport::Listen`] is the other way
 //! round (the vehicle binds, the GCS sends first, replies go to the last
 //! sender), for a commander configured with `udpout`.
 //!
-//! Embeddable: [`Fleet::spawn`] starts the vehicles in the caller's runtime
+//! Embeddable: [`SimFleet::spawn`] starts the vehicles in the caller's runtime
 //! and returns handles that read each vehicle's true state and inject
 //! faults by hand (cut, crash, restart, pilot takeover) on top of the
 //! scheduled ones.
 
 use super::fault::{FaultConfig, FaultCounters, LinkFaults};
-use super::vehicle::{Autopilot, SimVehicle, VehicleCounters, VehicleSpec};
+use super::vehicle::{SimVehicle, VehicleCounters, VehicleSpec};
+use crate::autopilot::Autopilot;
 use crate::clock::SimClock;
 use crate::frame::{Geodetic, Vec3};
 use std::net::SocketAddr;
@@ -24,7 +25,7 @@ use tokio_util::task::TaskTracker;
 
 /// How a vehicle's socket meets the GCS.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Transport {
+pub enum SimTransport {
     /// Like SITL `udpclient`: bind `bind`, send to `gcs`, accept only from
     /// `gcs` (the commander listens: `udpin`).
     Client {
@@ -41,22 +42,22 @@ pub enum Transport {
     },
 }
 
-impl Transport {
+impl SimTransport {
     /// The address the vehicle binds.
     pub fn bind(&self) -> SocketAddr {
         match *self {
-            Transport::Client { bind, .. } | Transport::Listen { bind } => bind,
+            SimTransport::Client { bind, .. } | SimTransport::Listen { bind } => bind,
         }
     }
 }
 
 /// Everything one built-in vehicle needs.
 #[derive(Debug, Clone, PartialEq)]
-pub struct VehicleConfig {
+pub struct SimVehicleConfig {
     /// Identity and autopilot behaviour.
     pub spec: VehicleSpec,
     /// Socket set-up.
-    pub transport: Transport,
+    pub transport: SimTransport,
     /// Faults, steady and scheduled (times in fleet seconds).
     pub faults: FaultConfig,
     /// Seed of this vehicle's fault randomness.
@@ -65,9 +66,9 @@ pub struct VehicleConfig {
 
 /// A whole fleet.
 #[derive(Debug, Clone)]
-pub struct FleetConfig {
+pub struct SimFleetConfig {
     /// The vehicles; sysids must differ.
-    pub vehicles: Vec<VehicleConfig>,
+    pub vehicles: Vec<SimVehicleConfig>,
     /// The clock every vehicle runs on (share it with the commander for a
     /// sped-up run).
     pub clock: SimClock,
@@ -104,7 +105,7 @@ pub enum SitlError {
 
 /// What a vehicle is doing, as ground truth (not what it reports).
 #[derive(Debug, Clone, PartialEq)]
-pub struct VehicleState {
+pub struct SimVehicleState {
     /// Fleet time of this snapshot, s.
     pub time_s: f64,
     /// Whether the vehicle's "process" is running (false after a crash).
@@ -152,13 +153,13 @@ pub struct VehicleHandle {
     pub local_addr: SocketAddr,
     /// Its home (= its EKF origin unless a GCS set another).
     pub home: Geodetic,
-    state: watch::Receiver<VehicleState>,
+    state: watch::Receiver<SimVehicleState>,
     control: mpsc::UnboundedSender<Control>,
 }
 
 impl VehicleHandle {
     /// The latest ground-truth snapshot.
-    pub fn state(&self) -> VehicleState {
+    pub fn state(&self) -> SimVehicleState {
         self.state.borrow().clone()
     }
 
@@ -187,8 +188,8 @@ impl VehicleHandle {
     pub async fn wait_for(
         &self,
         timeout: Duration,
-        pred: impl Fn(&VehicleState) -> bool,
-    ) -> Option<VehicleState> {
+        pred: impl Fn(&SimVehicleState) -> bool,
+    ) -> Option<SimVehicleState> {
         let mut rx = self.state.clone();
         let fut = async {
             loop {
@@ -209,16 +210,16 @@ impl VehicleHandle {
 
 /// A running fleet of built-in vehicles.
 #[derive(Debug)]
-pub struct Fleet {
+pub struct SimFleet {
     handles: Vec<VehicleHandle>,
     tracker: TaskTracker,
     clock: SimClock,
 }
 
-impl Fleet {
+impl SimFleet {
     /// Binds every vehicle's socket and starts its task; the tasks stop when
     /// `cancel` is cancelled.
-    pub async fn spawn(config: FleetConfig, cancel: CancellationToken) -> Result<Fleet, SitlError> {
+    pub async fn spawn(config: SimFleetConfig, cancel: CancellationToken) -> Result<SimFleet, SitlError> {
         let mut seen = std::collections::HashSet::new();
         for v in &config.vehicles {
             if !seen.insert(v.spec.sysid) {
@@ -262,7 +263,7 @@ impl Fleet {
             tracker.spawn(run_vehicle(v, sock, clock, cancel.clone(), ctl_rx, state_tx));
         }
         tracker.close();
-        Ok(Fleet { handles, tracker, clock })
+        Ok(SimFleet { handles, tracker, clock })
     }
 
     /// The vehicles, in configuration order.
@@ -288,8 +289,8 @@ fn unix_now_us() -> u64 {
         .unwrap_or(0)
 }
 
-fn initial_state(v: &VehicleConfig) -> VehicleState {
-    VehicleState {
+fn initial_state(v: &SimVehicleConfig) -> SimVehicleState {
+    SimVehicleState {
         time_s: 0.0,
         running: true,
         custom_mode: 0,
@@ -299,8 +300,8 @@ fn initial_state(v: &VehicleConfig) -> VehicleState {
         geodetic: v.spec.home,
         ekf_origin: None,
         peer: match v.transport {
-            Transport::Client { gcs, .. } => Some(gcs),
-            Transport::Listen { .. } => None,
+            SimTransport::Client { gcs, .. } => Some(gcs),
+            SimTransport::Listen { .. } => None,
         },
         counters: VehicleCounters::default(),
         faults_in: FaultCounters::default(),
@@ -310,12 +311,12 @@ fn initial_state(v: &VehicleConfig) -> VehicleState {
 }
 
 async fn run_vehicle(
-    cfg: VehicleConfig,
+    cfg: SimVehicleConfig,
     sock: UdpSocket,
     clock: SimClock,
     cancel: CancellationToken,
     mut ctl_rx: mpsc::UnboundedReceiver<Control>,
-    state_tx: watch::Sender<VehicleState>,
+    state_tx: watch::Sender<SimVehicleState>,
 ) {
     let sysid = cfg.spec.sysid;
     let mut inbound = LinkFaults::new(cfg.faults.clone(), cfg.seed.wrapping_mul(2).wrapping_add(1));
@@ -323,8 +324,8 @@ async fn run_vehicle(
     let mut now = clock.now_s();
     let mut vehicle = Some(SimVehicle::new(cfg.spec.clone(), now));
     let (client_gcs, mut peer) = match cfg.transport {
-        Transport::Client { gcs, .. } => (Some(gcs), Some(gcs)),
-        Transport::Listen { .. } => (None, None),
+        SimTransport::Client { gcs, .. } => (Some(gcs), Some(gcs)),
+        SimTransport::Listen { .. } => (None, None),
     };
     let pilot_times = cfg.faults.pilot_times();
     let mut pilot_next = pilot_times.iter().position(|t| *t > now).unwrap_or(pilot_times.len());

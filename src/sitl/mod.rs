@@ -3,7 +3,7 @@
 //!
 //! Split like the link: a pure, sans-I/O [`vehicle::SimVehicle`] (frames and
 //! time in, frames out: the autopilot logic, testable without sockets) and
-//! thin tokio glue ([`fleet::Fleet`]) that owns one UDP socket per vehicle.
+//! thin tokio glue ([`fleet::SimFleet`]) that owns one UDP socket per vehicle.
 //! All timing goes through [`crate::clock::SimClock`] so a fleet and a commander can
 //! share one scaled clock.
 pub mod cli;

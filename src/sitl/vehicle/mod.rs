@@ -1,17 +1,29 @@
 //! The sans-I/O simulated autopilot: frames and time in, frames out.
 //!
-//! [`SimVehicle`] is the autopilot logic of one built-in vehicle, ArduPilot
-//! Copter-like or PX4-like, written after what a real ArduCopter 4.7 SITL
-//! did on the wire (docs/PROTOCOL.md, "What a real ArduCopter SITL did") and the
-//! PX4 commander's rules. It owns no socket and reads no clock: every call
-//! takes `now_s`, the simulated time in seconds, so tests drive it with a
+//! [`SimVehicle`] is one built-in vehicle, ArduPilot Copter-like or
+//! PX4-like, written after what a real ArduCopter 4.7 SITL did on the wire
+//! (docs/PROTOCOL.md, "What a real ArduCopter SITL did") and the PX4
+//! commander's rules. It owns no socket and reads no clock: every call takes
+//! `now_s`, the simulated time in seconds, so tests drive it with a
 //! simulated clock and the tokio glue drives it with [`crate::clock::SimClock`].
+//!
+//! This file is the vehicle both firmwares share: physics, telemetry
+//! scheduling, command and setpoint plumbing, landing, RTL and the GCS
+//! failsafe. Where the two differ (modes they accept, arming checks,
+//! takeoff, what a setpoint on the ground does, GUID_TIMEOUT / the OFFBOARD
+//! loss rule, stream defaults) the vehicle asks its `Firmware`:
+//! `ardupilot.rs` and `px4.rs`, one file each. Mode numbers and names are
+//! [`crate::autopilot`]'s.
 //!
 //! It flies [`crate::sim::quad::Quad`] at a fixed physics step in a physics
 //! frame about its home; what it reports and accepts is in its own EKF frame
 //! (about its EKF origin, which is its home unless SET_GPS_GLOBAL_ORIGIN set
 //! another one before the EKF set its own).
 
+mod ardupilot;
+mod px4;
+
+use crate::autopilot::Autopilot;
 use crate::frame::{FrameMap, Geodetic, NedFrame, Vec3};
 use crate::link::codec::{Decoder, Encoder, Frame, SigningConfig, SigningKey};
 use crate::sim::quad::{Quad, QuadParams, QuadTarget};
@@ -19,21 +31,6 @@ use mavlink::dialects::ardupilotmega::*;
 use mavlink::MessageData;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
-
-/// Which autopilot a built-in vehicle imitates.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Autopilot {
-    /// ArduPilot Copter (HEARTBEAT.autopilot 3).
-    Ardupilot,
-    /// PX4 multicopter (HEARTBEAT.autopilot 12).
-    Px4,
-}
-
-/// ArduCopter flight mode numbers (HEARTBEAT.custom_mode), defined once in the link.
-pub use crate::link::modes::copter as copter_mode;
-/// PX4 custom_mode values, defined once in the link.
-pub use crate::link::modes::px4 as px4_mode;
 
 /// Timing and behaviour of one simulated autopilot. Defaults are those of
 /// the real firmware where one exists (parameter names in the docs).
@@ -80,22 +77,13 @@ pub struct AutopilotParams {
 }
 
 impl AutopilotParams {
-    /// Defaults for `autopilot`.
+    /// Defaults for `autopilot` (its firmware file's).
     pub fn for_autopilot(autopilot: Autopilot) -> Self {
-        match autopilot {
-            Autopilot::Ardupilot => Self::default(),
-            Autopilot::Px4 => Self {
-                startup_s: 2.0,
-                origin_set_s: 1.0,
-                takeoff_spool_s: 0.5,
-                land_speed_mps: 0.7,
-                quad: QuadParams::PX4,
-                ..Self::default()
-            },
-        }
+        firmware(autopilot).default_params()
     }
 }
 
+/// ArduCopter's defaults (PX4's differ in `px4.rs`).
 impl Default for AutopilotParams {
     fn default() -> Self {
         Self {
@@ -119,7 +107,7 @@ impl Default for AutopilotParams {
 }
 
 /// Identity and behaviour of one built-in vehicle (what the model needs; the
-/// socket and the faults live in [`super::fleet::VehicleConfig`]).
+/// socket and the faults live in [`super::fleet::SimVehicleConfig`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct VehicleSpec {
     /// MAVLink system id.
@@ -209,10 +197,57 @@ const STREAMABLE: [u32; 7] = [
     HOME_POSITION_DATA::ID,
 ];
 
+/// The rules one firmware flies by, where ArduCopter and PX4 differ: the
+/// shared [`SimVehicle`] asks them and does the rest. One implementation
+/// per firmware file; [`firmware`] picks it.
+trait Firmware: std::fmt::Debug + Sync {
+    /// Its default timings and response model.
+    fn default_params(&self) -> AutopilotParams;
+    /// The mode it boots in.
+    fn boot_mode(&self) -> u32;
+    /// Its own default rate of a streamable message (`None`: not sent
+    /// until asked).
+    fn default_interval_s(&self, id: u32) -> Option<f64>;
+    /// The result of a command it cannot run now.
+    fn refusal(&self) -> MavResult;
+    /// HEARTBEAT.base_mode in `custom_mode`, without the armed flag.
+    fn base_mode(&self, custom_mode: u32) -> MavModeFlag;
+    /// MAV_CMD_DO_SET_MODE (param1 already checked for CUSTOM_MODE_ENABLED).
+    fn set_mode(&self, v: &mut SimVehicle, now_s: f64, p: [f32; 7]) -> Ack;
+    /// Why arming is refused now, if it is (not asked for a forced arm).
+    fn arming_refusal(&self, v: &SimVehicle, now_s: f64) -> Option<Ack>;
+    /// The altitude above home a NAV_TAKEOFF with `param7` climbs to, or
+    /// `None` when it is refused (the motors are armed).
+    fn takeoff_alt_m(&self, v: &SimVehicle, param7: f32) -> Option<f64>;
+    /// The mode a takeoff flies in, if it has its own (it then ends in the
+    /// hold mode); `None`: it takes off in the mode it is in.
+    fn takeoff_mode(&self) -> Option<u32>;
+    /// A setpoint arrived while armed on the ground in the guided mode:
+    /// whether it is flown (`false`: ignored).
+    fn setpoint_on_ground(&self, v: &mut SimVehicle, target: &QuadTarget) -> bool;
+    /// Its guided-mode timers (a stale target, a lost setpoint stream), run
+    /// every physics step while armed.
+    fn guided_timers(&self, v: &mut SimVehicle, now_s: f64);
+    /// What it flies for the guided target `g` at `now_s`.
+    fn guided_target(&self, g: &GuidedTarget, now_s: f64, p: &AutopilotParams) -> QuadTarget {
+        let _ = (now_s, p);
+        g.target
+    }
+}
+
+/// The rules of `autopilot`.
+fn firmware(autopilot: Autopilot) -> &'static dyn Firmware {
+    match autopilot {
+        Autopilot::ArduPilot => &ardupilot::ArduCopter,
+        Autopilot::Px4 => &px4::Px4,
+    }
+}
+
 /// One simulated autopilot (see the module doc).
 #[derive(Debug)]
 pub struct SimVehicle {
     spec: VehicleSpec,
+    firmware: &'static dyn Firmware,
     boot_s: f64,
     physics_home: NedFrame,
     quad: Quad,
@@ -254,10 +289,8 @@ impl SimVehicle {
     pub fn new(spec: VehicleSpec, boot_s: f64) -> Self {
         let physics_home = NedFrame::new(spec.home);
         let quad = Quad::new(spec.params.quad, Vec3::zeros());
-        let custom_mode = match spec.autopilot {
-            Autopilot::Ardupilot => copter_mode::STABILIZE,
-            Autopilot::Px4 => px4_mode::HOLD,
-        };
+        let firmware = firmware(spec.autopilot);
+        let custom_mode = firmware.boot_mode();
         let signing = spec.signing_key.map(|k| SigningConfig {
             key: SigningKey(k),
             link_id: 0,
@@ -276,6 +309,7 @@ impl SimVehicle {
             quad,
             phys_t: boot_s,
             boot_s,
+            firmware,
             custom_mode,
             armed: false,
             landed: true,
@@ -312,16 +346,9 @@ impl SimVehicle {
         }
     }
 
-    /// The autopilot's own default rate: ArduPilot streams only HEARTBEAT
-    /// until asked (as the real SITL did); PX4 streams a few Hz of position.
+    /// The autopilot's own default rate of a message.
     fn default_interval_s(&self, id: u32) -> Option<f64> {
-        match (self.spec.autopilot, id) {
-            (_, HEARTBEAT_DATA::ID) => Some(1.0),
-            (Autopilot::Px4, SYS_STATUS_DATA::ID) => Some(1.0),
-            (Autopilot::Px4, LOCAL_POSITION_NED_DATA::ID | GLOBAL_POSITION_INT_DATA::ID) => Some(0.2),
-            (Autopilot::Px4, HOME_POSITION_DATA::ID) => Some(2.0),
-            _ => None,
-        }
+        self.firmware.default_interval_s(id)
     }
 
     // ----- inspection -----
@@ -422,11 +449,7 @@ impl SimVehicle {
     /// (ArduPilot LOITER, PX4 AUTO.LOITER) without any GCS asking.
     pub fn pilot_takeover(&mut self, now_s: f64) {
         self.advance(now_s);
-        let mode = match self.spec.autopilot {
-            Autopilot::Ardupilot => copter_mode::LOITER,
-            Autopilot::Px4 => px4_mode::HOLD,
-        };
-        self.enter_mode(now_s, mode);
+        self.enter_mode(now_s, self.spec.autopilot.hold_mode());
         self.text(MavSeverity::MAV_SEVERITY_INFO, "RC override: pilot has control");
     }
 
@@ -488,10 +511,7 @@ impl SimVehicle {
 
     fn command(&mut self, now_s: f64, cmd: u32, p: [f32; 7]) -> Ack {
         let ap = self.spec.autopilot;
-        let reject = match ap {
-            Autopilot::Ardupilot => MavResult::MAV_RESULT_FAILED,
-            Autopilot::Px4 => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
-        };
+        let reject = self.firmware.refusal();
         match cmd {
             // MAV_CMD_SET_MESSAGE_INTERVAL
             511 => {
@@ -536,14 +556,12 @@ impl SimVehicle {
             22 => self.cmd_takeoff(now_s, p),
             // MAV_CMD_NAV_LAND
             21 => {
-                let m = if ap == Autopilot::Ardupilot { copter_mode::LAND } else { px4_mode::LAND };
-                self.enter_mode(now_s, m);
+                self.enter_mode(now_s, ap.land_mode());
                 ack(MavResult::MAV_RESULT_ACCEPTED)
             }
             // MAV_CMD_NAV_RETURN_TO_LAUNCH
             20 => {
-                let m = if ap == Autopilot::Ardupilot { copter_mode::RTL } else { px4_mode::RTL };
-                self.enter_mode(now_s, m);
+                self.enter_mode(now_s, ap.rtl_mode());
                 ack(MavResult::MAV_RESULT_ACCEPTED)
             }
             // MAV_CMD_DO_SET_HOME
@@ -596,73 +614,20 @@ impl SimVehicle {
         if !p[0].is_finite() || !p[1].is_finite() || (p[0] as u32) & 1 == 0 {
             return ack(MavResult::MAV_RESULT_UNSUPPORTED);
         }
-        match self.spec.autopilot {
-            Autopilot::Ardupilot => {
-                let m = p[1] as u32;
-                use copter_mode::*;
-                if ![STABILIZE, ALT_HOLD, GUIDED, LOITER, RTL, LAND, POSHOLD, BRAKE].contains(&m) {
-                    return ack(MavResult::MAV_RESULT_FAILED);
-                }
-                self.enter_mode(now_s, m);
-                ack(MavResult::MAV_RESULT_ACCEPTED)
-            }
-            Autopilot::Px4 => {
-                let main = p[1] as u32;
-                let sub = if p[2].is_finite() { p[2] as u32 } else { 0 };
-                let m = match (main, sub) {
-                    (1 | 2 | 3 | 7, _) => px4_mode::custom(main, 0),
-                    (4, 2 | 3 | 5 | 6) => px4_mode::custom(4, sub),
-                    (6, _) => px4_mode::OFFBOARD,
-                    _ => return ack(MavResult::MAV_RESULT_TEMPORARILY_REJECTED),
-                };
-                if m == px4_mode::OFFBOARD && !self.offboard_stream_ok(now_s) {
-                    return (
-                        MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
-                        vec![(
-                            MavSeverity::MAV_SEVERITY_CRITICAL,
-                            "Switching to Offboard is currently not available".into(),
-                        )],
-                    );
-                }
-                if m == px4_mode::TAKEOFF && !self.armed {
-                    return ack(MavResult::MAV_RESULT_TEMPORARILY_REJECTED);
-                }
-                self.enter_mode(now_s, m);
-                ack(MavResult::MAV_RESULT_ACCEPTED)
-            }
-        }
+        let fw = self.firmware;
+        fw.set_mode(self, now_s, p)
     }
 
     fn cmd_arm(&mut self, now_s: f64, p: [f32; 7]) -> Ack {
         let force = (p[1] - 21196.0).abs() < 0.5;
-        let ap = self.spec.autopilot;
         if p[0] >= 0.5 {
             if self.armed {
                 return ack(MavResult::MAV_RESULT_ACCEPTED);
             }
-            if !force && !self.ekf_ready(now_s) {
-                return match ap {
-                    Autopilot::Ardupilot => (
-                        MavResult::MAV_RESULT_FAILED,
-                        vec![(MavSeverity::MAV_SEVERITY_CRITICAL, "Arm: Need Position Estimate".into())],
-                    ),
-                    Autopilot::Px4 => (
-                        MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
-                        vec![(
-                            MavSeverity::MAV_SEVERITY_CRITICAL,
-                            "Arming denied: Preflight checks failed, position estimate".into(),
-                        )],
-                    ),
-                };
-            }
-            if ap == Autopilot::Ardupilot
-                && !force
-                && [copter_mode::RTL, copter_mode::LAND].contains(&self.custom_mode)
-            {
-                return (
-                    MavResult::MAV_RESULT_FAILED,
-                    vec![(MavSeverity::MAV_SEVERITY_CRITICAL, "Arm: Mode not armable".into())],
-                );
+            if !force {
+                if let Some(refused) = self.firmware.arming_refusal(self, now_s) {
+                    return refused;
+                }
             }
             if !self.landed {
                 return ack(MavResult::MAV_RESULT_FAILED);
@@ -683,10 +648,7 @@ impl SimVehicle {
                 return ack(MavResult::MAV_RESULT_ACCEPTED);
             }
             if !self.landed && !force {
-                return match ap {
-                    Autopilot::Ardupilot => ack(MavResult::MAV_RESULT_FAILED),
-                    Autopilot::Px4 => ack(MavResult::MAV_RESULT_TEMPORARILY_REJECTED),
-                };
+                return ack(self.firmware.refusal());
             }
             self.disarm();
             (
@@ -697,36 +659,19 @@ impl SimVehicle {
     }
 
     fn cmd_takeoff(&mut self, now_s: f64, p: [f32; 7]) -> Ack {
-        let ap = self.spec.autopilot;
-        let reject = match ap {
-            Autopilot::Ardupilot => MavResult::MAV_RESULT_FAILED,
-            Autopilot::Px4 => MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
-        };
+        let reject = self.firmware.refusal();
         if !self.armed {
             return ack(reject);
         }
-        let alt_m = match ap {
-            Autopilot::Ardupilot => {
-                if self.custom_mode != copter_mode::GUIDED || !self.landed || p[6].is_nan() || p[6] <= 0.0 {
-                    return ack(reject);
-                }
-                p[6] as f64
-            }
-            Autopilot::Px4 => {
-                if p[6].is_finite() {
-                    // AMSL altitude.
-                    (p[6] as f64 - self.home.alt_m).max(1.0)
-                } else {
-                    self.spec.params.px4_takeoff_alt_m
-                }
-            }
+        let Some(alt_m) = self.firmware.takeoff_alt_m(self, p[6]) else {
+            return ack(reject);
         };
         let pos = self.quad.pos;
         let liftoff_s = if self.landed { now_s + self.spec.params.takeoff_spool_s } else { now_s };
         self.takeoff = Some(Takeoff { alt_m, liftoff_s, xy: (pos.x, pos.y) });
         self.guided = None;
-        if ap == Autopilot::Px4 {
-            self.set_mode_raw(px4_mode::TAKEOFF);
+        if let Some(m) = self.firmware.takeoff_mode() {
+            self.set_mode_raw(m);
         }
         ack(MavResult::MAV_RESULT_ACCEPTED)
     }
@@ -752,12 +697,11 @@ impl SimVehicle {
         self.hold_pos = pos;
         self.rtl = RtlPhase::Climb;
         if m != self.custom_mode {
-            self.takeoff = match self.spec.autopilot {
-                // A mode change ends a takeoff in progress.
-                Autopilot::Ardupilot => None,
-                Autopilot::Px4 if m == px4_mode::TAKEOFF => self.takeoff,
-                Autopilot::Px4 => None,
-            };
+            // A mode change ends a takeoff in progress (but for a switch
+            // into the firmware's own takeoff mode).
+            if self.firmware.takeoff_mode() != Some(m) {
+                self.takeoff = None;
+            }
             self.guided = if self.landed {
                 None
             } else {
@@ -768,28 +712,15 @@ impl SimVehicle {
     }
 
     fn is_guided(&self) -> bool {
-        match self.spec.autopilot {
-            Autopilot::Ardupilot => self.custom_mode == copter_mode::GUIDED,
-            Autopilot::Px4 => self.custom_mode == px4_mode::OFFBOARD,
-        }
+        self.custom_mode == self.spec.autopilot.guided_mode()
     }
 
     fn is_landing(&self) -> bool {
-        match self.spec.autopilot {
-            Autopilot::Ardupilot => self.custom_mode == copter_mode::LAND,
-            Autopilot::Px4 => self.custom_mode == px4_mode::LAND,
-        }
+        self.custom_mode == self.spec.autopilot.land_mode()
     }
 
     fn is_rtl(&self) -> bool {
-        match self.spec.autopilot {
-            Autopilot::Ardupilot => self.custom_mode == copter_mode::RTL,
-            Autopilot::Px4 => self.custom_mode == px4_mode::RTL,
-        }
-    }
-
-    fn offboard_stream_ok(&self, now_s: f64) -> bool {
-        now_s - self.sp_last_s <= 0.5 && self.sp_last_s - self.sp_run_start_s >= 0.9
+        self.custom_mode == self.spec.autopilot.rtl_mode()
     }
 
     // ----- setpoints -----
@@ -835,31 +766,11 @@ impl SimVehicle {
             self.counters.setpoints_ignored += 1;
             return;
         }
-        match self.spec.autopilot {
-            Autopilot::Ardupilot => {
-                if self.landed {
-                    // Still on the ground: a target cancels a pending takeoff
-                    // and the copter stays landed (observed on real SITL).
-                    self.takeoff = None;
-                    self.counters.setpoints_ignored += 1;
-                    return;
-                }
-            }
-            Autopilot::Px4 => {
-                if self.landed {
-                    let climbs = match target {
-                        QuadTarget::Position(t) | QuadTarget::PositionVelocity(t, _) => {
-                            t.z < self.quad.pos.z - 0.3
-                        }
-                        QuadTarget::Velocity(v) => v.z < -0.1,
-                    };
-                    if !climbs {
-                        self.counters.setpoints_ignored += 1;
-                        return;
-                    }
-                    self.landed = false;
-                    self.touchdown_s = None;
-                }
+        if self.landed {
+            let fw = self.firmware;
+            if !fw.setpoint_on_ground(self, &target) {
+                self.counters.setpoints_ignored += 1;
+                return;
             }
         }
         self.takeoff = None;
@@ -907,45 +818,14 @@ impl SimVehicle {
                 self.landed = false;
             }
         }
-        // ArduPilot GUID_TIMEOUT on velocity targets.
-        if self.spec.autopilot == Autopilot::Ardupilot && self.is_guided() {
-            if let Some(g) = &mut self.guided {
-                if !g.braking && now_s - g.updated_s > p.guid_timeout_s {
-                    match g.target {
-                        QuadTarget::Velocity(_) => {
-                            g.target = QuadTarget::Velocity(Vec3::zeros());
-                            g.braking = true;
-                        }
-                        // Where the run-forward target had got to.
-                        QuadTarget::PositionVelocity(t, v) => {
-                            g.target = QuadTarget::Position(t + v * p.guid_timeout_s.max(0.0))
-                        }
-                        QuadTarget::Position(_) => {}
-                    }
-                }
-                if g.braking && self.quad.vel.norm() < 0.1 {
-                    g.target = QuadTarget::Position(self.quad.pos);
-                    g.braking = false;
-                }
-            }
-        }
-        // PX4 offboard loss -> hold.
-        if self.spec.autopilot == Autopilot::Px4
-            && self.custom_mode == px4_mode::OFFBOARD
-            && now_s - self.sp_last_s > p.offboard_loss_s
-        {
-            self.enter_mode(now_s, px4_mode::HOLD);
-            self.text(MavSeverity::MAV_SEVERITY_CRITICAL, "Failsafe activated: no offboard signal");
-        }
+        // The firmware's guided-mode timers (GUID_TIMEOUT, COM_OF_LOSS_T).
+        let fw = self.firmware;
+        fw.guided_timers(self, now_s);
         // GCS failsafe.
         if let Some(fs) = p.gcs_failsafe_s {
             if !self.landed && !self.is_rtl() && !self.is_landing() && now_s - self.last_gcs_heartbeat_s > fs
             {
-                let m = match self.spec.autopilot {
-                    Autopilot::Ardupilot => copter_mode::RTL,
-                    Autopilot::Px4 => px4_mode::RTL,
-                };
-                self.enter_mode(now_s, m);
+                self.enter_mode(now_s, self.spec.autopilot.rtl_mode());
                 self.text(MavSeverity::MAV_SEVERITY_CRITICAL, "GCS Failsafe");
             }
         }
@@ -991,9 +871,10 @@ impl SimVehicle {
                 self.takeoff = None;
                 self.guided =
                     Some(GuidedTarget { target: QuadTarget::Position(t), updated_s: now_s, braking: false });
-                if self.spec.autopilot == Autopilot::Px4 && self.custom_mode == px4_mode::TAKEOFF {
+                // A takeoff in its own mode (PX4 AUTO.TAKEOFF) ends in the hold mode.
+                if self.firmware.takeoff_mode().is_some_and(|m| m == self.custom_mode) {
                     self.hold_pos = t;
-                    self.set_mode_raw(px4_mode::HOLD);
+                    self.set_mode_raw(self.spec.autopilot.hold_mode());
                 }
             }
             QuadTarget::Position(t)
@@ -1025,22 +906,9 @@ impl SimVehicle {
                 }
             }
         } else if self.is_guided() {
-            match (self.spec.autopilot, self.guided) {
-                // ArduCopter runs a position + velocity target forward by its
-                // velocity until the next one arrives (up to GUID_TIMEOUT):
-                // the recorded real SITL tracks a 2.5 m/s target with no lag,
-                // where holding the target until the next lagged 0.23 m, and
-                // a vehicle behind a cut link keeps flying as the commander's
-                // dead reckoning assumes instead of stopping short.
-                (
-                    Autopilot::Ardupilot,
-                    Some(GuidedTarget { target: QuadTarget::PositionVelocity(t, v), updated_s, .. }),
-                ) => {
-                    let age = (now_s - updated_s).clamp(0.0, p.guid_timeout_s.max(0.0));
-                    QuadTarget::PositionVelocity(t + v * age, v)
-                }
-                (_, Some(g)) => g.target,
-                (_, None) => QuadTarget::Position(self.hold_pos),
+            match &self.guided {
+                Some(g) => self.firmware.guided_target(g, now_s, p),
+                None => QuadTarget::Position(self.hold_pos),
             }
         } else {
             QuadTarget::Position(self.hold_pos)
@@ -1154,25 +1022,7 @@ impl SimVehicle {
     }
 
     fn send_heartbeat(&mut self) {
-        let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
-        match self.spec.autopilot {
-            Autopilot::Ardupilot => {
-                base |= MavModeFlag::MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-                    | MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED;
-                if self.custom_mode != copter_mode::STABILIZE {
-                    base |= MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED;
-                }
-            }
-            Autopilot::Px4 => {
-                base |= MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED;
-                if self.custom_mode == px4_mode::OFFBOARD || (self.custom_mode >> 16) & 0xff == 4 {
-                    base |=
-                        MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED | MavModeFlag::MAV_MODE_FLAG_AUTO_ENABLED;
-                } else {
-                    base |= MavModeFlag::MAV_MODE_FLAG_MANUAL_INPUT_ENABLED;
-                }
-            }
-        }
+        let mut base = self.firmware.base_mode(self.custom_mode);
         if self.armed {
             base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
         }
@@ -1181,10 +1031,7 @@ impl SimVehicle {
         self.send(MavMessage::HEARTBEAT(HEARTBEAT_DATA {
             custom_mode: self.custom_mode,
             mavtype: MavType::MAV_TYPE_QUADROTOR,
-            autopilot: match self.spec.autopilot {
-                Autopilot::Ardupilot => MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
-                Autopilot::Px4 => MavAutopilot::MAV_AUTOPILOT_PX4,
-            },
+            autopilot: self.spec.autopilot.to_heartbeat(),
             base_mode: base,
             system_status: status,
             mavlink_version: 3,
