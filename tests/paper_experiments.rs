@@ -6,7 +6,7 @@
 use std::path::PathBuf;
 use swarmcore::report::Summary;
 use swarmcore::sim::experiments::{paper_matrix, run_row, Row, Variant};
-use swarmcore::sim::RunOptions;
+use swarmcore::sim::SimRunOptions;
 
 fn configs() -> PathBuf {
     PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/paper"))
@@ -19,7 +19,7 @@ fn run(scenario: &str, variant: Variant) -> Summary {
         .find(|r| r.scenario == scenario && r.variant == variant)
         .unwrap_or_else(|| panic!("{scenario} / {} is not in the paper matrix", variant.label()));
     let dir = tempfile::tempdir().expect("temp dir");
-    let opts = RunOptions { write_state: false, plots: false, progress: false };
+    let opts = SimRunOptions { write_state: false, plots: false, progress: false };
     run_row(&configs(), dir.path(), &row, &opts).unwrap_or_else(|e| panic!("{scenario}: {e}"))
 }
 
@@ -206,7 +206,7 @@ fn run_turned_trap(who: &str, deg: f64) -> Summary {
     let path = dir.path().join(format!("concave-{who}.toml"));
     std::fs::write(&path, &text).expect("write scenario");
     let scenario = swarmcore::sim::Scenario::load(&path).unwrap_or_else(|e| panic!("{e}"));
-    let opts = RunOptions { write_state: false, plots: false, progress: false };
+    let opts = SimRunOptions { write_state: false, plots: false, progress: false };
     swarmcore::sim::run(&scenario, &dir.path().join("out"), &opts).unwrap_or_else(|e| panic!("{e}"))
 }
 

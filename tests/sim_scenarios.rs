@@ -4,14 +4,14 @@
 
 use std::path::{Path, PathBuf};
 use swarmcore::report::{render, EventRecord, TickRecord};
-use swarmcore::sim::{run, RunOptions, Scenario, ScenarioError};
+use swarmcore::sim::{run, Scenario, ScenarioError, SimRunOptions};
 
 fn paper(name: &str) -> PathBuf {
     PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/paper")).join(format!("{name}.toml"))
 }
 
-fn quiet() -> RunOptions {
-    RunOptions { write_state: false, plots: false, progress: false }
+fn quiet() -> SimRunOptions {
+    SimRunOptions { write_state: false, plots: false, progress: false }
 }
 
 const GOOD: &str = r#"
@@ -129,7 +129,7 @@ fn the_same_seed_gives_a_byte_identical_summary() {
 fn a_run_folder_holds_state_events_summary_and_plots() {
     let s = Scenario::load(&paper("four-fail")).unwrap();
     let dir = tempfile::tempdir().unwrap();
-    let opts = RunOptions { write_state: true, plots: true, progress: false };
+    let opts = SimRunOptions { write_state: true, plots: true, progress: false };
     let summary = run(&s, dir.path(), &opts).unwrap();
     for f in [
         "meta.json",

@@ -1,7 +1,7 @@
 //! `swarmcore sim`, `swarmcore experiments`, `swarmcore check`.
 
 use super::experiments::{self, Variant};
-use super::runner::{run, scenario_bounds, RunOptions};
+use super::runner::{run, scenario_bounds, SimRunOptions};
 use super::scenario::Scenario;
 use crate::world::World;
 use std::path::PathBuf;
@@ -52,7 +52,7 @@ pub fn sim(args: SimArgs) -> anyhow::Result<()> {
         let suffix = if v == Variant::FULL { String::new() } else { format!("-{}", v.slug()) };
         PathBuf::from("runs").join(format!("sim-{}{suffix}", s.name))
     });
-    let opts = RunOptions { write_state: !args.no_state, ..RunOptions::default() };
+    let opts = SimRunOptions { write_state: !args.no_state, ..SimRunOptions::default() };
     let summary = run(&s, &out, &opts)?;
     println!("{}", serde_json::to_string_pretty(&summary)?);
     eprintln!(
@@ -97,7 +97,7 @@ pub fn experiments(args: ExperimentsArgs) -> anyhow::Result<()> {
         .into_iter()
         .filter(|r| args.only.as_deref().is_none_or(|o| r.scenario.contains(o)))
         .collect();
-    let opts = RunOptions { write_state: !args.no_state, ..RunOptions::default() };
+    let opts = SimRunOptions { write_state: !args.no_state, ..SimRunOptions::default() };
     let mut results = Vec::new();
     for (i, row) in rows.iter().enumerate() {
         eprintln!("[{}/{}] {} ({})", i + 1, rows.len(), row.scenario, row.variant.label());

@@ -2,7 +2,7 @@
 //! run from `configs/paper/`, summarised in one Markdown table beside what
 //! the paper reports.
 
-use super::runner::{run, RunOptions, SimError};
+use super::runner::{run, SimError, SimRunOptions};
 use super::scenario::Scenario;
 use crate::report::Summary;
 use std::fmt::Write as _;
@@ -140,7 +140,7 @@ pub fn load_row(configs: &Path, row: &Row) -> Result<Scenario, SimError> {
 }
 
 /// Runs one row into `out/<scenario>-<variant>/`.
-pub fn run_row(configs: &Path, out: &Path, row: &Row, opts: &RunOptions) -> Result<Summary, SimError> {
+pub fn run_row(configs: &Path, out: &Path, row: &Row, opts: &SimRunOptions) -> Result<Summary, SimError> {
     let s = load_row(configs, row)?;
     run(&s, &out.join(format!("{}-{}", row.scenario, row.variant.slug())), opts)
 }

@@ -11,5 +11,5 @@ pub mod quad;
 pub mod runner;
 pub mod scenario;
 
-pub use runner::{run, RunOptions, SimError};
+pub use runner::{run, SimError, SimRunOptions};
 pub use scenario::{Scenario, ScenarioError};

@@ -39,7 +39,7 @@ pub enum SimError {
 
 /// What a run writes and shows, beside its scenario.
 #[derive(Debug, Clone, PartialEq)]
-pub struct RunOptions {
+pub struct SimRunOptions {
     /// Write `state.jsonl` (decimated by `sim.state_every_s`).
     pub write_state: bool,
     /// Write the SVG plots.
@@ -49,7 +49,7 @@ pub struct RunOptions {
     pub progress: bool,
 }
 
-impl Default for RunOptions {
+impl Default for SimRunOptions {
     fn default() -> Self {
         Self { write_state: true, plots: true, progress: true }
     }
@@ -103,7 +103,7 @@ pub fn scenario_bounds(s: &Scenario, world: &World) -> [f64; 4] {
 }
 
 /// Runs `scenario` and writes its run folder `out`; returns the summary.
-pub fn run(scenario: &Scenario, out: &Path, opts: &RunOptions) -> Result<Summary, SimError> {
+pub fn run(scenario: &Scenario, out: &Path, opts: &SimRunOptions) -> Result<Summary, SimError> {
     let world = World::from_config_at(&scenario.world, &scenario.path, scenario.base_dir(), None)?;
     let sp = &scenario.sim;
     let swarm_err = |what: String| {

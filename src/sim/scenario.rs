@@ -124,7 +124,7 @@ pub struct UavConfig {
 /// from 1 (events name them so); dispatched groups take the next numbers.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct GroupConfig {
+pub struct ScenarioGroup {
     /// Target `[north, east]`, metres.
     pub target: [f64; 2],
     /// Cruise altitude, metres up (default: the controller's default).
@@ -245,7 +245,7 @@ pub struct Scenario {
     pub uavs: Vec<UavConfig>,
     /// Groups at the start.
     #[serde(default, rename = "group")]
-    pub groups: Vec<GroupConfig>,
+    pub groups: Vec<ScenarioGroup>,
     /// Or k-means grouping.
     #[serde(default)]
     pub kmeans: Option<KmeansConfig>,
