@@ -3,9 +3,9 @@
 //! a clean flight, a link cut halfway, and a PX4-like fleet.
 
 use swarmcore::api::status::MissionEventKind;
+use swarmcore::autopilot::Autopilot;
 use swarmcore::demo::{self, DemoFault, DemoOptions, DemoReport};
 use swarmcore::report::TickRecord;
-use swarmcore::sitl::vehicle::Autopilot;
 
 const SPEEDUP: f64 = 5.0;
 /// ArduCopter LOITER.
