@@ -65,9 +65,8 @@ async fn unbindable_udpin_port_is_refused_naming_vehicle_and_port() {
     ))
     .replace("14999", &std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port().to_string());
     let e = start_error(&text).await;
-    // The endpoint-opening error (commander::service) still names the
-    // table `vehicles[i]`, unlike the file checks' `uav[i]`.
-    assert!(e.contains("vehicles[1].endpoint") && e.contains(&format!("udpin:127.0.0.1:{port}")), "{e}");
+    // The endpoint-opening error names the table as the file checks do.
+    assert!(e.contains("uav[1].endpoint") && e.contains(&format!("udpin:127.0.0.1:{port}")), "{e}");
     assert!(e.contains("cannot bind"), "{e}");
 }
 
@@ -77,7 +76,7 @@ async fn unreachable_udpout_port_is_refused_naming_vehicle_and_port() {
     let port = std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let text = mission(&format!("[[vehicles]]\nsysid = 3\nendpoint = \"udpout:127.0.0.1:{port}\"\n"));
     let e = start_error(&text).await;
-    assert!(e.contains("vehicles[0].endpoint") && e.contains(&format!("127.0.0.1:{port}")), "{e}");
+    assert!(e.contains("uav[0].endpoint") && e.contains(&format!("127.0.0.1:{port}")), "{e}");
     assert!(e.contains("unreachable"), "{e}");
 }
 

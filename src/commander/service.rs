@@ -66,7 +66,7 @@ pub enum TransportError {
     /// A udpin address cannot be bound (in use, not local, privileged).
     #[error("{key} = \"{endpoint}\": cannot bind {addr}: {source}")]
     Bind {
-        /// The config key, e.g. `vehicles[1].endpoint`.
+        /// The config key, e.g. `uav[1].endpoint`.
         key: String,
         /// The endpoint as configured.
         endpoint: Endpoint,
@@ -113,7 +113,7 @@ async fn open_transport(cfg: &MissionConfig, tlog: TlogWriter) -> Result<Transpo
     }
     let tc =
         TransportConfig { endpoints, gcs_sysid: cfg.mission.gcs_sysid, tlog: Some(tlog), probe_udpout: true };
-    let key_of = |index: usize| first.get(index).map(|&(e, i)| (format!("vehicles[{i}].endpoint"), e));
+    let key_of = |index: usize| first.get(index).map(|&(e, i)| (format!("uav[{i}].endpoint"), e));
     Transport::open(tc).await.map_err(|e| match e {
         LinkError::Bind { index, addr, source, .. } => match key_of(index) {
             Some((key, endpoint)) => TransportError::Bind { key, endpoint, addr, source },
