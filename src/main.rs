@@ -6,7 +6,10 @@ use clap::{Parser, Subcommand};
 #[derive(Parser)]
 #[command(name = "swarmcore", version, about)]
 struct Cli {
-    /// Log format on stderr.
+    /// Log format on stderr (`json`, or `RUST_LOG`, shows the whole log
+    /// there; an interactive `demo` / `run` otherwise shows only the status
+    /// line and the events an operator acts on, the whole log going to the
+    /// run folder's `swarmcore.log`).
     #[arg(long, global = true, value_enum, default_value = "text")]
     log_format: swarmcore::logging::LogFormat,
     #[command(subcommand)]
@@ -38,7 +41,14 @@ enum Command {
 /// bad file is the user's to fix, not a crash).
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    swarmcore::logging::init(cli.log_format);
+    // The commands that fly keep their whole log in the run folder; at a
+    // terminal they show the status line and the operator's events only.
+    let flies = matches!(cli.command, Command::Run(_) | Command::Demo(_));
+    swarmcore::logging::init(swarmcore::logging::LogSetup {
+        format: cli.log_format,
+        quiet: flies && std::io::IsTerminal::is_terminal(&std::io::stderr()),
+        run_log: flies,
+    });
     match run(cli.command) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {

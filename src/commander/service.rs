@@ -250,6 +250,10 @@ pub async fn start(
     };
     std::fs::create_dir_all(&opts.out_dir)
         .map_err(|e| CommanderError::Tlog { path: opts.out_dir.clone(), message: e.to_string() })?;
+    let log_path = opts.out_dir.join("swarmcore.log");
+    if let Err(e) = crate::logging::open_run_log(&log_path) {
+        tracing::warn!(path = %log_path.display(), error = %e, "cannot write the run log");
+    }
     let tlog_path = opts.out_dir.join("mission.tlog");
     let tlog = TlogWriter::create(&tlog_path)
         .map_err(|e| CommanderError::Tlog { path: tlog_path.clone(), message: e.to_string() })?;
@@ -498,6 +502,11 @@ impl Loop {
                 "command" | "statustext" => tracing::debug!(uav = e.uav, kind = %e.kind, "{}", e.detail),
                 _ => tracing::info!(uav = e.uav, kind = %e.kind, "{}", e.detail),
             }
+            if self.opts.status_line && crate::logging::quiet() && operator_acts_on(&e.kind) {
+                // Above the status line, which the next tick redraws.
+                let uav = e.uav.map(|u| format!(" UAV {u}")).unwrap_or_default();
+                eprintln!("\r\x1b[K{:>7.1} s  {}{uav}: {}", e.t_s, e.kind, e.detail);
+            }
             let _ = self.events_tx.send(e.clone());
             self.events.push(e);
         }
@@ -512,6 +521,29 @@ impl Loop {
         st.link = self.transport.counters();
         let _ = self.status_tx.send(st);
     }
+}
+
+/// The events an operator at a quiet terminal is shown (the rest are in
+/// the run folder's `swarmcore.log` and `events.jsonl`).
+fn operator_acts_on(kind: &str) -> bool {
+    matches!(
+        kind,
+        "lost"
+            | "recovered"
+            | "preempted"
+            | "uncontrolled"
+            | "breach"
+            | "arrived"
+            | "aborted"
+            | "group_failed"
+            | "preflight_refused"
+            | "command_refused"
+            | "launch_failed"
+            | "hold_failed"
+            | "descend_failed"
+            | "join_failed"
+            | "hold_confirmed"
+    ) || kind.ends_with("_failed")
 }
 
 /// One line of live status: phase, time, then per vehicle its state and
