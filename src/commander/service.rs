@@ -12,7 +12,7 @@
 use super::config::{Endpoint, MissionConfig, StartMode};
 use super::mission::{Mission, Phase};
 use super::vehicles::Vehicles;
-use crate::api::status::{CommandRequest, MapView, MissionEvent, Status};
+use crate::api::status::{CommandRequest, MapView, MissionEvent, MissionEventKind, Status};
 use crate::clock::SimClock;
 use crate::frame::Vec2;
 use crate::link::codec::{SigningConfig, SigningKey};
@@ -510,7 +510,7 @@ impl Loop {
                 K::Command | K::Statustext => tracing::debug!(uav = e.uav, kind = %e.kind, "{}", e.detail),
                 _ => tracing::info!(uav = e.uav, kind = %e.kind, "{}", e.detail),
             }
-            if self.opts.status_line && crate::logging::quiet() && operator_acts_on(&e.kind) {
+            if self.opts.status_line && crate::logging::quiet() && operator_acts_on(e.kind) {
                 // Above the status line, which the next tick redraws.
                 let uav = e.uav.map(|u| format!(" UAV {u}")).unwrap_or_default();
                 eprintln!("\r\x1b[K{:>7.1} s  {}{uav}: {}", e.t_s, e.kind, e.detail);
@@ -533,25 +533,26 @@ impl Loop {
 
 /// The events an operator at a quiet terminal is shown (the rest are in
 /// the run folder's `swarmcore.log` and `events.jsonl`).
-fn operator_acts_on(kind: &str) -> bool {
+fn operator_acts_on(kind: MissionEventKind) -> bool {
+    use MissionEventKind as K;
     matches!(
         kind,
-        "lost"
-            | "recovered"
-            | "preempted"
-            | "uncontrolled"
-            | "breach"
-            | "arrived"
-            | "aborted"
-            | "group_failed"
-            | "preflight_refused"
-            | "command_refused"
-            | "launch_failed"
-            | "hold_failed"
-            | "descend_failed"
-            | "join_failed"
-            | "hold_confirmed"
-    ) || kind.ends_with("_failed")
+        K::Lost
+            | K::Recovered
+            | K::Preempted
+            | K::Uncontrolled
+            | K::Breach
+            | K::Arrived
+            | K::Aborted
+            | K::GroupFailed
+            | K::PreflightRefused
+            | K::CommandRefused
+            | K::LaunchFailed
+            | K::HoldFailed
+            | K::DescendFailed
+            | K::JoinFailed
+            | K::HoldConfirmed
+    )
 }
 
 /// One line of live status: phase, time, then per vehicle its state and
