@@ -251,6 +251,22 @@ impl Vehicle {
             Vec3::zeros()
         }
     }
+    /// Whether it is in the air beside the others, so the controller and
+    /// the separation check must see it (ours or not).
+    fn occupies_air(&self) -> bool {
+        matches!(self.role, Role::Swarm | Role::Hold { .. } | Role::Ready | Role::Released { .. })
+            || matches!(self.role, Role::RtlClimb { .. } | Role::Descending { .. } | Role::Recovered)
+            // A lost vehicle still occupies the air at its last known
+            // position: the others keep avoiding it (safety knows no groups).
+            || self.role == Role::Lost
+            // So does one a pilot took over, until it is seen disarmed on
+            // the ground: it gets no setpoints from us, but it is in the air
+            // beside its old group (and its estimate stops where its
+            // telemetry does, as a lost one's).
+            || (self.role == Role::Preempted && self.lifecycle() != Lifecycle::Landed)
+            // And one found in the air that is not ours, while armed.
+            || (self.role == Role::Uncontrolled && self.state.as_ref().is_some_and(|s| s.armed))
+    }
     fn lifecycle(&self) -> Lifecycle {
         self.state.as_ref().map(|s| s.lifecycle).unwrap_or(Lifecycle::Waiting)
     }
@@ -1595,19 +1611,7 @@ impl Mission {
         let mut states: Vec<UavState> = Vec::new();
         let mut by_uav: BTreeMap<UavId, u8> = BTreeMap::new();
         for v in self.vehicles.values() {
-            let live = matches!(v.role, Role::Swarm | Role::Hold { .. } | Role::Ready | Role::Released { .. })
-                    || matches!(v.role, Role::RtlClimb { .. } | Role::Descending { .. } | Role::Recovered)
-                // A lost vehicle still occupies the air at its last known
-                // position: the others keep avoiding it (safety knows no groups).
-                || v.role == Role::Lost
-                // So does one a pilot took over, until it is seen disarmed on
-                // the ground: it gets no setpoints from us, but it is in the air
-                // beside its old group (and its estimate stops where its
-                // telemetry does, as a lost one's).
-                || (v.role == Role::Preempted && v.lifecycle() != Lifecycle::Landed)
-                // And one found in the air that is not ours, while armed.
-                || (v.role == Role::Uncontrolled && v.state.as_ref().is_some_and(|s| s.armed));
-            if !live {
+            if !v.occupies_air() {
                 continue;
             }
             if let Some(p) = v.pos() {
@@ -1622,23 +1626,7 @@ impl Mission {
         // offline simulator records it.
         out.record_events.extend(report::swarm_events(&mut self.swarm));
         if flying {
-            for b in self.separation.check(&states, now_s) {
-                let (a, c) = (sysid_of(b.pair.0), sysid_of(b.pair.1));
-                tracing::warn!(uav_a = a, uav_b = c, distance_m = b.min_distance_m, "separation breach");
-                out.events.push(ev(
-                    now_s,
-                    K::Breach,
-                    None,
-                    format!(
-                        "separation breach: UAVs {a} and {c} at {:.2} m (minimum {} m)",
-                        b.min_distance_m, self.cfg.safety.min_separation_m
-                    ),
-                ));
-                out.record_events.push(Event::Other {
-                    name: "separation_breach".into(),
-                    data: serde_json::json!({"uavs": [a, c], "distance_m": b.min_distance_m}),
-                });
-            }
+            self.report_breaches(&states, now_s, out);
         }
         let sp_by: BTreeMap<UavId, Setpoint> = setpoints.into_iter().map(|s| (s.id, s)).collect();
         let stagger = self.cfg.mission.takeoff_stagger_s.max(0.5);
@@ -1701,6 +1689,27 @@ impl Mission {
         }
         if flying {
             out.record = Some(self.tick_record(now_s, &by_uav));
+        }
+    }
+
+    /// Pairs closer than the minimum separation, as events and records.
+    fn report_breaches(&mut self, states: &[UavState], now_s: f64, out: &mut TickOutput) {
+        for b in self.separation.check(states, now_s) {
+            let (a, c) = (sysid_of(b.pair.0), sysid_of(b.pair.1));
+            tracing::warn!(uav_a = a, uav_b = c, distance_m = b.min_distance_m, "separation breach");
+            out.events.push(ev(
+                now_s,
+                K::Breach,
+                None,
+                format!(
+                    "separation breach: UAVs {a} and {c} at {:.2} m (minimum {} m)",
+                    b.min_distance_m, self.cfg.safety.min_separation_m
+                ),
+            ));
+            out.record_events.push(Event::Other {
+                name: "separation_breach".into(),
+                data: serde_json::json!({"uavs": [a, c], "distance_m": b.min_distance_m}),
+            });
         }
     }
 

@@ -173,76 +173,89 @@ fn spread_starts(starts: &mut [(u8, Vec2)], min_m: f64) {
     }
 }
 
+/// The mission of a paper scenario: its controller (with the demo's speed,
+/// arrival radius and live floors), world, groups and UAVs, a geofence
+/// around its bounds; returns the starts, spread to the braking distance.
+fn scenario_mission(cfg: &mut MissionConfig, sc: &Path) -> Result<Vec<(u8, Vec2)>, DemoError> {
+    let mut starts: Vec<(u8, Vec2)> = Vec::new();
+    let s = crate::sim::scenario::Scenario::load(sc)?;
+    let v_max = cfg.controller.v_max_mps;
+    let arrival = cfg.controller.arrival_radius_m;
+    cfg.controller = s.controller.clone();
+    cfg.controller.v_max_mps = v_max;
+    cfg.controller.arrival_radius_m = arrival;
+    cfg.apply_safety_to_controller();
+    cfg.world = s.world.clone();
+    cfg.path = s.path.clone();
+    cfg.mission.name = format!("demo: {}", s.name);
+    cfg.groups = s
+        .groups
+        .iter()
+        .enumerate()
+        .map(|(i, g)| GroupConfig {
+            id: i as u32,
+            target: Vec2::new(g.target[0], g.target[1]),
+            cruise_alt_m: g.alt_m.unwrap_or(cfg.controller.default_cruise_alt_m),
+        })
+        .collect();
+    for u in &s.uavs {
+        let id =
+            u8::try_from(u.id).map_err(|_| DemoError::Setup(format!("UAV id {} is not a sysid", u.id)))?;
+        starts.push((id, Vec2::new(u.start[0], u.start[1])));
+    }
+    spread_starts(&mut starts, cfg.controller.min_separation_m);
+    cfg.vehicles = s
+        .uavs
+        .iter()
+        .map(|u| {
+            let group = s.groups.iter().position(|g| g.uavs.contains(&u.id)).unwrap_or(0) as u32;
+            VehicleConfig {
+                sysid: u.id as u8,
+                endpoint: Endpoint::UdpOut(SocketAddr::from(([127, 0, 0, 1], 1))),
+                group,
+                late: false,
+                autopilot: None,
+            }
+        })
+        .collect();
+    // A scenario's geofence: its bounds, widened.
+    if let Some(b) = s.bounds {
+        let m = 15.0;
+        cfg.safety.geofence =
+            vec![[b[0] - m, b[1] - m], [b[0] - m, b[3] + m], [b[2] + m, b[3] + m], [b[2] + m, b[1] - m]];
+    }
+    Ok(starts)
+}
+
+/// The demo mission's `n` vehicles on a small field of bases; returns the starts.
+fn default_fleet(cfg: &mut MissionConfig, n: usize) -> Vec<(u8, Vec2)> {
+    let mut starts: Vec<(u8, Vec2)> = Vec::new();
+    let group = cfg.groups.first().map(|g| g.id).unwrap_or(0);
+    let template = cfg.vehicles.first().cloned();
+    cfg.vehicles = (0..n)
+        .map(|i| VehicleConfig {
+            sysid: (i + 1) as u8,
+            endpoint: Endpoint::UdpOut(SocketAddr::from(([127, 0, 0, 1], 1))),
+            group: template.as_ref().map(|t| t.group).unwrap_or(group),
+            late: false,
+            autopilot: None,
+        })
+        .collect();
+    // A small field of bases 5 m apart, a row of three per line.
+    for i in 0..n {
+        starts.push(((i + 1) as u8, Vec2::new((i / 3) as f64 * -5.0, (i % 3) as f64 * 5.0)));
+    }
+    starts
+}
+
 /// Builds the mission (file or scenario), starts the fleet and the commander.
 /// `late` lists sysids configured as late joiners (their vehicles start too).
 pub async fn launch(opts: &DemoOptions, tracker: &TaskTracker) -> Result<Running, DemoError> {
     let mut cfg = MissionConfig::load(&opts.config)?;
-    let mut starts: Vec<(u8, Vec2)> = Vec::new();
-    if let Some(sc) = &opts.scenario {
-        let s = crate::sim::scenario::Scenario::load(sc)?;
-        let v_max = cfg.controller.v_max_mps;
-        let arrival = cfg.controller.arrival_radius_m;
-        cfg.controller = s.controller.clone();
-        cfg.controller.v_max_mps = v_max;
-        cfg.controller.arrival_radius_m = arrival;
-        cfg.apply_safety_to_controller();
-        cfg.world = s.world.clone();
-        cfg.path = s.path.clone();
-        cfg.mission.name = format!("demo: {}", s.name);
-        cfg.groups = s
-            .groups
-            .iter()
-            .enumerate()
-            .map(|(i, g)| GroupConfig {
-                id: i as u32,
-                target: Vec2::new(g.target[0], g.target[1]),
-                cruise_alt_m: g.alt_m.unwrap_or(cfg.controller.default_cruise_alt_m),
-            })
-            .collect();
-        for u in &s.uavs {
-            let id = u8::try_from(u.id)
-                .map_err(|_| DemoError::Setup(format!("UAV id {} is not a sysid", u.id)))?;
-            starts.push((id, Vec2::new(u.start[0], u.start[1])));
-        }
-        spread_starts(&mut starts, cfg.controller.min_separation_m);
-        cfg.vehicles = s
-            .uavs
-            .iter()
-            .map(|u| {
-                let group = s.groups.iter().position(|g| g.uavs.contains(&u.id)).unwrap_or(0) as u32;
-                VehicleConfig {
-                    sysid: u.id as u8,
-                    endpoint: Endpoint::UdpOut(SocketAddr::from(([127, 0, 0, 1], 1))),
-                    group,
-                    late: false,
-                    autopilot: None,
-                }
-            })
-            .collect();
-        // A scenario's geofence: its bounds, widened.
-        if let Some(b) = s.bounds {
-            let m = 15.0;
-            cfg.safety.geofence =
-                vec![[b[0] - m, b[1] - m], [b[0] - m, b[3] + m], [b[2] + m, b[3] + m], [b[2] + m, b[1] - m]];
-        }
-    } else {
-        let n = opts.vehicles.clamp(1, 30);
-        let group = cfg.groups.first().map(|g| g.id).unwrap_or(0);
-        let template = cfg.vehicles.first().cloned();
-        cfg.vehicles = (0..n)
-            .map(|i| VehicleConfig {
-                sysid: (i + 1) as u8,
-                endpoint: Endpoint::UdpOut(SocketAddr::from(([127, 0, 0, 1], 1))),
-                group: template.as_ref().map(|t| t.group).unwrap_or(group),
-                late: false,
-                autopilot: None,
-            })
-            .collect();
-        // A small field of bases 5 m apart, a row of three per line.
-        for i in 0..n {
-            starts.push(((i + 1) as u8, Vec2::new((i / 3) as f64 * -5.0, (i % 3) as f64 * 5.0)));
-        }
-    }
+    let mut starts = match &opts.scenario {
+        Some(sc) => scenario_mission(&mut cfg, sc)?,
+        None => default_fleet(&mut cfg, opts.vehicles.clamp(1, 30)),
+    };
     for (k, id) in opts.late.iter().enumerate() {
         if cfg.vehicles.iter().any(|v| v.sysid == *id) {
             return Err(DemoError::Setup(format!("late vehicle {id} is already in the mission")));

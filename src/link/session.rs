@@ -1331,63 +1331,68 @@ impl Session {
                     }
                 }
             }
-            Some(LaunchStage::Climb { since_s }) => {
-                if height.is_some_and(|h| reached_takeoff_altitude(h, op.alt_m)) && self.armed {
-                    self.flying = true;
-                    self.has_flown = true;
-                    self.finish_op(Ok(()));
-                } else if !self.armed
-                    && now_s - since_s > 2.0
-                    && now_s - op.started_s < self.cfg.arm_give_up_s
+            Some(LaunchStage::Climb { since_s }) => self.progress_climb(now_s, op, since_s, height),
+            None => self.progress_mode_op(now_s, op),
+        }
+    }
+
+    /// The climb of a launch: done near the altitude, armed again if the
+    /// vehicle disarmed before climbing (while the launch has time), failed
+    /// otherwise or when it does not climb in time.
+    fn progress_climb(&mut self, now_s: f64, op: OpState, since_s: f64, height: Option<f64>) {
+        if height.is_some_and(|h| reached_takeoff_altitude(h, op.alt_m)) && self.armed {
+            self.flying = true;
+            self.has_flown = true;
+            self.finish_op(Ok(()));
+        } else if !self.armed && now_s - since_s > 2.0 && now_s - op.started_s < self.cfg.arm_give_up_s {
+            // ArduCopter disarms itself when no takeoff follows the arming
+            // soon enough (a NAV_TAKEOFF lost on a bad link): arm and take
+            // off again while the launch has time left.
+            tracing::info!(sysid = self.cfg.sysid, "disarmed before climbing: arming again");
+            self.set_launch_stage(LaunchStage::Arm { retry_s: None });
+            self.send_arm(now_s);
+        } else if !self.armed && now_s - since_s > 2.0 {
+            let why = op.last_reason.unwrap_or_else(|| "disarmed before climbing".into());
+            self.finish_op(Err(OperationError::TakeoffFailed(why)));
+        } else if now_s - since_s > self.cfg.takeoff_timeout_s {
+            self.finish_op(Err(OperationError::NoClimb {
+                alt_m: op.alt_m,
+                timeout_s: self.cfg.takeoff_timeout_s,
+            }));
+        }
+    }
+
+    /// A hold, land, RTL or disarm: done once the heartbeat shows it.
+    fn progress_mode_op(&mut self, now_s: f64, op: OpState) {
+        match op.op {
+            Operation::Hold | Operation::Land | Operation::Rtl => {
+                if op.want_mode.is_some() && self.custom_mode == op.want_mode && self.requested_mode.is_none()
                 {
-                    // ArduCopter disarms itself when no takeoff follows the arming
-                    // soon enough (a NAV_TAKEOFF lost on a bad link): arm and take
-                    // off again while the launch has time left.
-                    tracing::info!(sysid = self.cfg.sysid, "disarmed before climbing: arming again");
-                    self.set_launch_stage(LaunchStage::Arm { retry_s: None });
-                    self.send_arm(now_s);
-                } else if !self.armed && now_s - since_s > 2.0 {
-                    let why = op.last_reason.unwrap_or_else(|| "disarmed before climbing".into());
-                    self.finish_op(Err(OperationError::TakeoffFailed(why)));
-                } else if now_s - since_s > self.cfg.takeoff_timeout_s {
-                    self.finish_op(Err(OperationError::NoClimb {
-                        alt_m: op.alt_m,
-                        timeout_s: self.cfg.takeoff_timeout_s,
-                    }));
-                }
-            }
-            None => match op.op {
-                Operation::Hold | Operation::Land | Operation::Rtl => {
-                    if op.want_mode.is_some()
-                        && self.custom_mode == op.want_mode
-                        && self.requested_mode.is_none()
-                    {
-                        // Hold is done once in the mode; land and RTL once disarmed.
-                        if op.op == Operation::Hold || !self.armed {
-                            self.finish_op(Ok(()));
-                        }
-                    } else if self.requested_mode.is_some_and(|(_, t)| {
-                        now_s - t
-                            > self.cfg.mode_confirm_timeout_s
-                                + self.cfg.command_retry_s * self.cfg.command_attempts as f64
-                    }) {
-                        self.requested_mode = None;
-                        let why = op.last_reason.unwrap_or_else(|| "mode not confirmed by HEARTBEAT".into());
-                        self.finish_op(Err(OperationError::NotEntered { mode: format!("{:?}", op.op), why }));
-                    }
-                }
-                Operation::Disarm => {
-                    if !self.armed {
+                    // Hold is done once in the mode; land and RTL once disarmed.
+                    if op.op == Operation::Hold || !self.armed {
                         self.finish_op(Ok(()));
-                    } else if now_s - op.started_s
+                    }
+                } else if self.requested_mode.is_some_and(|(_, t)| {
+                    now_s - t
                         > self.cfg.mode_confirm_timeout_s
                             + self.cfg.command_retry_s * self.cfg.command_attempts as f64
-                    {
-                        self.finish_op(Err(OperationError::StillArmed));
-                    }
+                }) {
+                    self.requested_mode = None;
+                    let why = op.last_reason.unwrap_or_else(|| "mode not confirmed by HEARTBEAT".into());
+                    self.finish_op(Err(OperationError::NotEntered { mode: format!("{:?}", op.op), why }));
                 }
-                Operation::Launch => {}
-            },
+            }
+            Operation::Disarm => {
+                if !self.armed {
+                    self.finish_op(Ok(()));
+                } else if now_s - op.started_s
+                    > self.cfg.mode_confirm_timeout_s
+                        + self.cfg.command_retry_s * self.cfg.command_attempts as f64
+                {
+                    self.finish_op(Err(OperationError::StillArmed));
+                }
+            }
+            Operation::Launch => {}
         }
     }
 

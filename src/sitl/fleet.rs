@@ -329,8 +329,7 @@ async fn run_vehicle(
     };
     let pilot_times = cfg.faults.pilot_times();
     let mut pilot_next = pilot_times.iter().position(|t| *t > now).unwrap_or(pilot_times.len());
-    let mut manual_cut = false;
-    let mut manual_crash = false;
+    let (mut manual_cut, mut manual_crash) = (false, false);
     let mut unknown_sender = 0u64;
     let mut buf = vec![0u8; 65_536];
     let mut last_publish = f64::NEG_INFINITY;
@@ -338,18 +337,18 @@ async fn run_vehicle(
     let mut ctl_open = true;
 
     loop {
-        let mut wake = now + 0.25;
-        if let Some(v) = &vehicle {
-            wake = wake.min(v.next_deadline_s(now));
-        }
-        for t in
-            [inbound.next_due_s(), outbound.next_due_s(), outbound.next_garbage_s(now)].into_iter().flatten()
-        {
-            wake = wake.min(t);
-        }
-        if let Some(t) = pilot_times.get(pilot_next) {
-            wake = wake.min(*t);
-        }
+        // The next thing due: the vehicle's own deadline, a delayed datagram,
+        // a garbage burst, a scheduled pilot takeover; at most 0.25 s away.
+        let wake = [
+            vehicle.as_ref().map(|v| v.next_deadline_s(now)),
+            inbound.next_due_s(),
+            outbound.next_due_s(),
+            outbound.next_garbage_s(now),
+            pilot_times.get(pilot_next).copied(),
+        ]
+        .into_iter()
+        .flatten()
+        .fold(now + 0.25, f64::min);
         let wake = Duration::from_secs_f64(wake.max(0.0));
         tokio::select! {
             _ = cancel.cancelled() => break,
@@ -399,23 +398,12 @@ async fn run_vehicle(
                 tracing::info!(sysid, "built-in vehicle boots");
                 SimVehicle::new(cfg.spec.clone(), now)
             });
-            for d in inbound.due(now) {
-                v.handle_datagram(now, &d);
-            }
             while pilot_times.get(pilot_next).is_some_and(|t| *t <= now) {
                 pilot_next += 1;
                 pending_pilot = true;
             }
-            if std::mem::take(&mut pending_pilot) {
-                tracing::info!(sysid, "pilot takes over");
-                v.pilot_takeover(now);
-            }
-            v.advance(now);
-            for out in v.take_output() {
-                if !manual_cut {
-                    outbound.submit(now, out);
-                }
-            }
+            let pilot = std::mem::take(&mut pending_pilot);
+            step_vehicle(v, now, &mut inbound, &mut outbound, pilot, manual_cut);
         }
         let mut to_send = outbound.garbage(now);
         to_send.extend(outbound.due(now));
@@ -432,22 +420,53 @@ async fn run_vehicle(
             last_publish = now;
             state_tx.send_modify(|s| {
                 s.time_s = now;
-                s.running = vehicle.is_some();
                 s.peer = peer;
                 s.unknown_sender = unknown_sender;
                 s.faults_in = inbound.counters;
                 s.faults_out = outbound.counters;
-                if let Some(v) = &vehicle {
-                    s.custom_mode = v.custom_mode();
-                    s.armed = v.armed();
-                    s.landed = v.landed();
-                    s.local_position = v.local_position();
-                    s.geodetic = v.geodetic();
-                    s.ekf_origin = v.ekf_origin();
-                    s.counters = v.counters();
-                }
+                describe(s, vehicle.as_ref());
             });
         }
     }
     tracing::debug!(sysid, "built-in vehicle stopped");
+}
+
+/// One step of a running vehicle: the datagrams due in, a pilot's takeover
+/// if one is due, its own advance, its output out (none while cut).
+fn step_vehicle(
+    v: &mut SimVehicle,
+    now: f64,
+    inbound: &mut LinkFaults,
+    outbound: &mut LinkFaults,
+    pilot: bool,
+    cut: bool,
+) {
+    for d in inbound.due(now) {
+        v.handle_datagram(now, &d);
+    }
+    if pilot {
+        tracing::info!(sysid = v.sysid(), "pilot takes over");
+        v.pilot_takeover(now);
+    }
+    v.advance(now);
+    for out in v.take_output() {
+        if !cut {
+            outbound.submit(now, out);
+        }
+    }
+}
+
+/// What the test or the operator sees of a built-in vehicle (`None`:
+/// crashed, nothing running).
+fn describe(s: &mut SimVehicleState, vehicle: Option<&SimVehicle>) {
+    s.running = vehicle.is_some();
+    if let Some(v) = vehicle {
+        s.custom_mode = v.custom_mode();
+        s.armed = v.armed();
+        s.landed = v.landed();
+        s.local_position = v.local_position();
+        s.geodetic = v.geodetic();
+        s.ekf_origin = v.ekf_origin();
+        s.counters = v.counters();
+    }
 }
