@@ -2,6 +2,9 @@
 //! `{"error": ...}` naming what is wrong; a missing or wrong token is
 //! refused; a non-loopback bind without a token does not start.
 
+mod common;
+
+use common::commander::Running;
 use serde_json::{json, Value};
 use std::path::Path;
 use swarmcore::api::cli::Client;
@@ -44,14 +47,8 @@ async fn calls(
     with: Option<&str>,
     reqs: Vec<(&'static str, &'static str, Value)>,
 ) -> Vec<(u16, Value)> {
-    let dir = tempfile::tempdir().unwrap();
-    let cancel = CancellationToken::new();
-    let tracker = TaskTracker::new();
-    let mut ro = RunOptions::new(dir.path().to_path_buf());
-    ro.status_line = false;
-    ro.plots = false;
-    let h = service::start(mission(token), ro, cancel.clone(), &tracker).await.expect("start");
-    let base = format!("http://{}", h.api_addr.expect("api"));
+    let commander = Running::start(mission(token)).await;
+    let base = format!("http://{}", commander.api());
     let with = with.map(str::to_string);
     let out = tokio::task::spawn_blocking(move || {
         let c = Client::new(&base, with);
@@ -61,8 +58,7 @@ async fn calls(
     })
     .await
     .expect("client");
-    cancel.cancel();
-    let _ = tokio::time::timeout(std::time::Duration::from_secs(10), h.task).await;
+    commander.stop().await;
     out
 }
 
@@ -154,14 +150,8 @@ async fn non_loopback_api_without_token_does_not_start() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn events_stream_over_sse_carries_the_command() {
-    let dir = tempfile::tempdir().unwrap();
-    let cancel = CancellationToken::new();
-    let tracker = TaskTracker::new();
-    let mut ro = RunOptions::new(dir.path().to_path_buf());
-    ro.status_line = false;
-    ro.plots = false;
-    let h = service::start(mission(None), ro, cancel.clone(), &tracker).await.expect("start");
-    let addr = h.api_addr.expect("api");
+    let commander = Running::start(mission(None)).await;
+    let addr = commander.api();
     let reader = tokio::task::spawn_blocking(move || {
         use std::io::{BufRead, BufReader, Write};
         let mut s = std::net::TcpStream::connect(addr).expect("connect");
@@ -192,6 +182,5 @@ async fn events_stream_over_sse_carries_the_command() {
     assert!(lines.iter().any(|l| l.contains("text/event-stream")), "{lines:?}");
     assert!(lines.iter().any(|l| l == "event: command"), "{lines:?}");
     assert!(lines.iter().any(|l| l.starts_with("data:") && l.contains("Start")), "{lines:?}");
-    cancel.cancel();
-    let _ = tokio::time::timeout(std::time::Duration::from_secs(10), h.task).await;
+    commander.stop().await;
 }

@@ -3,15 +3,15 @@
 //! and `GET /v1/events?status_hz=5` streams status snapshots in the event
 //! stream (no polling), refusing a rate it will not serve.
 
+mod common;
+
+use common::commander::Running;
 use serde_json::Value;
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpStream};
 use std::path::Path;
 use std::time::{Duration, Instant};
 use swarmcore::commander::config::MissionConfig;
-use swarmcore::commander::service::{self, RunOptions};
-use tokio_util::sync::CancellationToken;
-use tokio_util::task::TaskTracker;
 
 /// Vehicles that never answer (nothing behind their udpin ports), one
 /// 10 m x 10 m box obstacle at north 40-50, east 20-30, and a geofence.
@@ -72,14 +72,8 @@ fn json_body(http: &str) -> Value {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_page_the_map_and_the_status_feed() {
-    let dir = tempfile::tempdir().unwrap();
-    let cancel = CancellationToken::new();
-    let tracker = TaskTracker::new();
-    let mut ro = RunOptions::new(dir.path().to_path_buf());
-    ro.status_line = false;
-    ro.plots = false;
-    let h = service::start(mission(), ro, cancel.clone(), &tracker).await.expect("start");
-    let addr = h.api_addr.expect("api");
+    let commander = Running::start(mission()).await;
+    let addr = commander.api();
 
     let (page, map, feed, too_fast, hold, late) = tokio::task::spawn_blocking(move || {
         let page = get(addr, "/", |t| t.contains("</html>"));
@@ -95,8 +89,7 @@ async fn the_page_the_map_and_the_status_feed() {
     })
     .await
     .expect("client");
-    cancel.cancel();
-    let _ = tokio::time::timeout(Duration::from_secs(10), h.task).await;
+    commander.stop().await;
 
     assert_eq!(page.0, 200, "{}", page.1);
     assert!(
