@@ -99,6 +99,11 @@ async fn the_page_the_map_and_the_status_feed() {
     );
     assert!(body(&page.1).contains("swarmcore live view"));
     assert!(!body(&page.1).contains("https://"), "the page must load nothing from the network");
+    // The page highlights the events the terminal shows, by the server's table.
+    for (kind, imp) in [("breach", "alarm"), ("arrived", "notable"), ("phase", "progress")] {
+        assert!(body(&page.1).contains(&format!("\"{kind}\": \"{imp}\"")), "{kind} is {imp} on the page");
+    }
+    assert!(!body(&page.1).contains("/*IMPORTANCE*/"), "the table is filled in");
 
     assert_eq!(map.0, 200, "{}", map.1);
     let m = json_body(&map.1);

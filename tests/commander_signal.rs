@@ -1,12 +1,15 @@
 //! SIGINT on the real binary: the first puts every vehicle in its hold mode
 //! (confirmed) and flushes the logs before exiting; a second exits at once.
 
-use std::io::{BufRead, BufReader, Read};
+mod common;
+
+use common::process::Line;
+use std::io::Read;
 use std::process::{Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-fn spawn_demo(out: &std::path::Path, speedup: &str) -> (std::process::Child, mpsc::Receiver<String>) {
+fn spawn_demo(out: &std::path::Path, speedup: &str) -> (std::process::Child, mpsc::Receiver<Line>) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_swarmcore"))
         .args(["demo", "--speedup", speedup, "--no-fault", "--no-status", "--api", "127.0.0.1:0", "--out"])
         .arg(out)
@@ -16,23 +19,15 @@ fn spawn_demo(out: &std::path::Path, speedup: &str) -> (std::process::Child, mps
         .stderr(Stdio::piped())
         .spawn()
         .expect("swarmcore binary");
-    let (tx, rx) = mpsc::channel();
-    let stderr = child.stderr.take().expect("stderr");
-    std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            if tx.send(line).is_err() {
-                break;
-            }
-        }
-    });
+    let rx = common::process::lines_of(child.stderr.take().expect("stderr"));
     (child, rx)
 }
 
-fn wait_line(rx: &mpsc::Receiver<String>, needle: &str, limit: Duration) {
+fn wait_line(rx: &mpsc::Receiver<Line>, needle: &str, limit: Duration) {
     let deadline = Instant::now() + limit;
     while Instant::now() < deadline {
         if let Ok(l) = rx.recv_timeout(Duration::from_millis(200)) {
-            if l.contains(needle) {
+            if l.text.contains(needle) {
                 return;
             }
         }

@@ -10,12 +10,12 @@
 //! `.ci/run` installs them when it runs as root). Without them the test
 //! says it was skipped and why.
 
+mod common;
+
 use serde_json::{json, Value};
-use std::io::{BufRead, BufReader};
 use std::net::UdpSocket;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 fn which(env: &str, names: &[&str]) -> Option<PathBuf> {
@@ -138,15 +138,15 @@ fn the_live_view_shows_the_fleet_and_holds_it_on_a_click() {
         .expect("spawn swarmcore demo");
     let stderr = demo.stderr.take().expect("stderr");
     let demo = Proc(demo);
-    let (tx, rx) = mpsc::channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            if let Some(rest) = line.strip_prefix("live view: ") {
-                let _ = tx.send(rest.split_whitespace().next().unwrap_or_default().to_string());
-            }
+    let lines = common::process::lines_of(stderr);
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let url = loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let line = lines.recv_timeout(left).expect("the demo prints the live view's address");
+        if let Some(rest) = line.text.strip_prefix("live view: ") {
+            break rest.split_whitespace().next().unwrap_or_default().to_string();
         }
-    });
-    let url = rx.recv_timeout(Duration::from_secs(30)).expect("the demo prints the live view's address");
+    };
     assert!(url.starts_with("http://127.0.0.1:") && url.ends_with('/'), "{url}");
 
     let port = free_port();

@@ -223,13 +223,24 @@ async fn live_view() -> Response {
             (axum::http::header::CONTENT_TYPE, "text/html; charset=utf-8"),
             (axum::http::header::CACHE_CONTROL, "no-cache"),
         ],
-        LIVE_VIEW_HTML,
+        live_view_html(),
     )
         .into_response()
 }
 
-/// The live view's page.
-const LIVE_VIEW_HTML: &str = include_str!("live_view.html");
+/// The live view's page, with each event kind's importance written into
+/// it, so the page highlights the same events the terminal shows.
+fn live_view_html() -> &'static str {
+    static PAGE: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    PAGE.get_or_init(|| {
+        let table = status::MissionEventKind::ALL
+            .iter()
+            .map(|k| format!("\"{}\": \"{}\"", k.as_str(), k.importance().as_str()))
+            .collect::<Vec<_>>()
+            .join(", ");
+        include_str!("live_view.html").replacen("/*IMPORTANCE*/{}", &format!("{{{table}}}"), 1)
+    })
+}
 
 /// `GET /v1/events` query.
 #[derive(Debug, Deserialize)]

@@ -362,6 +362,45 @@ impl MissionEventKind {
         MissionEventKind::Statustext,
     ];
 
+    /// How much it matters to the operator watching the flight: the one
+    /// rule behind the log level, the quiet terminal, the run report and
+    /// the live view's event log.
+    pub fn importance(self) -> Importance {
+        use MissionEventKind as K;
+        match self {
+            K::Command | K::Statustext => Importance::Routine,
+            K::Phase
+            | K::Discovered
+            | K::Waiting
+            | K::Quorum
+            | K::Origin
+            | K::Launch
+            | K::Climbing
+            | K::Airborne
+            | K::Group
+            | K::Join
+            | K::Rejoin
+            | K::Fresh
+            | K::Land
+            | K::Rtl
+            | K::Landed => Importance::Progress,
+            K::Recovered | K::Arrived | K::HoldConfirmed => Importance::Notable,
+            K::Aborted
+            | K::PreflightRefused
+            | K::LaunchFailed
+            | K::GroupFailed
+            | K::JoinFailed
+            | K::Lost
+            | K::Preempted
+            | K::Uncontrolled
+            | K::Stale
+            | K::Breach
+            | K::CommandRefused
+            | K::HoldFailed
+            | K::DescendFailed => Importance::Alarm,
+        }
+    }
+
     /// Its name, as serialized (the SSE event name of `GET /v1/events`).
     pub fn as_str(self) -> &'static str {
         match self {
@@ -398,6 +437,42 @@ impl MissionEventKind {
             MissionEventKind::DescendFailed => "descend_failed",
             MissionEventKind::Landed => "landed",
             MissionEventKind::Statustext => "statustext",
+        }
+    }
+}
+
+/// How much a mission event matters to the operator (see
+/// [`MissionEventKind::importance`]), least first.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Importance {
+    /// Operator commands echoed and vehicle status texts: debug level.
+    Routine,
+    /// A lifecycle step (phase, launch, airborne, group, ...): info level,
+    /// in the run folder's log but not on a quiet terminal.
+    Progress,
+    /// Good news an operator waits for (arrived, recovered, safe in hold):
+    /// shown on a quiet terminal and in the run report.
+    Notable,
+    /// Something went wrong or needs the operator (lost, breach, refused,
+    /// failed, preempted, ...): warn level, always shown.
+    Alarm,
+}
+
+impl Importance {
+    /// True when an operator should see it without asking: on the quiet
+    /// terminal, in the run report, highlighted in the live view.
+    pub fn shown(self) -> bool {
+        self >= Importance::Notable
+    }
+
+    /// Its name, as serialized.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Importance::Routine => "routine",
+            Importance::Progress => "progress",
+            Importance::Notable => "notable",
+            Importance::Alarm => "alarm",
         }
     }
 }

@@ -124,10 +124,12 @@ pub fn print_report(r: &RunReport, fault: Option<&str>, final_modes: Option<&str
     if let Some(f) = fault {
         println!("{f}");
     }
-    for e in r.events.iter().filter(|e| {
-        use MissionEventKind as K;
-        matches!(e.kind, K::Lost | K::Arrived | K::Breach | K::Preempted | K::Aborted | K::Uncontrolled)
-    }) {
+    // The events an operator is shown, but the shutdown hold's: the
+    // `shutdown:` lines below give each vehicle's.
+    let listed = |k: MissionEventKind| {
+        k.importance().shown() && !matches!(k, MissionEventKind::HoldConfirmed | MissionEventKind::HoldFailed)
+    };
+    for e in r.events.iter().filter(|e| listed(e.kind)) {
         println!(
             "  t={:>6.1}s {:<10} {}{}",
             e.t_s,

@@ -12,7 +12,7 @@
 use super::config::{Endpoint, MissionConfig, StartMode};
 use super::mission::{Mission, Phase};
 use super::vehicles::Vehicles;
-use crate::api::status::{CommandRequest, MapView, MissionEvent, MissionEventKind, Status};
+use crate::api::status::{CommandRequest, Importance, MapView, MissionEvent, Status};
 use crate::clock::SimClock;
 use crate::frame::Vec2;
 use crate::link::codec::{SigningConfig, SigningKey};
@@ -494,23 +494,14 @@ impl Loop {
 
     fn publish(&mut self, events: Vec<MissionEvent>, record: Vec<crate::report::Event>, now_s: f64) {
         for e in events {
-            use crate::api::status::MissionEventKind as K;
-            match e.kind {
-                K::Breach
-                | K::Lost
-                | K::Preempted
-                | K::Stale
-                | K::Aborted
-                | K::HoldFailed
-                | K::LaunchFailed
-                | K::PreflightRefused
-                | K::Uncontrolled => {
-                    tracing::warn!(uav = e.uav, kind = %e.kind, "{}", e.detail)
+            match e.kind.importance() {
+                Importance::Alarm => tracing::warn!(uav = e.uav, kind = %e.kind, "{}", e.detail),
+                Importance::Routine => tracing::debug!(uav = e.uav, kind = %e.kind, "{}", e.detail),
+                Importance::Progress | Importance::Notable => {
+                    tracing::info!(uav = e.uav, kind = %e.kind, "{}", e.detail)
                 }
-                K::Command | K::Statustext => tracing::debug!(uav = e.uav, kind = %e.kind, "{}", e.detail),
-                _ => tracing::info!(uav = e.uav, kind = %e.kind, "{}", e.detail),
             }
-            if self.opts.status_line && crate::logging::quiet() && operator_acts_on(e.kind) {
+            if self.opts.status_line && crate::logging::quiet() && e.kind.importance().shown() {
                 // Above the status line, which the next tick redraws.
                 let uav = e.uav.map(|u| format!(" UAV {u}")).unwrap_or_default();
                 eprintln!("\r\x1b[K{:>7.1} s  {}{uav}: {}", e.t_s, e.kind, e.detail);
@@ -529,30 +520,6 @@ impl Loop {
         st.link = self.transport.counters();
         let _ = self.status_tx.send(st);
     }
-}
-
-/// The events an operator at a quiet terminal is shown (the rest are in
-/// the run folder's `swarmcore.log` and `events.jsonl`).
-fn operator_acts_on(kind: MissionEventKind) -> bool {
-    use MissionEventKind as K;
-    matches!(
-        kind,
-        K::Lost
-            | K::Recovered
-            | K::Preempted
-            | K::Uncontrolled
-            | K::Breach
-            | K::Arrived
-            | K::Aborted
-            | K::GroupFailed
-            | K::PreflightRefused
-            | K::CommandRefused
-            | K::LaunchFailed
-            | K::HoldFailed
-            | K::DescendFailed
-            | K::JoinFailed
-            | K::HoldConfirmed
-    )
 }
 
 /// One line of live status: phase, time, then per vehicle its state and
