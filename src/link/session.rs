@@ -600,6 +600,10 @@ impl Session {
         }
         match msg {
             MavMessage::HEARTBEAT(hb) => self.on_heartbeat(now_s, compid, hb),
+            MavMessage::COMMAND_ACK(ack) if !self.ack_is_ours(ack.target_system, ack.target_component) => {
+                // The vehicle answering another GCS (one beside us on a
+                // forward endpoint): its acks must not settle our commands.
+            }
             MavMessage::COMMAND_ACK(ack) => {
                 self.on_ack(now_s, ack.command as u32, ack.result as u8);
             }
@@ -929,6 +933,13 @@ impl Session {
             confirmation: p.attempts.min(255) as u8,
         });
         self.queue(now_s, &msg);
+    }
+
+    /// Is a COMMAND_ACK addressed to us? MAVLink 2 acks name who asked
+    /// (0, or a MAVLink 1 ack without the fields: anyone).
+    fn ack_is_ours(&self, target_system: u8, target_component: u8) -> bool {
+        (target_system == 0 || target_system == self.cfg.gcs_sysid)
+            && (target_component == 0 || target_component == self.cfg.gcs_compid)
     }
 
     fn on_ack(&mut self, now_s: f64, command: u32, result: u8) {
@@ -1811,5 +1822,51 @@ mod tests {
         assert!(!reached_takeoff_altitude(26.9, 30.0));
         // Near the ground nothing counts as a takeoff.
         assert!(!reached_takeoff_altitude(0.3, 10.0));
+    }
+
+    /// A GCS beside us (a forward endpoint) asks the same vehicle the same
+    /// command: the vehicle's ack to it must not settle ours; an ack to us,
+    /// or one naming nobody (MAVLink 1), does.
+    #[test]
+    fn acks_addressed_to_another_gcs_do_not_settle_our_commands() {
+        use super::{Session, SessionConfig, SessionEvent};
+        use crate::link::codec::encode_v2;
+        use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage, MavResult, COMMAND_ACK_DATA};
+        let ack = |target_system: u8, target_component: u8| {
+            encode_v2(
+                7,
+                1,
+                0,
+                &MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+                    command: MavCmd::MAV_CMD_DO_SET_HOME,
+                    result: MavResult::MAV_RESULT_ACCEPTED,
+                    progress: 0,
+                    result_param2: 0,
+                    target_system,
+                    target_component,
+                }),
+            )
+        };
+        let finished = |s: &mut Session| {
+            let mut n = 0;
+            while let Some(e) = s.poll_event() {
+                if matches!(e, SessionEvent::CommandFinished { command: 179, .. }) {
+                    n += 1;
+                }
+            }
+            n
+        };
+        let mut s = Session::new(SessionConfig::new(7), 0.0);
+        let (ours_sys, ours_comp) = (s.cfg.gcs_sysid, s.cfg.gcs_compid);
+        s.command_long(0.0, MavCmd::MAV_CMD_DO_SET_HOME, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        // Another GCS: another sysid, or our sysid with another component.
+        s.handle_datagram(0.1, &ack(254, ours_comp));
+        s.handle_datagram(0.1, &ack(ours_sys, 191));
+        assert_eq!(finished(&mut s), 0, "an ack to another GCS settled our command");
+        s.handle_datagram(0.2, &ack(ours_sys, ours_comp));
+        assert_eq!(finished(&mut s), 1, "the ack to us settles it");
+        s.command_long(0.3, MavCmd::MAV_CMD_DO_SET_HOME, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        s.handle_datagram(0.4, &ack(0, 0));
+        assert_eq!(finished(&mut s), 1, "an ack naming nobody (MAVLink 1) is ours");
     }
 }
