@@ -20,6 +20,10 @@ pub struct Status {
     /// sender, dropped (what a garbage flood or a misrouted vehicle shows as).
     #[serde(default)]
     pub link: crate::link::udp::TransportCounters,
+    /// Each `[[forward]]` endpoint's counters (a GCS beside swarmcore), in
+    /// file order; empty without any.
+    #[serde(default)]
+    pub forwards: Vec<crate::link::forward::ForwardStatus>,
 }
 
 /// The mission's phase and the loop's health.

@@ -231,6 +231,16 @@ fn default_cruise_alt() -> f64 {
     10.0
 }
 
+/// One `[[forward]]` entry: a ground station beside swarmcore (QGC,
+/// MAVProxy) that sees every vehicle's frames and may command them.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ForwardSection {
+    /// `udpout:HOST:PORT` (we send to a GCS listening there) or
+    /// `udpin:ADDR:PORT` (we listen; the GCS's first datagram names it).
+    pub endpoint: Spanned<String>,
+}
+
 /// The whole mission file as written.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -253,6 +263,9 @@ struct RawConfig {
     /// `[[group]]` (`[[groups]]` is accepted too).
     #[serde(default, rename = "group", alias = "groups")]
     groups: Vec<GroupSection>,
+    /// `[[forward]]`.
+    #[serde(default, rename = "forward")]
+    forwards: Vec<ForwardSection>,
 }
 
 /// One vehicle of a validated mission.
@@ -302,6 +315,8 @@ pub struct MissionConfig {
     pub vehicles: Vec<VehicleConfig>,
     /// `[[group]]`.
     pub groups: Vec<GroupConfig>,
+    /// `[[forward]]`: ground stations beside swarmcore, in file order.
+    pub forwards: Vec<Endpoint>,
 }
 
 impl MissionConfig {
@@ -323,6 +338,7 @@ impl MissionConfig {
         let groups = parse_groups(&raw, &at)?;
         let vehicles = parse_vehicles(&raw, &groups, &at)?;
         check_quorum_and_api(&raw, &vehicles, &at)?;
+        let forwards = parse_forwards(&raw, &vehicles, &at)?;
         let controller = raw.controller.unwrap_or_default();
         let mut cfg = Self {
             path: path.to_path_buf(),
@@ -334,6 +350,7 @@ impl MissionConfig {
             controller,
             vehicles,
             groups,
+            forwards,
         };
         cfg.apply_safety_to_controller();
         Ok(cfg)
@@ -548,6 +565,34 @@ fn parse_vehicle(
     Ok(VehicleConfig { sysid, endpoint, group, late: v.late, autopilot: v.autopilot.clone() })
 }
 
+/// `[[forward]]`: each a valid endpoint, none twice, none a vehicle's own
+/// endpoint (a GCS there would get the vehicles' traffic and the vehicle
+/// ours, or one address bound twice).
+fn parse_forwards(
+    raw: &RawConfig,
+    vehicles: &[VehicleConfig],
+    at: &Locator,
+) -> Result<Vec<Endpoint>, ConfigError> {
+    let mut out: Vec<Endpoint> = Vec::new();
+    for (i, f) in raw.forwards.iter().enumerate() {
+        let span = Some(f.endpoint.span());
+        let key = format!("forward[{i}].endpoint");
+        let ep: Endpoint = f
+            .endpoint
+            .get_ref()
+            .parse()
+            .map_err(|e: crate::link::LinkError| at.invalid(span.clone(), key.clone(), e.to_string()))?;
+        if let Some(j) = out.iter().position(|o| o.addr() == ep.addr()) {
+            return Err(at.invalid(span, key, format!("duplicate: forward[{j}] has {} too", ep.addr())));
+        }
+        if let Some(j) = vehicles.iter().position(|v| v.endpoint.addr() == ep.addr()) {
+            return Err(at.invalid(span, key, format!("{} is uav[{j}]'s endpoint", ep.addr())));
+        }
+        out.push(ep);
+    }
+    Ok(out)
+}
+
 /// `[mission] quorum` within the vehicles not marked late, and a token for
 /// an API bound beyond loopback.
 fn check_quorum_and_api(
@@ -624,6 +669,37 @@ endpoint = "udpin:127.0.0.1:14551"
             MissionConfig::parse(&both, Path::new("m.toml")).is_err(),
             "[[uav]] and [[vehicles]] in one file"
         );
+    }
+
+    #[test]
+    fn forward_entries_parse_and_bad_ones_name_the_entry() {
+        let ok = format!(
+            "{BASE}[[forward]]\nendpoint = \"udpout:127.0.0.1:14570\"\n[[forward]]\nendpoint = \"udpin:127.0.0.1:14571\"\n"
+        );
+        let c = MissionConfig::parse(&ok, Path::new("m.toml")).unwrap();
+        assert_eq!(
+            c.forwards.iter().map(|e| e.to_string()).collect::<Vec<_>>(),
+            ["udpout:127.0.0.1:14570", "udpin:127.0.0.1:14571"]
+        );
+        assert!(MissionConfig::parse(BASE, Path::new("m.toml")).unwrap().forwards.is_empty());
+        for (bad, want) in [
+            ("tcp:127.0.0.1:5760", "unknown endpoint kind `tcp`"),
+            ("udpout:localhost", "is not an ADDR:PORT"),
+            ("udpout:0.0.0.0:14570", "cannot send to"),
+            ("udpout:127.0.0.1:14570", "duplicate: forward[0]"),
+            ("udpin:127.0.0.1:14551", "uav[1]'s endpoint"),
+        ] {
+            let text = format!(
+                "{BASE}[[forward]]\nendpoint = \"udpout:127.0.0.1:14570\"\n[[forward]]\nendpoint = \"{bad}\"\n"
+            );
+            let e = MissionConfig::parse(&text, Path::new("m.toml")).unwrap_err().to_string();
+            assert!(
+                e.contains("m.toml:16") && e.contains("forward[1].endpoint") && e.contains(want),
+                "{bad}: {e}"
+            );
+        }
+        let typo = format!("{BASE}[[forward]]\nendpont = \"udpout:127.0.0.1:14570\"\n");
+        assert!(MissionConfig::parse(&typo, Path::new("m.toml")).is_err(), "an unknown key in [[forward]]");
     }
 
     #[test]

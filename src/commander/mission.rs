@@ -1826,6 +1826,7 @@ impl Mission {
             virtual_obstacles,
             // The sockets are the service's: it fills these in.
             link: Default::default(),
+            forwards: Vec::new(),
         }
     }
 

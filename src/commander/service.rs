@@ -57,6 +57,9 @@ pub enum CommanderError {
     /// The signing key could not be read.
     #[error("[signing] key_file: {0}")]
     Signing(String),
+    /// A `[[forward]]` endpoint could not be opened.
+    #[error(transparent)]
+    Forward(#[from] crate::link::forward::ForwardError),
 }
 
 /// Errors of opening the vehicles' endpoints; each names the vehicle's key
@@ -259,6 +262,7 @@ pub async fn start(
         .map_err(|e| CommanderError::Tlog { path: tlog_path.clone(), message: e.to_string() })?;
     let io_cancel = CancellationToken::new();
     let mut transport = open_transport(&cfg, tlog).await?;
+    transport.attach_forwarder(crate::link::forward::Forwarder::open(&cfg.forwards).await?);
     transport.spawn_receivers(tracker, io_cancel.clone());
     let sessions = session_configs(&cfg, &signing, transport.unix_us_at_start());
 
@@ -527,6 +531,7 @@ impl Loop {
         }
         let mut st = self.mission.status();
         st.link = self.transport.counters();
+        st.forwards = self.transport.forward_status();
         let _ = self.status_tx.send(st);
     }
 }

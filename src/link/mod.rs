@@ -25,6 +25,8 @@ pub use session::{
     build_setpoint_local, CommandId, CommandOutcome, Lifecycle, LocalTarget, Operation, OriginSource,
     Session, SessionConfig, SessionCounters, SessionEvent, SetpointError, Target, VehicleState,
 };
+pub mod forward;
+pub use forward::{ForwardError, ForwardStatus, Forwarder};
 pub mod udp;
 pub use udp::{Transport, TransportConfig, TransportCounters, TransportEvent};
 pub mod net;

@@ -20,6 +20,7 @@ use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
 use super::codec::{DecodeCounters, Decoder, Frame, MavMessage};
+use super::forward::{ForwardStatus, Forwarder, GcsTarget};
 use super::session::{OperationError, Session, SetpointError};
 use super::tlog::{TlogError, TlogWriter};
 
@@ -251,6 +252,9 @@ pub struct Transport {
     /// Membership bitmap of `touched` (one bit per sysid).
     touched_mask: [u64; 4],
     unix_us_at_start: u64,
+    /// GCS endpoints beside us (`[[forward]]`): every accepted vehicle
+    /// frame goes there, and their frames go to the vehicles.
+    forward: Option<Forwarder>,
 }
 
 /// UNIX time now, microseconds (tlog timestamps).
@@ -315,6 +319,7 @@ impl Transport {
             touched: Vec::new(),
             touched_mask: [0; 4],
             unix_us_at_start: unix_us(),
+            forward: None,
         })
     }
 
@@ -369,6 +374,52 @@ impl Transport {
             });
         }
         self.inbox = Some(rx);
+        if let Some(fw) = &mut self.forward {
+            fw.spawn(tracker, cancel);
+        }
+    }
+
+    /// Serves these forward endpoints from now on (before
+    /// [`Transport::spawn_receivers`], which starts their tasks).
+    pub fn attach_forwarder(&mut self, forwarder: Forwarder) {
+        self.forward = (!forwarder.is_empty()).then_some(forwarder);
+    }
+
+    /// The forward endpoints' counters, in config order (empty without any).
+    pub fn forward_status(&self) -> Vec<ForwardStatus> {
+        self.forward.as_ref().map(Forwarder::status).unwrap_or_default()
+    }
+
+    /// Sends what the forward endpoints' GCSs sent, unchanged, to the
+    /// vehicle each frame's `target_system` names, or to every vehicle we
+    /// have a route to (one copy per address). Runs in the control loop,
+    /// so a stalled loop stops the GCS's heartbeats too, as it stops ours.
+    fn route_from_gcs(&mut self) {
+        let Some(mut fw) = self.forward.take() else { return };
+        let owner = self.owner.clone();
+        let is_vehicle = |s: u8| owner[usize::from(s)].is_some();
+        fw.drain_from_gcs(&is_vehicle, &mut |target, raw| match target {
+            GcsTarget::Vehicle(s) => match self.route(s) {
+                Some((idx, addr)) => {
+                    self.send_to(idx, addr, raw);
+                    1
+                }
+                None => 0,
+            },
+            GcsTarget::All => {
+                let mut reached: Vec<(usize, SocketAddr)> = Vec::new();
+                for s in 0..=u8::MAX {
+                    if let Some(r) = self.route(s) {
+                        if !reached.contains(&r) {
+                            reached.push(r);
+                            self.send_to(r.0, r.1, raw);
+                        }
+                    }
+                }
+                reached.len()
+            }
+        });
+        self.forward = Some(fw);
     }
 
     /// Hands every datagram queued by [`Transport::spawn_receivers`] to its
@@ -380,6 +431,7 @@ impl Transport {
             self.on_datagram(idx, &bytes, from, now_s, sessions, &mut |_, _| None, &mut events);
         }
         self.inbox = Some(inbox);
+        self.route_from_gcs();
         events
     }
 
@@ -431,6 +483,10 @@ impl Transport {
                 self.counters.unknown_sender += 1;
                 continue;
             };
+            if let Some(fw) = &self.forward {
+                // The frame as the vehicle sent it, signature and all.
+                fw.offer(&f.raw);
+            }
             sess.handle_frame(now_s, &f);
             self.mark_touched(f.sysid);
         }
