@@ -5,3 +5,4 @@
 
 pub mod autopilots;
 pub mod commander;
+pub mod python;
