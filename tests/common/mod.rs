@@ -6,3 +6,4 @@
 pub mod autopilots;
 pub mod commander;
 pub mod process;
+pub mod python;
