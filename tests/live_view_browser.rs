@@ -110,27 +110,18 @@ fn b64_decode(s: &str) -> Vec<u8> {
     out
 }
 
-#[test]
-fn the_live_view_shows_the_fleet_and_holds_it_on_a_click() {
-    let (Some(chromium), Some(driver)) = (
-        which("CHROMIUM", &["chromium", "chromium-browser", "google-chrome"]),
-        which("CHROMEDRIVER", &["chromedriver"]),
-    ) else {
-        eprintln!(
-            "SKIPPED live_view_browser: no Chromium and chromedriver (set CHROMIUM and CHROMEDRIVER, or \
-             install Debian's chromium and chromium-driver)"
-        );
-        return;
-    };
-    let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join("live_view_browser");
-    let _ = std::fs::remove_dir_all(&out);
-    std::fs::create_dir_all(&out).expect("out dir");
-    let run = out.join("run");
-
-    // The demo, as a user starts it (built-in fleet, real UDP), at 2x.
+/// Starts `swarmcore demo` at 2x into `run` (plus `extra` options) and
+/// returns it, the live view's address it printed, and its stderr lines
+/// (kept so the pipe is drained).
+fn start_demo(
+    run: &Path,
+    extra: &[&str],
+) -> (Proc, String, std::sync::mpsc::Receiver<common::process::Line>) {
     let mut demo = Command::new(env!("CARGO_BIN_EXE_swarmcore"))
-        .args(["demo", "--speedup", "2", "--api", "127.0.0.1:0", "--no-status", "--out"])
-        .arg(&run)
+        .args(["demo", "--speedup", "2", "--api", "127.0.0.1:0", "--no-status"])
+        .args(extra)
+        .arg("--out")
+        .arg(run)
         .env("RUST_LOG", "warn")
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
@@ -148,10 +139,14 @@ fn the_live_view_shows_the_fleet_and_holds_it_on_a_click() {
         }
     };
     assert!(url.starts_with("http://127.0.0.1:") && url.ends_with('/'), "{url}");
+    (demo, url, lines)
+}
 
+/// Starts chromedriver and a headless Chromium session on `url`.
+fn open_page(chromium: &Path, driver: &Path, profile: &Path, url: &str) -> (Proc, Browser) {
     let port = free_port();
-    let _driver = Proc(
-        Command::new(&driver)
+    let driver = Proc(
+        Command::new(driver)
             .arg(format!("--port={port}"))
             .stdout(Stdio::null())
             .stderr(Stdio::null())
@@ -167,7 +162,6 @@ fn the_live_view_shows_the_fleet_and_holds_it_on_a_click() {
     wait_for("chromedriver", Duration::from_secs(15), || {
         call(&agent, "GET", &format!("{base}/status"), None).ok().filter(|v| v["ready"] == json!(true))
     });
-    let profile = out.join("chromium-profile");
     let caps = json!({"capabilities": {"alwaysMatch": {"goog:chromeOptions": {
         "binary": chromium,
         "args": ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
@@ -175,8 +169,42 @@ fn the_live_view_shows_the_fleet_and_holds_it_on_a_click() {
     }}}});
     let session = call(&agent, "POST", &format!("{base}/session"), Some(caps)).expect("a Chromium session");
     let session = session["sessionId"].as_str().expect("sessionId").to_string();
-    let b = Browser { agent: agent.clone(), base: base.clone(), session };
+    let b = Browser { agent, base, session };
     b.call("POST", "/url", Some(json!({"url": url}))).expect("open the page");
+    (driver, b)
+}
+
+/// Chromium and chromedriver, or None after saying the test is skipped.
+fn browser_tools(test: &str) -> Option<(PathBuf, PathBuf)> {
+    match (
+        which("CHROMIUM", &["chromium", "chromium-browser", "google-chrome"]),
+        which("CHROMEDRIVER", &["chromedriver"]),
+    ) {
+        (Some(c), Some(d)) => Some((c, d)),
+        _ => {
+            eprintln!(
+                "SKIPPED {test}: no Chromium and chromedriver (set CHROMIUM and CHROMEDRIVER, or install \
+                 Debian's chromium and chromium-driver)"
+            );
+            None
+        }
+    }
+}
+
+#[test]
+fn the_live_view_shows_the_fleet_and_holds_it_on_a_click() {
+    let Some((chromium, driver)) = browser_tools("live_view_browser") else {
+        return;
+    };
+    let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join("live_view_browser");
+    let _ = std::fs::remove_dir_all(&out);
+    std::fs::create_dir_all(&out).expect("out dir");
+    let run = out.join("run");
+
+    // The demo, as a user starts it (built-in fleet, real UDP), at 2x.
+    let (demo, url, _lines) = start_demo(&run, &[]);
+    let (_driver, b) = open_page(&chromium, &driver, &out.join("chromium-profile"), &url);
+    let agent = b.agent.clone();
 
     // Every vehicle appears in the table and on the map.
     let n = wait_for("3 vehicles in the table", Duration::from_secs(30), || {
@@ -260,5 +288,52 @@ fn the_live_view_shows_the_fleet_and_holds_it_on_a_click() {
     eprintln!(
         "live view: 3 vehicles shown, moved {moved:.1} m on the page, held on a click; screenshot {}",
         shot_path.display()
+    );
+}
+
+/// A hundred vehicles on the page: every one in the table and on the map,
+/// and what drawing them costs (reported, not asserted: the machine is
+/// shared). The page keeps drawing at the status rate.
+#[test]
+fn a_hundred_vehicles_draw_on_the_page() {
+    let Some((chromium, driver)) = browser_tools("live_view_browser (100 vehicles)") else {
+        return;
+    };
+    let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join("live_view_browser_100");
+    let _ = std::fs::remove_dir_all(&out);
+    std::fs::create_dir_all(&out).expect("out dir");
+    let run = out.join("run");
+    let (_demo, url, _lines) = start_demo(&run, &["--vehicles", "100", "--no-fault"]);
+    let (_driver, b) = open_page(&chromium, &driver, &out.join("chromium-profile"), &url);
+    let n = wait_for("100 vehicles in the table", Duration::from_secs(60), || {
+        let n = b.script("return document.querySelectorAll('#rows tr').length").as_u64()?;
+        (n >= 100).then_some(n)
+    });
+    assert_eq!(n, 100, "the demo flies 100 vehicles");
+    wait_for("the mission flying", Duration::from_secs(120), || {
+        b.script("return S.status && S.status.mission.phase === 'flying'").as_bool().filter(|f| *f)
+    });
+    let perf = |b: &Browser| b.script("return JSON.parse(JSON.stringify(window.swarmcorePerf))");
+    let p0 = perf(&b);
+    std::thread::sleep(Duration::from_secs(10));
+    let p1 = perf(&b);
+    let count = |p: &Value, k: &str| p[k]["n"].as_f64().unwrap_or(0.0);
+    let ms = |p: &Value, k: &str| p[k]["ms"].as_f64().unwrap_or(0.0);
+    let (draws, statuses) =
+        (count(&p1, "draw") - count(&p0, "draw"), count(&p1, "status") - count(&p0, "status"));
+    assert!(statuses >= 20.0, "status frames keep arriving at 5 Hz: {statuses} in 10 s");
+    assert!(draws >= 20.0, "the map keeps being redrawn: {draws} draws in 10 s");
+    let shot = b.call("GET", "/screenshot", None).expect("screenshot");
+    let png = b64_decode(shot.as_str().expect("base64"));
+    std::fs::write(run.join("live-view-100.png"), &png).expect("write the screenshot");
+    let _ = b.call("DELETE", "", None);
+    eprintln!(
+        "live view, 100 vehicles: {draws:.0} draws and {statuses:.0} status frames in 10 s; draw {:.2} ms mean \
+         ({:.1} ms worst), status update {:.2} ms mean ({:.1} ms worst); screenshot {}",
+        (ms(&p1, "draw") - ms(&p0, "draw")) / draws.max(1.0),
+        p1["draw"]["max_ms"].as_f64().unwrap_or(0.0),
+        (ms(&p1, "status") - ms(&p0, "status")) / statuses.max(1.0),
+        p1["status"]["max_ms"].as_f64().unwrap_or(0.0),
+        run.join("live-view-100.png").display()
     );
 }

@@ -241,12 +241,57 @@ fn default_fleet(cfg: &mut MissionConfig, n: usize) -> Vec<(u8, Vec2)> {
             autopilot: None,
         })
         .collect();
-    // A small field of bases 5 m apart, a row of three per line.
+    // A field of bases 5 m apart, rows of three (the README's demo) or, for
+    // a bigger fleet, a square, growing south of the origin.
+    let cols = ((n as f64).sqrt().ceil() as usize).max(3);
     for i in 0..n {
-        starts.push(((i + 1) as u8, Vec2::new((i / 3) as f64 * -5.0, (i % 3) as f64 * 5.0)));
+        starts.push(((i + 1) as u8, Vec2::new((i / cols) as f64 * -5.0, (i % cols) as f64 * 5.0)));
     }
+    widen_fence_to_bases(cfg, &starts);
     starts
 }
+
+/// A big built-in fleet's field of bases reaches beyond the demo's
+/// geofence, and the pre-flight check would refuse every vehicle standing
+/// outside it: the fence (its bounding box) is widened to take the bases
+/// with room to spare, and the log says so.
+fn widen_fence_to_bases(cfg: &mut MissionConfig, starts: &[(u8, Vec2)]) {
+    let fence = &cfg.safety.geofence;
+    if fence.len() < 3 || starts.is_empty() {
+        return;
+    }
+    let room = cfg.safety.geofence_margin_m.max(0.0) + 5.0;
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for p in fence {
+        for k in 0..2 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+    }
+    let inside = |q: &Vec2| (0..2).all(|k| q[k] - room >= lo[k] && q[k] + room <= hi[k]);
+    if starts.iter().all(|(_, q)| inside(q)) {
+        return;
+    }
+    for (_, q) in starts {
+        for k in 0..2 {
+            lo[k] = lo[k].min(q[k] - room);
+            hi[k] = hi[k].max(q[k] + room);
+        }
+    }
+    tracing::warn!(
+        "demo: {} bases reach beyond the geofence: widened to north {:.0}..{:.0} m, east {:.0}..{:.0} m",
+        starts.len(),
+        lo[0],
+        hi[0],
+        lo[1],
+        hi[1]
+    );
+    cfg.safety.geofence = vec![[lo[0], lo[1]], [lo[0], hi[1]], [hi[0], hi[1]], [hi[0], lo[1]]];
+}
+
+/// The most built-in vehicles a demo flies (sysids 1-200; late joiners and
+/// the commander's own 255 stay free).
+pub const MAX_DEMO_VEHICLES: usize = 200;
 
 /// Builds the mission (file or scenario), starts the fleet and the commander.
 /// `late` lists sysids configured as late joiners (their vehicles start too).
@@ -254,7 +299,13 @@ pub async fn launch(opts: &DemoOptions, tracker: &TaskTracker) -> Result<Running
     let mut cfg = MissionConfig::load(&opts.config)?;
     let mut starts = match &opts.scenario {
         Some(sc) => scenario_mission(&mut cfg, sc)?,
-        None => default_fleet(&mut cfg, opts.vehicles.clamp(1, 30)),
+        None if (1..=MAX_DEMO_VEHICLES).contains(&opts.vehicles) => default_fleet(&mut cfg, opts.vehicles),
+        None => {
+            return Err(DemoError::Setup(format!(
+                "--vehicles {}: the demo flies 1 to {MAX_DEMO_VEHICLES} built-in vehicles",
+                opts.vehicles
+            )))
+        }
     };
     for (k, id) in opts.late.iter().enumerate() {
         if cfg.vehicles.iter().any(|v| v.sysid == *id) {
