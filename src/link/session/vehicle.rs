@@ -1,0 +1,204 @@
+//! What the vehicle says of itself: heartbeat, stack, mode, armed, positions, boot time, flight.
+
+use crate::autopilot::Autopilot;
+use crate::frame::{Geodetic, Vec3};
+
+use super::timer::first_time;
+use super::SessionConfig;
+
+/// A LOCAL_POSITION_NED sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct LocalFix {
+    /// Position in the vehicle's local NED frame, metres.
+    pub(super) pos: Vec3,
+    /// Velocity, m/s.
+    pub(super) vel: Vec3,
+    /// When it arrived (session clock).
+    pub(super) at_s: f64,
+    /// The vehicle's time_boot_ms.
+    pub(super) boot_ms: u32,
+}
+
+/// A GLOBAL_POSITION_INT sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct GlobalFix {
+    /// Position.
+    pub(super) pos: Geodetic,
+    /// When it arrived (session clock).
+    pub(super) at_s: f64,
+    /// The vehicle's time_boot_ms.
+    pub(super) boot_ms: u32,
+    /// Height above home, millimetres.
+    pub(super) relative_alt_mm: i32,
+}
+
+/// Telemetry older than this leaves Ready (the vehicle has no fresh estimate).
+pub(super) const FRESH_POSITION_S: f64 = 2.0;
+
+/// The vehicle's own facts, as its messages tell them.
+#[derive(Debug, Clone)]
+pub(super) struct VehicleFacts {
+    pub(super) autopilot: Option<Autopilot>,
+    /// The autopilot's component id (from its heartbeat).
+    pub(super) compid: u8,
+    pub(super) last_heartbeat_s: Option<f64>,
+    /// Last valid frame of any kind from the vehicle's autopilot: the link monitor's evidence.
+    pub(super) last_frame_s: Option<f64>,
+    pub(super) custom_mode: Option<u32>,
+    pub(super) armed: bool,
+    /// Above 1 m while armed, since the last disarm.
+    pub(super) flying: bool,
+    /// Has flown since the session started.
+    pub(super) has_flown: bool,
+    /// Local z where it armed.
+    pub(super) ground_z: Option<f64>,
+    pub(super) local: Option<LocalFix>,
+    pub(super) global: Option<GlobalFix>,
+    last_boot_ms: Option<u32>,
+    pub(super) last_statustext: Option<String>,
+}
+
+impl VehicleFacts {
+    /// Nothing heard yet; commands go to `target_compid` until a heartbeat names the autopilot's.
+    pub(super) fn new(target_compid: u8) -> Self {
+        Self {
+            autopilot: None,
+            compid: target_compid,
+            last_heartbeat_s: None,
+            last_frame_s: None,
+            custom_mode: None,
+            armed: false,
+            flying: false,
+            has_flown: false,
+            ground_z: None,
+            local: None,
+            global: None,
+            last_boot_ms: None,
+            last_statustext: None,
+        }
+    }
+
+    /// The stack whose mode numbers we use: ArduPilot's until a heartbeat
+    /// names the vehicle's.
+    pub(super) fn stack(&self) -> Autopilot {
+        self.autopilot.unwrap_or(Autopilot::ArduPilot)
+    }
+
+    /// Records a heartbeat's mode and armed flag; returns (changed, was armed).
+    pub(super) fn heartbeat(&mut self, custom_mode: u32, armed: bool) -> (bool, bool) {
+        let changed = self.custom_mode != Some(custom_mode) || self.armed != armed;
+        let was_armed = self.armed;
+        self.custom_mode = Some(custom_mode);
+        self.armed = armed;
+        if armed && !was_armed && self.ground_z.is_none() {
+            // Armed by someone else: the ground is where it is now (a launch
+            // records it when it sends the arm command, before any climb).
+            self.ground_z = self.local.map(|f| f.pos.z);
+        }
+        if !armed && was_armed {
+            self.ground_z = None;
+            self.flying = false;
+        }
+        (changed, was_armed)
+    }
+
+    /// Whether `boot_ms` went back by more than 5 s (a reboot); records it.
+    pub(super) fn rebooted(&mut self, boot_ms: u32) -> bool {
+        let back = self.last_boot_ms.is_some_and(|last| boot_ms + 5_000 < last);
+        self.last_boot_ms = Some(boot_ms);
+        back
+    }
+
+    /// Height above the ground where it armed (before arming: above its
+    /// EKF origin), metres.
+    pub(super) fn height_m(&self) -> Option<f64> {
+        match (self.local, self.ground_z) {
+            (Some(f), Some(g)) => Some(g - f.pos.z),
+            (Some(f), None) => Some(-f.pos.z),
+            _ => self.global.map(|f| f.relative_alt_mm as f64 * 1e-3),
+        }
+    }
+
+    /// Armed and above 1 m: flying (sticky until disarmed).
+    pub(super) fn update_flying(&mut self) {
+        if self.armed && self.height_m().is_some_and(|h| h > 1.0) {
+            self.flying = true;
+            self.has_flown = true;
+        }
+    }
+
+    /// Whether the local position is fresh at `now_s`.
+    pub(super) fn fresh_position(&self, now_s: f64) -> bool {
+        self.local.is_some_and(|f| now_s - f.at_s < FRESH_POSITION_S)
+    }
+
+    /// When a fresh local position goes stale.
+    pub(super) fn stale_at(&self) -> Option<f64> {
+        first_time(self.local?.at_s, FRESH_POSITION_S, false)
+    }
+
+    /// Whether the link has been silent for longer than the link timeout.
+    pub(super) fn silent(&self, now_s: f64, cfg: &SessionConfig) -> bool {
+        self.last_frame_s.is_some_and(|t| now_s - t > cfg.link_timeout_s)
+    }
+
+    /// When [`Self::silent`] first holds.
+    pub(super) fn silent_at(&self, cfg: &SessionConfig) -> Option<f64> {
+        first_time(self.last_frame_s?, cfg.link_timeout_s, true)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fix(z: f64, at_s: f64) -> LocalFix {
+        LocalFix { pos: Vec3::new(0.0, 0.0, z), vel: Vec3::zeros(), at_s, boot_ms: 0 }
+    }
+
+    #[test]
+    fn height_is_above_the_ground_where_it_armed() {
+        let mut v = VehicleFacts::new(1);
+        assert_eq!(v.height_m(), None);
+        v.global = Some(GlobalFix {
+            pos: Geodetic { lat_deg: 47.0, lon_deg: 8.0, alt_m: 500.0 },
+            at_s: 0.0,
+            boot_ms: 0,
+            relative_alt_mm: 2500,
+        });
+        assert_eq!(v.height_m(), Some(2.5), "global only: relative altitude");
+        v.local = Some(fix(-0.5, 0.0));
+        assert_eq!(v.height_m(), Some(0.5), "before arming: above the EKF origin");
+        v.heartbeat(4, true);
+        assert_eq!(v.ground_z, Some(-0.5));
+        v.local = Some(fix(-3.0, 1.0));
+        assert_eq!(v.height_m(), Some(2.5));
+        v.update_flying();
+        assert!(v.flying && v.has_flown);
+        let (changed, was_armed) = v.heartbeat(4, false);
+        assert!(changed && was_armed);
+        assert!(!v.flying && v.has_flown && v.ground_z.is_none());
+    }
+
+    #[test]
+    fn a_reboot_is_boot_time_going_back_more_than_five_seconds() {
+        let mut v = VehicleFacts::new(1);
+        assert!(!v.rebooted(60_000));
+        assert!(!v.rebooted(56_000), "jitter, not a reboot");
+        assert!(v.rebooted(100));
+        assert!(!v.rebooted(200));
+    }
+
+    #[test]
+    fn silence_and_staleness_deadlines_are_those_of_the_checks() {
+        let cfg = SessionConfig::new(1);
+        let mut v = VehicleFacts::new(1);
+        assert_eq!(v.silent_at(&cfg), None);
+        v.last_frame_s = Some(0.1);
+        let t = v.silent_at(&cfg).expect("heard");
+        assert!(v.silent(t, &cfg) && !v.silent(t - 1e-9, &cfg));
+        v.local = Some(fix(0.0, 0.3));
+        let t = v.stale_at().expect("fix");
+        assert!(v.fresh_position(t - 1e-9) && !v.fresh_position(t));
+    }
+}
