@@ -575,3 +575,71 @@ impl Session {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use mavlink::dialects::ardupilotmega::MavResult;
+
+    use super::super::tests::{ack, discovered, heartbeat, local, walk};
+    use super::*;
+
+    #[test]
+    fn takeoff_altitude_allows_what_autopilots_settle_at() {
+        // The real PX4 SIH that stalled a mission: 9.4 m of 10 m.
+        assert!(reached_takeoff_altitude(9.4, 10.0));
+        assert!(reached_takeoff_altitude(9.0, 10.0));
+        assert!(!reached_takeoff_altitude(8.9, 10.0));
+        // 10 % above 10 m: 27 m of 30 m is done, 26.9 m is not.
+        assert!(reached_takeoff_altitude(27.0, 30.0));
+        assert!(!reached_takeoff_altitude(26.9, 30.0));
+        // Near the ground nothing counts as a takeoff.
+        assert!(!reached_takeoff_altitude(0.3, 10.0));
+    }
+
+    #[test]
+    fn a_refused_offboard_streams_again_from_the_next_step() {
+        let mut s = discovered(true);
+        s.launch(0.0, 10.0).expect("heard");
+        s.poll(1.0);
+        assert_eq!(s.op.as_ref().and_then(|o| o.launch), Some(LaunchStage::SetOffboard));
+        s.handle_message(1.1, 1, &ack(MavCmd::MAV_CMD_DO_SET_MODE, MavResult::MAV_RESULT_DENIED));
+        let grace = first_time(1.1, s.cfg.refusal_reason_grace_s, false).expect("finite");
+        for _ in 0..10 {
+            if s.op.as_ref().and_then(|o| o.launch) != Some(LaunchStage::SetOffboard) {
+                break;
+            }
+            walk(&mut s, 1);
+        }
+        // Refused: the pre-stream's clock starts again at the refusal's end (no NaN "not started").
+        assert_eq!(
+            s.op.as_ref().and_then(|o| o.launch),
+            Some(LaunchStage::PreStream { since_s: Some(grace) })
+        );
+        let again = first_time(grace, s.cfg.px4_prestream_s, false);
+        let times = walk(&mut s, 14);
+        assert!(again.is_some_and(|t| times.contains(&t)), "OFFBOARD asked again at {again:?}: {times:?}");
+        assert_eq!(s.op.as_ref().and_then(|o| o.launch), Some(LaunchStage::SetOffboard));
+    }
+
+    #[test]
+    fn an_ardupilot_that_disarms_before_climbing_is_armed_again_just_after_two_seconds() {
+        let mut s = discovered(false);
+        s.handle_message(0.0, 1, &heartbeat(false, copter::GUIDED, false));
+        s.launch(0.0, 10.0).expect("heard");
+        s.poll(0.0);
+        s.handle_message(0.1, 1, &heartbeat(false, copter::GUIDED, true));
+        s.handle_message(0.1, 1, &ack(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, MavResult::MAV_RESULT_ACCEPTED));
+        let since = match s.op.as_ref().and_then(|o| o.launch) {
+            Some(LaunchStage::Climb { since_s }) => since_s,
+            other => panic!("climbing, not {other:?}"),
+        };
+        s.handle_message(0.2, 1, &ack(MavCmd::MAV_CMD_NAV_TAKEOFF, MavResult::MAV_RESULT_ACCEPTED));
+        s.handle_message(0.3, 1, &heartbeat(false, copter::GUIDED, false));
+        s.handle_message(0.3, 1, &local(0.3, 0.0));
+        // Disarmed: the climb's two seconds run from its start, strictly.
+        let t = s.poll_timeout().expect("climb timer");
+        assert_eq!(Some(t), first_time(since, 2.0, true));
+        walk(&mut s, 1);
+        assert_eq!(s.op.as_ref().and_then(|o| o.launch), Some(LaunchStage::Arm { retry_s: None }));
+    }
+}

@@ -930,3 +930,193 @@ impl Session {
         self.counters
     }
 }
+
+#[cfg(test)]
+pub(super) mod tests {
+    use mavlink::dialects::ardupilotmega::{
+        MavResult, MavSeverity, MavState, COMMAND_ACK_DATA, GPS_GLOBAL_ORIGIN_DATA, LOCAL_POSITION_NED_DATA,
+        STATUSTEXT_DATA,
+    };
+
+    use super::*;
+    use crate::autopilot::{copter, px4};
+
+    /// A heartbeat of an ArduPilot (or PX4) autopilot in `mode`.
+    pub(in crate::link::session) fn heartbeat(px4: bool, mode: u32, armed: bool) -> MavMessage {
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: mode,
+            mavtype: MavType::MAV_TYPE_QUADROTOR,
+            autopilot: if px4 {
+                MavAutopilot::MAV_AUTOPILOT_PX4
+            } else {
+                MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA
+            },
+            base_mode: if armed { MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED } else { MavModeFlag::empty() },
+            system_status: MavState::MAV_STATE_STANDBY,
+            mavlink_version: 3,
+        })
+    }
+
+    pub(in crate::link::session) fn ack(cmd: MavCmd, result: MavResult) -> MavMessage {
+        MavMessage::COMMAND_ACK(COMMAND_ACK_DATA { command: cmd, result, ..Default::default() })
+    }
+
+    pub(in crate::link::session) fn text(s: &str) -> MavMessage {
+        MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+            severity: MavSeverity::MAV_SEVERITY_CRITICAL,
+            text: s.into(),
+            ..Default::default()
+        })
+    }
+
+    pub(in crate::link::session) fn local(t_s: f64, z: f32) -> MavMessage {
+        MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+            time_boot_ms: (t_s * 1000.0) as u32 + 1000,
+            z,
+            ..Default::default()
+        })
+    }
+
+    pub(in crate::link::session) fn gps_origin() -> MavMessage {
+        MavMessage::GPS_GLOBAL_ORIGIN(GPS_GLOBAL_ORIGIN_DATA {
+            latitude: 473_977_000,
+            longitude: 85_456_000,
+            altitude: 488_000,
+            ..Default::default()
+        })
+    }
+
+    /// A session that heard a disarmed vehicle at t = 0 (its origin and a
+    /// position too), every configuration command answered.
+    pub(in crate::link::session) fn discovered(px4: bool) -> Session {
+        let mut s = Session::new(SessionConfig::new(1), 0.0);
+        let mode = if px4 { px4::custom(3, 0) } else { copter::STABILIZE };
+        s.handle_message(0.0, 1, &heartbeat(px4, mode, false));
+        s.handle_message(0.0, 1, &gps_origin());
+        s.handle_message(0.0, 1, &local(0.0, 0.0));
+        for cmd in [MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL] {
+            s.handle_message(0.0, 1, &ack(cmd, MavResult::MAV_RESULT_ACCEPTED));
+        }
+        s.handle_message(0.0, 1, &ack(MavCmd::MAV_CMD_REQUEST_MESSAGE, MavResult::MAV_RESULT_ACCEPTED));
+        s
+    }
+
+    /// Everything a poll can change, but the clock of the last step.
+    fn fingerprint(s: &Session) -> String {
+        format!(
+            "{:?}|{:?}|{:?}|{:?}|{:?}|{:?}|{:?}|{:?}|{}{}{}|{:?}|{:?}",
+            s.tx,
+            s.events,
+            s.counters,
+            s.commands,
+            s.op,
+            s.stream,
+            s.origin,
+            s.lifecycle,
+            s.lost,
+            s.recovered,
+            s.pending_configure,
+            s.requested_mode,
+            s.controlled_mode,
+        )
+    }
+
+    fn next_down(t: f64) -> f64 {
+        let b = t.to_bits();
+        f64::from_bits(if t > 0.0 { b - 1 } else { b + 1 })
+    }
+
+    /// Drives the session by its own deadlines alone, `steps` times: each
+    /// deadline is the real one (polling a bit before changes nothing,
+    /// polling at it changes something). Returns the times polled.
+    pub(in crate::link::session) fn walk(s: &mut Session, steps: usize) -> Vec<f64> {
+        let mut times = Vec::new();
+        for _ in 0..steps {
+            let Some(t) = s.poll_timeout() else { break };
+            let t = t.max(s.last_now_s);
+            if t > s.last_now_s {
+                let before = fingerprint(s);
+                s.poll(next_down(t));
+                assert_eq!(fingerprint(s), before, "poll just before the deadline {t} did something");
+            }
+            let before = fingerprint(s);
+            s.poll(t);
+            assert_ne!(fingerprint(s), before, "poll at the deadline {t} did nothing");
+            times.push(t);
+        }
+        times
+    }
+
+    #[test]
+    fn a_new_session_has_no_deadline() {
+        let s = Session::new(SessionConfig::new(1), 0.0);
+        assert_eq!(s.poll_timeout(), None);
+    }
+
+    #[test]
+    fn unanswered_configuration_retries_then_the_link_is_lost_and_everything_ends() {
+        let mut s = Session::new(SessionConfig::new(1), 0.0);
+        s.handle_message(0.0, 1, &heartbeat(false, copter::STABILIZE, false));
+        s.drain_transmit();
+        assert_eq!(s.poll_timeout(), Some(1.0), "the first retry");
+        let times = walk(&mut s, 100);
+        assert!(s.poll_timeout().is_none(), "a lost vehicle with nothing in flight has no timer");
+        assert!(times.len() < 100, "bounded: {times:?}");
+        // The link is lost just after 3 s of silence, not at 3 s.
+        let lost = *times.iter().find(|&&t| t > 2.0 && t < 3.5 && t != 3.0).expect("lost");
+        assert!(lost > 3.0 && lost < 3.0 + 1e-9, "{times:?}");
+        assert!(s.drain_events().contains(&SessionEvent::Lost));
+        assert!(s.counters().command_retries >= 2);
+    }
+
+    #[test]
+    fn a_refused_arm_waits_its_grace_and_its_retry_period() {
+        let mut s = discovered(false);
+        s.handle_message(0.05, 1, &heartbeat(false, copter::GUIDED, false));
+        s.launch(0.1, 10.0).expect("heard");
+        assert!(s.poll_timeout().is_some_and(|t| t <= 0.1), "GUIDED already shown: due now");
+        s.poll(0.1);
+        s.handle_message(0.1, 1, &heartbeat(false, copter::GUIDED, false));
+        s.handle_message(0.2, 1, &ack(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, MavResult::MAV_RESULT_DENIED));
+        s.handle_message(0.21, 1, &text("PreArm: EKF not ready"));
+        let grace = s.poll_timeout().expect("held refusal");
+        assert_eq!(grace, timer::first_time(0.2, s.cfg.refusal_reason_grace_s, false).expect("finite"));
+        let times = walk(&mut s, 2);
+        assert_eq!(times[0], grace);
+        // Then the arm goes again a retry period after the refusal.
+        assert_eq!(times[1], 0.2 + s.cfg.arm_retry_s);
+        let mut decoder = Decoder::new();
+        let arms: Vec<f32> = s
+            .drain_transmit()
+            .iter()
+            .flat_map(|b| decoder.decode(b))
+            .filter_map(|f| match f.message {
+                MavMessage::COMMAND_LONG(c) if c.command == MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
+                    Some(c.param1)
+                }
+                _ => None,
+            })
+            .collect();
+        assert_eq!(arms, vec![1.0, 1.0], "the arm, and the arm again after the refusal");
+        let events = s.drain_events();
+        assert!(events.iter().any(|e| matches!(
+            e,
+            SessionEvent::CommandFinished { outcome: CommandOutcome::Refused(_), reason: Some(r), .. }
+                if r.contains("EKF")
+        )));
+        assert_eq!(s.op.as_ref().and_then(|o| o.launch), Some(launch::LaunchStage::Arm { retry_s: None }));
+    }
+
+    #[test]
+    fn a_px4_launch_is_driven_by_its_stream_and_prestream_deadlines() {
+        let mut s = discovered(true);
+        s.launch(0.0, 10.0).expect("heard");
+        s.drain_transmit();
+        let times = walk(&mut s, 12);
+        // The stream at 10 Hz, the pre-stream second, OFFBOARD asked for.
+        assert!(times.windows(2).all(|w| w[1] > w[0]), "{times:?}");
+        assert!(times.iter().any(|&t| (t - 1.0).abs() < 1e-9), "{times:?}");
+        assert_eq!(s.op.as_ref().and_then(|o| o.launch), Some(launch::LaunchStage::SetOffboard));
+        assert_eq!(s.requested_mode.map(|(m, _)| m), Some(px4::OFFBOARD));
+    }
+}
