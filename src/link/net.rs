@@ -94,6 +94,17 @@ struct State {
     cfg: FleetConfig,
 }
 
+/// The shortest wait of the poll loop for a session deadline.
+const MIN_WAKE: Duration = Duration::from_millis(2);
+
+/// Sleeps until `at`, or forever when there is no deadline.
+async fn sleep_until_or_never(at: Option<Instant>) {
+    match at {
+        Some(at) => tokio::time::sleep_until(at.into()).await,
+        None => std::future::pending().await,
+    }
+}
+
 /// The commander's handle on the fleet's link: the shared UDP [`Transport`]
 /// and the sessions, driven by its own receive tasks and poll timer on the
 /// wall clock. Cheap to clone.
@@ -213,17 +224,31 @@ impl Fleet {
         let mut tick = tokio::time::interval(period);
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
         let mut last_flush = 0.0;
+        // The sessions' earliest deadline (a command retry, the link monitor,
+        // a launch stage) wakes the loop between ticks, so timers fire on
+        // time rather than up to a tick late; the tick stays, for what
+        // frames arriving between passes start (they may set an earlier
+        // deadline) and the tlog flush.
+        let mut wake: Option<f64> = None;
         loop {
+            let deadline = wake.map(|t| {
+                let at = self.start + Duration::from_secs_f64(t.max(0.0));
+                // Never a busy loop on a deadline already due.
+                at.max(Instant::now() + MIN_WAKE)
+            });
             tokio::select! {
                 _ = self.token.cancelled() => break,
                 _ = tick.tick() => {}
+                _ = sleep_until_or_never(deadline) => {}
             }
             let now = self.now_s();
             let mut st = self.lock();
             let State { transport, sessions, .. } = &mut *st;
+            wake = None;
             for (s, sess) in sessions.iter_mut() {
                 sess.poll(now);
                 transport.flush_session(*s, sess);
+                wake = [wake, sess.poll_timeout()].into_iter().flatten().reduce(f64::min);
             }
             let evs = st.collect_events();
             if now - last_flush >= 1.0 {
