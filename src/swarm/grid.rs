@@ -100,6 +100,26 @@ pub(super) struct PairLaw {
     pub(super) react_s: f64,
 }
 
+impl PairLaw {
+    /// The pair brake's bound on a UAV's speed toward a neighbour, m/s,
+    /// given the neighbour's measured speed away from it `w` (negative:
+    /// closing), the `gap` beyond the minimum separation and `ss`, the
+    /// stopping speed of that gap. A neighbour coming closer is allowed for
+    /// in full (`w + ss`: the pair must open up). A neighbour moving away
+    /// may itself brake at any moment (for a wall, its goal, its own
+    /// neighbour), so it is credited only with the distance it needs to
+    /// stop, `w^2 / (2 a)`: the UAV must be able to stop behind a neighbour
+    /// that stops. Never more than `w + ss`, equal at `w = 0`.
+    pub(super) fn pair_bound(&self, w: f64, gap: f64, ss: f64) -> f64 {
+        if w > 0.0 {
+            let a = if self.a_mps2.is_finite() { self.a_mps2.max(1e-6) } else { 1e-6 };
+            stopping_speed(gap + w * w / (2.0 * a), self.a_mps2, self.react_s)
+        } else {
+            w + ss
+        }
+    }
+}
+
 impl NeighbourGrid {
     /// A position in cell units, `p / cell_m`: its cell is the floor.
     fn quotient(&self, p: Vec2) -> Vec2 {
@@ -180,8 +200,10 @@ impl NeighbourGrid {
     }
 
     /// Fills each slot's velocity and cuts. The pair brake of UAV `i` on
-    /// neighbour `j` at distance `d` binds only if `v_j . e +
-    /// stopping_speed(d - min_sep) < v_cmd_max`, and `v_j . e >= -|v_j|`:
+    /// neighbour `j` at distance `d` binds only if its bound (at least `v_j
+    /// . e + stopping_speed(d - min_sep)` when `v_j . e <= 0`, at least
+    /// `stopping_speed(d - min_sep)` otherwise) is below `v_cmd_max`, and
+    /// `v_j . e >= -|v_j|`:
     /// with `c = v_cmd_max + |v_j|` (widened by a rounding margin) it cannot
     /// bind once the gap reaches `c react + c^2 / (2 a)`, where
     /// `stopping_speed` reaches `c`. Repulsion acts only below rho_0. So a
@@ -340,9 +362,10 @@ impl NeighbourGrid {
                     let (ba, bb) = (ta && near && d2 < brake_sq[b], tb && near && d2 < brake_a);
                     if ba || bb {
                         let e = (qb - qa) / d;
-                        let ss = stopping_speed(d - law.min_separation_m, law.a_mps2, law.react_s);
+                        let gap = d - law.min_separation_m;
+                        let ss = stopping_speed(gap, law.a_mps2, law.react_s);
                         if ba {
-                            let bound = vel[b].dot(&e) + ss;
+                            let bound = law.pair_bound(vel[b].dot(&e), gap, ss);
                             if bound < law.v_cmd_max {
                                 found.push((a as u32, order[b], e, bound));
                                 count[a + 1] += 1;
@@ -350,7 +373,7 @@ impl NeighbourGrid {
                         }
                         if bb {
                             let e = -e;
-                            let bound = vel[a].dot(&e) + ss;
+                            let bound = law.pair_bound(vel[a].dot(&e), gap, ss);
                             if bound < law.v_cmd_max {
                                 found.push((b as u32, order[a], e, bound));
                                 count[b + 1] += 1;
@@ -460,8 +483,9 @@ mod tests {
             let d = d2.sqrt();
             if d > 1e-9 && d - law.min_separation_m < law.pair_reach_m {
                 let e = (qj - qi) / d;
+                let gap = d - law.min_separation_m;
                 let bound =
-                    sj.vel.xy().dot(&e) + stopping_speed(d - law.min_separation_m, law.a_mps2, law.react_s);
+                    law.pair_bound(sj.vel.xy().dot(&e), gap, stopping_speed(gap, law.a_mps2, law.react_s));
                 if bound < law.v_cmd_max {
                     brakes.push((e, bound));
                 }
