@@ -13,6 +13,11 @@
 //!   grid, O(N). (With 100 groups of 10 the springs would cost only 9 terms
 //!   per UAV, which makes the paper artificially cheap.) Target: the
 //!   virtual-core tick at least 20x faster at N = 1000.
+//!
+//! With `SWARMCORE_TICK_PROFILE=N,K` set the binary skips criterion and
+//! runs K ticks of the moving swarm of N only, for a profiler with
+//! repeatable counts: `SWARMCORE_TICK_PROFILE=10000,20 valgrind
+//! --tool=callgrind target/release/deps/tick-*` (then `callgrind_annotate`).
 
 use criterion::{black_box, criterion_group, criterion_main, BenchmarkId, Criterion};
 use rand::{Rng, SeedableRng};
@@ -77,6 +82,37 @@ fn setup(n: usize, method: TickMethod, group_size: usize) -> (Swarm, Vec<UavStat
     (swarm, states)
 }
 
+/// The swarm of `n` of [`setup`] flying: every UAV at 4 m/s (v_max) in a
+/// random direction.
+fn moving(n: usize) -> (Swarm, Vec<UavState>) {
+    let (s, mut states) = setup(n, TickMethod::VirtualCore, 10);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    for x in &mut states {
+        let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+        x.vel = Vec3::new(4.0 * a.cos(), 4.0 * a.sin(), 0.0);
+    }
+    (s, states)
+}
+
+/// `SWARMCORE_TICK_PROFILE=N,K`: K ticks of the moving swarm of N (see the
+/// module doc); false when the variable is unset.
+fn profile_run() -> bool {
+    let Ok(v) = std::env::var("SWARMCORE_TICK_PROFILE") else { return false };
+    let parse = |s: Option<&str>| s.and_then(|s| s.trim().parse::<usize>().ok());
+    let mut it = v.split(',');
+    let (Some(n), Some(k)) = (parse(it.next()), parse(it.next())) else {
+        panic!("SWARMCORE_TICK_PROFILE={v}: want N,K");
+    };
+    let (mut s, states) = moving(n);
+    let mut sum = 0.0;
+    for t in 0..k {
+        let out = s.tick(black_box(&states), 0.1 * (t + 1) as f64);
+        sum += out.iter().map(|o| o.vel.x).sum::<f64>();
+    }
+    eprintln!("{k} ticks of N = {n}: sum of vx {sum}");
+    true
+}
+
 /// One `virtual_core/N` measurement per swarm, in its own group.
 fn bench_swarms(c: &mut Criterion, group: &str, swarms: Vec<(usize, Swarm, Vec<UavState>)>) {
     let mut g = c.benchmark_group(group);
@@ -109,12 +145,7 @@ fn tick(c: &mut Criterion) {
     let moving = [1000usize, 10000]
         .iter()
         .map(|&n| {
-            let (s, mut states) = setup(n, TickMethod::VirtualCore, 10);
-            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-            for x in &mut states {
-                let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);
-                x.vel = Vec3::new(4.0 * a.cos(), 4.0 * a.sin(), 0.0);
-            }
+            let (s, states) = moving(n);
             (n, s, states)
         })
         .collect();
@@ -140,4 +171,11 @@ fn tick(c: &mut Criterion) {
 }
 
 criterion_group!(benches, tick);
-criterion_main!(benches);
+
+fn main() {
+    if profile_run() {
+        return;
+    }
+    benches();
+    Criterion::default().configure_from_args().final_summary();
+}

@@ -39,11 +39,11 @@ pub fn brake(v: Vec2, hard: &[(Vec2, f64)], soft: &[(Vec2, f64)]) -> Vec2 {
     fn apply(v: &mut Vec2, cs: &[(Vec2, f64)]) -> bool {
         let mut moved = false;
         for (e, bound) in cs {
-            if !(e.x.is_finite() && e.y.is_finite() && bound.is_finite()) {
-                continue;
-            }
             let along = v.dot(e);
-            if along > *bound {
+            // A NaN in `e` or `bound` fails the comparison by itself; the
+            // finiteness test (for the infinities) is only needed where a
+            // constraint would act, most do not.
+            if along > *bound && e.x.is_finite() && e.y.is_finite() && bound.is_finite() {
                 *v -= e * (along - bound);
                 moved = true;
             }
