@@ -340,3 +340,94 @@ async fn preempted_vehicle_leaves_the_swarm_is_never_switched_back_and_stays_an_
     let (_, mode, _) = rep.final_modes.iter().find(|(id, ..)| *id == lead).copied().expect("the leader");
     assert_eq!(mode, AP_LOITER);
 }
+
+/// A GPS loss on one vehicle (the built-in fault, timed as a real ArduCopter
+/// 4.7's: its EKF drifts, reports its horizontal position bad after 7 s, its
+/// failsafe lands it after 8 s):
+/// the commander takes it out from its EKF_STATUS_REPORT (`estimate_lost`,
+/// naming it), never steers it again (it stays in LAND, not back in
+/// GUIDED), keeps the others clear of where it really is (fleet truth) and
+/// the others arrive.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn gps_loss_takes_the_vehicle_out_and_the_others_keep_clear_and_arrive() {
+    const AP_GUIDED: u32 = 4;
+    const AP_LAND: u32 = 9;
+    let dir = tempfile::tempdir().unwrap();
+    let tracker = TaskTracker::new();
+    let r = demo::launch(&options(dir.path()), &tracker).await.expect("launch");
+    let st = wait_status(&r, 60, |s| s.mission.phase == "flying" && s.mission.t_s > 25.0).await;
+    // The leader (nearest the target) loses its GPS, in the others' way.
+    let lead = st
+        .vehicles
+        .iter()
+        .min_by(|a, b| dist(&st, a.sysid, [95.0, 97.0]).total_cmp(&dist(&st, b.sysid, [95.0, 97.0])))
+        .map(|v| v.sysid)
+        .expect("vehicles");
+    let others: Vec<u8> = [1, 2, 3].into_iter().filter(|id| *id != lead).collect();
+    let handles = r.fleet.handles().to_vec();
+    let h = handles.iter().find(|h| h.sysid == lead).expect("the leader").clone();
+    let frame = NedFrame::new(h.state().geodetic);
+    let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    // The fleet's own positions and the lead's modes, every 50 ms
+    // (bounded: 4000 samples, 200 s of wall time).
+    let sampler = {
+        let (handles, done) = (handles.clone(), done.clone());
+        tokio::spawn(async move {
+            let mut closest = f64::INFINITY;
+            let mut modes: Vec<u32> = Vec::new();
+            for _ in 0..4000 {
+                if done.load(std::sync::atomic::Ordering::Relaxed) {
+                    break;
+                }
+                let pos =
+                    |id: u8| handles.iter().find(|h| h.sysid == id).map(|h| frame.to_ned(h.state().geodetic));
+                if let Some(p) = pos(lead) {
+                    for id in [1u8, 2, 3].into_iter().filter(|id| *id != lead) {
+                        if let Some(q) = pos(id) {
+                            closest = closest.min((p - q).norm());
+                        }
+                    }
+                }
+                let m = handles.iter().find(|h| h.sysid == lead).map(|h| h.state().custom_mode);
+                if let Some(m) = m.filter(|m| modes.last() != Some(m)) {
+                    modes.push(m);
+                }
+                tokio::time::sleep(Duration::from_millis(50)).await;
+            }
+            (closest, modes)
+        })
+    };
+    let t_loss = r.commander.status.borrow().mission.t_s;
+    h.gps_loss();
+    let st =
+        wait_status(&r, 30, |s| s.vehicles.iter().any(|v| v.sysid == lead && v.state == "estimate_lost"))
+            .await;
+    let g = st.groups.iter().find(|g| g.members.iter().any(|m| u32::from(others[0]) == *m)).expect("group");
+    let want: Vec<u32> = others.iter().map(|id| u32::from(*id)).collect();
+    assert_eq!(g.members, want, "the vehicle without GPS is still in the group");
+    let st = wait_status(&r, 90, |s| s.mission.phase == "done").await;
+    done.store(true, std::sync::atomic::Ordering::Relaxed);
+    let (closest, modes) = sampler.await.expect("sampler");
+    for id in &others {
+        assert!(dist(&st, *id, [95.0, 97.0]) < 8.0, "UAV {id} did not arrive");
+    }
+    // The event names it, from its EKF report, not before the EKF's 7 s of
+    // dead reckoning (mission time; the order of things, not a timing).
+    let rep = demo::finish(r, None, true, &tracker).await.expect("finish");
+    assert!(rep.run.shutdown.iter().all(|(id, ..)| *id != lead), "shutdown commanded the GPS-less vehicle");
+    let lost: Vec<_> = rep.run.events.iter().filter(|e| e.kind == MissionEventKind::EstimateLost).collect();
+    assert_eq!(lost.len(), 1, "{lost:?}");
+    assert_eq!(lost[0].uav, Some(u32::from(lead)), "{lost:?}");
+    assert!(lost[0].detail.contains("no absolute horizontal position"), "{:?}", lost[0].detail);
+    let detect_s = lost[0].t_s - t_loss;
+    assert!(detect_s >= 7.0, "taken out {detect_s:.1} s after the loss, before its EKF said so");
+    // Its modes after the loss: GUIDED, then its own LAND, never GUIDED again.
+    let after_land: Vec<u32> = modes.iter().skip_while(|m| **m != AP_LAND).copied().collect();
+    assert!(!after_land.is_empty(), "it never landed: modes {modes:?}");
+    assert!(!after_land.contains(&AP_GUIDED), "the commander switched it back: modes {modes:?}");
+    assert!(closest >= 3.0, "a neighbour came {closest:.2} m from the GPS-less UAV {lead}");
+    eprintln!(
+        "GPS-less UAV {lead}: estimate_lost {detect_s:.1} s after the loss (mission time), modes {modes:?}, \
+         its neighbours' closest approach {closest:.2} m (fleet truth)"
+    );
+}

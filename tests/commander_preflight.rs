@@ -8,13 +8,16 @@
 
 use std::collections::BTreeMap;
 use std::path::Path;
+use swarmcore::api::status::{Command, CommandRequest};
 use swarmcore::api::status::{MissionEvent, MissionEventKind};
 use swarmcore::autopilot::Autopilot;
 use swarmcore::commander::config::{MissionConfig, StartMode};
 use swarmcore::commander::mission::{Mission, Phase};
 use swarmcore::commander::vehicles::{VehicleError, Vehicles};
 use swarmcore::frame::{Geodetic, NedFrame, Vec3};
-use swarmcore::link::session::{Lifecycle, Operation, SessionCounters, SessionEvent, Target, VehicleState};
+use swarmcore::link::session::{
+    Lifecycle, Operation, OperationError, SessionCounters, SessionEvent, Target, VehicleState,
+};
 use swarmcore::swarm::Swarm;
 use swarmcore::world::World;
 
@@ -40,6 +43,8 @@ struct Fleet {
     events: Vec<(u8, SessionEvent)>,
     launched: Vec<u8>,
     held: Vec<u8>,
+    /// Vehicles taken under control in the air (never armed by us).
+    taken: Vec<u8>,
 }
 
 impl Fleet {
@@ -50,6 +55,7 @@ impl Fleet {
             events: Vec::new(),
             launched: Vec::new(),
             held: Vec::new(),
+            taken: Vec::new(),
         }
     }
 
@@ -118,6 +124,7 @@ impl Vehicles for Fleet {
             height_m: f.armed.then_some(-f.local.z),
             last_statustext: None,
             operation: f.launch.filter(|_| !f.reported_done).map(|_| Operation::Launch),
+            estimate: None,
             counters: SessionCounters::default(),
         })
     }
@@ -133,6 +140,16 @@ impl Vehicles for Fleet {
         f.lifecycle = Lifecycle::Armed;
         f.launch = Some((now_s, alt_m));
         self.launched.push(sysid);
+        Ok(())
+    }
+    fn take_control(&mut self, sysid: u8, _: f64) -> Result<(), VehicleError> {
+        let f = self.v.get_mut(&sysid).ok_or(VehicleError::Unknown(sysid))?;
+        if !f.armed || -f.local.z <= 1.0 {
+            return Err(OperationError::NotFlying(format!("at {:.1} m", -f.local.z)).into());
+        }
+        f.lifecycle = Lifecycle::InSwarm;
+        self.taken.push(sysid);
+        self.events.push((sysid, SessionEvent::OperationFinished { op: Operation::Launch, result: Ok(()) }));
         Ok(())
     }
     fn hold_mode(&mut self, sysid: u8, _: f64) -> Result<(), VehicleError> {
@@ -470,4 +487,57 @@ fn a_vehicle_we_launched_whose_link_came_back_is_held_at_shutdown() {
     m.begin_shutdown(&mut f, t0 + 1.0);
     f.held.sort_unstable();
     assert_eq!(f.held, vec![1, 2, 3], "the recovered vehicle was left armed on its last setpoint");
+}
+
+/// A restarted commander finds every vehicle in the air (armed, 12 m up,
+/// flying on its own failsafe): it names them uncontrolled and touches none
+/// (no arm, no launch, no switch) until the operator's `join`, which takes
+/// the named one where it is, never arming or launching it, and the
+/// mission flies it with the group; a disarmed one is refused, with why.
+#[test]
+fn join_takes_an_uncontrolled_vehicle_in_the_air_and_never_arms_it() {
+    let mut f = Fleet::new(zurich());
+    f.add_at(1, 0.0, 0.0);
+    f.add_at(2, 0.0, 6.0);
+    for id in [1, 2] {
+        let v = f.v.get_mut(&id).expect("vehicle");
+        v.armed = true;
+        v.local.z = -12.0;
+        v.lifecycle = Lifecycle::Airborne;
+    }
+    let mut m = mission(config(2, None, true));
+    let events = run(&mut m, &mut f, 5.0, |_| false);
+    let named: Vec<u32> =
+        events.iter().filter(|e| e.kind == MissionEventKind::Uncontrolled).filter_map(|e| e.uav).collect();
+    assert_eq!(named, vec![1, 2]);
+    assert!(matches!(m.phase(), Phase::Connecting { .. }), "{:?}", m.phase());
+    // Vehicle 2 lands on its failsafe and disarms: nothing to take.
+    f.v.get_mut(&2).expect("vehicle").armed = false;
+    f.v.get_mut(&2).expect("vehicle").local.z = 0.0;
+    let join = |m: &mut Mission, f: &mut Fleet, id: u32, t: f64| {
+        let (tx, mut rx) = tokio::sync::oneshot::channel();
+        let req = CommandRequest { command: Command::Join { uavs: vec![id], group: None }, reply: tx };
+        let out = m.tick(f, vec![req], t);
+        (rx.try_recv().expect("a reply"), out.events)
+    };
+    let (r, _) = join(&mut m, &mut f, 2, 5.1);
+    let why = r.expect_err("a disarmed vehicle is refused").to_string();
+    assert!(why.contains("not flying (disarmed"), "{why}");
+    let (r, _) = join(&mut m, &mut f, 1, 5.2);
+    r.expect("join accepted");
+    let mut events = Vec::new();
+    for k in 0..100 {
+        events.extend(m.tick(&mut f, Vec::new(), 5.3 + f64::from(k) * 0.1).events);
+        if m.phase() == Phase::Flying {
+            break;
+        }
+    }
+    assert_eq!(m.phase(), Phase::Flying, "{events:?}");
+    assert_eq!(f.taken, vec![1]);
+    assert!(f.launched.is_empty(), "armed or launched: {:?}", f.launched);
+    let st = m.status();
+    assert_eq!(st.groups.len(), 1);
+    assert_eq!(st.groups[0].members, vec![1]);
+    let v2 = st.vehicles.iter().find(|v| v.sysid == 2).expect("vehicle 2");
+    assert_eq!(v2.state, "uncontrolled");
 }

@@ -6,7 +6,10 @@
 //! sent on the truth channel), the ArduCopter mission flown in a 6 m/s
 //! gusting wind (`SIM_WIND_*`), and the commander SIGKILLed mid-flight
 //! (each vehicle's own failsafe takes it; a restarted commander leaves the
-//! vehicles in the air alone and names them uncontrolled).
+//! vehicles in the air alone and names them uncontrolled until the
+//! operator's `join` takes them where they are), and one ArduCopter's GPS
+//! switched off in flight (its EKF failsafe lands it; the commander takes
+//! it out from its EKF_STATUS_REPORT).
 //!
 //! Why: the built-in autopilots share our assumptions; these are the real
 //! flight stacks' arming, mode, frame and failsafe behaviour. Each flight is
@@ -101,6 +104,19 @@ const COMMANDER_KILL_AFTER_FORMED: Duration = Duration::from_secs(8);
 /// The restarted commander starts this long after the kill and runs this long.
 const RESTART_AFTER_KILL: Duration = Duration::from_secs(15);
 const RESTART_RUNS: Duration = Duration::from_secs(25);
+/// The operator's `join` of every vehicle still flying comes this long
+/// after the restart (before their RTL / Return lands them).
+const JOIN_AFTER_RESTART: Duration = Duration::from_secs(5);
+/// A vehicle counts as flying for the join at this height above home (truth).
+const JOIN_MIN_HEIGHT_M: f64 = 3.0;
+/// The GPS loss comes this long after the group formed.
+const GPS_LOSS_AFTER_FORMED: Duration = Duration::from_secs(8);
+/// The simulator's GPS switch: 4.7 calls it SIM_GPS1_ENABLE (0 = off),
+/// earlier versions SIM_GPS_DISABLE (1 = off); the unknown one is ignored.
+const GPS_OFF: &[(&str, f32)] = &[("SIM_GPS1_ENABLE", 0.0), ("SIM_GPS_DISABLE", 1.0)];
+/// The commander must take the vehicle out within this long of the GPS
+/// going off (the EKF dead reckons for some seconds first).
+const ESTIMATE_LOST_LIMIT_S: f64 = 30.0;
 /// PX4's AUTO.LOITER: main mode AUTO (4) in bits 16-23, sub mode LOITER (3)
 /// in bits 24-31.
 const PX4_AUTO_LOITER: u32 = (3 << 24) | (4 << 16);
@@ -133,6 +149,9 @@ struct Plan {
     /// More ArduCopter parameters (the simulator's wind), checked back on
     /// each copter's truth channel.
     ap_params: &'static [(&'static str, f64)],
+    /// This ArduCopter's GPS is switched off (PARAM_SET on its truth
+    /// channel) after the group formed.
+    gps_loss: Option<usize>,
 }
 
 struct Vehicle {
@@ -369,6 +388,9 @@ fn fly(test: &str, specs: &[Spec], plan: Plan) {
     let mut arrived_at: Option<Instant> = None;
     let mut last_param_ask: Option<Instant> = None;
     let mut lost: Vec<(u8, Instant)> = Vec::new();
+    // The GPS loss: the vehicle, when its PARAM_SET was first and last sent.
+    let mut gps_off: Option<(usize, Instant, Instant)> = None;
+    let mut estimate_lost: Vec<(u8, Instant, String)> = Vec::new();
     let mut closest: Option<(f64, u8, u8, f64)> = None;
     // Both truth fixes at the closest approach, to tell a real approach
     // from an estimate's jump in the report.
@@ -387,6 +409,9 @@ fn fly(test: &str, specs: &[Spec], plan: Plan) {
                 if f["kind"] == "preempted" {
                     preempted.push((f["uav"].as_u64().unwrap_or(0) as u8, l.at));
                 }
+                if f["kind"] == "estimate_lost" {
+                    estimate_lost.push((f["uav"].as_u64().unwrap_or(0) as u8, l.at, msg.to_string()));
+                }
                 if f["kind"] == "arrived" && arrived_at.is_none() {
                     arrived_at = Some(l.at);
                 }
@@ -397,11 +422,14 @@ fn fly(test: &str, specs: &[Spec], plan: Plan) {
             log.push(l);
         }
         let now = Instant::now();
-        // Separation over the vehicles still flying (the killed one until its kill).
+        // Separation over the vehicles still flying (the killed one until
+        // its kill; the one without GPS until then: its reports are its
+        // drifting estimate, not where it is).
         let fixes: Vec<(u8, Option<Fix>)> = vehicles
             .iter()
             .enumerate()
             .filter(|(k, _)| killed.is_none_or(|(kk, _)| kk != *k))
+            .filter(|(k, _)| gps_off.is_none_or(|(kk, ..)| kk != *k))
             .map(|(_, v)| (v.sysid, v.truth.seen().fix.filter(|f| now.duration_since(f.at) < FRESH)))
             .collect();
         for (a, (ia, fa)) in fixes.iter().enumerate() {
@@ -450,6 +478,32 @@ fn fly(test: &str, specs: &[Spec], plan: Plan) {
                 took = Some(took.map_or((k, sent, sent), |(k, t0, _)| (k, t0, sent)));
             }
         }
+        // The GPS switched off on its own channel: PARAM_SET, again every
+        // 1 s (for 5 s at most) until the copter's PARAM_VALUE shows it.
+        if let (Some(k), Some(t)) = (plan.gps_loss, formed_at) {
+            let v = &vehicles[k];
+            let shown = gps_off.is_some_and(|(_, t0, _)| {
+                v.truth.seen().params.iter().any(|(n, val)| n == GPS_OFF[0].0 && *val == GPS_OFF[0].1)
+                    && t0.elapsed() > Duration::ZERO
+            });
+            let due = match gps_off {
+                None => now.duration_since(t) >= GPS_LOSS_AFTER_FORMED,
+                Some((_, t0, last)) => {
+                    !shown
+                        && now.duration_since(last) >= Duration::from_secs(1)
+                        && now.duration_since(t0) < Duration::from_secs(5)
+                }
+            };
+            if due {
+                let sent = Instant::now();
+                for (name, value) in GPS_OFF {
+                    if let Err(e) = v.truth.set_param(name, *value) {
+                        m.notes.push(format!("gps off send: {e}"));
+                    }
+                }
+                gps_off = Some(gps_off.map_or((k, sent, sent), |(k, t0, _)| (k, t0, sent)));
+            }
+        }
         // The wind parameters, read back from each copter (every 2 s until
         // every one has answered).
         if !plan.ap_params.is_empty()
@@ -491,6 +545,10 @@ fn fly(test: &str, specs: &[Spec], plan: Plan) {
             }
             if v["fields"]["kind"] == "preempted" {
                 preempted.push((v["fields"]["uav"].as_u64().unwrap_or(0) as u8, l.at));
+            }
+            if v["fields"]["kind"] == "estimate_lost" {
+                let msg = v["fields"]["message"].as_str().unwrap_or_default().to_string();
+                estimate_lost.push((v["fields"]["uav"].as_u64().unwrap_or(0) as u8, l.at, msg));
             }
         }
         log.push(l);
@@ -604,11 +662,86 @@ fn fly(test: &str, specs: &[Spec], plan: Plan) {
             m.check(others.is_empty(), format!("other preemptions: {others:?}"));
         }
         (None, None) => {
-            m.check(
-                preempted.is_empty(),
-                format!("preemptions: {:?}", preempted.iter().map(|(u, _)| *u).collect::<Vec<_>>()),
-            );
+            // The copter without GPS may switch itself (its EKF failsafe)
+            // before the commander's own check takes it: a preemption.
+            let gps_sysid = gps_off.map(|(k, ..)| vehicles[k].sysid);
+            let others: Vec<u8> =
+                preempted.iter().map(|(u, _)| *u).filter(|u| Some(*u) != gps_sysid).collect();
+            m.check(others.is_empty(), format!("preemptions: {others:?}"));
         }
+    }
+    // The GPS loss, by the vehicle's own channel and the commander's log.
+    let gps_sysid = gps_off.map(|(k, ..)| vehicles[k].sysid);
+    match (plan.gps_loss, gps_off) {
+        (Some(_), None) => m.failures.push("the planned GPS loss never came (no group formed?)".into()),
+        (_, Some((k, t_sent, _))) => {
+            let v = &vehicles[k];
+            let seen = v.truth.seen();
+            m.check(
+                seen.param(GPS_OFF[0].0) == Some(GPS_OFF[0].1),
+                format!("#{} truth: {} = {:?}", v.sysid, GPS_OFF[0].0, seen.param(GPS_OFF[0].0)),
+            );
+            let after: Vec<&Beat> = seen.changes.iter().filter(|b| b.at >= t_sent).collect();
+            let history: Vec<String> = after
+                .iter()
+                .map(|b| {
+                    format!(
+                        "{}{} at +{:.1} s",
+                        b.custom_mode,
+                        if b.armed { "" } else { " disarmed" },
+                        b.at.duration_since(t_sent).as_secs_f64()
+                    )
+                })
+                .collect();
+            let left = after.iter().position(|b| b.custom_mode != AP_GUIDED);
+            match left {
+                Some(i) => {
+                    let back = after[i..].iter().any(|b| b.custom_mode == AP_GUIDED);
+                    m.check(
+                        !back,
+                        format!(
+                            "#{} truth: GPS off at {:.0} s; left GUIDED for mode {} {:.1} s later, never back; modes {history:?}",
+                            v.sysid,
+                            t_sent.duration_since(wall).as_secs_f64(),
+                            after[i].custom_mode,
+                            after[i].at.duration_since(t_sent).as_secs_f64()
+                        ),
+                    );
+                }
+                None => m.failures.push(format!(
+                    "#{}: its channel never showed it leave GUIDED after the GPS went off (modes {history:?})",
+                    v.sysid
+                )),
+            }
+            match estimate_lost.iter().find(|(u, t, _)| *u == v.sysid && *t >= t_sent) {
+                Some((_, t, why)) => {
+                    let d = t.duration_since(t_sent).as_secs_f64();
+                    m.check(
+                        d <= ESTIMATE_LOST_LIMIT_S,
+                        format!(
+                            "#{} estimate_lost in the commander's log {d:.1} s after the GPS went off: {why}",
+                            v.sysid
+                        ),
+                    );
+                }
+                None => m
+                    .failures
+                    .push(format!("#{} lost its GPS but the commander never logged estimate_lost", v.sysid)),
+            }
+            let others: Vec<u8> = estimate_lost.iter().map(|(u, ..)| *u).filter(|u| *u != v.sysid).collect();
+            m.check(others.is_empty(), format!("other estimate losses: {others:?}"));
+            if let Some((_, t_p)) = preempted.iter().find(|(u, _)| *u == v.sysid) {
+                m.notes.push(format!(
+                    "#{} preempted (its own mode change) {:.1} s after the GPS went off",
+                    v.sysid,
+                    t_p.duration_since(t_sent).as_secs_f64()
+                ));
+            }
+        }
+        (None, None) => m.check(
+            estimate_lost.is_empty(),
+            format!("estimate losses: {:?}", estimate_lost.iter().map(|(u, ..)| *u).collect::<Vec<_>>()),
+        ),
     }
     // The wind, as the copters report their own parameters.
     for v in vehicles.iter().filter(|v| v.spec.stack == Stack::ArduCopter && !plan.ap_params.is_empty()) {
@@ -639,6 +772,8 @@ fn fly(test: &str, specs: &[Spec], plan: Plan) {
         .filter_map(|v| v["uav"].as_u64())
         .collect();
     let want_preempted: Vec<u64> = took_sysid.map(u64::from).into_iter().collect();
+    let preempted_in_log: Vec<u64> =
+        preempted_in_log.into_iter().filter(|u| Some(*u) != gps_sysid.map(u64::from)).collect();
     m.check(
         preempted_in_log == want_preempted,
         format!("events.jsonl preempted {preempted_in_log:?} (want {want_preempted:?})"),
@@ -652,7 +787,9 @@ fn fly(test: &str, specs: &[Spec], plan: Plan) {
             let live: Vec<&serde_json::Value> = uavs.iter().filter(|u| u["live"] == true).collect();
             let arrived = live.iter().filter(|u| u["arrived"] == true).count();
             m.check(
-                arrived == live.len() && live.len() + want.len() + want_preempted.len() == vehicles.len(),
+                arrived == live.len()
+                    && live.len() + want.len() + want_preempted.len() + usize::from(gps_sysid.is_some())
+                        == vehicles.len(),
                 format!(
                     "run folder: {arrived}/{} live arrived, time to arrive {}",
                     live.len(),
@@ -671,7 +808,10 @@ fn fly(test: &str, specs: &[Spec], plan: Plan) {
     // checked above: it is the pilot's, wherever the pilot left it).
     let now = Instant::now();
     for (k, v) in vehicles.iter().enumerate() {
-        if killed.is_some_and(|(kk, _)| kk == k) || took.is_some_and(|(kk, ..)| kk == k) {
+        if killed.is_some_and(|(kk, _)| kk == k)
+            || took.is_some_and(|(kk, ..)| kk == k)
+            || gps_off.is_some_and(|(kk, ..)| kk == k)
+        {
             continue;
         }
         let seen = v.truth.seen();
@@ -818,7 +958,7 @@ fn mixed_two_arducopter_two_px4_one_mission() {
     fly("mixed_two_arducopter_two_px4_one_mission", &[a(3), p(5), a(4), p(6)], Plan::default());
 }
 
-// The fault tests use instances 10-19 of each stack (the tests above and
+// The fault tests use instances 10-29 of each stack (the tests above and
 // hand-flown fleets use 0-9).
 
 #[test]
@@ -853,13 +993,33 @@ fn arducopter_three_in_gusting_wind_one_killed_the_others_arrive() {
     );
 }
 
+/// One copter's GPS switched off in flight (`SIM_GPS1_ENABLE = 0` by
+/// PARAM_SET on its own SERIAL1): its EKF degrades, ArduCopter's own
+/// failsafe takes it out of GUIDED (never back), the commander logs it
+/// `estimate_lost` from the vehicle's EKF_STATUS_REPORT and stops steering
+/// it, and the other two arrive with no breach between them (truth). The
+/// GPS-less copter is left out of the truth separation after the loss: its
+/// reports are its own drifting estimate.
+#[test]
+fn arducopter_three_one_loses_gps_the_others_arrive() {
+    let s = |i| Spec { stack: Stack::ArduCopter, instance: i };
+    fly(
+        "arducopter_three_one_loses_gps_the_others_arrive",
+        &[s(20), s(21), s(22)],
+        Plan { gps_loss: Some(1), ..Plan::default() },
+    );
+}
+
 /// The commander SIGKILLed mid-flight: each vehicle's own failsafe must
 /// take it (ArduCopter RTL within FS_GCS_TIMEOUT + 2 s, flying home; PX4
 /// out of OFFBOARD into Hold or Return within COM_OF_LOSS_T + 2 s, and
 /// stopping or flying home), never back to GUIDED / OFFBOARD; then
 /// `swarmcore run` restarted on the same mission (start = auto) against the
 /// vehicles still in the air must not arm, launch or switch any of them,
-/// and must name each armed one `uncontrolled`. All judged on the
+/// and must name each armed one `uncontrolled`, until the operator's
+/// `POST /v1/join` of those still flying 5 s after the restart: then each
+/// is in GUIDED / OFFBOARD (taken where it is, never armed or launched)
+/// and flies toward the target with the group. All judged on the
 /// vehicles' own channels; the restarted commander's log and run folder
 /// must name the sysids.
 fn commander_dies(test: &str, specs: &[Spec]) {
@@ -922,16 +1082,50 @@ fn commander_dies(test: &str, specs: &[Spec]) {
     let (mut commander2, lines2, out2) = spawn_commander(&config, &run2).expect("commander restart");
     let mut uncontrolled: Vec<(u8, Instant)> = Vec::new();
     let mut log2: Vec<String> = Vec::new();
+    let mut api: Option<String> = None;
+    // The join: when it was sent, and which vehicles (index, truth fix then).
+    let mut joined: Option<(Instant, Vec<(usize, Fix)>)> = None;
     while t_restart.elapsed() < RESTART_RUNS {
         while let Ok(l) = lines2.try_recv() {
             if let Ok(v) = serde_json::from_str::<serde_json::Value>(&l.text) {
                 if v["fields"]["kind"] == "uncontrolled" {
                     uncontrolled.push((v["fields"]["uav"].as_u64().unwrap_or(0) as u8, l.at));
                 }
+                if v["fields"]["message"] == "API listening" {
+                    api = v["fields"]["local"].as_str().map(|a| format!("http://{a}"));
+                }
             }
             log2.push(l.text);
         }
         sample(&mut track);
+        // The operator takes every vehicle still flying (truth) with `join`.
+        if let (None, Some(base)) = (&joined, &api) {
+            if t_restart.elapsed() >= JOIN_AFTER_RESTART {
+                let flying: Vec<(usize, Fix)> = vehicles
+                    .iter()
+                    .enumerate()
+                    .filter_map(|(k, v)| {
+                        let seen = v.truth.seen();
+                        let armed = seen.beat.is_some_and(|b| b.armed);
+                        seen.fix.filter(|f| armed && f.rel_alt_m >= JOIN_MIN_HEIGHT_M).map(|f| (k, f))
+                    })
+                    .collect();
+                let uavs: Vec<u8> = flying.iter().map(|(k, _)| vehicles[*k].sysid).collect();
+                let t = Instant::now();
+                let client = swarmcore::api::cli::Client::new(base, None);
+                match client.post("/v1/join", &serde_json::json!({ "uavs": uavs })) {
+                    Ok((code, body)) => m.check(
+                        code == 200 || uavs.is_empty(),
+                        format!(
+                            "join {uavs:?} at +{:.1} s after the restart: {code} {body}",
+                            t.duration_since(t_restart).as_secs_f64()
+                        ),
+                    ),
+                    Err(e) => m.failures.push(format!("join {uavs:?}: {e}")),
+                }
+                joined = Some((t, flying));
+            }
+        }
         if let Ok(Some(status)) = commander2.try_wait() {
             m.notes.push(format!("the restarted commander exited by itself: {status}"));
             break;
@@ -1032,10 +1226,52 @@ fn commander_dies(test: &str, specs: &[Spec]) {
                 .failures
                 .push(format!("#{}: no failsafe mode after the commander's kill: {history:?}", v.sysid)),
         }
+        // Before the operator's join: never switched (mode unchanged from
+        // its failsafe), never in our mode.
+        let t_join = joined.as_ref().map_or(Instant::now(), |(t, _)| *t);
+        let before_join: Vec<&&Beat> = after.iter().filter(|b| b.at < t_join).collect();
         m.check(
-            !after.iter().any(|b| b.custom_mode == ours),
-            format!("#{} truth: never back in {ours:#x} after the kill", v.sysid),
+            !before_join.iter().any(|b| b.custom_mode == ours),
+            format!("#{} truth: never back in {ours:#x} after the kill until the join", v.sysid),
         );
+        let restart_mode = before_join.iter().rev().find(|b| b.at <= t_restart).map(|b| b.custom_mode);
+        let switched: Vec<u32> = before_join
+            .iter()
+            .filter(|b| b.at > t_restart && Some(b.custom_mode) != restart_mode && b.armed)
+            .map(|b| b.custom_mode)
+            .collect();
+        // Reported, not asserted: a PX4 moves on from Hold to Return by
+        // itself (COM_DL_LOSS_T) while the restarted commander watches.
+        m.notes.push(format!(
+            "#{} truth: its own mode changes from the restart to the join {switched:?}",
+            v.sysid
+        ));
+        // After it: a joined one in our mode, flying toward the target.
+        if let Some((_, fix0)) = joined.as_ref().and_then(|(_, j)| j.iter().find(|(kk, _)| *kk == k)) {
+            let in_ours = after.iter().find(|b| b.at >= t_join && b.custom_mode == ours);
+            let d_target = |f: &Fix| {
+                let (n, e) = ORIGIN.ne_of(f.lat, f.lon);
+                ((n - TARGET.0).powi(2) + (e - TARGET.1).powi(2)).sqrt()
+            };
+            let d0 = d_target(fix0);
+            let d_min = track[k]
+                .iter()
+                .filter(|(t, _)| *t >= t_join)
+                .map(|(_, p)| ((p[0] - TARGET.0).powi(2) + (p[1] - TARGET.1).powi(2)).sqrt())
+                .fold(f64::INFINITY, f64::min);
+            match in_ours {
+                Some(b) => m.check(
+                    d_min < d0 - 3.0,
+                    format!(
+                        "#{} truth: in {ours:#x} {:.1} s after the join (at {:.1} m up), then {d0:.1} -> {d_min:.1} m from the target",
+                        v.sysid,
+                        b.at.duration_since(t_join).as_secs_f64(),
+                        fix0.rel_alt_m
+                    ),
+                ),
+                None => m.failures.push(format!("#{}: joined but never in {ours:#x} ({history:?})", v.sysid)),
+            }
+        }
         let rearmed = after.windows(2).any(|w| !w[0].armed && w[1].armed);
         m.check(!rearmed, format!("#{} truth: never armed again", v.sysid));
     }
@@ -1065,6 +1301,17 @@ fn commander_dies(test: &str, specs: &[Spec]) {
     m.check(in_folder == armed_at_restart, format!("restart run folder: uncontrolled {in_folder:?}"));
     let launches = log2.iter().filter(|l| l.contains("\"kind\":\"launch\"")).count();
     m.check(launches == 0, format!("restart: {launches} launches"));
+    let arms = log2.iter().filter(|l| l.contains("MAV_CMD_COMPONENT_ARM_DISARM")).count();
+    m.notes.push(format!("restart: {arms} log lines naming an arm command"));
+    match &joined {
+        Some((_, j)) => m.notes.push(format!(
+            "joined {:?}",
+            j.iter()
+                .map(|(k, f)| format!("#{} at {:.1} m", vehicles[*k].sysid, f.rel_alt_m))
+                .collect::<Vec<_>>()
+        )),
+        None => m.failures.push("the join was never sent (no API address in the log?)".into()),
+    }
 
     say(&format!(
         "realsitl {test}: commander SIGKILLed at {:.0} s, restarted 15 s later; {}{}",
@@ -1089,6 +1336,6 @@ fn commander_killed_each_vehicle_fails_safe_and_a_restart_leaves_them_alone() {
     let p = |i| Spec { stack: Stack::Px4, instance: i };
     commander_dies(
         "commander_killed_each_vehicle_fails_safe_and_a_restart_leaves_them_alone",
-        &[a(16), p(13), a(17), p(14)],
+        &[a(23), p(20), a(24), p(21)],
     );
 }

@@ -296,6 +296,10 @@ pub enum MissionEventKind {
     Preempted,
     /// Found armed before we launched it: not ours, never commanded.
     Uncontrolled,
+    /// Its own estimator reported its horizontal position bad (a GPS
+    /// loss): out of the swarm, never steered again, an obstacle at its
+    /// last good position.
+    EstimateLost,
     /// Telemetry too old: the vehicle holds, out of the core.
     Stale,
     /// Telemetry fresh again.
@@ -326,7 +330,7 @@ pub enum MissionEventKind {
 
 impl MissionEventKind {
     /// Every kind, in declaration order.
-    pub const ALL: [MissionEventKind; 33] = [
+    pub const ALL: [MissionEventKind; 34] = [
         MissionEventKind::Phase,
         MissionEventKind::Discovered,
         MissionEventKind::Waiting,
@@ -347,6 +351,7 @@ impl MissionEventKind {
         MissionEventKind::Recovered,
         MissionEventKind::Preempted,
         MissionEventKind::Uncontrolled,
+        MissionEventKind::EstimateLost,
         MissionEventKind::Stale,
         MissionEventKind::Fresh,
         MissionEventKind::Breach,
@@ -385,6 +390,7 @@ impl MissionEventKind {
             MissionEventKind::Recovered => "recovered",
             MissionEventKind::Preempted => "preempted",
             MissionEventKind::Uncontrolled => "uncontrolled",
+            MissionEventKind::EstimateLost => "estimate_lost",
             MissionEventKind::Stale => "stale",
             MissionEventKind::Fresh => "fresh",
             MissionEventKind::Breach => "breach",

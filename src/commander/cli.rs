@@ -126,7 +126,10 @@ pub fn print_report(r: &RunReport, fault: Option<&str>, final_modes: Option<&str
     }
     for e in r.events.iter().filter(|e| {
         use MissionEventKind as K;
-        matches!(e.kind, K::Lost | K::Arrived | K::Breach | K::Preempted | K::Aborted | K::Uncontrolled)
+        matches!(
+            e.kind,
+            K::Lost | K::Arrived | K::Breach | K::Preempted | K::Aborted | K::Uncontrolled | K::EstimateLost
+        )
     }) {
         println!(
             "  t={:>6.1}s {:<10} {}{}",

@@ -184,6 +184,28 @@ enum Role {
     /// failsafe after a commander crash, or by a pilot): not ours. Never
     /// armed, launched, switched or held by us; an obstacle while armed.
     Uncontrolled,
+    /// Its own estimator reported its horizontal position bad (a GPS loss):
+    /// out of the swarm and never steered again (its autopilot's failsafe
+    /// has it); an obstacle standing at its last good position while armed.
+    EstimateLost,
+    /// An uncontrolled vehicle the operator told us to take (`join`): we
+    /// switch it to GUIDED / OFFBOARD where it is (`asked`: the link was
+    /// asked to), never arming or launching it; then it joins `join_group`.
+    TakingOver { asked: bool },
+}
+
+/// A bad position estimate must last this long before the vehicle is taken
+/// out (one bad report is not a fault), seconds.
+const ESTIMATE_CONFIRM_S: f64 = 1.0;
+/// An estimator report older than this says nothing about now, seconds.
+const ESTIMATE_REPORT_MAX_AGE_S: f64 = 3.0;
+
+/// A position the vehicle's estimator vouched for, and when it was
+/// measured (mission seconds).
+#[derive(Debug, Clone, Copy)]
+struct GoodFix {
+    pos: [f64; 3],
+    at_s: f64,
 }
 
 #[derive(Debug, Clone)]
@@ -216,6 +238,10 @@ struct Vehicle {
     launch_s: f64,
     /// We asked it to launch at least once in this run.
     launched: bool,
+    /// Its last position while its estimator reported it good.
+    good_fix: Option<GoodFix>,
+    /// Since when its estimator has reported its position bad.
+    estimate_bad_since: Option<f64>,
 }
 
 impl Vehicle {
@@ -256,6 +282,7 @@ impl Vehicle {
     fn occupies_air(&self) -> bool {
         matches!(self.role, Role::Swarm | Role::Hold { .. } | Role::Ready | Role::Released { .. })
             || matches!(self.role, Role::RtlClimb { .. } | Role::Descending { .. } | Role::Recovered)
+            || matches!(self.role, Role::TakingOver { .. })
             // A lost vehicle still occupies the air at its last known
             // position: the others keep avoiding it (safety knows no groups).
             || self.role == Role::Lost
@@ -264,11 +291,23 @@ impl Vehicle {
             // beside its old group (and its estimate stops where its
             // telemetry does, as a lost one's).
             || (self.role == Role::Preempted && self.lifecycle() != Lifecycle::Landed)
-            // And one found in the air that is not ours, while armed.
-            || (self.role == Role::Uncontrolled && self.state.as_ref().is_some_and(|s| s.armed))
+            // And one found in the air that is not ours, or whose position
+            // estimate failed, while armed.
+            || (matches!(self.role, Role::Uncontrolled | Role::EstimateLost)
+                && self.state.as_ref().is_some_and(|s| s.armed))
     }
     fn lifecycle(&self) -> Lifecycle {
         self.state.as_ref().map(|s| s.lifecycle).unwrap_or(Lifecycle::Waiting)
+    }
+    /// Plans the vehicle standing at its last good fix (its estimate
+    /// failed and its failsafe stops it): the snapshot's position is
+    /// replaced by that fix, with no velocity.
+    fn plan_at_good_fix(&mut self, now_s: f64) {
+        if let (Some(s), Some(g)) = (self.state.as_mut(), self.good_fix) {
+            s.position_m = Some(g.pos);
+            s.velocity_mps = Some([0.0; 3]);
+            s.telemetry_age_s = Some(now_s - g.at_s);
+        }
     }
     /// Under our control and in the air: gets setpoints from us.
     fn controlled_airborne(&self) -> bool {
@@ -313,6 +352,13 @@ pub struct Mission {
     pub overruns: u64,
     rate_hz: f64,
     missing_reported: bool,
+}
+
+/// Taking an uncontrolled vehicle failed (`why`): it stays uncontrolled.
+fn take_over_failed(v: &mut Vehicle, why: &str, now_s: f64, out: &mut TickOutput) {
+    out.events.push(ev(now_s, K::LaunchFailed, Some(v.sysid), format!("taking control failed: {why}")));
+    v.role = Role::Uncontrolled;
+    v.join_group = None;
 }
 
 /// Starts one vehicle's arm and takeoff to `alt_m` (`joining`: a late or
@@ -549,6 +595,8 @@ impl Mission {
                         climb_wait_reported: false,
                         launch_s: 0.0,
                         launched: false,
+                        good_fix: None,
+                        estimate_bad_since: None,
                     },
                 )
             })
@@ -692,6 +740,7 @@ impl Mission {
             v.state = vehicles.state(v.sysid, now_s);
         }
         self.check_uncontrolled(now_s, &mut out);
+        self.check_estimates(now_s, &mut out);
         self.check_climbs(vehicles, now_s, &mut out);
         self.check_freshness(now_s, &mut out);
         for req in commands {
@@ -704,9 +753,24 @@ impl Mission {
             }
             let _ = req.reply.send(r);
         }
+        self.take_over(vehicles, now_s, &mut out);
         self.advance_phase(vehicles, now_s, &mut out);
         self.fly(vehicles, now_s, &mut out);
         out
+    }
+
+    /// Asks the link to take each vehicle the operator told us to take
+    /// (see [`Role::TakingOver`]); a refusal leaves it uncontrolled.
+    fn take_over(&mut self, vehicles: &mut dyn Vehicles, now_s: f64, out: &mut TickOutput) {
+        for v in self.vehicles.values_mut() {
+            if v.role != (Role::TakingOver { asked: false }) {
+                continue;
+            }
+            match vehicles.take_control(v.sysid, now_s) {
+                Ok(()) => v.role = Role::TakingOver { asked: true },
+                Err(e) => take_over_failed(v, &e.to_string(), now_s, out),
+            }
+        }
     }
 
     fn on_session_event(&mut self, sysid: u8, e: SessionEvent, now_s: f64, out: &mut TickOutput) {
@@ -735,7 +799,8 @@ impl Mission {
                 if self.swarm.fail(v.uav()).is_ok() {
                     out.record_events.push(Event::Fail { uav: sysid.into() });
                 }
-                if !matches!(was, Role::Idle | Role::Landed | Role::Preempted) {
+                // One whose estimate failed stays planned at its last good fix.
+                if !matches!(was, Role::Idle | Role::Landed | Role::Preempted | Role::EstimateLost) {
                     v.role = Role::Lost;
                 }
                 // A failure ends any pending (re)join, e.g. from stale telemetry
@@ -767,10 +832,33 @@ impl Mission {
                 ));
                 out.record_events.push(Event::Preempted { uav: sysid.into(), mode });
                 let _ = self.swarm.release(v.uav());
-                v.role = Role::Preempted;
+                // Its autopilot's failsafe on the estimate we already took it
+                // out for (LAND, ALT_HOLD): it stays planned at its good fix.
+                if v.role != Role::EstimateLost {
+                    v.role = Role::Preempted;
+                }
                 v.join_group = None;
             }
             SessionEvent::OperationFinished { op, result } => match (op, &result, v.role) {
+                (Operation::Launch, Ok(()), Role::TakingOver { .. }) => {
+                    let h = v.state.as_ref().and_then(|s| s.height_m).unwrap_or(f64::NAN);
+                    out.events.push(ev(
+                        now_s,
+                        K::Airborne,
+                        Some(sysid),
+                        format!(
+                            "taken under control where it is, at {h:.1} m (never armed or launched by us)"
+                        ),
+                    ));
+                    out.record_events.push(Event::Other {
+                        name: "taken_over".into(),
+                        data: serde_json::json!({"uav": sysid, "height_m": h}),
+                    });
+                    v.role = Role::Ready;
+                }
+                (Operation::Launch, Err(e), Role::TakingOver { .. }) => {
+                    take_over_failed(v, &e.to_string(), now_s, out)
+                }
                 (Operation::Launch, Ok(()), Role::Launching { alt_m, .. }) => {
                     // The vehicle's own height decides, here or in a later tick
                     // (`check_climbs`): a launch the link calls done while the
@@ -840,6 +928,66 @@ impl Mission {
             });
             v.role = Role::Uncontrolled;
             v.join_group = None;
+        }
+    }
+
+    /// A vehicle in the air beside the swarm whose own estimator reports its
+    /// horizontal position bad for [`ESTIMATE_CONFIRM_S`] (a GPS loss: its
+    /// positions still come, dead reckoned, and drift) leaves the swarm with
+    /// an `estimate_lost` event and is never steered again: its autopilot's
+    /// failsafe has it. Its neighbours avoid it standing at its last good
+    /// position while it is armed: not run forward by its velocity then, as
+    /// for a silent link, because its failsafe stops it (LAND, ALT_HOLD);
+    /// dead reckoning 3 s at 2.5 m/s planned a built-in vehicle 7 m from
+    /// where it stopped, and a neighbour came 1.5 m from it. A preempted vehicle (its autopilot may switch mode on the
+    /// same fault first) is marked too, so it is planned the same way.
+    fn check_estimates(&mut self, now_s: f64, out: &mut TickOutput) {
+        for v in self.vehicles.values_mut() {
+            if v.role == Role::EstimateLost {
+                v.plan_at_good_fix(now_s);
+                continue;
+            }
+            let Some(s) = v.state.as_ref() else { continue };
+            let report = s.estimate.filter(|e| now_s - e.at_s <= ESTIMATE_REPORT_MAX_AGE_S);
+            let Some(why) = report.and_then(|e| e.why_bad()) else {
+                v.estimate_bad_since = None;
+                if let (Some(pos), Some(age)) = (s.position_m, s.telemetry_age_s) {
+                    v.good_fix = Some(GoodFix { pos, at_s: now_s - age });
+                }
+                continue;
+            };
+            let since = *v.estimate_bad_since.get_or_insert(now_s);
+            let watched = matches!(
+                v.role,
+                Role::Swarm
+                    | Role::Ready
+                    | Role::Hold { .. }
+                    | Role::Released { .. }
+                    | Role::RtlClimb { .. }
+                    | Role::Preempted
+            );
+            if !watched || now_s - since < ESTIMATE_CONFIRM_S {
+                continue;
+            }
+            let _ = self.swarm.release(v.uav());
+            let mode = s.mode.clone();
+            out.events.push(ev(
+                now_s,
+                K::EstimateLost,
+                Some(v.sysid),
+                format!(
+                    "position estimate bad for {:.1} s: {why}; out of the swarm, no longer steered (in {mode}), avoided at its last good position",
+                    now_s - since
+                ),
+            ));
+            out.record_events.push(Event::Other {
+                name: "estimate_lost".into(),
+                data: serde_json::json!({"uav": v.sysid, "why": why, "mode": mode, "bad_for_s": now_s - since}),
+            });
+            v.role = Role::EstimateLost;
+            v.join_group = None;
+            v.operator_hold = false;
+            v.plan_at_good_fix(now_s);
         }
     }
 
@@ -957,16 +1105,18 @@ impl Mission {
         now_s: f64,
         out: &mut TickOutput,
     ) {
+        // Ready: on the ground, or taken over in the air by the operator's
+        // join; one found in the air that is not ours is not expected.
         let ready: Vec<u8> = self
             .vehicles
             .values()
-            .filter(|v| !v.late && matches!(v.lifecycle(), Lifecycle::Ready))
+            .filter(|v| !v.late && (matches!(v.lifecycle(), Lifecycle::Ready) || v.role == Role::Ready))
             .map(|v| v.sysid)
             .collect();
-        let expected = self.vehicles.values().filter(|v| !v.late).count();
+        let expected = self.expected();
         let timed_out = now_s - since_s >= self.cfg.mission.connect_timeout_s;
         let quorum = self.cfg.quorum();
-        if ready.len() == expected || (timed_out && ready.len() >= quorum) {
+        if (expected > 0 && ready.len() == expected) || (timed_out && ready.len() >= quorum) {
             if ready.len() < expected {
                 let missing = self.missing(&ready);
                 out.events.push(ev(
@@ -1007,6 +1157,12 @@ impl Mission {
         }
     }
 
+    /// The vehicles the mission waits for: on time, and ours (not found
+    /// in the air uncontrolled).
+    fn expected(&self) -> usize {
+        self.vehicles.values().filter(|v| !v.late && v.role != Role::Uncontrolled).count()
+    }
+
     /// Waiting for start: on `start` (or at once in auto mode) the
     /// pre-flight check, the launch schedule, and taking off.
     fn advance_waiting_start(&mut self, now_s: f64, out: &mut TickOutput) {
@@ -1030,7 +1186,7 @@ impl Mission {
         if !pending || timed_out {
             let ready: Vec<u8> =
                 self.vehicles.values().filter(|v| v.role == Role::Ready).map(|v| v.sysid).collect();
-            if ready.len() < self.cfg.quorum().min(self.vehicles.values().filter(|v| !v.late).count()) {
+            if ready.len() < self.cfg.quorum().min(self.expected()) {
                 out.events.push(ev(
                     now_s,
                     K::Aborted,
@@ -1215,7 +1371,9 @@ impl Mission {
     fn preflight_all(&mut self, now_s: f64, out: &mut TickOutput) -> bool {
         let Some(frame) = self.frame else { return true };
         let origin_configured = self.cfg.mission.origin.is_some();
-        let (mut passed, mut refused) = (0usize, Vec::new());
+        // One taken over in the air needs no pre-flight check: it flies.
+        let taken = self.vehicles.values().filter(|v| !v.late && v.role == Role::Ready).count();
+        let (mut passed, mut refused) = (taken, Vec::new());
         for v in self.vehicles.values_mut() {
             if v.late || v.lifecycle() != Lifecycle::Ready || v.role != Role::Idle {
                 continue;
@@ -1228,8 +1386,7 @@ impl Mission {
                 }
             }
         }
-        let expected = self.vehicles.values().filter(|v| !v.late).count();
-        let need = self.cfg.quorum().min(expected);
+        let need = self.cfg.quorum().min(self.expected());
         if passed >= need {
             return true;
         }
@@ -1499,7 +1656,13 @@ impl Mission {
     fn join(&mut self, uavs: &[u32], group: Option<GroupId>) -> Result<serde_json::Value, CommandError> {
         use serde_json::json;
         let ids = self.select(&Selection { uavs: uavs.to_vec() })?;
-        self.require_flying()?;
+        // Taking an uncontrolled vehicle in the air is not bound to the
+        // mission flying: a restarted commander finds every vehicle so.
+        let all_uncontrolled =
+            ids.iter().all(|id| self.vehicles.get(id).is_some_and(|v| v.role == Role::Uncontrolled));
+        if !all_uncontrolled || matches!(self.phase, Phase::Aborted | Phase::Shutdown { .. }) {
+            self.require_flying()?;
+        }
         if let Some(g) = group {
             if !self.swarm.group_ids().contains(&g) {
                 return Err(CommandError::unknown(format!("unknown group {g}")));
@@ -1527,9 +1690,22 @@ impl Mission {
                     )))
                 }
                 Role::Uncontrolled => {
+                    let s = v.state.as_ref();
+                    let h = s.and_then(|s| s.height_m);
+                    if !s.is_some_and(|s| s.armed) || !h.is_some_and(|h| h > 1.0) {
+                        let h = h.map_or("an unknown height".to_string(), |h| format!("{h:.1} m"));
+                        let why = if s.is_some_and(|s| s.armed) { "on the ground" } else { "disarmed" };
+                        return Err(CommandError::conflict(format!(
+                            "UAV {id} is not flying ({why}, at {h}): taking control never arms or \
+                             takes off"
+                        )));
+                    }
+                    v.role = Role::TakingOver { asked: false };
+                    v.join_group = Some(group);
+                }
+                Role::EstimateLost => {
                     return Err(CommandError::conflict(format!(
-                        "UAV {id} is airborne and not under our control; taking over a vehicle \
-                         in the air is not supported yet: land it or fly it by hand"
+                        "UAV {id} lost its position estimate: its autopilot's failsafe has it"
                     )))
                 }
                 Role::Ready | Role::Hold { .. } | Role::Released { .. } => {
@@ -1726,7 +1902,8 @@ impl Mission {
             let mut rec = UavRecord::new(&st, group, v.last_sp.as_ref());
             // A preempted vehicle is recorded (it is an obstacle) but is no
             // longer ours to bring to a target.
-            rec.live = !matches!(v.role, Role::Lost | Role::Preempted | Role::Uncontrolled);
+            rec.live =
+                !matches!(v.role, Role::Lost | Role::Preempted | Role::Uncontrolled | Role::EstimateLost);
             uavs.push(rec);
         }
         let groups = snap
@@ -1759,6 +1936,7 @@ impl Mission {
                     Role::Released { .. } => "released".to_string(),
                     Role::Refused => "refused".to_string(),
                     Role::Uncontrolled => "uncontrolled".to_string(),
+                    Role::EstimateLost => "estimate_lost".to_string(),
                     Role::Hold { .. } if v.lifecycle() == Lifecycle::InSwarm => "holding".to_string(),
                     _ => lifecycle_name(v.lifecycle()).to_string(),
                 };

@@ -504,7 +504,8 @@ impl Loop {
                 | K::HoldFailed
                 | K::LaunchFailed
                 | K::PreflightRefused
-                | K::Uncontrolled => {
+                | K::Uncontrolled
+                | K::EstimateLost => {
                     tracing::warn!(uav = e.uav, kind = %e.kind, "{}", e.detail)
                 }
                 K::Command | K::Statustext => tracing::debug!(uav = e.uav, kind = %e.kind, "{}", e.detail),
@@ -541,6 +542,7 @@ fn operator_acts_on(kind: MissionEventKind) -> bool {
             | K::Recovered
             | K::Preempted
             | K::Uncontrolled
+            | K::EstimateLost
             | K::Breach
             | K::Arrived
             | K::Aborted

@@ -38,6 +38,9 @@ pub trait Vehicles {
     fn set_mission_frame(&mut self, frame: NedFrame);
     /// Arms and takes off to `alt_m` above home.
     fn launch(&mut self, sysid: u8, now_s: f64, alt_m: f64) -> Result<(), VehicleError>;
+    /// Takes a vehicle already flying under control where it is (GUIDED /
+    /// OFFBOARD), never arming or taking off; refused when it is not flying.
+    fn take_control(&mut self, sysid: u8, now_s: f64) -> Result<(), VehicleError>;
     /// Hold mode (ArduPilot LOITER, PX4 AUTO.LOITER).
     fn hold_mode(&mut self, sysid: u8, now_s: f64) -> Result<(), VehicleError>;
     /// Land here.
@@ -78,6 +81,9 @@ impl Vehicles for BTreeMap<u8, Session> {
     }
     fn launch(&mut self, sysid: u8, now_s: f64, alt_m: f64) -> Result<(), VehicleError> {
         self.get_mut(&sysid).ok_or(VehicleError::Unknown(sysid))?.launch(now_s, alt_m).map_err(Into::into)
+    }
+    fn take_control(&mut self, sysid: u8, now_s: f64) -> Result<(), VehicleError> {
+        self.get_mut(&sysid).ok_or(VehicleError::Unknown(sysid))?.take_control(now_s).map_err(Into::into)
     }
     fn hold_mode(&mut self, sysid: u8, now_s: f64) -> Result<(), VehicleError> {
         self.get_mut(&sysid).ok_or(VehicleError::Unknown(sysid))?.hold(now_s).map_err(Into::into)

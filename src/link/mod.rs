@@ -4,6 +4,7 @@
 //!
 //! - [`codec`]: datagram -> checked frames, message -> MAVLink 2 frame, signing.
 //! - [`tlog`]: the tlog writer and reader.
+//! - [`estimator`]: the vehicle's own reports on its position estimate.
 //! - mode numbers and names: [`crate::autopilot`] (shared with `sitl`).
 //! - [`session`]: the sans-I/O per-vehicle state machine.
 //! - [`udp`]: the one UDP socket layer ([`Transport`]): endpoints, sysid -> peer
@@ -13,6 +14,7 @@
 //!   (its own receive tasks and wall-clock poll timer).
 
 pub mod codec;
+pub mod estimator;
 pub mod tlog;
 
 pub use codec::{

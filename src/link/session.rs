@@ -20,6 +20,7 @@ use mavlink::MessageData;
 use super::codec::{
     Decoder, Encoder, Frame, MavMessage, SigningConfig, GCS_COMPID_DEFAULT, GCS_SYSID_DEFAULT,
 };
+use super::estimator::{self, EstimateReport};
 use crate::frame::{FrameMap, Geodetic, NedFrame, Vec3};
 
 /// type_mask for a position-only target (bits = ignore): 0x0DF8.
@@ -250,6 +251,8 @@ pub struct VehicleState {
     pub last_statustext: Option<String>,
     /// Operation in progress.
     pub operation: Option<Operation>,
+    /// The estimator's last health report, if the vehicle sends one.
+    pub estimate: Option<EstimateReport>,
     /// Counters.
     pub counters: SessionCounters,
 }
@@ -386,6 +389,9 @@ struct OpState {
     /// Mode we wait to see in HEARTBEAT.
     want_mode: Option<u32>,
     last_reason: Option<String>,
+    /// A launch that takes a vehicle already flying (never arms or takes
+    /// off): done once in GUIDED / OFFBOARD.
+    take_over: bool,
 }
 
 /// One vehicle's link state machine.
@@ -444,6 +450,8 @@ pub struct Session {
     last_boot_ms: Option<u32>,
     last_statustext: Option<String>,
     last_now_s: f64,
+    /// The estimator's last health report (EKF_STATUS_REPORT / ESTIMATOR_STATUS).
+    estimate: Option<EstimateReport>,
 }
 
 impl Session {
@@ -499,6 +507,7 @@ impl Session {
             last_boot_ms: None,
             last_statustext: None,
             last_now_s: 0.0,
+            estimate: None,
             cfg,
         };
         if let Some(off) = s.cfg.origin_offset_m {
@@ -645,6 +654,12 @@ impl Session {
             MavMessage::LOCAL_POSITION_NED(_) | MavMessage::GLOBAL_POSITION_INT(_) => {
                 self.counters.unknown_sender += 1;
             }
+            MavMessage::EKF_STATUS_REPORT(r) => {
+                self.estimate = Some(EstimateReport::from_ekf_status(r, now_s))
+            }
+            MavMessage::ESTIMATOR_STATUS(r) => {
+                self.estimate = Some(EstimateReport::from_estimator_status(r, now_s))
+            }
             _ => {}
         }
         self.progress(now_s);
@@ -692,9 +707,11 @@ impl Session {
                 armed,
             });
         }
-        if armed && !was_armed && self.ground_z.is_none() {
+        if armed && !was_armed && !first && self.ground_z.is_none() {
             // Armed by someone else: the ground is where it is now (a launch
             // records it when it sends the arm command, before any climb).
+            // Not when first heard from armed: it may be flying (a restarted
+            // commander), and its height is then above its EKF origin.
             self.ground_z = self.local_pos.map(|(p, ..)| p.z);
         }
         if !armed && was_armed {
@@ -779,11 +796,15 @@ impl Session {
 
     fn configure(&mut self, now_s: f64) {
         let interval_us = (1e6 / self.cfg.telemetry_rate_hz.max(0.1)) as f32;
-        for msg in [MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT] {
+        // ArduPilot streams nothing until asked, its estimator's health included.
+        let estimator = (self.autopilot == Some(Autopilot::ArduPilot))
+            .then_some((estimator::ARDUPILOT_STREAM_ID, (1e6 / estimator::STREAM_RATE_HZ) as f32));
+        let streams = [(MSG_LOCAL_POSITION_NED, interval_us), (MSG_GLOBAL_POSITION_INT, interval_us)];
+        for (msg, us) in streams.into_iter().chain(estimator) {
             self.send_command(
                 now_s,
                 MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-                [msg as f32, interval_us, 0.0, 0.0, 0.0, 0.0, 0.0],
+                [msg as f32, us, 0.0, 0.0, 0.0, 0.0, 0.0],
                 CmdPurpose::Interval,
             );
         }
@@ -1051,8 +1072,15 @@ impl Session {
         // The operator acted: a preempted or recovered vehicle is ours again.
         self.preempted = false;
         self.recovered = false;
-        self.op =
-            Some(OpState { op, started_s: now_s, launch: None, alt_m, want_mode: None, last_reason: None });
+        self.op = Some(OpState {
+            op,
+            started_s: now_s,
+            launch: None,
+            alt_m,
+            want_mode: None,
+            last_reason: None,
+            take_over: false,
+        });
         Ok(())
     }
 
@@ -1082,6 +1110,31 @@ impl Session {
             self.launch_target_local = self.local_pos.map(|(p, ..)| p);
             self.caller_streams = false;
             self.stream_launch_setpoint(now_s);
+        }
+        Ok(())
+    }
+
+    /// Takes a vehicle that is already flying (armed and off the ground,
+    /// e.g. on its own failsafe after a commander restart) under control,
+    /// where it is: ArduPilot GUIDED (which holds where it is on entry);
+    /// PX4 setpoints at its current position streamed first, then OFFBOARD
+    /// (as a launch does). Never arms and never takes off: a disarmed or
+    /// grounded vehicle is refused. Ends with
+    /// [`SessionEvent::OperationFinished`] of [`Operation::Launch`] once the
+    /// heartbeat shows the mode.
+    pub fn take_control(&mut self, now_s: f64) -> Result<(), OperationError> {
+        if self.autopilot.is_none() || self.lost {
+            return Err(OperationError::NoHeartbeat);
+        }
+        let height = self.height_m();
+        if !self.armed || !self.flying {
+            let h = height.map_or("an unknown height".to_string(), |h| format!("{h:.1} m"));
+            let why = if self.armed { "on the ground" } else { "disarmed" };
+            return Err(OperationError::NotFlying(format!("{why}, at {h}")));
+        }
+        self.launch(now_s, height.unwrap_or(0.0).max(0.1))?;
+        if let Some(op) = &mut self.op {
+            op.take_over = true;
         }
         Ok(())
     }
@@ -1259,6 +1312,19 @@ impl Session {
     fn progress_op(&mut self, now_s: f64, op: OpState, height: Option<f64>) {
         let confirmed = |want: Option<u32>| want.is_some() && self.custom_mode == want;
         match op.launch {
+            Some(LaunchStage::SetGuided | LaunchStage::SetOffboard) if op.take_over => {
+                if confirmed(op.want_mode) {
+                    self.finish_op(Ok(()));
+                } else if now_s - op.started_s
+                    > self.cfg.px4_prestream_s
+                        + self.cfg.mode_confirm_timeout_s
+                        + self.cfg.command_retry_s * self.cfg.command_attempts as f64
+                {
+                    let why = op.last_reason.unwrap_or_else(|| "mode not confirmed by HEARTBEAT".into());
+                    let mode = self.mode_name(self.stack().guided_mode());
+                    self.finish_op(Err(OperationError::NotEntered { mode, why }));
+                }
+            }
             Some(LaunchStage::SetGuided) => {
                 if confirmed(op.want_mode) {
                     self.set_launch_stage(LaunchStage::Arm { retry_s: None });
@@ -1628,6 +1694,7 @@ impl Session {
             origin_source: self.origin_source,
             last_statustext: self.last_statustext.clone(),
             operation: self.op.as_ref().map(|o| o.op),
+            estimate: self.estimate,
             counters: self.counters,
         }
     }
@@ -1708,6 +1775,10 @@ pub enum OperationError {
     /// Still armed when the disarm timed out.
     #[error("still armed")]
     StillArmed,
+    /// Taking control of a vehicle that is not flying (never armed or
+    /// launched by that path).
+    #[error("not flying ({0}): taking control never arms or takes off")]
+    NotFlying(String),
 }
 
 /// Why a setpoint was not sent.

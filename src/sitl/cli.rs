@@ -83,6 +83,9 @@ pub struct SitlArgs {
     /// Pilot takeover (LOITER / AUTO.LOITER): `SYSID@T`.
     #[arg(long = "pilot", value_name = "SYSID@T")]
     pub pilots: Vec<String>,
+    /// GPS failure (the EKF drifts, reports it, its failsafe lands): `SYSID@T`.
+    #[arg(long = "gps-loss", value_name = "SYSID@T")]
+    pub gps_losses: Vec<String>,
     /// MAVLink 2 signing passphrase (key = SHA-256 of it).
     #[arg(long)]
     pub signing_passphrase: Option<String>,
@@ -153,6 +156,10 @@ pub fn resolve(args: &SitlArgs) -> anyhow::Result<FleetFile> {
     for c in &args.pilots {
         let (id, at_s, _) = parse_event(c)?;
         targeted.push((id, FaultEvent::Pilot { at_s }));
+    }
+    for c in &args.gps_losses {
+        let (id, at_s, _) = parse_event(c)?;
+        targeted.push((id, FaultEvent::GpsLoss { at_s }));
     }
     for (sysid, ev) in targeted {
         let index = (0..f.vehicles)

@@ -1,6 +1,6 @@
 //! Fault injection for the built-in vehicles: a pure, seeded model of a bad
 //! link and a bad day (loss, delay and jitter, duplicates, reordering, link
-//! cuts, crashes, garbage datagrams, a pilot taking over).
+//! cuts, crashes, garbage datagrams, a pilot taking over, a GPS failure).
 //!
 //! Nothing here touches a socket or a clock: [`LinkFaults`] takes datagrams
 //! and `now_s` and says what to deliver when, so the same seed gives the same
@@ -35,6 +35,12 @@ pub enum FaultEvent {
     /// LOITER (ArduPilot) or AUTO.LOITER (PX4).
     Pilot {
         /// Time of the takeover, s.
+        at_s: f64,
+    },
+    /// The vehicle's GPS fails at `at_s`: its EKF dead reckons and drifts,
+    /// reports its horizontal position bad, and its failsafe lands it.
+    GpsLoss {
+        /// Time of the failure, s.
         at_s: f64,
     },
     /// Extra loss probability (both directions) in a time window.
@@ -115,7 +121,8 @@ impl FaultConfig {
             let (at, rate) = match e {
                 FaultEvent::Cut { at_s, .. }
                 | FaultEvent::Crash { at_s, .. }
-                | FaultEvent::Pilot { at_s } => (*at_s, 0.0),
+                | FaultEvent::Pilot { at_s }
+                | FaultEvent::GpsLoss { at_s } => (*at_s, 0.0),
                 FaultEvent::Loss { at_s, rate, .. } => {
                     if !(0.0..=1.0).contains(rate) {
                         return Err(FaultError::OutOfRange("loss.rate", *rate));
@@ -180,6 +187,17 @@ impl FaultConfig {
             .events
             .iter()
             .filter_map(|e| if let FaultEvent::Pilot { at_s } = e { Some(*at_s) } else { None })
+            .collect();
+        v.sort_by(f64::total_cmp);
+        v
+    }
+
+    /// Times of GPS failures, ascending.
+    pub fn gps_loss_times(&self) -> Vec<f64> {
+        let mut v: Vec<f64> = self
+            .events
+            .iter()
+            .filter_map(|e| if let FaultEvent::GpsLoss { at_s } = e { Some(*at_s) } else { None })
             .collect();
         v.sort_by(f64::total_cmp);
         v

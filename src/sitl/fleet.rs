@@ -137,6 +137,7 @@ pub struct SimVehicleState {
 #[derive(Debug, Clone, Copy)]
 enum Control {
     PilotTakeover,
+    GpsLoss,
     SetCut(bool),
     Crash,
     Restart,
@@ -166,6 +167,11 @@ impl VehicleHandle {
     /// A pilot takes over on RC now (LOITER / AUTO.LOITER).
     pub fn pilot_takeover(&self) {
         let _ = self.control.send(Control::PilotTakeover);
+    }
+
+    /// Its GPS fails now (see [`SimVehicle::gps_loss`](super::vehicle::SimVehicle::gps_loss)).
+    pub fn gps_loss(&self) {
+        let _ = self.control.send(Control::GpsLoss);
     }
 
     /// Cuts (true) or restores (false) the link by hand.
@@ -334,6 +340,9 @@ async fn run_vehicle(
     let mut buf = vec![0u8; 65_536];
     let mut last_publish = f64::NEG_INFINITY;
     let mut pending_pilot = false;
+    let gps_times = cfg.faults.gps_loss_times();
+    let mut gps_next = gps_times.iter().position(|t| *t > now).unwrap_or(gps_times.len());
+    let mut pending_gps = false;
     let mut ctl_open = true;
 
     loop {
@@ -345,6 +354,7 @@ async fn run_vehicle(
             outbound.next_due_s(),
             outbound.next_garbage_s(now),
             pilot_times.get(pilot_next).copied(),
+            gps_times.get(gps_next).copied(),
         ]
         .into_iter()
         .flatten()
@@ -377,6 +387,7 @@ async fn run_vehicle(
             _ = clock.sleep_until(wake) => {}
             c = ctl_rx.recv(), if ctl_open => match c {
                 Some(Control::PilotTakeover) => pending_pilot = true,
+                Some(Control::GpsLoss) => pending_gps = true,
                 Some(Control::SetCut(c)) => manual_cut = c,
                 Some(Control::Crash) => manual_crash = true,
                 Some(Control::Restart) => {
@@ -401,6 +412,14 @@ async fn run_vehicle(
             while pilot_times.get(pilot_next).is_some_and(|t| *t <= now) {
                 pilot_next += 1;
                 pending_pilot = true;
+            }
+            while gps_times.get(gps_next).is_some_and(|t| *t <= now) {
+                gps_next += 1;
+                pending_gps = true;
+            }
+            if std::mem::take(&mut pending_gps) {
+                tracing::info!(sysid, "GPS fails");
+                v.gps_loss(now);
             }
             let pilot = std::mem::take(&mut pending_pilot);
             step_vehicle(v, now, &mut inbound, &mut outbound, pilot, manual_cut);

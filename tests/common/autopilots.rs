@@ -722,6 +722,18 @@ impl Truth {
         }))
     }
 
+    /// Sets one parameter (PARAM_SET, as a float; the vehicle answers with
+    /// PARAM_VALUE into [`Seen::params`]).
+    pub fn set_param(&self, name: &str, value: f32) -> Result<(), String> {
+        self.send(&MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: value,
+            target_system: self.sysid,
+            target_component: 1,
+            param_id: name.into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+        }))
+    }
+
     /// Asks for one parameter's value (it comes back into [`Seen::params`]).
     pub fn request_param(&self, name: &str) -> Result<(), String> {
         self.send(&MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {

@@ -274,7 +274,22 @@ pub struct SimVehicle {
     encoder: Encoder,
     outbox: Vec<Vec<u8>>,
     counters: VehicleCounters,
+    /// When its GPS failed (a fault), if it did.
+    gps_lost_s: Option<f64>,
 }
+
+/// After a GPS loss the EKF dead reckons this long before it reports its
+/// horizontal position bad (EKF_STATUS_REPORT), seconds. Real ArduCopter
+/// 4.7 SITL with `SIM_GPS1_ENABLE = 0` in GUIDED flight: flags without
+/// EKF_POS_HORIZ_ABS about 7.4 s after, its EKF failsafe's LAND at 8.2 s.
+const GPS_LOSS_EKF_BAD_S: f64 = 7.0;
+/// And its EKF failsafe switches it to its land mode this long after the
+/// loss, seconds.
+const GPS_LOSS_FAILSAFE_S: f64 = 8.0;
+/// How fast its dead-reckoned position drifts from the truth meanwhile, m/s
+/// (north, in what it reports; the truth is unchanged). A guess: the real
+/// SITL copter's drift was not measured.
+const GPS_LOSS_DRIFT_MPS: f64 = 0.1;
 
 /// Result of a command, as the COMMAND_ACK will carry it.
 type Ack = (MavResult, Vec<(MavSeverity, String)>);
@@ -331,6 +346,7 @@ impl SimVehicle {
             encoder,
             outbox: Vec::new(),
             counters: VehicleCounters::default(),
+            gps_lost_s: None,
             spec,
         };
         v.reset_streams(boot_s);
@@ -451,6 +467,31 @@ impl SimVehicle {
         self.advance(now_s);
         self.enter_mode(now_s, self.spec.autopilot.hold_mode());
         self.text(MavSeverity::MAV_SEVERITY_INFO, "RC override: pilot has control");
+    }
+
+    /// Its GPS fails now (a fault): its EKF dead reckons, drifting, reports
+    /// its horizontal position bad after [`GPS_LOSS_EKF_BAD_S`], and its
+    /// EKF failsafe lands it after [`GPS_LOSS_FAILSAFE_S`], as ArduCopter's
+    /// does (FS_EKF_ACTION = LAND).
+    pub fn gps_loss(&mut self, now_s: f64) {
+        self.advance(now_s);
+        self.gps_lost_s.get_or_insert(now_s);
+        self.text(MavSeverity::MAV_SEVERITY_WARNING, "GPS 1: lost");
+    }
+
+    /// Seconds since its GPS failed, if it did.
+    fn gps_lost_for(&self, now_s: f64) -> Option<f64> {
+        self.gps_lost_s.map(|t| (now_s - t).max(0.0))
+    }
+
+    /// The EKF failsafe after a GPS loss: once, in flight, out of any mode
+    /// but landing into the land mode.
+    fn gps_failsafe(&mut self, now_s: f64) {
+        let due = self.gps_lost_for(now_s).is_some_and(|t| t >= GPS_LOSS_FAILSAFE_S);
+        if due && !self.landed && !self.is_landing() {
+            self.enter_mode(now_s, self.spec.autopilot.land_mode());
+            self.text(MavSeverity::MAV_SEVERITY_CRITICAL, "EKF Failsafe: changed to LAND Mode");
+        }
     }
 
     #[allow(deprecated)] // SET_GPS_GLOBAL_ORIGIN: still what GCSs send.
@@ -821,6 +862,7 @@ impl SimVehicle {
         // The firmware's guided-mode timers (GUID_TIMEOUT, COM_OF_LOSS_T).
         let fw = self.firmware;
         fw.guided_timers(self, now_s);
+        self.gps_failsafe(now_s);
         // GCS failsafe.
         if let Some(fs) = p.gcs_failsafe_s {
             if !self.landed && !self.is_rtl() && !self.is_landing() && now_s - self.last_gcs_heartbeat_s > fs
@@ -958,7 +1000,9 @@ impl SimVehicle {
             SYS_STATUS_DATA::ID => self.send_sys_status(),
             // Only once the EKF has a horizontal position (observed).
             LOCAL_POSITION_NED_DATA::ID if self.ekf_ready(now_s) => {
-                let p = self.local_position();
+                // Without GPS the estimate drifts from the truth.
+                let drift = self.gps_lost_for(now_s).unwrap_or(0.0) * GPS_LOSS_DRIFT_MPS;
+                let p = self.local_position() + Vec3::new(drift, 0.0, 0.0);
                 let v = self.local_velocity();
                 self.send(MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
                     time_boot_ms: self.boot_ms(now_s),
@@ -995,7 +1039,9 @@ impl SimVehicle {
                     | EkfStatusFlags::EKF_VELOCITY_HORIZ
                     | EkfStatusFlags::EKF_VELOCITY_VERT
                     | EkfStatusFlags::EKF_POS_VERT_ABS;
-                if self.ekf_ready(now_s) {
+                let lost_for = self.gps_lost_for(now_s);
+                let ekf_bad = lost_for.is_some_and(|t| t >= GPS_LOSS_EKF_BAD_S);
+                if self.ekf_ready(now_s) && !ekf_bad {
                     flags |= EkfStatusFlags::EKF_POS_HORIZ_REL
                         | EkfStatusFlags::EKF_POS_HORIZ_ABS
                         | EkfStatusFlags::EKF_PRED_POS_HORIZ_REL
@@ -1003,9 +1049,12 @@ impl SimVehicle {
                 } else {
                     flags |= EkfStatusFlags::EKF_CONST_POS_MODE;
                 }
+                // The variances grow while it dead reckons (to 0.7 when the
+                // flags go, past 1.0 after).
+                let growth = lost_for.map_or(0.0, |t| (0.1 * t) as f32);
                 self.send(MavMessage::EKF_STATUS_REPORT(EKF_STATUS_REPORT_DATA {
-                    velocity_variance: 0.02,
-                    pos_horiz_variance: 0.01,
+                    velocity_variance: 0.02 + growth,
+                    pos_horiz_variance: 0.01 + growth,
                     pos_vert_variance: 0.01,
                     compass_variance: 0.01,
                     terrain_alt_variance: 0.0,
