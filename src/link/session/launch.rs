@@ -81,6 +81,10 @@ pub enum OperationError {
     /// Still armed when the disarm timed out.
     #[error("still armed")]
     StillArmed,
+    /// Taking control of a vehicle that is not flying (never armed or
+    /// launched by that path).
+    #[error("not flying ({0}): taking control never arms or takes off")]
+    NotFlying(String),
 }
 
 /// Whether a climbing vehicle is near enough to the altitude asked for to
@@ -118,6 +122,9 @@ pub(super) struct OpState {
     /// Mode we wait to see in HEARTBEAT.
     pub(super) want_mode: Option<u32>,
     pub(super) last_reason: Option<String>,
+    /// A launch that takes a vehicle already flying (never arms or takes
+    /// off): done once in GUIDED / OFFBOARD.
+    pub(super) take_over: bool,
 }
 
 /// The session's own setpoint stream (PX4 launches: OFFBOARD needs one, and
@@ -153,6 +160,12 @@ fn mode_wait_s(cfg: &super::SessionConfig) -> f64 {
     cfg.mode_confirm_timeout_s + cfg.command_retry_s * cfg.command_attempts as f64
 }
 
+/// How long taking over a flying vehicle may wait for its mode, from the
+/// start: PX4's pre-stream, then the mode's own wait.
+fn take_over_wait_s(cfg: &super::SessionConfig) -> f64 {
+    cfg.px4_prestream_s + mode_wait_s(cfg)
+}
+
 impl Session {
     pub(super) fn mode_custom(&self, which: Operation) -> u32 {
         let ap = self.vehicle.stack();
@@ -186,8 +199,40 @@ impl Session {
         // The operator acted: a preempted or recovered vehicle is ours again.
         self.preempted = false;
         self.recovered = false;
-        self.op =
-            Some(OpState { op, started_s: now_s, launch: None, alt_m, want_mode: None, last_reason: None });
+        self.op = Some(OpState {
+            op,
+            started_s: now_s,
+            launch: None,
+            alt_m,
+            want_mode: None,
+            last_reason: None,
+            take_over: false,
+        });
+        Ok(())
+    }
+
+    /// Takes a vehicle that is already flying (armed and off the ground,
+    /// e.g. on its own failsafe after a commander restart) under control,
+    /// where it is: ArduPilot GUIDED (which holds where it is on entry);
+    /// PX4 setpoints at its current position streamed first, then OFFBOARD
+    /// (as a launch does). Never arms and never takes off: a disarmed or
+    /// grounded vehicle is refused. Ends with
+    /// [`SessionEvent::OperationFinished`] of [`Operation::Launch`] once the
+    /// heartbeat shows the mode.
+    pub fn take_control(&mut self, now_s: f64) -> Result<(), OperationError> {
+        if self.vehicle.autopilot.is_none() || self.lost {
+            return Err(OperationError::NoHeartbeat);
+        }
+        let height = self.vehicle.height_m();
+        if !self.vehicle.armed || !self.vehicle.flying {
+            let h = height.map_or("an unknown height".to_string(), |h| format!("{h:.1} m"));
+            let why = if self.vehicle.armed { "on the ground" } else { "disarmed" };
+            return Err(OperationError::NotFlying(format!("{why}, at {h}")));
+        }
+        self.launch(now_s, height.unwrap_or(0.0).max(0.1))?;
+        if let Some(op) = &mut self.op {
+            op.take_over = true;
+        }
         Ok(())
     }
 
@@ -355,6 +400,15 @@ impl Session {
     pub(super) fn progress_op(&mut self, now_s: f64, op: OpState, height: Option<f64>) {
         let confirmed = |want: Option<u32>| want.is_some() && self.vehicle.custom_mode == want;
         match op.launch {
+            Some(LaunchStage::SetGuided | LaunchStage::SetOffboard) if op.take_over => {
+                if confirmed(op.want_mode) {
+                    self.finish_op(Ok(()));
+                } else if now_s - op.started_s > take_over_wait_s(&self.cfg) {
+                    let why = op.last_reason.unwrap_or_else(|| "mode not confirmed by HEARTBEAT".into());
+                    let mode = self.mode_name(self.vehicle.stack().guided_mode());
+                    self.finish_op(Err(OperationError::NotEntered { mode, why }));
+                }
+            }
             Some(LaunchStage::SetGuided) => {
                 if confirmed(op.want_mode) {
                     self.set_launch_stage(LaunchStage::Arm { retry_s: None });
@@ -532,6 +586,10 @@ impl Session {
         let confirmed = op.want_mode.is_some() && self.vehicle.custom_mode == op.want_mode;
         let give_up = first_time(op.started_s, cfg.arm_give_up_s, true);
         match op.launch {
+            Some(LaunchStage::SetGuided | LaunchStage::SetOffboard) if op.take_over && confirmed => now,
+            Some(LaunchStage::SetGuided | LaunchStage::SetOffboard) if op.take_over => {
+                first_time(op.started_s, take_over_wait_s(cfg), true)
+            }
             Some(LaunchStage::SetGuided) if confirmed => now,
             Some(LaunchStage::SetGuided) => first_time(op.started_s, mode_wait_s(cfg), true),
             Some(LaunchStage::PreStream { since_s: None }) => now,

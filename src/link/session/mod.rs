@@ -36,6 +36,7 @@ use mavlink::dialects::ardupilotmega::{
 use mavlink::MessageData;
 
 use super::codec::{Decoder, Encoder, Frame, MavMessage};
+use super::estimator::{self, EstimateReport};
 use crate::autopilot::Autopilot;
 use crate::frame::{FrameMap, Geodetic, NedFrame, Vec3};
 
@@ -187,6 +188,8 @@ pub struct VehicleState {
     pub last_statustext: Option<String>,
     /// Operation in progress.
     pub operation: Option<Operation>,
+    /// The estimator's last health report, if the vehicle sends one.
+    pub estimate: Option<EstimateReport>,
     /// Counters.
     pub counters: SessionCounters,
 }
@@ -410,6 +413,12 @@ impl Session {
             MavMessage::LOCAL_POSITION_NED(_) | MavMessage::GLOBAL_POSITION_INT(_) => {
                 self.counters.unknown_sender += 1;
             }
+            MavMessage::EKF_STATUS_REPORT(r) => {
+                self.vehicle.estimate = Some(EstimateReport::from_ekf_status(r, now_s))
+            }
+            MavMessage::ESTIMATOR_STATUS(r) => {
+                self.vehicle.estimate = Some(EstimateReport::from_estimator_status(r, now_s))
+            }
             _ => {}
         }
         self.progress(now_s);
@@ -446,7 +455,7 @@ impl Session {
         }
         let armed = hb.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
         let mode = hb.custom_mode;
-        let (changed, was_armed) = self.vehicle.heartbeat(mode, armed);
+        let (changed, was_armed) = self.vehicle.heartbeat(mode, armed, first);
         if changed {
             self.events.push_back(SessionEvent::ModeChanged {
                 custom_mode: mode,
@@ -526,11 +535,15 @@ impl Session {
 
     fn configure(&mut self, now_s: f64) {
         let interval_us = (1e6 / self.cfg.telemetry_rate_hz.max(0.1)) as f32;
-        for msg in [MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT] {
+        // ArduPilot streams nothing until asked, its estimator's health included.
+        let estimator = (self.vehicle.autopilot == Some(Autopilot::ArduPilot))
+            .then_some((estimator::ARDUPILOT_STREAM_ID, (1e6 / estimator::STREAM_RATE_HZ) as f32));
+        let streams = [(MSG_LOCAL_POSITION_NED, interval_us), (MSG_GLOBAL_POSITION_INT, interval_us)];
+        for (msg, us) in streams.into_iter().chain(estimator) {
             self.send_command(
                 now_s,
                 MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-                [msg as f32, interval_us, 0.0, 0.0, 0.0, 0.0, 0.0],
+                [msg as f32, us, 0.0, 0.0, 0.0, 0.0, 0.0],
                 CmdPurpose::Interval,
             );
         }
@@ -920,6 +933,7 @@ impl Session {
             origin_source: self.origin.source,
             last_statustext: v.last_statustext.clone(),
             operation: self.op.as_ref().map(|o| o.op),
+            estimate: self.vehicle.estimate,
             counters: self.counters,
         }
     }
@@ -1005,8 +1019,13 @@ pub(super) mod tests {
         s.handle_message(0.0, 1, &heartbeat(px4, mode, false));
         s.handle_message(0.0, 1, &gps_origin());
         s.handle_message(0.0, 1, &local(0.0, 0.0));
-        for cmd in [MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL] {
-            s.handle_message(0.0, 1, &ack(cmd, MavResult::MAV_RESULT_ACCEPTED));
+        // The two position streams, and ArduPilot's estimator report.
+        for _ in 0..if px4 { 2 } else { 3 } {
+            s.handle_message(
+                0.0,
+                1,
+                &ack(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, MavResult::MAV_RESULT_ACCEPTED),
+            );
         }
         s.handle_message(0.0, 1, &ack(MavCmd::MAV_CMD_REQUEST_MESSAGE, MavResult::MAV_RESULT_ACCEPTED));
         s

@@ -5,6 +5,7 @@ use crate::frame::{Geodetic, Vec3};
 
 use super::timer::first_time;
 use super::SessionConfig;
+use crate::link::estimator::EstimateReport;
 
 /// A LOCAL_POSITION_NED sample.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -56,6 +57,8 @@ pub(super) struct VehicleFacts {
     pub(super) global: Option<GlobalFix>,
     last_boot_ms: Option<u32>,
     pub(super) last_statustext: Option<String>,
+    /// The estimator's last health report (EKF_STATUS_REPORT / ESTIMATOR_STATUS).
+    pub(super) estimate: Option<EstimateReport>,
 }
 
 impl VehicleFacts {
@@ -71,6 +74,7 @@ impl VehicleFacts {
             flying: false,
             has_flown: false,
             ground_z: None,
+            estimate: None,
             local: None,
             global: None,
             last_boot_ms: None,
@@ -84,15 +88,18 @@ impl VehicleFacts {
         self.autopilot.unwrap_or(Autopilot::ArduPilot)
     }
 
-    /// Records a heartbeat's mode and armed flag; returns (changed, was armed).
-    pub(super) fn heartbeat(&mut self, custom_mode: u32, armed: bool) -> (bool, bool) {
+    /// Records a heartbeat's mode and armed flag (`first`: the first heard
+    /// from the vehicle); returns (changed, was armed).
+    pub(super) fn heartbeat(&mut self, custom_mode: u32, armed: bool, first: bool) -> (bool, bool) {
         let changed = self.custom_mode != Some(custom_mode) || self.armed != armed;
         let was_armed = self.armed;
         self.custom_mode = Some(custom_mode);
         self.armed = armed;
-        if armed && !was_armed && self.ground_z.is_none() {
+        if armed && !was_armed && !first && self.ground_z.is_none() {
             // Armed by someone else: the ground is where it is now (a launch
             // records it when it sends the arm command, before any climb).
+            // Not when first heard from armed: it may be flying (a restarted
+            // commander), and its height is then above its EKF origin.
             self.ground_z = self.local.map(|f| f.pos.z);
         }
         if !armed && was_armed {
@@ -169,13 +176,13 @@ mod tests {
         assert_eq!(v.height_m(), Some(2.5), "global only: relative altitude");
         v.local = Some(fix(-0.5, 0.0));
         assert_eq!(v.height_m(), Some(0.5), "before arming: above the EKF origin");
-        v.heartbeat(4, true);
+        v.heartbeat(4, true, false);
         assert_eq!(v.ground_z, Some(-0.5));
         v.local = Some(fix(-3.0, 1.0));
         assert_eq!(v.height_m(), Some(2.5));
         v.update_flying();
         assert!(v.flying && v.has_flown);
-        let (changed, was_armed) = v.heartbeat(4, false);
+        let (changed, was_armed) = v.heartbeat(4, false, false);
         assert!(changed && was_armed);
         assert!(!v.flying && v.has_flown && v.ground_z.is_none());
     }
