@@ -19,7 +19,7 @@
 //! repeatable counts: `SWARMCORE_TICK_PROFILE=10000,20 valgrind
 //! --tool=callgrind target/release/deps/tick-*` (then `callgrind_annotate`).
 
-use criterion::{black_box, criterion_group, criterion_main, BenchmarkId, Criterion};
+use criterion::{black_box, criterion_group, BenchmarkId, Criterion};
 use rand::{Rng, SeedableRng};
 use std::time::Duration;
 use swarmcore::frame::{Vec2, Vec3};
