@@ -345,7 +345,9 @@ fn full_lifecycle(px4: bool) {
     let mut sim = Sim::new(px4);
     sim.run_until(3.0, "discovery", |s| s.s.lifecycle() != Lifecycle::Waiting);
     sim.run_until(5.0, "ready", |s| s.s.lifecycle() == Lifecycle::Ready);
-    // Intervals were requested for LOCAL_POSITION_NED and GLOBAL_POSITION_INT at 10 Hz.
+    // Intervals were requested for LOCAL_POSITION_NED and GLOBAL_POSITION_INT
+    // at 10 Hz, and on ArduPilot for EKF_STATUS_REPORT at 2 Hz (PX4 streams
+    // its estimator's status without being asked, when it does).
     let intervals: Vec<(f32, f32)> = sim
         .v
         .received
@@ -357,7 +359,11 @@ fn full_lifecycle(px4: bool) {
             _ => None,
         })
         .collect();
-    assert_eq!(intervals, vec![(32.0, 100_000.0), (33.0, 100_000.0)]);
+    let mut want = vec![(32.0, 100_000.0), (33.0, 100_000.0)];
+    if !px4 {
+        want.push((193.0, 500_000.0));
+    }
+    assert_eq!(intervals, want);
     let off = sim.s.frame_map().expect("origin learned").offset();
     assert!((off - Vec3::new(30.0, 40.0, 0.0)).norm() < 0.01, "{off:?}");
 
