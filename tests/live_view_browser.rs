@@ -142,8 +142,26 @@ fn start_demo(
     (demo, url, lines)
 }
 
+/// chromedriver, and the Chromium it started: dropping it ends both, the
+/// browser found by its own profile folder (a driver killed while its
+/// browser is still closing would leave the browser running).
+struct Driver {
+    profile: PathBuf,
+    _proc: Proc,
+}
+impl Drop for Driver {
+    fn drop(&mut self) {
+        let _ = Command::new("pkill")
+            .arg("-f")
+            .arg(format!("--user-data-dir={}", self.profile.display()))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .status();
+    }
+}
+
 /// Starts chromedriver and a headless Chromium session on `url`.
-fn open_page(chromium: &Path, driver: &Path, profile: &Path, url: &str) -> (Proc, Browser) {
+fn open_page(chromium: &Path, driver: &Path, profile: &Path, url: &str) -> (Driver, Browser) {
     let port = free_port();
     let driver = Proc(
         Command::new(driver)
@@ -153,6 +171,7 @@ fn open_page(chromium: &Path, driver: &Path, profile: &Path, url: &str) -> (Proc
             .spawn()
             .expect("spawn chromedriver"),
     );
+    let driver = Driver { profile: profile.to_path_buf(), _proc: driver };
     let agent: ureq::Agent = ureq::Agent::config_builder()
         .timeout_global(Some(Duration::from_secs(30)))
         .http_status_as_error(false)
