@@ -274,6 +274,18 @@ async fn manual_start_waits_for_the_start_command() {
     assert!(rep.run.shutdown.iter().all(|(_, ok, _)| *ok));
 }
 
+/// The group's leader (the vehicle nearest the demo's target) and the
+/// other two.
+fn leader(st: &Status) -> (u8, Vec<u8>) {
+    let lead = st
+        .vehicles
+        .iter()
+        .min_by(|a, b| dist(st, a.sysid, [95.0, 97.0]).total_cmp(&dist(st, b.sysid, [95.0, 97.0])))
+        .map(|v| v.sysid)
+        .expect("vehicles");
+    (lead, [1, 2, 3].into_iter().filter(|id| *id != lead).collect())
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn preempted_vehicle_leaves_the_swarm_is_never_switched_back_and_stays_an_obstacle() {
     let dir = tempfile::tempdir().unwrap();
@@ -282,13 +294,7 @@ async fn preempted_vehicle_leaves_the_swarm_is_never_switched_back_and_stays_an_
     let st = wait_status(&r, 60, |s| s.mission.phase == "flying" && s.mission.t_s > 25.0).await;
     // The group's leader (nearest the target) is taken: it stops in LOITER
     // right in the way of the two behind it, which must go round it.
-    let lead = st
-        .vehicles
-        .iter()
-        .min_by(|a, b| dist(&st, a.sysid, [95.0, 97.0]).total_cmp(&dist(&st, b.sysid, [95.0, 97.0])))
-        .map(|v| v.sysid)
-        .expect("vehicles");
-    let others: Vec<u8> = [1, 2, 3].into_iter().filter(|id| *id != lead).collect();
+    let (lead, others) = leader(&st);
     let handles = r.fleet.handles().to_vec();
     let h = handles.iter().find(|h| h.sysid == lead).expect("the leader").clone();
     // The fleet's own positions (not the commander's), sampled every 50 ms
@@ -359,13 +365,7 @@ async fn gps_loss_takes_the_vehicle_out_and_the_others_keep_clear_and_arrive() {
     let r = demo::launch(&options(dir.path()), &tracker).await.expect("launch");
     let st = wait_status(&r, 60, |s| s.mission.phase == "flying" && s.mission.t_s > 25.0).await;
     // The leader (nearest the target) loses its GPS, in the others' way.
-    let lead = st
-        .vehicles
-        .iter()
-        .min_by(|a, b| dist(&st, a.sysid, [95.0, 97.0]).total_cmp(&dist(&st, b.sysid, [95.0, 97.0])))
-        .map(|v| v.sysid)
-        .expect("vehicles");
-    let others: Vec<u8> = [1, 2, 3].into_iter().filter(|id| *id != lead).collect();
+    let (lead, others) = leader(&st);
     let handles = r.fleet.handles().to_vec();
     let h = handles.iter().find(|h| h.sysid == lead).expect("the leader").clone();
     let frame = NedFrame::new(h.state().geodetic);
