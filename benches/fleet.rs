@@ -1,12 +1,19 @@
-//! One process holding 1000 built-in vehicles: the link's CPU time per second
-//! of flight at 10 Hz telemetry and 10 Hz setpoints per vehicle.
+//! The commander's link holding a fleet of built-in vehicles: its CPU time
+//! per second of flight at 10 Hz telemetry and 10 Hz setpoints per vehicle.
 //!
-//! The 1000 ArduPilot-like autopilots run as four `swarmcore sitl` child
-//! processes of 250 vehicles each (MAVLink addresses 255 systems a network,
-//! so the fleet is four networks: four udpin endpoints, four link `Fleet`s in
-//! this process). Only this process's CPU time is reported (from
-//! /proc/self/stat), so the built-in autopilots' own cost is not counted.
-//! Target: under 0.25 core. `cargo bench --bench fleet`.
+//! The ArduPilot-like autopilots run as `swarmcore sitl` child processes of
+//! 250 vehicles each (MAVLink addresses 255 systems a network, so the fleet
+//! is one network per child: one udpin endpoint and one link `Fleet` each,
+//! all in this process). What is counted is this process's CPU time, every
+//! thread (from /proc/self/stat): the link's receive and poll tasks plus this
+//! loop that builds one tick's setpoints; the children's CPU is printed
+//! beside it, not counted. Each run is one measuring window of the same
+//! flight (after a warm-up); the summary gives min / median / max over the
+//! runs, and /proc/loadavg before and after.
+//!
+//! `cargo bench --bench fleet` (1000 vehicles, 4 networks, 5 runs of 6 s);
+//! `cargo bench --bench fleet -- --vehicles 5000 --networks 20 --runs 5`.
+//! Targets: 1000 vehicles < 0.10 core on a quiet machine, < 0.15 at load 3.
 
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -15,19 +22,46 @@ use swarmcore::link::session::Target;
 use swarmcore::link::{EndpointConfig, Fleet, FleetConfig, Lifecycle};
 use tokio_util::sync::CancellationToken;
 
-const NETWORKS: usize = 4;
-const PER_NETWORK: u8 = 250;
+const PER_NETWORK: usize = 250;
 const RATE_HZ: f64 = 10.0;
-const MEASURE_S: f64 = 10.0;
 
-/// User + system CPU seconds of this process so far, every thread, never
-/// its children (Linux).
-fn cpu_s() -> f64 {
-    proc_cpu_s("self")
+/// The bench's settings, from its command line.
+struct Args {
+    vehicles: usize,
+    networks: usize,
+    runs: usize,
+    window_s: f64,
+    warmup_s: f64,
+}
+
+fn args() -> Args {
+    let mut a = Args { vehicles: 1000, networks: 0, runs: 5, window_s: 6.0, warmup_s: 3.0 };
+    let argv: Vec<String> = std::env::args().skip(1).collect();
+    let mut i = 0;
+    while i < argv.len() {
+        let val = argv.get(i + 1).and_then(|v| v.parse::<f64>().ok());
+        match (argv[i].as_str(), val) {
+            ("--vehicles", Some(v)) => a.vehicles = v as usize,
+            ("--networks", Some(v)) => a.networks = v as usize,
+            ("--runs", Some(v)) => a.runs = (v as usize).max(1),
+            ("--window-s", Some(v)) => a.window_s = v.max(1.0),
+            ("--warmup-s", Some(v)) => a.warmup_s = v.max(0.0),
+            _ => {
+                i += 1; // `--bench` from cargo, or anything else: ignored
+                continue;
+            }
+        }
+        i += 2;
+    }
+    if a.networks == 0 {
+        a.networks = a.vehicles.div_ceil(PER_NETWORK);
+    }
+    a.networks = a.networks.max(1);
+    a
 }
 
 /// User + system CPU seconds of process `pid` ("self" or a number) so far,
-/// from /proc/PID/stat (utime and stime; cutime and cstime are not added).
+/// every thread, from /proc/PID/stat (utime and stime; never its children's).
 fn proc_cpu_s(pid: &str) -> f64 {
     let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
     // Fields after the parenthesised command name: utime is the 14th field, stime the 15th.
@@ -35,6 +69,14 @@ fn proc_cpu_s(pid: &str) -> f64 {
     let f: Vec<&str> = rest.split_whitespace().collect();
     let ticks = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
     (ticks(11) + ticks(12)) / 100.0
+}
+
+/// The 1-minute load average.
+fn load1() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .and_then(|s| s.split_whitespace().next().map(str::to_string))
+        .unwrap_or_else(|| "?".into())
 }
 
 struct Children(Vec<Child>);
@@ -47,32 +89,62 @@ impl Drop for Children {
     }
 }
 
+/// Sends one tick's setpoints to one network: (sent, refused).
+fn send_tick(f: &Fleet, targets: &[(u8, Target)]) -> (u64, u64) {
+    let ok = f.send_setpoints(targets).iter().filter(|r| r.is_ok()).count() as u64;
+    (ok, targets.len() as u64 - ok)
+}
+
+/// One measuring window's figures.
+struct Window {
+    core: f64,
+    in_per_s: f64,
+    out_per_s: f64,
+    us_per_frame: f64,
+    autopilots_core: f64,
+}
+
+fn min_med_max(mut v: Vec<f64>) -> (f64, f64, f64) {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    let med = if n % 2 == 1 { v[n / 2] } else { (v[n / 2 - 1] + v[n / 2]) / 2.0 };
+    (v[0], med, v[n - 1])
+}
+
 #[tokio::main(flavor = "multi_thread", worker_threads = 2)]
 async fn main() {
+    let a = args();
     let token = CancellationToken::new();
-    let expected: Vec<u8> = (1..=PER_NETWORK).collect();
+    let per = a.vehicles.div_ceil(a.networks).clamp(1, PER_NETWORK);
+    let load_before = load1();
     let mut fleets = Vec::new();
-    for _ in 0..NETWORKS {
+    let mut children = Children(Vec::new());
+    let mut left = a.vehicles;
+    for _ in 0..a.networks {
+        let n = left.min(per);
+        left -= n;
+        if n == 0 {
+            break;
+        }
+        let expected: Vec<u8> = (1..=n as u8).collect();
         let mut cfg = FleetConfig::new(vec![
             EndpointConfig::parse("udpin:127.0.0.1:0", &expected).expect("endpoint spec")
         ]);
         cfg.session.telemetry_rate_hz = RATE_HZ;
-        fleets.push(Fleet::spawn(cfg, token.clone()).await.expect("link binds a loopback port"));
-    }
-    let mut children = Children(Vec::new());
-    for f in &fleets {
+        let f = Fleet::spawn(cfg, token.clone()).await.expect("link binds a loopback port");
         let gcs = f.local_addrs()[0];
         let child = Command::new(env!("CARGO_BIN_EXE_swarmcore"))
-            .args(["sitl", "--vehicles", &PER_NETWORK.to_string(), "--autopilot", "ardupilot"])
+            .args(["sitl", "--vehicles", &n.to_string(), "--autopilot", "ardupilot"])
             .args(["--base-port", "0", "--mode", "client", "--gcs", &gcs.to_string(), "--startup-s", "1"])
-            .args(["--duration-s", "120"])
+            .args(["--duration-s", "900"])
             .stdout(Stdio::null())
             .stderr(Stdio::null())
             .spawn()
             .expect("start swarmcore sitl");
         children.0.push(child);
+        fleets.push(f);
     }
-    let total = NETWORKS * PER_NETWORK as usize;
+    let total = a.vehicles;
     let ready = |fleets: &[Fleet]| {
         fleets
             .iter()
@@ -80,7 +152,7 @@ async fn main() {
             .filter(|v| v.lifecycle == Lifecycle::Ready && v.position_m.is_some())
             .count()
     };
-    let deadline = Instant::now() + Duration::from_secs(60);
+    let deadline = Instant::now() + Duration::from_secs(120);
     let mut heartbeat = Instant::now();
     while ready(&fleets) < total && Instant::now() < deadline {
         tokio::time::sleep(Duration::from_millis(200)).await;
@@ -90,58 +162,89 @@ async fn main() {
         }
     }
     let n_ready = ready(&fleets);
-    println!("fleet: {n_ready} of {total} vehicles ready (telemetry at {RATE_HZ} Hz)");
+    println!(
+        "fleet: {n_ready} of {total} vehicles ready in {} networks (telemetry at {RATE_HZ} Hz); load {load_before}",
+        fleets.len()
+    );
     // 10 Hz setpoints to every vehicle: hold where it is, in the mission frame.
     let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / RATE_HZ));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let totals = |fleets: &[Fleet]| {
-        fleets.iter().map(Fleet::counters).fold((0u64, 0u64, 0u64, 0u64), |a, c| {
-            (a.0 + c.datagrams_in, a.1 + c.frames_in, a.2 + c.frames_out, a.3 + c.dropped)
-        })
+        fleets
+            .iter()
+            .map(Fleet::counters)
+            .fold((0u64, 0u64, 0u64), |a, c| (a.0 + c.frames_in, a.1 + c.frames_out, a.2 + c.dropped))
     };
-    let before = totals(&fleets);
     let children_cpu_s = |c: &Children| c.0.iter().map(|ch| proc_cpu_s(&ch.id().to_string())).sum::<f64>();
-    let (t0, c0, k0) = (Instant::now(), cpu_s(), children_cpu_s(&children));
-    let mut sent = 0u64;
-    let mut refused = 0u64;
-    while t0.elapsed().as_secs_f64() < MEASURE_S {
-        tick.tick().await;
-        if heartbeat.elapsed() >= Duration::from_secs(1) {
-            heartbeat = Instant::now();
-            fleets.iter().for_each(Fleet::send_gcs_heartbeat);
-        }
-        for f in &fleets {
-            for v in f.vehicles() {
-                let Some(p) = v.position_m else { continue };
-                match f.send_setpoint(v.sysid, Target::Position(Vec3::new(p[0], p[1], p[2]))) {
-                    Ok(()) => sent += 1,
-                    Err(_) => refused += 1,
+    let mut targets: Vec<(u8, Target)> = Vec::with_capacity(PER_NETWORK);
+    let mut windows = Vec::new();
+    let (mut sent, mut refused) = (0u64, 0u64);
+    // Window 0 is the warm-up (not counted).
+    for w in 0..=a.runs {
+        let len_s = if w == 0 { a.warmup_s } else { a.window_s };
+        let before = totals(&fleets);
+        let (t0, c0, k0) = (Instant::now(), proc_cpu_s("self"), children_cpu_s(&children));
+        while t0.elapsed().as_secs_f64() < len_s {
+            tick.tick().await;
+            if heartbeat.elapsed() >= Duration::from_secs(1) {
+                heartbeat = Instant::now();
+                fleets.iter().for_each(Fleet::send_gcs_heartbeat);
+            }
+            for f in &fleets {
+                targets.clear();
+                for v in f.vehicles() {
+                    let Some(p) = v.position_m else { continue };
+                    targets.push((v.sysid, Target::Position(Vec3::new(p[0], p[1], p[2]))));
                 }
+                let (ok, no) = send_tick(f, &targets);
+                sent += ok;
+                refused += no;
             }
         }
+        let wall = t0.elapsed().as_secs_f64();
+        let cpu = proc_cpu_s("self") - c0;
+        let autopilots = children_cpu_s(&children) - k0;
+        let after = totals(&fleets);
+        let (fin, fout) = ((after.0 - before.0) as f64, (after.1 - before.1) as f64);
+        if w == 0 {
+            continue;
+        }
+        let win = Window {
+            core: cpu / wall,
+            in_per_s: fin / wall,
+            out_per_s: fout / wall,
+            us_per_frame: cpu * 1e6 / (fin + fout).max(1.0),
+            autopilots_core: autopilots / wall,
+        };
+        println!(
+            "fleet: run {w}: {wall:.1} s, link CPU {:.3} core; {:.0} frames/s in, {:.0} frames/s out, \
+             {} not sent; {:.2} us CPU per frame (in + out); autopilots {:.3} core (not counted)",
+            win.core,
+            win.in_per_s,
+            win.out_per_s,
+            after.2 - before.2,
+            win.us_per_frame,
+            win.autopilots_core
+        );
+        windows.push(win);
     }
-    let wall = t0.elapsed().as_secs_f64();
-    let cpu = cpu_s() - c0;
-    let autopilots_cpu = children_cpu_s(&children) - k0;
-    let after = totals(&fleets);
-    // What the link really did in the measured window: every frame in was
-    // parsed and handed to its session, every frame out built and sent.
-    let rate = |a: u64, b: u64| (a - b) as f64 / wall;
+    let load_after = load1();
+    let stat = |f: fn(&Window) -> f64| min_med_max(windows.iter().map(f).collect());
+    let show = |name: &str, (lo, med, hi): (f64, f64, f64), prec: usize| {
+        println!("fleet: {name}: min {lo:.prec$} / median {med:.prec$} / max {hi:.prec$}");
+    };
     println!(
-        "fleet: {n_ready} vehicles, {wall:.1} s: {:.0} setpoints/s ({refused} refused); \
-         {:.0} datagrams/s and {:.0} frames/s in, {:.0} frames/s out, {} not sent",
-        sent as f64 / wall,
-        rate(after.0, before.0),
-        rate(after.1, before.1),
-        rate(after.2, before.2),
-        after.3 - before.3,
+        "fleet: {n_ready} vehicles, {} networks, {} runs of {:.0} s; load {load_before} before, \
+         {load_after} after; {sent} setpoints sent, {refused} refused",
+        fleets.len(),
+        windows.len(),
+        a.window_s
     );
-    println!("fleet: link CPU {:.3} core-seconds per second of flight (target < 0.25)", cpu / wall);
-    println!(
-        "fleet: (not counted: the {} autopilot processes used {:.3} core)",
-        children.0.len(),
-        autopilots_cpu / wall
-    );
+    show("link CPU, core-seconds per second of flight", stat(|w| w.core), 3);
+    show("frames in per second", stat(|w| w.in_per_s), 0);
+    show("frames out per second", stat(|w| w.out_per_s), 0);
+    show("CPU per frame (in + out), us", stat(|w| w.us_per_frame), 2);
+    show("autopilot processes, core (not counted)", stat(|w| w.autopilots_core), 3);
     token.cancel();
     for f in &fleets {
         f.wait().await;

@@ -2,6 +2,7 @@
 //! tokio glue): a sans-I/O codec and per-vehicle session that take bytes and
 //! a time and return events and frames, and thin tokio socket tasks.
 //!
+//! - [`batch`]: many datagrams per system call (recvmmsg via quinn-udp, sendmmsg).
 //! - [`codec`]: datagram -> checked frames, message -> MAVLink 2 frame, signing.
 //! - [`tlog`]: the tlog writer and reader.
 //! - [`estimator`]: the vehicle's own reports on its position estimate.
@@ -13,6 +14,7 @@
 //! - [`net`]: [`Fleet`], a self-driving handle over that transport and the sessions
 //!   (its own receive tasks and wall-clock poll timer).
 
+pub mod batch;
 pub mod codec;
 pub mod estimator;
 pub mod tlog;

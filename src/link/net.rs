@@ -7,10 +7,13 @@
 //! handle's methods are synchronous and cheap to call from the control loop.
 //!
 //! Cost per datagram does not grow with the fleet: a receive task drains its
-//! socket (up to 64 datagrams per wake-up) into one reused buffer,
-//! takes the lock once for the batch, and then sends and collects events for
-//! only the sessions the batch touched; a setpoint touches only its own
-//! session. Only the poll timer visits every session.
+//! socket (every datagram waiting, up to [`RECV_DRAIN_MAX`], by `recvmmsg`,
+//! after letting them gather for [`RECV_GATHER`]) into one reused buffer,
+//! takes the lock once for the batch, and then sends (one `sendmmsg` per
+//! socket) and collects events for only the sessions the batch touched; a
+//! setpoint touches only its own session, and [`Fleet::send_setpoints`]
+//! sends a tick's setpoints as one batch per socket. Only the poll timer
+//! visits every session.
 
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::net::SocketAddr;
@@ -24,11 +27,14 @@ use tokio::sync::broadcast;
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
+use super::batch::BatchReceiver;
 use super::codec::MavMessage;
 use super::session::{gcs_heartbeat, CommandId, Session, SessionConfig, SessionEvent, Target, VehicleState};
 use super::tlog::TlogWriter;
 pub use super::udp::{EndpointConfig, EndpointSpec, LinkError};
-use super::udp::{Transport, TransportConfig, TransportCounters, TransportEvent};
+use super::udp::{
+    Transport, TransportConfig, TransportCounters, TransportEvent, RECV_DRAIN_MAX, RECV_GATHER,
+};
 use crate::frame::{Geodetic, NedFrame};
 
 /// The fleet's link settings.
@@ -179,7 +185,13 @@ impl Fleet {
     }
 
     async fn recv_loop(self, idx: usize, socket: Arc<UdpSocket>) {
-        let mut buf = vec![0u8; 65_536];
+        let mut rx = match BatchReceiver::new(&socket) {
+            Ok(r) => r,
+            Err(e) => {
+                tracing::error!(error = %e, endpoint = idx, "cannot set up the udp receiver");
+                return;
+            }
+        };
         let mut batch = Batch::default();
         let mut touched = Vec::new();
         loop {
@@ -193,28 +205,27 @@ impl Fleet {
                 continue;
             }
             // Drain what the socket holds (bounded, so a flood cannot starve
-            // the other tasks), then hand the batch over under one lock.
+            // the other tasks) in few recvmmsg calls, then hand the batch
+            // over under one lock.
             batch.clear();
-            let mut failed = false;
-            while batch.len() < MAX_BATCH {
-                match socket.try_recv_from(&mut buf) {
-                    Ok((n, addr)) => batch.push(&buf[..n], addr),
-                    Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break,
-                    Err(e) => {
-                        // ICMP port unreachable on a udpout peer that is not up yet, etc.
-                        tracing::debug!(error = %e, "udp recv error");
-                        failed = true;
-                        break;
-                    }
+            let failed = match rx.drain(&socket, RECV_DRAIN_MAX, &mut |d, from| batch.push(d, from)) {
+                Ok(_) => false,
+                Err(e) => {
+                    // ICMP port unreachable on a udpout peer that is not up yet, etc.
+                    tracing::debug!(error = %e, "udp recv error");
+                    true
                 }
-            }
+            };
             if batch.len() > 0 {
                 let now = self.now_s();
                 let evs = self.lock().on_datagrams(idx, &batch, now, &mut touched);
                 self.emit(evs);
             }
-            if failed {
-                tokio::time::sleep(Duration::from_millis(10)).await;
+            let pause = if failed { Duration::from_millis(10) } else { RECV_GATHER };
+            // Let the next datagrams gather: one wake-up then takes them all.
+            tokio::select! {
+                _ = self.token.cancelled() => break,
+                _ = tokio::time::sleep(pause) => {}
             }
         }
     }
@@ -250,6 +261,7 @@ impl Fleet {
                 transport.flush_session(*s, sess);
                 wake = [wake, sess.poll_timeout()].into_iter().flatten().reduce(f64::min);
             }
+            transport.flush_sends();
             let evs = st.collect_events();
             if now - last_flush >= 1.0 {
                 last_flush = now;
@@ -318,6 +330,7 @@ impl Fleet {
         let sess = sessions.get_mut(&sysid).ok_or(LinkError::UnknownVehicle(sysid))?;
         let r = f(sess, now);
         transport.flush_session(sysid, sess);
+        transport.flush_sends();
         // Only this session was touched: collect its events alone.
         let evs = st.collect_events_of(&[sysid]);
         drop(st);
@@ -330,6 +343,32 @@ impl Fleet {
         self.with_session(sysid, |s, now| {
             s.send_setpoint(now, target).map_err(|source| LinkError::Setpoint { sysid, source })
         })
+    }
+
+    /// Streams one tick's mission-frame setpoints, one per vehicle, under one
+    /// lock: they leave as one batch per socket (`sendmmsg`). One result per
+    /// entry, in order, as [`Fleet::send_setpoint`] would give it.
+    pub fn send_setpoints(&self, targets: &[(u8, Target)]) -> Vec<Result<(), LinkError>> {
+        let now = self.now_s();
+        let mut st = self.lock();
+        let State { transport, sessions, .. } = &mut *st;
+        let mut results = Vec::with_capacity(targets.len());
+        let mut touched = Vec::with_capacity(targets.len());
+        for &(sysid, target) in targets {
+            let Some(sess) = sessions.get_mut(&sysid) else {
+                results.push(Err(LinkError::UnknownVehicle(sysid)));
+                continue;
+            };
+            let r = sess.send_setpoint(now, target).map_err(|source| LinkError::Setpoint { sysid, source });
+            transport.flush_session(sysid, sess);
+            touched.push(sysid);
+            results.push(r);
+        }
+        transport.flush_sends();
+        let evs = st.collect_events_of(&touched);
+        drop(st);
+        self.emit(evs);
+        results
     }
 
     /// Sends our GCS HEARTBEAT once to every vehicle (the control loop calls
@@ -347,6 +386,7 @@ impl Fleet {
             sess.send_gcs_heartbeat(now);
             transport.flush_session(*s, sess);
         }
+        transport.flush_sends();
         // udpout endpoints: we send first, even before any vehicle answered.
         let bytes =
             super::codec::encode_v2(cfg.session.gcs_sysid, cfg.session.gcs_compid, 0, &gcs_heartbeat());
@@ -425,9 +465,6 @@ fn new_session(cfg: &FleetConfig, mission: Option<NedFrame>, sysid: u8, now: f64
     }
     Session::new(sc, now)
 }
-
-/// Most datagrams one receive wake-up drains before it hands them over.
-const MAX_BATCH: usize = 64;
 
 /// Datagrams drained from one socket in one wake-up: their bytes back to
 /// back in one reused buffer (no allocation per datagram once warm).
@@ -528,6 +565,8 @@ impl State {
             }
         }
         self.settle(touched, &mut events);
+        // What the batch made the sessions answer leaves in one go.
+        self.transport.flush_sends();
         events
     }
 

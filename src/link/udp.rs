@@ -19,6 +19,7 @@ use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
+use super::batch::{BatchReceiver, SendQueue};
 use super::codec::{DecodeCounters, Decoder, Frame, MavMessage};
 use super::forward::{ForwardStatus, Forwarder, GcsTarget};
 use super::session::{OperationError, Session, SetpointError};
@@ -26,6 +27,16 @@ use super::tlog::{TlogError, TlogWriter};
 
 /// Number of MAVLink system ids (the size of the per-sysid tables).
 const SYSIDS: usize = 256;
+
+/// Most datagrams one receive wake-up takes before it yields (a flood
+/// cannot starve the other tasks; the rest wait for the next wake-up).
+pub const RECV_DRAIN_MAX: usize = 256;
+
+/// How long a receive task lets datagrams gather after it drained its
+/// socket: then one wake-up and a few `recvmmsg` calls take all that came,
+/// instead of one wake-up and one call per datagram. Far below a 10 Hz
+/// stream's period, and below the tick of any loop that reads them.
+pub const RECV_GATHER: Duration = Duration::from_millis(2);
 
 /// Component id of a ground station (MAV_COMP_ID_MISSIONPLANNER): its frames
 /// never move a vehicle's reply address.
@@ -230,6 +241,8 @@ struct Endpoint {
     /// sysid -> (address, last heard).
     /// Indexed by sysid (a table, not a hash map: it is read per frame).
     peers: Vec<Option<(SocketAddr, f64)>>,
+    /// Frames waiting for [`Transport::flush_sends`] (one `sendmmsg`).
+    queue: SendQueue,
 }
 
 /// The open endpoints, the reply table and the tlog.
@@ -299,6 +312,7 @@ impl Transport {
                 expected: ep.expected_sysids.iter().copied().collect(),
                 decoder: Decoder::new(),
                 peers: vec![None; SYSIDS],
+                queue: SendQueue::default(),
             });
         }
         let mut owner = vec![None; SYSIDS];
@@ -353,22 +367,37 @@ impl Transport {
             let tx = tx.clone();
             let cancel = cancel.clone();
             tracker.spawn(async move {
-                let mut buf = vec![0u8; 65_536];
+                let mut rx = match BatchReceiver::new(&socket) {
+                    Ok(r) => r,
+                    Err(e) => {
+                        tracing::error!(error = %e, endpoint = idx, "cannot set up the udp receiver");
+                        return;
+                    }
+                };
                 loop {
                     let r = tokio::select! {
                         _ = cancel.cancelled() => break,
-                        r = socket.recv_from(&mut buf) => r,
+                        r = socket.readable() => r,
                     };
-                    match r {
-                        Ok((n, from)) => {
+                    // Every datagram waiting, in few system calls (recvmmsg).
+                    let r = r.and_then(|()| {
+                        rx.drain(&socket, RECV_DRAIN_MAX, &mut |d, from| {
                             // A full inbox drops (counted by the session as missing telemetry).
-                            let _ = tx.try_send((idx, from, buf[..n].to_vec()));
-                        }
-                        Err(e) => {
-                            // ICMP errors on unconnected sockets: keep listening.
-                            tracing::debug!(error = %e, "udp receive error");
-                            tokio::time::sleep(Duration::from_millis(5)).await;
-                        }
+                            let _ = tx.try_send((idx, from, d.to_vec()));
+                        })
+                    });
+                    if let Err(e) = r {
+                        // ICMP errors on unconnected sockets: keep listening.
+                        tracing::debug!(error = %e, "udp receive error");
+                        tokio::time::sleep(Duration::from_millis(5)).await;
+                        continue;
+                    }
+                    // Let datagrams gather for a moment: the next wake-up
+                    // takes them all at once (the caller reads the inbox at
+                    // its tick rate anyway).
+                    tokio::select! {
+                        _ = cancel.cancelled() => break,
+                        _ = tokio::time::sleep(RECV_GATHER) => {}
                     }
                 }
             });
@@ -616,37 +645,56 @@ impl Transport {
             .collect()
     }
 
-    /// Sends one frame from endpoint `idx` to `addr` (non-blocking), logging it.
+    /// Sends one frame from endpoint `idx` to `addr` now (non-blocking),
+    /// logging it, after whatever that endpoint already had queued.
     pub fn send_to(&mut self, idx: usize, addr: SocketAddr, bytes: &[u8]) {
-        let Some(ep) = self.endpoints.get(idx) else {
-            self.counters.dropped += 1;
-            return;
-        };
-        match ep.socket.try_send_to(bytes, addr) {
-            Ok(_) => {
-                self.counters.frames_out += 1;
-                if let Some(t) = &mut self.tlog {
-                    if let Err(e) = t.write_frame(unix_us(), bytes) {
-                        tracing::warn!(error = %e, "tlog write failed");
-                    }
-                }
-            }
-            Err(e) => {
-                self.counters.dropped += 1;
-                tracing::debug!(error = %e, %addr, "udp send failed");
-            }
+        self.queue_to(idx, addr, bytes);
+        self.flush_sends();
+    }
+
+    /// Queues one frame from endpoint `idx` to `addr` for the next
+    /// [`Transport::flush_sends`].
+    pub fn queue_to(&mut self, idx: usize, addr: SocketAddr, bytes: &[u8]) {
+        match self.endpoints.get_mut(idx) {
+            Some(ep) => ep.queue.push(bytes, addr),
+            None => self.counters.dropped += 1,
         }
     }
 
-    /// Sends every frame one session has queued to its vehicle.
+    /// Sends every queued frame, endpoint by endpoint, each endpoint's in
+    /// one batch (`sendmmsg`), in queue order; counts and logs each frame as
+    /// a single send would (a frame that fails is dropped, the next tried).
+    pub fn flush_sends(&mut self) {
+        let Self { endpoints, counters, tlog, .. } = self;
+        for ep in endpoints.iter_mut().filter(|e| !e.queue.is_empty()) {
+            ep.queue.flush(&ep.socket, &mut |bytes, addr, r| match r {
+                Ok(()) => {
+                    counters.frames_out += 1;
+                    if let Some(t) = tlog.as_mut() {
+                        if let Err(e) = t.write_frame(unix_us(), bytes) {
+                            tracing::warn!(error = %e, "tlog write failed");
+                        }
+                    }
+                }
+                Err(e) => {
+                    counters.dropped += 1;
+                    tracing::debug!(error = %e, %addr, "udp send failed");
+                }
+            });
+        }
+    }
+
+    /// Queues every frame one session has for its vehicle; they leave with
+    /// the next [`Transport::flush_sends`] (so one tick's frames to many
+    /// vehicles leave in one batch).
     pub fn flush_session(&mut self, sysid: u8, session: &mut Session) {
         // Frame by frame: no list allocated per flush (this runs per setpoint).
         let Some(first) = session.poll_transmit() else { return };
         match self.route(sysid) {
             Some((idx, addr)) => {
-                self.send_to(idx, addr, &first);
+                self.queue_to(idx, addr, &first);
                 while let Some(f) = session.poll_transmit() {
-                    self.send_to(idx, addr, &f);
+                    self.queue_to(idx, addr, &f);
                 }
             }
             None => {
@@ -658,12 +706,13 @@ impl Transport {
         }
     }
 
-    /// Sends every frame the sessions have queued (and forgets which
-    /// sessions were touched: every one has been visited).
+    /// Sends every frame the sessions have queued, one batch per endpoint
+    /// (and forgets which sessions were touched: every one has been visited).
     pub fn transmit(&mut self, sessions: &mut BTreeMap<u8, Session>) {
         for (sysid, s) in sessions.iter_mut() {
             self.flush_session(*sysid, s);
         }
+        self.flush_sends();
         self.touched.clear();
         self.touched_mask = [0; 4];
     }
@@ -770,6 +819,7 @@ mod tests {
             let sess = sessions.get_mut(s).expect("session");
             t.flush_session(*s, sess);
         }
+        t.flush_sends();
         for (s, sess) in sessions.iter_mut() {
             assert_eq!(sess.poll_transmit(), None, "sysid {s} still has a frame queued");
         }
