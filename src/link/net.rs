@@ -208,18 +208,23 @@ impl Fleet {
             // the other tasks) in few recvmmsg calls, then hand the batch
             // over under one lock.
             batch.clear();
-            let failed = match rx.drain(&socket, RECV_DRAIN_MAX, &mut |d, from| batch.push(d, from)) {
-                Ok(_) => false,
+            let (failed, full) = match rx.drain(&socket, RECV_DRAIN_MAX, &mut |d, from| batch.push(d, from)) {
+                Ok(n) => (false, n >= RECV_DRAIN_MAX),
                 Err(e) => {
                     // ICMP port unreachable on a udpout peer that is not up yet, etc.
                     tracing::debug!(error = %e, "udp recv error");
-                    true
+                    (true, false)
                 }
             };
             if batch.len() > 0 {
                 let now = self.now_s();
                 let evs = self.lock().on_datagrams(idx, &batch, now, &mut touched);
                 self.emit(evs);
+            }
+            if full {
+                // More is waiting (a flood): no pause, only let others run.
+                tokio::task::yield_now().await;
+                continue;
             }
             let pause = if failed { Duration::from_millis(10) } else { RECV_GATHER };
             // Let the next datagrams gather: one wake-up then takes them all.

@@ -386,10 +386,18 @@ impl Transport {
                             let _ = tx.try_send((idx, from, d.to_vec()));
                         })
                     });
-                    if let Err(e) = r {
-                        // ICMP errors on unconnected sockets: keep listening.
-                        tracing::debug!(error = %e, "udp receive error");
-                        tokio::time::sleep(Duration::from_millis(5)).await;
+                    let n = match r {
+                        Ok(n) => n,
+                        Err(e) => {
+                            // ICMP errors on unconnected sockets: keep listening.
+                            tracing::debug!(error = %e, "udp receive error");
+                            tokio::time::sleep(Duration::from_millis(5)).await;
+                            continue;
+                        }
+                    };
+                    if n >= RECV_DRAIN_MAX {
+                        // More is waiting (a flood): no pause, only let others run.
+                        tokio::task::yield_now().await;
                         continue;
                     }
                     // Let datagrams gather for a moment: the next wake-up
