@@ -8,7 +8,8 @@ per-frame work on the same frames as `cargo bench --bench link`.
 - build: a SET_POSITION_TARGET_LOCAL_NED (position only, the type mask the
   link sends) made and serialized with `pack`, as our setpoint encoder does.
 
-Prints microseconds per frame, min / median / max over --runs runs of
+Prints microseconds of CPU time (process_time: what a loaded machine's
+other work does not add) per frame, min / median / max over --runs runs of
 --n frames each. Run it with the harness venv's python (the pinned
 pymavlink of sitl/harness/requirements.txt, bootstrapped by
 `cargo test --release --test harness` under target/harness-venv):
@@ -49,12 +50,12 @@ def frames():
 
 def time_parse(datagram, n):
     rx = link(255)
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     got = 0
     for _ in range(n):
         msgs = rx.parse_buffer(datagram)
         got += len(msgs or ())
-    dt = time.perf_counter() - t0
+    dt = time.process_time() - t0
     if got != n:
         raise SystemExit(f"parsed {got} of {n} frames")
     return dt * 1e6 / n
@@ -63,7 +64,7 @@ def time_parse(datagram, n):
 def time_build(n):
     gcs = link(255)
     gcs.srcComponent = 190
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     size = 0
     for i in range(n):
         x = 1.0 + i * 1e-3
@@ -72,7 +73,7 @@ def time_build(n):
             x, 2.0, -10.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
         )
         size += len(msg.pack(gcs))
-    dt = time.perf_counter() - t0
+    dt = time.process_time() - t0
     if size == 0:
         raise SystemExit("nothing built")
     return dt * 1e6 / n
