@@ -117,6 +117,82 @@ fn a_session_that_requires_signing_ignores_unsigned_vehicles() {
     }
 }
 
+/// `setup_on_vehicle`: the session takes the vehicle's unsigned frames
+/// until one comes signed with our key, sends SETUP_SIGNING (our key, its
+/// sysid and compid, a timestamp of now) at the first heartbeat and again
+/// every 2 s while none does, and from the first signed frame on refuses
+/// unsigned ones (require_signed). Five unanswered attempts give up.
+#[test]
+fn a_session_sets_its_key_on_the_vehicle_then_refuses_unsigned_frames() {
+    use swarmcore::link::session::{SessionEvent, SigningSetup};
+    let key = SigningKey::from_passphrase("field key");
+    let base = now_unix_us();
+    let setups = |out: &[Vec<u8>]| -> Vec<SETUP_SIGNING_DATA> {
+        let mut dec = Decoder::new();
+        out.iter()
+            .flat_map(|d| dec.decode(d))
+            .filter_map(|f| match f.message {
+                MavMessage::SETUP_SIGNING(d) => Some(d),
+                _ => None,
+            })
+            .collect()
+    };
+    let events = |s: &mut Session| std::iter::from_fn(|| s.poll_event()).collect::<Vec<_>>();
+    let new_session = || {
+        let mut cfg = SessionConfig::new(1);
+        cfg.signing = Some(required(&key));
+        cfg.setup_signing_on_vehicle = true;
+        cfg.unix_us_at_start = base;
+        Session::new(cfg, 0.0)
+    };
+
+    let mut s = new_session();
+    assert_eq!(s.signing_setup(), SigningSetup::Waiting);
+    s.handle_datagram(0.1, &encode_v2(1, 1, 0, &heartbeat()));
+    s.poll(0.1);
+    assert_eq!(s.lifecycle(), Lifecycle::Discovered, "unsigned heartbeat taken before the setup");
+    let sent = setups(&s.drain_transmit());
+    assert_eq!(sent.len(), 1);
+    assert_eq!((sent[0].target_system, sent[0].target_component), (1, 1));
+    assert_eq!(sent[0].secret_key, key.0);
+    let ts_now = signing_timestamp(base + 100_000);
+    assert!(sent[0].initial_timestamp.abs_diff(ts_now) < 100, "timestamp of now");
+    assert!(events(&mut s).contains(&SessionEvent::SigningSetupSent { attempt: 1 }));
+    // No signed frame yet: again after 2 s, not before.
+    s.poll(2.0);
+    assert!(setups(&s.drain_transmit()).is_empty());
+    assert_eq!(s.poll_timeout().map(|t| t <= 2.1), Some(true));
+    s.poll(2.1);
+    assert_eq!(setups(&s.drain_transmit()).len(), 1);
+    // The vehicle signs with our key: confirmed, unsigned refused from now on.
+    s.handle_datagram(2.5, &signed(&key, 1)[0]);
+    assert_eq!(s.signing_setup(), SigningSetup::Confirmed);
+    assert!(events(&mut s).contains(&SessionEvent::SigningConfirmed { attempts: 2 }));
+    let before = s.counters();
+    s.handle_datagram(2.6, &encode_v2(1, 1, 1, &heartbeat()));
+    assert_eq!(s.counters().signing_rejected, before.signing_rejected + 1);
+    assert_eq!(s.counters().frames_in, before.frames_in);
+    s.poll(10.0);
+    assert!(setups(&s.drain_transmit()).is_empty(), "no SETUP_SIGNING once confirmed");
+
+    // A vehicle that never signs: five attempts, then unsigned frames refused.
+    let mut s = new_session();
+    s.handle_datagram(0.1, &encode_v2(1, 1, 0, &heartbeat()));
+    let mut n = setups(&s.drain_transmit()).len();
+    for i in 1..=8 {
+        let t = 0.1 + 2.0 * i as f64 + 0.01;
+        s.handle_datagram(t, &encode_v2(1, 1, i as u8, &heartbeat()));
+        s.poll(t);
+        n += setups(&s.drain_transmit()).len();
+    }
+    assert_eq!(n, 5);
+    assert_eq!(s.signing_setup(), SigningSetup::Failed);
+    assert!(events(&mut s).contains(&SessionEvent::SigningSetupFailed { attempts: 5 }));
+    let before = s.counters().signing_rejected;
+    s.handle_datagram(20.0, &encode_v2(1, 1, 9, &heartbeat()));
+    assert_eq!(s.counters().signing_rejected, before + 1);
+}
+
 fn valid_frames() -> Vec<Vec<u8>> {
     let msgs = [
         heartbeat(),

@@ -330,11 +330,15 @@ pub enum MissionEventKind {
     Landed,
     /// A STATUSTEXT of severity warning or worse from the vehicle.
     Statustext,
+    /// Our signing key sent to a vehicle, or its frames now signed with it.
+    Signing,
+    /// A vehicle never signed with our key after every SETUP_SIGNING.
+    SigningFailed,
 }
 
 impl MissionEventKind {
     /// Every kind, in declaration order.
-    pub const ALL: [MissionEventKind; 34] = [
+    pub const ALL: [MissionEventKind; 36] = [
         MissionEventKind::Phase,
         MissionEventKind::Discovered,
         MissionEventKind::Waiting,
@@ -369,6 +373,8 @@ impl MissionEventKind {
         MissionEventKind::DescendFailed,
         MissionEventKind::Landed,
         MissionEventKind::Statustext,
+        MissionEventKind::Signing,
+        MissionEventKind::SigningFailed,
     ];
 
     /// How much it matters to the operator watching the flight: the one
@@ -392,7 +398,8 @@ impl MissionEventKind {
             | K::Fresh
             | K::Land
             | K::Rtl
-            | K::Landed => Importance::Progress,
+            | K::Landed
+            | K::Signing => Importance::Progress,
             K::Recovered | K::Arrived | K::HoldConfirmed => Importance::Notable,
             K::Aborted
             | K::PreflightRefused
@@ -407,7 +414,8 @@ impl MissionEventKind {
             | K::Breach
             | K::CommandRefused
             | K::HoldFailed
-            | K::DescendFailed => Importance::Alarm,
+            | K::DescendFailed
+            | K::SigningFailed => Importance::Alarm,
         }
     }
 
@@ -448,6 +456,8 @@ impl MissionEventKind {
             MissionEventKind::DescendFailed => "descend_failed",
             MissionEventKind::Landed => "landed",
             MissionEventKind::Statustext => "statustext",
+            MissionEventKind::Signing => "signing",
+            MissionEventKind::SigningFailed => "signing_failed",
         }
     }
 }

@@ -167,9 +167,15 @@ pub struct SigningSection {
     /// A file with 32 raw bytes or 64 hex digits (relative to the config).
     #[serde(default)]
     pub key_file: Option<PathBuf>,
-    /// Drop unsigned frames from the vehicles.
+    /// Drop unsigned frames from the vehicles (the issue's
+    /// "require_signing"; see docs/CONFIG.md).
     #[serde(default)]
     pub require_signed: bool,
+    /// Set the key on each vehicle (SETUP_SIGNING at its first heartbeat,
+    /// until its frames come signed with it). Off by default: the message
+    /// carries the key in clear, so only over a link nobody else hears.
+    #[serde(default)]
+    pub setup_on_vehicle: bool,
 }
 
 /// The `[api]` table.

@@ -232,6 +232,10 @@ struct Vehicle {
     dead_reckon_s: f64,
     /// Why the pre-flight check refused it (with `Role::Refused`).
     refused: Option<String>,
+    /// `[signing] setup_on_vehicle`: `Some(false)` once SETUP_SIGNING went
+    /// out, `Some(true)` once its frames came signed with our key. A
+    /// vehicle with `Some(false)` is not armed.
+    signing_confirmed: Option<bool>,
     /// A launch reported done below its altitude was announced once.
     climb_wait_reported: bool,
     /// When its last launch was requested, mission seconds.
@@ -406,6 +410,13 @@ fn preflight(
     origin_configured: bool,
     envelope: &SafetyEnvelope,
 ) -> Result<(), String> {
+    if v.signing_confirmed == Some(false) {
+        // It would fly unsigned, and ArduPilot takes no key once armed.
+        return Err(format!(
+            "sysid {}: not armed: SETUP_SIGNING went out but its frames never came signed with our key",
+            v.sysid
+        ));
+    }
     let max_m = envelope.config().max_origin_distance_m;
     let o = frame.origin();
     let first = if origin_configured { "" } else { ", the first vehicle's EKF origin" };
@@ -592,6 +603,7 @@ impl Mission {
                         expected_autopilot: v.autopilot.clone(),
                         dead_reckon_s: dead_reckon_s(v.autopilot.as_deref(), cfg.safety.stale_telemetry_s),
                         refused: None,
+                        signing_confirmed: None,
                         climb_wait_reported: false,
                         launch_s: 0.0,
                         launched: false,
@@ -893,6 +905,44 @@ impl Mission {
             },
             SessionEvent::StatusText { severity, text } if severity <= 4 => {
                 out.events.push(ev(now_s, K::Statustext, Some(sysid), text));
+            }
+            SessionEvent::SigningSetupSent { attempt } => {
+                v.signing_confirmed = Some(false);
+                out.events.push(ev(
+                    now_s,
+                    K::Signing,
+                    Some(sysid),
+                    format!("SETUP_SIGNING sent to sysid {sysid} (attempt {attempt}; the key in clear)"),
+                ));
+                out.record_events.push(Event::Other {
+                    name: "signing_setup".into(),
+                    data: serde_json::json!({"uav": sysid, "state": "sent", "attempt": attempt}),
+                });
+            }
+            SessionEvent::SigningConfirmed { attempts } => {
+                v.signing_confirmed = Some(true);
+                out.events.push(ev(
+                    now_s,
+                    K::Signing,
+                    Some(sysid),
+                    format!("sysid {sysid} signs its frames with our key ({attempts} SETUP_SIGNING sent)"),
+                ));
+                out.record_events.push(Event::Other {
+                    name: "signing_setup".into(),
+                    data: serde_json::json!({"uav": sysid, "state": "confirmed", "attempts": attempts}),
+                });
+            }
+            SessionEvent::SigningSetupFailed { attempts } => {
+                out.events.push(ev(
+                    now_s,
+                    K::SigningFailed,
+                    Some(sysid),
+                    format!("sysid {sysid} never signed with our key after {attempts} SETUP_SIGNING"),
+                ));
+                out.record_events.push(Event::Other {
+                    name: "signing_setup".into(),
+                    data: serde_json::json!({"uav": sysid, "state": "failed", "attempts": attempts}),
+                });
             }
             SessionEvent::Lifecycle { to: Lifecycle::Landed, .. } => {
                 if matches!(v.role, Role::Descending { .. }) {

@@ -207,6 +207,7 @@ fn session_configs(
     signing: &Option<SigningConfig>,
     unix_us: u64,
 ) -> BTreeMap<u8, Session> {
+    let setup_on_vehicle = cfg.signing.as_ref().is_some_and(|s| s.setup_on_vehicle);
     cfg.vehicles
         .iter()
         .map(|v| {
@@ -217,6 +218,7 @@ fn session_configs(
             sc.takeoff_timeout_s = cfg.mission.takeoff_timeout_s;
             sc.mission_origin = cfg.mission.origin.map(|o| o.geodetic());
             sc.signing = signing.clone();
+            sc.setup_signing_on_vehicle = setup_on_vehicle && signing.is_some();
             sc.unix_us_at_start = unix_us;
             sc.auto_rejoin = false;
             (v.sysid, Session::new(sc, 0.0))
@@ -474,6 +476,7 @@ impl Loop {
                 tracing::warn!(sysid, "{detail}");
             }
         }
+        self.report_signing(now_s);
         let summary = match self.recorder.take() {
             Some(rec) => match rec.finish(&self.world) {
                 Ok(s) => Some(s),
@@ -493,6 +496,48 @@ impl Loop {
             overruns,
             out_dir: self.opts.out_dir.clone(),
             duration_s: now_s,
+        }
+    }
+
+    /// With signing, each vehicle's account at the end (log and
+    /// `events.jsonl`): frames that verified with our key, frames the
+    /// signing policy refused, and where the key setup stands.
+    fn report_signing(&mut self, now_s: f64) {
+        let mut record = Vec::new();
+        for (&sysid, s) in &self.sessions {
+            if s.config().signing.is_none() {
+                continue;
+            }
+            let c = s.counters();
+            let setup = s.signing_setup();
+            tracing::info!(
+                sysid,
+                kind = "signing",
+                signed_valid = c.signed_valid,
+                signing_rejected = c.signing_rejected,
+                frames_in = c.frames_in,
+                setup = ?setup,
+                "signing: {} frames verified with our key, {} refused",
+                c.signed_valid,
+                c.signing_rejected
+            );
+            record.push(crate::report::Event::Other {
+                name: "signing_counters".into(),
+                data: serde_json::json!({
+                    "uav": sysid,
+                    "signed_valid": c.signed_valid,
+                    "signing_rejected": c.signing_rejected,
+                    "frames_in": c.frames_in,
+                    "setup": setup,
+                }),
+            });
+        }
+        if let Some(rec) = self.recorder.as_mut() {
+            for r in record {
+                if let Err(e) = rec.record_event(now_s, r) {
+                    tracing::warn!(error = %e, "event log write failed");
+                }
+            }
         }
     }
 

@@ -223,6 +223,15 @@ impl Decoder {
         Self { signing: Some(signing), ..Self::default() }
     }
 
+    /// Turns the refusal of unsigned frames on or off (a no-op without a
+    /// key): a session setting the key on its vehicle takes the vehicle's
+    /// unsigned frames until they come signed, then refuses them.
+    pub fn set_require_signed(&mut self, require: bool) {
+        if let Some(s) = &mut self.signing {
+            s.require_signed = require;
+        }
+    }
+
     /// Parses every frame in `datagram`. Malformed bytes are counted and
     /// skipped; parsing resynchronises on the next start marker.
     pub fn decode(&mut self, datagram: &[u8]) -> Vec<Frame> {

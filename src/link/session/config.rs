@@ -59,6 +59,10 @@ pub struct SessionConfig {
     pub signing: Option<SigningConfig>,
     /// UNIX time (us) at `now_s = 0`, for signing timestamps only.
     pub unix_us_at_start: u64,
+    /// Send our key to the vehicle (SETUP_SIGNING, the key in clear) at
+    /// its first heartbeat, until its frames come signed with it; needs
+    /// `signing`.
+    pub setup_signing_on_vehicle: bool,
 }
 
 impl SessionConfig {
@@ -88,6 +92,7 @@ impl SessionConfig {
             auto_rejoin: false,
             signing: None,
             unix_us_at_start: 0,
+            setup_signing_on_vehicle: false,
         }
     }
 }

@@ -24,6 +24,7 @@ mod launch;
 mod lifecycle;
 mod origin;
 mod setpoint;
+mod signing;
 mod timer;
 mod vehicle;
 
@@ -31,11 +32,11 @@ use std::collections::VecDeque;
 
 use mavlink::dialects::ardupilotmega::{
     MavAutopilot, MavCmd, MavModeFlag, MavType, COMMAND_LONG_DATA, GLOBAL_POSITION_INT_DATA,
-    GPS_GLOBAL_ORIGIN_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA,
+    GPS_GLOBAL_ORIGIN_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA, SETUP_SIGNING_DATA,
 };
 use mavlink::MessageData;
 
-use super::codec::{Decoder, Encoder, Frame, MavMessage};
+use super::codec::{signing_timestamp, Decoder, Encoder, Frame, MavMessage, SignatureStatus};
 use super::estimator::{self, EstimateReport};
 use crate::autopilot::Autopilot;
 use crate::frame::{FrameMap, Geodetic, NedFrame, Vec3};
@@ -49,6 +50,7 @@ pub use setpoint::{
     build_setpoint_local, gcs_heartbeat, LocalTarget, SetpointError, Target, TYPE_MASK_POSITION,
     TYPE_MASK_POSITION_VELOCITY, TYPE_MASK_VELOCITY,
 };
+pub use signing::SigningSetup;
 
 use commands::{Acked, CmdPurpose, CommandQueue, Due, Pending};
 use launch::{LaunchStream, OpState};
@@ -131,6 +133,23 @@ pub enum SessionEvent {
     },
     /// The vehicle's boot time went backwards: it rebooted.
     Rebooted,
+    /// SETUP_SIGNING (our key) sent to the vehicle (`[signing] setup_on_vehicle`).
+    SigningSetupSent {
+        /// Attempts so far (1 = the first).
+        attempt: u32,
+    },
+    /// The vehicle's frames come signed with our key: the setup took.
+    SigningConfirmed {
+        /// SETUP_SIGNING attempts it took.
+        attempts: u32,
+    },
+    /// Every SETUP_SIGNING went unanswered: the vehicle does not sign with
+    /// our key, and its unsigned frames are refused from now on when
+    /// signing is required.
+    SigningSetupFailed {
+        /// Attempts sent.
+        attempts: u32,
+    },
 }
 
 /// Everything the session counts.
@@ -151,6 +170,12 @@ pub struct SessionCounters {
     pub dropped: u64,
     /// Command retries sent.
     pub command_retries: u64,
+    /// Frames from this vehicle's address refused by the signing policy
+    /// (bad signature, replay, or unsigned while signing is required);
+    /// also counted in `dropped`.
+    pub signing_rejected: u64,
+    /// Frames from this vehicle that verified with our key.
+    pub signed_valid: u64,
 }
 
 /// A snapshot of one vehicle, for the controller and the API.
@@ -232,6 +257,8 @@ pub struct Session {
     lifecycle: Lifecycle,
     /// The time of the last step (poll or frame).
     last_now_s: f64,
+    /// Setting our key on the vehicle, when asked to.
+    signing_setup: SigningSetup,
 }
 
 use origin::OriginState;
@@ -241,10 +268,19 @@ impl Session {
     pub fn new(cfg: SessionConfig, _now_s: f64) -> Self {
         let mut encoder = Encoder::new(cfg.gcs_sysid, cfg.gcs_compid);
         encoder.set_signing(cfg.signing.clone());
-        let decoder = match &cfg.signing {
+        let signing_setup = match &cfg.signing {
+            Some(_) if cfg.setup_signing_on_vehicle => SigningSetup::Waiting,
+            _ => SigningSetup::Off,
+        };
+        let mut decoder = match &cfg.signing {
             Some(s) => Decoder::with_signing(s.clone()),
             None => Decoder::new(),
         };
+        if signing_setup.pending() {
+            // The vehicle cannot sign before it has our key: its unsigned
+            // frames are taken until its first frame signed with it.
+            decoder.set_require_signed(false);
+        }
         Self {
             encoder,
             decoder,
@@ -267,6 +303,7 @@ impl Session {
             pending_configure: false,
             lifecycle: Lifecycle::Waiting,
             last_now_s: 0.0,
+            signing_setup,
             cfg,
         }
     }
@@ -323,8 +360,10 @@ impl Session {
         self.counters.bad_crc += after.bad_crc - before.bad_crc;
         self.counters.unparseable +=
             (after.unparseable - before.unparseable) + (after.unknown_message - before.unknown_message);
-        self.counters.dropped += (after.bad_signature - before.bad_signature)
+        let rejected = (after.bad_signature - before.bad_signature)
             + (after.unsigned_rejected - before.unsigned_rejected);
+        self.counters.dropped += rejected;
+        self.counters.signing_rejected += rejected;
         for f in &frames {
             self.handle_frame(now_s, f);
         }
@@ -337,8 +376,10 @@ impl Session {
         let before = self.decoder.counters;
         let frames = self.decoder.decode(datagram);
         let after = self.decoder.counters;
-        self.counters.dropped += (after.bad_signature - before.bad_signature)
+        let rejected = (after.bad_signature - before.bad_signature)
             + (after.unsigned_rejected - before.unsigned_rejected);
+        self.counters.dropped += rejected;
+        self.counters.signing_rejected += rejected;
         frames
     }
 
@@ -348,6 +389,10 @@ impl Session {
         if frame.sysid != self.cfg.sysid {
             self.counters.unknown_sender += 1;
             return;
+        }
+        if frame.signature == SignatureStatus::Valid {
+            self.counters.signed_valid += 1;
+            self.signing_confirmed();
         }
         self.handle_message(now_s, frame.compid, &frame.message);
     }
@@ -445,6 +490,11 @@ impl Session {
             });
             self.vehicle.autopilot = Some(ap);
             self.events.push_back(SessionEvent::Discovered { autopilot: ap });
+            // The key first: it must be on the vehicle before anything
+            // needs the vehicle's trust (and ArduPilot refuses it armed).
+            if self.signing_setup == SigningSetup::Waiting {
+                self.send_setup_signing(now_s, 1);
+            }
             self.configure(now_s);
         }
         if self.lost {
@@ -756,6 +806,7 @@ impl Session {
                 });
             }
         }
+        self.poll_signing_setup(now_s);
         self.poll_commands(now_s);
         if self.px4_launch_streaming() && self.stream.due(now_s, self.cfg.px4_stream_rate_hz) {
             self.stream_launch_setpoint(now_s);
@@ -791,7 +842,74 @@ impl Session {
             self.op_timeout(),
             stream,
             stale,
+            self.signing_setup.due_at(),
         ])
+    }
+
+    // ----- signing setup -----
+
+    /// Where setting our key on the vehicle stands.
+    pub fn signing_setup(&self) -> SigningSetup {
+        self.signing_setup
+    }
+
+    /// SETUP_SIGNING with our key and a timestamp of now (10 us units since
+    /// 2015-01-01): the vehicle's replay window starts there.
+    fn send_setup_signing(&mut self, now_s: f64, attempt: u32) {
+        let Some(signing) = &self.cfg.signing else { return };
+        let unix_us = self.cfg.unix_us_at_start + (now_s.max(0.0) * 1e6) as u64;
+        let msg = MavMessage::SETUP_SIGNING(SETUP_SIGNING_DATA {
+            initial_timestamp: signing_timestamp(unix_us),
+            target_system: self.cfg.sysid,
+            target_component: self.vehicle.compid,
+            secret_key: signing.key.0,
+        });
+        self.queue(now_s, &msg);
+        self.signing_setup = SigningSetup::Sent { attempts: attempt, last_s: now_s };
+        tracing::info!(sysid = self.cfg.sysid, attempt, "signing: SETUP_SIGNING sent (our key, in clear)");
+        self.events.push_back(SessionEvent::SigningSetupSent { attempt });
+    }
+
+    fn poll_signing_setup(&mut self, now_s: f64) {
+        if !self.signing_setup.due(now_s) || self.lost {
+            return;
+        }
+        let SigningSetup::Sent { attempts, .. } = self.signing_setup else { return };
+        if attempts < signing::SETUP_ATTEMPTS {
+            self.send_setup_signing(now_s, attempts + 1);
+            return;
+        }
+        self.signing_setup = SigningSetup::Failed;
+        let require = self.cfg.signing.as_ref().is_some_and(|s| s.require_signed);
+        self.decoder.set_require_signed(require);
+        tracing::warn!(
+            sysid = self.cfg.sysid,
+            attempts,
+            require_signed = require,
+            "signing: the vehicle never signed with our key after SETUP_SIGNING"
+        );
+        self.events.push_back(SessionEvent::SigningSetupFailed { attempts });
+    }
+
+    /// A frame from the vehicle verified with our key: a pending setup took,
+    /// and from now on the configured policy holds (unsigned refused when
+    /// required).
+    fn signing_confirmed(&mut self) {
+        let attempts = match self.signing_setup {
+            SigningSetup::Sent { attempts, .. } => attempts,
+            SigningSetup::Waiting | SigningSetup::Failed => 0,
+            SigningSetup::Off | SigningSetup::Confirmed => return,
+        };
+        self.signing_setup = SigningSetup::Confirmed;
+        let require = self.cfg.signing.as_ref().is_some_and(|s| s.require_signed);
+        self.decoder.set_require_signed(require);
+        tracing::info!(
+            sysid = self.cfg.sysid,
+            attempts,
+            require_signed = require,
+            "signing: the vehicle signs with our key"
+        );
+        self.events.push_back(SessionEvent::SigningConfirmed { attempts });
     }
 
     // ----- setpoints and heartbeat -----
