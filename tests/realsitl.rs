@@ -9,7 +9,13 @@
 //! vehicles in the air alone and names them uncontrolled until the
 //! operator's `join` takes them where they are), and one ArduCopter's GPS
 //! switched off in flight (its EKF failsafe lands it; the commander takes
-//! it out from its EKF_STATUS_REPORT).
+//! it out from its EKF_STATUS_REPORT), and the mission flown with MAVLink 2
+//! signing: the commander sets its key on two fresh ArduCopters (SETUP_SIGNING
+//! on SERIAL0) and flies them signed; a pymavlink probe on each copter's
+//! SERIAL2 (a channel that enforces signing: ArduPilot takes anything on
+//! channel 0) finds the vehicle's frames signed with the key, its unsigned
+//! and wrongly signed PARAM_SET / COMMAND_LONG ignored, the keyed ones
+//! obeyed; the key is in each instance's eeprom.bin.
 //!
 //! Why: the built-in autopilots share our assumptions; these are the real
 //! flight stacks' arming, mode, frame and failsafe behaviour. Each flight is
@@ -53,6 +59,7 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
+use swarmcore::link::codec::SigningKey;
 
 /// The mission frame origin and instance 0's home (ArduPilot's CMAC).
 const ORIGIN: Home = Home { lat: -35.363261, lon: 149.165230, alt: 584.0 };
@@ -120,6 +127,14 @@ const ESTIMATE_LOST_LIMIT_S: f64 = 30.0;
 /// PX4's AUTO.LOITER: main mode AUTO (4) in bits 16-23, sub mode LOITER (3)
 /// in bits 24-31.
 const PX4_AUTO_LOITER: u32 = (3 << 24) | (4 << 16);
+/// The signed flight's passphrase (the key is its SHA-256) and the
+/// intruder's.
+const SIGNING_PASSPHRASE: &str = "swarmcore realsitl field key";
+const WRONG_PASSPHRASE: &str = "not the field key";
+/// The signing probe starts this long after the group formed (in flight).
+const PROBE_AFTER_FORMED: Duration = Duration::from_secs(2);
+/// Wall-time bound of one probe run.
+const PROBE_LIMIT: Duration = Duration::from_secs(60);
 
 fn say(line: &str) {
     // The raw stderr handle, which libtest does not capture.
@@ -152,6 +167,9 @@ struct Plan {
     /// This ArduCopter's GPS is switched off (PARAM_SET on its truth
     /// channel) after the group formed.
     gps_loss: Option<usize>,
+    /// Fly signed (`[signing]` with `setup_on_vehicle`, `require_signed`),
+    /// and probe each ArduCopter's SERIAL2 in flight (ArduCopter only).
+    signing: bool,
 }
 
 struct Vehicle {
@@ -315,6 +333,7 @@ fn start_fleet(
     specs: &[Spec],
     ap_params: &[(&str, f64)],
     px4_params: &[(&str, f64)],
+    truth_key: Option<&SigningKey>,
 ) -> Option<(tempfile::TempDir, Vec<Vehicle>)> {
     // The builds this flight needs, or the skip notice.
     let need_ap = specs.iter().any(|s| s.stack == Stack::ArduCopter);
@@ -353,7 +372,11 @@ fn start_fleet(
             (Stack::ArduCopter, Some(b), _) => {
                 let p = start_arducopter_with(b, spec.instance, sysid, home, port, ap_params)
                     .expect("start arducopter");
-                (p, Truth::ardupilot_serial1(spec.instance, sysid))
+                let truth = match truth_key {
+                    Some(k) => Truth::ardupilot_serial1_signed(spec.instance, sysid, k.clone()),
+                    None => Truth::ardupilot_serial1(spec.instance, sysid),
+                };
+                (p, truth)
             }
             (Stack::Px4, _, Some(b)) => {
                 let sock = truth_socket().expect("truth socket");
@@ -371,9 +394,29 @@ fn start_fleet(
 fn fly(test: &str, specs: &[Spec], plan: Plan) {
     let kill = plan.kill;
     let wall = Instant::now();
-    let Some((work, mut vehicles)) = start_fleet(test, specs, plan.ap_params, &[]) else { return };
+    let key = plan.signing.then(|| SigningKey::from_passphrase(SIGNING_PASSPHRASE));
+    let Some((work, mut vehicles)) = start_fleet(test, specs, plan.ap_params, &[], key.as_ref()) else {
+        return;
+    };
+    // The probe's Python, made (or found) while the copters boot.
+    let probe_python = if plan.signing {
+        match common::python::bootstrap_venv(
+            &common::python::manifest_dir().join("sitl/harness/requirements.txt"),
+        ) {
+            Ok(p) => Some(p),
+            Err(e) => panic!("{test}: the pymavlink venv for the signing probe: {e}"),
+        }
+    } else {
+        None
+    };
     let config = work.path().join("mission.toml");
-    std::fs::write(&config, mission_toml(test, &vehicles)).expect("write mission");
+    let mut toml = mission_toml(test, &vehicles);
+    if plan.signing {
+        toml.push_str(&format!(
+            "\n[signing]\npassphrase = \"{SIGNING_PASSPHRASE}\"\nrequire_signed = true\nsetup_on_vehicle = true\n"
+        ));
+    }
+    std::fs::write(&config, toml).expect("write mission");
     let run_dir = work.path().join("run");
     let (mut commander, lines, out_thread) = spawn_commander(&config, &run_dir).expect("commander");
 
@@ -397,6 +440,8 @@ fn fly(test: &str, specs: &[Spec], plan: Plan) {
     let mut closest_fixes: Option<(Fix, Fix, Instant)> = None;
     let mut samples = 0u64;
     let mut exit = None;
+    // The signing probes, one thread each (bounded by PROBE_LIMIT).
+    let mut probes: Vec<(u8, std::thread::JoinHandle<Result<String, String>>)> = Vec::new();
     // Bounded: FLIGHT_LIMIT of wall time, 10 Hz.
     while wall.elapsed() < FLIGHT_LIMIT {
         while let Ok(l) = lines.try_recv() {
@@ -445,6 +490,13 @@ fn fly(test: &str, specs: &[Spec], plan: Plan) {
                         closest = Some((d, *ia, *ib, wall.elapsed().as_secs_f64()));
                         closest_fixes = Some((fa, fb, now));
                     }
+                }
+            }
+        }
+        if let (Some(py), Some(t), true) = (&probe_python, formed_at, probes.is_empty()) {
+            if now.duration_since(t) >= PROBE_AFTER_FORMED {
+                for v in vehicles.iter().filter(|v| v.spec.stack == Stack::ArduCopter) {
+                    probes.push((v.sysid, spawn_probe(py, v.spec.instance, v.sysid)));
                 }
             }
         }
@@ -757,6 +809,16 @@ fn fly(test: &str, specs: &[Spec], plan: Plan) {
 
     // The commander's own account: the run folder.
     let events = std::fs::read_to_string(run_dir.join("events.jsonl")).unwrap_or_default();
+    if plan.signing {
+        if probes.is_empty() {
+            m.failures.push("the signing probes never ran (no group formed?)".into());
+        }
+        let results: Vec<(u8, Result<String, String>)> = probes
+            .into_iter()
+            .map(|(sysid, h)| (sysid, h.join().unwrap_or_else(|_| Err("probe thread panicked".into()))))
+            .collect();
+        check_signing(&mut m, &vehicles, &results, &events, key.as_ref());
+    }
     let lost_in_log: Vec<u64> = events
         .lines()
         .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
@@ -1024,7 +1086,7 @@ fn arducopter_three_one_loses_gps_the_others_arrive() {
 /// must name the sysids.
 fn commander_dies(test: &str, specs: &[Spec]) {
     let wall = Instant::now();
-    let Some((work, vehicles)) = start_fleet(test, specs, AP_FAILSAFE, PX4_FAILSAFE) else { return };
+    let Some((work, vehicles)) = start_fleet(test, specs, AP_FAILSAFE, PX4_FAILSAFE, None) else { return };
     let config = work.path().join("mission.toml");
     std::fs::write(&config, mission_toml(test, &vehicles)).expect("write mission");
     let (mut commander, lines, out_thread) =
@@ -1341,4 +1403,161 @@ fn commander_killed_each_vehicle_fails_safe_and_a_restart_leaves_them_alone() {
         "commander_killed_each_vehicle_fails_safe_and_a_restart_leaves_them_alone",
         &[a(23), p(20), a(24), p(21)],
     );
+}
+
+/// Runs sitl/harness/signing_probe.py against ArduCopter `instance`'s
+/// SERIAL2 (TCP 5763 + 10 * instance) on a thread; its JSON line, or why not.
+fn spawn_probe(python: &Path, instance: u8, sysid: u8) -> std::thread::JoinHandle<Result<String, String>> {
+    let mut cmd = Command::new(python);
+    cmd.arg(common::python::manifest_dir().join("sitl/harness/signing_probe.py"))
+        .arg("--connect")
+        .arg(format!("tcp:127.0.0.1:{}", 5763 + 10 * u32::from(instance)))
+        .args(["--sysid", &sysid.to_string()])
+        .args(["--passphrase", SIGNING_PASSPHRASE, "--wrong-passphrase", WRONG_PASSPHRASE])
+        .args(["--max-s", &PROBE_LIMIT.as_secs().to_string()]);
+    std::thread::spawn(move || {
+        let r = common::python::run_bounded(cmd, PROBE_LIMIT + Duration::from_secs(5))?;
+        let line = r.output.lines().rev().find(|l| l.starts_with('{')).map(str::to_string);
+        match (r.ok, line) {
+            (true, Some(l)) => Ok(l),
+            (_, l) => Err(format!(
+                "probe exit {:?} (timed out: {}): {}",
+                r.code,
+                r.timed_out,
+                l.unwrap_or_else(|| common::python::tail(&r.output, 10))
+            )),
+        }
+    })
+}
+
+/// The signed flight, judged by the vehicles (the probe on SERIAL2, the
+/// truth channel on SERIAL1, the key in their eeprom) and by the run folder.
+fn check_signing(
+    m: &mut Measured,
+    vehicles: &[Vehicle],
+    probes: &[(u8, Result<String, String>)],
+    events: &str,
+    key: Option<&SigningKey>,
+) {
+    let records: Vec<serde_json::Value> =
+        events.lines().filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok()).collect();
+    for v in vehicles.iter().filter(|v| v.spec.stack == Stack::ArduCopter) {
+        let id = v.sysid;
+        // SERIAL1: unsigned before the commander's setup (a fresh folder, no
+        // key), signed after, never unsigned again.
+        let seen = v.truth.seen();
+        m.check(
+            seen.unsigned_before_signed > 0 && seen.signed > 0 && seen.unsigned_after_signed == 0,
+            format!(
+                "#{id} truth (SERIAL1): {} unsigned frames before the first signed one, {} signed, {} unsigned after",
+                seen.unsigned_before_signed, seen.signed, seen.unsigned_after_signed
+            ),
+        );
+        // The key where ArduPilot keeps it (StorageKeys, eeprom.bin in SITL).
+        let eeprom = std::fs::read(v.proc.dir().join("eeprom.bin")).unwrap_or_default();
+        let stored = key.is_some_and(|k| eeprom.windows(32).any(|w| w == k.0));
+        m.check(stored, format!("#{id} key stored in its eeprom.bin ({} bytes)", eeprom.len()));
+        // SERIAL2: the probe.
+        match probes.iter().find(|(s, _)| *s == id) {
+            Some((_, Ok(line))) => check_probe(m, id, line),
+            Some((_, Err(e))) => m.failures.push(format!("#{id} signing probe: {e}")),
+            None => m.failures.push(format!("#{id}: no signing probe ran")),
+        }
+        // The run folder: the setup confirmed for this sysid, no signed
+        // frame of it refused.
+        let confirmed = records.iter().any(|r| {
+            r["name"] == "signing_setup"
+                && r["data"]["uav"] == u64::from(id)
+                && r["data"]["state"] == "confirmed"
+        });
+        m.check(confirmed, format!("#{id} events.jsonl: signing_setup confirmed"));
+        match records.iter().find(|r| r["name"] == "signing_counters" && r["data"]["uav"] == u64::from(id)) {
+            Some(r) => {
+                let d = &r["data"];
+                m.check(
+                    d["signing_rejected"] == 0 && d["signed_valid"].as_u64().is_some_and(|n| n > 0),
+                    format!(
+                        "#{id} commander: {} frames verified with the key, {} refused by the signing policy",
+                        d["signed_valid"], d["signing_rejected"]
+                    ),
+                );
+            }
+            None => m.failures.push(format!("#{id}: no signing_counters in events.jsonl")),
+        }
+    }
+}
+
+/// One probe's JSON (see sitl/harness/signing_probe.py).
+fn check_probe(m: &mut Measured, id: u8, line: &str) {
+    let Ok(p) = serde_json::from_str::<serde_json::Value>(line) else {
+        m.failures.push(format!("#{id} probe: not JSON: {line}"));
+        return;
+    };
+    let f = &p["frames"];
+    m.check(
+        f["good_signature"].as_u64().is_some_and(|n| n > 0) && f["bad_signature"] == 0 && f["unsigned"] == 0,
+        format!(
+            "#{id} SERIAL2: {} frames signed with the key, {} with another, {} unsigned",
+            f["good_signature"], f["bad_signature"], f["unsigned"]
+        ),
+    );
+    let v0 = p["v0"].as_f64();
+    for who in ["unsigned", "wrong_key"] {
+        let r = &p[who];
+        let ignored = r["acks"].as_array().is_some_and(|a| a.is_empty())
+            && r["param_value_with_new_value"] == false
+            && r["autopilot_version"] == false
+            && r["param_after"].as_f64() == v0
+            && v0.is_some()
+            && r["mode_after"] == r["mode_before"]
+            && r["mode_before"] == AP_GUIDED;
+        m.check(
+            ignored,
+            format!(
+                "#{id} SERIAL2 {who}: PARAM_SET {} {:?} -> {:?} read back, REQUEST_MESSAGE and DO_SET_MODE LOITER acks {}, mode {} -> {} (ignored)",
+                p["param"], v0, r["param_after"].as_f64(), r["acks"], r["mode_before"], r["mode_after"]
+            ),
+        );
+    }
+    let r = &p["right_key"];
+    m.check(
+        r["param_value_with_new_value"] == true
+            && r["param_after"].as_f64() == p["other"].as_f64()
+            && r["ack"] == 0
+            && r["restored"] == true,
+        format!(
+            "#{id} SERIAL2 keyed (control): PARAM_SET answered {}, read back {:?}, REQUEST_MESSAGE ack {}, restored {}",
+            r["param_value_with_new_value"], r["param_after"].as_f64(), r["ack"], r["restored"]
+        ),
+    );
+}
+
+// The signed flights use instances 30-34.
+
+/// The mission signed: `[signing] setup_on_vehicle` sets the key on two
+/// fresh ArduCopters from the commander (SETUP_SIGNING on SERIAL0 at the
+/// first heartbeat), `require_signed` drops their unsigned frames once
+/// they sign; in flight a pymavlink probe on each copter's SERIAL2 finds
+/// its frames signed with the key, an unsigned and a wrongly signed
+/// PARAM_SET, REQUEST_MESSAGE and DO_SET_MODE ignored, the keyed PARAM_SET
+/// and REQUEST_MESSAGE obeyed (the control); both arrive.
+#[test]
+fn arducopter_two_signed_the_vehicles_refuse_unsigned_and_wrong_key_frames() {
+    let s = |i| Spec { stack: Stack::ArduCopter, instance: i };
+    fly(
+        "arducopter_two_signed_the_vehicles_refuse_unsigned_and_wrong_key_frames",
+        &[s(30), s(31)],
+        Plan { signing: true, ..Plan::default() },
+    );
+}
+
+/// The same mission and fleet unsigned, for the figures beside the signed
+/// one (arrival time, closest pair). Not in CI (about 100 s of wall time
+/// for a comparison): `cargo test --release --test realsitl -- --ignored
+/// arducopter_two_unsigned`.
+#[test]
+#[ignore = "a comparison flight for the README; run by hand"]
+fn arducopter_two_unsigned_the_same_mission() {
+    let s = |i| Spec { stack: Stack::ArduCopter, instance: i };
+    fly("arducopter_two_unsigned_the_same_mission", &[s(32), s(33)], Plan::default());
 }

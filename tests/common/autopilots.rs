@@ -20,7 +20,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
-use swarmcore::link::codec::{encode_v2, Decoder};
+use swarmcore::link::codec::{Decoder, Encoder, SignatureStatus, SigningConfig, SigningKey};
 
 /// Mean Earth radius used by the tests' own flat-earth conversion, metres.
 /// (Deliberately not the library's frame code: the truth must not share the
@@ -495,6 +495,14 @@ pub struct Seen {
     pub tilt: Vec<(Instant, f64)>,
     /// Frames from the vehicle so far.
     pub frames: u64,
+    /// Of those, frames carrying a MAVLink 2 signature (not checked here:
+    /// the signing probe checks them with pymavlink).
+    pub signed: u64,
+    /// Unsigned frames before the first signed one (a fresh instance has
+    /// no key yet) and after it (once keyed, ArduPilot signs everything).
+    pub unsigned_before_signed: u64,
+    /// See `unsigned_before_signed`.
+    pub unsigned_after_signed: u64,
 }
 
 impl Seen {
@@ -511,7 +519,13 @@ pub struct Truth {
     thread: Option<JoinHandle<()>>,
     /// The way back to the vehicle, once the channel is up.
     writer: Arc<Mutex<Option<Writer>>>,
+    /// Frames of the truth channel's own identity (signed when it has a key).
+    encoder: Arc<Mutex<Encoder>>,
     sysid: u8,
+}
+
+fn unix_us() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_micros() as u64)
 }
 
 /// The sending half of a truth channel.
@@ -539,25 +553,35 @@ impl Truth {
     /// port only (ArduPilot's stream rates are per port), again every 3 s
     /// until it comes.
     pub fn ardupilot_serial1(instance: u8, sysid: u8) -> Truth {
-        Self::spawn(Chan::Tcp(5762 + 10 * u16::from(instance), None), sysid)
+        Self::spawn(Chan::Tcp(5762 + 10 * u16::from(instance), None), sysid, None)
+    }
+
+    /// [`Truth::ardupilot_serial1`] signing what it sends with `key`: once
+    /// the vehicle stores a key, SERIAL1 (channel 1) refuses unsigned
+    /// frames, our stream requests included.
+    pub fn ardupilot_serial1_signed(instance: u8, sysid: u8, key: SigningKey) -> Truth {
+        Self::spawn(Chan::Tcp(5762 + 10 * u16::from(instance), None), sysid, Some(key))
     }
 
     /// A UDP socket PX4's GCS link sends to (see [`start_px4`]).
     pub fn udp(socket: UdpSocket, sysid: u8) -> Truth {
-        Self::spawn(Chan::Udp(socket), sysid)
+        Self::spawn(Chan::Udp(socket), sysid, None)
     }
 
-    fn spawn(mut chan: Chan, sysid: u8) -> Truth {
+    fn spawn(mut chan: Chan, sysid: u8, key: Option<SigningKey>) -> Truth {
         let seen = Arc::new(Mutex::new(Seen::default()));
         let stop = Arc::new(AtomicBool::new(false));
         let writer: Arc<Mutex<Option<Writer>>> = Arc::new(Mutex::new(None));
-        let (s2, st2, w2) = (seen.clone(), stop.clone(), writer.clone());
+        let mut enc = Encoder::new(TRUTH_SYSID, TRUTH_COMPID);
+        // Link id 1: a stream of its own beside the commander's (link 0).
+        enc.set_signing(key.map(|k| SigningConfig { link_id: 1, ..SigningConfig::new(k) }));
+        let encoder = Arc::new(Mutex::new(enc));
+        let (s2, st2, w2, e2) = (seen.clone(), stop.clone(), writer.clone(), encoder.clone());
         let thread = std::thread::spawn(move || {
             let start = Instant::now();
             let mut dec = Decoder::new();
             let mut buf = vec![0u8; 65536];
             let mut last_ask: Option<Instant> = None;
-            let mut seq = 0u8;
             while !st2.load(Ordering::Relaxed) && start.elapsed() < TRUTH_MAX {
                 let n = match &mut chan {
                     Chan::Udp(s) => match s.recv_from(&mut buf) {
@@ -604,9 +628,11 @@ impl Truth {
                                     target_component: 1,
                                     ..Default::default()
                                 });
-                                seq = seq.wrapping_add(1);
                                 // A sysid of its own (not the commander's 255).
-                                let _ = s.write_all(&encode_v2(TRUTH_SYSID, TRUTH_COMPID, seq, &ask));
+                                let frame = e2.lock().map(|mut e| e.encode(&ask, unix_us()));
+                                if let Ok(frame) = frame {
+                                    let _ = s.write_all(&frame);
+                                }
                             }
                         }
                         match s.read(&mut buf) {
@@ -640,6 +666,15 @@ impl Truth {
                         continue;
                     }
                     g.frames += 1;
+                    if f.signature == SignatureStatus::Unsigned {
+                        if g.signed == 0 {
+                            g.unsigned_before_signed += 1;
+                        } else {
+                            g.unsigned_after_signed += 1;
+                        }
+                    } else {
+                        g.signed += 1;
+                    }
                     match f.message {
                         MavMessage::HEARTBEAT(h) => {
                             let b = Beat {
@@ -678,7 +713,7 @@ impl Truth {
                 }
             }
         });
-        Truth { seen, stop, thread: Some(thread), writer, sysid }
+        Truth { seen, stop, thread: Some(thread), writer, encoder, sysid }
     }
 
     /// What the channel has seen so far.
@@ -689,8 +724,8 @@ impl Truth {
     /// Sends `msg` to the vehicle on this channel, as a second ground
     /// station (sysid 253); an error until the channel is up.
     pub fn send(&self, msg: &MavMessage) -> Result<(), String> {
-        static SEQ: std::sync::atomic::AtomicU8 = std::sync::atomic::AtomicU8::new(0);
-        let frame = encode_v2(TRUTH_SYSID, TRUTH_COMPID, SEQ.fetch_add(1, Ordering::Relaxed), msg);
+        let frame =
+            self.encoder.lock().map_err(|_| "truth encoder poisoned".to_string())?.encode(msg, unix_us());
         let mut w = self.writer.lock().map_err(|_| "truth writer poisoned".to_string())?;
         match w.as_mut() {
             Some(Writer::Tcp(s)) => s.write_all(&frame).map_err(|e| format!("truth tcp: {e}")),
