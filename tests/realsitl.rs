@@ -818,6 +818,10 @@ fn fly(test: &str, specs: &[Spec], plan: Plan) {
             .map(|(sysid, h)| (sysid, h.join().unwrap_or_else(|_| Err("probe thread panicked".into()))))
             .collect();
         check_signing(&mut m, &vehicles, &results, &events, key.as_ref());
+        // The run folder tells the story without giving the key away.
+        let tlog = std::fs::read(run_dir.join("mission.tlog")).unwrap_or_default();
+        let leaked = key.as_ref().is_some_and(|k| tlog.windows(32).any(|w| w == k.0));
+        m.check(!tlog.is_empty() && !leaked, format!("mission.tlog ({} bytes) without the key", tlog.len()));
     }
     let lost_in_log: Vec<u64> = events
         .lines()

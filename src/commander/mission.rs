@@ -399,6 +399,25 @@ fn launch(
     }
 }
 
+/// A step of setting our signing key on `sysid`: the mission event and its
+/// `signing_setup` record in `events.jsonl` (`state`: sent, confirmed,
+/// failed; `attempts` so far).
+fn signing_event(
+    out: &mut TickOutput,
+    now_s: f64,
+    sysid: u8,
+    kind: K,
+    detail: String,
+    state: &str,
+    attempts: u32,
+) {
+    out.events.push(ev(now_s, kind, Some(sysid), detail));
+    out.record_events.push(Event::Other {
+        name: "signing_setup".into(),
+        data: serde_json::json!({"uav": sysid, "state": state, "attempts": attempts}),
+    });
+}
+
 /// The pre-flight check of one vehicle on the ground, before it is armed:
 /// its position in the mission frame inside the geofence, and its EKF
 /// origin within `[safety] max_origin_distance_m` of the mission origin.
@@ -908,41 +927,20 @@ impl Mission {
             }
             SessionEvent::SigningSetupSent { attempt } => {
                 v.signing_confirmed = Some(false);
-                out.events.push(ev(
-                    now_s,
-                    K::Signing,
-                    Some(sysid),
-                    format!("SETUP_SIGNING sent to sysid {sysid} (attempt {attempt}; the key in clear)"),
-                ));
-                out.record_events.push(Event::Other {
-                    name: "signing_setup".into(),
-                    data: serde_json::json!({"uav": sysid, "state": "sent", "attempt": attempt}),
-                });
+                let detail =
+                    format!("SETUP_SIGNING sent to sysid {sysid} (attempt {attempt}; the key in clear)");
+                signing_event(out, now_s, sysid, K::Signing, detail, "sent", attempt);
             }
             SessionEvent::SigningConfirmed { attempts } => {
                 v.signing_confirmed = Some(true);
-                out.events.push(ev(
-                    now_s,
-                    K::Signing,
-                    Some(sysid),
-                    format!("sysid {sysid} signs its frames with our key ({attempts} SETUP_SIGNING sent)"),
-                ));
-                out.record_events.push(Event::Other {
-                    name: "signing_setup".into(),
-                    data: serde_json::json!({"uav": sysid, "state": "confirmed", "attempts": attempts}),
-                });
+                let detail =
+                    format!("sysid {sysid} signs its frames with our key ({attempts} SETUP_SIGNING sent)");
+                signing_event(out, now_s, sysid, K::Signing, detail, "confirmed", attempts);
             }
             SessionEvent::SigningSetupFailed { attempts } => {
-                out.events.push(ev(
-                    now_s,
-                    K::SigningFailed,
-                    Some(sysid),
-                    format!("sysid {sysid} never signed with our key after {attempts} SETUP_SIGNING"),
-                ));
-                out.record_events.push(Event::Other {
-                    name: "signing_setup".into(),
-                    data: serde_json::json!({"uav": sysid, "state": "failed", "attempts": attempts}),
-                });
+                let detail =
+                    format!("sysid {sysid} never signed with our key after {attempts} SETUP_SIGNING");
+                signing_event(out, now_s, sysid, K::SigningFailed, detail, "failed", attempts);
             }
             SessionEvent::Lifecycle { to: Lifecycle::Landed, .. } => {
                 if matches!(v.role, Role::Descending { .. }) {

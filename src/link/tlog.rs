@@ -35,6 +35,18 @@ pub struct TlogWriter<W: Write = File> {
     out: BufWriter<W>,
     /// Frames written so far.
     pub frames: u64,
+    /// SETUP_SIGNING frames left out (they carry the signing key in clear).
+    pub withheld: u64,
+}
+
+/// MAVLink 2 SETUP_SIGNING: its payload is the signing key.
+const MSG_SETUP_SIGNING: u32 = 256;
+
+/// True for a MAVLink 2 frame of SETUP_SIGNING (MAVLink 1 cannot carry id 256).
+fn is_setup_signing(frame: &[u8]) -> bool {
+    frame.len() >= 10
+        && frame[0] == 0xFD
+        && u32::from_le_bytes([frame[7], frame[8], frame[9], 0]) == MSG_SETUP_SIGNING
 }
 
 impl TlogWriter<File> {
@@ -49,11 +61,17 @@ impl TlogWriter<File> {
 impl<W: Write> TlogWriter<W> {
     /// A tlog writer over any sink.
     pub fn new(sink: W) -> Self {
-        Self { out: BufWriter::with_capacity(64 * 1024, sink), frames: 0 }
+        Self { out: BufWriter::with_capacity(64 * 1024, sink), frames: 0, withheld: 0 }
     }
 
-    /// Appends one frame stamped `unix_us`.
+    /// Appends one frame stamped `unix_us`; a SETUP_SIGNING frame is left
+    /// out and counted in `withheld` (a run folder must not hold the key;
+    /// the events say when the setup went out).
     pub fn write_frame(&mut self, unix_us: u64, frame: &[u8]) -> std::io::Result<()> {
+        if is_setup_signing(frame) {
+            self.withheld += 1;
+            return Ok(());
+        }
         self.out.write_all(&unix_us.to_be_bytes())?;
         self.out.write_all(frame)?;
         self.frames += 1;
@@ -132,5 +150,24 @@ mod tests {
         assert_eq!(recs.len(), 2);
         assert_eq!(recs[1].unix_us, 1_700_000_000_100_000);
         assert_eq!(recs[0].frame, f);
+    }
+
+    #[test]
+    fn setup_signing_frames_are_withheld() {
+        use mavlink::dialects::ardupilotmega::SETUP_SIGNING_DATA;
+        let key = MavMessage::SETUP_SIGNING(SETUP_SIGNING_DATA {
+            initial_timestamp: 1,
+            target_system: 1,
+            target_component: 1,
+            secret_key: [7; 32],
+        });
+        let hb = MavMessage::default_message_from_id(0).unwrap_or_else(|| unreachable!());
+        let mut w = TlogWriter::new(Vec::new());
+        w.write_frame(1, &encode_v2(255, 190, 0, &key)).unwrap();
+        w.write_frame(2, &encode_v2(255, 190, 1, &hb)).unwrap();
+        assert_eq!((w.frames, w.withheld), (1, 1));
+        let bytes = w.into_inner().unwrap();
+        assert_eq!(parse_tlog(&bytes).unwrap().len(), 1);
+        assert!(!bytes.windows(32).any(|x| x == [7; 32]));
     }
 }

@@ -880,8 +880,7 @@ impl Session {
             return;
         }
         self.signing_setup = SigningSetup::Failed;
-        let require = self.cfg.signing.as_ref().is_some_and(|s| s.require_signed);
-        self.decoder.set_require_signed(require);
+        let require = self.apply_signing_policy();
         tracing::warn!(
             sysid = self.cfg.sysid,
             attempts,
@@ -897,12 +896,12 @@ impl Session {
     fn signing_confirmed(&mut self) {
         let attempts = match self.signing_setup {
             SigningSetup::Sent { attempts, .. } => attempts,
-            SigningSetup::Waiting | SigningSetup::Failed => 0,
+            SigningSetup::Waiting => 0,
+            SigningSetup::Failed => signing::SETUP_ATTEMPTS,
             SigningSetup::Off | SigningSetup::Confirmed => return,
         };
         self.signing_setup = SigningSetup::Confirmed;
-        let require = self.cfg.signing.as_ref().is_some_and(|s| s.require_signed);
-        self.decoder.set_require_signed(require);
+        let require = self.apply_signing_policy();
         tracing::info!(
             sysid = self.cfg.sysid,
             attempts,
@@ -910,6 +909,14 @@ impl Session {
             "signing: the vehicle signs with our key"
         );
         self.events.push_back(SessionEvent::SigningConfirmed { attempts });
+    }
+
+    /// The configured policy from now on (the setup is over either way);
+    /// returns `require_signed`.
+    fn apply_signing_policy(&mut self) -> bool {
+        let require = self.cfg.signing.as_ref().is_some_and(|s| s.require_signed);
+        self.decoder.set_require_signed(require);
+        require
     }
 
     // ----- setpoints and heartbeat -----
