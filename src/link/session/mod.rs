@@ -12,8 +12,8 @@
 //! one a file: [`commands`] (the COMMAND_LONG queue), [`origin`] (the EKF
 //! origin and the mission frame map), [`launch`] (the operations and PX4's
 //! launch stream), [`vehicle`] (what the vehicle says of itself),
-//! [`lifecycle`] (derived from those) and [`setpoint`] (the messages we
-//! build). This file holds the [`Session`] itself: its input, its timers and
+//! [`lifecycle`] (derived from those), [`setpoint`] (the messages we
+//! build) and [`signing`] (setting our key on the vehicle). This file holds the [`Session`] itself: its input, its timers and
 //! the orchestration between sub-states. Timers are data (`Option<f64>`
 //! times, never a NaN "not yet"), and [`Session::poll_timeout`] says when
 //! [`Session::poll`] is next needed.
