@@ -232,6 +232,10 @@ struct Vehicle {
     dead_reckon_s: f64,
     /// Why the pre-flight check refused it (with `Role::Refused`).
     refused: Option<String>,
+    /// `[signing] setup_on_vehicle`: `Some(false)` once SETUP_SIGNING went
+    /// out, `Some(true)` once its frames came signed with our key. A
+    /// vehicle with `Some(false)` is not armed.
+    signing_confirmed: Option<bool>,
     /// A launch reported done below its altitude was announced once.
     climb_wait_reported: bool,
     /// When its last launch was requested, mission seconds.
@@ -395,6 +399,25 @@ fn launch(
     }
 }
 
+/// A step of setting our signing key on `sysid`: the mission event and its
+/// `signing_setup` record in `events.jsonl` (`state`: sent, confirmed,
+/// failed; `attempts` so far).
+fn signing_event(
+    out: &mut TickOutput,
+    now_s: f64,
+    sysid: u8,
+    kind: K,
+    detail: String,
+    state: &str,
+    attempts: u32,
+) {
+    out.events.push(ev(now_s, kind, Some(sysid), detail));
+    out.record_events.push(Event::Other {
+        name: "signing_setup".into(),
+        data: serde_json::json!({"uav": sysid, "state": state, "attempts": attempts}),
+    });
+}
+
 /// The pre-flight check of one vehicle on the ground, before it is armed:
 /// its position in the mission frame inside the geofence, and its EKF
 /// origin within `[safety] max_origin_distance_m` of the mission origin.
@@ -406,6 +429,13 @@ fn preflight(
     origin_configured: bool,
     envelope: &SafetyEnvelope,
 ) -> Result<(), String> {
+    if v.signing_confirmed == Some(false) {
+        // It would fly unsigned, and ArduPilot takes no key once armed.
+        return Err(format!(
+            "sysid {}: not armed: SETUP_SIGNING went out but its frames never came signed with our key",
+            v.sysid
+        ));
+    }
     let max_m = envelope.config().max_origin_distance_m;
     let o = frame.origin();
     let first = if origin_configured { "" } else { ", the first vehicle's EKF origin" };
@@ -592,6 +622,7 @@ impl Mission {
                         expected_autopilot: v.autopilot.clone(),
                         dead_reckon_s: dead_reckon_s(v.autopilot.as_deref(), cfg.safety.stale_telemetry_s),
                         refused: None,
+                        signing_confirmed: None,
                         climb_wait_reported: false,
                         launch_s: 0.0,
                         launched: false,
@@ -893,6 +924,23 @@ impl Mission {
             },
             SessionEvent::StatusText { severity, text } if severity <= 4 => {
                 out.events.push(ev(now_s, K::Statustext, Some(sysid), text));
+            }
+            SessionEvent::SigningSetupSent { attempt } => {
+                v.signing_confirmed = Some(false);
+                let detail =
+                    format!("SETUP_SIGNING sent to sysid {sysid} (attempt {attempt}; the key in clear)");
+                signing_event(out, now_s, sysid, K::Signing, detail, "sent", attempt);
+            }
+            SessionEvent::SigningConfirmed { attempts } => {
+                v.signing_confirmed = Some(true);
+                let detail =
+                    format!("sysid {sysid} signs its frames with our key ({attempts} SETUP_SIGNING sent)");
+                signing_event(out, now_s, sysid, K::Signing, detail, "confirmed", attempts);
+            }
+            SessionEvent::SigningSetupFailed { attempts } => {
+                let detail =
+                    format!("sysid {sysid} never signed with our key after {attempts} SETUP_SIGNING");
+                signing_event(out, now_s, sysid, K::SigningFailed, detail, "failed", attempts);
             }
             SessionEvent::Lifecycle { to: Lifecycle::Landed, .. } => {
                 if matches!(v.role, Role::Descending { .. }) {
