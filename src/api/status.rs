@@ -53,6 +53,10 @@ pub struct MissionStatus {
 /// One vehicle as the operator sees it.
 #[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
 pub struct VehicleStatus {
+    /// The site that owns it (`[cluster] site`; absent without a
+    /// `[cluster]` table). A vehicle is named by (site, sysid).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub site: Option<String>,
     /// MAVLink system id (its UAV id in the swarm until it rejoins after a
     /// failure; status and logs always name the sysid).
     pub sysid: u8,
@@ -181,6 +185,10 @@ pub struct Selection {
     /// Sysids; absent or empty means every vehicle under control.
     #[serde(default)]
     pub uavs: Vec<u32>,
+    /// The site that owns them (`[cluster]`): another site's name forwards
+    /// the command to that site; absent or this site's own name, here.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub site: Option<String>,
 }
 
 /// An operator command (from the API, `swarmcore ctl`, or a test).
@@ -330,11 +338,18 @@ pub enum MissionEventKind {
     Landed,
     /// A STATUSTEXT of severity warning or worse from the vehicle.
     Statustext,
+    /// Another site of the mission was heard (`[cluster]`).
+    SiteJoined,
+    /// Another site fell silent: its vehicles are obstacles, out of every core.
+    SiteSilent,
+    /// Another site flies a different mission (`detail` names the sections):
+    /// its states are ignored.
+    SiteRefused,
 }
 
 impl MissionEventKind {
     /// Every kind, in declaration order.
-    pub const ALL: [MissionEventKind; 34] = [
+    pub const ALL: [MissionEventKind; 37] = [
         MissionEventKind::Phase,
         MissionEventKind::Discovered,
         MissionEventKind::Waiting,
@@ -369,6 +384,9 @@ impl MissionEventKind {
         MissionEventKind::DescendFailed,
         MissionEventKind::Landed,
         MissionEventKind::Statustext,
+        MissionEventKind::SiteJoined,
+        MissionEventKind::SiteSilent,
+        MissionEventKind::SiteRefused,
     ];
 
     /// How much it matters to the operator watching the flight: the one
@@ -393,7 +411,7 @@ impl MissionEventKind {
             | K::Land
             | K::Rtl
             | K::Landed => Importance::Progress,
-            K::Recovered | K::Arrived | K::HoldConfirmed => Importance::Notable,
+            K::Recovered | K::Arrived | K::HoldConfirmed | K::SiteJoined => Importance::Notable,
             K::Aborted
             | K::PreflightRefused
             | K::LaunchFailed
@@ -407,7 +425,9 @@ impl MissionEventKind {
             | K::Breach
             | K::CommandRefused
             | K::HoldFailed
-            | K::DescendFailed => Importance::Alarm,
+            | K::DescendFailed
+            | K::SiteSilent
+            | K::SiteRefused => Importance::Alarm,
         }
     }
 
@@ -448,6 +468,9 @@ impl MissionEventKind {
             MissionEventKind::DescendFailed => "descend_failed",
             MissionEventKind::Landed => "landed",
             MissionEventKind::Statustext => "statustext",
+            MissionEventKind::SiteJoined => "site_joined",
+            MissionEventKind::SiteSilent => "site_silent",
+            MissionEventKind::SiteRefused => "site_refused",
         }
     }
 }

@@ -241,6 +241,68 @@ pub struct ForwardSection {
     pub endpoint: Spanned<String>,
 }
 
+/// How a site joins the others (`[cluster] mode`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ClusterMode {
+    /// Peer to peer with the sites it connects to or that connect to it.
+    #[default]
+    Peer,
+    /// A client of a `zenohd` router (`connect` names it): the deployment
+    /// across networks, a router per network.
+    Client,
+}
+
+impl ClusterMode {
+    /// Zenoh's name for the mode.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ClusterMode::Peer => "peer",
+            ClusterMode::Client => "client",
+        }
+    }
+}
+
+/// The `[cluster]` table: this site of a mission flown from several sites
+/// over Zenoh. Each site's file lists only the vehicles it owns; groups,
+/// targets, world, safety, controller and origin must agree on every site
+/// (checked by a hash per section, [`MissionConfig::mission_hash`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ClusterSection {
+    /// This site's name (letters, digits, `-`, `_`): vehicles are named
+    /// `site/sysid`.
+    pub site: String,
+    /// `peer` (default) or `client` (of a `zenohd` router).
+    #[serde(default)]
+    pub mode: ClusterMode,
+    /// Zenoh endpoints to listen on (`tcp/ADDR:PORT`).
+    #[serde(default)]
+    pub listen: Vec<String>,
+    /// Zenoh endpoints to connect to (other sites, or a router).
+    #[serde(default)]
+    pub connect: Vec<String>,
+    /// Abort before takeoff when another site flies a different mission
+    /// (default true); once flying, such a site is only refused.
+    #[serde(default = "default_true")]
+    pub strict: bool,
+    /// How long a forwarded command waits for the owner's reply, seconds.
+    #[serde(default = "default_command_timeout")]
+    pub command_timeout_s: f64,
+    /// Multicast scouting on the local network (default off: only the
+    /// configured endpoints are used).
+    #[serde(default)]
+    pub scouting: bool,
+}
+
+fn default_true() -> bool {
+    true
+}
+
+fn default_command_timeout() -> f64 {
+    3.0
+}
+
 /// The whole mission file as written.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -266,6 +328,9 @@ struct RawConfig {
     /// `[[forward]]`.
     #[serde(default, rename = "forward")]
     forwards: Vec<ForwardSection>,
+    /// `[cluster]`.
+    #[serde(default)]
+    cluster: Option<ClusterSection>,
 }
 
 /// One vehicle of a validated mission.
@@ -317,7 +382,13 @@ pub struct MissionConfig {
     pub groups: Vec<GroupConfig>,
     /// `[[forward]]`: ground stations beside swarmcore, in file order.
     pub forwards: Vec<Endpoint>,
+    /// `[cluster]`: this site of a mission flown from several sites.
+    pub cluster: Option<ClusterSection>,
 }
+
+/// The hash of each section every site of a mission must agree on (16 hex
+/// digits of the SHA-256 of its canonical JSON), in a fixed order.
+pub type MissionHash = Vec<(String, String)>;
 
 impl MissionConfig {
     /// Reads and validates a mission file.
@@ -339,6 +410,9 @@ impl MissionConfig {
         let vehicles = parse_vehicles(&raw, &groups, &at)?;
         check_quorum_and_api(&raw, &vehicles, &at)?;
         let forwards = parse_forwards(&raw, &vehicles, &at)?;
+        if let Some(c) = &raw.cluster {
+            check_cluster(c, &at)?;
+        }
         let controller = raw.controller.unwrap_or_default();
         let mut cfg = Self {
             path: path.to_path_buf(),
@@ -351,6 +425,7 @@ impl MissionConfig {
             vehicles,
             groups,
             forwards,
+            cluster: raw.cluster,
         };
         cfg.apply_safety_to_controller();
         Ok(cfg)
@@ -379,6 +454,32 @@ impl MissionConfig {
         // closing for longer after a slower setpoint.
         let lag = live_response_lag_s(self.controller.a_max_mps2, self.controller.v_max_mps);
         self.controller.response_lag_s = self.controller.response_lag_s.max(lag);
+    }
+
+    /// The sections every site of the mission must agree on, each hashed:
+    /// `groups` (ids, targets, cruise altitudes: not which vehicles, which
+    /// are each site's own), `world` (the map table as written), `safety`,
+    /// `controller` (the resolved gains and limits) and `frame` (the mission
+    /// origin). A site whose hash differs is refused, named by section.
+    pub fn mission_hash(&self) -> MissionHash {
+        use sha2::{Digest, Sha256};
+        let h = |v: serde_json::Value| {
+            let d = Sha256::digest(v.to_string().as_bytes());
+            d.iter().take(8).map(|b| format!("{b:02x}")).collect::<String>()
+        };
+        let to = |v: Result<serde_json::Value, serde_json::Error>| v.unwrap_or(serde_json::Value::Null);
+        vec![
+            ("groups".into(), h(to(serde_json::to_value(&self.groups)))),
+            ("world".into(), h(to(serde_json::to_value(&self.world)))),
+            ("safety".into(), h(to(serde_json::to_value(&self.safety)))),
+            ("controller".into(), h(to(serde_json::to_value(&self.controller)))),
+            ("frame".into(), h(to(serde_json::to_value(self.mission.origin.map(|o| o.geodetic()))))),
+        ]
+    }
+
+    /// This site's name (`[cluster] site`), if the mission has sites.
+    pub fn site(&self) -> Option<&str> {
+        self.cluster.as_ref().map(|c| c.site.as_str())
     }
 
     /// The vehicles needed before the mission may start.
@@ -593,6 +694,49 @@ fn parse_forwards(
     Ok(out)
 }
 
+/// `[cluster]`: a usable site name, endpoints Zenoh can read
+/// (`tcp/ADDR:PORT`), a client connecting somewhere, a positive timeout.
+fn check_cluster(c: &ClusterSection, at: &Locator) -> Result<(), ConfigError> {
+    let ok_name = !c.site.is_empty()
+        && c.site.len() <= 32
+        && c.site.chars().all(|ch| ch.is_ascii_alphanumeric() || ch == '-' || ch == '_');
+    if !ok_name {
+        return Err(at.invalid(
+            None,
+            "cluster.site",
+            format!("`{}`: 1-32 letters, digits, `-` or `_` (it is a key expression chunk)", c.site),
+        ));
+    }
+    for (k, list) in [("cluster.listen", &c.listen), ("cluster.connect", &c.connect)] {
+        for e in list.iter() {
+            let Some((proto, addr)) = e.split_once('/') else {
+                return Err(at.invalid(
+                    None,
+                    k,
+                    format!("`{e}`: expected PROTO/ADDR:PORT, e.g. tcp/127.0.0.1:7447"),
+                ));
+            };
+            if proto != "tcp" {
+                return Err(at.invalid(None, k, format!("`{e}`: only tcp is built in")));
+            }
+            if addr.parse::<SocketAddr>().is_err() {
+                return Err(at.invalid(
+                    None,
+                    k,
+                    format!("`{e}`: `{addr}` is not an ADDR:PORT (write the IP)"),
+                ));
+            }
+        }
+    }
+    if c.mode == ClusterMode::Client && c.connect.is_empty() {
+        return Err(at.invalid(None, "cluster.connect", "a client needs a router to connect to"));
+    }
+    if !(c.command_timeout_s > 0.0 && c.command_timeout_s.is_finite()) {
+        return Err(at.invalid(None, "cluster.command_timeout_s", "must be a positive number"));
+    }
+    Ok(())
+}
+
 /// `[mission] quorum` within the vehicles not marked late, and a token for
 /// an API bound beyond loopback.
 fn check_quorum_and_api(
@@ -700,6 +844,41 @@ endpoint = "udpin:127.0.0.1:14551"
         }
         let typo = format!("{BASE}[[forward]]\nendpont = \"udpout:127.0.0.1:14570\"\n");
         assert!(MissionConfig::parse(&typo, Path::new("m.toml")).is_err(), "an unknown key in [[forward]]");
+    }
+
+    #[test]
+    fn cluster_table_parses_and_the_hash_ignores_which_vehicles_a_site_owns() {
+        let a = format!("{BASE}[cluster]\nsite = \"A\"\nlisten = [\"tcp/127.0.0.1:7447\"]\n");
+        let c = MissionConfig::parse(&a, Path::new("m.toml")).unwrap();
+        assert_eq!(c.site(), Some("A"));
+        assert_eq!(c.cluster.as_ref().map(|c| c.mode), Some(ClusterMode::Peer));
+        // Site B owns other vehicles (sysid 2 only) and connects: same hash.
+        let b = BASE.replace("[[vehicles]]\nsysid = 1\nendpoint = \"udpin:127.0.0.1:14550\"\n", "");
+        let b = format!("{b}[cluster]\nsite = \"B\"\nconnect = [\"tcp/127.0.0.1:7447\"]\n");
+        let cb = MissionConfig::parse(&b, Path::new("b.toml")).unwrap();
+        assert_eq!(cb.vehicles.len(), 1);
+        assert_eq!(c.mission_hash(), cb.mission_hash());
+        // Another target: the groups section differs, and only it.
+        let moved = b.replace("target = [95.0, 97.0]", "target = [90.0, 97.0]");
+        let cm = MissionConfig::parse(&moved, Path::new("b.toml")).unwrap();
+        let differ: Vec<_> = c
+            .mission_hash()
+            .iter()
+            .zip(cm.mission_hash())
+            .filter(|(x, y)| x.1 != y.1)
+            .map(|(x, _)| x.0.clone())
+            .collect();
+        assert_eq!(differ, ["groups"]);
+        for (bad, key) in [
+            ("site = \"a/b\"", "cluster.site"),
+            ("site = \"A\"\nlisten = [\"udp/127.0.0.1:1\"]", "cluster.listen"),
+            ("site = \"A\"\nconnect = [\"tcp/localhost:1\"]", "cluster.connect"),
+            ("site = \"A\"\nmode = \"client\"", "cluster.connect"),
+        ] {
+            let text = format!("{BASE}[cluster]\n{bad}\n");
+            let e = MissionConfig::parse(&text, Path::new("m.toml")).unwrap_err().to_string();
+            assert!(e.contains(key), "{bad}: {e}");
+        }
     }
 
     #[test]

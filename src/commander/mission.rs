@@ -25,7 +25,8 @@
 //! each rejoin. Status, `events.jsonl`, `state.jsonl` and logs name sysids
 //! (a rejoin is logged with its generation).
 
-use super::config::{EndAction, MissionConfig, StartMode};
+use super::cluster::{SiteMessage, SiteVehicle};
+use super::config::{EndAction, MissionConfig, MissionHash, StartMode};
 use super::safety::{SafetyEnvelope, SeparationMonitor};
 use super::vehicles::Vehicles;
 use crate::api::status::{
@@ -265,17 +266,13 @@ impl Vehicle {
     fn pos(&self) -> Option<Vec3> {
         let p = self.state.as_ref().and_then(|s| s.position_m).map(|p| Vec3::new(p[0], p[1], p[2]))?;
         let (age, v) = self.age_and_reported_vel();
-        Some(p + v * age.min(self.dead_reckon_s))
+        Some(dead_reckon(p, v, age, self.dead_reckon_s).0)
     }
     /// The velocity of the estimate: the reported one, zero once the
     /// telemetry is older than `dead_reckon_s` (the estimate stops there).
     fn vel(&self) -> Vec3 {
         let (age, v) = self.age_and_reported_vel();
-        if age < self.dead_reckon_s {
-            v
-        } else {
-            Vec3::zeros()
-        }
+        dead_reckon(Vec3::zeros(), v, age, self.dead_reckon_s).1
     }
     /// Whether it is in the air beside the others, so the controller and
     /// the separation check must see it (ours or not).
@@ -318,6 +315,56 @@ impl Vehicle {
     }
 }
 
+/// The planning estimate of a vehicle last reported at `p` moving at `v`,
+/// `age_s` ago: run forward by its velocity up to `horizon_s`, then standing
+/// there (position, velocity). One rule for our own vehicles (telemetry
+/// age) and for another site's (the age of its state message).
+fn dead_reckon(p: Vec3, v: Vec3, age_s: f64, horizon_s: f64) -> (Vec3, Vec3) {
+    let pos = p + v * age_s.min(horizon_s);
+    let vel = if age_s < horizon_s { v } else { Vec3::zeros() };
+    (pos, vel)
+}
+
+/// Controller ids of other sites' vehicles start here (ours are below
+/// 1000 x generation + 256, far under it).
+const REMOTE_UAV_BASE: UavId = 1_000_000;
+
+/// Another site of the mission (`[cluster]`), as its state messages say.
+#[derive(Debug, Clone)]
+struct RemoteSite {
+    /// Its number here, in the order sites were first heard (part of its
+    /// vehicles' controller ids).
+    ix: u32,
+    /// Its run (a restarted site's sequence starts again).
+    boot_us: u64,
+    last_seq: Option<u64>,
+    /// When its last message arrived, mission seconds.
+    heard_s: f64,
+    /// Silent longer than `[safety] stale_telemetry_s`: its vehicles are
+    /// obstacles standing where the estimate stopped, out of every core.
+    silent: bool,
+    /// The sections that differ from ours, while it is refused.
+    refused: Option<String>,
+    /// Bumped each time it is heard again after a silence: the swarm never
+    /// lets a failed UAV id back in.
+    generation: u32,
+    vehicles: BTreeMap<u8, RemoteVehicle>,
+}
+
+/// Another site's vehicle: its owner's last word on it.
+#[derive(Debug, Clone)]
+struct RemoteVehicle {
+    msg: SiteVehicle,
+    /// When that word arrived, mission seconds.
+    received_s: f64,
+}
+
+impl RemoteSite {
+    fn uav(&self, sysid: u8) -> UavId {
+        REMOTE_UAV_BASE + self.ix * 100_000 + self.generation.min(99) * 1000 + UavId::from(sysid)
+    }
+}
+
 /// What one tick produced, for the service to publish and record.
 #[derive(Debug, Default)]
 pub struct TickOutput {
@@ -352,6 +399,13 @@ pub struct Mission {
     pub overruns: u64,
     rate_hz: f64,
     missing_reported: bool,
+    /// This site's name and mission hash (`[cluster]`).
+    site: Option<String>,
+    hash: MissionHash,
+    /// The other sites, by name.
+    sites: BTreeMap<String, RemoteSite>,
+    /// Their state messages received since the last tick.
+    inbox: Vec<SiteMessage>,
 }
 
 /// Taking an uncontrolled vehicle failed (`why`): it stays uncontrolled.
@@ -604,6 +658,8 @@ impl Mission {
         let cruise = cfg.groups.iter().map(|g| (g.id, g.cruise_alt_m)).collect();
         let rate_hz = cfg.mission.rate_hz;
         let frame = cfg.mission.origin.map(|o| NedFrame::new(o.geodetic()));
+        let site = cfg.site().map(str::to_string);
+        let hash = if site.is_some() { cfg.mission_hash() } else { Vec::new() };
         Self {
             cfg,
             envelope,
@@ -623,7 +679,240 @@ impl Mission {
             overruns: 0,
             rate_hz,
             missing_reported: false,
+            site,
+            hash,
+            sites: BTreeMap::new(),
+            inbox: Vec::new(),
         }
+    }
+
+    /// Other sites' state messages, applied at the next tick.
+    pub fn receive_sites(&mut self, messages: impl IntoIterator<Item = SiteMessage>) {
+        self.inbox.extend(messages);
+    }
+
+    /// This site's state message body: every vehicle we own with a
+    /// position, as we plan it now.
+    pub fn site_vehicles(&self) -> Vec<SiteVehicle> {
+        let config_group: BTreeMap<GroupId, u32> = self.group_map.iter().map(|(c, g)| (*g, *c)).collect();
+        self.vehicles
+            .values()
+            .filter_map(|v| {
+                let p = v.pos()?;
+                let vel = v.vel();
+                let group = self.swarm.group_of(v.uav()).and_then(|g| config_group.get(&g).copied());
+                Some(SiteVehicle {
+                    sysid: v.sysid,
+                    group,
+                    state: self.state_name(v),
+                    in_core: v.role == Role::Swarm && group.is_some(),
+                    airborne: v.occupies_air(),
+                    pos: [p.x, p.y, p.z],
+                    vel: [vel.x, vel.y, vel.z],
+                    telemetry_age_s: v.state.as_ref().and_then(|s| s.telemetry_age_s).unwrap_or(0.0),
+                    dead_reckon_s: v.dead_reckon_s,
+                })
+            })
+            .collect()
+    }
+
+    /// Whether `site` is another site of this mission that is heard now:
+    /// `Err` says why a command for it cannot be forwarded.
+    pub fn site_reachable(&self, site: &str) -> Result<(), CommandError> {
+        match self.sites.get(site) {
+            None => Err(CommandError::unknown(format!(
+                "no site {site} in this mission (sites heard: {})",
+                if self.sites.is_empty() {
+                    "none".to_string()
+                } else {
+                    self.sites.keys().cloned().collect::<Vec<_>>().join(", ")
+                }
+            ))),
+            Some(s) if s.refused.is_some() => Err(CommandError::conflict(format!(
+                "site {site} flies a different mission ({}): refused",
+                s.refused.as_deref().unwrap_or_default()
+            ))),
+            Some(s) if s.silent => Err(CommandError {
+                status: 503,
+                message: format!(
+                    "site {site} is silent (no state for {:.1} s): its commander is gone",
+                    self.last_t_s - s.heard_s
+                ),
+            }),
+            Some(_) => Ok(()),
+        }
+    }
+
+    /// How an id the controller uses is named in events and logs: the
+    /// sysid (with its generation after a rejoin) for ours, `site/sysid`
+    /// for another site's.
+    fn uav_name(&self, id: UavId) -> String {
+        if id >= REMOTE_UAV_BASE {
+            for (name, s) in &self.sites {
+                if let Some(v) = s.vehicles.values().find(|v| s.uav(v.msg.sysid) == id) {
+                    return format!("{name}/{}", v.msg.sysid);
+                }
+            }
+        }
+        uav_text(id)
+    }
+
+    /// Applies the other sites' messages: refuses a site whose mission
+    /// differs, drops reordered messages, declares a site silent after
+    /// `[safety] stale_telemetry_s` (its vehicles fail out of every core and
+    /// stay obstacles), and keeps each remote vehicle's group membership as
+    /// its owner says (in formation: a member of its group's core here too).
+    fn update_sites(&mut self, now_s: f64, out: &mut TickOutput) {
+        for m in std::mem::take(&mut self.inbox) {
+            self.receive_site(m, now_s, out);
+        }
+        let stale = self.cfg.safety.stale_telemetry_s;
+        for (name, site) in self.sites.iter_mut() {
+            if site.refused.is_some() {
+                continue;
+            }
+            if !site.silent && now_s - site.heard_s > stale {
+                site.silent = true;
+                let names: Vec<String> = site.vehicles.keys().map(|s| format!("{name}/{s}")).collect();
+                for sysid in site.vehicles.keys() {
+                    let _ = self.swarm.fail(site.uav(*sysid));
+                }
+                out.events.push(ev(
+                    now_s,
+                    K::SiteSilent,
+                    None,
+                    format!(
+                        "site {name} silent for {:.1} s: {} are obstacles where they were last seen, out of every core",
+                        now_s - site.heard_s,
+                        if names.is_empty() { "no vehicles".into() } else { names.join(", ") }
+                    ),
+                ));
+            }
+            if site.silent {
+                continue;
+            }
+            for (sysid, rv) in &site.vehicles {
+                let uav = site.uav(*sysid);
+                let want =
+                    rv.msg.group.filter(|_| rv.msg.in_core).and_then(|g| self.group_map.get(&g)).copied();
+                let have = self.swarm.group_of(uav);
+                if want == have {
+                    continue;
+                }
+                self.swarm.set_remote(uav, true);
+                match want {
+                    Some(g) => {
+                        if let Err(e) = self.swarm.join(uav, Some(g)) {
+                            tracing::debug!(site = %name, sysid, error = %e, "remote vehicle not joined");
+                        }
+                    }
+                    None => {
+                        let _ = self.swarm.release(uav);
+                    }
+                }
+            }
+        }
+    }
+
+    /// One message from another site (see [`Mission::update_sites`]).
+    fn receive_site(&mut self, m: SiteMessage, now_s: f64, out: &mut TickOutput) {
+        if self.site.as_deref() == Some(m.site.as_str()) {
+            return;
+        }
+        let differ: Vec<&str> = self
+            .hash
+            .iter()
+            .filter(|(k, h)| m.hash.iter().find(|(k2, _)| k2 == k).map(|(_, h2)| h2) != Some(h))
+            .map(|(k, _)| k.as_str())
+            .collect();
+        let n = self.sites.len() as u32;
+        let site = self.sites.entry(m.site.clone()).or_insert_with(|| RemoteSite {
+            ix: n,
+            boot_us: 0,
+            last_seq: None,
+            heard_s: now_s,
+            silent: false,
+            refused: None,
+            generation: 0,
+            vehicles: BTreeMap::new(),
+        });
+        if !differ.is_empty() {
+            let text = differ.join(", ");
+            if site.refused.as_deref() != Some(text.as_str()) {
+                out.events.push(ev(
+                    now_s,
+                    K::SiteRefused,
+                    None,
+                    format!("site {} flies a different mission: its {text} differ from ours: refused (its states are ignored)", m.site),
+                ));
+                site.refused = Some(text.clone());
+                let strict = self.cfg.cluster.as_ref().is_some_and(|c| c.strict);
+                if strict && matches!(self.phase, Phase::Connecting { .. } | Phase::WaitingStart) {
+                    out.events.push(ev(
+                        now_s,
+                        K::Aborted,
+                        None,
+                        format!(
+                            "[cluster] strict: site {} flies a different mission ({text} differ)",
+                            m.site
+                        ),
+                    ));
+                    self.phase = Phase::Aborted;
+                }
+            }
+            return;
+        }
+        let first = site.boot_us == 0 || site.refused.is_some();
+        site.refused = None;
+        if m.boot_us != site.boot_us {
+            site.boot_us = m.boot_us;
+            site.last_seq = None;
+        } else if site.last_seq.is_some_and(|s| m.seq <= s) {
+            return;
+        }
+        site.last_seq = Some(m.seq);
+        if site.silent {
+            site.silent = false;
+            site.generation += 1;
+            out.events.push(ev(now_s, K::SiteJoined, None, format!("site {} heard again", m.site)));
+        } else if first {
+            let names: Vec<String> = m.vehicles.iter().map(|v| format!("{}/{}", m.site, v.sysid)).collect();
+            out.events.push(ev(
+                now_s,
+                K::SiteJoined,
+                None,
+                format!(
+                    "site {} joined with {}",
+                    m.site,
+                    if names.is_empty() { "no vehicles yet".into() } else { names.join(", ") }
+                ),
+            ));
+        }
+        site.heard_s = now_s;
+        for v in m.vehicles {
+            site.vehicles.insert(v.sysid, RemoteVehicle { msg: v, received_s: now_s });
+        }
+    }
+
+    /// Other sites' vehicles in the air, as the controller plans them now:
+    /// their owner's estimate run forward for the message's age, up to the
+    /// owner's dead-reckoning horizon counted from its last report, then
+    /// standing (the rule our own vehicles obey).
+    fn remote_states(&self, now_s: f64) -> Vec<UavState> {
+        let mut out = Vec::new();
+        for s in self.sites.values().filter(|s| s.refused.is_none()) {
+            for (sysid, rv) in &s.vehicles {
+                if !rv.msg.airborne {
+                    continue;
+                }
+                let p = Vec3::new(rv.msg.pos[0], rv.msg.pos[1], rv.msg.pos[2]);
+                let v = Vec3::new(rv.msg.vel[0], rv.msg.vel[1], rv.msg.vel[2]);
+                let horizon = (rv.msg.dead_reckon_s - rv.msg.telemetry_age_s).max(0.0);
+                let (pos, vel) = dead_reckon(p, v, (now_s - rv.received_s).max(0.0), horizon);
+                out.push(UavState { id: s.uav(*sysid), pos, vel });
+            }
+        }
+        out
     }
 
     /// The phase now.
@@ -743,6 +1032,7 @@ impl Mission {
         self.check_estimates(now_s, &mut out);
         self.check_climbs(vehicles, now_s, &mut out);
         self.check_freshness(now_s, &mut out);
+        self.update_sites(now_s, &mut out);
         for req in commands {
             let r = self.apply_command(&req.command, now_s, &mut out);
             match &r {
@@ -1599,7 +1889,7 @@ impl Mission {
     ) -> Result<serde_json::Value, CommandError> {
         use serde_json::json;
         let t = self.check_target(target)?;
-        let ids = self.select(&Selection { uavs: uavs.to_vec() })?;
+        let ids = self.select(&Selection { uavs: uavs.to_vec(), site: None })?;
         self.require_flying()?;
         let mut uav_ids = Vec::new();
         for id in &ids {
@@ -1655,7 +1945,7 @@ impl Mission {
     /// airborne ones at once, ready or recovered ones after their launch.
     fn join(&mut self, uavs: &[u32], group: Option<GroupId>) -> Result<serde_json::Value, CommandError> {
         use serde_json::json;
-        let ids = self.select(&Selection { uavs: uavs.to_vec() })?;
+        let ids = self.select(&Selection { uavs: uavs.to_vec(), site: None })?;
         // Taking an uncontrolled vehicle in the air is not bound to the
         // mission flying: a restarted commander finds every vehicle so.
         let all_uncontrolled =
@@ -1795,6 +2085,9 @@ impl Mission {
                 by_uav.insert(v.uav(), v.sysid);
             }
         }
+        // Other sites' vehicles: neighbours like ours, members of a shared
+        // group's core, never given a setpoint here.
+        states.extend(self.remote_states(now_s));
         let flying = matches!(self.phase, Phase::Flying | Phase::Ending | Phase::Done);
         let setpoints =
             if flying && !states.is_empty() { self.swarm.tick(&states, now_s) } else { Vec::new() };
@@ -1871,6 +2164,28 @@ impl Mission {
     /// Pairs closer than the minimum separation, as events and records.
     fn report_breaches(&mut self, states: &[UavState], now_s: f64, out: &mut TickOutput) {
         for b in self.separation.check(states, now_s) {
+            // Two of another site's vehicles: that site's to report.
+            if b.pair.0 >= REMOTE_UAV_BASE && b.pair.1 >= REMOTE_UAV_BASE {
+                continue;
+            }
+            if self.site.is_some() {
+                let (a, c) = (self.uav_name(b.pair.0), self.uav_name(b.pair.1));
+                tracing::warn!(uav_a = %a, uav_b = %c, distance_m = b.min_distance_m, "separation breach");
+                out.events.push(ev(
+                    now_s,
+                    K::Breach,
+                    None,
+                    format!(
+                        "separation breach: UAVs {a} and {c} at {:.2} m (minimum {} m)",
+                        b.min_distance_m, self.cfg.safety.min_separation_m
+                    ),
+                ));
+                out.record_events.push(Event::Other {
+                    name: "separation_breach".into(),
+                    data: serde_json::json!({"uavs": [a, c], "distance_m": b.min_distance_m}),
+                });
+                continue;
+            }
             let (a, c) = (sysid_of(b.pair.0), sysid_of(b.pair.1));
             tracing::warn!(uav_a = a, uav_b = c, distance_m = b.min_distance_m, "separation breach");
             out.events.push(ev(
@@ -1914,8 +2229,9 @@ impl Mission {
                 core: g.core,
                 target: g.target,
                 alt_m: g.cruise_alt_m,
-                members: g.members.iter().map(|&m| sysid_of(m)).collect(),
-                joining: g.joining.iter().map(|&m| sysid_of(m)).collect(),
+                // This site's record: another site's members are in its own.
+                members: g.members.iter().filter(|&&m| m < REMOTE_UAV_BASE).map(|&m| sysid_of(m)).collect(),
+                joining: g.joining.iter().filter(|&&m| m < REMOTE_UAV_BASE).map(|&m| sysid_of(m)).collect(),
             })
             .collect();
         TickRecord { t_s: now_s, uavs, groups }
@@ -1932,15 +2248,9 @@ impl Mission {
                 let s = v.state.as_ref();
                 let group = self.swarm.group_of(v.uav());
                 let pos = v.pos();
-                let state = match v.role {
-                    Role::Released { .. } => "released".to_string(),
-                    Role::Refused => "refused".to_string(),
-                    Role::Uncontrolled => "uncontrolled".to_string(),
-                    Role::EstimateLost => "estimate_lost".to_string(),
-                    Role::Hold { .. } if v.lifecycle() == Lifecycle::InSwarm => "holding".to_string(),
-                    _ => lifecycle_name(v.lifecycle()).to_string(),
-                };
+                let state = self.state_name(v);
                 VehicleStatus {
+                    site: self.site.clone(),
                     sysid: v.sysid,
                     generation: v.id.generation,
                     autopilot: autopilot_name(s.and_then(|s| s.autopilot)).to_string(),
@@ -1965,13 +2275,15 @@ impl Mission {
                     },
                 }
             })
+            .chain(self.remote_status(&targets))
             .collect();
         let groups = snap
             .groups
             .iter()
             .map(|g| GroupStatus {
                 id: g.id,
-                members: g.members.iter().map(|&m| sysid_of(m)).collect(),
+                // Ours: another site's members are listed with their site.
+                members: g.members.iter().filter(|&&m| m < REMOTE_UAV_BASE).map(|&m| sysid_of(m)).collect(),
                 core: Some([g.core.x, g.core.y]),
                 target: [g.target.x, g.target.y],
                 cruise_alt_m: g.cruise_alt_m,
@@ -2006,6 +2318,69 @@ impl Mission {
             link: Default::default(),
             forwards: Vec::new(),
         }
+    }
+
+    /// A vehicle's state name in the status (and in this site's messages).
+    fn state_name(&self, v: &Vehicle) -> String {
+        match v.role {
+            Role::Released { .. } => "released".to_string(),
+            Role::Refused => "refused".to_string(),
+            Role::Uncontrolled => "uncontrolled".to_string(),
+            Role::EstimateLost => "estimate_lost".to_string(),
+            Role::Hold { .. } if v.lifecycle() == Lifecycle::InSwarm => "holding".to_string(),
+            _ => lifecycle_name(v.lifecycle()).to_string(),
+        }
+    }
+
+    /// Other sites' vehicles in the status, each with its site; a silent
+    /// site's as `silent`, a refused one's as `refused_site`.
+    fn remote_status(&self, targets: &BTreeMap<GroupId, Vec2>) -> Vec<VehicleStatus> {
+        let now_s = self.last_t_s;
+        let planned: BTreeMap<UavId, UavState> =
+            self.remote_states(now_s).into_iter().map(|u| (u.id, u)).collect();
+        let mut out = Vec::new();
+        for (name, s) in &self.sites {
+            for (sysid, rv) in &s.vehicles {
+                let uav = s.uav(*sysid);
+                let here = planned.get(&uav).copied();
+                let group = self.swarm.group_of(uav);
+                let pos = here.map(|u| u.pos);
+                let age = rv.msg.telemetry_age_s + (now_s - rv.received_s).max(0.0);
+                let state = if s.refused.is_some() {
+                    "refused_site".to_string()
+                } else if s.silent {
+                    "silent".to_string()
+                } else {
+                    rv.msg.state.clone()
+                };
+                out.push(VehicleStatus {
+                    site: Some(name.clone()),
+                    sysid: *sysid,
+                    generation: s.generation,
+                    autopilot: "unknown".into(),
+                    state,
+                    preflight: None,
+                    mode: None,
+                    armed: None,
+                    pos: pos.map(|p| [p.x, p.y, p.z]),
+                    vel: here.map(|u| [u.vel.x, u.vel.y, u.vel.z]),
+                    group: group.or(rv.msg.group),
+                    distance_to_target_m: match (group.and_then(|g| targets.get(&g)), pos) {
+                        (Some(t), Some(p)) => Some((p.xy() - t).norm()),
+                        _ => None,
+                    },
+                    link: LinkHealth {
+                        heartbeat_age_s: None,
+                        telemetry_age_s: Some(age),
+                        lost: false,
+                        stale: s.silent,
+                        frames_in: 0,
+                        frames_out: 0,
+                    },
+                });
+            }
+        }
+        out
     }
 
     /// UAV statuses by sysid as the controller sees them (for tests and the summary).

@@ -2,6 +2,7 @@
 //! fixed-rate control loop, the mission lifecycle, the safety envelope, run
 //! logs and graceful shutdown.
 //!
+//! - [`cluster`]: one mission from several sites over Zenoh (`[cluster]`): wire format and session.
 //! - [`config`]: the mission file (TOML; errors name file, key and line).
 //! - [`safety`]: the envelope every setpoint passes, and the separation monitor.
 //! - [`mission`]: the lifecycle, one tick at a time, sans-I/O over [`vehicles::Vehicles`].
@@ -11,6 +12,7 @@
 //!   ([`crate::link::udp::Transport`]) and drives it on the mission clock.
 
 pub mod cli;
+pub mod cluster;
 pub mod config;
 pub mod mission;
 pub mod safety;

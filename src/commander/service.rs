@@ -9,7 +9,8 @@
 //! GCS heartbeat is sent from the loop itself at 1 Hz of mission time, so a
 //! stalled loop stops it and the autopilots' own GCS failsafes can act.
 
-use super::config::{Endpoint, MissionConfig, StartMode};
+use super::cluster::{Cluster, ForwardedCommand, SiteMessage};
+use super::config::{Endpoint, MissionConfig, MissionHash, StartMode};
 use super::mission::{Mission, Phase};
 use super::vehicles::Vehicles;
 use crate::api::status::{CommandRequest, Importance, MapView, MissionEvent, Status};
@@ -60,6 +61,9 @@ pub enum CommanderError {
     /// A `[[forward]]` endpoint could not be opened.
     #[error(transparent)]
     Forward(#[from] crate::link::forward::ForwardError),
+    /// The `[cluster]` Zenoh session could not be opened.
+    #[error(transparent)]
+    Cluster(#[from] super::cluster::ClusterError),
 }
 
 /// Errors of opening the vehicles' endpoints; each names the vehicle's key
@@ -285,6 +289,11 @@ pub async fn start(
     let mission = Mission::new(cfg.clone(), swarm, start_mode, now0);
     let (status_tx, status_rx) = watch::channel(mission.status());
     let (events_tx, _) = broadcast::channel(1024);
+    let cluster = match &cfg.cluster {
+        Some(c) => Some(Cluster::open(c, cmd_tx.clone(), io_cancel.clone(), tracker).await?),
+        None => None,
+    };
+    let hash = cfg.mission_hash();
 
     let mut api_addr = None;
     if cfg.api.enabled {
@@ -313,6 +322,11 @@ pub async fn start(
         cancel,
         io_cancel,
         events: Vec::new(),
+        cluster,
+        hash,
+        boot_us: super::cluster::unix_us(),
+        seq: 0,
+        tracker: tracker.clone(),
     };
     let task = tokio::spawn(lp.run());
     Ok(Handle { commands: cmd_tx, status: status_rx, events: events_tx, api_addr, task })
@@ -377,6 +391,12 @@ struct Loop {
     cancel: CancellationToken,
     io_cancel: CancellationToken,
     events: Vec<MissionEvent>,
+    /// The other sites (`[cluster]`).
+    cluster: Option<Cluster>,
+    hash: MissionHash,
+    boot_us: u64,
+    seq: u64,
+    tracker: TaskTracker,
 }
 
 impl Loop {
@@ -406,11 +426,17 @@ impl Loop {
             }
             // Duplicate / unexpected sysids are logged (once each) by the transport.
             let _ = self.transport.receive(&mut self.sessions, now_s);
+            if let Some(c) = &self.cluster {
+                self.mission.receive_sites(c.drain().into_iter().map(|r| r.message));
+            }
             let mut cmds = Vec::new();
             while let Ok(c) = self.cmd_rx.try_recv() {
-                cmds.push(c);
+                if let Some(c) = self.route_command(c) {
+                    cmds.push(c);
+                }
             }
             let out = self.mission.tick(&mut self.sessions, cmds, now_s);
+            self.publish_site(now_s);
             if now_s - last_hb_s >= 1.0 {
                 last_hb_s = now_s;
                 self.sessions.gcs_heartbeat(now_s);
@@ -466,6 +492,9 @@ impl Loop {
             tracing::warn!(error = %e, "tlog flush failed");
         }
         self.io_cancel.cancel();
+        if let Some(c) = self.cluster.take() {
+            c.close().await;
+        }
         let shutdown = self.mission.shutdown_report();
         for (sysid, ok, detail) in &shutdown {
             if *ok {
@@ -494,6 +523,44 @@ impl Loop {
             out_dir: self.opts.out_dir.clone(),
             duration_s: now_s,
         }
+    }
+
+    /// A command naming another site's vehicles goes to that site (its
+    /// reply answers the request); any other is the mission's (`Some`).
+    fn route_command(&mut self, req: CommandRequest) -> Option<CommandRequest> {
+        let Some((site, fwd)) = ForwardedCommand::of(&req.command) else { return Some(req) };
+        let Some(cluster) = &self.cluster else {
+            let e = crate::api::status::CommandError::unknown(format!(
+                "no site {site}: this mission has no [cluster] table"
+            ));
+            let _ = req.reply.send(Err(e));
+            return None;
+        };
+        if site == cluster.site() {
+            return Some(req);
+        }
+        if let Err(e) = self.mission.site_reachable(&site) {
+            let _ = req.reply.send(Err(e));
+            return None;
+        }
+        tracing::info!(site = %site, op = %fwd.op, uavs = ?fwd.uavs, "command forwarded to its owner site");
+        cluster.forward(site, fwd, req.reply, &self.tracker);
+        None
+    }
+
+    /// This tick's state message to the other sites.
+    fn publish_site(&mut self, now_s: f64) {
+        let Some(c) = &self.cluster else { return };
+        self.seq += 1;
+        c.publish(&SiteMessage {
+            site: c.site().to_string(),
+            boot_us: self.boot_us,
+            seq: self.seq,
+            t_s: now_s,
+            sent_unix_us: super::cluster::unix_us(),
+            hash: self.hash.clone(),
+            vehicles: self.mission.site_vehicles(),
+        });
     }
 
     fn publish(&mut self, events: Vec<MissionEvent>, record: Vec<crate::report::Event>, now_s: f64) {
@@ -540,7 +607,10 @@ pub fn status_line(s: &Status) -> String {
         } else {
             "ok"
         };
-        line.push_str(&format!(" #{} {} {} {}", v.sysid, v.state, link, d));
+        match &v.site {
+            Some(site) => line.push_str(&format!(" #{site}/{} {} {} {}", v.sysid, v.state, link, d)),
+            None => line.push_str(&format!(" #{} {} {} {}", v.sysid, v.state, link, d)),
+        }
     }
     line.push_str(&format!(" | groups {}", s.groups.len()));
     if s.mission.separation_breaches > 0 {

@@ -114,6 +114,15 @@ impl Swarm {
         }
     }
 
+    /// Marks a UAV as flown by another site (`remote`) or by us: a remote
+    /// UAV in a group counts toward its core and its arrival and repels
+    /// every other UAV, as a member flown here does, but [`Swarm::tick`]
+    /// gives it no setpoint (its own site does). Unknown UAVs are
+    /// registered.
+    pub fn set_remote(&mut self, uav: UavId, remote: bool) {
+        self.uavs.entry(uav).or_insert_with(Uav::new).remote = remote;
+    }
+
     /// A UAV has failed (lost link, crash): it leaves its group, which
     /// regroups around the rest on the next tick.
     pub fn fail(&mut self, uav: UavId) -> Result<(), SwarmError> {

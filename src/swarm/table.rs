@@ -18,6 +18,9 @@ pub(super) struct Uav {
     pub(super) cmd_vel: Option<Vec2>,
     pub(super) trail: VecDeque<Vec2>,
     pub(super) backtrack: Option<Backtrack>,
+    /// Flown by another site (`Swarm::set_remote`): it counts toward its
+    /// group's core and arrival and repels the others, but gets no setpoint.
+    pub(super) remote: bool,
 }
 
 impl Uav {
@@ -30,6 +33,7 @@ impl Uav {
             cmd_vel: None,
             trail: VecDeque::new(),
             backtrack: None,
+            remote: false,
         }
     }
 }

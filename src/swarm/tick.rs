@@ -344,6 +344,10 @@ impl Swarm {
         for (i, s) in states.iter().enumerate() {
             let Some(k) = slot[i] else { continue };
             let Some(g) = group_refs[k] else { continue };
+            // Another site flies it: a member of the core, not ours to steer.
+            if self.uavs.uavs[uix[i] as usize].remote {
+                continue;
+            }
             let alt = g.cruise_alt_m;
             let Some(q) = pos[i] else {
                 // No usable position: hold where it was last seen.

@@ -1,0 +1,413 @@
+//! One mission flown from several sites over Zenoh (`[cluster]`): the wire
+//! format of a site's state and of a forwarded command, and the Zenoh
+//! session that carries them. Only this file knows Zenoh; the mission
+//! ([`super::mission`]) takes the decoded messages as data.
+//!
+//! Key expressions (one Zenoh network per mission):
+//!
+//! - `swarmcore/<site>/state`: one [`SiteMessage`] per control tick with
+//!   every vehicle the site owns (published by its owner, subscribed by
+//!   every site as `swarmcore/*/state`);
+//! - `swarmcore/<site>/cmd`: the owner's queryable; a command for one of
+//!   its vehicles given to another site's API is a Zenoh `get` there, and
+//!   the owner's reply (or error) is the API's answer.
+//!
+//! The messages are JSON (serde_json is already in the tree; a 1000-vehicle
+//! message is about 150 kB and costs what `benches/cluster.rs` measures).
+
+use super::config::{ClusterSection, MissionHash};
+use crate::api::status::{Command, CommandError, CommandRequest, Selection};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+use tokio::sync::{mpsc, oneshot, watch};
+use tokio_util::sync::CancellationToken;
+use tokio_util::task::TaskTracker;
+
+/// The key expression a site publishes its state on.
+pub fn state_key(site: &str) -> String {
+    format!("swarmcore/{site}/state")
+}
+
+/// The key expression of a site's command queryable.
+pub fn command_key(site: &str) -> String {
+    format!("swarmcore/{site}/cmd")
+}
+
+/// Every site's state (what a site subscribes to).
+pub const ALL_STATES: &str = "swarmcore/*/state";
+
+/// One vehicle in a site's state message: the owner's planning estimate
+/// (dead-reckoned as it plans it) at the message's time.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SiteVehicle {
+    /// Its sysid on its own site.
+    pub sysid: u8,
+    /// The mission's group it flies in (`[[group]] id`), while in one.
+    pub group: Option<u32>,
+    /// Its state as its owner's status says it (`in_swarm`, `holding`, ...).
+    pub state: String,
+    /// It flies in its group's formation (counts toward the core).
+    pub in_core: bool,
+    /// It is in the air (an obstacle for everyone).
+    pub airborne: bool,
+    /// Mission-frame position, NED metres.
+    pub pos: [f64; 3],
+    /// Mission-frame velocity, NED m/s.
+    pub vel: [f64; 3],
+    /// Age of the owner's telemetry of it, seconds.
+    pub telemetry_age_s: f64,
+    /// How long its owner runs its last report forward (ArduPilot's
+    /// GUID_TIMEOUT, or `[safety] stale_telemetry_s`), seconds: the others
+    /// dead-reckon it as long, counted from that report.
+    pub dead_reckon_s: f64,
+}
+
+/// One site's state, once per control tick.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SiteMessage {
+    /// The site's name.
+    pub site: String,
+    /// This run of the site (its start, Unix microseconds): a restarted
+    /// site's sequence starts again.
+    pub boot_us: u64,
+    /// Ascending per message: older ones arriving late are dropped.
+    pub seq: u64,
+    /// The site's mission time at publication, seconds.
+    pub t_s: f64,
+    /// Wall clock at publication, Unix microseconds (for the latency).
+    pub sent_unix_us: u64,
+    /// The hash of each mission section ([`super::config::MissionConfig::mission_hash`]).
+    pub hash: MissionHash,
+    /// Every vehicle it owns that has a position.
+    pub vehicles: Vec<SiteVehicle>,
+}
+
+/// A command forwarded to the owner of the vehicles it names.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ForwardedCommand {
+    /// `hold`, `resume`, `release`, `land` or `rtl`.
+    pub op: String,
+    /// The owner's sysids.
+    pub uavs: Vec<u32>,
+}
+
+/// The owner's answer to a forwarded command.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ForwardedReply {
+    /// The HTTP status the owner's API would have answered.
+    pub status: u16,
+    /// Its JSON body (the result, or `{"error": ...}`).
+    pub body: serde_json::Value,
+}
+
+impl ForwardedCommand {
+    /// The forwardable form of `command` (selection commands only), with
+    /// the site it names; `None` for a command that names no site.
+    pub fn of(command: &Command) -> Option<(String, ForwardedCommand)> {
+        let (op, sel) = match command {
+            Command::Hold(s) => ("hold", s),
+            Command::Resume(s) => ("resume", s),
+            Command::Release(s) => ("release", s),
+            Command::Land(s) => ("land", s),
+            Command::Rtl(s) => ("rtl", s),
+            _ => return None,
+        };
+        let site = sel.site.clone()?;
+        Some((site, ForwardedCommand { op: op.into(), uavs: sel.uavs.clone() }))
+    }
+
+    /// The command it is on the owner (its own site, so not forwarded again).
+    pub fn command(&self) -> Result<Command, CommandError> {
+        let sel = Selection { uavs: self.uavs.clone(), site: None };
+        Ok(match self.op.as_str() {
+            "hold" => Command::Hold(sel),
+            "resume" => Command::Resume(sel),
+            "release" => Command::Release(sel),
+            "land" => Command::Land(sel),
+            "rtl" => Command::Rtl(sel),
+            other => return Err(CommandError::bad(format!("`{other}` cannot be forwarded"))),
+        })
+    }
+}
+
+/// Errors of opening the cluster's Zenoh session.
+#[derive(Debug, thiserror::Error)]
+pub enum ClusterError {
+    /// The Zenoh configuration was refused (an endpoint it cannot use).
+    #[error("[cluster]: {0}")]
+    Config(String),
+    /// The session could not be opened (a listen address in use, ...).
+    #[error("[cluster]: cannot open the Zenoh session: {0}")]
+    Open(String),
+    /// A publisher, subscriber or queryable could not be declared.
+    #[error("[cluster]: {0}")]
+    Declare(String),
+}
+
+/// A received state message and when it arrived (Unix microseconds).
+#[derive(Debug, Clone)]
+pub struct Received {
+    /// The message.
+    pub message: SiteMessage,
+    /// Wall clock at arrival, Unix microseconds.
+    pub received_unix_us: u64,
+}
+
+/// Wall clock now, Unix microseconds.
+pub fn unix_us() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_micros() as u64)
+        .unwrap_or(0)
+}
+
+/// The Zenoh configuration of a site: its mode and endpoints, and nothing
+/// else reached: multicast scouting off (unless asked for) and gossip off,
+/// so a site talks only to the endpoints in its file (tests stay on
+/// loopback).
+pub fn zenoh_config(c: &ClusterSection) -> Result<zenoh::Config, ClusterError> {
+    let mut z = zenoh::Config::default();
+    let json = |v: &[String]| serde_json::to_string(v).unwrap_or_else(|_| "[]".into());
+    let set = |z: &mut zenoh::Config, k: &str, v: &str| {
+        z.insert_json5(k, v).map_err(|e| ClusterError::Config(format!("{k} = {v}: {e}")))
+    };
+    set(&mut z, "mode", &format!("\"{}\"", c.mode.as_str()))?;
+    set(&mut z, "listen/endpoints", &json(&c.listen))?;
+    set(&mut z, "connect/endpoints", &json(&c.connect))?;
+    set(&mut z, "scouting/multicast/enabled", if c.scouting { "true" } else { "false" })?;
+    set(&mut z, "scouting/gossip/enabled", "false")?;
+    // The admin space and its plugins are for routers, not for us.
+    set(&mut z, "adminspace/enabled", "false")?;
+    Ok(z)
+}
+
+/// A site's Zenoh session: its state publisher, every other site's states
+/// as they arrive, its command queryable and the forwarding of commands to
+/// other sites. Its tasks stop with the service's I/O token.
+pub struct Cluster {
+    site: String,
+    session: zenoh::Session,
+    outbox: watch::Sender<Option<Vec<u8>>>,
+    inbox: Arc<Mutex<Vec<Received>>>,
+    command_timeout: Duration,
+}
+
+impl Cluster {
+    /// Opens the session and declares the publisher, the subscriber and the
+    /// queryable. Commands that arrive for this site's vehicles go to
+    /// `commands`, as the API's do.
+    pub async fn open(
+        c: &ClusterSection,
+        commands: mpsc::Sender<CommandRequest>,
+        cancel: CancellationToken,
+        tracker: &TaskTracker,
+    ) -> Result<Self, ClusterError> {
+        let session = zenoh::open(zenoh_config(c)?).await.map_err(|e| ClusterError::Open(e.to_string()))?;
+        let publisher = session
+            .declare_publisher(state_key(&c.site))
+            .congestion_control(zenoh::qos::CongestionControl::Drop)
+            .await
+            .map_err(|e| ClusterError::Declare(format!("publisher: {e}")))?;
+        let inbox: Arc<Mutex<Vec<Received>>> = Arc::default();
+        let own = c.site.clone();
+        let sink = inbox.clone();
+        let subscriber = session
+            .declare_subscriber(ALL_STATES)
+            .callback(move |sample| {
+                let at = unix_us();
+                let bytes = sample.payload().to_bytes();
+                match serde_json::from_slice::<SiteMessage>(&bytes) {
+                    Ok(m) if m.site == own => {}
+                    Ok(message) => {
+                        if let Ok(mut q) = sink.lock() {
+                            // A stalled loop must not grow this without
+                            // bound: only the newest per site matters.
+                            if q.len() > 1024 {
+                                q.drain(..512);
+                            }
+                            q.push(Received { message, received_unix_us: at });
+                        }
+                    }
+                    Err(e) => tracing::debug!(key = %sample.key_expr(), error = %e, "undecodable site state"),
+                }
+            })
+            .await
+            .map_err(|e| ClusterError::Declare(format!("subscriber: {e}")))?;
+        let queryable = session
+            .declare_queryable(command_key(&c.site))
+            .await
+            .map_err(|e| ClusterError::Declare(format!("queryable: {e}")))?;
+        let (outbox, mut out_rx) = watch::channel::<Option<Vec<u8>>>(None);
+        let stop = cancel.clone();
+        tracker.spawn(async move {
+            // Holds the subscriber for the session's life.
+            let _subscriber = subscriber;
+            loop {
+                tokio::select! {
+                    _ = stop.cancelled() => break,
+                    r = out_rx.changed() => if r.is_err() { break },
+                }
+                let bytes = out_rx.borrow_and_update().clone();
+                if let Some(b) = bytes {
+                    if let Err(e) = publisher.put(b).await {
+                        tracing::debug!(error = %e, "site state not published");
+                    }
+                }
+            }
+        });
+        let stop = cancel.clone();
+        tracker.spawn(async move {
+            loop {
+                let q = tokio::select! {
+                    _ = stop.cancelled() => break,
+                    q = queryable.recv_async() => match q { Ok(q) => q, Err(_) => break },
+                };
+                let reply = answer(q.payload().map(|p| p.to_bytes().to_vec()), &commands).await;
+                let body = serde_json::to_vec(&reply).unwrap_or_default();
+                if let Err(e) = q.reply(q.key_expr().clone(), body).await {
+                    tracing::debug!(error = %e, "forwarded command's reply not sent");
+                }
+            }
+        });
+        tracing::info!(site = %c.site, listen = ?c.listen, connect = ?c.connect, "cluster session open");
+        Ok(Self {
+            site: c.site.clone(),
+            session,
+            outbox,
+            inbox,
+            command_timeout: Duration::from_secs_f64(c.command_timeout_s),
+        })
+    }
+
+    /// This site's name.
+    pub fn site(&self) -> &str {
+        &self.site
+    }
+
+    /// Publishes this tick's state (never waits: the publisher task sends
+    /// the newest, a slower network skips older ones).
+    pub fn publish(&self, m: &SiteMessage) {
+        match serde_json::to_vec(m) {
+            Ok(b) => {
+                let _ = self.outbox.send(Some(b));
+            }
+            Err(e) => tracing::warn!(error = %e, "site state not encoded"),
+        }
+    }
+
+    /// Every state message received since the last call, in arrival order.
+    pub fn drain(&self) -> Vec<Received> {
+        self.inbox.lock().map(|mut q| std::mem::take(&mut *q)).unwrap_or_default()
+    }
+
+    /// Forwards `cmd` to `site`'s owner and answers `reply` with the
+    /// owner's answer, or a 504 when none comes within
+    /// `[cluster] command_timeout_s`.
+    pub fn forward(
+        &self,
+        site: String,
+        cmd: ForwardedCommand,
+        reply: oneshot::Sender<Result<serde_json::Value, CommandError>>,
+        tracker: &TaskTracker,
+    ) {
+        let session = self.session.clone();
+        let timeout = self.command_timeout;
+        tracker.spawn(async move {
+            let r = forward_get(&session, &site, &cmd, timeout).await;
+            let _ = reply.send(r);
+        });
+    }
+
+    /// Closes the Zenoh session (the others see this site go).
+    pub async fn close(self) {
+        if let Err(e) = self.session.close().await {
+            tracing::debug!(error = %e, "cluster session close");
+        }
+    }
+}
+
+/// One forwarded command as a Zenoh query, its reply decoded.
+async fn forward_get(
+    session: &zenoh::Session,
+    site: &str,
+    cmd: &ForwardedCommand,
+    timeout: Duration,
+) -> Result<serde_json::Value, CommandError> {
+    let gone = || CommandError {
+        status: 504,
+        message: format!(
+            "site {site} did not answer within {:.1} s (its commander is gone or unreachable)",
+            timeout.as_secs_f64()
+        ),
+    };
+    let payload = serde_json::to_vec(cmd).map_err(|e| CommandError::bad(e.to_string()))?;
+    let replies = session
+        .get(command_key(site))
+        .payload(payload)
+        .timeout(timeout)
+        .await
+        .map_err(|e| CommandError { status: 502, message: format!("forwarding to site {site}: {e}") })?;
+    // The query ends (the channel closes) at its timeout or once answered.
+    let Ok(reply) = tokio::time::timeout(timeout + Duration::from_millis(500), replies.recv_async()).await
+    else {
+        return Err(gone());
+    };
+    let Ok(reply) = reply else { return Err(gone()) };
+    let sample = reply.result().map_err(|e| CommandError {
+        status: 502,
+        message: format!(
+            "site {site} answered with an error: {}",
+            String::from_utf8_lossy(&e.payload().to_bytes())
+        ),
+    })?;
+    let r: ForwardedReply = serde_json::from_slice(&sample.payload().to_bytes()).map_err(|e| {
+        CommandError { status: 502, message: format!("site {site}'s reply is unreadable: {e}") }
+    })?;
+    if (200..300).contains(&r.status) {
+        Ok(r.body)
+    } else {
+        let message = r.body.get("error").and_then(|m| m.as_str()).unwrap_or("refused").to_string();
+        Err(CommandError { status: r.status, message: format!("site {site}: {message}") })
+    }
+}
+
+/// The owner's side: a forwarded command applied by its control loop, as
+/// its API applies one.
+async fn answer(payload: Option<Vec<u8>>, commands: &mpsc::Sender<CommandRequest>) -> ForwardedReply {
+    let err = |status: u16, m: String| ForwardedReply { status, body: serde_json::json!({ "error": m }) };
+    let Some(bytes) = payload else { return err(400, "a forwarded command needs a body".into()) };
+    let cmd: ForwardedCommand = match serde_json::from_slice(&bytes) {
+        Ok(c) => c,
+        Err(e) => return err(400, format!("bad forwarded command: {e}")),
+    };
+    let command = match cmd.command() {
+        Ok(c) => c,
+        Err(e) => return err(e.status, e.message),
+    };
+    let (reply, rx) = oneshot::channel();
+    if commands.send(CommandRequest { command, reply }).await.is_err() {
+        return err(503, "the control loop is not running".into());
+    }
+    match tokio::time::timeout(Duration::from_secs(10), rx).await {
+        Ok(Ok(Ok(v))) => ForwardedReply { status: 200, body: v },
+        Ok(Ok(Err(e))) => err(e.status, e.message),
+        _ => err(504, "the control loop did not answer".into()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn selection_commands_with_a_site_forward_and_come_back_the_same() {
+        let sel = Selection { uavs: vec![1, 2], site: Some("B".into()) };
+        let (site, f) = ForwardedCommand::of(&Command::Hold(sel)).expect("forwardable");
+        assert_eq!(site, "B");
+        assert_eq!(f.command().unwrap(), Command::Hold(Selection { uavs: vec![1, 2], site: None }));
+        assert!(ForwardedCommand::of(&Command::Hold(Selection::default())).is_none());
+        assert!(ForwardedCommand::of(&Command::Start).is_none());
+        let bad = ForwardedCommand { op: "dispatch".into(), uavs: vec![] };
+        assert_eq!(bad.command().unwrap_err().status, 400);
+    }
+}
