@@ -2168,26 +2168,18 @@ impl Mission {
             if b.pair.0 >= REMOTE_UAV_BASE && b.pair.1 >= REMOTE_UAV_BASE {
                 continue;
             }
-            if self.site.is_some() {
+            // Named `site/sysid` with sites (strings), by sysid without
+            // (numbers, as before).
+            let (a, c, ja, jc) = if self.site.is_some() {
                 let (a, c) = (self.uav_name(b.pair.0), self.uav_name(b.pair.1));
                 tracing::warn!(uav_a = %a, uav_b = %c, distance_m = b.min_distance_m, "separation breach");
-                out.events.push(ev(
-                    now_s,
-                    K::Breach,
-                    None,
-                    format!(
-                        "separation breach: UAVs {a} and {c} at {:.2} m (minimum {} m)",
-                        b.min_distance_m, self.cfg.safety.min_separation_m
-                    ),
-                ));
-                out.record_events.push(Event::Other {
-                    name: "separation_breach".into(),
-                    data: serde_json::json!({"uavs": [a, c], "distance_m": b.min_distance_m}),
-                });
-                continue;
-            }
-            let (a, c) = (sysid_of(b.pair.0), sysid_of(b.pair.1));
-            tracing::warn!(uav_a = a, uav_b = c, distance_m = b.min_distance_m, "separation breach");
+                let (ja, jc) = (serde_json::json!(a), serde_json::json!(c));
+                (a, c, ja, jc)
+            } else {
+                let (a, c) = (sysid_of(b.pair.0), sysid_of(b.pair.1));
+                tracing::warn!(uav_a = a, uav_b = c, distance_m = b.min_distance_m, "separation breach");
+                (a.to_string(), c.to_string(), serde_json::json!(a), serde_json::json!(c))
+            };
             out.events.push(ev(
                 now_s,
                 K::Breach,
@@ -2199,7 +2191,7 @@ impl Mission {
             ));
             out.record_events.push(Event::Other {
                 name: "separation_breach".into(),
-                data: serde_json::json!({"uavs": [a, c], "distance_m": b.min_distance_m}),
+                data: serde_json::json!({"uavs": [ja, jc], "distance_m": b.min_distance_m}),
             });
         }
     }
