@@ -2356,7 +2356,9 @@ impl Mission {
                     armed: None,
                     pos: pos.map(|p| [p.x, p.y, p.z]),
                     vel: here.map(|u| [u.vel.x, u.vel.y, u.vel.z]),
-                    group: group.or(rv.msg.group),
+                    // The controller's group here (as for ours): a group
+                    // none of our vehicles flies is not one here.
+                    group,
                     distance_to_target_m: match (group.and_then(|g| targets.get(&g)), pos) {
                         (Some(t), Some(p)) => Some((p.xy() - t).norm()),
                         _ => None,
