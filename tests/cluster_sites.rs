@@ -453,3 +453,13 @@ fn site_b_killed_mid_flight_site_a_keeps_clear_of_its_vehicles_and_arrives() {
     assert!(arrived.is_some(), "site A did not arrive after B was killed\n{tail_a}");
     let _ = (&mut s.fleet_a, &mut s.fleet_b);
 }
+
+#[test]
+fn the_two_site_example_files_fly_one_mission() {
+    use swarmcore::commander::config::MissionConfig;
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/cluster");
+    let a = MissionConfig::load(&dir.join("site-a.toml")).expect("site-a.toml");
+    let b = MissionConfig::load(&dir.join("site-b.toml")).expect("site-b.toml");
+    assert_eq!((a.site(), b.site()), (Some("A"), Some("B")));
+    assert_eq!(a.mission_hash(), b.mission_hash(), "the sites must agree on every shared section");
+}
