@@ -53,6 +53,10 @@ pub struct MissionStatus {
 /// One vehicle as the operator sees it.
 #[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
 pub struct VehicleStatus {
+    /// The site that owns it (`[cluster] site`; absent without a
+    /// `[cluster]` table). A vehicle is named by (site, sysid).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub site: Option<String>,
     /// MAVLink system id (its UAV id in the swarm until it rejoins after a
     /// failure; status and logs always name the sysid).
     pub sysid: u8,
@@ -181,6 +185,10 @@ pub struct Selection {
     /// Sysids; absent or empty means every vehicle under control.
     #[serde(default)]
     pub uavs: Vec<u32>,
+    /// The site that owns them (`[cluster]`): another site's name forwards
+    /// the command to that site; absent or this site's own name, here.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub site: Option<String>,
 }
 
 /// An operator command (from the API, `swarmcore ctl`, or a test).
@@ -334,11 +342,18 @@ pub enum MissionEventKind {
     Signing,
     /// A vehicle never signed with our key after every SETUP_SIGNING.
     SigningFailed,
+    /// Another site of the mission was heard (`[cluster]`).
+    SiteJoined,
+    /// Another site fell silent: its vehicles are obstacles, out of every core.
+    SiteSilent,
+    /// Another site flies a different mission (`detail` names the sections):
+    /// its states are ignored.
+    SiteRefused,
 }
 
 impl MissionEventKind {
     /// Every kind, in declaration order.
-    pub const ALL: [MissionEventKind; 36] = [
+    pub const ALL: [MissionEventKind; 39] = [
         MissionEventKind::Phase,
         MissionEventKind::Discovered,
         MissionEventKind::Waiting,
@@ -375,6 +390,9 @@ impl MissionEventKind {
         MissionEventKind::Statustext,
         MissionEventKind::Signing,
         MissionEventKind::SigningFailed,
+        MissionEventKind::SiteJoined,
+        MissionEventKind::SiteSilent,
+        MissionEventKind::SiteRefused,
     ];
 
     /// How much it matters to the operator watching the flight: the one
@@ -400,7 +418,7 @@ impl MissionEventKind {
             | K::Rtl
             | K::Landed
             | K::Signing => Importance::Progress,
-            K::Recovered | K::Arrived | K::HoldConfirmed => Importance::Notable,
+            K::Recovered | K::Arrived | K::HoldConfirmed | K::SiteJoined => Importance::Notable,
             K::Aborted
             | K::PreflightRefused
             | K::LaunchFailed
@@ -415,7 +433,9 @@ impl MissionEventKind {
             | K::CommandRefused
             | K::HoldFailed
             | K::DescendFailed
-            | K::SigningFailed => Importance::Alarm,
+            | K::SigningFailed
+            | K::SiteSilent
+            | K::SiteRefused => Importance::Alarm,
         }
     }
 
@@ -458,6 +478,9 @@ impl MissionEventKind {
             MissionEventKind::Statustext => "statustext",
             MissionEventKind::Signing => "signing",
             MissionEventKind::SigningFailed => "signing_failed",
+            MissionEventKind::SiteJoined => "site_joined",
+            MissionEventKind::SiteSilent => "site_silent",
+            MissionEventKind::SiteRefused => "site_refused",
         }
     }
 }
