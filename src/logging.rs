@@ -90,7 +90,12 @@ pub fn init(setup: LogSetup) {
     let quiet = setup.quiet && !from_env && setup.format == LogFormat::Text;
     QUIET.store(quiet, Ordering::Relaxed);
     let stderr = match setup.format {
-        LogFormat::Text => fmt::layer().with_writer(std::io::stderr).boxed(),
+        // Colour only for a terminal: a log piped to a file or a pager
+        // must not carry escape codes.
+        LogFormat::Text => fmt::layer()
+            .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+            .with_writer(std::io::stderr)
+            .boxed(),
         LogFormat::Json => fmt::layer().json().with_writer(std::io::stderr).boxed(),
     };
     let stderr = if quiet {

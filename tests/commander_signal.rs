@@ -66,8 +66,8 @@ fn sigint_mid_flight_holds_every_vehicle_then_exits() {
     child.stdout.take().expect("stdout").read_to_string(&mut out).expect("read stdout");
     assert_eq!(out.matches("hold mode confirmed").count(), 3, "{out}");
     assert!(
-        out.contains("final vehicle modes: #1 mode 5 armed true, #2 mode 5 armed true, #3 mode 5 armed true"),
-        "every vehicle should hover in LOITER (5):\n{out}"
+        out.contains("final vehicle modes: #1 LOITER armed, #2 LOITER armed, #3 LOITER armed"),
+        "every vehicle should hover in LOITER:\n{out}"
     );
     let tlog = std::fs::metadata(dir.path().join("mission.tlog")).expect("tlog").len();
     assert!(tlog > 1000, "tlog not flushed: {tlog} bytes");

@@ -79,8 +79,13 @@ pub fn demo(args: DemoArgs) -> anyhow::Result<()> {
         Some(t) => format!("fault: link cut at t = {t:.1} s"),
         None => "fault: none".to_string(),
     };
-    let modes: Vec<String> =
-        report.final_modes.iter().map(|(id, m, armed)| format!("#{id} mode {m} armed {armed}")).collect();
+    let modes: Vec<String> = report
+        .final_modes
+        .iter()
+        .map(|&(id, m, armed)| {
+            format!("#{id} {} {}", args.autopilot.mode_name(m), if armed { "armed" } else { "disarmed" })
+        })
+        .collect();
     let modes = format!("final vehicle modes: {}", modes.join(", "));
     print_report(&report.run, Some(&fault), Some(&modes));
     println!("wall time: {:.1} s", wall.elapsed().as_secs_f64());
