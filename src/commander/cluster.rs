@@ -153,13 +153,8 @@ pub struct Received {
     pub received_unix_us: u64,
 }
 
-/// Wall clock now, Unix microseconds.
-pub fn unix_us() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_micros() as u64)
-        .unwrap_or(0)
-}
+/// Wall clock now, Unix microseconds (the link's clock for tlogs too).
+pub use crate::link::udp::unix_us;
 
 /// The Zenoh configuration of a site: its mode and endpoints, and nothing
 /// else reached: multicast scouting off (unless asked for) and gossip off,
