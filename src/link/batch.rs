@@ -1,4 +1,5 @@
-//! Batched UDP for the link's sockets: many datagrams per system call.
+//! Batched UDP for the link's sockets: many datagrams per system call, and
+//! one thread wake-up for many datagrams.
 //!
 //! Receiving uses `quinn-udp` (`recvmmsg` on Linux, up to
 //! [`quinn_udp::BATCH_SIZE`] datagrams a call, and UDP GRO where the kernel
@@ -9,14 +10,25 @@
 //! destination), and a tick's setpoints go to as many addresses as there
 //! are vehicles. Elsewhere than Linux both fall back to one datagram a call.
 //!
-//! No `unsafe` here: both crates wrap the system calls.
+//! The sockets are plain non-blocking `std` sockets, deliberately not
+//! registered with tokio's reactor: an edge-triggered epoll registration
+//! wakes a parked runtime thread on every datagram that arrives, even while
+//! the receiving task sleeps to let datagrams gather (a strace of the fleet
+//! bench: ~4 500 `epoll_wait` returns a second for ~23 000 datagrams, the
+//! same with a 2 ms or a 10 ms gather). A [`ReceivePump`] thread instead
+//! blocks in `poll(2)`, sleeps [`RECV_GATHER`](super::udp::RECV_GATHER)
+//! once something came, and drains every socket: one wake-up per gather,
+//! whatever the rate.
+//!
+//! No `unsafe` here: the crates wrap the system calls.
 
 use std::io::{self, IoSliceMut};
-use std::net::SocketAddr;
+use std::net::{SocketAddr, UdpSocket};
+use std::os::fd::AsFd;
+use std::sync::Arc;
+use std::time::Duration;
 
 use quinn_udp::{RecvMeta, UdpSocketState, BATCH_SIZE};
-use tokio::io::Interest;
-use tokio::net::UdpSocket;
 
 /// Largest UDP payload: one receive slot holds any datagram (or one GRO
 /// train, which the kernel also caps at 64 KiB).
@@ -24,6 +36,66 @@ const SLOT: usize = 65_536;
 
 /// Most datagrams one `sendmmsg` call takes (Linux caps a call at 1024).
 const SEND_CHUNK: usize = 256;
+
+/// Longest a [`ReceivePump`] waits in `poll(2)`, milliseconds, before it
+/// looks whether it should stop: the bound on how long a cancelled link
+/// keeps its thread.
+const POLL_CHECK_MS: u16 = 100;
+
+/// Pause after a receive error (an ICMP error on a `udpout` socket whose
+/// peer is not up yet), so an error repeating at once is not a busy loop.
+const ERROR_PAUSE: Duration = Duration::from_millis(10);
+
+/// Datagrams back to back in one reused buffer, each with its peer address
+/// (no allocation per datagram once warm): a receive batch, or a send queue.
+#[derive(Default)]
+pub struct Datagrams {
+    bytes: Vec<u8>,
+    /// (end offset in `bytes`, peer) of each datagram, in order.
+    ends: Vec<(usize, SocketAddr)>,
+}
+
+impl Datagrams {
+    /// Appends one datagram.
+    pub fn push(&mut self, data: &[u8], peer: SocketAddr) {
+        self.bytes.extend_from_slice(data);
+        self.ends.push((self.bytes.len(), peer));
+    }
+
+    /// Forgets every datagram (keeps the buffers).
+    pub fn clear(&mut self) {
+        self.bytes.clear();
+        self.ends.clear();
+    }
+
+    /// How many datagrams are held.
+    pub fn len(&self) -> usize {
+        self.ends.len()
+    }
+
+    /// Whether none is held.
+    pub fn is_empty(&self) -> bool {
+        self.ends.is_empty()
+    }
+
+    /// The datagrams with their peers, in order.
+    pub fn iter(&self) -> impl Iterator<Item = (&[u8], SocketAddr)> {
+        let mut start = 0;
+        self.ends.iter().map(move |&(end, peer)| {
+            let d = &self.bytes[start..end];
+            start = end;
+            (d, peer)
+        })
+    }
+}
+
+/// Binds a non-blocking UDP socket for the link (not registered with any
+/// async reactor: see the module notes).
+pub fn bind_nonblocking(addr: SocketAddr) -> io::Result<UdpSocket> {
+    let socket = UdpSocket::bind(addr)?;
+    socket.set_nonblocking(true)?;
+    Ok(socket)
+}
 
 /// One socket's batched receiver: quinn-udp's socket state and reused
 /// buffers (allocated once; the kernel only touches what it fills).
@@ -37,6 +109,7 @@ impl BatchReceiver {
     /// Prepares `socket` for batched receives (non-blocking, GRO asked for
     /// where the kernel has it).
     pub fn new(socket: &UdpSocket) -> io::Result<Self> {
+        socket.set_nonblocking(true)?;
         let state = UdpSocketState::new(socket.into())?;
         Ok(Self { state, buf: vec![0u8; SLOT * BATCH_SIZE], meta: vec![RecvMeta::default(); BATCH_SIZE] })
     }
@@ -44,8 +117,7 @@ impl BatchReceiver {
     /// Receives every datagram waiting on `socket` now, up to about `max`
     /// (whole system-call batches), calling `each(bytes, sender)` for each in
     /// arrival order, and returns how many. Never waits: `WouldBlock` ends
-    /// the drain (and clears tokio's readiness, so `readable()` waits for
-    /// the next datagram). Another error is returned after the datagrams
+    /// the drain. Another error is returned after the datagrams
     /// already handed over.
     pub fn drain(
         &mut self,
@@ -61,7 +133,7 @@ impl BatchReceiver {
                     std::array::from_fn(|_| IoSliceMut::new(slots.next().unwrap_or_default()));
                 let state = &self.state;
                 let meta = &mut self.meta;
-                match socket.try_io(Interest::READABLE, || state.recv(socket.into(), &mut bufs, meta)) {
+                match state.recv(socket.into(), &mut bufs, meta) {
                     Ok(n) => n,
                     Err(e) if e.kind() == io::ErrorKind::WouldBlock => break,
                     Err(e) => return Err(e),
@@ -81,10 +153,8 @@ impl BatchReceiver {
                 }
             }
             if n < BATCH_SIZE {
-                // The socket held fewer than a full batch: it is empty now.
-                // Tokio still thinks it readable, so the next `readable()`
-                // returns at once and the next drain finds out (a datagram
-                // that came since, or `WouldBlock`): no wasted call here.
+                // The socket held fewer than a full batch: it is empty now
+                // (a datagram that came since waits for the next drain).
                 break;
             }
         }
@@ -93,25 +163,21 @@ impl BatchReceiver {
 }
 
 /// Frames queued for one socket, sent by [`SendQueue::flush`] in as few
-/// system calls as the platform allows. The bytes sit back to back in one
-/// reused buffer (no allocation per frame once warm).
+/// system calls as the platform allows.
 #[derive(Default)]
 pub struct SendQueue {
-    bytes: Vec<u8>,
-    /// (end offset in `bytes`, destination) of each frame, in queue order.
-    ends: Vec<(usize, SocketAddr)>,
+    frames: Datagrams,
 }
 
 impl SendQueue {
     /// Queues one frame to `addr`.
     pub fn push(&mut self, data: &[u8], addr: SocketAddr) {
-        self.bytes.extend_from_slice(data);
-        self.ends.push((self.bytes.len(), addr));
+        self.frames.push(data, addr);
     }
 
     /// Whether nothing is queued.
     pub fn is_empty(&self) -> bool {
-        self.ends.is_empty()
+        self.frames.is_empty()
     }
 
     /// Sends every queued frame in queue order (so per-destination order is
@@ -119,12 +185,7 @@ impl SendQueue {
     /// per frame with whether it was sent: a frame that fails does not stop
     /// the ones after it (each is tried, as one `send_to` each would).
     pub fn flush(&mut self, socket: &UdpSocket, done: &mut dyn FnMut(&[u8], SocketAddr, io::Result<()>)) {
-        let mut frames = Vec::with_capacity(self.ends.len());
-        let mut start = 0;
-        for &(end, addr) in &self.ends {
-            frames.push((&self.bytes[start..end], addr));
-            start = end;
-        }
+        let frames: Vec<(&[u8], SocketAddr)> = self.frames.iter().collect();
         let mut next = 0;
         while next < frames.len() {
             let chunk = &frames[next..(next + SEND_CHUNK).min(frames.len())];
@@ -150,14 +211,13 @@ impl SendQueue {
                 }
             }
         }
-        self.bytes.clear();
-        self.ends.clear();
+        self.frames.clear();
     }
 }
 
 /// Sends `frames` (each to its own address) in one `sendmmsg`; returns how
-/// many left, or the first one's error. Honours tokio's write readiness as
-/// `try_send_to` does.
+/// many left, or the first one's error (`WouldBlock` when the socket's
+/// buffer is full: the socket is non-blocking).
 #[cfg(any(target_os = "linux", target_os = "android"))]
 fn send_many(socket: &UdpSocket, frames: &[(&[u8], SocketAddr)]) -> io::Result<usize> {
     use nix::sys::socket::{sendmmsg, ControlMessage, MsgFlags, MultiHeaders, SockaddrStorage};
@@ -166,25 +226,111 @@ fn send_many(socket: &UdpSocket, frames: &[(&[u8], SocketAddr)]) -> io::Result<u
 
     if frames.len() == 1 {
         let (d, a) = frames[0];
-        return socket.try_send_to(d, a).map(|_| 1);
+        return socket.send_to(d, a).map(|_| 1);
     }
     let iovs: Vec<[IoSlice<'_>; 1]> = frames.iter().map(|(d, _)| [IoSlice::new(d)]).collect();
     let addrs: Vec<Option<SockaddrStorage>> =
         frames.iter().map(|(_, a)| Some(SockaddrStorage::from(*a))).collect();
     let cmsgs: [ControlMessage<'_>; 0] = [];
-    socket.try_io(Interest::WRITABLE, || {
-        let mut headers = MultiHeaders::<SockaddrStorage>::preallocate(frames.len(), None);
-        sendmmsg(socket.as_raw_fd(), &mut headers, &iovs, &addrs, cmsgs, MsgFlags::empty())
-            .map(|results| results.count())
-            .map_err(io::Error::from)
-    })
+    let mut headers = MultiHeaders::<SockaddrStorage>::preallocate(frames.len(), None);
+    sendmmsg(socket.as_raw_fd(), &mut headers, &iovs, &addrs, cmsgs, MsgFlags::empty())
+        .map(|results| results.count())
+        .map_err(io::Error::from)
 }
 
 /// One datagram per call where there is no `sendmmsg`.
 #[cfg(not(any(target_os = "linux", target_os = "android")))]
 fn send_many(socket: &UdpSocket, frames: &[(&[u8], SocketAddr)]) -> io::Result<usize> {
     let (d, a) = frames[0];
-    socket.try_send_to(d, a).map(|_| 1)
+    socket.send_to(d, a).map(|_| 1)
+}
+
+/// The receive side of a link's sockets, run on a thread of its own
+/// ([`ReceivePump::spawn`]): it blocks in `poll(2)` until any socket holds a
+/// datagram, lets more gather, then drains every socket and hands each
+/// socket's datagrams over as one batch.
+pub struct ReceivePump {
+    sockets: Vec<Arc<UdpSocket>>,
+    receivers: Vec<BatchReceiver>,
+    gather: Duration,
+    max: usize,
+}
+
+impl ReceivePump {
+    /// A pump over `sockets` (in endpoint order) that lets datagrams gather
+    /// for `gather` after the first and takes at most about `max` datagrams
+    /// from one socket per wake-up (a flooded socket cannot starve the
+    /// others; the rest wait a round, without the gather).
+    pub fn new(sockets: Vec<Arc<UdpSocket>>, gather: Duration, max: usize) -> io::Result<Self> {
+        let receivers = sockets.iter().map(|s| BatchReceiver::new(s)).collect::<io::Result<_>>()?;
+        Ok(Self { sockets, receivers, gather, max })
+    }
+
+    /// Starts the thread. It calls `on_batch(endpoint index, datagrams)` once
+    /// per socket that had any, in endpoint order, and stops within
+    /// [`POLL_CHECK_MS`] of `keep_going` turning false. The returned receiver
+    /// resolves (with an error: its sender is dropped) when the thread ends,
+    /// so an async owner can wait for it without blocking a runtime thread.
+    pub fn spawn(
+        self,
+        name: &str,
+        keep_going: impl Fn() -> bool + Send + 'static,
+        on_batch: impl FnMut(usize, &Datagrams) + Send + 'static,
+    ) -> io::Result<tokio::sync::oneshot::Receiver<()>> {
+        let (ended, ended_rx) = tokio::sync::oneshot::channel::<()>();
+        std::thread::Builder::new().name(name.to_string()).spawn(move || {
+            let _ended = ended; // dropped when the thread ends, however it ends
+            self.run(&keep_going, on_batch);
+        })?;
+        Ok(ended_rx)
+    }
+
+    fn run(mut self, keep_going: &dyn Fn() -> bool, mut on_batch: impl FnMut(usize, &Datagrams)) {
+        use nix::poll::{poll, PollFd, PollFlags, PollTimeout};
+        let mut batch = Datagrams::default();
+        let timeout = PollTimeout::from(POLL_CHECK_MS);
+        let mut flooded = false;
+        while keep_going() {
+            if !flooded {
+                let mut fds: Vec<PollFd<'_>> =
+                    self.sockets.iter().map(|s| PollFd::new(s.as_fd(), PollFlags::POLLIN)).collect();
+                match poll(&mut fds, timeout) {
+                    Ok(0) => continue,
+                    Ok(_) => {}
+                    Err(nix::errno::Errno::EINTR) => continue,
+                    Err(e) => {
+                        tracing::debug!(error = %e, "udp poll error");
+                        std::thread::sleep(ERROR_PAUSE);
+                        continue;
+                    }
+                }
+                drop(fds);
+                // Something came: let the rest of this moment's datagrams
+                // arrive, then take them all in one pass.
+                std::thread::sleep(self.gather);
+            }
+            flooded = false;
+            let mut failed = false;
+            for (idx, (socket, rx)) in self.sockets.iter().zip(self.receivers.iter_mut()).enumerate() {
+                batch.clear();
+                let r = rx.drain(socket, self.max, &mut |d, from| batch.push(d, from));
+                match r {
+                    Ok(n) => flooded |= n >= self.max,
+                    Err(e) => {
+                        // ICMP errors on unconnected sockets: keep listening.
+                        tracing::debug!(error = %e, endpoint = idx, "udp receive error");
+                        failed = true;
+                    }
+                }
+                if !batch.is_empty() {
+                    on_batch(idx, &batch);
+                }
+            }
+            if failed && !flooded {
+                std::thread::sleep(ERROR_PAUSE);
+            }
+        }
+    }
 }
 
 #[cfg(test)]
@@ -193,9 +339,9 @@ mod tests {
 
     /// Datagrams from two senders arrive whole, in order, through one drain;
     /// a queue of frames to two addresses leaves in one flush, in order.
-    #[tokio::test]
-    async fn a_drain_and_a_flush_move_many_datagrams_in_order() {
-        let rx = UdpSocket::bind("127.0.0.1:0").await.expect("bind");
+    #[test]
+    fn a_drain_and_a_flush_move_many_datagrams_in_order() {
+        let rx = bind_nonblocking("127.0.0.1:0".parse().expect("addr")).expect("bind");
         let to = rx.local_addr().expect("addr");
         let a = std::net::UdpSocket::bind("127.0.0.1:0").expect("bind");
         let b = std::net::UdpSocket::bind("127.0.0.1:0").expect("bind");
@@ -209,7 +355,7 @@ mod tests {
             if got.len() == 50 {
                 break;
             }
-            rx.readable().await.expect("readable");
+            std::thread::sleep(Duration::from_millis(5));
             r.drain(&rx, 1000, &mut |d, from| got.push((d.to_vec(), from))).expect("drain");
         }
         assert_eq!(got.len(), 50);
@@ -220,8 +366,7 @@ mod tests {
         }
 
         // And back: 300 frames (more than one sendmmsg chunk) to a and b.
-        let tx = UdpSocket::bind("127.0.0.1:0").await.expect("bind");
-        tx.writable().await.expect("writable");
+        let tx = bind_nonblocking("127.0.0.1:0".parse().expect("addr")).expect("bind");
         let (pa, pb) = (a.local_addr().expect("addr"), b.local_addr().expect("addr"));
         let mut q = SendQueue::default();
         for i in 0..300u16 {

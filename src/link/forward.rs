@@ -106,7 +106,7 @@ struct Endpoint {
 }
 
 /// The forward endpoints of one commander: opened before anything flies,
-/// their tasks spawned with the vehicles' receive tasks.
+/// their tasks spawned with the vehicles' receive thread.
 pub struct Forwarder {
     endpoints: Vec<Endpoint>,
     from_gcs_tx: mpsc::Sender<(usize, Vec<u8>)>,

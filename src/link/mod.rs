@@ -12,7 +12,7 @@
 //!   table, duplicate/unexpected sysid detection, counters, tlog; driven by the
 //!   caller's `now_s` (the commander's loop uses it directly).
 //! - [`net`]: [`Fleet`], a self-driving handle over that transport and the sessions
-//!   (its own receive tasks and wall-clock poll timer).
+//!   (its own receive thread and wall-clock poll timer).
 
 pub mod batch;
 pub mod codec;

@@ -6,10 +6,10 @@
 //! awaits while holding it (sends use the non-blocking `try_send_to`), so the
 //! handle's methods are synchronous and cheap to call from the control loop.
 //!
-//! Cost per datagram does not grow with the fleet: a receive task drains its
-//! socket (every datagram waiting, up to [`RECV_DRAIN_MAX`], by `recvmmsg`,
-//! after letting them gather for [`RECV_GATHER`]) into one reused buffer,
-//! takes the lock once for the batch, and then sends (one `sendmmsg` per
+//! Cost per datagram does not grow with the fleet: a receive thread (not a
+//! task: see [`super::batch`]) drains each socket (every datagram waiting,
+//! up to [`RECV_DRAIN_MAX`], by `recvmmsg`, after letting them gather for
+//! [`RECV_GATHER`]) into one reused buffer, takes the lock once per batch, and then sends (one `sendmmsg` per
 //! socket) and collects events for only the sessions the batch touched; a
 //! setpoint touches only its own session, and [`Fleet::send_setpoints`]
 //! sends a tick's setpoints as one batch per socket. Only the poll timer
@@ -22,12 +22,11 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use mavlink::dialects::ardupilotmega::MavCmd;
-use tokio::net::UdpSocket;
 use tokio::sync::broadcast;
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
-use super::batch::BatchReceiver;
+use super::batch::{Datagrams, ReceivePump};
 use super::codec::MavMessage;
 use super::session::{gcs_heartbeat, CommandId, Session, SessionConfig, SessionEvent, Target, VehicleState};
 use super::tlog::TlogWriter;
@@ -112,7 +111,7 @@ async fn sleep_until_or_never(at: Option<Instant>) {
 }
 
 /// The commander's handle on the fleet's link: the shared UDP [`Transport`]
-/// and the sessions, driven by its own receive tasks and poll timer on the
+/// and the sessions, driven by its own receive thread and poll timer on the
 /// wall clock. Cheap to clone.
 #[derive(Clone)]
 pub struct Fleet {
@@ -158,10 +157,12 @@ impl Fleet {
         let fleet =
             Self { state: Arc::new(Mutex::new(state)), events, start, tracker: TaskTracker::new(), token };
         let sockets = fleet.lock().transport.sockets();
-        for (i, socket) in sockets.into_iter().enumerate() {
-            let f = fleet.clone();
-            fleet.tracker.spawn(async move { f.recv_loop(i, socket).await });
-        }
+        let ended = ReceivePump::new(sockets, RECV_GATHER, RECV_DRAIN_MAX)
+            .and_then(|pump| fleet.spawn_receiver(pump))
+            .map_err(LinkError::Receiver)?;
+        fleet.tracker.spawn(async move {
+            let _ = ended.await;
+        });
         let f = fleet.clone();
         fleet.tracker.spawn(async move { f.poll_loop().await });
         fleet.tracker.close();
@@ -184,55 +185,33 @@ impl Fleet {
         }
     }
 
-    async fn recv_loop(self, idx: usize, socket: Arc<UdpSocket>) {
-        let mut rx = match BatchReceiver::new(&socket) {
-            Ok(r) => r,
-            Err(e) => {
-                tracing::error!(error = %e, endpoint = idx, "cannot set up the udp receiver");
-                return;
-            }
-        };
-        let mut batch = Batch::default();
+    /// Starts the receive thread. It holds the state weakly, so it also
+    /// stops once every handle and task is gone (a runtime shut down
+    /// without cancelling), not only on the token.
+    fn spawn_receiver(&self, pump: ReceivePump) -> std::io::Result<tokio::sync::oneshot::Receiver<()>> {
+        let state = Arc::downgrade(&self.state);
+        let alive = state.clone();
+        let token = self.token.clone();
+        let events = self.events.clone();
+        let start = self.start;
         let mut touched = Vec::new();
-        loop {
-            let r = tokio::select! {
-                _ = self.token.cancelled() => break,
-                r = socket.readable() => r,
-            };
-            if let Err(e) = r {
-                tracing::debug!(error = %e, "udp readiness error");
-                tokio::time::sleep(Duration::from_millis(10)).await;
-                continue;
-            }
-            // Drain what the socket holds (bounded, so a flood cannot starve
-            // the other tasks) in few recvmmsg calls, then hand the batch
-            // over under one lock.
-            batch.clear();
-            let (failed, full) = match rx.drain(&socket, RECV_DRAIN_MAX, &mut |d, from| batch.push(d, from)) {
-                Ok(n) => (false, n >= RECV_DRAIN_MAX),
-                Err(e) => {
-                    // ICMP port unreachable on a udpout peer that is not up yet, etc.
-                    tracing::debug!(error = %e, "udp recv error");
-                    (true, false)
+        pump.spawn(
+            "swarmcore-udp-rx",
+            move || !token.is_cancelled() && alive.strong_count() > 0,
+            move |idx, batch: &Datagrams| {
+                let Some(state) = state.upgrade() else { return };
+                let now = start.elapsed().as_secs_f64();
+                let evs = state.lock().unwrap_or_else(|e| e.into_inner()).on_datagrams(
+                    idx,
+                    batch,
+                    now,
+                    &mut touched,
+                );
+                for e in evs {
+                    let _ = events.send(e);
                 }
-            };
-            if batch.len() > 0 {
-                let now = self.now_s();
-                let evs = self.lock().on_datagrams(idx, &batch, now, &mut touched);
-                self.emit(evs);
-            }
-            if full {
-                // More is waiting (a flood): no pause, only let others run.
-                tokio::task::yield_now().await;
-                continue;
-            }
-            let pause = if failed { Duration::from_millis(10) } else { RECV_GATHER };
-            // Let the next datagrams gather: one wake-up then takes them all.
-            tokio::select! {
-                _ = self.token.cancelled() => break,
-                _ = tokio::time::sleep(pause) => {}
-            }
-        }
+            },
+        )
     }
 
     async fn poll_loop(self) {
@@ -471,40 +450,6 @@ fn new_session(cfg: &FleetConfig, mission: Option<NedFrame>, sysid: u8, now: f64
     Session::new(sc, now)
 }
 
-/// Datagrams drained from one socket in one wake-up: their bytes back to
-/// back in one reused buffer (no allocation per datagram once warm).
-#[derive(Default)]
-struct Batch {
-    bytes: Vec<u8>,
-    /// (end offset in `bytes`, sender) of each datagram.
-    ends: Vec<(usize, SocketAddr)>,
-}
-
-impl Batch {
-    fn clear(&mut self) {
-        self.bytes.clear();
-        self.ends.clear();
-    }
-
-    fn len(&self) -> usize {
-        self.ends.len()
-    }
-
-    fn push(&mut self, data: &[u8], from: SocketAddr) {
-        self.bytes.extend_from_slice(data);
-        self.ends.push((self.bytes.len(), from));
-    }
-
-    fn iter(&self) -> impl Iterator<Item = (&[u8], SocketAddr)> {
-        let mut start = 0;
-        self.ends.iter().map(move |&(end, from)| {
-            let d = &self.bytes[start..end];
-            start = end;
-            (d, from)
-        })
-    }
-}
-
 impl State {
     /// Events of every session (after the poll timer visited them all).
     fn collect_events(&mut self) -> Vec<FleetEvent> {
@@ -555,7 +500,7 @@ impl State {
     fn on_datagrams(
         &mut self,
         idx: usize,
-        batch: &Batch,
+        batch: &Datagrams,
         now: f64,
         touched: &mut Vec<u8>,
     ) -> Vec<FleetEvent> {

@@ -1,5 +1,5 @@
-//! The link's one UDP socket layer: our own `tokio::net::UdpSocket` per
-//! endpoint, a sysid -> peer-address table, the routing policy (duplicate
+//! The link's one UDP socket layer: our own non-blocking UDP socket per
+//! endpoint (served by a receive thread, see [`super::batch`]), a sysid -> peer-address table, the routing policy (duplicate
 //! and unexpected sysids are reported, never merged), counters, and the
 //! tlog of every frame in and out.
 //!
@@ -14,12 +14,12 @@ use std::str::FromStr;
 use std::sync::Arc;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
-use tokio::net::UdpSocket;
+use std::net::UdpSocket;
 use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
-use super::batch::{BatchReceiver, SendQueue};
+use super::batch::{bind_nonblocking, ReceivePump, SendQueue};
 use super::codec::{DecodeCounters, Decoder, Frame, MavMessage};
 use super::forward::{ForwardStatus, Forwarder, GcsTarget};
 use super::session::{OperationError, Session, SetpointError};
@@ -28,12 +28,12 @@ use super::tlog::{TlogError, TlogWriter};
 /// Number of MAVLink system ids (the size of the per-sysid tables).
 const SYSIDS: usize = 256;
 
-/// Most datagrams one receive wake-up takes before it yields (a flood
-/// cannot starve the other tasks; the rest wait for the next wake-up).
+/// Most datagrams one receive wake-up takes from one socket (a flooded
+/// socket cannot starve the others; the rest wait for the next pass).
 pub const RECV_DRAIN_MAX: usize = 256;
 
-/// How long a receive task lets datagrams gather after it drained its
-/// socket: then one wake-up and a few `recvmmsg` calls take all that came,
+/// How long the receive thread lets datagrams gather after the first one
+/// came: then one wake-up and a few `recvmmsg` calls take all that came,
 /// instead of one wake-up and one call per datagram. Far below a 10 Hz
 /// stream's period, and below the tick of any loop that reads them.
 pub const RECV_GATHER: Duration = Duration::from_millis(2);
@@ -74,6 +74,9 @@ pub enum LinkError {
         /// Why.
         message: String,
     },
+    /// The receive thread could not be set up or started.
+    #[error("cannot start the udp receiver: {0}")]
+    Receiver(std::io::Error),
     /// One sysid listed as expected on two endpoints of one network.
     #[error("sysid {sysid} expected on two endpoints: {first} and {second}")]
     DuplicateExpectedSysid {
@@ -291,7 +294,7 @@ impl Transport {
                 EndpointSpec::UdpIn(a) => a,
                 EndpointSpec::UdpOut(a) => any_local(a),
             };
-            let socket = UdpSocket::bind(bind).await.map_err(|source| LinkError::Bind {
+            let socket = bind_nonblocking(bind).map_err(|source| LinkError::Bind {
                 index,
                 endpoint: name.clone(),
                 addr: bind,
@@ -347,7 +350,7 @@ impl Transport {
         (0..=u8::MAX).filter(|&s| self.owner[usize::from(s)].is_some()).collect()
     }
 
-    /// The sockets, in config order (for callers that run their own receive tasks).
+    /// The sockets, in config order (for callers that run their own receive thread).
     pub fn sockets(&self) -> Vec<Arc<UdpSocket>> {
         self.endpoints.iter().map(|e| e.socket.clone()).collect()
     }
@@ -357,58 +360,31 @@ impl Transport {
         self.endpoints.iter().filter_map(|e| e.socket.local_addr().ok()).collect()
     }
 
-    /// Starts one receive task per socket (stopped by `cancel`) feeding an
-    /// inbox that [`Transport::receive`] drains: for a caller that polls at
-    /// its own rate.
+    /// Starts the receive thread (stopped by `cancel`, or when this
+    /// transport is dropped) feeding an inbox that [`Transport::receive`]
+    /// drains: for a caller that polls at its own rate.
     pub fn spawn_receivers(&mut self, tracker: &TaskTracker, cancel: CancellationToken) {
         let (tx, rx) = mpsc::channel(4096);
-        for (idx, ep) in self.endpoints.iter().enumerate() {
-            let socket = ep.socket.clone();
-            let tx = tx.clone();
-            let cancel = cancel.clone();
-            tracker.spawn(async move {
-                let mut rx = match BatchReceiver::new(&socket) {
-                    Ok(r) => r,
-                    Err(e) => {
-                        tracing::error!(error = %e, endpoint = idx, "cannot set up the udp receiver");
-                        return;
-                    }
-                };
-                loop {
-                    let r = tokio::select! {
-                        _ = cancel.cancelled() => break,
-                        r = socket.readable() => r,
-                    };
-                    // Every datagram waiting, in few system calls (recvmmsg).
-                    let r = r.and_then(|()| {
-                        rx.drain(&socket, RECV_DRAIN_MAX, &mut |d, from| {
-                            // A full inbox drops (counted by the session as missing telemetry).
-                            let _ = tx.try_send((idx, from, d.to_vec()));
-                        })
-                    });
-                    let n = match r {
-                        Ok(n) => n,
-                        Err(e) => {
-                            // ICMP errors on unconnected sockets: keep listening.
-                            tracing::debug!(error = %e, "udp receive error");
-                            tokio::time::sleep(Duration::from_millis(5)).await;
-                            continue;
-                        }
-                    };
-                    if n >= RECV_DRAIN_MAX {
-                        // More is waiting (a flood): no pause, only let others run.
-                        tokio::task::yield_now().await;
-                        continue;
-                    }
-                    // Let datagrams gather for a moment: the next wake-up
-                    // takes them all at once (the caller reads the inbox at
-                    // its tick rate anyway).
-                    tokio::select! {
-                        _ = cancel.cancelled() => break,
-                        _ = tokio::time::sleep(RECV_GATHER) => {}
-                    }
+        let sockets = self.endpoints.iter().map(|e| e.socket.clone()).collect();
+        let stop = cancel.clone();
+        let started = ReceivePump::new(sockets, RECV_GATHER, RECV_DRAIN_MAX).and_then(|pump| {
+            let open = tx.clone();
+            let cancel = stop;
+            let keep_going = move || !cancel.is_cancelled() && !open.is_closed();
+            pump.spawn("swarmcore-udp-rx", keep_going, move |idx, batch| {
+                for (d, from) in batch.iter() {
+                    // A full inbox drops (counted by the session as missing telemetry).
+                    let _ = tx.try_send((idx, from, d.to_vec()));
                 }
-            });
+            })
+        });
+        match started {
+            Ok(ended) => {
+                tracker.spawn(async move {
+                    let _ = ended.await;
+                });
+            }
+            Err(e) => tracing::error!(error = %e, "cannot start the udp receiver"),
         }
         self.inbox = Some(rx);
         if let Some(fw) = &mut self.forward {
@@ -764,7 +740,7 @@ fn any_local(peer: SocketAddr) -> SocketAddr {
 /// briefly for an ICMP port-unreachable (which Linux reports on connected
 /// UDP sockets as ConnectionRefused).
 async fn probe(addr: SocketAddr) -> Result<(), String> {
-    let probe = UdpSocket::bind(any_local(addr)).await.map_err(|e| e.to_string())?;
+    let probe = tokio::net::UdpSocket::bind(any_local(addr)).await.map_err(|e| e.to_string())?;
     probe.connect(addr).await.map_err(|e| e.to_string())?;
     // A zero-length datagram is ignored by every MAVLink parser.
     probe.send(&[]).await.map_err(|e| e.to_string())?;
@@ -806,8 +782,6 @@ mod tests {
             ..TransportConfig::default()
         };
         let mut t = Transport::open(cfg).await.expect("binds loopback");
-        // Let the reactor see the socket writable (sends are non-blocking tries).
-        t.sockets()[0].writable().await.expect("writable");
         let mut sessions: BTreeMap<u8, Session> =
             [1u8, 2, 3].into_iter().map(|s| (s, Session::new(SessionConfig::new(s), 0.0))).collect();
         // The vehicles' replies go to this (silent) socket.
