@@ -463,3 +463,75 @@ fn the_two_site_example_files_fly_one_mission() {
     assert_eq!((a.site(), b.site()), (Some("A"), Some("B")));
     assert_eq!(a.mission_hash(), b.mission_hash(), "the sites must agree on every shared section");
 }
+
+/// Site B's file differs from A's in one safety limit; B is `strict` (the
+/// default), A is not: before anything flies, B refuses A and aborts,
+/// naming the section, and A refuses B (an alarm naming the section) and
+/// carries on. No fleet is needed: the
+/// hashes travel in every state message, vehicles or not.
+#[test]
+fn a_site_flying_another_mission_is_refused_by_section_and_a_strict_site_aborts() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let (gcs_a, gcs_b) = (free_udp_port(), free_udp_port());
+    let zenoh_a = free_tcp_port();
+    let fa = mission("A", gcs_a, 0, &format!("listen = [\"tcp/127.0.0.1:{zenoh_a}\"]\nstrict = false"));
+    let fb = mission("B", gcs_b, 1, &format!("connect = [\"tcp/127.0.0.1:{zenoh_a}\"]\nstrict = true"));
+    let fb_changed = fb.replace("speed_cap_mps = 5.0", "speed_cap_mps = 4.0");
+    assert_ne!(fb, fb_changed, "the test changes one safety limit");
+    let (pa, pb) = (dir.path().join("a.toml"), dir.path().join("b.toml"));
+    std::fs::write(&pa, fa).expect("a.toml");
+    std::fs::write(&pb, fb_changed).expect("b.toml");
+    let run = |name: &'static str, cfg: &Path, out: &Path| {
+        let args: Vec<String> = vec![
+            "run".into(),
+            "--no-status".into(),
+            "--config".into(),
+            cfg.display().to_string(),
+            "--out".into(),
+            out.display().to_string(),
+        ];
+        Proc::spawn(name, &args)
+    };
+    let mut run_a = run("site A", &pa, &dir.path().join("run-a"));
+    let _api_a = run_a.api(Duration::from_secs(20));
+    let mut run_b = run("site B", &pb, &dir.path().join("run-b"));
+    // B aborts once it hears A (well before its 30 s connect timeout).
+    let deadline = Instant::now() + Duration::from_secs(25);
+    let mut status_b = None;
+    while Instant::now() < deadline {
+        run_b.pump();
+        if let Ok(Some(st)) = run_b.child.try_wait() {
+            status_b = Some(st);
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let tail_b = run_b.tail();
+    let st = status_b.unwrap_or_else(|| panic!("site B did not stop within 25 s:\n{tail_b}"));
+    assert!(!st.success(), "a strict site refusing the mission exits with an error: {st:?}\n{tail_b}");
+    assert!(
+        tail_b.contains("strict") && tail_b.contains("safety") && !tail_b.contains("world"),
+        "B's error names the section that differs (safety) and only it:\n{tail_b}"
+    );
+    // A (not strict) keeps waiting for its vehicles, and has refused B
+    // (a `site_refused` alarm in its log).
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let mut refused = String::new();
+    while Instant::now() < deadline && refused.is_empty() {
+        run_a.pump();
+        refused = run_a
+            .log
+            .iter()
+            .find(|l| l.contains("site B flies a different mission"))
+            .cloned()
+            .unwrap_or_default();
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let tail_a = run_a.tail();
+    assert!(
+        refused.contains("safety") && !refused.contains("world"),
+        "A records B as refused, naming the section: {refused:?}\n{tail_a}"
+    );
+    assert!(run_a.alive(), "a site that is not strict does not abort:\n{tail_a}");
+    run_a.kill();
+}
