@@ -245,7 +245,7 @@ impl SimFleet {
         }
         let tracker = TaskTracker::new();
         let clock = config.clock;
-        let unix_us = unix_now_us();
+        let unix_us = crate::link::udp::unix_us();
         let mut handles = Vec::with_capacity(sockets.len());
         for (mut v, sock) in config.vehicles.into_iter().zip(sockets) {
             let local_addr = sock.local_addr().map_err(|source| SitlError::Bind {
@@ -286,13 +286,6 @@ impl SimFleet {
     pub async fn join(self) {
         self.tracker.wait().await;
     }
-}
-
-fn unix_now_us() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_micros() as u64)
-        .unwrap_or(0)
 }
 
 fn initial_state(v: &SimVehicleConfig) -> SimVehicleState {
