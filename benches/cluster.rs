@@ -38,6 +38,7 @@ fn message(n: usize, seq: u64) -> SiteMessage {
             group: Some((i / 50) as u32),
             state: "in_swarm".into(),
             in_core: true,
+            in_formation: true,
             airborne: true,
             pos: [i as f64 * 1.37, (i as f64 * 0.71).sin() * 40.0, -10.0],
             vel: [2.5, -0.3, 0.0],

@@ -5,6 +5,10 @@
 //! cross between the sites. The Zenoh sessions listen and connect only on
 //! 127.0.0.1 (multicast scouting and gossip off).
 //!
+//! The crossing flight adds a group spanning the sites: each site flies a
+//! third vehicle, and sysid 1 of each (A/1 and B/1, 60 m apart at the
+//! start) is in group 2, whose core both sites compute from both.
+//!
 //! Truth: each site's own telemetry of its own vehicles (its `GET
 //! /v1/status`, both sampled at the same instant); once site B's commander
 //! is killed, its vehicles' own MAVLink position reports (the test binds
@@ -30,6 +34,30 @@ const MIN_SEPARATION_M: f64 = 3.0;
 const TARGET_A: [f64; 2] = [60.0, 60.0];
 const TARGET_B: [f64; 2] = [60.0, 0.0];
 const HOME_B_EAST_M: f64 = 60.0;
+/// The shared group's target (group 2, A/1 and B/1 in the crossing
+/// flight): south of both homes, away from the crossing.
+const TARGET_SHARED: [f64; 2] = [-20.0, 30.0];
+/// `[controller] v_max_mps` and `[mission] rate_hz` of the mission below.
+const V_MAX_MPS: f64 = 3.0;
+const RATE_HZ: f64 = 10.0;
+/// The swarm's default `formation_radius_m`: a member this close to the
+/// core flies in its formation.
+const FORMATION_RADIUS_M: f64 = 8.0;
+/// Most time between the two sites' statuses of one sample: a slower pair
+/// is not compared.
+const MAX_SAMPLE_SKEW_S: f64 = 0.1;
+/// How far the two sites' cores of the shared group may be apart. Both
+/// average the same two members (each in formation as its owner says),
+/// each site its own from its telemetry and the other's from its owner's
+/// estimate run forward by the message's age, so what is left is time:
+/// each status shows the core of that site's last tick (the two ticks up
+/// to one period apart), the remote member's position is one message old
+/// when it comes in (the message is applied at the next tick: up to one
+/// more period, dead-reckoned, so off only by what the vehicle changed
+/// meanwhile), and the two statuses are read up to MAX_SAMPLE_SKEW_S
+/// apart. At the group's speed (at most v_max) that is
+/// v_max x (2 / rate + skew) = 3 x 0.3 = 0.9 m.
+const CORE_AGREEMENT_M: f64 = V_MAX_MPS * (2.0 / RATE_HZ + MAX_SAMPLE_SKEW_S);
 
 fn free_tcp_port() -> u16 {
     TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map(|a| a.port()).unwrap_or(0)
@@ -104,16 +132,17 @@ impl Drop for Proc {
     }
 }
 
-/// A built-in fleet of two ArduPilot-like vehicles (sysids 1, 2) sending
+/// A built-in fleet of `n` ArduPilot-like vehicles (sysids 1..=n) sending
 /// to `gcs_port` (vehicle i to `gcs_port + i`), homes about `east_m` east
-/// of the mission origin.
-fn fleet(name: &'static str, gcs_port: u16, east_m: f64) -> Proc {
+/// of the mission origin (on an 8 m grid: with three, sysid 1 at the
+/// home, 2 at 8 m east, 3 at 8 m north).
+fn fleet(name: &'static str, gcs_port: u16, east_m: f64, n: usize) -> Proc {
     let home = NedFrame::new(Geodetic::new(ORIGIN[0], ORIGIN[1], ORIGIN[2]))
         .to_geodetic(swarmcore::frame::Vec3::new(0.0, east_m, 0.0));
     let args: Vec<String> = [
         "sitl",
         "--vehicles",
-        "2",
+        &n.to_string(),
         "--autopilot",
         "ardupilot",
         "--mode",
@@ -137,8 +166,24 @@ fn fleet(name: &'static str, gcs_port: u16, east_m: f64) -> Proc {
 }
 
 /// One site's mission file: the shared groups, world and safety, and only
-/// its own two vehicles.
-fn mission(site: &str, gcs_port: u16, group: u32, cluster: &str) -> String {
+/// its own vehicles: two in `group`, or with `shared` three, sysid 1 in
+/// the shared group 2 and 2, 3 in `group`.
+fn mission(site: &str, gcs_port: u16, group: u32, shared: bool, cluster: &str) -> String {
+    let uav = |sysid: u16, group: u32| {
+        format!(
+            "[[uav]]\nsysid = {sysid}\nendpoint = \"udpin:127.0.0.1:{}\"\nautopilot = \"ardupilot\"\ngroup = {group}\n",
+            gcs_port + sysid - 1
+        )
+    };
+    let (uavs, shared_group) = if shared {
+        let g2 = format!(
+            "[[group]]\nid = 2\ntarget = [{}, {}]\ncruise_alt_m = 10.0\n",
+            TARGET_SHARED[0], TARGET_SHARED[1]
+        );
+        ([uav(1, 2), uav(2, group), uav(3, group)].join("\n"), g2)
+    } else {
+        ([uav(1, group), uav(2, group)].join("\n"), String::new())
+    };
     format!(
         r#"
 [mission]
@@ -180,30 +225,13 @@ id = 1
 target = [{}, {}]
 cruise_alt_m = 10.0
 
-[[uav]]
-sysid = 1
-endpoint = "udpin:127.0.0.1:{gcs_port}"
-autopilot = "ardupilot"
-group = {group}
-
-[[uav]]
-sysid = 2
-endpoint = "udpin:127.0.0.1:{}"
-autopilot = "ardupilot"
-group = {group}
-
+{shared_group}
+{uavs}
 [cluster]
 site = "{site}"
 {cluster}
 "#,
-        ORIGIN[0],
-        ORIGIN[1],
-        ORIGIN[2],
-        TARGET_A[0],
-        TARGET_A[1],
-        TARGET_B[0],
-        TARGET_B[1],
-        gcs_port + 1,
+        ORIGIN[0], ORIGIN[1], ORIGIN[2], TARGET_A[0], TARGET_A[1], TARGET_B[0], TARGET_B[1],
     )
 }
 
@@ -250,29 +278,33 @@ struct Sites {
     gcs_b: u16,
 }
 
-fn start_sites() -> Sites {
+/// Two sites, each with its fleet: two vehicles each, or with `shared`
+/// three each (sysid 1 of both in the shared group 2).
+fn start_sites(shared: bool) -> Sites {
     let dir = tempfile::tempdir().expect("tmp");
+    let n: u16 = if shared { 3 } else { 2 };
     let (gcs_a, gcs_b) = loop {
         let (a, b) = (free_udp_port(), free_udp_port());
-        let free = |p: u16| UdpSocket::bind(("127.0.0.1", p + 1)).is_ok();
-        if a != b && a.abs_diff(b) > 1 && free(a) && free(b) {
+        let free = |p: u16| (1..n).all(|i| UdpSocket::bind(("127.0.0.1", p + i)).is_ok());
+        if a != b && a.abs_diff(b) >= n && free(a) && free(b) {
             break (a, b);
         }
     };
     let zenoh_a = free_tcp_port();
     let zenoh_b = free_tcp_port();
-    let fa = mission("A", gcs_a, 0, &format!("listen = [\"tcp/127.0.0.1:{zenoh_a}\"]"));
+    let fa = mission("A", gcs_a, 0, shared, &format!("listen = [\"tcp/127.0.0.1:{zenoh_a}\"]"));
     let fb = mission(
         "B",
         gcs_b,
         1,
+        shared,
         &format!("listen = [\"tcp/127.0.0.1:{zenoh_b}\"]\nconnect = [\"tcp/127.0.0.1:{zenoh_a}\"]"),
     );
     let (pa, pb) = (dir.path().join("a.toml"), dir.path().join("b.toml"));
     std::fs::write(&pa, fa).expect("a.toml");
     std::fs::write(&pb, fb).expect("b.toml");
-    let fleet_a = fleet("fleet A", gcs_a, 0.0);
-    let fleet_b = fleet("fleet B", gcs_b, HOME_B_EAST_M);
+    let fleet_a = fleet("fleet A", gcs_a, 0.0, n as usize);
+    let fleet_b = fleet("fleet B", gcs_b, HOME_B_EAST_M, n as usize);
     let run = |name: &'static str, cfg: &Path, out: &Path| {
         let args: Vec<String> = vec![
             "run".into(),
@@ -291,18 +323,57 @@ fn start_sites() -> Sites {
     Sites { _dir: dir, fleet_a, fleet_b, run_a, run_b, api_a, api_b, gcs_b }
 }
 
+/// The group flying to `target` in a site's status (group ids are each
+/// site's own; the targets are the mission's).
+fn group_to(s: &Status, target: [f64; 2]) -> Option<&swarmcore::api::status::GroupStatus> {
+    s.groups.iter().find(|g| to_target([g.target[0], g.target[1], 0.0], target) < 1e-6)
+}
+
+/// Each site's own vehicle `sysid` (from its status).
+fn own_pos(s: &Status, site: &str, sysid: u8) -> Option<[f64; 3]> {
+    own(s).into_iter().find(|v| v.0 == site && v.1 == sysid).map(|v| v.2)
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    if v.is_empty() {
+        f64::NAN
+    } else {
+        v[v.len() / 2]
+    }
+}
+
 #[test]
 fn two_sites_keep_their_separation_where_their_paths_cross_and_both_arrive() {
-    let mut s = start_sites();
+    let mut s = start_sites(true);
     let t0 = Instant::now();
     let mut closest = f64::INFINITY;
     let mut closest_at = String::new();
     let mut saw_remote = false;
-    let mut arrived: [Option<f64>; 2] = [None, None];
+    // Groups 0 (A/2, A/3), 1 (B/2, B/3) and the shared 2 (A/1, B/1).
+    let groups: [(&str, [(&str, u8); 2], [f64; 2]); 3] = [
+        ("A's group", [("A", 2), ("A", 3)], TARGET_A),
+        ("B's group", [("B", 2), ("B", 3)], TARGET_B),
+        ("the shared group", [("A", 1), ("B", 1)], TARGET_SHARED),
+    ];
+    let mut arrived: [Option<f64>; 3] = [None; 3];
+    // The shared group: its core at A and at B in the samples where both
+    // sites count both members in it, and how many samples it was flying.
+    let mut apart: Vec<f64> = Vec::new();
+    // The same over every such sample, counted or not (what a site that
+    // left the other's member out of the core would show).
+    let mut apart_any: Vec<f64> = Vec::new();
+    let mut apart_at = String::new();
+    let mut shared_flying = 0usize;
+    let mut counted: Vec<String> = Vec::new();
+    let mut shared_arrival: Option<String> = None;
     let mut last = (None, None);
     // Bounded: 100 s of wall time, sampled at about 10 Hz.
     while t0.elapsed() < Duration::from_secs(100) {
-        let (a, b) = (status(&s.api_a), status(&s.api_b));
+        let ta = Instant::now();
+        let a = status(&s.api_a);
+        let b = status(&s.api_b);
+        let skew = ta.elapsed().as_secs_f64();
         if let (Some(a), Some(b)) = (&a, &b) {
             saw_remote |= a.vehicles.iter().any(|v| v.site.as_deref() == Some("B"));
             if flying(a) && flying(b) {
@@ -315,14 +386,74 @@ fn two_sites_keep_their_separation_where_their_paths_cross_and_both_arrive() {
                         }
                     }
                 }
+                let (ga, gb) = (group_to(a, TARGET_SHARED), group_to(b, TARGET_SHARED));
+                if let (Some(ga), Some(gb)) = (ga, gb) {
+                    if ga.phase != "arrived" && gb.phase != "arrived" && skew <= MAX_SAMPLE_SKEW_S {
+                        shared_flying += 1;
+                        let n = |g: &swarmcore::api::status::GroupStatus| {
+                            (g.members.len() + g.remote_members.len(), g.in_core)
+                        };
+                        if counted.len() < 3 {
+                            counted.push(format!(
+                                "A {:?} {:?}, B {:?} {:?}",
+                                ga.members, ga.remote_members, gb.members, gb.remote_members
+                            ));
+                        }
+                        if let (Some(ca), Some(cb)) = (ga.core, gb.core) {
+                            apart_any.push(((ca[0] - cb[0]).powi(2) + (ca[1] - cb[1]).powi(2)).sqrt());
+                        }
+                        if n(ga) == (2, Some(2)) && n(gb) == (2, Some(2)) {
+                            if let (Some(ca), Some(cb)) = (ga.core, gb.core) {
+                                let d = ((ca[0] - cb[0]).powi(2) + (ca[1] - cb[1]).powi(2)).sqrt();
+                                if apart.iter().all(|x| d > *x) {
+                                    apart_at = format!(
+                                        "{:.1} s (A {ca:.1?}, B {cb:.1?})",
+                                        t0.elapsed().as_secs_f64()
+                                    );
+                                }
+                                apart.push(d);
+                            }
+                        }
+                    }
+                }
             }
         }
-        // Each site's arrival on its own (the first to arrive exits).
-        for (k, (st, t)) in [(&a, TARGET_A), (&b, TARGET_B)].into_iter().enumerate() {
-            let Some(st) = st else { continue };
-            let mine: Vec<_> = own(st).into_iter().filter(|v| v.0 == ["A", "B"][k]).collect();
-            if arrived[k].is_none() && mine.len() == 2 && mine.iter().all(|v| to_target(v.2, t) < 6.0) {
+        // Each group's arrival, its members' positions from their owners.
+        for (k, (_, members, t)) in groups.iter().enumerate() {
+            if arrived[k].is_some() {
+                continue;
+            }
+            let pos: Vec<[f64; 3]> = members
+                .iter()
+                .filter_map(|(site, id)| {
+                    own_pos(if *site == "A" { a.as_ref()? } else { b.as_ref()? }, site, *id)
+                })
+                .collect();
+            if pos.len() == 2 && pos.iter().all(|p| to_target(*p, *t) < 6.0) {
                 arrived[k] = Some(t0.elapsed().as_secs_f64());
+                if k == 2 {
+                    // Arrived as one cluster: both near the core both
+                    // sites compute (A's, which agrees with B's).
+                    let core = a.as_ref().and_then(|a| group_to(a, TARGET_SHARED)).and_then(|g| g.core);
+                    shared_arrival = Some(match core {
+                        Some(c) => {
+                            let d: Vec<f64> = pos.iter().map(|p| to_target(*p, c)).collect();
+                            let spread = dist2(pos[0], pos[1]);
+                            if d.iter().all(|d| *d <= FORMATION_RADIUS_M) {
+                                format!(
+                                    "ok: A/1, B/1 {:.1} m, {:.1} m from the core, {spread:.1} m apart",
+                                    d[0], d[1]
+                                )
+                            } else {
+                                format!(
+                                    "A/1, B/1 {:.1} m, {:.1} m from the core (> {FORMATION_RADIUS_M} m)",
+                                    d[0], d[1]
+                                )
+                            }
+                        }
+                        None => "no core at A on arrival".into(),
+                    });
+                }
             }
         }
         if a.is_some() {
@@ -337,9 +468,16 @@ fn two_sites_keep_their_separation_where_their_paths_cross_and_both_arrive() {
         std::thread::sleep(Duration::from_millis(100));
     }
     let tails = format!("site A:\n{}\nsite B:\n{}", s.run_a.tail(), s.run_b.tail());
+    let (max_apart, med_apart) = (apart.iter().copied().fold(f64::NAN, f64::max), median(apart.clone()));
     eprintln!(
-        "cross-site closest pair {closest:.2} m ({closest_at}); arrived A {:?} s, B {:?} s",
-        arrived[0], arrived[1]
+        "cross-site closest pair {closest:.2} m ({closest_at}); arrived A's group {:?} s, B's {:?} s, the shared {:?} s",
+        arrived[0], arrived[1], arrived[2]
+    );
+    eprintln!(
+        "shared group: cores at A and B apart max {max_apart:.3} m (at {apart_at}), median {med_apart:.3} m over {} of {shared_flying} samples with both members counted at both sites (bound {CORE_AGREEMENT_M:.2} m; over every sample max {:.2} m, median {:.2} m); on arrival {shared_arrival:?}",
+        apart.len(),
+        apart_any.iter().copied().fold(f64::NAN, f64::max),
+        median(apart_any.clone())
     );
     assert!(saw_remote, "site A never showed site B's vehicles\n{tails}");
     assert!(closest.is_finite(), "no cross-site pair was ever sampled\n{tails}");
@@ -347,9 +485,86 @@ fn two_sites_keep_their_separation_where_their_paths_cross_and_both_arrive() {
         closest >= MIN_SEPARATION_M,
         "cross-site pair {closest:.2} m ({closest_at}) < {MIN_SEPARATION_M} m\n{tails}"
     );
-    assert!(arrived[0].is_some(), "site A's group did not arrive: {:?}\n{tails}", last.0.map(|s| own(&s)));
-    assert!(arrived[1].is_some(), "site B's group did not arrive: {:?}\n{tails}", last.1.map(|s| own(&s)));
+    for (k, (name, _, _)) in groups.iter().enumerate() {
+        assert!(
+            arrived[k].is_some(),
+            "{name} did not arrive: A {:?}, B {:?}\n{tails}",
+            last.0.as_ref().map(own),
+            last.1.as_ref().map(own)
+        );
+    }
+    // Each site counts the other's member in the shared group's core
+    // (members: ours + theirs = 2, both in the core) on most samples (the
+    // first ticks of the flight may come before the other's take-off).
+    assert!(
+        apart.len() >= 20 && apart.len() * 5 >= shared_flying * 4,
+        "the sites counted both members of the shared group in {} of {shared_flying} samples: {counted:?}\n{tails}",
+        apart.len()
+    );
+    assert!(
+        max_apart <= CORE_AGREEMENT_M,
+        "the shared group's core at A and at B {max_apart:.2} m apart (at {apart_at}) > {CORE_AGREEMENT_M:.2} m\n{tails}"
+    );
+    assert!(
+        shared_arrival.as_deref().is_some_and(|r| r.starts_with("ok")),
+        "the shared group did not arrive as one cluster: {shared_arrival:?}\n{tails}"
+    );
+    check_records(&mut s);
     let _ = (&mut s.fleet_a, &mut s.fleet_b);
+}
+
+/// After the flight: each site's `state.jsonl` holds the other's vehicles
+/// as it saw them (`site/sysid`) and the shared group's remote member, and
+/// its trajectory plot names them. Copies the run folders to
+/// `$CLUSTER_SITES_KEEP` when set (to look at the plots).
+fn check_records(s: &mut Sites) {
+    // Each site ends on its own (exit_when_done): bounded wait.
+    let t0 = Instant::now();
+    while (s.run_a.alive() || s.run_b.alive()) && t0.elapsed() < Duration::from_secs(20) {
+        s.run_a.pump();
+        s.run_b.pump();
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    for (site, other, dir) in [("A", "B", "run-a"), ("B", "A", "run-b")] {
+        let dir = s._dir.path().join(dir);
+        if let Some(keep) = std::env::var_os("CLUSTER_SITES_KEEP") {
+            let to = Path::new(&keep).join(dir.file_name().unwrap_or_default());
+            let _ = std::fs::create_dir_all(&to);
+            for f in std::fs::read_dir(&dir).into_iter().flatten().flatten() {
+                let _ = std::fs::copy(f.path(), to.join(f.file_name()));
+            }
+        }
+        let text = std::fs::read_to_string(dir.join("state.jsonl")).unwrap_or_default();
+        let ticks: Vec<serde_json::Value> =
+            text.lines().filter_map(|l| serde_json::from_str(l).ok()).collect();
+        let with_remote: Vec<&serde_json::Value> =
+            ticks.iter().filter(|t| t["remote"].as_array().is_some_and(|r| !r.is_empty())).collect();
+        assert!(
+            with_remote.len() * 2 >= ticks.len() && !ticks.is_empty(),
+            "site {site}: {} of {} ticks record the other site's vehicles",
+            with_remote.len(),
+            ticks.len()
+        );
+        let names: std::collections::BTreeSet<String> = with_remote
+            .iter()
+            .flat_map(|t| t["remote"].as_array().into_iter().flatten())
+            .map(|r| format!("{}/{}", r["site"].as_str().unwrap_or("?"), r["sysid"]))
+            .collect();
+        let want: std::collections::BTreeSet<String> = (1..=3).map(|i| format!("{other}/{i}")).collect();
+        assert_eq!(names, want, "site {site}'s record of the other site's vehicles");
+        let shared_remote = ticks.iter().any(|t| {
+            t["groups"].as_array().into_iter().flatten().any(|g| {
+                g["remote_members"].as_array().is_some_and(|m| m.iter().any(|n| n == &format!("{other}/1")))
+            })
+        });
+        assert!(shared_remote, "site {site}'s record never has {other}/1 in a group");
+        let svg = std::fs::read_to_string(dir.join("trajectories.svg")).unwrap_or_default();
+        assert!(
+            // A legend entry is a text line of its own.
+            svg.lines().any(|l| l.trim() == format!("{other}/1")),
+            "site {site}'s trajectories.svg does not name {other}/1"
+        );
+    }
 }
 
 /// The mission-frame position of a truth fix.
@@ -360,7 +575,7 @@ fn ned(frame: &NedFrame, f: &Fix) -> [f64; 3] {
 
 #[test]
 fn site_b_killed_mid_flight_site_a_keeps_clear_of_its_vehicles_and_arrives() {
-    let mut s = start_sites();
+    let mut s = start_sites(false);
     let frame = NedFrame::new(Geodetic::new(ORIGIN[0], ORIGIN[1], ORIGIN[2]));
     let t0 = Instant::now();
     // Mid-flight: B's vehicles 30 m out from home, near the crossing,

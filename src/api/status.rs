@@ -119,6 +119,13 @@ pub struct GroupStatus {
     pub id: u32,
     /// Member sysids.
     pub members: Vec<u32>,
+    /// Other sites' members, `site/sysid` (`[cluster]`; absent without).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub remote_members: Vec<String>,
+    /// How many members, ours and other sites', the core is the centroid
+    /// of (`[cluster]` only: a shared group's core counts every site's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub in_core: Option<usize>,
     /// Virtual core, `[north, east]`.
     pub core: Option<[f64; 2]>,
     /// Target, `[north, east]`.

@@ -48,6 +48,11 @@ pub struct SiteVehicle {
     pub state: String,
     /// It flies in its group's formation (counts toward the core).
     pub in_core: bool,
+    /// Its owner counts it toward its group's core (a joiner still flying
+    /// to the group does not): every site counts it as its owner does, so
+    /// every site averages the same members.
+    #[serde(default)]
+    pub in_formation: bool,
     /// It is in the air (an obstacle for everyone).
     pub airborne: bool,
     /// Mission-frame position, NED metres.

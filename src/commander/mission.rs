@@ -36,7 +36,7 @@ use crate::api::status::{
 use crate::autopilot::Autopilot;
 use crate::frame::{Geodetic, NedFrame, Vec2, Vec3};
 use crate::link::session::{Lifecycle, Operation, SessionEvent, Target, VehicleState};
-use crate::report::{self, Event, GroupRecord, TickRecord, UavRecord};
+use crate::report::{self, Event, GroupRecord, RemoteRecord, TickRecord, UavRecord};
 use crate::swarm::{GroupId, GroupSpec, Setpoint, Swarm, SwarmError, UavId, UavState, UavStatus};
 use std::collections::BTreeMap;
 
@@ -737,6 +737,7 @@ impl Mission {
                     group,
                     state: self.state_name(v),
                     in_core: v.role == Role::Swarm && group.is_some(),
+                    in_formation: v.role == Role::Swarm && self.swarm.in_formation(v.uav()),
                     airborne: v.occupies_air(),
                     pos: [p.x, p.y, p.z],
                     vel: [vel.x, vel.y, vel.z],
@@ -827,20 +828,21 @@ impl Mission {
                 let want =
                     rv.msg.group.filter(|_| rv.msg.in_core).and_then(|g| self.group_map.get(&g)).copied();
                 let have = self.swarm.group_of(uav);
-                if want == have {
-                    continue;
-                }
-                self.swarm.set_remote(uav, true);
-                match want {
-                    Some(g) => {
-                        if let Err(e) = self.swarm.join(uav, Some(g)) {
-                            tracing::debug!(site = %name, sysid, error = %e, "remote vehicle not joined");
+                if want != have {
+                    self.swarm.set_remote(uav, true);
+                    match want {
+                        Some(g) => {
+                            if let Err(e) = self.swarm.join(uav, Some(g)) {
+                                tracing::debug!(site = %name, sysid, error = %e, "remote vehicle not joined");
+                            }
+                        }
+                        None => {
+                            let _ = self.swarm.release(uav);
                         }
                     }
-                    None => {
-                        let _ = self.swarm.release(uav);
-                    }
                 }
+                // In the core as its owner counts it: one core on every site.
+                self.swarm.set_remote_formation(uav, rv.msg.in_formation);
             }
         }
     }
@@ -2269,12 +2271,48 @@ impl Mission {
                 core: g.core,
                 target: g.target,
                 alt_m: g.cruise_alt_m,
-                // This site's record: another site's members are in its own.
+                // Our members by sysid (as without sites); another site's
+                // by `site/sysid`, apart (empty, so absent, without sites).
                 members: g.members.iter().filter(|&&m| m < REMOTE_UAV_BASE).map(|&m| sysid_of(m)).collect(),
                 joining: g.joining.iter().filter(|&&m| m < REMOTE_UAV_BASE).map(|&m| sysid_of(m)).collect(),
+                remote_members: self.remote_names(&g.members),
             })
             .collect();
-        TickRecord { t_s: now_s, uavs, groups }
+        TickRecord { t_s: now_s, uavs, groups, remote: self.remote_records(now_s) }
+    }
+
+    /// `site/sysid` of the other sites' vehicles among `members`.
+    fn remote_names(&self, members: &[UavId]) -> Vec<String> {
+        members.iter().filter(|&&m| m >= REMOTE_UAV_BASE).map(|&m| self.uav_name(m)).collect()
+    }
+
+    /// Other sites' vehicles in the air as the controller planned them this
+    /// tick (the states [`Mission::remote_states`] gives it), for the record.
+    fn remote_records(&self, now_s: f64) -> Vec<RemoteRecord> {
+        if self.sites.is_empty() {
+            return Vec::new();
+        }
+        let planned: BTreeMap<UavId, UavState> =
+            self.remote_states(now_s).into_iter().map(|u| (u.id, u)).collect();
+        let mut out = Vec::new();
+        for (name, s) in &self.sites {
+            for (sysid, rv) in &s.vehicles {
+                let uav = s.uav(*sysid);
+                let Some(u) = planned.get(&uav) else { continue };
+                let horizon = (rv.msg.dead_reckon_s - rv.msg.telemetry_age_s).max(0.0);
+                out.push(RemoteRecord {
+                    site: name.clone(),
+                    sysid: *sysid,
+                    pos: u.pos,
+                    vel: u.vel,
+                    group: self.swarm.group_of(uav),
+                    in_formation: self.swarm.in_formation(uav),
+                    state: if s.silent { "silent".to_string() } else { rv.msg.state.clone() },
+                    standing: s.silent || now_s - rv.received_s >= horizon,
+                });
+            }
+        }
+        out
     }
 
     /// The status snapshot for the API and the terminal.
@@ -2324,6 +2362,8 @@ impl Mission {
                 id: g.id,
                 // Ours: another site's members are listed with their site.
                 members: g.members.iter().filter(|&&m| m < REMOTE_UAV_BASE).map(|&m| sysid_of(m)).collect(),
+                remote_members: self.remote_names(&g.members),
+                in_core: self.site.is_some().then(|| g.members.len() - g.joining.len()),
                 core: Some([g.core.x, g.core.y]),
                 target: [g.target.x, g.target.y],
                 cruise_alt_m: g.cruise_alt_m,

@@ -625,7 +625,7 @@ mod tests {
                         }
                     }
                 }
-                acc.tick(&TickRecord { t_s: t, uavs, groups: vec![] });
+                acc.tick(&TickRecord { t_s: t, uavs, groups: vec![], remote: vec![] });
                 let key = |m: &Option<MinSeparation>| m.as_ref().map(|m| (m.distance_m, m.uavs, m.t_s));
                 assert_eq!(key(&acc.min_sep), key(&brute), "run {run} tick {k}");
                 assert_eq!(key(&acc.min_sep_settled), key(&brute_settled), "run {run} tick {k} (settled)");

@@ -133,6 +133,42 @@ pub struct GroupRecord {
     /// are left out of spacing and distance-to-core statistics.
     #[serde(default)]
     pub joining: Vec<UavId>,
+    /// Other sites' members (`site/sysid`, `[cluster]`), in formation and
+    /// joining; `members` holds this site's own. Absent without sites.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub remote_members: Vec<String>,
+}
+
+/// Another site's vehicle in one tick of this site's record (`[cluster]`):
+/// what this site's controller planned it as (its owner's estimate run
+/// forward by the message's age).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RemoteRecord {
+    /// Its site's name.
+    pub site: String,
+    /// Its sysid on its own site.
+    pub sysid: u8,
+    /// Position as planned here, mission frame NED metres.
+    pub pos: Vec3,
+    /// Velocity as planned here, mission frame NED m/s (zero when standing).
+    pub vel: Vec3,
+    /// Its group here (this site's controller group id), while in one.
+    pub group: Option<GroupId>,
+    /// It counts toward its group's core (as its owner says).
+    pub in_formation: bool,
+    /// Its owner's word on it (`in_swarm`, `holding`, ...), or `silent`
+    /// once its site is.
+    pub state: String,
+    /// Planned standing where the estimate stopped (its site is silent or
+    /// the dead-reckoning horizon ran out): an obstacle, in no core.
+    pub standing: bool,
+}
+
+impl RemoteRecord {
+    /// How plots and logs name it: `site/sysid`.
+    pub fn name(&self) -> String {
+        format!("{}/{}", self.site, self.sysid)
+    }
 }
 
 /// One line of `state.jsonl`: the whole swarm at one instant.
@@ -144,6 +180,11 @@ pub struct TickRecord {
     pub uavs: Vec<UavRecord>,
     /// Every group with at least one member.
     pub groups: Vec<GroupRecord>,
+    /// Other sites' vehicles in the air as this site's controller saw them
+    /// (`[cluster]`); absent without sites, so a single site's record is
+    /// what it always was.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub remote: Vec<RemoteRecord>,
 }
 
 impl From<&GroupSnapshot> for GroupRecord {
@@ -155,6 +196,7 @@ impl From<&GroupSnapshot> for GroupRecord {
             alt_m: g.cruise_alt_m,
             members: g.members.clone(),
             joining: g.joining.clone(),
+            remote_members: Vec::new(),
         }
     }
 }
@@ -695,8 +737,9 @@ mod tests {
             alt_m: 10.0,
             members: vec![1, 2, 3],
             joining: vec![],
+            remote_members: vec![],
         }];
-        TickRecord { t_s: t, uavs, groups }
+        TickRecord { t_s: t, uavs, groups, remote: vec![] }
     }
 
     #[test]

@@ -161,11 +161,11 @@ fn trajectories(
 fn extent(meta: &RunMeta, samples: &[&TickRecord]) -> (f64, f64, f64, f64) {
     let [mut n0, mut e0, mut n1, mut e1] = meta.bounds;
     for s in samples {
-        for u in &s.uavs {
-            n0 = n0.min(u.pos.x);
-            n1 = n1.max(u.pos.x);
-            e0 = e0.min(u.pos.y);
-            e1 = e1.max(u.pos.y);
+        for p in s.uavs.iter().map(|u| u.pos).chain(s.remote.iter().map(|r| r.pos)) {
+            n0 = n0.min(p.x);
+            n1 = n1.max(p.x);
+            e0 = e0.min(p.y);
+            e1 = e1.max(p.y);
         }
     }
     let finite = [n0, e0, n1, e1].iter().all(|v| v.is_finite());
@@ -227,10 +227,15 @@ fn draw_fills(chart: &mut Chart<'_, '_>, events: &[EventRecord], path: &Path) ->
     Ok(())
 }
 
-/// Each live UAV's track (a dot at its start), each core's track, dashed,
-/// and the targets.
+/// Each live UAV's track (a dot at its start), other sites' vehicles as
+/// this site saw them (dotted, a ring at their start, named `site/sysid`),
+/// each core's track, dashed, and the targets.
 fn draw_tracks(chart: &mut Chart<'_, '_>, samples: &[&TickRecord], path: &Path) -> Result<(), ReportError> {
     let e = plot_err(path);
+    let mut remote: BTreeMap<String, Vec<(f64, f64)>> = BTreeMap::new();
+    for r in samples.iter().flat_map(|s| s.remote.iter()) {
+        remote.entry(r.name()).or_default().push((r.pos.x, r.pos.y));
+    }
     let mut tracks: BTreeMap<UavId, Vec<(f64, f64)>> = BTreeMap::new();
     let mut cores: BTreeMap<GroupId, Vec<(f64, f64)>> = BTreeMap::new();
     let mut targets: Vec<(f64, f64)> = Vec::new();
@@ -255,6 +260,17 @@ fn draw_tracks(chart: &mut Chart<'_, '_>, samples: &[&TickRecord], path: &Path) 
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
         if let Some(&p0) = pts.first() {
             chart.draw_series(std::iter::once(Circle::new(p0, 4, c.filled()))).map_err(&e)?;
+        }
+    }
+    for (k, (name, pts)) in remote.iter().enumerate() {
+        let c = color(tracks.len() + k);
+        chart
+            .draw_series(DashedLineSeries::new(pts.iter().copied(), 2, 3, c.stroke_width(2)))
+            .map_err(&e)?
+            .label(name.clone())
+            .legend(move |(x, y)| Circle::new((x + 10, y), 4, c.stroke_width(2)));
+        if let Some(&p0) = pts.first() {
+            chart.draw_series(std::iter::once(Circle::new(p0, 4, c.stroke_width(2)))).map_err(&e)?;
         }
     }
     for (k, pts) in cores.values().enumerate() {

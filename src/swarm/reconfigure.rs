@@ -123,6 +123,23 @@ impl Swarm {
         self.uavs.entry(uav).or_insert_with(Uav::new).remote = remote;
     }
 
+    /// Whether a remote UAV counts toward its group's core, as its own site
+    /// says: the owner decides when a joiner is in formation, so every site
+    /// averages the same members (a local rule would let each site count
+    /// only its own vehicles while the group is spread out). No effect on
+    /// a UAV flown here or one in no group.
+    pub fn set_remote_formation(&mut self, uav: UavId, in_formation: bool) {
+        if let Some(u) = self.uavs.get_mut(&uav).filter(|u| u.remote && u.group.is_some()) {
+            u.in_formation = in_formation;
+        }
+    }
+
+    /// Whether `uav` counts toward its group's core now (false for an
+    /// unknown UAV or one in no group).
+    pub fn in_formation(&self, uav: UavId) -> bool {
+        self.uavs.get(&uav).is_some_and(|u| u.group.is_some() && u.in_formation)
+    }
+
     /// A UAV has failed (lost link, crash): it leaves its group, which
     /// regroups around the rest on the next tick.
     pub fn fail(&mut self, uav: UavId) -> Result<(), SwarmError> {

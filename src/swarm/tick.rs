@@ -241,11 +241,12 @@ impl Swarm {
                 g.core = f_sum[k] / f_n[k] as f64;
             }
             g.n_formation = f_n[k];
-            // Joiners close enough start counting next tick.
+            // Joiners close enough start counting next tick (another
+            // site's: when their owner says so, `set_remote_formation`).
             for &i in groups.members(members, k) {
                 let u = &mut self.uavs.uavs[uix[i] as usize];
                 if let Some(p) = pos[i] {
-                    if !u.in_formation && (p - g.core).norm() <= self.params.formation_radius_m {
+                    if !u.remote && !u.in_formation && (p - g.core).norm() <= self.params.formation_radius_m {
                         u.in_formation = true;
                     }
                 }
