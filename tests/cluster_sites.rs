@@ -49,14 +49,16 @@ const MAX_SAMPLE_SKEW_S: f64 = 0.1;
 /// How far the two sites' cores of the shared group may be apart. Both
 /// average the same two members (each in formation as its owner says),
 /// each site its own from its telemetry and the other's from its owner's
-/// estimate run forward by the message's age, so what is left is time:
-/// each status shows the core of that site's last tick (the two ticks up
-/// to one period apart), the remote member's position is one message old
-/// when it comes in (the message is applied at the next tick: up to one
-/// more period, dead-reckoned, so off only by what the vehicle changed
-/// meanwhile), and the two statuses are read up to MAX_SAMPLE_SKEW_S
-/// apart. At the group's speed (at most v_max) that is
-/// v_max x (2 / rate + skew) = 3 x 0.3 = 0.9 m.
+/// last message, so what is left is time: the other's member is as old as
+/// the time from its owner's tick to the tick here that applies it (up to
+/// one period: the message waits for our next tick, and only the time
+/// since then is dead-reckoned), each status shows the core of that
+/// site's last tick (up to one more period apart), and the two statuses
+/// are read up to MAX_SAMPLE_SKEW_S apart. A member moves at most v_max,
+/// so the cores (the mean of two) differ by at most
+/// v_max x (2 / rate + skew) = 3 x 0.3 = 0.9 m. (Measured: a steady
+/// 0.15 m while A/1 and B/1 close on each other, the two sites' tick
+/// phase times their closing speed.)
 const CORE_AGREEMENT_M: f64 = V_MAX_MPS * (2.0 / RATE_HZ + MAX_SAMPLE_SKEW_S);
 
 fn free_tcp_port() -> u16 {
@@ -567,6 +569,17 @@ fn check_records(s: &mut Sites) {
     }
 }
 
+/// `swarmcore ctl --api http://API ARGS...`, its output (bounded by the
+/// client's own timeouts and the API's forwarding timeout).
+fn ctl(api: &str, args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_swarmcore"))
+        .args(["ctl", "--api", &format!("http://{api}")])
+        .args(args)
+        .stdin(Stdio::null())
+        .output()
+        .expect("swarmcore ctl")
+}
+
 /// The mission-frame position of a truth fix.
 fn ned(frame: &NedFrame, f: &Fix) -> [f64; 3] {
     let p = frame.to_ned(Geodetic::new(f.lat, f.lon, ORIGIN[2]));
@@ -605,6 +618,18 @@ fn site_b_killed_mid_flight_site_a_keeps_clear_of_its_vehicles_and_arrives() {
                     post(&s.api_a, "/v1/resume", serde_json::json!({"uavs": [1], "site": "C"}));
                 assert_eq!(code, 404, "{body}");
                 assert!(body["error"].as_str().is_some_and(|e| e.contains("no site C")), "{body}");
+                // The same from the command line: `ctl --site B` forwards.
+                let out = ctl(&s.api_a, &["--site", "B", "resume", "2"]);
+                assert!(
+                    out.status.success(),
+                    "ctl --site B resume 2: {}",
+                    String::from_utf8_lossy(&out.stderr)
+                );
+                let body: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap_or_default();
+                assert_eq!(body, serde_json::json!({"resumed": [2]}), "ctl --site B resume 2");
+                let out = ctl(&s.api_a, &["--site", "C", "hold", "1"]);
+                assert!(!out.status.success(), "ctl --site C hold 1 succeeded");
+                assert!(String::from_utf8_lossy(&out.stderr).contains("no site C"), "ctl --site C hold 1");
                 s.run_b.kill();
                 killed = true;
                 break;
@@ -677,4 +702,10 @@ fn the_two_site_example_files_fly_one_mission() {
     let b = MissionConfig::load(&dir.join("site-b.toml")).expect("site-b.toml");
     assert_eq!((a.site(), b.site()), (Some("A"), Some("B")));
     assert_eq!(a.mission_hash(), b.mission_hash(), "the sites must agree on every shared section");
+    // `ctl --site` is documented, and refused where a site does not forward.
+    let help =
+        Command::new(env!("CARGO_BIN_EXE_swarmcore")).args(["ctl", "--help"]).output().expect("ctl --help");
+    assert!(String::from_utf8_lossy(&help.stdout).contains("--site <SITE>"), "ctl --help names --site");
+    let out = ctl("127.0.0.1:9", &["--site", "B", "dispatch", "1", "--to", "0,0"]);
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--site applies to"));
 }

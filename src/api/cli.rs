@@ -76,6 +76,11 @@ pub struct CtlArgs {
     /// Bearer token (when the commander has one).
     #[arg(long)]
     pub token: Option<String>,
+    /// The site that owns the vehicles (`[cluster]`): the commander
+    /// forwards the command to it. For hold, resume, release, land and rtl
+    /// (the commands a site forwards); `ctl --site B hold 3` holds B/3.
+    #[arg(long)]
+    pub site: Option<String>,
     /// What to do.
     #[command(subcommand)]
     pub command: CtlCommand,
@@ -151,7 +156,22 @@ fn parse_point(s: &str) -> Result<[f64; 2], String> {
 /// Entry point of `swarmcore ctl`.
 pub fn ctl(args: CtlArgs) -> anyhow::Result<()> {
     let c = Client::new(&args.api, args.token);
-    let sel = |uavs: Vec<u32>| json!({ "uavs": uavs });
+    let forwardable = matches!(
+        args.command,
+        CtlCommand::Release { .. }
+            | CtlCommand::Hold { .. }
+            | CtlCommand::Resume { .. }
+            | CtlCommand::Land { .. }
+            | CtlCommand::Rtl { .. }
+    );
+    if args.site.is_some() && !forwardable {
+        anyhow::bail!("--site applies to hold, resume, release, land and rtl (the commands a site forwards)");
+    }
+    let site = args.site;
+    let sel = |uavs: Vec<u32>| match &site {
+        Some(site) => json!({ "uavs": uavs, "site": site }),
+        None => json!({ "uavs": uavs }),
+    };
     let (status, body) = match args.command {
         CtlCommand::Status => c.get("/v1/status")?,
         CtlCommand::Start => c.post("/v1/start", &json!({}))?,
