@@ -2292,24 +2292,36 @@ impl Mission {
         if self.sites.is_empty() {
             return Vec::new();
         }
+        let mut out = Vec::new();
+        for (name, s, sysid, rv, here) in self.remote_planned(now_s) {
+            let Some(u) = here else { continue };
+            let uav = s.uav(sysid);
+            let horizon = (rv.msg.dead_reckon_s - rv.msg.telemetry_age_s).max(0.0);
+            out.push(RemoteRecord {
+                site: name.to_string(),
+                sysid,
+                pos: u.pos,
+                vel: u.vel,
+                group: self.swarm.group_of(uav),
+                in_formation: self.swarm.in_formation(uav),
+                state: if s.silent { "silent".to_string() } else { rv.msg.state.clone() },
+                standing: s.silent || now_s - rv.received_s >= horizon,
+            });
+        }
+        out
+    }
+
+    /// Every other site's vehicle (site name, site, sysid, its owner's last
+    /// word) and how the controller plans it now ([`Mission::remote_states`]:
+    /// `None` when it is not in the air or its site is refused).
+    #[allow(clippy::type_complexity)]
+    fn remote_planned(&self, now_s: f64) -> Vec<(&str, &RemoteSite, u8, &RemoteVehicle, Option<UavState>)> {
         let planned: BTreeMap<UavId, UavState> =
             self.remote_states(now_s).into_iter().map(|u| (u.id, u)).collect();
         let mut out = Vec::new();
         for (name, s) in &self.sites {
             for (sysid, rv) in &s.vehicles {
-                let uav = s.uav(*sysid);
-                let Some(u) = planned.get(&uav) else { continue };
-                let horizon = (rv.msg.dead_reckon_s - rv.msg.telemetry_age_s).max(0.0);
-                out.push(RemoteRecord {
-                    site: name.clone(),
-                    sysid: *sysid,
-                    pos: u.pos,
-                    vel: u.vel,
-                    group: self.swarm.group_of(uav),
-                    in_formation: self.swarm.in_formation(uav),
-                    state: if s.silent { "silent".to_string() } else { rv.msg.state.clone() },
-                    standing: s.silent || now_s - rv.received_s >= horizon,
-                });
+                out.push((name.as_str(), s, *sysid, rv, planned.get(&s.uav(*sysid)).copied()));
             }
         }
         out
@@ -2416,51 +2428,46 @@ impl Mission {
     /// site's as `silent`, a refused one's as `refused_site`.
     fn remote_status(&self, targets: &BTreeMap<GroupId, Vec2>) -> Vec<VehicleStatus> {
         let now_s = self.last_t_s;
-        let planned: BTreeMap<UavId, UavState> =
-            self.remote_states(now_s).into_iter().map(|u| (u.id, u)).collect();
         let mut out = Vec::new();
-        for (name, s) in &self.sites {
-            for (sysid, rv) in &s.vehicles {
-                let uav = s.uav(*sysid);
-                let here = planned.get(&uav).copied();
-                let group = self.swarm.group_of(uav);
-                let pos = here.map(|u| u.pos);
-                let age = rv.msg.telemetry_age_s + (now_s - rv.received_s).max(0.0);
-                let state = if s.refused.is_some() {
-                    "refused_site".to_string()
-                } else if s.silent {
-                    "silent".to_string()
-                } else {
-                    rv.msg.state.clone()
-                };
-                out.push(VehicleStatus {
-                    site: Some(name.clone()),
-                    sysid: *sysid,
-                    generation: s.generation,
-                    autopilot: "unknown".into(),
-                    state,
-                    preflight: None,
-                    mode: None,
-                    armed: None,
-                    pos: pos.map(|p| [p.x, p.y, p.z]),
-                    vel: here.map(|u| [u.vel.x, u.vel.y, u.vel.z]),
-                    // The controller's group here (as for ours): a group
-                    // none of our vehicles flies is not one here.
-                    group,
-                    distance_to_target_m: match (group.and_then(|g| targets.get(&g)), pos) {
-                        (Some(t), Some(p)) => Some((p.xy() - t).norm()),
-                        _ => None,
-                    },
-                    link: LinkHealth {
-                        heartbeat_age_s: None,
-                        telemetry_age_s: Some(age),
-                        lost: false,
-                        stale: s.silent,
-                        frames_in: 0,
-                        frames_out: 0,
-                    },
-                });
-            }
+        for (name, s, sysid, rv, here) in self.remote_planned(now_s) {
+            let uav = s.uav(sysid);
+            let group = self.swarm.group_of(uav);
+            let pos = here.map(|u| u.pos);
+            let age = rv.msg.telemetry_age_s + (now_s - rv.received_s).max(0.0);
+            let state = if s.refused.is_some() {
+                "refused_site".to_string()
+            } else if s.silent {
+                "silent".to_string()
+            } else {
+                rv.msg.state.clone()
+            };
+            out.push(VehicleStatus {
+                site: Some(name.to_string()),
+                sysid,
+                generation: s.generation,
+                autopilot: "unknown".into(),
+                state,
+                preflight: None,
+                mode: None,
+                armed: None,
+                pos: pos.map(|p| [p.x, p.y, p.z]),
+                vel: here.map(|u| [u.vel.x, u.vel.y, u.vel.z]),
+                // The controller's group here (as for ours): a group
+                // none of our vehicles flies is not one here.
+                group,
+                distance_to_target_m: match (group.and_then(|g| targets.get(&g)), pos) {
+                    (Some(t), Some(p)) => Some((p.xy() - t).norm()),
+                    _ => None,
+                },
+                link: LinkHealth {
+                    heartbeat_age_s: None,
+                    telemetry_age_s: Some(age),
+                    lost: false,
+                    stale: s.silent,
+                    frames_in: 0,
+                    frames_out: 0,
+                },
+            });
         }
         out
     }
