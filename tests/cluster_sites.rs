@@ -269,6 +269,19 @@ fn to_target(p: [f64; 3], t: [f64; 2]) -> f64 {
     ((p[0] - t[0]).powi(2) + (p[1] - t[1]).powi(2)).sqrt()
 }
 
+/// One site's `swarmcore run` with this mission file, its run folder at `out`.
+fn run_site(name: &'static str, cfg: &Path, out: &Path) -> Proc {
+    let args: Vec<String> = vec![
+        "run".into(),
+        "--no-status".into(),
+        "--config".into(),
+        cfg.display().to_string(),
+        "--out".into(),
+        out.display().to_string(),
+    ];
+    Proc::spawn(name, &args)
+}
+
 struct Sites {
     _dir: tempfile::TempDir,
     fleet_a: Proc,
@@ -307,19 +320,8 @@ fn start_sites(shared: bool) -> Sites {
     std::fs::write(&pb, fb).expect("b.toml");
     let fleet_a = fleet("fleet A", gcs_a, 0.0, n as usize);
     let fleet_b = fleet("fleet B", gcs_b, HOME_B_EAST_M, n as usize);
-    let run = |name: &'static str, cfg: &Path, out: &Path| {
-        let args: Vec<String> = vec![
-            "run".into(),
-            "--no-status".into(),
-            "--config".into(),
-            cfg.display().to_string(),
-            "--out".into(),
-            out.display().to_string(),
-        ];
-        Proc::spawn(name, &args)
-    };
-    let mut run_a = run("site A", &pa, &dir.path().join("run-a"));
-    let mut run_b = run("site B", &pb, &dir.path().join("run-b"));
+    let mut run_a = run_site("site A", &pa, &dir.path().join("run-a"));
+    let mut run_b = run_site("site B", &pb, &dir.path().join("run-b"));
     let api_a = run_a.api(Duration::from_secs(20));
     let api_b = run_b.api(Duration::from_secs(20));
     Sites { _dir: dir, fleet_a, fleet_b, run_a, run_b, api_a, api_b, gcs_b }
@@ -720,27 +722,18 @@ fn a_site_flying_another_mission_is_refused_by_section_and_a_strict_site_aborts(
     let dir = tempfile::tempdir().expect("tmp");
     let (gcs_a, gcs_b) = (free_udp_port(), free_udp_port());
     let zenoh_a = free_tcp_port();
-    let fa = mission("A", gcs_a, 0, &format!("listen = [\"tcp/127.0.0.1:{zenoh_a}\"]\nstrict = false"));
-    let fb = mission("B", gcs_b, 1, &format!("connect = [\"tcp/127.0.0.1:{zenoh_a}\"]\nstrict = true"));
+    let fa =
+        mission("A", gcs_a, 0, false, &format!("listen = [\"tcp/127.0.0.1:{zenoh_a}\"]\nstrict = false"));
+    let fb =
+        mission("B", gcs_b, 1, false, &format!("connect = [\"tcp/127.0.0.1:{zenoh_a}\"]\nstrict = true"));
     let fb_changed = fb.replace("speed_cap_mps = 5.0", "speed_cap_mps = 4.0");
     assert_ne!(fb, fb_changed, "the test changes one safety limit");
     let (pa, pb) = (dir.path().join("a.toml"), dir.path().join("b.toml"));
     std::fs::write(&pa, fa).expect("a.toml");
     std::fs::write(&pb, fb_changed).expect("b.toml");
-    let run = |name: &'static str, cfg: &Path, out: &Path| {
-        let args: Vec<String> = vec![
-            "run".into(),
-            "--no-status".into(),
-            "--config".into(),
-            cfg.display().to_string(),
-            "--out".into(),
-            out.display().to_string(),
-        ];
-        Proc::spawn(name, &args)
-    };
-    let mut run_a = run("site A", &pa, &dir.path().join("run-a"));
+    let mut run_a = run_site("site A", &pa, &dir.path().join("run-a"));
     let _api_a = run_a.api(Duration::from_secs(20));
-    let mut run_b = run("site B", &pb, &dir.path().join("run-b"));
+    let mut run_b = run_site("site B", &pb, &dir.path().join("run-b"));
     // B aborts once it hears A (well before its 30 s connect timeout).
     let deadline = Instant::now() + Duration::from_secs(25);
     let mut status_b = None;
