@@ -266,23 +266,27 @@ impl ReceivePump {
         Ok(Self { sockets, receivers, gather, max })
     }
 
-    /// Starts the thread. It calls `on_batch(endpoint index, datagrams)` once
-    /// per socket that had any, in endpoint order, and stops within
-    /// [`POLL_CHECK_MS`] of `keep_going` turning false. The returned receiver
-    /// resolves (with an error: its sender is dropped) when the thread ends,
-    /// so an async owner can wait for it without blocking a runtime thread.
+    /// Starts the thread (named `swarmcore-udp-rx`). It calls
+    /// `on_batch(endpoint index, datagrams)` once per socket that had any,
+    /// in endpoint order, and stops within [`POLL_CHECK_MS`] of `keep_going`
+    /// turning false. `tracker` holds a task that ends with the thread, so
+    /// its owner's `wait()` covers the thread without blocking a runtime
+    /// thread on it.
     pub fn spawn(
         self,
-        name: &str,
+        tracker: &tokio_util::task::TaskTracker,
         keep_going: impl Fn() -> bool + Send + 'static,
         on_batch: impl FnMut(usize, &Datagrams) + Send + 'static,
-    ) -> io::Result<tokio::sync::oneshot::Receiver<()>> {
+    ) -> io::Result<()> {
         let (ended, ended_rx) = tokio::sync::oneshot::channel::<()>();
-        std::thread::Builder::new().name(name.to_string()).spawn(move || {
+        std::thread::Builder::new().name("swarmcore-udp-rx".into()).spawn(move || {
             let _ended = ended; // dropped when the thread ends, however it ends
             self.run(&keep_going, on_batch);
         })?;
-        Ok(ended_rx)
+        tracker.spawn(async move {
+            let _ = ended_rx.await;
+        });
+        Ok(())
     }
 
     fn run(mut self, keep_going: &dyn Fn() -> bool, mut on_batch: impl FnMut(usize, &Datagrams)) {

@@ -9,8 +9,9 @@
 //! Cost per datagram does not grow with the fleet: a receive thread (not a
 //! task: see [`super::batch`]) drains each socket (every datagram waiting,
 //! up to [`RECV_DRAIN_MAX`], by `recvmmsg`, after letting them gather for
-//! [`RECV_GATHER`]) into one reused buffer, takes the lock once per batch, and then sends (one `sendmmsg` per
-//! socket) and collects events for only the sessions the batch touched; a
+//! [`RECV_GATHER`]) into one reused buffer, takes the lock once per batch,
+//! and then sends (one `sendmmsg` per socket) and collects events for only
+//! the sessions the batch touched; a
 //! setpoint touches only its own session, and [`Fleet::send_setpoints`]
 //! sends a tick's setpoints as one batch per socket. Only the poll timer
 //! visits every session.
@@ -110,6 +111,12 @@ async fn sleep_until_or_never(at: Option<Instant>) {
     }
 }
 
+/// Locks the fleet's state. A panic while holding the lock is a bug; keep
+/// serving rather than cascade.
+fn lock(state: &Mutex<State>) -> MutexGuard<'_, State> {
+    state.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// The commander's handle on the fleet's link: the shared UDP [`Transport`]
 /// and the sessions, driven by its own receive thread and poll timer on the
 /// wall clock. Cheap to clone.
@@ -157,12 +164,9 @@ impl Fleet {
         let fleet =
             Self { state: Arc::new(Mutex::new(state)), events, start, tracker: TaskTracker::new(), token };
         let sockets = fleet.lock().transport.sockets();
-        let ended = ReceivePump::new(sockets, RECV_GATHER, RECV_DRAIN_MAX)
+        ReceivePump::new(sockets, RECV_GATHER, RECV_DRAIN_MAX)
             .and_then(|pump| fleet.spawn_receiver(pump))
             .map_err(LinkError::Receiver)?;
-        fleet.tracker.spawn(async move {
-            let _ = ended.await;
-        });
         let f = fleet.clone();
         fleet.tracker.spawn(async move { f.poll_loop().await });
         fleet.tracker.close();
@@ -170,8 +174,7 @@ impl Fleet {
     }
 
     fn lock(&self) -> MutexGuard<'_, State> {
-        // A panic while holding the lock is a bug; keep serving rather than cascade.
-        self.state.lock().unwrap_or_else(|e| e.into_inner())
+        lock(&self.state)
     }
 
     /// Seconds since the fleet started (the sessions' clock).
@@ -188,7 +191,7 @@ impl Fleet {
     /// Starts the receive thread. It holds the state weakly, so it also
     /// stops once every handle and task is gone (a runtime shut down
     /// without cancelling), not only on the token.
-    fn spawn_receiver(&self, pump: ReceivePump) -> std::io::Result<tokio::sync::oneshot::Receiver<()>> {
+    fn spawn_receiver(&self, pump: ReceivePump) -> std::io::Result<()> {
         let state = Arc::downgrade(&self.state);
         let alive = state.clone();
         let token = self.token.clone();
@@ -196,17 +199,12 @@ impl Fleet {
         let start = self.start;
         let mut touched = Vec::new();
         pump.spawn(
-            "swarmcore-udp-rx",
+            &self.tracker,
             move || !token.is_cancelled() && alive.strong_count() > 0,
             move |idx, batch: &Datagrams| {
                 let Some(state) = state.upgrade() else { return };
                 let now = start.elapsed().as_secs_f64();
-                let evs = state.lock().unwrap_or_else(|e| e.into_inner()).on_datagrams(
-                    idx,
-                    batch,
-                    now,
-                    &mut touched,
-                );
+                let evs = lock(&state).on_datagrams(idx, batch, now, &mut touched);
                 for e in evs {
                     let _ = events.send(e);
                 }

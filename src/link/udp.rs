@@ -1,7 +1,8 @@
 //! The link's one UDP socket layer: our own non-blocking UDP socket per
-//! endpoint (served by a receive thread, see [`super::batch`]), a sysid -> peer-address table, the routing policy (duplicate
-//! and unexpected sysids are reported, never merged), counters, and the
-//! tlog of every frame in and out.
+//! endpoint (served by a receive thread, see [`super::batch`]), a sysid ->
+//! peer-address table, the routing policy (duplicate and unexpected sysids
+//! are reported, never merged), counters, and the tlog of every frame in
+//! and out.
 //!
 //! It keeps no vehicle state and reads no clock: the caller owns the
 //! sans-I/O [`Session`]s and passes its own `now_s` (the commander's mission
@@ -365,26 +366,19 @@ impl Transport {
     /// drains: for a caller that polls at its own rate.
     pub fn spawn_receivers(&mut self, tracker: &TaskTracker, cancel: CancellationToken) {
         let (tx, rx) = mpsc::channel(4096);
-        let sockets = self.endpoints.iter().map(|e| e.socket.clone()).collect();
+        let open = tx.clone();
         let stop = cancel.clone();
-        let started = ReceivePump::new(sockets, RECV_GATHER, RECV_DRAIN_MAX).and_then(|pump| {
-            let open = tx.clone();
-            let cancel = stop;
-            let keep_going = move || !cancel.is_cancelled() && !open.is_closed();
-            pump.spawn("swarmcore-udp-rx", keep_going, move |idx, batch| {
+        let keep_going = move || !stop.is_cancelled() && !open.is_closed();
+        let started = ReceivePump::new(self.sockets(), RECV_GATHER, RECV_DRAIN_MAX).and_then(|pump| {
+            pump.spawn(tracker, keep_going, move |idx, batch| {
                 for (d, from) in batch.iter() {
                     // A full inbox drops (counted by the session as missing telemetry).
                     let _ = tx.try_send((idx, from, d.to_vec()));
                 }
             })
         });
-        match started {
-            Ok(ended) => {
-                tracker.spawn(async move {
-                    let _ = ended.await;
-                });
-            }
-            Err(e) => tracing::error!(error = %e, "cannot start the udp receiver"),
+        if let Err(e) = started {
+            tracing::error!(error = %e, "cannot start the udp receiver");
         }
         self.inbox = Some(rx);
         if let Some(fw) = &mut self.forward {
