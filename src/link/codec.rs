@@ -22,7 +22,8 @@ pub const GCS_SYSID_DEFAULT: u8 = 255;
 pub const GCS_COMPID_DEFAULT: u8 = 190;
 
 const STX_V1: u8 = 0xFE;
-const STX_V2: u8 = 0xFD;
+/// MAVLink 2 start marker (the tlog spots SETUP_SIGNING frames by it).
+pub(crate) const STX_V2: u8 = 0xFD;
 const IFLAG_SIGNED: u8 = 0x01;
 const V1_OVERHEAD: usize = 8;
 const V2_OVERHEAD: usize = 12;

@@ -45,7 +45,7 @@ const MSG_SETUP_SIGNING: u32 = 256;
 /// True for a MAVLink 2 frame of SETUP_SIGNING (MAVLink 1 cannot carry id 256).
 fn is_setup_signing(frame: &[u8]) -> bool {
     frame.len() >= 10
-        && frame[0] == 0xFD
+        && frame[0] == super::codec::STX_V2
         && u32::from_le_bytes([frame[7], frame[8], frame[9], 0]) == MSG_SETUP_SIGNING
 }
 

@@ -36,7 +36,7 @@ use mavlink::dialects::ardupilotmega::{
 };
 use mavlink::MessageData;
 
-use super::codec::{signing_timestamp, Decoder, Encoder, Frame, MavMessage, SignatureStatus};
+use super::codec::{signing_timestamp, DecodeCounters, Decoder, Encoder, Frame, MavMessage, SignatureStatus};
 use super::estimator::{self, EstimateReport};
 use crate::autopilot::Autopilot;
 use crate::frame::{FrameMap, Geodetic, NedFrame, Vec3};
@@ -360,10 +360,7 @@ impl Session {
         self.counters.bad_crc += after.bad_crc - before.bad_crc;
         self.counters.unparseable +=
             (after.unparseable - before.unparseable) + (after.unknown_message - before.unknown_message);
-        let rejected = (after.bad_signature - before.bad_signature)
-            + (after.unsigned_rejected - before.unsigned_rejected);
-        self.counters.dropped += rejected;
-        self.counters.signing_rejected += rejected;
+        self.count_signing_refusals(&before, &after);
         for f in &frames {
             self.handle_frame(now_s, f);
         }
@@ -376,11 +373,17 @@ impl Session {
         let before = self.decoder.counters;
         let frames = self.decoder.decode(datagram);
         let after = self.decoder.counters;
+        self.count_signing_refusals(&before, &after);
+        frames
+    }
+
+    /// Counts the frames the signing policy refused between two readings of
+    /// the decoder's counters (dropped, and named as the policy's).
+    fn count_signing_refusals(&mut self, before: &DecodeCounters, after: &DecodeCounters) {
         let rejected = (after.bad_signature - before.bad_signature)
             + (after.unsigned_rejected - before.unsigned_rejected);
         self.counters.dropped += rejected;
         self.counters.signing_rejected += rejected;
-        frames
     }
 
     /// Handles one already checked frame. Frames of other sysids are counted
