@@ -46,7 +46,8 @@ pub struct SiteVehicle {
     pub group: Option<u32>,
     /// Its state as its owner's status says it (`in_swarm`, `holding`, ...).
     pub state: String,
-    /// It flies in its group's formation (counts toward the core).
+    /// It flies in a group of the swarm (a member, in formation or still
+    /// joining; `in_formation` says whether it counts toward the core).
     pub in_core: bool,
     /// Its owner counts it toward its group's core (a joiner still flying
     /// to the group does not): every site counts it as its owner does, so

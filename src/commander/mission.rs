@@ -363,6 +363,14 @@ struct RemoteVehicle {
     received_s: f64,
 }
 
+impl RemoteVehicle {
+    /// How much longer than its message's age it may be dead-reckoned: the
+    /// owner's horizon less the age the owner already reported.
+    fn horizon_s(&self) -> f64 {
+        (self.msg.dead_reckon_s - self.msg.telemetry_age_s).max(0.0)
+    }
+}
+
 impl RemoteSite {
     fn uav(&self, sysid: u8) -> UavId {
         REMOTE_UAV_BASE + self.ix * 100_000 + self.generation.min(99) * 1000 + UavId::from(sysid)
@@ -940,7 +948,7 @@ impl Mission {
                 }
                 let p = Vec3::new(rv.msg.pos[0], rv.msg.pos[1], rv.msg.pos[2]);
                 let v = Vec3::new(rv.msg.vel[0], rv.msg.vel[1], rv.msg.vel[2]);
-                let horizon = (rv.msg.dead_reckon_s - rv.msg.telemetry_age_s).max(0.0);
+                let horizon = rv.horizon_s();
                 let (pos, vel) = dead_reckon(p, v, (now_s - rv.received_s).max(0.0), horizon);
                 out.push(UavState { id: s.uav(*sysid), pos, vel });
             }
@@ -2296,7 +2304,7 @@ impl Mission {
         for (name, s, sysid, rv, here) in self.remote_planned(now_s) {
             let Some(u) = here else { continue };
             let uav = s.uav(sysid);
-            let horizon = (rv.msg.dead_reckon_s - rv.msg.telemetry_age_s).max(0.0);
+            let horizon = rv.horizon_s();
             out.push(RemoteRecord {
                 site: name.to_string(),
                 sysid,
