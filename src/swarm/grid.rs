@@ -5,7 +5,7 @@
 //! its own invariants (cell order, cuts) that the all-pairs reference in
 //! `tick` is tested against.
 
-use super::motion::stopping_speed;
+use super::pairs::{PairBatch, PairLaw, PairSums, Slots};
 use super::{ControllerParams, UavState};
 use crate::apf;
 use crate::frame::Vec2;
@@ -81,43 +81,12 @@ pub(super) struct NeighbourGrid {
     brakes: Vec<(Vec2, f64)>,
     brake_start: Vec<u32>,
     /// `pair_pass` scratch: `(owner slot, neighbour, e, bound)` as found,
-    /// and the same ordered by neighbour.
+    /// and `(neighbour, e, bound)` ordered by owner, then neighbour (as
+    /// long as the most brakes of a tick yet: never refilled).
     found: Vec<(u32, u32, Vec2, f64)>,
-    by_j: Vec<(u32, u32, Vec2, f64)>,
-    count_j: Vec<u32>,
-}
-
-/// The tick's constants of the pair terms (repulsion and pair brake) that
-/// [`NeighbourGrid::pair_pass`] needs.
-#[derive(Debug, Clone, Copy)]
-pub(super) struct PairLaw {
-    pub(super) min_separation_m: f64,
-    pub(super) pair_reach_m: f64,
-    pub(super) rho0_m: f64,
-    pub(super) eta: f64,
-    pub(super) v_cmd_max: f64,
-    pub(super) a_mps2: f64,
-    pub(super) react_s: f64,
-}
-
-impl PairLaw {
-    /// The pair brake's bound on a UAV's speed toward a neighbour, m/s,
-    /// given the neighbour's measured speed away from it `w` (negative:
-    /// closing), the `gap` beyond the minimum separation and `ss`, the
-    /// stopping speed of that gap. A neighbour coming closer is allowed for
-    /// in full (`w + ss`: the pair must open up). A neighbour moving away
-    /// may itself brake at any moment (for a wall, its goal, its own
-    /// neighbour), so it is credited only with the distance it needs to
-    /// stop, `w^2 / (2 a)`: the UAV must be able to stop behind a neighbour
-    /// that stops. Never more than `w + ss`, equal at `w = 0`.
-    pub(super) fn pair_bound(&self, w: f64, gap: f64, ss: f64) -> f64 {
-        if w > 0.0 {
-            let a = if self.a_mps2.is_finite() { self.a_mps2.max(1e-6) } else { 1e-6 };
-            stopping_speed(gap + w * w / (2.0 * a), self.a_mps2, self.react_s)
-        } else {
-            w + ss
-        }
-    }
+    by_owner: Vec<(u32, Vec2, f64)>,
+    /// `pair_pass` scratch: the pairs taken, between scan and arithmetic.
+    batch: PairBatch,
 }
 
 impl NeighbourGrid {
@@ -343,102 +312,56 @@ impl NeighbourGrid {
         count.resize(n + 1, 0);
         let mut found = std::mem::take(&mut self.found);
         found.clear();
+        let mut batch = std::mem::take(&mut self.batch);
         let (pts, order, vel) = (&self.pts[..n], &self.order[..n], &self.vel[..n]);
         let (cut_sq, brake_sq) = (&self.cut_sq[..n], &self.brake_sq[..n]);
+        let slots = Slots { order, pts };
+        let mut sums = PairSums { acc: &mut acc, count: &mut count, found: &mut found };
         for a in 0..n {
             let (runs, nr) = self.runs(a, w);
-            let (qa, cut_a, brake_a) = (pts[a], cut_sq[a], brake_sq[a]);
+            let (qa, cut_a, brake_a, va) = (pts[a], cut_sq[a], brake_sq[a], vel[a]);
             for &(lo, hi) in &runs[..nr] {
                 for b in lo.max(a + 1)..hi.min(n) {
-                    let qb = pts[b];
-                    let d2 = (qb - qa).norm_squared();
-                    // Does a take b, does b take a?
-                    let (ta, tb) = (d2 < cut_sq[b], d2 < cut_a);
-                    if !(ta || tb) {
-                        continue;
-                    }
-                    let d = d2.sqrt();
-                    let near = d > 1e-9 && d - law.min_separation_m < law.pair_reach_m;
-                    let (ba, bb) = (ta && near && d2 < brake_sq[b], tb && near && d2 < brake_a);
-                    if ba || bb {
-                        let e = (qb - qa) / d;
-                        let gap = d - law.min_separation_m;
-                        let ss = stopping_speed(gap, law.a_mps2, law.react_s);
-                        if ba {
-                            let bound = law.pair_bound(vel[b].dot(&e), gap, ss);
-                            if bound < law.v_cmd_max {
-                                found.push((a as u32, order[b], e, bound));
-                                count[a + 1] += 1;
-                            }
-                        }
-                        if bb {
-                            let e = -e;
-                            let bound = law.pair_bound(vel[a].dot(&e), gap, ss);
-                            if bound < law.v_cmd_max {
-                                found.push((b as u32, order[a], e, bound));
-                                count[b + 1] += 1;
-                            }
-                        }
-                    }
-                    if !(d < law.rho0_m) {
-                        continue;
-                    }
-                    if d >= apf::MIN_DISTANCE_M {
-                        // The force on b is exactly the negative (the ids
-                        // only matter to coincident pairs).
-                        let f = apf::uav_repulsion_at(qa, qb, d, d2, 0, 0, law.eta, law.rho0_m);
-                        if ta {
-                            acc[a] += f;
-                        }
-                        if tb {
-                            acc[b] -= f;
-                        }
-                    } else {
-                        let (ia, ib) = (states[order[a] as usize].id, states[order[b] as usize].id);
-                        if ta {
-                            acc[a] += apf::uav_repulsion_at(qa, qb, d, d2, ia, ib, law.eta, law.rho0_m);
-                        }
-                        if tb {
-                            acc[b] += apf::uav_repulsion_at(qb, qa, d, d2, ib, ia, law.eta, law.rho0_m);
-                        }
+                    let dq = pts[b] - qa;
+                    let d2 = dq.norm_squared();
+                    // Does a take b, does b take a; within whose brake cut?
+                    let take = (d2 < cut_sq[b]) as u8
+                        | ((d2 < cut_a) as u8) << 1
+                        | ((d2 < brake_sq[b]) as u8) << 2
+                        | ((d2 < brake_a) as u8) << 3;
+                    if batch.push(a, b, take & (take << 2 | 3), dq, d2, va, vel[b]) {
+                        batch.flush(law, states, &slots, &mut sums);
                     }
                 }
             }
         }
+        batch.flush(law, states, &slots, &mut sums);
+        let n_found = found.len();
+        self.batch = batch;
         for k in 0..n {
             count[k + 1] += count[k];
         }
-        // Two stable counting sorts, by neighbour then by owner: each
-        // slot's brakes in ascending neighbour state index.
-        let ns = states.len();
-        let mut count_j = std::mem::take(&mut self.count_j);
-        count_j.clear();
-        count_j.resize(ns + 1, 0);
-        for f in &found {
-            count_j[f.1 as usize + 1] += 1;
+        // A counting sort by owner slot (owners come nearly in slot order:
+        // the writes stay close together), then each owner's few brakes in
+        // ascending neighbour state index, the all-pairs order.
+        // (Both buffers keep their length from tick to tick: no refill.)
+        let mut by_owner = std::mem::take(&mut self.by_owner);
+        if by_owner.len() < n_found {
+            by_owner.resize(n_found, (0, Vec2::zeros(), 0.0));
         }
-        for j in 0..ns {
-            count_j[j + 1] += count_j[j];
-        }
-        let mut by_j = std::mem::take(&mut self.by_j);
-        by_j.clear();
-        by_j.resize(found.len(), (0, 0, Vec2::zeros(), 0.0));
-        for f in &found {
-            let c = &mut count_j[f.1 as usize];
-            by_j[*c as usize] = *f;
-            *c += 1;
-        }
-        self.brakes.clear();
-        self.brakes.resize(found.len(), (Vec2::zeros(), 0.0));
         self.cursor.clear();
         self.cursor.extend_from_slice(&count[..n]);
-        for &(k, _, e, bound) in &by_j {
+        for &(k, j, e, bound) in &found[..n_found] {
             let c = &mut self.cursor[k as usize];
-            self.brakes[*c as usize] = (e, bound);
+            by_owner[*c as usize] = (j, e, bound);
             *c += 1;
         }
-        self.count_j = count_j;
-        self.by_j = by_j;
+        for k in 0..n {
+            by_owner[count[k] as usize..count[k + 1] as usize].sort_unstable_by_key(|b| b.0);
+        }
+        self.brakes.clear();
+        self.brakes.extend(by_owner[..n_found].iter().map(|&(_, e, bound)| (e, bound)));
+        self.by_owner = by_owner;
         self.acc = acc;
         self.brake_start = count;
         self.found = found;
@@ -449,6 +372,7 @@ impl NeighbourGrid {
 mod tests {
     use super::*;
     use crate::frame::Vec3;
+    use crate::swarm::motion::stopping_speed;
 
     fn lcg(s: &mut u64) -> f64 {
         *s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);

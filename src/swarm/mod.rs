@@ -30,6 +30,7 @@ mod group;
 pub mod kmeans;
 mod minimum;
 mod motion;
+mod pairs;
 pub mod params;
 mod reconfigure;
 mod table;

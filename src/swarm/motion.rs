@@ -17,13 +17,24 @@ use crate::frame::Vec2;
 pub fn stopping_speed(gap_m: f64, a_mps2: f64, react_s: f64) -> f64 {
     let a = if a_mps2.is_finite() { a_mps2.max(1e-6) } else { 1e-6 };
     let r = if react_s.is_finite() { react_s.max(1e-3) } else { 1e-3 };
-    if !gap_m.is_finite() {
-        return if gap_m > 0.0 { f64::INFINITY } else { 0.0 };
+    stopping_speed_floored(gap_m, a, r)
+}
+
+/// [`stopping_speed`] once `a` and `r` have their floors, branch-free:
+/// every case computed and one kept, so that a loop over a batch of gaps
+/// vectorises (the pair terms, `pairs`). (The square root of a negative
+/// gap's case is NaN and never kept.)
+#[inline(always)]
+pub(super) fn stopping_speed_floored(gap_m: f64, a: f64, r: f64) -> f64 {
+    let root = a * ((r * r + 2.0 * gap_m / a).sqrt() - r);
+    let inside = gap_m / r;
+    let beyond = if gap_m > 0.0 { f64::INFINITY } else { 0.0 };
+    let finite = if gap_m <= 0.0 { inside } else { root };
+    if gap_m.is_finite() {
+        finite
+    } else {
+        beyond
     }
-    if gap_m <= 0.0 {
-        return gap_m / r;
-    }
-    a * ((r * r + 2.0 * gap_m / a).sqrt() - r)
 }
 
 /// Limits the commanded velocity `v` by half-planes `(e, bound)`: the

@@ -7,8 +7,8 @@
 //! orchestrates what the other files compute, in an order that fixes every
 //! floating-point sum.
 
-use super::grid::PairLaw;
 use super::motion::{brake, output_velocity, stopping_speed};
+use super::pairs::PairLaw;
 use super::table::Uav;
 use super::{ControllerParams, Forces, Group, GroupId, Setpoint, Swarm, TickMethod, UavState, UavStatus};
 use crate::apf;
