@@ -4,7 +4,9 @@
 //! The expected hash is what the code produced before the tick's speed-ups
 //! (issue 16); a speed-up that changes a single bit of any setpoint fails
 //! here. A deliberate change of the controller's arithmetic must update it
-//! (and say so in its commit).
+//! (and say so in its commit). At 1000 UAVs the tick splits its pair pass
+//! and its velocities over two threads on a machine with two processors,
+//! so this also holds the split to the bits of one thread.
 
 use swarmcore::frame::{Vec2, Vec3};
 use swarmcore::sim::quad::{Quad, QuadParams, QuadTarget};

@@ -6,6 +6,7 @@
 //! `tick` is tested against.
 
 use super::pairs::{PairBatch, PairLaw, PairSums, Slots};
+use super::threads;
 use super::{ControllerParams, UavState};
 use crate::apf;
 use crate::frame::Vec2;
@@ -85,8 +86,15 @@ pub(super) struct NeighbourGrid {
     /// long as the most brakes of a tick yet: never refilled).
     found: Vec<(u32, u32, Vec2, f64)>,
     by_owner: Vec<(u32, Vec2, f64)>,
-    /// `pair_pass` scratch: the pairs taken, between scan and arithmetic.
+    /// `pair_pass` scratch: the pairs taken, between scan and arithmetic;
+    /// the same, the brakes found and the forces on the slots before the
+    /// split for the thread of the first slots (see `pair_pass`).
     batch: PairBatch,
+    batch_left: PairBatch,
+    found_left: Vec<(u32, u32, Vec2, f64)>,
+    below: Vec<(u32, Vec2)>,
+    /// [`threads::SPLIT_MIN`] unless a test says otherwise.
+    split_min: Option<usize>,
 }
 
 impl NeighbourGrid {
@@ -301,27 +309,111 @@ impl NeighbourGrid {
     /// so every slot's repulsion is summed in ascending neighbour slot
     /// order, the order a scan of its own cells visits them in: the same
     /// sums, to the bit.
+    ///
+    /// A swarm of [`threads::SPLIT_MIN`] or more splits the pass over two threads
+    /// at the start `m` of a row of cells, without changing any sum: one
+    /// thread takes the pairs within `[0, m)`; the other the pairs across
+    /// `m` (only the row before it can reach past it), then those within
+    /// `[m, n)`. A slot from `m` on thus sums the slots before `m` first,
+    /// in order, as in one pass; what the pairs across `m` add to a slot
+    /// before it is kept in order and added once the first thread is done,
+    /// after its own partners before `m`, again as in one pass.
     pub(super) fn pair_pass(&mut self, states: &[UavState], law: &PairLaw) {
         let n = self.pts.len();
         let w = self.query_reach_m() / self.cell_m;
         let mut acc = std::mem::take(&mut self.acc);
         acc.clear();
         acc.resize(n, Vec2::zeros());
-        let mut count = std::mem::take(&mut self.brake_start);
-        count.clear();
-        count.resize(n + 1, 0);
         let mut found = std::mem::take(&mut self.found);
-        found.clear();
+        let mut found_left = std::mem::take(&mut self.found_left);
+        let mut below = std::mem::take(&mut self.below);
         let mut batch = std::mem::take(&mut self.batch);
+        let mut batch_left = std::mem::take(&mut self.batch_left);
+        found.clear();
+        found_left.clear();
+        below.clear();
+        match self.split(n) {
+            Some((m, cross)) => {
+                let (acc_left, acc_right) = acc.split_at_mut(m);
+                let this = &*self;
+                std::thread::scope(|s| {
+                    s.spawn(|| {
+                        let mut sums = PairSums {
+                            acc: acc_left,
+                            offset: 0,
+                            below: &mut Vec::new(),
+                            found: &mut found_left,
+                        };
+                        this.scan(0..m, 0..m, w, law, states, &mut batch_left, &mut sums);
+                    });
+                    let mut sums =
+                        PairSums { acc: acc_right, offset: m, below: &mut below, found: &mut found };
+                    this.scan(cross..m, m..n, w, law, states, &mut batch, &mut sums);
+                    this.scan(m..n, m..n, w, law, states, &mut batch, &mut sums);
+                });
+                for &(k, f) in &below {
+                    acc[k as usize] += f;
+                }
+            }
+            None => {
+                let mut sums = PairSums { acc: &mut acc, offset: 0, below: &mut below, found: &mut found };
+                self.scan(0..n, 0..n, w, law, states, &mut batch, &mut sums);
+            }
+        }
+        self.batch = batch;
+        self.batch_left = batch_left;
+        self.below = below;
+        self.acc = acc;
+        self.order_brakes(n, &found_left, &found);
+        self.found = found;
+        self.found_left = found_left;
+    }
+
+    /// Where the pair pass of `n` slots splits (see `pair_pass`): the first
+    /// slot `m` of the row of cells that holds slot `n / 2`, and the first
+    /// of the row before it; None for one thread.
+    fn split(&self, n: usize) -> Option<(usize, usize)> {
+        if !threads::two_threads(n, self.split_min) {
+            return None;
+        }
+        let (x, _) = self.cells[self.order[n / 2] as usize]?;
+        let m = self.row_start(x);
+        (m > 0).then(|| (m, self.row_start(x.saturating_sub(1))))
+    }
+
+    /// The first slot of the cells of column `x` or beyond.
+    fn row_start(&self, x: i64) -> usize {
+        if self.dense {
+            let row = (x.clamp(self.x0, self.x0 + self.nx as i64) - self.x0) as usize;
+            self.start[row * self.ny] as usize
+        } else {
+            self.keys.partition_point(|k| k.0 < x)
+        }
+    }
+
+    /// The pairs `(a, b)`, `a` in `outer`, `b > a` in `inner`, of the cells
+    /// around `a` (in ascending `a`, then `b`), through `batch` into
+    /// `sums`.
+    #[allow(clippy::too_many_arguments)]
+    fn scan(
+        &self,
+        outer: std::ops::Range<usize>,
+        inner: std::ops::Range<usize>,
+        w: f64,
+        law: &PairLaw,
+        states: &[UavState],
+        batch: &mut PairBatch,
+        sums: &mut PairSums,
+    ) {
+        let n = self.pts.len();
         let (pts, order, vel) = (&self.pts[..n], &self.order[..n], &self.vel[..n]);
         let (cut_sq, brake_sq) = (&self.cut_sq[..n], &self.brake_sq[..n]);
         let slots = Slots { order, pts };
-        let mut sums = PairSums { acc: &mut acc, count: &mut count, found: &mut found };
-        for a in 0..n {
+        for a in outer {
             let (runs, nr) = self.runs(a, w);
             let (qa, cut_a, brake_a, va) = (pts[a], cut_sq[a], brake_sq[a], vel[a]);
             for &(lo, hi) in &runs[..nr] {
-                for b in lo.max(a + 1)..hi.min(n) {
+                for b in lo.max(a + 1).max(inner.start)..hi.min(inner.end).min(n) {
                     let dq = pts[b] - qa;
                     let d2 = dq.norm_squared();
                     // Does a take b, does b take a; within whose brake cut?
@@ -330,28 +422,37 @@ impl NeighbourGrid {
                         | ((d2 < brake_sq[b]) as u8) << 2
                         | ((d2 < brake_a) as u8) << 3;
                     if batch.push(a, b, take & (take << 2 | 3), dq, d2, va, vel[b]) {
-                        batch.flush(law, states, &slots, &mut sums);
+                        batch.flush(law, states, &slots, sums);
                     }
                 }
             }
         }
-        batch.flush(law, states, &slots, &mut sums);
-        let n_found = found.len();
-        self.batch = batch;
+        batch.flush(law, states, &slots, sums);
+    }
+
+    /// Each slot's pair brakes from those found (in any order): a counting
+    /// sort by owner slot (owners come nearly in slot order: the writes
+    /// stay close together), then each owner's few brakes in ascending
+    /// neighbour state index, the all-pairs order.
+    fn order_brakes(&mut self, n: usize, first: &[(u32, u32, Vec2, f64)], then: &[(u32, u32, Vec2, f64)]) {
+        let mut count = std::mem::take(&mut self.brake_start);
+        count.clear();
+        count.resize(n + 1, 0);
+        for f in first.iter().chain(then) {
+            count[f.0 as usize + 1] += 1;
+        }
         for k in 0..n {
             count[k + 1] += count[k];
         }
-        // A counting sort by owner slot (owners come nearly in slot order:
-        // the writes stay close together), then each owner's few brakes in
-        // ascending neighbour state index, the all-pairs order.
-        // (Both buffers keep their length from tick to tick: no refill.)
+        let n_found = first.len() + then.len();
+        // (It keeps its length from tick to tick: no refill.)
         let mut by_owner = std::mem::take(&mut self.by_owner);
         if by_owner.len() < n_found {
             by_owner.resize(n_found, (0, Vec2::zeros(), 0.0));
         }
         self.cursor.clear();
         self.cursor.extend_from_slice(&count[..n]);
-        for &(k, j, e, bound) in &found[..n_found] {
+        for &(k, j, e, bound) in first.iter().chain(then) {
             let c = &mut self.cursor[k as usize];
             by_owner[*c as usize] = (j, e, bound);
             *c += 1;
@@ -362,9 +463,7 @@ impl NeighbourGrid {
         self.brakes.clear();
         self.brakes.extend(by_owner[..n_found].iter().map(|&(_, e, bound)| (e, bound)));
         self.by_owner = by_owner;
-        self.acc = acc;
         self.brake_start = count;
-        self.found = found;
     }
 }
 
@@ -456,6 +555,71 @@ mod tests {
                 n_brakes += got.len();
             }
             assert!(n_brakes > 0, "the scene must exercise the brakes");
+        }
+    }
+
+    /// Every slot's repulsion and pair brakes, as bits.
+    fn pair_bits(g: &NeighbourGrid, n: usize) -> Vec<u64> {
+        let mut out = Vec::new();
+        for i in 0..n {
+            let (acc, (lo, hi)) = g.pair_terms(i);
+            out.extend([acc.x.to_bits(), acc.y.to_bits(), (hi - lo) as u64]);
+            for (e, b) in g.brakes(lo, hi) {
+                out.extend([e.x.to_bits(), e.y.to_bits(), b.to_bits()]);
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn the_pair_pass_split_over_two_threads_gives_the_same_bits() {
+        let p = ControllerParams::default();
+        let (v_fly, a, react) = (1.1 * p.v_max_mps, p.a_max_mps2, 0.5);
+        let law = PairLaw {
+            min_separation_m: p.min_separation_m,
+            pair_reach_m: 2.0 * v_fly * react + (2.0 * v_fly).powi(2) / (2.0 * a),
+            rho0_m: p.rho0_uav_m,
+            eta: p.eta_uav,
+            v_cmd_max: p.v_max_mps,
+            a_mps2: a,
+            react_s: react,
+        };
+        let reach = p.rho0_uav_m.max(p.min_separation_m + law.pair_reach_m);
+        // 1500 UAVs over 300 m (several rows of cells, thousands of pairs
+        // across the split), with one far outlier for the sparse grid, and
+        // two coincident UAVs.
+        for outlier in [false, true] {
+            let mut s = 5u64;
+            let mut states: Vec<UavState> = (1..=1500)
+                .map(|id| UavState {
+                    id,
+                    pos: Vec3::new(300.0 * lcg(&mut s), 300.0 * lcg(&mut s), -15.0),
+                    vel: Vec3::new(8.0 * lcg(&mut s) - 4.0, 8.0 * lcg(&mut s) - 4.0, 0.0),
+                })
+                .collect();
+            states[7].pos = states[6].pos;
+            if outlier {
+                states.push(UavState { id: 9999, pos: Vec3::new(1e5, -1e5, -15.0), vel: Vec3::zeros() });
+            }
+            let pos: Vec<Option<Vec2>> = states.iter().map(|s| Some(s.pos.xy())).collect();
+            let run = |split_min: Option<usize>| {
+                let mut g = NeighbourGrid { split_min, ..NeighbourGrid::default() };
+                g.build(&pos, reach);
+                assert_eq!(g.dense, !outlier);
+                g.set_cuts(&states, &p, reach * reach, law.v_cmd_max, law.a_mps2, law.react_s);
+                g.pair_pass(&states, &law);
+                let split = g.split(states.len());
+                (pair_bits(&g, states.len()), split)
+            };
+            let (one, none) = run(Some(usize::MAX));
+            let (two, split) = run(Some(0));
+            assert_eq!(none, None, "below the threshold: one thread");
+            if std::thread::available_parallelism().map_or(1, |p| p.get()) >= 2 {
+                let (m, cross) = split.unwrap_or_else(|| panic!("no split"));
+                assert!(cross < m && m < states.len(), "{cross} {m}");
+            }
+            assert!(one.len() > 10_000, "the scene must have brakes: {}", one.len());
+            assert!(one == two, "the split changed a bit (outlier {outlier})");
         }
     }
 

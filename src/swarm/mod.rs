@@ -34,6 +34,7 @@ mod pairs;
 pub mod params;
 mod reconfigure;
 mod table;
+mod threads;
 mod tick;
 mod types;
 pub mod wavefront;

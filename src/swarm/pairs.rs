@@ -113,13 +113,28 @@ pub(super) struct Slots<'a> {
     pub(super) pts: &'a [Vec2],
 }
 
-/// What applying a batch writes: per slot, its repulsion and (from index
-/// 1) its count of pair brakes; and the brakes `(owner slot, neighbour
-/// state index, e, bound)` as found.
+/// What applying a batch writes: the repulsion on the slots from
+/// `offset` on (`acc[k - offset]`), what falls on a slot below it in
+/// `below` as `(slot, force)` in the order it came (the grid adds those
+/// later, see `NeighbourGrid::pair_pass`), and the brakes `(owner slot,
+/// neighbour state index, e, bound)` as found.
 pub(super) struct PairSums<'a> {
     pub(super) acc: &'a mut [Vec2],
-    pub(super) count: &'a mut [u32],
+    pub(super) offset: usize,
+    pub(super) below: &'a mut Vec<(u32, Vec2)>,
     pub(super) found: &'a mut Vec<(u32, u32, Vec2, f64)>,
+}
+
+impl PairSums<'_> {
+    /// Adds `f` to slot `k`'s repulsion.
+    #[inline]
+    fn add(&mut self, k: usize, f: Vec2) {
+        if k >= self.offset {
+            self.acc[k - self.offset] += f;
+        } else {
+            self.below.push((k as u32, f));
+        }
+    }
 }
 
 impl Default for PairBatch {
@@ -236,34 +251,33 @@ impl PairBatch {
             let e = Vec2::new(x.ex[k], x.ey[k]);
             if near && t & 5 == 5 && x.bound_a[k] < law.v_cmd_max {
                 sums.found.push((a as u32, slots.order[b], e, x.bound_a[k]));
-                sums.count[a + 1] += 1;
             }
             if near && t & 10 == 10 && x.bound_b[k] < law.v_cmd_max {
                 sums.found.push((b as u32, slots.order[a], -e, x.bound_b[k]));
-                sums.count[b + 1] += 1;
             }
             if !(d < law.rho0_m) {
                 continue;
             }
             let (ta, tb) = (t & 1 != 0, t & 2 != 0);
             if d >= apf::MIN_DISTANCE_M {
-                // The force on b is exactly the negative.
+                // The force on b is exactly the negative (and adding it is
+                // exactly subtracting f).
                 let f = Vec2::new(x.fx[k], x.fy[k]);
                 if ta {
-                    sums.acc[a] += f;
+                    sums.add(a, f);
                 }
                 if tb {
-                    sums.acc[b] -= f;
+                    sums.add(b, -f);
                 }
             } else {
                 // Coincident pairs: the ids choose the directions.
                 let (qa, qb) = (slots.pts[a], slots.pts[b]);
                 let (ia, ib) = (states[slots.order[a] as usize].id, states[slots.order[b] as usize].id);
                 if ta {
-                    sums.acc[a] += apf::uav_repulsion_at(qa, qb, d, d2, ia, ib, law.eta, law.rho0_m);
+                    sums.add(a, apf::uav_repulsion_at(qa, qb, d, d2, ia, ib, law.eta, law.rho0_m));
                 }
                 if tb {
-                    sums.acc[b] += apf::uav_repulsion_at(qb, qa, d, d2, ib, ia, law.eta, law.rho0_m);
+                    sums.add(b, apf::uav_repulsion_at(qb, qa, d, d2, ib, ia, law.eta, law.rho0_m));
                 }
             }
         }

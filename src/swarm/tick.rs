@@ -10,6 +10,7 @@
 use super::motion::{brake, output_velocity, stopping_speed};
 use super::pairs::PairLaw;
 use super::table::Uav;
+use super::threads;
 use super::{ControllerParams, Forces, Group, GroupId, Setpoint, Swarm, TickMethod, UavState, UavStatus};
 use crate::apf;
 use crate::frame::{Vec2, Vec3};
@@ -38,6 +39,8 @@ pub(super) struct TickScratch {
     pair_brakes: Vec<(usize, Vec2, f64)>,
     /// Every controlled UAV between the forces and the velocities.
     pending: Vec<Pending>,
+    /// Their velocities, in the same order.
+    vels: Vec<Vec2>,
 }
 
 /// One UAV between the two passes of the tick's last step: what its
@@ -129,7 +132,10 @@ impl Swarm {
     /// One control tick: `states` is a snapshot of every live UAV at time
     /// `t_s` seconds; returns one setpoint per UAV under control, in the
     /// order of `states`. Every UAV in `states` (grouped or not) repels the
-    /// others: safety knows no groups.
+    /// others: safety knows no groups. An id listed twice gets two
+    /// setpoints, both from its last tick's command. A swarm of 512 or
+    /// more splits its pair pass and its velocities over two threads, to
+    /// the same bits (see `threads`).
     pub fn tick(&mut self, states: &[UavState], t_s: f64) -> Vec<Setpoint> {
         let (t, dt) = self.advance_clock(t_s);
         let mut scratch = std::mem::take(&mut self.scratch);
@@ -152,7 +158,7 @@ impl Swarm {
         // of consecutive UAVs can overlap.
         let law = BrakeLaw::new(&self.params, dt);
         let mut out = self.forces(states, &mut scratch, &groups, &law);
-        self.velocities(states, &scratch, &mut out, dt);
+        self.velocities(states, &mut scratch, &mut out, dt);
         self.scratch = scratch;
         out
     }
@@ -435,20 +441,30 @@ impl Swarm {
     }
 
     /// Stage 5: each pending UAV's velocity (the output law, then its
-    /// brakes) and its position setpoint a lead ahead.
-    fn velocities(&mut self, states: &[UavState], scratch: &TickScratch, out: &mut [Setpoint], dt: f64) {
-        let p = &self.params;
-        for w in &scratch.pending {
-            let uav = &mut self.uavs.uavs[w.uav as usize];
-            let v_prev = uav.cmd_vel.unwrap_or_else(|| apf::finite_or_zero(states[w.state].vel.xy()));
-            let v = output_velocity(p, w.force, v_prev, w.q, w.goal, dt);
-            let soft = match w.soft {
-                PairBrakes::Grid(a, b) => self.grid.brakes(a, b),
-                PairBrakes::Tick(a, b) => &scratch.brakes[a..b],
-            };
-            let v = brake(v, &scratch.brakes[w.hard.0..w.hard.1], soft);
-            uav.cmd_vel = Some(v);
-            let sp = w.q + v * p.lead_s.max(0.0);
+    /// brakes) and its position setpoint a lead ahead. The velocities of a
+    /// large swarm are computed on two threads (each UAV's from its own
+    /// inputs only, see `threads`), then recorded in order.
+    fn velocities(&mut self, states: &[UavState], scratch: &mut TickScratch, out: &mut [Setpoint], dt: f64) {
+        let TickScratch { pending, brakes, vels, .. } = scratch;
+        vels.clear();
+        vels.resize(pending.len(), Vec2::zeros());
+        let (p, uavs, grid) = (&self.params, &self.uavs, &self.grid);
+        threads::halves(vels, |start, chunk| {
+            for (w, v) in pending[start..].iter().zip(chunk.iter_mut()) {
+                let uav = &uavs.uavs[w.uav as usize];
+                let v_prev = uav.cmd_vel.unwrap_or_else(|| apf::finite_or_zero(states[w.state].vel.xy()));
+                let v_out = output_velocity(p, w.force, v_prev, w.q, w.goal, dt);
+                let soft = match w.soft {
+                    PairBrakes::Grid(a, b) => grid.brakes(a, b),
+                    PairBrakes::Tick(a, b) => &brakes[a..b],
+                };
+                *v = brake(v_out, &brakes[w.hard.0..w.hard.1], soft);
+            }
+        });
+        let lead = self.params.lead_s.max(0.0);
+        for (w, v) in pending.iter().zip(vels.iter()) {
+            self.uavs.uavs[w.uav as usize].cmd_vel = Some(*v);
+            let sp = w.q + v * lead;
             let o = &mut out[w.out];
             o.pos.x = sp.x;
             o.pos.y = sp.y;
