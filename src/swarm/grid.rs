@@ -77,13 +77,13 @@ pub(super) struct NeighbourGrid {
     /// Per slot: the inter-UAV repulsion on it, summed by `pair_pass` in
     /// visiting order.
     acc: Vec<Vec2>,
-    /// Per slot: its pair brakes `(e, bound)` in ascending neighbour state
-    /// index, at `brakes[brake_start[k]..brake_start[k + 1]]`.
-    brakes: Vec<(Vec2, f64)>,
+    /// Per slot: where its pair brakes are in `by_owner`, at
+    /// `by_owner[brake_start[k]..brake_start[k + 1]]`.
     brake_start: Vec<u32>,
-    /// `pair_pass` scratch: `(owner slot, neighbour, e, bound)` as found,
-    /// and `(neighbour, e, bound)` ordered by owner, then neighbour (as
-    /// long as the most brakes of a tick yet: never refilled).
+    /// `pair_pass` scratch: `(owner slot, neighbour, e, bound)` as found;
+    /// then every slot's pair brakes `(neighbour state index, e, bound)`,
+    /// grouped by owner slot (as long as the most brakes of a tick yet:
+    /// never refilled).
     found: Vec<(u32, u32, Vec2, f64)>,
     by_owner: Vec<(u32, Vec2, f64)>,
     /// `pair_pass` scratch: the pairs taken, between scan and arithmetic;
@@ -231,10 +231,22 @@ impl NeighbourGrid {
         (self.acc[k], (self.brake_start[k] as usize, self.brake_start[k + 1] as usize))
     }
 
-    /// The pair brakes `(e, bound)` at `a..b` (a range from `pair_terms`).
+    /// The pair brakes `(e, bound)` at `a..b` (a range from `pair_terms`)
+    /// in ascending neighbour state index, into `out` (`keyed` is
+    /// scratch).
     #[inline]
-    pub(super) fn brakes(&self, a: usize, b: usize) -> &[(Vec2, f64)] {
-        &self.brakes[a..b]
+    pub(super) fn ordered_brakes(
+        &self,
+        a: usize,
+        b: usize,
+        keyed: &mut Vec<(u32, Vec2, f64)>,
+        out: &mut Vec<(Vec2, f64)>,
+    ) {
+        keyed.clear();
+        keyed.extend_from_slice(&self.by_owner[a..b]);
+        keyed.sort_unstable_by_key(|b| b.0);
+        out.clear();
+        out.extend(keyed.iter().map(|&(_, e, bound)| (e, bound)));
     }
 
     /// How far a query must look this tick, metres (see `max_cut_sq`).
@@ -432,8 +444,9 @@ impl NeighbourGrid {
 
     /// Each slot's pair brakes from those found (in any order): a counting
     /// sort by owner slot (owners come nearly in slot order: the writes
-    /// stay close together), then each owner's few brakes in ascending
-    /// neighbour state index, the all-pairs order.
+    /// stay close together). Each owner's few brakes are put in the
+    /// all-pairs order, by neighbour state index, where they are used
+    /// (`ordered_brakes`, on the tick's threads).
     fn order_brakes(&mut self, n: usize, first: &[(u32, u32, Vec2, f64)], then: &[(u32, u32, Vec2, f64)]) {
         let mut count = std::mem::take(&mut self.brake_start);
         count.clear();
@@ -457,11 +470,6 @@ impl NeighbourGrid {
             by_owner[*c as usize] = (j, e, bound);
             *c += 1;
         }
-        for k in 0..n {
-            by_owner[count[k] as usize..count[k + 1] as usize].sort_unstable_by_key(|b| b.0);
-        }
-        self.brakes.clear();
-        self.brakes.extend(by_owner[..n_found].iter().map(|&(_, e, bound)| (e, bound)));
         self.by_owner = by_owner;
         self.brake_start = count;
     }
@@ -547,7 +555,8 @@ mod tests {
                 let (acc, (lo, hi)) = g.pair_terms(i);
                 let (want, brakes) = all_pairs(&states, i, &law);
                 assert!((acc - want).norm() <= 1e-9 * (1.0 + want.norm()), "UAV {i}: {acc:?} vs {want:?}");
-                let got = g.brakes(lo, hi);
+                let mut got = Vec::new();
+                g.ordered_brakes(lo, hi, &mut Vec::new(), &mut got);
                 assert_eq!(got.len(), brakes.len(), "UAV {i}'s pair brakes");
                 for ((e, b), (we, wb)) in got.iter().zip(&brakes) {
                     assert!((e - we).norm() < 1e-12 && (b - wb).abs() < 1e-9, "UAV {i}");
@@ -564,7 +573,9 @@ mod tests {
         for i in 0..n {
             let (acc, (lo, hi)) = g.pair_terms(i);
             out.extend([acc.x.to_bits(), acc.y.to_bits(), (hi - lo) as u64]);
-            for (e, b) in g.brakes(lo, hi) {
+            let mut brakes = Vec::new();
+            g.ordered_brakes(lo, hi, &mut Vec::new(), &mut brakes);
+            for (e, b) in brakes {
                 out.extend([e.x.to_bits(), e.y.to_bits(), b.to_bits()]);
             }
         }

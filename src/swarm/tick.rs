@@ -450,12 +450,16 @@ impl Swarm {
         vels.resize(pending.len(), Vec2::zeros());
         let (p, uavs, grid) = (&self.params, &self.uavs, &self.grid);
         threads::halves(vels, |start, chunk| {
+            let (mut keyed, mut ordered) = (Vec::new(), Vec::new());
             for (w, v) in pending[start..].iter().zip(chunk.iter_mut()) {
                 let uav = &uavs.uavs[w.uav as usize];
                 let v_prev = uav.cmd_vel.unwrap_or_else(|| apf::finite_or_zero(states[w.state].vel.xy()));
                 let v_out = output_velocity(p, w.force, v_prev, w.q, w.goal, dt);
                 let soft = match w.soft {
-                    PairBrakes::Grid(a, b) => grid.brakes(a, b),
+                    PairBrakes::Grid(a, b) => {
+                        grid.ordered_brakes(a, b, &mut keyed, &mut ordered);
+                        &ordered[..]
+                    }
                     PairBrakes::Tick(a, b) => &brakes[a..b],
                 };
                 *v = brake(v_out, &brakes[w.hard.0..w.hard.1], soft);
