@@ -89,8 +89,9 @@ pub(super) struct NeighbourGrid {
     /// `pair_pass` scratch: the pairs taken, between scan and arithmetic;
     /// the same, the brakes found and the forces on the slots before the
     /// split for the thread of the first slots (see `pair_pass`).
-    batch: PairBatch,
-    batch_left: PairBatch,
+    /// (Options, so that taking them out for a tick allocates nothing.)
+    batch: Option<PairBatch>,
+    batch_left: Option<PairBatch>,
     found_left: Vec<(u32, u32, Vec2, f64)>,
     below: Vec<(u32, Vec2)>,
     /// [`threads::SPLIT_MIN`] unless a test says otherwise.
@@ -339,8 +340,8 @@ impl NeighbourGrid {
         let mut found = std::mem::take(&mut self.found);
         let mut found_left = std::mem::take(&mut self.found_left);
         let mut below = std::mem::take(&mut self.below);
-        let mut batch = std::mem::take(&mut self.batch);
-        let mut batch_left = std::mem::take(&mut self.batch_left);
+        let mut batch = self.batch.take().unwrap_or_default();
+        let mut batch_left = self.batch_left.take().unwrap_or_default();
         found.clear();
         found_left.clear();
         below.clear();
@@ -372,8 +373,8 @@ impl NeighbourGrid {
                 self.scan(0..n, 0..n, w, law, states, &mut batch, &mut sums);
             }
         }
-        self.batch = batch;
-        self.batch_left = batch_left;
+        self.batch = Some(batch);
+        self.batch_left = Some(batch_left);
         self.below = below;
         self.acc = acc;
         self.order_brakes(n, &found_left, &found);

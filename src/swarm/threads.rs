@@ -18,17 +18,22 @@ pub(super) fn two_threads(n: usize, min: Option<usize>) -> bool {
         && *PARALLEL.get_or_init(|| std::thread::available_parallelism().map_or(1, |p| p.get())) >= 2
 }
 
-/// `f(start, chunk)` over `items`: in two halves on two threads when
-/// [`two_threads`] says so, else in one call.
-pub(super) fn halves<T: Send>(items: &mut [T], f: impl Fn(usize, &mut [T]) + Sync) {
+/// `f(start, chunk, scratch)` over `items`: in two halves on two threads
+/// (one `scratch` each) when [`two_threads`] says so, else in one call.
+pub(super) fn halves<T: Send, S: Send>(
+    items: &mut [T],
+    scratch: &mut [S; 2],
+    f: impl Fn(usize, &mut [T], &mut S) + Sync,
+) {
+    let [s0, s1] = scratch;
     if !two_threads(items.len(), None) {
-        f(0, items);
+        f(0, items, s0);
         return;
     }
     let m = items.len() / 2;
     let (first, second) = items.split_at_mut(m);
     std::thread::scope(|s| {
-        s.spawn(|| f(0, first));
-        f(m, second);
+        s.spawn(|| f(0, first, s0));
+        f(m, second, s1);
     });
 }

@@ -41,6 +41,8 @@ pub(super) struct TickScratch {
     pending: Vec<Pending>,
     /// Their velocities, in the same order.
     vels: Vec<Vec2>,
+    /// Per thread of stage 5: one UAV's pair brakes, put in order.
+    ordering: [(Vec<(u32, Vec2, f64)>, Vec<(Vec2, f64)>); 2],
 }
 
 /// One UAV between the two passes of the tick's last step: what its
@@ -445,19 +447,18 @@ impl Swarm {
     /// large swarm are computed on two threads (each UAV's from its own
     /// inputs only, see `threads`), then recorded in order.
     fn velocities(&mut self, states: &[UavState], scratch: &mut TickScratch, out: &mut [Setpoint], dt: f64) {
-        let TickScratch { pending, brakes, vels, .. } = scratch;
+        let TickScratch { pending, brakes, vels, ordering, .. } = scratch;
         vels.clear();
         vels.resize(pending.len(), Vec2::zeros());
         let (p, uavs, grid) = (&self.params, &self.uavs, &self.grid);
-        threads::halves(vels, |start, chunk| {
-            let (mut keyed, mut ordered) = (Vec::new(), Vec::new());
+        threads::halves(vels, ordering, |start, chunk, (keyed, ordered)| {
             for (w, v) in pending[start..].iter().zip(chunk.iter_mut()) {
                 let uav = &uavs.uavs[w.uav as usize];
                 let v_prev = uav.cmd_vel.unwrap_or_else(|| apf::finite_or_zero(states[w.state].vel.xy()));
                 let v_out = output_velocity(p, w.force, v_prev, w.q, w.goal, dt);
                 let soft = match w.soft {
                     PairBrakes::Grid(a, b) => {
-                        grid.ordered_brakes(a, b, &mut keyed, &mut ordered);
+                        grid.ordered_brakes(a, b, keyed, ordered);
                         &ordered[..]
                     }
                     PairBrakes::Tick(a, b) => &brakes[a..b],
