@@ -16,7 +16,9 @@
 //! One concept a file, each a section of docs/MODEL.md: `types` (the
 //! public data), `events` (what the swarm did, drained with
 //! [`Swarm::poll_event`]), `tick` (one tick as named stages), `grid` (the neighbour
-//! grid and the pair pass: repulsion between UAVs, eq. 17-20), `table`
+//! grid and the pair pass: repulsion between UAVs, eq. 17-20), `pairs` (the
+//! pair terms' arithmetic, in batches), `threads` (when a tick splits over
+//! two threads, to the same bits), `table`
 //! (every known UAV), `group` (a group's stall, disturbance, fill and
 //! backtrack logic: local minima, eq. 29 and Section III-E), `minimum` (the
 //! local-minimum geometry), `motion` (the output law and the brake: step
