@@ -529,10 +529,10 @@ mod tests {
         (acc, brakes)
     }
 
-    #[test]
-    fn pair_pass_equals_the_all_pairs_reference_dense_and_sparse() {
-        let p = ControllerParams::default();
-        let (v_fly, a, react) = (1.1 * p.v_max_mps, p.a_max_mps2, 0.7);
+    /// The pair law of `p` with a reaction time of `react` s, and the
+    /// grid's reach for it.
+    fn law_and_reach(p: &ControllerParams, react: f64) -> (PairLaw, f64) {
+        let (v_fly, a) = (1.1 * p.v_max_mps, p.a_max_mps2);
         let law = PairLaw {
             min_separation_m: p.min_separation_m,
             pair_reach_m: 2.0 * v_fly * react + (2.0 * v_fly).powi(2) / (2.0 * a),
@@ -542,7 +542,13 @@ mod tests {
             a_mps2: a,
             react_s: react,
         };
-        let reach = p.rho0_uav_m.max(p.min_separation_m + law.pair_reach_m);
+        (law, p.rho0_uav_m.max(p.min_separation_m + law.pair_reach_m))
+    }
+
+    #[test]
+    fn pair_pass_equals_the_all_pairs_reference_dense_and_sparse() {
+        let p = ControllerParams::default();
+        let (law, reach) = law_and_reach(&p, 0.7);
         for (seed, outlier) in [(1, false), (2, true), (3, false)] {
             let states = scene(60, seed, outlier);
             let pos: Vec<Option<Vec2>> = states.iter().map(|s| Some(s.pos.xy())).collect();
@@ -586,17 +592,7 @@ mod tests {
     #[test]
     fn the_pair_pass_split_over_two_threads_gives_the_same_bits() {
         let p = ControllerParams::default();
-        let (v_fly, a, react) = (1.1 * p.v_max_mps, p.a_max_mps2, 0.5);
-        let law = PairLaw {
-            min_separation_m: p.min_separation_m,
-            pair_reach_m: 2.0 * v_fly * react + (2.0 * v_fly).powi(2) / (2.0 * a),
-            rho0_m: p.rho0_uav_m,
-            eta: p.eta_uav,
-            v_cmd_max: p.v_max_mps,
-            a_mps2: a,
-            react_s: react,
-        };
-        let reach = p.rho0_uav_m.max(p.min_separation_m + law.pair_reach_m);
+        let (law, reach) = law_and_reach(&p, 0.5);
         // 1500 UAVs over 300 m (several rows of cells, thousands of pairs
         // across the split), with one far outlier for the sparse grid, and
         // two coincident UAVs.
