@@ -37,15 +37,8 @@ impl PairLaw {
         (a, r)
     }
 
-    /// The pair brake's bound on a UAV's speed toward a neighbour, m/s,
-    /// given the neighbour's measured speed away from it `w` (negative:
-    /// closing), the `gap` beyond the minimum separation and `ss`, the
-    /// stopping speed of that gap. A neighbour coming closer is allowed for
-    /// in full (`w + ss`: the pair must open up). A neighbour moving away
-    /// may itself brake at any moment (for a wall, its goal, its own
-    /// neighbour), so it is credited only with the distance it needs to
-    /// stop, `w^2 / (2 a)`: the UAV must be able to stop behind a neighbour
-    /// that stops. Never more than `w + ss`, equal at `w = 0`.
+    /// [`bound_floored`] with this law's floors: one pair's bound, the
+    /// tests' reference.
     #[cfg(test)]
     pub(super) fn pair_bound(&self, w: f64, gap: f64, ss: f64) -> f64 {
         let (a, r) = self.floors();
@@ -53,7 +46,16 @@ impl PairLaw {
     }
 }
 
-/// [`PairLaw::pair_bound`] with the floors applied, branch-free.
+/// The pair brake's bound on a UAV's speed toward a neighbour, m/s,
+/// given the neighbour's measured speed away from it `w` (negative:
+/// closing), the `gap` beyond the minimum separation, `ss` the stopping
+/// speed of that gap, and the floored `a` and `r` of `stopping_speed`. A
+/// neighbour coming closer is allowed for in full (`w + ss`: the pair must
+/// open up). A neighbour moving away may itself brake at any moment (for
+/// a wall, its goal, its own neighbour), so it is credited only with the
+/// distance it needs to stop, `w^2 / (2 a)`: the UAV must be able to stop
+/// behind a neighbour that stops. Never more than `w + ss`, equal at
+/// `w = 0`. Branch-free (both cases computed, one kept).
 #[inline(always)]
 fn bound_floored(w: f64, gap: f64, ss: f64, a: f64, r: f64) -> f64 {
     let receding = stopping_speed_floored(gap + w * w / (2.0 * a), a, r);
