@@ -291,6 +291,35 @@ fn spawn_commander(
     Ok((child, rx, out_thread))
 }
 
+/// Fails the flight with what is needed to see why: the failures, the
+/// commander's stdout and last 40 stderr lines, each autopilot's log tail,
+/// and the run folder kept on disk.
+fn post_mortem(
+    test: &str,
+    failures: &[String],
+    stdout: &str,
+    log: &[&str],
+    vehicles: &[Vehicle],
+    work: tempfile::TempDir,
+) -> ! {
+    let tail = log[log.len().saturating_sub(40)..].join("\n");
+    let mut why = format!(
+        "{test} failed: {}\n--- commander stdout\n{stdout}\n--- commander stderr (last 40)\n{tail}",
+        failures.join("\n"),
+    );
+    for v in vehicles {
+        why.push_str(&format!(
+            "\n--- {} (home {:.7},{:.7}) log tail\n{}",
+            v.proc.name,
+            v.home.lat,
+            v.home.lon,
+            v.proc.log_tail(15)
+        ));
+    }
+    let kept = work.keep();
+    panic!("{why}\nrun folder kept: {}", kept.display());
+}
+
 /// What one flight measured.
 #[derive(Default)]
 struct Measured {
@@ -964,32 +993,8 @@ fn fly(test: &str, specs: &[Spec], plan: Plan) {
         if m.failures.is_empty() { String::new() } else { format!("; FAILED: {}", m.failures.join("; ")) }
     ));
     if !m.failures.is_empty() {
-        let tail: Vec<&str> = log
-            .iter()
-            .rev()
-            .take(40)
-            .map(|l| l.text.as_str())
-            .collect::<Vec<_>>()
-            .into_iter()
-            .rev()
-            .collect();
-        let mut why = format!(
-            "{test} failed: {}\n--- commander stdout\n{stdout}\n--- commander stderr (last 40)\n{}",
-            m.failures.join("\n"),
-            tail.join("\n")
-        );
-        for v in &vehicles {
-            why.push_str(&format!(
-                "\n--- {} (home {:.7},{:.7}) log tail\n{}",
-                v.proc.name,
-                v.home.lat,
-                v.home.lon,
-                v.proc.log_tail(15)
-            ));
-        }
-        // The run folder stays for the post-mortem (tlog, events, state).
-        let kept = work.keep();
-        panic!("{why}\nrun folder kept: {}", kept.display());
+        let log: Vec<&str> = log.iter().map(|l| l.text.as_str()).collect();
+        post_mortem(test, &m.failures, &stdout, &log, &vehicles, work);
     }
     if std::env::var_os("REALSITL_KEEP").is_some() {
         say(&format!("{test}: run folder kept (REALSITL_KEEP): {}", work.keep().display()));
@@ -1099,11 +1104,13 @@ fn commander_dies(test: &str, specs: &[Spec]) {
     let mut formed_at: Option<Instant> = None;
     let mut t_kill: Option<Instant> = None;
     // Bounded: FLIGHT_LIMIT of wall time, 10 Hz.
+    let mut log1: Vec<String> = Vec::new();
     while wall.elapsed() < FLIGHT_LIMIT && t_kill.is_none() {
         while let Ok(l) = lines.try_recv() {
             if l.text.contains("formed with") && formed_at.is_none() {
                 formed_at = Some(l.at);
             }
+            log1.push(l.text);
         }
         if let Ok(Some(status)) = commander.try_wait() {
             m.failures.push(format!("the commander exited before its kill: {status}"));
@@ -1120,9 +1127,15 @@ fn commander_dies(test: &str, specs: &[Spec]) {
         let _ = commander.kill();
         let _ = commander.wait();
     }
-    let _ = out_thread.join();
+    let stdout = out_thread.join().unwrap_or_default();
     let Some(t_kill) = t_kill else {
-        panic!("{test}: the group never formed or the commander ended early: {:?}", m.failures);
+        // Its last words, which may still be on their way.
+        while let Ok(l) = lines.recv_timeout(Duration::from_millis(500)) {
+            log1.push(l.text);
+        }
+        m.failures.push("the group never formed or the commander ended early".into());
+        let log: Vec<&str> = log1.iter().map(String::as_str).collect();
+        post_mortem(test, &m.failures, &stdout, &log, &vehicles, work);
     };
     // Positions after the kill, every 0.5 s until the restart.
     let mut track: Vec<Vec<(Instant, [f64; 3])>> = vec![Vec::new(); vehicles.len()];
@@ -1212,7 +1225,7 @@ fn commander_dies(test: &str, specs: &[Spec]) {
         let _ = commander2.kill();
         let _ = commander2.wait();
     }
-    let _ = out2.join();
+    let stdout2 = out2.join().unwrap_or_default();
     while let Ok(l) = lines2.recv_timeout(Duration::from_millis(300)) {
         if let Ok(v) = serde_json::from_str::<serde_json::Value>(&l.text) {
             if v["fields"]["kind"] == "uncontrolled" {
@@ -1389,12 +1402,8 @@ fn commander_dies(test: &str, specs: &[Spec]) {
         if m.failures.is_empty() { String::new() } else { format!("; FAILED: {}", m.failures.join("; ")) }
     ));
     if !m.failures.is_empty() {
-        let tail: Vec<&String> = log2.iter().rev().take(30).collect();
-        panic!(
-            "{test} failed: {}\n--- restarted commander (last 30, newest first)\n{:?}",
-            m.failures.join("\n"),
-            tail
-        );
+        let log: Vec<&str> = log2.iter().map(String::as_str).collect();
+        post_mortem(test, &m.failures, &stdout2, &log, &vehicles, work);
     }
     drop(vehicles);
 }
