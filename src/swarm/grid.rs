@@ -349,8 +349,8 @@ impl NeighbourGrid {
             Some((m, cross)) => {
                 let (acc_left, acc_right) = acc.split_at_mut(m);
                 let this = &*self;
-                std::thread::scope(|s| {
-                    s.spawn(|| {
+                threads::join(
+                    || {
                         let mut sums = PairSums {
                             acc: acc_left,
                             offset: 0,
@@ -358,12 +358,14 @@ impl NeighbourGrid {
                             found: &mut found_left,
                         };
                         this.scan(0..m, 0..m, w, law, states, &mut batch_left, &mut sums);
-                    });
-                    let mut sums =
-                        PairSums { acc: acc_right, offset: m, below: &mut below, found: &mut found };
-                    this.scan(cross..m, m..n, w, law, states, &mut batch, &mut sums);
-                    this.scan(m..n, m..n, w, law, states, &mut batch, &mut sums);
-                });
+                    },
+                    || {
+                        let mut sums =
+                            PairSums { acc: acc_right, offset: m, below: &mut below, found: &mut found };
+                        this.scan(cross..m, m..n, w, law, states, &mut batch, &mut sums);
+                        this.scan(m..n, m..n, w, law, states, &mut batch, &mut sums);
+                    },
+                );
                 for &(k, f) in &below {
                     acc[k as usize] += f;
                 }
