@@ -2,7 +2,8 @@
 //! UAVs (eq. 17-20)" and the pair brake of "Step constraints and
 //! output"), done in batches. Apart from the neighbour grid because it is
 //! where a moving swarm's tick spends its time: per pair a square root for
-//! the distance, two for the stopping speeds and up to a dozen divisions.
+//! the distance, one for the stopping speed, one for each side's bound
+//! behind a receding neighbour, and up to a dozen divisions.
 //! Evaluated one pair at a time behind the branches that select them,
 //! those chains wait on each other; [`PairBatch`] computes them for a run
 //! of pairs at once, branch-free (both sides of every choice computed, one
