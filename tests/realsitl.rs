@@ -258,6 +258,12 @@ struct Line {
     text: String,
 }
 
+impl AsRef<str> for Line {
+    fn as_ref(&self) -> &str {
+        &self.text
+    }
+}
+
 fn spawn_commander(
     config: &Path,
     out: &Path,
@@ -298,11 +304,12 @@ fn post_mortem(
     test: &str,
     failures: &[String],
     stdout: &str,
-    log: &[&str],
+    log: &[impl AsRef<str>],
     vehicles: &[Vehicle],
     work: tempfile::TempDir,
 ) -> ! {
-    let tail = log[log.len().saturating_sub(40)..].join("\n");
+    let tail: Vec<&str> = log[log.len().saturating_sub(40)..].iter().map(AsRef::as_ref).collect();
+    let tail = tail.join("\n");
     let mut why = format!(
         "{test} failed: {}\n--- commander stdout\n{stdout}\n--- commander stderr (last 40)\n{tail}",
         failures.join("\n"),
@@ -993,7 +1000,6 @@ fn fly(test: &str, specs: &[Spec], plan: Plan) {
         if m.failures.is_empty() { String::new() } else { format!("; FAILED: {}", m.failures.join("; ")) }
     ));
     if !m.failures.is_empty() {
-        let log: Vec<&str> = log.iter().map(|l| l.text.as_str()).collect();
         post_mortem(test, &m.failures, &stdout, &log, &vehicles, work);
     }
     if std::env::var_os("REALSITL_KEEP").is_some() {
@@ -1103,8 +1109,8 @@ fn commander_dies(test: &str, specs: &[Spec]) {
     let mut m = Measured::default();
     let mut formed_at: Option<Instant> = None;
     let mut t_kill: Option<Instant> = None;
-    // Bounded: FLIGHT_LIMIT of wall time, 10 Hz.
     let mut log1: Vec<String> = Vec::new();
+    // Bounded: FLIGHT_LIMIT of wall time, 10 Hz.
     while wall.elapsed() < FLIGHT_LIMIT && t_kill.is_none() {
         while let Ok(l) = lines.try_recv() {
             if l.text.contains("formed with") && formed_at.is_none() {
@@ -1134,8 +1140,7 @@ fn commander_dies(test: &str, specs: &[Spec]) {
             log1.push(l.text);
         }
         m.failures.push("the group never formed or the commander ended early".into());
-        let log: Vec<&str> = log1.iter().map(String::as_str).collect();
-        post_mortem(test, &m.failures, &stdout, &log, &vehicles, work);
+        post_mortem(test, &m.failures, &stdout, &log1, &vehicles, work);
     };
     // Positions after the kill, every 0.5 s until the restart.
     let mut track: Vec<Vec<(Instant, [f64; 3])>> = vec![Vec::new(); vehicles.len()];
@@ -1402,8 +1407,7 @@ fn commander_dies(test: &str, specs: &[Spec]) {
         if m.failures.is_empty() { String::new() } else { format!("; FAILED: {}", m.failures.join("; ")) }
     ));
     if !m.failures.is_empty() {
-        let log: Vec<&str> = log2.iter().map(String::as_str).collect();
-        post_mortem(test, &m.failures, &stdout2, &log, &vehicles, work);
+        post_mortem(test, &m.failures, &stdout2, &log2, &vehicles, work);
     }
     drop(vehicles);
 }
