@@ -1677,11 +1677,15 @@ impl Mission {
             .values()
             .filter(|v| !v.late && !ready.contains(&v.sysid))
             .map(|v| {
-                format!(
-                    "sysid {} ({})",
-                    v.sysid,
-                    lifecycle_name(v.lifecycle()).replace("waiting", "no heartbeat")
-                )
+                let state = lifecycle_name(v.lifecycle()).replace("waiting", "no heartbeat");
+                // Configured with a position its estimator disowns: say so,
+                // or "configured" reads as a link fault.
+                match v.state.as_ref().and_then(|s| s.estimate?.why_bad()) {
+                    Some(why) if v.lifecycle() == Lifecycle::Configured => {
+                        format!("sysid {} ({state}; its estimator reports {why})", v.sysid)
+                    }
+                    _ => format!("sysid {} ({state})", v.sysid),
+                }
             })
             .collect();
         if m.is_empty() {

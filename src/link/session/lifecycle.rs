@@ -11,7 +11,8 @@ pub enum Lifecycle {
     Discovered,
     /// Message intervals requested and the EKF origin known.
     Configured,
-    /// Configured and with a position estimate: armable as far as we can tell.
+    /// Configured, with a fresh position that its estimator (when it reports
+    /// one) vouches for: armable as far as we can tell.
     Ready,
     /// Armed, on the ground.
     Armed,
@@ -47,6 +48,13 @@ pub(super) struct Facts {
     /// Intervals requested and a frame map.
     pub(super) configured: bool,
     pub(super) fresh_position: bool,
+    /// The estimator's last report says its horizontal position is not
+    /// usable. A PX4 SIH on a loaded machine sends LOCAL_POSITION_NED from
+    /// boot while its EKF never fuses GPS (ESTIMATOR_STATUS: no absolute
+    /// position, constant-position mode), and that position drifts 100 m
+    /// and more: Ready on the position alone would arm it, or refuse it
+    /// at the pre-flight check as outside the geofence.
+    pub(super) estimate_bad: bool,
     pub(super) op: Option<Operation>,
     pub(super) custom_mode: Option<u32>,
     pub(super) controlled_mode: Option<u32>,
@@ -76,7 +84,7 @@ impl Lifecycle {
             Self::derive_armed(f)
         } else if f.has_flown {
             Lifecycle::Landed
-        } else if f.configured && f.fresh_position {
+        } else if f.configured && f.fresh_position && !f.estimate_bad {
             Lifecycle::Ready
         } else if f.configured {
             Lifecycle::Configured
@@ -126,6 +134,10 @@ mod tests {
         assert_eq!(Lifecycle::derive(&f), Lifecycle::Configured);
         f.fresh_position = true;
         assert_eq!(Lifecycle::derive(&f), Lifecycle::Ready);
+        f.estimate_bad = true;
+        assert_eq!(Lifecycle::derive(&f), Lifecycle::Configured, "a position its estimator disowns");
+        f.armed = true;
+        assert_eq!(Lifecycle::derive(&f), Lifecycle::Armed, "in the air the mission judges the estimate");
     }
 
     #[test]

@@ -1017,6 +1017,8 @@ impl Session {
             in_swarm: self.in_swarm,
             configured: self.intervals_sent && self.origin.map.is_some(),
             fresh_position: v.fresh_position(self.last_now_s),
+            // The last report, however old: only a new one can clear it.
+            estimate_bad: v.estimate.is_some_and(|e| !e.horizontal_ok()),
             op: self.op.as_ref().map(|o| o.op),
             custom_mode: v.custom_mode,
             controlled_mode: self.controlled_mode,
@@ -1087,8 +1089,8 @@ impl Session {
 #[cfg(test)]
 pub(super) mod tests {
     use mavlink::dialects::ardupilotmega::{
-        MavResult, MavSeverity, MavState, COMMAND_ACK_DATA, GPS_GLOBAL_ORIGIN_DATA, LOCAL_POSITION_NED_DATA,
-        STATUSTEXT_DATA,
+        EstimatorStatusFlags, MavResult, MavSeverity, MavState, COMMAND_ACK_DATA, ESTIMATOR_STATUS_DATA,
+        GPS_GLOBAL_ORIGIN_DATA, LOCAL_POSITION_NED_DATA, STATUSTEXT_DATA,
     };
 
     use super::*;
@@ -1203,6 +1205,40 @@ pub(super) mod tests {
             times.push(t);
         }
         times
+    }
+
+    /// PX4's ESTIMATOR_STATUS with these flags: 228 is what a loaded PX4
+    /// SIH sent for its whole boot (no horizontal position, constant-position
+    /// mode), 895 what it sends once it fuses GPS.
+    fn estimator_status(flags: u16) -> MavMessage {
+        MavMessage::ESTIMATOR_STATUS(ESTIMATOR_STATUS_DATA {
+            flags: EstimatorStatusFlags::from_bits_truncate(flags),
+            pos_horiz_ratio: if flags & 16 == 0 { f32::NAN } else { 0.1 },
+            ..Default::default()
+        })
+    }
+
+    #[test]
+    fn a_position_its_estimator_disowns_is_not_ready_until_a_good_report() {
+        let mut s = discovered(true);
+        assert_eq!(s.lifecycle(), Lifecycle::Ready, "no report yet: the position alone");
+        s.drain_events();
+        s.handle_message(0.1, 1, &estimator_status(228));
+        assert_eq!(s.lifecycle(), Lifecycle::Configured);
+        // Positions keep coming, and an old bad report still counts.
+        s.handle_message(1.0, 1, &local(1.0, 0.0));
+        s.handle_message(5.0, 1, &local(5.0, 0.0));
+        assert_eq!(s.lifecycle(), Lifecycle::Configured);
+        s.handle_message(5.1, 1, &estimator_status(895));
+        assert_eq!(s.lifecycle(), Lifecycle::Ready);
+        let changes: Vec<_> =
+            s.drain_events().into_iter().filter(|e| matches!(e, SessionEvent::Lifecycle { .. })).collect();
+        use Lifecycle::{Configured, Ready};
+        let want = [
+            SessionEvent::Lifecycle { from: Ready, to: Configured },
+            SessionEvent::Lifecycle { from: Configured, to: Ready },
+        ];
+        assert_eq!(changes, want);
     }
 
     #[test]
