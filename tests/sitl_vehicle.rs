@@ -515,3 +515,62 @@ fn delay_jitter_reorder_cut_and_garbage_behave() {
     }
     assert!((495..=510).contains(&g), "garbage datagrams in 10 s: {g}");
 }
+
+/// As PX4 v1.15 SIH does: LOCAL_POSITION_NED from boot while its EKF has not
+/// fused GPS, drifting, and ESTIMATOR_STATUS saying so. The link's session
+/// in front of it must not call it Ready (armable, its position good for
+/// the pre-flight check) until its estimator vouches for the position.
+#[test]
+fn px4_reports_a_drifting_position_before_it_fuses_gps_and_the_session_waits_for_its_estimator() {
+    use swarmcore::link::{Lifecycle, Session, SessionConfig};
+    let mut spec = VehicleSpec::new(1, Autopilot::Px4, HOME);
+    spec.params.startup_s = 20.0;
+    spec.params.origin_set_s = 1.0;
+    let mut v = SimVehicle::new(spec, 0.0);
+    let mut s = Session::new(SessionConfig::new(1), 0.0);
+    let mut decoder = Decoder::new();
+    let (mut ready_at, mut last_local, mut flags_seen) = (None, None, Vec::new());
+    let mut most_east_before_ready: f32 = 0.0;
+    let mut t = 0.0;
+    for _ in 0..(30.0 / 0.05) as usize {
+        t += 0.05;
+        let mut inbound: Vec<Vec<u8>> = Vec::new();
+        while let Some(out) = s.poll_transmit() {
+            inbound.push(out);
+        }
+        let refs: Vec<&[u8]> = inbound.iter().map(|b| b.as_slice()).collect();
+        for d in v.step(t, &refs) {
+            for f in decoder.decode(&d) {
+                match &f.message {
+                    MavMessage::LOCAL_POSITION_NED(p) => {
+                        last_local = Some((t, p.y));
+                        if ready_at.is_none() {
+                            most_east_before_ready = most_east_before_ready.max(p.y);
+                        }
+                    }
+                    MavMessage::ESTIMATOR_STATUS(e) if flags_seen.last() != Some(&e.flags.bits()) => {
+                        flags_seen.push(e.flags.bits())
+                    }
+                    _ => {}
+                }
+            }
+            s.handle_datagram(t, &d);
+        }
+        s.poll(t);
+        if ready_at.is_none() && s.lifecycle() == Lifecycle::Ready {
+            ready_at = Some((t, last_local));
+        }
+    }
+    // Positions came before fusion, drifting east: 0.15 m/s^2 for ~20 s.
+    assert!(most_east_before_ready > 25.0, "drifted {most_east_before_ready} m east before fusion");
+    let (t_ready, local) = ready_at.expect("ready once fused");
+    assert!((20.0..20.5).contains(&t_ready), "ready at {t_ready:.2} s, not before the estimator vouched");
+    let (_, east) = local.expect("a position before it");
+    assert!(east.abs() < 1.0, "the first position it is ready with is fused, not drifted: {east} m east");
+    // No horizontal position and constant-position mode, then fused.
+    let pos_abs = EstimatorStatusFlags::ESTIMATOR_POS_HORIZ_ABS.bits();
+    let const_pos = EstimatorStatusFlags::ESTIMATOR_CONST_POS_MODE.bits();
+    assert_eq!(flags_seen.len(), 2, "{flags_seen:?}");
+    assert!(flags_seen[0] & pos_abs == 0 && flags_seen[0] & const_pos != 0, "{flags_seen:?}");
+    assert!(flags_seen[1] & pos_abs != 0 && flags_seen[1] & const_pos == 0, "{flags_seen:?}");
+}

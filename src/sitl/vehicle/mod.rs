@@ -72,6 +72,13 @@ pub struct AutopilotParams {
     pub gcs_failsafe_s: Option<f64>,
     /// The GCS sysid whose heartbeats count (MAV_GCS_SYSID, default 255).
     pub gcs_sysid: u8,
+    /// PX4: LOCAL_POSITION_NED is sent from boot, before the EKF fuses GPS
+    /// (`startup_s`), and that estimate drifts east from the truth at this
+    /// acceleration, m/s^2, while ESTIMATOR_STATUS disowns it. Real PX4
+    /// v1.15 SIH: flags without a horizontal position for about 35 s, and
+    /// its position 116 m off by 40 s under load. `None`: positions only
+    /// once fused (ArduCopter).
+    pub prefusion_drift_mps2: Option<f64>,
     /// Vehicle performance.
     pub quad: QuadParams,
 }
@@ -101,6 +108,7 @@ impl Default for AutopilotParams {
             physics_dt_s: 0.02,
             gcs_failsafe_s: None,
             gcs_sysid: 255,
+            prefusion_drift_mps2: None,
             quad: QuadParams::ARDUCOPTER,
         }
     }
@@ -187,13 +195,14 @@ struct Stream {
 }
 
 /// The messages SET_MESSAGE_INTERVAL may set (rust-mavlink's ids).
-const STREAMABLE: [u32; 7] = [
+const STREAMABLE: [u32; 8] = [
     HEARTBEAT_DATA::ID,
     SYS_STATUS_DATA::ID,
     LOCAL_POSITION_NED_DATA::ID,
     GLOBAL_POSITION_INT_DATA::ID,
     GPS_GLOBAL_ORIGIN_DATA::ID,
     EKF_STATUS_REPORT_DATA::ID,
+    ESTIMATOR_STATUS_DATA::ID,
     HOME_POSITION_DATA::ID,
 ];
 
@@ -482,6 +491,41 @@ impl SimVehicle {
     /// Seconds since its GPS failed, if it did.
     fn gps_lost_for(&self, now_s: f64) -> Option<f64> {
         self.gps_lost_s.map(|t| (now_s - t).max(0.0))
+    }
+
+    /// How far east (m) and how fast (m/s) a PX4's estimate has drifted
+    /// before it fuses GPS; nothing once fused.
+    fn prefusion_drift(&self, now_s: f64) -> (f64, f64) {
+        match self.spec.params.prefusion_drift_mps2 {
+            Some(a) if !self.ekf_ready(now_s) => {
+                let t = (now_s - self.boot_s).max(0.0);
+                (0.5 * a * t * t, a * t)
+            }
+            _ => (0.0, 0.0),
+        }
+    }
+
+    /// The estimator's flags (EKF_STATUS_FLAGS bits, which ESTIMATOR_STATUS
+    /// shares) and its normalised horizontal position variance: no
+    /// horizontal position before it fuses GPS or 7 s after a GPS loss;
+    /// the variance grows while it dead reckons (to 0.7 when the flags go,
+    /// past 1.0 after).
+    fn estimator_health(&self, now_s: f64) -> (EkfStatusFlags, f32) {
+        let mut flags = EkfStatusFlags::EKF_ATTITUDE
+            | EkfStatusFlags::EKF_VELOCITY_HORIZ
+            | EkfStatusFlags::EKF_VELOCITY_VERT
+            | EkfStatusFlags::EKF_POS_VERT_ABS;
+        let lost_for = self.gps_lost_for(now_s);
+        let ekf_bad = lost_for.is_some_and(|t| t >= GPS_LOSS_EKF_BAD_S);
+        if self.ekf_ready(now_s) && !ekf_bad {
+            flags |= EkfStatusFlags::EKF_POS_HORIZ_REL
+                | EkfStatusFlags::EKF_POS_HORIZ_ABS
+                | EkfStatusFlags::EKF_PRED_POS_HORIZ_REL
+                | EkfStatusFlags::EKF_PRED_POS_HORIZ_ABS;
+        } else {
+            flags |= EkfStatusFlags::EKF_CONST_POS_MODE;
+        }
+        (flags, 0.01 + lost_for.map_or(0.0, |t| (0.1 * t) as f32))
     }
 
     /// The EKF failsafe after a GPS loss: once, in flight, out of any mode
@@ -988,7 +1032,9 @@ impl SimVehicle {
                 }
             }
         }
-        due.sort_unstable();
+        // The estimator's word before the positions of the same moment, so a
+        // GCS never sees a pre-fusion position without it.
+        due.sort_unstable_by_key(|&id| (id != ESTIMATOR_STATUS_DATA::ID, id));
         for id in due {
             self.send_message_id(now_s, id);
         }
@@ -998,12 +1044,16 @@ impl SimVehicle {
         match id {
             HEARTBEAT_DATA::ID => self.send_heartbeat(),
             SYS_STATUS_DATA::ID => self.send_sys_status(),
-            // Only once the EKF has a horizontal position (observed).
-            LOCAL_POSITION_NED_DATA::ID if self.ekf_ready(now_s) => {
+            // ArduCopter: only once the EKF has a horizontal position
+            // (observed); PX4: from boot, drifting until it fuses GPS.
+            LOCAL_POSITION_NED_DATA::ID
+                if self.ekf_ready(now_s) || self.spec.params.prefusion_drift_mps2.is_some() =>
+            {
                 // Without GPS the estimate drifts from the truth.
                 let drift = self.gps_lost_for(now_s).unwrap_or(0.0) * GPS_LOSS_DRIFT_MPS;
-                let p = self.local_position() + Vec3::new(drift, 0.0, 0.0);
-                let v = self.local_velocity();
+                let (east, east_v) = self.prefusion_drift(now_s);
+                let p = self.local_position() + Vec3::new(drift, east, 0.0);
+                let v = self.local_velocity() + Vec3::new(0.0, east_v, 0.0);
                 self.send(MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
                     time_boot_ms: self.boot_ms(now_s),
                     x: p.x as f32,
@@ -1035,31 +1085,29 @@ impl SimVehicle {
             GPS_GLOBAL_ORIGIN_DATA::ID => self.send_origin(),
             HOME_POSITION_DATA::ID => self.send_home(),
             EKF_STATUS_REPORT_DATA::ID => {
-                let mut flags = EkfStatusFlags::EKF_ATTITUDE
-                    | EkfStatusFlags::EKF_VELOCITY_HORIZ
-                    | EkfStatusFlags::EKF_VELOCITY_VERT
-                    | EkfStatusFlags::EKF_POS_VERT_ABS;
-                let lost_for = self.gps_lost_for(now_s);
-                let ekf_bad = lost_for.is_some_and(|t| t >= GPS_LOSS_EKF_BAD_S);
-                if self.ekf_ready(now_s) && !ekf_bad {
-                    flags |= EkfStatusFlags::EKF_POS_HORIZ_REL
-                        | EkfStatusFlags::EKF_POS_HORIZ_ABS
-                        | EkfStatusFlags::EKF_PRED_POS_HORIZ_REL
-                        | EkfStatusFlags::EKF_PRED_POS_HORIZ_ABS;
-                } else {
-                    flags |= EkfStatusFlags::EKF_CONST_POS_MODE;
-                }
-                // The variances grow while it dead reckons (to 0.7 when the
-                // flags go, past 1.0 after).
-                let growth = lost_for.map_or(0.0, |t| (0.1 * t) as f32);
+                let (flags, variance) = self.estimator_health(now_s);
                 self.send(MavMessage::EKF_STATUS_REPORT(EKF_STATUS_REPORT_DATA {
-                    velocity_variance: 0.02 + growth,
-                    pos_horiz_variance: 0.01 + growth,
+                    velocity_variance: 0.01 + variance,
+                    pos_horiz_variance: variance,
                     pos_vert_variance: 0.01,
                     compass_variance: 0.01,
                     terrain_alt_variance: 0.0,
                     flags,
                     airspeed_variance: 0.0,
+                }));
+            }
+            ESTIMATOR_STATUS_DATA::ID => {
+                let (flags, variance) = self.estimator_health(now_s);
+                // PX4 sends NaN test ratios for what it does not fuse.
+                let fused = flags.contains(EkfStatusFlags::EKF_POS_HORIZ_ABS);
+                let ratio = if fused || self.gps_lost_for(now_s).is_some() { variance } else { f32::NAN };
+                self.send(MavMessage::ESTIMATOR_STATUS(ESTIMATOR_STATUS_DATA {
+                    time_usec: ((now_s - self.boot_s).max(0.0) * 1e6) as u64,
+                    vel_ratio: ratio,
+                    pos_horiz_ratio: ratio,
+                    pos_vert_ratio: 0.05,
+                    flags: EstimatorStatusFlags::from_bits_truncate(flags.bits()),
+                    ..Default::default()
                 }));
             }
             _ => {}

@@ -21,6 +21,7 @@ impl Firmware for Px4 {
             takeoff_spool_s: 0.5,
             land_speed_mps: 0.7,
             quad: QuadParams::PX4,
+            prefusion_drift_mps2: Some(0.15),
             ..AutopilotParams::default()
         }
     }
@@ -36,6 +37,7 @@ impl Firmware for Px4 {
             SYS_STATUS_DATA::ID => Some(1.0),
             LOCAL_POSITION_NED_DATA::ID | GLOBAL_POSITION_INT_DATA::ID => Some(0.2),
             HOME_POSITION_DATA::ID => Some(2.0),
+            ESTIMATOR_STATUS_DATA::ID => Some(1.0),
             _ => None,
         }
     }
