@@ -231,6 +231,9 @@ struct Vehicle {
     /// How far the position estimate runs the last velocity, seconds
     /// (`[safety] stale_telemetry_s`: beyond it the vehicle is held).
     dead_reckon_s: f64,
+    /// How hard the estimate brakes after that, m/s^2 (`[controller]
+    /// a_max_mps2`).
+    brake_mps2: f64,
     /// Why the pre-flight check refused it (with `Role::Refused`).
     refused: Option<String>,
     /// `[signing] setup_on_vehicle`: `Some(false)` once SETUP_SIGNING went
@@ -270,13 +273,13 @@ impl Vehicle {
     fn pos(&self) -> Option<Vec3> {
         let p = self.state.as_ref().and_then(|s| s.position_m).map(|p| Vec3::new(p[0], p[1], p[2]))?;
         let (age, v) = self.age_and_reported_vel();
-        Some(dead_reckon(p, v, age, self.dead_reckon_s).0)
+        Some(dead_reckon(p, v, age, self.dead_reckon_s, self.brake_mps2).0)
     }
     /// The velocity of the estimate: the reported one, zero once the
     /// telemetry is older than `dead_reckon_s` (the estimate stops there).
     fn vel(&self) -> Vec3 {
         let (age, v) = self.age_and_reported_vel();
-        dead_reckon(Vec3::zeros(), v, age, self.dead_reckon_s).1
+        dead_reckon(Vec3::zeros(), v, age, self.dead_reckon_s, self.brake_mps2).1
     }
     /// Whether it is in the air beside the others, so the controller and
     /// the separation check must see it (ours or not).
@@ -320,13 +323,26 @@ impl Vehicle {
 }
 
 /// The planning estimate of a vehicle last reported at `p` moving at `v`,
-/// `age_s` ago: run forward by its velocity up to `horizon_s`, then standing
-/// there (position, velocity). One rule for our own vehicles (telemetry
-/// age) and for another site's (the age of its state message).
-fn dead_reckon(p: Vec3, v: Vec3, age_s: f64, horizon_s: f64) -> (Vec3, Vec3) {
-    let pos = p + v * age_s.min(horizon_s);
-    let vel = if age_s < horizon_s { v } else { Vec3::zeros() };
-    (pos, vel)
+/// `age_s` ago: run forward by its velocity up to `horizon_s`, then braking
+/// at `brake_mps2` to a stop (position, velocity). One rule for our own
+/// vehicles (telemetry age) and for another site's (the age of its state
+/// message). Why the brake: a vehicle at the end of ArduCopter's
+/// GUID_TIMEOUT (or PX4's COM_OF_LOSS_T) cannot stand at once; planned
+/// standing there, an orphaned built-in copter flying 2.4 m/s came 1.3-1.9 m
+/// beyond it, and a neighbour passed it at 2.90 m (3 m the limit).
+fn dead_reckon(p: Vec3, v: Vec3, age_s: f64, horizon_s: f64, brake_mps2: f64) -> (Vec3, Vec3) {
+    if age_s < horizon_s {
+        return (p + v * age_s, v);
+    }
+    let at_horizon = p + v * horizon_s;
+    let speed = v.norm();
+    if speed <= 0.0 || brake_mps2 <= 0.0 {
+        return (at_horizon, Vec3::zeros());
+    }
+    let dir = v / speed;
+    let t = (age_s - horizon_s).min(speed / brake_mps2);
+    let moved = speed * t - 0.5 * brake_mps2 * t * t;
+    (at_horizon + dir * moved, dir * (speed - brake_mps2 * t).max(0.0))
 }
 
 /// Controller ids of other sites' vehicles start here (ours are below
@@ -683,6 +699,7 @@ impl Mission {
                         last_sp: None,
                         expected_autopilot: v.autopilot.clone(),
                         dead_reckon_s: dead_reckon_s(v.autopilot.as_deref(), cfg.safety.stale_telemetry_s),
+                        brake_mps2: cfg.controller.a_max_mps2,
                         refused: None,
                         signing_confirmed: None,
                         climb_wait_reported: false,
@@ -949,7 +966,8 @@ impl Mission {
                 let p = Vec3::new(rv.msg.pos[0], rv.msg.pos[1], rv.msg.pos[2]);
                 let v = Vec3::new(rv.msg.vel[0], rv.msg.vel[1], rv.msg.vel[2]);
                 let horizon = rv.horizon_s();
-                let (pos, vel) = dead_reckon(p, v, (now_s - rv.received_s).max(0.0), horizon);
+                let age_s = (now_s - rv.received_s).max(0.0);
+                let (pos, vel) = dead_reckon(p, v, age_s, horizon, self.cfg.controller.a_max_mps2);
                 out.push(UavState { id: s.uav(*sysid), pos, vel });
             }
         }
@@ -2498,6 +2516,28 @@ fn autopilot_name(a: Option<Autopilot>) -> &'static str {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn dead_reckoning_flies_on_to_the_horizon_then_brakes_to_a_stop() {
+        let (p, v) = (Vec3::new(1.0, 2.0, -10.0), Vec3::new(3.0, 4.0, 0.0));
+        let (pos, vel) = dead_reckon(p, v, 1.0, 3.0, 2.5);
+        assert_eq!((pos, vel), (p + v, v), "within the horizon: its velocity");
+        // 5 m/s at 2.5 m/s^2: stops 2 s and 5 m after the horizon.
+        let at_horizon = p + v * 3.0;
+        let (pos, vel) = dead_reckon(p, v, 4.0, 3.0, 2.5);
+        assert!((pos - (at_horizon + v / 5.0 * 3.75)).norm() < 1e-12, "{pos:?}");
+        assert!((vel - v / 2.0).norm() < 1e-12, "{vel:?}");
+        for age in [5.0, 60.0] {
+            let (pos, vel) = dead_reckon(p, v, age, 3.0, 2.5);
+            assert!(
+                (pos - (at_horizon + v)).norm() < 1e-12 && vel == Vec3::zeros(),
+                "{age}: {pos:?} {vel:?}"
+            );
+        }
+        // Standing still, or no brake given: it stands at the horizon.
+        assert_eq!(dead_reckon(p, Vec3::zeros(), 9.0, 3.0, 2.5), (p, Vec3::zeros()));
+        assert_eq!(dead_reckon(p, v, 9.0, 3.0, 0.0), (at_horizon, Vec3::zeros()));
+    }
 
     #[test]
     fn a_controller_id_is_the_sysid_until_a_rejoin_and_decodes_back() {
