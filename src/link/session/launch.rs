@@ -344,9 +344,16 @@ impl Session {
                             o.last_reason = reason;
                         }
                     }
-                } else if self.vehicle.autopilot != Some(Autopilot::Px4) {
-                    // Take off at once: ArduPilot disarms if no takeoff follows soon.
-                    self.send_takeoff(op.alt_m);
+                } else {
+                    // Its own word that it armed: heartbeats (1 Hz) may be
+                    // lost for seconds on a bad radio, and a launch that
+                    // still thought it disarmed re-armed a climbing copter
+                    // and took its refused second NAV_TAKEOFF for a failure.
+                    self.vehicle.armed = true;
+                    if self.vehicle.autopilot != Some(Autopilot::Px4) {
+                        // Take off at once: ArduPilot disarms if no takeoff follows soon.
+                        self.send_takeoff(op.alt_m);
+                    }
                 }
             }
             // A lost ack is not a refusal: the climb decides (Climb stage timeout).
@@ -636,10 +643,12 @@ impl Session {
 
 #[cfg(test)]
 mod tests {
-    use mavlink::dialects::ardupilotmega::MavResult;
+    use mavlink::dialects::ardupilotmega::{MavMessage, MavResult};
 
     use super::super::tests::{ack, discovered, heartbeat, local, walk};
     use super::*;
+    use crate::link::codec::Decoder;
+    use crate::link::session::Lifecycle;
 
     #[test]
     fn takeoff_altitude_allows_what_autopilots_settle_at() {
@@ -677,6 +686,46 @@ mod tests {
         let times = walk(&mut s, 14);
         assert!(again.is_some_and(|t| times.contains(&t)), "OFFBOARD asked again at {again:?}: {times:?}");
         assert_eq!(s.op.as_ref().and_then(|o| o.launch), Some(LaunchStage::SetOffboard));
+    }
+
+    #[test]
+    fn an_arm_acked_but_no_armed_heartbeat_heard_is_armed_and_its_refused_takeoff_retry_no_failure() {
+        let mut s = discovered(false);
+        s.handle_message(0.0, 1, &heartbeat(false, copter::GUIDED, false));
+        s.launch(0.0, 10.0).expect("heard");
+        s.poll(0.0);
+        // The arm is acked; every heartbeat after it is lost (a bad radio).
+        s.handle_message(0.1, 1, &ack(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, MavResult::MAV_RESULT_ACCEPTED));
+        assert_eq!(s.lifecycle(), Lifecycle::Armed, "its ack says it armed");
+        s.drain_transmit();
+        let mut t = 0.1;
+        let mut z = 0.0;
+        for _ in 0..80 {
+            t += 0.05;
+            if t > 3.2 {
+                z -= 0.1; // it lifted off 3 s after the takeoff (spooling up)
+            }
+            s.handle_message(t, 1, &local(t, z));
+            s.poll(t);
+            if (1.2..1.25).contains(&t) {
+                // The takeoff's ack was lost; the vehicle refuses the retry
+                // because it is already spooling up.
+                s.handle_message(t, 1, &ack(MavCmd::MAV_CMD_NAV_TAKEOFF, MavResult::MAV_RESULT_FAILED));
+            }
+        }
+        let rearmed = s.drain_transmit().iter().any(|d| {
+            Decoder::new().decode(d).iter().any(|f| {
+                matches!(&f.message, MavMessage::COMMAND_LONG(c)
+                    if c.command == MavCmd::MAV_CMD_COMPONENT_ARM_DISARM)
+            })
+        });
+        assert!(!rearmed, "armed again though its ack said armed");
+        let failed = s
+            .drain_events()
+            .into_iter()
+            .any(|e| matches!(e, SessionEvent::OperationFinished { op: Operation::Launch, result: Err(_) }));
+        assert!(!failed, "the launch failed");
+        assert!(matches!(s.op.as_ref().and_then(|o| o.launch), Some(LaunchStage::Climb { .. })));
     }
 
     #[test]
