@@ -117,10 +117,11 @@ impl Rig {
     }
 
     async fn launch_all(&mut self, sysids: &[u8], alt_m: f64) {
+        // All ready first: a launched one is armed (and no longer ready)
+        // as soon as its arm is acked.
+        let all = sysids.to_vec();
+        self.until(20.0, "ready", |r| all.iter().all(|&s| r.lifecycle(s) == Some(Lifecycle::Ready))).await;
         for &s in sysids {
-            let sysids = sysids.to_vec();
-            self.until(20.0, "ready", |r| sysids.iter().all(|&s| r.lifecycle(s) == Some(Lifecycle::Ready)))
-                .await;
             self.link.launch(s, alt_m).expect("launch starts");
         }
         let sysids = sysids.to_vec();
