@@ -49,11 +49,11 @@ pub(super) struct Facts {
     pub(super) configured: bool,
     pub(super) fresh_position: bool,
     /// The estimator's last report says its horizontal position is not
-    /// usable. A PX4 SIH on a loaded machine sends LOCAL_POSITION_NED from
-    /// boot while its EKF never fuses GPS (ESTIMATOR_STATUS: no absolute
-    /// position, constant-position mode), and that position drifts 100 m
-    /// and more: Ready on the position alone would arm it, or refuse it
-    /// at the pre-flight check as outside the geofence.
+    /// usable. A PX4 SIH sends LOCAL_POSITION_NED from boot while its EKF
+    /// has not fused GPS yet (about 35 s, longer under load;
+    /// ESTIMATOR_STATUS: no absolute position, constant-position mode), and
+    /// that position drifts, 20-150 m by 40 s in CI: Ready on the position
+    /// alone had the pre-flight check refuse it as outside the geofence.
     pub(super) estimate_bad: bool,
     pub(super) op: Option<Operation>,
     pub(super) custom_mode: Option<u32>,
