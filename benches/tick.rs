@@ -15,7 +15,8 @@
 //!   virtual-core tick at least 20x faster at N = 1000.
 //!
 //! With `SWARMCORE_TICK_PROFILE=N,K` set the binary skips criterion and
-//! runs K ticks of the moving swarm of N only, for a profiler with
+//! runs K ticks of the moving swarm of N only, and prints a hash of every
+//! setpoint's bits (which a pure speed-up must keep), for a profiler with
 //! repeatable counts: `SWARMCORE_TICK_PROFILE=10000,20 valgrind
 //! --tool=callgrind target/release/deps/tick-*` (then `callgrind_annotate`).
 
@@ -104,12 +105,18 @@ fn profile_run() -> bool {
         panic!("SWARMCORE_TICK_PROFILE={v}: want N,K");
     };
     let (mut s, states) = moving(n);
-    let mut sum = 0.0;
+    // FNV-1a over every setpoint's bits: a change that must keep the
+    // setpoints bit-identical keeps this hash.
+    let mut hash = 0xcbf2_9ce4_8422_2325u64;
     for t in 0..k {
         let out = s.tick(black_box(&states), 0.1 * (t + 1) as f64);
-        sum += out.iter().map(|o| o.vel.x).sum::<f64>();
+        for o in &out {
+            for v in [o.pos.x, o.pos.y, o.pos.z, o.vel.x, o.vel.y, o.vel.z] {
+                hash = (hash ^ v.to_bits()).wrapping_mul(0x0100_0000_01b3);
+            }
+        }
     }
-    eprintln!("{k} ticks of N = {n}: sum of vx {sum}");
+    eprintln!("{k} ticks of N = {n}: setpoint hash {hash:016x}");
     true
 }
 

@@ -23,6 +23,14 @@ fn floor_i64(v: f64) -> i64 {
     }
 }
 
+/// The share of the slots whose pairs the pair pass gives the other
+/// thread when it splits: more than half, because this thread does the
+/// tick's group logic beside it (`pair_pass`'s `beside`). Only the time
+/// depends on it, never a bit. Set from the moving swarm of the tick bench
+/// (10 000 UAVs in groups of ten), where the group logic costs about a
+/// quarter of one thread's pairs: at 0.6 both threads finished together.
+const BESIDE_SHARE: f64 = 0.6;
+
 /// Uniform neighbour grid (cell side >= the query reach): every neighbour
 /// within reach of a UAV is in the 3 x 3 cells around it, and a query
 /// visits only those of them that the reach's box around the point
@@ -77,15 +85,13 @@ pub(super) struct NeighbourGrid {
     /// Per slot: the inter-UAV repulsion on it, summed by `pair_pass` in
     /// visiting order.
     acc: Vec<Vec2>,
-    /// Per slot: where its pair brakes are in `by_owner`, at
-    /// `by_owner[brake_start[k]..brake_start[k + 1]]`.
-    brake_start: Vec<u32>,
-    /// `pair_pass` scratch: `(owner slot, neighbour, e, bound)` as found;
-    /// then every slot's pair brakes `(neighbour state index, e, bound)`,
-    /// grouped by owner slot (as long as the most brakes of a tick yet:
-    /// never refilled).
+    /// `pair_pass` scratch: `(owner slot, neighbour, e, bound)` as found,
+    /// by the thread of the first slots (`found_left`) and the other.
     found: Vec<(u32, u32, Vec2, f64)>,
-    by_owner: Vec<(u32, Vec2, f64)>,
+    /// The pair brakes each of the two threads found, grouped by owner
+    /// slot (one thread: all in `brakes`).
+    brakes_left: BrakeIndex,
+    brakes: BrakeIndex,
     /// `pair_pass` scratch: the pairs taken, between scan and arithmetic;
     /// the same, the brakes found and the forces on the slots before the
     /// split for the thread of the first slots (see `pair_pass`).
@@ -224,27 +230,28 @@ impl NeighbourGrid {
     }
 
     /// What the pair pass found for the UAV of state index `i` (which has
-    /// a position): the repulsion on it, and the range of its pair brakes
-    /// for [`Self::brakes`].
+    /// a position): the repulsion on it, and its slot, whose pair brakes
+    /// [`Self::ordered_brakes`] gives.
     #[inline]
-    pub(super) fn pair_terms(&self, i: usize) -> (Vec2, (usize, usize)) {
+    pub(super) fn pair_terms(&self, i: usize) -> (Vec2, usize) {
         let k = self.slot_of[i] as usize;
-        (self.acc[k], (self.brake_start[k] as usize, self.brake_start[k + 1] as usize))
+        (self.acc[k], k)
     }
 
-    /// The pair brakes `(e, bound)` at `a..b` (a range from `pair_terms`)
-    /// in ascending neighbour state index, into `out` (`keyed` is
-    /// scratch).
+    /// The pair brakes `(e, bound)` of slot `k` in ascending neighbour
+    /// state index (the all-pairs order; each neighbour is there once, so
+    /// the order the threads found them in does not matter), into `out`
+    /// (`keyed` is scratch).
     #[inline]
     pub(super) fn ordered_brakes(
         &self,
-        a: usize,
-        b: usize,
+        k: usize,
         keyed: &mut Vec<(u32, Vec2, f64)>,
         out: &mut Vec<(Vec2, f64)>,
     ) {
         keyed.clear();
-        keyed.extend_from_slice(&self.by_owner[a..b]);
+        keyed.extend_from_slice(self.brakes_left.of(k));
+        keyed.extend_from_slice(self.brakes.of(k));
         keyed.sort_unstable_by_key(|b| b.0);
         out.clear();
         out.extend(keyed.iter().map(|&(_, e, bound)| (e, bound)));
@@ -331,7 +338,12 @@ impl NeighbourGrid {
     /// in order, as in one pass; what the pairs across `m` add to a slot
     /// before it is kept in order and added once the first thread is done,
     /// after its own partners before `m`, again as in one pass.
-    pub(super) fn pair_pass(&mut self, states: &[UavState], law: &PairLaw) {
+    ///
+    /// `beside` is the caller's own work that needs none of this (the
+    /// tick's group logic): it runs on this thread, before this thread's
+    /// share of the pairs, so that the other thread's share is that much
+    /// larger (see [`BESIDE_SHARE`]).
+    pub(super) fn pair_pass(&mut self, states: &[UavState], law: &PairLaw, beside: impl FnOnce()) {
         let n = self.pts.len();
         let w = self.query_reach_m() / self.cell_m;
         let mut acc = std::mem::take(&mut self.acc);
@@ -342,6 +354,8 @@ impl NeighbourGrid {
         let mut below = std::mem::take(&mut self.below);
         let mut batch = self.batch.take().unwrap_or_default();
         let mut batch_left = self.batch_left.take().unwrap_or_default();
+        let mut brakes = std::mem::take(&mut self.brakes);
+        let mut brakes_left = std::mem::take(&mut self.brakes_left);
         found.clear();
         found_left.clear();
         below.clear();
@@ -358,12 +372,17 @@ impl NeighbourGrid {
                             found: &mut found_left,
                         };
                         this.scan(0..m, 0..m, w, law, states, &mut batch_left, &mut sums);
+                        brakes_left.fill(0..m, &found_left);
                     },
                     || {
+                        beside();
                         let mut sums =
                             PairSums { acc: acc_right, offset: m, below: &mut below, found: &mut found };
                         this.scan(cross..m, m..n, w, law, states, &mut batch, &mut sums);
                         this.scan(m..n, m..n, w, law, states, &mut batch, &mut sums);
+                        // Owners from `cross` on: the pairs across `m` brake
+                        // slots of the row before it too.
+                        brakes.fill(cross..n, &found);
                     },
                 );
                 for &(k, f) in &below {
@@ -371,27 +390,32 @@ impl NeighbourGrid {
                 }
             }
             None => {
+                beside();
                 let mut sums = PairSums { acc: &mut acc, offset: 0, below: &mut below, found: &mut found };
                 self.scan(0..n, 0..n, w, law, states, &mut batch, &mut sums);
+                brakes.fill(0..n, &found);
+                brakes_left.fill(0..0, &[]);
             }
         }
         self.batch = Some(batch);
         self.batch_left = Some(batch_left);
+        self.brakes = brakes;
+        self.brakes_left = brakes_left;
         self.below = below;
         self.acc = acc;
-        self.order_brakes(n, &found_left, &found);
         self.found = found;
         self.found_left = found_left;
     }
 
     /// Where the pair pass of `n` slots splits (see `pair_pass`): the first
-    /// slot `m` of the row of cells that holds slot `n / 2`, and the first
-    /// of the row before it; None for one thread.
+    /// slot `m` of the row of cells that holds slot `n * BESIDE_SHARE`, and
+    /// the first of the row before it; None for one thread.
     fn split(&self, n: usize) -> Option<(usize, usize)> {
         if !threads::two_threads(n, self.split_min) {
             return None;
         }
-        let (x, _) = self.cells[self.order[n / 2] as usize]?;
+        let at = ((n as f64 * BESIDE_SHARE) as usize).min(n - 1);
+        let (x, _) = self.cells[self.order[at] as usize]?;
         let m = self.row_start(x);
         (m > 0).then(|| (m, self.row_start(x.saturating_sub(1))))
     }
@@ -444,37 +468,59 @@ impl NeighbourGrid {
         }
         batch.flush(law, states, &slots, sums);
     }
+}
 
-    /// Each slot's pair brakes from those found (in any order): a counting
-    /// sort by owner slot (owners come nearly in slot order: the writes
-    /// stay close together). Each owner's few brakes are put in the
-    /// all-pairs order, by neighbour state index, where they are used
-    /// (`ordered_brakes`, on the tick's threads).
-    fn order_brakes(&mut self, n: usize, first: &[(u32, u32, Vec2, f64)], then: &[(u32, u32, Vec2, f64)]) {
-        let mut count = std::mem::take(&mut self.brake_start);
+/// The pair brakes one thread of the pair pass found, grouped by owner
+/// slot: those of slot `k` of `slots` are
+/// `by_owner[start[k - slots.start]..start[k - slots.start + 1]]`, as
+/// `(neighbour state index, e, bound)`.
+#[derive(Debug, Clone, Default)]
+struct BrakeIndex {
+    slots: std::ops::Range<usize>,
+    start: Vec<u32>,
+    cursor: Vec<u32>,
+    /// As long as the most brakes of a tick yet (never refilled).
+    by_owner: Vec<(u32, Vec2, f64)>,
+}
+
+impl BrakeIndex {
+    /// Groups `found` (owners in `slots`, in any order) by owner: a
+    /// counting sort (owners come nearly in slot order: the writes stay
+    /// close together). Each owner's few brakes are put in the all-pairs
+    /// order where they are used (`ordered_brakes`, on the tick's
+    /// threads).
+    fn fill(&mut self, slots: std::ops::Range<usize>, found: &[(u32, u32, Vec2, f64)]) {
+        let (base, len) = (slots.start, slots.len());
+        self.slots = slots;
+        let count = &mut self.start;
         count.clear();
-        count.resize(n + 1, 0);
-        for f in first.iter().chain(then) {
-            count[f.0 as usize + 1] += 1;
+        count.resize(len + 1, 0);
+        for f in found {
+            count[f.0 as usize - base + 1] += 1;
         }
-        for k in 0..n {
+        for k in 0..len {
             count[k + 1] += count[k];
         }
-        let n_found = first.len() + then.len();
-        // (It keeps its length from tick to tick: no refill.)
-        let mut by_owner = std::mem::take(&mut self.by_owner);
-        if by_owner.len() < n_found {
-            by_owner.resize(n_found, (0, Vec2::zeros(), 0.0));
+        if self.by_owner.len() < found.len() {
+            self.by_owner.resize(found.len(), (0, Vec2::zeros(), 0.0));
         }
         self.cursor.clear();
-        self.cursor.extend_from_slice(&count[..n]);
-        for &(k, j, e, bound) in first.iter().chain(then) {
-            let c = &mut self.cursor[k as usize];
-            by_owner[*c as usize] = (j, e, bound);
+        self.cursor.extend_from_slice(&count[..len]);
+        for &(k, j, e, bound) in found {
+            let c = &mut self.cursor[k as usize - base];
+            self.by_owner[*c as usize] = (j, e, bound);
             *c += 1;
         }
-        self.by_owner = by_owner;
-        self.brake_start = count;
+    }
+
+    /// Slot `k`'s brakes (none when `k` is not one of this index's slots).
+    #[inline]
+    fn of(&self, k: usize) -> &[(u32, Vec2, f64)] {
+        if !self.slots.contains(&k) {
+            return &[];
+        }
+        let k = k - self.slots.start;
+        &self.by_owner[self.start[k] as usize..self.start[k + 1] as usize]
     }
 }
 
@@ -558,14 +604,14 @@ mod tests {
             g.build(&pos, reach);
             assert_eq!(g.dense, !outlier);
             g.set_cuts(&states, &p, reach * reach, law.v_cmd_max, law.a_mps2, law.react_s);
-            g.pair_pass(&states, &law);
+            g.pair_pass(&states, &law, || ());
             let mut n_brakes = 0;
             for i in 0..states.len() {
-                let (acc, (lo, hi)) = g.pair_terms(i);
+                let (acc, k) = g.pair_terms(i);
                 let (want, brakes) = all_pairs(&states, i, &law);
                 assert!((acc - want).norm() <= 1e-9 * (1.0 + want.norm()), "UAV {i}: {acc:?} vs {want:?}");
                 let mut got = Vec::new();
-                g.ordered_brakes(lo, hi, &mut Vec::new(), &mut got);
+                g.ordered_brakes(k, &mut Vec::new(), &mut got);
                 assert_eq!(got.len(), brakes.len(), "UAV {i}'s pair brakes");
                 for ((e, b), (we, wb)) in got.iter().zip(&brakes) {
                     assert!((e - we).norm() < 1e-12 && (b - wb).abs() < 1e-9, "UAV {i}");
@@ -580,10 +626,10 @@ mod tests {
     fn pair_bits(g: &NeighbourGrid, n: usize) -> Vec<u64> {
         let mut out = Vec::new();
         for i in 0..n {
-            let (acc, (lo, hi)) = g.pair_terms(i);
-            out.extend([acc.x.to_bits(), acc.y.to_bits(), (hi - lo) as u64]);
+            let (acc, k) = g.pair_terms(i);
             let mut brakes = Vec::new();
-            g.ordered_brakes(lo, hi, &mut Vec::new(), &mut brakes);
+            g.ordered_brakes(k, &mut Vec::new(), &mut brakes);
+            out.extend([acc.x.to_bits(), acc.y.to_bits(), brakes.len() as u64]);
             for (e, b) in brakes {
                 out.extend([e.x.to_bits(), e.y.to_bits(), b.to_bits()]);
             }
@@ -617,7 +663,7 @@ mod tests {
                 g.build(&pos, reach);
                 assert_eq!(g.dense, !outlier);
                 g.set_cuts(&states, &p, reach * reach, law.v_cmd_max, law.a_mps2, law.react_s);
-                g.pair_pass(&states, &law);
+                g.pair_pass(&states, &law, || ());
                 let split = g.split(states.len());
                 (pair_bits(&g, states.len()), split)
             };

@@ -31,14 +31,9 @@ pub(super) struct TickScratch {
     /// Every group's present members, one after the other (see
     /// [`TickGroups`]).
     members: Vec<usize>,
-    /// One UAV's obstacles in range.
-    hits: Vec<ObstacleHit>,
-    /// Every UAV's brakes, one after the other (see `Pending`).
-    brakes: Vec<(Vec2, f64)>,
-    /// One UAV's pair brakes (the all-pairs way), with the neighbour's index.
-    pair_brakes: Vec<(usize, Vec2, f64)>,
-    /// Every controlled UAV between the forces and the velocities.
-    pending: Vec<Pending>,
+    /// Stage 4's output, per thread (the first holds all of it once the
+    /// tick's forces are done, see [`ForcesPart::append`]).
+    parts: [ForcesPart; 2],
     /// Their velocities, in the same order.
     vels: Vec<Vec2>,
     /// Per thread of stage 5: one UAV's pair brakes, put in order.
@@ -65,11 +60,63 @@ struct Pending {
     soft: PairBrakes,
 }
 
-/// Where a UAV's pair brakes are between the tick's two passes: a range
-/// of the neighbour grid's list, or of the tick's own (all-pairs way).
+/// What stage 4 computes for a run of consecutive states: their
+/// setpoints without velocities, what stage 5 needs of each, and the
+/// brakes its entries point into; with one UAV's scratch.
+#[derive(Debug, Clone, Default)]
+struct ForcesPart {
+    out: Vec<Setpoint>,
+    pending: Vec<Pending>,
+    /// Every UAV's brakes, one after the other (see `Pending`).
+    brakes: Vec<(Vec2, f64)>,
+    /// One UAV's obstacles in range.
+    hits: Vec<ObstacleHit>,
+    /// One UAV's pair brakes (the all-pairs way), with the neighbour's index.
+    pair_brakes: Vec<(usize, Vec2, f64)>,
+}
+
+impl ForcesPart {
+    fn clear(&mut self) {
+        self.out.clear();
+        self.pending.clear();
+        self.brakes.clear();
+    }
+
+    /// Appends `next`, the part of the states after this one's (and
+    /// empties it): the same lists as one run over both.
+    fn append(&mut self, next: &mut ForcesPart) {
+        let (o, b) = (self.out.len(), self.brakes.len());
+        self.pending.extend(next.pending.drain(..).map(|mut w| {
+            w.out += o;
+            w.hard = (w.hard.0 + b, w.hard.1 + b);
+            if let PairBrakes::Tick(lo, hi) = &mut w.soft {
+                (*lo, *hi) = (*lo + b, *hi + b);
+            }
+            w
+        }));
+        self.out.append(&mut next.out);
+        self.brakes.append(&mut next.brakes);
+    }
+}
+
+/// What stage 4 reads, shared by its threads.
+struct ForcesInput<'a> {
+    swarm: &'a Swarm,
+    states: &'a [UavState],
+    pos: &'a [Option<Vec2>],
+    uix: &'a [u32],
+    slot: &'a [Option<usize>],
+    groups: &'a [Option<&'a Group>],
+    formation_pos: &'a [Vec<Vec2>],
+    law: &'a BrakeLaw,
+}
+
+/// Where a UAV's pair brakes are between the tick's two passes: with its
+/// slot in the neighbour grid, or a range of the tick's own list
+/// (all-pairs way).
 #[derive(Debug, Clone, Copy)]
 enum PairBrakes {
-    Grid(usize, usize),
+    Grid(usize),
     Tick(usize, usize),
 }
 
@@ -136,8 +183,9 @@ impl Swarm {
     /// order of `states`. Every UAV in `states` (grouped or not) repels the
     /// others: safety knows no groups. An id listed twice gets two
     /// setpoints, both from its last tick's command. A swarm of 512 or
-    /// more splits its pair pass and its velocities over two threads, to
-    /// the same bits (see `threads`).
+    /// more splits its pair pass, its forces and its velocities over two
+    /// threads, with the group logic beside the pair pass, to the same
+    /// bits (see `threads`).
     pub fn tick(&mut self, states: &[UavState], t_s: f64) -> Vec<Setpoint> {
         let (t, dt) = self.advance_clock(t_s);
         let mut scratch = std::mem::take(&mut self.scratch);
@@ -148,17 +196,35 @@ impl Swarm {
             self.last_recluster_s = t;
             self.recluster(states, &scratch.pos);
         }
-        // 2. Cores and formation membership.
-        let groups = self.cores(&mut scratch);
-        // 3. Group logic: arrival, stall, disturbance, fills, backtracking.
-        for (k, gid) in groups.gids.iter().enumerate() {
-            self.update_group(*gid, groups.members(&scratch.members, k), states, &scratch.pos, t, dt);
+        // 2. Cores and formation membership, and 3. the group logic
+        // (arrival, stall, disturbance, fills, backtracking), beside the
+        // first part of stage 4, the pair pass, which needs only the
+        // states (see `NeighbourGrid::pair_pass`).
+        let law = BrakeLaw::new(&self.params, dt);
+        let mut grid = std::mem::take(&mut self.grid);
+        let pair = self.pair_law(&law);
+        if pair.is_some() {
+            grid.build(&scratch.pos, law.uav_reach_m);
+            grid.set_cuts(states, &self.params, law.reach_sq, law.v_cmd_max, law.a_brake, law.react_s);
         }
+        let mut groups = None;
+        let mut stages_2_3 = || {
+            let g = self.cores(&mut scratch);
+            for (k, gid) in g.gids.iter().enumerate() {
+                self.update_group(*gid, g.members(&scratch.members, k), states, &scratch.pos, t, dt);
+            }
+            groups = Some(g);
+        };
+        match pair {
+            Some(pair) => grid.pair_pass(states, &pair, stages_2_3),
+            None => stages_2_3(),
+        }
+        self.grid = grid;
+        let groups = groups.unwrap_or_else(|| unreachable!("stages 2 and 3 ran"));
         // 4. Every UAV's forces and brakes, then 5. each one's velocity: the
         // two passes do the same arithmetic as one, but the second's long
         // chains of dependent operations (norms, divisions, brake passes)
         // of consecutive UAVs can overlap.
-        let law = BrakeLaw::new(&self.params, dt);
         let mut out = self.forces(states, &mut scratch, &groups, &law);
         self.velocities(states, &mut scratch, &mut out, dt);
         self.scratch = scratch;
@@ -308,14 +374,10 @@ impl Swarm {
         ([f_sum, all_sum], [f_n, all_n])
     }
 
-    /// The neighbour grid's pair pass (the fast way's inter-UAV terms).
-    fn pair_pass(&mut self, states: &[UavState], pos: &[Option<Vec2>], law: &BrakeLaw) {
-        if !(self.method == TickMethod::VirtualCore && self.params.uav_repulsion) {
-            return;
-        }
-        self.grid.build(pos, law.uav_reach_m);
-        self.grid.set_cuts(states, &self.params, law.reach_sq, law.v_cmd_max, law.a_brake, law.react_s);
-        let pair = PairLaw {
+    /// The constants of the neighbour grid's pair pass (the fast way's
+    /// inter-UAV terms), or None when the tick has none.
+    fn pair_law(&self, law: &BrakeLaw) -> Option<PairLaw> {
+        (self.method == TickMethod::VirtualCore && self.params.uav_repulsion).then(|| PairLaw {
             min_separation_m: self.params.min_separation_m,
             pair_reach_m: law.pair_reach_m,
             rho0_m: self.params.rho0_uav_m,
@@ -323,14 +385,16 @@ impl Swarm {
             v_cmd_max: law.v_cmd_max,
             a_mps2: law.a_brake,
             react_s: law.react_s,
-        };
-        self.grid.pair_pass(states, &pair);
+        })
     }
 
     /// Stage 4: every controlled UAV's four force terms and its brakes, as
     /// a setpoint without its velocity yet (a UAV without a usable position
     /// holds where it was last seen), and what stage 5 needs in
-    /// `scratch.pending`.
+    /// `scratch.parts[0]`. A large swarm's states are done in two halves on
+    /// two threads (each UAV's terms from its own inputs only), then put
+    /// one after the other; each group's obstacle sum is then added in
+    /// state order, as in one pass.
     fn forces(
         &mut self,
         states: &[UavState],
@@ -338,90 +402,40 @@ impl Swarm {
         groups: &TickGroups,
         law: &BrakeLaw,
     ) -> Vec<Setpoint> {
-        self.pair_pass(states, &scratch.pos, law);
         let formation_pos = self.formation_positions(scratch, groups);
-        let mut obstacle_sums = vec![Vec2::zeros(); groups.gids.len()];
         let group_refs: Vec<Option<&Group>> = groups.gids.iter().map(|g| self.groups.get(g)).collect();
-        // The paper's way evaluates eq. 19 (a norm) for every pair; ours
-        // rejects far pairs on the squared distance first (same result).
-        let cheap_reject = self.method != TickMethod::Paper;
-        let mut out = Vec::with_capacity(states.len());
-        let TickScratch { pos, uix, slot, hits, brakes, pair_brakes, pending, .. } = scratch;
-        brakes.clear();
-        pending.clear();
-        let p = &self.params;
-        for (i, s) in states.iter().enumerate() {
-            let Some(k) = slot[i] else { continue };
-            let Some(g) = group_refs[k] else { continue };
-            // Another site flies it: a member of the core, not ours to steer.
-            if self.uavs.uavs[uix[i] as usize].remote {
-                continue;
+        let TickScratch { pos, uix, slot, parts, .. } = scratch;
+        let input = ForcesInput {
+            swarm: self,
+            states,
+            pos,
+            uix,
+            slot,
+            groups: &group_refs,
+            formation_pos: &formation_pos,
+            law,
+        };
+        let [first, second] = parts;
+        let n = states.len();
+        if threads::two_threads(n, None) {
+            let m = n / 2;
+            threads::join(|| input.run(0..m, first), || input.run(m..n, second));
+            first.append(second);
+        } else {
+            input.run(0..n, first);
+        }
+        let mut obstacle_sums = vec![Vec2::zeros(); groups.gids.len()];
+        for w in &first.pending {
+            if let Some(k) = slot[w.state] {
+                obstacle_sums[k] += first.out[w.out].forces.obstacle;
             }
-            let alt = g.cruise_alt_m;
-            let Some(q) = pos[i] else {
-                // No usable position: hold where it was last seen.
-                let last = self.uavs.uavs[uix[i] as usize].last_pos.unwrap_or_else(Vec2::zeros);
-                out.push(Setpoint {
-                    id: s.id,
-                    pos: Vec3::new(last.x, last.y, -alt),
-                    vel: Vec3::zeros(),
-                    forces: Forces::default(),
-                });
-                continue;
-            };
-            let u = &self.uavs.uavs[uix[i] as usize];
-            let (goal, backtracking) = match u.backtrack.map(|b| (b, &u.trail)) {
-                Some((b, trail)) => (trail.get(b.aim_index).copied().unwrap_or(q), true),
-                None => (g.target, false),
-            };
-            let mut f = Forces { attraction: goal_term(p, g, q, goal, backtracking), ..Forces::default() };
-            hits.clear();
-            let b0 = brakes.len();
-            pair_brakes.clear();
-            f.obstacle = obstacle_term(&self.world, p, law, g, q, backtracking, hits, brakes);
-            let n_hard = brakes.len() - b0;
-            // The grid's pair brakes stay in the grid (see `Pending`).
-            let mut soft = None;
-            obstacle_sums[k] += f.obstacle;
-            if p.uav_repulsion && self.method == TickMethod::VirtualCore {
-                // The neighbour grid's pair pass (the same terms as
-                // `all_pairs_term`, see `NeighbourGrid::pair_pass`).
-                let (acc, (a, b)) = self.grid.pair_terms(i);
-                f.uav = apf::cap_norm(acc, apf::MAX_FORCE);
-                soft = Some(PairBrakes::Grid(a, b));
-            } else if p.uav_repulsion {
-                f.uav = all_pairs_term(p, law, states, pos, i, q, cheap_reject, pair_brakes);
-            }
-            if p.core_attraction && !backtracking && g.n_formation > 0 {
-                f.core = match self.method {
-                    TickMethod::Paper => apf::pairwise_attraction(q, &formation_pos[k], p.xi_core),
-                    _ => apf::core_attraction(q, g.core, g.n_formation, p.xi_core),
-                };
-            }
-            // In index order, so the neighbour grid and the all-pairs
-            // reference give the same result.
-            if pair_brakes.len() > 1 {
-                pair_brakes.sort_unstable_by_key(|b| b.0);
-            }
-            brakes.extend(pair_brakes.iter().map(|b| (b.1, b.2)));
-            pending.push(Pending {
-                out: out.len(),
-                uav: uix[i],
-                state: i,
-                q,
-                goal,
-                force: f.total(),
-                hard: (b0, b0 + n_hard),
-                soft: soft.unwrap_or(PairBrakes::Tick(b0 + n_hard, brakes.len())),
-            });
-            out.push(Setpoint { id: s.id, pos: Vec3::new(q.x, q.y, -alt), vel: Vec3::zeros(), forces: f });
         }
         for (k, gid) in groups.gids.iter().enumerate() {
             if let Some(g) = self.groups.get_mut(gid) {
                 g.obstacle_sum = obstacle_sums[k];
             }
         }
-        out
+        std::mem::take(&mut first.out)
     }
 
     /// Per group, the positions of its present members in formation: the
@@ -447,7 +461,7 @@ impl Swarm {
     /// large swarm are computed on two threads (each UAV's from its own
     /// inputs only, see `threads`), then recorded in order.
     fn velocities(&mut self, states: &[UavState], scratch: &mut TickScratch, out: &mut [Setpoint], dt: f64) {
-        let TickScratch { pending, brakes, vels, ordering, .. } = scratch;
+        let TickScratch { parts: [ForcesPart { pending, brakes, .. }, _], vels, ordering, .. } = scratch;
         vels.clear();
         vels.resize(pending.len(), Vec2::zeros());
         let (p, uavs, grid) = (&self.params, &self.uavs, &self.grid);
@@ -457,8 +471,8 @@ impl Swarm {
                 let v_prev = uav.cmd_vel.unwrap_or_else(|| apf::finite_or_zero(states[w.state].vel.xy()));
                 let v_out = output_velocity(p, w.force, v_prev, w.q, w.goal, dt);
                 let soft = match w.soft {
-                    PairBrakes::Grid(a, b) => {
-                        grid.ordered_brakes(a, b, keyed, ordered);
+                    PairBrakes::Grid(slot) => {
+                        grid.ordered_brakes(slot, keyed, ordered);
                         &ordered[..]
                     }
                     PairBrakes::Tick(a, b) => &brakes[a..b],
@@ -474,6 +488,85 @@ impl Swarm {
             o.pos.x = sp.x;
             o.pos.y = sp.y;
             o.vel = Vec3::new(v.x, v.y, 0.0);
+        }
+    }
+}
+
+impl ForcesInput<'_> {
+    /// Stage 4 for the states of `range`, into `part` (emptied first).
+    fn run(&self, range: std::ops::Range<usize>, part: &mut ForcesPart) {
+        let Self { swarm, states, pos, uix, slot, law, .. } = *self;
+        let p = &swarm.params;
+        // The paper's way evaluates eq. 19 (a norm) for every pair; ours
+        // rejects far pairs on the squared distance first (same result).
+        let cheap_reject = swarm.method != TickMethod::Paper;
+        part.clear();
+        let ForcesPart { out, pending, brakes, hits, pair_brakes } = part;
+        for i in range {
+            let s = &states[i];
+            let Some(k) = slot[i] else { continue };
+            let Some(g) = self.groups[k] else { continue };
+            let u = &swarm.uavs.uavs[uix[i] as usize];
+            // Another site flies it: a member of the core, not ours to steer.
+            if u.remote {
+                continue;
+            }
+            let alt = g.cruise_alt_m;
+            let Some(q) = pos[i] else {
+                // No usable position: hold where it was last seen.
+                let last = u.last_pos.unwrap_or_else(Vec2::zeros);
+                out.push(Setpoint {
+                    id: s.id,
+                    pos: Vec3::new(last.x, last.y, -alt),
+                    vel: Vec3::zeros(),
+                    forces: Forces::default(),
+                });
+                continue;
+            };
+            let (goal, backtracking) = match u.backtrack.map(|b| (b, &u.trail)) {
+                Some((b, trail)) => (trail.get(b.aim_index).copied().unwrap_or(q), true),
+                None => (g.target, false),
+            };
+            let mut f = Forces { attraction: goal_term(p, g, q, goal, backtracking), ..Forces::default() };
+            hits.clear();
+            let b0 = brakes.len();
+            pair_brakes.clear();
+            f.obstacle = obstacle_term(&swarm.world, p, law, g, q, backtracking, hits, brakes);
+            let n_hard = brakes.len() - b0;
+            // The grid's pair brakes stay in the grid (see `Pending`).
+            let mut soft = None;
+            if p.uav_repulsion && swarm.method == TickMethod::VirtualCore {
+                // The neighbour grid's pair pass (the same terms as
+                // `all_pairs_term`, see `NeighbourGrid::pair_pass`).
+                let (acc, slot) = swarm.grid.pair_terms(i);
+                f.uav = apf::cap_norm(acc, apf::MAX_FORCE);
+                soft = Some(PairBrakes::Grid(slot));
+            } else if p.uav_repulsion {
+                f.uav = all_pairs_term(p, law, states, pos, i, q, cheap_reject, pair_brakes);
+            }
+            if p.core_attraction && !backtracking && g.n_formation > 0 {
+                f.core = match swarm.method {
+                    TickMethod::Paper => apf::pairwise_attraction(q, &self.formation_pos[k], p.xi_core),
+                    _ => apf::core_attraction(q, g.core, g.n_formation, p.xi_core),
+                };
+            }
+            // In index order, so the neighbour grid and the all-pairs
+            // reference give the same result.
+            if pair_brakes.len() > 1 {
+                pair_brakes.sort_unstable_by_key(|b| b.0);
+            }
+            brakes.extend(pair_brakes.iter().map(|b| (b.1, b.2)));
+            pending.push(Pending {
+                out: out.len(),
+                uav: uix[i],
+                state: i,
+                q,
+                goal,
+                force: f.total(),
+                hard: (b0, b0 + n_hard),
+                soft: soft.unwrap_or(PairBrakes::Tick(b0 + n_hard, brakes.len())),
+            });
+            out.push(Setpoint { id: s.id, pos: Vec3::new(q.x, q.y, -alt), vel: Vec3::zeros(), forces: f });
         }
     }
 }
