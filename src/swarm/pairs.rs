@@ -210,33 +210,9 @@ impl PairBatch {
         self.len = 0;
     }
 
-    /// The terms of every pair, each side of every choice computed: no
-    /// branch, so the loop vectorises. (The values of a side not taken may
-    /// be NaN or infinite; they are never read.)
+    /// The terms of every pair (see [`compute_terms`]).
     fn compute(&mut self, law: &PairLaw) {
-        let n = self.len.min(BATCH);
-        let (a, r) = law.floors();
-        let inv_rho0 = 1.0 / law.rho0_m;
-        let x = &mut *self.arrays;
-        for k in 0..n {
-            let d = x.d2[k].sqrt();
-            let (ex, ey) = (x.dx[k] / d, x.dy[k] / d);
-            let gap = d - law.min_separation_m;
-            let ss = stopping_speed_floored(gap, a, r);
-            // Neighbour b's speed away from a, and a's away from b (along -e).
-            let wb = x.vbx[k] * ex + x.vby[k] * ey;
-            let wa = x.vax[k] * -ex + x.vay[k] * -ey;
-            let mag = (law.eta * (1.0 / d - inv_rho0) / x.d2[k]).min(apf::MAX_FORCE);
-            let s = mag / d;
-            x.d[k] = d;
-            x.ex[k] = ex;
-            x.ey[k] = ey;
-            x.gap[k] = gap;
-            x.bound_a[k] = bound_floored(wb, gap, ss, a, r);
-            x.bound_b[k] = bound_floored(wa, gap, ss, a, r);
-            x.fx[k] = -x.dx[k] * s;
-            x.fy[k] = -x.dy[k] * s;
-        }
+        compute_terms(&mut self.arrays, self.len.min(BATCH), law);
     }
 
     /// The pairs' brakes and repulsion, in the order the pairs came (which
@@ -284,5 +260,103 @@ impl PairBatch {
                 }
             }
         }
+    }
+}
+
+/// The terms of the first `n` pairs of a batch, each side of every choice
+/// computed: no branch, so the loop vectorises. (The values of a side not
+/// taken may be NaN or infinite; they are never read.) Also compiled for
+/// AVX, chosen at run time where the processor has it: four lanes of
+/// divisions and square roots instead of two. Both are the same IEEE
+/// operations in the same order (Rust never fuses a multiply and an add),
+/// so they give the same bits.
+#[multiversion::multiversion(targets("x86_64+avx"))]
+fn compute_terms(x: &mut BatchArrays, n: usize, law: &PairLaw) {
+    let (a, r) = law.floors();
+    let inv_rho0 = 1.0 / law.rho0_m;
+    for k in 0..n {
+        let d = x.d2[k].sqrt();
+        let (ex, ey) = (x.dx[k] / d, x.dy[k] / d);
+        let gap = d - law.min_separation_m;
+        let ss = stopping_speed_floored(gap, a, r);
+        // Neighbour b's speed away from a, and a's away from b (along -e).
+        let wb = x.vbx[k] * ex + x.vby[k] * ey;
+        let wa = x.vax[k] * -ex + x.vay[k] * -ey;
+        let mag = (law.eta * (1.0 / d - inv_rho0) / x.d2[k]).min(apf::MAX_FORCE);
+        let s = mag / d;
+        x.d[k] = d;
+        x.ex[k] = ex;
+        x.ey[k] = ey;
+        x.gap[k] = gap;
+        x.bound_a[k] = bound_floored(wb, gap, ss, a, r);
+        x.bound_b[k] = bound_floored(wa, gap, ss, a, r);
+        x.fx[k] = -x.dx[k] * s;
+        x.fy[k] = -x.dy[k] * s;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A batch of `n` pairs from a fixed generator: distances from 0 to 40 m
+    /// (some inside the minimum separation, one coincident), speeds up to
+    /// 6 m/s either way.
+    fn batch(n: usize) -> PairBatch {
+        let mut s = 11u64;
+        let mut next = || {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut b = PairBatch::default();
+        for k in 0..n {
+            let d =
+                if k == 5 { Vec2::zeros() } else { Vec2::new(80.0 * next() - 40.0, 80.0 * next() - 40.0) };
+            let v = |x: f64| 12.0 * x - 6.0;
+            let (va, vb) = (Vec2::new(v(next()), v(next())), Vec2::new(v(next()), v(next())));
+            b.push(k, k + 1, 15, d, d.norm_squared(), va, vb);
+        }
+        b
+    }
+
+    /// Every computed term of the first `n` pairs, as bits.
+    fn term_bits(x: &BatchArrays, n: usize) -> Vec<u64> {
+        let mut out = Vec::new();
+        for k in 0..n {
+            for v in [x.d[k], x.ex[k], x.ey[k], x.gap[k], x.bound_a[k], x.bound_b[k], x.fx[k], x.fy[k]] {
+                out.push(v.to_bits());
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn the_vectorised_pair_terms_have_the_bits_of_one_pair_at_a_time() {
+        let p = crate::swarm::ControllerParams::default();
+        let law = PairLaw {
+            min_separation_m: p.min_separation_m,
+            pair_reach_m: 20.0,
+            rho0_m: p.rho0_uav_m,
+            eta: p.eta_uav,
+            v_cmd_max: p.v_max_mps,
+            a_mps2: p.a_max_mps2,
+            react_s: 0.7,
+        };
+        // All BATCH pairs at once (the vector lanes, AVX where the
+        // processor has it), against each pair alone (the scalar tail).
+        let mut all = batch(BATCH);
+        compute_terms(&mut all.arrays, BATCH, &law);
+        let mut one_by_one = Vec::new();
+        let src = batch(BATCH);
+        for k in 0..BATCH {
+            let mut single = PairBatch::default();
+            let x = &src.arrays;
+            let (d, va, vb) =
+                (Vec2::new(x.dx[k], x.dy[k]), Vec2::new(x.vax[k], x.vay[k]), Vec2::new(x.vbx[k], x.vby[k]));
+            single.push(0, 1, 15, d, x.d2[k], va, vb);
+            compute_terms(&mut single.arrays, 1, &law);
+            one_by_one.extend(term_bits(&single.arrays, 1));
+        }
+        assert!(term_bits(&all.arrays, BATCH) == one_by_one, "a lane gave other bits than the scalar path");
     }
 }
