@@ -111,6 +111,8 @@ impl BatchReceiver {
     pub fn new(socket: &UdpSocket) -> io::Result<Self> {
         socket.set_nonblocking(true)?;
         let state = UdpSocketState::new(socket.into())?;
+        #[cfg(target_os = "linux")]
+        drop_unread_control_messages(socket);
         Ok(Self { state, buf: vec![0u8; SLOT * BATCH_SIZE], meta: vec![RecvMeta::default(); BATCH_SIZE] })
     }
 
@@ -159,6 +161,37 @@ impl BatchReceiver {
             }
         }
         Ok(count)
+    }
+}
+
+/// Turns off the control messages that `UdpSocketState::new` asks the
+/// kernel to attach to every datagram and the link never reads: the ECN
+/// bits, the destination address and the receive time. (UDP GRO, which
+/// the receive loop does use, stays.) In the fleet bench's profile the
+/// kernel building them was about a tenth of a receive thread. A socket
+/// option that cannot be turned off only keeps that cost: nothing read
+/// depends on it.
+#[cfg(target_os = "linux")]
+fn drop_unread_control_messages(socket: &UdpSocket) {
+    use nix::sys::socket::{setsockopt, sockopt};
+    let fd = socket.as_fd();
+    let v6 = socket.local_addr().is_ok_and(|a| a.is_ipv6());
+    let mut failed = Vec::new();
+    let mut off = |name: &'static str, r: nix::Result<()>| {
+        if let Err(e) = r {
+            failed.push(format!("{name}: {e}"));
+        }
+    };
+    off("SO_TIMESTAMPNS", setsockopt(&fd, sockopt::ReceiveTimestampns, &false));
+    if v6 {
+        off("IPV6_RECVTCLASS", setsockopt(&fd, sockopt::Ipv6RecvTClass, &false));
+        off("IPV6_RECVPKTINFO", setsockopt(&fd, sockopt::Ipv6RecvPacketInfo, &false));
+    } else {
+        off("IP_RECVTOS", setsockopt(&fd, sockopt::IpRecvTos, &false));
+        off("IP_PKTINFO", setsockopt(&fd, sockopt::Ipv4PacketInfo, &false));
+    }
+    if !failed.is_empty() {
+        tracing::debug!(options = ?failed, "control messages left on (they cost time, change nothing)");
     }
 }
 
@@ -354,6 +387,16 @@ mod tests {
             s.send_to(&vec![i; 10 + usize::from(i)], to).expect("send");
         }
         let mut r = BatchReceiver::new(&rx).expect("state");
+        #[cfg(target_os = "linux")]
+        {
+            // The control messages nothing reads are off; the datagrams
+            // below still arrive whole, with their senders.
+            use nix::sys::socket::{getsockopt, sockopt};
+            let fd = rx.as_fd();
+            assert!(!getsockopt(&fd, sockopt::Ipv4PacketInfo).expect("IP_PKTINFO"));
+            assert!(!getsockopt(&fd, sockopt::IpRecvTos).expect("IP_RECVTOS"));
+            assert!(!getsockopt(&fd, sockopt::ReceiveTimestampns).expect("SO_TIMESTAMPNS"));
+        }
         let mut got: Vec<(Vec<u8>, SocketAddr)> = Vec::new();
         for _ in 0..50 {
             if got.len() == 50 {
