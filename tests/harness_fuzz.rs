@@ -653,3 +653,28 @@ fn scenario_parsing_never_panics() {
         })
         .unwrap_or_else(|e| panic!("{e}"));
 }
+
+/// The case the property above once found: stray bytes that start a
+/// MAVLink 1 MISSION_COUNT whose CRC matches by chance but whose 97-byte
+/// payload no message has, declared long enough to run over the good
+/// GLOBAL_POSITION_INT behind them. The good frame must still be found.
+#[test]
+fn a_chance_crc_match_that_does_not_parse_does_not_swallow_the_next_frame() {
+    let stray: Vec<u8> = vec![
+        254, 97, 12, 148, 254, 44, 253, 165, 185, 253, 253, 140, 254, 254, 253, 165, 254, 175, 146, 149, 57,
+        60, 254, 162, 254, 195, 253, 254, 203, 48, 254, 37, 253, 157, 109, 71, 254, 235, 254, 4, 253, 61,
+        147, 254, 254, 122, 126, 254, 105, 149, 195, 55, 191, 240, 253, 254, 91, 222, 252, 74, 196, 59, 254,
+        253, 229, 253, 254, 70, 69, 113, 89, 54, 253, 20,
+    ];
+    let payload: Vec<u8> = vec![
+        198, 8, 71, 57, 255, 255, 255, 127, 255, 255, 255, 127, 212, 247, 137, 233, 219, 135, 108, 250, 127,
+        147, 0, 0, 0, 0, 0, 1,
+    ];
+    let good = frame_from(VEHICLE, 1, 133, 33, &payload).expect("a GLOBAL_POSITION_INT");
+    let mut buf = stray.clone();
+    buf.extend_from_slice(&good);
+    let mut dec = Decoder::new();
+    let got = dec.decode(&buf);
+    assert!(got.iter().any(|g| g.raw == good), "the good frame was lost: {:?}", dec.counters);
+    assert!(dec.counters.unparseable >= 1, "the chance frame must be counted: {:?}", dec.counters);
+}

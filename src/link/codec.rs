@@ -337,8 +337,12 @@ impl Decoder {
                 )
             }
             Err(_) => {
+                // Its CRC matched, yet no message has this payload: bytes
+                // that pass the CRC-16 by chance (one candidate in 65 536),
+                // most likely. Look one byte on, as after a bad CRC, so that
+                // a good frame inside its declared length is still found.
                 self.counters.unparseable += 1;
-                Step::Skip(frame_len)
+                Step::Resync
             }
         }
     }
