@@ -374,10 +374,16 @@ impl Swarm {
         ([f_sum, all_sum], [f_n, all_n])
     }
 
+    /// Whether this tick's inter-UAV terms come from the neighbour grid's
+    /// pair pass (the fast way, with repulsion on).
+    fn grid_pairs(&self) -> bool {
+        self.method == TickMethod::VirtualCore && self.params.uav_repulsion
+    }
+
     /// The constants of the neighbour grid's pair pass (the fast way's
     /// inter-UAV terms), or None when the tick has none.
     fn pair_law(&self, law: &BrakeLaw) -> Option<PairLaw> {
-        (self.method == TickMethod::VirtualCore && self.params.uav_repulsion).then(|| PairLaw {
+        self.grid_pairs().then(|| PairLaw {
             min_separation_m: self.params.min_separation_m,
             pair_reach_m: law.pair_reach_m,
             rho0_m: self.params.rho0_uav_m,
@@ -535,7 +541,7 @@ impl ForcesInput<'_> {
             let n_hard = brakes.len() - b0;
             // The grid's pair brakes stay in the grid (see `Pending`).
             let mut soft = None;
-            if p.uav_repulsion && swarm.method == TickMethod::VirtualCore {
+            if swarm.grid_pairs() {
                 // The neighbour grid's pair pass (the same terms as
                 // `all_pairs_term`, see `NeighbourGrid::pair_pass`).
                 let (acc, slot) = swarm.grid.pair_terms(i);
