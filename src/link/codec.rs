@@ -5,8 +5,11 @@
 //! types so that every failure is counted (bad CRC, unparseable, unknown
 //! message, bad signature) instead of being retried or hidden, and so that
 //! the raw bytes stay available for the tlog. Message payloads are decoded
-//! with the dialect's own `MavMessage::parse`, and outgoing frames are built
-//! with a fresh `MAVLinkV2MessageRaw` per message.
+//! with the dialect's own `MavMessage::parse`. Outgoing unsigned frames are
+//! framed here around the dialect's own `ser` (signed ones through
+//! `MAVLinkV2MessageRaw`); the CRC both ways is [`frame_crc`], the same
+//! CRC-16 as rust-mavlink's, from a table (the fleet bench's profile had
+//! the generic one at 4 % of the link's CPU).
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -28,6 +31,23 @@ const IFLAG_SIGNED: u8 = 0x01;
 const V1_OVERHEAD: usize = 8;
 const V2_OVERHEAD: usize = 12;
 const SIGNATURE_LEN: usize = 13;
+/// MAVLink 2 header: start marker to message id.
+const V2_HEADER_LEN: usize = 10;
+/// Largest MAVLink payload.
+const MAX_PAYLOAD_LEN: usize = 255;
+
+/// MAVLink's checksum: CRC-16/MCRF4XX (the spec's "X.25", seed 0xFFFF, no
+/// final xor), slice-by-16 tables.
+const MAVLINK_CRC: crc::Crc<u16, crc::Table<16>> = crc::Crc::<u16, crc::Table<16>>::new(&crc::CRC_16_MCRF4XX);
+
+/// The CRC of a frame: over `bytes` (header after the start marker, then
+/// the payload) and the message's CRC_EXTRA, as `mavlink::calculate_crc`.
+pub fn frame_crc(bytes: &[u8], extra_crc: u8) -> u16 {
+    let mut digest = MAVLINK_CRC.digest();
+    digest.update(bytes);
+    digest.update(&[extra_crc]);
+    digest.finalize()
+}
 /// Unix time of 2015-01-01 00:00:00 UTC, the MAVLink signing epoch, in us.
 const SIGNING_EPOCH_UNIX_US: u64 = 1_420_070_400_000_000;
 /// A new signing stream may start at most this far (10 us units) behind the
@@ -310,7 +330,7 @@ impl Decoder {
         }
         let crc_end = hdr_len + payload_len;
         let crc = u16::from_le_bytes([buf[crc_end], buf[crc_end + 1]]);
-        if crc != mavlink::calculate_crc(&buf[1..crc_end], extra_crc) {
+        if crc != frame_crc(&buf[1..crc_end], extra_crc) {
             self.counters.bad_crc += 1;
             return Step::Resync;
         }
@@ -422,13 +442,10 @@ impl Encoder {
             MavHeader { system_id: self.sysid as u32, component_id: self.compid, sequence: self.seq };
         self.seq = self.seq.wrapping_add(1);
         self.frames_out += 1;
-        let mut raw = MAVLinkV2MessageRaw::new();
         match self.signing.as_ref().filter(|s| s.sign_outgoing) {
-            None => {
-                raw.serialize_message(header, message);
-                raw.raw_bytes().to_vec()
-            }
+            None => encode_v2(self.sysid, self.compid, header.sequence, message),
             Some(signing) => {
+                let mut raw = MAVLinkV2MessageRaw::new();
                 raw.serialize_message_for_signing(header, message);
                 let ts = signing_timestamp(unix_us).max(self.last_timestamp + 1);
                 self.last_timestamp = ts;
@@ -446,13 +463,21 @@ impl Encoder {
 
 /// Serializes one message as an unsigned MAVLink 2 frame with the given
 /// header: for tests, tools and simulated vehicles.
+/// The bytes are those of rust-mavlink's `MAVLinkV2MessageRaw::serialize_message`
+/// (payload by the dialect's `ser`, trailing zeros cut), written straight
+/// into the returned buffer.
 pub fn encode_v2(sysid: u8, compid: u8, seq: u8, message: &MavMessage) -> Vec<u8> {
-    let mut raw = MAVLinkV2MessageRaw::new();
-    raw.serialize_message(
-        MavHeader { system_id: sysid as u32, component_id: compid, sequence: seq },
-        message,
-    );
-    raw.raw_bytes().to_vec()
+    let msgid = message.message_id();
+    let id = msgid.to_le_bytes();
+    let mut out = vec![0u8; V2_HEADER_LEN + MAX_PAYLOAD_LEN + 2];
+    out[..V2_HEADER_LEN].copy_from_slice(&[STX_V2, 0, 0, 0, seq, sysid, compid, id[0], id[1], id[2]]);
+    let len = message.ser(MavlinkVersion::V2, &mut out[V2_HEADER_LEN..V2_HEADER_LEN + MAX_PAYLOAD_LEN]);
+    out[1] = len as u8;
+    let crc_at = V2_HEADER_LEN + len;
+    let crc = frame_crc(&out[1..crc_at], MavMessage::extra_crc(msgid));
+    out[crc_at..crc_at + 2].copy_from_slice(&crc.to_le_bytes());
+    out.truncate(crc_at + 2);
+    out
 }
 
 /// Length of the first MAVLink frame in `buf` as its header declares it,
@@ -507,6 +532,59 @@ mod tests {
         let mut dec = Decoder::new();
         assert!(dec.decode(&bytes).is_empty());
         assert_eq!(dec.counters.bad_crc, 1);
+    }
+
+    /// rust-mavlink's framing of `message`, to hold ours to.
+    fn rust_mavlink_v2(seq: u8, message: &MavMessage) -> Vec<u8> {
+        let mut raw = MAVLinkV2MessageRaw::new();
+        raw.serialize_message(MavHeader { system_id: 7, component_id: 190, sequence: seq }, message);
+        raw.raw_bytes().to_vec()
+    }
+
+    #[test]
+    fn the_table_crc_is_rust_mavlinks_crc() {
+        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(16);
+        for len in 0..300 {
+            let bytes: Vec<u8> = (0..len).map(|_| rand::Rng::random(&mut rng)).collect();
+            let extra: u8 = rand::Rng::random(&mut rng);
+            assert_eq!(frame_crc(&bytes, extra), mavlink::calculate_crc(&bytes, extra), "length {len}");
+        }
+    }
+
+    #[test]
+    fn every_message_is_framed_byte_for_byte_as_rust_mavlink_frames_it() {
+        // Each message of the dialect, with every payload byte set (no
+        // trailing zero to cut) and with a random payload (enums that the
+        // random bytes do not name are skipped), at a few sequence numbers.
+        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(16);
+        let mut checked = 0;
+        for msgid in 0..100_000u32 {
+            if MavMessage::default_message_from_id(msgid).is_none() {
+                continue;
+            }
+            for round in 0..8 {
+                let payload: Vec<u8> = (0..MAX_PAYLOAD_LEN)
+                    .map(|i| if round == 0 { 1 + (i % 200) as u8 } else { rand::Rng::random(&mut rng) })
+                    .collect();
+                let Ok(message) = MavMessage::parse(MavlinkVersion::V2, msgid, &payload) else { continue };
+                let seq = round as u8 * 37;
+                assert_eq!(encode_v2(7, 190, seq, &message), rust_mavlink_v2(seq, &message), "msgid {msgid}");
+                checked += 1;
+            }
+            let zeros = MavMessage::default_message_from_id(msgid).expect("known id");
+            assert_eq!(encode_v2(7, 190, 0, &zeros), rust_mavlink_v2(0, &zeros), "msgid {msgid}, zeros");
+        }
+        assert!(checked > 1000, "only {checked} messages framed");
+    }
+
+    #[test]
+    fn the_encoder_numbers_its_frames_and_decodes_back() {
+        let mut enc = Encoder::new(7, 190);
+        for seq in 0..300u32 {
+            let bytes = enc.encode(&heartbeat(), 0);
+            assert_eq!(bytes, rust_mavlink_v2(seq as u8, &heartbeat()));
+        }
+        assert_eq!(enc.frames_out, 300);
     }
 
     #[test]
