@@ -333,21 +333,21 @@ impl Fleet {
     pub fn send_setpoints(&self, targets: &[(u8, Target)]) -> Vec<Result<(), LinkError>> {
         let now = self.now_s();
         let mut st = self.lock();
-        let State { transport, sessions, .. } = &mut *st;
+        let State { transport, sessions, mission, .. } = &mut *st;
+        let mission_unset = mission.is_none();
         let mut results = Vec::with_capacity(targets.len());
-        let mut touched = Vec::with_capacity(targets.len());
+        let (mut learned, mut out) = (None, Vec::new());
         for &(sysid, target) in targets {
             let Some(sess) = sessions.get_mut(&sysid) else {
                 results.push(Err(LinkError::UnknownVehicle(sysid)));
                 continue;
             };
             let r = sess.send_setpoint(now, target).map_err(|source| LinkError::Setpoint { sysid, source });
-            transport.flush_session(sysid, sess);
-            touched.push(sysid);
+            settle_session(transport, sysid, sess, mission_unset, &mut learned, &mut out);
             results.push(r);
         }
         transport.flush_sends();
-        let evs = st.collect_events_of(&touched);
+        let evs = st.finish_events(learned, out);
         drop(st);
         self.emit(evs);
         results
@@ -544,14 +544,31 @@ impl State {
         if touched.is_empty() {
             return;
         }
-        let State { transport, sessions, .. } = self;
+        // One lookup per session for both its frames and its events.
+        let State { transport, sessions, mission, .. } = self;
+        let mut learned: Option<Geodetic> = None;
+        let mut out = Vec::new();
         for s in touched.iter() {
             if let Some(sess) = sessions.get_mut(s) {
-                transport.flush_session(*s, sess);
+                settle_session(transport, *s, sess, mission.is_none(), &mut learned, &mut out);
             }
         }
-        events.extend(self.collect_events_of(touched));
+        events.extend(self.finish_events(learned, out));
     }
+}
+
+/// Queues what one session has to send and moves its events into `out`
+/// (one lookup of the session for both).
+fn settle_session(
+    transport: &mut Transport,
+    sysid: u8,
+    sess: &mut Session,
+    mission_unset: bool,
+    learned: &mut Option<Geodetic>,
+    out: &mut Vec<FleetEvent>,
+) {
+    transport.flush_session(sysid, sess);
+    drain_session_events(sysid, sess, mission_unset, learned, out);
 }
 
 /// Moves one session's events into `out`; notes the first learned EKF

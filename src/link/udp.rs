@@ -461,7 +461,8 @@ impl Transport {
         let mut frames = std::mem::take(&mut self.scratch);
         frames.clear();
         ep.decoder.decode_into(data, &mut frames);
-        for f in frames.drain(..) {
+        // By reference: a frame is 320 bytes, and only a signed one is replaced.
+        for f in frames.iter() {
             if let Some(t) = &mut self.tlog {
                 if let Err(e) = t.write_frame(unix_us(), &f.raw) {
                     tracing::warn!(error = %e, "tlog write failed");
@@ -473,16 +474,20 @@ impl Transport {
             }
             // A vehicle with signing: verify before the frame may touch the
             // peer table (an unsigned frame must not redirect our replies).
+            let checked;
             let mut f = f;
             if let Some(sess) = sessions.get_mut(&f.sysid) {
                 if sess.config().signing.is_some() {
                     match sess.verify_datagram(&f.raw).pop() {
-                        Some(checked) => f = checked,
+                        Some(c) => {
+                            checked = c;
+                            f = &checked;
+                        }
                         None => continue,
                     }
                 }
             }
-            if !self.accept(idx, &f, addr, now_s, sessions, discover, events) {
+            if !self.accept(idx, f, addr, now_s, sessions, discover, events) {
                 self.counters.unknown_sender += 1;
                 continue;
             }
@@ -494,9 +499,10 @@ impl Transport {
                 // The frame as the vehicle sent it, signature and all.
                 fw.offer(&f.raw);
             }
-            sess.handle_frame(now_s, &f);
+            sess.handle_frame(now_s, f);
             self.mark_touched(f.sysid);
         }
+        frames.clear();
         self.scratch = frames;
     }
 
