@@ -12,7 +12,11 @@
 //! runs, and /proc/loadavg before and after.
 //!
 //! `cargo bench --bench fleet` (1000 vehicles, 4 networks, 5 runs of 6 s);
-//! `cargo bench --bench fleet -- --vehicles 5000 --networks 20 --runs 5`.
+//! `cargo bench --bench fleet -- --vehicles 5000 --networks 20 --runs 5`;
+//! `-- --load 3` runs three busy-looping processes beside (the stated load;
+//! their CPU is not counted). On the virtual machine we measure on, the
+//! same work costs less CPU time under load than on an idle machine: see
+//! the README's Speed section.
 //! Targets: 1000 vehicles < 0.10 core on a quiet machine, < 0.15 at load 3.
 
 use std::process::{Child, Command, Stdio};
@@ -32,10 +36,12 @@ struct Args {
     runs: usize,
     window_s: f64,
     warmup_s: f64,
+    /// Busy-looping processes to run beside (the stated load).
+    load: usize,
 }
 
 fn args() -> Args {
-    let mut a = Args { vehicles: 1000, networks: 0, runs: 5, window_s: 6.0, warmup_s: 3.0 };
+    let mut a = Args { vehicles: 1000, networks: 0, runs: 5, window_s: 6.0, warmup_s: 3.0, load: 0 };
     let argv: Vec<String> = std::env::args().skip(1).collect();
     let mut i = 0;
     while i < argv.len() {
@@ -46,6 +52,7 @@ fn args() -> Args {
             ("--runs", Some(v)) => a.runs = (v as usize).max(1),
             ("--window-s", Some(v)) => a.window_s = v.max(1.0),
             ("--warmup-s", Some(v)) => a.warmup_s = v.max(0.0),
+            ("--load", Some(v)) => a.load = v.max(0.0) as usize,
             _ => {
                 i += 1; // `--bench` from cargo, or anything else: ignored
                 continue;
@@ -111,10 +118,42 @@ fn min_med_max(mut v: Vec<f64>) -> (f64, f64, f64) {
     (v[0], med, v[n - 1])
 }
 
+/// Longest a `--spin` load process runs, should the bench die without killing it.
+const SPIN_LIMIT: Duration = Duration::from_secs(1800);
+
+/// A load process (`--spin`): one busy loop, bounded in time.
+fn spin() {
+    let t0 = Instant::now();
+    let mut x = 0u64;
+    while t0.elapsed() < SPIN_LIMIT {
+        for i in 0..1_000_000u64 {
+            x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(i));
+        }
+    }
+}
+
+fn main() {
+    if std::env::args().any(|a| a == "--spin") {
+        return spin();
+    }
+    run();
+}
+
 #[tokio::main(flavor = "multi_thread", worker_threads = 2)]
-async fn main() {
+async fn run() {
     let a = args();
     let token = CancellationToken::new();
+    // The stated load: busy processes beside, started first so the load
+    // average has risen by the first measuring window.
+    let mut load = Children(Vec::new());
+    for _ in 0..a.load {
+        let exe = std::env::current_exe().expect("the bench's own path");
+        let child = Command::new(exe).arg("--spin").stdout(Stdio::null()).stderr(Stdio::null()).spawn();
+        load.0.push(child.expect("start a load process"));
+    }
+    if a.load > 0 {
+        println!("fleet: {} busy-looping processes beside (not counted)", a.load);
+    }
     let per = a.vehicles.div_ceil(a.networks).clamp(1, PER_NETWORK);
     let load_before = load1();
     let mut fleets = Vec::new();
