@@ -7,7 +7,7 @@
 //! the raw bytes stay available for the tlog. Message payloads are decoded
 //! with the dialect's own `MavMessage::parse`. Outgoing unsigned frames are
 //! framed here around the dialect's own `ser` (signed ones through
-//! `MAVLinkV2MessageRaw`); the CRC both ways is [`frame_crc`], the same
+//! `MAVLinkV2MessageRaw`); the CRC both ways is `frame_crc`, the same
 //! CRC-16 as rust-mavlink's, from a table (the fleet bench's profile had
 //! the generic one at 4 % of the link's CPU).
 
@@ -42,7 +42,7 @@ const MAVLINK_CRC: crc::Crc<u16, crc::Table<16>> = crc::Crc::<u16, crc::Table<16
 
 /// The CRC of a frame: over `bytes` (header after the start marker, then
 /// the payload) and the message's CRC_EXTRA, as `mavlink::calculate_crc`.
-pub fn frame_crc(bytes: &[u8], extra_crc: u8) -> u16 {
+fn frame_crc(bytes: &[u8], extra_crc: u8) -> u16 {
     let mut digest = MAVLINK_CRC.digest();
     digest.update(bytes);
     digest.update(&[extra_crc]);
@@ -438,13 +438,14 @@ impl Encoder {
     /// used for the signing timestamp (ignored when not signing); timestamps
     /// stay strictly increasing even if the clock steps back.
     pub fn encode(&mut self, message: &MavMessage, unix_us: u64) -> Vec<u8> {
-        let header =
-            MavHeader { system_id: self.sysid as u32, component_id: self.compid, sequence: self.seq };
+        let seq = self.seq;
         self.seq = self.seq.wrapping_add(1);
         self.frames_out += 1;
         match self.signing.as_ref().filter(|s| s.sign_outgoing) {
-            None => encode_v2(self.sysid, self.compid, header.sequence, message),
+            None => encode_v2(self.sysid, self.compid, seq, message),
             Some(signing) => {
+                let header =
+                    MavHeader { system_id: self.sysid as u32, component_id: self.compid, sequence: seq };
                 let mut raw = MAVLinkV2MessageRaw::new();
                 raw.serialize_message_for_signing(header, message);
                 let ts = signing_timestamp(unix_us).max(self.last_timestamp + 1);
@@ -462,10 +463,10 @@ impl Encoder {
 }
 
 /// Serializes one message as an unsigned MAVLink 2 frame with the given
-/// header: for tests, tools and simulated vehicles.
-/// The bytes are those of rust-mavlink's `MAVLinkV2MessageRaw::serialize_message`
-/// (payload by the dialect's `ser`, trailing zeros cut), written straight
-/// into the returned buffer.
+/// header (the [`Encoder`]'s unsigned path; also for tests, tools and
+/// simulated vehicles). The bytes are those of rust-mavlink's
+/// `MAVLinkV2MessageRaw::serialize_message` (payload by the dialect's
+/// `ser`, trailing zeros cut), written straight into the returned buffer.
 pub fn encode_v2(sysid: u8, compid: u8, seq: u8, message: &MavMessage) -> Vec<u8> {
     let msgid = message.message_id();
     let id = msgid.to_le_bytes();
@@ -559,9 +560,7 @@ mod tests {
         let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(16);
         let mut checked = 0;
         for msgid in 0..100_000u32 {
-            if MavMessage::default_message_from_id(msgid).is_none() {
-                continue;
-            }
+            let Some(zeros) = MavMessage::default_message_from_id(msgid) else { continue };
             for round in 0..8 {
                 let payload: Vec<u8> = (0..MAX_PAYLOAD_LEN)
                     .map(|i| if round == 0 { 1 + (i % 200) as u8 } else { rand::Rng::random(&mut rng) })
@@ -571,14 +570,13 @@ mod tests {
                 assert_eq!(encode_v2(7, 190, seq, &message), rust_mavlink_v2(seq, &message), "msgid {msgid}");
                 checked += 1;
             }
-            let zeros = MavMessage::default_message_from_id(msgid).expect("known id");
             assert_eq!(encode_v2(7, 190, 0, &zeros), rust_mavlink_v2(0, &zeros), "msgid {msgid}, zeros");
         }
         assert!(checked > 1000, "only {checked} messages framed");
     }
 
     #[test]
-    fn the_encoder_numbers_its_frames_and_decodes_back() {
+    fn the_encoder_numbers_its_frames_as_rust_mavlink_does() {
         let mut enc = Encoder::new(7, 190);
         for seq in 0..300u32 {
             let bytes = enc.encode(&heartbeat(), 0);

@@ -308,13 +308,11 @@ impl Fleet {
     ) -> Result<T, LinkError> {
         let now = self.now_s();
         let mut st = self.lock();
-        let State { transport, sessions, .. } = &mut *st;
-        let sess = sessions.get_mut(&sysid).ok_or(LinkError::UnknownVehicle(sysid))?;
+        let sess = st.sessions.get_mut(&sysid).ok_or(LinkError::UnknownVehicle(sysid))?;
         let r = f(sess, now);
-        transport.flush_session(sysid, sess);
-        transport.flush_sends();
-        // Only this session was touched: collect its events alone.
-        let evs = st.collect_events_of(&[sysid]);
+        // Only this session was touched: settle it alone.
+        let evs = st.settle_sessions(&[sysid]);
+        st.transport.flush_sends();
         drop(st);
         self.emit(evs);
         r
@@ -459,15 +457,16 @@ impl State {
         self.finish_events(learned, out)
     }
 
-    /// Events of these sessions only: the ones a datagram or a call touched
-    /// (no other session can have new events), so a datagram costs the same
-    /// whether the network holds 3 vehicles or 250.
-    fn collect_events_of(&mut self, sysids: &[u8]) -> Vec<FleetEvent> {
-        let mut out = Vec::new();
-        let mut learned: Option<Geodetic> = None;
+    /// Queues the frames and collects the events of these sessions only:
+    /// the ones a datagram or a call touched (no other session can have
+    /// new ones), so a datagram costs the same whether the network holds 3
+    /// vehicles or 250. The caller sends the queue.
+    fn settle_sessions(&mut self, sysids: &[u8]) -> Vec<FleetEvent> {
+        let State { transport, sessions, mission, .. } = self;
+        let (mut learned, mut out) = (None, Vec::new());
         for s in sysids {
-            if let Some(sess) = self.sessions.get_mut(s) {
-                drain_session_events(*s, sess, self.mission.is_none(), &mut learned, &mut out);
+            if let Some(sess) = sessions.get_mut(s) {
+                settle_session(transport, *s, sess, mission.is_none(), &mut learned, &mut out);
             }
         }
         self.finish_events(learned, out)
@@ -544,16 +543,7 @@ impl State {
         if touched.is_empty() {
             return;
         }
-        // One lookup per session for both its frames and its events.
-        let State { transport, sessions, mission, .. } = self;
-        let mut learned: Option<Geodetic> = None;
-        let mut out = Vec::new();
-        for s in touched.iter() {
-            if let Some(sess) = sessions.get_mut(s) {
-                settle_session(transport, *s, sess, mission.is_none(), &mut learned, &mut out);
-            }
-        }
-        events.extend(self.finish_events(learned, out));
+        events.extend(self.settle_sessions(touched));
     }
 }
 

@@ -458,8 +458,8 @@ impl Transport {
         events: &mut Vec<TransportEvent>,
     ) {
         let Some(ep) = self.endpoints.get_mut(idx) else { return };
+        // Empty: every call clears it at its end.
         let mut frames = std::mem::take(&mut self.scratch);
-        frames.clear();
         ep.decoder.decode_into(data, &mut frames);
         // By reference: a frame is 320 bytes, and only a signed one is replaced.
         for f in frames.iter() {
