@@ -82,10 +82,12 @@ def test_position_messages_requested(flight):
         for r in v.commands(CMD_SET_MESSAGE_INTERVAL):
             assert r.msg.target_system == v.sysid
             asked[int(r.msg.param1)] = r.msg.param2
-        for msg_id in (32, 33):
+        # LOCAL_POSITION_NED, flown on: at the control rate, 5 Hz or faster.
+        # GLOBAL_POSITION_INT, which only derives a fallback EKF origin and
+        # places a vehicle before it is Ready: 1 Hz or faster. Intervals in us.
+        for msg_id, slowest_us in ((32, 200_000), (33, 1_000_000)):
             assert msg_id in asked, f"fake {v.sysid}: no SET_MESSAGE_INTERVAL for message {msg_id}: {asked}"
-            # at the control rate or faster than 5 Hz, in microseconds
-            assert 0 < asked[msg_id] <= 200_000, f"fake {v.sysid}: interval {asked[msg_id]} us for {msg_id}"
+            assert 0 < asked[msg_id] <= slowest_us, f"fake {v.sysid}: interval {asked[msg_id]} us for {msg_id}"
 
 
 def test_origin_requested(flight):

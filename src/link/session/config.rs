@@ -15,7 +15,8 @@ pub struct SessionConfig {
     pub gcs_sysid: u8,
     /// Our compid (190).
     pub gcs_compid: u8,
-    /// LOCAL_POSITION_NED / GLOBAL_POSITION_INT rate to request: the control rate.
+    /// LOCAL_POSITION_NED rate to request: the control rate (GLOBAL_POSITION_INT
+    /// is asked at this rate or 2 Hz, whichever is lower).
     pub telemetry_rate_hz: f64,
     /// Silence after which the vehicle is lost: no valid frame at all from
     /// its sysid (heartbeat or telemetry) for this long. Judging by the 1 Hz

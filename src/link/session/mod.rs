@@ -60,6 +60,14 @@ use vehicle::{GlobalFix, LocalFix, VehicleFacts};
 /// Message ids we ask for (rust-mavlink's).
 const MSG_LOCAL_POSITION_NED: u32 = LOCAL_POSITION_NED_DATA::ID;
 const MSG_GLOBAL_POSITION_INT: u32 = GLOBAL_POSITION_INT_DATA::ID;
+
+/// Most GLOBAL_POSITION_INT a second to ask for. The controller flies on
+/// LOCAL_POSITION_NED in the EKF origin's frame, which Ready requires; the
+/// global fix only derives the fallback origin (a pair within 150 ms still
+/// forms at once against a 10 Hz local fix) and places a vehicle before
+/// that frame is known. At the control rate it would double the position
+/// traffic of every vehicle, on a telemetry radio too, for nothing flown on.
+const GLOBAL_POSITION_RATE_HZ: f64 = 2.0;
 const MSG_GPS_GLOBAL_ORIGIN: u32 = GPS_GLOBAL_ORIGIN_DATA::ID;
 
 /// What happened, for the caller to act on.
@@ -591,7 +599,8 @@ impl Session {
         // ArduPilot streams nothing until asked, its estimator's health included.
         let estimator = (self.vehicle.autopilot == Some(Autopilot::ArduPilot))
             .then_some((estimator::ARDUPILOT_STREAM_ID, (1e6 / estimator::STREAM_RATE_HZ) as f32));
-        let streams = [(MSG_LOCAL_POSITION_NED, interval_us), (MSG_GLOBAL_POSITION_INT, interval_us)];
+        let global_us = (1e6 / self.cfg.telemetry_rate_hz.max(0.1).min(GLOBAL_POSITION_RATE_HZ)) as f32;
+        let streams = [(MSG_LOCAL_POSITION_NED, interval_us), (MSG_GLOBAL_POSITION_INT, global_us)];
         for (msg, us) in streams.into_iter().chain(estimator) {
             self.send_command(
                 now_s,
