@@ -9,7 +9,10 @@
 //! loop that builds one tick's setpoints; the children's CPU is printed
 //! beside it, not counted. Each run is one measuring window of the same
 //! flight (after a warm-up); the summary gives min / median / max over the
-//! runs, and /proc/loadavg before and after.
+//! runs, and /proc/loadavg before and after. Each run also says where its
+//! CPU went, from the kernel's own per-thread counts: the receive threads,
+//! the setpoint loop, the runtime's workers, each in our code and in the
+//! kernel (system calls, and the loopback delivery they do).
 //!
 //! `cargo bench --bench fleet` (1000 vehicles, 4 networks, 5 runs of 6 s);
 //! `cargo bench --bench fleet -- --vehicles 5000 --networks 20 --runs 5`;
@@ -67,15 +70,65 @@ fn args() -> Args {
     a
 }
 
-/// User + system CPU seconds of process `pid` ("self" or a number) so far,
-/// every thread, from /proc/PID/stat (utime and stime; never its children's).
-fn proc_cpu_s(pid: &str) -> f64 {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+/// CPU seconds so far, split as the kernel counts them.
+#[derive(Clone, Copy, Default)]
+struct Cpu {
+    /// In our own code (utime).
+    user: f64,
+    /// In system calls and the interrupts they raise (stime).
+    kernel: f64,
+}
+
+impl Cpu {
+    fn total(self) -> f64 {
+        self.user + self.kernel
+    }
+    fn minus(self, o: Cpu) -> Cpu {
+        Cpu { user: self.user - o.user, kernel: self.kernel - o.kernel }
+    }
+    fn plus(self, o: Cpu) -> Cpu {
+        Cpu { user: self.user + o.user, kernel: self.kernel + o.kernel }
+    }
+}
+
+/// CPU time of a process ("/proc/PID") or one of its threads
+/// ("/proc/self/task/TID"), from its stat file (never its children's).
+fn stat_cpu(dir: &str) -> Cpu {
+    let stat = std::fs::read_to_string(format!("{dir}/stat")).unwrap_or_default();
     // Fields after the parenthesised command name: utime is the 14th field, stime the 15th.
     let rest = stat.rsplit_once(')').map(|(_, r)| r).unwrap_or("");
     let f: Vec<&str> = rest.split_whitespace().collect();
-    let ticks = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
-    (ticks(11) + ticks(12)) / 100.0
+    let ticks = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0) / 100.0;
+    Cpu { user: ticks(11), kernel: ticks(12) }
+}
+
+/// User + system CPU seconds of process `pid` ("self" or a number) so far,
+/// every thread.
+fn proc_cpu_s(pid: &str) -> f64 {
+    stat_cpu(&format!("/proc/{pid}")).total()
+}
+
+/// This process's CPU so far by what its threads do: the link's receive
+/// threads (`swarmcore-udp-rx`: receive calls, decode, sessions), the
+/// bench's own loop on the main thread (the setpoints: build, encode, the
+/// send calls), and every other thread (the runtime's workers: the link's
+/// poll task, timers).
+fn roles_cpu() -> [Cpu; 3] {
+    let me = std::process::id().to_string();
+    let (mut receive, mut tick, mut rest) = (Cpu::default(), Cpu::default(), Cpu::default());
+    for entry in std::fs::read_dir("/proc/self/task").into_iter().flatten().flatten() {
+        let tid = entry.file_name().to_string_lossy().into_owned();
+        let dir = format!("/proc/self/task/{tid}");
+        let name = std::fs::read_to_string(format!("{dir}/comm")).unwrap_or_default();
+        if tid == me {
+            tick = stat_cpu(&dir);
+        } else if name.starts_with("swarmcore-udp") {
+            receive = receive.plus(stat_cpu(&dir));
+        } else {
+            rest = rest.plus(stat_cpu(&dir));
+        }
+    }
+    [receive, tick, rest]
 }
 
 /// The 1-minute load average.
@@ -105,6 +158,11 @@ fn send_tick(f: &Fleet, targets: &[(u8, Target)]) -> (u64, u64) {
 /// One measuring window's figures.
 struct Window {
     core: f64,
+    /// Share of `core` spent in the kernel.
+    kernel_share: f64,
+    /// Cores of the receive threads, and of the setpoint loop (each all in).
+    receive_core: f64,
+    tick_core: f64,
     in_per_s: f64,
     out_per_s: f64,
     us_per_frame: f64,
@@ -222,7 +280,8 @@ async fn run() {
     for w in 0..=a.runs {
         let len_s = if w == 0 { a.warmup_s } else { a.window_s };
         let before = totals(&fleets);
-        let (t0, c0, k0) = (Instant::now(), proc_cpu_s("self"), children_cpu_s(&children));
+        let (t0, c0, k0) = (Instant::now(), stat_cpu("/proc/self"), children_cpu_s(&children));
+        let roles0 = roles_cpu();
         while t0.elapsed().as_secs_f64() < len_s {
             tick.tick().await;
             if heartbeat.elapsed() >= Duration::from_secs(1) {
@@ -241,7 +300,10 @@ async fn run() {
             }
         }
         let wall = t0.elapsed().as_secs_f64();
-        let cpu = proc_cpu_s("self") - c0;
+        let used = stat_cpu("/proc/self").minus(c0);
+        let cpu = used.total();
+        let roles = roles_cpu();
+        let [receive, tick_loop, rest] = [0, 1, 2].map(|i| roles[i].minus(roles0[i]));
         let autopilots = children_cpu_s(&children) - k0;
         let after = totals(&fleets);
         let (fin, fout) = ((after.0 - before.0) as f64, (after.1 - before.1) as f64);
@@ -250,6 +312,9 @@ async fn run() {
         }
         let win = Window {
             core: cpu / wall,
+            kernel_share: used.kernel / cpu.max(1e-9),
+            receive_core: receive.total() / wall,
+            tick_core: tick_loop.total() / wall,
             in_per_s: fin / wall,
             out_per_s: fout / wall,
             us_per_frame: cpu * 1e6 / (fin + fout).max(1.0),
@@ -264,6 +329,15 @@ async fn run() {
             after.2 - before.2,
             win.us_per_frame,
             win.autopilots_core
+        );
+        let part = |c: Cpu| format!("{:.3} ({:.3} in the kernel)", c.total() / wall, c.kernel / wall);
+        println!(
+            "fleet: run {w}: of it: receive threads {}, setpoint loop {}, runtime workers {}; \
+             kernel {:.0} %",
+            part(receive),
+            part(tick_loop),
+            part(rest),
+            100.0 * win.kernel_share
         );
         windows.push(win);
     }
@@ -283,6 +357,9 @@ async fn run() {
     show("frames in per second", stat(|w| w.in_per_s), 0);
     show("frames out per second", stat(|w| w.out_per_s), 0);
     show("CPU per frame (in + out), us", stat(|w| w.us_per_frame), 2);
+    show("share of the link's CPU in the kernel", stat(|w| w.kernel_share), 2);
+    show("receive threads, core (receive calls, decode, sessions)", stat(|w| w.receive_core), 3);
+    show("setpoint loop, core (build, encode, send calls)", stat(|w| w.tick_core), 3);
     show("autopilot processes, core (not counted)", stat(|w| w.autopilots_core), 3);
     token.cancel();
     for f in &fleets {
