@@ -60,6 +60,7 @@ use vehicle::{GlobalFix, LocalFix, VehicleFacts};
 /// Message ids we ask for (rust-mavlink's).
 const MSG_LOCAL_POSITION_NED: u32 = LOCAL_POSITION_NED_DATA::ID;
 const MSG_GLOBAL_POSITION_INT: u32 = GLOBAL_POSITION_INT_DATA::ID;
+const MSG_GPS_GLOBAL_ORIGIN: u32 = GPS_GLOBAL_ORIGIN_DATA::ID;
 
 /// Most GLOBAL_POSITION_INT a second to ask for. The controller flies on
 /// LOCAL_POSITION_NED in the EKF origin's frame, which Ready requires; the
@@ -68,7 +69,11 @@ const MSG_GLOBAL_POSITION_INT: u32 = GLOBAL_POSITION_INT_DATA::ID;
 /// that frame is known. At the control rate it would double the position
 /// traffic of every vehicle, on a telemetry radio too, for nothing flown on.
 const GLOBAL_POSITION_RATE_HZ: f64 = 2.0;
-const MSG_GPS_GLOBAL_ORIGIN: u32 = GPS_GLOBAL_ORIGIN_DATA::ID;
+
+/// SET_MESSAGE_INTERVAL's param2 for a rate: microseconds between messages.
+fn interval_us(rate_hz: f64) -> f32 {
+    (1e6 / rate_hz) as f32
+}
 
 /// What happened, for the caller to act on.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -595,12 +600,14 @@ impl Session {
     }
 
     fn configure(&mut self, now_s: f64) {
-        let interval_us = (1e6 / self.cfg.telemetry_rate_hz.max(0.1)) as f32;
+        let control_hz = self.cfg.telemetry_rate_hz.max(0.1);
         // ArduPilot streams nothing until asked, its estimator's health included.
         let estimator = (self.vehicle.autopilot == Some(Autopilot::ArduPilot))
-            .then_some((estimator::ARDUPILOT_STREAM_ID, (1e6 / estimator::STREAM_RATE_HZ) as f32));
-        let global_us = (1e6 / self.cfg.telemetry_rate_hz.max(0.1).min(GLOBAL_POSITION_RATE_HZ)) as f32;
-        let streams = [(MSG_LOCAL_POSITION_NED, interval_us), (MSG_GLOBAL_POSITION_INT, global_us)];
+            .then_some((estimator::ARDUPILOT_STREAM_ID, interval_us(estimator::STREAM_RATE_HZ)));
+        let streams = [
+            (MSG_LOCAL_POSITION_NED, interval_us(control_hz)),
+            (MSG_GLOBAL_POSITION_INT, interval_us(control_hz.min(GLOBAL_POSITION_RATE_HZ))),
+        ];
         for (msg, us) in streams.into_iter().chain(estimator) {
             self.send_command(
                 now_s,
