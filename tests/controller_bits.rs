@@ -109,8 +109,7 @@ fn a_moving_swarm_of_1000_gives_the_same_setpoints_to_the_bit() {
     assert_eq!(hash, EXPECTED, "setpoint hash {hash:#018x} over {n} setpoints");
 }
 
-/// `run(300)` with the pair brake that credits a receding neighbour with
-/// its stopping distance (the last change of the controller's behaviour;
-/// 0x00b1_130a_124c_7ebd before it), computed before the brake's
-/// finiteness test moved: a speed-up must leave it unchanged.
-const EXPECTED: u64 = 0x7f8d_4376_4cad_491d;
+/// `run(300)` with the brake solved as one linear program per UAV (the
+/// last change of the controller's behaviour; 0x7f8d_4376_4cad_491d
+/// before it): a speed-up must leave it unchanged.
+const EXPECTED: u64 = 0xf863_e306_8d97_8cb9;

@@ -38,38 +38,181 @@ pub(super) fn stopping_speed_floored(gap_m: f64, a: f64, r: f64) -> f64 {
 }
 
 /// Limits the commanded velocity `v` by half-planes `(e, bound)`: the
-/// component of `v` along the unit vector `e` (toward an obstacle or another
-/// UAV) at most `bound` m/s. Moving away or sideways is never limited. The
-/// half-planes are applied in turn, three passes, so a UAV squeezed between
-/// two constraints ends up (nearly) satisfying both; then the hard ones
-/// (the obstacles: a wall does not give way, another UAV does) once
-/// more, so that when they cannot all hold, the obstacles win. The hard
-/// ones come in `hard`, the others in `soft` (the tick keeps a UAV's pair
-/// brakes where the neighbour grid found them).
-pub fn brake(v: Vec2, hard: &[(Vec2, f64)], soft: &[(Vec2, f64)]) -> Vec2 {
-    fn apply(v: &mut Vec2, cs: &[(Vec2, f64)]) -> bool {
-        let mut moved = false;
-        for (e, bound) in cs {
-            let along = v.dot(e);
-            // A NaN in `e` or `bound` fails the comparison by itself; the
-            // finiteness test (for the infinities) is only needed where a
-            // constraint would act, most do not.
-            if along > *bound && e.x.is_finite() && e.y.is_finite() && bound.is_finite() {
-                *v -= e * (along - bound);
-                moved = true;
+/// component of the result along the unit vector `e` (toward an obstacle
+/// or another UAV) at most `bound` m/s, and its speed at most `v_max`. The
+/// result is the velocity closest to `v` that meets every limit at once,
+/// solved as ORCA does (RVO2's `linearProgram2`: a small incremental
+/// linear program per UAV). When they cannot all hold, the hard ones (the
+/// obstacles: a wall does not give way, another UAV does) still hold and
+/// the worst violation of the others is made as small as it can be
+/// (RVO2's `linearProgram3`); when even the hard ones cannot, the worst of
+/// theirs. Moving away or sideways is never limited, and where the
+/// limits allow standing still the result is never faster than `v`.
+///
+/// Why not each limit in turn: clamping against one half-plane after
+/// another, three passes, does not converge with many neighbours, and a
+/// UAV in a crowd ended up outside several of its limits at once (offline,
+/// 100 UAVs came to 0.44 m and into an obstacle).
+pub fn brake(v: Vec2, hard: &[(Vec2, f64)], soft: &[(Vec2, f64)], v_max: f64) -> Vec2 {
+    let v = apf::finite_or_zero(v);
+    let r = if v_max.is_finite() { v_max.max(0.0) } else { 0.0 };
+    let planes = Planes { hard, soft };
+    let n = planes.len();
+    // Most UAVs meet every limit: one pass of comparisons, nothing moved.
+    if (0..n).all(|k| !planes.violated(k, v)) {
+        return v;
+    }
+    let mut out = v;
+    let failed = lp2(&planes, r, v, false, &mut out);
+    if failed < n {
+        if failed < hard.len() {
+            // The walls alone cannot all hold (a UAV squeezed between two,
+            // or inside one): the least bad velocity among them.
+            let walls = Planes { hard: &[], soft: hard };
+            out = v;
+            let f = lp2(&walls, r, v, false, &mut out);
+            if f < walls.len() {
+                lp3(&walls, 0, f, r, &mut out);
+            }
+        } else {
+            lp3(&planes, hard.len(), failed, r, &mut out);
+        }
+    }
+    apf::finite_or_zero(out)
+}
+
+/// Below this, two limits are taken as parallel.
+const LP_EPS: f64 = 1e-9;
+
+/// The hard limits, then the soft ones, as one list; a limit with a
+/// non-finite part limits nothing.
+struct Planes<'a> {
+    hard: &'a [(Vec2, f64)],
+    soft: &'a [(Vec2, f64)],
+}
+
+impl Planes<'_> {
+    fn len(&self) -> usize {
+        self.hard.len() + self.soft.len()
+    }
+
+    #[inline]
+    fn get(&self, k: usize) -> (Vec2, f64) {
+        let (e, b) = if k < self.hard.len() { self.hard[k] } else { self.soft[k - self.hard.len()] };
+        if e.x.is_finite() && e.y.is_finite() && b.is_finite() {
+            (e, b)
+        } else {
+            (Vec2::zeros(), 0.0)
+        }
+    }
+
+    #[inline]
+    fn violated(&self, k: usize, v: Vec2) -> bool {
+        let (e, b) = self.get(k);
+        v.dot(&e) > b
+    }
+}
+
+/// The velocity on limit `k`'s boundary that meets limits `0..k` and the
+/// speed `r`, closest to `opt` (or, with `dir_opt`, farthest along the
+/// unit `opt`); None when there is none (RVO2's `linearProgram1`).
+fn lp1(planes: &Planes, k: usize, r: f64, opt: Vec2, dir_opt: bool) -> Option<Vec2> {
+    let (e, b) = planes.get(k);
+    // The boundary: e b + t d, d perpendicular to e (e is a unit vector).
+    let d = Vec2::new(-e.y, e.x);
+    let disc = r * r - b * b;
+    if !(disc >= 0.0) {
+        return None;
+    }
+    let s = disc.sqrt();
+    let (mut lo, mut hi) = (-s, s);
+    for j in 0..k {
+        let (ej, bj) = planes.get(j);
+        let den = d.dot(&ej);
+        let num = bj - b * e.dot(&ej);
+        if den.abs() <= LP_EPS {
+            if num < 0.0 {
+                return None;
+            }
+            continue;
+        }
+        let t = num / den;
+        if den > 0.0 {
+            hi = hi.min(t);
+        } else {
+            lo = lo.max(t);
+        }
+        if lo > hi {
+            return None;
+        }
+    }
+    let t = if dir_opt {
+        if opt.dot(&d) > 0.0 {
+            hi
+        } else {
+            lo
+        }
+    } else {
+        d.dot(&opt).clamp(lo, hi)
+    };
+    Some(e * b + d * t)
+}
+
+/// Meets every limit in order, each time the previous answer does not
+/// (RVO2's `linearProgram2`); returns the first limit it could not meet
+/// (`planes.len()` when it met them all), `out` then holding the answer
+/// for the limits before it.
+fn lp2(planes: &Planes, r: f64, opt: Vec2, dir_opt: bool, out: &mut Vec2) -> usize {
+    *out = if dir_opt {
+        opt * r
+    } else if opt.norm_squared() > r * r {
+        opt * (r / opt.norm())
+    } else {
+        opt
+    };
+    for k in 0..planes.len() {
+        if planes.violated(k, *out) {
+            match lp1(planes, k, r, opt, dir_opt) {
+                Some(v) => *out = v,
+                None => return k,
             }
         }
-        moved
     }
-    let mut v = apf::finite_or_zero(v);
-    for _ in 0..3 {
-        let moved = apply(&mut v, hard);
-        if !(apply(&mut v, soft) || moved) {
-            return v;
+    planes.len()
+}
+
+/// From limit `begin` on, the velocity that keeps the first `n_hard`
+/// limits and makes the worst violation of the others as small as it can
+/// (RVO2's `linearProgram3`): for each limit violated more than the worst
+/// so far, the velocity farthest inside it among those that violate no
+/// other limit more than it.
+fn lp3(planes: &Planes, n_hard: usize, begin: usize, r: f64, out: &mut Vec2) {
+    let mut worst = 0.0;
+    let mut proj: Vec<(Vec2, f64)> = Vec::new();
+    for i in begin..planes.len() {
+        let (ei, bi) = planes.get(i);
+        if !(out.dot(&ei) - bi > worst) {
+            continue;
         }
+        proj.clear();
+        proj.extend((0..n_hard).map(|h| planes.get(h)));
+        for j in n_hard..i {
+            let (ej, bj) = planes.get(j);
+            // Where limit j is violated no more than limit i.
+            let n = ej - ei;
+            let len = n.norm();
+            if len <= LP_EPS {
+                continue; // the same direction: i's answer settles j's
+            }
+            proj.push((n / len, (bj - bi) / len));
+        }
+        let keep = *out;
+        let sub = Planes { hard: &[], soft: &proj };
+        if lp2(&sub, r, -ei, true, out) < sub.len() {
+            *out = keep;
+        }
+        worst = out.dot(&ei) - bi;
     }
-    apply(&mut v, hard);
-    v
 }
 
 /// The output law: speed `v_max * min(|F| / F_sat, 1)` along `F`, the change
@@ -149,7 +292,7 @@ mod tests {
                 cs.push((Vec2::new(a.cos(), a.sin()), 3.0 * lcg(&mut s)));
             }
             let (hard, soft) = cs.split_at(cs.len() / 2);
-            let out = brake(v, hard, soft);
+            let out = brake(v, hard, soft, 10.0);
             // Each half-plane holds the origin (bound >= 0): projecting onto
             // it never lengthens the velocity.
             assert!(out.norm() <= v.norm() + 1e-12, "{v:?} -> {out:?}");

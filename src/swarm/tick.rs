@@ -471,6 +471,7 @@ impl Swarm {
         vels.clear();
         vels.resize(pending.len(), Vec2::zeros());
         let (p, uavs, grid) = (&self.params, &self.uavs, &self.grid);
+        let v_max = if p.v_max_mps.is_finite() { p.v_max_mps.max(0.0) } else { 0.0 };
         threads::halves(vels, ordering, |start, chunk, (keyed, ordered)| {
             for (w, v) in pending[start..].iter().zip(chunk.iter_mut()) {
                 let uav = &uavs.uavs[w.uav as usize];
@@ -483,7 +484,7 @@ impl Swarm {
                     }
                     PairBrakes::Tick(a, b) => &brakes[a..b],
                 };
-                *v = brake(v_out, &brakes[w.hard.0..w.hard.1], soft);
+                *v = brake(v_out, &brakes[w.hard.0..w.hard.1], soft, v_max);
             }
         });
         let lead = self.params.lead_s.max(0.0);
