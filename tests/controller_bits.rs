@@ -109,7 +109,8 @@ fn a_moving_swarm_of_1000_gives_the_same_setpoints_to_the_bit() {
     assert_eq!(hash, EXPECTED, "setpoint hash {hash:#018x} over {n} setpoints");
 }
 
-/// `run(300)` with the brake solved as one linear program per UAV (the
-/// last change of the controller's behaviour; 0x7f8d_4376_4cad_491d
-/// before it): a speed-up must leave it unchanged.
-const EXPECTED: u64 = 0xf863_e306_8d97_8cb9;
+/// `run(300)` with groups of more than four spread over their
+/// formation's disc and flown as clusters (the last change of the
+/// controller's behaviour; 0xf863_e306_8d97_8cb9 before it): a speed-up
+/// must leave it unchanged.
+const EXPECTED: u64 = 0xa851_87f6_0356_431e;

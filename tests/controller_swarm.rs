@@ -25,7 +25,11 @@ fn scatter(n: usize, side_m: f64, seed: u64) -> Vec<UavState> {
 }
 
 fn swarm_with_groups(world: World, states: &[UavState], k: usize) -> Swarm {
-    let mut s = Swarm::new(ControllerParams::default(), world);
+    swarm_with_params(ControllerParams::default(), world, states, k)
+}
+
+fn swarm_with_params(params: ControllerParams, world: World, states: &[UavState], k: usize) -> Swarm {
+    let mut s = Swarm::new(params, world);
     let per = states.len().div_ceil(k);
     for (g, chunk) in states.chunks(per).enumerate() {
         s.add_group(GroupSpec {
@@ -58,21 +62,30 @@ fn assert_close(a: &[Setpoint], b: &[Setpoint], tol: f64) {
 fn neighbour_grid_equals_all_pairs_reference() {
     let world = World::new(vec![Obstacle::circle(Vec2::new(50.0, 50.0), 8.0, None)]);
     let states = scatter(300, 120.0, 3);
-    let mut grid = swarm_with_groups(world.clone(), &states, 3);
-    let mut all = grid.clone();
-    all.set_method(TickMethod::AllPairs);
-    let mut paper = grid.clone();
-    paper.set_method(TickMethod::Paper);
-    for k in 0..3 {
-        let t = k as f64 * 0.1;
-        let a = grid.tick(&states, t);
-        let b = all.tick(&states, t);
-        let c = paper.tick(&states, t);
-        assert_eq!(a.len(), 300);
-        assert_close(&a, &b, 1e-9);
-        // Virtual core vs the paper's pairwise springs: equal up to rounding.
-        for (x, y) in a.iter().zip(&c) {
-            assert!((x.forces.core - y.forces.core).norm() <= 1e-7 * (1.0 + y.forces.core.norm()));
+    // Groups of 100: with their formations spread (the default), and by
+    // the paper's law alone, where the virtual core is the sum of the
+    // pairwise springs.
+    let paper_law = ControllerParams { formation_spacing_m: 0.0, ..ControllerParams::default() };
+    for params in [ControllerParams::default(), paper_law] {
+        let spread = params.formation_spacing_m > 0.0;
+        let mut grid = swarm_with_params(params, world.clone(), &states, 3);
+        let mut all = grid.clone();
+        all.set_method(TickMethod::AllPairs);
+        let mut paper = grid.clone();
+        paper.set_method(TickMethod::Paper);
+        for k in 0..3 {
+            let t = k as f64 * 0.1;
+            let a = grid.tick(&states, t);
+            let b = all.tick(&states, t);
+            let c = paper.tick(&states, t);
+            assert_eq!(a.len(), 300);
+            assert_close(&a, &b, 1e-9);
+            if !spread {
+                // Virtual core vs the paper's pairwise springs: equal up to rounding.
+                for (x, y) in a.iter().zip(&c) {
+                    assert!((x.forces.core - y.forces.core).norm() <= 1e-7 * (1.0 + y.forces.core.norm()));
+                }
+            }
         }
     }
 }

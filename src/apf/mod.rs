@@ -207,6 +207,22 @@ pub fn core_attraction(q: Vec2, core: Vec2, n: usize, xi: f64) -> Vec2 {
     cap_norm((core - q) * (n as f64 * xi), MAX_FORCE)
 }
 
+/// The core attraction on a member of a formation that spreads over
+/// `spread_m` metres about its core: none within it, and beyond it the
+/// paper's spring `n xi` on the distance past it (`n`: the members the
+/// spring counts). With no spread it is [`core_attraction`], to the bit.
+pub fn core_attraction_beyond(q: Vec2, core: Vec2, n: usize, xi: f64, spread_m: f64) -> Vec2 {
+    if !(spread_m > 0.0) {
+        return core_attraction(q, core, n, xi);
+    }
+    let d = finite_or_zero(core - q);
+    let r = d.norm();
+    if !(r > spread_m) {
+        return Vec2::zeros();
+    }
+    cap_norm(d * (n as f64 * xi * (r - spread_m) / r), MAX_FORCE)
+}
+
 /// The paper's way: the inter-UAV attraction on a UAV at `q` as the sum of
 /// the pairwise springs `xi (q_j - q)` over every member `q_j` (eq. 8-11),
 /// O(n) per UAV and O(n^2) per group. Kept as the reference the virtual core

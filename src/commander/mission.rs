@@ -2306,6 +2306,7 @@ impl Mission {
                 members: g.members.iter().filter(|&&m| m < REMOTE_UAV_BASE).map(|&m| sysid_of(m)).collect(),
                 joining: g.joining.iter().filter(|&&m| m < REMOTE_UAV_BASE).map(|&m| sysid_of(m)).collect(),
                 remote_members: self.remote_names(&g.members),
+                arrival_spread_m: g.arrival_spread_m,
             })
             .collect();
         TickRecord { t_s: now_s, uavs, groups, remote: self.remote_records(now_s) }

@@ -54,7 +54,11 @@ pub struct UavSummary {
     pub live: bool,
     /// Its group at the end.
     pub group: Option<GroupId>,
-    /// Within the arrival radius of its group's target at the end.
+    /// Live, and its group has arrived: every live member within the
+    /// arrival radius of the target at once (beyond the formation's
+    /// arrival spread for a large group), not undone since by anything but
+    /// a new target or a new member. The one arrival rule of the
+    /// `arrival` event, the status and the verdict.
     pub arrived: bool,
     /// Horizontal distance flown while live, metres.
     pub path_length_m: f64,
@@ -93,7 +97,7 @@ pub struct GroupSummary {
 pub struct Summary {
     /// Scenario or mission name.
     pub name: String,
-    /// Every live UAV within the arrival radius of its target at the end, no
+    /// Every live UAV's group has arrived (see [`UavSummary::arrived`]), no
     /// two UAVs closer than the collision distance, none inside an obstacle.
     pub success: bool,
     /// Two UAVs came closer than `collision_m`, or a UAV entered an obstacle.
@@ -177,6 +181,8 @@ struct UavAcc {
 #[derive(Debug, Clone)]
 struct GroupAcc {
     target: Vec2,
+    /// The formation's spread at the last tick (see `GroupRecord`).
+    arrival_spread_m: f64,
     members: Vec<UavId>,
     arrived_at: Option<f64>,
     last_core: Option<Vec2>,
@@ -284,6 +290,7 @@ impl Accumulator {
         for g in &tick.groups {
             let ga = self.groups.entry(g.id).or_insert_with(|| GroupAcc {
                 target: g.target,
+                arrival_spread_m: g.arrival_spread_m,
                 members: Vec::new(),
                 arrived_at: None,
                 last_core: None,
@@ -296,6 +303,12 @@ impl Accumulator {
                 ga.arrived_at = None;
                 ga.best_dist = f64::INFINITY;
             }
+            // A new member has not arrived yet: the group arrives again
+            // once it has (the controller's rule).
+            if g.members.iter().any(|m| !ga.members.contains(m)) && !ga.members.is_empty() {
+                ga.arrived_at = None;
+            }
+            ga.arrival_spread_m = g.arrival_spread_m;
             ga.members.clear();
             ga.members.extend(g.members.iter().copied());
         }
@@ -389,8 +402,7 @@ impl Accumulator {
             let mut live = std::mem::take(&mut self.scratch_live);
             let mut formed = std::mem::take(&mut self.scratch_formed);
             self.members_present(tick, g, &mut live, &mut formed);
-            let arrived =
-                !live.is_empty() && live.iter().all(|&ix| (tick.uavs[ix].pos.xy() - g.target).norm() <= r);
+            let arrived = !live.is_empty() && live.iter().all(|&ix| g.has_arrived_at(tick.uavs[ix].pos.xy(), r));
             let any_live_here = !live.is_empty();
             self.scratch_live = live;
             let Some(ga) = self.groups.get_mut(&g.id) else {
@@ -478,20 +490,20 @@ impl Accumulator {
     pub(super) fn summary(&self, meta: &RunMeta) -> Summary {
         let r = self.opts.arrival_radius_m;
         let shortest: BTreeMap<UavId, Option<f64>> = meta.shortest_path_m.iter().copied().collect();
-        let group_target: BTreeMap<GroupId, Vec2> =
-            self.groups.iter().map(|(id, g)| (*id, g.target)).collect();
+        let group_target: BTreeMap<GroupId, (Vec2, bool)> =
+            self.groups.iter().map(|(id, g)| (*id, (g.target, g.arrived_at.is_some()))).collect();
         let uavs: Vec<UavSummary> = self
             .uavs
             .iter()
             .map(|(id, u)| {
                 let target = u.group.and_then(|g| group_target.get(&g).copied());
-                let fd = target.map(|t| (u.last - t).norm());
+                let fd = target.map(|(t, _)| (u.last - t).norm());
                 let sp = shortest.get(id).copied().flatten();
                 UavSummary {
                     id: *id,
                     live: u.live,
                     group: u.group,
-                    arrived: u.live && fd.is_some_and(|d| d <= r),
+                    arrived: u.live && target.is_some_and(|(_, arrived)| arrived),
                     path_length_m: u.path_m,
                     shortest_path_m: sp,
                     path_ratio: sp.filter(|s| *s > 1e-6).map(|s| u.path_m / s),

@@ -137,6 +137,24 @@ pub struct GroupRecord {
     /// joining; `members` holds this site's own. Absent without sites.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub remote_members: Vec<String>,
+    /// How far beyond its target its formation settles, metres; its
+    /// members have arrived within the run's arrival radius beyond it.
+    /// Absent (0) for the paper's group sizes.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub arrival_spread_m: f64,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
+}
+
+impl GroupRecord {
+    /// Whether a member at `q` has arrived, for a run whose arrival radius
+    /// is `arrival_radius_m`: within it beyond the formation's arrival
+    /// spread (the controller's own rule).
+    pub fn has_arrived_at(&self, q: Vec2, arrival_radius_m: f64) -> bool {
+        (q - self.target).norm() <= arrival_radius_m + self.arrival_spread_m
+    }
 }
 
 /// Another site's vehicle in one tick of this site's record (`[cluster]`):
@@ -197,6 +215,7 @@ impl From<&GroupSnapshot> for GroupRecord {
             members: g.members.clone(),
             joining: g.joining.clone(),
             remote_members: Vec::new(),
+            arrival_spread_m: g.arrival_spread_m,
         }
     }
 }
@@ -738,6 +757,7 @@ mod tests {
             members: vec![1, 2, 3],
             joining: vec![],
             remote_members: vec![],
+            arrival_spread_m: 0.0,
         }];
         TickRecord { t_s: t, uavs, groups, remote: vec![] }
     }

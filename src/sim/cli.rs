@@ -1,6 +1,7 @@
 //! `swarmcore sim`, `swarmcore experiments`, `swarmcore check`.
 
 use super::experiments::{self, Variant};
+use super::scale;
 use super::runner::{run, scenario_bounds, SimRunOptions};
 use super::scenario::Scenario;
 use crate::world::World;
@@ -68,7 +69,9 @@ pub fn sim(args: SimArgs) -> anyhow::Result<()> {
 /// Arguments of `swarmcore experiments`.
 #[derive(Debug, clap::Args)]
 pub struct ExperimentsArgs {
-    /// Which matrix: `paper` (every experiment of the paper's section IV).
+    /// Which matrix: `paper` (every experiment of the paper's section IV)
+    /// or `scale` (one group of 3, 10, 30, 100 and 200 UAVs across each of
+    /// the paper's maps, several seeds).
     pub matrix: String,
     /// Output folder (default `runs/experiments-<matrix>`); each run gets a
     /// sub-folder and the table goes to `experiments.md`.
@@ -83,13 +86,22 @@ pub struct ExperimentsArgs {
     /// Do not write state.jsonl files (faster, smaller).
     #[arg(long)]
     pub no_state: bool,
+    /// `scale`: seeds per map and size (start jitter and k-means).
+    #[arg(long, default_value_t = 5)]
+    pub seeds: u64,
+    /// `scale`: the controller's minimum separation, metres (default: the
+    /// offline 2 m; live flight brakes at `[safety] min_separation_m` + 1).
+    #[arg(long)]
+    pub min_separation: Option<f64>,
 }
 
 /// Entry point of `swarmcore experiments`: runs the matrix and prints one
 /// Markdown table beside the paper's figures.
 pub fn experiments(args: ExperimentsArgs) -> anyhow::Result<()> {
-    if args.matrix != "paper" {
-        anyhow::bail!("unknown experiment matrix `{}` (known: paper)", args.matrix);
+    match args.matrix.as_str() {
+        "paper" => {}
+        "scale" => return scale_experiments(args),
+        m => anyhow::bail!("unknown experiment matrix `{m}` (known: paper, scale)"),
     }
     let configs = args.configs.unwrap_or_else(experiments::default_configs_dir);
     let out = args.out.unwrap_or_else(|| PathBuf::from("runs/experiments-paper"));
@@ -110,6 +122,52 @@ pub fn experiments(args: ExperimentsArgs) -> anyhow::Result<()> {
     std::fs::write(&path, format!("# swarmcore: the paper's experiments\n\n{table}"))?;
     println!("{table}");
     eprintln!("wrote {} and one run folder per row under {}", path.display(), out.display());
+    Ok(())
+}
+
+/// `swarmcore experiments scale`: the matrix of [`super::scale`], one line
+/// of progress per run, one Markdown table at the end.
+fn scale_experiments(args: ExperimentsArgs) -> anyhow::Result<()> {
+    if let Some(m) = args.min_separation.filter(|m| !(m.is_finite() && *m > 0.0)) {
+        anyhow::bail!("--min-separation {m}: must be a positive number of metres");
+    }
+    if args.seeds == 0 {
+        anyhow::bail!("--seeds 0: at least one seed");
+    }
+    let configs = args.configs.unwrap_or_else(experiments::default_configs_dir);
+    let maps = configs.parent().map(|p| p.join("maps")).unwrap_or_else(|| PathBuf::from("configs/maps"));
+    let out = args.out.unwrap_or_else(|| PathBuf::from("runs/experiments-scale"));
+    let runs: Vec<_> = scale::scale_matrix(args.seeds, args.min_separation)
+        .into_iter()
+        .filter(|r| args.only.as_deref().is_none_or(|o| r.slug().contains(o)))
+        .collect();
+    if runs.is_empty() {
+        anyhow::bail!("--only {:?} matches no run (runs are named like irregular-100-s3)", args.only);
+    }
+    let opts = SimRunOptions { write_state: !args.no_state, ..SimRunOptions::default() };
+    let mut results = Vec::new();
+    for (i, r) in runs.iter().enumerate() {
+        let started = std::time::Instant::now();
+        let summary = scale::run_scale(&maps, &out, r, &opts)?;
+        eprintln!(
+            "[{}/{}] {}: {} in {:.1} s of wall time",
+            i + 1,
+            runs.len(),
+            r.slug(),
+            match summary.time_to_arrive_s {
+                Some(t) if summary.success => format!("arrived at {t:.0} s"),
+                _ => "FAILED".into(),
+            },
+            started.elapsed().as_secs_f64()
+        );
+        results.push((*r, summary));
+    }
+    let table = scale::markdown_table(&results);
+    std::fs::create_dir_all(&out)?;
+    let path = out.join("experiments.md");
+    std::fs::write(&path, format!("# swarmcore: one group of 3 to 200 UAVs across the paper's maps\n\n{table}"))?;
+    println!("{table}");
+    eprintln!("wrote {} and one run folder per run under {}", path.display(), out.display());
     Ok(())
 }
 

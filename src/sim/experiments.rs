@@ -187,8 +187,8 @@ pub fn markdown_table(results: &[(Row, Summary)]) -> String {
     }
     s.push_str(
         "\nmin sep.: closest pair over the whole run; spacing: pairwise distance within groups after the first \
-         20 s, until the group arrives; arrived: live UAVs within the arrival radius of their target at the end; \
-         time: when every live UAV was first within it.\n",
+         20 s, until the group arrives; arrived: live UAVs whose group arrived (every live member within \
+         the arrival radius at once); time: when every live UAV was first within it.\n",
     );
     s
 }

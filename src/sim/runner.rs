@@ -338,7 +338,7 @@ impl<'a> Flight<'a> {
         let all_in = uavs.iter().filter(|u| u.live).all(|u| {
             u.group
                 .and_then(|g| groups.iter().find(|x| x.id == g))
-                .is_some_and(|g| (u.pos.xy() - g.target).norm() <= self.arrival_r)
+                .is_some_and(|g| g.has_arrived_at(u.pos.xy(), self.arrival_r))
         }) && uavs.iter().any(|u| u.live);
         if all_in && self.next_event >= self.events.len() {
             let since = *self.arrived_since.get_or_insert(t);

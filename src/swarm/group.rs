@@ -19,8 +19,8 @@ use std::collections::VecDeque;
 /// spot may be filled too.
 const SWEEP_LEGS_BEFORE_FILL: u32 = 4;
 
-/// One group: its mission, its formation as of the last tick, and its
-/// local-minimum state.
+/// One group: its mission, its formation as of the last tick, and the
+/// clusters it flies as.
 #[derive(Debug, Clone)]
 pub(super) struct Group {
     pub(super) id: GroupId,
@@ -34,17 +34,71 @@ pub(super) struct Group {
     pub(super) core: Vec2,
     /// How many members the core is the centroid of.
     pub(super) n_formation: usize,
+    /// The formation's spread this tick, metres
+    /// ([`ControllerParams::formation_spread_m`] of the members present).
+    pub(super) spread_m: f64,
+    /// How far beyond the target the formation settles, metres: its
+    /// spread, grown where obstacles take part of that disc (the members
+    /// that have no room in it stand outside it). Its members have arrived
+    /// within `arrival_radius_m` beyond it.
+    pub(super) arrival_spread_m: f64,
+    /// The target and spread `arrival_spread_m` was found for.
+    arrival_for: Option<(Vec2, f64)>,
+    pub(super) arrived: bool,
+    pub(super) phase: GroupPhase,
+    /// The clusters the group flies as (one, up to `cluster_size_max`
+    /// members), each with its own core and its own local-minimum logic;
+    /// a member's is `Uav::cluster`. Formed from the members' positions the
+    /// first tick they are present (see `Swarm::assign_clusters`).
+    pub(super) clusters: Vec<Cluster>,
+}
+
+/// Part of a group flying about a core of its own (eq. 14-16: a group too
+/// large for one core flies as k-means clusters), with its own stall,
+/// disturbance, fills and backtrack: a cluster caught in a trap fills and
+/// backs out of it while the rest of the group flies on round it.
+#[derive(Debug, Clone)]
+pub(super) struct Cluster {
+    /// Its members, ascending.
+    pub(super) members: Vec<UavId>,
+    /// Its core: the centroid of its members in formation.
+    pub(super) core: Vec2,
+    /// How many members its core is the centroid of.
+    pub(super) n_formation: usize,
+    /// Its own spread about its core, metres.
+    pub(super) spread_m: f64,
     /// The members' obstacle forces summed over the last tick (which side
     /// a stall nudges to).
     pub(super) obstacle_sum: Vec2,
-    pub(super) arrived: bool,
-    pub(super) phase: GroupPhase,
+    /// Every present member within the group's arrival radius.
+    arrived: bool,
+    phase: GroupPhase,
     /// Stall detection, the disturbance and the nudge.
     pub(super) stall: Stall,
     /// The backtrack under way (paper step 4), if any.
     pub(super) backtrack: Option<GroupBacktrack>,
-    /// What this group's stalls filled, and when it may try again.
+    /// What this cluster's stalls filled, and when it may try again.
     pub(super) fill: FillBook,
+}
+
+/// What a cluster's logic needs of its group.
+#[derive(Debug, Clone, Copy)]
+struct GroupRef {
+    id: GroupId,
+    target: Vec2,
+    cruise_alt_m: f64,
+    /// Within this of the target a member has arrived, metres.
+    arrival_radius_m: f64,
+    /// Where the cluster's core is bound: the nearest point of the
+    /// formation's disc about the target (the target itself for a group of
+    /// one cluster). Its progress, and so its stalls, are judged toward
+    /// it: a cluster that is to stand 30 m off the target is not stalled
+    /// there.
+    place: Vec2,
+    /// How far the cluster is from its place, metres (its progress).
+    lag_m: f64,
+    /// The group has arrived: no cluster of it stalls or fills any more.
+    arrived: bool,
 }
 
 /// Stall detection over the window, the disturbance mu_t (eq. 29) and the
@@ -186,7 +240,7 @@ impl Stall {
 }
 
 impl Group {
-    /// A new group, forming, with no stall history.
+    /// A new group, forming, with no stall history and no clusters yet.
     pub(super) fn new(id: GroupId, members: Vec<UavId>, target: Vec2, cruise_alt_m: f64) -> Self {
         Self {
             id,
@@ -196,6 +250,159 @@ impl Group {
             from_kmeans: false,
             core: target,
             n_formation: 0,
+            spread_m: 0.0,
+            arrival_spread_m: 0.0,
+            arrival_for: None,
+            arrived: false,
+            phase: GroupPhase::Forming,
+            clusters: Vec::new(),
+        }
+    }
+
+    /// How far from the core a member is in formation, metres:
+    /// `formation_radius_m` beyond the formation's spread.
+    pub(super) fn formation_reach_m(&self, p: &ControllerParams) -> f64 {
+        p.formation_radius_m + self.spread_m
+    }
+
+    /// Where a member (or a cluster's core) at `q` aims: the nearest point
+    /// of the disc of the formation's spread about the target, the target
+    /// itself for a group without spread (the paper's eq. 21-22). A large
+    /// group then fills that disc instead of crowding onto one point, and
+    /// a member inside it is where it should be.
+    pub(super) fn aim(&self, q: Vec2) -> Vec2 {
+        if self.spread_m > 0.0 {
+            self.target + crate::apf::cap_norm(q - self.core, self.spread_m)
+        } else {
+            self.target
+        }
+    }
+
+    /// Where a cluster with its core at `core` and these `members` is
+    /// bound, and how far it still is from there, metres: for the paper's
+    /// group sizes the target and its core's distance to it (eq. 29); for a
+    /// larger group, the farthest of its members from its own aim (see
+    /// [`Group::aim`]) and the place the members' mean offset points to.
+    /// Judged by its last member, a cluster part of which is caught in a
+    /// trap inside the formation's footprint is still short of its place.
+    fn spread_lag(&self, core: Vec2, members: &[(UavId, Vec2)]) -> (Vec2, f64) {
+        if !(self.spread_m > 0.0) || members.is_empty() {
+            return (self.target, (core - self.target).norm());
+        }
+        let (mut off, mut lag) = (Vec2::zeros(), 0.0f64);
+        for (_, q) in members {
+            let d = self.aim(*q) - q;
+            off += d;
+            lag = lag.max(d.norm());
+        }
+        (core + off / members.len() as f64, lag)
+    }
+
+    /// Finds `arrival_spread_m` again when the target or the spread
+    /// changed: the radius about the target whose free area holds the
+    /// formation's disc (its spread plus half a spacing all round).
+    fn settle_arrival_spread(&mut self, p: &ControllerParams, world: &World) {
+        if self.arrival_for == Some((self.target, self.spread_m)) {
+            return;
+        }
+        self.arrival_for = Some((self.target, self.spread_m));
+        self.arrival_spread_m = if self.spread_m > 0.0 {
+            let edge = 0.5 * p.formation_spacing_m;
+            let area = std::f64::consts::PI * (self.spread_m + edge).powi(2);
+            (world.free_disc_radius(self.target, self.cruise_alt_m, area, edge) - edge).max(self.spread_m)
+        } else {
+            0.0
+        };
+    }
+
+    /// Forgets every cluster's stall window (see [`Stall::reset`]).
+    pub(super) fn reset_stall(&mut self) {
+        for c in &mut self.clusters {
+            c.stall.reset();
+        }
+    }
+
+    /// The largest disturbance of its clusters.
+    pub(super) fn mu_t(&self) -> f64 {
+        self.clusters.iter().map(|c| c.stall.mu_t).fold(0.0, f64::max)
+    }
+
+    /// The fills its clusters' stalls placed.
+    pub(super) fn fills_placed(&self) -> u32 {
+        self.clusters.iter().map(|c| c.fill.placed).sum()
+    }
+
+    /// One tick of the group's logic, for its `present` members (id and
+    /// position): its arrival, then each cluster's (trails, backtrack,
+    /// stall, fill, sweep), then its phase, the most pressing of its
+    /// clusters'.
+    fn update(&mut self, env: &mut GroupEnv<'_>, present: &[(UavId, Vec2)], t: f64, dt: f64) {
+        let p = env.p;
+        let was_arrived = self.arrived;
+        self.settle_arrival_spread(p, env.world);
+        let r = p.arrival_radius_m + self.arrival_spread_m;
+        // Once every member was there at once the group has arrived, until
+        // it is given a new target or a new member (a member jostled out of
+        // a crowded formation afterwards does not undo it).
+        self.arrived |= present.iter().all(|(_, q)| (q - self.target).norm() <= r);
+        if self.arrived && !was_arrived {
+            env.events.push(SwarmEvent::Arrived { group: self.id });
+        }
+        let mut g = GroupRef {
+            id: self.id,
+            target: self.target,
+            cruise_alt_m: self.cruise_alt_m,
+            arrival_radius_m: r,
+            place: self.target,
+            lag_m: 0.0,
+            arrived: self.arrived,
+        };
+        if self.clusters.len() == 1 {
+            (g.place, g.lag_m) = self.spread_lag(self.clusters[0].core, present);
+            self.clusters[0].update(env, &g, present, t, dt);
+        } else {
+            let mut by_cluster: Vec<Vec<(UavId, Vec2)>> = vec![Vec::new(); self.clusters.len()];
+            for x in present {
+                if let Some(k) = env.uavs.get(&x.0).and_then(|u| u.cluster) {
+                    if let Some(b) = by_cluster.get_mut(k as usize) {
+                        b.push(*x);
+                    }
+                }
+            }
+            let mut clusters = std::mem::take(&mut self.clusters);
+            for (c, members) in clusters.iter_mut().zip(&by_cluster) {
+                if !members.is_empty() {
+                    (g.place, g.lag_m) = self.spread_lag(c.core, members);
+                    c.update(env, &g, members, t, dt);
+                }
+            }
+            self.clusters = clusters;
+        }
+        self.phase = self.clusters.iter().map(|c| c.phase).max_by_key(|ph| phase_rank(*ph)).unwrap_or(GroupPhase::Forming);
+    }
+}
+
+/// How much a cluster's phase says about its group: a group is
+/// backtracking when one of its clusters is, then stalled, forming,
+/// cruising, and arrived only when all are.
+fn phase_rank(p: GroupPhase) -> u8 {
+    match p {
+        GroupPhase::Backtracking => 4,
+        GroupPhase::Stalled => 3,
+        GroupPhase::Forming => 2,
+        GroupPhase::Cruising => 1,
+        GroupPhase::Arrived => 0,
+    }
+}
+
+impl Cluster {
+    /// A new cluster of `members`, with no stall history.
+    pub(super) fn new(members: Vec<UavId>, core: Vec2) -> Self {
+        Self {
+            members,
+            core,
+            n_formation: 0,
+            spread_m: 0.0,
             obstacle_sum: Vec2::zeros(),
             arrived: false,
             phase: GroupPhase::Forming,
@@ -205,33 +412,29 @@ impl Group {
         }
     }
 
-    /// Forgets the stall window (see [`Stall::reset`]).
-    pub(super) fn reset_stall(&mut self) {
-        self.stall.reset();
+    /// How far from its core a member is in formation, metres.
+    fn formation_reach_m(&self, p: &ControllerParams) -> f64 {
+        p.formation_radius_m + self.spread_m
     }
 
-    /// One tick of the group's logic, for its `present` members (id and
-    /// position): arrival, trails, backtrack, stall, fill, sweep, phase.
-    fn update(&mut self, env: &mut GroupEnv<'_>, present: &[(UavId, Vec2)], t: f64, dt: f64) {
+    /// One tick of the cluster's logic, for its `present` members:
+    /// arrival, trails, backtrack, stall, fill, sweep, phase.
+    fn update(&mut self, env: &mut GroupEnv<'_>, g: &GroupRef, present: &[(UavId, Vec2)], t: f64, dt: f64) {
         let p = env.p;
-        let was_arrived = self.arrived;
-        self.arrived = present.iter().all(|(_, q)| (q - self.target).norm() <= p.arrival_radius_m);
-        if self.arrived && !was_arrived {
-            env.events.push(SwarmEvent::Arrived { group: self.id });
-        }
+        self.arrived = present.iter().all(|(_, q)| (q - g.target).norm() <= g.arrival_radius_m);
         // Trails (not while backing along them).
         if self.backtrack.is_none() {
             record_trails(env.uavs, p, present);
         }
-        if self.advance_backtrack(env, present, t) {
+        if self.advance_backtrack(env, g, present, t) {
             self.phase = GroupPhase::Backtracking;
             return;
         }
-        if self.detect_stall(p, t, dt) {
-            env.events.push(SwarmEvent::Stalled { group: self.id, core: self.core });
+        if self.detect_stall(p, g, t, dt) {
+            env.events.push(SwarmEvent::Stalled { group: g.id, core: self.core });
         }
-        if let Some(dense) = self.wants_fill(p, env.world, present, t) {
-            self.try_fill(env, present, t, dense);
+        if let Some(dense) = self.wants_fill(p, g, env.world, present, t) {
+            self.try_fill(env, g, present, t, dense);
         }
         self.sweep(p, t);
         self.phase = self.current_phase(p, env.uavs, present);
@@ -240,14 +443,20 @@ impl Group {
     /// The backtrack's progress, member by member; true while the group is
     /// still backing off (false with no backtrack, or once it has ended and
     /// the group resumes).
-    fn advance_backtrack(&mut self, env: &mut GroupEnv<'_>, present: &[(UavId, Vec2)], t: f64) -> bool {
+    fn advance_backtrack(
+        &mut self,
+        env: &mut GroupEnv<'_>,
+        g: &GroupRef,
+        present: &[(UavId, Vec2)],
+        t: f64,
+    ) -> bool {
         let Some(bt) = self.backtrack.as_ref() else { return false };
         let p = env.p;
         let mut all_done = true;
         for (id, q) in present {
             let Some(u) = env.uavs.get_mut(id) else { continue };
             let Some(b) = u.backtrack.as_mut() else { continue };
-            advance_member(b, &u.trail, q, &bt.centers, p, env.world, self.cruise_alt_m);
+            advance_member(b, &u.trail, q, &bt.centers, p, env.world, g.cruise_alt_m);
             all_done &= b.done;
         }
         if !(all_done || t - bt.since > p.backtrack_timeout_s) {
@@ -261,18 +470,18 @@ impl Group {
             }
         }
         self.backtrack = None;
-        self.reset_stall();
-        env.events.push(SwarmEvent::BacktrackEnded { group: self.id, timed_out: !all_done });
-        tracing::debug!(group = self.id, t_s = t, "backtracking done, resuming");
+        self.stall.reset();
+        env.events.push(SwarmEvent::BacktrackEnded { group: g.id, timed_out: !all_done });
+        tracing::debug!(group = g.id, t_s = t, "backtracking done, resuming");
         false
     }
 
     /// Stall detection over the window (eq. 29, with the sign fixed), and
     /// mu_t's ramp while stalled; true when a stall began this tick.
-    fn detect_stall(&mut self, p: &ControllerParams, t: f64, dt: f64) -> bool {
-        let rho = (self.core - self.target).norm();
+    fn detect_stall(&mut self, p: &ControllerParams, g: &GroupRef, t: f64, dt: f64) -> bool {
+        let rho = g.lag_m;
         let s = &mut self.stall;
-        if self.arrived || rho < p.arrival_radius_m {
+        if self.arrived || g.arrived || rho < p.arrival_radius_m {
             s.reset();
             return false;
         }
@@ -297,7 +506,7 @@ impl Group {
         let mut began = false;
         if r0 - s.best_rho < v0 * span || holds {
             if s.since.is_none() {
-                s.begin(p, self.id, t, self.core, self.target, self.obstacle_sum);
+                s.begin(p, g.id, t, self.core, g.place, self.obstacle_sum);
                 began = true;
             }
             if p.disturbance {
@@ -318,11 +527,12 @@ impl Group {
     fn wants_fill(
         &mut self,
         p: &ControllerParams,
+        g: &GroupRef,
         world: &World,
         present: &[(UavId, Vec2)],
         t: f64,
     ) -> Option<bool> {
-        if !(p.fill && !self.arrived && t >= self.fill.retry_after_s) {
+        if !(p.fill && !self.arrived && !g.arrived && t >= self.fill.retry_after_s) {
             return None;
         }
         let since = self.stall.since?;
@@ -338,13 +548,13 @@ impl Group {
         let mut trapped = false;
         if t - s.last_probe_s >= 1.0 {
             s.last_probe_s = t;
-            let target = self.target;
+            let target = g.target;
             let lead = present
                 .iter()
                 .min_by(|a, b| (a.1 - target).norm().total_cmp(&(b.1 - target).norm()))
                 .map(|x| x.1)
                 .unwrap_or(self.core);
-            s.coverage = obstacle_coverage(world, lead, self.cruise_alt_m, p.trap_probe_m);
+            s.coverage = obstacle_coverage(world, lead, g.cruise_alt_m, p.trap_probe_m);
             trapped = s.coverage >= p.trap_coverage;
         }
         // A group detouring around an obstacle is not trapped: it must have
@@ -386,7 +596,7 @@ impl Group {
         } else if self.stall.since.is_some() {
             GroupPhase::Stalled
         } else if present.iter().any(|(id, q)| {
-            uavs.get(id).is_some_and(|u| !u.in_formation) || (q - self.core).norm() > p.formation_radius_m
+            uavs.get(id).is_some_and(|u| !u.in_formation) || (q - self.core).norm() > self.formation_reach_m(p)
         }) {
             GroupPhase::Forming
         } else {
@@ -415,10 +625,10 @@ impl Group {
     /// fills in place), or exceed the caps. In sparse surroundings (not
     /// `dense`, see `dense_coverage`) no fill goes within R2 of an earlier
     /// one: in front of a filled trap a fill only moves the minimum back.
-    fn try_fill(&mut self, env: &mut GroupEnv<'_>, present: &[(UavId, Vec2)], t: f64, dense: bool) {
+    fn try_fill(&mut self, env: &mut GroupEnv<'_>, g: &GroupRef, present: &[(UavId, Vec2)], t: f64, dense: bool) {
         let p = env.p;
-        let gid = self.id;
-        let (target, alt, core) = (self.target, self.cruise_alt_m, self.core);
+        let gid = g.id;
+        let (target, alt, core) = (g.target, g.cruise_alt_m, self.core);
         // Where a sparse spot may not be filled (see `dense_coverage`).
         let barred = |fills: &[Fill], q: Vec2| {
             !dense && fills.iter().any(|f| (f.center - q).norm() <= p.backtrack_radius_m)
@@ -430,8 +640,8 @@ impl Group {
         // Only members in formation (within `formation_radius_m` of the
         // core) stall with the group; one still flying to the core (from
         // another base, joining) is not at a minimum of its own.
-        let mut by_depth: Vec<Vec2> =
-            present.iter().map(|x| x.1).filter(|q| (q - core).norm() <= p.formation_radius_m).collect();
+        let reach = self.formation_reach_m(p);
+        let mut by_depth: Vec<Vec2> = present.iter().map(|x| x.1).filter(|q| (q - core).norm() <= reach).collect();
         by_depth.sort_by(|a, b| (a - target).norm().total_cmp(&(b - target).norm()));
         let mut placed: Vec<Vec2> = Vec::new();
         let n_members = by_depth.len();
@@ -497,7 +707,7 @@ impl Group {
             self.fill.retry_after_s = t + 10.0;
             return;
         }
-        self.start_backtrack(env, present, placed, t);
+        self.start_backtrack(env, g, present, placed, t);
     }
 
     /// Paper, step 4: each member back along its own path to the first
@@ -507,11 +717,12 @@ impl Group {
     fn start_backtrack(
         &mut self,
         env: &mut GroupEnv<'_>,
+        g: &GroupRef,
         present: &[(UavId, Vec2)],
         placed: Vec<Vec2>,
         t: f64,
     ) {
-        let alt = self.cruise_alt_m;
+        let alt = g.cruise_alt_m;
         let plans: Vec<(UavId, usize)> = present
             .iter()
             .filter_map(|(id, _)| {
@@ -530,7 +741,7 @@ impl Group {
                 });
             }
         }
-        env.events.push(SwarmEvent::BacktrackStarted { group: self.id, fills: placed.len() });
+        env.events.push(SwarmEvent::BacktrackStarted { group: g.id, fills: placed.len() });
         self.backtrack = Some(GroupBacktrack { since: t, centers: placed });
         self.phase = GroupPhase::Backtracking;
     }
@@ -689,16 +900,26 @@ impl Swarm {
 mod tests {
     use super::*;
 
-    fn group_at(core: Vec2, target: Vec2) -> Group {
-        let mut g = Group::new(1, vec![1], target, 15.0);
-        g.core = core;
-        g
+    /// A cluster with its core at `core`, bound for `target` (a paper-sized
+    /// group: its progress is its core's distance to the target).
+    fn cluster_at(core: Vec2, target: Vec2) -> (Cluster, GroupRef) {
+        let c = Cluster::new(vec![1], core);
+        let g = GroupRef {
+            id: 1,
+            target,
+            cruise_alt_m: 15.0,
+            arrival_radius_m: 5.0,
+            place: target,
+            lag_m: (core - target).norm(),
+            arrived: false,
+        };
+        (c, g)
     }
 
     #[test]
     fn a_core_that_stays_put_stalls_ramps_mu_t_to_the_cap_and_sweeps() {
         let p = ControllerParams::default();
-        let mut g = group_at(Vec2::zeros(), Vec2::new(100.0, 0.0));
+        let (mut g, r) = cluster_at(Vec2::zeros(), Vec2::new(100.0, 0.0));
         let dt = 0.1;
         let mut t = 0.0;
         let mut stalled_at = None;
@@ -706,7 +927,7 @@ mod tests {
         let steps = ((p.stall_window_s + p.mu_t_max / p.mu_t_rate_per_s + 2.0 * p.fill_hold_s) / dt) as usize;
         let mut began = 0;
         for _ in 0..steps {
-            began += usize::from(g.detect_stall(&p, t, dt));
+            began += usize::from(g.detect_stall(&p, &r, t, dt));
             g.sweep(&p, t);
             if stalled_at.is_none() && g.stall.since.is_some() {
                 stalled_at = Some(t);
@@ -721,18 +942,20 @@ mod tests {
         assert!(g.stall.sweep_k >= 1, "held at the cap for a leg: the nudge flipped");
         // Real progress ends the stall and resets mu_t.
         g.core = Vec2::new(60.0, 0.0);
-        g.detect_stall(&p, t, dt);
+        let r = GroupRef { lag_m: 40.0, ..r };
+        g.detect_stall(&p, &r, t, dt);
         assert_eq!((g.stall.since, g.stall.mu_t), (None, 0.0));
     }
 
     #[test]
     fn a_core_that_progresses_never_stalls() {
         let p = ControllerParams::default();
-        let mut g = group_at(Vec2::zeros(), Vec2::new(500.0, 0.0));
+        let (mut g, r) = cluster_at(Vec2::zeros(), Vec2::new(500.0, 0.0));
         let dt = 0.1;
         for k in 0..(4.0 * p.stall_window_s / dt) as usize {
             g.core = Vec2::new(2.0 * p.stall_speed_mps * k as f64 * dt, 0.0);
-            g.detect_stall(&p, k as f64 * dt, dt);
+            let r = GroupRef { lag_m: (g.core - r.target).norm(), ..r };
+            g.detect_stall(&p, &r, k as f64 * dt, dt);
             assert_eq!(g.stall.since, None, "step {k}");
         }
     }

@@ -44,7 +44,7 @@ pub mod wavefront;
 pub use events::{SwarmEvent, MAX_QUEUED_EVENTS};
 pub use minimum::obstacle_coverage;
 pub use motion::{brake, output_velocity, stopping_speed};
-pub use params::ControllerParams;
+pub use params::{ControllerParams, PAPER_GROUP_MAX};
 pub use types::{
     Fill, Forces, GroupId, GroupPhase, GroupSnapshot, GroupSpec, Setpoint, SwarmError, SwarmSnapshot,
     TickMethod, UavId, UavSnapshot, UavState, UavStatus,
@@ -161,9 +161,10 @@ impl Swarm {
                 core: g.core,
                 target: g.target,
                 cruise_alt_m: g.cruise_alt_m,
-                mu_t: g.stall.mu_t,
+                mu_t: g.mu_t(),
                 phase: g.phase,
-                fills_placed: g.fill.placed,
+                fills_placed: g.fills_placed(),
+                arrival_spread_m: g.arrival_spread_m,
             })
             .collect();
         let mut ids: Vec<UavId> = self.uavs.keys().copied().collect();

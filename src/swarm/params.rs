@@ -3,6 +3,16 @@
 
 use serde::{Deserialize, Serialize};
 
+/// The largest group the paper flies (eq. 11-13 and its figures): up to
+/// this size a group is held by the core spring alone, as the paper's are.
+/// Larger groups spread over a disc that grows with them (see
+/// [`ControllerParams::formation_spread_m`]), and their core spring's gain
+/// counts at most this many members: `n xi` for a group of 100 moves a
+/// member at full speed for 5 cm out of place, stiffer than a vehicle with
+/// a 0.3 s lag can follow, so the formation chattered at 1-1.3 m/s around
+/// its target instead of settling.
+pub const PAPER_GROUP_MAX: usize = 4;
+
 /// Every tunable of the controller. Deserialised from a scenario's
 /// `[controller]` table (unknown keys are an error, so a typo is caught);
 /// every field has a default, so a table may name only what it changes.
@@ -68,6 +78,18 @@ pub struct ControllerParams {
     /// A joining UAV starts pulling its group's core once it is within this
     /// of the core, metres. Default 8 m.
     pub formation_radius_m: f64,
+    /// Spacing the members of a group larger than the paper's (more than
+    /// [`PAPER_GROUP_MAX`] UAVs) keep, metres: such a group spreads over
+    /// the disc that holds its members at this hexagonal spacing (see
+    /// [`ControllerParams::formation_spread_m`]). 0 flies every group by
+    /// the paper's law alone. Default 8 m.
+    pub formation_spacing_m: f64,
+    /// A group of more members flies as k-means clusters of about this
+    /// many (eq. 14-16), each about a core of its own and with its own
+    /// stall, fills and backtrack, all one group for the operator: a
+    /// cluster caught in a trap backs out of it while the rest flies on
+    /// round. Default 10.
+    pub cluster_size_max: usize,
     /// Stall window t_0 of eq. 29: progress toward the goal is judged over
     /// this long, seconds. Default 5 s.
     pub stall_window_s: f64,
@@ -169,6 +191,8 @@ impl Default for ControllerParams {
             arrival_radius_m: 5.0,
             default_cruise_alt_m: 10.0,
             formation_radius_m: 8.0,
+            formation_spacing_m: 8.0,
+            cluster_size_max: 10,
             stall_window_s: 5.0,
             stall_speed_mps: 0.3,
             mu_t_rate_per_s: 0.2,
@@ -200,6 +224,31 @@ impl Default for ControllerParams {
 }
 
 impl ControllerParams {
+    /// The spread of a formation of `n` members, metres: the radius of the
+    /// disc that holds `n` UAVs at `formation_spacing_m` hexagonal spacing,
+    /// less that of [`PAPER_GROUP_MAX`], so 0 for the paper's groups. Inside
+    /// it a member feels no pull to its core and aims at its own place
+    /// about the target; beyond it, the core pulls it back.
+    ///
+    /// Why: the paper's core term `n xi (core - q)` is the sum of the n
+    /// springs between the members (eq. 11-13). Those springs reach across
+    /// the whole group while the repulsion reaches only `rho0_uav_m`, so the
+    /// pull grows with n and the repulsion does not: 30 UAVs packed to
+    /// 2.2 m, 100 to 0.0 m, and their internal forces (about 130) swamped
+    /// the goal's (10), so the group crawled. A group that needs room for
+    /// its members is given it.
+    pub fn formation_spread_m(&self, n: usize) -> f64 {
+        let s = self.formation_spacing_m;
+        if !(s.is_finite() && s > 0.0) || n <= PAPER_GROUP_MAX {
+            return 0.0;
+        }
+        // sqrt(sqrt(3) / (2 pi)): a hexagonal lattice's area per UAV is
+        // sqrt(3)/2 s^2, and pi R^2 = n sqrt(3)/2 s^2.
+        let k = (3f64.sqrt() / (2.0 * std::f64::consts::PI)).sqrt();
+        // The members' centres lie half a spacing inside the disc's edge.
+        s * (k * (n as f64).sqrt() - 0.5)
+    }
+
     /// Problems with these parameters flown at a control step of `dt_s`
     /// seconds, each a sentence for an operator; empty when all is well.
     ///

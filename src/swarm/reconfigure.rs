@@ -6,6 +6,7 @@
 //! tick.
 
 use super::table::Uav;
+use super::group::Cluster;
 use super::{kmeans, Group, GroupId, GroupSpec, Swarm, SwarmError, SwarmEvent, UavId, UavState, UavStatus};
 use crate::frame::Vec2;
 
@@ -100,16 +101,156 @@ impl Swarm {
         Ok(ids)
     }
 
-    /// Removes `uav` from its group (removing the group when it empties).
+    /// Removes `uav` from its group and its cluster (removing either when
+    /// it empties).
     fn detach(&mut self, uav: UavId) {
         let Some(u) = self.uavs.get_mut(&uav) else { return };
         let Some(gid) = u.group.take() else { return };
         u.in_formation = false;
         u.backtrack = None;
-        if let Some(g) = self.groups.get_mut(&gid) {
-            g.members.retain(|m| *m != uav);
-            if g.members.is_empty() {
-                self.groups.remove(&gid);
+        let cluster = u.cluster.take();
+        let Some(g) = self.groups.get_mut(&gid) else { return };
+        g.members.retain(|m| *m != uav);
+        if g.members.is_empty() {
+            self.groups.remove(&gid);
+            return;
+        }
+        let Some(k) = cluster.map(|k| k as usize).filter(|k| *k < g.clusters.len()) else { return };
+        g.clusters[k].members.retain(|m| *m != uav);
+        if g.clusters[k].members.is_empty() {
+            g.clusters.remove(k);
+            // The clusters after it move down one place.
+            for c in &g.clusters[k..] {
+                for m in &c.members {
+                    if let Some(u) = self.uavs.get_mut(m) {
+                        u.cluster = u.cluster.map(|x| x - 1);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Keeps group `gid`'s clusters together as it flies (`present`: its
+    /// members' ids and positions this tick): a member left more than two
+    /// formation reaches from its cluster's core (held behind an obstacle
+    /// while the cluster flew on) becomes a cluster of its own, with its
+    /// own stall and fills, as a lone UAV of the paper; a lone member that
+    /// comes within a cluster's formation reach joins it when it has room.
+    /// Only for groups larger than the paper's (a paper group stalls as
+    /// one), and never while a backtrack is under way in either.
+    pub(super) fn regroup_clusters(&mut self, gid: GroupId, present: &[(UavId, Vec2)]) {
+        let p = &self.params;
+        let Some(g) = self.groups.get_mut(&gid) else { return };
+        if !(g.spread_m > 0.0) {
+            return;
+        }
+        let max = p.cluster_size_max.max(1);
+        let reach = |c: &Cluster| p.formation_radius_m + c.spread_m;
+        let mut changed = false;
+        // Stragglers leave.
+        for &(id, q) in present {
+            let Some(u) = self.uavs.get(&id) else { continue };
+            let Some(k) = u.cluster.map(|k| k as usize).filter(|k| *k < g.clusters.len()) else { continue };
+            let c = &g.clusters[k];
+            if c.members.len() > 1 && c.backtrack.is_none() && (q - c.core).norm() > 2.0 * reach(c) {
+                g.clusters[k].members.retain(|m| *m != id);
+                g.clusters.push(Cluster::new(vec![id], q));
+                changed = true;
+            }
+        }
+        // Lone members rejoin.
+        let mut gone = vec![false; g.clusters.len()];
+        for k in 0..g.clusters.len() {
+            let c = &g.clusters[k];
+            if c.members.len() != 1 || c.backtrack.is_some() || gone[k] {
+                continue;
+            }
+            let q = c.core;
+            let into = (0..g.clusters.len())
+                .filter(|&j| j != k && !gone[j])
+                .filter(|&j| {
+                    let o = &g.clusters[j];
+                    o.members.len() < max && o.members.len() > 1 && o.backtrack.is_none() && (q - o.core).norm() <= reach(o)
+                })
+                .min_by(|&a, &b| (g.clusters[a].core - q).norm().total_cmp(&(g.clusters[b].core - q).norm()));
+            if let Some(j) = into {
+                let id = g.clusters[k].members[0];
+                g.clusters[j].members.push(id);
+                g.clusters[j].members.sort_unstable();
+                gone[k] = true;
+                changed = true;
+            }
+        }
+        if !changed {
+            return;
+        }
+        gone.resize(g.clusters.len(), false);
+        let mut k = 0;
+        g.clusters.retain(|_| {
+            k += 1;
+            !gone[k - 1]
+        });
+        for (k, c) in g.clusters.iter().enumerate() {
+            for m in &c.members {
+                if let Some(u) = self.uavs.get_mut(m) {
+                    u.cluster = Some(k as u32);
+                }
+            }
+        }
+    }
+
+    /// Places group `gid`'s present members that are in no cluster yet
+    /// (`fresh`: id and position): a group seen for the first time is
+    /// split by k-means into clusters of about `cluster_size_max` (one
+    /// cluster up to that size, and for a group without spread), seeded by
+    /// `kmeans_seed`; a newcomer to a group already flying joins the
+    /// nearest cluster with room, or starts one.
+    pub(super) fn assign_clusters(&mut self, gid: GroupId, fresh: &[(UavId, Vec2)]) {
+        let Some(g) = self.groups.get_mut(&gid) else { return };
+        // A group held by the paper's law alone flies about one core.
+        let max = if g.spread_m > 0.0 { self.params.cluster_size_max.max(1) } else { usize::MAX };
+        let mut placed: Vec<(UavId, usize)> = Vec::with_capacity(fresh.len());
+        if g.clusters.is_empty() {
+            let k = fresh.len().div_ceil(max);
+            let labels = if k <= 1 {
+                vec![0; fresh.len()]
+            } else {
+                let pts: Vec<Vec2> = fresh.iter().map(|x| x.1).collect();
+                kmeans::kmeans(&pts, k, self.params.kmeans_seed, None, 100).labels
+            };
+            // Clusters numbered in the order their first member comes.
+            let mut index: Vec<Option<usize>> = vec![None; k.max(1)];
+            for ((id, q), &l) in fresh.iter().zip(&labels) {
+                let c = *index[l.min(k.max(1) - 1)].get_or_insert_with(|| {
+                    g.clusters.push(Cluster::new(Vec::new(), *q));
+                    g.clusters.len() - 1
+                });
+                g.clusters[c].members.push(*id);
+                placed.push((*id, c));
+            }
+        } else {
+            for (id, q) in fresh {
+                let nearest = g
+                    .clusters
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, c)| c.members.len() < max)
+                    .min_by(|a, b| (a.1.core - q).norm().total_cmp(&(b.1.core - q).norm()))
+                    .map(|(k, _)| k);
+                let c = nearest.unwrap_or_else(|| {
+                    g.clusters.push(Cluster::new(Vec::new(), *q));
+                    g.clusters.len() - 1
+                });
+                g.clusters[c].members.push(*id);
+                placed.push((*id, c));
+            }
+        }
+        for c in &mut g.clusters {
+            c.members.sort_unstable();
+        }
+        for (id, c) in placed {
+            if let Some(u) = self.uavs.get_mut(&id) {
+                u.cluster = Some(c as u32);
             }
         }
     }
@@ -192,6 +333,8 @@ impl Swarm {
         if let Some(g) = self.groups.get_mut(&gid) {
             g.members.push(uav);
             g.members.sort_unstable();
+            // It has not arrived yet.
+            g.arrived = false;
         }
         if let Some(u) = self.uavs.get_mut(&uav) {
             u.status = UavStatus::Active;
@@ -287,6 +430,7 @@ impl Swarm {
                 if let Some(g) = self.groups.get_mut(&new_g) {
                     g.members.push(*id);
                     g.members.sort_unstable();
+                    g.arrived = false;
                 }
                 if let Some(u) = self.uavs.get_mut(id) {
                     u.group = Some(new_g);

@@ -14,6 +14,9 @@ pub(super) struct Uav {
     pub(super) status: UavStatus,
     pub(super) group: Option<GroupId>,
     pub(super) in_formation: bool,
+    /// Its cluster: an index into its group's `clusters`, once its group
+    /// has placed it (see `Swarm::assign_clusters`).
+    pub(super) cluster: Option<u32>,
     pub(super) last_pos: Option<Vec2>,
     pub(super) cmd_vel: Option<Vec2>,
     pub(super) trail: VecDeque<Vec2>,
@@ -29,6 +32,7 @@ impl Uav {
             status: UavStatus::Idle,
             group: None,
             in_formation: false,
+            cluster: None,
             last_pos: None,
             cmd_vel: None,
             trail: VecDeque::new(),

@@ -9,9 +9,13 @@
 
 use super::motion::{brake, output_velocity, stopping_speed};
 use super::pairs::PairLaw;
-use super::table::Uav;
+use super::group::Cluster;
+use super::table::{Uav, UavTable};
 use super::threads;
-use super::{ControllerParams, Forces, Group, GroupId, Setpoint, Swarm, TickMethod, UavState, UavStatus};
+use super::{
+    ControllerParams, Forces, Group, GroupId, Setpoint, Swarm, TickMethod, UavId, UavState, UavStatus,
+    PAPER_GROUP_MAX,
+};
 use crate::apf;
 use crate::frame::{Vec2, Vec3};
 use crate::world::{ObstacleHit, World};
@@ -315,12 +319,31 @@ impl Swarm {
                 g.core = f_sum[k] / f_n[k] as f64;
             }
             g.n_formation = f_n[k];
+            g.spread_m = self.params.formation_spread_m(all_n[k]);
+            let present = groups.members(members, k);
+            let fresh: Vec<(UavId, Vec2)> = present
+                .iter()
+                .filter(|&&i| self.uavs.uavs[uix[i] as usize].cluster.is_none())
+                .filter_map(|&i| pos[i].map(|q| (self.uavs.ids[uix[i] as usize], q)))
+                .collect();
+            if !fresh.is_empty() {
+                self.assign_clusters(*gid, &fresh);
+            }
+            let Some(g) = self.groups.get_mut(gid) else { continue };
+            cluster_cores(g, present, pos, uix, &self.uavs, &self.params);
+            if g.spread_m > 0.0 {
+                let here: Vec<(UavId, Vec2)> =
+                    present.iter().filter_map(|&i| pos[i].map(|q| (self.uavs.ids[uix[i] as usize], q))).collect();
+                self.regroup_clusters(*gid, &here);
+            }
+            let Some(g) = self.groups.get_mut(gid) else { continue };
+            let reach = g.formation_reach_m(&self.params);
             // Joiners close enough start counting next tick (another
             // site's: when their owner says so, `set_remote_formation`).
             for &i in groups.members(members, k) {
                 let u = &mut self.uavs.uavs[uix[i] as usize];
                 if let Some(p) = pos[i] {
-                    if !u.remote && !u.in_formation && (p - g.core).norm() <= self.params.formation_radius_m {
+                    if !u.remote && !u.in_formation && (p - g.core).norm() <= reach {
                         u.in_formation = true;
                     }
                 }
@@ -430,15 +453,25 @@ impl Swarm {
         } else {
             input.run(0..n, first);
         }
-        let mut obstacle_sums = vec![Vec2::zeros(); groups.gids.len()];
+        // Each cluster's obstacle sum, in state order.
+        let mut obstacle_sums: Vec<Vec<Vec2>> = groups
+            .gids
+            .iter()
+            .map(|g| vec![Vec2::zeros(); self.groups.get(g).map_or(0, |g| g.clusters.len())])
+            .collect();
         for w in &first.pending {
-            if let Some(k) = slot[w.state] {
-                obstacle_sums[k] += first.out[w.out].forces.obstacle;
+            let c = self.uavs.uavs[w.uav as usize].cluster;
+            if let (Some(k), Some(c)) = (slot[w.state], c) {
+                if let Some(sum) = obstacle_sums[k].get_mut(c as usize) {
+                    *sum += first.out[w.out].forces.obstacle;
+                }
             }
         }
         for (k, gid) in groups.gids.iter().enumerate() {
             if let Some(g) = self.groups.get_mut(gid) {
-                g.obstacle_sum = obstacle_sums[k];
+                for (c, sum) in g.clusters.iter_mut().zip(&obstacle_sums[k]) {
+                    c.obstacle_sum = *sum;
+                }
             }
         }
         std::mem::take(&mut first.out)
@@ -532,9 +565,10 @@ impl ForcesInput<'_> {
             };
             let (goal, backtracking) = match u.backtrack.map(|b| (b, &u.trail)) {
                 Some((b, trail)) => (trail.get(b.aim_index).copied().unwrap_or(q), true),
-                None => (g.target, false),
+                None => (g.aim(q), false),
             };
-            let mut f = Forces { attraction: goal_term(p, g, q, goal, backtracking), ..Forces::default() };
+            let cluster = u.cluster.and_then(|c| g.clusters.get(c as usize));
+            let mut f = Forces { attraction: goal_term(p, cluster, q, goal, backtracking), ..Forces::default() };
             hits.clear();
             let b0 = brakes.len();
             pair_brakes.clear();
@@ -552,9 +586,10 @@ impl ForcesInput<'_> {
                 f.uav = all_pairs_term(p, law, states, pos, i, q, cheap_reject, pair_brakes);
             }
             if p.core_attraction && !backtracking && g.n_formation > 0 {
-                f.core = match swarm.method {
-                    TickMethod::Paper => apf::pairwise_attraction(q, &self.formation_pos[k], p.xi_core),
-                    _ => apf::core_attraction(q, g.core, g.n_formation, p.xi_core),
+                f.core = match (swarm.method, cluster) {
+                    (TickMethod::Paper, _) => apf::pairwise_attraction(q, &self.formation_pos[k], p.xi_core),
+                    (_, Some(c)) if c.n_formation > 0 => core_term(p, q, c),
+                    _ => Vec2::zeros(),
                 };
             }
             // In index order, so the neighbour grid and the all-pairs
@@ -578,16 +613,73 @@ impl ForcesInput<'_> {
     }
 }
 
+/// Each of group `g`'s clusters' core, formation count and spread, from
+/// its `present` members (state indices): a cluster's core is the centroid
+/// of its members in formation (of all present when none is), as the
+/// group's is. A group of one cluster is that cluster (the same values, to
+/// the bit).
+fn cluster_cores(
+    g: &mut Group,
+    present: &[usize],
+    pos: &[Option<Vec2>],
+    uix: &[u32],
+    uavs: &UavTable,
+    p: &ControllerParams,
+) {
+    if let [c] = g.clusters.as_mut_slice() {
+        c.core = g.core;
+        c.n_formation = g.n_formation;
+        c.spread_m = g.spread_m;
+        return;
+    }
+    let nc = g.clusters.len();
+    let (mut f_sum, mut f_n) = (vec![Vec2::zeros(); nc], vec![0usize; nc]);
+    let (mut all_sum, mut all_n) = (vec![Vec2::zeros(); nc], vec![0usize; nc]);
+    for &i in present {
+        let u = &uavs.uavs[uix[i] as usize];
+        let (Some(q), Some(c)) = (pos[i], u.cluster.map(|c| c as usize).filter(|c| *c < nc)) else { continue };
+        all_sum[c] += q;
+        all_n[c] += 1;
+        if u.in_formation {
+            f_sum[c] += q;
+            f_n[c] += 1;
+        }
+    }
+    for (k, c) in g.clusters.iter_mut().enumerate() {
+        let (sum, n) = if f_n[k] > 0 { (f_sum[k], f_n[k]) } else { (all_sum[k], all_n[k]) };
+        if n > 0 {
+            c.core = sum / n as f64;
+        }
+        c.n_formation = n;
+        c.spread_m = p.formation_spread_m(all_n[k]);
+    }
+}
+
 /// The goal attraction (eq. 28: (mu_p + mu_t) scaled, or plain toward the
-/// trail while backtracking), with the stall's tangential nudge.
-fn goal_term(p: &ControllerParams, g: &Group, q: Vec2, goal: Vec2, backtracking: bool) -> Vec2 {
-    let mu = if backtracking { 1.0 } else { p.mu_p + if p.disturbance { g.stall.mu_t } else { 0.0 } };
+/// trail while backtracking), with the stall's tangential nudge: the
+/// disturbance is the UAV's cluster's.
+fn goal_term(p: &ControllerParams, c: Option<&Cluster>, q: Vec2, goal: Vec2, backtracking: bool) -> Vec2 {
+    let stall = c.map(|c| &c.stall);
+    let mu_t = stall.map_or(0.0, |s| s.mu_t);
+    let mu = if backtracking { 1.0 } else { p.mu_p + if p.disturbance { mu_t } else { 0.0 } };
     let mut attraction = apf::goal_attraction(q, goal, p.xi_goal, mu, p.goal_saturation_m);
-    if !backtracking && p.disturbance && g.stall.since.is_some() && p.nudge_fraction > 0.0 {
+    if let Some(s) = stall.filter(|s| !backtracking && p.disturbance && s.since.is_some() && p.nudge_fraction > 0.0) {
         let a = attraction;
-        attraction += Vec2::new(-a.y, a.x) * (g.stall.nudge_sign * p.nudge_fraction);
+        attraction += Vec2::new(-a.y, a.x) * (s.nudge_sign * p.nudge_fraction);
     }
     attraction
+}
+
+/// The pull of a UAV at `q` to its cluster's core (eq. 12-13): the
+/// paper's spring `n xi` for a cluster without spread, and beyond the
+/// spread of a larger one, counting at most [`PAPER_GROUP_MAX`] members.
+fn core_term(p: &ControllerParams, q: Vec2, c: &Cluster) -> Vec2 {
+    if !(c.spread_m > 0.0) {
+        return apf::core_attraction(q, c.core, c.n_formation, p.xi_core);
+    }
+    let n = c.n_formation.min(PAPER_GROUP_MAX);
+    let f = apf::core_attraction_beyond(q, c.core, n, p.xi_core, c.spread_m);
+    apf::cap_norm(f, p.xi_goal * p.goal_saturation_m)
 }
 
 /// The obstacle repulsion on a UAV at `q` (capped), and its obstacle
@@ -612,10 +704,22 @@ fn obstacle_term(
             continue;
         }
         let gap = h.distance_m - p.min_clearance_m;
-        if gap < law.obstacle_reach_m {
-            let bound = stopping_speed(gap, law.a_brake, law.react_s);
-            if bound < law.v_cmd_max {
-                brakes.push((-h.away, bound));
+        // A fill is not physical: a UAV it was placed over (another
+        // cluster's, flying on) is pushed out by its field, not held by a
+        // brake that cannot be met (several fills around it would each ask
+        // it to leave toward the others, and it stood still).
+        if gap < law.obstacle_reach_m && !(h.is_virtual && gap < 0.0) {
+            let mut face = |d: f64, away: Vec2| {
+                let bound = stopping_speed(d - p.min_clearance_m, law.a_brake, law.react_s);
+                if bound < law.v_cmd_max {
+                    brakes.push((-away, bound));
+                }
+            };
+            // In a concave obstacle's notch, each wall in reach (the
+            // nearest point alone let a UAV sliding along one wall run
+            // into the next: 0.05 m into the concave trap's inner corner).
+            if !world.concave_faces(h.id, q, law.obstacle_reach_m + p.min_clearance_m, &mut face) {
+                face(h.distance_m, h.away);
             }
         }
         obstacle += apf::obstacle_repulsion(

@@ -167,6 +167,11 @@ pub struct GroupSnapshot {
     pub phase: GroupPhase,
     /// Fills this group's stalls placed.
     pub fills_placed: u32,
+    /// How far beyond its target its formation settles, metres (0 for the
+    /// paper's group sizes; its spread, `ControllerParams::formation_spread_m`,
+    /// grown where obstacles take part of that disc): its members have
+    /// arrived within `arrival_radius_m` beyond it.
+    pub arrival_spread_m: f64,
 }
 
 /// One UAV's membership.

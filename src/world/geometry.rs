@@ -183,6 +183,9 @@ pub struct Polygon {
     normals: Vec<Vec2>,
     bbox: Aabb,
     area_m2: f64,
+    /// It has a reflex vertex: a point outside it may be near two of its
+    /// edges at once (see [`Polygon::faces_near`]).
+    concave: bool,
 }
 
 /// Twice the signed area, positive for counter-clockwise in (x, y).
@@ -250,7 +253,11 @@ impl Polygon {
                 Vec2::new(d.y, -d.x) / d.norm()
             })
             .collect();
-        Ok(Self { points: pts, normals, bbox, area_m2: a2.abs() / 2.0 })
+        let concave = (0..n).any(|i| {
+            let (a, b, c) = (pts[(i + n - 1) % n], pts[i], pts[(i + 1) % n]);
+            cross(b - a, c - b) < 0.0
+        });
+        Ok(Self { points: pts, normals, bbox, area_m2: a2.abs() / 2.0, concave })
     }
 
     /// The vertices, counter-clockwise in (north, east), not closed.
@@ -302,6 +309,27 @@ impl Polygon {
             }
         }
         (best.0, best.1)
+    }
+
+    /// Whether it has a reflex vertex.
+    pub fn is_concave(&self) -> bool {
+        self.concave
+    }
+
+    /// For a point `p` outside: each edge's closest point within `range_m`
+    /// of it, as `(distance, unit direction from that point toward p)`,
+    /// edge by edge. Inside a concave polygon's notch a point is near two
+    /// walls at once, and the nearest point alone says nothing of the
+    /// other.
+    pub fn faces_near(&self, p: Vec2, range_m: f64, mut f: impl FnMut(f64, Vec2)) {
+        let n = self.points.len();
+        for i in 0..n {
+            let (q, _) = closest_on_segment(p, self.points[i], self.points[(i + 1) % n]);
+            let d = (p - q).norm();
+            if d <= range_m {
+                f(d, if d > EPS_M { (p - q) / d } else { self.normals[i] });
+            }
+        }
     }
 
     /// Outward unit normal of edge `i`.

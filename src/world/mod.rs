@@ -189,6 +189,20 @@ impl World {
         self.entries.get(id).and_then(|e| e.as_ref()).map(|e| &e.obstacle)
     }
 
+    /// When obstacle `id` is a concave polygon and `p` is outside it: each
+    /// of its edges' closest points within `range_m` of `p`, as `(distance,
+    /// unit direction toward p)` (see [`Polygon::faces_near`]), and true;
+    /// false (and nothing) otherwise, where the nearest point alone is the
+    /// obstacle's one face toward `p`.
+    pub fn concave_faces(&self, id: ObstacleId, p: Vec2, range_m: f64, f: impl FnMut(f64, Vec2)) -> bool {
+        let Some(Shape::Polygon(poly)) = self.get(id).map(|o| &o.shape) else { return false };
+        if !poly.is_concave() || poly.contains(p) {
+            return false;
+        }
+        poly.faces_near(p, range_m, f);
+        true
+    }
+
     /// Every live obstacle, in id order, for plotting and reports.
     pub fn obstacles(&self) -> impl Iterator<Item = ObstacleView<'_>> + '_ {
         self.entries.iter().enumerate().filter_map(|(id, e)| {
@@ -316,6 +330,34 @@ impl World {
     /// negative inside one, `f64::INFINITY` when there is none.
     pub fn clearance(&self, p: Vec2, alt_m: f64) -> f64 {
         self.nearest(p, alt_m).map_or(f64::INFINITY, |h| h.1)
+    }
+
+    /// The radius of the disc about `center` whose free area (outside every
+    /// obstacle blocking at `alt_m`, sampled on a grid of `cell_m`) is at
+    /// least `area_m2`, metres: where a formation that needs that much room
+    /// settles. At most 4 x the radius of an empty disc of that area (a
+    /// centre walled in all round gives that).
+    pub fn free_disc_radius(&self, center: Vec2, alt_m: f64, area_m2: f64, cell_m: f64) -> f64 {
+        let r0 = (area_m2.max(0.0) / std::f64::consts::PI).sqrt();
+        let h = if cell_m.is_finite() && cell_m > 0.0 { cell_m } else { 1.0 };
+        if !(r0.is_finite() && r0 > 0.0) || !(center.x.is_finite() && center.y.is_finite()) {
+            return r0;
+        }
+        let r_max = 4.0 * r0;
+        let k = (r_max / h).ceil() as i64;
+        let mut free: Vec<f64> = Vec::new();
+        for i in -k..=k {
+            for j in -k..=k {
+                let p = center + Vec2::new(i as f64 * h, j as f64 * h);
+                let d = (p - center).norm();
+                if d <= r_max && self.clearance(p, alt_m) > 0.0 {
+                    free.push(d);
+                }
+            }
+        }
+        free.sort_by(f64::total_cmp);
+        let need = (area_m2 / (h * h)).ceil() as usize;
+        free.get(need.saturating_sub(1)).copied().unwrap_or(r_max).max(r0)
     }
 
     /// Adds a virtual circular obstacle (a backtracking fill, a no-fly zone)
