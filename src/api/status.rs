@@ -136,6 +136,15 @@ pub struct GroupStatus {
     pub mu_t: f64,
     /// Controller phase of the group (e.g. `flying`, `arrived`, `backtracking`).
     pub phase: String,
+    /// How far beyond its target its formation settles, metres: its
+    /// members have arrived within the arrival radius beyond it (absent,
+    /// 0, for groups of up to four).
+    #[serde(default, skip_serializing_if = "crate::api::status::is_zero")]
+    pub arrival_spread_m: f64,
+}
+
+pub(crate) fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 /// The mission's fixed picture, for the live view: obstacles rasterized at

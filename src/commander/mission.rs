@@ -2411,6 +2411,7 @@ impl Mission {
                 target: [g.target.x, g.target.y],
                 cruise_alt_m: g.cruise_alt_m,
                 mu_t: g.mu_t,
+                arrival_spread_m: g.arrival_spread_m,
                 phase: serde_json::to_value(g.phase)
                     .ok()
                     .and_then(|v| v.as_str().map(str::to_string))

@@ -14,6 +14,12 @@ use std::path::Path;
 /// Most pairs drawn one by one on the pairwise plot.
 const MAX_PAIRS: usize = 28;
 
+/// Beyond this many UAVs a plot draws them in their group's colour, thin,
+/// with a legend line per group instead of one per UAV (100 legend lines
+/// hid the field), and the pairwise plot shows the closest pair and the
+/// mean nearest neighbour instead of the first pairs.
+const MANY_UAVS: usize = 12;
+
 /// The legend of the fills on `trajectories.svg` (what a reader, or a
 /// test, finds there when the run placed any).
 pub const FILL_LABEL: &str = "virtual obstacle (fill)";
@@ -55,24 +61,16 @@ pub(super) fn draw_all(
         v.dedup();
         v
     };
-    let color_of = |id: UavId| color(uav_ids.iter().position(|x| *x == id).unwrap_or(0));
-
-    // Pairwise distances between live UAVs.
-    let mut pairs: BTreeMap<(UavId, UavId), Vec<(f64, f64)>> = BTreeMap::new();
-    for s in &samples {
-        for (i, a) in s.uavs.iter().enumerate() {
-            for b in &s.uavs[i + 1..] {
-                if a.live && b.live {
-                    let key = if a.id < b.id { (a.id, b.id) } else { (b.id, a.id) };
-                    if pairs.len() < MAX_PAIRS || pairs.contains_key(&key) {
-                        pairs.entry(key).or_default().push((s.t_s, (a.pos.xy() - b.pos.xy()).norm()));
-                    }
-                }
-            }
+    let many = uav_ids.len() > MANY_UAVS;
+    let groups = group_colours(&samples);
+    let color_of = |id: UavId| {
+        if many {
+            groups.of(id)
+        } else {
+            color(uav_ids.iter().position(|x| *x == id).unwrap_or(0))
         }
-    }
-    let series: Vec<Series> =
-        pairs.into_iter().enumerate().map(|(k, ((a, b), v))| (format!("UAV {a}-{b}"), color(k), v)).collect();
+    };
+    let series = if many { closest_pairs(&samples) } else { first_pairs(&samples) };
     time_plot(
         &dir.join("pairwise.svg"),
         &format!("{}: distance between UAVs", meta.name),
@@ -94,7 +92,9 @@ pub(super) fn draw_all(
         }
     }
     let to_series = |m: BTreeMap<UavId, Vec<(f64, f64)>>| -> Vec<Series> {
-        m.into_iter().map(|(id, v)| (format!("UAV {id}"), color_of(id), v)).collect()
+        m.into_iter()
+            .map(|(id, v)| (if many { String::new() } else { format!("UAV {id}") }, color_of(id), v))
+            .collect()
     };
     time_plot(
         &dir.join("core_distance.svg"),
@@ -111,6 +111,85 @@ pub(super) fn draw_all(
         Some(meta.options.arrival_radius_m),
     )?;
     Ok(())
+}
+
+/// Each UAV's group (the last one it was seen in) and the group's colour.
+struct GroupColours {
+    of_uav: BTreeMap<UavId, GroupId>,
+    groups: Vec<GroupId>,
+}
+
+impl GroupColours {
+    fn of(&self, id: UavId) -> RGBColor {
+        let g = self.of_uav.get(&id);
+        color(g.and_then(|g| self.groups.iter().position(|x| x == g)).unwrap_or(self.groups.len()))
+    }
+}
+
+fn group_colours(samples: &[&TickRecord]) -> GroupColours {
+    let mut of_uav = BTreeMap::new();
+    let mut groups = Vec::new();
+    for s in samples {
+        for u in &s.uavs {
+            if let Some(g) = u.group {
+                of_uav.insert(u.id, g);
+                if !groups.contains(&g) {
+                    groups.push(g);
+                }
+            }
+        }
+    }
+    groups.sort_unstable();
+    GroupColours { of_uav, groups }
+}
+
+/// The first [`MAX_PAIRS`] pairs of live UAVs, one line each.
+fn first_pairs(samples: &[&TickRecord]) -> Vec<Series> {
+    let mut pairs: BTreeMap<(UavId, UavId), Vec<(f64, f64)>> = BTreeMap::new();
+    for s in samples {
+        for (i, a) in s.uavs.iter().enumerate() {
+            for b in &s.uavs[i + 1..] {
+                if a.live && b.live {
+                    let key = if a.id < b.id { (a.id, b.id) } else { (b.id, a.id) };
+                    if pairs.len() < MAX_PAIRS || pairs.contains_key(&key) {
+                        pairs.entry(key).or_default().push((s.t_s, (a.pos.xy() - b.pos.xy()).norm()));
+                    }
+                }
+            }
+        }
+    }
+    pairs.into_iter().enumerate().map(|(k, ((a, b), v))| (format!("UAV {a}-{b}"), color(k), v)).collect()
+}
+
+/// Two lines for a large swarm: the closest pair of live UAVs and the
+/// mean distance to the nearest neighbour, sample by sample.
+fn closest_pairs(samples: &[&TickRecord]) -> Vec<Series> {
+    let (mut closest, mut mean) = (Vec::new(), Vec::new());
+    let mut pts: Vec<crate::frame::Vec2> = Vec::new();
+    for s in samples {
+        pts.clear();
+        pts.extend(s.uavs.iter().filter(|u| u.live).map(|u| u.pos.xy()));
+        if pts.len() < 2 {
+            continue;
+        }
+        let (mut min, mut sum) = (f64::INFINITY, 0.0);
+        for (i, a) in pts.iter().enumerate() {
+            let nn = pts
+                .iter()
+                .enumerate()
+                .filter(|(j, _)| *j != i)
+                .map(|(_, b)| (a - b).norm())
+                .fold(f64::INFINITY, f64::min);
+            min = min.min(nn);
+            sum += nn;
+        }
+        closest.push((s.t_s, min));
+        mean.push((s.t_s, sum / pts.len() as f64));
+    }
+    vec![
+        ("closest pair".to_string(), color(3), closest),
+        ("mean nearest neighbour".to_string(), color(0), mean),
+    ]
 }
 
 /// The trajectories chart's drawing context (north horizontal, east vertical).
@@ -251,15 +330,36 @@ fn draw_tracks(chart: &mut Chart<'_, '_>, samples: &[&TickRecord], path: &Path) 
             }
         }
     }
-    for (k, (id, pts)) in tracks.iter().enumerate() {
-        let c = color(k);
-        chart
-            .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))
-            .map_err(&e)?
-            .label(format!("UAV {id}"))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
-        if let Some(&p0) = pts.first() {
-            chart.draw_series(std::iter::once(Circle::new(p0, 4, c.filled()))).map_err(&e)?;
+    if tracks.len() > MANY_UAVS {
+        // A line per group in the legend, each UAV thin in its colour.
+        let colours = group_colours(samples);
+        let mut labelled: Vec<GroupId> = Vec::new();
+        for (id, pts) in &tracks {
+            let c = colours.of(*id);
+            let s = chart
+                .draw_series(LineSeries::new(pts.iter().copied(), c.mix(0.7).stroke_width(1)))
+                .map_err(&e)?;
+            if let Some(&g) = colours.of_uav.get(id).filter(|g| !labelled.contains(g)) {
+                labelled.push(g);
+                let n = colours.of_uav.values().filter(|x| **x == g).count();
+                s.label(format!("group {g} ({n} UAVs)"))
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+            }
+            if let Some(&p0) = pts.first() {
+                chart.draw_series(std::iter::once(Circle::new(p0, 2, c.filled()))).map_err(&e)?;
+            }
+        }
+    } else {
+        for (k, (id, pts)) in tracks.iter().enumerate() {
+            let c = color(k);
+            chart
+                .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))
+                .map_err(&e)?
+                .label(format!("UAV {id}"))
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+            if let Some(&p0) = pts.first() {
+                chart.draw_series(std::iter::once(Circle::new(p0, 4, c.filled()))).map_err(&e)?;
+            }
         }
     }
     for (k, (name, pts)) in remote.iter().enumerate() {
@@ -329,11 +429,13 @@ fn time_plot(
         .map_err(&e)?;
     for (label, c, v) in series {
         let c = *c;
-        chart
-            .draw_series(LineSeries::new(v.iter().copied(), c.stroke_width(2)))
-            .map_err(&e)?
-            .label(label.clone())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+        // (An unlabelled line: one of many UAVs, drawn thin, no legend line.)
+        let width = if label.is_empty() { 1 } else { 2 };
+        let s = chart.draw_series(LineSeries::new(v.iter().copied(), c.stroke_width(width))).map_err(&e)?;
+        if !label.is_empty() {
+            s.label(label.clone())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+        }
     }
     if let Some(r) = reference {
         let s = RED.stroke_width(1);
