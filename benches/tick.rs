@@ -4,6 +4,9 @@
 //!   (the scaling targets: N = 1000 under 1 ms, N = 10000 under 15 ms).
 //!   They stand still; `swarm_tick_moving/virtual_core/N` is the same
 //!   swarm flying at 4 m/s (a longer brake reach, more pairs to look at).
+//! - `swarm_tick_moving/one_group/1000`: ONE group of 1000 in formation
+//!   (8 m apart, the formation's spacing) cruising at 4 m/s with 10 %
+//!   jitter: its spread, its 100 k-means clusters and their cores.
 //! - `paper_vs_core/{virtual_core,paper_pairwise}/N`, N up to 1000: the
 //!   comparison with the paper. The paper computes eq. 10-11 (attraction)
 //!   and eq. 17-20 (repulsion) between every pair of UAVs of a group, so the
@@ -95,6 +98,37 @@ fn moving(n: usize) -> (Swarm, Vec<UavState>) {
     (s, states)
 }
 
+/// One group of `n` on a square grid 8 m apart (the formation's spacing)
+/// in the open north-west of the map, cruising toward (900, 900) at 4 m/s
+/// with 10 % jitter in speed and heading: the formation of a large group.
+fn formation(n: usize) -> (Swarm, Vec<UavState>) {
+    let world = urban();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    let side = (n as f64).sqrt().ceil() as usize;
+    let mut states = Vec::with_capacity(n);
+    let mut k = 0usize;
+    while states.len() < n && k < 4 * n {
+        let p = Vec2::new(20.0 + 8.0 * (k / side) as f64, 20.0 + 8.0 * (k % side) as f64);
+        k += 1;
+        if world.clearance(p, 15.0) > 2.0 {
+            let a = std::f64::consts::FRAC_PI_4 + rng.random_range(-0.1..0.1);
+            let v = 4.0 * rng.random_range(0.9..1.1);
+            states.push(UavState {
+                id: states.len() as u32 + 1,
+                pos: Vec3::new(p.x, p.y, -15.0),
+                vel: Vec3::new(v * a.cos(), v * a.sin(), 0.0),
+            });
+        }
+    }
+    let params = ControllerParams { fill: false, ..ControllerParams::default() };
+    let mut swarm = Swarm::new(params, world);
+    let members = states.iter().map(|s| s.id).collect();
+    swarm
+        .add_group(GroupSpec { members, target: Vec2::new(900.0, 900.0), cruise_alt_m: 15.0 })
+        .unwrap_or_else(|e| panic!("bench set-up: {e}"));
+    (swarm, states)
+}
+
 /// `SWARMCORE_TICK_PROFILE=N,K`: K ticks of the moving swarm of N (see the
 /// module doc); false when the variable is unset.
 fn profile_run() -> bool {
@@ -120,13 +154,13 @@ fn profile_run() -> bool {
     true
 }
 
-/// One `virtual_core/N` measurement per swarm, in its own group.
-fn bench_swarms(c: &mut Criterion, group: &str, swarms: Vec<(usize, Swarm, Vec<UavState>)>) {
+/// One `<name>/N` measurement per swarm, in its own group.
+fn bench_swarms(c: &mut Criterion, group: &str, swarms: Vec<(&str, usize, Swarm, Vec<UavState>)>) {
     let mut g = c.benchmark_group(group);
     g.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_millis(500)).sample_size(20);
-    for (n, mut s, states) in swarms {
+    for (name, n, mut s, states) in swarms {
         let mut t = 0.0;
-        g.bench_with_input(BenchmarkId::new("virtual_core", n), &n, |b, _| {
+        g.bench_with_input(BenchmarkId::new(name, n), &n, |b, _| {
             b.iter(|| {
                 t += 0.1;
                 black_box(s.tick(black_box(&states), t))
@@ -141,7 +175,7 @@ fn tick(c: &mut Criterion) {
         .iter()
         .map(|&n| {
             let (s, states) = setup(n, TickMethod::VirtualCore, 10);
-            (n, s, states)
+            ("virtual_core", n, s, states)
         })
         .collect();
     bench_swarms(c, "swarm_tick", standing);
@@ -149,13 +183,15 @@ fn tick(c: &mut Criterion) {
     // direction. The standing swarms above let the neighbour grid clip its
     // queries to rho_0 (no brake can bind between UAVs at rest beyond it);
     // moving ones need the pair brake's longer reach.
-    let moving = [1000usize, 10000]
+    let mut moving: Vec<_> = [1000usize, 10000]
         .iter()
         .map(|&n| {
             let (s, states) = moving(n);
-            (n, s, states)
+            ("virtual_core", n, s, states)
         })
         .collect();
+    let (s, states) = formation(1000);
+    moving.push(("one_group", 1000, s, states));
     bench_swarms(c, "swarm_tick_moving", moving);
     let mut g = c.benchmark_group("paper_vs_core");
     g.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_millis(500)).sample_size(20);

@@ -1,6 +1,7 @@
 //! The demo mission end to end over loopback UDP against the built-in
 //! autopilots (3 vehicles, different homes), on a sped-up shared clock:
-//! a clean flight, a link cut halfway, and a PX4-like fleet.
+//! a clean flight, a link cut halfway, a PX4-like fleet, and one group of
+//! 30 from a field of bases.
 
 use swarmcore::api::status::MissionEventKind;
 use swarmcore::autopilot::Autopilot;
@@ -122,4 +123,30 @@ async fn px4_like_fleet_flies_the_same_mission_and_ends_in_auto_loiter() {
     assert!(rep.run.status.vehicles.iter().all(|v| v.autopilot == "px4"));
     assert_eq!(rep.run.status.mission.separation_breaches, 0);
     assert_all_hold(&rep, PX4_AUTO_LOITER, &[1, 2, 3]);
+}
+
+/// A swarm, live: 30 built-in vehicles from a field of bases 5 m apart fly
+/// the demo's field as one group (three clusters), every one arrives, and
+/// no pair comes within the 3 m minimum separation.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_group_of_30_arrives_without_separation_breach() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut o = options(dir.path());
+    o.fault = DemoFault::None;
+    o.vehicles = 30;
+    o.max_mission_s = 400.0;
+    let wall_limit = std::time::Duration::from_secs(240);
+    let rep = tokio::time::timeout(wall_limit, demo::run(o))
+        .await
+        .expect("demo within 240 s wall")
+        .expect("demo runs");
+    assert!(rep.completed, "mission did not complete: {:?}", rep.run.status.mission);
+    let s = rep.run.summary.as_ref().expect("summary");
+    assert_eq!(s.uavs.len(), 30);
+    let arrived = s.uavs.iter().filter(|u| u.arrived).count();
+    assert_eq!(arrived, 30, "{arrived} of 30 arrived: {:?}", s.uavs);
+    assert_eq!(rep.run.status.mission.separation_breaches, 0, "breaches: {:?}", rep.run.events);
+    let min = s.min_separation.as_ref().expect("pairs").distance_m;
+    assert!(min >= 3.0, "closest pair {min} m is under the 3 m minimum separation");
+    assert!(!s.collision);
 }

@@ -51,7 +51,8 @@ fn every_size_arrives(name: &str) {
         let s = fly(m, n, None);
         assert_arrived(name, n, &s);
         if n == 100 {
-            let (t3, t100) = (three.time_to_arrive_s.unwrap_or(f64::NAN), s.time_to_arrive_s.unwrap_or(f64::NAN));
+            let (t3, t100) =
+                (three.time_to_arrive_s.unwrap_or(f64::NAN), s.time_to_arrive_s.unwrap_or(f64::NAN));
             assert!(t100 <= 2.0 * t3, "{name}: 100 UAVs arrive in {t100:.0} s, 3 in {t3:.0} s");
         }
     }

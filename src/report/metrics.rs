@@ -402,7 +402,8 @@ impl Accumulator {
             let mut live = std::mem::take(&mut self.scratch_live);
             let mut formed = std::mem::take(&mut self.scratch_formed);
             self.members_present(tick, g, &mut live, &mut formed);
-            let arrived = !live.is_empty() && live.iter().all(|&ix| g.has_arrived_at(tick.uavs[ix].pos.xy(), r));
+            let arrived =
+                !live.is_empty() && live.iter().all(|&ix| g.has_arrived_at(tick.uavs[ix].pos.xy(), r));
             let any_live_here = !live.is_empty();
             self.scratch_live = live;
             let Some(ga) = self.groups.get_mut(&g.id) else {

@@ -1,8 +1,8 @@
 //! `swarmcore sim`, `swarmcore experiments`, `swarmcore check`.
 
 use super::experiments::{self, Variant};
-use super::scale;
 use super::runner::{run, scenario_bounds, SimRunOptions};
+use super::scale;
 use super::scenario::Scenario;
 use crate::world::World;
 use std::path::PathBuf;
@@ -93,6 +93,10 @@ pub struct ExperimentsArgs {
     /// offline 2 m; live flight brakes at `[safety] min_separation_m` + 1).
     #[arg(long)]
     pub min_separation: Option<f64>,
+    /// `scale`: fly the far mark instead (10 groups of 100 crossing the
+    /// urban map; `cargo bench --bench far_mark` times its ticks).
+    #[arg(long)]
+    pub far_mark: bool,
 }
 
 /// Entry point of `swarmcore experiments`: runs the matrix and prints one
@@ -137,6 +141,21 @@ fn scale_experiments(args: ExperimentsArgs) -> anyhow::Result<()> {
     let configs = args.configs.unwrap_or_else(experiments::default_configs_dir);
     let maps = configs.parent().map(|p| p.join("maps")).unwrap_or_else(|| PathBuf::from("configs/maps"));
     let out = args.out.unwrap_or_else(|| PathBuf::from("runs/experiments-scale"));
+    let opts = SimRunOptions { write_state: !args.no_state, ..SimRunOptions::default() };
+    if args.far_mark {
+        let s = scale::far_mark(&maps, 10, 100)?;
+        let summary = super::run(&s, &out.join("far-mark"), &opts)?;
+        let arrived = summary.uavs.iter().filter(|u| u.arrived).count();
+        println!(
+            "far mark: {} of {} UAVs arrived ({}), closest pair {}, run folder {}",
+            arrived,
+            summary.uavs.len(),
+            summary.time_to_arrive_s.map_or("not every group".into(), |t| format!("every group by {t:.0} s")),
+            summary.min_separation.as_ref().map_or("-".into(), |m| format!("{:.2} m", m.distance_m)),
+            out.join("far-mark").display()
+        );
+        return Ok(());
+    }
     let runs: Vec<_> = scale::scale_matrix(args.seeds, args.min_separation)
         .into_iter()
         .filter(|r| args.only.as_deref().is_none_or(|o| r.slug().contains(o)))
@@ -144,7 +163,6 @@ fn scale_experiments(args: ExperimentsArgs) -> anyhow::Result<()> {
     if runs.is_empty() {
         anyhow::bail!("--only {:?} matches no run (runs are named like irregular-100-s3)", args.only);
     }
-    let opts = SimRunOptions { write_state: !args.no_state, ..SimRunOptions::default() };
     let mut results = Vec::new();
     for (i, r) in runs.iter().enumerate() {
         let started = std::time::Instant::now();
@@ -165,7 +183,10 @@ fn scale_experiments(args: ExperimentsArgs) -> anyhow::Result<()> {
     let table = scale::markdown_table(&results);
     std::fs::create_dir_all(&out)?;
     let path = out.join("experiments.md");
-    std::fs::write(&path, format!("# swarmcore: one group of 3 to 200 UAVs across the paper's maps\n\n{table}"))?;
+    std::fs::write(
+        &path,
+        format!("# swarmcore: one group of 3 to 200 UAVs across the paper's maps\n\n{table}"),
+    )?;
     println!("{table}");
     eprintln!("wrote {} and one run folder per run under {}", path.display(), out.display());
     Ok(())

@@ -35,6 +35,9 @@ pub enum SimError {
         /// The controller's reason.
         source: SwarmError,
     },
+    /// A scenario built in code could not be laid out.
+    #[error("{0}")]
+    Setup(String),
 }
 
 /// What a run writes and shows, beside its scenario.

@@ -28,9 +28,27 @@ pub struct ScaleMap {
 
 /// The paper's three fields, with its own starts and targets.
 pub const SCALE_MAPS: [ScaleMap; 3] = [
-    ScaleMap { name: "irregular", file: "irregular.toml", base: [0.0, 0.0], target: [95.0, 97.0], duration_s: 400.0 },
-    ScaleMap { name: "concave", file: "concave.toml", base: [0.0, 0.0], target: [95.0, 97.0], duration_s: 600.0 },
-    ScaleMap { name: "urban", file: "urban.toml", base: [30.0, 40.0], target: [900.0, 900.0], duration_s: 1500.0 },
+    ScaleMap {
+        name: "irregular",
+        file: "irregular.toml",
+        base: [0.0, 0.0],
+        target: [95.0, 97.0],
+        duration_s: 400.0,
+    },
+    ScaleMap {
+        name: "concave",
+        file: "concave.toml",
+        base: [0.0, 0.0],
+        target: [95.0, 97.0],
+        duration_s: 600.0,
+    },
+    ScaleMap {
+        name: "urban",
+        file: "urban.toml",
+        base: [30.0, 40.0],
+        target: [900.0, 900.0],
+        duration_s: 1500.0,
+    },
 ];
 
 /// The group sizes of the matrix.
@@ -76,7 +94,11 @@ impl ScaleRun {
         let _ = writeln!(t, "name = \"scale-{}\"", self.slug());
         let _ = writeln!(t, "description = \"{} UAVs, one group, across the {} map\"", self.n, m.name);
         let _ = writeln!(t, "bounds = [{lo_n:.1}, {lo_e:.1}, {hi_n:.1}, {hi_e:.1}]");
-        let _ = writeln!(t, "[sim]\nduration_s = {:.1}\nseed = {}\nstart_jitter_m = 1.0", m.duration_s, self.seed);
+        let _ = writeln!(
+            t,
+            "[sim]\nduration_s = {:.1}\nseed = {}\nstart_jitter_m = 1.0",
+            m.duration_s, self.seed
+        );
         t.push_str("state_every_s = 0.5\n");
         t.push_str("[controller]\nv_max_mps = 2.5\na_max_mps2 = 3.0\narrival_radius_m = 6.0\n");
         if let Some(s) = self.min_separation_m {
@@ -140,7 +162,8 @@ pub fn markdown_table(results: &[(ScaleRun, Summary)]) -> String {
         }
     }
     for (map, n) in keys {
-        let rs: Vec<&Summary> = results.iter().filter(|(r, _)| r.map.name == map && r.n == n).map(|x| &x.1).collect();
+        let rs: Vec<&Summary> =
+            results.iter().filter(|(r, _)| r.map.name == map && r.n == n).map(|x| &x.1).collect();
         let ok = rs.iter().filter(|m| m.success).count();
         let mut ts: Vec<f64> = rs.iter().filter_map(|m| m.time_to_arrive_s).collect();
         ts.sort_by(f64::total_cmp);
@@ -148,9 +171,14 @@ pub fn markdown_table(results: &[(ScaleRun, Summary)]) -> String {
             (Some(a), Some(b)) => format!("{:.0} ({a:.0}-{b:.0})", ts[ts.len() / 2]),
             _ => "-".into(),
         };
-        let sep = rs.iter().filter_map(|m| m.min_separation.as_ref().map(|x| x.distance_m)).fold(f64::INFINITY, f64::min);
-        let clear =
-            rs.iter().filter_map(|m| m.min_obstacle_clearance.as_ref().map(|x| x.distance_m)).fold(f64::INFINITY, f64::min);
+        let sep = rs
+            .iter()
+            .filter_map(|m| m.min_separation.as_ref().map(|x| x.distance_m))
+            .fold(f64::INFINITY, f64::min);
+        let clear = rs
+            .iter()
+            .filter_map(|m| m.min_obstacle_clearance.as_ref().map(|x| x.distance_m))
+            .fold(f64::INFINITY, f64::min);
         let range = |f: fn(&Summary) -> u64| {
             let v: Vec<u64> = rs.iter().map(|m| f(m)).collect();
             format!("{}-{}", v.iter().min().unwrap_or(&0), v.iter().max().unwrap_or(&0))
@@ -164,4 +192,71 @@ pub fn markdown_table(results: &[(ScaleRun, Summary)]) -> String {
         );
     }
     s
+}
+
+/// The far mark: `groups` groups of `per_group` UAVs across the 1 km urban
+/// map, each from a field of bases 5 m apart on a ring about the map's
+/// centre (in the open, clear of every building by 3 m) to the point
+/// opposite it, so that every group crosses the others in the middle.
+/// `maps` is the folder of the map files.
+pub fn far_mark(maps: &Path, groups: usize, per_group: usize) -> Result<Scenario, SimError> {
+    let probe = Scenario::from_str_at(
+        &maps.join("far-mark-probe.toml"),
+        "name = \"probe\"\n[world]\ninclude = \"urban.toml\"\n[[uav]]\nid = 1\nstart = [0.0, 0.0]\n\
+         [[group]]\ntarget = [1.0, 1.0]\nuavs = [1]\n",
+    )?;
+    let world = crate::world::World::from_config_at(&probe.world, &probe.path, probe.base_dir(), None)?;
+    let cols = (per_group as f64).sqrt().ceil() as usize;
+    let half = 0.5 * BASE_SPACING_M * (cols - 1) as f64;
+    let centre = crate::frame::Vec2::new(500.0, 500.0);
+    let mut t = String::from(
+        "name = \"far-mark\"\ndescription = \"far mark\"\nbounds = [-20.0, -20.0, 1020.0, 1020.0]\n",
+    );
+    t.push_str("[sim]\nduration_s = 1500.0\nseed = 1\nstate_every_s = 1.0\n");
+    t.push_str("[controller]\nv_max_mps = 2.5\na_max_mps2 = 3.0\narrival_radius_m = 6.0\n");
+    t.push_str("[world]\ninclude = \"urban.toml\"\n");
+    let mut id = 1usize;
+    let mut group_lines = String::new();
+    for g in 0..groups {
+        let a = std::f64::consts::TAU * g as f64 / groups as f64;
+        let dir = crate::frame::Vec2::new(a.cos(), a.sin());
+        // The first ring radius (from 440 m inward, then outward) whose
+        // whole field is clear.
+        let field = (0..40)
+            .map(|k| 440.0 + if k % 2 == 0 { -5.0 } else { 5.0 } * (k / 2) as f64)
+            .map(|r| centre + dir * r)
+            .find(|c| {
+                (0..per_group).all(|i| {
+                    let p = c + crate::frame::Vec2::new(
+                        BASE_SPACING_M * (i / cols) as f64 - half,
+                        BASE_SPACING_M * (i % cols) as f64 - half,
+                    );
+                    world.clearance(p, 15.0) > 3.0 && p.x > 0.0 && p.y > 0.0 && p.x < 1000.0 && p.y < 1000.0
+                })
+            })
+            .ok_or_else(|| {
+                SimError::Setup(format!("far mark: no clear field of bases for group {}", g + 1))
+            })?;
+        let target = centre * 2.0 - field;
+        let first = id;
+        for i in 0..per_group {
+            let p = field
+                + crate::frame::Vec2::new(
+                    BASE_SPACING_M * (i / cols) as f64 - half,
+                    BASE_SPACING_M * (i % cols) as f64 - half,
+                );
+            let _ = writeln!(t, "[[uav]]\nid = {id}\nstart = [{:.1}, {:.1}]", p.x, p.y);
+            id += 1;
+        }
+        let ids: Vec<String> = (first..id).map(|i| i.to_string()).collect();
+        let _ = writeln!(
+            group_lines,
+            "[[group]]\ntarget = [{:.1}, {:.1}]\ncruise_alt_m = 15.0\nuavs = [{}]",
+            target.x,
+            target.y,
+            ids.join(", ")
+        );
+    }
+    t.push_str(&group_lines);
+    Ok(Scenario::from_str_at(&maps.join("far-mark.toml"), &t)?)
 }

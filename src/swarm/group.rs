@@ -378,7 +378,12 @@ impl Group {
             }
             self.clusters = clusters;
         }
-        self.phase = self.clusters.iter().map(|c| c.phase).max_by_key(|ph| phase_rank(*ph)).unwrap_or(GroupPhase::Forming);
+        self.phase = self
+            .clusters
+            .iter()
+            .map(|c| c.phase)
+            .max_by_key(|ph| phase_rank(*ph))
+            .unwrap_or(GroupPhase::Forming);
     }
 }
 
@@ -596,7 +601,8 @@ impl Cluster {
         } else if self.stall.since.is_some() {
             GroupPhase::Stalled
         } else if present.iter().any(|(id, q)| {
-            uavs.get(id).is_some_and(|u| !u.in_formation) || (q - self.core).norm() > self.formation_reach_m(p)
+            uavs.get(id).is_some_and(|u| !u.in_formation)
+                || (q - self.core).norm() > self.formation_reach_m(p)
         }) {
             GroupPhase::Forming
         } else {
@@ -625,7 +631,14 @@ impl Cluster {
     /// fills in place), or exceed the caps. In sparse surroundings (not
     /// `dense`, see `dense_coverage`) no fill goes within R2 of an earlier
     /// one: in front of a filled trap a fill only moves the minimum back.
-    fn try_fill(&mut self, env: &mut GroupEnv<'_>, g: &GroupRef, present: &[(UavId, Vec2)], t: f64, dense: bool) {
+    fn try_fill(
+        &mut self,
+        env: &mut GroupEnv<'_>,
+        g: &GroupRef,
+        present: &[(UavId, Vec2)],
+        t: f64,
+        dense: bool,
+    ) {
         let p = env.p;
         let gid = g.id;
         let (target, alt, core) = (g.target, g.cruise_alt_m, self.core);
@@ -641,7 +654,8 @@ impl Cluster {
         // core) stall with the group; one still flying to the core (from
         // another base, joining) is not at a minimum of its own.
         let reach = self.formation_reach_m(p);
-        let mut by_depth: Vec<Vec2> = present.iter().map(|x| x.1).filter(|q| (q - core).norm() <= reach).collect();
+        let mut by_depth: Vec<Vec2> =
+            present.iter().map(|x| x.1).filter(|q| (q - core).norm() <= reach).collect();
         by_depth.sort_by(|a, b| (a - target).norm().total_cmp(&(b - target).norm()));
         let mut placed: Vec<Vec2> = Vec::new();
         let n_members = by_depth.len();

@@ -5,8 +5,8 @@
 //! these are the operator's and the commander's operations, outside the
 //! tick.
 
-use super::table::Uav;
 use super::group::Cluster;
+use super::table::Uav;
 use super::{kmeans, Group, GroupId, GroupSpec, Swarm, SwarmError, SwarmEvent, UavId, UavState, UavStatus};
 use crate::frame::Vec2;
 
@@ -170,7 +170,10 @@ impl Swarm {
                 .filter(|&j| j != k && !gone[j])
                 .filter(|&j| {
                     let o = &g.clusters[j];
-                    o.members.len() < max && o.members.len() > 1 && o.backtrack.is_none() && (q - o.core).norm() <= reach(o)
+                    o.members.len() < max
+                        && o.members.len() > 1
+                        && o.backtrack.is_none()
+                        && (q - o.core).norm() <= reach(o)
                 })
                 .min_by(|&a, &b| (g.clusters[a].core - q).norm().total_cmp(&(g.clusters[b].core - q).norm()));
             if let Some(j) = into {

@@ -7,9 +7,9 @@
 //! orchestrates what the other files compute, in an order that fixes every
 //! floating-point sum.
 
+use super::group::Cluster;
 use super::motion::{brake, output_velocity, stopping_speed};
 use super::pairs::PairLaw;
-use super::group::Cluster;
 use super::table::{Uav, UavTable};
 use super::threads;
 use super::{
@@ -332,8 +332,10 @@ impl Swarm {
             let Some(g) = self.groups.get_mut(gid) else { continue };
             cluster_cores(g, present, pos, uix, &self.uavs, &self.params);
             if g.spread_m > 0.0 {
-                let here: Vec<(UavId, Vec2)> =
-                    present.iter().filter_map(|&i| pos[i].map(|q| (self.uavs.ids[uix[i] as usize], q))).collect();
+                let here: Vec<(UavId, Vec2)> = present
+                    .iter()
+                    .filter_map(|&i| pos[i].map(|q| (self.uavs.ids[uix[i] as usize], q)))
+                    .collect();
                 self.regroup_clusters(*gid, &here);
             }
             let Some(g) = self.groups.get_mut(gid) else { continue };
@@ -568,7 +570,8 @@ impl ForcesInput<'_> {
                 None => (g.aim(q), false),
             };
             let cluster = u.cluster.and_then(|c| g.clusters.get(c as usize));
-            let mut f = Forces { attraction: goal_term(p, cluster, q, goal, backtracking), ..Forces::default() };
+            let mut f =
+                Forces { attraction: goal_term(p, cluster, q, goal, backtracking), ..Forces::default() };
             hits.clear();
             let b0 = brakes.len();
             pair_brakes.clear();
@@ -637,7 +640,9 @@ fn cluster_cores(
     let (mut all_sum, mut all_n) = (vec![Vec2::zeros(); nc], vec![0usize; nc]);
     for &i in present {
         let u = &uavs.uavs[uix[i] as usize];
-        let (Some(q), Some(c)) = (pos[i], u.cluster.map(|c| c as usize).filter(|c| *c < nc)) else { continue };
+        let (Some(q), Some(c)) = (pos[i], u.cluster.map(|c| c as usize).filter(|c| *c < nc)) else {
+            continue;
+        };
         all_sum[c] += q;
         all_n[c] += 1;
         if u.in_formation {
@@ -663,7 +668,9 @@ fn goal_term(p: &ControllerParams, c: Option<&Cluster>, q: Vec2, goal: Vec2, bac
     let mu_t = stall.map_or(0.0, |s| s.mu_t);
     let mu = if backtracking { 1.0 } else { p.mu_p + if p.disturbance { mu_t } else { 0.0 } };
     let mut attraction = apf::goal_attraction(q, goal, p.xi_goal, mu, p.goal_saturation_m);
-    if let Some(s) = stall.filter(|s| !backtracking && p.disturbance && s.since.is_some() && p.nudge_fraction > 0.0) {
+    if let Some(s) =
+        stall.filter(|s| !backtracking && p.disturbance && s.since.is_some() && p.nudge_fraction > 0.0)
+    {
         let a = attraction;
         attraction += Vec2::new(-a.y, a.x) * (s.nudge_sign * p.nudge_fraction);
     }
