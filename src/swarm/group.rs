@@ -99,6 +99,9 @@ struct GroupRef {
     lag_m: f64,
     /// The group has arrived: no cluster of it stalls or fills any more.
     arrived: bool,
+    /// Whether every present member is within the arrival radius now,
+    /// when the group already knows (a group of one cluster).
+    all_in: Option<bool>,
 }
 
 /// Stall detection over the window, the disturbance mu_t (eq. 29) and the
@@ -289,13 +292,13 @@ impl Group {
         if !(self.spread_m > 0.0) || members.is_empty() {
             return (self.target, (core - self.target).norm());
         }
-        let (mut off, mut lag) = (Vec2::zeros(), 0.0f64);
+        let (mut off, mut lag2) = (Vec2::zeros(), 0.0f64);
         for (_, q) in members {
             let d = self.aim(*q) - q;
             off += d;
-            lag = lag.max(d.norm());
+            lag2 = lag2.max(d.norm_squared());
         }
-        (core + off / members.len() as f64, lag)
+        (core + off / members.len() as f64, lag2.sqrt())
     }
 
     /// Finds `arrival_spread_m` again when the target or the spread
@@ -344,7 +347,8 @@ impl Group {
         // Once every member was there at once the group has arrived, until
         // it is given a new target or a new member (a member jostled out of
         // a crowded formation afterwards does not undo it).
-        self.arrived |= present.iter().all(|(_, q)| (q - self.target).norm() <= r);
+        let all_in = present.iter().all(|(_, q)| (q - self.target).norm() <= r);
+        self.arrived |= all_in;
         if self.arrived && !was_arrived {
             env.events.push(SwarmEvent::Arrived { group: self.id });
         }
@@ -356,9 +360,11 @@ impl Group {
             place: self.target,
             lag_m: 0.0,
             arrived: self.arrived,
+            all_in: None,
         };
         if self.clusters.len() == 1 {
             (g.place, g.lag_m) = self.spread_lag(self.clusters[0].core, present);
+            g.all_in = Some(all_in);
             self.clusters[0].update(env, &g, present, t, dt);
         } else {
             let mut by_cluster: Vec<Vec<(UavId, Vec2)>> = vec![Vec::new(); self.clusters.len()];
@@ -426,7 +432,9 @@ impl Cluster {
     /// arrival, trails, backtrack, stall, fill, sweep, phase.
     fn update(&mut self, env: &mut GroupEnv<'_>, g: &GroupRef, present: &[(UavId, Vec2)], t: f64, dt: f64) {
         let p = env.p;
-        self.arrived = present.iter().all(|(_, q)| (q - g.target).norm() <= g.arrival_radius_m);
+        let r2 = g.arrival_radius_m * g.arrival_radius_m;
+        self.arrived =
+            g.all_in.unwrap_or_else(|| present.iter().all(|(_, q)| (q - g.target).norm_squared() <= r2));
         // Trails (not while backing along them).
         if self.backtrack.is_none() {
             record_trails(env.uavs, p, present);
@@ -926,6 +934,7 @@ mod tests {
             place: target,
             lag_m: (core - target).norm(),
             arrived: false,
+            all_in: None,
         };
         (c, g)
     }

@@ -58,24 +58,46 @@ pub fn brake(v: Vec2, hard: &[(Vec2, f64)], soft: &[(Vec2, f64)], v_max: f64) ->
     let r = if v_max.is_finite() { v_max.max(0.0) } else { 0.0 };
     let planes = Planes { hard, soft };
     let n = planes.len();
-    // Most UAVs meet every limit: one pass of comparisons, nothing moved.
-    if (0..n).all(|k| !planes.violated(k, v)) {
-        return v;
+    // Most UAVs meet every limit: one pass of comparisons, nothing moved;
+    // the others are solved from the first limit they break (the ones
+    // before it hold for `v` as it is), over one contiguous copy of the
+    // limits (kept per thread between calls).
+    let Some(first) = (0..n).find(|&k| planes.violated(k, v)) else { return v };
+    thread_local! {
+        static BUF: std::cell::RefCell<(Vec<(Vec2, f64)>, Vec<(Vec2, f64)>)> =
+            const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
     }
+    BUF.with_borrow_mut(|(all, proj)| {
+        all.clear();
+        all.extend((0..n).map(|k| planes.get(k)));
+        solve(all, hard.len(), first, r, v, proj)
+    })
+}
+
+/// [`brake`]'s linear programs over `all` (the hard limits first), from
+/// the first limit `v` breaks.
+fn solve(
+    all: &[(Vec2, f64)],
+    n_hard: usize,
+    first: usize,
+    r: f64,
+    v: Vec2,
+    proj: &mut Vec<(Vec2, f64)>,
+) -> Vec2 {
     let mut out = v;
-    let failed = lp2(&planes, r, v, false, &mut out);
-    if failed < n {
-        if failed < hard.len() {
+    let failed = lp2_from(all, first, r, v, false, &mut out);
+    if failed < all.len() {
+        if failed < n_hard {
             // The walls alone cannot all hold (a UAV squeezed between two,
             // or inside one): the least bad velocity among them.
-            let walls = Planes { hard: &[], soft: hard };
+            let walls = &all[..n_hard];
             out = v;
-            let f = lp2(&walls, r, v, false, &mut out);
+            let f = lp2_from(walls, 0, r, v, false, &mut out);
             if f < walls.len() {
-                lp3(&walls, 0, f, r, &mut out);
+                lp3(walls, 0, f, r, &mut out, proj);
             }
         } else {
-            lp3(&planes, hard.len(), failed, r, &mut out);
+            lp3(all, n_hard, failed, r, &mut out, proj);
         }
     }
     apf::finite_or_zero(out)
@@ -116,8 +138,8 @@ impl Planes<'_> {
 /// The velocity on limit `k`'s boundary that meets limits `0..k` and the
 /// speed `r`, closest to `opt` (or, with `dir_opt`, farthest along the
 /// unit `opt`); None when there is none (RVO2's `linearProgram1`).
-fn lp1(planes: &Planes, k: usize, r: f64, opt: Vec2, dir_opt: bool) -> Option<Vec2> {
-    let (e, b) = planes.get(k);
+fn lp1(planes: &[(Vec2, f64)], k: usize, r: f64, opt: Vec2, dir_opt: bool) -> Option<Vec2> {
+    let (e, b) = planes[k];
     // The boundary: e b + t d, d perpendicular to e (e is a unit vector).
     let d = Vec2::new(-e.y, e.x);
     let disc = r * r - b * b;
@@ -126,8 +148,7 @@ fn lp1(planes: &Planes, k: usize, r: f64, opt: Vec2, dir_opt: bool) -> Option<Ve
     }
     let s = disc.sqrt();
     let (mut lo, mut hi) = (-s, s);
-    for j in 0..k {
-        let (ej, bj) = planes.get(j);
+    for &(ej, bj) in &planes[..k] {
         let den = d.dot(&ej);
         let num = bj - b * e.dot(&ej);
         if den.abs() <= LP_EPS {
@@ -158,20 +179,25 @@ fn lp1(planes: &Planes, k: usize, r: f64, opt: Vec2, dir_opt: bool) -> Option<Ve
     Some(e * b + d * t)
 }
 
-/// Meets every limit in order, each time the previous answer does not
-/// (RVO2's `linearProgram2`); returns the first limit it could not meet
-/// (`planes.len()` when it met them all), `out` then holding the answer
-/// for the limits before it.
-fn lp2(planes: &Planes, r: f64, opt: Vec2, dir_opt: bool, out: &mut Vec2) -> usize {
+/// Meets every limit from `first` on in order, each time the answer so far
+/// does not (RVO2's `linearProgram2`, for an `opt` known to meet the limits
+/// before `first`); returns the first limit it could not meet
+/// (`planes.len()` when it met them all), `out` then holding the answer for
+/// the limits before it.
+fn lp2_from(planes: &[(Vec2, f64)], first: usize, r: f64, opt: Vec2, dir_opt: bool, out: &mut Vec2) -> usize {
+    let clip = dir_opt || opt.norm_squared() > r * r;
     *out = if dir_opt {
         opt * r
-    } else if opt.norm_squared() > r * r {
+    } else if clip {
         opt * (r / opt.norm())
     } else {
         opt
     };
-    for k in 0..planes.len() {
-        if planes.violated(k, *out) {
+    // A clipped start may break a limit `opt` met.
+    let first = if clip { 0 } else { first };
+    for k in first..planes.len() {
+        let (e, b) = planes[k];
+        if out.dot(&e) > b {
             match lp1(planes, k, r, opt, dir_opt) {
                 Some(v) => *out = v,
                 None => return k,
@@ -185,19 +211,24 @@ fn lp2(planes: &Planes, r: f64, opt: Vec2, dir_opt: bool, out: &mut Vec2) -> usi
 /// limits and makes the worst violation of the others as small as it can
 /// (RVO2's `linearProgram3`): for each limit violated more than the worst
 /// so far, the velocity farthest inside it among those that violate no
-/// other limit more than it.
-fn lp3(planes: &Planes, n_hard: usize, begin: usize, r: f64, out: &mut Vec2) {
+/// other limit more than it. `proj` is scratch.
+fn lp3(
+    planes: &[(Vec2, f64)],
+    n_hard: usize,
+    begin: usize,
+    r: f64,
+    out: &mut Vec2,
+    proj: &mut Vec<(Vec2, f64)>,
+) {
     let mut worst = 0.0;
-    let mut proj: Vec<(Vec2, f64)> = Vec::new();
     for i in begin..planes.len() {
-        let (ei, bi) = planes.get(i);
+        let (ei, bi) = planes[i];
         if !(out.dot(&ei) - bi > worst) {
             continue;
         }
         proj.clear();
-        proj.extend((0..n_hard).map(|h| planes.get(h)));
-        for j in n_hard..i {
-            let (ej, bj) = planes.get(j);
+        proj.extend_from_slice(&planes[..n_hard]);
+        for &(ej, bj) in &planes[n_hard..i] {
             // Where limit j is violated no more than limit i.
             let n = ej - ei;
             let len = n.norm();
@@ -207,8 +238,7 @@ fn lp3(planes: &Planes, n_hard: usize, begin: usize, r: f64, out: &mut Vec2) {
             proj.push((n / len, (bj - bi) / len));
         }
         let keep = *out;
-        let sub = Planes { hard: &[], soft: &proj };
-        if lp2(&sub, r, -ei, true, out) < sub.len() {
+        if lp2_from(proj, 0, r, -ei, true, out) < proj.len() {
             *out = keep;
         }
         worst = out.dot(&ei) - bi;

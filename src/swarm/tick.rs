@@ -42,6 +42,10 @@ pub(super) struct TickScratch {
     vels: Vec<Vec2>,
     /// Per thread of stage 5: one UAV's pair brakes, put in order.
     ordering: [(Vec<(u32, Vec2, f64)>, Vec<(Vec2, f64)>); 2],
+    /// Every cluster's obstacle sum this tick, group after group, and
+    /// where each group's begin.
+    cluster_sums: Vec<Vec2>,
+    cluster_starts: Vec<usize>,
 }
 
 /// One UAV between the two passes of the tick's last step: what its
@@ -331,7 +335,7 @@ impl Swarm {
             }
             let Some(g) = self.groups.get_mut(gid) else { continue };
             cluster_cores(g, present, pos, uix, &self.uavs, &self.params);
-            if g.spread_m > 0.0 {
+            if g.spread_m > 0.0 && wants_regroup(g, present, pos, uix, &self.uavs, &self.params) {
                 let here: Vec<(UavId, Vec2)> = present
                     .iter()
                     .filter_map(|&i| pos[i].map(|q| (self.uavs.ids[uix[i] as usize], q)))
@@ -435,7 +439,7 @@ impl Swarm {
     ) -> Vec<Setpoint> {
         let formation_pos = self.formation_positions(scratch, groups);
         let group_refs: Vec<Option<&Group>> = groups.gids.iter().map(|g| self.groups.get(g)).collect();
-        let TickScratch { pos, uix, slot, parts, .. } = scratch;
+        let TickScratch { pos, uix, slot, parts, cluster_sums: sums, cluster_starts: starts, .. } = scratch;
         let input = ForcesInput {
             swarm: self,
             states,
@@ -455,24 +459,29 @@ impl Swarm {
         } else {
             input.run(0..n, first);
         }
-        // Each cluster's obstacle sum, in state order.
-        let mut obstacle_sums: Vec<Vec<Vec2>> = groups
-            .gids
-            .iter()
-            .map(|g| vec![Vec2::zeros(); self.groups.get(g).map_or(0, |g| g.clusters.len())])
-            .collect();
+        // Each cluster's obstacle sum, in state order (group k's clusters
+        // at `starts[k]..` of one flat list).
+        starts.clear();
+        let mut total = 0;
+        for g in &group_refs {
+            starts.push(total);
+            total += g.map_or(0, |g| g.clusters.len());
+        }
+        sums.clear();
+        sums.resize(total, Vec2::zeros());
         for w in &first.pending {
             let c = self.uavs.uavs[w.uav as usize].cluster;
             if let (Some(k), Some(c)) = (slot[w.state], c) {
-                if let Some(sum) = obstacle_sums[k].get_mut(c as usize) {
-                    *sum += first.out[w.out].forces.obstacle;
+                let (lo, hi) = (starts[k], starts.get(k + 1).copied().unwrap_or(total));
+                if (c as usize) < hi - lo {
+                    sums[lo + c as usize] += first.out[w.out].forces.obstacle;
                 }
             }
         }
         for (k, gid) in groups.gids.iter().enumerate() {
             if let Some(g) = self.groups.get_mut(gid) {
-                for (c, sum) in g.clusters.iter_mut().zip(&obstacle_sums[k]) {
-                    c.obstacle_sum = *sum;
+                for (j, c) in g.clusters.iter_mut().enumerate() {
+                    c.obstacle_sum = sums[starts[k] + j];
                 }
             }
         }
@@ -658,6 +667,30 @@ fn cluster_cores(
         c.n_formation = n;
         c.spread_m = p.formation_spread_m(all_n[k]);
     }
+}
+
+/// Whether group `g`'s clusters need [`Swarm::regroup_clusters`] this
+/// tick: a lone member that might rejoin, or a member two formation
+/// reaches from its cluster's core (a pass of squared distances, no
+/// allocation: most ticks of most groups have neither).
+fn wants_regroup(
+    g: &Group,
+    present: &[usize],
+    pos: &[Option<Vec2>],
+    uix: &[u32],
+    uavs: &UavTable,
+    p: &ControllerParams,
+) -> bool {
+    if g.clusters.len() > 1 && g.clusters.iter().any(|c| c.members.len() == 1 && c.backtrack.is_none()) {
+        return true;
+    }
+    present.iter().any(|&i| {
+        let Some(q) = pos[i] else { return false };
+        let u = &uavs.uavs[uix[i] as usize];
+        let Some(c) = u.cluster.and_then(|k| g.clusters.get(k as usize)) else { return false };
+        let far = 2.0 * (p.formation_radius_m + c.spread_m);
+        c.members.len() > 1 && c.backtrack.is_none() && (q - c.core).norm_squared() > far * far
+    })
 }
 
 /// The goal attraction (eq. 28: (mu_p + mu_t) scaled, or plain toward the
