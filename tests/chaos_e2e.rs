@@ -280,9 +280,9 @@ fn min_sep(rep: &DemoReport) -> f64 {
     rep.run.summary.as_ref().and_then(|s| s.min_separation.as_ref()).map(|m| m.distance_m).unwrap_or(f64::NAN)
 }
 
-/// Under the lossy radio, no pair may come closer than this (the 3 m
-/// minimum separation is the goal; see the known gap where it is used).
-const LOSSY_FLOOR_M: f64 = 2.5;
+/// Under the lossy radio, no pair may come closer than this: the 3 m
+/// minimum separation.
+const LOSSY_FLOOR_M: f64 = 3.0;
 
 /// 20% loss, 50 +- 30 ms delay, 5% duplicates, 5% reordered, on every link.
 fn bad_radio() -> FaultConfig {
@@ -300,12 +300,12 @@ fn bad_radio() -> FaultConfig {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn lossy_delayed_duplicated_reordered_links_ten_seeded_runs_all_complete() {
+async fn lossy_delayed_duplicated_reordered_links_twenty_seeded_runs_all_complete() {
     let _one = ONE_AT_A_TIME.lock().await;
-    const SEEDS: [u64; 10] = [1, 2, 3, 4, 5, 6, 7, 8, 9, 10];
+    const SEEDS: [u64; 20] = [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20];
     let dir = run_dir();
     // Five runs at a time: each is light (3 vehicles), and waves keep the
-    // whole test to about a minute of wall time.
+    // whole test to about a minute and a half of wall time.
     let mut results = Vec::new();
     let width = std::env::var("CHAOS_PARALLEL").ok().and_then(|s| s.parse().ok()).unwrap_or(5usize).max(1);
     for wave in SEEDS.chunks(width) {
@@ -344,11 +344,8 @@ async fn lossy_delayed_duplicated_reordered_links_ten_seeded_runs_all_complete()
             lost.len(),
             min_sep(rep)
         ));
-        // Known gap (README, Reliability): with the built-in autopilots fitted
-        // to the real stacks, this link still lets a pair dip under the 3 m
-        // minimum in about one seeded run of twenty (2.86 m at worst with the
-        // 1.0 m braking margin). Such a dip is reported above; a pair under
-        // LOSSY_FLOOR_M, well below anything measured, fails the test.
+        // Until the pair brake allowed for a neighbour's last command, this
+        // link let a pair dip under 3 m in about one run of twenty (2.83 m).
         let sep_ok = min_sep(rep) >= LOSSY_FLOOR_M;
         if !(rep.completed && all_arrived && lost.is_empty() && sep_ok) {
             failures.push(format!(

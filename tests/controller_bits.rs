@@ -109,8 +109,7 @@ fn a_moving_swarm_of_1000_gives_the_same_setpoints_to_the_bit() {
     assert_eq!(hash, EXPECTED, "setpoint hash {hash:#018x} over {n} setpoints");
 }
 
-/// `run(300)` with groups of more than four spread over their
-/// formation's disc and flown as clusters (the last change of the
-/// controller's behaviour; 0xf863_e306_8d97_8cb9 before it): a speed-up
-/// must leave it unchanged.
-const EXPECTED: u64 = 0xa851_87f6_0356_431e;
+/// `run(300)` with pair brakes that also allow for the neighbour's last
+/// command (the last change of the controller's behaviour;
+/// 0xa851_87f6_0356_431e before it): a speed-up must leave it unchanged.
+const EXPECTED: u64 = 0x70ae_0f58_83fa_19a8;

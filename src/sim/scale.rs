@@ -40,7 +40,7 @@ pub const SCALE_MAPS: [ScaleMap; 3] = [
         file: "concave.toml",
         base: [0.0, 0.0],
         target: [95.0, 97.0],
-        duration_s: 600.0,
+        duration_s: 900.0,
     },
     ScaleMap {
         name: "urban",

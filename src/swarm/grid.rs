@@ -66,6 +66,9 @@ pub(super) struct NeighbourGrid {
     sort: Vec<(i64, i64, u32)>,
     /// Per slot: the UAV's velocity (made finite), for the pair brake.
     vel: Vec<Vec2>,
+    /// Per slot: the UAV's last commanded velocity (its measured one when
+    /// it has none), for the pair brake.
+    cmd: Vec<Vec2>,
     /// Per slot: squared distance from which on this UAV's brake cannot
     /// bind on a neighbour, whatever the direction (see `set_cuts`).
     brake_sq: Vec<f64>,
@@ -196,6 +199,7 @@ impl NeighbourGrid {
     pub(super) fn set_cuts(
         &mut self,
         states: &[UavState],
+        cmds: &[Vec2],
         p: &ControllerParams,
         reach_sq: f64,
         v_cmd_max: f64,
@@ -207,12 +211,14 @@ impl NeighbourGrid {
         let r = if react_s.is_finite() { react_s.max(1e-3) } else { 1e-3 };
         let rho0_sq = p.rho0_uav_m * p.rho0_uav_m * (1.0 + 1e-12);
         self.vel.clear();
+        self.cmd.clear();
         self.brake_sq.clear();
         self.cut_sq.clear();
         let mut max_cut_sq = 0.0f64;
         for &j in &self.order {
             let vj = apf::finite_or_zero(states[j as usize].vel.xy());
-            let c = (v_cmd_max + vj.norm()) * (1.0 + 1e-9) + 1e-9 * (1.0 + a * r);
+            let cj = apf::finite_or_zero(cmds.get(j as usize).copied().unwrap_or(vj));
+            let c = (v_cmd_max + vj.norm().max(cj.norm())) * (1.0 + 1e-9) + 1e-9 * (1.0 + a * r);
             let gap = (c * r + c * c / (2.0 * a)) * (1.0 + 1e-9) + 1e-9;
             let rb = p.min_separation_m + gap;
             let brake_sq =
@@ -221,6 +227,7 @@ impl NeighbourGrid {
             // (NaN reach: nothing passes, as in the unfiltered test.)
             let cut = if m < reach_sq { m } else { reach_sq };
             self.vel.push(vj);
+            self.cmd.push(cj);
             self.brake_sq.push(brake_sq);
             self.cut_sq.push(cut);
             // (NaN cuts leave it: they let nothing pass.)
@@ -445,12 +452,12 @@ impl NeighbourGrid {
         sums: &mut PairSums,
     ) {
         let n = self.pts.len();
-        let (pts, order, vel) = (&self.pts[..n], &self.order[..n], &self.vel[..n]);
+        let (pts, order, vel, cmd) = (&self.pts[..n], &self.order[..n], &self.vel[..n], &self.cmd[..n]);
         let (cut_sq, brake_sq) = (&self.cut_sq[..n], &self.brake_sq[..n]);
         let slots = Slots { order, pts };
         for a in outer {
             let (runs, nr) = self.runs(a, w);
-            let (qa, cut_a, brake_a, va) = (pts[a], cut_sq[a], brake_sq[a], vel[a]);
+            let (qa, cut_a, brake_a, va, ca) = (pts[a], cut_sq[a], brake_sq[a], vel[a], cmd[a]);
             for &(lo, hi) in &runs[..nr] {
                 for b in lo.max(a + 1).max(inner.start)..hi.min(inner.end).min(n) {
                     let dq = pts[b] - qa;
@@ -460,7 +467,7 @@ impl NeighbourGrid {
                         | ((d2 < cut_a) as u8) << 1
                         | ((d2 < brake_sq[b]) as u8) << 2
                         | ((d2 < brake_a) as u8) << 3;
-                    if batch.push(a, b, take & (take << 2 | 3), dq, d2, va, vel[b]) {
+                    if batch.push(a, b, take & (take << 2 | 3), dq, d2, [va, ca], [vel[b], cmd[b]]) {
                         batch.flush(law, states, &slots, sums);
                     }
                 }
@@ -603,7 +610,7 @@ mod tests {
             let mut g = NeighbourGrid::default();
             g.build(&pos, reach);
             assert_eq!(g.dense, !outlier);
-            g.set_cuts(&states, &p, reach * reach, law.v_cmd_max, law.a_mps2, law.react_s);
+            g.set_cuts(&states, &[], &p, reach * reach, law.v_cmd_max, law.a_mps2, law.react_s);
             g.pair_pass(&states, &law, || ());
             let mut n_brakes = 0;
             for i in 0..states.len() {
@@ -662,7 +669,7 @@ mod tests {
                 let mut g = NeighbourGrid { split_min, ..NeighbourGrid::default() };
                 g.build(&pos, reach);
                 assert_eq!(g.dense, !outlier);
-                g.set_cuts(&states, &p, reach * reach, law.v_cmd_max, law.a_mps2, law.react_s);
+                g.set_cuts(&states, &[], &p, reach * reach, law.v_cmd_max, law.a_mps2, law.react_s);
                 g.pair_pass(&states, &law, || ());
                 let split = g.split(states.len());
                 (pair_bits(&g, states.len()), split)

@@ -48,7 +48,8 @@ impl PairLaw {
 }
 
 /// The pair brake's bound on a UAV's speed toward a neighbour, m/s,
-/// given the neighbour's measured speed away from it `w` (negative:
+/// given the neighbour's speed away from it `w` (the lesser of its measured
+/// and last commanded one; negative:
 /// closing), the `gap` beyond the minimum separation, `ss` the stopping
 /// speed of that gap, and the floored `a` and `r` of `stopping_speed`. A
 /// neighbour coming closer is allowed for in full (`w + ss`: the pair must
@@ -88,7 +89,8 @@ struct BatchArrays {
     a: [u32; BATCH],
     b: [u32; BATCH],
     take: [u8; BATCH],
-    /// `q_b - q_a`, its squared norm, and both velocities (made finite).
+    /// `q_b - q_a`, its squared norm, both velocities and both last
+    /// commands (made finite).
     dx: [f64; BATCH],
     dy: [f64; BATCH],
     d2: [f64; BATCH],
@@ -96,6 +98,10 @@ struct BatchArrays {
     vby: [f64; BATCH],
     vax: [f64; BATCH],
     vay: [f64; BATCH],
+    cbx: [f64; BATCH],
+    cby: [f64; BATCH],
+    cax: [f64; BATCH],
+    cay: [f64; BATCH],
     /// The terms: distance, unit vector from a to b, the brake bounds on
     /// a (toward b) and on b (toward a), and the repulsion on a.
     d: [f64; BATCH],
@@ -155,6 +161,10 @@ impl Default for PairBatch {
             vby: f,
             vax: f,
             vay: f,
+            cbx: f,
+            cby: f,
+            cax: f,
+            cay: f,
             d: f,
             ex: f,
             ey: f,
@@ -171,7 +181,8 @@ impl Default for PairBatch {
 impl PairBatch {
     /// Adds a pair when `take` is not 0 (written either way: a scan that
     /// takes about half its candidates would mispredict a branch on it);
-    /// true when the batch is full (then [`Self::flush`] it).
+    /// `va`, `vb`: each UAV's velocity and last command. True when the
+    /// batch is full (then [`Self::flush`] it).
     #[inline]
     #[allow(clippy::too_many_arguments)]
     pub(super) fn push(
@@ -181,8 +192,8 @@ impl PairBatch {
         take: u8,
         d: Vec2,
         d2: f64,
-        va: Vec2,
-        vb: Vec2,
+        [va, ca]: [Vec2; 2],
+        [vb, cb]: [Vec2; 2],
     ) -> bool {
         // (`len` is below BATCH between calls: the modulo only tells the
         // compiler so.)
@@ -198,6 +209,10 @@ impl PairBatch {
         x.vay[k] = va.y;
         x.vbx[k] = vb.x;
         x.vby[k] = vb.y;
+        x.cax[k] = ca.x;
+        x.cay[k] = ca.y;
+        x.cbx[k] = cb.x;
+        x.cby[k] = cb.y;
         self.len = k + (take != 0) as usize;
         self.len == BATCH
     }
@@ -279,9 +294,13 @@ fn compute_terms(x: &mut BatchArrays, n: usize, law: &PairLaw) {
         let (ex, ey) = (x.dx[k] / d, x.dy[k] / d);
         let gap = d - law.min_separation_m;
         let ss = stopping_speed_floored(gap, a, r);
-        // Neighbour b's speed away from a, and a's away from b (along -e).
-        let wb = x.vbx[k] * ex + x.vby[k] * ey;
-        let wa = x.vax[k] * -ex + x.vay[k] * -ey;
+        // Neighbour b's speed away from a, and a's away from b (along -e):
+        // the lesser of what it flies and what it was last told, so a
+        // neighbour turning toward us is allowed for before it shows
+        // (under a lossy radio two UAVs each took a neighbour that had
+        // already turned their way for one still going away: 2.83 m).
+        let wb = (x.vbx[k] * ex + x.vby[k] * ey).min(x.cbx[k] * ex + x.cby[k] * ey);
+        let wa = (x.vax[k] * -ex + x.vay[k] * -ey).min(x.cax[k] * -ex + x.cay[k] * -ey);
         let mag = (law.eta * (1.0 / d - inv_rho0) / x.d2[k]).min(apf::MAX_FORCE);
         let s = mag / d;
         x.d[k] = d;
@@ -314,7 +333,7 @@ mod tests {
                 if k == 5 { Vec2::zeros() } else { Vec2::new(80.0 * next() - 40.0, 80.0 * next() - 40.0) };
             let v = |x: f64| 12.0 * x - 6.0;
             let (va, vb) = (Vec2::new(v(next()), v(next())), Vec2::new(v(next()), v(next())));
-            b.push(k, k + 1, 15, d, d.norm_squared(), va, vb);
+            b.push(k, k + 1, 15, d, d.norm_squared(), [va, va], [vb, vb]);
         }
         b
     }
@@ -353,7 +372,7 @@ mod tests {
             let x = &src.arrays;
             let (d, va, vb) =
                 (Vec2::new(x.dx[k], x.dy[k]), Vec2::new(x.vax[k], x.vay[k]), Vec2::new(x.vbx[k], x.vby[k]));
-            single.push(0, 1, 15, d, x.d2[k], va, vb);
+            single.push(0, 1, 15, d, x.d2[k], [va, va], [vb, vb]);
             compute_terms(&mut single.arrays, 1, &law);
             one_by_one.extend(term_bits(&single.arrays, 1));
         }

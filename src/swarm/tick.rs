@@ -42,6 +42,9 @@ pub(super) struct TickScratch {
     vels: Vec<Vec2>,
     /// Per thread of stage 5: one UAV's pair brakes, put in order.
     ordering: [(Vec<(u32, Vec2, f64)>, Vec<(Vec2, f64)>); 2],
+    /// Per state: its UAV's last commanded velocity (its measured one for
+    /// a UAV we do not command), which the pair brakes also allow for.
+    cmd: Vec<Vec2>,
     /// Every cluster's obstacle sum this tick, group after group, and
     /// where each group's begin.
     cluster_sums: Vec<Vec2>,
@@ -117,6 +120,8 @@ struct ForcesInput<'a> {
     groups: &'a [Option<&'a Group>],
     formation_pos: &'a [Vec<Vec2>],
     law: &'a BrakeLaw,
+    /// Per state: its last commanded velocity (see `planned_velocities`).
+    cmd: &'a [Vec2],
 }
 
 /// Where a UAV's pair brakes are between the tick's two passes: with its
@@ -211,9 +216,18 @@ impl Swarm {
         let law = BrakeLaw::new(&self.params, dt);
         let mut grid = std::mem::take(&mut self.grid);
         let pair = self.pair_law(&law);
+        self.planned_velocities(states, &mut scratch);
         if pair.is_some() {
             grid.build(&scratch.pos, law.uav_reach_m);
-            grid.set_cuts(states, &self.params, law.reach_sq, law.v_cmd_max, law.a_brake, law.react_s);
+            grid.set_cuts(
+                states,
+                &scratch.cmd,
+                &self.params,
+                law.reach_sq,
+                law.v_cmd_max,
+                law.a_brake,
+                law.react_s,
+            );
         }
         let mut groups = None;
         let mut stages_2_3 = || {
@@ -281,6 +295,21 @@ impl Swarm {
             }
             uix[i] = k as u32;
         }
+    }
+
+    /// Each state's last commanded velocity into `scratch.cmd` (the measured
+    /// one for a UAV that has none, or that another site flies).
+    fn planned_velocities(&self, states: &[UavState], scratch: &mut TickScratch) {
+        scratch.cmd.clear();
+        scratch.cmd.extend(states.iter().zip(&scratch.uix).map(|(s, &k)| {
+            let u = &self.uavs.uavs[k as usize];
+            let measured = apf::finite_or_zero(s.vel.xy());
+            if u.remote {
+                measured
+            } else {
+                u.cmd_vel.map_or(measured, apf::finite_or_zero)
+            }
+        }));
     }
 
     /// Stage 2: each group's virtual core, the centroid of its present
@@ -439,7 +468,8 @@ impl Swarm {
     ) -> Vec<Setpoint> {
         let formation_pos = self.formation_positions(scratch, groups);
         let group_refs: Vec<Option<&Group>> = groups.gids.iter().map(|g| self.groups.get(g)).collect();
-        let TickScratch { pos, uix, slot, parts, cluster_sums: sums, cluster_starts: starts, .. } = scratch;
+        let TickScratch { pos, uix, slot, parts, cluster_sums: sums, cluster_starts: starts, cmd, .. } =
+            scratch;
         let input = ForcesInput {
             swarm: self,
             states,
@@ -449,6 +479,7 @@ impl Swarm {
             groups: &group_refs,
             formation_pos: &formation_pos,
             law,
+            cmd,
         };
         let [first, second] = parts;
         let n = states.len();
@@ -595,7 +626,7 @@ impl ForcesInput<'_> {
                 f.uav = apf::cap_norm(acc, apf::MAX_FORCE);
                 soft = Some(PairBrakes::Grid(slot));
             } else if p.uav_repulsion {
-                f.uav = all_pairs_term(p, law, states, pos, i, q, cheap_reject, pair_brakes);
+                f.uav = all_pairs_term(p, law, states, self.cmd, pos, i, q, cheap_reject, pair_brakes);
             }
             if p.core_attraction && !backtracking && g.n_formation > 0 {
                 f.core = match (swarm.method, cluster) {
@@ -783,6 +814,7 @@ fn all_pairs_term(
     p: &ControllerParams,
     law: &BrakeLaw,
     states: &[UavState],
+    cmd: &[Vec2],
     pos: &[Option<Vec2>],
     i: usize,
     q: Vec2,
@@ -805,8 +837,16 @@ fn all_pairs_term(
             // UAVs' actual velocities.
             let e = (qj - q) / d;
             let vj = apf::finite_or_zero(states[j].vel.xy());
+            let cj = cmd.get(j).copied().unwrap_or(vj);
             let gap = d - p.min_separation_m;
-            let bound = vj.dot(&e) + stopping_speed(gap, law.a_brake, law.react_s);
+            // The neighbour's speed away: the lesser of what it flies and
+            // what it was told (the grid's law, `pairs::bound_floored`).
+            let w = vj.dot(&e).min(cj.dot(&e));
+            let bound = if w > 0.0 {
+                stopping_speed(gap + w * w / (2.0 * law.a_brake), law.a_brake, law.react_s)
+            } else {
+                w + stopping_speed(gap, law.a_brake, law.react_s)
+            };
             if bound < law.v_cmd_max {
                 // (a bound above the speed cap cannot bind)
                 pair_brakes.push((j, e, bound));
