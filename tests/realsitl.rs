@@ -906,8 +906,12 @@ fn fly(test: &str, specs: &[Spec], plan: Plan) {
     }
 
     // The truth channel, at the end: every survivor armed in its hold mode,
-    // within the arrival radius + 1 m of the target (the preempted one was
-    // checked above: it is the pilot's, wherever the pilot left it).
+    // within the arrival radius + 1 m of the target, beyond the group's
+    // arrival spread for a group of more than four (the commander's own, as
+    // its last state.jsonl record says), and the preempted one was checked
+    // above: it is the pilot's, wherever the pilot left it.
+    let spread = arrival_spread_m(&run_dir);
+    let limit_m = ARRIVAL_RADIUS_M + spread + 1.0;
     let now = Instant::now();
     for (k, v) in vehicles.iter().enumerate() {
         if killed.is_some_and(|(kk, _)| kk == k)
@@ -933,14 +937,10 @@ fn fly(test: &str, specs: &[Spec], plan: Plan) {
                 let p = position(&f, f.at);
                 let d = ((p[0] - TARGET.0).powi(2) + (p[1] - TARGET.1).powi(2)).sqrt();
                 m.check(
-                    d <= ARRIVAL_RADIUS_M + 1.0,
+                    d <= limit_m,
                     format!(
-                        "#{} truth: final ({:.1}, {:.1}, {:.1}) m, {d:.1} m from the target (limit {:.1})",
-                        v.sysid,
-                        p[0],
-                        p[1],
-                        p[2],
-                        ARRIVAL_RADIUS_M + 1.0
+                        "#{} truth: final ({:.1}, {:.1}, {:.1}) m, {d:.1} m from the target (limit {limit_m:.1})",
+                        v.sysid, p[0], p[1], p[2],
                     ),
                 );
             }
@@ -1008,6 +1008,18 @@ fn fly(test: &str, specs: &[Spec], plan: Plan) {
     drop(vehicles);
 }
 
+/// The largest arrival spread of the groups in the run folder's last
+/// state.jsonl record, metres (0 when absent: groups of up to four).
+fn arrival_spread_m(run_dir: &Path) -> f64 {
+    let text = std::fs::read_to_string(run_dir.join("state.jsonl")).unwrap_or_default();
+    let last = text.lines().rev().find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok());
+    last.and_then(|v| v["groups"].as_array().cloned())
+        .unwrap_or_default()
+        .iter()
+        .filter_map(|g| g["arrival_spread_m"].as_f64())
+        .fold(0.0, f64::max)
+}
+
 #[test]
 fn arducopter_three_one_killed_the_others_arrive_in_loiter() {
     let s = |i| Spec { stack: Stack::ArduCopter, instance: i };
@@ -1036,7 +1048,21 @@ fn mixed_two_arducopter_two_px4_one_mission() {
 }
 
 // The fault tests use instances 10-29 of each stack (the tests above and
-// hand-flown fleets use 0-9).
+// hand-flown fleets use 0-9); the swarm of ten uses 30-39.
+
+/// A swarm of real copters: ten ArduCopters (homes 8 m apart in a line) fly
+/// as one group past the two obstacles, one is killed in flight, the nine
+/// regroup and arrive, and no pair comes within 3 m by their own positions.
+#[test]
+fn arducopter_ten_one_group_one_killed_the_others_arrive() {
+    let s = |i| Spec { stack: Stack::ArduCopter, instance: i };
+    let specs: Vec<Spec> = (30..40).map(s).collect();
+    fly(
+        "arducopter_ten_one_group_one_killed_the_others_arrive",
+        &specs,
+        Plan { kill: Some(4), ..Plan::default() },
+    );
+}
 
 #[test]
 fn arducopter_pilot_takes_one_over_the_others_keep_clear_and_arrive() {
