@@ -247,14 +247,27 @@ fn default_fleet(cfg: &mut MissionConfig, n: usize) -> Vec<(u8, Vec2)> {
     for i in 0..n {
         starts.push(((i + 1) as u8, Vec2::new((i / cols) as f64 * -5.0, (i % cols) as f64 * 5.0)));
     }
-    widen_fence_to_bases(cfg, &starts);
+    // The group's formation settles about its target over its arrival
+    // spread (a group of 100: about 40 m round it): that disc must fit
+    // inside the fence too, or the members pressed against the fence are
+    // held there by the safety envelope and not by the controller.
+    let mut room: Vec<(u8, Vec2)> = starts.clone();
+    let spread = cfg.controller.formation_spread_m(n) + cfg.controller.arrival_radius_m;
+    for g in &cfg.groups {
+        for k in 0..16 {
+            let a = std::f64::consts::TAU * k as f64 / 16.0;
+            room.push((0, g.target + Vec2::new(a.cos(), a.sin()) * spread));
+        }
+    }
+    widen_fence_to_bases(cfg, &room);
     starts
 }
 
-/// A big built-in fleet's field of bases reaches beyond the demo's
-/// geofence, and the pre-flight check would refuse every vehicle standing
-/// outside it: the fence (its bounding box) is widened to take the bases
-/// with room to spare, and the log says so.
+/// A big built-in fleet's field of bases (and its formation about the
+/// target) reaches beyond the demo's geofence, and the pre-flight check
+/// would refuse every vehicle standing outside it: the fence (its bounding
+/// box) is widened to take the points with room to spare, and the log says
+/// so.
 fn widen_fence_to_bases(cfg: &mut MissionConfig, starts: &[(u8, Vec2)]) {
     let fence = &cfg.safety.geofence;
     if fence.len() < 3 || starts.is_empty() {
@@ -279,7 +292,7 @@ fn widen_fence_to_bases(cfg: &mut MissionConfig, starts: &[(u8, Vec2)]) {
         }
     }
     tracing::warn!(
-        "demo: {} bases reach beyond the geofence: widened to north {:.0}..{:.0} m, east {:.0}..{:.0} m",
+        "demo: the field of bases and the formation at the target ({} points) reach beyond the geofence: widened to north {:.0}..{:.0} m, east {:.0}..{:.0} m",
         starts.len(),
         lo[0],
         hi[0],
