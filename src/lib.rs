@@ -8,6 +8,11 @@
 //! their reasons: `docs/ARCHITECTURE.md`; the MAVLink facts the link keeps:
 //! `docs/PROTOCOL.md`; the controller's equations: `docs/MODEL.md`.
 
+// Comparisons are written so that a NaN fails them (`!(x > 0.0)` is true
+// for NaN, `x <= 0.0` is not): clippy's preferred forms would let a NaN
+// through.
+#![allow(clippy::neg_cmp_op_on_partial_ord, clippy::nonminimal_bool)]
+
 pub mod apf;
 pub mod api;
 pub mod autopilot;

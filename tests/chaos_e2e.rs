@@ -249,11 +249,7 @@ fn breach_notes(rep: &DemoReport) -> String {
 }
 
 fn arrived(rep: &DemoReport) -> Vec<(u32, bool)> {
-    rep.run
-        .summary
-        .as_ref()
-        .map(|s| s.uavs.iter().map(|u| (u.id as u32, u.arrived)).collect())
-        .unwrap_or_default()
+    rep.run.summary.as_ref().map(|s| s.uavs.iter().map(|u| (u.id, u.arrived)).collect()).unwrap_or_default()
 }
 
 /// Each live UAV: (id, within the arrival radius + 1 m of its target at the
@@ -269,7 +265,7 @@ fn within_hold_slack(rep: &DemoReport) -> Vec<(u32, bool, f64)> {
                 .filter(|u| u.live)
                 .map(|u| {
                     let d = u.final_distance_to_target_m.unwrap_or(f64::INFINITY);
-                    (u.id as u32, d <= ARRIVAL_RADIUS_M + 1.0, d)
+                    (u.id, d <= ARRIVAL_RADIUS_M + 1.0, d)
                 })
                 .collect()
         })

@@ -355,7 +355,8 @@ fn two_sites_keep_their_separation_where_their_paths_cross_and_both_arrive() {
     let mut closest_at = String::new();
     let mut saw_remote = false;
     // Groups 0 (A/2, A/3), 1 (B/2, B/3) and the shared 2 (A/1, B/1).
-    let groups: [(&str, [(&str, u8); 2], [f64; 2]); 3] = [
+    type Expected<'a> = (&'a str, [(&'a str, u8); 2], [f64; 2]);
+    let groups: [Expected; 3] = [
         ("A's group", [("A", 2), ("A", 3)], TARGET_A),
         ("B's group", [("B", 2), ("B", 3)], TARGET_B),
         ("the shared group", [("A", 1), ("B", 1)], TARGET_SHARED),

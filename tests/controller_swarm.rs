@@ -24,10 +24,6 @@ fn scatter(n: usize, side_m: f64, seed: u64) -> Vec<UavState> {
     (0..n).map(|i| st(i as u32 + 1, next() * side_m, next() * side_m)).collect()
 }
 
-fn swarm_with_groups(world: World, states: &[UavState], k: usize) -> Swarm {
-    swarm_with_params(ControllerParams::default(), world, states, k)
-}
-
 fn swarm_with_params(params: ControllerParams, world: World, states: &[UavState], k: usize) -> Swarm {
     let mut s = Swarm::new(params, world);
     let per = states.len().div_ceil(k);
@@ -349,8 +345,7 @@ fn trap_world() -> World {
 #[test]
 fn backtracking_filling_escapes_a_concave_trap() {
     let goal = Vec2::new(90.0, 50.0);
-    let mut off = ControllerParams::default();
-    off.fill = false;
+    let off = ControllerParams { fill: false, ..ControllerParams::default() };
     let mut s = Swarm::new(off, trap_world());
     s.add_group(GroupSpec { members: vec![1], target: goal, cruise_alt_m: 10.0 }).unwrap();
     let stuck = fly(s, &[(1, Vec2::new(10.0, 50.0))], 250.0);
@@ -381,8 +376,7 @@ fn snapshot_serialises_groups_phases_and_memberships() {
 fn kmeans_groups_split_two_bases_and_stay_stable() {
     let mut states: Vec<UavState> = (0..4).map(|i| st(i + 1, i as f64 * 3.0, 0.0)).collect();
     states.extend((0..4).map(|i| st(i + 11, 200.0 + i as f64 * 3.0, 0.0)));
-    let mut p = ControllerParams::default();
-    p.recluster_period_s = 1.0;
+    let p = ControllerParams { recluster_period_s: 1.0, ..ControllerParams::default() };
     let mut s = Swarm::new(p, World::default());
     let ids = s
         .add_groups_kmeans(&states, &[(Vec2::new(0.0, 300.0), 10.0), (Vec2::new(200.0, 300.0), 15.0)])

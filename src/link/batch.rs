@@ -28,6 +28,12 @@ use std::os::fd::AsFd;
 use std::sync::Arc;
 use std::time::Duration;
 
+/// One datagram queued to send: its bytes and where to.
+type Frame<'a> = (&'a [u8], SocketAddr);
+
+/// Told of each datagram sent: its bytes, where to, and how it went.
+pub type Sent<'a> = dyn FnMut(&[u8], SocketAddr, io::Result<()>) + 'a;
+
 use quinn_udp::{RecvMeta, UdpSocketState, BATCH_SIZE};
 
 /// Largest UDP payload: one receive slot holds any datagram (or one GRO
@@ -217,8 +223,8 @@ impl SendQueue {
     /// kept) and empties the queue. `done(bytes, addr, result)` is called once
     /// per frame with whether it was sent: a frame that fails does not stop
     /// the ones after it (each is tried, as one `send_to` each would).
-    pub fn flush(&mut self, socket: &UdpSocket, done: &mut dyn FnMut(&[u8], SocketAddr, io::Result<()>)) {
-        let frames: Vec<(&[u8], SocketAddr)> = self.frames.iter().collect();
+    pub fn flush(&mut self, socket: &UdpSocket, done: &mut Sent<'_>) {
+        let frames: Vec<Frame<'_>> = self.frames.iter().collect();
         let mut next = 0;
         while next < frames.len() {
             let chunk = &frames[next..(next + SEND_CHUNK).min(frames.len())];

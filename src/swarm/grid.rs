@@ -196,6 +196,7 @@ impl NeighbourGrid {
     /// `stopping_speed` reaches `c`. Repulsion acts only below rho_0. So a
     /// neighbour beyond both is skipped on its squared distance, with the
     /// same result as evaluating it.
+    #[allow(clippy::too_many_arguments)]
     pub(super) fn set_cuts(
         &mut self,
         states: &[UavState],

@@ -668,6 +668,8 @@ impl Cluster {
         let mut placed: Vec<Vec2> = Vec::new();
         let n_members = by_depth.len();
         let mut considered = 0usize;
+        // One pass more than the members: the fallback fill.
+        #[allow(clippy::needless_range_loop)]
         for k in 0..=n_members {
             let center = if k < n_members {
                 let q = by_depth[k];
@@ -810,7 +812,7 @@ fn fill_refusal(
 fn record_trails(uavs: &mut UavTable, p: &ControllerParams, present: &[(UavId, Vec2)]) {
     for (id, q) in present {
         if let Some(u) = uavs.get_mut(id) {
-            if u.trail.back().map_or(true, |b| (b - q).norm() >= p.trail_spacing_m) {
+            if u.trail.back().is_none_or(|b| (b - q).norm() >= p.trail_spacing_m) {
                 u.trail.push_back(*q);
                 while u.trail.len() > p.trail_max_points.max(2) {
                     u.trail.pop_front();

@@ -63,9 +63,9 @@ pub fn brake(v: Vec2, hard: &[(Vec2, f64)], soft: &[(Vec2, f64)], v_max: f64) ->
     // before it hold for `v` as it is), over one contiguous copy of the
     // limits (kept per thread between calls).
     let Some(first) = (0..n).find(|&k| planes.violated(k, v)) else { return v };
+    type Limits = Vec<(Vec2, f64)>;
     thread_local! {
-        static BUF: std::cell::RefCell<(Vec<(Vec2, f64)>, Vec<(Vec2, f64)>)> =
-            const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
+        static BUF: std::cell::RefCell<(Limits, Limits)> = const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
     }
     BUF.with_borrow_mut(|(all, proj)| {
         all.clear();

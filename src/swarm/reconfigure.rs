@@ -66,7 +66,7 @@ impl Swarm {
     ) -> Result<Vec<GroupId>, SwarmError> {
         let pts: Vec<(UavId, Vec2)> = states
             .iter()
-            .filter(|s| self.uavs.get(&s.id).map_or(true, |u| u.status != UavStatus::Failed))
+            .filter(|s| self.uavs.get(&s.id).is_none_or(|u| u.status != UavStatus::Failed))
             .filter(|s| s.pos.x.is_finite() && s.pos.y.is_finite())
             .map(|s| (s.id, s.pos.xy()))
             .collect();

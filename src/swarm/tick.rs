@@ -41,7 +41,7 @@ pub(super) struct TickScratch {
     /// Their velocities, in the same order.
     vels: Vec<Vec2>,
     /// Per thread of stage 5: one UAV's pair brakes, put in order.
-    ordering: [(Vec<(u32, Vec2, f64)>, Vec<(Vec2, f64)>); 2],
+    ordering: [Ordering; 2],
     /// Per state: its UAV's last commanded velocity (its measured one for
     /// a UAV we do not command), which the pair brakes also allow for.
     cmd: Vec<Vec2>,
@@ -50,6 +50,10 @@ pub(super) struct TickScratch {
     cluster_sums: Vec<Vec2>,
     cluster_starts: Vec<usize>,
 }
+
+/// One thread's scratch for putting a UAV's pair brakes in order: keyed by
+/// neighbour, then the half-planes.
+type Ordering = (Vec<(u32, Vec2, f64)>, Vec<(Vec2, f64)>);
 
 /// One UAV between the two passes of the tick's last step: what its
 /// velocity is computed from.
@@ -441,7 +445,7 @@ impl Swarm {
     /// The constants of the neighbour grid's pair pass (the fast way's
     /// inter-UAV terms), or None when the tick has none.
     fn pair_law(&self, law: &BrakeLaw) -> Option<PairLaw> {
-        self.grid_pairs().then(|| PairLaw {
+        self.grid_pairs().then_some(PairLaw {
             min_separation_m: self.params.min_separation_m,
             pair_reach_m: law.pair_reach_m,
             rho0_m: self.params.rho0_uav_m,
