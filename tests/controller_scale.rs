@@ -4,7 +4,7 @@
 //! arrives, no pair comes within the collision distance and no UAV touches
 //! an obstacle, and a group of 100 takes at most twice as long as a group
 //! of 3 over the same field. The scenarios are `swarmcore experiments
-//! scale`'s (seed 1; the README's table has five seeds).
+//! scale`'s (seed 1; docs/RELIABILITY.md has five seeds).
 
 use std::path::PathBuf;
 use swarmcore::report::Summary;
@@ -75,7 +75,7 @@ fn groups_of_10_to_200_cross_the_urban_map() {
 
 /// With the live minimum (3 m, what `[safety] min_separation_m = 3`
 /// flies at, less its 1 m margin): every UAV arrives, and no pair comes
-/// within 2.5 m (the worst of the README's five seeds is 2.79 m).
+/// within 2.5 m (the worst of docs/RELIABILITY.md's five seeds is 2.81 m).
 #[test]
 fn groups_of_30_and_100_keep_the_live_separation() {
     for name in ["irregular", "concave", "urban"] {
