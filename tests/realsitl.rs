@@ -1048,15 +1048,17 @@ fn mixed_two_arducopter_two_px4_one_mission() {
 }
 
 // The fault tests use instances 10-29 of each stack (the tests above and
-// hand-flown fleets use 0-9); the swarm of ten uses 30-39.
+// hand-flown fleets use 0-9; the signed pair 30-33); the swarm of ten
+// uses 40-49.
 
 /// A swarm of real copters: ten ArduCopters (homes 8 m apart in a line) fly
 /// as one group past the two obstacles, one is killed in flight, the nine
 /// regroup and arrive, and no pair comes within 3 m by their own positions.
 #[test]
 fn arducopter_ten_one_group_one_killed_the_others_arrive() {
+    // Instances 40-49: SERIAL1 on TCP 6162-6252, clear of the others'.
     let s = |i| Spec { stack: Stack::ArduCopter, instance: i };
-    let specs: Vec<Spec> = (30..40).map(s).collect();
+    let specs: Vec<Spec> = (40..50).map(s).collect();
     fly(
         "arducopter_ten_one_group_one_killed_the_others_arrive",
         &specs,
