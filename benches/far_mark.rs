@@ -103,10 +103,11 @@ fn main() {
             eprintln!("  t = {t:.0} s, tick {:.2} ms", times_ms[k]);
         }
     }
+    let over_10 = times_ms.iter().filter(|t| **t > 10.0).count();
     times_ms.sort_by(f64::total_cmp);
     let pct = |p: f64| times_ms[((times_ms.len() - 1) as f64 * p) as usize];
     println!(
-        "far mark: {} UAVs, {groups} groups: {} ticks, tick ms min {:.2} / median {:.2} / p99 {:.2} / max {:.2}",
+        "far mark: {} UAVs, {groups} groups: {} ticks ({over_10} over 10 ms), tick ms min {:.2} / median {:.2} / p99 {:.2} / max {:.2}",
         quads.len(),
         times_ms.len(),
         pct(0.0),

@@ -196,8 +196,9 @@ pub fn markdown_table(results: &[(ScaleRun, Summary)]) -> String {
 
 /// The far mark: `groups` groups of `per_group` UAVs across the 1 km urban
 /// map, each from a field of bases 5 m apart on a ring about the map's
-/// centre (in the open, clear of every building by 3 m) to the point
-/// opposite it, so that every group crosses the others in the middle.
+/// centre (in the open, clear of every building by 3 m) to the open spot
+/// nearest the point opposite it, so that every group crosses the others
+/// in the middle.
 /// `maps` is the folder of the map files.
 pub fn far_mark(maps: &Path, groups: usize, per_group: usize) -> Result<Scenario, SimError> {
     let probe = Scenario::from_str_at(
@@ -212,8 +213,11 @@ pub fn far_mark(maps: &Path, groups: usize, per_group: usize) -> Result<Scenario
     let mut t = String::from(
         "name = \"far-mark\"\ndescription = \"far mark\"\nbounds = [-20.0, -20.0, 1020.0, 1020.0]\n",
     );
-    t.push_str("[sim]\nduration_s = 1500.0\nseed = 1\nstate_every_s = 1.0\n");
+    t.push_str("[sim]\nduration_s = 3000.0\nseed = 1\nstate_every_s = 1.0\n");
+    // The fill budget of ten groups, not of one (40 fills, 10 000 m^2, were
+    // spent by 160 s where the ten groups cross).
     t.push_str("[controller]\nv_max_mps = 2.5\na_max_mps2 = 3.0\narrival_radius_m = 6.0\n");
+    let _ = writeln!(t, "max_fills = {}\nmax_fill_area_m2 = {:.1}", 40 * groups, 10_000.0 * groups as f64);
     t.push_str("[world]\ninclude = \"urban.toml\"\n");
     let mut id = 1usize;
     let mut group_lines = String::new();
@@ -237,7 +241,24 @@ pub fn far_mark(maps: &Path, groups: usize, per_group: usize) -> Result<Scenario
             .ok_or_else(|| {
                 SimError::Setup(format!("far mark: no clear field of bases for group {}", g + 1))
             })?;
-        let target = centre * 2.0 - field;
+        // The target: the open spot nearest the point opposite (the most
+        // clearance within 40 m and 8 degrees of it), where a formation of
+        // that size can settle: a target beside a building leaves the
+        // members behind it with no way into the formation's disc.
+        let opposite = centre * 2.0 - field;
+        let (ro, ao) = ((opposite - centre).norm(), (opposite - centre).y.atan2((opposite - centre).x));
+        let mut target = opposite;
+        let mut best = world.clearance(opposite, 15.0);
+        for dr in -4..=4 {
+            for da in -4..=4 {
+                let (r, a) = (ro + 10.0 * dr as f64, ao + (2.0 * da as f64).to_radians());
+                let c = centre + crate::frame::Vec2::new(a.cos(), a.sin()) * r;
+                let clear = world.clearance(c, 15.0);
+                if clear > best && c.x > 20.0 && c.y > 20.0 && c.x < 980.0 && c.y < 980.0 {
+                    (target, best) = (c, clear);
+                }
+            }
+        }
         let first = id;
         for i in 0..per_group {
             let p = field

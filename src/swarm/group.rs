@@ -99,6 +99,8 @@ struct GroupRef {
     lag_m: f64,
     /// The group has arrived: no cluster of it stalls or fills any more.
     arrived: bool,
+    /// The group spreads (more than the paper's four members).
+    spread: bool,
     /// Whether every present member is within the arrival radius now,
     /// when the group already knows (a group of one cluster).
     all_in: Option<bool>,
@@ -360,6 +362,7 @@ impl Group {
             place: self.target,
             lag_m: 0.0,
             arrived: self.arrived,
+            spread: self.spread_m > 0.0,
             all_in: None,
         };
         if self.clusters.len() == 1 {
@@ -689,10 +692,14 @@ impl Cluster {
                 }
             } else if considered == 0 {
                 // No member in formation in an obstacle's field: the obstacle
-                // point nearest the core, or the core.
+                // point nearest the core, or the core; but a cluster of a
+                // large group stalled in free space is held up by other UAVs
+                // (groups crossing), which move on: a fill there only walls
+                // the crossing in (400 fills, 100 of 1000 arrived).
                 match env.world.nearest(core, alt) {
                     _ if barred(env.fills, core) => break,
                     Some((hit, d)) if d < p.rho0_obstacle_m => hit.closest,
+                    _ if g.spread => break,
                     _ => core,
                 }
             } else {
@@ -936,6 +943,7 @@ mod tests {
             place: target,
             lag_m: (core - target).norm(),
             arrived: false,
+            spread: false,
             all_in: None,
         };
         (c, g)
