@@ -361,16 +361,36 @@ fn hold_mode(stack: Stack) -> u32 {
     }
 }
 
+/// Held by every flight with a PX4 in it, for the whole flight: one PX4
+/// fleet at a time. Why: SIH is its own real-time physics; two PX4 fleets
+/// beside the other flight on two cores starve it, and its EKF2 then
+/// flags an accelerometer error in the climb (CI, stop 32: `ESTIMATOR_STATUS`
+/// 0x8c1 3 s after take-off, the vehicle into POSCTL by its own failsafe).
+static PX4_TURN: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// The PX4 turn a flight of `specs` waits for (none for ArduCopter-only
+/// fleets). A flight that failed while holding it poisons it; the next one
+/// still flies.
+type Px4Turn = Option<std::sync::MutexGuard<'static, ()>>;
+
+fn px4_turn(specs: &[Spec]) -> Px4Turn {
+    specs
+        .iter()
+        .any(|s| s.stack == Stack::Px4)
+        .then(|| PX4_TURN.lock().unwrap_or_else(std::sync::PoisonError::into_inner))
+}
+
 /// Starts the fleet of `specs` (ArduCopter with `ap_params`, PX4 with
-/// `px4_params` more), each with its truth channel; `None` (after the skip
-/// notice) when a build it needs is missing.
+/// `px4_params` more), each with its truth channel, once the PX4 turn is
+/// this flight's (keep the turn until the vehicles are dropped); `None`
+/// (after the skip notice) when a build it needs is missing.
 fn start_fleet(
     test: &str,
     specs: &[Spec],
     ap_params: &[(&str, f64)],
     px4_params: &[(&str, f64)],
     truth_key: Option<&SigningKey>,
-) -> Option<(tempfile::TempDir, Vec<Vehicle>)> {
+) -> Option<(tempfile::TempDir, Vec<Vehicle>, Px4Turn)> {
     // The builds this flight needs, or the skip notice.
     let need_ap = specs.iter().any(|s| s.stack == Stack::ArduCopter);
     let need_px4 = specs.iter().any(|s| s.stack == Stack::Px4);
@@ -397,6 +417,7 @@ fn start_fleet(
         None
     };
 
+    let turn = px4_turn(specs);
     let work =
         tempfile::Builder::new().prefix(&format!("realsitl-{test}-")).tempdir_in("/tmp").expect("temp dir");
     let mut vehicles: Vec<Vehicle> = Vec::new();
@@ -424,14 +445,15 @@ fn start_fleet(
         };
         vehicles.push(Vehicle { spec: *spec, sysid, port, home, truth, proc });
     }
-    Some((work, vehicles))
+    Some((work, vehicles, turn))
 }
 
 fn fly(test: &str, specs: &[Spec], plan: Plan) {
     let kill = plan.kill;
     let wall = Instant::now();
     let key = plan.signing.then(|| SigningKey::from_passphrase(SIGNING_PASSPHRASE));
-    let Some((work, mut vehicles)) = start_fleet(test, specs, plan.ap_params, &[], key.as_ref()) else {
+    let Some((work, mut vehicles, _px4_turn)) = start_fleet(test, specs, plan.ap_params, &[], key.as_ref())
+    else {
         return;
     };
     // The probe's Python, made (or found) while the copters boot.
@@ -1129,7 +1151,9 @@ fn arducopter_three_one_loses_gps_the_others_arrive() {
 /// must name the sysids.
 fn commander_dies(test: &str, specs: &[Spec]) {
     let wall = Instant::now();
-    let Some((work, vehicles)) = start_fleet(test, specs, AP_FAILSAFE, PX4_FAILSAFE, None) else { return };
+    let Some((work, vehicles, _px4_turn)) = start_fleet(test, specs, AP_FAILSAFE, PX4_FAILSAFE, None) else {
+        return;
+    };
     let config = work.path().join("mission.toml");
     std::fs::write(&config, mission_toml(test, &vehicles)).expect("write mission");
     let (mut commander, lines, out_thread) =
