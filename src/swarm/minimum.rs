@@ -86,8 +86,14 @@ pub(super) fn corridor_survives(
     let base = BoolRaster::from_occupancy(&occ);
     let (w, h) = (base.width, base.height);
     let mut with = base.clone();
-    for iy in 0..h {
-        for ix in 0..w {
+    // The disc's cells only: the cells whose centre is within r + hw.
+    let span = |c: f64, o: f64, len: usize| {
+        let lo = ((c - r - hw - o) / base.resolution_m).floor().max(0.0) as usize;
+        let hi = (((c + r + hw - o) / base.resolution_m).ceil().max(0.0) as usize).min(len);
+        lo..hi
+    };
+    for iy in span(center.y, base.origin.y, h) {
+        for ix in span(center.x, base.origin.x, w) {
             if (with.center(ix, iy) - center).norm() < r + hw {
                 with.blocked[iy * w + ix] = true;
             }

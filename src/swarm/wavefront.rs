@@ -193,9 +193,46 @@ pub fn shortest_path_length_m(r: &BoolRaster, start: Vec2, goal: Vec2) -> Option
     Some(cells * r.resolution_m)
 }
 
-/// Whether `goal` is reachable from `start` over the raster.
+/// Whether `goal` is reachable from `start` over the raster, with the
+/// start and goal cells free as in [`shortest_path_length_m`]. A flood fill
+/// over the four side neighbours that stops at the goal: a diagonal step
+/// needs both its side cells free, so it joins nothing the side steps do
+/// not, and the answer is the wavefront's without its heap (the fill
+/// check's corridor test runs this on rasters of 250 000 cells).
 pub fn reachable(r: &BoolRaster, start: Vec2, goal: Vec2) -> bool {
-    shortest_path_length_m(r, start, goal).is_some()
+    let (Some(s), Some(g)) = (r.cell_of(start), r.cell_of(goal)) else {
+        return false;
+    };
+    let n = r.width * r.height;
+    if r.blocked.len() != n {
+        return false;
+    }
+    let (s, g) = (s.1 * r.width + s.0, g.1 * r.width + g.0);
+    let w = r.width;
+    // Seen cells; the goal cell is open even when blocked.
+    let mut seen = r.blocked.clone();
+    seen[g] = false;
+    seen[s] = true;
+    let mut stack = vec![s];
+    while let Some(i) = stack.pop() {
+        if i == g {
+            return true;
+        }
+        let x = i % w;
+        let side = [
+            (x + 1 < w).then_some(i + 1),
+            (x > 0).then(|| i - 1),
+            (i + w < n).then_some(i + w),
+            i.checked_sub(w),
+        ];
+        for j in side.into_iter().flatten() {
+            if !seen[j] {
+                seen[j] = true;
+                stack.push(j);
+            }
+        }
+    }
+    false
 }
 
 #[cfg(test)]
@@ -219,6 +256,29 @@ mod tests {
         assert!(d > 20.0, "{d}");
         let closed = BoolRaster::from_fn(Vec2::zeros(), 1.0, 20, 20, |c| c.x > 10.0 && c.x < 11.0);
         assert!(!reachable(&closed, Vec2::new(5.5, 2.5), Vec2::new(15.5, 2.5)));
+    }
+
+    #[test]
+    fn reachable_agrees_with_the_wavefront() {
+        // Random fields (a fixed LCG), blocked start or goal included.
+        let mut x: u64 = 12345;
+        let mut next = move || {
+            x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (x >> 33) as f64 / (1u64 << 31) as f64
+        };
+        for density in [0.2, 0.35, 0.45, 0.55] {
+            for _ in 0..40 {
+                let cells: Vec<bool> = (0..30 * 20).map(|_| next() < density).collect();
+                let r = BoolRaster::from_fn(Vec2::zeros(), 1.0, 30, 20, |c| {
+                    cells[(c.y.floor() as usize) * 30 + c.x.floor() as usize]
+                });
+                let a = Vec2::new(next() * 30.0, next() * 20.0);
+                let b = Vec2::new(next() * 30.0, next() * 20.0);
+                assert_eq!(reachable(&r, a, b), shortest_path_length_m(&r, a, b).is_some(), "{a:?} {b:?}");
+            }
+        }
+        let r = BoolRaster::from_fn(Vec2::zeros(), 1.0, 4, 4, |_| false);
+        assert!(!reachable(&r, Vec2::new(0.5, 0.5), Vec2::new(9.0, 0.5)));
     }
 
     #[test]

@@ -326,6 +326,15 @@ impl World {
         }
     }
 
+    /// Whether `p` is strictly outside every obstacle blocking at `alt_m`
+    /// (`clearance > 0`, from the obstacles at `p` alone, not a search for
+    /// the nearest one).
+    fn is_outside_all(&self, p: Vec2, alt_m: f64) -> bool {
+        let mut inside = false;
+        self.for_each_near(p, alt_m, 0.0, |_, _, _| inside = true);
+        !inside
+    }
+
     /// Distance from `p` to the nearest blocking obstacle at `alt_m`,
     /// negative inside one, `f64::INFINITY` when there is none.
     pub fn clearance(&self, p: Vec2, alt_m: f64) -> f64 {
@@ -350,7 +359,7 @@ impl World {
             for j in -k..=k {
                 let p = center + Vec2::new(i as f64 * h, j as f64 * h);
                 let d = (p - center).norm();
-                if d <= r_max && self.clearance(p, alt_m) > 0.0 {
+                if d <= r_max && self.is_outside_all(p, alt_m) {
                     free.push(d);
                 }
             }
@@ -445,17 +454,98 @@ impl World {
             let hi = ((ob.max - r.origin) / cell_m).map(|v| v.ceil());
             let (i0, j0) = (lo.x as usize, lo.y as usize);
             let (i1, j1) = ((hi.x.max(0.0) as usize).min(rows), (hi.y.max(0.0) as usize).min(cols));
+            let rows_of = RowMarker { obstacle: &e.obstacle, origin: r.origin, cell_m, inflate_m };
             for i in i0..i1 {
-                for j in j0..j1 {
-                    if !r.cells[i * cols + j] && e.obstacle.signed_distance(r.cell_center(i, j)) <= inflate_m
-                    {
-                        r.cells[i * cols + j] = true;
-                    }
-                }
+                rows_of.mark(i, &mut r.cells[i * cols..(i + 1) * cols], j0, j1);
             }
         }
         r
     }
+}
+
+/// Marks one obstacle's cells of a raster row: those whose centre is within
+/// `inflate_m` of it. The urban map's fill checks rasterize 250 000 cells at
+/// a time with hundreds of fills in them, so a row is not evaluated cell by
+/// cell where the shape says which cells must agree.
+struct RowMarker<'a> {
+    obstacle: &'a Obstacle,
+    origin: Vec2,
+    cell_m: f64,
+    inflate_m: f64,
+}
+
+impl RowMarker<'_> {
+    /// How much nearer than its signed distance allows a skipped cell is
+    /// kept to the per-cell answer, metres (rounding is ~1e-12).
+    const SKIP_MARGIN_M: f64 = 1e-9;
+
+    fn center(&self, i: usize, j: usize) -> Vec2 {
+        self.origin + Vec2::new((i as f64 + 0.5) * self.cell_m, (j as f64 + 0.5) * self.cell_m)
+    }
+
+    /// Row `i`, columns `j0..j1`.
+    fn mark(&self, i: usize, row: &mut [bool], j0: usize, j1: usize) {
+        match self.obstacle.shape {
+            Shape::Circle { center, radius_m } => self.mark_disc(i, row, j0, j1, center, radius_m),
+            _ if self.obstacle.distance_is_exact() => self.mark_by_distance(i, row, j0, j1),
+            _ => {
+                for (j, cell) in row.iter_mut().enumerate().take(j1).skip(j0) {
+                    if !*cell && self.obstacle.signed_distance(self.center(i, j)) <= self.inflate_m {
+                        *cell = true;
+                    }
+                }
+            }
+        }
+    }
+
+    /// A disc crosses a row in one run holding the column nearest its
+    /// centre (the cell holding it, or a neighbour on a tie): from any cell
+    /// of the run, bisect out to both ends. The distance as the circle's
+    /// query computes it.
+    fn mark_disc(&self, i: usize, row: &mut [bool], j0: usize, j1: usize, center: Vec2, radius_m: f64) {
+        let near = |j: usize| (self.center(i, j) - center).norm() - radius_m <= self.inflate_m;
+        let jc =
+            ((center.y - self.origin.y) / self.cell_m).floor().clamp(j0 as f64, (j1 - 1) as f64) as usize;
+        let pivot = [jc, jc.saturating_sub(1).max(j0), (jc + 1).min(j1 - 1)].into_iter().find(|&j| near(j));
+        if let Some(pivot) = pivot {
+            let a = first_where(j0, pivot, near);
+            let b = first_where(pivot + 1, j1, |j| !near(j));
+            row[a..b].fill(true);
+        }
+    }
+
+    /// A true signed distance changes by at most the distance moved: one
+    /// evaluation settles every cell it reaches past or short of the
+    /// inflation (less a margin far above rounding).
+    fn mark_by_distance(&self, i: usize, row: &mut [bool], j0: usize, j1: usize) {
+        let mut j = j0;
+        while j < j1 {
+            let d = self.obstacle.signed_distance(self.center(i, j));
+            j += if d <= self.inflate_m {
+                let m = ((self.inflate_m - d - Self::SKIP_MARGIN_M) / self.cell_m).floor().max(0.0) as usize;
+                let end = (j + m + 1).min(j1);
+                row[j..end].fill(true);
+                end - j
+            } else {
+                let m = ((d - self.inflate_m - Self::SKIP_MARGIN_M) / self.cell_m).ceil() - 1.0;
+                1 + if m > 0.0 { m as usize } else { 0 }
+            };
+        }
+    }
+}
+
+/// The first `j` in `lo..hi` where `pred` holds, `hi` when none, for a
+/// `pred` false and then true along the range.
+fn first_where(mut lo: usize, mut hi: usize, pred: impl Fn(usize) -> bool) -> usize {
+    while lo < hi {
+        let mid = lo + (hi - lo) / 2;
+        if pred(mid) {
+            hi = mid;
+        } else {
+            lo = mid + 1;
+        }
+    }
+    lo
 }
 
 #[cfg(test)]
@@ -464,6 +554,40 @@ mod tests {
 
     fn v(x: f64, y: f64) -> Vec2 {
         Vec2::new(x, y)
+    }
+
+    #[test]
+    fn rasterize_is_every_cell_centre_within_the_inflation() {
+        // Each shape (a concave polygon too) skips cells by its signed
+        // distance; the raster must still be exactly the cells whose centre
+        // is within `inflate` of some obstacle.
+        let poly =
+            |pts: &[(f64, f64)]| Polygon::new(pts.iter().map(|&(x, y)| v(x, y)).collect()).expect("polygon");
+        let obstacles = vec![
+            Obstacle::circle(v(3.3, 4.1), 2.7, None),
+            Obstacle::rect(v(-9.0, -2.0), v(-4.5, 6.2), None),
+            Obstacle::polygon(poly(&[(10.0, -8.0), (16.0, -6.0), (13.0, -1.0)]), None),
+            Obstacle::polygon(
+                poly(&[(-5.0, -12.0), (5.0, -12.0), (5.0, -9.0), (-2.0, -9.0), (-2.0, -3.0), (-5.0, -3.0)]),
+                None,
+            ),
+        ];
+        let w = World::new(obstacles.clone());
+        let whole = Aabb::new(v(-14.0, -15.0), v(20.0, 11.0));
+        // A window cutting through every shape (the disc's centre outside it).
+        let cut = Aabb::new(v(-7.0, -10.5), v(14.0, 3.0));
+        for (bbox, cell, inflate) in
+            [(whole, 0.37, 0.0), (whole, 0.5, 1.3), (whole, 1.1, 2.9), (cut, 0.29, 0.7), (cut, 0.83, 1.9)]
+        {
+            let r = w.rasterize(bbox, cell, 10.0, inflate);
+            for i in 0..r.rows {
+                for j in 0..r.cols {
+                    let c = r.cell_center(i, j);
+                    let want = obstacles.iter().any(|o| o.signed_distance(c) <= inflate);
+                    assert_eq!(r.cells[i * r.cols + j], want, "cell {cell} inflate {inflate} at {c:?}");
+                }
+            }
+        }
     }
 
     #[test]

@@ -119,6 +119,13 @@ impl Obstacle {
         }
     }
 
+    /// Whether [`Obstacle::signed_distance`] is the exact Euclidean one
+    /// (circles, polygons, boxes; not a grid's interpolated field): then it
+    /// changes by at most the distance moved.
+    pub fn distance_is_exact(&self) -> bool {
+        !matches!(self.shape, Shape::Grid(_))
+    }
+
     /// Signed distance only (negative inside).
     pub fn signed_distance(&self, p: Vec2) -> f64 {
         match &self.shape {
