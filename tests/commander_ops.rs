@@ -433,3 +433,55 @@ async fn gps_loss_takes_the_vehicle_out_and_the_others_keep_clear_and_arrive() {
          its neighbours' closest approach {closest:.2} m (fleet truth)"
     );
 }
+
+/// The guarded kill: without the sysids repeated in `confirm` it is refused
+/// (400) and nothing reaches the vehicle (still armed, still in the group);
+/// confirmed, the vehicle is force-disarmed in the air, named `killed`, out
+/// of its group (which reconfigures and arrives), and a second kill of it is
+/// a conflict.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn kill_needs_the_sysids_confirmed_then_force_disarms_and_the_group_flies_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let tracker = TaskTracker::new();
+    let r = demo::launch(&options(dir.path()), &tracker).await.expect("launch");
+    let st = wait_status(&r, 60, |s| s.mission.phase == "flying" && s.mission.t_s > 25.0).await;
+    let (lead, others) = leader(&st);
+    let h = r.fleet.handles().iter().find(|h| h.sysid == lead).expect("the leader").clone();
+    for bad in [
+        json!({"uavs": [lead]}),
+        json!({"uavs": [lead], "confirm": others[0].to_string()}),
+        json!({"uavs": [], "confirm": ""}),
+    ] {
+        let (code, body) = post(&r, "/v1/kill", bad.clone()).await;
+        assert_eq!(code, 400, "{bad} -> {body}");
+    }
+    // Nothing was sent: a second later it is armed, flying, in its group.
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    assert!(h.state().armed, "an unconfirmed kill reached the vehicle");
+    let st = wait_status(&r, 5, |_| true).await;
+    assert!(
+        st.groups.iter().any(|g| g.members.contains(&u32::from(lead))),
+        "an unconfirmed kill took it out"
+    );
+    let (code, body) = post(&r, "/v1/kill", json!({"uavs": [lead], "confirm": lead.to_string()})).await;
+    assert_eq!(code, 200, "{body}");
+    assert_eq!(body["killed"], json!([lead]), "{body}");
+    let s = h.wait_for(Duration::from_secs(10), |s| !s.armed).await;
+    assert!(s.is_some(), "UAV {lead} was not disarmed by the kill");
+    let st = wait_status(&r, 10, |s| s.vehicles.iter().any(|v| v.sysid == lead && v.state == "killed")).await;
+    assert!(
+        st.groups.iter().all(|g| !g.members.contains(&u32::from(lead))),
+        "the killed UAV is still in a group"
+    );
+    let (code, body) = post(&r, "/v1/kill", json!({"uavs": [lead], "confirm": lead.to_string()})).await;
+    assert_eq!(code, 409, "{body}");
+    // It falls, and lies on the ground.
+    let s = h.wait_for(Duration::from_secs(15), |s| s.landed).await;
+    assert!(s.is_some(), "the killed UAV {lead} never reached the ground: {:?}", h.state().local_position);
+    let st = wait_status(&r, 90, |s| s.mission.phase == "done").await;
+    for id in &others {
+        assert!(dist(&st, *id, [95.0, 97.0]) < 8.0, "UAV {id} did not arrive");
+    }
+    let rep = demo::finish(r, None, true, &tracker).await.expect("finish");
+    assert!(rep.run.shutdown.iter().all(|(id, ..)| *id != lead), "shutdown commanded the killed vehicle");
+}

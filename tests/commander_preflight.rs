@@ -162,6 +162,9 @@ impl Vehicles for Fleet {
     fn rtl(&mut self, _: u8, _: f64) -> Result<(), VehicleError> {
         Ok(())
     }
+    fn kill(&mut self, _: u8, _: f64) -> Result<(), VehicleError> {
+        Ok(())
+    }
     fn rejoin(&mut self, _: u8) {}
     fn setpoint(&mut self, _: u8, _: f64, _: Target) -> Result<(), VehicleError> {
         Ok(())

@@ -144,6 +144,15 @@ pub enum CtlCommand {
         /// Sysids (none: all).
         uavs: Vec<u32>,
     },
+    /// Emergency stop: force-disarm UAVs in the air (they fall).
+    Kill {
+        /// Sysids (at least one; there is no kill-all).
+        #[arg(required = true, num_args = 1..)]
+        uavs: Vec<u32>,
+        /// The same sysids again, comma-separated (`kill 3 4 --confirm 3,4`).
+        #[arg(long, required = true)]
+        confirm: String,
+    },
 }
 
 fn parse_point(s: &str) -> Result<[f64; 2], String> {
@@ -185,6 +194,9 @@ pub fn ctl(args: CtlArgs) -> anyhow::Result<()> {
         CtlCommand::Resume { uavs } => c.post("/v1/resume", &sel(uavs))?,
         CtlCommand::Land { uavs } => c.post("/v1/land", &sel(uavs))?,
         CtlCommand::Rtl { uavs } => c.post("/v1/rtl", &sel(uavs))?,
+        CtlCommand::Kill { uavs, confirm } => {
+            c.post("/v1/kill", &json!({"uavs": uavs, "confirm": confirm}))?
+        }
     };
     println!("{}", serde_json::to_string_pretty(&body)?);
     if status >= 400 {

@@ -204,6 +204,7 @@ pub fn router(state: ApiState) -> Router {
             post(|s: State<ApiState>, h: HeaderMap, b: Bytes| selection(s, h, b, Command::Land)),
         )
         .route("/v1/rtl", post(|s: State<ApiState>, h: HeaderMap, b: Bytes| selection(s, h, b, Command::Rtl)))
+        .route("/v1/kill", post(kill))
         .fallback(|| async {
             error(404, "no such endpoint (see GET /v1/status, POST /v1/start, /v1/dispatch, ...)")
         })
@@ -392,6 +393,30 @@ async fn join(State(s): State<ApiState>, h: HeaderMap, b: Bytes) -> Response {
         return error(400, "join needs at least one UAV in \"uavs\"");
     }
     send(&s, &h, Command::Join { uavs: j.uavs, group: j.group }).await
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct KillBody {
+    uavs: Vec<u32>,
+    #[serde(default)]
+    confirm: String,
+}
+
+/// `POST /v1/kill`: refused here, before the control loop hears of it,
+/// unless `confirm` repeats the sysids.
+async fn kill(State(s): State<ApiState>, h: HeaderMap, b: Bytes) -> Response {
+    if let Err(r) = authorize(&s, &h) {
+        return r;
+    }
+    let k: KillBody = match body(&b) {
+        Ok(k) => k,
+        Err(r) => return r,
+    };
+    if let Err(e) = Command::check_kill(&k.uavs, &k.confirm) {
+        return e.into_response();
+    }
+    send(&s, &h, Command::Kill { uavs: k.uavs, confirm: k.confirm }).await
 }
 
 async fn selection(

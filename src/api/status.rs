@@ -243,6 +243,33 @@ pub enum Command {
     Land(Selection),
     /// Return to launch (staggered altitudes).
     Rtl(Selection),
+    /// Emergency stop: force-disarm `uavs` in the air (they fall). Refused,
+    /// with nothing sent, unless `confirm` repeats exactly those sysids
+    /// (`"3"`, `"3,4"`: the same ones, in the same order).
+    Kill {
+        /// Vehicles to kill, by sysid.
+        uavs: Vec<u32>,
+        /// The sysids again, comma-separated: the operator's second word.
+        confirm: String,
+    },
+}
+
+impl Command {
+    /// Checks a kill's confirmation against its sysids: they must be
+    /// named, and `confirm` must list exactly them, in order.
+    pub fn check_kill(uavs: &[u32], confirm: &str) -> Result<(), CommandError> {
+        if uavs.is_empty() {
+            return Err(CommandError::bad("kill names no UAV: give the sysids (there is no \"kill all\")"));
+        }
+        let want = uavs.iter().map(u32::to_string).collect::<Vec<_>>().join(",");
+        let got = confirm.split(',').map(str::trim).collect::<Vec<_>>().join(",");
+        if got != want {
+            return Err(CommandError::bad(format!(
+                "kill not confirmed: `confirm` must repeat the sysids exactly (\"{want}\"), not \"{confirm}\""
+            )));
+        }
+        Ok(())
+    }
 }
 
 /// Why a command was refused: an HTTP status and a message naming the fault.
@@ -324,6 +351,9 @@ pub enum MissionEventKind {
     Preempted,
     /// Found armed before we launched it: not ours, never commanded.
     Uncontrolled,
+    /// The operator's kill: force-disarmed in the air, out of the swarm, an
+    /// obstacle until it reports itself on the ground.
+    Killed,
     /// Its own estimator reported its horizontal position bad (a GPS
     /// loss): out of the swarm, never steered again, an obstacle at its
     /// last good position.
@@ -369,7 +399,7 @@ pub enum MissionEventKind {
 
 impl MissionEventKind {
     /// Every kind, in declaration order.
-    pub const ALL: [MissionEventKind; 39] = [
+    pub const ALL: [MissionEventKind; 40] = [
         MissionEventKind::Phase,
         MissionEventKind::Discovered,
         MissionEventKind::Waiting,
@@ -390,6 +420,7 @@ impl MissionEventKind {
         MissionEventKind::Recovered,
         MissionEventKind::Preempted,
         MissionEventKind::Uncontrolled,
+        MissionEventKind::Killed,
         MissionEventKind::EstimateLost,
         MissionEventKind::Stale,
         MissionEventKind::Fresh,
@@ -443,6 +474,7 @@ impl MissionEventKind {
             | K::Lost
             | K::Preempted
             | K::Uncontrolled
+            | K::Killed
             | K::EstimateLost
             | K::Stale
             | K::Breach
@@ -478,6 +510,7 @@ impl MissionEventKind {
             MissionEventKind::Recovered => "recovered",
             MissionEventKind::Preempted => "preempted",
             MissionEventKind::Uncontrolled => "uncontrolled",
+            MissionEventKind::Killed => "killed",
             MissionEventKind::EstimateLost => "estimate_lost",
             MissionEventKind::Stale => "stale",
             MissionEventKind::Fresh => "fresh",

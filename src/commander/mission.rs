@@ -189,11 +189,19 @@ enum Role {
     /// out of the swarm and never steered again (its autopilot's failsafe
     /// has it); an obstacle standing at its last good position while armed.
     EstimateLost,
+    /// The operator's kill: out of the swarm, force-disarmed (`sent`: the
+    /// command is out), never commanded again; an obstacle until it
+    /// reports itself on the ground.
+    Killed { sent: bool },
     /// An uncontrolled vehicle the operator told us to take (`join`): we
     /// switch it to GUIDED / OFFBOARD where it is (`asked`: the link was
     /// asked to), never arming or launching it; then it joins `join_group`.
     TakingOver { asked: bool },
 }
+
+/// A killed vehicle below this height above home is on the ground (no
+/// longer an obstacle in the air), metres.
+const KILLED_DOWN_M: f64 = 1.0;
 
 /// A bad position estimate must last this long before the vehicle is taken
 /// out (one bad report is not a fault), seconds.
@@ -299,6 +307,9 @@ impl Vehicle {
             // estimate failed, while armed.
             || (matches!(self.role, Role::Uncontrolled | Role::EstimateLost)
                 && self.state.as_ref().is_some_and(|s| s.armed))
+            // A killed one falls: in the air until its height says down.
+            || (matches!(self.role, Role::Killed { .. })
+                && !self.state.as_ref().and_then(|s| s.height_m).is_some_and(|h| h < KILLED_DOWN_M))
     }
     fn lifecycle(&self) -> Lifecycle {
         self.state.as_ref().map(|s| s.lifecycle).unwrap_or(Lifecycle::Waiting)
@@ -1149,7 +1160,10 @@ impl Mission {
                     out.record_events.push(Event::Fail { uav: sysid.into() });
                 }
                 // One whose estimate failed stays planned at its last good fix.
-                if !matches!(was, Role::Idle | Role::Landed | Role::Preempted | Role::EstimateLost) {
+                if !matches!(
+                    was,
+                    Role::Idle | Role::Landed | Role::Preempted | Role::EstimateLost | Role::Killed { .. }
+                ) {
                     v.role = Role::Lost;
                 }
                 // A failure ends any pending (re)join, e.g. from stale telemetry
@@ -1183,7 +1197,7 @@ impl Mission {
                 let _ = self.swarm.release(v.uav());
                 // Its autopilot's failsafe on the estimate we already took it
                 // out for (LAND, ALT_HOLD): it stays planned at its good fix.
-                if v.role != Role::EstimateLost {
+                if !matches!(v.role, Role::EstimateLost | Role::Killed { .. }) {
                     v.role = Role::Preempted;
                 }
                 v.join_group = None;
@@ -1237,6 +1251,16 @@ impl Mission {
                 }
                 (Operation::Land | Operation::Rtl, Err(e), _) => {
                     out.events.push(ev(now_s, K::DescendFailed, Some(sysid), e.to_string()));
+                }
+                (Operation::Disarm, r, Role::Killed { .. }) => {
+                    let detail = match r {
+                        Ok(()) => "disarmed: motors stopped".to_string(),
+                        Err(e) => format!("force-disarm not confirmed ({e}): sending it again"),
+                    };
+                    if r.is_err() {
+                        v.role = Role::Killed { sent: false };
+                    }
+                    out.events.push(ev(now_s, K::Killed, Some(sysid), detail));
                 }
                 _ => {}
             },
@@ -1956,7 +1980,55 @@ impl Mission {
             Command::Resume(sel) => self.resume(sel, out),
             Command::Land(sel) => self.descend(sel, false, now_s, out),
             Command::Rtl(sel) => self.descend(sel, true, now_s, out),
+            Command::Kill { uavs, confirm } => self.kill(uavs, confirm, now_s, out),
         }
+    }
+
+    /// `kill`: each named vehicle, armed and in reach, out of the swarm (its
+    /// group reconfigures) and force-disarmed on this tick's flight. All or
+    /// nothing: one that cannot be killed refuses the whole command.
+    fn kill(
+        &mut self,
+        uavs: &[u32],
+        confirm: &str,
+        now_s: f64,
+        out: &mut TickOutput,
+    ) -> Result<serde_json::Value, CommandError> {
+        Command::check_kill(uavs, confirm)?;
+        let mut ids = Vec::new();
+        for &u in uavs {
+            let id = u8::try_from(u).map_err(|_| CommandError::unknown(format!("unknown UAV {u}")))?;
+            let v =
+                self.vehicles.get(&id).ok_or_else(|| CommandError::unknown(format!("unknown UAV {u}")))?;
+            let armed = v.state.as_ref().is_some_and(|s| s.armed);
+            match v.role {
+                Role::Lost => {
+                    return Err(CommandError::conflict(format!(
+                        "UAV {u} is lost (no link): a kill cannot reach it"
+                    )))
+                }
+                Role::Killed { .. } => {
+                    return Err(CommandError::conflict(format!("UAV {u} is killed already")))
+                }
+                _ if !armed => {
+                    return Err(CommandError::conflict(format!("UAV {u} is not armed: nothing to kill")))
+                }
+                _ => ids.push(id),
+            }
+        }
+        for id in &ids {
+            let Some(v) = self.vehicles.get_mut(id) else { continue };
+            // The controller refuses ids it never knew (one never launched).
+            if self.swarm.fail(v.uav()).is_ok() {
+                out.record_events.push(Event::Fail { uav: (*id).into() });
+            }
+            v.role = Role::Killed { sent: false };
+            v.join_group = None;
+            v.operator_hold = false;
+            out.events.push(ev(now_s, K::Killed, Some(*id), "kill: force-disarm requested by the operator"));
+        }
+        out.record_events.push(Event::Other { name: "kill".into(), data: serde_json::json!({"uavs": ids}) });
+        Ok(serde_json::json!({ "killed": ids }))
     }
 
     /// `dispatch`: the named vehicles, flying under control, leave their groups
@@ -2199,6 +2271,19 @@ impl Mission {
                 Role::Descending { sent: false, .. } => cur.map(hold_at),
                 _ => None,
             };
+            if v.role == (Role::Killed { sent: false }) {
+                match vehicles.kill(v.sysid, now_s) {
+                    Ok(()) => {
+                        v.role = Role::Killed { sent: true };
+                        out.events.push(ev(now_s, K::Killed, Some(v.sysid), "force-disarm sent"));
+                    }
+                    // Tried again next tick.
+                    Err(e) => {
+                        out.events.push(ev(now_s, K::Killed, Some(v.sysid), format!("kill not sent: {e}")))
+                    }
+                }
+                continue;
+            }
             if let Role::Descending { rtl, t_s, sent: false } = v.role {
                 if now_s >= t_s {
                     let r = if rtl { vehicles.rtl(v.sysid, now_s) } else { vehicles.land(v.sysid, now_s) };
@@ -2289,8 +2374,10 @@ impl Mission {
             let mut rec = UavRecord::new(&st, group, v.last_sp.as_ref());
             // A preempted vehicle is recorded (it is an obstacle) but is no
             // longer ours to bring to a target.
-            rec.live =
-                !matches!(v.role, Role::Lost | Role::Preempted | Role::Uncontrolled | Role::EstimateLost);
+            rec.live = !matches!(
+                v.role,
+                Role::Lost | Role::Preempted | Role::Uncontrolled | Role::EstimateLost | Role::Killed { .. }
+            );
             uavs.push(rec);
         }
         let groups = snap
@@ -2451,6 +2538,7 @@ impl Mission {
             Role::Refused => "refused".to_string(),
             Role::Uncontrolled => "uncontrolled".to_string(),
             Role::EstimateLost => "estimate_lost".to_string(),
+            Role::Killed { .. } => "killed".to_string(),
             Role::Hold { .. } if v.lifecycle() == Lifecycle::InSwarm => "holding".to_string(),
             _ => lifecycle_name(v.lifecycle()).to_string(),
         }

@@ -47,6 +47,8 @@ pub trait Vehicles {
     fn land(&mut self, sysid: u8, now_s: f64) -> Result<(), VehicleError>;
     /// Return to launch.
     fn rtl(&mut self, sysid: u8, now_s: f64) -> Result<(), VehicleError>;
+    /// Force-disarms, in the air too (the operator's kill: it falls).
+    fn kill(&mut self, sysid: u8, now_s: f64) -> Result<(), VehicleError>;
     /// Lets a recovered vehicle be commanded again (operator's or config's call).
     fn rejoin(&mut self, sysid: u8);
     /// Streams one mission-frame setpoint.
@@ -93,6 +95,9 @@ impl Vehicles for BTreeMap<u8, Session> {
     }
     fn rtl(&mut self, sysid: u8, now_s: f64) -> Result<(), VehicleError> {
         self.get_mut(&sysid).ok_or(VehicleError::Unknown(sysid))?.rtl(now_s).map_err(Into::into)
+    }
+    fn kill(&mut self, sysid: u8, now_s: f64) -> Result<(), VehicleError> {
+        self.get_mut(&sysid).ok_or(VehicleError::Unknown(sysid))?.disarm(now_s, true).map_err(Into::into)
     }
     fn rejoin(&mut self, sysid: u8) {
         if let Some(s) = self.get_mut(&sysid) {
