@@ -45,6 +45,8 @@ struct Fleet {
     held: Vec<u8>,
     /// Vehicles taken under control in the air (never armed by us).
     taken: Vec<u8>,
+    /// Every setpoint's vehicle, in order.
+    setpoints: Vec<u8>,
 }
 
 impl Fleet {
@@ -56,6 +58,7 @@ impl Fleet {
             launched: Vec::new(),
             held: Vec::new(),
             taken: Vec::new(),
+            setpoints: Vec::new(),
         }
     }
 
@@ -166,7 +169,8 @@ impl Vehicles for Fleet {
         Ok(())
     }
     fn rejoin(&mut self, _: u8) {}
-    fn setpoint(&mut self, _: u8, _: f64, _: Target) -> Result<(), VehicleError> {
+    fn setpoint(&mut self, sysid: u8, _: f64, _: Target) -> Result<(), VehicleError> {
+        self.setpoints.push(sysid);
         Ok(())
     }
     fn gcs_heartbeat(&mut self, _: f64) {}
@@ -543,4 +547,48 @@ fn join_takes_an_uncontrolled_vehicle_in_the_air_and_never_arms_it() {
     assert_eq!(st.groups[0].members, vec![1]);
     let v2 = st.vehicles.iter().find(|v| v.sysid == 2).expect("vehicle 2");
     assert_eq!(v2.state, "uncontrolled");
+}
+
+/// `release` takes a vehicle out of the swarm to hold under our setpoints:
+/// one that is not ours (found armed in the air) is refused, naming why,
+/// and is sent nothing; one flying for us is released and held.
+#[test]
+fn release_of_a_vehicle_not_flying_for_us_is_refused_and_it_is_sent_nothing() {
+    let mut f = Fleet::new(zurich());
+    f.add_at(1, 0.0, 0.0);
+    f.add_at(2, 0.0, 6.0);
+    f.add_at(3, 0.0, 12.0);
+    if let Some(v3) = f.v.get_mut(&3) {
+        v3.armed = true;
+        v3.lifecycle = Lifecycle::Armed;
+        v3.local = Vec3::new(0.0, 0.0, -12.0);
+    }
+    let mut m = mission(config(3, Some(2), true));
+    run(&mut m, &mut f, 200.0, |m| m.phase() == Phase::Flying);
+    assert_eq!(m.phase(), Phase::Flying);
+    let command = |m: &mut Mission, f: &mut Fleet, c: Command, t: f64| {
+        let (tx, mut rx) = tokio::sync::oneshot::channel();
+        m.tick(f, vec![CommandRequest { command: c, reply: tx }], t);
+        rx.try_recv().expect("a reply")
+    };
+    let t0 = m.status().mission.t_s;
+    let sel = |uavs: Vec<u32>| swarmcore::api::status::Selection { uavs, site: None };
+    let e = command(&mut m, &mut f, Command::Release(sel(vec![3])), t0 + 0.1).expect_err("refused");
+    assert_eq!(e.status, 409, "{e}");
+    assert!(e.message.contains("UAV 3 is uncontrolled"), "{e}");
+    // With a vehicle of ours beside it: the whole command is refused.
+    let e = command(&mut m, &mut f, Command::Release(sel(vec![1, 3])), t0 + 0.2).expect_err("refused");
+    assert!(e.message.contains("UAV 3"), "{e}");
+    f.setpoints.clear();
+    for k in 3..=30 {
+        m.tick(&mut f, Vec::new(), t0 + f64::from(k) * 0.1);
+    }
+    assert!(!f.setpoints.contains(&3), "the uncontrolled vehicle was sent setpoints");
+    let state =
+        |m: &Mission, id: u8| m.status().vehicles.iter().find(|v| v.sysid == id).map(|v| v.state.clone());
+    assert_eq!(state(&m, 3).as_deref(), Some("uncontrolled"));
+    assert_ne!(state(&m, 1).as_deref(), Some("released"));
+    let r = command(&mut m, &mut f, Command::Release(sel(vec![1])), t0 + 3.1).expect("released");
+    assert_eq!(r["released"], serde_json::json!([1]));
+    assert_eq!(state(&m, 1).as_deref(), Some("released"));
 }

@@ -1952,6 +1952,23 @@ impl Mission {
             Command::Join { uavs, group } => self.join(uavs, *group),
             Command::Release(sel) => {
                 let ids = self.select(sel)?;
+                // Only a vehicle flying for us can hold under our setpoints:
+                // one not ours (uncontrolled, preempted), with its estimate
+                // gone, refused, on the ground or landing would be streamed a
+                // hold at a position it never held. All or nothing.
+                for id in &ids {
+                    let Some(v) = self.vehicles.get(id) else { continue };
+                    let flying_for_us = matches!(
+                        v.role,
+                        Role::Swarm | Role::Hold { .. } | Role::Ready | Role::Released { .. }
+                    );
+                    if !flying_for_us || v.pos().is_none() {
+                        return Err(CommandError::conflict(format!(
+                            "UAV {id} is {}: release applies to a vehicle flying under our control",
+                            self.state_name(v)
+                        )));
+                    }
+                }
                 for id in &ids {
                     let v = self
                         .vehicles
