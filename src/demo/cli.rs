@@ -34,12 +34,20 @@ pub struct DemoArgs {
     /// Run folder (default `runs/<UTC timestamp>/`).
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// API address (default 127.0.0.1:8710; port 0 picks a free one).
-    #[arg(long, default_value = "127.0.0.1:8710")]
-    pub api: SocketAddr,
+    /// API address, over the mission file's `[api] bind` (which defaults to
+    /// 127.0.0.1:8710); port 0 picks a free one.
+    #[arg(long)]
+    pub api: Option<SocketAddr>,
     /// No live status line.
     #[arg(long)]
     pub no_status: bool,
+}
+
+/// Where the demo's API listens: the `--api` flag when given, else the
+/// mission file's `[api]` (none when it is disabled there). A flag not given
+/// must not override the file.
+fn api_bind(flag: Option<SocketAddr>, file: &crate::commander::config::ApiSection) -> Option<SocketAddr> {
+    flag.or(file.enabled.then_some(file.bind))
 }
 
 /// Entry point of `swarmcore demo`.
@@ -53,7 +61,7 @@ pub fn demo(args: DemoArgs) -> anyhow::Result<()> {
     opts.vehicles = args.vehicles;
     opts.autopilot = args.autopilot;
     opts.speedup = args.speedup;
-    opts.api = Some(args.api);
+    opts.api = api_bind(args.api, &crate::commander::config::MissionConfig::load(&opts.config)?.api);
     opts.on_api = Some(|a| eprintln!("live view: http://{a}/   (API: http://{a}/v1/status)"));
     opts.status_line = !args.no_status && std::io::IsTerminal::is_terminal(&std::io::stderr());
     let n = if opts.scenario.is_some() { 0 } else { opts.vehicles };
@@ -93,4 +101,21 @@ pub fn demo(args: DemoArgs) -> anyhow::Result<()> {
         anyhow::bail!("the demo mission did not complete");
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::commander::config::ApiSection;
+
+    #[test]
+    fn the_api_flag_wins_and_without_it_the_file_decides() {
+        let at = |s: &str| s.parse::<SocketAddr>().expect("address");
+        let file = ApiSection { bind: at("127.0.0.1:9123"), ..ApiSection::default() };
+        assert_eq!(api_bind(None, &file), Some(at("127.0.0.1:9123")));
+        assert_eq!(api_bind(Some(at("127.0.0.1:0")), &file), Some(at("127.0.0.1:0")));
+        let off = ApiSection { enabled: false, ..file };
+        assert_eq!(api_bind(None, &off), None);
+        assert_eq!(api_bind(Some(at("127.0.0.1:7000")), &off), Some(at("127.0.0.1:7000")));
+    }
 }
