@@ -9,7 +9,9 @@
 //! vehicles in the air alone and names them uncontrolled until the
 //! operator's `join` takes them where they are), and one ArduCopter's GPS
 //! switched off in flight (its EKF failsafe lands it; the commander takes
-//! it out from its EKF_STATUS_REPORT), and the mission flown with MAVLink 2
+//! it out from its EKF_STATUS_REPORT), the operator's guarded kill of one
+//! ArduCopter in flight (refused unconfirmed, then force-disarmed: it
+//! falls), and the mission flown with MAVLink 2
 //! signing: the commander sets its key on two fresh ArduCopters (SETUP_SIGNING
 //! on SERIAL0) and flies them signed; a pymavlink probe on each copter's
 //! SERIAL2 (a channel that enforces signing: ArduPilot takes anything on
@@ -170,6 +172,10 @@ struct Plan {
     /// Fly signed (`[signing]` with `setup_on_vehicle`, `require_signed`),
     /// and probe each ArduCopter's SERIAL2 in flight (ArduCopter only).
     signing: bool,
+    /// The operator kills this vehicle (`POST /v1/kill`, first without the
+    /// confirmation, which must be refused with nothing sent) after the
+    /// group formed.
+    operator_kill: Option<usize>,
 }
 
 struct Vehicle {
@@ -498,6 +504,10 @@ fn fly(test: &str, specs: &[Spec], plan: Plan) {
     let mut closest_fixes: Option<(Fix, Fix, Instant)> = None;
     let mut samples = 0u64;
     let mut exit = None;
+    // The commander's API (from its log) and the operator's kill: the
+    // vehicle and when the confirmed kill was answered.
+    let mut api: Option<String> = None;
+    let mut op_killed: Option<(usize, Instant)> = None;
     // The signing probes, one thread each (bounded by PROBE_LIMIT).
     let mut probes: Vec<(u8, std::thread::JoinHandle<Result<String, String>>)> = Vec::new();
     // Bounded: FLIGHT_LIMIT of wall time, 10 Hz.
@@ -521,6 +531,9 @@ fn fly(test: &str, specs: &[Spec], plan: Plan) {
                 if msg.contains("formed with") && formed_at.is_none() {
                     formed_at = Some(l.at);
                 }
+                if msg == "API listening" {
+                    api = f["local"].as_str().map(|a| format!("http://{a}"));
+                }
             }
             log.push(l);
         }
@@ -532,6 +545,7 @@ fn fly(test: &str, specs: &[Spec], plan: Plan) {
             .iter()
             .enumerate()
             .filter(|(k, _)| killed.is_none_or(|(kk, _)| kk != *k))
+            .filter(|(k, _)| op_killed.is_none_or(|(kk, _)| kk != *k))
             .filter(|(k, _)| gps_off.is_none_or(|(kk, ..)| kk != *k))
             .map(|(_, v)| (v.sysid, v.truth.seen().fix.filter(|f| now.duration_since(f.at) < FRESH)))
             .collect();
@@ -561,6 +575,11 @@ fn fly(test: &str, specs: &[Spec], plan: Plan) {
         if let (Some(k), Some(t), None) = (kill, formed_at, killed) {
             if now.duration_since(t) >= KILL_AFTER_FORMED {
                 killed = Some((k, vehicles[k].proc.kill()));
+            }
+        }
+        if let (Some(k), Some(t), None, Some(base)) = (plan.operator_kill, formed_at, op_killed, &api) {
+            if now.duration_since(t) >= KILL_AFTER_FORMED {
+                op_killed = Some((k, operator_kill(&mut m, base, &vehicles[k])));
             }
         }
         // The pilot's ground station on the truth channel: DO_SET_MODE to
@@ -717,6 +736,36 @@ fn fly(test: &str, specs: &[Spec], plan: Plan) {
     }
     let false_losses: Vec<u8> = lost.iter().map(|(u, _)| *u).filter(|u| Some(*u) != killed_sysid).collect();
     m.check(false_losses.is_empty(), format!("false losses: {false_losses:?}"));
+
+    // The operator's kill, by the vehicle's own channel.
+    match (plan.operator_kill, op_killed) {
+        (Some(_), None) => m.failures.push("the planned operator kill never came (no group formed?)".into()),
+        (_, Some((k, t_kill))) => {
+            let v = &vehicles[k];
+            let seen = v.truth.seen();
+            let disarmed = seen.changes.iter().find(|b| b.at >= t_kill && !b.armed);
+            match disarmed {
+                Some(b) => {
+                    let d = b.at.duration_since(t_kill).as_secs_f64();
+                    m.check(
+                        d <= 3.0,
+                        format!("#{} truth: disarmed {d:.2} s after the kill (limit 3)", v.sysid),
+                    );
+                }
+                None => m
+                    .failures
+                    .push(format!("#{}: its channel never showed it disarmed after the kill", v.sysid)),
+            }
+            match seen.fix {
+                Some(f) => m.check(
+                    f.rel_alt_m < 1.0,
+                    format!("#{} truth: {:.1} m above home at the end (it fell)", v.sysid, f.rel_alt_m),
+                ),
+                None => m.failures.push(format!("#{}: no position on its channel", v.sysid)),
+            }
+        }
+        (None, None) => {}
+    }
 
     // The takeover, by the vehicle's own channel and the commander's log.
     let took_sysid = took.map(|(k, ..)| vehicles[k].sysid);
@@ -912,7 +961,11 @@ fn fly(test: &str, specs: &[Spec], plan: Plan) {
             let arrived = live.iter().filter(|u| u["arrived"] == true).count();
             m.check(
                 arrived == live.len()
-                    && live.len() + want.len() + want_preempted.len() + usize::from(gps_sysid.is_some())
+                    && live.len()
+                        + want.len()
+                        + want_preempted.len()
+                        + usize::from(gps_sysid.is_some())
+                        + usize::from(op_killed.is_some())
                         == vehicles.len(),
                 format!(
                     "run folder: {arrived}/{} live arrived, time to arrive {}",
@@ -937,6 +990,7 @@ fn fly(test: &str, specs: &[Spec], plan: Plan) {
     let now = Instant::now();
     for (k, v) in vehicles.iter().enumerate() {
         if killed.is_some_and(|(kk, _)| kk == k)
+            || op_killed.is_some_and(|(kk, _)| kk == k)
             || took.is_some_and(|(kk, ..)| kk == k)
             || gps_off.is_some_and(|(kk, ..)| kk == k)
         {
@@ -1042,6 +1096,30 @@ fn arrival_spread_m(run_dir: &Path) -> f64 {
         .fold(0.0, f64::max)
 }
 
+/// The operator's kill of `v` over the commander's API: first without the
+/// confirmation (must be 400, and a second later the vehicle, on its own
+/// channel, still armed), then confirmed (must be 200). When the confirmed
+/// kill was answered.
+fn operator_kill(m: &mut Measured, base: &str, v: &Vehicle) -> Instant {
+    let client = swarmcore::api::cli::Client::new(base, None);
+    let sysid = v.sysid;
+    match client.post("/v1/kill", &serde_json::json!({ "uavs": [sysid] })) {
+        Ok((code, body)) => m.check(code == 400, format!("kill #{sysid} unconfirmed: {code} {body}")),
+        Err(e) => m.failures.push(format!("kill #{sysid} unconfirmed: {e}")),
+    }
+    std::thread::sleep(Duration::from_secs(1));
+    let armed = v.truth.seen().beat.is_some_and(|b| b.armed && b.at.elapsed() < Duration::from_secs(2));
+    m.check(armed, format!("#{sysid} truth: armed 1 s after the unconfirmed kill (nothing sent)"));
+    let confirm = sysid.to_string();
+    let r = client.post("/v1/kill", &serde_json::json!({ "uavs": [sysid], "confirm": confirm }));
+    let t = Instant::now();
+    match r {
+        Ok((code, body)) => m.check(code == 200, format!("kill #{sysid} confirmed: {code} {body}")),
+        Err(e) => m.failures.push(format!("kill #{sysid} confirmed: {e}")),
+    }
+    t
+}
+
 #[test]
 fn arducopter_three_one_killed_the_others_arrive_in_loiter() {
     let s = |i| Spec { stack: Stack::ArduCopter, instance: i };
@@ -1071,7 +1149,7 @@ fn mixed_two_arducopter_two_px4_one_mission() {
 
 // The fault tests use instances 10-29 of each stack (the tests above and
 // hand-flown fleets use 0-9; the signed pair 30-33); the swarm of ten
-// uses 40-49.
+// uses 40-49, the operator kill 50-51.
 
 /// A swarm of real copters: ten ArduCopters (homes 8 m apart in a line) fly
 /// as one group past the two obstacles, one is killed in flight, the nine
@@ -1105,6 +1183,20 @@ fn px4_pilot_takes_one_over_the_others_keep_clear_and_arrive() {
         "px4_pilot_takes_one_over_the_others_keep_clear_and_arrive",
         &[s(10), s(11), s(12)],
         Plan { takeover: Some(1), ..Plan::default() },
+    );
+}
+
+/// The operator's guarded kill on a real ArduCopter in flight (instances
+/// 50-51): refused without the confirmation and nothing sent (still armed
+/// on its own channel), then force-disarmed (MAV_CMD_COMPONENT_ARM_DISARM
+/// 21196): disarmed within 3 s, it falls; the other arrives.
+#[test]
+fn arducopter_two_one_killed_by_the_operator_the_other_arrives() {
+    let s = |i| Spec { stack: Stack::ArduCopter, instance: i };
+    fly(
+        "arducopter_two_one_killed_by_the_operator_the_other_arrives",
+        &[s(50), s(51)],
+        Plan { operator_kill: Some(0), ..Plan::default() },
     );
 }
 
