@@ -432,10 +432,9 @@ fn the_origin_distance_is_a_safety_key_with_a_default_and_must_be_positive() {
     assert_eq!(c.safety.max_origin_distance_m, 1500.0);
 }
 
-#[test]
-fn a_vehicle_found_armed_in_the_air_is_reported_uncontrolled_and_never_launched() {
-    // A restarted commander: vehicle 3 is already flying (its failsafe's
-    // RTL, or a pilot's), armed, 12 m up; 1 and 2 stand on the ground.
+/// Vehicles 1 and 2 on the ground, 6 m apart; 3 already armed, 12 m up
+/// (a restarted commander finds it flying on its failsafe, or a pilot's).
+fn two_on_the_ground_one_flying() -> Fleet {
     let mut f = Fleet::new(zurich());
     f.add_at(1, 0.0, 0.0);
     f.add_at(2, 0.0, 6.0);
@@ -445,6 +444,14 @@ fn a_vehicle_found_armed_in_the_air_is_reported_uncontrolled_and_never_launched(
         v3.lifecycle = Lifecycle::Armed;
         v3.local = Vec3::new(0.0, 0.0, -12.0);
     }
+    f
+}
+
+#[test]
+fn a_vehicle_found_armed_in_the_air_is_reported_uncontrolled_and_never_launched() {
+    // A restarted commander: vehicle 3 is already flying (its failsafe's
+    // RTL, or a pilot's), armed, 12 m up; 1 and 2 stand on the ground.
+    let mut f = two_on_the_ground_one_flying();
     let mut m = mission(config(3, Some(2), true));
     let events = run(&mut m, &mut f, 200.0, |m| m.phase() == Phase::Flying);
     assert_eq!(m.phase(), Phase::Flying, "the two on the ground fly (quorum 2)");
@@ -554,15 +561,7 @@ fn join_takes_an_uncontrolled_vehicle_in_the_air_and_never_arms_it() {
 /// and is sent nothing; one flying for us is released and held.
 #[test]
 fn release_of_a_vehicle_not_flying_for_us_is_refused_and_it_is_sent_nothing() {
-    let mut f = Fleet::new(zurich());
-    f.add_at(1, 0.0, 0.0);
-    f.add_at(2, 0.0, 6.0);
-    f.add_at(3, 0.0, 12.0);
-    if let Some(v3) = f.v.get_mut(&3) {
-        v3.armed = true;
-        v3.lifecycle = Lifecycle::Armed;
-        v3.local = Vec3::new(0.0, 0.0, -12.0);
-    }
+    let mut f = two_on_the_ground_one_flying();
     let mut m = mission(config(3, Some(2), true));
     run(&mut m, &mut f, 200.0, |m| m.phase() == Phase::Flying);
     assert_eq!(m.phase(), Phase::Flying);
