@@ -446,6 +446,15 @@ async fn kill_needs_the_sysids_confirmed_then_force_disarms_and_the_group_flies_
     let r = demo::launch(&options(dir.path()), &tracker).await.expect("launch");
     let st = wait_status(&r, 60, |s| s.mission.phase == "flying" && s.mission.t_s > 25.0).await;
     let (lead, others) = leader(&st);
+    // Every vehicle's battery is in the status (the built-in ones: 12.6 V).
+    for v in &st.vehicles {
+        assert!(
+            v.battery.is_some_and(|b| (b.voltage_v - 12.6).abs() < 0.05),
+            "UAV {}: {:?}",
+            v.sysid,
+            v.battery
+        );
+    }
     let h = r.fleet.handles().iter().find(|h| h.sysid == lead).expect("the leader").clone();
     for bad in [
         json!({"uavs": [lead]}),

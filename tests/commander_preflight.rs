@@ -129,6 +129,7 @@ impl Vehicles for Fleet {
             operation: f.launch.filter(|_| !f.reported_done).map(|_| Operation::Launch),
             estimate: None,
             counters: SessionCounters::default(),
+            battery: None,
         })
     }
     fn drain_events(&mut self) -> Vec<(u8, SessionEvent)> {

@@ -1103,6 +1103,22 @@ fn arrival_spread_m(run_dir: &Path) -> f64 {
 fn operator_kill(m: &mut Measured, base: &str, v: &Vehicle) -> Instant {
     let client = swarmcore::api::cli::Client::new(base, None);
     let sysid = v.sysid;
+    // Each vehicle's battery, from its own SYS_STATUS, in the status.
+    match client.get("/v1/status") {
+        Ok((200, st)) => {
+            let batteries: Vec<String> = st["vehicles"]
+                .as_array()
+                .map(|vs| vs.iter().map(|v| format!("#{} {}", v["sysid"], v["battery"])).collect())
+                .unwrap_or_default();
+            let all = st["vehicles"].as_array().is_some_and(|vs| {
+                !vs.is_empty()
+                    && vs.iter().all(|v| v["battery"]["voltage_v"].as_f64().is_some_and(|x| x > 1.0))
+            });
+            m.check(all, format!("status batteries: {}", batteries.join(", ")));
+        }
+        Ok((code, body)) => m.failures.push(format!("GET /v1/status: {code} {body}")),
+        Err(e) => m.failures.push(format!("GET /v1/status: {e}")),
+    }
     match client.post("/v1/kill", &serde_json::json!({ "uavs": [sysid] })) {
         Ok((code, body)) => m.check(code == 400, format!("kill #{sysid} unconfirmed: {code} {body}")),
         Err(e) => m.failures.push(format!("kill #{sysid} unconfirmed: {e}")),

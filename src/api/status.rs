@@ -71,7 +71,7 @@ pub struct VehicleStatus {
     /// `lost`, `recovered`, `preempted`, `released`, `refused` (failed the
     /// pre-flight check: never armed; `preflight` says why), `uncontrolled`
     /// (found armed before we launched it: never armed, launched or
-    /// switched by us).
+    /// switched by us), `estimate_lost`, `killed` (the operator's kill).
     pub state: String,
     /// Why the pre-flight check refused it (absent when it passed or was
     /// not checked yet).
@@ -91,8 +91,25 @@ pub struct VehicleStatus {
     pub group: Option<u32>,
     /// Distance to its group's target, metres.
     pub distance_to_target_m: Option<f64>,
+    /// Its battery from its last SYS_STATUS (absent before one, or from
+    /// another site).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub battery: Option<BatteryStatus>,
     /// Link health.
     pub link: LinkHealth,
+}
+
+/// A vehicle's battery as its autopilot reports it (SYS_STATUS).
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
+pub struct BatteryStatus {
+    /// Volts.
+    pub voltage_v: f64,
+    /// Amperes, when the autopilot measures the current.
+    pub current_a: Option<f64>,
+    /// Remaining charge, percent, when the autopilot estimates it.
+    pub remaining_pct: Option<u8>,
+    /// Seconds since the report.
+    pub age_s: f64,
 }
 
 /// Link health and counters of one vehicle.

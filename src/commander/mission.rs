@@ -30,8 +30,8 @@ use super::config::{EndAction, MissionConfig, MissionHash, StartMode};
 use super::safety::{SafetyEnvelope, SeparationMonitor};
 use super::vehicles::Vehicles;
 use crate::api::status::{
-    Command, CommandError, CommandRequest, GroupStatus, LinkHealth, MissionEvent, MissionEventKind as K,
-    MissionStatus, Selection, Status, VehicleStatus,
+    BatteryStatus, Command, CommandError, CommandRequest, GroupStatus, LinkHealth, MissionEvent,
+    MissionEventKind as K, MissionStatus, Selection, Status, VehicleStatus,
 };
 use crate::autopilot::Autopilot;
 use crate::frame::{Geodetic, NedFrame, Vec2, Vec3};
@@ -2486,6 +2486,12 @@ impl Mission {
                     vel: s.and_then(|s| s.velocity_mps),
                     group,
                     preflight: v.refused.clone(),
+                    battery: s.and_then(|s| s.battery).map(|b| BatteryStatus {
+                        voltage_v: b.voltage_v,
+                        current_a: b.current_a,
+                        remaining_pct: b.remaining_pct,
+                        age_s: (self.last_t_s - b.at_s).max(0.0),
+                    }),
                     distance_to_target_m: match (group.and_then(|g| targets.get(&g)), pos) {
                         (Some(t), Some(p)) => Some((p.xy() - t).norm()),
                         _ => None,
@@ -2592,6 +2598,7 @@ impl Mission {
                 // The controller's group here (as for ours): a group
                 // none of our vehicles flies is not one here.
                 group,
+                battery: None,
                 distance_to_target_m: match (group.and_then(|g| targets.get(&g)), pos) {
                     (Some(t), Some(p)) => Some((p.xy() - t).norm()),
                     _ => None,

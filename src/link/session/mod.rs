@@ -32,7 +32,7 @@ use std::collections::VecDeque;
 
 use mavlink::dialects::ardupilotmega::{
     MavAutopilot, MavCmd, MavModeFlag, MavType, COMMAND_LONG_DATA, GLOBAL_POSITION_INT_DATA,
-    GPS_GLOBAL_ORIGIN_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA, SETUP_SIGNING_DATA,
+    GPS_GLOBAL_ORIGIN_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA, SETUP_SIGNING_DATA, SYS_STATUS_DATA,
 };
 use mavlink::MessageData;
 
@@ -51,6 +51,7 @@ pub use setpoint::{
     TYPE_MASK_POSITION_VELOCITY, TYPE_MASK_VELOCITY,
 };
 pub use signing::SigningSetup;
+pub use vehicle::Battery;
 
 use commands::{Acked, CmdPurpose, CommandQueue, Due, Pending};
 use launch::{LaunchStream, OpState};
@@ -60,6 +61,10 @@ use vehicle::{GlobalFix, LocalFix, VehicleFacts};
 /// Message ids we ask for (rust-mavlink's).
 const MSG_LOCAL_POSITION_NED: u32 = LOCAL_POSITION_NED_DATA::ID;
 const MSG_GLOBAL_POSITION_INT: u32 = GLOBAL_POSITION_INT_DATA::ID;
+const MSG_SYS_STATUS: u32 = SYS_STATUS_DATA::ID;
+/// SYS_STATUS (the battery) is asked for at this rate, Hz: a battery
+/// drains over minutes.
+const SYS_STATUS_RATE_HZ: f64 = 1.0;
 const MSG_GPS_GLOBAL_ORIGIN: u32 = GPS_GLOBAL_ORIGIN_DATA::ID;
 
 /// Most GLOBAL_POSITION_INT a second to ask for. The controller flies on
@@ -230,6 +235,8 @@ pub struct VehicleState {
     pub estimate: Option<EstimateReport>,
     /// Counters.
     pub counters: SessionCounters,
+    /// The last battery report (SYS_STATUS), when any.
+    pub battery: Option<Battery>,
 }
 
 /// One vehicle's link state machine.
@@ -480,6 +487,10 @@ impl Session {
             MavMessage::ESTIMATOR_STATUS(r) => {
                 self.vehicle.estimate = Some(EstimateReport::from_estimator_status(r, now_s))
             }
+            MavMessage::SYS_STATUS(s) if from_autopilot => {
+                self.vehicle.battery =
+                    Battery::from_sys_status(s.voltage_battery, s.current_battery, s.battery_remaining, now_s)
+            }
             _ => {}
         }
         self.progress(now_s);
@@ -607,6 +618,7 @@ impl Session {
         let streams = [
             (MSG_LOCAL_POSITION_NED, interval_us(control_hz)),
             (MSG_GLOBAL_POSITION_INT, interval_us(control_hz.min(GLOBAL_POSITION_RATE_HZ))),
+            (MSG_SYS_STATUS, interval_us(SYS_STATUS_RATE_HZ)),
         ];
         for (msg, us) in streams.into_iter().chain(estimator) {
             self.send_command(
@@ -1080,6 +1092,7 @@ impl Session {
             last_statustext: v.last_statustext.clone(),
             operation: self.op.as_ref().map(|o| o.op),
             estimate: self.vehicle.estimate,
+            battery: self.vehicle.battery,
             counters: self.counters,
         }
     }

@@ -37,6 +37,37 @@ pub(super) struct GlobalFix {
 pub(super) const FRESH_POSITION_S: f64 = 2.0;
 
 /// The vehicle's own facts, as its messages tell them.
+/// The vehicle's battery, as its SYS_STATUS reports it.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Battery {
+    /// Voltage, volts.
+    pub voltage_v: f64,
+    /// Current, amperes (`None`: the autopilot does not measure it).
+    pub current_a: Option<f64>,
+    /// Remaining charge, percent (`None`: the autopilot does not estimate it).
+    pub remaining_pct: Option<u8>,
+    /// When it arrived (session seconds).
+    #[serde(skip)]
+    pub at_s: f64,
+}
+
+impl Battery {
+    /// From SYS_STATUS (`voltage_battery` mV, `current_battery` cA or -1,
+    /// `battery_remaining` % or -1), arrived at `now_s`; `None` when the
+    /// voltage is not reported (UINT16_MAX) or zero.
+    pub fn from_sys_status(voltage_mv: u16, current_ca: i16, remaining: i8, now_s: f64) -> Option<Self> {
+        if voltage_mv == u16::MAX || voltage_mv == 0 {
+            return None;
+        }
+        Some(Self {
+            voltage_v: f64::from(voltage_mv) / 1000.0,
+            current_a: (current_ca >= 0).then(|| f64::from(current_ca) / 100.0),
+            remaining_pct: u8::try_from(remaining).ok().filter(|r| *r <= 100),
+            at_s: now_s,
+        })
+    }
+}
+
 #[derive(Debug, Clone)]
 pub(super) struct VehicleFacts {
     pub(super) autopilot: Option<Autopilot>,
@@ -59,6 +90,8 @@ pub(super) struct VehicleFacts {
     pub(super) last_statustext: Option<String>,
     /// The estimator's last health report (EKF_STATUS_REPORT / ESTIMATOR_STATUS).
     pub(super) estimate: Option<EstimateReport>,
+    /// The last SYS_STATUS battery report.
+    pub(super) battery: Option<Battery>,
 }
 
 impl VehicleFacts {
@@ -75,6 +108,7 @@ impl VehicleFacts {
             has_flown: false,
             ground_z: None,
             estimate: None,
+            battery: None,
             local: None,
             global: None,
             last_boot_ms: None,
@@ -157,6 +191,17 @@ impl VehicleFacts {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn sys_status_battery_units_and_unknowns() {
+        let b = super::Battery::from_sys_status(12_600, 1_520, 87, 3.0).expect("a battery");
+        assert_eq!((b.voltage_v, b.current_a, b.remaining_pct, b.at_s), (12.6, Some(15.2), Some(87), 3.0));
+        // -1: not measured / not estimated; UINT16_MAX or 0 volts: no battery report.
+        let b = super::Battery::from_sys_status(11_100, -1, -1, 0.0).expect("a battery");
+        assert_eq!((b.current_a, b.remaining_pct), (None, None));
+        assert!(super::Battery::from_sys_status(u16::MAX, 100, 50, 0.0).is_none());
+        assert!(super::Battery::from_sys_status(0, 100, 50, 0.0).is_none());
+    }
+
     use super::*;
 
     fn fix(z: f64, at_s: f64) -> LocalFix {
