@@ -1178,8 +1178,8 @@ pub(super) mod tests {
         s.handle_message(0.0, 1, &heartbeat(px4, mode, false));
         s.handle_message(0.0, 1, &gps_origin());
         s.handle_message(0.0, 1, &local(0.0, 0.0));
-        // The two position streams, and ArduPilot's estimator report.
-        for _ in 0..if px4 { 2 } else { 3 } {
+        // The two position streams, SYS_STATUS, and ArduPilot's estimator report.
+        for _ in 0..if px4 { 3 } else { 4 } {
             s.handle_message(
                 0.0,
                 1,
