@@ -333,6 +333,18 @@ impl Vehicle {
     }
 }
 
+/// The operator's kill of `v`, due: the force-disarm to its session (tried
+/// again next tick when it cannot be sent).
+fn send_kill(v: &mut Vehicle, vehicles: &mut dyn Vehicles, now_s: f64, out: &mut TickOutput) {
+    match vehicles.kill(v.sysid, now_s) {
+        Ok(()) => {
+            v.role = Role::Killed { sent: true };
+            out.events.push(ev(now_s, K::Killed, Some(v.sysid), "force-disarm sent"));
+        }
+        Err(e) => out.events.push(ev(now_s, K::Killed, Some(v.sysid), format!("kill not sent: {e}"))),
+    }
+}
+
 /// The planning estimate of a vehicle last reported at `p` moving at `v`,
 /// `age_s` ago: run forward by its velocity up to `horizon_s`, then braking
 /// at `brake_mps2` to a stop (position, velocity). One rule for our own
@@ -2289,16 +2301,7 @@ impl Mission {
                 _ => None,
             };
             if v.role == (Role::Killed { sent: false }) {
-                match vehicles.kill(v.sysid, now_s) {
-                    Ok(()) => {
-                        v.role = Role::Killed { sent: true };
-                        out.events.push(ev(now_s, K::Killed, Some(v.sysid), "force-disarm sent"));
-                    }
-                    // Tried again next tick.
-                    Err(e) => {
-                        out.events.push(ev(now_s, K::Killed, Some(v.sysid), format!("kill not sent: {e}")))
-                    }
-                }
+                send_kill(v, vehicles, now_s, out);
                 continue;
             }
             if let Role::Descending { rtl, t_s, sent: false } = v.role {
