@@ -483,8 +483,12 @@ impl RowMarker<'_> {
         self.origin + Vec2::new((i as f64 + 0.5) * self.cell_m, (j as f64 + 0.5) * self.cell_m)
     }
 
-    /// Row `i`, columns `j0..j1`.
+    /// Row `i`, columns `j0..j1` (none when the obstacle's box only touches
+    /// the raster's edge).
     fn mark(&self, i: usize, row: &mut [bool], j0: usize, j1: usize) {
+        if j0 >= j1 {
+            return;
+        }
         match self.obstacle.shape {
             Shape::Circle { center, radius_m } => self.mark_disc(i, row, j0, j1, center, radius_m),
             _ if self.obstacle.distance_is_exact() => self.mark_by_distance(i, row, j0, j1),
@@ -565,6 +569,8 @@ mod tests {
             |pts: &[(f64, f64)]| Polygon::new(pts.iter().map(|&(x, y)| v(x, y)).collect()).expect("polygon");
         let obstacles = vec![
             Obstacle::circle(v(3.3, 4.1), 2.7, None),
+            // Its box starts exactly on the `touch` window's east edge.
+            Obstacle::circle(v(3.0, 4.0), 2.0, None),
             Obstacle::rect(v(-9.0, -2.0), v(-4.5, 6.2), None),
             Obstacle::polygon(poly(&[(10.0, -8.0), (16.0, -6.0), (13.0, -1.0)]), None),
             Obstacle::polygon(
@@ -574,11 +580,18 @@ mod tests {
         ];
         let w = World::new(obstacles.clone());
         let whole = Aabb::new(v(-14.0, -15.0), v(20.0, 11.0));
-        // A window cutting through every shape (the disc's centre outside it).
+        // A window cutting through every shape (the disc's centre outside it),
+        // and one whose east edge a disc's box only touches.
         let cut = Aabb::new(v(-7.0, -10.5), v(14.0, 3.0));
-        for (bbox, cell, inflate) in
-            [(whole, 0.37, 0.0), (whole, 0.5, 1.3), (whole, 1.1, 2.9), (cut, 0.29, 0.7), (cut, 0.83, 1.9)]
-        {
+        let touch = Aabb::new(v(0.0, -3.0), v(8.0, 2.0));
+        for (bbox, cell, inflate) in [
+            (whole, 0.37, 0.0),
+            (whole, 0.5, 1.3),
+            (whole, 1.1, 2.9),
+            (cut, 0.29, 0.7),
+            (cut, 0.83, 1.9),
+            (touch, 0.5, 0.0),
+        ] {
             let r = w.rasterize(bbox, cell, 10.0, inflate);
             for i in 0..r.rows {
                 for j in 0..r.cols {
