@@ -368,10 +368,11 @@ fn hold_mode(stack: Stack) -> u32 {
 }
 
 /// Held by every flight with a PX4 in it, for the whole flight: one PX4
-/// fleet at a time. Why: SIH is its own real-time physics; two PX4 fleets
-/// beside the other flight on two cores starve it, and its EKF2 then
-/// flags an accelerometer error in the climb (CI, stop 32: `ESTIMATOR_STATUS`
-/// 0x8c1 3 s after take-off, the vehicle into POSCTL by its own failsafe).
+/// fleet at a time. Why: SIH is its own real-time physics, and two PX4
+/// fleets beside the other flight on two cores starve it. (The EKF2
+/// accelerometer error in the climb that CI met, `ESTIMATOR_STATUS` 0x8c1,
+/// came back with one fleet at a time: it followed arming 2-3.5 s after
+/// GPS fusion, which the session's PX4 estimate settle now prevents.)
 static PX4_TURN: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 /// The PX4 turn a flight of `specs` waits for (none for ArduCopter-only

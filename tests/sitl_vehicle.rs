@@ -519,7 +519,8 @@ fn delay_jitter_reorder_cut_and_garbage_behave() {
 /// As PX4 v1.15 SIH does: LOCAL_POSITION_NED from boot while its EKF has not
 /// fused GPS, drifting, and ESTIMATOR_STATUS saying so. The link's session
 /// in front of it must not call it Ready (armable, its position good for
-/// the pre-flight check) until its estimator vouches for the position.
+/// the pre-flight check) until its estimator vouches for the position, and
+/// has done so for the settle time.
 #[test]
 fn px4_reports_a_drifting_position_before_it_fuses_gps_and_the_session_waits_for_its_estimator() {
     use swarmcore::link::{Lifecycle, Session, SessionConfig};
@@ -527,12 +528,14 @@ fn px4_reports_a_drifting_position_before_it_fuses_gps_and_the_session_waits_for
     spec.params.startup_s = 20.0;
     spec.params.origin_set_s = 1.0;
     let mut v = SimVehicle::new(spec, 0.0);
-    let mut s = Session::new(SessionConfig::new(1), 0.0);
+    let cfg = SessionConfig::new(1);
+    let settle_s = cfg.px4_estimate_settle_s;
+    let mut s = Session::new(cfg, 0.0);
     let mut decoder = Decoder::new();
     let (mut ready_at, mut last_local, mut flags_seen) = (None, None, Vec::new());
     let mut most_east_before_ready: f32 = 0.0;
     let mut t = 0.0;
-    for _ in 0..(30.0 / 0.05) as usize {
+    for _ in 0..((30.0 + settle_s) / 0.05) as usize {
         t += 0.05;
         let mut inbound: Vec<Vec<u8>> = Vec::new();
         while let Some(out) = s.poll_transmit() {
@@ -564,7 +567,11 @@ fn px4_reports_a_drifting_position_before_it_fuses_gps_and_the_session_waits_for
     // Positions came before fusion, drifting east: 0.15 m/s^2 for ~20 s.
     assert!(most_east_before_ready > 25.0, "drifted {most_east_before_ready} m east before fusion");
     let (t_ready, local) = ready_at.expect("ready once fused");
-    assert!((20.0..20.5).contains(&t_ready), "ready at {t_ready:.2} s, not before the estimator vouched");
+    let settled = 20.0 + settle_s;
+    assert!(
+        (settled..settled + 0.5).contains(&t_ready),
+        "ready at {t_ready:.2} s, not before the estimate settled"
+    );
     let (_, east) = local.expect("a position before it");
     assert!(east.abs() < 1.0, "the first position it is ready with is fused, not drifted: {east} m east");
     // No horizontal position and constant-position mode, then fused.

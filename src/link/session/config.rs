@@ -52,6 +52,13 @@ pub struct SessionConfig {
     pub px4_prestream_s: f64,
     /// Rate of the session's own setpoint stream during a PX4 launch.
     pub px4_stream_rate_hz: f64,
+    /// PX4: a position its estimator has just begun to vouch for (after
+    /// disowning it since boot) is armable only this long after, seconds.
+    /// Real PX4 1.15 SIH armed 2-3.5 s after fusing GPS flagged an
+    /// accelerometer error 2 s into the climb (EKF2 constant-position mode,
+    /// its failsafe then took the vehicle), twice in four CI runs; ArduPilot
+    /// holds its own arming until its EKF has settled.
+    pub px4_estimate_settle_s: f64,
     /// Mode change confirmation timeout (HEARTBEAT).
     pub mode_confirm_timeout_s: f64,
     /// Rejoin automatically after recovery.
@@ -89,6 +96,7 @@ impl SessionConfig {
             ardupilot_hold_mode: copter::LOITER,
             px4_prestream_s: 1.0,
             px4_stream_rate_hz: 10.0,
+            px4_estimate_settle_s: 10.0,
             mode_confirm_timeout_s: 3.0,
             auto_rejoin: false,
             signing: None,

@@ -482,10 +482,10 @@ impl Session {
                 self.counters.unknown_sender += 1;
             }
             MavMessage::EKF_STATUS_REPORT(r) => {
-                self.vehicle.estimate = Some(EstimateReport::from_ekf_status(r, now_s))
+                self.vehicle.estimate_report(EstimateReport::from_ekf_status(r, now_s))
             }
             MavMessage::ESTIMATOR_STATUS(r) => {
-                self.vehicle.estimate = Some(EstimateReport::from_estimator_status(r, now_s))
+                self.vehicle.estimate_report(EstimateReport::from_estimator_status(r, now_s))
             }
             MavMessage::SYS_STATUS(s) if from_autopilot => {
                 self.vehicle.battery =
@@ -865,6 +865,7 @@ impl Session {
         };
         // Only Ready looks at the telemetry's age.
         let stale = if self.lifecycle == Lifecycle::Ready { self.vehicle.stale_at() } else { None };
+        let settle = if self.lifecycle == Lifecycle::Configured { self.estimate_settles_at() } else { None };
         earliest([
             link,
             self.commands.poll_timeout(&self.cfg),
@@ -873,8 +874,17 @@ impl Session {
             self.op_timeout(),
             stream,
             stale,
+            settle,
             self.signing_setup.due_at(),
         ])
+    }
+
+    /// When a PX4's newly good estimate has settled, if it has not yet.
+    fn estimate_settles_at(&self) -> Option<f64> {
+        if self.vehicle.autopilot != Some(Autopilot::Px4) {
+            return None;
+        }
+        self.vehicle.estimate_settles_at(self.last_now_s, self.cfg.px4_estimate_settle_s)
     }
 
     // ----- signing setup -----
@@ -1046,7 +1056,8 @@ impl Session {
             configured: self.intervals_sent && self.origin.map.is_some(),
             fresh_position: v.fresh_position(self.last_now_s),
             // The last report, however old: only a new one can clear it.
-            estimate_bad: v.estimate.is_some_and(|e| !e.horizontal_ok()),
+            estimate_bad: v.estimate.is_some_and(|e| !e.horizontal_ok())
+                || self.estimate_settles_at().is_some(),
             op: self.op.as_ref().map(|o| o.op),
             custom_mode: v.custom_mode,
             controlled_mode: self.controlled_mode,
@@ -1248,6 +1259,15 @@ pub(super) mod tests {
     }
 
     #[test]
+    fn an_ardupilot_is_ready_once_its_estimator_vouches() {
+        let mut s = discovered(false);
+        s.handle_message(0.1, 1, &estimator_status(228));
+        assert_eq!(s.lifecycle(), Lifecycle::Configured);
+        s.handle_message(0.6, 1, &estimator_status(895));
+        assert_eq!(s.lifecycle(), Lifecycle::Ready, "ArduPilot holds arming until its own EKF settles");
+    }
+
+    #[test]
     fn a_position_its_estimator_disowns_is_not_ready_until_a_good_report() {
         let mut s = discovered(true);
         assert_eq!(s.lifecycle(), Lifecycle::Ready, "no report yet: the position alone");
@@ -1259,6 +1279,13 @@ pub(super) mod tests {
         s.handle_message(5.0, 1, &local(5.0, 0.0));
         assert_eq!(s.lifecycle(), Lifecycle::Configured);
         s.handle_message(5.1, 1, &estimator_status(895));
+        // A PX4 that has just fused GPS is not yet armed: its EKF settles first.
+        assert_eq!(s.lifecycle(), Lifecycle::Configured);
+        s.handle_message(15.0, 1, &local(1.0, 0.0));
+        assert_eq!(s.lifecycle(), Lifecycle::Configured);
+        let settled = 5.1 + SessionConfig::new(1).px4_estimate_settle_s;
+        assert!(s.poll_timeout().is_some_and(|t| t <= settled), "woken when it settles");
+        s.handle_message(settled, 1, &local(1.0, 0.0));
         assert_eq!(s.lifecycle(), Lifecycle::Ready);
         let changes: Vec<_> =
             s.drain_events().into_iter().filter(|e| matches!(e, SessionEvent::Lifecycle { .. })).collect();

@@ -90,6 +90,9 @@ pub(super) struct VehicleFacts {
     pub(super) last_statustext: Option<String>,
     /// The estimator's last health report (EKF_STATUS_REPORT / ESTIMATOR_STATUS).
     pub(super) estimate: Option<EstimateReport>,
+    /// When the estimator last began to vouch for the position after
+    /// disowning it (`None`: never disowned, or disowns it now).
+    estimate_good_since: Option<f64>,
     /// The last SYS_STATUS battery report.
     pub(super) battery: Option<Battery>,
 }
@@ -108,6 +111,7 @@ impl VehicleFacts {
             has_flown: false,
             ground_z: None,
             estimate: None,
+            estimate_good_since: None,
             battery: None,
             local: None,
             global: None,
@@ -171,6 +175,25 @@ impl VehicleFacts {
     /// Whether the local position is fresh at `now_s`.
     pub(super) fn fresh_position(&self, now_s: f64) -> bool {
         self.local.is_some_and(|f| now_s - f.at_s < FRESH_POSITION_S)
+    }
+
+    /// Records an estimator report, and when a disowned position turned good.
+    pub(super) fn estimate_report(&mut self, r: EstimateReport) {
+        let was_bad = self.estimate.is_some_and(|e| !e.horizontal_ok());
+        self.estimate_good_since = match (r.horizontal_ok(), was_bad) {
+            (false, _) => None,
+            (true, true) => Some(r.at_s),
+            (true, false) => self.estimate_good_since,
+        };
+        self.estimate = Some(r);
+    }
+
+    /// Until when a position its estimator has just begun to vouch for is
+    /// not yet armable (`settle_s` after it turned good), if that is still
+    /// to come at `now_s`.
+    pub(super) fn estimate_settles_at(&self, now_s: f64, settle_s: f64) -> Option<f64> {
+        let at = self.estimate_good_since? + settle_s;
+        (at > now_s).then_some(at)
     }
 
     /// When a fresh local position goes stale.
