@@ -1,0 +1,186 @@
+//! Per-tick health checks of vehicles in the air: control, estimate, climb, telemetry age.
+
+use super::*;
+
+/// A bad position estimate must last this long before the vehicle is taken
+/// out (one bad report is not a fault), seconds.
+pub(super) const ESTIMATE_CONFIRM_S: f64 = 1.0;
+
+/// An estimator report older than this says nothing about now, seconds.
+pub(super) const ESTIMATE_REPORT_MAX_AGE_S: f64 = 3.0;
+
+impl Mission {
+    /// A vehicle found armed that we never launched (a restarted commander
+    /// finding the fleet in the air on its failsafes, or a pilot's) is not
+    /// ours: it is reported once, with its mode and height, and never armed,
+    /// launched, switched or held by us in this run (the operator lands it
+    /// or flies it by hand). Its neighbours avoid it while it is armed.
+    pub(super) fn check_uncontrolled(&mut self, now_s: f64, out: &mut TickOutput) {
+        for v in self.vehicles.values_mut() {
+            let Some(s) = v.state.as_ref() else { continue };
+            if v.role != Role::Idle || v.launched || !s.armed || v.lifecycle() == Lifecycle::Lost {
+                continue;
+            }
+            let height = s.height_m.map_or("an unknown height".to_string(), |h| format!("{h:.1} m"));
+            let why = format!(
+                "airborne, not under our control: armed in {} at {height} before we launched it; \
+                 never armed, launched or switched by us",
+                if s.mode.is_empty() { "an unknown mode" } else { s.mode.as_str() }
+            );
+            out.events.push(ev(now_s, K::Uncontrolled, Some(v.sysid), why));
+            out.record_events.push(Event::Other {
+                name: "uncontrolled".into(),
+                data: serde_json::json!({"uav": v.sysid, "mode": s.mode, "height_m": s.height_m}),
+            });
+            v.role = Role::Uncontrolled;
+            v.join_group = None;
+        }
+    }
+
+    /// A vehicle in the air beside the swarm whose own estimator reports its
+    /// horizontal position bad for [`ESTIMATE_CONFIRM_S`] (a GPS loss: its
+    /// positions still come, dead reckoned, and drift) leaves the swarm with
+    /// an `estimate_lost` event and is never steered again: its autopilot's
+    /// failsafe has it. Its neighbours avoid it standing at its last good
+    /// position while it is armed: not run forward by its velocity then, as
+    /// for a silent link, because its failsafe stops it (LAND, ALT_HOLD);
+    /// dead reckoning 3 s at 2.5 m/s planned a built-in vehicle 7 m from
+    /// where it stopped, and a neighbour came 1.5 m from it. A preempted vehicle (its autopilot may switch mode on the
+    /// same fault first) is marked too, so it is planned the same way.
+    pub(super) fn check_estimates(&mut self, now_s: f64, out: &mut TickOutput) {
+        for v in self.vehicles.values_mut() {
+            if v.role == Role::EstimateLost {
+                v.plan_at_good_fix(now_s);
+                continue;
+            }
+            let Some(s) = v.state.as_ref() else { continue };
+            let report = s.estimate.filter(|e| now_s - e.at_s <= ESTIMATE_REPORT_MAX_AGE_S);
+            let Some(why) = report.and_then(|e| e.why_bad()) else {
+                v.estimate_bad_since = None;
+                if let (Some(pos), Some(age)) = (s.position_m, s.telemetry_age_s) {
+                    v.good_fix = Some(GoodFix { pos, at_s: now_s - age });
+                }
+                continue;
+            };
+            let since = *v.estimate_bad_since.get_or_insert(now_s);
+            let watched = matches!(
+                v.role,
+                Role::Swarm
+                    | Role::Ready
+                    | Role::Hold { .. }
+                    | Role::Released { .. }
+                    | Role::RtlClimb { .. }
+                    | Role::Preempted
+            );
+            if !watched || now_s - since < ESTIMATE_CONFIRM_S {
+                continue;
+            }
+            let _ = self.swarm.release(v.uav());
+            let mode = s.mode.clone();
+            out.events.push(ev(
+                now_s,
+                K::EstimateLost,
+                Some(v.sysid),
+                format!(
+                    "position estimate bad for {:.1} s: {why}; out of the swarm, no longer steered (in {mode}), avoided at its last good position",
+                    now_s - since
+                ),
+            ));
+            out.record_events.push(Event::Other {
+                name: "estimate_lost".into(),
+                data: serde_json::json!({"uav": v.sysid, "why": why, "mode": mode, "bad_for_s": now_s - since}),
+            });
+            v.role = Role::EstimateLost;
+            v.join_group = None;
+            v.operator_hold = false;
+            v.plan_at_good_fix(now_s);
+        }
+    }
+
+    /// "Took off" for each launch the link called done once the vehicle's
+    /// own height (its telemetry, above where it armed) is near the
+    /// altitude asked for. One that has not got there `takeoff_timeout_s`
+    /// after its launch is landed: armed near the ground under nobody's
+    /// setpoints is the worst place for it.
+    pub(super) fn check_climbs(&mut self, vehicles: &mut dyn Vehicles, now_s: f64, out: &mut TickOutput) {
+        let timeout_s = self.cfg.mission.takeoff_timeout_s;
+        for v in self.vehicles.values_mut() {
+            let Role::Launching { alt_m, reported: true } = v.role else { continue };
+            let h = v.state.as_ref().and_then(|s| s.height_m);
+            if h.is_some_and(|h| crate::link::session::reached_takeoff_altitude(h, alt_m)) {
+                let h = h.unwrap_or(alt_m);
+                out.events.push(ev(
+                    now_s,
+                    K::Airborne,
+                    Some(v.sysid),
+                    format!("took off: {h:.1} m of {alt_m} m"),
+                ));
+                v.role = Role::Ready;
+            } else if now_s - v.launch_s > timeout_s {
+                let h = h.map_or("an unknown height".to_string(), |h| format!("{h:.1} m"));
+                out.events.push(ev(
+                    now_s,
+                    K::LaunchFailed,
+                    Some(v.sysid),
+                    format!("still at {h} of {alt_m} m {timeout_s:.0} s after its launch: landing it"),
+                ));
+                match vehicles.land(v.sysid, now_s) {
+                    Ok(()) => v.role = Role::Descending { rtl: false, t_s: now_s, sent: true },
+                    Err(e) => {
+                        out.events.push(ev(now_s, K::DescendFailed, Some(v.sysid), e.to_string()));
+                        v.role = Role::Descending { rtl: false, t_s: now_s, sent: false };
+                    }
+                }
+            } else if let (Some(h), false) = (h, v.climb_wait_reported) {
+                v.climb_wait_reported = true;
+                tracing::info!(
+                    sysid = v.sysid,
+                    height_m = h,
+                    alt_m,
+                    "launch reported done below its altitude"
+                );
+                out.events.push(ev(
+                    now_s,
+                    K::Climbing,
+                    Some(v.sysid),
+                    format!("launch reported done at {h:.1} m of {alt_m} m: waiting for its height"),
+                ));
+            }
+        }
+    }
+
+    /// Stale telemetry: hold and out of the core until fresh again.
+    pub(super) fn check_freshness(&mut self, now_s: f64, out: &mut TickOutput) {
+        let limit = self.cfg.safety.stale_telemetry_s;
+        for v in self.vehicles.values_mut() {
+            let age = v.state.as_ref().and_then(|s| s.telemetry_age_s).unwrap_or(f64::INFINITY);
+            let lost = v.lifecycle() == Lifecycle::Lost;
+            if !v.stale && v.role == Role::Swarm && age > limit && !lost {
+                v.stale = true;
+                let group = self.swarm.group_of(v.uav());
+                let _ = self.swarm.release(v.uav());
+                v.join_group = Some(group);
+                let pos = v.pos().unwrap_or_default();
+                v.role = Role::Hold { pos };
+                out.record_events.push(Event::Other {
+                    name: "stale".into(),
+                    data: serde_json::json!({"uav": v.sysid, "telemetry_age_s": age}),
+                });
+                out.events.push(ev(
+                    now_s,
+                    K::Stale,
+                    Some(v.sysid),
+                    format!("telemetry {age:.1} s old: holding, out of the core"),
+                ));
+            } else if v.stale && age <= limit {
+                v.stale = false;
+                out.events.push(ev(now_s, K::Fresh, Some(v.sysid), "telemetry fresh again"));
+                out.record_events
+                    .push(Event::Other { name: "fresh".into(), data: serde_json::json!({"uav": v.sysid}) });
+                if matches!(v.role, Role::Hold { .. }) && !v.operator_hold {
+                    v.role = Role::Ready;
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,372 @@
+//! The operator's commands, applied at the start of a tick.
+
+use super::*;
+
+pub(super) fn swarm_err(e: SwarmError) -> CommandError {
+    match e {
+        SwarmError::UnknownUav(u) => CommandError::unknown(format!("unknown UAV {}", uav_text(u))),
+        SwarmError::UavFailed(u) => CommandError::conflict(format!("UAV {} is lost (failed)", uav_text(u))),
+        SwarmError::UnknownGroup(g) => CommandError::unknown(format!("unknown group {g}")),
+        SwarmError::Invalid(m) => CommandError::bad(m),
+    }
+}
+
+impl Mission {
+    /// The vehicles a selection names (all controlled ones when empty), or
+    /// the error naming the unknown or lost one.
+    pub(super) fn select(&self, sel: &Selection) -> Result<Vec<u8>, CommandError> {
+        if sel.uavs.is_empty() {
+            return Ok(self
+                .vehicles
+                .values()
+                .filter(|v| v.controlled_airborne() || matches!(v.role, Role::Hold { .. }))
+                .map(|v| v.sysid)
+                .collect());
+        }
+        let mut out = Vec::new();
+        for &u in &sel.uavs {
+            let id = u8::try_from(u).map_err(|_| CommandError::unknown(format!("unknown UAV {u}")))?;
+            let v =
+                self.vehicles.get(&id).ok_or_else(|| CommandError::unknown(format!("unknown UAV {u}")))?;
+            match v.role {
+                Role::Lost => return Err(CommandError::conflict(format!("UAV {u} is lost (no link)"))),
+                Role::Preempted => {
+                    return Err(CommandError::conflict(format!(
+                        "UAV {u} was preempted (mode changed by someone else)"
+                    )))
+                }
+                _ => {}
+            }
+            out.push(id);
+        }
+        Ok(out)
+    }
+
+    pub(super) fn check_target(&self, t: [f64; 2]) -> Result<Vec2, CommandError> {
+        let p = Vec2::new(t[0], t[1]);
+        if !p.iter().all(|x| x.is_finite()) {
+            return Err(CommandError::bad("target must be two finite numbers [north, east]"));
+        }
+        if !self.envelope.contains(p) {
+            return Err(CommandError::bad(format!(
+                "target [{}, {}] is outside the geofence (less its {} m margin)",
+                t[0], t[1], self.cfg.safety.geofence_margin_m
+            )));
+        }
+        if self.swarm.world().clearance(p, 10.0) < 0.0 {
+            return Err(CommandError::bad(format!("target [{}, {}] is inside an obstacle", t[0], t[1])));
+        }
+        Ok(p)
+    }
+
+    pub(super) fn require_flying(&self) -> Result<(), CommandError> {
+        match self.phase {
+            Phase::Flying | Phase::Ending | Phase::Done => Ok(()),
+            p => Err(CommandError::conflict(format!("the mission is {}, not flying", p.name()))),
+        }
+    }
+
+    pub(super) fn apply_command(
+        &mut self,
+        cmd: &Command,
+        now_s: f64,
+        out: &mut TickOutput,
+    ) -> Result<serde_json::Value, CommandError> {
+        use serde_json::json;
+        match cmd {
+            Command::Start => match self.phase {
+                Phase::Connecting { .. } | Phase::WaitingStart => {
+                    self.start_requested = true;
+                    Ok(json!({"ok": true, "phase": self.phase.name()}))
+                }
+                p => Err(CommandError::conflict(format!("the mission has already started ({})", p.name()))),
+            },
+            Command::Dispatch { uavs, target } => self.dispatch(uavs, *target, out),
+            Command::SetTarget { group, target } => self.set_target(*group, *target, out),
+            Command::Join { uavs, group } => self.join(uavs, *group),
+            Command::Release(sel) => {
+                let ids = self.select(sel)?;
+                // Only a vehicle flying for us can hold under our setpoints:
+                // one not ours (uncontrolled, preempted), with its estimate
+                // gone, refused, on the ground or landing would be streamed a
+                // hold at a position it never held. All or nothing.
+                for id in &ids {
+                    let Some(v) = self.vehicles.get(id) else { continue };
+                    let flying_for_us = matches!(
+                        v.role,
+                        Role::Swarm | Role::Hold { .. } | Role::Ready | Role::Released { .. }
+                    );
+                    if !flying_for_us || v.pos().is_none() {
+                        return Err(CommandError::conflict(format!(
+                            "UAV {id} is {}: release applies to a vehicle flying under our control",
+                            self.state_name(v)
+                        )));
+                    }
+                }
+                for id in &ids {
+                    let v = self
+                        .vehicles
+                        .get_mut(id)
+                        .ok_or_else(|| CommandError::unknown(format!("unknown UAV {id}")))?;
+                    let _ = self.swarm.release(v.uav());
+                    out.record_events.push(Event::Release { uav: (*id).into() });
+                    v.role = Role::Released { pos: v.pos().unwrap_or_default() };
+                }
+                Ok(json!({"released": ids}))
+            }
+            Command::Hold(sel) => {
+                let ids = self.select(sel)?;
+                for id in &ids {
+                    let Some(v) = self.vehicles.get_mut(id) else { continue };
+                    if let Some(p) = v.pos() {
+                        if v.controlled_airborne() {
+                            v.operator_hold = true;
+                            v.role = Role::Hold { pos: p };
+                        }
+                    }
+                }
+                out.record_events.push(Event::Other { name: "hold".into(), data: json!({"uavs": ids}) });
+                Ok(json!({"holding": ids}))
+            }
+            Command::Resume(sel) => self.resume(sel, out),
+            Command::Land(sel) => self.descend(sel, false, now_s, out),
+            Command::Rtl(sel) => self.descend(sel, true, now_s, out),
+            Command::Kill { uavs, confirm } => self.kill(uavs, confirm, now_s, out),
+        }
+    }
+
+    /// `kill`: each named vehicle, armed and in reach, out of the swarm (its
+    /// group reconfigures) and force-disarmed on this tick's flight. All or
+    /// nothing: one that cannot be killed refuses the whole command.
+    pub(super) fn kill(
+        &mut self,
+        uavs: &[u32],
+        confirm: &str,
+        now_s: f64,
+        out: &mut TickOutput,
+    ) -> Result<serde_json::Value, CommandError> {
+        Command::check_kill(uavs, confirm)?;
+        let mut ids = Vec::new();
+        for &u in uavs {
+            let id = u8::try_from(u).map_err(|_| CommandError::unknown(format!("unknown UAV {u}")))?;
+            let v =
+                self.vehicles.get(&id).ok_or_else(|| CommandError::unknown(format!("unknown UAV {u}")))?;
+            let armed = v.state.as_ref().is_some_and(|s| s.armed);
+            match v.role {
+                Role::Lost => {
+                    return Err(CommandError::conflict(format!(
+                        "UAV {u} is lost (no link): a kill cannot reach it"
+                    )))
+                }
+                Role::Killed { .. } => {
+                    return Err(CommandError::conflict(format!("UAV {u} is killed already")))
+                }
+                _ if !armed => {
+                    return Err(CommandError::conflict(format!("UAV {u} is not armed: nothing to kill")))
+                }
+                _ => ids.push(id),
+            }
+        }
+        for id in &ids {
+            let Some(v) = self.vehicles.get_mut(id) else { continue };
+            // The controller refuses ids it never knew (one never launched).
+            if self.swarm.fail(v.uav()).is_ok() {
+                out.record_events.push(Event::Fail { uav: (*id).into() });
+            }
+            v.role = Role::Killed { sent: false };
+            v.join_group = None;
+            v.operator_hold = false;
+            out.events.push(ev(now_s, K::Killed, Some(*id), "kill: force-disarm requested by the operator"));
+        }
+        out.record_events.push(Event::Other { name: "kill".into(), data: serde_json::json!({"uavs": ids}) });
+        Ok(serde_json::json!({ "killed": ids }))
+    }
+
+    /// `dispatch`: the named vehicles, flying under control, leave their groups
+    /// for `target` as a new group.
+    pub(super) fn dispatch(
+        &mut self,
+        uavs: &[u32],
+        target: [f64; 2],
+        out: &mut TickOutput,
+    ) -> Result<serde_json::Value, CommandError> {
+        use serde_json::json;
+        let t = self.check_target(target)?;
+        let ids = self.select(&Selection { uavs: uavs.to_vec(), site: None })?;
+        self.require_flying()?;
+        let mut uav_ids = Vec::new();
+        for id in &ids {
+            let v = &self.vehicles[id];
+            if !matches!(v.role, Role::Swarm | Role::Hold { .. } | Role::Released { .. } | Role::Ready) {
+                return Err(CommandError::conflict(format!("UAV {id} is not flying under control")));
+            }
+            uav_ids.push(v.uav());
+        }
+        let gid = self.swarm.dispatch(&uav_ids, t).map_err(swarm_err)?;
+        for id in &ids {
+            if let Some(v) = self.vehicles.get_mut(id) {
+                v.role = Role::Swarm;
+                v.operator_hold = false;
+            }
+        }
+        if self.phase != Phase::Flying {
+            self.phase = Phase::Flying;
+        }
+        let uavs = ids.iter().map(|&id| UavId::from(id)).collect();
+        out.record_events.push(Event::Dispatch { uavs, group: gid, target: t });
+        Ok(json!({"group": gid, "uavs": ids, "target": target}))
+    }
+
+    /// `target`: a group's new target; its members held by the safety logic
+    /// (not by the operator) fly on.
+    pub(super) fn set_target(
+        &mut self,
+        group: GroupId,
+        target: [f64; 2],
+        out: &mut TickOutput,
+    ) -> Result<serde_json::Value, CommandError> {
+        use serde_json::json;
+        let t = self.check_target(target)?;
+        if !self.swarm.group_ids().contains(&group) {
+            return Err(CommandError::unknown(format!("unknown group {group}")));
+        }
+        self.swarm.set_target(group, t).map_err(swarm_err)?;
+        out.record_events.push(Event::SetTarget { group, target: t });
+        for v in self.vehicles.values_mut() {
+            if self.swarm.group_of(v.uav()) == Some(group)
+                && matches!(v.role, Role::Hold { .. })
+                && !v.operator_hold
+            {
+                v.role = Role::Swarm;
+            }
+        }
+        self.phase = Phase::Flying;
+        Ok(json!({"group": group, "target": target}))
+    }
+
+    /// `join`: the named vehicles (re)join `group` (nearest when `None`):
+    /// airborne ones at once, ready or recovered ones after their launch.
+    pub(super) fn join(
+        &mut self,
+        uavs: &[u32],
+        group: Option<GroupId>,
+    ) -> Result<serde_json::Value, CommandError> {
+        use serde_json::json;
+        let ids = self.select(&Selection { uavs: uavs.to_vec(), site: None })?;
+        // Taking an uncontrolled vehicle in the air is not bound to the
+        // mission flying: a restarted commander finds every vehicle so.
+        let all_uncontrolled =
+            ids.iter().all(|id| self.vehicles.get(id).is_some_and(|v| v.role == Role::Uncontrolled));
+        if !all_uncontrolled || matches!(self.phase, Phase::Aborted | Phase::Shutdown { .. }) {
+            self.require_flying()?;
+        }
+        if let Some(g) = group {
+            if !self.swarm.group_ids().contains(&g) {
+                return Err(CommandError::unknown(format!("unknown group {g}")));
+            }
+        }
+        for id in &ids {
+            let v = self
+                .vehicles
+                .get_mut(id)
+                .ok_or_else(|| CommandError::unknown(format!("unknown UAV {id}")))?;
+            match v.role {
+                Role::Swarm => {}
+                Role::Idle if v.lifecycle() == Lifecycle::Ready => v.join_group = Some(group),
+                Role::Idle => {
+                    return Err(CommandError::conflict(format!(
+                        "UAV {id} is not ready to take off ({})",
+                        lifecycle_name(v.lifecycle())
+                    )))
+                }
+                Role::Recovered => v.join_group = Some(group),
+                Role::Refused => {
+                    return Err(CommandError::conflict(format!(
+                        "UAV {id} failed its pre-flight check: {}",
+                        v.refused.as_deref().unwrap_or("refused")
+                    )))
+                }
+                Role::Uncontrolled => {
+                    let s = v.state.as_ref();
+                    let h = s.and_then(|s| s.height_m);
+                    if !s.is_some_and(|s| s.armed) || !h.is_some_and(|h| h > 1.0) {
+                        let h = h.map_or("an unknown height".to_string(), |h| format!("{h:.1} m"));
+                        let why = if s.is_some_and(|s| s.armed) { "on the ground" } else { "disarmed" };
+                        return Err(CommandError::conflict(format!(
+                            "UAV {id} is not flying ({why}, at {h}): taking control never arms or \
+                             takes off"
+                        )));
+                    }
+                    v.role = Role::TakingOver { asked: false };
+                    v.join_group = Some(group);
+                }
+                Role::EstimateLost => {
+                    return Err(CommandError::conflict(format!(
+                        "UAV {id} lost its position estimate: its autopilot's failsafe has it"
+                    )))
+                }
+                Role::Ready | Role::Hold { .. } | Role::Released { .. } => {
+                    v.role = Role::Ready;
+                    v.operator_hold = false;
+                    v.join_group = Some(group);
+                }
+                _ => return Err(CommandError::conflict(format!("UAV {id} cannot join now"))),
+            }
+        }
+        Ok(json!({"uavs": ids, "group": group}))
+    }
+
+    /// `resume`: vehicles the operator held fly on (in the swarm if they are in a group).
+    pub(super) fn resume(
+        &mut self,
+        sel: &Selection,
+        out: &mut TickOutput,
+    ) -> Result<serde_json::Value, CommandError> {
+        use serde_json::json;
+        let ids = self.select(sel)?;
+        for id in &ids {
+            let Some(v) = self.vehicles.get_mut(id) else { continue };
+            if matches!(v.role, Role::Hold { .. }) && !v.stale {
+                v.operator_hold = false;
+                v.role = if self.swarm.group_of(v.uav()).is_some() { Role::Swarm } else { Role::Ready };
+            }
+        }
+        if self.phase == Phase::Done || self.phase == Phase::Ending {
+            self.phase = Phase::Flying;
+        }
+        out.record_events.push(Event::Other { name: "resume".into(), data: json!({"uavs": ids}) });
+        Ok(json!({"resumed": ids}))
+    }
+
+    /// `land` / `rtl` (`rtl`): staggered, the selected vehicles leave the swarm;
+    /// RTL climbs to a staggered altitude first.
+    pub(super) fn descend(
+        &mut self,
+        sel: &Selection,
+        rtl: bool,
+        now_s: f64,
+        out: &mut TickOutput,
+    ) -> Result<serde_json::Value, CommandError> {
+        use serde_json::json;
+        let ids = self.select(sel)?;
+        let stagger = self.cfg.mission.takeoff_stagger_s.max(0.5);
+        for (k, id) in ids.iter().enumerate() {
+            let Some(v) = self.vehicles.get_mut(id) else { continue };
+            if !v.controlled_airborne() {
+                continue;
+            }
+            let _ = self.swarm.release(v.uav());
+            let pos = v.pos().unwrap_or_default();
+            v.role = if rtl {
+                Role::RtlClimb {
+                    pos: Vec3::new(pos.x, pos.y, pos.z - k as f64 * self.cfg.mission.rtl_stagger_m),
+                }
+            } else {
+                Role::Descending { rtl: false, t_s: now_s + k as f64 * stagger, sent: false }
+            };
+        }
+        out.record_events
+            .push(Event::Other { name: if rtl { "rtl" } else { "land" }.into(), data: json!({"uavs": ids}) });
+        Ok(json!({ if rtl { "rtl" } else { "landing" }: ids }))
+    }
+}

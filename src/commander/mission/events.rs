@@ -1,0 +1,187 @@
+//! What the link's sessions report, applied to the vehicles' roles.
+
+use super::*;
+
+/// Taking an uncontrolled vehicle failed (`why`): it stays uncontrolled.
+pub(super) fn take_over_failed(v: &mut Vehicle, why: &str, now_s: f64, out: &mut TickOutput) {
+    out.events.push(ev(now_s, K::LaunchFailed, Some(v.sysid), format!("taking control failed: {why}")));
+    v.role = Role::Uncontrolled;
+    v.join_group = None;
+}
+
+impl Mission {
+    /// Asks the link to take each vehicle the operator told us to take
+    /// (see [`Role::TakingOver`]); a refusal leaves it uncontrolled.
+    pub(super) fn take_over(&mut self, vehicles: &mut dyn Vehicles, now_s: f64, out: &mut TickOutput) {
+        for v in self.vehicles.values_mut() {
+            if v.role != (Role::TakingOver { asked: false }) {
+                continue;
+            }
+            match vehicles.take_control(v.sysid, now_s) {
+                Ok(()) => v.role = Role::TakingOver { asked: true },
+                Err(e) => take_over_failed(v, &e.to_string(), now_s, out),
+            }
+        }
+    }
+
+    pub(super) fn on_session_event(&mut self, sysid: u8, e: SessionEvent, now_s: f64, out: &mut TickOutput) {
+        let Some(v) = self.vehicles.get_mut(&sysid) else { return };
+        match e {
+            SessionEvent::Discovered { autopilot } => {
+                let name = autopilot_name(Some(autopilot));
+                if let Some(want) = &v.expected_autopilot {
+                    if want != name {
+                        tracing::warn!(sysid, expected = %want, got = name, "autopilot differs from the config");
+                    }
+                }
+                out.events.push(ev(now_s, K::Discovered, Some(sysid), name));
+            }
+            SessionEvent::Lost => {
+                let was = v.role;
+                out.events.push(ev(
+                    now_s,
+                    K::Lost,
+                    Some(sysid),
+                    "link lost (no valid frame within the link timeout)",
+                ));
+                out.record_events.push(Event::LinkLost { uav: sysid.into() });
+                // A lost link is a failure for the swarm, whatever the vehicle
+                // was doing (the controller refuses ids it never knew).
+                if self.swarm.fail(v.uav()).is_ok() {
+                    out.record_events.push(Event::Fail { uav: sysid.into() });
+                }
+                // One whose estimate failed stays planned at its last good fix.
+                if !matches!(
+                    was,
+                    Role::Idle | Role::Landed | Role::Preempted | Role::EstimateLost | Role::Killed { .. }
+                ) {
+                    v.role = Role::Lost;
+                }
+                // A failure ends any pending (re)join, e.g. from stale telemetry
+                // just before: only the rejoin policy or an operator brings it back.
+                v.join_group = None;
+                v.stale = false;
+                if matches!(was, Role::HoldMode { confirmed: None }) {
+                    v.role = Role::HoldMode { confirmed: Some(false) };
+                }
+            }
+            SessionEvent::Recovered => {
+                out.events.push(ev(now_s, K::Recovered, Some(sysid), "heartbeat back"));
+                out.record_events.push(Event::LinkRecovered { uav: sysid.into() });
+                if v.role == Role::Lost {
+                    v.role = Role::Recovered;
+                    if self.cfg.safety.rejoin == crate::commander::safety::RejoinPolicy::Auto
+                        && matches!(self.phase, Phase::Flying | Phase::Ending | Phase::Done)
+                    {
+                        v.join_group = Some(None);
+                    }
+                }
+            }
+            SessionEvent::Preempted { mode } => {
+                out.events.push(ev(
+                    now_s,
+                    K::Preempted,
+                    Some(sysid),
+                    format!("mode changed to {mode} by someone else"),
+                ));
+                out.record_events.push(Event::Preempted { uav: sysid.into(), mode });
+                let _ = self.swarm.release(v.uav());
+                // Its autopilot's failsafe on the estimate we already took it
+                // out for (LAND, ALT_HOLD): it stays planned at its good fix.
+                if !matches!(v.role, Role::EstimateLost | Role::Killed { .. }) {
+                    v.role = Role::Preempted;
+                }
+                v.join_group = None;
+            }
+            SessionEvent::OperationFinished { op, result } => match (op, &result, v.role) {
+                (Operation::Launch, Ok(()), Role::TakingOver { .. }) => {
+                    let h = v.state.as_ref().and_then(|s| s.height_m).unwrap_or(f64::NAN);
+                    out.events.push(ev(
+                        now_s,
+                        K::Airborne,
+                        Some(sysid),
+                        format!(
+                            "taken under control where it is, at {h:.1} m (never armed or launched by us)"
+                        ),
+                    ));
+                    out.record_events.push(Event::Other {
+                        name: "taken_over".into(),
+                        data: serde_json::json!({"uav": sysid, "height_m": h}),
+                    });
+                    v.role = Role::Ready;
+                }
+                (Operation::Launch, Err(e), Role::TakingOver { .. }) => {
+                    take_over_failed(v, &e.to_string(), now_s, out)
+                }
+                (Operation::Launch, Ok(()), Role::Launching { alt_m, .. }) => {
+                    // The vehicle's own height decides, here or in a later tick
+                    // (`check_climbs`): a launch the link calls done while the
+                    // vehicle sits near the ground is not a takeoff.
+                    v.role = Role::Launching { alt_m, reported: true };
+                }
+                (Operation::Launch, Err(e), Role::Launching { .. }) => {
+                    out.events.push(ev(now_s, K::LaunchFailed, Some(sysid), e.to_string()));
+                    v.role = Role::Idle;
+                    v.join_group = None;
+                }
+                (Operation::Hold, r, Role::HoldMode { .. }) => {
+                    let ok = r.is_ok();
+                    out.events.push(ev(
+                        now_s,
+                        if ok { K::HoldConfirmed } else { K::HoldFailed },
+                        Some(sysid),
+                        r.as_ref()
+                            .err()
+                            .map_or_else(|| "hold mode confirmed by heartbeat".into(), ToString::to_string),
+                    ));
+                    out.record_events.push(Event::Other {
+                        name: "hold_mode".into(),
+                        data: serde_json::json!({"uav": sysid, "confirmed": ok}),
+                    });
+                    v.role = Role::HoldMode { confirmed: Some(ok) };
+                }
+                (Operation::Land | Operation::Rtl, Err(e), _) => {
+                    out.events.push(ev(now_s, K::DescendFailed, Some(sysid), e.to_string()));
+                }
+                (Operation::Disarm, r, Role::Killed { .. }) => {
+                    let detail = match r {
+                        Ok(()) => "disarmed: motors stopped".to_string(),
+                        Err(e) => format!("force-disarm not confirmed ({e}): sending it again"),
+                    };
+                    if r.is_err() {
+                        v.role = Role::Killed { sent: false };
+                    }
+                    out.events.push(ev(now_s, K::Killed, Some(sysid), detail));
+                }
+                _ => {}
+            },
+            SessionEvent::StatusText { severity, text } if severity <= 4 => {
+                out.events.push(ev(now_s, K::Statustext, Some(sysid), text));
+            }
+            SessionEvent::SigningSetupSent { attempt } => {
+                v.signing_confirmed = Some(false);
+                let detail =
+                    format!("SETUP_SIGNING sent to sysid {sysid} (attempt {attempt}; the key in clear)");
+                signing_event(out, now_s, sysid, K::Signing, detail, "sent", attempt);
+            }
+            SessionEvent::SigningConfirmed { attempts } => {
+                v.signing_confirmed = Some(true);
+                let detail =
+                    format!("sysid {sysid} signs its frames with our key ({attempts} SETUP_SIGNING sent)");
+                signing_event(out, now_s, sysid, K::Signing, detail, "confirmed", attempts);
+            }
+            SessionEvent::SigningSetupFailed { attempts } => {
+                let detail =
+                    format!("sysid {sysid} never signed with our key after {attempts} SETUP_SIGNING");
+                signing_event(out, now_s, sysid, K::SigningFailed, detail, "failed", attempts);
+            }
+            SessionEvent::Lifecycle { to: Lifecycle::Landed, .. } => {
+                if matches!(v.role, Role::Descending { .. }) {
+                    v.role = Role::Landed;
+                    out.events.push(ev(now_s, K::Landed, Some(sysid), "landed and disarmed"));
+                }
+            }
+            _ => {}
+        }
+    }
+}

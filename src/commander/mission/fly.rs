@@ -1,0 +1,158 @@
+//! One control tick in the air: the swarm's setpoints through the envelope, holds and kills.
+
+use super::*;
+
+/// The operator's kill of `v`, due: the force-disarm to its session (tried
+/// again next tick when it cannot be sent).
+pub(super) fn send_kill(v: &mut Vehicle, vehicles: &mut dyn Vehicles, now_s: f64, out: &mut TickOutput) {
+    match vehicles.kill(v.sysid, now_s) {
+        Ok(()) => {
+            v.role = Role::Killed { sent: true };
+            out.events.push(ev(now_s, K::Killed, Some(v.sysid), "force-disarm sent"));
+        }
+        Err(e) => out.events.push(ev(now_s, K::Killed, Some(v.sysid), format!("kill not sent: {e}"))),
+    }
+}
+
+impl Mission {
+    /// The per-tick flight: launches due, the controller, the envelope, the
+    /// hold setpoints, the descents.
+    pub(super) fn fly(&mut self, vehicles: &mut dyn Vehicles, now_s: f64, out: &mut TickOutput) {
+        if matches!(self.phase, Phase::Shutdown { .. }) {
+            return;
+        }
+        // Launches due.
+        for v in self.vehicles.values_mut() {
+            if let Role::LaunchAt { t_s, alt_m } = v.role {
+                if now_s >= t_s && !launch(v, vehicles, now_s, alt_m, false, out) {
+                    v.role = Role::Idle;
+                }
+            }
+        }
+        // One snapshot of every live vehicle in the mission frame.
+        let mut states: Vec<UavState> = Vec::new();
+        let mut by_uav: BTreeMap<UavId, u8> = BTreeMap::new();
+        for v in self.vehicles.values() {
+            if !v.occupies_air() {
+                continue;
+            }
+            if let Some(p) = v.pos() {
+                states.push(UavState { id: v.uav(), pos: p, vel: v.vel() });
+                by_uav.insert(v.uav(), v.sysid);
+            }
+        }
+        // Other sites' vehicles: neighbours like ours, members of a shared
+        // group's core, never given a setpoint here.
+        states.extend(self.remote_states(now_s));
+        let flying = matches!(self.phase, Phase::Flying | Phase::Ending | Phase::Done);
+        let setpoints =
+            if flying && !states.is_empty() { self.swarm.tick(&states, now_s) } else { Vec::new() };
+        // What the controller did (stalls, fills, ...), recorded as the
+        // offline simulator records it.
+        out.record_events.extend(report::swarm_events(&mut self.swarm));
+        if flying {
+            self.report_breaches(&states, now_s, out);
+        }
+        let sp_by: BTreeMap<UavId, Setpoint> = setpoints.into_iter().map(|s| (s.id, s)).collect();
+        let stagger = self.cfg.mission.takeoff_stagger_s.max(0.5);
+        for v in self.vehicles.values_mut() {
+            let cur = v.pos();
+            let uav_id = v.uav();
+            let hold_at =
+                |p: Vec3| Setpoint { id: uav_id, pos: p, vel: Vec3::zeros(), forces: Default::default() };
+            let cruise_alt = self.cruise.get(&v.group).copied().unwrap_or(10.0);
+            let want: Option<Setpoint> = match v.role {
+                Role::Swarm => sp_by.get(&v.uav()).copied().or_else(|| cur.map(hold_at)),
+                Role::Hold { pos } | Role::Released { pos } => Some(hold_at(pos)),
+                Role::Ready => cur.map(|p| hold_at(Vec3::new(p.x, p.y, -cruise_alt.max(-p.z)))),
+                Role::RtlClimb { pos } => {
+                    let reached = cur.is_some_and(|c| (c.z - pos.z).abs() < 1.0);
+                    if reached {
+                        v.role = Role::Descending { rtl: true, t_s: now_s, sent: false };
+                    }
+                    Some(hold_at(pos))
+                }
+                Role::Descending { sent: false, .. } => cur.map(hold_at),
+                _ => None,
+            };
+            if v.role == (Role::Killed { sent: false }) {
+                send_kill(v, vehicles, now_s, out);
+                continue;
+            }
+            if let Role::Descending { rtl, t_s, sent: false } = v.role {
+                if now_s >= t_s {
+                    let r = if rtl { vehicles.rtl(v.sysid, now_s) } else { vehicles.land(v.sysid, now_s) };
+                    match r {
+                        Ok(()) => {
+                            v.role = Role::Descending { rtl, t_s, sent: true };
+                            out.events.push(ev(
+                                now_s,
+                                if rtl { K::Rtl } else { K::Land },
+                                Some(v.sysid),
+                                "requested",
+                            ));
+                        }
+                        Err(e) => {
+                            out.events.push(ev(now_s, K::DescendFailed, Some(v.sysid), e.to_string()));
+                            v.role = Role::Descending { rtl, t_s: now_s + stagger, sent: false };
+                        }
+                    }
+                    continue;
+                }
+            }
+            let Some(sp) = want else { continue };
+            let (safe, fixes) = self.envelope.apply(&sp, cur.unwrap_or(sp.pos));
+            if !fixes.is_empty() {
+                self.corrections += 1;
+                tracing::debug!(sysid = v.sysid, ?fixes, "safety envelope corrected a setpoint");
+            }
+            let target = if safe.vel.norm() > 0.0 {
+                Target::PositionVelocity(safe.pos, safe.vel)
+            } else {
+                Target::Position(safe.pos)
+            };
+            if let Err(e) = vehicles.setpoint(v.sysid, now_s, target) {
+                tracing::debug!(sysid = v.sysid, error = %e, "setpoint not sent");
+            }
+            v.last_sp = Some(safe);
+        }
+        if flying {
+            out.record = Some(self.tick_record(now_s, &by_uav));
+        }
+    }
+
+    /// Pairs closer than the minimum separation, as events and records.
+    pub(super) fn report_breaches(&mut self, states: &[UavState], now_s: f64, out: &mut TickOutput) {
+        for b in self.separation.check(states, now_s) {
+            // Two of another site's vehicles: that site's to report.
+            if b.pair.0 >= REMOTE_UAV_BASE && b.pair.1 >= REMOTE_UAV_BASE {
+                continue;
+            }
+            // Named `site/sysid` with sites (strings), by sysid without
+            // (numbers, as before).
+            let (a, c, ja, jc) = if self.site.is_some() {
+                let (a, c) = (self.uav_name(b.pair.0), self.uav_name(b.pair.1));
+                tracing::warn!(uav_a = %a, uav_b = %c, distance_m = b.min_distance_m, "separation breach");
+                let (ja, jc) = (serde_json::json!(a), serde_json::json!(c));
+                (a, c, ja, jc)
+            } else {
+                let (a, c) = (sysid_of(b.pair.0), sysid_of(b.pair.1));
+                tracing::warn!(uav_a = a, uav_b = c, distance_m = b.min_distance_m, "separation breach");
+                (a.to_string(), c.to_string(), serde_json::json!(a), serde_json::json!(c))
+            };
+            out.events.push(ev(
+                now_s,
+                K::Breach,
+                None,
+                format!(
+                    "separation breach: UAVs {a} and {c} at {:.2} m (minimum {} m)",
+                    b.min_distance_m, self.cfg.safety.min_separation_m
+                ),
+            ));
+            out.record_events.push(Event::Other {
+                name: "separation_breach".into(),
+                data: serde_json::json!({"uavs": [ja, jc], "distance_m": b.min_distance_m}),
+            });
+        }
+    }
+}

@@ -1,0 +1,398 @@
+//! The mission: lifecycle (connect, start, take off, fly, end), one control
+//! tick at a time, over the [`Vehicles`] boundary. No sockets and no clock:
+//! the service calls [`Mission::tick`] at the control rate with the mission
+//! time, so the whole lifecycle runs the same under a scaled clock.
+//!
+//! Per tick: the link timers run, vehicle events are applied (lost is a
+//! failure at once, preempted leaves the swarm, recovered waits for the
+//! rejoin policy), operator commands are applied, one snapshot of every
+//! vehicle is taken in the mission frame, [`Swarm::tick`] runs over the
+//! vehicles in the swarm, every setpoint passes the safety envelope, and
+//! vehicles out of the swarm but under control get a hold setpoint.
+//!
+//! Before a vehicle is armed it passes a pre-flight check: its position in
+//! the mission frame inside the geofence and its EKF origin within
+//! `[safety] max_origin_distance_m` of the mission origin. A home given in
+//! the wrong unit puts a vehicle thousands of kilometres away, where the
+//! mission frame means nothing; such a vehicle is refused (named, with where
+//! it is and the likely cause) and the mission follows its quorum. "Took
+//! off" is the vehicle's own height near the altitude asked for, not the
+//! link's word alone.
+//!
+//! UAV ids: the controller never lets a failed UAV back in, but a vehicle
+//! whose link recovers may rejoin; so a rejoining vehicle gets a fresh
+//! controller id, a [`ControllerId`] of its sysid and a generation bumped at
+//! each rejoin. Status, `events.jsonl`, `state.jsonl` and logs name sysids
+//! (a rejoin is logged with its generation).
+//!
+//! The files: `vehicle` (a vehicle's role and state), `events` (the
+//! sessions' reports applied), `checks` (health in the air), `preflight`
+//! (before arming, and the launch), `phases` (connect to shutdown),
+//! `commands` (the operator's), `fly` (the tick in the air), `sites` (other
+//! sites' vehicles), `status` (the API's status and the state log).
+
+use super::cluster::{SiteMessage, SiteVehicle};
+use super::config::{EndAction, MissionConfig, MissionHash, StartMode};
+use super::safety::{SafetyEnvelope, SeparationMonitor};
+use super::vehicles::Vehicles;
+use crate::api::status::{
+    BatteryStatus, Command, CommandError, CommandRequest, GroupStatus, LinkHealth, MissionEvent,
+    MissionEventKind as K, MissionStatus, Selection, Status, VehicleStatus,
+};
+use crate::autopilot::Autopilot;
+use crate::frame::{Geodetic, NedFrame, Vec2, Vec3};
+use crate::link::session::{Lifecycle, Operation, SessionEvent, Target, VehicleState};
+use crate::report::{self, Event, GroupRecord, RemoteRecord, TickRecord, UavRecord};
+use crate::swarm::{GroupId, GroupSpec, Setpoint, Swarm, SwarmError, UavId, UavState, UavStatus};
+use std::collections::BTreeMap;
+
+mod checks;
+mod commands;
+mod events;
+mod fly;
+mod phases;
+mod preflight;
+mod sites;
+mod status;
+mod vehicle;
+
+use self::preflight::*;
+use self::sites::*;
+use self::status::*;
+use self::vehicle::*;
+
+/// The controller's id of one vehicle: its sysid and its generation, which
+/// is bumped each time the vehicle rejoins after a failure, because the
+/// swarm never lets a failed UAV id back in. Generation 0 is the sysid
+/// itself, so a vehicle that never failed has the same id in the controller
+/// as in every log.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct ControllerId {
+    /// The vehicle's MAVLink system id.
+    pub sysid: u8,
+    /// How many times it rejoined after a failure.
+    pub generation: u32,
+}
+
+impl ControllerId {
+    /// Swarm ids per generation; every sysid is below it, so an id decodes.
+    const PER_GENERATION: UavId = 1000;
+
+    /// The id of `sysid` in its `generation`.
+    pub fn new(sysid: u8, generation: u32) -> Self {
+        Self { sysid, generation }
+    }
+
+    /// The swarm's UAV id: `sysid + 1000 x generation`.
+    pub fn uav_id(self) -> UavId {
+        UavId::from(self.sysid) + Self::PER_GENERATION * self.generation
+    }
+
+    /// The vehicle behind a swarm UAV id, or `None` for one no
+    /// [`ControllerId`] makes.
+    pub fn from_uav_id(id: UavId) -> Option<Self> {
+        let sysid = u8::try_from(id % Self::PER_GENERATION).ok()?;
+        Some(Self { sysid, generation: id / Self::PER_GENERATION })
+    }
+
+    /// The id it rejoins under after a failure.
+    pub fn next_generation(self) -> Self {
+        Self { sysid: self.sysid, generation: self.generation + 1 }
+    }
+}
+
+impl std::fmt::Display for ControllerId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.generation == 0 {
+            write!(f, "{}", self.sysid)
+        } else {
+            write!(f, "{} (generation {})", self.sysid, self.generation)
+        }
+    }
+}
+
+/// The sysid behind a swarm UAV id, as logs and the status name it (an id
+/// no [`ControllerId`] makes is passed through as it is).
+fn sysid_of(id: UavId) -> UavId {
+    ControllerId::from_uav_id(id).map_or(id, |c| UavId::from(c.sysid))
+}
+
+/// A swarm UAV id as the operator knows it: the sysid, with its generation
+/// after a rejoin.
+fn uav_text(id: UavId) -> String {
+    ControllerId::from_uav_id(id).map_or_else(|| id.to_string(), |c| c.to_string())
+}
+
+/// The mission's phase.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Phase {
+    /// Waiting for the expected vehicles to be ready (since `since_s`).
+    Connecting {
+        /// When the wait began.
+        since_s: f64,
+    },
+    /// Connected; waiting for `start` (`--start manual`).
+    WaitingStart,
+    /// Arming and taking off (since `since_s`).
+    TakingOff {
+        /// When the launches began.
+        since_s: f64,
+    },
+    /// The swarm flies.
+    Flying,
+    /// Every group arrived; the end action runs.
+    Ending,
+    /// The end action is done.
+    Done,
+    /// Shutting down: hold modes requested (since `since_s`).
+    Shutdown {
+        /// When shutdown began.
+        since_s: f64,
+    },
+    /// The mission could not go on (not enough vehicles).
+    Aborted,
+}
+
+impl Phase {
+    fn name(&self) -> &'static str {
+        match self {
+            Phase::Connecting { .. } => "connecting",
+            Phase::WaitingStart => "waiting_start",
+            Phase::TakingOff { .. } => "taking_off",
+            Phase::Flying => "flying",
+            Phase::Ending => "ending",
+            Phase::Done => "done",
+            Phase::Shutdown { .. } => "shutdown",
+            Phase::Aborted => "aborted",
+        }
+    }
+}
+
+/// What one tick produced, for the service to publish and record.
+#[derive(Debug, Default)]
+pub struct TickOutput {
+    /// Events that happened in this tick.
+    pub events: Vec<MissionEvent>,
+    /// Recorder events (reconfigurations, link loss, ...).
+    pub record_events: Vec<Event>,
+    /// The state log line (once flying).
+    pub record: Option<TickRecord>,
+}
+
+/// The mission logic: config, swarm, safety envelope and the per-vehicle roles.
+pub struct Mission {
+    cfg: MissionConfig,
+    envelope: SafetyEnvelope,
+    swarm: Swarm,
+    separation: SeparationMonitor,
+    vehicles: BTreeMap<u8, Vehicle>,
+    phase: Phase,
+    start_mode: StartMode,
+    start_requested: bool,
+    frame: Option<NedFrame>,
+    /// Mission group id (config) -> controller group id.
+    group_map: BTreeMap<u32, GroupId>,
+    /// Cruise altitude per config group.
+    cruise: BTreeMap<u32, f64>,
+    corrections: u64,
+    end_started_s: Option<f64>,
+    last_t_s: f64,
+    ticks: u64,
+    /// Overruns reported by the service, shown in the status.
+    pub overruns: u64,
+    rate_hz: f64,
+    missing_reported: bool,
+    /// This site's name and mission hash (`[cluster]`).
+    site: Option<String>,
+    hash: MissionHash,
+    /// The other sites, by name.
+    sites: BTreeMap<String, RemoteSite>,
+    /// Their state messages received since the last tick.
+    inbox: Vec<SiteMessage>,
+}
+
+fn ev(t_s: f64, kind: K, uav: Option<u8>, detail: impl Into<String>) -> MissionEvent {
+    MissionEvent { t_s, kind, uav: uav.map(u32::from), detail: detail.into() }
+}
+
+impl Mission {
+    /// A mission for `cfg`, flying in `swarm` (built from the config's world
+    /// and controller parameters).
+    pub fn new(cfg: MissionConfig, swarm: Swarm, start_mode: StartMode, now_s: f64) -> Self {
+        let envelope = SafetyEnvelope::new(cfg.safety.clone());
+        let separation = SeparationMonitor::new(cfg.safety.min_separation_m);
+        let vehicles = cfg
+            .vehicles
+            .iter()
+            .map(|v| {
+                (
+                    v.sysid,
+                    Vehicle {
+                        id: ControllerId::new(v.sysid, 0),
+                        sysid: v.sysid,
+                        group: v.group,
+                        late: v.late,
+                        role: Role::Idle,
+                        join_group: None,
+                        stale: false,
+                        operator_hold: false,
+                        state: None,
+                        last_sp: None,
+                        expected_autopilot: v.autopilot.clone(),
+                        dead_reckon_s: dead_reckon_s(v.autopilot.as_deref(), cfg.safety.stale_telemetry_s),
+                        brake_mps2: cfg.controller.a_max_mps2,
+                        refused: None,
+                        signing_confirmed: None,
+                        climb_wait_reported: false,
+                        launch_s: 0.0,
+                        launched: false,
+                        good_fix: None,
+                        estimate_bad_since: None,
+                    },
+                )
+            })
+            .collect();
+        let cruise = cfg.groups.iter().map(|g| (g.id, g.cruise_alt_m)).collect();
+        let rate_hz = cfg.mission.rate_hz;
+        let frame = cfg.mission.origin.map(|o| NedFrame::new(o.geodetic()));
+        let site = cfg.site().map(str::to_string);
+        let hash = if site.is_some() { cfg.mission_hash() } else { Vec::new() };
+        Self {
+            cfg,
+            envelope,
+            swarm,
+            separation,
+            vehicles,
+            phase: Phase::Connecting { since_s: now_s },
+            start_mode,
+            start_requested: false,
+            frame,
+            group_map: BTreeMap::new(),
+            cruise,
+            corrections: 0,
+            end_started_s: None,
+            last_t_s: now_s,
+            ticks: 0,
+            overruns: 0,
+            rate_hz,
+            missing_reported: false,
+            site,
+            hash,
+            sites: BTreeMap::new(),
+            inbox: Vec::new(),
+        }
+    }
+
+    /// How an id the controller uses is named in events and logs: the
+    /// sysid (with its generation after a rejoin) for ours, `site/sysid`
+    /// for another site's.
+    fn uav_name(&self, id: UavId) -> String {
+        if id >= REMOTE_UAV_BASE {
+            for (name, s) in &self.sites {
+                if let Some(v) = s.vehicles.values().find(|v| s.uav(v.msg.sysid) == id) {
+                    return format!("{name}/{}", v.msg.sysid);
+                }
+            }
+        }
+        uav_text(id)
+    }
+
+    /// The phase now.
+    pub fn phase(&self) -> Phase {
+        self.phase
+    }
+
+    /// The controller (for its world and snapshot).
+    pub fn swarm(&self) -> &Swarm {
+        &self.swarm
+    }
+
+    /// The separation monitor (every breach so far).
+    pub fn separation(&self) -> &SeparationMonitor {
+        &self.separation
+    }
+
+    /// The mission frame, once known.
+    pub fn frame(&self) -> Option<NedFrame> {
+        self.frame
+    }
+
+    /// One control tick at mission time `now_s`.
+    pub fn tick(
+        &mut self,
+        vehicles: &mut dyn Vehicles,
+        commands: Vec<CommandRequest>,
+        now_s: f64,
+    ) -> TickOutput {
+        let mut out = TickOutput::default();
+        self.ticks += 1;
+        self.last_t_s = now_s;
+        vehicles.poll(now_s);
+        for (sysid, e) in vehicles.drain_events() {
+            self.on_session_event(sysid, e, now_s, &mut out);
+        }
+        for v in self.vehicles.values_mut() {
+            v.state = vehicles.state(v.sysid, now_s);
+        }
+        self.check_uncontrolled(now_s, &mut out);
+        self.check_estimates(now_s, &mut out);
+        self.check_climbs(vehicles, now_s, &mut out);
+        self.check_freshness(now_s, &mut out);
+        self.update_sites(now_s, &mut out);
+        for req in commands {
+            let r = self.apply_command(&req.command, now_s, &mut out);
+            match &r {
+                Ok(_) => out.events.push(ev(now_s, K::Command, None, format!("{:?}", req.command))),
+                Err(e) => {
+                    out.events.push(ev(now_s, K::CommandRefused, None, format!("{:?}: {e}", req.command)))
+                }
+            }
+            let _ = req.reply.send(r);
+        }
+        self.take_over(vehicles, now_s, &mut out);
+        self.advance_phase(vehicles, now_s, &mut out);
+        self.fly(vehicles, now_s, &mut out);
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dead_reckoning_flies_on_to_the_horizon_then_brakes_to_a_stop() {
+        let (p, v) = (Vec3::new(1.0, 2.0, -10.0), Vec3::new(3.0, 4.0, 0.0));
+        let (pos, vel) = dead_reckon(p, v, 1.0, 3.0, 2.5);
+        assert_eq!((pos, vel), (p + v, v), "within the horizon: its velocity");
+        // 5 m/s at 2.5 m/s^2: stops 2 s and 5 m after the horizon.
+        let at_horizon = p + v * 3.0;
+        let (pos, vel) = dead_reckon(p, v, 4.0, 3.0, 2.5);
+        assert!((pos - (at_horizon + v / 5.0 * 3.75)).norm() < 1e-12, "{pos:?}");
+        assert!((vel - v / 2.0).norm() < 1e-12, "{vel:?}");
+        for age in [5.0, 60.0] {
+            let (pos, vel) = dead_reckon(p, v, age, 3.0, 2.5);
+            assert!(
+                (pos - (at_horizon + v)).norm() < 1e-12 && vel == Vec3::zeros(),
+                "{age}: {pos:?} {vel:?}"
+            );
+        }
+        // Standing still, or no brake given: it stands at the horizon.
+        assert_eq!(dead_reckon(p, Vec3::zeros(), 9.0, 3.0, 2.5), (p, Vec3::zeros()));
+        assert_eq!(dead_reckon(p, v, 9.0, 3.0, 0.0), (at_horizon, Vec3::zeros()));
+    }
+
+    #[test]
+    fn a_controller_id_is_the_sysid_until_a_rejoin_and_decodes_back() {
+        let first = ControllerId::new(7, 0);
+        assert_eq!(first.uav_id(), 7);
+        let again = first.next_generation().next_generation();
+        assert_eq!(again, ControllerId::new(7, 2));
+        assert_eq!(again.uav_id(), 2007);
+        assert_eq!(ControllerId::from_uav_id(2007), Some(again));
+        assert_eq!(ControllerId::from_uav_id(255), Some(ControllerId::new(255, 0)));
+        assert_eq!(ControllerId::from_uav_id(1999), None);
+        assert_eq!((sysid_of(2007), sysid_of(1999)), (7, 1999));
+        assert_eq!((first.to_string(), again.to_string()), ("7".to_string(), "7 (generation 2)".to_string()));
+    }
+}

@@ -1,0 +1,369 @@
+//! The other sites of the mission (`[cluster]`): their vehicles as obstacles and group members.
+
+use super::*;
+
+/// Controller ids of other sites' vehicles start here (ours are below
+/// 1000 x generation + 256, far under it).
+pub(super) const REMOTE_UAV_BASE: UavId = 1_000_000;
+
+/// Another site of the mission (`[cluster]`), as its state messages say.
+#[derive(Debug, Clone)]
+pub(super) struct RemoteSite {
+    /// Its number here, in the order sites were first heard (part of its
+    /// vehicles' controller ids).
+    pub(super) ix: u32,
+    /// Its run (a restarted site's sequence starts again).
+    pub(super) boot_us: u64,
+    pub(super) last_seq: Option<u64>,
+    /// When its last message arrived, mission seconds.
+    pub(super) heard_s: f64,
+    /// Silent longer than `[safety] stale_telemetry_s`: its vehicles are
+    /// obstacles standing where the estimate stopped, out of every core.
+    pub(super) silent: bool,
+    /// The sections that differ from ours, while it is refused.
+    pub(super) refused: Option<String>,
+    /// Bumped each time it is heard again after a silence: the swarm never
+    /// lets a failed UAV id back in.
+    pub(super) generation: u32,
+    pub(super) vehicles: BTreeMap<u8, RemoteVehicle>,
+}
+
+/// Another site's vehicle: its owner's last word on it.
+#[derive(Debug, Clone)]
+pub(super) struct RemoteVehicle {
+    pub(super) msg: SiteVehicle,
+    /// When that word arrived, mission seconds.
+    pub(super) received_s: f64,
+}
+
+impl RemoteVehicle {
+    /// How much longer than its message's age it may be dead-reckoned: the
+    /// owner's horizon less the age the owner already reported.
+    pub(super) fn horizon_s(&self) -> f64 {
+        (self.msg.dead_reckon_s - self.msg.telemetry_age_s).max(0.0)
+    }
+}
+
+impl RemoteSite {
+    pub(super) fn uav(&self, sysid: u8) -> UavId {
+        REMOTE_UAV_BASE + self.ix * 100_000 + self.generation.min(99) * 1000 + UavId::from(sysid)
+    }
+}
+
+impl Mission {
+    /// Other sites' state messages, applied at the next tick.
+    pub fn receive_sites(&mut self, messages: impl IntoIterator<Item = SiteMessage>) {
+        self.inbox.extend(messages);
+    }
+
+    /// This site's state message body: every vehicle we own with a
+    /// position, as we plan it now.
+    pub fn site_vehicles(&self) -> Vec<SiteVehicle> {
+        let config_group: BTreeMap<GroupId, u32> = self.group_map.iter().map(|(c, g)| (*g, *c)).collect();
+        self.vehicles
+            .values()
+            .filter_map(|v| {
+                let p = v.pos()?;
+                let vel = v.vel();
+                let group = self.swarm.group_of(v.uav()).and_then(|g| config_group.get(&g).copied());
+                Some(SiteVehicle {
+                    sysid: v.sysid,
+                    group,
+                    state: self.state_name(v),
+                    in_core: v.role == Role::Swarm && group.is_some(),
+                    in_formation: v.role == Role::Swarm && self.swarm.in_formation(v.uav()),
+                    airborne: v.occupies_air(),
+                    pos: [p.x, p.y, p.z],
+                    vel: [vel.x, vel.y, vel.z],
+                    telemetry_age_s: v.state.as_ref().and_then(|s| s.telemetry_age_s).unwrap_or(0.0),
+                    dead_reckon_s: v.dead_reckon_s,
+                })
+            })
+            .collect()
+    }
+
+    /// Whether `site` is another site of this mission that is heard now:
+    /// `Err` says why a command for it cannot be forwarded.
+    pub fn site_reachable(&self, site: &str) -> Result<(), CommandError> {
+        match self.sites.get(site) {
+            None => Err(CommandError::unknown(format!(
+                "no site {site} in this mission (sites heard: {})",
+                if self.sites.is_empty() {
+                    "none".to_string()
+                } else {
+                    self.sites.keys().cloned().collect::<Vec<_>>().join(", ")
+                }
+            ))),
+            Some(s) if s.refused.is_some() => Err(CommandError::conflict(format!(
+                "site {site} flies a different mission ({}): refused",
+                s.refused.as_deref().unwrap_or_default()
+            ))),
+            Some(s) if s.silent => Err(CommandError {
+                status: 503,
+                message: format!(
+                    "site {site} is silent (no state for {:.1} s): its commander is gone",
+                    self.last_t_s - s.heard_s
+                ),
+            }),
+            Some(_) => Ok(()),
+        }
+    }
+
+    /// Applies the other sites' messages: refuses a site whose mission
+    /// differs, drops reordered messages, declares a site silent after
+    /// `[safety] stale_telemetry_s` (its vehicles fail out of every core and
+    /// stay obstacles), and keeps each remote vehicle's group membership as
+    /// its owner says (in formation: a member of its group's core here too).
+    pub(super) fn update_sites(&mut self, now_s: f64, out: &mut TickOutput) {
+        for m in std::mem::take(&mut self.inbox) {
+            self.receive_site(m, now_s, out);
+        }
+        let stale = self.cfg.safety.stale_telemetry_s;
+        for (name, site) in self.sites.iter_mut() {
+            if site.refused.is_some() {
+                continue;
+            }
+            if !site.silent && now_s - site.heard_s > stale {
+                site.silent = true;
+                let names: Vec<String> = site.vehicles.keys().map(|s| format!("{name}/{s}")).collect();
+                for sysid in site.vehicles.keys() {
+                    let _ = self.swarm.fail(site.uav(*sysid));
+                }
+                out.events.push(ev(
+                    now_s,
+                    K::SiteSilent,
+                    None,
+                    format!(
+                        "site {name} silent for {:.1} s: {} are obstacles where they were last seen, out of every core",
+                        now_s - site.heard_s,
+                        if names.is_empty() { "no vehicles".into() } else { names.join(", ") }
+                    ),
+                ));
+            }
+            if site.silent {
+                continue;
+            }
+            for (sysid, rv) in &site.vehicles {
+                let uav = site.uav(*sysid);
+                let want =
+                    rv.msg.group.filter(|_| rv.msg.in_core).and_then(|g| self.group_map.get(&g)).copied();
+                let have = self.swarm.group_of(uav);
+                if want != have {
+                    self.swarm.set_remote(uav, true);
+                    match want {
+                        Some(g) => {
+                            if let Err(e) = self.swarm.join(uav, Some(g)) {
+                                tracing::debug!(site = %name, sysid, error = %e, "remote vehicle not joined");
+                            }
+                        }
+                        None => {
+                            let _ = self.swarm.release(uav);
+                        }
+                    }
+                }
+                // In the core as its owner counts it: one core on every site.
+                self.swarm.set_remote_formation(uav, rv.msg.in_formation);
+            }
+        }
+    }
+
+    /// One message from another site (see [`Mission::update_sites`]).
+    pub(super) fn receive_site(&mut self, m: SiteMessage, now_s: f64, out: &mut TickOutput) {
+        if self.site.as_deref() == Some(m.site.as_str()) {
+            return;
+        }
+        let differ: Vec<&str> = self
+            .hash
+            .iter()
+            .filter(|(k, h)| m.hash.iter().find(|(k2, _)| k2 == k).map(|(_, h2)| h2) != Some(h))
+            .map(|(k, _)| k.as_str())
+            .collect();
+        let n = self.sites.len() as u32;
+        let site = self.sites.entry(m.site.clone()).or_insert_with(|| RemoteSite {
+            ix: n,
+            boot_us: 0,
+            last_seq: None,
+            heard_s: now_s,
+            silent: false,
+            refused: None,
+            generation: 0,
+            vehicles: BTreeMap::new(),
+        });
+        if !differ.is_empty() {
+            let text = differ.join(", ");
+            if site.refused.as_deref() != Some(text.as_str()) {
+                out.events.push(ev(
+                    now_s,
+                    K::SiteRefused,
+                    None,
+                    format!("site {} flies a different mission: its {text} differ from ours: refused (its states are ignored)", m.site),
+                ));
+                site.refused = Some(text.clone());
+                let strict = self.cfg.cluster.as_ref().is_some_and(|c| c.strict);
+                if strict && matches!(self.phase, Phase::Connecting { .. } | Phase::WaitingStart) {
+                    out.events.push(ev(
+                        now_s,
+                        K::Aborted,
+                        None,
+                        format!(
+                            "[cluster] strict: site {} flies a different mission ({text} differ)",
+                            m.site
+                        ),
+                    ));
+                    self.phase = Phase::Aborted;
+                }
+            }
+            return;
+        }
+        let first = site.boot_us == 0 || site.refused.is_some();
+        site.refused = None;
+        if m.boot_us != site.boot_us {
+            site.boot_us = m.boot_us;
+            site.last_seq = None;
+        } else if site.last_seq.is_some_and(|s| m.seq <= s) {
+            return;
+        }
+        site.last_seq = Some(m.seq);
+        if site.silent {
+            site.silent = false;
+            site.generation += 1;
+            out.events.push(ev(now_s, K::SiteJoined, None, format!("site {} heard again", m.site)));
+        } else if first {
+            let names: Vec<String> = m.vehicles.iter().map(|v| format!("{}/{}", m.site, v.sysid)).collect();
+            out.events.push(ev(
+                now_s,
+                K::SiteJoined,
+                None,
+                format!(
+                    "site {} joined with {}",
+                    m.site,
+                    if names.is_empty() { "no vehicles yet".into() } else { names.join(", ") }
+                ),
+            ));
+        }
+        site.heard_s = now_s;
+        for v in m.vehicles {
+            site.vehicles.insert(v.sysid, RemoteVehicle { msg: v, received_s: now_s });
+        }
+    }
+
+    /// Other sites' vehicles in the air, as the controller plans them now:
+    /// their owner's estimate run forward for the message's age, up to the
+    /// owner's dead-reckoning horizon counted from its last report, then
+    /// standing (the rule our own vehicles obey).
+    pub(super) fn remote_states(&self, now_s: f64) -> Vec<UavState> {
+        let mut out = Vec::new();
+        for s in self.sites.values().filter(|s| s.refused.is_none()) {
+            for (sysid, rv) in &s.vehicles {
+                if !rv.msg.airborne {
+                    continue;
+                }
+                let p = Vec3::new(rv.msg.pos[0], rv.msg.pos[1], rv.msg.pos[2]);
+                let v = Vec3::new(rv.msg.vel[0], rv.msg.vel[1], rv.msg.vel[2]);
+                let horizon = rv.horizon_s();
+                let age_s = (now_s - rv.received_s).max(0.0);
+                let (pos, vel) = dead_reckon(p, v, age_s, horizon, self.cfg.controller.a_max_mps2);
+                out.push(UavState { id: s.uav(*sysid), pos, vel });
+            }
+        }
+        out
+    }
+
+    /// `site/sysid` of the other sites' vehicles among `members`.
+    pub(super) fn remote_names(&self, members: &[UavId]) -> Vec<String> {
+        members.iter().filter(|&&m| m >= REMOTE_UAV_BASE).map(|&m| self.uav_name(m)).collect()
+    }
+
+    /// Other sites' vehicles in the air as the controller planned them this
+    /// tick (the states [`Mission::remote_states`] gives it), for the record.
+    pub(super) fn remote_records(&self, now_s: f64) -> Vec<RemoteRecord> {
+        if self.sites.is_empty() {
+            return Vec::new();
+        }
+        let mut out = Vec::new();
+        for (name, s, sysid, rv, here) in self.remote_planned(now_s) {
+            let Some(u) = here else { continue };
+            let uav = s.uav(sysid);
+            let horizon = rv.horizon_s();
+            out.push(RemoteRecord {
+                site: name.to_string(),
+                sysid,
+                pos: u.pos,
+                vel: u.vel,
+                group: self.swarm.group_of(uav),
+                in_formation: self.swarm.in_formation(uav),
+                state: if s.silent { "silent".to_string() } else { rv.msg.state.clone() },
+                standing: s.silent || now_s - rv.received_s >= horizon,
+            });
+        }
+        out
+    }
+
+    /// Every other site's vehicle (site name, site, sysid, its owner's last
+    /// word) and how the controller plans it now ([`Mission::remote_states`]:
+    /// `None` when it is not in the air or its site is refused).
+    #[allow(clippy::type_complexity)]
+    pub(super) fn remote_planned(
+        &self,
+        now_s: f64,
+    ) -> Vec<(&str, &RemoteSite, u8, &RemoteVehicle, Option<UavState>)> {
+        let planned: BTreeMap<UavId, UavState> =
+            self.remote_states(now_s).into_iter().map(|u| (u.id, u)).collect();
+        let mut out = Vec::new();
+        for (name, s) in &self.sites {
+            for (sysid, rv) in &s.vehicles {
+                out.push((name.as_str(), s, *sysid, rv, planned.get(&s.uav(*sysid)).copied()));
+            }
+        }
+        out
+    }
+
+    /// Other sites' vehicles in the status, each with its site; a silent
+    /// site's as `silent`, a refused one's as `refused_site`.
+    pub(super) fn remote_status(&self, targets: &BTreeMap<GroupId, Vec2>) -> Vec<VehicleStatus> {
+        let now_s = self.last_t_s;
+        let mut out = Vec::new();
+        for (name, s, sysid, rv, here) in self.remote_planned(now_s) {
+            let uav = s.uav(sysid);
+            let group = self.swarm.group_of(uav);
+            let pos = here.map(|u| u.pos);
+            let age = rv.msg.telemetry_age_s + (now_s - rv.received_s).max(0.0);
+            let state = if s.refused.is_some() {
+                "refused_site".to_string()
+            } else if s.silent {
+                "silent".to_string()
+            } else {
+                rv.msg.state.clone()
+            };
+            out.push(VehicleStatus {
+                site: Some(name.to_string()),
+                sysid,
+                generation: s.generation,
+                autopilot: "unknown".into(),
+                state,
+                preflight: None,
+                mode: None,
+                armed: None,
+                pos: pos.map(|p| [p.x, p.y, p.z]),
+                vel: here.map(|u| [u.vel.x, u.vel.y, u.vel.z]),
+                // The controller's group here (as for ours): a group
+                // none of our vehicles flies is not one here.
+                group,
+                battery: None,
+                distance_to_target_m: match (group.and_then(|g| targets.get(&g)), pos) {
+                    (Some(t), Some(p)) => Some((p.xy() - t).norm()),
+                    _ => None,
+                },
+                link: LinkHealth {
+                    heartbeat_age_s: None,
+                    telemetry_age_s: Some(age),
+                    lost: false,
+                    stale: s.silent,
+                    frames_in: 0,
+                    frames_out: 0,
+                },
+            });
+        }
+        out
+    }
+}

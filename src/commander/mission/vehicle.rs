@@ -1,0 +1,224 @@
+//! One vehicle as the mission sees it: its role, its last state, and the estimate it is flown on.
+
+use super::*;
+
+/// What the commander is doing with one vehicle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) enum Role {
+    /// Not flying for us (yet): on the ground, or not connected.
+    Idle,
+    /// Launch requested; waiting for the vehicle's own height to reach
+    /// `alt_m` (`reported`: the link already said the launch is done).
+    Launching { alt_m: f64, reported: bool },
+    /// Launch scheduled for later (staggered takeoff).
+    LaunchAt { t_s: f64, alt_m: f64 },
+    /// Airborne, holding, waiting to be given to the swarm.
+    Ready,
+    /// Flying in the swarm.
+    Swarm,
+    /// Holding at a point (operator hold, stale telemetry, end hold).
+    Hold { pos: Vec3 },
+    /// Lost link: failed for the swarm.
+    Lost,
+    /// Link back; waits for the rejoin policy or an operator's join.
+    Recovered,
+    /// Someone else took it; never switched back.
+    Preempted,
+    /// Operator released it: it holds under our setpoints, out of the swarm.
+    Released { pos: Vec3 },
+    /// Climbing to its staggered RTL altitude, then RTL.
+    RtlClimb { pos: Vec3 },
+    /// Landing or RTL requested (at or after `t_s`); mode confirmed later.
+    Descending { rtl: bool, t_s: f64, sent: bool },
+    /// Hold mode requested on shutdown.
+    HoldMode { confirmed: Option<bool> },
+    /// Down and disarmed.
+    Landed,
+    /// Failed its pre-flight check: never armed in this mission.
+    Refused,
+    /// Found armed before we ever launched it (e.g. flying on its own
+    /// failsafe after a commander crash, or by a pilot): not ours. Never
+    /// armed, launched, switched or held by us; an obstacle while armed.
+    Uncontrolled,
+    /// Its own estimator reported its horizontal position bad (a GPS loss):
+    /// out of the swarm and never steered again (its autopilot's failsafe
+    /// has it); an obstacle standing at its last good position while armed.
+    EstimateLost,
+    /// The operator's kill: out of the swarm, force-disarmed (`sent`: the
+    /// command is out), never commanded again; an obstacle until it
+    /// reports itself on the ground.
+    Killed { sent: bool },
+    /// An uncontrolled vehicle the operator told us to take (`join`): we
+    /// switch it to GUIDED / OFFBOARD where it is (`asked`: the link was
+    /// asked to), never arming or launching it; then it joins `join_group`.
+    TakingOver { asked: bool },
+}
+
+/// A killed vehicle below this height above home is on the ground (no
+/// longer an obstacle in the air), metres.
+pub(super) const KILLED_DOWN_M: f64 = 1.0;
+
+/// A position the vehicle's estimator vouched for, and when it was
+/// measured (mission seconds).
+#[derive(Debug, Clone, Copy)]
+pub(super) struct GoodFix {
+    pub(super) pos: [f64; 3],
+    pub(super) at_s: f64,
+}
+
+#[derive(Debug, Clone)]
+pub(super) struct Vehicle {
+    /// Its sysid and controller generation (bumped when it rejoins after a failure).
+    pub(super) id: ControllerId,
+    pub(super) sysid: u8,
+    pub(super) group: u32,
+    pub(super) late: bool,
+    pub(super) role: Role,
+    /// Group to (re)join once airborne / fresh.
+    pub(super) join_group: Option<Option<GroupId>>,
+    /// Stale telemetry: held, out of the core.
+    pub(super) stale: bool,
+    /// Held by the operator (resume flies on).
+    pub(super) operator_hold: bool,
+    /// Last state snapshot.
+    pub(super) state: Option<VehicleState>,
+    /// Last setpoint sent (mission frame), for the state log.
+    pub(super) last_sp: Option<Setpoint>,
+    pub(super) expected_autopilot: Option<String>,
+    /// How far the position estimate runs the last velocity, seconds
+    /// (`[safety] stale_telemetry_s`: beyond it the vehicle is held).
+    pub(super) dead_reckon_s: f64,
+    /// How hard the estimate brakes after that, m/s^2 (`[controller]
+    /// a_max_mps2`).
+    pub(super) brake_mps2: f64,
+    /// Why the pre-flight check refused it (with `Role::Refused`).
+    pub(super) refused: Option<String>,
+    /// `[signing] setup_on_vehicle`: `Some(false)` once SETUP_SIGNING went
+    /// out, `Some(true)` once its frames came signed with our key. A
+    /// vehicle with `Some(false)` is not armed.
+    pub(super) signing_confirmed: Option<bool>,
+    /// A launch reported done below its altitude was announced once.
+    pub(super) climb_wait_reported: bool,
+    /// When its last launch was requested, mission seconds.
+    pub(super) launch_s: f64,
+    /// We asked it to launch at least once in this run.
+    pub(super) launched: bool,
+    /// Its last position while its estimator reported it good.
+    pub(super) good_fix: Option<GoodFix>,
+    /// Since when its estimator has reported its position bad.
+    pub(super) estimate_bad_since: Option<f64>,
+}
+
+impl Vehicle {
+    /// Its id in the swarm now.
+    pub(super) fn uav(&self) -> UavId {
+        self.id.uav_id()
+    }
+    /// Telemetry age and the reported velocity, as the estimate uses them.
+    pub(super) fn age_and_reported_vel(&self) -> (f64, Vec3) {
+        let s = self.state.as_ref();
+        let age = s.and_then(|s| s.telemetry_age_s).unwrap_or(0.0).max(0.0);
+        let v = s.and_then(|s| s.velocity_mps).map(|p| Vec3::new(p[0], p[1], p[2])).unwrap_or_default();
+        (age, v)
+    }
+    /// Where the vehicle is now, as best we know: the last report run
+    /// forward by its velocity for the telemetry's age, up to
+    /// `dead_reckon_s`. A frozen report with a live velocity would tell the
+    /// others' brake it is moving away from a point it has long left (a
+    /// lost datagram or a cut link); planning with the estimate keeps the
+    /// separation on what the vehicle most likely does: fly on.
+    pub(super) fn pos(&self) -> Option<Vec3> {
+        let p = self.state.as_ref().and_then(|s| s.position_m).map(|p| Vec3::new(p[0], p[1], p[2]))?;
+        let (age, v) = self.age_and_reported_vel();
+        Some(dead_reckon(p, v, age, self.dead_reckon_s, self.brake_mps2).0)
+    }
+    /// The velocity of the estimate: the reported one, zero once the
+    /// telemetry is older than `dead_reckon_s` (the estimate stops there).
+    pub(super) fn vel(&self) -> Vec3 {
+        let (age, v) = self.age_and_reported_vel();
+        dead_reckon(Vec3::zeros(), v, age, self.dead_reckon_s, self.brake_mps2).1
+    }
+    /// Whether it is in the air beside the others, so the controller and
+    /// the separation check must see it (ours or not).
+    pub(super) fn occupies_air(&self) -> bool {
+        matches!(self.role, Role::Swarm | Role::Hold { .. } | Role::Ready | Role::Released { .. })
+            || matches!(self.role, Role::RtlClimb { .. } | Role::Descending { .. } | Role::Recovered)
+            || matches!(self.role, Role::TakingOver { .. })
+            // A lost vehicle still occupies the air at its last known
+            // position: the others keep avoiding it (safety knows no groups).
+            || self.role == Role::Lost
+            // So does one a pilot took over, until it is seen disarmed on
+            // the ground: it gets no setpoints from us, but it is in the air
+            // beside its old group (and its estimate stops where its
+            // telemetry does, as a lost one's).
+            || (self.role == Role::Preempted && self.lifecycle() != Lifecycle::Landed)
+            // And one found in the air that is not ours, or whose position
+            // estimate failed, while armed.
+            || (matches!(self.role, Role::Uncontrolled | Role::EstimateLost)
+                && self.state.as_ref().is_some_and(|s| s.armed))
+            // A killed one falls: in the air until its height says down.
+            || (matches!(self.role, Role::Killed { .. })
+                && !self.state.as_ref().and_then(|s| s.height_m).is_some_and(|h| h < KILLED_DOWN_M))
+    }
+    pub(super) fn lifecycle(&self) -> Lifecycle {
+        self.state.as_ref().map(|s| s.lifecycle).unwrap_or(Lifecycle::Waiting)
+    }
+    /// Plans the vehicle standing at its last good fix (its estimate
+    /// failed and its failsafe stops it): the snapshot's position is
+    /// replaced by that fix, with no velocity.
+    pub(super) fn plan_at_good_fix(&mut self, now_s: f64) {
+        if let (Some(s), Some(g)) = (self.state.as_mut(), self.good_fix) {
+            s.position_m = Some(g.pos);
+            s.velocity_mps = Some([0.0; 3]);
+            s.telemetry_age_s = Some(now_s - g.at_s);
+        }
+    }
+    /// Under our control and in the air: gets setpoints from us.
+    pub(super) fn controlled_airborne(&self) -> bool {
+        matches!(
+            self.role,
+            Role::Ready | Role::Swarm | Role::Hold { .. } | Role::Released { .. } | Role::RtlClimb { .. }
+        ) || matches!(self.role, Role::Descending { sent: false, .. })
+    }
+}
+
+/// The planning estimate of a vehicle last reported at `p` moving at `v`,
+/// `age_s` ago: run forward by its velocity up to `horizon_s`, then braking
+/// at `brake_mps2` to a stop (position, velocity). One rule for our own
+/// vehicles (telemetry age) and for another site's (the age of its state
+/// message). Why the brake: a vehicle at the end of ArduCopter's
+/// GUID_TIMEOUT (or PX4's COM_OF_LOSS_T) cannot stand at once; planned
+/// standing there, an orphaned built-in copter flying 2.4 m/s came 1.3-1.9 m
+/// beyond it, and a neighbour passed it at 2.90 m (3 m the limit).
+pub(super) fn dead_reckon(p: Vec3, v: Vec3, age_s: f64, horizon_s: f64, brake_mps2: f64) -> (Vec3, Vec3) {
+    if age_s < horizon_s {
+        return (p + v * age_s, v);
+    }
+    let at_horizon = p + v * horizon_s;
+    let speed = v.norm();
+    if speed <= 0.0 || brake_mps2 <= 0.0 {
+        return (at_horizon, Vec3::zeros());
+    }
+    let dir = v / speed;
+    let t = (age_s - horizon_s).min(speed / brake_mps2);
+    let moved = speed * t - 0.5 * brake_mps2 * t * t;
+    (at_horizon + dir * moved, dir * (speed - brake_mps2 * t).max(0.0))
+}
+
+/// ArduCopter's GUID_TIMEOUT default: how long it flies on a position +
+/// velocity target (running it forward by its velocity) when no new one
+/// comes, before it brakes.
+pub(super) const ARDUPILOT_GUID_TIMEOUT_S: f64 = 3.0;
+
+/// How long a vehicle's estimate is run forward from its last report. An
+/// ArduCopter behind a cut link keeps flying its last target for
+/// GUID_TIMEOUT, so its neighbours must plan it moving that long (planned
+/// standing after `stale_telemetry_s`, a neighbour's brake closed on it:
+/// 2.87 m against 3 m in a link-cut demo); PX4 holds `COM_OF_LOSS_T` (1 s)
+/// after its setpoints stop. An unnamed autopilot is planned as the longer.
+pub(super) fn dead_reckon_s(autopilot: Option<&str>, stale_telemetry_s: f64) -> f64 {
+    match autopilot {
+        Some("px4") => stale_telemetry_s,
+        _ => stale_telemetry_s.max(ARDUPILOT_GUID_TIMEOUT_S),
+    }
+}
