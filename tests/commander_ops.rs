@@ -446,10 +446,12 @@ async fn kill_needs_the_sysids_confirmed_then_force_disarms_and_the_group_flies_
     let r = demo::launch(&options(dir.path()), &tracker).await.expect("launch");
     let st = wait_status(&r, 60, |s| s.mission.phase == "flying" && s.mission.t_s > 25.0).await;
     let (lead, others) = leader(&st);
-    // Every vehicle's battery is in the status (the built-in ones: 12.6 V).
+    // Every vehicle's battery is in the status (the built-in ones: a 3S
+    // pack, 12.6 V full, draining 4 % a minute while armed).
     for v in &st.vehicles {
         assert!(
-            v.battery.is_some_and(|b| (b.voltage_v - 12.6).abs() < 0.05),
+            v.battery.is_some_and(|b| (12.0..=12.6).contains(&b.voltage_v)
+                && b.remaining_pct.is_some_and(|p| (80..=100).contains(&p))),
             "UAV {}: {:?}",
             v.sysid,
             v.battery
@@ -493,4 +495,46 @@ async fn kill_needs_the_sysids_confirmed_then_force_disarms_and_the_group_flies_
     }
     let rep = demo::finish(r, None, true, &tracker).await.expect("finish");
     assert!(rep.run.shutdown.iter().all(|(id, ..)| *id != lead), "shutdown commanded the killed vehicle");
+}
+
+/// A vehicle whose battery runs low mid-flight (its built-in autopilot's
+/// SYS_STATUS says 22 %) leaves the swarm and returns to launch on the
+/// commander's word, before any failsafe of its own; the group reconfigures
+/// around it and arrives.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_vehicle_low_on_battery_is_sent_home_and_the_others_arrive() {
+    const AP_RTL: u32 = 6;
+    let dir = tempfile::tempdir().unwrap();
+    let tracker = TaskTracker::new();
+    let r = demo::launch(&options(dir.path()), &tracker).await.expect("launch");
+    let st = wait_status(&r, 60, |s| s.mission.phase == "flying" && s.mission.t_s > 20.0).await;
+    let (lead, others) = leader(&st);
+    let h = r.fleet.handles().iter().find(|h| h.sysid == lead).expect("the leader").clone();
+    h.set_battery(22.0);
+    let s = h.wait_for(Duration::from_secs(20), |s| s.custom_mode == AP_RTL).await;
+    assert!(s.is_some(), "UAV {lead} was not sent home: mode {}", h.state().custom_mode);
+    let st = wait_status(&r, 10, |s| s.groups.iter().all(|g| !g.members.contains(&u32::from(lead)))).await;
+    let v = st.vehicles.iter().find(|v| v.sysid == lead).expect("the low one");
+    assert_eq!(v.battery.and_then(|b| b.remaining_pct), Some(22), "{:?}", v.battery);
+    let st = wait_status(&r, 90, |s| s.mission.phase == "done").await;
+    for id in &others {
+        assert!(dist(&st, *id, [95.0, 97.0]) < 8.0, "UAV {id} did not arrive");
+    }
+    let rep = demo::finish(r, None, true, &tracker).await.expect("finish");
+    let low: Vec<_> = rep.run.events.iter().filter(|e| e.kind == MissionEventKind::BatteryLow).collect();
+    assert_eq!(low.len(), 1, "{low:?}");
+    assert_eq!(low[0].uav, Some(u32::from(lead)));
+    assert!(low[0].detail.starts_with("battery 22 %"), "{}", low[0].detail);
+    // The run's summary keeps each vehicle's battery: the low one's lowest
+    // is what its autopilot said, the others' stayed high.
+    let s = rep.run.summary.as_ref().expect("summary");
+    for u in &s.uavs {
+        let b = u.battery_pct.unwrap_or_else(|| panic!("UAV {}: no battery in the summary", u.id));
+        if u.id == swarmcore::swarm::UavId::from(lead) {
+            assert!(b.min <= 22, "UAV {}: {b:?}", u.id);
+        } else {
+            assert!(b.min >= 80, "UAV {}: {b:?}", u.id);
+        }
+    }
+    assert_eq!(rep.run.status.mission.separation_breaches, 0, "breaches: {:?}", rep.run.events);
 }

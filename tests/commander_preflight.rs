@@ -35,6 +35,10 @@ struct Fake {
     launch: Option<(f64, f64)>,
     stuck_at_m: Option<f64>,
     reported_done: bool,
+    /// Its battery's remaining charge, percent (`None`: not reported).
+    battery_pct: Option<u8>,
+    /// Its last STATUSTEXT.
+    statustext: Option<String>,
 }
 
 struct Fleet {
@@ -47,6 +51,9 @@ struct Fleet {
     taken: Vec<u8>,
     /// Every setpoint's vehicle, in order.
     setpoints: Vec<u8>,
+    /// Vehicles sent LAND, and RTL, in order.
+    landed: Vec<u8>,
+    rtl: Vec<u8>,
 }
 
 impl Fleet {
@@ -59,6 +66,8 @@ impl Fleet {
             held: Vec::new(),
             taken: Vec::new(),
             setpoints: Vec::new(),
+            landed: Vec::new(),
+            rtl: Vec::new(),
         }
     }
 
@@ -73,6 +82,8 @@ impl Fleet {
             launch: None,
             stuck_at_m: None,
             reported_done: false,
+            battery_pct: Some(90),
+            statustext: None,
         };
         self.v.insert(sysid, f);
     }
@@ -125,11 +136,16 @@ impl Vehicles for Fleet {
             origin: Some(f.origin),
             origin_source: None,
             height_m: f.armed.then_some(-f.local.z),
-            last_statustext: None,
+            last_statustext: f.statustext.clone(),
             operation: f.launch.filter(|_| !f.reported_done).map(|_| Operation::Launch),
             estimate: None,
             counters: SessionCounters::default(),
-            battery: None,
+            battery: f.battery_pct.map(|p| swarmcore::link::session::Battery {
+                voltage_v: 11.0 + 1.6 * f64::from(p) / 100.0,
+                current_a: Some(10.0),
+                remaining_pct: Some(p),
+                at_s: 0.0,
+            }),
         })
     }
     fn drain_events(&mut self) -> Vec<(u8, SessionEvent)> {
@@ -160,10 +176,12 @@ impl Vehicles for Fleet {
         self.held.push(sysid);
         Ok(())
     }
-    fn land(&mut self, _: u8, _: f64) -> Result<(), VehicleError> {
+    fn land(&mut self, sysid: u8, _: f64) -> Result<(), VehicleError> {
+        self.landed.push(sysid);
         Ok(())
     }
-    fn rtl(&mut self, _: u8, _: f64) -> Result<(), VehicleError> {
+    fn rtl(&mut self, sysid: u8, _: f64) -> Result<(), VehicleError> {
+        self.rtl.push(sysid);
         Ok(())
     }
     fn kill(&mut self, _: u8, _: f64) -> Result<(), VehicleError> {
@@ -591,4 +609,162 @@ fn release_of_a_vehicle_not_flying_for_us_is_refused_and_it_is_sent_nothing() {
     let r = command(&mut m, &mut f, Command::Release(sel(vec![1])), t0 + 3.1).expect("released");
     assert_eq!(r["released"], serde_json::json!([1]));
     assert_eq!(state(&m, 1).as_deref(), Some("released"));
+}
+
+#[test]
+fn a_vehicle_below_the_takeoff_battery_is_not_armed_and_named_and_the_others_fly() {
+    let mut f = Fleet::new(zurich());
+    f.add_at(1, 0.0, 0.0);
+    f.add_at(2, 0.0, 6.0);
+    f.add_at(3, 6.0, 0.0);
+    f.v.get_mut(&3).expect("3").battery_pct = Some(35);
+    // A vehicle that estimates no charge is not judged.
+    f.v.get_mut(&2).expect("2").battery_pct = None;
+    let mut m = mission(config(3, Some(2), true));
+    let events = run(&mut m, &mut f, 60.0, |m| m.phase() == Phase::Flying);
+    assert_eq!(m.phase(), Phase::Flying);
+    assert_eq!(f.launched, vec![1, 2], "the vehicle at 35 % was armed");
+    let r = refused(&events);
+    assert_eq!(r.len(), 1, "{r:?}");
+    assert_eq!(r[0].0, 3);
+    assert_eq!(
+        r[0].1,
+        "sysid 3: not armed: its battery reports 35 %, below [safety] min_battery_takeoff_pct = 50 %"
+    );
+}
+
+/// Flies three vehicles into the swarm, then ticks on while `drain` sets
+/// batteries at given mission seconds; every event after the swarm formed.
+fn fly_with_batteries(drain: &[(f64, u8, u8)], until_s: f64) -> (Mission, Fleet, Vec<MissionEvent>) {
+    let mut f = Fleet::new(zurich());
+    f.add_at(1, 0.0, 0.0);
+    f.add_at(2, 0.0, 6.0);
+    f.add_at(3, 6.0, 0.0);
+    let mut m = mission(config(3, None, true));
+    let mut k = 0usize;
+    while m.phase() != Phase::Flying && k < 600 {
+        m.tick(&mut f, Vec::new(), k as f64 * 0.1);
+        k += 1;
+    }
+    assert_eq!(m.phase(), Phase::Flying, "never flying");
+    let mut events = Vec::new();
+    let t0 = k as f64 * 0.1;
+    for j in 0..(until_s * 10.0) as usize {
+        let t = t0 + j as f64 * 0.1;
+        for (at, id, pct) in drain {
+            if (t - t0 - at).abs() < 0.05 {
+                f.v.get_mut(id).expect("vehicle").battery_pct = Some(*pct);
+            }
+        }
+        events.extend(m.tick(&mut f, Vec::new(), t).events);
+    }
+    (m, f, events)
+}
+
+fn battery_events(events: &[MissionEvent]) -> Vec<(MissionEventKind, u32, String)> {
+    events
+        .iter()
+        .filter(|e| matches!(e.kind, MissionEventKind::BatteryLow | MissionEventKind::BatteryCritical))
+        .map(|e| (e.kind, e.uav.unwrap_or(0), e.detail.clone()))
+        .collect()
+}
+
+#[test]
+fn a_vehicle_low_on_battery_leaves_the_swarm_and_returns_home_and_critical_lands() {
+    // UAV 2 runs low at 2 s, then critical on its way home at 6 s; UAV 3
+    // drops straight to critical at 4 s.
+    let (m, f, events) = fly_with_batteries(&[(2.0, 2, 24), (4.0, 3, 14), (6.0, 2, 12)], 10.0);
+    let b = battery_events(&events);
+    assert_eq!(b.len(), 3, "{b:#?}");
+    assert_eq!((b[0].0, b[0].1), (MissionEventKind::BatteryLow, 2));
+    assert_eq!(
+        b[0].2,
+        "battery 24 %, at or below [safety] battery_low_pct = 25 %: out of the swarm, returning to launch"
+    );
+    assert_eq!((b[1].0, b[1].1), (MissionEventKind::BatteryCritical, 3));
+    assert!(
+        b[1].2.ends_with("battery_critical_pct = 15 %: out of the swarm, landing where it is"),
+        "{}",
+        b[1].2
+    );
+    assert_eq!((b[2].0, b[2].1), (MissionEventKind::BatteryCritical, 2), "critical on its way home");
+    assert_eq!(f.rtl, vec![2], "RTL once, for the low one");
+    assert_eq!(f.landed, vec![3, 2], "LAND for each critical one");
+    let st = m.status();
+    assert_eq!(st.groups.len(), 1);
+    assert_eq!(st.groups[0].members, vec![1], "the group reconfigured around both");
+}
+
+#[test]
+fn battery_low_action_land_lands_and_a_vehicle_already_landing_is_left_alone() {
+    let mut cfg = config(3, None, true);
+    cfg.safety.battery_low_action = swarmcore::commander::safety::BatteryLowAction::Land;
+    let mut f = Fleet::new(zurich());
+    f.add_at(1, 0.0, 0.0);
+    f.add_at(2, 0.0, 6.0);
+    f.add_at(3, 6.0, 0.0);
+    let mut m = mission(cfg);
+    let mut events = Vec::new();
+    for k in 0..900usize {
+        let t = k as f64 * 0.1;
+        if m.phase() == Phase::Flying && f.v[&2].battery_pct == Some(90) {
+            f.v.get_mut(&2).expect("2").battery_pct = Some(20);
+        } else if f.landed.contains(&2) {
+            // Landing: a lower charge changes nothing.
+            f.v.get_mut(&2).expect("2").battery_pct = Some(5);
+        }
+        events.extend(m.tick(&mut f, Vec::new(), t).events);
+    }
+    let b = battery_events(&events);
+    assert_eq!(b.len(), 1, "{b:#?}");
+    assert!(b[0].2.ends_with("out of the swarm, landing"), "{}", b[0].2);
+    assert_eq!(f.landed, vec![2]);
+    assert!(f.rtl.is_empty());
+}
+
+#[test]
+fn battery_limits_are_checked_with_the_key_named() {
+    let base = "[mission]\nname = \"b\"\n[[groups]]\nid = 0\ntarget = [10.0, 10.0]\ncruise_alt_m = 10.0\n\
+                [[vehicles]]\nsysid = 1\nendpoint = \"udpin:127.0.0.1:14601\"\n";
+    for (safety, key, why) in [
+        ("battery_low_pct = 120", "safety.battery_low_pct", "120 is outside 0-100 %"),
+        ("battery_critical_pct = 30", "safety.battery_critical_pct", "30 % is above battery_low_pct 25 %"),
+        ("min_battery_takeoff_pct = 20", "safety.min_battery_takeoff_pct", "not above battery_low_pct 25 %"),
+        // Serde's own error for an enum: the file, line and column, and the choices.
+        ("battery_low_action = \"hover\"", "b.toml:11:", "unknown variant `hover`, expected `rtl` or `land`"),
+    ] {
+        let t = format!("{base}[safety]\n{safety}\n");
+        let e = MissionConfig::parse(&t, Path::new("b.toml")).expect_err(safety).to_string();
+        assert!(e.contains(key) && e.contains(why), "{safety}: {e}");
+    }
+    let t = format!(
+        "{base}[safety]\nmin_battery_takeoff_pct = 0\nbattery_low_pct = 0\nbattery_critical_pct = 0\n"
+    );
+    MissionConfig::parse(&t, Path::new("b.toml")).expect("every battery check off");
+}
+
+#[test]
+fn a_mode_change_by_the_vehicles_own_battery_failsafe_is_named_so() {
+    let (mut m, mut f, _) = fly_with_batteries(&[], 1.0);
+    f.v.get_mut(&3).expect("3").statustext = Some("Battery 1 is critical 10.10V used 3100 mAh".into());
+    // Mission time goes on from where the flight left it.
+    let t0 = m.status().mission.t_s;
+    let mut events = Vec::new();
+    for k in 1..=6 {
+        if k == 3 {
+            f.events.push((3, SessionEvent::Preempted { mode: "LAND".into() }));
+            f.events.push((2, SessionEvent::Preempted { mode: "LOITER".into() }));
+        }
+        events.extend(m.tick(&mut f, Vec::new(), t0 + f64::from(k) * 0.1).events);
+    }
+    let mut p: Vec<_> = events.iter().filter(|e| e.kind == MissionEventKind::Preempted).collect();
+    p.sort_by_key(|e| e.uav);
+    assert_eq!(p.len(), 2, "{p:?}");
+    assert_eq!(p[0].uav, Some(2));
+    assert_eq!(p[0].detail, "mode changed to LOITER by someone else");
+    assert_eq!(p[1].uav, Some(3));
+    assert_eq!(
+        p[1].detail,
+        "mode changed to LAND by its own battery failsafe (\"Battery 1 is critical 10.10V used 3100 mAh\")"
+    );
 }

@@ -110,6 +110,9 @@ pub struct BatteryStatus {
     pub remaining_pct: Option<u8>,
     /// Seconds since the report.
     pub age_s: f64,
+    /// At or below `[safety] battery_low_pct`.
+    #[serde(default)]
+    pub low: bool,
 }
 
 /// Link health and counters of one vehicle.
@@ -375,6 +378,12 @@ pub enum MissionEventKind {
     /// loss): out of the swarm, never steered again, an obstacle at its
     /// last good position.
     EstimateLost,
+    /// Its battery at or below `[safety] battery_low_pct`: out of the
+    /// swarm, returning home or landing (`battery_low_action`).
+    BatteryLow,
+    /// Its battery at or below `[safety] battery_critical_pct`: landing
+    /// where it is.
+    BatteryCritical,
     /// Telemetry too old: the vehicle holds, out of the core.
     Stale,
     /// Telemetry fresh again.
@@ -416,7 +425,7 @@ pub enum MissionEventKind {
 
 impl MissionEventKind {
     /// Every kind, in declaration order.
-    pub const ALL: [MissionEventKind; 40] = [
+    pub const ALL: [MissionEventKind; 42] = [
         MissionEventKind::Phase,
         MissionEventKind::Discovered,
         MissionEventKind::Waiting,
@@ -439,6 +448,8 @@ impl MissionEventKind {
         MissionEventKind::Uncontrolled,
         MissionEventKind::Killed,
         MissionEventKind::EstimateLost,
+        MissionEventKind::BatteryLow,
+        MissionEventKind::BatteryCritical,
         MissionEventKind::Stale,
         MissionEventKind::Fresh,
         MissionEventKind::Breach,
@@ -493,6 +504,8 @@ impl MissionEventKind {
             | K::Uncontrolled
             | K::Killed
             | K::EstimateLost
+            | K::BatteryLow
+            | K::BatteryCritical
             | K::Stale
             | K::Breach
             | K::CommandRefused
@@ -529,6 +542,8 @@ impl MissionEventKind {
             MissionEventKind::Uncontrolled => "uncontrolled",
             MissionEventKind::Killed => "killed",
             MissionEventKind::EstimateLost => "estimate_lost",
+            MissionEventKind::BatteryLow => "battery_low",
+            MissionEventKind::BatteryCritical => "battery_critical",
             MissionEventKind::Stale => "stale",
             MissionEventKind::Fresh => "fresh",
             MissionEventKind::Breach => "breach",

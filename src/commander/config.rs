@@ -546,6 +546,32 @@ fn check_safety(s: &SafetyConfig, at: &Locator) -> Result<(), ConfigError> {
             return Err(at.invalid(None, k, format!("{v} must be a positive number")));
         }
     }
+    for (k, v) in [
+        ("safety.min_battery_takeoff_pct", s.min_battery_takeoff_pct),
+        ("safety.battery_low_pct", s.battery_low_pct),
+        ("safety.battery_critical_pct", s.battery_critical_pct),
+    ] {
+        if !(0.0..=100.0).contains(&v) {
+            return Err(at.invalid(None, k, format!("{v} is outside 0-100 %")));
+        }
+    }
+    if s.battery_critical_pct > s.battery_low_pct {
+        return Err(at.invalid(
+            None,
+            "safety.battery_critical_pct",
+            format!("{} % is above battery_low_pct {} %", s.battery_critical_pct, s.battery_low_pct),
+        ));
+    }
+    if s.min_battery_takeoff_pct > 0.0 && s.min_battery_takeoff_pct <= s.battery_low_pct {
+        return Err(at.invalid(
+            None,
+            "safety.min_battery_takeoff_pct",
+            format!(
+                "{} % is not above battery_low_pct {} %: a vehicle would be sent home as it took off",
+                s.min_battery_takeoff_pct, s.battery_low_pct
+            ),
+        ));
+    }
     if !s.geofence.is_empty() && s.geofence.len() < 3 {
         return Err(at.invalid(None, "safety.geofence", "a polygon needs at least 3 points"));
     }

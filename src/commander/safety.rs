@@ -46,6 +46,28 @@ pub struct SafetyConfig {
     /// the wrong unit puts a vehicle thousands of kilometres away, where
     /// the mission frame means nothing; a real field is a few kilometres.
     pub max_origin_distance_m: f64,
+    /// Pre-flight: a vehicle whose battery reports less charge than this is
+    /// not armed, percent (0: no check). A vehicle that estimates no charge
+    /// is not judged.
+    pub min_battery_takeoff_pct: f64,
+    /// In flight: at or below this charge the vehicle leaves the swarm (its
+    /// group reconfigures around it) and does `battery_low_action`, percent.
+    pub battery_low_pct: f64,
+    /// What a vehicle low on battery does: return to launch or land.
+    pub battery_low_action: BatteryLowAction,
+    /// In flight: at or below this charge the vehicle lands where it is,
+    /// percent.
+    pub battery_critical_pct: f64,
+}
+
+/// What a vehicle whose battery runs low does once out of the swarm.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BatteryLowAction {
+    /// Return to launch (the autopilot's RTL).
+    Rtl,
+    /// Land where it is.
+    Land,
 }
 
 impl Default for SafetyConfig {
@@ -62,6 +84,10 @@ impl Default for SafetyConfig {
             stale_telemetry_s: 1.0,
             rejoin: RejoinPolicy::Operator,
             max_origin_distance_m: 5000.0,
+            min_battery_takeoff_pct: 50.0,
+            battery_low_pct: 25.0,
+            battery_low_action: BatteryLowAction::Rtl,
+            battery_critical_pct: 15.0,
         }
     }
 }

@@ -71,6 +71,19 @@ pub struct UavSummary {
     pub final_distance_to_target_m: Option<f64>,
     /// Its closest approach to an obstacle, metres.
     pub min_clearance_m: f64,
+    /// Its battery's lowest and last remaining charge, percent (live
+    /// flights whose autopilot reports one).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub battery_pct: Option<BatteryRange>,
+}
+
+/// A vehicle's battery over the run, percent.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct BatteryRange {
+    /// The lowest charge reported.
+    pub min: u8,
+    /// The last one.
+    pub last: u8,
 }
 
 /// Per-group figures.
@@ -176,6 +189,7 @@ struct UavAcc {
     group: Option<GroupId>,
     target: Option<Vec2>,
     min_clear: f64,
+    battery: Option<BatteryRange>,
 }
 
 #[derive(Debug, Clone)]
@@ -328,7 +342,12 @@ impl Accumulator {
                 group: u.group,
                 target,
                 min_clear: f64::INFINITY,
+                battery: None,
             });
+            if let Some(pct) = u.battery_pct {
+                let min = e.battery.map_or(pct, |b| b.min.min(pct));
+                e.battery = Some(BatteryRange { min, last: pct });
+            }
             if u.live {
                 let step = (p - e.last).norm();
                 if step.is_finite() {
@@ -510,6 +529,7 @@ impl Accumulator {
                     path_ratio: sp.filter(|s| *s > 1e-6).map(|s| u.path_m / s),
                     final_distance_to_target_m: fd,
                     min_clearance_m: u.min_clear.clamp(-1e6, 1e6),
+                    battery_pct: u.battery,
                 }
             })
             .collect();

@@ -97,6 +97,10 @@ pub struct UavRecord {
     /// capped at 1e6 when there is none). Filled in by the recorder.
     #[serde(default)]
     pub clearance_m: f64,
+    /// Its battery's remaining charge, percent, when its autopilot reports
+    /// one (live flights only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub battery_pct: Option<u8>,
 }
 
 impl UavRecord {
@@ -112,6 +116,7 @@ impl UavRecord {
             setpoint_pos: setpoint.map(|s| s.pos),
             setpoint_vel: setpoint.map(|s| s.vel),
             clearance_m: 0.0,
+            battery_pct: None,
         }
     }
 }

@@ -64,6 +64,8 @@ pub struct VehicleOverride {
     pub faults: Option<FaultConfig>,
     /// Its start-up period, s.
     pub startup_s: Option<f64>,
+    /// Its battery's charge at boot, percent.
+    pub battery_start_pct: Option<f64>,
     /// Its signing passphrase (replaces the fleet-wide one).
     pub signing_passphrase: Option<String>,
 }
@@ -215,6 +217,14 @@ impl FleetFile {
             if let Some(s) = ov.startup_s {
                 spec.params.startup_s = s;
                 spec.params.origin_set_s = spec.params.origin_set_s.min(s);
+            }
+            if let Some(p) = ov.battery_start_pct {
+                if !(0.0..=100.0).contains(&p) {
+                    return Err(SitlError::Config(format!(
+                        "vehicle {i}: battery_start_pct {p} is outside 0-100"
+                    )));
+                }
+                spec.params.battery_start_pct = p;
             }
             let pass = ov.signing_passphrase.as_ref().or(self.signing_passphrase.as_ref());
             spec.signing_key = pass.map(|p| key_from_passphrase(p));

@@ -138,6 +138,7 @@ pub struct SimVehicleState {
 enum Control {
     PilotTakeover,
     GpsLoss,
+    SetBattery(f64),
     SetCut(bool),
     Crash,
     Restart,
@@ -172,6 +173,11 @@ impl VehicleHandle {
     /// Its GPS fails now (see [`SimVehicle::gps_loss`](super::vehicle::SimVehicle::gps_loss)).
     pub fn gps_loss(&self) {
         let _ = self.control.send(Control::GpsLoss);
+    }
+
+    /// Sets its battery's charge, percent.
+    pub fn set_battery(&self, pct: f64) {
+        let _ = self.control.send(Control::SetBattery(pct));
     }
 
     /// Cuts (true) or restores (false) the link by hand.
@@ -336,6 +342,7 @@ async fn run_vehicle(
     let gps_times = cfg.faults.gps_loss_times();
     let mut gps_next = gps_times.iter().position(|t| *t > now).unwrap_or(gps_times.len());
     let mut pending_gps = false;
+    let mut pending_battery: Option<f64> = None;
     let mut ctl_open = true;
 
     loop {
@@ -381,6 +388,7 @@ async fn run_vehicle(
             c = ctl_rx.recv(), if ctl_open => match c {
                 Some(Control::PilotTakeover) => pending_pilot = true,
                 Some(Control::GpsLoss) => pending_gps = true,
+                Some(Control::SetBattery(p)) => pending_battery = Some(p),
                 Some(Control::SetCut(c)) => manual_cut = c,
                 Some(Control::Crash) => manual_crash = true,
                 Some(Control::Restart) => {
@@ -413,6 +421,9 @@ async fn run_vehicle(
             if std::mem::take(&mut pending_gps) {
                 tracing::info!(sysid, "GPS fails");
                 v.gps_loss(now);
+            }
+            if let Some(pct) = pending_battery.take() {
+                v.set_battery_pct(now, pct);
             }
             let pilot = std::mem::take(&mut pending_pilot);
             step_vehicle(v, now, &mut inbound, &mut outbound, pilot, manual_cut);

@@ -97,6 +97,53 @@ impl Mission {
         }
     }
 
+    /// A vehicle of ours in the air whose battery is at or below `[safety]
+    /// battery_low_pct` leaves the swarm (its group reconfigures around it)
+    /// and returns home or lands (`battery_low_action`); at or below
+    /// `battery_critical_pct` it lands where it is, on its way home too.
+    /// Acting before the autopilot's own battery failsafe keeps it ours: it
+    /// goes down while the swarm still avoids it as one of its own.
+    pub(super) fn check_batteries(&mut self, now_s: f64, out: &mut TickOutput) {
+        use crate::commander::safety::BatteryLowAction;
+        let c = self.envelope.config();
+        let (low, critical, rtl) =
+            (c.battery_low_pct, c.battery_critical_pct, c.battery_low_action == BatteryLowAction::Rtl);
+        let mut down = Vec::new();
+        for v in self.vehicles.values() {
+            let Some(pct) = v.battery_pct() else { continue };
+            let landing = matches!(v.role, Role::Descending { rtl: false, .. });
+            let going_home = matches!(v.role, Role::RtlClimb { .. } | Role::Descending { rtl: true, .. });
+            let ours = v.controlled_airborne() || going_home;
+            if pct <= critical && ours && !landing {
+                down.push((v.sysid, pct, true));
+            } else if pct <= low && ours && !landing && !going_home {
+                down.push((v.sysid, pct, false));
+            }
+        }
+        for (id, pct, is_critical) in down {
+            let (kind, key, limit, what) = if is_critical {
+                (K::BatteryCritical, "battery_critical_pct", critical, "landing where it is")
+            } else if rtl {
+                (K::BatteryLow, "battery_low_pct", low, "returning to launch")
+            } else {
+                (K::BatteryLow, "battery_low_pct", low, "landing")
+            };
+            self.send_down(id, rtl && !is_critical, 0, now_s);
+            out.events.push(ev(
+                now_s,
+                kind,
+                Some(id),
+                format!(
+                    "battery {pct:.0} %, at or below [safety] {key} = {limit} %: out of the swarm, {what}"
+                ),
+            ));
+            out.record_events.push(Event::Other {
+                name: kind.as_str().into(),
+                data: serde_json::json!({"uav": id, "remaining_pct": pct, "limit_pct": limit}),
+            });
+        }
+    }
+
     /// "Took off" for each launch the link called done once the vehicle's
     /// own height (its telemetry, above where it armed) is near the
     /// altitude asked for. One that has not got there `takeoff_timeout_s`

@@ -340,6 +340,21 @@ impl Mission {
 
     /// `land` / `rtl` (`rtl`): staggered, the selected vehicles leave the swarm;
     /// RTL climbs to a staggered altitude first.
+    /// Takes vehicle `id` out of the swarm and down, the `k`-th of a batch:
+    /// RTL, climbing first to an altitude staggered by `k`, or LAND,
+    /// staggered by `k` in time.
+    pub(super) fn send_down(&mut self, id: u8, rtl: bool, k: usize, now_s: f64) {
+        let stagger = self.cfg.mission.takeoff_stagger_s.max(0.5);
+        let Some(v) = self.vehicles.get_mut(&id) else { return };
+        let _ = self.swarm.release(v.uav());
+        let pos = v.pos().unwrap_or_default();
+        v.role = if rtl {
+            Role::RtlClimb { pos: Vec3::new(pos.x, pos.y, pos.z - k as f64 * self.cfg.mission.rtl_stagger_m) }
+        } else {
+            Role::Descending { rtl: false, t_s: now_s + k as f64 * stagger, sent: false }
+        };
+    }
+
     pub(super) fn descend(
         &mut self,
         sel: &Selection,
@@ -349,21 +364,10 @@ impl Mission {
     ) -> Result<serde_json::Value, CommandError> {
         use serde_json::json;
         let ids = self.select(sel)?;
-        let stagger = self.cfg.mission.takeoff_stagger_s.max(0.5);
         for (k, id) in ids.iter().enumerate() {
-            let Some(v) = self.vehicles.get_mut(id) else { continue };
-            if !v.controlled_airborne() {
-                continue;
+            if self.vehicles.get(id).is_some_and(|v| v.controlled_airborne()) {
+                self.send_down(*id, rtl, k, now_s);
             }
-            let _ = self.swarm.release(v.uav());
-            let pos = v.pos().unwrap_or_default();
-            v.role = if rtl {
-                Role::RtlClimb {
-                    pos: Vec3::new(pos.x, pos.y, pos.z - k as f64 * self.cfg.mission.rtl_stagger_m),
-                }
-            } else {
-                Role::Descending { rtl: false, t_s: now_s + k as f64 * stagger, sent: false }
-            };
         }
         out.record_events
             .push(Event::Other { name: if rtl { "rtl" } else { "land" }.into(), data: json!({"uavs": ids}) });

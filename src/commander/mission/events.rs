@@ -78,11 +78,13 @@ impl Mission {
                 }
             }
             SessionEvent::Preempted { mode } => {
+                let by = battery_failsafe(v, self.envelope.config().battery_low_pct)
+                    .unwrap_or_else(|| "someone else".to_string());
                 out.events.push(ev(
                     now_s,
                     K::Preempted,
                     Some(sysid),
-                    format!("mode changed to {mode} by someone else"),
+                    format!("mode changed to {mode} by {by}"),
                 ));
                 out.record_events.push(Event::Preempted { uav: sysid.into(), mode });
                 let _ = self.swarm.release(v.uav());
@@ -184,4 +186,21 @@ impl Mission {
             _ => {}
         }
     }
+}
+
+/// When a mode change that was not ours looks like the vehicle's own
+/// battery failsafe (ArduPilot BATT_FS_LOW_ACT, PX4 COM_LOW_BAT_ACT): its
+/// last status text speaks of the battery ("Battery 1 is low", "Low battery
+/// level!"), or its charge is at or below `low_pct`. Named so, with what
+/// showed it.
+fn battery_failsafe(v: &Vehicle, low_pct: f64) -> Option<String> {
+    let text = v.state.as_ref()?.last_statustext.as_deref().filter(|t| t.to_lowercase().contains("batt"));
+    let pct = v.battery_pct().filter(|p| *p <= low_pct);
+    let why = match (text, pct) {
+        (None, None) => return None,
+        (Some(t), None) => format!("\"{t}\""),
+        (None, Some(p)) => format!("battery {p:.0} %"),
+        (Some(t), Some(p)) => format!("\"{t}\", battery {p:.0} %"),
+    };
+    Some(format!("its own battery failsafe ({why})"))
 }

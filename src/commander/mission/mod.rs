@@ -336,6 +336,7 @@ impl Mission {
         }
         self.check_uncontrolled(now_s, &mut out);
         self.check_estimates(now_s, &mut out);
+        self.check_batteries(now_s, &mut out);
         self.check_climbs(vehicles, now_s, &mut out);
         self.check_freshness(now_s, &mut out);
         self.update_sites(now_s, &mut out);

@@ -73,6 +73,13 @@ pub(super) fn preflight(
             v.sysid
         ));
     }
+    let min_pct = envelope.config().min_battery_takeoff_pct;
+    if let Some(pct) = v.battery_pct().filter(|p| *p < min_pct) {
+        return Err(format!(
+            "sysid {}: not armed: its battery reports {pct:.0} %, below [safety] min_battery_takeoff_pct = {min_pct} %",
+            v.sysid
+        ));
+    }
     let max_m = envelope.config().max_origin_distance_m;
     let o = frame.origin();
     let first = if origin_configured { "" } else { ", the first vehicle's EKF origin" };

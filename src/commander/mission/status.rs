@@ -36,6 +36,7 @@ impl Mission {
             let st = UavState { id: v.sysid as UavId, pos: p, vel: v.vel() };
             let group = self.swarm.group_of(v.uav());
             let mut rec = UavRecord::new(&st, group, v.last_sp.as_ref());
+            rec.battery_pct = v.state.as_ref().and_then(|s| s.battery?.remaining_pct);
             // A preempted vehicle is recorded (it is an obstacle) but is no
             // longer ours to bring to a target.
             rec.live = !matches!(
@@ -92,6 +93,9 @@ impl Mission {
                         current_a: b.current_a,
                         remaining_pct: b.remaining_pct,
                         age_s: (self.last_t_s - b.at_s).max(0.0),
+                        low: b
+                            .remaining_pct
+                            .is_some_and(|p| f64::from(p) <= self.envelope.config().battery_low_pct),
                     }),
                     distance_to_target_m: match (group.and_then(|g| targets.get(&g)), pos) {
                         (Some(t), Some(p)) => Some((p.xy() - t).norm()),

@@ -110,6 +110,12 @@ pub(super) struct Vehicle {
 }
 
 impl Vehicle {
+    /// Its battery's remaining charge, percent, when its autopilot
+    /// estimates it.
+    pub(super) fn battery_pct(&self) -> Option<f64> {
+        self.state.as_ref()?.battery?.remaining_pct.map(f64::from)
+    }
+
     /// Its id in the swarm now.
     pub(super) fn uav(&self) -> UavId {
         self.id.uav_id()

@@ -79,6 +79,11 @@ pub struct AutopilotParams {
     /// its position 116 m off by 40 s under load. `None`: positions only
     /// once fused (ArduCopter).
     pub prefusion_drift_mps2: Option<f64>,
+    /// Battery charge at boot, percent (SYS_STATUS battery_remaining).
+    pub battery_start_pct: f64,
+    /// How fast the battery drains while armed, percent per minute: 4 is
+    /// a 25-minute quad, 0 a battery that never runs down.
+    pub battery_drain_pct_per_min: f64,
     /// Vehicle performance.
     pub quad: QuadParams,
 }
@@ -109,6 +114,8 @@ impl Default for AutopilotParams {
             gcs_failsafe_s: None,
             gcs_sysid: 255,
             prefusion_drift_mps2: None,
+            battery_start_pct: 100.0,
+            battery_drain_pct_per_min: 4.0,
             quad: QuadParams::ARDUCOPTER,
         }
     }
@@ -285,6 +292,8 @@ pub struct SimVehicle {
     counters: VehicleCounters,
     /// When its GPS failed (a fault), if it did.
     gps_lost_s: Option<f64>,
+    /// Battery charge, percent.
+    battery_pct: f64,
 }
 
 /// After a GPS loss the EKF dead reckons this long before it reports its
@@ -356,6 +365,7 @@ impl SimVehicle {
             outbox: Vec::new(),
             counters: VehicleCounters::default(),
             gps_lost_s: None,
+            battery_pct: spec.params.battery_start_pct.clamp(0.0, 100.0),
             spec,
         };
         v.reset_streams(boot_s);
@@ -486,6 +496,12 @@ impl SimVehicle {
         self.advance(now_s);
         self.gps_lost_s.get_or_insert(now_s);
         self.text(MavSeverity::MAV_SEVERITY_WARNING, "GPS 1: lost");
+    }
+
+    /// Sets its battery's charge, percent (a test's or a fault's).
+    pub fn set_battery_pct(&mut self, now_s: f64, pct: f64) {
+        self.advance(now_s);
+        self.battery_pct = pct.clamp(0.0, 100.0);
     }
 
     /// Seconds since its GPS failed, if it did.
@@ -934,6 +950,10 @@ impl SimVehicle {
     }
 
     fn physics(&mut self, now_s: f64, dt: f64) {
+        if self.armed {
+            let drain = self.spec.params.battery_drain_pct_per_min * dt / 60.0;
+            self.battery_pct = (self.battery_pct - drain).max(0.0);
+        }
         if !self.armed {
             if self.quad.pos.z < 0.0 {
                 // Motors off in the air: it falls.
@@ -1146,7 +1166,8 @@ impl SimVehicle {
             onboard_control_sensors_enabled: sensors,
             onboard_control_sensors_health: sensors,
             load: 150,
-            voltage_battery: 12_600,
+            // A 3S pack: 3.5-4.2 V a cell from empty to full.
+            voltage_battery: (3.0 * (3.5 + 0.7 * self.battery_pct / 100.0) * 1000.0) as u16,
             current_battery: if self.armed { 1_500 } else { 0 },
             drop_rate_comm: 0,
             errors_comm: 0,
@@ -1154,7 +1175,7 @@ impl SimVehicle {
             errors_count2: 0,
             errors_count3: 0,
             errors_count4: 0,
-            battery_remaining: 100,
+            battery_remaining: self.battery_pct.round() as i8,
             ..Default::default()
         }));
     }
