@@ -528,6 +528,7 @@ async fn a_vehicle_low_on_battery_is_sent_home_and_the_others_arrive() {
     // The run's summary keeps each vehicle's battery: the low one's lowest
     // is what its autopilot said, the others' stayed high.
     let s = rep.run.summary.as_ref().expect("summary");
+    assert!(s.success, "the one sent home is out of the verdict: {s:?}");
     for u in &s.uavs {
         let b = u.battery_pct.unwrap_or_else(|| panic!("UAV {}: no battery in the summary", u.id));
         if u.id == swarmcore::swarm::UavId::from(lead) {

@@ -120,6 +120,11 @@ const JOIN_AFTER_RESTART: Duration = Duration::from_secs(5);
 const JOIN_MIN_HEIGHT_M: f64 = 3.0;
 /// The GPS loss comes this long after the group formed.
 const GPS_LOSS_AFTER_FORMED: Duration = Duration::from_secs(8);
+/// The low battery comes this long after the group formed: its pack is
+/// shrunk (BATT_CAPACITY) to read this fraction remaining of what it used.
+const BATTERY_LOW_AFTER_FORMED: Duration = Duration::from_secs(8);
+const BATTERY_LOW_READS: f32 = 0.24;
+const AP_LAND: u32 = 9;
 /// The simulator's GPS switch: 4.7 calls it SIM_GPS1_ENABLE (0 = off),
 /// earlier versions SIM_GPS_DISABLE (1 = off); the unknown one is ignored.
 const GPS_OFF: &[(&str, f32)] = &[("SIM_GPS1_ENABLE", 0.0), ("SIM_GPS_DISABLE", 1.0)];
@@ -176,6 +181,10 @@ struct Plan {
     /// confirmation, which must be refused with nothing sent) after the
     /// group formed.
     operator_kill: Option<usize>,
+    /// This ArduCopter's battery reads 24 % after the group formed: its
+    /// BATT_CAPACITY set from its charge used so far (PARAM_SET on its
+    /// truth channel); it then drains on (about 28 A) to the critical 15 %.
+    battery_low: Option<usize>,
 }
 
 struct Vehicle {
@@ -499,6 +508,11 @@ fn fly(test: &str, specs: &[Spec], plan: Plan) {
     // The GPS loss: the vehicle, when its PARAM_SET was first and last sent.
     let mut gps_off: Option<(usize, Instant, Instant)> = None;
     let mut estimate_lost: Vec<(u8, Instant, String)> = Vec::new();
+    // The low battery: the vehicle, when BATT_CAPACITY was first and last
+    // sent, and the capacity; the commander's battery events (sysid, when,
+    // kind, text).
+    let mut batt_set: Option<(usize, Instant, Instant, f32)> = None;
+    let mut battery_events: Vec<(u8, Instant, String, String)> = Vec::new();
     let mut closest: Option<(f64, u8, u8, f64)> = None;
     // Both truth fixes at the closest approach, to tell a real approach
     // from an estimate's jump in the report.
@@ -525,6 +539,10 @@ fn fly(test: &str, specs: &[Spec], plan: Plan) {
                 }
                 if f["kind"] == "estimate_lost" {
                     estimate_lost.push((f["uav"].as_u64().unwrap_or(0) as u8, l.at, msg.to_string()));
+                }
+                if let Some(kind) = f["kind"].as_str().filter(|k| k.starts_with("battery_")) {
+                    let uav = f["uav"].as_u64().unwrap_or(0) as u8;
+                    battery_events.push((uav, l.at, kind.to_string(), msg.to_string()));
                 }
                 if f["kind"] == "arrived" && arrived_at.is_none() {
                     arrived_at = Some(l.at);
@@ -632,6 +650,37 @@ fn fly(test: &str, specs: &[Spec], plan: Plan) {
                     }
                 }
                 gps_off = Some(gps_off.map_or((k, sent, sent), |(k, t0, _)| (k, t0, sent)));
+            }
+        }
+        // The low battery on its own channel: PARAM_SET, again every 1 s
+        // (for 5 s at most) until the copter's PARAM_VALUE shows it.
+        if let (Some(k), Some(t)) = (plan.battery_low, formed_at) {
+            let v = &vehicles[k];
+            let seen = v.truth.seen();
+            let shown = batt_set
+                .is_some_and(|(.., cap)| seen.param("BATT_CAPACITY").is_some_and(|c| (c - cap).abs() < 1.0));
+            let due = match batt_set {
+                None => {
+                    now.duration_since(t) >= BATTERY_LOW_AFTER_FORMED && seen.battery_consumed_mah.is_some()
+                }
+                Some((_, t0, last, _)) => {
+                    !shown
+                        && now.duration_since(last) >= Duration::from_secs(1)
+                        && now.duration_since(t0) < Duration::from_secs(5)
+                }
+            };
+            if due {
+                let used = seen.battery_consumed_mah.unwrap_or(0) as f32;
+                let cap = batt_set.map_or((used / (1.0 - BATTERY_LOW_READS)).round(), |(.., c)| c);
+                if let Err(e) = v.truth.set_param("BATT_CAPACITY", cap) {
+                    m.notes.push(format!("battery send: {e}"));
+                }
+                let sent = Instant::now();
+                if batt_set.is_none() {
+                    m.notes
+                        .push(format!("#{}: {used:.0} mAh used, BATT_CAPACITY set to {cap:.0} mAh", v.sysid));
+                }
+                batt_set = Some(batt_set.map_or((k, sent, sent, cap), |(k, t0, _, c)| (k, t0, sent, c)));
             }
         }
         // The wind parameters, read back from each copter (every 2 s until
@@ -830,6 +879,7 @@ fn fly(test: &str, specs: &[Spec], plan: Plan) {
             m.check(others.is_empty(), format!("preemptions: {others:?}"));
         }
     }
+    check_battery_low(&mut m, &vehicles, plan.battery_low, batt_set, &battery_events);
     // The GPS loss, by the vehicle's own channel and the commander's log.
     let gps_sysid = gps_off.map(|(k, ..)| vehicles[k].sysid);
     match (plan.gps_loss, gps_off) {
@@ -967,6 +1017,7 @@ fn fly(test: &str, specs: &[Spec], plan: Plan) {
                         + want_preempted.len()
                         + usize::from(gps_sysid.is_some())
                         + usize::from(op_killed.is_some())
+                        + usize::from(batt_set.is_some())
                         == vehicles.len(),
                 format!(
                     "run folder: {arrived}/{} live arrived, time to arrive {}",
@@ -994,6 +1045,7 @@ fn fly(test: &str, specs: &[Spec], plan: Plan) {
             || op_killed.is_some_and(|(kk, _)| kk == k)
             || took.is_some_and(|(kk, ..)| kk == k)
             || gps_off.is_some_and(|(kk, ..)| kk == k)
+            || batt_set.is_some_and(|(kk, ..)| kk == k)
         {
             continue;
         }
@@ -1166,7 +1218,7 @@ fn mixed_two_arducopter_two_px4_one_mission() {
 
 // The fault tests use instances 10-29 of each stack (the tests above and
 // hand-flown fleets use 0-9; the signed pair 30-33); the swarm of ten
-// uses 40-49, the operator kill 50-51.
+// uses 40-49, the operator kill 50-51, the low battery 52-54.
 
 /// A swarm of real copters: ten ArduCopters (homes 8 m apart in a line) fly
 /// as one group past the two obstacles, one is killed in flight, the nine
@@ -1226,6 +1278,80 @@ fn arducopter_three_in_gusting_wind_one_killed_the_others_arrive() {
         "arducopter_three_in_gusting_wind_one_killed_the_others_arrive",
         &[s(13), s(14), s(15)],
         Plan { kill: Some(1), ap_params: WIND, ..Plan::default() },
+    );
+}
+
+/// The low battery, by the vehicle's own channel and the commander's log:
+/// `battery_low` ("returning to launch") within 5 s of the new capacity,
+/// then RTL on its channel, `battery_critical` and LAND, never GUIDED again;
+/// and no battery event in any other flight (the suite's packs last).
+fn check_battery_low(
+    m: &mut Measured,
+    vehicles: &[Vehicle],
+    planned: Option<usize>,
+    set: Option<(usize, Instant, Instant, f32)>,
+    events: &[(u8, Instant, String, String)],
+) {
+    let Some((k, t_sent, _, cap)) = set else {
+        if planned.is_some() {
+            m.failures.push("the planned low battery never came (no group formed?)".into());
+        }
+        m.check(
+            events.is_empty(),
+            format!("battery events: {:?}", events.iter().map(|e| (e.0, &e.2)).collect::<Vec<_>>()),
+        );
+        return;
+    };
+    let v = &vehicles[k];
+    let seen = v.truth.seen();
+    let shown = seen.param("BATT_CAPACITY");
+    m.check(
+        shown.is_some_and(|c| (c - cap).abs() < 1.0),
+        format!("#{} truth: BATT_CAPACITY {shown:?} (sent {cap:.0})", v.sysid),
+    );
+    let modes: Vec<u32> = seen.changes.iter().filter(|b| b.at >= t_sent).map(|b| b.custom_mode).collect();
+    let rtl = modes.iter().position(|m| *m == AP_RTL);
+    let land = modes.iter().position(|m| *m == AP_LAND);
+    let guided_after = rtl.is_some_and(|i| modes[i..].contains(&AP_GUIDED));
+    m.check(
+        rtl.is_some() && land.is_some_and(|l| Some(l) > rtl) && !guided_after,
+        format!("#{} truth: modes after the battery ran low {modes:?} (RTL {AP_RTL}, then LAND {AP_LAND}, never GUIDED {AP_GUIDED})", v.sysid),
+    );
+    let find = |kind: &str| events.iter().find(|(u, t, k, _)| *u == v.sysid && k == kind && *t >= t_sent);
+    match find("battery_low") {
+        Some((_, t, _, msg)) => {
+            let d = t.duration_since(t_sent).as_secs_f64();
+            m.check(
+                d <= 5.0 && msg.contains("returning to launch"),
+                format!("#{} battery_low {d:.1} s after: {msg}", v.sysid),
+            );
+        }
+        None => m.failures.push(format!("#{}: the commander never logged battery_low", v.sysid)),
+    }
+    match find("battery_critical") {
+        Some((_, t, _, msg)) => m.notes.push(format!(
+            "#{} battery_critical {:.1} s after: {msg}",
+            v.sysid,
+            t.duration_since(t_sent).as_secs_f64()
+        )),
+        None => m.failures.push(format!("#{}: the commander never logged battery_critical", v.sysid)),
+    }
+    let others: Vec<u8> = events.iter().map(|e| e.0).filter(|u| *u != v.sysid).collect();
+    m.check(others.is_empty(), format!("other battery events: {others:?}"));
+}
+
+/// One copter's battery runs low in flight (24 % of a pack shrunk to what
+/// it has used, by PARAM_SET on its own SERIAL1): the commander takes it
+/// out of the swarm and sends it home before any failsafe of its own, lands
+/// it where it is at the critical 15 %, and the other two regroup and
+/// arrive with no breach (truth).
+#[test]
+fn arducopter_three_one_runs_low_on_battery_is_sent_home_the_others_arrive() {
+    let s = |i| Spec { stack: Stack::ArduCopter, instance: i };
+    fly(
+        "arducopter_three_one_runs_low_on_battery_is_sent_home_the_others_arrive",
+        &[s(52), s(53), s(54)],
+        Plan { battery_low: Some(1), ..Plan::default() },
     );
 }
 

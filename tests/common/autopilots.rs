@@ -493,6 +493,9 @@ pub struct Seen {
     /// Tilt from the vertical (ATTITUDE roll and pitch), degrees, with
     /// when it came: how hard the vehicle leans (into a wind, say).
     pub tilt: Vec<(Instant, f64)>,
+    /// The battery's charge used since boot (BATTERY_STATUS
+    /// `current_consumed`), mAh, once reported.
+    pub battery_consumed_mah: Option<i32>,
     /// Frames from the vehicle so far.
     pub frames: u64,
     /// Of those, frames carrying a MAVLink 2 signature (not checked here:
@@ -616,10 +619,12 @@ impl Truth {
                         let has_fix = s2.lock().map(|g| g.fix.is_some()).unwrap_or(false);
                         if !has_fix && last_ask.is_none_or(|t| t.elapsed() > Duration::from_secs(3)) {
                             last_ask = Some(Instant::now());
-                            // Positions at 10 Hz, attitude at 4 Hz.
-                            for (id, us) in
-                                [(GLOBAL_POSITION_INT_DATA::ID, 100_000.0), (ATTITUDE_DATA::ID, 250_000.0)]
-                            {
+                            // Positions at 10 Hz, attitude at 4 Hz, the battery at 2 Hz.
+                            for (id, us) in [
+                                (GLOBAL_POSITION_INT_DATA::ID, 100_000.0),
+                                (ATTITUDE_DATA::ID, 250_000.0),
+                                (BATTERY_STATUS_DATA::ID, 500_000.0),
+                            ] {
                                 let ask = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
                                     param1: id as f32,
                                     param2: us,
@@ -693,6 +698,9 @@ impl Truth {
                         MavMessage::ATTITUDE(a) => {
                             let tilt = (a.roll.cos() * a.pitch.cos()).clamp(-1.0, 1.0).acos().to_degrees();
                             g.tilt.push((now, f64::from(tilt)));
+                        }
+                        MavMessage::BATTERY_STATUS(b) if b.current_consumed >= 0 => {
+                            g.battery_consumed_mah = Some(b.current_consumed);
                         }
                         MavMessage::PARAM_VALUE(p) => {
                             let name = p.param_id.to_str().unwrap_or_default().to_string();

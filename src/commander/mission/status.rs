@@ -38,11 +38,20 @@ impl Mission {
             let mut rec = UavRecord::new(&st, group, v.last_sp.as_ref());
             rec.battery_pct = v.state.as_ref().and_then(|s| s.battery?.remaining_pct);
             // A preempted vehicle is recorded (it is an obstacle) but is no
-            // longer ours to bring to a target.
-            rec.live = !matches!(
-                v.role,
-                Role::Lost | Role::Preempted | Role::Uncontrolled | Role::EstimateLost | Role::Killed { .. }
-            );
+            // longer ours to bring to a target; nor is one taken out of its
+            // group on its way down or released (battery, operator), unlike
+            // a group landing or returning at the mission's end.
+            let taken_out = group.is_none()
+                && matches!(v.role, Role::RtlClimb { .. } | Role::Descending { .. } | Role::Released { .. });
+            rec.live = !taken_out
+                && !matches!(
+                    v.role,
+                    Role::Lost
+                        | Role::Preempted
+                        | Role::Uncontrolled
+                        | Role::EstimateLost
+                        | Role::Killed { .. }
+                );
             uavs.push(rec);
         }
         let groups = snap
