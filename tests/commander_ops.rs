@@ -457,6 +457,11 @@ async fn kill_needs_the_sysids_confirmed_then_force_disarms_and_the_group_flies_
             v.battery
         );
     }
+    // And its GPS: the built-in receivers have a 3-D fix with 10 satellites.
+    for v in &st.vehicles {
+        let g = v.gps.as_ref().unwrap_or_else(|| panic!("UAV {}: no GPS in the status", v.sysid));
+        assert_eq!((g.fix_type, g.satellites), (3, Some(10)), "UAV {}: {g:?}", v.sysid);
+    }
     let h = r.fleet.handles().iter().find(|h| h.sysid == lead).expect("the leader").clone();
     for bad in [
         json!({"uavs": [lead]}),

@@ -39,6 +39,8 @@ struct Fake {
     battery_pct: Option<u8>,
     /// Its last STATUSTEXT.
     statustext: Option<String>,
+    /// Its GPS_RAW_INT.
+    gps: Option<swarmcore::link::session::Gps>,
 }
 
 struct Fleet {
@@ -84,6 +86,7 @@ impl Fleet {
             reported_done: false,
             battery_pct: Some(90),
             statustext: None,
+            gps: Some(swarmcore::link::session::Gps { fix_type: 3, satellites: Some(10), at_s: 0.0 }),
         };
         self.v.insert(sysid, f);
     }
@@ -139,6 +142,7 @@ impl Vehicles for Fleet {
             last_statustext: f.statustext.clone(),
             operation: f.launch.filter(|_| !f.reported_done).map(|_| Operation::Launch),
             estimate: None,
+            gps: f.gps,
             counters: SessionCounters::default(),
             battery: f.battery_pct.map(|p| swarmcore::link::session::Battery {
                 voltage_v: 11.0 + 1.6 * f64::from(p) / 100.0,
@@ -767,4 +771,37 @@ fn a_mode_change_by_the_vehicles_own_battery_failsafe_is_named_so() {
         p[1].detail,
         "mode changed to LAND by its own battery failsafe (\"Battery 1 is critical 10.10V used 3100 mAh\")"
     );
+}
+
+#[test]
+fn a_vehicle_without_a_3d_fix_or_enough_satellites_is_not_armed_and_named() {
+    use swarmcore::link::session::Gps;
+    let mut f = Fleet::new(zurich());
+    f.add_at(1, 0.0, 0.0);
+    f.add_at(2, 0.0, 6.0);
+    f.add_at(3, 6.0, 0.0);
+    f.add_at(4, 6.0, 6.0);
+    f.v.get_mut(&2).expect("2").gps = Some(Gps { fix_type: 3, satellites: Some(4), at_s: 0.0 });
+    f.v.get_mut(&3).expect("3").gps = Some(Gps { fix_type: 2, satellites: Some(9), at_s: 0.0 });
+    // A GPS-less vehicle (flying on a configured origin) is not judged.
+    f.v.get_mut(&4).expect("4").gps = None;
+    let mut m = mission(config(4, Some(2), true));
+    let events = run(&mut m, &mut f, 60.0, |m| m.phase() == Phase::Flying);
+    assert_eq!(m.phase(), Phase::Flying);
+    assert_eq!(f.launched, vec![1, 4]);
+    let r = refused(&events);
+    assert_eq!(
+        r,
+        vec![
+            (2, "sysid 2: not armed: its GPS uses 4 satellites, fewer than [safety] min_satellites = 6".to_string()),
+            (
+                3,
+                "sysid 3: not armed: its GPS reports 2-D fix (9 satellites), short of [safety] min_gps_fix_type = 3"
+                    .to_string()
+            ),
+        ]
+    );
+    let st = m.status();
+    let g = st.vehicles.iter().find(|v| v.sysid == 3).and_then(|v| v.gps.clone()).expect("vehicle 3's GPS");
+    assert_eq!((g.fix_type, g.fix.as_str(), g.satellites), (2, "2-D fix", Some(9)));
 }

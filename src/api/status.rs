@@ -95,6 +95,9 @@ pub struct VehicleStatus {
     /// another site).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub battery: Option<BatteryStatus>,
+    /// Its GPS receiver (GPS_RAW_INT), when it reports one.
+    #[serde(default)]
+    pub gps: Option<GpsStatus>,
     /// Link health.
     pub link: LinkHealth,
 }
@@ -113,6 +116,19 @@ pub struct BatteryStatus {
     /// At or below `[safety] battery_low_pct`.
     #[serde(default)]
     pub low: bool,
+}
+
+/// A vehicle's GPS receiver as its autopilot reports it (GPS_RAW_INT).
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct GpsStatus {
+    /// GPS_FIX_TYPE (3: a 3-D fix).
+    pub fix_type: u8,
+    /// The fix type's name ("3-D fix", "no fix", "RTK fixed", ...).
+    pub fix: String,
+    /// Satellites used, when reported.
+    pub satellites: Option<u8>,
+    /// Seconds since the report.
+    pub age_s: f64,
 }
 
 /// Link health and counters of one vehicle.

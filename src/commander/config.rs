@@ -555,6 +555,13 @@ fn check_safety(s: &SafetyConfig, at: &Locator) -> Result<(), ConfigError> {
             return Err(at.invalid(None, k, format!("{v} is outside 0-100 %")));
         }
     }
+    if s.min_gps_fix_type > 8 {
+        return Err(at.invalid(
+            None,
+            "safety.min_gps_fix_type",
+            format!("{} is not a GPS_FIX_TYPE (0-8; 3 is a 3-D fix)", s.min_gps_fix_type),
+        ));
+    }
     if s.battery_critical_pct > s.battery_low_pct {
         return Err(at.invalid(
             None,

@@ -58,6 +58,13 @@ pub struct SafetyConfig {
     /// In flight: at or below this charge the vehicle lands where it is,
     /// percent.
     pub battery_critical_pct: f64,
+    /// Pre-flight: the GPS fix a vehicle needs to be armed (GPS_RAW_INT
+    /// fix type: 2 2-D, 3 3-D, 4 DGPS, 5 RTK float, 6 RTK fixed; 0: no
+    /// check). A vehicle that sends no GPS_RAW_INT is not judged.
+    pub min_gps_fix_type: u8,
+    /// Pre-flight: the satellites in use a vehicle needs to be armed (0: no
+    /// check).
+    pub min_satellites: u8,
 }
 
 /// What a vehicle whose battery runs low does once out of the swarm.
@@ -88,6 +95,8 @@ impl Default for SafetyConfig {
             battery_low_pct: 25.0,
             battery_low_action: BatteryLowAction::Rtl,
             battery_critical_pct: 15.0,
+            min_gps_fix_type: 3,
+            min_satellites: 6,
         }
     }
 }

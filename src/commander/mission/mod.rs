@@ -36,7 +36,7 @@ use super::config::{EndAction, MissionConfig, MissionHash, StartMode};
 use super::safety::{SafetyEnvelope, SeparationMonitor};
 use super::vehicles::Vehicles;
 use crate::api::status::{
-    BatteryStatus, Command, CommandError, CommandRequest, GroupStatus, LinkHealth, MissionEvent,
+    BatteryStatus, Command, CommandError, CommandRequest, GpsStatus, GroupStatus, LinkHealth, MissionEvent,
     MissionEventKind as K, MissionStatus, Selection, Status, VehicleStatus,
 };
 use crate::autopilot::Autopilot;

@@ -60,6 +60,23 @@ pub(super) fn signing_event(
 /// origin within `[safety] max_origin_distance_m` of the mission origin.
 /// `Err` is the operator's message: which sysid, where it is (lat, lon, km
 /// from the origin) and the likely cause.
+/// What the vehicle's GPS lacks for `[safety] min_gps_fix_type` and
+/// `min_satellites`, if anything (a vehicle that reports no GPS is not
+/// judged: a GPS-less setup flies on a configured origin).
+fn gps_short(v: &Vehicle, c: &crate::commander::safety::SafetyConfig) -> Option<String> {
+    let g = v.state.as_ref()?.gps?;
+    let sats = g.satellites.map_or("satellites not reported".to_string(), |n| format!("{n} satellites"));
+    if g.fix_type < c.min_gps_fix_type {
+        return Some(format!(
+            "its GPS reports {} ({sats}), short of [safety] min_gps_fix_type = {}",
+            g.fix_name(),
+            c.min_gps_fix_type
+        ));
+    }
+    let few = g.satellites.is_some_and(|n| n < c.min_satellites);
+    few.then(|| format!("its GPS uses {sats}, fewer than [safety] min_satellites = {}", c.min_satellites))
+}
+
 pub(super) fn preflight(
     v: &Vehicle,
     frame: &NedFrame,
@@ -79,6 +96,9 @@ pub(super) fn preflight(
             "sysid {}: not armed: its battery reports {pct:.0} %, below [safety] min_battery_takeoff_pct = {min_pct} %",
             v.sysid
         ));
+    }
+    if let Some(why) = gps_short(v, envelope.config()) {
+        return Err(format!("sysid {}: not armed: {why}", v.sysid));
     }
     let max_m = envelope.config().max_origin_distance_m;
     let o = frame.origin();

@@ -350,6 +350,7 @@ impl Mission {
                 // none of our vehicles flies is not one here.
                 group,
                 battery: None,
+                gps: None,
                 distance_to_target_m: match (group.and_then(|g| targets.get(&g)), pos) {
                     (Some(t), Some(p)) => Some((p.xy() - t).norm()),
                     _ => None,

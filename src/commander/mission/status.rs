@@ -106,6 +106,12 @@ impl Mission {
                             .remaining_pct
                             .is_some_and(|p| f64::from(p) <= self.envelope.config().battery_low_pct),
                     }),
+                    gps: s.and_then(|s| s.gps).map(|g| GpsStatus {
+                        fix_type: g.fix_type,
+                        fix: g.fix_name().to_string(),
+                        satellites: g.satellites,
+                        age_s: (self.last_t_s - g.at_s).max(0.0),
+                    }),
                     distance_to_target_m: match (group.and_then(|g| targets.get(&g)), pos) {
                         (Some(t), Some(p)) => Some((p.xy() - t).norm()),
                         _ => None,

@@ -32,7 +32,8 @@ use std::collections::VecDeque;
 
 use mavlink::dialects::ardupilotmega::{
     MavAutopilot, MavCmd, MavModeFlag, MavType, COMMAND_LONG_DATA, GLOBAL_POSITION_INT_DATA,
-    GPS_GLOBAL_ORIGIN_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA, SETUP_SIGNING_DATA, SYS_STATUS_DATA,
+    GPS_GLOBAL_ORIGIN_DATA, GPS_RAW_INT_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA, SETUP_SIGNING_DATA,
+    SYS_STATUS_DATA,
 };
 use mavlink::MessageData;
 
@@ -51,7 +52,7 @@ pub use setpoint::{
     TYPE_MASK_POSITION_VELOCITY, TYPE_MASK_VELOCITY,
 };
 pub use signing::SigningSetup;
-pub use vehicle::Battery;
+pub use vehicle::{Battery, Gps};
 
 use commands::{Acked, CmdPurpose, CommandQueue, Due, Pending};
 use launch::{LaunchStream, OpState};
@@ -66,6 +67,10 @@ const MSG_SYS_STATUS: u32 = SYS_STATUS_DATA::ID;
 /// drains over minutes.
 const SYS_STATUS_RATE_HZ: f64 = 1.0;
 const MSG_GPS_GLOBAL_ORIGIN: u32 = GPS_GLOBAL_ORIGIN_DATA::ID;
+const MSG_GPS_RAW_INT: u32 = GPS_RAW_INT_DATA::ID;
+/// GPS_RAW_INT (fix type, satellites) is asked for at this rate, Hz: the
+/// pre-flight check reads it, the status shows it.
+const GPS_RAW_RATE_HZ: f64 = 1.0;
 
 /// Most GLOBAL_POSITION_INT a second to ask for. The controller flies on
 /// LOCAL_POSITION_NED in the EKF origin's frame, which Ready requires; the
@@ -237,6 +242,8 @@ pub struct VehicleState {
     pub counters: SessionCounters,
     /// The last battery report (SYS_STATUS), when any.
     pub battery: Option<Battery>,
+    /// The last GPS report (GPS_RAW_INT), when any.
+    pub gps: Option<Gps>,
 }
 
 /// One vehicle's link state machine.
@@ -487,6 +494,13 @@ impl Session {
             MavMessage::ESTIMATOR_STATUS(r) => {
                 self.vehicle.estimate_report(EstimateReport::from_estimator_status(r, now_s))
             }
+            MavMessage::GPS_RAW_INT(g) if from_autopilot => {
+                self.vehicle.gps = Some(Gps {
+                    fix_type: g.fix_type as u8,
+                    satellites: (g.satellites_visible != u8::MAX).then_some(g.satellites_visible),
+                    at_s: now_s,
+                })
+            }
             MavMessage::SYS_STATUS(s) if from_autopilot => {
                 self.vehicle.battery =
                     Battery::from_sys_status(s.voltage_battery, s.current_battery, s.battery_remaining, now_s)
@@ -619,6 +633,7 @@ impl Session {
             (MSG_LOCAL_POSITION_NED, interval_us(control_hz)),
             (MSG_GLOBAL_POSITION_INT, interval_us(control_hz.min(GLOBAL_POSITION_RATE_HZ))),
             (MSG_SYS_STATUS, interval_us(SYS_STATUS_RATE_HZ)),
+            (MSG_GPS_RAW_INT, interval_us(GPS_RAW_RATE_HZ)),
         ];
         for (msg, us) in streams.into_iter().chain(estimator) {
             self.send_command(
@@ -1104,6 +1119,7 @@ impl Session {
             operation: self.op.as_ref().map(|o| o.op),
             estimate: self.vehicle.estimate,
             battery: self.vehicle.battery,
+            gps: self.vehicle.gps,
             counters: self.counters,
         }
     }
@@ -1129,8 +1145,9 @@ impl Session {
 #[cfg(test)]
 pub(super) mod tests {
     use mavlink::dialects::ardupilotmega::{
-        EstimatorStatusFlags, MavResult, MavSeverity, MavState, COMMAND_ACK_DATA, ESTIMATOR_STATUS_DATA,
-        GPS_GLOBAL_ORIGIN_DATA, LOCAL_POSITION_NED_DATA, STATUSTEXT_DATA,
+        EstimatorStatusFlags, GpsFixType, MavResult, MavSeverity, MavState, COMMAND_ACK_DATA,
+        ESTIMATOR_STATUS_DATA, GPS_GLOBAL_ORIGIN_DATA, GPS_RAW_INT_DATA, LOCAL_POSITION_NED_DATA,
+        STATUSTEXT_DATA,
     };
 
     use super::*;
@@ -1189,8 +1206,8 @@ pub(super) mod tests {
         s.handle_message(0.0, 1, &heartbeat(px4, mode, false));
         s.handle_message(0.0, 1, &gps_origin());
         s.handle_message(0.0, 1, &local(0.0, 0.0));
-        // The two position streams, SYS_STATUS, and ArduPilot's estimator report.
-        for _ in 0..if px4 { 3 } else { 4 } {
+        // The two position streams, SYS_STATUS, GPS_RAW_INT, and ArduPilot's estimator report.
+        for _ in 0..if px4 { 4 } else { 5 } {
             s.handle_message(
                 0.0,
                 1,
@@ -1256,6 +1273,25 @@ pub(super) mod tests {
             pos_horiz_ratio: if flags & 16 == 0 { f32::NAN } else { 0.1 },
             ..Default::default()
         })
+    }
+
+    #[test]
+    fn gps_raw_int_gives_the_fix_and_the_satellites_when_reported() {
+        let mut s = discovered(false);
+        assert_eq!(s.state(0.0).gps, None);
+        let gps = |fix: GpsFixType, sats: u8| {
+            MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
+                fix_type: fix,
+                satellites_visible: sats,
+                ..Default::default()
+            })
+        };
+        s.handle_message(1.0, 1, &gps(GpsFixType::GPS_FIX_TYPE_3D_FIX, 10));
+        assert_eq!(s.state(1.0).gps, Some(Gps { fix_type: 3, satellites: Some(10), at_s: 1.0 }));
+        // 255: not reported.
+        s.handle_message(2.0, 1, &gps(GpsFixType::GPS_FIX_TYPE_NO_FIX, u8::MAX));
+        let g = s.state(2.0).gps.expect("a report");
+        assert_eq!((g.fix_type, g.satellites, g.fix_name()), (1, None, "no fix"));
     }
 
     #[test]

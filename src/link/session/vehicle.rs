@@ -68,6 +68,39 @@ impl Battery {
     }
 }
 
+/// The vehicle's GPS receiver, as its GPS_RAW_INT reports it.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Gps {
+    /// GPS_FIX_TYPE: 0-1 no fix, 2 2-D, 3 3-D, 4 DGPS, 5 RTK float, 6 RTK fixed.
+    pub fix_type: u8,
+    /// Satellites used (`None`: not reported, 255 on the wire).
+    pub satellites: Option<u8>,
+    /// When it arrived (session seconds).
+    #[serde(skip)]
+    pub at_s: f64,
+}
+
+impl Gps {
+    /// GPS_FIX_TYPE 3: a 3-D fix, what arming on GPS needs.
+    pub const FIX_3D: u8 = 3;
+
+    /// The fix type as an operator reads it.
+    pub fn fix_name(&self) -> &'static str {
+        match self.fix_type {
+            0 => "no GPS",
+            1 => "no fix",
+            2 => "2-D fix",
+            3 => "3-D fix",
+            4 => "DGPS",
+            5 => "RTK float",
+            6 => "RTK fixed",
+            7 => "static",
+            8 => "PPP",
+            _ => "unknown fix",
+        }
+    }
+}
+
 #[derive(Debug, Clone)]
 pub(super) struct VehicleFacts {
     pub(super) autopilot: Option<Autopilot>,
@@ -95,6 +128,8 @@ pub(super) struct VehicleFacts {
     estimate_good_since: Option<f64>,
     /// The last SYS_STATUS battery report.
     pub(super) battery: Option<Battery>,
+    /// The last GPS_RAW_INT.
+    pub(super) gps: Option<Gps>,
 }
 
 impl VehicleFacts {
@@ -113,6 +148,7 @@ impl VehicleFacts {
             estimate: None,
             estimate_good_since: None,
             battery: None,
+            gps: None,
             local: None,
             global: None,
             last_boot_ms: None,

@@ -202,9 +202,10 @@ struct Stream {
 }
 
 /// The messages SET_MESSAGE_INTERVAL may set (rust-mavlink's ids).
-const STREAMABLE: [u32; 8] = [
+const STREAMABLE: [u32; 9] = [
     HEARTBEAT_DATA::ID,
     SYS_STATUS_DATA::ID,
+    GPS_RAW_INT_DATA::ID,
     LOCAL_POSITION_NED_DATA::ID,
     GLOBAL_POSITION_INT_DATA::ID,
     GPS_GLOBAL_ORIGIN_DATA::ID,
@@ -1103,6 +1104,7 @@ impl SimVehicle {
                 }));
             }
             GPS_GLOBAL_ORIGIN_DATA::ID => self.send_origin(),
+            GPS_RAW_INT_DATA::ID => self.send_gps_raw(now_s),
             HOME_POSITION_DATA::ID => self.send_home(),
             EKF_STATUS_REPORT_DATA::ID => {
                 let (flags, variance) = self.estimator_health(now_s);
@@ -1152,6 +1154,36 @@ impl SimVehicle {
             base_mode: base,
             system_status: status,
             mavlink_version: 3,
+        }));
+    }
+
+    /// GPS_RAW_INT: a 3-D fix with 10 satellites once the receiver has one
+    /// (by the time the EKF origin is set), none before; no GPS at all after
+    /// a GPS loss (ArduCopter with `SIM_GPS1_ENABLE = 0` reports fix type 0).
+    fn send_gps_raw(&mut self, now_s: f64) {
+        let since_boot = now_s - self.boot_s;
+        let p = &self.spec.params;
+        let (fix, sats) = if self.gps_lost_s.is_some() {
+            (GpsFixType::GPS_FIX_TYPE_NO_GPS, 0)
+        } else if since_boot >= p.origin_set_s.min(p.startup_s) {
+            (GpsFixType::GPS_FIX_TYPE_3D_FIX, 10)
+        } else {
+            (GpsFixType::GPS_FIX_TYPE_NO_FIX, 3)
+        };
+        let (lat, lon, alt) =
+            if fix == GpsFixType::GPS_FIX_TYPE_3D_FIX { self.geodetic().to_mavlink() } else { (0, 0, 0) };
+        self.send(MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
+            time_usec: (since_boot.max(0.0) * 1e6) as u64,
+            lat,
+            lon,
+            alt,
+            eph: 80,
+            epv: 120,
+            vel: u16::MAX,
+            cog: u16::MAX,
+            fix_type: fix,
+            satellites_visible: sats,
+            ..Default::default()
         }));
     }
 
