@@ -48,6 +48,16 @@ impl Autopilot {
         }
     }
 
+    /// The parameter that says what the vehicle does when its ground
+    /// station falls silent: ArduPilot `FS_GCS_ENABLE`, PX4 `NAV_DLL_ACT`;
+    /// 0 in either is no failsafe at all.
+    pub const fn gcs_failsafe_param(self) -> &'static str {
+        match self {
+            Self::ArduPilot => "FS_GCS_ENABLE",
+            Self::Px4 => "NAV_DLL_ACT",
+        }
+    }
+
     /// The mode that flies external SET_POSITION_TARGET_* setpoints:
     /// ArduCopter GUIDED, PX4 OFFBOARD.
     pub const fn guided_mode(self) -> u32 {

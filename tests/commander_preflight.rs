@@ -41,6 +41,8 @@ struct Fake {
     statustext: Option<String>,
     /// Its GPS_RAW_INT.
     gps: Option<swarmcore::link::session::Gps>,
+    /// Its GCS-loss failsafe parameter's value, once read.
+    gcs_failsafe: Option<f32>,
 }
 
 struct Fleet {
@@ -87,6 +89,7 @@ impl Fleet {
             battery_pct: Some(90),
             statustext: None,
             gps: Some(swarmcore::link::session::Gps { fix_type: 3, satellites: Some(10), at_s: 0.0 }),
+            gcs_failsafe: Some(1.0),
         };
         self.v.insert(sysid, f);
     }
@@ -143,6 +146,10 @@ impl Vehicles for Fleet {
             operation: f.launch.filter(|_| !f.reported_done).map(|_| Operation::Launch),
             estimate: None,
             gps: f.gps,
+            gcs_failsafe: f.gcs_failsafe.map(|value| swarmcore::link::session::ParamValue {
+                name: f.autopilot.gcs_failsafe_param(),
+                value,
+            }),
             counters: SessionCounters::default(),
             battery: f.battery_pct.map(|p| swarmcore::link::session::Battery {
                 voltage_v: 11.0 + 1.6 * f64::from(p) / 100.0,
@@ -804,4 +811,56 @@ fn a_vehicle_without_a_3d_fix_or_enough_satellites_is_not_armed_and_named() {
     let st = m.status();
     let g = st.vehicles.iter().find(|v| v.sysid == 3).and_then(|v| v.gps.clone()).expect("vehicle 3's GPS");
     assert_eq!((g.fix_type, g.fix.as_str(), g.satellites), (2, "2-D fix", Some(9)));
+}
+
+#[test]
+fn a_vehicle_without_a_gcs_failsafe_is_warned_of_by_default_and_refused_when_required() {
+    let fleet = || {
+        let mut f = Fleet::new(zurich());
+        f.add_at(1, 0.0, 0.0);
+        f.add_at(2, 0.0, 6.0);
+        f.add_at(3, 6.0, 0.0);
+        let o = f.mission.to_geodetic(Vec3::new(6.0, 6.0, 0.0));
+        f.add(4, Autopilot::Px4, o);
+        f.v.get_mut(&2).expect("2").gcs_failsafe = Some(0.0);
+        f.v.get_mut(&3).expect("3").gcs_failsafe = None;
+        f.v.get_mut(&4).expect("4").gcs_failsafe = Some(2.0); // NAV_DLL_ACT 2: Return
+        f
+    };
+    let kinds = |events: &[MissionEvent], kind| -> Vec<(u32, String)> {
+        events.iter().filter(|e| e.kind == kind).map(|e| (e.uav.unwrap_or(0), e.detail.clone())).collect()
+    };
+    // By default: all four armed, two warnings naming the parameter.
+    let mut f = fleet();
+    let mut m = mission(config(4, None, true));
+    let events = run(&mut m, &mut f, 60.0, |m| m.phase() == Phase::Flying);
+    assert_eq!(f.launched, vec![1, 2, 3, 4]);
+    let w = kinds(&events, MissionEventKind::PreflightWarning);
+    assert_eq!(w.len(), 2, "{w:#?}");
+    assert_eq!(
+        w[0],
+        (
+            2,
+            "sysid 2: FS_GCS_ENABLE = 0: no failsafe of its own if the commander dies; armed anyway \
+             ([safety] require_gcs_failsafe = true refuses it)"
+                .to_string()
+        )
+    );
+    assert!(w[1].1.starts_with("sysid 3: its FS_GCS_ENABLE could not be read"), "{}", w[1].1);
+    // Required: those two are refused and never armed.
+    let mut f = fleet();
+    let mut cfg = config(4, Some(2), true);
+    cfg.safety.require_gcs_failsafe = true;
+    let mut m = mission(cfg);
+    let events = run(&mut m, &mut f, 60.0, |m| m.phase() == Phase::Flying);
+    assert_eq!(f.launched, vec![1, 4]);
+    let r = refused(&events);
+    assert_eq!(r.len(), 2, "{r:#?}");
+    assert_eq!(
+        r[0].1,
+        "sysid 2: not armed: FS_GCS_ENABLE = 0: no failsafe of its own if the commander dies \
+         ([safety] require_gcs_failsafe)"
+    );
+    assert_eq!(r[1].0, 3);
+    assert!(kinds(&events, MissionEventKind::PreflightWarning).is_empty());
 }

@@ -361,6 +361,9 @@ pub enum MissionEventKind {
     Aborted,
     /// A vehicle failed its pre-flight check: never armed.
     PreflightRefused,
+    /// Armed despite a pre-flight concern (`detail` says which): no GCS-loss
+    /// failsafe on the vehicle.
+    PreflightWarning,
     /// Arming and takeoff requested.
     Launch,
     /// A launch could not start, failed, or did not climb in time.
@@ -441,7 +444,7 @@ pub enum MissionEventKind {
 
 impl MissionEventKind {
     /// Every kind, in declaration order.
-    pub const ALL: [MissionEventKind; 42] = [
+    pub const ALL: [MissionEventKind; 43] = [
         MissionEventKind::Phase,
         MissionEventKind::Discovered,
         MissionEventKind::Waiting,
@@ -449,6 +452,7 @@ impl MissionEventKind {
         MissionEventKind::Origin,
         MissionEventKind::Aborted,
         MissionEventKind::PreflightRefused,
+        MissionEventKind::PreflightWarning,
         MissionEventKind::Launch,
         MissionEventKind::LaunchFailed,
         MissionEventKind::Climbing,
@@ -512,6 +516,7 @@ impl MissionEventKind {
             K::Recovered | K::Arrived | K::HoldConfirmed | K::SiteJoined => Importance::Notable,
             K::Aborted
             | K::PreflightRefused
+            | K::PreflightWarning
             | K::LaunchFailed
             | K::GroupFailed
             | K::JoinFailed
@@ -543,6 +548,7 @@ impl MissionEventKind {
             MissionEventKind::Origin => "origin",
             MissionEventKind::Aborted => "aborted",
             MissionEventKind::PreflightRefused => "preflight_refused",
+            MissionEventKind::PreflightWarning => "preflight_warning",
             MissionEventKind::Launch => "launch",
             MissionEventKind::LaunchFailed => "launch_failed",
             MissionEventKind::Climbing => "climbing",

@@ -65,6 +65,10 @@ pub struct SafetyConfig {
     /// Pre-flight: the satellites in use a vehicle needs to be armed (0: no
     /// check).
     pub min_satellites: u8,
+    /// Pre-flight: refuse a vehicle with no GCS-loss failsafe of its own
+    /// (ArduPilot `FS_GCS_ENABLE`, PX4 `NAV_DLL_ACT` = 0, or not read);
+    /// `false` arms it with a `preflight_warning`.
+    pub require_gcs_failsafe: bool,
 }
 
 /// What a vehicle whose battery runs low does once out of the swarm.
@@ -97,6 +101,7 @@ impl Default for SafetyConfig {
             battery_critical_pct: 15.0,
             min_gps_fix_type: 3,
             min_satellites: 6,
+            require_gcs_failsafe: false,
         }
     }
 }

@@ -77,6 +77,20 @@ fn gps_short(v: &Vehicle, c: &crate::commander::safety::SafetyConfig) -> Option<
     few.then(|| format!("its GPS uses {sats}, fewer than [safety] min_satellites = {}", c.min_satellites))
 }
 
+/// Why the vehicle would have no failsafe of its own if the commander died:
+/// its GCS-loss failsafe parameter is 0, or could not be read.
+fn no_gcs_failsafe(v: &Vehicle) -> Option<String> {
+    let s = v.state.as_ref()?;
+    let name = s.autopilot?.gcs_failsafe_param();
+    match &s.gcs_failsafe {
+        Some(p) if p.value != 0.0 => None,
+        Some(p) => Some(format!("{} = 0: no failsafe of its own if the commander dies", p.name)),
+        None => Some(format!(
+            "its {name} could not be read: a failsafe of its own if the commander dies is not known"
+        )),
+    }
+}
+
 pub(super) fn preflight(
     v: &Vehicle,
     frame: &NedFrame,
@@ -99,6 +113,9 @@ pub(super) fn preflight(
     }
     if let Some(why) = gps_short(v, envelope.config()) {
         return Err(format!("sysid {}: not armed: {why}", v.sysid));
+    }
+    if let Some(why) = no_gcs_failsafe(v).filter(|_| envelope.config().require_gcs_failsafe) {
+        return Err(format!("sysid {}: not armed: {why} ([safety] require_gcs_failsafe)", v.sysid));
     }
     let max_m = envelope.config().max_origin_distance_m;
     let o = frame.origin();
@@ -274,7 +291,16 @@ impl Mission {
                 continue;
             }
             match preflight(v, &frame, origin_configured, &self.envelope) {
-                Ok(()) => passed += 1,
+                Ok(()) => {
+                    passed += 1;
+                    if let Some(why) = no_gcs_failsafe(v) {
+                        let detail = format!(
+                            "sysid {}: {why}; armed anyway ([safety] require_gcs_failsafe = true refuses it)",
+                            v.sysid
+                        );
+                        out.events.push(ev(now_s, K::PreflightWarning, Some(v.sysid), detail));
+                    }
+                }
                 Err(why) => {
                     refused.push(format!("sysid {}", v.sysid));
                     refuse(v, why, now_s, out);

@@ -23,6 +23,7 @@ mod config;
 mod launch;
 mod lifecycle;
 mod origin;
+mod params;
 mod setpoint;
 mod signing;
 mod timer;
@@ -32,8 +33,8 @@ use std::collections::VecDeque;
 
 use mavlink::dialects::ardupilotmega::{
     MavAutopilot, MavCmd, MavModeFlag, MavType, COMMAND_LONG_DATA, GLOBAL_POSITION_INT_DATA,
-    GPS_GLOBAL_ORIGIN_DATA, GPS_RAW_INT_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA, SETUP_SIGNING_DATA,
-    SYS_STATUS_DATA,
+    GPS_GLOBAL_ORIGIN_DATA, GPS_RAW_INT_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA,
+    PARAM_REQUEST_READ_DATA, SETUP_SIGNING_DATA, SYS_STATUS_DATA,
 };
 use mavlink::MessageData;
 
@@ -47,6 +48,7 @@ pub use config::SessionConfig;
 pub use launch::{reached_takeoff_altitude, Operation, OperationError};
 pub use lifecycle::Lifecycle;
 pub use origin::OriginSource;
+pub use params::ParamValue;
 pub use setpoint::{
     build_setpoint_local, gcs_heartbeat, LocalTarget, SetpointError, Target, TYPE_MASK_POSITION,
     TYPE_MASK_POSITION_VELOCITY, TYPE_MASK_VELOCITY,
@@ -244,6 +246,8 @@ pub struct VehicleState {
     pub battery: Option<Battery>,
     /// The last GPS report (GPS_RAW_INT), when any.
     pub gps: Option<Gps>,
+    /// Its GCS-loss failsafe parameter, once read.
+    pub gcs_failsafe: Option<ParamValue>,
 }
 
 /// One vehicle's link state machine.
@@ -286,6 +290,8 @@ pub struct Session {
     last_now_s: f64,
     /// Setting our key on the vehicle, when asked to.
     signing_setup: SigningSetup,
+    /// Reading its GCS-loss failsafe parameter.
+    failsafe_param: params::ParamRead,
 }
 
 use origin::OriginState;
@@ -331,6 +337,7 @@ impl Session {
             lifecycle: Lifecycle::Waiting,
             last_now_s: 0.0,
             signing_setup,
+            failsafe_param: params::ParamRead::default(),
             cfg,
         }
     }
@@ -501,6 +508,9 @@ impl Session {
                     at_s: now_s,
                 })
             }
+            MavMessage::PARAM_VALUE(p) if from_autopilot => {
+                self.failsafe_param.received(p.param_id.to_str().unwrap_or_default(), p.param_value)
+            }
             MavMessage::SYS_STATUS(s) if from_autopilot => {
                 self.vehicle.battery =
                     Battery::from_sys_status(s.voltage_battery, s.current_battery, s.battery_remaining, now_s)
@@ -644,9 +654,25 @@ impl Session {
             );
         }
         self.intervals_sent = true;
+        if let Some(a) = self.vehicle.autopilot {
+            self.failsafe_param.start(a.gcs_failsafe_param());
+            self.ask_failsafe_param(now_s);
+        }
         if self.origin.wants_gps_origin() {
             self.ask_origin(now_s);
         }
+    }
+
+    fn ask_failsafe_param(&mut self, now_s: f64) {
+        let Some(name) = self.failsafe_param.due(now_s) else { return };
+        self.failsafe_param.asked(now_s);
+        let msg = MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+            param_index: -1,
+            target_system: self.cfg.sysid,
+            target_component: self.vehicle.compid,
+            param_id: name.into(),
+        });
+        self.queue(now_s, &msg);
     }
 
     fn ask_origin(&mut self, now_s: f64) {
@@ -816,6 +842,7 @@ impl Session {
             self.pending_configure = false;
             self.configure(now_s);
         }
+        self.ask_failsafe_param(now_s);
         // Origin: re-ask until GPS_GLOBAL_ORIGIN is known.
         if self.origin_asking() && self.origin.ask_due(now_s, &self.cfg) {
             self.ask_origin(now_s);
@@ -890,6 +917,7 @@ impl Session {
             stream,
             stale,
             settle,
+            self.failsafe_param.due_at(),
             self.signing_setup.due_at(),
         ])
     }
@@ -1120,6 +1148,7 @@ impl Session {
             estimate: self.vehicle.estimate,
             battery: self.vehicle.battery,
             gps: self.vehicle.gps,
+            gcs_failsafe: self.failsafe_param.value(),
             counters: self.counters,
         }
     }
@@ -1147,7 +1176,7 @@ pub(super) mod tests {
     use mavlink::dialects::ardupilotmega::{
         EstimatorStatusFlags, GpsFixType, MavResult, MavSeverity, MavState, COMMAND_ACK_DATA,
         ESTIMATOR_STATUS_DATA, GPS_GLOBAL_ORIGIN_DATA, GPS_RAW_INT_DATA, LOCAL_POSITION_NED_DATA,
-        STATUSTEXT_DATA,
+        PARAM_VALUE_DATA, STATUSTEXT_DATA,
     };
 
     use super::*;
@@ -1215,6 +1244,15 @@ pub(super) mod tests {
             );
         }
         s.handle_message(0.0, 1, &ack(MavCmd::MAV_CMD_REQUEST_MESSAGE, MavResult::MAV_RESULT_ACCEPTED));
+        // Its GCS failsafe parameter, read (RTL / Return).
+        let failsafe = if px4 { Autopilot::Px4 } else { Autopilot::ArduPilot }.gcs_failsafe_param();
+        let value = MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
+            param_value: 1.0,
+            param_id: failsafe.into(),
+            ..Default::default()
+        });
+        s.handle_message(0.0, 1, &value);
+        assert!(s.state(0.0).gcs_failsafe.is_some(), "the failsafe parameter read");
         s
     }
 

@@ -578,6 +578,13 @@ impl SimVehicle {
                 let p = [c.param1, c.param2, c.param3, c.param4, c.x as f32 * 1e-7, c.y as f32 * 1e-7, c.z];
                 self.answer_command(now_s, f, c.command, p);
             }
+            MavMessage::PARAM_REQUEST_READ(r) => {
+                if !for_us(r.target_system, r.target_component, me) {
+                    self.counters.not_for_us += 1;
+                    return;
+                }
+                self.answer_param_read(r.param_id.to_str().unwrap_or_default());
+            }
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp) => {
                 if !for_us(sp.target_system, sp.target_component, me) {
                     self.counters.not_for_us += 1;
@@ -1154,6 +1161,28 @@ impl SimVehicle {
             base_mode: base,
             system_status: status,
             mavlink_version: 3,
+        }));
+    }
+
+    /// PARAM_VALUE for the one parameter it models, its GCS-loss failsafe
+    /// (ArduPilot FS_GCS_ENABLE 1 = RTL, PX4 NAV_DLL_ACT 2 = Return; 0
+    /// without `gcs_failsafe_s`); any other name goes unanswered, as a
+    /// real autopilot leaves an unknown one.
+    fn answer_param_read(&mut self, name: &str) {
+        let failsafe = self.spec.autopilot.gcs_failsafe_param();
+        if name != failsafe {
+            return;
+        }
+        let on = match self.spec.autopilot {
+            Autopilot::ArduPilot => 1.0,
+            Autopilot::Px4 => 2.0,
+        };
+        self.send(MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
+            param_value: if self.spec.params.gcs_failsafe_s.is_some() { on } else { 0.0 },
+            param_count: 1,
+            param_index: 0,
+            param_id: failsafe.into(),
+            param_type: MavParamType::MAV_PARAM_TYPE_INT8,
         }));
     }
 
