@@ -58,6 +58,9 @@ struct Fleet {
     /// Vehicles sent LAND, and RTL, in order.
     landed: Vec<u8>,
     rtl: Vec<u8>,
+    /// Kills the link refuses before it takes one; then the kills taken.
+    kill_refusals: u32,
+    killed: Vec<u8>,
 }
 
 impl Fleet {
@@ -72,6 +75,8 @@ impl Fleet {
             setpoints: Vec::new(),
             landed: Vec::new(),
             rtl: Vec::new(),
+            kill_refusals: 0,
+            killed: Vec::new(),
         }
     }
 
@@ -195,7 +200,12 @@ impl Vehicles for Fleet {
         self.rtl.push(sysid);
         Ok(())
     }
-    fn kill(&mut self, _: u8, _: f64) -> Result<(), VehicleError> {
+    fn kill(&mut self, sysid: u8, _: f64) -> Result<(), VehicleError> {
+        if self.kill_refusals > 0 {
+            self.kill_refusals -= 1;
+            return Err(OperationError::NoHeartbeat.into());
+        }
+        self.killed.push(sysid);
         Ok(())
     }
     fn rejoin(&mut self, _: u8) {}
@@ -863,4 +873,25 @@ fn a_vehicle_without_a_gcs_failsafe_is_warned_of_by_default_and_refused_when_req
     );
     assert_eq!(r[1].0, 3);
     assert!(kinds(&events, MissionEventKind::PreflightWarning).is_empty());
+}
+
+#[test]
+fn a_kill_the_link_cannot_take_yet_is_retried_each_tick_and_said_once() {
+    let (mut m, mut f, _) = fly_with_batteries(&[], 1.0);
+    f.kill_refusals = 5;
+    let t0 = m.status().mission.t_s;
+    let (tx, mut rx) = tokio::sync::oneshot::channel();
+    let kill = Command::Kill { uavs: vec![2], confirm: "2".into() };
+    let mut events = m.tick(&mut f, vec![CommandRequest { command: kill, reply: tx }], t0 + 0.1).events;
+    assert!(rx.try_recv().expect("a reply").is_ok());
+    for k in 2..=10 {
+        events.extend(m.tick(&mut f, Vec::new(), t0 + f64::from(k) * 0.1).events);
+    }
+    assert_eq!(f.killed, vec![2], "sent once the link took it");
+    let said: Vec<&str> =
+        events.iter().filter(|e| e.kind == MissionEventKind::Killed).map(|e| e.detail.as_str()).collect();
+    assert_eq!(said.len(), 3, "{said:?}");
+    assert_eq!(said[0], "kill: force-disarm requested by the operator");
+    assert_eq!(said[1], "kill not sent: no heartbeat from the vehicle; retried each tick");
+    assert_eq!(said[2], "force-disarm sent");
 }

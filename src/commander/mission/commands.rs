@@ -173,7 +173,7 @@ impl Mission {
             if self.swarm.fail(v.uav()).is_ok() {
                 out.record_events.push(Event::Fail { uav: (*id).into() });
             }
-            v.role = Role::Killed { sent: false };
+            v.role = Role::Killed { sent: false, unsent_told: false };
             v.join_group = None;
             v.operator_hold = false;
             out.events.push(ev(now_s, K::Killed, Some(*id), "kill: force-disarm requested by the operator"));

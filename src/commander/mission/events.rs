@@ -151,7 +151,7 @@ impl Mission {
                         Err(e) => format!("force-disarm not confirmed ({e}): sending it again"),
                     };
                     if r.is_err() {
-                        v.role = Role::Killed { sent: false };
+                        v.role = Role::Killed { sent: false, unsent_told: false };
                     }
                     out.events.push(ev(now_s, K::Killed, Some(sysid), detail));
                 }

@@ -7,10 +7,19 @@ use super::*;
 pub(super) fn send_kill(v: &mut Vehicle, vehicles: &mut dyn Vehicles, now_s: f64, out: &mut TickOutput) {
     match vehicles.kill(v.sysid, now_s) {
         Ok(()) => {
-            v.role = Role::Killed { sent: true };
+            v.role = Role::Killed { sent: true, unsent_told: false };
             out.events.push(ev(now_s, K::Killed, Some(v.sysid), "force-disarm sent"));
         }
-        Err(e) => out.events.push(ev(now_s, K::Killed, Some(v.sysid), format!("kill not sent: {e}"))),
+        Err(_) if v.role == (Role::Killed { sent: false, unsent_told: true }) => {}
+        Err(e) => {
+            v.role = Role::Killed { sent: false, unsent_told: true };
+            out.events.push(ev(
+                now_s,
+                K::Killed,
+                Some(v.sysid),
+                format!("kill not sent: {e}; retried each tick"),
+            ));
+        }
     }
 }
 
@@ -75,7 +84,7 @@ impl Mission {
                 Role::Descending { sent: false, .. } => cur.map(hold_at),
                 _ => None,
             };
-            if v.role == (Role::Killed { sent: false }) {
+            if matches!(v.role, Role::Killed { sent: false, .. }) {
                 send_kill(v, vehicles, now_s, out);
                 continue;
             }

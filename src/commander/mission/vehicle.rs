@@ -45,9 +45,11 @@ pub(super) enum Role {
     /// has it); an obstacle standing at its last good position while armed.
     EstimateLost,
     /// The operator's kill: out of the swarm, force-disarmed (`sent`: the
-    /// command is out), never commanded again; an obstacle until it
-    /// reports itself on the ground.
-    Killed { sent: bool },
+    /// command is out; `unsent_told`: that it could not be handed to the
+    /// link was said once, and it is retried each tick without repeating
+    /// it), never commanded again; an obstacle until it reports itself on
+    /// the ground.
+    Killed { sent: bool, unsent_told: bool },
     /// An uncontrolled vehicle the operator told us to take (`join`): we
     /// switch it to GUIDED / OFFBOARD where it is (`asked`: the link was
     /// asked to), never arming or launching it; then it joins `join_group`.
