@@ -28,7 +28,7 @@ use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
 use super::codec::{Decoder, Frame};
-use super::udp::EndpointSpec;
+use super::endpoint::EndpointSpec;
 
 /// Frames queued per forward endpoint towards its GCS before new ones are dropped.
 const QUEUE_TO_GCS: usize = 1024;

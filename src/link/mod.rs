@@ -8,6 +8,7 @@
 //! - [`estimator`]: the vehicle's own reports on its position estimate.
 //! - mode numbers and names: [`crate::autopilot`] (shared with `sitl`).
 //! - [`session`]: the sans-I/O per-vehicle state machine.
+//! - [`endpoint`]: `udpin:` / `udpout:` endpoints; [`error`]: the link's one error type.
 //! - [`udp`]: the one UDP socket layer ([`Transport`]): endpoints, sysid -> peer
 //!   table, duplicate/unexpected sysid detection, counters, tlog; driven by the
 //!   caller's `now_s` (the commander's loop uses it directly).
@@ -29,6 +30,8 @@ pub use session::{
     build_setpoint_local, CommandId, CommandOutcome, Lifecycle, LocalTarget, Operation, OriginSource,
     Session, SessionConfig, SessionCounters, SessionEvent, SetpointError, Target, VehicleState,
 };
+pub mod endpoint;
+pub mod error;
 pub mod forward;
 pub use forward::{ForwardError, ForwardStatus, Forwarder};
 pub mod udp;

@@ -11,7 +11,6 @@
 
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::net::SocketAddr;
-use std::str::FromStr;
 use std::sync::Arc;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
@@ -22,9 +21,11 @@ use tokio_util::task::TaskTracker;
 
 use super::batch::{bind_nonblocking, ReceivePump, SendQueue};
 use super::codec::{DecodeCounters, Decoder, Frame, MavMessage};
+pub use super::endpoint::EndpointSpec;
+pub use super::error::LinkError;
 use super::forward::{ForwardStatus, Forwarder, GcsTarget};
-use super::session::{OperationError, Session, SetpointError};
-use super::tlog::{TlogError, TlogWriter};
+use super::session::Session;
+use super::tlog::TlogWriter;
 
 /// Number of MAVLink system ids (the size of the per-sysid tables).
 const SYSIDS: usize = 256;
@@ -42,124 +43,6 @@ pub const RECV_GATHER: Duration = Duration::from_millis(2);
 /// Component id of a ground station (MAV_COMP_ID_MISSIONPLANNER): its frames
 /// never move a vehicle's reply address.
 const GCS_COMPID: u8 = 190;
-
-/// Errors of the link's socket half.
-#[derive(Debug, thiserror::Error)]
-pub enum LinkError {
-    /// An endpoint string is not `udpin:ADDR:PORT` or `udpout:ADDR:PORT`,
-    /// or a udpout one names no place to send to (what is wrong, quoted).
-    #[error("{0}")]
-    BadEndpoint(String),
-    /// The socket could not be bound.
-    #[error("endpoint {endpoint}: {source}")]
-    Bind {
-        /// Index of the endpoint in the config.
-        index: usize,
-        /// The endpoint string.
-        endpoint: String,
-        /// The local address we tried to bind.
-        addr: SocketAddr,
-        /// The I/O error.
-        source: std::io::Error,
-    },
-    /// A udpout address refuses datagrams (nothing listens there) or is
-    /// unroutable (only checked when [`TransportConfig::probe_udpout`] is set).
-    #[error("endpoint {endpoint}: {addr} is unreachable: {message}")]
-    Unreachable {
-        /// Index of the endpoint in the config.
-        index: usize,
-        /// The endpoint string.
-        endpoint: String,
-        /// The address.
-        addr: SocketAddr,
-        /// Why.
-        message: String,
-    },
-    /// The receive thread could not be set up or started.
-    #[error("cannot start the udp receiver: {0}")]
-    Receiver(std::io::Error),
-    /// One sysid listed as expected on two endpoints of one network.
-    #[error("sysid {sysid} expected on two endpoints: {first} and {second}")]
-    DuplicateExpectedSysid {
-        /// The sysid.
-        sysid: u8,
-        /// One endpoint.
-        first: String,
-        /// The other.
-        second: String,
-    },
-    /// No vehicle with that sysid.
-    #[error("no vehicle with sysid {0}")]
-    UnknownVehicle(u8),
-    /// The setpoint was not sent.
-    #[error("vehicle {sysid}: {source}")]
-    Setpoint {
-        /// The vehicle.
-        sysid: u8,
-        /// Why.
-        source: SetpointError,
-    },
-    /// An operation could not start.
-    #[error("vehicle {sysid}: {reason}")]
-    Operation {
-        /// The vehicle.
-        sysid: u8,
-        /// Why.
-        reason: OperationError,
-    },
-    /// The tlog could not be created.
-    #[error(transparent)]
-    Tlog(#[from] TlogError),
-}
-
-/// Where and how to reach vehicles (a vehicle, or a radio in front of
-/// several).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum EndpointSpec {
-    /// We listen on ADDR:PORT; vehicles send first; we reply to their address.
-    UdpIn(SocketAddr),
-    /// We send to ADDR:PORT first (from an ephemeral local port).
-    UdpOut(SocketAddr),
-}
-
-impl EndpointSpec {
-    /// The socket address in the endpoint.
-    pub fn addr(&self) -> SocketAddr {
-        match *self {
-            Self::UdpIn(a) | Self::UdpOut(a) => a,
-        }
-    }
-}
-
-impl FromStr for EndpointSpec {
-    type Err = LinkError;
-
-    /// Parses `udpin:ADDR:PORT` or `udpout:ADDR:PORT`; the error says what
-    /// is wrong with the string.
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        let bad = |why: String| LinkError::BadEndpoint(format!("`{s}`: {why}"));
-        let (kind, rest) =
-            s.split_once(':').ok_or_else(|| bad("expected udpin:ADDR:PORT or udpout:ADDR:PORT".into()))?;
-        let addr: SocketAddr = rest.parse().map_err(|_| bad(format!("`{rest}` is not an ADDR:PORT")))?;
-        match kind {
-            "udpin" => Ok(Self::UdpIn(addr)),
-            "udpout" if addr.port() == 0 || addr.ip().is_unspecified() => {
-                Err(bad(format!("cannot send to {addr}")))
-            }
-            "udpout" => Ok(Self::UdpOut(addr)),
-            _ => Err(bad(format!("unknown endpoint kind `{kind}` (udpin or udpout)"))),
-        }
-    }
-}
-
-impl std::fmt::Display for EndpointSpec {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            Self::UdpIn(a) => write!(f, "udpin:{a}"),
-            Self::UdpOut(a) => write!(f, "udpout:{a}"),
-        }
-    }
-}
 
 /// One endpoint and the sysids expected behind it.
 #[derive(Debug, Clone)]

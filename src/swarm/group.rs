@@ -9,7 +9,7 @@
 
 use super::events::EventQueue;
 use super::minimum::{backtrack_point, corridor_survives, obstacle_coverage, segment_free};
-use super::table::UavTable;
+use super::table::{Backtrack, UavTable};
 use super::{ControllerParams, Fill, GroupId, GroupPhase, Swarm, SwarmEvent, UavId, UavState};
 use crate::frame::Vec2;
 use crate::world::World;
@@ -148,19 +148,6 @@ pub(super) struct FillBook {
     pub(super) placed: u32,
     /// No fill is tried before this time, seconds (after one found nothing).
     retry_after_s: f64,
-}
-
-/// One member's backtrack (paper step 4), kept with the member.
-#[derive(Debug, Clone, Copy)]
-pub(super) struct Backtrack {
-    /// The member's own backtrack point (paper step 4).
-    pub(super) target_index: usize,
-    /// Where the member is along its trail (its nearest trail point).
-    pub(super) next_index: usize,
-    /// The trail point it is pulled toward.
-    pub(super) aim_index: usize,
-    /// Whether it has reached its own backtrack point.
-    pub(super) done: bool,
 }
 
 /// What a group's logic works on besides the group: the swarm's other

@@ -4,10 +4,22 @@
 //! tick works on slots, not ids, and the table's one invariant (a slot is
 //! never reused or moved) is what makes the per-tick slot cache safe.
 
-use super::group::Backtrack;
 use super::{GroupId, UavId, UavStatus};
 use crate::frame::Vec2;
 use std::collections::{HashMap, VecDeque};
+
+/// One member's backtrack (paper step 4), kept with the member.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Backtrack {
+    /// The member's own backtrack point (paper step 4).
+    pub(super) target_index: usize,
+    /// Where the member is along its trail (its nearest trail point).
+    pub(super) next_index: usize,
+    /// The trail point it is pulled toward.
+    pub(super) aim_index: usize,
+    /// Whether it has reached its own backtrack point.
+    pub(super) done: bool,
+}
 
 #[derive(Debug, Clone)]
 pub(super) struct Uav {

@@ -39,13 +39,8 @@ impl ParamRead {
     /// When the next ask is due (`None`: answered, or given up).
     pub(super) fn due_at(&self) -> Option<f64> {
         self.name?;
-        (self.value.is_none() && self.asked < ATTEMPTS).then(|| {
-            if self.asked == 0 {
-                f64::NEG_INFINITY
-            } else {
-                self.last_s + RETRY_S
-            }
-        })
+        let next = if self.asked == 0 { f64::NEG_INFINITY } else { self.last_s + RETRY_S };
+        (self.value.is_none() && self.asked < ATTEMPTS).then_some(next)
     }
 
     /// An ask went out at `now_s`.
