@@ -20,6 +20,7 @@
 //! fails is not armed; the mission then follows `[mission] quorum`.
 
 use super::safety::SafetyConfig;
+use crate::autopilot::Autopilot;
 use crate::files::line_col;
 use crate::frame::{Geodetic, Vec2};
 use crate::sim::quad::QuadParams;
@@ -351,7 +352,7 @@ pub struct VehicleConfig {
     /// Joins later; not needed for the start.
     pub late: bool,
     /// The flight stack expected, if configured.
-    pub autopilot: Option<String>,
+    pub autopilot: Option<Autopilot>,
 }
 
 /// One group of a validated mission.
@@ -693,16 +694,19 @@ fn parse_vehicle(
     if !groups.iter().any(|g| g.id == group) {
         return Err(at.invalid(span, format!("uav[{i}].group"), format!("no group {group} in [[group]]")));
     }
-    if let Some(a) = v.autopilot.as_deref() {
-        if a != "ardupilot" && a != "px4" {
+    let autopilot = match v.autopilot.as_deref() {
+        None => None,
+        Some("ardupilot") => Some(Autopilot::ArduPilot),
+        Some("px4") => Some(Autopilot::Px4),
+        Some(a) => {
             return Err(at.invalid(
                 span,
                 format!("uav[{i}].autopilot"),
                 format!("`{a}`: expected ardupilot or px4"),
-            ));
+            ))
         }
-    }
-    Ok(VehicleConfig { sysid, endpoint, group, late: v.late, autopilot: v.autopilot.clone() })
+    };
+    Ok(VehicleConfig { sysid, endpoint, group, late: v.late, autopilot })
 }
 
 /// `[[forward]]`: each a valid endpoint, none twice, none a vehicle's own

@@ -29,10 +29,13 @@ impl Mission {
         match e {
             SessionEvent::Discovered { autopilot } => {
                 let name = autopilot_name(Some(autopilot));
-                if let Some(want) = &v.expected_autopilot {
-                    if want != name {
-                        tracing::warn!(sysid, expected = %want, got = name, "autopilot differs from the config");
-                    }
+                if let Some(want) = v.expected_autopilot.filter(|w| *w != autopilot) {
+                    tracing::warn!(
+                        sysid,
+                        expected = want.name(),
+                        got = name,
+                        "autopilot differs from the config"
+                    );
                 }
                 out.events.push(ev(now_s, K::Discovered, Some(sysid), name));
             }

@@ -86,7 +86,7 @@ pub(super) struct Vehicle {
     pub(super) state: Option<VehicleState>,
     /// Last setpoint sent (mission frame), for the state log.
     pub(super) last_sp: Option<Setpoint>,
-    pub(super) expected_autopilot: Option<String>,
+    pub(super) expected_autopilot: Option<Autopilot>,
     /// How far the position estimate runs the last velocity, seconds
     /// (`[safety] stale_telemetry_s`: beyond it the vehicle is held).
     pub(super) dead_reckon_s: f64,
@@ -224,9 +224,9 @@ pub(super) const ARDUPILOT_GUID_TIMEOUT_S: f64 = 3.0;
 /// standing after `stale_telemetry_s`, a neighbour's brake closed on it:
 /// 2.87 m against 3 m in a link-cut demo); PX4 holds `COM_OF_LOSS_T` (1 s)
 /// after its setpoints stop. An unnamed autopilot is planned as the longer.
-pub(super) fn dead_reckon_s(autopilot: Option<&str>, stale_telemetry_s: f64) -> f64 {
+pub(super) fn dead_reckon_s(autopilot: Option<Autopilot>, stale_telemetry_s: f64) -> f64 {
     match autopilot {
-        Some("px4") => stale_telemetry_s,
+        Some(Autopilot::Px4) => stale_telemetry_s,
         _ => stale_telemetry_s.max(ARDUPILOT_GUID_TIMEOUT_S),
     }
 }
