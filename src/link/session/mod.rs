@@ -34,7 +34,7 @@ use std::collections::VecDeque;
 use mavlink::dialects::ardupilotmega::{
     MavAutopilot, MavCmd, MavModeFlag, MavType, COMMAND_LONG_DATA, GLOBAL_POSITION_INT_DATA,
     GPS_GLOBAL_ORIGIN_DATA, GPS_RAW_INT_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA,
-    PARAM_REQUEST_READ_DATA, SETUP_SIGNING_DATA, SYS_STATUS_DATA,
+    PARAM_REQUEST_READ_DATA, SETUP_SIGNING_DATA, STATUSTEXT_DATA, SYS_STATUS_DATA,
 };
 use mavlink::MessageData;
 
@@ -450,20 +450,7 @@ impl Session {
             MavMessage::COMMAND_ACK(ack) => {
                 self.on_ack(now_s, ack.command as u32, ack.result as u8);
             }
-            MavMessage::STATUSTEXT(st) => {
-                let text =
-                    String::from_utf8_lossy(st.text.as_ref()).trim_end_matches('\0').trim().to_string();
-                let severity = st.severity as u8;
-                if severity <= 4 {
-                    // The reason for a refusal follows its ack.
-                    self.commands.note_reason(&text);
-                    if let Some(op) = &mut self.op {
-                        op.last_reason = Some(text.clone());
-                    }
-                }
-                self.vehicle.last_statustext = Some(text.clone());
-                self.events.push_back(SessionEvent::StatusText { severity, text });
-            }
+            MavMessage::STATUSTEXT(st) => self.on_statustext(st),
             MavMessage::GPS_GLOBAL_ORIGIN(o) => {
                 let g = Geodetic::from_mavlink(o.latitude, o.longitude, o.altitude);
                 if g.is_valid() && (o.latitude != 0 || o.longitude != 0) {
@@ -495,6 +482,30 @@ impl Session {
             MavMessage::LOCAL_POSITION_NED(_) | MavMessage::GLOBAL_POSITION_INT(_) => {
                 self.counters.unknown_sender += 1;
             }
+            _ => self.on_health_report(now_s, from_autopilot, msg),
+        }
+        self.progress(now_s);
+    }
+
+    fn on_statustext(&mut self, st: &STATUSTEXT_DATA) {
+        let text = String::from_utf8_lossy(st.text.as_ref()).trim_end_matches('\0').trim().to_string();
+        let severity = st.severity as u8;
+        if severity <= 4 {
+            // The reason for a refusal follows its ack.
+            self.commands.note_reason(&text);
+            if let Some(op) = &mut self.op {
+                op.last_reason = Some(text.clone());
+            }
+        }
+        self.vehicle.last_statustext = Some(text.clone());
+        self.events.push_back(SessionEvent::StatusText { severity, text });
+    }
+
+    /// The vehicle's word on its own health: the estimator, the GPS, the
+    /// battery, its failsafe parameter (the last three from the autopilot
+    /// only).
+    fn on_health_report(&mut self, now_s: f64, from_autopilot: bool, msg: &MavMessage) {
+        match msg {
             MavMessage::EKF_STATUS_REPORT(r) => {
                 self.vehicle.estimate_report(EstimateReport::from_ekf_status(r, now_s))
             }
@@ -517,7 +528,6 @@ impl Session {
             }
             _ => {}
         }
-        self.progress(now_s);
     }
 
     fn on_heartbeat(&mut self, now_s: f64, compid: u8, hb: &HEARTBEAT_DATA) {
