@@ -6,34 +6,10 @@
 //! fails here, with the files that close it.
 
 use std::collections::{BTreeMap, BTreeSet};
-use std::path::{Path, PathBuf};
 
-/// Every `.rs` file under `dir` (depth-bounded: the tree is a few levels).
-fn rust_files(dir: &Path, depth: u32, out: &mut Vec<PathBuf>) {
-    assert!(depth < 8, "src/ nests deeper than expected at {}", dir.display());
-    let mut entries: Vec<_> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()).collect();
-    entries.sort();
-    for p in entries {
-        if p.is_dir() {
-            rust_files(&p, depth + 1, out);
-        } else if p.extension().is_some_and(|e| e == "rs") {
-            out.push(p);
-        }
-    }
-}
-
-/// `src/sitl/vehicle/mod.rs` -> `[sitl, vehicle]`; `src/lib.rs` -> `[]`.
-fn module_of(src: &Path, file: &Path) -> Vec<String> {
-    let rel = file.strip_prefix(src).unwrap().with_extension("");
-    let mut parts: Vec<String> = rel.iter().map(|s| s.to_string_lossy().into_owned()).collect();
-    if parts.last().is_some_and(|l| l == "mod") {
-        parts.pop();
-    }
-    if parts == ["lib"] || parts == ["main"] {
-        parts.clear();
-    }
-    parts
-}
+#[path = "common/src_tree.rs"]
+mod src_tree;
+use src_tree::{module_path as module_of, rust_files, src_dir};
 
 fn is_ident(c: char) -> bool {
     c.is_ascii_alphanumeric() || c == '_'
@@ -174,7 +150,7 @@ fn related(a: &[String], b: &[String]) -> bool {
 
 /// The module graph of `src/`: module -> the modules it names.
 fn graph() -> BTreeMap<Vec<String>, BTreeSet<Vec<String>>> {
-    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let src = src_dir();
     let mut files = Vec::new();
     rust_files(&src, 0, &mut files);
     let modules: BTreeSet<Vec<String>> = files.iter().map(|f| module_of(&src, f)).collect();

@@ -4,38 +4,25 @@
 //! each meant two things). A new collision fails here with the modules.
 
 use std::collections::{BTreeMap, BTreeSet};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-/// Every `.rs` file under `dir` (depth-bounded: the tree is a few levels).
-fn rust_files(dir: &Path, depth: u32, out: &mut Vec<PathBuf>) {
-    assert!(depth < 8, "src/ nests deeper than expected at {}", dir.display());
-    let mut entries: Vec<_> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()).collect();
-    entries.sort();
-    for p in entries {
-        if p.is_dir() {
-            rust_files(&p, depth + 1, out);
-        } else if p.extension().is_some_and(|e| e == "rs") {
-            out.push(p);
-        }
-    }
-}
+#[path = "common/src_tree.rs"]
+mod src_tree;
+use src_tree::{rust_files, src_dir};
 
 /// `src/sitl/vehicle/mod.rs` -> `sitl::vehicle`; `src/lib.rs` -> `crate`.
 fn module_of(src: &Path, file: &Path) -> String {
-    let rel = file.strip_prefix(src).unwrap().with_extension("");
-    let mut parts: Vec<String> = rel.iter().map(|s| s.to_string_lossy().into_owned()).collect();
-    if parts.last().is_some_and(|l| l == "mod") {
-        parts.pop();
+    let parts = src_tree::module_path(src, file);
+    if parts.is_empty() {
+        "crate".into()
+    } else {
+        parts.join("::")
     }
-    if parts.is_empty() || parts == ["lib"] || parts == ["main"] {
-        return "crate".into();
-    }
-    parts.join("::")
 }
 
 /// name -> the modules that define a public type of that name.
 fn public_type_names() -> BTreeMap<String, BTreeSet<String>> {
-    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let src = src_dir();
     let mut files = Vec::new();
     rust_files(&src, 0, &mut files);
     let mut names: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
