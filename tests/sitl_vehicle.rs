@@ -581,3 +581,327 @@ fn px4_reports_a_drifting_position_before_it_fuses_gps_and_the_session_waits_for
     assert!(flags_seen[0] & pos_abs == 0 && flags_seen[0] & const_pos != 0, "{flags_seen:?}");
     assert!(flags_seen[1] & pos_abs != 0 && flags_seen[1] & const_pos == 0, "{flags_seen:?}");
 }
+
+// ----- the geofence: upload, read-back, parameters, breach -----
+
+const FENCE: MavMissionType = MavMissionType::MAV_MISSION_TYPE_FENCE;
+
+/// A square fence `half_m` either side of home, as (lat_e7, lon_e7).
+fn fence_square(half_m: f64) -> Vec<(i32, i32)> {
+    [(-1.0, -1.0), (-1.0, 1.0), (1.0, 1.0), (1.0, -1.0)]
+        .iter()
+        .map(|(n, e)| {
+            let (lat, lon, _) =
+                NedFrame::new(HOME).to_geodetic(Vec3::new(n * half_m, e * half_m, 0.0)).to_mavlink();
+            (lat, lon)
+        })
+        .collect()
+}
+
+fn vertex_item(seq: u16, n: usize, (x, y): (i32, i32)) -> MavMessage {
+    MavMessage::MISSION_ITEM_INT(MISSION_ITEM_INT_DATA {
+        param1: n as f32,
+        x,
+        y,
+        z: 0.0,
+        seq,
+        command: MavCmd::MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+        target_system: 1,
+        target_component: 1,
+        frame: MavFrame::MAV_FRAME_GLOBAL,
+        mission_type: FENCE,
+        ..Default::default()
+    })
+}
+
+impl Bench {
+    /// Sends `msg` and returns what the vehicle answered at once.
+    fn exchange(&mut self, msg: MavMessage) -> Vec<MavMessage> {
+        let n = self.rx.len();
+        self.send(msg);
+        self.rx[n..].iter().map(|(_, m)| m.clone()).collect()
+    }
+
+    /// The fence's mission-protocol answers among `msgs`.
+    fn mission_replies(msgs: Vec<MavMessage>) -> Vec<MavMessage> {
+        msgs.into_iter()
+            .filter(|m| {
+                matches!(
+                    m,
+                    MavMessage::MISSION_REQUEST_INT(_)
+                        | MavMessage::MISSION_ACK(_)
+                        | MavMessage::MISSION_COUNT(_)
+                        | MavMessage::MISSION_ITEM_INT(_)
+                )
+            })
+            .collect()
+    }
+
+    /// Uploads `vertices` as the commander will, answering every request;
+    /// returns the final MISSION_ACK's result.
+    fn upload_fence(&mut self, vertices: &[(i32, i32)]) -> MavMissionResult {
+        let count = MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+            count: vertices.len() as u16,
+            target_system: 1,
+            target_component: 1,
+            mission_type: FENCE,
+            opaque_id: 0,
+        });
+        let mut replies = Self::mission_replies(self.exchange(count));
+        for _ in 0..=vertices.len() {
+            match replies.as_slice() {
+                [MavMessage::MISSION_REQUEST_INT(r)] => {
+                    assert_eq!(r.mission_type, FENCE);
+                    assert_eq!((r.target_system, r.target_component), (255, 190), "addressed to the sender");
+                    let item = vertex_item(r.seq, vertices.len(), vertices[usize::from(r.seq)]);
+                    replies = Self::mission_replies(self.exchange(item));
+                }
+                [MavMessage::MISSION_ACK(a)] => {
+                    assert_eq!(a.mission_type, FENCE);
+                    return a.mavtype;
+                }
+                other => panic!("one request or ack at a time: {other:?}"),
+            }
+        }
+        panic!("no ack after {} items", vertices.len())
+    }
+
+    /// Reads the fence back as the commander will (MISSION_REQUEST_LIST,
+    /// then MISSION_REQUEST_INT per item, then MISSION_ACK).
+    fn download_fence(&mut self) -> Vec<MISSION_ITEM_INT_DATA> {
+        let list = MavMessage::MISSION_REQUEST_LIST(MISSION_REQUEST_LIST_DATA {
+            target_system: 1,
+            target_component: 1,
+            mission_type: FENCE,
+        });
+        let count = match Self::mission_replies(self.exchange(list)).as_slice() {
+            [MavMessage::MISSION_COUNT(c)] if c.mission_type == FENCE => c.count,
+            other => panic!("{other:?}"),
+        };
+        let mut items = Vec::new();
+        for seq in 0..count {
+            let req = MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
+                seq,
+                target_system: 1,
+                target_component: 1,
+                mission_type: FENCE,
+            });
+            match Self::mission_replies(self.exchange(req)).as_slice() {
+                [MavMessage::MISSION_ITEM_INT(i)] => items.push(i.clone()),
+                other => panic!("{other:?}"),
+            }
+        }
+        let done = MavMessage::MISSION_ACK(MISSION_ACK_DATA {
+            target_system: 1,
+            target_component: 1,
+            mavtype: MavMissionResult::MAV_MISSION_ACCEPTED,
+            mission_type: FENCE,
+            opaque_id: 0,
+        });
+        assert!(Self::mission_replies(self.exchange(done)).is_empty());
+        items
+    }
+
+    /// PARAM_SET and the PARAM_VALUE answers to it: (value, type).
+    fn param_set(&mut self, name: &str, value: f32, ty: MavParamType) -> Vec<(f32, MavParamType)> {
+        let set = MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value: value,
+            target_system: 1,
+            target_component: 1,
+            param_id: name.into(),
+            param_type: ty,
+        });
+        self.exchange(set)
+            .into_iter()
+            .filter_map(|m| match m {
+                MavMessage::PARAM_VALUE(p) if p.param_id.to_str().unwrap_or_default() == name => {
+                    Some((p.param_value, p.param_type))
+                }
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// ArduPilot's fence on: polygon and altitude, `alt_max_m`, `action`.
+    fn ardupilot_fence_on(&mut self, alt_max_m: f32, action: f32) {
+        use MavParamType::*;
+        assert_eq!(self.param_set("FENCE_TYPE", 5.0, MAV_PARAM_TYPE_INT8), [(5.0, MAV_PARAM_TYPE_INT8)]);
+        assert_eq!(
+            self.param_set("FENCE_ALT_MAX", alt_max_m, MAV_PARAM_TYPE_REAL32),
+            [(alt_max_m, MAV_PARAM_TYPE_REAL32)]
+        );
+        assert_eq!(
+            self.param_set("FENCE_ACTION", action, MAV_PARAM_TYPE_INT8),
+            [(action, MAV_PARAM_TYPE_INT8)]
+        );
+        assert_eq!(self.param_set("FENCE_ENABLE", 1.0, MAV_PARAM_TYPE_INT8), [(1.0, MAV_PARAM_TYPE_INT8)]);
+    }
+}
+
+#[test]
+fn a_fence_uploads_and_reads_back_identical_on_both_autopilots() {
+    for ap in [Autopilot::ArduPilot, Autopilot::Px4] {
+        let mut b = Bench::new(ap, 1.0);
+        b.idle(1.5);
+        let square = fence_square(30.0);
+        assert_eq!(b.upload_fence(&square), MavMissionResult::MAV_MISSION_ACCEPTED, "{ap:?}");
+        let back = b.download_fence();
+        let sent: Vec<MISSION_ITEM_INT_DATA> = (0..4)
+            .map(|i| match vertex_item(i as u16, 4, square[i]) {
+                MavMessage::MISSION_ITEM_INT(mut it) => {
+                    // Addressed back to the GCS that asked.
+                    (it.target_system, it.target_component) = (255, 190);
+                    it
+                }
+                _ => unreachable!(),
+            })
+            .collect();
+        assert_eq!(back, sent, "{ap:?}");
+        // The older MISSION_REQUEST gets the same MISSION_ITEM_INT.
+        #[allow(deprecated)]
+        let old = MavMessage::MISSION_REQUEST(MISSION_REQUEST_DATA {
+            seq: 2,
+            target_system: 1,
+            target_component: 1,
+            mission_type: FENCE,
+        });
+        assert_eq!(Bench::mission_replies(b.exchange(old)), [MavMessage::MISSION_ITEM_INT(sent[2].clone())]);
+        // A count of 0 clears it, acked at once.
+        assert_eq!(b.upload_fence(&[]), MavMissionResult::MAV_MISSION_ACCEPTED);
+        assert!(b.download_fence().is_empty());
+    }
+}
+
+#[test]
+fn a_fence_upload_re_requests_out_of_sequence_and_lost_items_and_restarts_on_a_new_count() {
+    let mut b = Bench::new(Autopilot::ArduPilot, 1.0);
+    b.idle(1.5);
+    let square = fence_square(30.0);
+    let count = |n: u16| {
+        MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+            count: n,
+            target_system: 1,
+            target_component: 1,
+            mission_type: FENCE,
+            opaque_id: 0,
+        })
+    };
+    let requested = |msgs: Vec<MavMessage>| match Bench::mission_replies(msgs).as_slice() {
+        [MavMessage::MISSION_REQUEST_INT(r)] => r.seq,
+        other => panic!("{other:?}"),
+    };
+    assert_eq!(requested(b.exchange(count(4))), 0);
+    assert_eq!(requested(b.exchange(vertex_item(0, 4, square[0]))), 1);
+    // Item 2 before item 1: item 1 is asked for again.
+    assert_eq!(requested(b.exchange(vertex_item(2, 4, square[2]))), 1);
+    // Silence: item 1 is asked for again after a second.
+    let t = b.t;
+    b.idle(t + 1.5);
+    let again =
+        b.rx.iter()
+            .filter(|(tt, m)| *tt > t && matches!(m, MavMessage::MISSION_REQUEST_INT(r) if r.seq == 1));
+    assert_eq!(again.count(), 1);
+    // A new count starts over from item 0.
+    assert_eq!(requested(b.exchange(count(4))), 0);
+    assert_eq!(b.upload_fence(&square), MavMissionResult::MAV_MISSION_ACCEPTED);
+    assert_eq!(b.download_fence().len(), 4);
+    // A vertex count in param1 that is not the polygon's is refused.
+    let mut wrong = b.exchange(count(3));
+    for (i, v) in square.iter().take(3).enumerate() {
+        wrong = b.exchange(vertex_item(i as u16, 4, *v));
+    }
+    assert!(matches!(Bench::mission_replies(wrong).as_slice(),
+        [MavMessage::MISSION_ACK(a)] if a.mavtype == MavMissionResult::MAV_MISSION_INVALID_PARAM1));
+    assert_eq!(b.download_fence().len(), 4, "the fence before it is kept");
+}
+
+#[test]
+fn fence_parameters_echo_ardupilot_as_floats_and_px4_integers_bytewise() {
+    use MavParamType::*;
+    let mut b = Bench::new(Autopilot::ArduPilot, 1.0);
+    b.idle(1.5);
+    b.ardupilot_fence_on(40.0, 2.0);
+    assert!(b.param_set("NO_SUCH_PARAM", 1.0, MAV_PARAM_TYPE_INT8).is_empty(), "unknown: no answer");
+    let read = b.exchange(MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+        param_index: -1,
+        target_system: 1,
+        target_component: 1,
+        param_id: "FENCE_ACTION".into(),
+    }));
+    assert!(read.iter().any(|m| matches!(m, MavMessage::PARAM_VALUE(p) if p.param_value == 2.0)));
+
+    let mut b = Bench::new(Autopilot::Px4, 1.0);
+    b.idle(1.5);
+    let three = f32::from_bits(3);
+    assert_eq!(b.param_set("GF_ACTION", three, MAV_PARAM_TYPE_INT32), [(three, MAV_PARAM_TYPE_INT32)]);
+    assert_eq!(b.param_set("GF_MAX_VER_DIST", 40.0, MAV_PARAM_TYPE_REAL32), [(40.0, MAV_PARAM_TYPE_REAL32)]);
+    // PX4 refuses a set of the wrong type (an INT32 sent as a float 5.0).
+    let t = b.t;
+    assert!(b.param_set("GF_ACTION", 5.0, MAV_PARAM_TYPE_REAL32).is_empty());
+    assert!(b.texts_since(t).iter().any(|s| s.contains("param types mismatch")));
+    let read = b.exchange(MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+        param_index: -1,
+        target_system: 1,
+        target_component: 1,
+        param_id: "GF_ACTION".into(),
+    }));
+    assert!(
+        read.iter().any(|m| matches!(m, MavMessage::PARAM_VALUE(p) if p.param_value.to_bits() == 3)),
+        "still 3"
+    );
+}
+
+#[test]
+fn ardupilot_flown_past_its_fence_returns_to_launch_on_its_own_once() {
+    let mut b = Bench::new(Autopilot::ArduPilot, 1.0);
+    b.airborne_guided(10.0);
+    // Uploaded while armed and flying: accepted, as ArduPilot does.
+    assert_eq!(b.upload_fence(&fence_square(30.0)), MavMissionResult::MAV_MISSION_ACCEPTED);
+    b.ardupilot_fence_on(40.0, 1.0);
+    let t0 = b.t;
+    let mut furthest: f64 = 0.0;
+    b.run(t0 + 20.0, |b| {
+        b.setpoint(POS, Vec3::new(80.0, 0.0, -10.0), Vec3::zeros());
+        furthest = furthest.max(b.v.local_position().x);
+    });
+    assert_eq!(b.last_heartbeat().custom_mode, copter_mode::RTL, "switched itself to RTL");
+    assert!(furthest > 30.0 && furthest < 45.0, "turned back at the fence: {furthest} m north");
+    b.idle(b.t + 60.0);
+    let p = b.v.local_position();
+    assert!(p.xy().norm() < 1.0 && b.v.landed(), "home and down: {p:?}");
+    let breaches = b.texts_since(t0).iter().filter(|s| *s == "Fence Breached").count();
+    assert_eq!(breaches, 1, "{:?}", b.texts_since(t0));
+}
+
+#[test]
+fn ardupilot_above_its_fence_altitude_lands_when_told_to() {
+    let mut b = Bench::new(Autopilot::ArduPilot, 1.0);
+    b.airborne_guided(10.0);
+    assert_eq!(b.upload_fence(&fence_square(30.0)), MavMissionResult::MAV_MISSION_ACCEPTED);
+    b.ardupilot_fence_on(15.0, 2.0);
+    let t0 = b.t;
+    b.run(t0 + 10.0, |b| b.setpoint(POS, Vec3::new(0.0, 0.0, -25.0), Vec3::zeros()));
+    assert_eq!(b.last_heartbeat().custom_mode, copter_mode::LAND);
+    assert!(b.v.local_position().z > -18.0, "{:?}", b.v.local_position());
+    assert!(b.texts_since(t0).contains(&"Fence Breached".to_string()));
+}
+
+#[test]
+fn px4_flown_past_its_fence_returns_on_its_own() {
+    use MavParamType::*;
+    let mut b = Bench::new(Autopilot::Px4, 2.0);
+    b.idle(2.5);
+    assert_eq!(b.upload_fence(&fence_square(30.0)), MavMissionResult::MAV_MISSION_ACCEPTED);
+    let return_mode = f32::from_bits(3);
+    assert_eq!(b.param_set("GF_ACTION", return_mode, MAV_PARAM_TYPE_INT32).len(), 1);
+    let hover = Vec3::new(0.0, 0.0, -8.0);
+    b.run(b.t + 1.5, |b| b.setpoint(POS, hover, Vec3::zeros()));
+    assert_eq!(b.set_px4_mode(6, 0), MavResult::MAV_RESULT_ACCEPTED);
+    assert_eq!(b.arm(), MavResult::MAV_RESULT_ACCEPTED);
+    b.run(b.t + 8.0, |b| b.setpoint(POS, hover, Vec3::zeros()));
+    let t0 = b.t;
+    b.run(t0 + 20.0, |b| b.setpoint(POS, Vec3::new(0.0, -80.0, -8.0), Vec3::zeros()));
+    assert_eq!(b.last_heartbeat().custom_mode, px4_mode::AUTO_RTL);
+    assert!(b.v.local_position().y > -45.0, "{:?}", b.v.local_position());
+    assert_eq!(b.texts_since(t0).iter().filter(|s| *s == "Geofence exceeded").count(), 1);
+}

@@ -21,6 +21,11 @@ Each fake vehicle:
   NAV_LAND (21), NAV_RETURN_TO_LAUNCH (20); anything else is UNSUPPORTED;
 * flies a point mass: hover, a scripted path, or tracking the
   SET_POSITION_TARGET_LOCAL_NED it receives in GUIDED;
+* carries a geofence as ArduCopter does: an inclusion polygon uploaded and
+  read back over the mission protocol (MAV_MISSION_TYPE_FENCE), the
+  FENCE_ENABLE / FENCE_TYPE / FENCE_ACTION / FENCE_ALT_MAX parameters set by
+  PARAM_SET (echoed by PARAM_VALUE), and, when enabled, an RTL or LAND of its
+  own with "Fence Breached" when it leaves the polygon or climbs too high;
 * can be hurt on purpose: withhold the ack (and the effect) of a command a
   number of times, go silent (link cut both ways), switch itself to LOITER as
   a pilot on RC would.
@@ -88,6 +93,36 @@ LAND = 9
 POSHOLD = 16
 BRAKE = 17
 COPTER_MODES = {STABILIZE, AUTO, GUIDED, LOITER, RTL, LAND, POSHOLD, BRAKE}
+
+# The fence: mission protocol and parameters (ArduCopter's).
+MAV_MISSION_TYPE_FENCE = 1
+MAV_MISSION_TYPE_ALL = 255
+MAV_MISSION_ACCEPTED = 0
+MAV_MISSION_UNSUPPORTED = 3
+MAV_MISSION_NO_SPACE = 4
+MAV_MISSION_INVALID_PARAM1 = 6
+MAV_MISSION_INVALID_SEQUENCE = 13
+MAV_MISSION_OPERATION_CANCELLED = 15
+CMD_NAV_FENCE_RETURN_POINT = 5000
+CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION = 5001
+CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION = 5002
+CMD_NAV_FENCE_CIRCLE_INCLUSION = 5003
+CMD_NAV_FENCE_CIRCLE_EXCLUSION = 5004
+MAV_PARAM_TYPE_INT8 = 2
+MAV_PARAM_TYPE_REAL32 = 9
+MAV_SEVERITY_CRITICAL = 2
+#: name -> (its own type, ArduCopter's default): disabled, 7 = alt + circle + polygon, 1 = RTL.
+FENCE_PARAMS = {
+    "FENCE_ENABLE": (MAV_PARAM_TYPE_INT8, 0.0),
+    "FENCE_TYPE": (MAV_PARAM_TYPE_INT8, 7.0),
+    "FENCE_ACTION": (MAV_PARAM_TYPE_INT8, 1.0),
+    "FENCE_ALT_MAX": (MAV_PARAM_TYPE_REAL32, 100.0),
+}
+#: An upload waiting this long for an item asks again; this long silent, it
+#: is cancelled (ArduPilot's MissionItemProtocol: 1 s and 8 s).
+FENCE_REREQUEST_S = 1.0
+FENCE_UPLOAD_TIMEOUT_S = 8.0
+FENCE_MAX_ITEMS = 255
 
 # type_mask bits of SET_POSITION_TARGET_LOCAL_NED: a set bit means IGNORE.
 IGNORE_PX, IGNORE_PY, IGNORE_PZ = 1, 2, 4
@@ -234,6 +269,210 @@ class VehicleSpec:
     heartbeat_on_change: bool = False
 
 
+#: A reply of the fence: called with the connection's ``mav`` to send it.
+Reply = Callable[[object], None]
+
+#: One stored fence item, the MISSION_ITEM_INT fields after the targets:
+#: (seq, frame, command, current, autocontinue, param1..4, x, y, z).
+FenceItem = Tuple[int, int, int, int, int, float, float, float, float, int, int, float]
+
+
+def point_in_polygon(poly: Sequence[Tuple[float, float]], lat: float, lon: float) -> bool:
+    """Ray casting on (lat, lon) degrees (a fence is small: no distortion that matters)."""
+    inside = False
+    j = len(poly) - 1
+    for i, (yi, xi) in enumerate(poly):
+        yj, xj = poly[j]
+        if (yi > lat) != (yj > lat) and lon < (xj - xi) * (lat - yi) / (yj - yi) + xi:
+            inside = not inside
+        j = i
+    return inside
+
+
+class FakeFence:
+    """One fake's geofence: the stored items, the parameters, the upload in
+    progress and the breach test. Pure: messages in, ``Reply`` callables out,
+    so the vehicle sends them outside its lock."""
+
+    def __init__(self) -> None:
+        self.items: List[FenceItem] = []
+        self.params: Dict[str, float] = {n: d for n, (_t, d) in FENCE_PARAMS.items()}
+        self._upload: Optional[dict] = None
+        self._last_upload: Optional[Tuple[Tuple[int, int], int]] = None
+        self.breached = False
+
+    # --- parameters
+
+    def param_value(self, name: str) -> List[Reply]:
+        if name not in FENCE_PARAMS:
+            return []  # unknown: unanswered, as ArduPilot
+        ptype = FENCE_PARAMS[name][0]
+        value = float(self.params[name])
+        index = list(FENCE_PARAMS).index(name)
+        count = len(FENCE_PARAMS)
+        return [lambda mav: mav.param_value_send(name.encode(), value, ptype, count, index)]
+
+    def param_set(self, name: str, value: float) -> List[Reply]:
+        if name not in FENCE_PARAMS or not math.isfinite(value):
+            return []
+        if FENCE_PARAMS[name][0] == MAV_PARAM_TYPE_INT8:
+            # ArduPilot takes the float whatever the type says, rounding it.
+            value = float(max(-128, min(127, round(value))))
+        self.params[name] = value
+        return self.param_value(name)
+
+    # --- the mission protocol
+
+    def on_mission(self, now: float, peer: Tuple[int, int], msg) -> List[Reply]:
+        t = msg.get_type()
+        mtype = int(getattr(msg, "mission_type", 0))
+        if mtype != MAV_MISSION_TYPE_FENCE and not (t == "MISSION_CLEAR_ALL" and mtype == MAV_MISSION_TYPE_ALL):
+            if t in ("MISSION_COUNT", "MISSION_REQUEST_LIST", "MISSION_CLEAR_ALL"):
+                return [_mission_ack(peer, MAV_MISSION_UNSUPPORTED, mtype)]
+            return []
+        if t == "MISSION_COUNT":
+            return self._begin(now, peer, int(msg.count))
+        if t == "MISSION_ITEM_INT":
+            return self._item(now, peer, msg)
+        if t == "MISSION_REQUEST_LIST":
+            n = len(self.items)
+            return [lambda mav: mav.mission_count_send(peer[0], peer[1], n, MAV_MISSION_TYPE_FENCE)]
+        if t in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+            # The older request is answered with MISSION_ITEM_INT too, as its
+            # deprecation note asks: the stored integers, exactly.
+            seq = int(msg.seq)
+            if seq >= len(self.items):
+                return [_mission_ack(peer, MAV_MISSION_INVALID_SEQUENCE, MAV_MISSION_TYPE_FENCE)]
+            it = self.items[seq]
+            return [lambda mav: mav.mission_item_int_send(peer[0], peer[1], *it, MAV_MISSION_TYPE_FENCE)]
+        if t == "MISSION_CLEAR_ALL":
+            self.items, self._upload, self._last_upload = [], None, None
+            return [_mission_ack(peer, MAV_MISSION_ACCEPTED, mtype)]
+        return []  # the GCS's MISSION_ACK ends a download
+
+    def _begin(self, now: float, peer: Tuple[int, int], count: int) -> List[Reply]:
+        self._upload = None
+        if count > FENCE_MAX_ITEMS:
+            return [_mission_ack(peer, MAV_MISSION_NO_SPACE, MAV_MISSION_TYPE_FENCE)]
+        if count == 0:
+            self.items = []
+            self._last_upload = (peer, 0)
+            return [_mission_ack(peer, MAV_MISSION_ACCEPTED, MAV_MISSION_TYPE_FENCE)]
+        self._upload = {"peer": peer, "count": count, "items": [], "last_rx": now, "last_req": now}
+        return [_mission_request(peer, 0)]
+
+    def _item(self, now: float, peer: Tuple[int, int], msg) -> List[Reply]:
+        up = self._upload
+        if up is None or up["peer"] != peer:
+            # The last item again after the upload ended: our ACK was lost.
+            last = self._last_upload
+            if up is None and last is not None and last[0] == peer and last[1] > 0 and msg.seq == last[1] - 1:
+                return [_mission_ack(peer, MAV_MISSION_ACCEPTED, MAV_MISSION_TYPE_FENCE)]
+            return []
+        up["last_rx"] = now
+        up["last_req"] = now
+        if int(msg.seq) != len(up["items"]):
+            return [_mission_request(peer, len(up["items"]))]
+        up["items"].append(
+            (
+                int(msg.seq), int(msg.frame), int(msg.command), int(msg.current), int(msg.autocontinue),
+                float(msg.param1), float(msg.param2), float(msg.param3), float(msg.param4),
+                int(msg.x), int(msg.y), float(msg.z),
+            )
+        )
+        if len(up["items"]) < up["count"]:
+            return [_mission_request(peer, len(up["items"]))]
+        self._upload = None
+        result = validate_fence(up["items"])
+        if result == MAV_MISSION_ACCEPTED:
+            self.items = up["items"]
+            self._last_upload = (peer, up["count"])
+        return [_mission_ack(peer, result, MAV_MISSION_TYPE_FENCE)]
+
+    def poll(self, now: float) -> List[Reply]:
+        """An upload's request sent again after a silent second; cancelled after 8 s."""
+        up = self._upload
+        if up is None:
+            return []
+        if now - up["last_rx"] > FENCE_UPLOAD_TIMEOUT_S:
+            self._upload = None
+            return [_mission_ack(up["peer"], MAV_MISSION_OPERATION_CANCELLED, MAV_MISSION_TYPE_FENCE)]
+        if now - up["last_req"] > FENCE_REREQUEST_S:
+            up["last_req"] = now
+            return [_mission_request(up["peer"], len(up["items"]))]
+        return []
+
+    # --- enforcement
+
+    def polygons(self) -> List[List[Tuple[float, float]]]:
+        """The stored inclusion polygons, (lat, lon) degrees."""
+        out: List[List[Tuple[float, float]]] = []
+        i = 0
+        while i < len(self.items):
+            cmd, n = self.items[i][2], max(1, int(self.items[i][5]))
+            if cmd in (CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION):
+                run = self.items[i : i + n]
+                if cmd == CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION:
+                    out.append([(it[9] * 1e-7, it[10] * 1e-7) for it in run])
+                i += n
+            else:
+                i += 1
+        return out
+
+    def active(self) -> bool:
+        """Whether anything is enforced now (enabled, with a polygon or an altitude limit)."""
+        kind = int(self.params["FENCE_TYPE"])
+        return bool(self.params["FENCE_ENABLE"]) and bool(kind & 1 or (kind & 4 and self.items))
+
+    def check(self, lat: float, lon: float, alt_m: float, flying: bool) -> Tuple[bool, Optional[int]]:
+        """(a new breach now, the mode it switches to: RTL or LAND, None for
+        FENCE_ACTION 0, report only). A breach counts once, and again only
+        after the vehicle has been back inside."""
+        kind = int(self.params["FENCE_TYPE"])
+        polys = self.polygons() if kind & 4 else []
+        alt_on = bool(kind & 1)
+        if not self.active():
+            self.breached = False
+            return False, None
+        out = any(not point_in_polygon(p, lat, lon) for p in polys)
+        out = out or (alt_on and alt_m > self.params["FENCE_ALT_MAX"])
+        if not out:
+            self.breached = False
+            return False, None
+        if not flying or self.breached:
+            return False, None
+        self.breached = True
+        return True, {0: None, 2: LAND}.get(int(self.params["FENCE_ACTION"]), RTL)
+
+
+def validate_fence(items: Sequence[FenceItem]) -> int:
+    """Polygon vertices in runs of at least 3, each with the run's length in
+    param1 (ArduPilot's fence loader); fence item commands only."""
+    i = 0
+    while i < len(items):
+        cmd, n = items[i][2], items[i][5]
+        if cmd in (CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION):
+            run = int(n)
+            if run != n or run < 3 or i + run > len(items):
+                return MAV_MISSION_INVALID_PARAM1
+            if any(it[2] != cmd or it[5] != n for it in items[i : i + run]):
+                return MAV_MISSION_INVALID_PARAM1
+            i += run
+        elif cmd in (CMD_NAV_FENCE_RETURN_POINT, CMD_NAV_FENCE_CIRCLE_INCLUSION, CMD_NAV_FENCE_CIRCLE_EXCLUSION):
+            i += 1  # stored and read back, not enforced
+        else:
+            return MAV_MISSION_UNSUPPORTED
+    return MAV_MISSION_ACCEPTED
+
+
+def _mission_ack(peer: Tuple[int, int], result: int, mission_type: int) -> Reply:
+    return lambda mav: mav.mission_ack_send(peer[0], peer[1], result, mission_type)
+
+
+def _mission_request(peer: Tuple[int, int], seq: int) -> Reply:
+    return lambda mav: mav.mission_request_int_send(peer[0], peer[1], seq, MAV_MISSION_TYPE_FENCE)
+
+
 class FakeVehicle:
     """One fake ArduCopter, run on its own thread (start/stop)."""
 
@@ -266,6 +505,10 @@ class FakeVehicle:
         self._hb_now = False
         #: When the last HEARTBEAT went out (monotonic s), for link-timeout checks.
         self.last_heartbeat_sent = 0.0
+        #: Its geofence (guarded by _lock).
+        self.fence = FakeFence()
+        #: STATUSTEXTs its own logic raised (a fence breach), sent by the loop.
+        self._texts: List[str] = []
         self.t0 = time.monotonic()
         self.conn = None
 
@@ -392,6 +635,7 @@ class FakeVehicle:
                     self._step(now, dt)
                     silent = self._silent
                 if not silent:
+                    self._fence_timers(now)
                     if now >= next_hb or self._hb_now:
                         self._hb_now = False
                         next_hb = now + 1.0
@@ -427,7 +671,9 @@ class FakeVehicle:
 
     def _handle(self, now: float, msg) -> None:
         mtype = msg.get_type()
-        if mtype in ("COMMAND_LONG", "COMMAND_INT"):
+        if mtype.startswith("MISSION_") or mtype in ("PARAM_SET", "PARAM_REQUEST_READ"):
+            self._handle_fence(now, msg)
+        elif mtype in ("COMMAND_LONG", "COMMAND_INT"):
             if msg.target_system not in (0, self.sysid):
                 return
             self._handle_command(now, msg)
@@ -440,6 +686,59 @@ class FakeVehicle:
             if msg.target_system == self.sysid and msg.custom_mode in COPTER_MODES:
                 with self._lock:
                     self._set_mode(int(msg.custom_mode))
+
+    def _handle_fence(self, now: float, msg) -> None:
+        """The fence's messages for us (component 1 or 0), answered to the sender."""
+        if getattr(msg, "target_system", 0) not in (0, self.sysid):
+            return
+        if getattr(msg, "target_component", 0) not in (0, 1):
+            return
+        mtype = msg.get_type()
+        peer = (msg.get_srcSystem(), msg.get_srcComponent())
+        with self._lock:
+            if mtype == "PARAM_SET":
+                replies = self.fence.param_set(msg.param_id, float(msg.param_value))
+            elif mtype == "PARAM_REQUEST_READ":
+                replies = self.fence.param_value(msg.param_id)
+            else:
+                replies = self.fence.on_mission(now, peer, msg)
+        self._send_replies(replies)
+
+    def _fence_timers(self, now: float) -> None:
+        """The upload's re-requests, and the texts the vehicle raised itself."""
+        with self._lock:
+            replies = self.fence.poll(now)
+            texts, self._texts = self._texts, []
+        self._send_replies(replies)
+        for t in texts:
+            self.conn.mav.statustext_send(MAV_SEVERITY_CRITICAL, t.encode())
+
+    def _send_replies(self, replies: List[Reply]) -> None:
+        with self._lock:
+            if self._silent:
+                return
+        for r in replies:
+            r(self.conn.mav)
+
+    def fence_items(self) -> List[FenceItem]:
+        """The fence items it stores (thread-safe copy)."""
+        with self._lock:
+            return list(self.fence.items)
+
+    def _check_fence(self, now: float) -> None:
+        """The breach test (lock held): a new breach in flight switches to RTL
+        or LAND on its own, once, as ArduCopter does, but never out of LAND."""
+        if not self.armed or not self.fence.active():
+            return
+        g = self.spec.origin.ned_to_geodetic(self.pos)
+        alt = -(self.pos[2] - self.spec.start_ned[2])
+        breach, mode = self.fence.check(g.lat_deg, g.lon_deg, alt, not self.landed)
+        if not breach:
+            return
+        if mode is not None and mode != self.custom_mode and self.custom_mode != LAND:
+            self._set_mode(mode)
+        self._texts.append("Fence Breached")
+        self.events.append((now, f"fence breached: mode {self.custom_mode}"))
 
     def _handle_setpoint(self, now: float, msg) -> None:
         if self.custom_mode != GUIDED or msg.coordinate_frame != MAV_FRAME_LOCAL_NED:
@@ -568,6 +867,7 @@ class FakeVehicle:
         if sp.path:
             self._follow_path(now)
             return
+        self._check_fence(now)
         goal: Optional[List[float]] = None
         ff = [0.0, 0.0, 0.0]
         climb = False

@@ -9,9 +9,11 @@
 //!
 //! This file is the vehicle both firmwares share: physics, telemetry
 //! scheduling, command and setpoint plumbing, landing, RTL and the GCS
-//! failsafe. Where the two differ (modes they accept, arming checks,
-//! takeoff, what a setpoint on the ground does, GUID_TIMEOUT / the OFFBOARD
-//! loss rule, stream defaults) the vehicle asks its `Firmware`:
+//! failsafe; `fence.rs` holds its geofence (upload, read-back, parameters,
+//! breach test), which switches the mode here as the GCS failsafe does.
+//! Where the two differ (modes they accept, arming checks, takeoff, what a
+//! setpoint on the ground does, GUID_TIMEOUT / the OFFBOARD loss rule,
+//! stream defaults) the vehicle asks its `Firmware`:
 //! `ardupilot.rs` and `px4.rs`, one file each. Mode numbers and names are
 //! [`crate::autopilot`]'s.
 //!
@@ -21,12 +23,14 @@
 //! another one before the EKF set its own).
 
 mod ardupilot;
+mod fence;
 mod px4;
 
 use crate::autopilot::Autopilot;
 use crate::frame::{FrameMap, Geodetic, NedFrame, Vec3};
 use crate::link::codec::{Decoder, Encoder, Frame, SigningConfig, SigningKey};
 use crate::sim::quad::{Quad, QuadParams, QuadTarget};
+use fence::{BreachAction, Fence};
 use mavlink::dialects::ardupilotmega::*;
 use mavlink::MessageData;
 use serde::{Deserialize, Serialize};
@@ -295,6 +299,8 @@ pub struct SimVehicle {
     gps_lost_s: Option<f64>,
     /// Battery charge, percent.
     battery_pct: f64,
+    /// Its geofence: what a GCS uploaded, the fence parameters, the breach.
+    fence: Fence,
 }
 
 /// After a GPS loss the EKF dead reckons this long before it reports its
@@ -367,6 +373,7 @@ impl SimVehicle {
             counters: VehicleCounters::default(),
             gps_lost_s: None,
             battery_pct: spec.params.battery_start_pct.clamp(0.0, 100.0),
+            fence: Fence::new(spec.autopilot),
             spec,
         };
         v.reset_streams(boot_s);
@@ -558,6 +565,9 @@ impl SimVehicle {
     #[allow(deprecated)] // SET_GPS_GLOBAL_ORIGIN: still what GCSs send.
     fn handle_frame(&mut self, now_s: f64, f: &Frame) {
         let me = self.spec.sysid;
+        if self.fence_frame(now_s, f) {
+            return;
+        }
         match &f.message {
             MavMessage::HEARTBEAT(_) if f.sysid == self.spec.params.gcs_sysid => {
                 self.last_gcs_heartbeat_s = now_s;
@@ -607,6 +617,52 @@ impl SimVehicle {
             }
             _ => {}
         }
+    }
+
+    /// The fence's messages (the mission protocol for MAV_MISSION_TYPE_FENCE
+    /// and PARAM_SET), answered to their sender; `false`: not one of them.
+    fn fence_frame(&mut self, now_s: f64, f: &Frame) -> bool {
+        let target = match &f.message {
+            MavMessage::PARAM_SET(s) => (s.target_system, s.target_component),
+            m => match Fence::mission_target(m) {
+                Some(t) => t,
+                None => return false,
+            },
+        };
+        if !for_us(target.0, target.1, self.spec.sysid) {
+            self.counters.not_for_us += 1;
+            return true;
+        }
+        let replies = match &f.message {
+            MavMessage::PARAM_SET(s) => self.fence.param_set(s),
+            m => self.fence.on_mission(now_s, (f.sysid, f.compid), m),
+        };
+        for m in replies {
+            self.send(m);
+        }
+        true
+    }
+
+    /// The fence's breach test, every physics step while armed: a new
+    /// breach in flight switches the mode on its own, once (as the GCS
+    /// failsafe does), but never out of a landing.
+    fn fence_breach(&mut self, now_s: f64) {
+        let at = self.geodetic();
+        let Some(action) = self.fence.check(at, at.alt_m - self.home.alt_m, !self.landed) else {
+            return;
+        };
+        let ap = self.spec.autopilot;
+        let mode = match action {
+            BreachAction::Report => None,
+            BreachAction::Hold => Some(ap.hold_mode()),
+            BreachAction::Rtl => Some(ap.rtl_mode()),
+            BreachAction::Land => Some(ap.land_mode()),
+        };
+        if let Some(m) = mode.filter(|&m| m != self.custom_mode && !self.is_landing()) {
+            self.enter_mode(now_s, m);
+        }
+        let text = self.fence.breach_text();
+        self.text(MavSeverity::MAV_SEVERITY_CRITICAL, text);
     }
 
     fn set_ekf_origin(&mut self, g: Geodetic) {
@@ -918,6 +974,10 @@ impl SimVehicle {
             self.ready_announced = true;
             self.text(MavSeverity::MAV_SEVERITY_INFO, "EKF3 IMU0 is using GPS");
         }
+        // A fence upload's re-requests and timeout, armed or not.
+        for m in self.fence.poll(now_s) {
+            self.send(m);
+        }
         if !self.armed {
             return;
         }
@@ -939,6 +999,7 @@ impl SimVehicle {
                 self.text(MavSeverity::MAV_SEVERITY_CRITICAL, "GCS Failsafe");
             }
         }
+        self.fence_breach(now_s);
         // Auto-disarm on the ground.
         if self.landed {
             let landing_disarm = self.touchdown_s.map(|t| now_s - t >= p.land_disarm_s).unwrap_or(false)
@@ -1164,11 +1225,15 @@ impl SimVehicle {
         }));
     }
 
-    /// PARAM_VALUE for the one parameter it models, its GCS-loss failsafe
-    /// (ArduPilot FS_GCS_ENABLE 1 = RTL, PX4 NAV_DLL_ACT 2 = Return; 0
-    /// without `gcs_failsafe_s`); any other name goes unanswered, as a
-    /// real autopilot leaves an unknown one.
+    /// PARAM_VALUE for the parameters it models: its fence's (`fence.rs`)
+    /// and its GCS-loss failsafe (ArduPilot FS_GCS_ENABLE 1 = RTL, PX4
+    /// NAV_DLL_ACT 2 = Return; 0 without `gcs_failsafe_s`); any other name
+    /// goes unanswered, as a real autopilot leaves an unknown one.
     fn answer_param_read(&mut self, name: &str) {
+        if let Some(m) = self.fence.param_value(name) {
+            self.send(m);
+            return;
+        }
         let failsafe = self.spec.autopilot.gcs_failsafe_param();
         if name != failsafe {
             return;
