@@ -22,6 +22,18 @@ pub enum Autopilot {
     Px4,
 }
 
+/// Where a vehicle goes when it leaves the mission on a failsafe (its
+/// battery low, its own fence breached): config files spell it `rtl` or
+/// `land`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FailsafeAction {
+    /// Return to launch (ArduPilot RTL, PX4 AUTO.RTL).
+    Rtl,
+    /// Land where it is.
+    Land,
+}
+
 impl Autopilot {
     /// The stack a HEARTBEAT.autopilot names, if it is one we speak.
     pub fn from_heartbeat(a: MavAutopilot) -> Option<Self> {

@@ -16,7 +16,8 @@ use swarmcore::commander::mission::{Mission, Phase};
 use swarmcore::commander::vehicles::{VehicleError, Vehicles};
 use swarmcore::frame::{Geodetic, NedFrame, Vec3};
 use swarmcore::link::session::{
-    Lifecycle, Operation, OperationError, SessionCounters, SessionEvent, Target, VehicleState,
+    FenceSpec, FenceState, Lifecycle, Operation, OperationError, SessionCounters, SessionEvent, Target,
+    VehicleState,
 };
 use swarmcore::swarm::Swarm;
 use swarmcore::world::World;
@@ -43,6 +44,10 @@ struct Fake {
     gps: Option<swarmcore::link::session::Gps>,
     /// Its GCS-loss failsafe parameter's value, once read.
     gcs_failsafe: Option<f32>,
+    /// Where putting the mission's fence on it stands.
+    fence: Option<FenceState>,
+    /// It refuses the fence, with this reason.
+    refuses_fence: Option<&'static str>,
 }
 
 struct Fleet {
@@ -61,6 +66,8 @@ struct Fleet {
     /// Kills the link refuses before it takes one; then the kills taken.
     kill_refusals: u32,
     killed: Vec<u8>,
+    /// The fence the mission put on its vehicles.
+    fence: Option<FenceSpec>,
 }
 
 impl Fleet {
@@ -77,6 +84,7 @@ impl Fleet {
             rtl: Vec::new(),
             kill_refusals: 0,
             killed: Vec::new(),
+            fence: None,
         }
     }
 
@@ -95,6 +103,8 @@ impl Fleet {
             statustext: None,
             gps: Some(swarmcore::link::session::Gps { fix_type: 3, satellites: Some(10), at_s: 0.0 }),
             gcs_failsafe: Some(1.0),
+            fence: None,
+            refuses_fence: None,
         };
         self.v.insert(sysid, f);
     }
@@ -112,6 +122,13 @@ impl Vehicles for Fleet {
     }
     fn poll(&mut self, now_s: f64) {
         for (id, f) in self.v.iter_mut() {
+            // A fence asked for is taken (or refused) by the next poll.
+            if matches!(f.fence, Some(FenceState::Uploading { .. })) {
+                f.fence = Some(match f.refuses_fence {
+                    Some(r) => FenceState::Refused { reason: r.into() },
+                    None => FenceState::Carried,
+                });
+            }
             let Some((t0, alt)) = f.launch else { continue };
             let climbed = ((now_s - t0) * 2.0).min(alt);
             let h = f.stuck_at_m.map_or(climbed, |s| s.min(climbed));
@@ -156,6 +173,7 @@ impl Vehicles for Fleet {
                 value,
             }),
             counters: SessionCounters::default(),
+            fence: f.fence.clone(),
             battery: f.battery_pct.map(|p| swarmcore::link::session::Battery {
                 voltage_v: 11.0 + 1.6 * f64::from(p) / 100.0,
                 current_a: Some(10.0),
@@ -169,6 +187,12 @@ impl Vehicles for Fleet {
     }
     fn set_mission_frame(&mut self, frame: NedFrame) {
         self.mission = frame;
+    }
+    fn carry_fence(&mut self, _now_s: f64, fence: &FenceSpec) {
+        self.fence = Some(fence.clone());
+        for f in self.v.values_mut() {
+            f.fence = Some(FenceState::Uploading { step: "uploading the polygon" });
+        }
     }
     fn launch(&mut self, sysid: u8, now_s: f64, alt_m: f64) -> Result<(), VehicleError> {
         let f = self.v.get_mut(&sysid).ok_or(VehicleError::Unknown(sysid))?;
@@ -719,7 +743,7 @@ fn a_vehicle_low_on_battery_leaves_the_swarm_and_returns_home_and_critical_lands
 #[test]
 fn battery_low_action_land_lands_and_a_vehicle_already_landing_is_left_alone() {
     let mut cfg = config(3, None, true);
-    cfg.safety.battery_low_action = swarmcore::commander::safety::BatteryLowAction::Land;
+    cfg.safety.battery_low_action = swarmcore::autopilot::FailsafeAction::Land;
     let mut f = Fleet::new(zurich());
     f.add_at(1, 0.0, 0.0);
     f.add_at(2, 0.0, 6.0);
@@ -894,4 +918,47 @@ fn a_kill_the_link_cannot_take_yet_is_retried_each_tick_and_said_once() {
     assert_eq!(said[0], "kill: force-disarm requested by the operator");
     assert_eq!(said[1], "kill not sent: no heartbeat from the vehicle; retried each tick");
     assert_eq!(said[2], "force-disarm sent");
+}
+
+#[test]
+fn every_vehicle_carries_the_geofence_before_arming_and_one_that_refuses_it_is_not_armed() {
+    let mut f = Fleet::new(zurich());
+    f.add_at(1, 0.0, 0.0);
+    f.add_at(2, 0.0, 6.0);
+    f.add_at(3, 6.0, 0.0);
+    f.v.get_mut(&2).expect("2").refuses_fence = Some("it refused the fence polygon (MAV_MISSION_ERROR)");
+    let mut m = mission(config(3, Some(2), true));
+    let events = run(&mut m, &mut f, 60.0, |m| m.phase() == Phase::Flying);
+    assert_eq!(f.launched, vec![1, 3], "the one that refused the fence is never armed");
+    let r = refused(&events);
+    assert_eq!(
+        r,
+        vec![(
+            2,
+            "sysid 2: not armed: it did not take the mission's fence: it refused the fence polygon \
+             (MAV_MISSION_ERROR) ([safety] vehicle_fence)"
+                .to_string()
+        )]
+    );
+    // The fence is the geofence itself, in lat/lon about the mission
+    // origin, and the ceiling plus the margin.
+    let spec = f.fence.expect("a fence was put on the vehicles");
+    assert_eq!(spec.polygon.len(), 4);
+    let ne = m.frame().expect("frame").to_ned(spec.polygon[2]);
+    assert!((ne.x - 120.0).abs() < 1e-6 && (ne.y - 120.0).abs() < 1e-6, "{ne:?}");
+    let s = &config(3, None, true).safety;
+    assert_eq!(f64::from(spec.alt_max_m), s.alt_ceiling_m + s.geofence_margin_m);
+    assert_eq!(spec.action, swarmcore::autopilot::FailsafeAction::Rtl);
+
+    // Off: nothing is put on them, and all three fly.
+    let mut f = Fleet::new(zurich());
+    for (i, e) in [(1, 0.0), (2, 6.0), (3, 12.0)] {
+        f.add_at(i, 0.0, e);
+    }
+    f.v.get_mut(&2).expect("2").refuses_fence = Some("no");
+    let mut cfg = config(3, None, true);
+    cfg.safety.vehicle_fence = false;
+    let mut m = mission(cfg);
+    run(&mut m, &mut f, 60.0, |m| m.phase() == Phase::Flying);
+    assert_eq!((f.launched, f.fence), (vec![1, 2, 3], None));
 }

@@ -226,7 +226,7 @@ fn no_two_files_of_src_import_each_other_in_a_loop() {
     // The reading sees the imports we know of, both ways across layers.
     let m = |s: &str| s.split("::").map(String::from).collect::<Vec<_>>();
     assert!(g[&m("link::udp")].contains(&m("link::forward")), "{:?}", g[&m("link::udp")]);
-    assert!(g[&m("commander::mission::checks")].contains(&m("commander::safety")));
+    assert!(g[&m("commander::mission::checks")].contains(&m("autopilot")), "a use inside a function");
     assert!(g[&m("swarm::group")].contains(&m("swarm::table")));
     if let Some(c) = find_circle(&g) {
         let names: Vec<String> = c.iter().map(|m| name(m)).collect();

@@ -61,6 +61,7 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
+use swarmcore::frame::{Geodetic, NedFrame};
 use swarmcore::link::codec::SigningKey;
 
 /// The mission frame origin and instance 0's home (ArduPilot's CMAC).
@@ -1218,7 +1219,7 @@ fn mixed_two_arducopter_two_px4_one_mission() {
 
 // The fault tests use instances 10-29 of each stack (the tests above and
 // hand-flown fleets use 0-9; the signed pair 30-33); the swarm of ten
-// uses 40-49, the operator kill 50-51, the low battery 52-54.
+// uses 40-49, the operator kill 50-51, the low battery 52-54, the fence 55-56.
 
 /// A swarm of real copters: ten ArduCopters (homes 8 m apart in a line) fly
 /// as one group past the two obstacles, one is killed in flight, the nine
@@ -1709,29 +1710,43 @@ fn commander_killed_each_vehicle_fails_safe_and_a_restart_leaves_them_alone() {
     );
 }
 
-/// Runs sitl/harness/signing_probe.py against ArduCopter `instance`'s
-/// SERIAL2 (TCP 5763 + 10 * instance) on a thread; its JSON line, or why not.
-fn spawn_probe(python: &Path, instance: u8, sysid: u8) -> std::thread::JoinHandle<Result<String, String>> {
+/// Runs `sitl/harness/<script>` against ArduCopter `instance`'s SERIAL2
+/// (TCP 5763 + 10 * instance) as the vehicle `sysid`'s, with `args` and
+/// `--max-s limit`, on a thread: its JSON line, or why not.
+fn spawn_serial2_probe(
+    python: &Path,
+    script: &str,
+    (instance, sysid): (u8, u8),
+    args: &[&str],
+    limit: Duration,
+) -> std::thread::JoinHandle<Result<String, String>> {
     let mut cmd = Command::new(python);
-    cmd.arg(common::python::manifest_dir().join("sitl/harness/signing_probe.py"))
+    cmd.arg(common::python::manifest_dir().join("sitl/harness").join(script))
         .arg("--connect")
         .arg(format!("tcp:127.0.0.1:{}", 5763 + 10 * u32::from(instance)))
         .args(["--sysid", &sysid.to_string()])
-        .args(["--passphrase", SIGNING_PASSPHRASE, "--wrong-passphrase", WRONG_PASSPHRASE])
-        .args(["--max-s", &PROBE_LIMIT.as_secs().to_string()]);
+        .args(args)
+        .args(["--max-s", &limit.as_secs().to_string()]);
+    let script = script.to_string();
     std::thread::spawn(move || {
-        let r = common::python::run_bounded(cmd, PROBE_LIMIT + Duration::from_secs(5))?;
+        let r = common::python::run_bounded(cmd, limit + Duration::from_secs(10))?;
         let line = r.output.lines().rev().find(|l| l.starts_with('{')).map(str::to_string);
         match (r.ok, line) {
             (true, Some(l)) => Ok(l),
             (_, l) => Err(format!(
-                "probe exit {:?} (timed out: {}): {}",
+                "{script} exit {:?} (timed out: {}): {}",
                 r.code,
                 r.timed_out,
                 l.unwrap_or_else(|| common::python::tail(&r.output, 10))
             )),
         }
     })
+}
+
+/// The signing probe on `instance`'s SERIAL2.
+fn spawn_probe(python: &Path, instance: u8, sysid: u8) -> std::thread::JoinHandle<Result<String, String>> {
+    let keys = ["--passphrase", SIGNING_PASSPHRASE, "--wrong-passphrase", WRONG_PASSPHRASE];
+    spawn_serial2_probe(python, "signing_probe.py", (instance, sysid), &keys, PROBE_LIMIT)
 }
 
 /// The signed flight, judged by the vehicles (the probe on SERIAL2, the
@@ -1864,4 +1879,179 @@ fn arducopter_two_signed_the_vehicles_refuse_unsigned_and_wrong_key_frames() {
 fn arducopter_two_unsigned_the_same_mission() {
     let s = |i| Spec { stack: Stack::ArduCopter, instance: i };
     fly("arducopter_two_unsigned_the_same_mission", &[s(32), s(33)], Plan::default());
+}
+
+/// The fence flight's commander dies this long after the group formed.
+const FENCE_KILL_AFTER_FORMED: Duration = Duration::from_secs(5);
+/// The fence probe flies the copter north at this speed, m/s.
+const FENCE_PUSH_MPS: f64 = 5.0;
+/// The geofence of `mission_toml`, `[north, east]`, and its north edge.
+const GEOFENCE: [(f64, f64); 4] = [(-20.0, -20.0), (-20.0, 80.0), (80.0, 80.0), (80.0, -20.0)];
+const FENCE_NORTH_M: f64 = 80.0;
+/// How far past its fence the copter may get before its own fence action
+/// (RTL) brings it back: from 5 m/s ArduCopter brakes in some 5 m.
+const FENCE_OVERSHOOT_M: f64 = 15.0;
+/// Wall-time bound of the fence probe.
+const FENCE_PROBE_LIMIT: Duration = Duration::from_secs(90);
+
+/// What the probe read back: the mission's geofence, enabled with the
+/// ceiling and RTL.
+fn check_fence_read_back(m: &mut Measured, id: u8, p: &serde_json::Value) {
+    // In the mission frame (the crate's), where the geofence is given.
+    let frame = NedFrame::new(Geodetic::new(ORIGIN.lat, ORIGIN.lon, ORIGIN.alt));
+    let e7 = |v: &serde_json::Value| v.as_f64().unwrap_or(0.0) * 1e-7;
+    let got: Vec<(f64, f64)> = p["fence"]
+        .as_array()
+        .map(|a| {
+            a.iter()
+                .map(|v| frame.to_ned(Geodetic::new(e7(&v[0]), e7(&v[1]), ORIGIN.alt)))
+                .map(|n| (n.x, n.y))
+                .collect()
+        })
+        .unwrap_or_default();
+    // A vertex is 1e-7 degrees on the wire: about a centimetre.
+    let same = got.len() == GEOFENCE.len()
+        && got.iter().zip(GEOFENCE).all(|(g, w)| (g.0 - w.0).abs() < 0.05 && (g.1 - w.1).abs() < 0.05);
+    let shown: Vec<String> = got.iter().map(|(n, e)| format!("({n:.1}, {e:.1})")).collect();
+    m.check(
+        same,
+        format!("#{id} SERIAL2 reads back the fence [{}] (the geofence {GEOFENCE:?})", shown.join(", ")),
+    );
+    let pr = &p["params"];
+    let want = [("FENCE_ENABLE", 1.0), ("FENCE_TYPE", 5.0), ("FENCE_ACTION", 1.0), ("FENCE_ALT_MAX", 43.0)];
+    m.check(
+        want.iter().all(|(k, v)| pr[k].as_f64().is_some_and(|x| (x - v).abs() < 1e-3)),
+        format!("#{id} fence parameters {pr} (want {want:?})"),
+    );
+}
+
+/// Sent past the fence, by its own channel: RTL on its own, saying why,
+/// within the overshoot, and back inside by the end.
+fn check_turned_back(m: &mut Measured, id: u8, p: &serde_json::Value, track: &[(Instant, f64, u32)]) {
+    let modes: Vec<u32> = {
+        let mut v: Vec<u32> = track.iter().map(|t| t.2).collect();
+        v.dedup();
+        v
+    };
+    let texts = p["texts"].to_string();
+    m.check(
+        modes.contains(&AP_RTL) && texts.to_lowercase().contains("fence"),
+        format!("#{id} sent past the fence: modes {modes:?} (truth), its own words {texts}"),
+    );
+    let max_n = track.iter().map(|t| t.1).fold(f64::NEG_INFINITY, f64::max);
+    let last_n = track.last().map_or(f64::NAN, |t| t.1);
+    m.check(
+        max_n <= FENCE_NORTH_M + FENCE_OVERSHOOT_M && max_n > FENCE_NORTH_M,
+        format!(
+            "#{id} flown north at {FENCE_PUSH_MPS} m/s: farthest {max_n:.1} m, {:.1} m past the fence (at most \
+             {FENCE_OVERSHOOT_M})",
+            max_n - FENCE_NORTH_M,
+        ),
+    );
+    m.check(last_n < FENCE_NORTH_M, format!("#{id} back inside by the end: north {last_n:.1} m"));
+}
+
+/// The vehicle carries the fence: the commander puts the mission's geofence
+/// and ceiling on two real ArduCopters before arming (MAV_MISSION_TYPE_FENCE
+/// upload, read back, FENCE_* set, `fence` logged for each before its
+/// launch), flies them, and is SIGKILLed; a pymavlink probe on one copter's
+/// SERIAL2 reads the same fence back and flies the copter north out of it:
+/// its own fence (RTL) turns it back.
+#[test]
+fn arducopter_two_carry_the_fence_one_sent_past_it_is_turned_back_by_its_own_fence() {
+    let test = "arducopter_two_carry_the_fence_one_sent_past_it_is_turned_back_by_its_own_fence";
+    let s = |i| Spec { stack: Stack::ArduCopter, instance: i };
+    let Some((work, vehicles, _px4_turn)) = start_fleet(test, &[s(55), s(56)], &[], &[], None) else {
+        return;
+    };
+    let python =
+        common::python::bootstrap_venv(&common::python::manifest_dir().join("sitl/harness/requirements.txt"))
+            .unwrap_or_else(|e| panic!("{test}: the pymavlink venv for the fence probe: {e}"));
+    let config = work.path().join("mission.toml");
+    std::fs::write(&config, mission_toml(test, &vehicles)).expect("write mission");
+    let (mut commander, lines, out_thread) =
+        spawn_commander(&config, &work.path().join("run")).expect("commander");
+    let wall = Instant::now();
+    let mut m = Measured::default();
+    let (mut log, mut formed_at, mut fenced, mut launched_unfenced) =
+        (Vec::new(), None, Vec::new(), Vec::new());
+    // Bounded: FLIGHT_LIMIT of wall time, 10 Hz.
+    while wall.elapsed() < FLIGHT_LIMIT
+        && formed_at.is_none_or(|t: Instant| t.elapsed() < FENCE_KILL_AFTER_FORMED)
+    {
+        while let Ok(l) = lines.try_recv() {
+            if let Ok(v) = serde_json::from_str::<serde_json::Value>(&l.text) {
+                let uav = v["fields"]["uav"].as_u64().unwrap_or(0);
+                match v["fields"]["kind"].as_str() {
+                    Some("fence") => fenced.push(uav),
+                    Some("launch") if !fenced.contains(&uav) => launched_unfenced.push(uav),
+                    _ => {}
+                }
+            }
+            if l.text.contains("formed with") && formed_at.is_none() {
+                formed_at = Some(l.at);
+            }
+            log.push(l.text);
+        }
+        if let Ok(Some(status)) = commander.try_wait() {
+            m.failures.push(format!("the commander exited early: {status}"));
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let _ = commander.kill();
+    let _ = commander.wait();
+    let stdout = out_thread.join().unwrap_or_default();
+    fenced.sort_unstable();
+    let want: Vec<u64> = vehicles.iter().map(|v| u64::from(v.sysid)).collect();
+    m.check(
+        fenced == want && launched_unfenced.is_empty(),
+        format!("fence logged for {fenced:?} before their launch (launched without: {launched_unfenced:?})"),
+    );
+    if formed_at.is_none() {
+        m.failures.push("the group never formed".into());
+        post_mortem(test, &m.failures, &stdout, &log, &vehicles, work);
+    }
+    // The probe on its SERIAL2; its track and modes on SERIAL1 (truth).
+    let v = &vehicles[0];
+    let speed = FENCE_PUSH_MPS.to_string();
+    let probe = spawn_serial2_probe(
+        &python,
+        "fence_probe.py",
+        (v.spec.instance, v.sysid),
+        &["--speed", &speed],
+        FENCE_PROBE_LIMIT,
+    );
+    let mut track: Vec<(Instant, f64, u32)> = Vec::new();
+    let t_probe = Instant::now();
+    // Bounded: the probe's own limit and 10 s, 4 Hz.
+    while !probe.is_finished() && t_probe.elapsed() < FENCE_PROBE_LIMIT + Duration::from_secs(10) {
+        let seen = v.truth.seen();
+        if let (Some(f), Some(b)) = (seen.fix, seen.beat) {
+            if track.last().is_none_or(|t| t.0 != f.at) {
+                track.push((f.at, ORIGIN.ne_of(f.lat, f.lon).0, b.custom_mode));
+            }
+        }
+        std::thread::sleep(Duration::from_millis(250));
+    }
+    match probe.join().unwrap_or_else(|_| Err("the probe thread panicked".into())) {
+        Ok(line) => match serde_json::from_str::<serde_json::Value>(&line) {
+            Ok(p) => {
+                check_fence_read_back(&mut m, v.sysid, &p);
+                check_turned_back(&mut m, v.sysid, &p, &track);
+                if !m.failures.is_empty() {
+                    m.failures.push(format!("the probe said: {line}"));
+                }
+            }
+            Err(_) => m.failures.push(format!("#{} fence probe: not JSON: {line}", v.sysid)),
+        },
+        Err(e) => m.failures.push(e),
+    }
+    if !m.failures.is_empty() {
+        post_mortem(test, &m.failures, &stdout, &log, &vehicles, work);
+    }
+    say(&format!("{test}: passed in {:.0} s: {}", wall.elapsed().as_secs_f64(), m.notes.join("; ")));
+    if std::env::var_os("REALSITL_KEEP").is_some() {
+        say(&format!("{test}: run folder kept (REALSITL_KEEP): {}", work.keep().display()));
+    }
 }

@@ -98,6 +98,10 @@ pub struct VehicleStatus {
     /// Its GPS receiver (GPS_RAW_INT), when it reports one.
     #[serde(default)]
     pub gps: Option<GpsStatus>,
+    /// The mission's fence on the vehicle itself: `carried`, `uploading:
+    /// <step>` or `refused: <why>` (absent: not put on it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fence: Option<String>,
     /// Link health.
     pub link: LinkHealth,
 }
@@ -361,6 +365,9 @@ pub enum MissionEventKind {
     Aborted,
     /// A vehicle failed its pre-flight check: never armed.
     PreflightRefused,
+    /// A vehicle carries the mission's fence itself (uploaded, read back,
+    /// enabled).
+    Fence,
     /// Armed despite a pre-flight concern (`detail` says which): no GCS-loss
     /// failsafe on the vehicle.
     PreflightWarning,
@@ -444,7 +451,7 @@ pub enum MissionEventKind {
 
 impl MissionEventKind {
     /// Every kind, in declaration order.
-    pub const ALL: [MissionEventKind; 43] = [
+    pub const ALL: [MissionEventKind; 44] = [
         MissionEventKind::Phase,
         MissionEventKind::Discovered,
         MissionEventKind::Waiting,
@@ -453,6 +460,7 @@ impl MissionEventKind {
         MissionEventKind::Aborted,
         MissionEventKind::PreflightRefused,
         MissionEventKind::PreflightWarning,
+        MissionEventKind::Fence,
         MissionEventKind::Launch,
         MissionEventKind::LaunchFailed,
         MissionEventKind::Climbing,
@@ -512,7 +520,8 @@ impl MissionEventKind {
             | K::Land
             | K::Rtl
             | K::Landed
-            | K::Signing => Importance::Progress,
+            | K::Signing
+            | K::Fence => Importance::Progress,
             K::Recovered | K::Arrived | K::HoldConfirmed | K::SiteJoined => Importance::Notable,
             K::Aborted
             | K::PreflightRefused
@@ -549,6 +558,7 @@ impl MissionEventKind {
             MissionEventKind::Aborted => "aborted",
             MissionEventKind::PreflightRefused => "preflight_refused",
             MissionEventKind::PreflightWarning => "preflight_warning",
+            MissionEventKind::Fence => "fence",
             MissionEventKind::Launch => "launch",
             MissionEventKind::LaunchFailed => "launch_failed",
             MissionEventKind::Climbing => "climbing",

@@ -8,6 +8,7 @@
 //! always has a fresh target; each correction is reported so the operator
 //! sees that the envelope acted.
 
+use crate::autopilot::FailsafeAction;
 use crate::frame::{Vec2, Vec3};
 use crate::swarm::{Setpoint, UavId, UavState};
 use serde::{Deserialize, Serialize};
@@ -54,7 +55,7 @@ pub struct SafetyConfig {
     /// group reconfigures around it) and does `battery_low_action`, percent.
     pub battery_low_pct: f64,
     /// What a vehicle low on battery does: return to launch or land.
-    pub battery_low_action: BatteryLowAction,
+    pub battery_low_action: FailsafeAction,
     /// In flight: at or below this charge the vehicle lands where it is,
     /// percent.
     pub battery_critical_pct: f64,
@@ -69,16 +70,13 @@ pub struct SafetyConfig {
     /// (ArduPilot `FS_GCS_ENABLE`, PX4 `NAV_DLL_ACT` = 0, or not read);
     /// `false` arms it with a `preflight_warning`.
     pub require_gcs_failsafe: bool,
-}
-
-/// What a vehicle whose battery runs low does once out of the swarm.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum BatteryLowAction {
-    /// Return to launch (the autopilot's RTL).
-    Rtl,
-    /// Land where it is.
-    Land,
+    /// Pre-flight: put the geofence polygon and the ceiling (each plus
+    /// `geofence_margin_m`) on every vehicle itself, read them back, and
+    /// arm only a vehicle that carries them, so a vehicle stays inside
+    /// if the commander dies or is wrong.
+    pub vehicle_fence: bool,
+    /// What a vehicle does on its own when it breaches its fence.
+    pub fence_action: FailsafeAction,
 }
 
 impl Default for SafetyConfig {
@@ -97,11 +95,13 @@ impl Default for SafetyConfig {
             max_origin_distance_m: 5000.0,
             min_battery_takeoff_pct: 50.0,
             battery_low_pct: 25.0,
-            battery_low_action: BatteryLowAction::Rtl,
+            battery_low_action: FailsafeAction::Rtl,
             battery_critical_pct: 15.0,
             min_gps_fix_type: 3,
             min_satellites: 6,
             require_gcs_failsafe: false,
+            vehicle_fence: true,
+            fence_action: FailsafeAction::Rtl,
         }
     }
 }

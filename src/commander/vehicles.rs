@@ -5,7 +5,9 @@
 //! with no socket.
 
 use crate::frame::NedFrame;
-use crate::link::session::{OperationError, Session, SessionEvent, SetpointError, Target, VehicleState};
+use crate::link::session::{
+    FenceSpec, OperationError, Session, SessionEvent, SetpointError, Target, VehicleState,
+};
 use std::collections::BTreeMap;
 
 /// Why the vehicles could not do what the mission asked.
@@ -36,6 +38,9 @@ pub trait Vehicles {
     fn drain_events(&mut self) -> Vec<(u8, SessionEvent)>;
     /// Sets the common mission frame on every vehicle.
     fn set_mission_frame(&mut self, frame: NedFrame);
+    /// Puts `fence` on every vehicle itself (each while on the ground);
+    /// where that stands is in its state.
+    fn carry_fence(&mut self, now_s: f64, fence: &FenceSpec);
     /// Arms and takes off to `alt_m` above home.
     fn launch(&mut self, sysid: u8, now_s: f64, alt_m: f64) -> Result<(), VehicleError>;
     /// Takes a vehicle already flying under control where it is (GUIDED /
@@ -79,6 +84,11 @@ impl Vehicles for BTreeMap<u8, Session> {
     fn set_mission_frame(&mut self, frame: NedFrame) {
         for s in self.values_mut() {
             s.set_mission_frame(frame);
+        }
+    }
+    fn carry_fence(&mut self, now_s: f64, fence: &FenceSpec) {
+        for s in self.values_mut() {
+            s.set_fence(now_s, fence.clone());
         }
     }
     fn launch(&mut self, sysid: u8, now_s: f64, alt_m: f64) -> Result<(), VehicleError> {

@@ -104,10 +104,10 @@ impl Mission {
     /// Acting before the autopilot's own battery failsafe keeps it ours: it
     /// goes down while the swarm still avoids it as one of its own.
     pub(super) fn check_batteries(&mut self, now_s: f64, out: &mut TickOutput) {
-        use crate::commander::safety::BatteryLowAction;
+        use crate::autopilot::FailsafeAction;
         let c = self.envelope.config();
         let (low, critical, rtl) =
-            (c.battery_low_pct, c.battery_critical_pct, c.battery_low_action == BatteryLowAction::Rtl);
+            (c.battery_low_pct, c.battery_critical_pct, c.battery_low_action == FailsafeAction::Rtl);
         let mut down = Vec::new();
         for v in self.vehicles.values() {
             let Some(pct) = v.battery_pct() else { continue };

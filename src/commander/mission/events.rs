@@ -82,6 +82,7 @@ impl Mission {
             }
             SessionEvent::Preempted { mode } => {
                 let by = battery_failsafe(v, self.envelope.config().battery_low_pct)
+                    .or_else(|| fence_breach(v))
                     .unwrap_or_else(|| "someone else".to_string());
                 out.events.push(ev(
                     now_s,
@@ -180,6 +181,10 @@ impl Mission {
                     format!("sysid {sysid} never signed with our key after {attempts} SETUP_SIGNING");
                 signing_event(out, now_s, sysid, K::SigningFailed, detail, "failed", attempts);
             }
+            SessionEvent::Fence { result: Ok(()) } => {
+                let detail = format!("sysid {sysid} carries the mission's fence (read back, enabled)");
+                out.events.push(ev(now_s, K::Fence, Some(sysid), detail));
+            }
             SessionEvent::Lifecycle { to: Lifecycle::Landed, .. } => {
                 if matches!(v.role, Role::Descending { .. }) {
                     v.role = Role::Landed;
@@ -206,4 +211,11 @@ fn battery_failsafe(v: &Vehicle, low_pct: f64) -> Option<String> {
         (Some(t), Some(p)) => format!("\"{t}\", battery {p:.0} %"),
     };
     Some(format!("its own battery failsafe ({why})"))
+}
+
+/// When a mode change that was not ours is the vehicle's own fence acting
+/// (ArduPilot "Fence Breached", PX4 "Geofence exceeded"): named so.
+fn fence_breach(v: &Vehicle) -> Option<String> {
+    let text = v.state.as_ref()?.last_statustext.as_deref()?;
+    text.to_lowercase().contains("fence").then(|| format!("its own fence (\"{text}\")"))
 }

@@ -41,7 +41,7 @@ use crate::api::status::{
 };
 use crate::autopilot::Autopilot;
 use crate::frame::{Geodetic, NedFrame, Vec2, Vec3};
-use crate::link::session::{Lifecycle, Operation, SessionEvent, Target, VehicleState};
+use crate::link::session::{FenceSpec, FenceState, Lifecycle, Operation, SessionEvent, Target, VehicleState};
 use crate::report::{self, Event, GroupRecord, RemoteRecord, TickRecord, UavRecord};
 use crate::swarm::{GroupId, GroupSpec, Setpoint, Swarm, SwarmError, UavId, UavState, UavStatus};
 use std::collections::BTreeMap;

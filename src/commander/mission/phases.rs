@@ -177,6 +177,16 @@ impl Mission {
     /// pre-flight check, the launch schedule, and taking off.
     pub(super) fn advance_waiting_start(&mut self, now_s: f64, out: &mut TickOutput) {
         if self.start_mode == StartMode::Auto || self.start_requested {
+            // Each vehicle ends its fence upload itself, in seconds.
+            let taking = self.taking_fence();
+            if !taking.is_empty() {
+                if !self.missing_reported {
+                    self.missing_reported = true;
+                    let detail = format!("waiting for {} to take the mission's fence", taking.join(", "));
+                    out.events.push(ev(now_s, K::Waiting, None, detail));
+                }
+                return;
+            }
             if !self.preflight_all(now_s, out) {
                 self.phase = Phase::Aborted;
                 return;
@@ -260,6 +270,9 @@ impl Mission {
                 v.join_group = Some(self.group_map.get(&v.group).copied());
             }
             if v.join_group.is_some() && v.role == Role::Idle && v.lifecycle() == Lifecycle::Ready {
+                if fence_pending(v) && self.cfg.safety.vehicle_fence {
+                    continue;
+                }
                 // A late vehicle is checked like the others before it is armed.
                 let origin_configured = self.cfg.mission.origin.is_some();
                 if let Some(frame) = &self.frame {

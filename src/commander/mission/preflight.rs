@@ -77,6 +77,26 @@ fn gps_short(v: &Vehicle, c: &crate::commander::safety::SafetyConfig) -> Option<
     few.then(|| format!("its GPS uses {sats}, fewer than [safety] min_satellites = {}", c.min_satellites))
 }
 
+/// A ready vehicle on its way to carrying the mission's fence.
+pub(super) fn fence_pending(v: &Vehicle) -> bool {
+    v.lifecycle() == Lifecycle::Ready
+        && matches!(v.state.as_ref().and_then(|s| s.fence.as_ref()), Some(FenceState::Uploading { .. }))
+}
+
+/// Why the vehicle does not carry the mission's fence, if it does not.
+fn fence_missing(v: &Vehicle) -> Option<String> {
+    match v.state.as_ref().and_then(|s| s.fence.as_ref()) {
+        Some(FenceState::Carried) => None,
+        Some(FenceState::Refused { reason }) => {
+            Some(format!("it did not take the mission's fence: {reason}"))
+        }
+        Some(FenceState::Uploading { step }) => {
+            Some(format!("the mission's fence is not on it yet ({step})"))
+        }
+        None => Some("the mission's fence was never put on it".into()),
+    }
+}
+
 /// Why the vehicle would have no failsafe of its own if the commander died:
 /// its GCS-loss failsafe parameter is 0, or could not be read.
 fn no_gcs_failsafe(v: &Vehicle) -> Option<String> {
@@ -116,6 +136,9 @@ pub(super) fn preflight(
     }
     if let Some(why) = no_gcs_failsafe(v).filter(|_| envelope.config().require_gcs_failsafe) {
         return Err(format!("sysid {}: not armed: {why} ([safety] require_gcs_failsafe)", v.sysid));
+    }
+    if let Some(why) = fence_missing(v).filter(|_| envelope.config().vehicle_fence) {
+        return Err(format!("sysid {}: not armed: {why} ([safety] vehicle_fence)", v.sysid));
     }
     let max_m = envelope.config().max_origin_distance_m;
     let o = frame.origin();
@@ -274,7 +297,33 @@ impl Mission {
         }
         if let Some(f) = self.frame {
             vehicles.set_mission_frame(f);
+            if self.cfg.safety.vehicle_fence {
+                vehicles.carry_fence(now_s, &self.fence_spec(&f));
+            }
         }
+    }
+
+    /// The fence each vehicle carries itself: the geofence polygon as it
+    /// is (the setpoints keep `geofence_margin_m` inside it) and the
+    /// ceiling plus that margin, so the commander's clamped setpoints
+    /// never touch it.
+    fn fence_spec(&self, frame: &NedFrame) -> FenceSpec {
+        let s = &self.cfg.safety;
+        FenceSpec {
+            polygon: s.geofence.iter().map(|p| frame.to_geodetic(Vec3::new(p[0], p[1], 0.0))).collect(),
+            alt_max_m: (s.alt_ceiling_m + s.geofence_margin_m) as f32,
+            action: s.fence_action,
+        }
+    }
+
+    /// The vehicles on the ground still taking the fence (none when the
+    /// mission puts none on them).
+    pub(super) fn taking_fence(&self) -> Vec<String> {
+        self.vehicles
+            .values()
+            .filter(|v| self.cfg.safety.vehicle_fence && v.role == Role::Idle && fence_pending(v))
+            .map(|v| format!("sysid {}", v.sysid))
+            .collect()
     }
 
     /// The pre-flight check of every vehicle about to be launched; refused

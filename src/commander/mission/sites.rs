@@ -351,6 +351,7 @@ impl Mission {
                 group,
                 battery: None,
                 gps: None,
+                fence: None,
                 distance_to_target_m: match (group.and_then(|g| targets.get(&g)), pos) {
                     (Some(t), Some(p)) => Some((p.xy() - t).norm()),
                     _ => None,

@@ -97,21 +97,14 @@ impl Mission {
                     vel: s.and_then(|s| s.velocity_mps),
                     group,
                     preflight: v.refused.clone(),
-                    battery: s.and_then(|s| s.battery).map(|b| BatteryStatus {
-                        voltage_v: b.voltage_v,
-                        current_a: b.current_a,
-                        remaining_pct: b.remaining_pct,
-                        age_s: (self.last_t_s - b.at_s).max(0.0),
-                        low: b
-                            .remaining_pct
-                            .is_some_and(|p| f64::from(p) <= self.envelope.config().battery_low_pct),
-                    }),
+                    battery: s.and_then(|s| s.battery).map(|b| self.battery_status(&b)),
                     gps: s.and_then(|s| s.gps).map(|g| GpsStatus {
                         fix_type: g.fix_type,
                         fix: g.fix_name().to_string(),
                         satellites: g.satellites,
                         age_s: (self.last_t_s - g.at_s).max(0.0),
                     }),
+                    fence: s.and_then(|s| s.fence.as_ref()).map(ToString::to_string),
                     distance_to_target_m: match (group.and_then(|g| targets.get(&g)), pos) {
                         (Some(t), Some(p)) => Some((p.xy() - t).norm()),
                         _ => None,
@@ -171,6 +164,18 @@ impl Mission {
             // The sockets are the service's: it fills these in.
             link: Default::default(),
             forwards: Vec::new(),
+        }
+    }
+
+    /// A battery report as the status shows it (low by `[safety]
+    /// battery_low_pct`).
+    fn battery_status(&self, b: &crate::link::session::Battery) -> BatteryStatus {
+        BatteryStatus {
+            voltage_v: b.voltage_v,
+            current_a: b.current_a,
+            remaining_pct: b.remaining_pct,
+            age_s: (self.last_t_s - b.at_s).max(0.0),
+            low: b.remaining_pct.is_some_and(|p| f64::from(p) <= self.envelope.config().battery_low_pct),
         }
     }
 

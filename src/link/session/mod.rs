@@ -13,13 +13,16 @@
 //! origin and the mission frame map), [`launch`] (the operations and PX4's
 //! launch stream), [`vehicle`] (what the vehicle says of itself),
 //! [`lifecycle`] (derived from those), [`setpoint`] (the messages we
-//! build) and [`signing`] (setting our key on the vehicle). This file holds the [`Session`] itself: its input, its timers and
-//! the orchestration between sub-states. Timers are data (`Option<f64>`
+//! build), [`signing`] (setting our key on the vehicle), [`params`] (its
+//! GCS-loss failsafe parameter) and [`fence`] (the mission's fence put on
+//! the vehicle). This file holds the [`Session`] itself: its input, its
+//! timers and the orchestration between sub-states. Timers are data (`Option<f64>`
 //! times, never a NaN "not yet"), and [`Session::poll_timeout`] says when
 //! [`Session::poll`] is next needed.
 
 mod commands;
 mod config;
+mod fence;
 mod launch;
 mod lifecycle;
 mod origin;
@@ -45,6 +48,7 @@ use crate::frame::{FrameMap, Geodetic, NedFrame, Vec3};
 
 pub use commands::{CommandId, CommandOutcome};
 pub use config::SessionConfig;
+pub use fence::{FenceSpec, FenceState};
 pub use launch::{reached_takeoff_altitude, Operation, OperationError};
 pub use lifecycle::Lifecycle;
 pub use origin::OriginSource;
@@ -168,6 +172,12 @@ pub enum SessionEvent {
         /// SETUP_SIGNING attempts it took.
         attempts: u32,
     },
+    /// Putting the mission's fence on the vehicle ended: it carries it, or
+    /// why not.
+    Fence {
+        /// Ok, or the reason.
+        result: Result<(), String>,
+    },
     /// Every SETUP_SIGNING went unanswered: the vehicle does not sign with
     /// our key, and its unsigned frames are refused from now on when
     /// signing is required.
@@ -248,6 +258,8 @@ pub struct VehicleState {
     pub gps: Option<Gps>,
     /// Its GCS-loss failsafe parameter, once read.
     pub gcs_failsafe: Option<ParamValue>,
+    /// Putting the mission's fence on it (`None`: not asked).
+    pub fence: Option<FenceState>,
 }
 
 /// One vehicle's link state machine.
@@ -292,6 +304,8 @@ pub struct Session {
     signing_setup: SigningSetup,
     /// Reading its GCS-loss failsafe parameter.
     failsafe_param: params::ParamRead,
+    /// Putting the mission's fence on it.
+    fence: fence::FenceUpload,
 }
 
 use origin::OriginState;
@@ -338,6 +352,7 @@ impl Session {
             last_now_s: 0.0,
             signing_setup,
             failsafe_param: params::ParamRead::default(),
+            fence: fence::FenceUpload::default(),
             cfg,
         }
     }
@@ -381,6 +396,14 @@ impl Session {
     /// The mission frame, when set.
     pub fn mission_frame(&self) -> Option<NedFrame> {
         self.origin.mission
+    }
+
+    /// The fence the vehicle is to carry itself: uploaded, read back and
+    /// enabled while it is on the ground (again after a reboot); where
+    /// that stands is [`VehicleState::fence`].
+    pub fn set_fence(&mut self, now_s: f64, spec: FenceSpec) {
+        self.fence.set(spec);
+        self.progress(now_s);
     }
 
     // ----- input -----
@@ -503,7 +526,9 @@ impl Session {
 
     /// The vehicle's word on its own health: the estimator, the GPS, the
     /// battery, its failsafe parameter (the last three from the autopilot
-    /// only).
+    /// only), and the answers to our fence.
+    // ArduPilot 4.x still requests mission items with MISSION_REQUEST.
+    #[allow(deprecated)]
     fn on_health_report(&mut self, now_s: f64, from_autopilot: bool, msg: &MavMessage) {
         match msg {
             MavMessage::EKF_STATUS_REPORT(r) => {
@@ -520,7 +545,18 @@ impl Session {
                 })
             }
             MavMessage::PARAM_VALUE(p) if from_autopilot => {
-                self.failsafe_param.received(p.param_id.to_str().unwrap_or_default(), p.param_value)
+                let value = fence::decode_param(self.vehicle.autopilot, p.param_value, p.param_type);
+                self.failsafe_param.received(p.param_id.to_str().unwrap_or_default(), value);
+                self.on_fence_message(now_s, msg);
+            }
+            MavMessage::MISSION_REQUEST_INT(_)
+            | MavMessage::MISSION_REQUEST(_)
+            | MavMessage::MISSION_ACK(_)
+            | MavMessage::MISSION_COUNT(_)
+            | MavMessage::MISSION_ITEM_INT(_)
+                if from_autopilot =>
+            {
+                self.on_fence_message(now_s, msg)
             }
             MavMessage::SYS_STATUS(s) if from_autopilot => {
                 self.vehicle.battery =
@@ -528,6 +564,43 @@ impl Session {
             }
             _ => {}
         }
+    }
+
+    /// Our fence's answers: the mission protocol and PARAM_VALUE.
+    fn on_fence_message(&mut self, now_s: f64, msg: &MavMessage) {
+        let before = self.fence.state();
+        let mut out = Vec::new();
+        self.fence.on_message(msg, (self.cfg.sysid, self.vehicle.compid), now_s, &mut out);
+        self.fence_sent(now_s, before, out);
+    }
+
+    /// Queues the fence's messages and says when it has ended.
+    fn fence_sent(&mut self, now_s: f64, before: Option<FenceState>, out: Vec<MavMessage>) {
+        for m in out {
+            self.queue(now_s, &m);
+        }
+        let result = match self.fence.state() {
+            s if s == before => return,
+            Some(FenceState::Carried) => Ok(()),
+            Some(FenceState::Refused { reason }) => Err(reason),
+            _ => return,
+        };
+        self.events.push_back(SessionEvent::Fence { result });
+    }
+
+    /// Begins the fence on a vehicle heard on the ground, and asks an
+    /// unanswered step again.
+    fn progress_fence(&mut self, now_s: f64) {
+        let before = self.fence.state();
+        let mut out = Vec::new();
+        let to = (self.cfg.sysid, self.vehicle.compid);
+        if let Some(ap) = self.vehicle.autopilot.filter(|_| !self.lost && !self.vehicle.armed) {
+            self.fence.begin(ap, to, now_s, &mut out);
+        }
+        if !self.lost {
+            self.fence.poll(to, now_s, &mut out);
+        }
+        self.fence_sent(now_s, before, out);
     }
 
     fn on_heartbeat(&mut self, now_s: f64, compid: u8, hb: &HEARTBEAT_DATA) {
@@ -641,6 +714,7 @@ impl Session {
             self.intervals_sent = false;
             self.origin.forget_learned();
             self.pending_configure = true;
+            self.fence.restart();
         }
     }
 
@@ -853,6 +927,7 @@ impl Session {
             self.configure(now_s);
         }
         self.ask_failsafe_param(now_s);
+        self.progress_fence(now_s);
         // Origin: re-ask until GPS_GLOBAL_ORIGIN is known.
         if self.origin_asking() && self.origin.ask_due(now_s, &self.cfg) {
             self.ask_origin(now_s);
@@ -928,6 +1003,7 @@ impl Session {
             stale,
             settle,
             self.failsafe_param.due_at(),
+            self.fence.due_at().filter(|_| !self.lost),
             self.signing_setup.due_at(),
         ])
     }
@@ -1159,6 +1235,7 @@ impl Session {
             battery: self.vehicle.battery,
             gps: self.vehicle.gps,
             gcs_failsafe: self.failsafe_param.value(),
+            fence: self.fence.state(),
             counters: self.counters,
         }
     }
