@@ -177,6 +177,7 @@ impl Vehicles for Fleet {
             battery: f.battery_pct.map(|p| swarmcore::link::session::Battery {
                 voltage_v: 11.0 + 1.6 * f64::from(p) / 100.0,
                 current_a: Some(10.0),
+                consumed_mah: None,
                 remaining_pct: Some(p),
                 at_s: 0.0,
             }),

@@ -347,7 +347,8 @@ fn full_lifecycle(px4: bool) {
     sim.run_until(5.0, "ready", |s| s.s.lifecycle() == Lifecycle::Ready);
     // Intervals were requested for LOCAL_POSITION_NED at the control rate
     // (10 Hz), GLOBAL_POSITION_INT at 2 Hz (nothing is flown on it),
-    // SYS_STATUS (the battery) at 1 Hz, and on ArduPilot for
+    // SYS_STATUS (the battery) at 1 Hz, GPS_RAW_INT at 1 Hz, BATTERY_STATUS
+    // at 0.5 Hz, and on ArduPilot for
     // EKF_STATUS_REPORT at 2 Hz (PX4 streams its estimator's status without
     // being asked, when it does).
     let intervals: Vec<(f32, f32)> = sim
@@ -361,7 +362,13 @@ fn full_lifecycle(px4: bool) {
             _ => None,
         })
         .collect();
-    let mut want = vec![(32.0, 100_000.0), (33.0, 500_000.0), (1.0, 1_000_000.0), (24.0, 1_000_000.0)];
+    let mut want = vec![
+        (32.0, 100_000.0),
+        (33.0, 500_000.0),
+        (1.0, 1_000_000.0),
+        (24.0, 1_000_000.0),
+        (147.0, 2_000_000.0),
+    ];
     if !px4 {
         want.push((193.0, 500_000.0));
     }

@@ -115,6 +115,9 @@ pub struct BatteryStatus {
     pub current_a: Option<f64>,
     /// Remaining charge, percent, when the autopilot estimates it.
     pub remaining_pct: Option<u8>,
+    /// Charge used since boot, mAh, when its BATTERY_STATUS says.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub consumed_mah: Option<f64>,
     /// Seconds since the report.
     pub age_s: f64,
     /// At or below `[safety] battery_low_pct`.

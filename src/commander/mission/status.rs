@@ -174,6 +174,7 @@ impl Mission {
             voltage_v: b.voltage_v,
             current_a: b.current_a,
             remaining_pct: b.remaining_pct,
+            consumed_mah: b.consumed_mah,
             age_s: (self.last_t_s - b.at_s).max(0.0),
             low: b.remaining_pct.is_some_and(|p| f64::from(p) <= self.envelope.config().battery_low_pct),
         }

@@ -35,9 +35,9 @@ mod vehicle;
 use std::collections::VecDeque;
 
 use mavlink::dialects::ardupilotmega::{
-    MavAutopilot, MavCmd, MavModeFlag, MavType, COMMAND_LONG_DATA, GLOBAL_POSITION_INT_DATA,
-    GPS_GLOBAL_ORIGIN_DATA, GPS_RAW_INT_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA,
-    PARAM_REQUEST_READ_DATA, SETUP_SIGNING_DATA, STATUSTEXT_DATA, SYS_STATUS_DATA,
+    MavAutopilot, MavCmd, MavModeFlag, MavType, BATTERY_STATUS_DATA, COMMAND_LONG_DATA,
+    GLOBAL_POSITION_INT_DATA, GPS_GLOBAL_ORIGIN_DATA, GPS_RAW_INT_DATA, HEARTBEAT_DATA,
+    LOCAL_POSITION_NED_DATA, PARAM_REQUEST_READ_DATA, SETUP_SIGNING_DATA, STATUSTEXT_DATA, SYS_STATUS_DATA,
 };
 use mavlink::MessageData;
 
@@ -72,6 +72,10 @@ const MSG_SYS_STATUS: u32 = SYS_STATUS_DATA::ID;
 /// SYS_STATUS (the battery) is asked for at this rate, Hz: a battery
 /// drains over minutes.
 const SYS_STATUS_RATE_HZ: f64 = 1.0;
+const MSG_BATTERY_STATUS: u32 = BATTERY_STATUS_DATA::ID;
+/// BATTERY_STATUS (the cells, the charge used) at this rate, Hz: the
+/// mission acts on SYS_STATUS; this is for the operator's eye.
+const BATTERY_STATUS_RATE_HZ: f64 = 0.5;
 const MSG_GPS_GLOBAL_ORIGIN: u32 = GPS_GLOBAL_ORIGIN_DATA::ID;
 const MSG_GPS_RAW_INT: u32 = GPS_RAW_INT_DATA::ID;
 /// GPS_RAW_INT (fix type, satellites) is asked for at this rate, Hz: the
@@ -559,8 +563,17 @@ impl Session {
                 self.on_fence_message(now_s, msg)
             }
             MavMessage::SYS_STATUS(s) if from_autopilot => {
-                self.vehicle.battery =
-                    Battery::from_sys_status(s.voltage_battery, s.current_battery, s.battery_remaining, now_s)
+                let consumed = self.vehicle.battery.and_then(|b| b.consumed_mah);
+                self.vehicle.battery = Battery::from_sys_status(
+                    s.voltage_battery,
+                    s.current_battery,
+                    s.battery_remaining,
+                    now_s,
+                )
+                .map(|b| Battery { consumed_mah: consumed, ..b });
+            }
+            MavMessage::BATTERY_STATUS(b) if from_autopilot => {
+                self.vehicle.battery = Battery::with_battery_status(self.vehicle.battery, b, now_s)
             }
             _ => {}
         }
@@ -728,6 +741,7 @@ impl Session {
             (MSG_GLOBAL_POSITION_INT, interval_us(control_hz.min(GLOBAL_POSITION_RATE_HZ))),
             (MSG_SYS_STATUS, interval_us(SYS_STATUS_RATE_HZ)),
             (MSG_GPS_RAW_INT, interval_us(GPS_RAW_RATE_HZ)),
+            (MSG_BATTERY_STATUS, interval_us(BATTERY_STATUS_RATE_HZ)),
         ];
         for (msg, us) in streams.into_iter().chain(estimator) {
             self.send_command(

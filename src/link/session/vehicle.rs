@@ -2,6 +2,7 @@
 
 use crate::autopilot::Autopilot;
 use crate::frame::{Geodetic, Vec3};
+use mavlink::dialects::ardupilotmega::BATTERY_STATUS_DATA;
 
 use super::timer::first_time;
 use super::SessionConfig;
@@ -37,7 +38,8 @@ pub(super) struct GlobalFix {
 pub(super) const FRESH_POSITION_S: f64 = 2.0;
 
 /// The vehicle's own facts, as its messages tell them.
-/// The vehicle's battery, as its SYS_STATUS reports it.
+/// The vehicle's battery, as its SYS_STATUS reports it (and its first
+/// pack's BATTERY_STATUS, where it sends one).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Battery {
     /// Voltage, volts.
@@ -46,6 +48,9 @@ pub struct Battery {
     pub current_a: Option<f64>,
     /// Remaining charge, percent (`None`: the autopilot does not estimate it).
     pub remaining_pct: Option<u8>,
+    /// Charge used since boot, mAh (BATTERY_STATUS only; `None`: not
+    /// reported).
+    pub consumed_mah: Option<f64>,
     /// When it arrived (session seconds).
     #[serde(skip)]
     pub at_s: f64,
@@ -63,6 +68,30 @@ impl Battery {
             voltage_v: f64::from(voltage_mv) / 1000.0,
             current_a: (current_ca >= 0).then(|| f64::from(current_ca) / 100.0),
             remaining_pct: u8::try_from(remaining).ok().filter(|r| *r <= 100),
+            consumed_mah: None,
+            at_s: now_s,
+        })
+    }
+
+    /// Adds what pack 0's BATTERY_STATUS says to the last report (`last`,
+    /// from SYS_STATUS): the charge used, and the cells' total voltage,
+    /// current and remaining charge where given. Other packs are not read.
+    pub fn with_battery_status(last: Option<Self>, b: &BATTERY_STATUS_DATA, now_s: f64) -> Option<Self> {
+        if b.id != 0 {
+            return last;
+        }
+        let cells: Vec<f64> =
+            b.voltages.iter().filter(|v| **v != u16::MAX).map(|v| f64::from(*v) / 1000.0).collect();
+        let voltage_v =
+            (!cells.is_empty()).then(|| cells.iter().sum::<f64>()).or(last.map(|l| l.voltage_v))?;
+        let remaining = u8::try_from(b.battery_remaining).ok().filter(|r| *r <= 100);
+        Some(Self {
+            voltage_v,
+            current_a: (b.current_battery >= 0)
+                .then(|| f64::from(b.current_battery) / 100.0)
+                .or(last.and_then(|l| l.current_a)),
+            remaining_pct: remaining.or(last.and_then(|l| l.remaining_pct)),
+            consumed_mah: (b.current_consumed >= 0).then(|| f64::from(b.current_consumed)),
             at_s: now_s,
         })
     }
@@ -259,6 +288,28 @@ mod tests {
         assert_eq!((b.current_a, b.remaining_pct), (None, None));
         assert!(super::Battery::from_sys_status(u16::MAX, 100, 50, 0.0).is_none());
         assert!(super::Battery::from_sys_status(0, 100, 50, 0.0).is_none());
+    }
+
+    #[test]
+    fn battery_status_adds_the_charge_used_and_fills_what_sys_status_lacks() {
+        let last = super::Battery::from_sys_status(12_600, -1, -1, 1.0);
+        let mut voltages = [u16::MAX; 10];
+        voltages[..3].copy_from_slice(&[4_100, 4_100, 4_000]);
+        let mut b = BATTERY_STATUS_DATA {
+            voltages,
+            current_battery: 2_800,
+            current_consumed: 111,
+            battery_remaining: 76,
+            ..Default::default()
+        };
+        let got = super::Battery::with_battery_status(last, &b, 2.0).expect("a battery");
+        assert_eq!(
+            (got.current_a, got.remaining_pct, got.consumed_mah, got.at_s),
+            (Some(28.0), Some(76), Some(111.0), 2.0)
+        );
+        assert!((got.voltage_v - 12.2).abs() < 1e-9, "the cells' sum");
+        b.id = 1;
+        assert_eq!(super::Battery::with_battery_status(last, &b, 2.0), last, "pack 1 is not read");
     }
 
     use super::*;
