@@ -12,8 +12,8 @@
 
 use std::time::Instant;
 use swarmcore::frame::{Vec2, Vec3};
+use swarmcore::quad::{Quad, QuadTarget};
 use swarmcore::sim::adapter;
-use swarmcore::sim::quad::{Quad, QuadTarget};
 use swarmcore::sim::scale::far_mark;
 use swarmcore::swarm::UavState;
 use swarmcore::world::World;

@@ -3,7 +3,7 @@
 //! Real ArduPilot SITL runs with `--speedup N`: simulated time passes N times
 //! faster than the wall clock. The chaos tests want the same for the built-in
 //! fleet and the commander together, so both must read one clock. A
-//! [`SimClock`] is a start instant plus a speed-up factor; it is `Copy`, so
+//! [`ScaledClock`] is a start instant plus a speed-up factor; it is `Copy`, so
 //! every task holds its own copy and they all agree. Speed-up 1 is the wall
 //! clock (the default).
 
@@ -13,20 +13,20 @@ use tokio::time::Instant;
 /// A scaled clock: simulated time = (wall time since start) x speed-up.
 ///
 /// Built on `tokio::time::Instant`, so a test that pauses tokio's clock
-/// (`tokio::time::pause`) drives a `SimClock` too.
+/// (`tokio::time::pause`) drives a `ScaledClock` too.
 #[derive(Debug, Clone, Copy)]
-pub struct SimClock {
+pub struct ScaledClock {
     start: Instant,
     speedup: f64,
 }
 
-impl Default for SimClock {
+impl Default for ScaledClock {
     fn default() -> Self {
         Self::wall()
     }
 }
 
-impl SimClock {
+impl ScaledClock {
     /// The wall clock, starting now.
     pub fn wall() -> Self {
         Self::with_speedup(1.0)
@@ -75,9 +75,9 @@ impl SimClock {
     }
 
     /// A fixed-rate ticker with `period` of simulated time between ticks.
-    pub fn interval(&self, period: Duration) -> SimInterval {
+    pub fn interval(&self, period: Duration) -> ScaledInterval {
         let period = period.max(Duration::from_micros(100));
-        SimInterval { clock: *self, period, next: self.now() }
+        ScaledInterval { clock: *self, period, next: self.now() }
     }
 }
 
@@ -86,13 +86,13 @@ impl SimClock {
 /// after the late one (tokio's `MissedTickBehavior::Delay`), so a stalled
 /// loop slows down instead of catching up in a storm.
 #[derive(Debug, Clone)]
-pub struct SimInterval {
-    clock: SimClock,
+pub struct ScaledInterval {
+    clock: ScaledClock,
     period: Duration,
     next: Duration,
 }
 
-impl SimInterval {
+impl ScaledInterval {
     /// Waits for the next tick and returns the simulated time of it.
     pub async fn tick(&mut self) -> Duration {
         self.clock.sleep_until(self.next).await;
@@ -113,7 +113,7 @@ mod tests {
 
     #[tokio::test]
     async fn speedup_scales_sleep() {
-        let c = SimClock::with_speedup(100.0);
+        let c = ScaledClock::with_speedup(100.0);
         c.sleep(Duration::from_secs(2)).await;
         // Never earlier than asked, in simulated time.
         assert!(c.now() >= Duration::from_secs(2));

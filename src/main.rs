@@ -28,8 +28,10 @@ enum Command {
     Check(swarmcore::sim::cli::CheckArgs),
     /// Re-render the plots and summary of a run folder.
     Report(swarmcore::report::cli::ReportArgs),
-    /// Start built-in simulated autopilots on UDP ports.
-    Sitl(swarmcore::sitl::cli::SitlArgs),
+    /// Start built-in autopilots (ArduPilot-like, PX4-like) on UDP ports
+    /// (`sitl` is its former name).
+    #[command(visible_alias = "sitl")]
+    Emulator(swarmcore::emulator::cli::EmulatorArgs),
     /// Fly a mission against real or SITL autopilots.
     Run(swarmcore::commander::cli::RunArgs),
     /// Fly the built-in demo: simulated autopilots over loopback UDP.
@@ -83,7 +85,7 @@ fn run(command: Command) -> anyhow::Result<()> {
         Command::Experiments(a) => swarmcore::sim::cli::experiments(a),
         Command::Check(a) => swarmcore::sim::cli::check(a),
         Command::Report(a) => swarmcore::report::cli::report(a),
-        Command::Sitl(a) => swarmcore::sitl::cli::sitl(a),
+        Command::Emulator(a) => swarmcore::emulator::cli::run(a),
         Command::Run(a) => swarmcore::commander::cli::run(a),
         Command::Demo(a) => swarmcore::demo::cli::demo(a),
         Command::Ctl(a) => swarmcore::api::cli::ctl(a),

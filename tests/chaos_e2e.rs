@@ -7,7 +7,7 @@
 //! vehicles must never come closer than the minimum separation.
 //!
 //! Every run is time-scaled: the commander and the built-in autopilots run in
-//! this process on one `SimClock` with a speed-up, so every timeout, rate and
+//! this process on one `ScaledClock` with a speed-up, so every timeout, rate and
 //! delay scales together (ArduPilot SITL's `--speedup`). Seeds are fixed;
 //! each run prints one result line on stderr (uncaptured) that
 //! sitl/harness/RELIABILITY.md tabulates.
@@ -18,14 +18,16 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 use swarmcore::api::status::{MissionEventKind, Status};
 use swarmcore::autopilot::Autopilot;
-use swarmcore::clock::SimClock;
+use swarmcore::clock::ScaledClock;
 use swarmcore::commander::config::{Endpoint, MissionConfig, VehicleConfig};
 use swarmcore::commander::service::{self, RunOptions};
 use swarmcore::demo::{self, DemoReport, Running};
+use swarmcore::emulator::fault::{FaultConfig, FaultEvent};
+use swarmcore::emulator::fleet::{
+    EmulatedFleet, EmulatedFleetConfig, EmulatedTransport, EmulatedVehicleConfig,
+};
+use swarmcore::emulator::vehicle::VehicleSpec;
 use swarmcore::frame::{NedFrame, Vec2, Vec3};
-use swarmcore::sitl::fault::{FaultConfig, FaultEvent};
-use swarmcore::sitl::fleet::{SimFleet, SimFleetConfig, SimTransport, SimVehicleConfig};
-use swarmcore::sitl::vehicle::VehicleSpec;
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
@@ -138,20 +140,20 @@ async fn launch(c: &Chaos, out: &Path, tracker: &TaskTracker) -> Running {
     cfg.mission.exit_when_done = false;
     let origin = cfg.mission.origin.map(|o| o.geodetic()).expect("demo.toml has [mission] origin");
     let frame = NedFrame::new(origin);
-    let clock = SimClock::with_speedup(c.speedup);
+    let clock = ScaledClock::with_speedup(c.speedup);
     let fleet_cancel = CancellationToken::new();
-    let fleet_cfg = SimFleetConfig {
+    let fleet_cfg = EmulatedFleetConfig {
         vehicles: (0..n)
             .map(|i| {
                 // A row of bases 5 m apart (as the demo), so each has its own EKF origin.
                 let p = Vec2::new((i / 3) as f64 * -5.0, (i % 3) as f64 * 5.0);
-                SimVehicleConfig {
+                EmulatedVehicleConfig {
                     spec: VehicleSpec::new(
                         (i + 1) as u8,
                         Autopilot::ArduPilot,
                         frame.to_geodetic(Vec3::new(p.x, p.y, 0.0)),
                     ),
-                    transport: SimTransport::Listen { bind: SocketAddr::from(([127, 0, 0, 1], 0)) },
+                    transport: EmulatedTransport::Listen { bind: SocketAddr::from(([127, 0, 0, 1], 0)) },
                     faults: c.faults.clone(),
                     seed: c.seed * 100 + i as u64,
                 }
@@ -159,7 +161,7 @@ async fn launch(c: &Chaos, out: &Path, tracker: &TaskTracker) -> Running {
             .collect(),
         clock,
     };
-    let fleet = SimFleet::spawn(fleet_cfg, fleet_cancel.clone()).await.expect("built-in fleet starts");
+    let fleet = EmulatedFleet::spawn(fleet_cfg, fleet_cancel.clone()).await.expect("built-in fleet starts");
     for h in fleet.handles() {
         if let Some(v) = cfg.vehicles.iter_mut().find(|v| v.sysid == h.sysid) {
             v.endpoint = Endpoint::UdpOut(h.local_addr);

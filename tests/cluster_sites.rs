@@ -1,6 +1,6 @@
 //! One mission flown from two sites over Zenoh, on loopback: two `swarmcore
 //! run` processes (site A, site B), each with a built-in fleet of its own
-//! (`swarmcore sitl`, two ArduPilot-like vehicles each, sysids 1 and 2 on
+//! (`swarmcore emulator`, two ArduPilot-like vehicles each, sysids 1 and 2 on
 //! both sites: a vehicle is named by (site, sysid)), groups whose paths
 //! cross between the sites. The Zenoh sessions listen and connect only on
 //! 127.0.0.1 (multicast scouting and gossip off).
@@ -142,7 +142,7 @@ fn fleet(name: &'static str, gcs_port: u16, east_m: f64, n: usize) -> Proc {
     let home = NedFrame::new(Geodetic::new(ORIGIN[0], ORIGIN[1], ORIGIN[2]))
         .to_geodetic(swarmcore::frame::Vec3::new(0.0, east_m, 0.0));
     let args: Vec<String> = [
-        "sitl",
+        "emulator",
         "--vehicles",
         &n.to_string(),
         "--autopilot",

@@ -89,7 +89,7 @@ async fn vehicles_that_never_connect_abort_the_mission_naming_who_is_missing() {
     let mut ro = RunOptions::new(dir.path().to_path_buf());
     ro.status_line = false;
     ro.plots = false;
-    ro.clock = swarmcore::clock::SimClock::with_speedup(4.0);
+    ro.clock = swarmcore::clock::ScaledClock::with_speedup(4.0);
     let tracker = TaskTracker::new();
     let h = service::start(cfg, ro, CancellationToken::new(), &tracker).await.expect("start");
     let rep =

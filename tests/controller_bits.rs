@@ -9,7 +9,7 @@
 //! so this also holds the split to the bits of one thread.
 
 use swarmcore::frame::{Vec2, Vec3};
-use swarmcore::sim::quad::{Quad, QuadParams, QuadTarget};
+use swarmcore::quad::{Quad, QuadParams, QuadTarget};
 use swarmcore::swarm::{ControllerParams, GroupSpec, Setpoint, Swarm, UavState};
 use swarmcore::world::World;
 

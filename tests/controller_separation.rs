@@ -1,11 +1,11 @@
 //! Safety distance in closed loop at flight speed: the controller drives
-//! kinematic quadrotors (`sim::quad`, with its 0.3 s response lag and its
+//! kinematic quadrotors (`quad`, with its 0.3 s response lag and its
 //! acceleration cap) and no pair of UAVs may ever come closer than
 //! `min_separation_m`, from the first tick on, whatever the obstacles
 //! squeeze them into.
 
 use swarmcore::frame::{Vec2, Vec3};
-use swarmcore::sim::quad::{Quad, QuadParams, QuadTarget};
+use swarmcore::quad::{Quad, QuadParams, QuadTarget};
 use swarmcore::swarm::{ControllerParams, GroupSpec, Swarm, UavState};
 use swarmcore::world::{Obstacle, World};
 

@@ -4,7 +4,7 @@
 
 use proptest::prelude::*;
 use swarmcore::frame::{Vec2, Vec3};
-use swarmcore::sim::quad::{Quad, QuadParams, QuadTarget};
+use swarmcore::quad::{Quad, QuadParams, QuadTarget};
 use swarmcore::swarm::{
     ControllerParams, GroupPhase, GroupSpec, Setpoint, Swarm, SwarmError, TickMethod, UavState,
 };

@@ -259,15 +259,15 @@ proptest! {
 /// vehicle's setpoints flown count).
 fn signed_session_against(vehicle_key: &SigningKey) -> (Lifecycle, u64, u64) {
     use swarmcore::autopilot::Autopilot;
+    use swarmcore::emulator::vehicle::{EmulatedVehicle, VehicleSpec};
     use swarmcore::frame::{Geodetic, Vec3};
     use swarmcore::link::session::Target;
-    use swarmcore::sitl::vehicle::{SimVehicle, VehicleSpec};
     let base = now_unix_us();
     let our_key = SigningKey::from_passphrase("swarm field key");
     let mut spec = VehicleSpec::new(1, Autopilot::ArduPilot, Geodetic::new(47.0, 8.0, 400.0));
     spec.signing_key = Some(vehicle_key.0);
     spec.signing_base_unix_us = base;
-    let mut v = SimVehicle::new(spec, 0.0);
+    let mut v = EmulatedVehicle::new(spec, 0.0);
     let mut cfg = SessionConfig::new(1);
     cfg.signing = Some(SigningConfig { require_signed: false, ..SigningConfig::new(our_key) });
     cfg.unix_us_at_start = base;

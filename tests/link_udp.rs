@@ -8,17 +8,17 @@ use std::time::{Duration, Instant};
 
 use mavlink::dialects::ardupilotmega::*;
 use swarmcore::autopilot::{copter as ardupilot_mode, px4 as px4_mode, Autopilot};
-use swarmcore::clock::SimClock;
+use swarmcore::clock::ScaledClock;
+use swarmcore::emulator::fleet::{
+    EmulatedFleet, EmulatedFleetConfig, EmulatedTransport, EmulatedVehicleConfig,
+};
+use swarmcore::emulator::vehicle::VehicleSpec;
 use swarmcore::frame::{Geodetic, NedFrame, Vec3};
 use swarmcore::link::session::{OperationError, Target};
 use swarmcore::link::{
     encode_v2, CommandOutcome, EndpointConfig, Fleet, FleetConfig, FleetEvent, Lifecycle, MavMessage,
     Operation, SessionEvent, TransportEvent,
 };
-use swarmcore::sitl::fleet::{
-    SimFleet as SitlFleet, SimFleetConfig as SitlConfig, SimTransport, SimVehicleConfig,
-};
-use swarmcore::sitl::vehicle::VehicleSpec;
 use tokio::sync::broadcast::error::TryRecvError;
 use tokio_util::sync::CancellationToken;
 
@@ -26,7 +26,7 @@ const LOOP_HZ: f64 = 10.0;
 
 struct Rig {
     link: Fleet,
-    sitl: SitlFleet,
+    sitl: EmulatedFleet,
     token: CancellationToken,
     events: tokio::sync::broadcast::Receiver<FleetEvent>,
     log: Vec<(Instant, FleetEvent)>,
@@ -53,18 +53,20 @@ async fn rig_with_tlog(autopilot: Autopilot, n: u8, speedup: f64, tlog: Option<s
     let vehicles = (1..=n)
         .map(|s| {
             let home = field.to_geodetic(homes[(s as usize - 1) % 3]);
-            SimVehicleConfig {
+            EmulatedVehicleConfig {
                 spec: VehicleSpec::new(s, autopilot, home),
-                transport: SimTransport::Client { bind: "127.0.0.1:0".parse().expect("addr"), gcs },
+                transport: EmulatedTransport::Client { bind: "127.0.0.1:0".parse().expect("addr"), gcs },
                 faults: Default::default(),
                 seed: s as u64,
             }
         })
         .collect();
-    let sitl =
-        SitlFleet::spawn(SitlConfig { vehicles, clock: SimClock::with_speedup(speedup) }, token.clone())
-            .await
-            .expect("sitl binds");
+    let sitl = EmulatedFleet::spawn(
+        EmulatedFleetConfig { vehicles, clock: ScaledClock::with_speedup(speedup) },
+        token.clone(),
+    )
+    .await
+    .expect("sitl binds");
     let events = link.subscribe();
     Rig { link, sitl, token, events, log: Vec::new(), last_hb: Instant::now() - Duration::from_secs(2) }
 }

@@ -12,9 +12,9 @@ use std::path::{Path, PathBuf};
 
 use swarmcore::autopilot::Autopilot;
 use swarmcore::commander::config::{live_response_lag_s, MissionConfig, SEPARATION_MARGIN_M};
+use swarmcore::emulator::vehicle::AutopilotParams;
 use swarmcore::frame::Vec3;
-use swarmcore::sim::quad::{Quad, QuadParams, QuadTarget};
-use swarmcore::sitl::vehicle::AutopilotParams;
+use swarmcore::quad::{Quad, QuadParams, QuadTarget};
 use swarmcore::swarm::ControllerParams;
 
 /// One LOCAL_POSITION_NED of a recording with the setpoint then in force,

@@ -10,7 +10,7 @@ use std::path::Path;
 mod src_tree;
 use src_tree::{rust_files, src_dir};
 
-/// `src/sitl/vehicle/mod.rs` -> `sitl::vehicle`; `src/lib.rs` -> `crate`.
+/// `src/emulator/vehicle/mod.rs` -> `emulator::vehicle`; `src/lib.rs` -> `crate`.
 fn module_of(src: &Path, file: &Path) -> String {
     let parts = src_tree::module_path(src, file);
     if parts.is_empty() {
@@ -54,9 +54,9 @@ fn no_two_modules_define_a_public_type_of_one_name() {
         Some(vec!["autopilot".into()])
     );
     assert!(
-        names.get("SimVehicle").is_some_and(|m| m.contains("sitl::vehicle")),
+        names.get("EmulatedVehicle").is_some_and(|m| m.contains("emulator::vehicle")),
         "{:?}",
-        names.get("SimVehicle")
+        names.get("EmulatedVehicle")
     );
     let collisions: Vec<String> = names
         .iter()

@@ -23,7 +23,7 @@ use super::safety::SafetyConfig;
 use crate::autopilot::Autopilot;
 use crate::files::line_col;
 use crate::frame::{Geodetic, Vec2};
-use crate::sim::quad::QuadParams;
+use crate::quad::QuadParams;
 use crate::swarm::ControllerParams;
 use crate::world::MapConfig;
 use serde::{Deserialize, Serialize};

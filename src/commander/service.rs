@@ -14,7 +14,7 @@ use super::config::{Endpoint, MissionConfig, MissionHash, StartMode};
 use super::mission::{Mission, Phase};
 use super::vehicles::Vehicles;
 use crate::api::status::{CommandRequest, Importance, MapView, MissionEvent, Status};
-use crate::clock::SimClock;
+use crate::clock::ScaledClock;
 use crate::frame::Vec2;
 use crate::link::codec::{SigningConfig, SigningKey};
 use crate::link::session::{Session, SessionConfig};
@@ -142,7 +142,7 @@ pub struct RunOptions {
     /// Overrides `[mission] start`.
     pub start: Option<StartMode>,
     /// The mission clock (a sped-up one for the demo and tests).
-    pub clock: SimClock,
+    pub clock: ScaledClock,
     /// Overrides `[api] bind` (port 0 picks a free port); `None` keeps the config's.
     pub api_bind: Option<SocketAddr>,
     /// Print a live status line on stderr.
@@ -159,7 +159,7 @@ impl RunOptions {
         Self {
             out_dir,
             start: None,
-            clock: SimClock::wall(),
+            clock: ScaledClock::wall(),
             api_bind: None,
             status_line: true,
             shutdown_timeout_s: 8.0,

@@ -5,20 +5,20 @@
 //! cut halfway, and the commander's own shutdown (every vehicle to its hold
 //! mode) at the end.
 //!
-//! It sits above `commander`, `sim` and `sitl` because it wires all three
+//! It sits above `commander`, `sim` and `emulator` because it wires all three
 //! together; none of them knows it.
 
 pub mod cli;
 
 use crate::api::status::Status;
 use crate::autopilot::Autopilot;
-use crate::clock::SimClock;
+use crate::clock::ScaledClock;
 use crate::commander::config::{Endpoint, GroupConfig, MissionConfig, VehicleConfig};
 use crate::commander::service::{self, CommanderError, Handle, RunOptions, RunReport};
+use crate::emulator::fault::FaultConfig;
+use crate::emulator::fleet::{EmulatedFleet, EmulatedFleetConfig, EmulatedTransport, EmulatedVehicleConfig};
+use crate::emulator::vehicle::VehicleSpec;
 use crate::frame::{Geodetic, NedFrame, Vec2, Vec3};
-use crate::sitl::fault::FaultConfig;
-use crate::sitl::fleet::{SimFleet, SimFleetConfig, SimTransport, SimVehicleConfig};
-use crate::sitl::vehicle::VehicleSpec;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -43,7 +43,7 @@ pub enum DemoError {
     File(#[from] crate::files::FileError),
     /// The built-in fleet could not start.
     #[error(transparent)]
-    Sitl(#[from] crate::sitl::fleet::SitlError),
+    Sitl(#[from] crate::emulator::fleet::SitlError),
     /// The commander could not start.
     #[error(transparent)]
     Commander(#[from] CommanderError),
@@ -136,7 +136,7 @@ impl DemoOptions {
 /// A running demo: the fleet (for fault injection and checks) and the commander.
 pub struct Running {
     /// The built-in vehicles.
-    pub fleet: SimFleet,
+    pub fleet: EmulatedFleet,
     /// The commander.
     pub commander: Handle,
     /// Cancels the commander (shutdown path: hold modes).
@@ -146,7 +146,7 @@ pub struct Running {
     /// The mission as flown.
     pub config: MissionConfig,
     /// The shared clock.
-    pub clock: SimClock,
+    pub clock: ScaledClock,
 }
 
 /// Spreads a scenario's start points about their centroid so no two are
@@ -349,12 +349,12 @@ pub async fn launch(opts: &DemoOptions, tracker: &TaskTracker) -> Result<Running
         .map(|o| o.geodetic())
         .ok_or_else(|| DemoError::Setup("the demo's mission file needs [mission] origin".into()))?;
     let frame = NedFrame::new(origin);
-    let clock = SimClock::with_speedup(opts.speedup);
+    let clock = ScaledClock::with_speedup(opts.speedup);
     let fleet_cancel = CancellationToken::new();
-    let fleet_cfg = SimFleetConfig {
+    let fleet_cfg = EmulatedFleetConfig {
         vehicles: starts
             .iter()
-            .map(|(id, p)| SimVehicleConfig {
+            .map(|(id, p)| EmulatedVehicleConfig {
                 spec: VehicleSpec::new(
                     *id,
                     opts.autopilot,
@@ -363,14 +363,14 @@ pub async fn launch(opts: &DemoOptions, tracker: &TaskTracker) -> Result<Running
                         .find(|(h, _)| h == id)
                         .map_or_else(|| frame.to_geodetic(Vec3::new(p.x, p.y, 0.0)), |(_, g)| *g),
                 ),
-                transport: SimTransport::Listen { bind: SocketAddr::from(([127, 0, 0, 1], 0)) },
+                transport: EmulatedTransport::Listen { bind: SocketAddr::from(([127, 0, 0, 1], 0)) },
                 faults: FaultConfig::default(),
                 seed: u64::from(*id),
             })
             .collect(),
         clock,
     };
-    let fleet = SimFleet::spawn(fleet_cfg, fleet_cancel.clone()).await?;
+    let fleet = EmulatedFleet::spawn(fleet_cfg, fleet_cancel.clone()).await?;
     for h in fleet.handles() {
         if opts.late.contains(&h.sysid) {
             h.set_link_cut(true);

@@ -6,7 +6,7 @@
 //! - [`codec`]: datagram -> checked frames, message -> MAVLink 2 frame, signing.
 //! - [`tlog`]: the tlog writer and reader.
 //! - [`estimator`]: the vehicle's own reports on its position estimate.
-//! - mode numbers and names: [`crate::autopilot`] (shared with `sitl`).
+//! - mode numbers and names: [`crate::autopilot`] (shared with `emulator`).
 //! - [`session`]: the sans-I/O per-vehicle state machine.
 //! - [`endpoint`]: `udpin:` / `udpout:` endpoints; [`error`]: the link's one error type.
 //! - [`udp`]: the one UDP socket layer ([`Transport`]): endpoints, sysid -> peer

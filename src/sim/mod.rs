@@ -8,7 +8,6 @@
 pub mod adapter;
 pub mod cli;
 pub mod experiments;
-pub mod quad;
 pub mod runner;
 pub mod scale;
 pub mod scenario;

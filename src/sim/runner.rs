@@ -7,8 +7,8 @@
 use super::adapter;
 use super::scenario::{EventConfig, Scenario, ScenarioError};
 use crate::frame::{Vec2, Vec3};
+use crate::quad::{Quad, QuadTarget};
 use crate::report::{self, Event, ReportError, RunRecorder, Summary, TickRecord};
-use crate::sim::quad::{Quad, QuadTarget};
 use crate::swarm::{Setpoint, Swarm, SwarmError, UavId, UavState};
 use crate::world::World;
 use rand::{Rng, SeedableRng};

@@ -16,7 +16,7 @@
 //! state_every_s = 0.5      # state.jsonl decimation (omit: every control tick)
 //!
 //! [report]                 # report::RecorderOptions (arrival radius, collision distance, ...)
-//! [quad]                   # sim::quad::QuadParams
+//! [quad]                   # quad::QuadParams
 //! [world]                  # world::MapConfig (inline obstacles, GeoJSON, ROS grid)
 //! [controller]             # swarm::ControllerParams
 //!
@@ -40,8 +40,8 @@
 //! `[[groups]]` and a group's `alt_m` are accepted as aliases (see
 //! docs/CONFIG.md).
 
+use crate::quad::QuadParams;
 use crate::report::RecorderOptions;
-use crate::sim::quad::QuadParams;
 use crate::swarm::{ControllerParams, GroupId, UavId};
 use crate::world::MapConfig;
 use serde::{Deserialize, Serialize};

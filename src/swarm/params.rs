@@ -61,7 +61,7 @@ pub struct ControllerParams {
     /// is braked so the UAV can stop before it. Default 1.5 m.
     pub min_clearance_m: f64,
     /// Velocity response lag of the vehicles, seconds: how long a changed
-    /// velocity setpoint takes to show (sim::quad's first-order tau_s, about
+    /// velocity setpoint takes to show (quad's first-order tau_s, about
     /// 0.3 s for ArduCopter/PX4 position control). The braking law adds it,
     /// plus one control tick, to the distance covered before braking starts.
     /// Default 0.3 s.

@@ -22,7 +22,7 @@ pub fn rust_files(dir: &Path, depth: u32, out: &mut Vec<PathBuf>) {
     }
 }
 
-/// `src/sitl/vehicle/mod.rs` -> `[sitl, vehicle]`; `src/lib.rs` and
+/// `src/emulator/vehicle/mod.rs` -> `[sitl, vehicle]`; `src/lib.rs` and
 /// `src/main.rs` -> `[]` (the crate).
 pub fn module_path(src: &Path, file: &Path) -> Vec<String> {
     let rel = file.strip_prefix(src).unwrap().with_extension("");

@@ -1,5 +1,6 @@
 //! A kinematic quadrotor: the vehicle model of the offline simulator and of
-//! the built-in autopilots, so both fly the same physics.
+//! the built-in autopilots, so both fly the same physics, and what sizes
+//! the commander's brake. A leaf module neither driver owns.
 //!
 //! It tracks a position, a velocity, or a position + velocity-feed-forward
 //! target: the commanded velocity is `v_ff + k_p (p_target - p)` capped at the
@@ -14,7 +15,7 @@
 //! square-root position loop (linear near the target, `sqrt(2 a d)` beyond,
 //! so it decelerates at `a` rather than exponentially). The built-in
 //! autopilots use them with parameters fitted to recorded real SITL
-//! responses (`sitl::vehicle::AutopilotParams::for_autopilot`).
+//! responses (`emulator::vehicle::AutopilotParams::for_autopilot`).
 
 use crate::frame::Vec3;
 use serde::{Deserialize, Serialize};

@@ -4,11 +4,11 @@ use mavlink::dialects::ardupilotmega::*;
 use std::collections::BTreeMap;
 use std::time::Duration;
 use swarmcore::autopilot::{copter as copter_mode, Autopilot};
+use swarmcore::emulator::config::{FleetFile, TransportMode};
+use swarmcore::emulator::fleet::EmulatedFleet;
+use swarmcore::emulator::vehicle::AutopilotParams;
 use swarmcore::frame::{Geodetic, NedFrame};
 use swarmcore::link::codec::{encode_v2, Decoder};
-use swarmcore::sitl::config::{FleetFile, TransportMode};
-use swarmcore::sitl::fleet::SimFleet;
-use swarmcore::sitl::vehicle::AutopilotParams;
 use tokio::net::UdpSocket;
 use tokio_util::sync::CancellationToken;
 
@@ -46,7 +46,7 @@ async fn three_vehicles_three_sysids_three_origins_over_loopback() {
         ..FleetFile::default()
     };
     let cancel = CancellationToken::new();
-    let fleet = SimFleet::spawn(file.build().expect("config"), cancel.clone()).await.expect("spawn");
+    let fleet = EmulatedFleet::spawn(file.build().expect("config"), cancel.clone()).await.expect("spawn");
 
     let mut heartbeats: BTreeMap<u8, u32> = BTreeMap::new();
     let mut origins: BTreeMap<u8, Geodetic> = BTreeMap::new();
@@ -113,7 +113,7 @@ async fn listen_mode_answers_the_gcs_that_spoke_first_and_pilot_takeover_shows()
         ..FleetFile::default()
     };
     let cancel = CancellationToken::new();
-    let fleet = SimFleet::spawn(file.build().expect("config"), cancel.clone()).await.expect("spawn");
+    let fleet = EmulatedFleet::spawn(file.build().expect("config"), cancel.clone()).await.expect("spawn");
     let h = fleet.handles()[0].clone();
     let gcs = UdpSocket::bind("127.0.0.1:0").await.expect("bind gcs");
     let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
@@ -159,7 +159,11 @@ async fn listen_mode_answers_the_gcs_that_spoke_first_and_pilot_takeover_shows()
 
 /// Receives for `wall` and returns (fleet time, sysid, message) of every
 /// decodable frame, plus the count of datagrams that held none.
-async fn listen(gcs: &UdpSocket, fleet: &SimFleet, wall: Duration) -> (Vec<(f64, u8, MavMessage)>, usize) {
+async fn listen(
+    gcs: &UdpSocket,
+    fleet: &EmulatedFleet,
+    wall: Duration,
+) -> (Vec<(f64, u8, MavMessage)>, usize) {
     let mut out = Vec::new();
     let mut junk = 0;
     let mut buf = vec![0u8; 65_536];
@@ -183,8 +187,8 @@ async fn listen(gcs: &UdpSocket, fleet: &SimFleet, wall: Duration) -> (Vec<(f64,
 
 #[tokio::test]
 async fn scheduled_cut_garbage_and_a_crash_with_reboot_show_on_the_wire() {
-    use swarmcore::sitl::config::VehicleOverride;
-    use swarmcore::sitl::fault::{FaultConfig, FaultEvent};
+    use swarmcore::emulator::config::VehicleOverride;
+    use swarmcore::emulator::fault::{FaultConfig, FaultEvent};
     let gcs = UdpSocket::bind("127.0.0.1:0").await.expect("bind gcs");
     let file = FleetFile {
         vehicles: 2,
@@ -215,7 +219,7 @@ async fn scheduled_cut_garbage_and_a_crash_with_reboot_show_on_the_wire() {
         ..FleetFile::default()
     };
     let cancel = CancellationToken::new();
-    let fleet = SimFleet::spawn(file.build().expect("config"), cancel.clone()).await.expect("spawn");
+    let fleet = EmulatedFleet::spawn(file.build().expect("config"), cancel.clone()).await.expect("spawn");
     let (rx, junk) = listen(&gcs, &fleet, Duration::from_millis(3000)).await;
     let beats = |sysid: u8| -> Vec<f64> {
         rx.iter()

@@ -3,10 +3,10 @@
 
 use mavlink::dialects::ardupilotmega::*;
 use swarmcore::autopilot::{copter as copter_mode, Autopilot};
+use swarmcore::emulator::vehicle::{EmulatedVehicle, VehicleSpec};
 use swarmcore::frame::Geodetic;
 use swarmcore::link::codec::Decoder;
 use swarmcore::link::tlog::{parse_tlog, TlogRecord};
-use swarmcore::sitl::vehicle::{SimVehicle, VehicleSpec};
 
 fn tlog(name: &str) -> Vec<TlogRecord> {
     let path = format!("{}/tests/data/ardupilot-copter-sitl/{name}", env!("CARGO_MANIFEST_DIR"));
@@ -21,7 +21,7 @@ struct Replay {
     modes: Vec<(f64, u32, bool)>,
     first_local_s: Option<f64>,
     origins: Vec<Geodetic>,
-    vehicle: SimVehicle,
+    vehicle: EmulatedVehicle,
 }
 
 fn collect(out: &[Vec<u8>], t: f64, r: &mut Replay) {
@@ -98,7 +98,7 @@ fn replay(name: &str, sysid: u8) -> (Replay, Vec<(MavCmd, MavResult)>) {
         modes: Vec::new(),
         first_local_s: None,
         origins: Vec::new(),
-        vehicle: SimVehicle::new(spec, 0.0),
+        vehicle: EmulatedVehicle::new(spec, 0.0),
     };
     for rec in &recs {
         let t = (rec.unix_us - t0) as f64 * 1e-6;

@@ -3,9 +3,9 @@
 //! arming checks, AUTO.TAKEOFF, lifting off on a climbing setpoint,
 //! COM_OF_LOSS_T).
 
-use super::{ack, Ack, AutopilotParams, Firmware, SimVehicle};
+use super::{ack, Ack, AutopilotParams, EmulatedVehicle, Firmware};
 use crate::autopilot::px4;
-use crate::sim::quad::{QuadParams, QuadTarget};
+use crate::quad::{QuadParams, QuadTarget};
 use mavlink::dialects::ardupilotmega::*;
 use mavlink::MessageData;
 
@@ -59,7 +59,7 @@ impl Firmware for Px4 {
 
     /// DO_SET_MODE with param2 = main mode, param3 = sub mode. OFFBOARD
     /// needs a setpoint stream first; AUTO.TAKEOFF needs the motors armed.
-    fn set_mode(&self, v: &mut SimVehicle, now_s: f64, p: [f32; 7]) -> Ack {
+    fn set_mode(&self, v: &mut EmulatedVehicle, now_s: f64, p: [f32; 7]) -> Ack {
         let main = p[1] as u32;
         let sub = if p[2].is_finite() { p[2] as u32 } else { 0 };
         let m = match (main, sub) {
@@ -88,7 +88,7 @@ impl Firmware for Px4 {
         ack(MavResult::MAV_RESULT_ACCEPTED)
     }
 
-    fn arming_refusal(&self, v: &SimVehicle, now_s: f64) -> Option<Ack> {
+    fn arming_refusal(&self, v: &EmulatedVehicle, now_s: f64) -> Option<Ack> {
         if !v.ekf_ready(now_s) {
             return Some((
                 MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
@@ -103,7 +103,7 @@ impl Firmware for Px4 {
 
     /// NAV_TAKEOFF param7 is an AMSL altitude; without one, MIS_TAKEOFF_ALT.
     /// Any mode: the takeoff switches to AUTO.TAKEOFF.
-    fn takeoff_alt_m(&self, v: &SimVehicle, param7: f32) -> Option<f64> {
+    fn takeoff_alt_m(&self, v: &EmulatedVehicle, param7: f32) -> Option<f64> {
         if param7.is_finite() {
             Some((param7 as f64 - v.home.alt_m).max(1.0))
         } else {
@@ -116,7 +116,7 @@ impl Firmware for Px4 {
     }
 
     /// On the ground in OFFBOARD, a setpoint that climbs lifts it off.
-    fn setpoint_on_ground(&self, v: &mut SimVehicle, target: &QuadTarget) -> bool {
+    fn setpoint_on_ground(&self, v: &mut EmulatedVehicle, target: &QuadTarget) -> bool {
         let climbs = match *target {
             QuadTarget::Position(t) | QuadTarget::PositionVelocity(t, _) => t.z < v.quad.pos.z - 0.3,
             QuadTarget::Velocity(vel) => vel.z < -0.1,
@@ -129,7 +129,7 @@ impl Firmware for Px4 {
     }
 
     /// COM_OF_LOSS_T: OFFBOARD without a setpoint that long falls to Hold.
-    fn guided_timers(&self, v: &mut SimVehicle, now_s: f64) {
+    fn guided_timers(&self, v: &mut EmulatedVehicle, now_s: f64) {
         if v.custom_mode == px4::OFFBOARD && now_s - v.sp_last_s > v.spec.params.offboard_loss_s {
             v.enter_mode(now_s, px4::HOLD);
             v.text(MavSeverity::MAV_SEVERITY_CRITICAL, "Failsafe activated: no offboard signal");
@@ -139,6 +139,6 @@ impl Firmware for Px4 {
 
 /// PX4 enters OFFBOARD only with a setpoint stream: one within the last
 /// 0.5 s and the stream unbroken for at least 0.9 s.
-fn offboard_stream_ok(v: &SimVehicle, now_s: f64) -> bool {
+fn offboard_stream_ok(v: &EmulatedVehicle, now_s: f64) -> bool {
     now_s - v.sp_last_s <= 0.5 && v.sp_last_s - v.sp_run_start_s >= 0.9
 }

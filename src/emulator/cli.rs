@@ -1,8 +1,8 @@
-//! `swarmcore sitl`: start built-in simulated autopilots on UDP ports.
+//! `swarmcore emulator`: start built-in autopilots on UDP ports.
 
 use super::config::{FleetFile, TransportMode};
 use super::fault::FaultEvent;
-use super::fleet::{SimFleet, SimTransport};
+use super::fleet::{EmulatedFleet, EmulatedTransport};
 use crate::autopilot::Autopilot;
 use crate::files::parse_name;
 use crate::frame::NedFrame;
@@ -10,10 +10,10 @@ use anyhow::Context;
 use std::net::{IpAddr, SocketAddr};
 use std::path::PathBuf;
 
-/// Arguments of `swarmcore sitl`. Flags override the config file.
+/// Arguments of `swarmcore emulator`. Flags override the config file.
 #[derive(Debug, clap::Args)]
-pub struct SitlArgs {
-    /// Fleet file (TOML); see `src/sitl/config.rs` for the keys.
+pub struct EmulatorArgs {
+    /// Fleet file (TOML); see `src/emulator/config.rs` for the keys.
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Number of vehicles.
@@ -117,7 +117,7 @@ fn parse_event(s: &str) -> anyhow::Result<(u8, f64, Option<f64>)> {
 }
 
 /// Merges the config file and the flags into one fleet file.
-pub fn resolve(args: &SitlArgs) -> anyhow::Result<FleetFile> {
+pub fn resolve(args: &EmulatorArgs) -> anyhow::Result<FleetFile> {
     let mut f = match &args.config {
         Some(p) => FleetFile::load(p)?,
         None => FleetFile::default(),
@@ -181,14 +181,14 @@ pub fn resolve(args: &SitlArgs) -> anyhow::Result<FleetFile> {
     Ok(f)
 }
 
-/// Entry point of `swarmcore sitl`.
-pub fn sitl(args: SitlArgs) -> anyhow::Result<()> {
+/// Entry point of `swarmcore emulator`.
+pub fn run(args: EmulatorArgs) -> anyhow::Result<()> {
     let file = resolve(&args)?;
     let config = file.build()?;
     let rt = tokio::runtime::Runtime::new().context("tokio runtime")?;
     rt.block_on(async move {
         let cancel = tokio_util::sync::CancellationToken::new();
-        let fleet = SimFleet::spawn(config.clone(), cancel.clone()).await?;
+        let fleet = EmulatedFleet::spawn(config.clone(), cancel.clone()).await?;
         let first = NedFrame::new(fleet.handles()[0].home);
         println!(
             "{:>5}  {:<9}  {:<21}  {:<21}  {:>12}  {:>12}  {:>8}  {:>8}",
@@ -196,8 +196,8 @@ pub fn sitl(args: SitlArgs) -> anyhow::Result<()> {
         );
         for (h, v) in fleet.handles().iter().zip(&config.vehicles) {
             let gcs = match v.transport {
-                SimTransport::Client { gcs, .. } => gcs.to_string(),
-                SimTransport::Listen { .. } => "(listens)".into(),
+                EmulatedTransport::Client { gcs, .. } => gcs.to_string(),
+                EmulatedTransport::Listen { .. } => "(listens)".into(),
             };
             let d = first.to_ned(h.home);
             println!(
@@ -237,7 +237,7 @@ mod tests {
     #[derive(Parser)]
     struct Wrap {
         #[command(flatten)]
-        args: SitlArgs,
+        args: EmulatorArgs,
     }
 
     #[test]

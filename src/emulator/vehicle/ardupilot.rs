@@ -3,10 +3,10 @@
 //! GUIDED on the ground, a setpoint on the ground cancelling the takeoff,
 //! GUID_TIMEOUT and running a position + velocity target forward).
 
-use super::{ack, Ack, AutopilotParams, Firmware, GuidedTarget, SimVehicle};
+use super::{ack, Ack, AutopilotParams, EmulatedVehicle, Firmware, GuidedTarget};
 use crate::autopilot::copter;
 use crate::frame::Vec3;
-use crate::sim::quad::QuadTarget;
+use crate::quad::QuadTarget;
 use mavlink::dialects::ardupilotmega::*;
 use mavlink::MessageData;
 
@@ -58,7 +58,7 @@ impl Firmware for ArduCopter {
     }
 
     /// DO_SET_MODE with param2 = the mode number.
-    fn set_mode(&self, v: &mut SimVehicle, now_s: f64, p: [f32; 7]) -> Ack {
+    fn set_mode(&self, v: &mut EmulatedVehicle, now_s: f64, p: [f32; 7]) -> Ack {
         let m = p[1] as u32;
         if !SETTABLE.contains(&m) {
             return ack(MavResult::MAV_RESULT_FAILED);
@@ -67,7 +67,7 @@ impl Firmware for ArduCopter {
         ack(MavResult::MAV_RESULT_ACCEPTED)
     }
 
-    fn arming_refusal(&self, v: &SimVehicle, now_s: f64) -> Option<Ack> {
+    fn arming_refusal(&self, v: &EmulatedVehicle, now_s: f64) -> Option<Ack> {
         let text = if !v.ekf_ready(now_s) {
             "Arm: Need Position Estimate"
         } else if [copter::RTL, copter::LAND].contains(&v.custom_mode) {
@@ -80,7 +80,7 @@ impl Firmware for ArduCopter {
 
     /// NAV_TAKEOFF only in GUIDED, on the ground, with a positive altitude
     /// (param7, above home).
-    fn takeoff_alt_m(&self, v: &SimVehicle, param7: f32) -> Option<f64> {
+    fn takeoff_alt_m(&self, v: &EmulatedVehicle, param7: f32) -> Option<f64> {
         if v.custom_mode != copter::GUIDED || !v.landed || param7.is_nan() || param7 <= 0.0 {
             return None;
         }
@@ -94,14 +94,14 @@ impl Firmware for ArduCopter {
 
     /// Still on the ground: a target cancels a pending takeoff and the
     /// copter stays landed (observed on real SITL).
-    fn setpoint_on_ground(&self, v: &mut SimVehicle, _target: &QuadTarget) -> bool {
+    fn setpoint_on_ground(&self, v: &mut EmulatedVehicle, _target: &QuadTarget) -> bool {
         v.takeoff = None;
         false
     }
 
     /// GUID_TIMEOUT: a velocity target that old brakes to a stop (and holds
     /// there); a position + velocity target holds where its run forward got.
-    fn guided_timers(&self, v: &mut SimVehicle, now_s: f64) {
+    fn guided_timers(&self, v: &mut EmulatedVehicle, now_s: f64) {
         if v.custom_mode != copter::GUIDED {
             return;
         }

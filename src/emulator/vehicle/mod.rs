@@ -1,11 +1,11 @@
 //! The sans-I/O simulated autopilot: frames and time in, frames out.
 //!
-//! [`SimVehicle`] is one built-in vehicle, ArduPilot Copter-like or
+//! [`EmulatedVehicle`] is one built-in vehicle, ArduPilot Copter-like or
 //! PX4-like, written after what a real ArduCopter 4.7 SITL did on the wire
 //! (docs/PROTOCOL.md, "What a real ArduCopter SITL did") and the PX4
 //! commander's rules. It owns no socket and reads no clock: every call takes
 //! `now_s`, the simulated time in seconds, so tests drive it with a
-//! simulated clock and the tokio glue drives it with [`crate::clock::SimClock`].
+//! simulated clock and the tokio glue drives it with [`crate::clock::ScaledClock`].
 //!
 //! This file is the vehicle both firmwares share: physics, telemetry
 //! scheduling, command and setpoint plumbing, landing, RTL and the GCS
@@ -17,7 +17,7 @@
 //! `ardupilot.rs` and `px4.rs`, one file each. Mode numbers and names are
 //! [`crate::autopilot`]'s.
 //!
-//! It flies [`crate::sim::quad::Quad`] at a fixed physics step in a physics
+//! It flies [`crate::quad::Quad`] at a fixed physics step in a physics
 //! frame about its home; what it reports and accepts is in its own EKF frame
 //! (about its EKF origin, which is its home unless SET_GPS_GLOBAL_ORIGIN set
 //! another one before the EKF set its own).
@@ -29,7 +29,7 @@ mod px4;
 use crate::autopilot::Autopilot;
 use crate::frame::{FrameMap, Geodetic, NedFrame, Vec3};
 use crate::link::codec::{Decoder, Encoder, Frame, SigningConfig, SigningKey};
-use crate::sim::quad::{Quad, QuadParams, QuadTarget};
+use crate::quad::{Quad, QuadParams, QuadTarget};
 use fence::{BreachAction, Fence};
 use mavlink::dialects::ardupilotmega::*;
 use mavlink::MessageData;
@@ -126,7 +126,7 @@ impl Default for AutopilotParams {
 }
 
 /// Identity and behaviour of one built-in vehicle (what the model needs; the
-/// socket and the faults live in [`super::fleet::SimVehicleConfig`]).
+/// socket and the faults live in [`super::fleet::EmulatedVehicleConfig`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct VehicleSpec {
     /// MAVLink system id.
@@ -219,7 +219,7 @@ const STREAMABLE: [u32; 9] = [
 ];
 
 /// The rules one firmware flies by, where ArduCopter and PX4 differ: the
-/// shared [`SimVehicle`] asks them and does the rest. One implementation
+/// shared [`EmulatedVehicle`] asks them and does the rest. One implementation
 /// per firmware file; [`firmware`] picks it.
 trait Firmware: std::fmt::Debug + Sync {
     /// Its default timings and response model.
@@ -234,21 +234,21 @@ trait Firmware: std::fmt::Debug + Sync {
     /// HEARTBEAT.base_mode in `custom_mode`, without the armed flag.
     fn base_mode(&self, custom_mode: u32) -> MavModeFlag;
     /// MAV_CMD_DO_SET_MODE (param1 already checked for CUSTOM_MODE_ENABLED).
-    fn set_mode(&self, v: &mut SimVehicle, now_s: f64, p: [f32; 7]) -> Ack;
+    fn set_mode(&self, v: &mut EmulatedVehicle, now_s: f64, p: [f32; 7]) -> Ack;
     /// Why arming is refused now, if it is (not asked for a forced arm).
-    fn arming_refusal(&self, v: &SimVehicle, now_s: f64) -> Option<Ack>;
+    fn arming_refusal(&self, v: &EmulatedVehicle, now_s: f64) -> Option<Ack>;
     /// The altitude above home a NAV_TAKEOFF with `param7` climbs to, or
     /// `None` when it is refused (the motors are armed).
-    fn takeoff_alt_m(&self, v: &SimVehicle, param7: f32) -> Option<f64>;
+    fn takeoff_alt_m(&self, v: &EmulatedVehicle, param7: f32) -> Option<f64>;
     /// The mode a takeoff flies in, if it has its own (it then ends in the
     /// hold mode); `None`: it takes off in the mode it is in.
     fn takeoff_mode(&self) -> Option<u32>;
     /// A setpoint arrived while armed on the ground in the guided mode:
     /// whether it is flown (`false`: ignored).
-    fn setpoint_on_ground(&self, v: &mut SimVehicle, target: &QuadTarget) -> bool;
+    fn setpoint_on_ground(&self, v: &mut EmulatedVehicle, target: &QuadTarget) -> bool;
     /// Its guided-mode timers (a stale target, a lost setpoint stream), run
     /// every physics step while armed.
-    fn guided_timers(&self, v: &mut SimVehicle, now_s: f64);
+    fn guided_timers(&self, v: &mut EmulatedVehicle, now_s: f64);
     /// What it flies for the guided target `g` at `now_s`.
     fn guided_target(&self, g: &GuidedTarget, now_s: f64, p: &AutopilotParams) -> QuadTarget {
         let _ = (now_s, p);
@@ -266,7 +266,7 @@ fn firmware(autopilot: Autopilot) -> &'static dyn Firmware {
 
 /// One simulated autopilot (see the module doc).
 #[derive(Debug)]
-pub struct SimVehicle {
+pub struct EmulatedVehicle {
     spec: VehicleSpec,
     firmware: &'static dyn Firmware,
     boot_s: f64,
@@ -323,7 +323,7 @@ fn ack(result: MavResult) -> Ack {
     (result, Vec::new())
 }
 
-impl SimVehicle {
+impl EmulatedVehicle {
     /// A vehicle that boots at model time `boot_s`, landed and disarmed at
     /// its home.
     pub fn new(spec: VehicleSpec, boot_s: f64) -> Self {

@@ -2,19 +2,19 @@
 //!
 //! Transport as real ArduPilot SITL's `udpclient`: the vehicle binds its own
 //! port, sends to a configured GCS address and accepts datagrams only from
-//! there ([`SimTransport::Client`]). [`SimTransport::Listen`] is the other way
+//! there ([`EmulatedTransport::Client`]). [`EmulatedTransport::Listen`] is the other way
 //! round (the vehicle binds, the GCS sends first, replies go to the last
 //! sender), for a commander configured with `udpout`.
 //!
-//! Embeddable: [`SimFleet::spawn`] starts the vehicles in the caller's runtime
+//! Embeddable: [`EmulatedFleet::spawn`] starts the vehicles in the caller's runtime
 //! and returns handles that read each vehicle's true state and inject
 //! faults by hand (cut, crash, restart, pilot takeover) on top of the
 //! scheduled ones.
 
 use super::fault::{FaultConfig, FaultCounters, LinkFaults};
-use super::vehicle::{SimVehicle, VehicleCounters, VehicleSpec};
+use super::vehicle::{EmulatedVehicle, VehicleCounters, VehicleSpec};
 use crate::autopilot::Autopilot;
-use crate::clock::SimClock;
+use crate::clock::ScaledClock;
 use crate::frame::{Geodetic, Vec3};
 use std::net::SocketAddr;
 use std::time::Duration;
@@ -25,7 +25,7 @@ use tokio_util::task::TaskTracker;
 
 /// How a vehicle's socket meets the GCS.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum SimTransport {
+pub enum EmulatedTransport {
     /// Like SITL `udpclient`: bind `bind`, send to `gcs`, accept only from
     /// `gcs` (the commander listens: `udpin`).
     Client {
@@ -42,22 +42,22 @@ pub enum SimTransport {
     },
 }
 
-impl SimTransport {
+impl EmulatedTransport {
     /// The address the vehicle binds.
     pub fn bind(&self) -> SocketAddr {
         match *self {
-            SimTransport::Client { bind, .. } | SimTransport::Listen { bind } => bind,
+            EmulatedTransport::Client { bind, .. } | EmulatedTransport::Listen { bind } => bind,
         }
     }
 }
 
 /// Everything one built-in vehicle needs.
 #[derive(Debug, Clone, PartialEq)]
-pub struct SimVehicleConfig {
+pub struct EmulatedVehicleConfig {
     /// Identity and autopilot behaviour.
     pub spec: VehicleSpec,
     /// Socket set-up.
-    pub transport: SimTransport,
+    pub transport: EmulatedTransport,
     /// Faults, steady and scheduled (times in fleet seconds).
     pub faults: FaultConfig,
     /// Seed of this vehicle's fault randomness.
@@ -66,12 +66,12 @@ pub struct SimVehicleConfig {
 
 /// A whole fleet.
 #[derive(Debug, Clone)]
-pub struct SimFleetConfig {
+pub struct EmulatedFleetConfig {
     /// The vehicles; sysids must differ.
-    pub vehicles: Vec<SimVehicleConfig>,
+    pub vehicles: Vec<EmulatedVehicleConfig>,
     /// The clock every vehicle runs on (share it with the commander for a
     /// sped-up run).
-    pub clock: SimClock,
+    pub clock: ScaledClock,
 }
 
 /// Why a fleet did not start.
@@ -105,7 +105,7 @@ pub enum SitlError {
 
 /// What a vehicle is doing, as ground truth (not what it reports).
 #[derive(Debug, Clone, PartialEq)]
-pub struct SimVehicleState {
+pub struct EmulatedVehicleState {
     /// Fleet time of this snapshot, s.
     pub time_s: f64,
     /// Whether the vehicle's "process" is running (false after a crash).
@@ -155,13 +155,13 @@ pub struct VehicleHandle {
     pub local_addr: SocketAddr,
     /// Its home (= its EKF origin unless a GCS set another).
     pub home: Geodetic,
-    state: watch::Receiver<SimVehicleState>,
+    state: watch::Receiver<EmulatedVehicleState>,
     control: mpsc::UnboundedSender<Control>,
 }
 
 impl VehicleHandle {
     /// The latest ground-truth snapshot.
-    pub fn state(&self) -> SimVehicleState {
+    pub fn state(&self) -> EmulatedVehicleState {
         self.state.borrow().clone()
     }
 
@@ -170,7 +170,7 @@ impl VehicleHandle {
         let _ = self.control.send(Control::PilotTakeover);
     }
 
-    /// Its GPS fails now (see [`SimVehicle::gps_loss`](super::vehicle::SimVehicle::gps_loss)).
+    /// Its GPS fails now (see [`EmulatedVehicle::gps_loss`](super::vehicle::EmulatedVehicle::gps_loss)).
     pub fn gps_loss(&self) {
         let _ = self.control.send(Control::GpsLoss);
     }
@@ -200,8 +200,8 @@ impl VehicleHandle {
     pub async fn wait_for(
         &self,
         timeout: Duration,
-        pred: impl Fn(&SimVehicleState) -> bool,
-    ) -> Option<SimVehicleState> {
+        pred: impl Fn(&EmulatedVehicleState) -> bool,
+    ) -> Option<EmulatedVehicleState> {
         let mut rx = self.state.clone();
         let fut = async {
             loop {
@@ -222,16 +222,19 @@ impl VehicleHandle {
 
 /// A running fleet of built-in vehicles.
 #[derive(Debug)]
-pub struct SimFleet {
+pub struct EmulatedFleet {
     handles: Vec<VehicleHandle>,
     tracker: TaskTracker,
-    clock: SimClock,
+    clock: ScaledClock,
 }
 
-impl SimFleet {
+impl EmulatedFleet {
     /// Binds every vehicle's socket and starts its task; the tasks stop when
     /// `cancel` is cancelled.
-    pub async fn spawn(config: SimFleetConfig, cancel: CancellationToken) -> Result<SimFleet, SitlError> {
+    pub async fn spawn(
+        config: EmulatedFleetConfig,
+        cancel: CancellationToken,
+    ) -> Result<EmulatedFleet, SitlError> {
         let mut seen = std::collections::HashSet::new();
         for v in &config.vehicles {
             if !seen.insert(v.spec.sysid) {
@@ -275,7 +278,7 @@ impl SimFleet {
             tracker.spawn(run_vehicle(v, sock, clock, cancel.clone(), ctl_rx, state_tx));
         }
         tracker.close();
-        Ok(SimFleet { handles, tracker, clock })
+        Ok(EmulatedFleet { handles, tracker, clock })
     }
 
     /// The vehicles, in configuration order.
@@ -284,7 +287,7 @@ impl SimFleet {
     }
 
     /// The fleet's clock.
-    pub fn clock(&self) -> SimClock {
+    pub fn clock(&self) -> ScaledClock {
         self.clock
     }
 
@@ -294,8 +297,8 @@ impl SimFleet {
     }
 }
 
-fn initial_state(v: &SimVehicleConfig) -> SimVehicleState {
-    SimVehicleState {
+fn initial_state(v: &EmulatedVehicleConfig) -> EmulatedVehicleState {
+    EmulatedVehicleState {
         time_s: 0.0,
         running: true,
         custom_mode: 0,
@@ -305,8 +308,8 @@ fn initial_state(v: &SimVehicleConfig) -> SimVehicleState {
         geodetic: v.spec.home,
         ekf_origin: None,
         peer: match v.transport {
-            SimTransport::Client { gcs, .. } => Some(gcs),
-            SimTransport::Listen { .. } => None,
+            EmulatedTransport::Client { gcs, .. } => Some(gcs),
+            EmulatedTransport::Listen { .. } => None,
         },
         counters: VehicleCounters::default(),
         faults_in: FaultCounters::default(),
@@ -316,21 +319,21 @@ fn initial_state(v: &SimVehicleConfig) -> SimVehicleState {
 }
 
 async fn run_vehicle(
-    cfg: SimVehicleConfig,
+    cfg: EmulatedVehicleConfig,
     sock: UdpSocket,
-    clock: SimClock,
+    clock: ScaledClock,
     cancel: CancellationToken,
     mut ctl_rx: mpsc::UnboundedReceiver<Control>,
-    state_tx: watch::Sender<SimVehicleState>,
+    state_tx: watch::Sender<EmulatedVehicleState>,
 ) {
     let sysid = cfg.spec.sysid;
     let mut inbound = LinkFaults::new(cfg.faults.clone(), cfg.seed.wrapping_mul(2).wrapping_add(1));
     let mut outbound = LinkFaults::new(cfg.faults.clone(), cfg.seed.wrapping_mul(2).wrapping_add(2));
     let mut now = clock.now_s();
-    let mut vehicle = Some(SimVehicle::new(cfg.spec.clone(), now));
+    let mut vehicle = Some(EmulatedVehicle::new(cfg.spec.clone(), now));
     let (client_gcs, mut peer) = match cfg.transport {
-        SimTransport::Client { gcs, .. } => (Some(gcs), Some(gcs)),
-        SimTransport::Listen { .. } => (None, None),
+        EmulatedTransport::Client { gcs, .. } => (Some(gcs), Some(gcs)),
+        EmulatedTransport::Listen { .. } => (None, None),
     };
     let pilot_times = cfg.faults.pilot_times();
     let mut pilot_next = pilot_times.iter().position(|t| *t > now).unwrap_or(pilot_times.len());
@@ -408,7 +411,7 @@ async fn run_vehicle(
         } else {
             let v = vehicle.get_or_insert_with(|| {
                 tracing::info!(sysid, "built-in vehicle boots");
-                SimVehicle::new(cfg.spec.clone(), now)
+                EmulatedVehicle::new(cfg.spec.clone(), now)
             });
             while pilot_times.get(pilot_next).is_some_and(|t| *t <= now) {
                 pilot_next += 1;
@@ -457,7 +460,7 @@ async fn run_vehicle(
 /// One step of a running vehicle: the datagrams due in, a pilot's takeover
 /// if one is due, its own advance, its output out (none while cut).
 fn step_vehicle(
-    v: &mut SimVehicle,
+    v: &mut EmulatedVehicle,
     now: f64,
     inbound: &mut LinkFaults,
     outbound: &mut LinkFaults,
@@ -481,7 +484,7 @@ fn step_vehicle(
 
 /// What the test or the operator sees of a built-in vehicle (`None`:
 /// crashed, nothing running).
-fn describe(s: &mut SimVehicleState, vehicle: Option<&SimVehicle>) {
+fn describe(s: &mut EmulatedVehicleState, vehicle: Option<&EmulatedVehicle>) {
     s.running = vehicle.is_some();
     if let Some(v) = vehicle {
         s.custom_mode = v.custom_mode();

@@ -1,4 +1,4 @@
-//! Fleet configuration: the TOML file of `swarmcore sitl --config` and the
+//! Fleet configuration: the TOML file of `swarmcore emulator --config` and the
 //! generator shared with the command line and the in-process demo.
 //!
 //! ```toml
@@ -27,10 +27,10 @@
 //! ```
 
 use super::fault::FaultConfig;
-use super::fleet::{SimFleetConfig, SimTransport, SimVehicleConfig, SitlError};
+use super::fleet::{EmulatedFleetConfig, EmulatedTransport, EmulatedVehicleConfig, SitlError};
 use super::vehicle::{AutopilotParams, VehicleSpec};
 use crate::autopilot::Autopilot;
-use crate::clock::SimClock;
+use crate::clock::ScaledClock;
 use crate::frame::{Geodetic, NedFrame, Vec3};
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
@@ -165,7 +165,7 @@ impl FleetFile {
     }
 
     /// Resolves the file into one configuration per vehicle.
-    pub fn build(&self) -> Result<SimFleetConfig, SitlError> {
+    pub fn build(&self) -> Result<EmulatedFleetConfig, SitlError> {
         let n = self.vehicles;
         if n == 0 {
             return Err(SitlError::Config("vehicles: at least one vehicle".into()));
@@ -236,20 +236,20 @@ impl FleetFile {
                     if self.gcs_port_per_vehicle {
                         gcs.set_port(self.gcs.port().saturating_add(i as u16));
                     }
-                    SimTransport::Client { bind, gcs }
+                    EmulatedTransport::Client { bind, gcs }
                 }
-                TransportMode::Listen => SimTransport::Listen { bind },
+                TransportMode::Listen => EmulatedTransport::Listen { bind },
             };
             let faults = ov.faults.unwrap_or_else(|| self.faults.clone());
             faults.validate().map_err(|e| SitlError::Config(format!("vehicle {i} faults: {e}")))?;
-            vehicles.push(SimVehicleConfig {
+            vehicles.push(EmulatedVehicleConfig {
                 spec,
                 transport,
                 faults,
                 seed: self.seed.wrapping_mul(1_000_003).wrapping_add(i as u64),
             });
         }
-        Ok(SimFleetConfig { vehicles, clock: SimClock::with_speedup(self.speedup) })
+        Ok(EmulatedFleetConfig { vehicles, clock: ScaledClock::with_speedup(self.speedup) })
     }
 }
 

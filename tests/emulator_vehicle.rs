@@ -2,17 +2,17 @@
 
 use mavlink::dialects::ardupilotmega::*;
 use swarmcore::autopilot::{copter as copter_mode, px4 as px4_mode, Autopilot};
+use swarmcore::emulator::config::key_from_passphrase;
+use swarmcore::emulator::fault::{FaultConfig, FaultEvent, LinkFaults};
+use swarmcore::emulator::vehicle::{EmulatedVehicle, VehicleSpec};
 use swarmcore::frame::{Geodetic, NedFrame, Vec3};
 use swarmcore::link::codec::{encode_v2, Decoder, Encoder, SigningConfig, SigningKey};
-use swarmcore::sitl::config::key_from_passphrase;
-use swarmcore::sitl::fault::{FaultConfig, FaultEvent, LinkFaults};
-use swarmcore::sitl::vehicle::{SimVehicle, VehicleSpec};
 
 const HOME: Geodetic = Geodetic { lat_deg: 47.397742, lon_deg: 8.545594, alt_m: 488.0 };
 
 /// A GCS on a simulated clock in front of one vehicle.
 struct Bench {
-    v: SimVehicle,
+    v: EmulatedVehicle,
     t: f64,
     seq: u8,
     key: Option<[u8; 32]>,
@@ -36,7 +36,7 @@ impl Bench {
             None => Decoder::new(),
         };
         Self {
-            v: SimVehicle::new(spec, 0.0),
+            v: EmulatedVehicle::new(spec, 0.0),
             t: 0.0,
             seq: 0,
             key: None,
@@ -527,7 +527,7 @@ fn px4_reports_a_drifting_position_before_it_fuses_gps_and_the_session_waits_for
     let mut spec = VehicleSpec::new(1, Autopilot::Px4, HOME);
     spec.params.startup_s = 20.0;
     spec.params.origin_set_s = 1.0;
-    let mut v = SimVehicle::new(spec, 0.0);
+    let mut v = EmulatedVehicle::new(spec, 0.0);
     let cfg = SessionConfig::new(1);
     let settle_s = cfg.px4_estimate_settle_s;
     let mut s = Session::new(cfg, 0.0);
