@@ -638,11 +638,11 @@ fn release_of_a_vehicle_not_flying_for_us_is_refused_and_it_is_sent_nothing() {
     let t0 = m.status().mission.t_s;
     let sel = |uavs: Vec<u32>| swarmcore::api::status::Selection { uavs, site: None };
     let e = command(&mut m, &mut f, Command::Release(sel(vec![3])), t0 + 0.1).expect_err("refused");
-    assert_eq!(e.status, 409, "{e}");
-    assert!(e.message.contains("UAV 3 is uncontrolled"), "{e}");
+    assert!(matches!(e, swarmcore::api::status::CommandError::Conflict(_)), "{e}");
+    assert!(e.message().contains("UAV 3 is uncontrolled"), "{e}");
     // With a vehicle of ours beside it: the whole command is refused.
     let e = command(&mut m, &mut f, Command::Release(sel(vec![1, 3])), t0 + 0.2).expect_err("refused");
-    assert!(e.message.contains("UAV 3"), "{e}");
+    assert!(e.message().contains("UAV 3"), "{e}");
     f.setpoints.clear();
     for k in 3..=30 {
         m.tick(&mut f, Vec::new(), t0 + f64::from(k) * 0.1);

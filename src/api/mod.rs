@@ -136,9 +136,21 @@ fn error(status: u16, message: impl Into<String>) -> Response {
     (code, Json(serde_json::json!({ "error": message.into() }))).into_response()
 }
 
+/// The HTTP status a refusal is answered with.
+pub fn http_status(e: &CommandError) -> u16 {
+    match e {
+        CommandError::Invalid(_) => 400,
+        CommandError::Unknown(_) => 404,
+        CommandError::Conflict(_) => 409,
+        CommandError::Forwarding(_) => 502,
+        CommandError::Unavailable(_) => 503,
+        CommandError::NoAnswer(_) => 504,
+    }
+}
+
 impl IntoResponse for CommandError {
     fn into_response(self) -> Response {
-        error(self.status, self.message)
+        error(http_status(&self), self.message())
     }
 }
 

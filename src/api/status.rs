@@ -315,28 +315,70 @@ impl Command {
     }
 }
 
-/// Why a command was refused: an HTTP status and a message naming the fault.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{message}")]
-pub struct CommandError {
-    /// HTTP status: 400 bad request, 404 unknown, 409 conflict (lost, wrong phase).
-    pub status: u16,
-    /// What is wrong, for the operator.
-    pub message: String,
+/// Why a command was refused, in the mission's terms, with a message
+/// naming the fault. The API answers each kind with its HTTP status
+/// (`api::http_status`); the mission knows nothing of HTTP.
+#[derive(Debug, Clone, PartialEq, thiserror::Error, Serialize, Deserialize)]
+#[serde(tag = "kind", content = "message", rename_all = "snake_case")]
+pub enum CommandError {
+    /// The request is malformed or a value is unusable.
+    #[error("{0}")]
+    Invalid(String),
+    /// It names something that does not exist (a UAV, a group, a site).
+    #[error("{0}")]
+    Unknown(String),
+    /// Valid, but not now or not for this vehicle (lost, wrong phase, a
+    /// role it does not apply to).
+    #[error("{0}")]
+    Conflict(String),
+    /// The site that owns the vehicles is silent, or the control loop that
+    /// would apply it is not running.
+    #[error("{0}")]
+    Unavailable(String),
+    /// Forwarded to another site, it could not be delivered or its answer
+    /// could not be read.
+    #[error("{0}")]
+    Forwarding(String),
+    /// Forwarded, or handed to the control loop, no answer came in time.
+    #[error("{0}")]
+    NoAnswer(String),
 }
 
 impl CommandError {
-    /// 400: the request is malformed or a value is unusable.
+    /// Invalid: the request is malformed or a value is unusable.
     pub fn bad(message: impl Into<String>) -> Self {
-        Self { status: 400, message: message.into() }
+        Self::Invalid(message.into())
     }
-    /// 404: it names something that does not exist.
+    /// Unknown: it names something that does not exist.
     pub fn unknown(message: impl Into<String>) -> Self {
-        Self { status: 404, message: message.into() }
+        Self::Unknown(message.into())
     }
-    /// 409: valid, but not now (UAV lost, mission not started, ...).
+    /// Conflict: valid, but not now (UAV lost, mission not started, ...).
     pub fn conflict(message: impl Into<String>) -> Self {
-        Self { status: 409, message: message.into() }
+        Self::Conflict(message.into())
+    }
+    /// What is wrong, for the operator.
+    pub fn message(&self) -> &str {
+        match self {
+            Self::Invalid(m)
+            | Self::Unknown(m)
+            | Self::Conflict(m)
+            | Self::Unavailable(m)
+            | Self::Forwarding(m)
+            | Self::NoAnswer(m) => m,
+        }
+    }
+    /// The same refusal, its message prefixed (`site B: ...`).
+    pub fn prefixed(self, prefix: &str) -> Self {
+        let with = |m: String| format!("{prefix}{m}");
+        match self {
+            Self::Invalid(m) => Self::Invalid(with(m)),
+            Self::Unknown(m) => Self::Unknown(with(m)),
+            Self::Conflict(m) => Self::Conflict(with(m)),
+            Self::Unavailable(m) => Self::Unavailable(with(m)),
+            Self::Forwarding(m) => Self::Forwarding(with(m)),
+            Self::NoAnswer(m) => Self::NoAnswer(with(m)),
+        }
     }
 }
 

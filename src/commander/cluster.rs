@@ -100,10 +100,8 @@ pub struct ForwardedCommand {
 /// The owner's answer to a forwarded command.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ForwardedReply {
-    /// The HTTP status the owner's API would have answered.
-    pub status: u16,
-    /// Its JSON body (the result, or `{"error": ...}`).
-    pub body: serde_json::Value,
+    /// The owner's answer: its result, or its refusal (of its kind).
+    pub result: Result<serde_json::Value, CommandError>,
 }
 
 impl ForwardedCommand {
@@ -302,7 +300,7 @@ impl Cluster {
     }
 
     /// Forwards `cmd` to `site`'s owner and answers `reply` with the
-    /// owner's answer, or a 504 when none comes within
+    /// owner's answer, or `NoAnswer` when none comes within
     /// `[cluster] command_timeout_s`.
     pub fn forward(
         &self,
@@ -334,12 +332,11 @@ async fn forward_get(
     cmd: &ForwardedCommand,
     timeout: Duration,
 ) -> Result<serde_json::Value, CommandError> {
-    let gone = || CommandError {
-        status: 504,
-        message: format!(
+    let gone = || {
+        CommandError::NoAnswer(format!(
             "site {site} did not answer within {:.1} s (its commander is gone or unreachable)",
             timeout.as_secs_f64()
-        ),
+        ))
     };
     let payload = serde_json::to_vec(cmd).map_err(|e| CommandError::bad(e.to_string()))?;
     let replies = session
@@ -347,52 +344,44 @@ async fn forward_get(
         .payload(payload)
         .timeout(timeout)
         .await
-        .map_err(|e| CommandError { status: 502, message: format!("forwarding to site {site}: {e}") })?;
+        .map_err(|e| CommandError::Forwarding(format!("forwarding to site {site}: {e}")))?;
     // The query ends (the channel closes) at its timeout or once answered.
     let Ok(reply) = tokio::time::timeout(timeout + Duration::from_millis(500), replies.recv_async()).await
     else {
         return Err(gone());
     };
     let Ok(reply) = reply else { return Err(gone()) };
-    let sample = reply.result().map_err(|e| CommandError {
-        status: 502,
-        message: format!(
+    let sample = reply.result().map_err(|e| {
+        CommandError::Forwarding(format!(
             "site {site} answered with an error: {}",
             String::from_utf8_lossy(&e.payload().to_bytes())
-        ),
+        ))
     })?;
-    let r: ForwardedReply = serde_json::from_slice(&sample.payload().to_bytes()).map_err(|e| {
-        CommandError { status: 502, message: format!("site {site}'s reply is unreadable: {e}") }
-    })?;
-    if (200..300).contains(&r.status) {
-        Ok(r.body)
-    } else {
-        let message = r.body.get("error").and_then(|m| m.as_str()).unwrap_or("refused").to_string();
-        Err(CommandError { status: r.status, message: format!("site {site}: {message}") })
-    }
+    let r: ForwardedReply = serde_json::from_slice(&sample.payload().to_bytes())
+        .map_err(|e| CommandError::Forwarding(format!("site {site}'s reply is unreadable: {e}")))?;
+    r.result.map_err(|e| e.prefixed(&format!("site {site}: ")))
 }
 
 /// The owner's side: a forwarded command applied by its control loop, as
 /// its API applies one.
 async fn answer(payload: Option<Vec<u8>>, commands: &mpsc::Sender<CommandRequest>) -> ForwardedReply {
-    let err = |status: u16, m: String| ForwardedReply { status, body: serde_json::json!({ "error": m }) };
-    let Some(bytes) = payload else { return err(400, "a forwarded command needs a body".into()) };
+    let err = |e: CommandError| ForwardedReply { result: Err(e) };
+    let Some(bytes) = payload else { return err(CommandError::bad("a forwarded command needs a body")) };
     let cmd: ForwardedCommand = match serde_json::from_slice(&bytes) {
         Ok(c) => c,
-        Err(e) => return err(400, format!("bad forwarded command: {e}")),
+        Err(e) => return err(CommandError::bad(format!("bad forwarded command: {e}"))),
     };
     let command = match cmd.command() {
         Ok(c) => c,
-        Err(e) => return err(e.status, e.message),
+        Err(e) => return err(e),
     };
     let (reply, rx) = oneshot::channel();
     if commands.send(CommandRequest { command, reply }).await.is_err() {
-        return err(503, "the control loop is not running".into());
+        return err(CommandError::Unavailable("the control loop is not running".into()));
     }
     match tokio::time::timeout(Duration::from_secs(10), rx).await {
-        Ok(Ok(Ok(v))) => ForwardedReply { status: 200, body: v },
-        Ok(Ok(Err(e))) => err(e.status, e.message),
-        _ => err(504, "the control loop did not answer".into()),
+        Ok(Ok(result)) => ForwardedReply { result },
+        _ => err(CommandError::NoAnswer("the control loop did not answer".into())),
     }
 }
 
@@ -409,6 +398,6 @@ mod tests {
         assert!(ForwardedCommand::of(&Command::Hold(Selection::default())).is_none());
         assert!(ForwardedCommand::of(&Command::Start).is_none());
         let bad = ForwardedCommand { op: "dispatch".into(), uavs: vec![] };
-        assert_eq!(bad.command().unwrap_err().status, 400);
+        assert!(matches!(bad.command().unwrap_err(), CommandError::Invalid(_)));
     }
 }

@@ -98,13 +98,10 @@ impl Mission {
                 "site {site} flies a different mission ({}): refused",
                 s.refused.as_deref().unwrap_or_default()
             ))),
-            Some(s) if s.silent => Err(CommandError {
-                status: 503,
-                message: format!(
-                    "site {site} is silent (no state for {:.1} s): its commander is gone",
-                    self.last_t_s - s.heard_s
-                ),
-            }),
+            Some(s) if s.silent => Err(CommandError::Unavailable(format!(
+                "site {site} is silent (no state for {:.1} s): its commander is gone",
+                self.last_t_s - s.heard_s
+            ))),
             Some(_) => Ok(()),
         }
     }

@@ -1336,8 +1336,9 @@ pub(super) mod tests {
         s.handle_message(0.0, 1, &heartbeat(px4, mode, false));
         s.handle_message(0.0, 1, &gps_origin());
         s.handle_message(0.0, 1, &local(0.0, 0.0));
-        // The two position streams, SYS_STATUS, GPS_RAW_INT, and ArduPilot's estimator report.
-        for _ in 0..if px4 { 4 } else { 5 } {
+        // The two position streams, SYS_STATUS, GPS_RAW_INT, BATTERY_STATUS,
+        // and ArduPilot's estimator report.
+        for _ in 0..if px4 { 5 } else { 6 } {
             s.handle_message(
                 0.0,
                 1,
