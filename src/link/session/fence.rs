@@ -18,8 +18,11 @@ use crate::frame::Geodetic;
 
 /// A step unanswered is asked again after this long, seconds.
 const RETRY_S: f64 = 1.5;
-/// At most this many asks of one step.
-const ATTEMPTS: u32 = 5;
+/// At most this many asks of one step: over a radio that loses one frame
+/// in five each way, an exchange fails about one time in three, and five
+/// in a row failed one vehicle's upload in the 60 of a lossy chaos run;
+/// ten in a row is about one in 28 000.
+const ATTEMPTS: u32 = 10;
 const FENCE: MavMissionType = MavMissionType::MAV_MISSION_TYPE_FENCE;
 const VERTEX: MavCmd = MavCmd::MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION;
 
@@ -513,14 +516,14 @@ mod tests {
     }
 
     #[test]
-    fn a_silent_vehicle_is_asked_five_times_then_the_fence_is_refused_naming_the_step() {
+    fn a_silent_vehicle_is_asked_ten_times_then_the_fence_is_refused_naming_the_step() {
         let (mut f, mut out) = begun();
         let mut t = 0.0;
-        for _ in 0..10 {
+        for _ in 0..2 * ATTEMPTS {
             t += RETRY_S;
             f.poll(TO, t, &mut out);
         }
-        assert_eq!(out.len(), ATTEMPTS as usize, "five MISSION_COUNTs");
+        assert_eq!(out.len(), ATTEMPTS as usize, "one MISSION_COUNT an attempt, no more");
         match f.state() {
             Some(FenceState::Refused { reason }) => assert!(reason.contains("MISSION_COUNT"), "{reason}"),
             s => panic!("{s:?}"),
