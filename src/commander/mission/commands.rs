@@ -280,10 +280,9 @@ impl Mission {
                     )))
                 }
                 Role::Recovered => v.join_group = Some(group),
-                Role::Refused => {
+                Role::Refused { ref why } => {
                     return Err(CommandError::conflict(format!(
-                        "UAV {id} failed its pre-flight check: {}",
-                        v.refused.as_deref().unwrap_or("refused")
+                        "UAV {id} failed its pre-flight check: {why}"
                     )))
                 }
                 Role::Uncontrolled => {

@@ -40,7 +40,7 @@ impl Mission {
                 out.events.push(ev(now_s, K::Discovered, Some(sysid), name));
             }
             SessionEvent::Lost => {
-                let was = v.role;
+                let was = v.role.clone();
                 out.events.push(ev(
                     now_s,
                     K::Lost,
@@ -99,7 +99,7 @@ impl Mission {
                 }
                 v.join_group = None;
             }
-            SessionEvent::OperationFinished { op, result } => match (op, &result, v.role) {
+            SessionEvent::OperationFinished { op, result } => match (op, &result, v.role.clone()) {
                 (Operation::Launch, Ok(()), Role::TakingOver { .. }) => {
                     let h = v.state.as_ref().and_then(|s| s.height_m).unwrap_or(f64::NAN);
                     out.events.push(ev(

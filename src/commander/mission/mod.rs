@@ -241,7 +241,6 @@ impl Mission {
                         expected_autopilot: v.autopilot,
                         dead_reckon_s: dead_reckon_s(v.autopilot, cfg.safety.stale_telemetry_s),
                         brake_mps2: cfg.controller.a_max_mps2,
-                        refused: None,
                         signing_confirmed: None,
                         climb_wait_reported: false,
                         launch_s: 0.0,

@@ -356,7 +356,7 @@ impl Mission {
         for v in self.vehicles.values_mut() {
             if v.late
                 || v.lifecycle() != Lifecycle::Ready
-                || matches!(v.role, Role::Refused | Role::Uncontrolled)
+                || matches!(v.role, Role::Refused { .. } | Role::Uncontrolled)
             {
                 continue;
             }

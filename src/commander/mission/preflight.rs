@@ -237,14 +237,13 @@ pub(super) fn unit_hint(
 /// Marks a vehicle refused by the pre-flight check: never armed in this
 /// mission, named in the events, the run log and the status.
 pub(super) fn refuse(v: &mut Vehicle, why: String, now_s: f64, out: &mut TickOutput) {
-    v.role = Role::Refused;
+    v.role = Role::Refused { why: why.clone() };
     v.join_group = None;
     out.record_events.push(Event::Other {
         name: "preflight_refused".into(),
         data: serde_json::json!({"uav": v.sysid, "reason": why}),
     });
-    out.events.push(ev(now_s, K::PreflightRefused, Some(v.sysid), why.clone()));
-    v.refused = Some(why);
+    out.events.push(ev(now_s, K::PreflightRefused, Some(v.sysid), why));
 }
 
 impl Mission {

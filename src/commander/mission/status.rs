@@ -96,7 +96,10 @@ impl Mission {
                     pos: pos.map(|p| [p.x, p.y, p.z]),
                     vel: s.and_then(|s| s.velocity_mps),
                     group,
-                    preflight: v.refused.clone(),
+                    preflight: match &v.role {
+                        Role::Refused { why } => Some(why.clone()),
+                        _ => None,
+                    },
                     battery: s.and_then(|s| s.battery).map(|b| self.battery_status(&b)),
                     gps: s.and_then(|s| s.gps).map(|g| GpsStatus {
                         fix_type: g.fix_type,
@@ -184,7 +187,7 @@ impl Mission {
     pub(super) fn state_name(&self, v: &Vehicle) -> String {
         match v.role {
             Role::Released { .. } => "released".to_string(),
-            Role::Refused => "refused".to_string(),
+            Role::Refused { .. } => "refused".to_string(),
             Role::Uncontrolled => "uncontrolled".to_string(),
             Role::EstimateLost => "estimate_lost".to_string(),
             Role::Killed { .. } => "killed".to_string(),

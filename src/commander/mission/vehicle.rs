@@ -2,8 +2,8 @@
 
 use super::*;
 
-/// What the commander is doing with one vehicle.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// What the commander is doing with one vehicle, with what that role needs.
+#[derive(Debug, Clone, PartialEq)]
 pub(super) enum Role {
     /// Not flying for us (yet): on the ground, or not connected.
     Idle,
@@ -34,8 +34,9 @@ pub(super) enum Role {
     HoldMode { confirmed: Option<bool> },
     /// Down and disarmed.
     Landed,
-    /// Failed its pre-flight check: never armed in this mission.
-    Refused,
+    /// Failed its pre-flight check (`why`, for the operator): never armed
+    /// in this mission.
+    Refused { why: String },
     /// Found armed before we ever launched it (e.g. flying on its own
     /// failsafe after a commander crash, or by a pilot): not ours. Never
     /// armed, launched, switched or held by us; an obstacle while armed.
@@ -93,8 +94,6 @@ pub(super) struct Vehicle {
     /// How hard the estimate brakes after that, m/s^2 (`[controller]
     /// a_max_mps2`).
     pub(super) brake_mps2: f64,
-    /// Why the pre-flight check refused it (with `Role::Refused`).
-    pub(super) refused: Option<String>,
     /// `[signing] setup_on_vehicle`: `Some(false)` once SETUP_SIGNING went
     /// out, `Some(true)` once its frames came signed with our key. A
     /// vehicle with `Some(false)` is not armed.
