@@ -62,7 +62,7 @@ impl Default for QuadParams {
 impl QuadParams {
     /// The ArduCopter-like vehicle: fitted to real ArduCopter 4.7 SITL's
     /// response to the commander's setpoints (`tests/data/response/`, checked by
-    /// `tests/response_fit.rs`): 5 m/s (WPNAV_SPEED), a square-root position
+    /// `tests/offline/response_fit.rs`): 5 m/s (WPNAV_SPEED), a square-root position
     /// loop and an acceleration ramped at 8 m/s^3 up to 2 m/s^2, so a 20 m
     /// step takes 5.1 s to 90 % and overshoots 0.61 m, and a target moving
     /// at 2.5 m/s that stops is overshot by 1.8 m (real: 2.1 m).

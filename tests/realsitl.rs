@@ -52,6 +52,11 @@
 //! Without the builds each test prints `SKIPPED: <test>: <why>` on stderr
 //! (uncaptured, so it shows in a passing run) and passes. Each flight
 //! prints one result line with its figures.
+//!
+//! This binary has its own `main` (libtest-mimic, libtest's arguments and
+//! output): every flight gets a thread and waits for a place in the air
+//! (`flight_slot`: two at once, one PX4 fleet at a time, PX4 first), so the
+//! serialized PX4 flights start early instead of waiting at the end.
 
 mod common;
 
@@ -377,29 +382,92 @@ fn hold_mode(stack: Stack) -> u32 {
     }
 }
 
-/// Held by every flight with a PX4 in it, for the whole flight: one PX4
-/// fleet at a time. Why: SIH is its own real-time physics, and two PX4
-/// fleets beside the other flight on two cores starve it. (The EKF2
+/// Flights in the air at once. Why two: a flight of 2-10 real copters takes
+/// 0.3-0.5 of a core here, so two share the 2-core machine with their
+/// commanders.
+const FLIGHTS_AT_ONCE: usize = 2;
+/// The longest a flight waits for its place: every other flight's limit.
+const SLOT_WAIT_LIMIT: Duration = Duration::from_secs(20 * 360);
+
+/// The flights in the air and those waiting for a PX4 place.
+struct Slots {
+    flying: usize,
+    px4_flying: bool,
+    px4_waiting: usize,
+}
+static SLOTS: std::sync::Mutex<Slots> =
+    std::sync::Mutex::new(Slots { flying: 0, px4_flying: false, px4_waiting: 0 });
+static SLOT_FREED: std::sync::Condvar = std::sync::Condvar::new();
+/// When the flights' threads started (set by `main`).
+static STARTED: std::sync::OnceLock<Instant> = std::sync::OnceLock::new();
+/// How long after the start an ArduCopter flight first asks for a place.
+const PX4_FIRST_GRACE: Duration = Duration::from_secs(1);
+
+/// A flight's place in the air (see `flight_slot`), given back on drop.
+struct FlightSlot {
+    px4: bool,
+}
+
+impl Drop for FlightSlot {
+    fn drop(&mut self) {
+        let mut s = SLOTS.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        s.flying -= 1;
+        if self.px4 {
+            s.px4_flying = false;
+        }
+        SLOT_FREED.notify_all();
+    }
+}
+
+/// Waits for this flight's place: `FLIGHTS_AT_ONCE` flights at a time, at
+/// most one of them with a PX4 fleet, and a waiting PX4 flight before an
+/// ArduCopter one. Why one PX4 fleet: SIH is its own real-time physics, and
+/// two PX4 fleets beside the other flight on two cores starve it (the EKF2
 /// accelerometer error in the climb that CI met, `ESTIMATOR_STATUS` 0x8c1,
-/// came back with one fleet at a time: it followed arming 2-3.5 s after
-/// GPS fusion, which the session's PX4 estimate settle now prevents.)
-static PX4_TURN: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-/// The PX4 turn a flight of `specs` waits for (none for ArduCopter-only
-/// fleets). A flight that failed while holding it poisons it; the next one
-/// still flies.
-type Px4Turn = Option<std::sync::MutexGuard<'static, ()>>;
-
-fn px4_turn(specs: &[Spec]) -> Px4Turn {
-    specs
-        .iter()
-        .any(|s| s.stack == Stack::Px4)
-        .then(|| PX4_TURN.lock().unwrap_or_else(std::sync::PoisonError::into_inner))
+/// came back with one fleet at a time: it followed arming 2-3.5 s after GPS
+/// fusion, which the session's PX4 estimate settle now prevents). Why PX4
+/// first: those flights go one at a time, so they start as early as they
+/// can while the ArduCopter ones fill the other place. A flight that failed
+/// in its place poisons nothing: the place is given back as it unwinds.
+fn flight_slot(test: &str, specs: &[Spec]) -> FlightSlot {
+    let px4 = specs.iter().any(|s| s.stack == Stack::Px4);
+    let asked = Instant::now();
+    if !px4 {
+        // Every flight's thread starts at once; the PX4 ones are seen
+        // waiting before an ArduCopter one takes the first places.
+        let started = *STARTED.get_or_init(Instant::now);
+        std::thread::sleep(PX4_FIRST_GRACE.saturating_sub(started.elapsed()));
+    }
+    let mut s = SLOTS.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    if px4 {
+        s.px4_waiting += 1;
+    }
+    loop {
+        let free = s.flying < FLIGHTS_AT_ONCE;
+        let mine = if px4 { free && !s.px4_flying } else { free && (s.px4_waiting == 0 || s.px4_flying) };
+        if mine {
+            break;
+        }
+        let waited = asked.elapsed();
+        assert!(waited < SLOT_WAIT_LIMIT, "{test}: no place to fly in {waited:?}");
+        s = SLOT_FREED
+            .wait_timeout(s, Duration::from_secs(1))
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .0;
+    }
+    s.flying += 1;
+    if px4 {
+        s.px4_waiting -= 1;
+        s.px4_flying = true;
+    }
+    drop(s);
+    say(&format!("realsitl {test}: flying (waited {:.0} s for a place)", asked.elapsed().as_secs_f64()));
+    FlightSlot { px4 }
 }
 
 /// Starts the fleet of `specs` (ArduCopter with `ap_params`, PX4 with
-/// `px4_params` more), each with its truth channel, once the PX4 turn is
-/// this flight's (keep the turn until the vehicles are dropped); `None`
+/// `px4_params` more), each with its truth channel, once this flight has
+/// its place (`flight_slot`; keep it until the vehicles are dropped); `None`
 /// (after the skip notice) when a build it needs is missing.
 fn start_fleet(
     test: &str,
@@ -407,7 +475,7 @@ fn start_fleet(
     ap_params: &[(&str, f64)],
     px4_params: &[(&str, f64)],
     truth_key: Option<&SigningKey>,
-) -> Option<(tempfile::TempDir, Vec<Vehicle>, Px4Turn)> {
+) -> Option<(tempfile::TempDir, Vec<Vehicle>, FlightSlot)> {
     // The builds this flight needs, or the skip notice.
     let need_ap = specs.iter().any(|s| s.stack == Stack::ArduCopter);
     let need_px4 = specs.iter().any(|s| s.stack == Stack::Px4);
@@ -434,7 +502,7 @@ fn start_fleet(
         None
     };
 
-    let turn = px4_turn(specs);
+    let slot = flight_slot(test, specs);
     let work =
         tempfile::Builder::new().prefix(&format!("realsitl-{test}-")).tempdir_in("/tmp").expect("temp dir");
     let mut vehicles: Vec<Vehicle> = Vec::new();
@@ -462,17 +530,17 @@ fn start_fleet(
         };
         vehicles.push(Vehicle { spec: *spec, sysid, port, home, truth, proc });
     }
-    Some((work, vehicles, turn))
+    Some((work, vehicles, slot))
 }
 
 fn fly(test: &str, specs: &[Spec], plan: Plan) {
     let kill = plan.kill;
-    let wall = Instant::now();
     let key = plan.signing.then(|| SigningKey::from_passphrase(SIGNING_PASSPHRASE));
-    let Some((work, mut vehicles, _px4_turn)) = start_fleet(test, specs, plan.ap_params, &[], key.as_ref())
+    let Some((work, mut vehicles, _slot)) = start_fleet(test, specs, plan.ap_params, &[], key.as_ref())
     else {
         return;
     };
+    let wall = Instant::now();
     // The probe's Python, made (or found) while the copters boot.
     let probe_python = if plan.signing {
         match common::python::bootstrap_venv(
@@ -1190,7 +1258,6 @@ fn operator_kill(m: &mut Measured, base: &str, v: &Vehicle) -> Instant {
     t
 }
 
-#[test]
 fn arducopter_three_one_killed_the_others_arrive_in_loiter() {
     let s = |i| Spec { stack: Stack::ArduCopter, instance: i };
     fly(
@@ -1200,7 +1267,6 @@ fn arducopter_three_one_killed_the_others_arrive_in_loiter() {
     );
 }
 
-#[test]
 fn px4_three_one_killed_the_others_arrive_in_auto_loiter() {
     let s = |i| Spec { stack: Stack::Px4, instance: i };
     fly(
@@ -1210,7 +1276,6 @@ fn px4_three_one_killed_the_others_arrive_in_auto_loiter() {
     );
 }
 
-#[test]
 fn mixed_two_arducopter_two_px4_one_mission() {
     let a = |i| Spec { stack: Stack::ArduCopter, instance: i };
     let p = |i| Spec { stack: Stack::Px4, instance: i };
@@ -1224,7 +1289,6 @@ fn mixed_two_arducopter_two_px4_one_mission() {
 /// A swarm of real copters: ten ArduCopters (homes 8 m apart in a line) fly
 /// as one group past the two obstacles, one is killed in flight, the nine
 /// regroup and arrive, and no pair comes within 3 m by their own positions.
-#[test]
 fn arducopter_ten_one_group_one_killed_the_others_arrive() {
     // Instances 40-49: SERIAL1 on TCP 6162-6252, clear of the others'.
     let s = |i| Spec { stack: Stack::ArduCopter, instance: i };
@@ -1236,7 +1300,6 @@ fn arducopter_ten_one_group_one_killed_the_others_arrive() {
     );
 }
 
-#[test]
 fn arducopter_pilot_takes_one_over_the_others_keep_clear_and_arrive() {
     let s = |i| Spec { stack: Stack::ArduCopter, instance: i };
     fly(
@@ -1246,7 +1309,6 @@ fn arducopter_pilot_takes_one_over_the_others_keep_clear_and_arrive() {
     );
 }
 
-#[test]
 fn px4_pilot_takes_one_over_the_others_keep_clear_and_arrive() {
     let s = |i| Spec { stack: Stack::Px4, instance: i };
     fly(
@@ -1260,7 +1322,6 @@ fn px4_pilot_takes_one_over_the_others_keep_clear_and_arrive() {
 /// 50-51): refused without the confirmation and nothing sent (still armed
 /// on its own channel), then force-disarmed (MAV_CMD_COMPONENT_ARM_DISARM
 /// 21196): disarmed within 3 s, it falls; the other arrives.
-#[test]
 fn arducopter_two_one_killed_by_the_operator_the_other_arrives() {
     let s = |i| Spec { stack: Stack::ArduCopter, instance: i };
     fly(
@@ -1272,7 +1333,6 @@ fn arducopter_two_one_killed_by_the_operator_the_other_arrives() {
 
 /// The ArduCopter flight above (same mission, same kill) in wind, to set
 /// its figures beside the calm one's.
-#[test]
 fn arducopter_three_in_gusting_wind_one_killed_the_others_arrive() {
     let s = |i| Spec { stack: Stack::ArduCopter, instance: i };
     fly(
@@ -1346,7 +1406,6 @@ fn check_battery_low(
 /// out of the swarm and sends it home before any failsafe of its own, lands
 /// it where it is at the critical 15 %, and the other two regroup and
 /// arrive with no breach (truth).
-#[test]
 fn arducopter_three_one_runs_low_on_battery_is_sent_home_the_others_arrive() {
     let s = |i| Spec { stack: Stack::ArduCopter, instance: i };
     fly(
@@ -1363,7 +1422,6 @@ fn arducopter_three_one_runs_low_on_battery_is_sent_home_the_others_arrive() {
 /// it, and the other two arrive with no breach between them (truth). The
 /// GPS-less copter is left out of the truth separation after the loss: its
 /// reports are its own drifting estimate.
-#[test]
 fn arducopter_three_one_loses_gps_the_others_arrive() {
     let s = |i| Spec { stack: Stack::ArduCopter, instance: i };
     fly(
@@ -1386,10 +1444,10 @@ fn arducopter_three_one_loses_gps_the_others_arrive() {
 /// vehicles' own channels; the restarted commander's log and run folder
 /// must name the sysids.
 fn commander_dies(test: &str, specs: &[Spec]) {
-    let wall = Instant::now();
-    let Some((work, vehicles, _px4_turn)) = start_fleet(test, specs, AP_FAILSAFE, PX4_FAILSAFE, None) else {
+    let Some((work, vehicles, _slot)) = start_fleet(test, specs, AP_FAILSAFE, PX4_FAILSAFE, None) else {
         return;
     };
+    let wall = Instant::now();
     let config = work.path().join("mission.toml");
     std::fs::write(&config, mission_toml(test, &vehicles)).expect("write mission");
     let (mut commander, lines, out_thread) =
@@ -1700,7 +1758,6 @@ fn commander_dies(test: &str, specs: &[Spec]) {
     drop(vehicles);
 }
 
-#[test]
 fn commander_killed_each_vehicle_fails_safe_and_a_restart_leaves_them_alone() {
     let a = |i| Spec { stack: Stack::ArduCopter, instance: i };
     let p = |i| Spec { stack: Stack::Px4, instance: i };
@@ -1860,7 +1917,6 @@ fn check_probe(m: &mut Measured, id: u8, line: &str) {
 /// its frames signed with the key, an unsigned and a wrongly signed
 /// PARAM_SET, REQUEST_MESSAGE and DO_SET_MODE ignored, the keyed PARAM_SET
 /// and REQUEST_MESSAGE obeyed (the control); both arrive.
-#[test]
 fn arducopter_two_signed_the_vehicles_refuse_unsigned_and_wrong_key_frames() {
     let s = |i| Spec { stack: Stack::ArduCopter, instance: i };
     fly(
@@ -1874,8 +1930,6 @@ fn arducopter_two_signed_the_vehicles_refuse_unsigned_and_wrong_key_frames() {
 /// one (arrival time, closest pair). Not in CI (about 100 s of wall time
 /// for a comparison): `cargo test --release --test realsitl -- --ignored
 /// arducopter_two_unsigned`.
-#[test]
-#[ignore = "a comparison flight for the README; run by hand"]
 fn arducopter_two_unsigned_the_same_mission() {
     let s = |i| Spec { stack: Stack::ArduCopter, instance: i };
     fly("arducopter_two_unsigned_the_same_mission", &[s(32), s(33)], Plan::default());
@@ -1957,11 +2011,10 @@ fn check_turned_back(m: &mut Measured, id: u8, p: &serde_json::Value, track: &[(
 /// launch), flies them, and is SIGKILLed; a pymavlink probe on one copter's
 /// SERIAL2 reads the same fence back and flies the copter north out of it:
 /// its own fence (RTL) turns it back.
-#[test]
 fn arducopter_two_carry_the_fence_one_sent_past_it_is_turned_back_by_its_own_fence() {
     let test = "arducopter_two_carry_the_fence_one_sent_past_it_is_turned_back_by_its_own_fence";
     let s = |i| Spec { stack: Stack::ArduCopter, instance: i };
-    let Some((work, vehicles, _px4_turn)) = start_fleet(test, &[s(55), s(56)], &[], &[], None) else {
+    let Some((work, vehicles, _slot)) = start_fleet(test, &[s(55), s(56)], &[], &[], None) else {
         return;
     };
     let python =
@@ -2054,4 +2107,51 @@ fn arducopter_two_carry_the_fence_one_sent_past_it_is_turned_back_by_its_own_fen
     if std::env::var_os("REALSITL_KEEP").is_some() {
         say(&format!("{test}: run folder kept (REALSITL_KEEP): {}", work.keep().display()));
     }
+}
+
+/// `[(name, flight)]` of the flight functions named.
+macro_rules! flights {
+    ($($flight:ident),* $(,)?) => {
+        &[$((stringify!($flight), $flight as fn())),*]
+    };
+}
+
+/// The flights, PX4 ones first and the longest first within each kind (the
+/// order their threads ask for a place in; see `flight_slot`).
+const FLIGHTS: &[(&str, fn())] = flights![
+    mixed_two_arducopter_two_px4_one_mission,
+    commander_killed_each_vehicle_fails_safe_and_a_restart_leaves_them_alone,
+    px4_pilot_takes_one_over_the_others_keep_clear_and_arrive,
+    px4_three_one_killed_the_others_arrive_in_auto_loiter,
+    arducopter_ten_one_group_one_killed_the_others_arrive,
+    arducopter_three_one_loses_gps_the_others_arrive,
+    arducopter_two_carry_the_fence_one_sent_past_it_is_turned_back_by_its_own_fence,
+    arducopter_three_one_killed_the_others_arrive_in_loiter,
+    arducopter_three_in_gusting_wind_one_killed_the_others_arrive,
+    arducopter_three_one_runs_low_on_battery_is_sent_home_the_others_arrive,
+    arducopter_pilot_takes_one_over_the_others_keep_clear_and_arrive,
+    arducopter_two_signed_the_vehicles_refuse_unsigned_and_wrong_key_frames,
+    arducopter_two_one_killed_by_the_operator_the_other_arrives,
+];
+
+/// Flights run only when asked (`--ignored`): a comparison flight for the
+/// README.
+const BY_HAND: &[(&str, fn())] = flights![arducopter_two_unsigned_the_same_mission];
+
+/// libtest's arguments and output (libtest-mimic), every flight on its own
+/// thread: `flight_slot`, not the test threads, decides which fly at once.
+fn main() -> std::process::ExitCode {
+    STARTED.get_or_init(Instant::now);
+    let mut args = libtest_mimic::Arguments::from_args();
+    args.test_threads.get_or_insert(FLIGHTS.len() + BY_HAND.len());
+    let trial = |&(name, flight): &(&'static str, fn()), by_hand: bool| {
+        libtest_mimic::Trial::test(name, move || {
+            flight();
+            Ok(())
+        })
+        .with_ignored_flag(by_hand)
+    };
+    let trials =
+        FLIGHTS.iter().map(|f| trial(f, false)).chain(BY_HAND.iter().map(|f| trial(f, true))).collect();
+    libtest_mimic::run(&args, trials).exit_code()
 }

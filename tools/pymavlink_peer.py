@@ -12,7 +12,7 @@ Prints microseconds of CPU time (process_time: what a loaded machine's
 other work does not add) per frame, min / median / max over --runs runs of
 --n frames each. Run it with the harness venv's python (the pinned
 pymavlink of sitl/harness/requirements.txt, bootstrapped by
-`cargo test --release --test harness` under target/harness-venv):
+`cargo test --release --test loopback -- harness::` under target/harness-venv):
 
     target/harness-venv/bin/python tools/pymavlink_peer.py
 """

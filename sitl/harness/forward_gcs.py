@@ -1,7 +1,7 @@
 """A ground station beside swarmcore, written with pymavlink: what a
 QGroundControl or MAVProxy user on a `[[forward]]` endpoint does.
 
-Used by tests/forward_gcs.rs. It connects to swarmcore's forward endpoint
+Used by tests/loopback/forward_gcs.rs. It connects to swarmcore's forward endpoint
 (``--connect udpin:127.0.0.1:P`` when swarmcore sends to us, i.e. a
 ``udpout`` forward; ``udpout:127.0.0.1:P`` for a ``udpin`` forward), sends
 its own GCS HEARTBEAT at 1 Hz as sysid 255 (QGC's default), and prints one

@@ -39,7 +39,7 @@ pub const SEPARATION_MARGIN_M: f64 = 1.0;
 /// the larger of the fitted ArduCopter-like and PX4-like vehicles'
 /// [`QuadParams::braking_lag_s`] for the controller's deceleration and
 /// speed (a fleet may mix both, and a vehicle's autopilot is known only once
-/// it is heard). The fits are to real SITL responses, `tests/response_fit.rs`.
+/// it is heard). The fits are to real SITL responses, `tests/offline/response_fit.rs`.
 pub fn live_response_lag_s(a_brake_mps2: f64, v_max_mps: f64) -> f64 {
     QuadParams::ARDUCOPTER
         .braking_lag_s(a_brake_mps2, v_max_mps)

@@ -3,7 +3,7 @@
 //! (the irregular obstacles, the concave trap, the 1 km urban map), at
 //! N = 3 ... 200, over several seeds of start jitter: does every UAV
 //! arrive, how long does it take, and how close do they come. The same
-//! scenarios are the offline scale tests' (`tests/controller_scale.rs`).
+//! scenarios are the offline scale tests' (`tests/offline/controller_scale.rs`).
 
 use super::runner::{run, SimError, SimRunOptions};
 use super::scenario::{Scenario, ScenarioError};

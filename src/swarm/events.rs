@@ -173,7 +173,7 @@ mod tests {
     /// snapshot.
     #[test]
     fn a_uav_in_a_concave_trap_stalls_places_a_fill_and_backtracks() {
-        // The U of tests/controller_swarm.rs: open toward the start (west),
+        // The U of tests/offline/controller_swarm.rs: open toward the start (west),
         // the target beyond its closed end.
         let u = [
             [40.0, 35.0],

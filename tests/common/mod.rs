@@ -1,5 +1,4 @@
-//! Helpers shared by integration tests (each test file that needs them
-//! declares `mod common;`).
+//! Helpers shared by the test binaries (each declares `mod common;`).
 
 #![allow(dead_code)]
 
@@ -7,3 +6,4 @@ pub mod autopilots;
 pub mod commander;
 pub mod process;
 pub mod python;
+pub mod src_tree;

@@ -38,7 +38,7 @@ REPO = HERE.parent.parent.parent
 
 
 def swarmcore_bin() -> Path:
-    """The release binary: SWARMCORE_BIN (set by tests/harness.rs) or target/release."""
+    """The release binary: SWARMCORE_BIN (set by tests/loopback/harness.rs) or target/release."""
     env = os.environ.get("SWARMCORE_BIN")
     p = Path(env) if env else REPO / "target" / "release" / "swarmcore"
     if not p.exists():

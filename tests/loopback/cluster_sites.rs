@@ -14,7 +14,7 @@
 //! is killed, its vehicles' own MAVLink position reports (the test binds
 //! the ports they send to).
 
-mod common;
+use crate::common;
 
 use common::autopilots::{Fix, Truth};
 use common::process::Line;

@@ -3,7 +3,7 @@
 //! and `GET /v1/events?status_hz=5` streams status snapshots in the event
 //! stream (no polling), refusing a rate it will not serve.
 
-mod common;
+use crate::common;
 
 use common::commander::Running;
 use serde_json::Value;

@@ -636,7 +636,7 @@ fn mission_config_parsing_never_panics_and_accepts_only_sane_missions() {
 }
 
 /// A paper scenario (with a map include and every table the format has).
-const SCENARIO_SEED: &str = include_str!("../configs/paper/concave-group.toml");
+const SCENARIO_SEED: &str = include_str!("../../configs/paper/concave-group.toml");
 
 #[test]
 fn scenario_parsing_never_panics() {

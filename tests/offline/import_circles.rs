@@ -7,8 +7,7 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 
-#[path = "common/src_tree.rs"]
-mod src_tree;
+use crate::common::src_tree;
 use src_tree::{module_path as module_of, rust_files, src_dir};
 
 fn is_ident(c: char) -> bool {

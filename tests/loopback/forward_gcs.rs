@@ -5,7 +5,7 @@
 //! preempt that vehicle only. A forward endpoint nobody listens on must not
 //! slow the control loop.
 
-mod common;
+use crate::common;
 
 use common::python::{bootstrap_venv, manifest_dir, say};
 use std::net::SocketAddr;

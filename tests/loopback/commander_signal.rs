@@ -1,7 +1,7 @@
 //! SIGINT on the real binary: the first puts every vehicle in its hold mode
 //! (confirmed) and flushes the logs before exiting; a second exits at once.
 
-mod common;
+use crate::common;
 
 use common::process::Line;
 use std::io::Read;

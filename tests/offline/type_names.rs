@@ -6,8 +6,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 
-#[path = "common/src_tree.rs"]
-mod src_tree;
+use crate::common::src_tree;
 use src_tree::{rust_files, src_dir};
 
 /// `src/emulator/vehicle/mod.rs` -> `emulator::vehicle`; `src/lib.rs` -> `crate`.

@@ -2,7 +2,7 @@
 //! `{"error": ...}` naming what is wrong; a missing or wrong token is
 //! refused; a non-loopback bind without a token does not start.
 
-mod common;
+use crate::common;
 
 use common::commander::Running;
 use serde_json::{json, Value};
