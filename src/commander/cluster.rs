@@ -191,6 +191,27 @@ pub struct Cluster {
     command_timeout: Duration,
 }
 
+/// Another site's state message into the inbox (this site's own echo and
+/// undecodable ones dropped).
+fn take_in(sample: &zenoh::sample::Sample, own: &str, sink: &Mutex<Vec<Received>>) {
+    let at = unix_us();
+    let bytes = sample.payload().to_bytes();
+    match serde_json::from_slice::<SiteMessage>(&bytes) {
+        Ok(m) if m.site == own => {}
+        Ok(message) => {
+            if let Ok(mut q) = sink.lock() {
+                // A stalled loop must not grow this without bound: only the
+                // newest per site matters.
+                if q.len() > 1024 {
+                    q.drain(..512);
+                }
+                q.push(Received { message, received_unix_us: at });
+            }
+        }
+        Err(e) => tracing::debug!(key = %sample.key_expr(), error = %e, "undecodable site state"),
+    }
+}
+
 impl Cluster {
     /// Opens the session and declares the publisher, the subscriber and the
     /// queryable. Commands that arrive for this site's vehicles go to
@@ -212,24 +233,7 @@ impl Cluster {
         let sink = inbox.clone();
         let subscriber = session
             .declare_subscriber(ALL_STATES)
-            .callback(move |sample| {
-                let at = unix_us();
-                let bytes = sample.payload().to_bytes();
-                match serde_json::from_slice::<SiteMessage>(&bytes) {
-                    Ok(m) if m.site == own => {}
-                    Ok(message) => {
-                        if let Ok(mut q) = sink.lock() {
-                            // A stalled loop must not grow this without
-                            // bound: only the newest per site matters.
-                            if q.len() > 1024 {
-                                q.drain(..512);
-                            }
-                            q.push(Received { message, received_unix_us: at });
-                        }
-                    }
-                    Err(e) => tracing::debug!(key = %sample.key_expr(), error = %e, "undecodable site state"),
-                }
-            })
+            .callback(move |sample| take_in(&sample, &own, &sink))
             .await
             .map_err(|e| ClusterError::Declare(format!("subscriber: {e}")))?;
         let queryable = session

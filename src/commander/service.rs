@@ -25,7 +25,7 @@ use crate::swarm::Swarm;
 use crate::world::{Aabb, World};
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 use tokio::sync::{broadcast, mpsc, watch};
 use tokio::task::JoinHandle;
@@ -230,6 +230,56 @@ fn session_configs(
         .collect()
 }
 
+/// The signing of `[signing]`, its key from the passphrase or the key file
+/// (relative to the mission file's folder).
+fn signing_config(cfg: &MissionConfig, base_dir: &Path) -> Result<Option<SigningConfig>, CommanderError> {
+    let Some(s) = &cfg.signing else { return Ok(None) };
+    let key = match (&s.passphrase, &s.key_file) {
+        (Some(p), _) => SigningKey::from_passphrase(p),
+        (None, Some(f)) => {
+            SigningKey::from_file(&base_dir.join(f)).map_err(|e| CommanderError::Signing(e.to_string()))?
+        }
+        (None, None) => return Err(CommanderError::Signing("give passphrase or key_file".into())),
+    };
+    let mut sc = SigningConfig::new(key);
+    sc.require_signed = s.require_signed;
+    Ok(Some(sc))
+}
+
+/// The run folder, its log (a warning when it cannot be written) and its
+/// tlog (an error: the frames are the record of the flight).
+fn open_run_files(out_dir: &Path) -> Result<TlogWriter, CommanderError> {
+    std::fs::create_dir_all(out_dir)
+        .map_err(|e| CommanderError::Tlog { path: out_dir.to_path_buf(), message: e.to_string() })?;
+    let log_path = out_dir.join("swarmcore.log");
+    if let Err(e) = crate::logging::open_run_log(&log_path) {
+        tracing::warn!(path = %log_path.display(), error = %e, "cannot write the run log");
+    }
+    let tlog_path = out_dir.join("mission.tlog");
+    TlogWriter::create(&tlog_path)
+        .map_err(|e| CommanderError::Tlog { path: tlog_path.clone(), message: e.to_string() })
+}
+
+/// The run folder's recorder: every state, arrival by the controller's
+/// radius, a collision below the separation minimum (at most 1 m).
+fn run_recorder(
+    cfg: &MissionConfig,
+    opts: &RunOptions,
+    world: &World,
+    bounds: [f64; 4],
+    raster_alt: f64,
+) -> Result<RunRecorder, CommanderError> {
+    let rec_opts = RecorderOptions {
+        arrival_radius_m: cfg.controller.arrival_radius_m,
+        collision_m: cfg.safety.min_separation_m.min(1.0),
+        settle_s: 0.0,
+        state_every_s: Some(0.0),
+        plots: opts.plots,
+        ..RecorderOptions::default()
+    };
+    Ok(RunRecorder::create(&opts.out_dir, &cfg.mission.name, rec_opts, world, bounds, raster_alt)?)
+}
+
 /// Opens everything and starts the control loop. Errors here (an endpoint
 /// that cannot be bound or reached, a bad map, an API that cannot start)
 /// are reported before anything flies.
@@ -243,29 +293,8 @@ pub async fn start(
     let origin = cfg.mission.origin.map(|o| o.geodetic());
     let world = World::from_config_at(&cfg.world, &cfg.path, &base_dir, origin)?;
     let swarm = Swarm::new(cfg.controller.clone(), world.clone());
-    let signing = match &cfg.signing {
-        None => None,
-        Some(s) => {
-            let key = match (&s.passphrase, &s.key_file) {
-                (Some(p), _) => SigningKey::from_passphrase(p),
-                (None, Some(f)) => SigningKey::from_file(&base_dir.join(f))
-                    .map_err(|e| CommanderError::Signing(e.to_string()))?,
-                (None, None) => return Err(CommanderError::Signing("give passphrase or key_file".into())),
-            };
-            let mut sc = SigningConfig::new(key);
-            sc.require_signed = s.require_signed;
-            Some(sc)
-        }
-    };
-    std::fs::create_dir_all(&opts.out_dir)
-        .map_err(|e| CommanderError::Tlog { path: opts.out_dir.clone(), message: e.to_string() })?;
-    let log_path = opts.out_dir.join("swarmcore.log");
-    if let Err(e) = crate::logging::open_run_log(&log_path) {
-        tracing::warn!(path = %log_path.display(), error = %e, "cannot write the run log");
-    }
-    let tlog_path = opts.out_dir.join("mission.tlog");
-    let tlog = TlogWriter::create(&tlog_path)
-        .map_err(|e| CommanderError::Tlog { path: tlog_path.clone(), message: e.to_string() })?;
+    let signing = signing_config(&cfg, &base_dir)?;
+    let tlog = open_run_files(&opts.out_dir)?;
     let io_cancel = CancellationToken::new();
     let mut transport = open_transport(&cfg, tlog).await?;
     transport.attach_forwarder(crate::link::forward::Forwarder::open(&cfg.forwards).await?);
@@ -273,17 +302,8 @@ pub async fn start(
     let sessions = session_configs(&cfg, &signing, transport.unix_us_at_start());
 
     let bounds = recorder_bounds(&cfg, &world);
-    let rec_opts = RecorderOptions {
-        arrival_radius_m: cfg.controller.arrival_radius_m,
-        collision_m: cfg.safety.min_separation_m.min(1.0),
-        settle_s: 0.0,
-        state_every_s: Some(0.0),
-        plots: opts.plots,
-        ..RecorderOptions::default()
-    };
     let raster_alt = cfg.groups.first().map(|g| g.cruise_alt_m).unwrap_or(10.0);
-    let recorder =
-        RunRecorder::create(&opts.out_dir, &cfg.mission.name, rec_opts, &world, bounds, raster_alt)?;
+    let recorder = run_recorder(&cfg, &opts, &world, bounds, raster_alt)?;
 
     let (cmd_tx, cmd_rx) = mpsc::channel(64);
     let now0 = opts.clock.now_s();
@@ -426,30 +446,7 @@ impl Loop {
                 let evs = self.mission.begin_shutdown(&mut self.sessions, now_s);
                 self.publish(evs, Vec::new(), now_s);
             }
-            // Duplicate / unexpected sysids are logged (once each) by the transport.
-            let _ = self.transport.receive(&mut self.sessions, now_s);
-            if let Some(c) = &self.cluster {
-                self.mission.receive_sites(c.drain().into_iter().map(|r| r.message));
-            }
-            let mut cmds = Vec::new();
-            while let Ok(c) = self.cmd_rx.try_recv() {
-                if let Some(c) = self.route_command(c) {
-                    cmds.push(c);
-                }
-            }
-            let out = self.mission.tick(&mut self.sessions, cmds, now_s);
-            self.publish_site(now_s);
-            if now_s - last_hb_s >= 1.0 {
-                last_hb_s = now_s;
-                self.sessions.gcs_heartbeat(now_s);
-            }
-            self.transport.transmit(&mut self.sessions);
-            if let (Some(rec), Some(mut tr)) = (self.recorder.as_mut(), out.record) {
-                if let Err(e) = rec.record_tick(&mut tr, &self.world) {
-                    tracing::warn!(error = %e, "state log write failed");
-                }
-            }
-            self.publish(out.events, out.record_events, now_s);
+            self.control_tick(now_s, &mut last_hb_s);
             if let Some(t0) = shutdown_at {
                 if now_s - t0 > self.opts.shutdown_timeout_s {
                     self.mission.shutdown_timeout();
@@ -484,6 +481,43 @@ impl Loop {
                 }
             }
         }
+        self.finish(overruns).await
+    }
+
+    /// One control tick's exchange: frames in, other sites' messages and
+    /// operator commands, the mission's tick, frames out (the GCS heartbeat
+    /// at 1 Hz), the record and the events.
+    fn control_tick(&mut self, now_s: f64, last_hb_s: &mut f64) {
+        // Duplicate / unexpected sysids are logged (once each) by the transport.
+        let _ = self.transport.receive(&mut self.sessions, now_s);
+        if let Some(c) = &self.cluster {
+            self.mission.receive_sites(c.drain().into_iter().map(|r| r.message));
+        }
+        let mut cmds = Vec::new();
+        while let Ok(c) = self.cmd_rx.try_recv() {
+            if let Some(c) = self.route_command(c) {
+                cmds.push(c);
+            }
+        }
+        let out = self.mission.tick(&mut self.sessions, cmds, now_s);
+        self.publish_site(now_s);
+        if now_s - *last_hb_s >= 1.0 {
+            *last_hb_s = now_s;
+            self.sessions.gcs_heartbeat(now_s);
+        }
+        self.transport.transmit(&mut self.sessions);
+        if let (Some(rec), Some(mut tr)) = (self.recorder.as_mut(), out.record) {
+            if let Err(e) = rec.record_tick(&mut tr, &self.world) {
+                tracing::warn!(error = %e, "state log write failed");
+            }
+        }
+        self.publish(out.events, out.record_events, now_s);
+    }
+
+    /// After the last tick: the last frames and logs flushed, the sites
+    /// closed, each vehicle's shutdown account, the run's summary.
+    async fn finish(mut self, overruns: u64) -> RunReport {
+        let clock = self.opts.clock;
         if self.opts.status_line {
             eprintln!();
         }

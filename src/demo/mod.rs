@@ -306,6 +306,30 @@ fn widen_fence_to_bases(cfg: &mut MissionConfig, starts: &[(u8, Vec2)]) {
 /// the commander's own 255 stay free).
 pub const MAX_DEMO_VEHICLES: usize = 200;
 
+/// The late joiners (`late`: sysids) as vehicles of the first group, their
+/// starts west of the field, 5 m apart.
+fn add_late_joiners(
+    cfg: &mut MissionConfig,
+    late: &[u8],
+    starts: &mut Vec<(u8, Vec2)>,
+) -> Result<(), DemoError> {
+    for (k, id) in late.iter().enumerate() {
+        if cfg.vehicles.iter().any(|v| v.sysid == *id) {
+            return Err(DemoError::Setup(format!("late vehicle {id} is already in the mission")));
+        }
+        let group = cfg.groups.first().map(|g| g.id).unwrap_or(0);
+        cfg.vehicles.push(VehicleConfig {
+            sysid: *id,
+            endpoint: Endpoint::UdpOut(SocketAddr::from(([127, 0, 0, 1], 1))),
+            group,
+            late: true,
+            autopilot: None,
+        });
+        starts.push((*id, Vec2::new(-10.0, k as f64 * 5.0)));
+    }
+    Ok(())
+}
+
 /// Builds the mission (file or scenario), starts the fleet and the commander.
 /// `late` lists sysids configured as late joiners (their vehicles start too).
 pub async fn launch(opts: &DemoOptions, tracker: &TaskTracker) -> Result<Running, DemoError> {
@@ -320,20 +344,7 @@ pub async fn launch(opts: &DemoOptions, tracker: &TaskTracker) -> Result<Running
             )))
         }
     };
-    for (k, id) in opts.late.iter().enumerate() {
-        if cfg.vehicles.iter().any(|v| v.sysid == *id) {
-            return Err(DemoError::Setup(format!("late vehicle {id} is already in the mission")));
-        }
-        let group = cfg.groups.first().map(|g| g.id).unwrap_or(0);
-        cfg.vehicles.push(VehicleConfig {
-            sysid: *id,
-            endpoint: Endpoint::UdpOut(SocketAddr::from(([127, 0, 0, 1], 1))),
-            group,
-            late: true,
-            autopilot: None,
-        });
-        starts.push((*id, Vec2::new(-10.0, k as f64 * 5.0)));
-    }
+    add_late_joiners(&mut cfg, &opts.late, &mut starts)?;
     if let DemoFault::CutHalfway(id) = opts.fault {
         if !cfg.vehicles.iter().any(|v| v.sysid == id) {
             return Err(DemoError::Setup(format!("no vehicle {id} to cut")));

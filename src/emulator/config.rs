@@ -167,6 +167,18 @@ impl FleetFile {
     /// Resolves the file into one configuration per vehicle.
     pub fn build(&self) -> Result<EmulatedFleetConfig, SitlError> {
         let n = self.vehicles;
+        let origin = self.check()?;
+        let homes = spread_homes(origin, n, self.spacing_m, self.seed);
+        let mut vehicles = Vec::with_capacity(n);
+        for (i, home) in homes.into_iter().enumerate() {
+            vehicles.push(self.vehicle_config(i, home)?);
+        }
+        Ok(EmulatedFleetConfig { vehicles, clock: ScaledClock::with_speedup(self.speedup) })
+    }
+    /// The file's own figures checked (counts, sysids, ports, origin,
+    /// spacing, speed-up, overrides' indices); the origin.
+    fn check(&self) -> Result<Geodetic, SitlError> {
+        let n = self.vehicles;
         if n == 0 {
             return Err(SitlError::Config("vehicles: at least one vehicle".into()));
         }
@@ -197,59 +209,59 @@ impl FleetFile {
                 return Err(SitlError::Config(format!("vehicle.index {} >= vehicles {n}", o.index)));
             }
         }
-        let homes = spread_homes(origin, n, self.spacing_m, self.seed);
-        let mut vehicles = Vec::with_capacity(n);
-        for (i, home) in homes.into_iter().enumerate() {
-            let ov = self.vehicle.iter().find(|o| o.index == i).cloned().unwrap_or_default();
-            let autopilot = ov.autopilot.unwrap_or(self.autopilot);
-            let sysid = ov.sysid.unwrap_or(self.base_sysid + i as u8);
-            let home = match ov.home {
-                Some([lat, lon, alt]) => Geodetic::new(lat, lon, alt),
-                None => home,
-            };
-            if !home.is_valid() {
-                return Err(SitlError::Config(format!("vehicle {i}: home is not a valid lat, lon, alt")));
-            }
-            let mut spec = VehicleSpec::new(sysid, autopilot, home);
-            if let Some(p) = &self.params {
-                spec.params = p.clone();
-            }
-            if let Some(s) = ov.startup_s {
-                spec.params.startup_s = s;
-                spec.params.origin_set_s = spec.params.origin_set_s.min(s);
-            }
-            if let Some(p) = ov.battery_start_pct {
-                if !(0.0..=100.0).contains(&p) {
-                    return Err(SitlError::Config(format!(
-                        "vehicle {i}: battery_start_pct {p} is outside 0-100"
-                    )));
-                }
-                spec.params.battery_start_pct = p;
-            }
-            let pass = ov.signing_passphrase.as_ref().or(self.signing_passphrase.as_ref());
-            spec.signing_key = pass.map(|p| key_from_passphrase(p));
-            let port = ov.port.unwrap_or(if self.base_port == 0 { 0 } else { self.base_port + i as u16 });
-            let bind = SocketAddr::new(self.bind_ip, port);
-            let transport = match self.mode {
-                TransportMode::Client => {
-                    let mut gcs = self.gcs;
-                    if self.gcs_port_per_vehicle {
-                        gcs.set_port(self.gcs.port().saturating_add(i as u16));
-                    }
-                    EmulatedTransport::Client { bind, gcs }
-                }
-                TransportMode::Listen => EmulatedTransport::Listen { bind },
-            };
-            let faults = ov.faults.unwrap_or_else(|| self.faults.clone());
-            faults.validate().map_err(|e| SitlError::Config(format!("vehicle {i} faults: {e}")))?;
-            vehicles.push(EmulatedVehicleConfig {
-                spec,
-                transport,
-                faults,
-                seed: self.seed.wrapping_mul(1_000_003).wrapping_add(i as u64),
-            });
+        Ok(origin)
+    }
+
+    /// Vehicle `i`'s configuration: the file's, its override's, at `home`.
+    fn vehicle_config(&self, i: usize, home: Geodetic) -> Result<EmulatedVehicleConfig, SitlError> {
+        let ov = self.vehicle.iter().find(|o| o.index == i).cloned().unwrap_or_default();
+        let autopilot = ov.autopilot.unwrap_or(self.autopilot);
+        let sysid = ov.sysid.unwrap_or(self.base_sysid + i as u8);
+        let home = match ov.home {
+            Some([lat, lon, alt]) => Geodetic::new(lat, lon, alt),
+            None => home,
+        };
+        if !home.is_valid() {
+            return Err(SitlError::Config(format!("vehicle {i}: home is not a valid lat, lon, alt")));
         }
-        Ok(EmulatedFleetConfig { vehicles, clock: ScaledClock::with_speedup(self.speedup) })
+        let mut spec = VehicleSpec::new(sysid, autopilot, home);
+        if let Some(p) = &self.params {
+            spec.params = p.clone();
+        }
+        if let Some(s) = ov.startup_s {
+            spec.params.startup_s = s;
+            spec.params.origin_set_s = spec.params.origin_set_s.min(s);
+        }
+        if let Some(p) = ov.battery_start_pct {
+            if !(0.0..=100.0).contains(&p) {
+                return Err(SitlError::Config(format!(
+                    "vehicle {i}: battery_start_pct {p} is outside 0-100"
+                )));
+            }
+            spec.params.battery_start_pct = p;
+        }
+        let pass = ov.signing_passphrase.as_ref().or(self.signing_passphrase.as_ref());
+        spec.signing_key = pass.map(|p| key_from_passphrase(p));
+        let port = ov.port.unwrap_or(if self.base_port == 0 { 0 } else { self.base_port + i as u16 });
+        let bind = SocketAddr::new(self.bind_ip, port);
+        let transport = match self.mode {
+            TransportMode::Client => {
+                let mut gcs = self.gcs;
+                if self.gcs_port_per_vehicle {
+                    gcs.set_port(self.gcs.port().saturating_add(i as u16));
+                }
+                EmulatedTransport::Client { bind, gcs }
+            }
+            TransportMode::Listen => EmulatedTransport::Listen { bind },
+        };
+        let faults = ov.faults.unwrap_or_else(|| self.faults.clone());
+        faults.validate().map_err(|e| SitlError::Config(format!("vehicle {i} faults: {e}")))?;
+        Ok(EmulatedVehicleConfig {
+            spec,
+            transport,
+            faults,
+            seed: self.seed.wrapping_mul(1_000_003).wrapping_add(i as u64),
+        })
     }
 }
 

@@ -318,6 +318,166 @@ fn initial_state(v: &EmulatedVehicleConfig) -> EmulatedVehicleState {
     }
 }
 
+/// One built-in vehicle's loop state beside its socket: the vehicle (none
+/// while crashed), its link's faults each way, its GCS, and the faults and
+/// operator controls due.
+struct Runner {
+    cfg: EmulatedVehicleConfig,
+    vehicle: Option<EmulatedVehicle>,
+    inbound: LinkFaults,
+    outbound: LinkFaults,
+    /// The GCS a client vehicle sends to (and only hears from).
+    client_gcs: Option<SocketAddr>,
+    /// Where its frames go: the client's GCS, or the last sender heard.
+    peer: Option<SocketAddr>,
+    pilot_times: Vec<f64>,
+    pilot_next: usize,
+    gps_times: Vec<f64>,
+    gps_next: usize,
+    manual_cut: bool,
+    manual_crash: bool,
+    unknown_sender: u64,
+    last_publish: f64,
+    pending_pilot: bool,
+    pending_gps: bool,
+    pending_battery: Option<f64>,
+}
+
+impl Runner {
+    fn new(cfg: EmulatedVehicleConfig, now: f64) -> Self {
+        let inbound = LinkFaults::new(cfg.faults.clone(), cfg.seed.wrapping_mul(2).wrapping_add(1));
+        let outbound = LinkFaults::new(cfg.faults.clone(), cfg.seed.wrapping_mul(2).wrapping_add(2));
+        let (client_gcs, peer) = match cfg.transport {
+            EmulatedTransport::Client { gcs, .. } => (Some(gcs), Some(gcs)),
+            EmulatedTransport::Listen { .. } => (None, None),
+        };
+        let pilot_times = cfg.faults.pilot_times();
+        let pilot_next = pilot_times.iter().position(|t| *t > now).unwrap_or(pilot_times.len());
+        let gps_times = cfg.faults.gps_loss_times();
+        let gps_next = gps_times.iter().position(|t| *t > now).unwrap_or(gps_times.len());
+        Self {
+            vehicle: Some(EmulatedVehicle::new(cfg.spec.clone(), now)),
+            cfg,
+            inbound,
+            outbound,
+            client_gcs,
+            peer,
+            pilot_times,
+            pilot_next,
+            gps_times,
+            gps_next,
+            manual_cut: false,
+            manual_crash: false,
+            unknown_sender: 0,
+            last_publish: f64::NEG_INFINITY,
+            pending_pilot: false,
+            pending_gps: false,
+            pending_battery: None,
+        }
+    }
+
+    /// The next thing due: the vehicle's own deadline, a delayed datagram,
+    /// a garbage burst, a scheduled pilot takeover or GPS loss; at most
+    /// 0.25 s away.
+    fn wake_s(&self, now: f64) -> f64 {
+        [
+            self.vehicle.as_ref().map(|v| v.next_deadline_s(now)),
+            self.inbound.next_due_s(),
+            self.outbound.next_due_s(),
+            self.outbound.next_garbage_s(now),
+            self.pilot_times.get(self.pilot_next).copied(),
+            self.gps_times.get(self.gps_next).copied(),
+        ]
+        .into_iter()
+        .flatten()
+        .fold(now + 0.25, f64::min)
+    }
+
+    fn dead(&self, now: f64) -> bool {
+        self.manual_crash || self.cfg.faults.is_crashed(now)
+    }
+
+    /// A datagram from `from`: taken in unless the vehicle is down or cut, or
+    /// (a client) it is not from its GCS.
+    fn on_datagram(&mut self, now: f64, datagram: &[u8], from: SocketAddr) {
+        if self.client_gcs.is_some_and(|g| from != g) {
+            self.unknown_sender += 1;
+        } else if !self.dead(now) && !self.manual_cut {
+            if self.client_gcs.is_none() && !self.cfg.faults.is_cut(now) {
+                self.peer = Some(from);
+            }
+            self.inbound.submit(now, datagram.to_vec());
+        }
+    }
+
+    /// An operator's control from the fleet's handle.
+    fn on_control(&mut self, c: Control) {
+        match c {
+            Control::PilotTakeover => self.pending_pilot = true,
+            Control::GpsLoss => self.pending_gps = true,
+            Control::SetBattery(p) => self.pending_battery = Some(p),
+            Control::SetCut(c) => self.manual_cut = c,
+            Control::Crash => self.manual_crash = true,
+            Control::Restart => {
+                self.manual_crash = false;
+                self.vehicle = None;
+            }
+        }
+    }
+
+    /// The vehicle's step (booted again after a crash ends), with the
+    /// faults and controls due; what it sends, faults applied.
+    fn advance(&mut self, now: f64) -> Vec<Vec<u8>> {
+        let sysid = self.cfg.spec.sysid;
+        if self.dead(now) {
+            if self.vehicle.take().is_some() {
+                tracing::info!(sysid, "built-in vehicle crashed");
+            }
+        } else {
+            let v = self.vehicle.get_or_insert_with(|| {
+                tracing::info!(sysid, "built-in vehicle boots");
+                EmulatedVehicle::new(self.cfg.spec.clone(), now)
+            });
+            while self.pilot_times.get(self.pilot_next).is_some_and(|t| *t <= now) {
+                self.pilot_next += 1;
+                self.pending_pilot = true;
+            }
+            while self.gps_times.get(self.gps_next).is_some_and(|t| *t <= now) {
+                self.gps_next += 1;
+                self.pending_gps = true;
+            }
+            if std::mem::take(&mut self.pending_gps) {
+                tracing::info!(sysid, "GPS fails");
+                v.gps_loss(now);
+            }
+            if let Some(pct) = self.pending_battery.take() {
+                v.set_battery_pct(now, pct);
+            }
+            let pilot = std::mem::take(&mut self.pending_pilot);
+            step_vehicle(v, now, &mut self.inbound, &mut self.outbound, pilot, self.manual_cut);
+        }
+        let mut to_send = self.outbound.garbage(now);
+        to_send.extend(self.outbound.due(now));
+        to_send
+    }
+
+    /// The state the fleet's handle reads, at most every 20 ms.
+    fn publish(&mut self, now: f64, state_tx: &watch::Sender<EmulatedVehicleState>) {
+        if now - self.last_publish < 0.02 {
+            return;
+        }
+        self.last_publish = now;
+        state_tx.send_modify(|s| {
+            s.time_s = now;
+            s.peer = self.peer;
+            s.unknown_sender = self.unknown_sender;
+            s.faults_in = self.inbound.counters;
+            s.faults_out = self.outbound.counters;
+            describe(s, self.vehicle.as_ref());
+        });
+    }
+}
+
 async fn run_vehicle(
     cfg: EmulatedVehicleConfig,
     sock: UdpSocket,
@@ -327,132 +487,39 @@ async fn run_vehicle(
     state_tx: watch::Sender<EmulatedVehicleState>,
 ) {
     let sysid = cfg.spec.sysid;
-    let mut inbound = LinkFaults::new(cfg.faults.clone(), cfg.seed.wrapping_mul(2).wrapping_add(1));
-    let mut outbound = LinkFaults::new(cfg.faults.clone(), cfg.seed.wrapping_mul(2).wrapping_add(2));
     let mut now = clock.now_s();
-    let mut vehicle = Some(EmulatedVehicle::new(cfg.spec.clone(), now));
-    let (client_gcs, mut peer) = match cfg.transport {
-        EmulatedTransport::Client { gcs, .. } => (Some(gcs), Some(gcs)),
-        EmulatedTransport::Listen { .. } => (None, None),
-    };
-    let pilot_times = cfg.faults.pilot_times();
-    let mut pilot_next = pilot_times.iter().position(|t| *t > now).unwrap_or(pilot_times.len());
-    let (mut manual_cut, mut manual_crash) = (false, false);
-    let mut unknown_sender = 0u64;
+    let mut r = Runner::new(cfg, now);
     let mut buf = vec![0u8; 65_536];
-    let mut last_publish = f64::NEG_INFINITY;
-    let mut pending_pilot = false;
-    let gps_times = cfg.faults.gps_loss_times();
-    let mut gps_next = gps_times.iter().position(|t| *t > now).unwrap_or(gps_times.len());
-    let mut pending_gps = false;
-    let mut pending_battery: Option<f64> = None;
     let mut ctl_open = true;
-
     loop {
-        // The next thing due: the vehicle's own deadline, a delayed datagram,
-        // a garbage burst, a scheduled pilot takeover; at most 0.25 s away.
-        let wake = [
-            vehicle.as_ref().map(|v| v.next_deadline_s(now)),
-            inbound.next_due_s(),
-            outbound.next_due_s(),
-            outbound.next_garbage_s(now),
-            pilot_times.get(pilot_next).copied(),
-            gps_times.get(gps_next).copied(),
-        ]
-        .into_iter()
-        .flatten()
-        .fold(now + 0.25, f64::min);
-        let wake = Duration::from_secs_f64(wake.max(0.0));
+        let wake = Duration::from_secs_f64(r.wake_s(now).max(0.0));
         tokio::select! {
             _ = cancel.cancelled() => break,
-            r = sock.recv_from(&mut buf) => {
+            got = sock.recv_from(&mut buf) => {
                 now = clock.now_s();
-                match r {
-                    Ok((n, from)) => {
-                        let dead = manual_crash || cfg.faults.is_crashed(now);
-                        let accept = match client_gcs {
-                            Some(g) => from == g,
-                            None => true,
-                        };
-                        if !accept {
-                            unknown_sender += 1;
-                        } else if !dead && !manual_cut {
-                            if client_gcs.is_none() && !cfg.faults.is_cut(now) {
-                                peer = Some(from);
-                            }
-                            inbound.submit(now, buf[..n].to_vec());
-                        }
-                    }
+                match got {
+                    Ok((n, from)) => r.on_datagram(now, &buf[..n], from),
                     // ICMP port unreachable from an absent GCS shows up here.
                     Err(e) => tracing::trace!(sysid, error = %e, "recv"),
                 }
             }
             _ = clock.sleep_until(wake) => {}
             c = ctl_rx.recv(), if ctl_open => match c {
-                Some(Control::PilotTakeover) => pending_pilot = true,
-                Some(Control::GpsLoss) => pending_gps = true,
-                Some(Control::SetBattery(p)) => pending_battery = Some(p),
-                Some(Control::SetCut(c)) => manual_cut = c,
-                Some(Control::Crash) => manual_crash = true,
-                Some(Control::Restart) => {
-                    manual_crash = false;
-                    vehicle = None;
-                }
+                Some(c) => r.on_control(c),
                 // Every handle dropped: keep flying until cancelled.
                 None => ctl_open = false,
             },
         }
         now = clock.now_s();
-        let dead = manual_crash || cfg.faults.is_crashed(now);
-        if dead {
-            if vehicle.take().is_some() {
-                tracing::info!(sysid, "built-in vehicle crashed");
-            }
-        } else {
-            let v = vehicle.get_or_insert_with(|| {
-                tracing::info!(sysid, "built-in vehicle boots");
-                EmulatedVehicle::new(cfg.spec.clone(), now)
-            });
-            while pilot_times.get(pilot_next).is_some_and(|t| *t <= now) {
-                pilot_next += 1;
-                pending_pilot = true;
-            }
-            while gps_times.get(gps_next).is_some_and(|t| *t <= now) {
-                gps_next += 1;
-                pending_gps = true;
-            }
-            if std::mem::take(&mut pending_gps) {
-                tracing::info!(sysid, "GPS fails");
-                v.gps_loss(now);
-            }
-            if let Some(pct) = pending_battery.take() {
-                v.set_battery_pct(now, pct);
-            }
-            let pilot = std::mem::take(&mut pending_pilot);
-            step_vehicle(v, now, &mut inbound, &mut outbound, pilot, manual_cut);
-        }
-        let mut to_send = outbound.garbage(now);
-        to_send.extend(outbound.due(now));
-        if let Some(p) = peer {
-            if !manual_cut {
-                for d in &to_send {
-                    if let Err(e) = sock.send_to(d, p).await {
-                        tracing::trace!(sysid, error = %e, "send");
-                    }
+        let to_send = r.advance(now);
+        if let Some(p) = r.peer.filter(|_| !r.manual_cut) {
+            for d in &to_send {
+                if let Err(e) = sock.send_to(d, p).await {
+                    tracing::trace!(sysid, error = %e, "send");
                 }
             }
         }
-        if now - last_publish >= 0.02 {
-            last_publish = now;
-            state_tx.send_modify(|s| {
-                s.time_s = now;
-                s.peer = peer;
-                s.unknown_sender = unknown_sender;
-                s.faults_in = inbound.counters;
-                s.faults_out = outbound.counters;
-                describe(s, vehicle.as_ref());
-            });
-        }
+        r.publish(now, &state_tx);
     }
     tracing::debug!(sysid, "built-in vehicle stopped");
 }

@@ -306,35 +306,21 @@ fn draw_fills(chart: &mut Chart<'_, '_>, events: &[EventRecord], path: &Path) ->
     Ok(())
 }
 
-/// Each live UAV's track (a dot at its start), other sites' vehicles as
-/// this site saw them (dotted, a ring at their start, named `site/sysid`),
-/// each core's track, dashed, and the targets.
-fn draw_tracks(chart: &mut Chart<'_, '_>, samples: &[&TickRecord], path: &Path) -> Result<(), ReportError> {
+/// Each live UAV's track with a dot at its start: above `MANY_UAVS` thin
+/// and in its group's colour with a legend line per group, otherwise one
+/// colour and legend line each.
+fn draw_uav_tracks(
+    chart: &mut Chart<'_, '_>,
+    samples: &[&TickRecord],
+    tracks: &BTreeMap<UavId, Vec<(f64, f64)>>,
+    path: &Path,
+) -> Result<(), ReportError> {
     let e = plot_err(path);
-    let mut remote: BTreeMap<String, Vec<(f64, f64)>> = BTreeMap::new();
-    for r in samples.iter().flat_map(|s| s.remote.iter()) {
-        remote.entry(r.name()).or_default().push((r.pos.x, r.pos.y));
-    }
-    let mut tracks: BTreeMap<UavId, Vec<(f64, f64)>> = BTreeMap::new();
-    let mut cores: BTreeMap<GroupId, Vec<(f64, f64)>> = BTreeMap::new();
-    let mut targets: Vec<(f64, f64)> = Vec::new();
-    for s in samples {
-        for u in s.uavs.iter().filter(|u| u.live) {
-            tracks.entry(u.id).or_default().push((u.pos.x, u.pos.y));
-        }
-        for g in &s.groups {
-            cores.entry(g.id).or_default().push((g.core.x, g.core.y));
-            let t = (g.target.x, g.target.y);
-            if !targets.contains(&t) {
-                targets.push(t);
-            }
-        }
-    }
     if tracks.len() > MANY_UAVS {
         // A line per group in the legend, each UAV thin in its colour.
         let colours = group_colours(samples);
         let mut labelled: Vec<GroupId> = Vec::new();
-        for (id, pts) in &tracks {
+        for (id, pts) in tracks {
             let c = colours.of(*id);
             let s = chart
                 .draw_series(LineSeries::new(pts.iter().copied(), c.mix(0.7).stroke_width(1)))
@@ -362,6 +348,34 @@ fn draw_tracks(chart: &mut Chart<'_, '_>, samples: &[&TickRecord], path: &Path) 
             }
         }
     }
+    Ok(())
+}
+
+/// Each live UAV's track (a dot at its start), other sites' vehicles as
+/// this site saw them (dotted, a ring at their start, named `site/sysid`),
+/// each core's track, dashed, and the targets.
+fn draw_tracks(chart: &mut Chart<'_, '_>, samples: &[&TickRecord], path: &Path) -> Result<(), ReportError> {
+    let e = plot_err(path);
+    let mut remote: BTreeMap<String, Vec<(f64, f64)>> = BTreeMap::new();
+    for r in samples.iter().flat_map(|s| s.remote.iter()) {
+        remote.entry(r.name()).or_default().push((r.pos.x, r.pos.y));
+    }
+    let mut tracks: BTreeMap<UavId, Vec<(f64, f64)>> = BTreeMap::new();
+    let mut cores: BTreeMap<GroupId, Vec<(f64, f64)>> = BTreeMap::new();
+    let mut targets: Vec<(f64, f64)> = Vec::new();
+    for s in samples {
+        for u in s.uavs.iter().filter(|u| u.live) {
+            tracks.entry(u.id).or_default().push((u.pos.x, u.pos.y));
+        }
+        for g in &s.groups {
+            cores.entry(g.id).or_default().push((g.core.x, g.core.y));
+            let t = (g.target.x, g.target.y);
+            if !targets.contains(&t) {
+                targets.push(t);
+            }
+        }
+    }
+    draw_uav_tracks(chart, samples, &tracks, path)?;
     for (k, (name, pts)) in remote.iter().enumerate() {
         let c = color(tracks.len() + k);
         chart

@@ -194,6 +194,32 @@ pub fn markdown_table(results: &[(ScaleRun, Summary)]) -> String {
     s
 }
 
+/// The open spot nearest the point opposite `field` about `centre` (the
+/// most clearance within 40 m and 8 degrees of it), where a formation can
+/// settle: a target beside a building leaves the members behind it with
+/// no way into the formation's disc.
+fn open_spot_opposite(
+    world: &crate::world::World,
+    centre: crate::frame::Vec2,
+    field: crate::frame::Vec2,
+) -> crate::frame::Vec2 {
+    let opposite = centre * 2.0 - field;
+    let (ro, ao) = ((opposite - centre).norm(), (opposite - centre).y.atan2((opposite - centre).x));
+    let mut target = opposite;
+    let mut best = world.clearance(opposite, 15.0);
+    for dr in -4..=4 {
+        for da in -4..=4 {
+            let (r, a) = (ro + 10.0 * dr as f64, ao + (2.0 * da as f64).to_radians());
+            let c = centre + crate::frame::Vec2::new(a.cos(), a.sin()) * r;
+            let clear = world.clearance(c, 15.0);
+            if clear > best && c.x > 20.0 && c.y > 20.0 && c.x < 980.0 && c.y < 980.0 {
+                (target, best) = (c, clear);
+            }
+        }
+    }
+    target
+}
+
 /// The far mark: `groups` groups of `per_group` UAVs across the 1 km urban
 /// map, each from a field of bases 5 m apart on a ring about the map's
 /// centre (in the open, clear of every building by 3 m) to the open spot
@@ -241,24 +267,7 @@ pub fn far_mark(maps: &Path, groups: usize, per_group: usize) -> Result<Scenario
             .ok_or_else(|| {
                 SimError::Setup(format!("far mark: no clear field of bases for group {}", g + 1))
             })?;
-        // The target: the open spot nearest the point opposite (the most
-        // clearance within 40 m and 8 degrees of it), where a formation of
-        // that size can settle: a target beside a building leaves the
-        // members behind it with no way into the formation's disc.
-        let opposite = centre * 2.0 - field;
-        let (ro, ao) = ((opposite - centre).norm(), (opposite - centre).y.atan2((opposite - centre).x));
-        let mut target = opposite;
-        let mut best = world.clearance(opposite, 15.0);
-        for dr in -4..=4 {
-            for da in -4..=4 {
-                let (r, a) = (ro + 10.0 * dr as f64, ao + (2.0 * da as f64).to_radians());
-                let c = centre + crate::frame::Vec2::new(a.cos(), a.sin()) * r;
-                let clear = world.clearance(c, 15.0);
-                if clear > best && c.x > 20.0 && c.y > 20.0 && c.x < 980.0 && c.y < 980.0 {
-                    (target, best) = (c, clear);
-                }
-            }
-        }
+        let target = open_spot_opposite(&world, centre, field);
         let first = id;
         for i in 0..per_group {
             let p = field

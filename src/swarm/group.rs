@@ -693,39 +693,50 @@ impl Cluster {
                 break;
             };
             considered += 1;
-            if let Some(why) = fill_refusal(env, present, &placed, center, target, alt) {
-                *env.fills_refused += 1;
-                env.events.push(SwarmEvent::FillRefused { group: gid, center, reason: why });
-                tracing::debug!(
-                    group = gid,
-                    t_s = t,
-                    x = center.x,
-                    y = center.y,
-                    reason = why,
-                    "fill refused"
-                );
-                continue;
-            }
-            let obstacle = env.world.add_virtual_circle(center, r1);
-            let fill = Fill { obstacle, center, radius_m: r1, group: gid, t_s: t };
-            env.fills.push(fill);
-            env.events.push(SwarmEvent::FillPlaced { group: gid, fill });
-            placed.push(center);
-            self.fill.placed += 1;
-            tracing::debug!(
-                group = gid,
-                t_s = t,
-                x = center.x,
-                y = center.y,
-                radius_m = r1,
-                "fill placed, backtracking"
-            );
+            self.place_fill(env, gid, present, &mut placed, center, (target, alt), t);
         }
         if placed.is_empty() {
             self.fill.retry_after_s = t + 10.0;
             return;
         }
         self.start_backtrack(env, g, present, placed, t);
+    }
+
+    /// One fill of `try_fill` at `center`, unless `fill_refusal` refuses
+    /// it (counted and told); `goal` is the group's target and cruise
+    /// altitude.
+    #[allow(clippy::too_many_arguments)]
+    fn place_fill(
+        &mut self,
+        env: &mut GroupEnv<'_>,
+        gid: GroupId,
+        present: &[(UavId, Vec2)],
+        placed: &mut Vec<Vec2>,
+        center: Vec2,
+        (target, alt): (Vec2, f64),
+        t: f64,
+    ) {
+        if let Some(why) = fill_refusal(env, present, placed, center, target, alt) {
+            *env.fills_refused += 1;
+            env.events.push(SwarmEvent::FillRefused { group: gid, center, reason: why });
+            tracing::debug!(group = gid, t_s = t, x = center.x, y = center.y, reason = why, "fill refused");
+            return;
+        }
+        let r1 = env.p.fill_radius_m;
+        let obstacle = env.world.add_virtual_circle(center, r1);
+        let fill = Fill { obstacle, center, radius_m: r1, group: gid, t_s: t };
+        env.fills.push(fill);
+        env.events.push(SwarmEvent::FillPlaced { group: gid, fill });
+        placed.push(center);
+        self.fill.placed += 1;
+        tracing::debug!(
+            group = gid,
+            t_s = t,
+            x = center.x,
+            y = center.y,
+            radius_m = r1,
+            "fill placed, backtracking"
+        );
     }
 
     /// Paper, step 4: each member back along its own path to the first

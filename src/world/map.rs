@@ -363,6 +363,45 @@ fn height_of(
     }
 }
 
+/// The frame of lon/lat coordinates (the mission origin's), or none for
+/// coordinates already in metres.
+fn geojson_frame(path: &Path, opts: &GeoJsonOptions) -> Result<Option<NedFrame>, MapError> {
+    match opts.units {
+        GeoJsonUnits::Lonlat => {
+            let origin = opts.origin.ok_or_else(|| {
+                MapError::invalid(path, "geojson_units", "lonlat coordinates need a mission origin (give one, or set geojson_origin or geojson_units = \"metres\")")
+            })?;
+            if !origin.is_valid() {
+                return Err(MapError::invalid(path, "origin", format!("invalid origin {origin:?}")));
+            }
+            Ok(Some(NedFrame::new(origin)))
+        }
+        GeoJsonUnits::Metres => Ok(None),
+    }
+}
+
+/// A GeoJSON position (`[x, y]`: east, north) of feature `index` in the
+/// mission frame.
+fn geojson_point(path: &Path, frame: Option<&NedFrame>, index: usize, pos: &[f64]) -> Result<Vec2, MapError> {
+    if pos.len() < 2 || !pos[0].is_finite() || !pos[1].is_finite() {
+        return Err(MapError::invalid(path, format!("feature {index}"), format!("bad position {pos:?}")));
+    }
+    Ok(match frame {
+        Some(f) => {
+            if pos[1].abs() > 90.0 || pos[0].abs() > 180.0 {
+                return Err(MapError::invalid(
+                    path,
+                    format!("feature {index}"),
+                    format!("position {pos:?} is not [lon, lat] degrees (geojson_units = \"lonlat\")"),
+                ));
+            }
+            let ned = f.to_ned(Geodetic::new(pos[1], pos[0], f.origin().alt_m));
+            Vec2::new(ned.x, ned.y)
+        }
+        None => Vec2::new(pos[1], pos[0]),
+    })
+}
+
 /// Parses a GeoJSON FeatureCollection (or a single Feature) of Polygon and
 /// MultiPolygon footprints into obstacles, one per polygon, named
 /// `feature N`. Holes (inner rings) are filled: a courtyard is not a
@@ -385,37 +424,8 @@ pub fn parse_geojson(path: &Path, text: &str, opts: &GeoJsonOptions) -> Result<V
             ))
         }
     };
-    let frame = match opts.units {
-        GeoJsonUnits::Lonlat => {
-            let origin = opts.origin.ok_or_else(|| {
-                MapError::invalid(path, "geojson_units", "lonlat coordinates need a mission origin (give one, or set geojson_origin or geojson_units = \"metres\")")
-            })?;
-            if !origin.is_valid() {
-                return Err(MapError::invalid(path, "origin", format!("invalid origin {origin:?}")));
-            }
-            Some(NedFrame::new(origin))
-        }
-        GeoJsonUnits::Metres => None,
-    };
-    let to_mission = |index: usize, pos: &[f64]| -> Result<Vec2, MapError> {
-        if pos.len() < 2 || !pos[0].is_finite() || !pos[1].is_finite() {
-            return Err(MapError::invalid(path, format!("feature {index}"), format!("bad position {pos:?}")));
-        }
-        Ok(match &frame {
-            Some(f) => {
-                if pos[1].abs() > 90.0 || pos[0].abs() > 180.0 {
-                    return Err(MapError::invalid(
-                        path,
-                        format!("feature {index}"),
-                        format!("position {pos:?} is not [lon, lat] degrees (geojson_units = \"lonlat\")"),
-                    ));
-                }
-                let ned = f.to_ned(Geodetic::new(pos[1], pos[0], f.origin().alt_m));
-                Vec2::new(ned.x, ned.y)
-            }
-            None => Vec2::new(pos[1], pos[0]),
-        })
-    };
+    let frame = geojson_frame(path, opts)?;
+    let to_mission = |index: usize, pos: &[f64]| geojson_point(path, frame.as_ref(), index, pos);
     let mut out = Vec::new();
     for (index, feat) in features.iter().enumerate() {
         let Some(geom) = &feat.geometry else {

@@ -47,6 +47,35 @@ fn parse_scalar(path: &Path, key: &str, line: usize, v: &str) -> Result<f64, Map
         .ok_or_else(|| MapError::invalid_at(path, line, key, format!("expected a number, got `{v}`")))
 }
 
+/// `origin: [x, y, yaw]`.
+fn parse_origin(path: &Path, line: usize, value: &str) -> Result<[f64; 3], MapError> {
+    let inner = value.strip_prefix('[').and_then(|v| v.strip_suffix(']')).ok_or_else(|| {
+        MapError::invalid_at(path, line, "origin", format!("expected [x, y, yaw], got `{value}`"))
+    })?;
+    let nums = inner
+        .split(',')
+        .map(|s| parse_scalar(path, "origin", line, s.trim()))
+        .collect::<Result<Vec<f64>, _>>()?;
+    match nums[..] {
+        [x, y, yaw] => Ok([x, y, yaw]),
+        _ => Err(MapError::invalid_at(
+            path,
+            line,
+            "origin",
+            format!("expected 3 numbers [x, y, yaw], got {}", nums.len()),
+        )),
+    }
+}
+
+/// A yaml flag: 0/1 or true/false.
+fn parse_bool(path: &Path, line: usize, key: &str, value: &str) -> Result<bool, MapError> {
+    match value {
+        "0" | "false" | "False" => Ok(false),
+        "1" | "true" | "True" => Ok(true),
+        _ => Err(MapError::invalid_at(path, line, key, format!("expected 0 or 1, got `{value}`"))),
+    }
+}
+
 /// Parses a map_server yaml. It is a flat `key: value` file; we read it by
 /// hand (numbers, strings and one flow list) rather than pull in a YAML
 /// library.
@@ -74,37 +103,8 @@ pub fn parse_yaml(path: &Path, text: &str) -> Result<RosMapYaml, MapError> {
         match key {
             "image" => image = Some(value.to_string()),
             "resolution" => resolution = Some(parse_scalar(path, key, line, value)?),
-            "origin" => {
-                let inner = value.strip_prefix('[').and_then(|v| v.strip_suffix(']')).ok_or_else(|| {
-                    MapError::invalid_at(path, line, "origin", format!("expected [x, y, yaw], got `{value}`"))
-                })?;
-                let nums: Result<Vec<f64>, _> =
-                    inner.split(',').map(|s| parse_scalar(path, key, line, s.trim())).collect();
-                let nums = nums?;
-                if nums.len() != 3 {
-                    return Err(MapError::invalid_at(
-                        path,
-                        line,
-                        "origin",
-                        format!("expected 3 numbers [x, y, yaw], got {}", nums.len()),
-                    ));
-                }
-                origin = Some([nums[0], nums[1], nums[2]]);
-            }
-            "negate" => {
-                negate = match value {
-                    "0" | "false" | "False" => false,
-                    "1" | "true" | "True" => true,
-                    _ => {
-                        return Err(MapError::invalid_at(
-                            path,
-                            line,
-                            "negate",
-                            format!("expected 0 or 1, got `{value}`"),
-                        ))
-                    }
-                }
-            }
+            "origin" => origin = Some(parse_origin(path, line, value)?),
+            "negate" => negate = parse_bool(path, line, "negate", value)?,
             "occupied_thresh" => occ = parse_scalar(path, key, line, value)?,
             "free_thresh" => free = parse_scalar(path, key, line, value)?,
             "width" => width = Some(parse_scalar(path, key, line, value)? as u32),
@@ -120,6 +120,29 @@ pub fn parse_yaml(path: &Path, text: &str) -> Result<RosMapYaml, MapError> {
     let image = image.ok_or_else(|| MapError::invalid(path, "image", "missing (the map image file)"))?;
     let resolution_m =
         resolution.ok_or_else(|| MapError::invalid(path, "resolution", "missing (metres per pixel)"))?;
+    let origin = check_yaml(path, resolution_m, origin, occ, free)?;
+    let base = path.parent().unwrap_or(Path::new(""));
+    Ok(RosMapYaml {
+        image: base.join(image),
+        resolution_m,
+        origin,
+        negate,
+        occupied_thresh: occ,
+        free_thresh: free,
+        width,
+        height,
+    })
+}
+
+/// What the map's figures must be: a positive resolution, an origin with
+/// no yaw, and `0 <= free_thresh <= occupied_thresh <= 1`; the origin.
+fn check_yaml(
+    path: &Path,
+    resolution_m: f64,
+    origin: Option<[f64; 3]>,
+    occ: f64,
+    free: f64,
+) -> Result<[f64; 3], MapError> {
     if resolution_m <= 0.0 {
         return Err(MapError::invalid(
             path,
@@ -142,17 +165,7 @@ pub fn parse_yaml(path: &Path, text: &str) -> Result<RosMapYaml, MapError> {
             format!("need 0 <= free_thresh <= occupied_thresh <= 1, got free {free}, occupied {occ}"),
         ));
     }
-    let base = path.parent().unwrap_or(Path::new(""));
-    Ok(RosMapYaml {
-        image: base.join(image),
-        resolution_m,
-        origin,
-        negate,
-        occupied_thresh: occ,
-        free_thresh: free,
-        width,
-        height,
-    })
+    Ok(origin)
 }
 
 /// Loads a ROS map (yaml + image) as an occupancy raster in the mission

@@ -39,35 +39,7 @@ impl Mission {
                 }
                 out.events.push(ev(now_s, K::Discovered, Some(sysid), name));
             }
-            SessionEvent::Lost => {
-                let was = v.role.clone();
-                out.events.push(ev(
-                    now_s,
-                    K::Lost,
-                    Some(sysid),
-                    "link lost (no valid frame within the link timeout)",
-                ));
-                out.record_events.push(Event::LinkLost { uav: sysid.into() });
-                // A lost link is a failure for the swarm, whatever the vehicle
-                // was doing (the controller refuses ids it never knew).
-                if self.swarm.fail(v.uav()).is_ok() {
-                    out.record_events.push(Event::Fail { uav: sysid.into() });
-                }
-                // One whose estimate failed stays planned at its last good fix.
-                if !matches!(
-                    was,
-                    Role::Idle | Role::Landed | Role::Preempted | Role::EstimateLost | Role::Killed { .. }
-                ) {
-                    v.role = Role::Lost;
-                }
-                // A failure ends any pending (re)join, e.g. from stale telemetry
-                // just before: only the rejoin policy or an operator brings it back.
-                v.join_group = None;
-                v.stale = false;
-                if matches!(was, Role::HoldMode { confirmed: None }) {
-                    v.role = Role::HoldMode { confirmed: Some(false) };
-                }
-            }
+            SessionEvent::Lost => self.on_lost(sysid, now_s, out),
             SessionEvent::Recovered => {
                 out.events.push(ev(now_s, K::Recovered, Some(sysid), "heartbeat back"));
                 out.record_events.push(Event::LinkRecovered { uav: sysid.into() });
@@ -80,107 +52,14 @@ impl Mission {
                     }
                 }
             }
-            SessionEvent::Preempted { mode } => {
-                let by = battery_failsafe(v, self.envelope.config().battery_low_pct)
-                    .or_else(|| fence_breach(v))
-                    .unwrap_or_else(|| "someone else".to_string());
-                out.events.push(ev(
-                    now_s,
-                    K::Preempted,
-                    Some(sysid),
-                    format!("mode changed to {mode} by {by}"),
-                ));
-                out.record_events.push(Event::Preempted { uav: sysid.into(), mode });
-                let _ = self.swarm.release(v.uav());
-                // Its autopilot's failsafe on the estimate we already took it
-                // out for (LAND, ALT_HOLD): it stays planned at its good fix.
-                if !matches!(v.role, Role::EstimateLost | Role::Killed { .. }) {
-                    v.role = Role::Preempted;
-                }
-                v.join_group = None;
-            }
-            SessionEvent::OperationFinished { op, result } => match (op, &result, v.role.clone()) {
-                (Operation::Launch, Ok(()), Role::TakingOver { .. }) => {
-                    let h = v.state.as_ref().and_then(|s| s.height_m).unwrap_or(f64::NAN);
-                    out.events.push(ev(
-                        now_s,
-                        K::Airborne,
-                        Some(sysid),
-                        format!(
-                            "taken under control where it is, at {h:.1} m (never armed or launched by us)"
-                        ),
-                    ));
-                    out.record_events.push(Event::Other {
-                        name: "taken_over".into(),
-                        data: serde_json::json!({"uav": sysid, "height_m": h}),
-                    });
-                    v.role = Role::Ready;
-                }
-                (Operation::Launch, Err(e), Role::TakingOver { .. }) => {
-                    take_over_failed(v, &e.to_string(), now_s, out)
-                }
-                (Operation::Launch, Ok(()), Role::Launching { alt_m, .. }) => {
-                    // The vehicle's own height decides, here or in a later tick
-                    // (`check_climbs`): a launch the link calls done while the
-                    // vehicle sits near the ground is not a takeoff.
-                    v.role = Role::Launching { alt_m, reported: true };
-                }
-                (Operation::Launch, Err(e), Role::Launching { .. }) => {
-                    out.events.push(ev(now_s, K::LaunchFailed, Some(sysid), e.to_string()));
-                    v.role = Role::Idle;
-                    v.join_group = None;
-                }
-                (Operation::Hold, r, Role::HoldMode { .. }) => {
-                    let ok = r.is_ok();
-                    out.events.push(ev(
-                        now_s,
-                        if ok { K::HoldConfirmed } else { K::HoldFailed },
-                        Some(sysid),
-                        r.as_ref()
-                            .err()
-                            .map_or_else(|| "hold mode confirmed by heartbeat".into(), ToString::to_string),
-                    ));
-                    out.record_events.push(Event::Other {
-                        name: "hold_mode".into(),
-                        data: serde_json::json!({"uav": sysid, "confirmed": ok}),
-                    });
-                    v.role = Role::HoldMode { confirmed: Some(ok) };
-                }
-                (Operation::Land | Operation::Rtl, Err(e), _) => {
-                    out.events.push(ev(now_s, K::DescendFailed, Some(sysid), e.to_string()));
-                }
-                (Operation::Disarm, r, Role::Killed { .. }) => {
-                    let detail = match r {
-                        Ok(()) => "disarmed: motors stopped".to_string(),
-                        Err(e) => format!("force-disarm not confirmed ({e}): sending it again"),
-                    };
-                    if r.is_err() {
-                        v.role = Role::Killed { sent: false, unsent_told: false };
-                    }
-                    out.events.push(ev(now_s, K::Killed, Some(sysid), detail));
-                }
-                _ => {}
-            },
+            SessionEvent::Preempted { mode } => self.on_preempted(sysid, mode, now_s, out),
+            SessionEvent::OperationFinished { op, result } => operation_finished(v, op, result, now_s, out),
             SessionEvent::StatusText { severity, text } if severity <= 4 => {
                 out.events.push(ev(now_s, K::Statustext, Some(sysid), text));
             }
-            SessionEvent::SigningSetupSent { attempt } => {
-                v.signing_confirmed = Some(false);
-                let detail =
-                    format!("SETUP_SIGNING sent to sysid {sysid} (attempt {attempt}; the key in clear)");
-                signing_event(out, now_s, sysid, K::Signing, detail, "sent", attempt);
-            }
-            SessionEvent::SigningConfirmed { attempts } => {
-                v.signing_confirmed = Some(true);
-                let detail =
-                    format!("sysid {sysid} signs its frames with our key ({attempts} SETUP_SIGNING sent)");
-                signing_event(out, now_s, sysid, K::Signing, detail, "confirmed", attempts);
-            }
-            SessionEvent::SigningSetupFailed { attempts } => {
-                let detail =
-                    format!("sysid {sysid} never signed with our key after {attempts} SETUP_SIGNING");
-                signing_event(out, now_s, sysid, K::SigningFailed, detail, "failed", attempts);
-            }
+            SessionEvent::SigningSetupSent { .. }
+            | SessionEvent::SigningConfirmed { .. }
+            | SessionEvent::SigningSetupFailed { .. } => signing(v, &e, now_s, out),
             SessionEvent::Fence { result: Ok(()) } => {
                 let detail = format!("sysid {sysid} carries the mission's fence (read back, enabled)");
                 out.events.push(ev(now_s, K::Fence, Some(sysid), detail));
@@ -193,6 +72,149 @@ impl Mission {
             }
             _ => {}
         }
+    }
+
+    /// A lost link is a failure for the swarm, whatever the vehicle was
+    /// doing (the controller refuses ids it never knew).
+    fn on_lost(&mut self, sysid: u8, now_s: f64, out: &mut TickOutput) {
+        let Some(v) = self.vehicles.get_mut(&sysid) else { return };
+        let was = v.role.clone();
+        out.events.push(ev(
+            now_s,
+            K::Lost,
+            Some(sysid),
+            "link lost (no valid frame within the link timeout)",
+        ));
+        out.record_events.push(Event::LinkLost { uav: sysid.into() });
+        if self.swarm.fail(v.uav()).is_ok() {
+            out.record_events.push(Event::Fail { uav: sysid.into() });
+        }
+        // One whose estimate failed stays planned at its last good fix.
+        if !matches!(
+            was,
+            Role::Idle | Role::Landed | Role::Preempted | Role::EstimateLost | Role::Killed { .. }
+        ) {
+            v.role = Role::Lost;
+        }
+        // A failure ends any pending (re)join, e.g. from stale telemetry
+        // just before: only the rejoin policy or an operator brings it back.
+        v.join_group = None;
+        v.stale = false;
+        if matches!(was, Role::HoldMode { confirmed: None }) {
+            v.role = Role::HoldMode { confirmed: Some(false) };
+        }
+    }
+
+    /// A mode change that was not ours: the vehicle leaves the swarm, named
+    /// for who changed it where that can be told.
+    fn on_preempted(&mut self, sysid: u8, mode: String, now_s: f64, out: &mut TickOutput) {
+        let Some(v) = self.vehicles.get_mut(&sysid) else { return };
+        let by = battery_failsafe(v, self.envelope.config().battery_low_pct)
+            .or_else(|| fence_breach(v))
+            .unwrap_or_else(|| "someone else".to_string());
+        out.events.push(ev(now_s, K::Preempted, Some(sysid), format!("mode changed to {mode} by {by}")));
+        out.record_events.push(Event::Preempted { uav: sysid.into(), mode });
+        let _ = self.swarm.release(v.uav());
+        // Its autopilot's failsafe on the estimate we already took it
+        // out for (LAND, ALT_HOLD): it stays planned at its good fix.
+        if !matches!(v.role, Role::EstimateLost | Role::Killed { .. }) {
+            v.role = Role::Preempted;
+        }
+        v.join_group = None;
+    }
+}
+
+/// A link operation (launch, hold, land, RTL, disarm) ended with `result`.
+fn operation_finished(
+    v: &mut Vehicle,
+    op: Operation,
+    result: Result<(), crate::link::session::OperationError>,
+    now_s: f64,
+    out: &mut TickOutput,
+) {
+    let sysid = v.sysid;
+    match (op, &result, v.role.clone()) {
+        (Operation::Launch, Ok(()), Role::TakingOver { .. }) => {
+            let h = v.state.as_ref().and_then(|s| s.height_m).unwrap_or(f64::NAN);
+            out.events.push(ev(
+                now_s,
+                K::Airborne,
+                Some(sysid),
+                format!("taken under control where it is, at {h:.1} m (never armed or launched by us)"),
+            ));
+            out.record_events.push(Event::Other {
+                name: "taken_over".into(),
+                data: serde_json::json!({"uav": sysid, "height_m": h}),
+            });
+            v.role = Role::Ready;
+        }
+        (Operation::Launch, Err(e), Role::TakingOver { .. }) => {
+            take_over_failed(v, &e.to_string(), now_s, out)
+        }
+        (Operation::Launch, Ok(()), Role::Launching { alt_m, .. }) => {
+            // The vehicle's own height decides, here or in a later tick
+            // (`check_climbs`): a launch the link calls done while the
+            // vehicle sits near the ground is not a takeoff.
+            v.role = Role::Launching { alt_m, reported: true };
+        }
+        (Operation::Launch, Err(e), Role::Launching { .. }) => {
+            out.events.push(ev(now_s, K::LaunchFailed, Some(sysid), e.to_string()));
+            v.role = Role::Idle;
+            v.join_group = None;
+        }
+        (Operation::Hold, r, Role::HoldMode { .. }) => {
+            let ok = r.is_ok();
+            out.events.push(ev(
+                now_s,
+                if ok { K::HoldConfirmed } else { K::HoldFailed },
+                Some(sysid),
+                r.as_ref()
+                    .err()
+                    .map_or_else(|| "hold mode confirmed by heartbeat".into(), ToString::to_string),
+            ));
+            out.record_events.push(Event::Other {
+                name: "hold_mode".into(),
+                data: serde_json::json!({"uav": sysid, "confirmed": ok}),
+            });
+            v.role = Role::HoldMode { confirmed: Some(ok) };
+        }
+        (Operation::Land | Operation::Rtl, Err(e), _) => {
+            out.events.push(ev(now_s, K::DescendFailed, Some(sysid), e.to_string()));
+        }
+        (Operation::Disarm, r, Role::Killed { .. }) => {
+            let detail = match r {
+                Ok(()) => "disarmed: motors stopped".to_string(),
+                Err(e) => format!("force-disarm not confirmed ({e}): sending it again"),
+            };
+            if r.is_err() {
+                v.role = Role::Killed { sent: false, unsent_told: false };
+            }
+            out.events.push(ev(now_s, K::Killed, Some(sysid), detail));
+        }
+        _ => {}
+    }
+}
+
+/// The signing handshake's progress (sent, confirmed, given up).
+fn signing(v: &mut Vehicle, e: &SessionEvent, now_s: f64, out: &mut TickOutput) {
+    let sysid = v.sysid;
+    match *e {
+        SessionEvent::SigningSetupSent { attempt } => {
+            v.signing_confirmed = Some(false);
+            let detail = format!("SETUP_SIGNING sent to sysid {sysid} (attempt {attempt}; the key in clear)");
+            signing_event(out, now_s, sysid, K::Signing, detail, "sent", attempt);
+        }
+        SessionEvent::SigningConfirmed { attempts } => {
+            v.signing_confirmed = Some(true);
+            let detail =
+                format!("sysid {sysid} signs its frames with our key ({attempts} SETUP_SIGNING sent)");
+            signing_event(out, now_s, sysid, K::Signing, detail, "confirmed", attempts);
+        }
+        SessionEvent::SigningSetupFailed { attempts } => {
+            let detail = format!("sysid {sysid} never signed with our key after {attempts} SETUP_SIGNING");
+            signing_event(out, now_s, sysid, K::SigningFailed, detail, "failed", attempts);
+        }
+        _ => {}
     }
 }
 

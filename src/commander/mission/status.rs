@@ -80,70 +80,10 @@ impl Mission {
         let vehicles = self
             .vehicles
             .values()
-            .map(|v| {
-                let s = v.state.as_ref();
-                let group = self.swarm.group_of(v.uav());
-                let pos = v.pos();
-                let state = self.state_name(v);
-                VehicleStatus {
-                    site: self.site.clone(),
-                    sysid: v.sysid,
-                    generation: v.id.generation,
-                    autopilot: autopilot_name(s.and_then(|s| s.autopilot)).to_string(),
-                    state,
-                    mode: s.map(|s| s.mode.clone()).filter(|m| !m.is_empty()),
-                    armed: s.filter(|s| s.heartbeat_age_s.is_some()).map(|s| s.armed),
-                    pos: pos.map(|p| [p.x, p.y, p.z]),
-                    vel: s.and_then(|s| s.velocity_mps),
-                    group,
-                    preflight: match &v.role {
-                        Role::Refused { why } => Some(why.clone()),
-                        _ => None,
-                    },
-                    battery: s.and_then(|s| s.battery).map(|b| self.battery_status(&b)),
-                    gps: s.and_then(|s| s.gps).map(|g| GpsStatus {
-                        fix_type: g.fix_type,
-                        fix: g.fix_name().to_string(),
-                        satellites: g.satellites,
-                        age_s: (self.last_t_s - g.at_s).max(0.0),
-                    }),
-                    fence: s.and_then(|s| s.fence.as_ref()).map(ToString::to_string),
-                    distance_to_target_m: match (group.and_then(|g| targets.get(&g)), pos) {
-                        (Some(t), Some(p)) => Some((p.xy() - t).norm()),
-                        _ => None,
-                    },
-                    link: LinkHealth {
-                        heartbeat_age_s: s.and_then(|s| s.heartbeat_age_s),
-                        telemetry_age_s: s.and_then(|s| s.telemetry_age_s),
-                        lost: v.lifecycle() == Lifecycle::Lost,
-                        stale: v.stale,
-                        frames_in: s.map(|s| s.counters.frames_in).unwrap_or(0),
-                        frames_out: s.map(|s| s.counters.frames_out).unwrap_or(0),
-                    },
-                }
-            })
+            .map(|v| self.vehicle_status(v, &targets))
             .chain(self.remote_status(&targets))
             .collect();
-        let groups = snap
-            .groups
-            .iter()
-            .map(|g| GroupStatus {
-                id: g.id,
-                // Ours: another site's members are listed with their site.
-                members: g.members.iter().filter(|&&m| m < REMOTE_UAV_BASE).map(|&m| sysid_of(m)).collect(),
-                remote_members: self.remote_names(&g.members),
-                in_core: self.site.is_some().then(|| g.members.len() - g.joining.len()),
-                core: Some([g.core.x, g.core.y]),
-                target: [g.target.x, g.target.y],
-                cruise_alt_m: g.cruise_alt_m,
-                mu_t: g.mu_t,
-                arrival_spread_m: g.arrival_spread_m,
-                phase: serde_json::to_value(g.phase)
-                    .ok()
-                    .and_then(|v| v.as_str().map(str::to_string))
-                    .unwrap_or_default(),
-            })
-            .collect();
+        let groups = snap.groups.iter().map(|g| self.group_status(g)).collect();
         let virtual_obstacles = snap.fills.iter().map(|f| [f.center.x, f.center.y, f.radius_m]).collect();
         Status {
             mission: MissionStatus {
@@ -167,6 +107,70 @@ impl Mission {
             // The sockets are the service's: it fills these in.
             link: Default::default(),
             forwards: Vec::new(),
+        }
+    }
+
+    /// One of our vehicles as the status shows it (`targets`: each group's).
+    fn vehicle_status(&self, v: &Vehicle, targets: &BTreeMap<GroupId, Vec2>) -> VehicleStatus {
+        let s = v.state.as_ref();
+        let group = self.swarm.group_of(v.uav());
+        let pos = v.pos();
+        let state = self.state_name(v);
+        VehicleStatus {
+            site: self.site.clone(),
+            sysid: v.sysid,
+            generation: v.id.generation,
+            autopilot: autopilot_name(s.and_then(|s| s.autopilot)).to_string(),
+            state,
+            mode: s.map(|s| s.mode.clone()).filter(|m| !m.is_empty()),
+            armed: s.filter(|s| s.heartbeat_age_s.is_some()).map(|s| s.armed),
+            pos: pos.map(|p| [p.x, p.y, p.z]),
+            vel: s.and_then(|s| s.velocity_mps),
+            group,
+            preflight: match &v.role {
+                Role::Refused { why } => Some(why.clone()),
+                _ => None,
+            },
+            battery: s.and_then(|s| s.battery).map(|b| self.battery_status(&b)),
+            gps: s.and_then(|s| s.gps).map(|g| GpsStatus {
+                fix_type: g.fix_type,
+                fix: g.fix_name().to_string(),
+                satellites: g.satellites,
+                age_s: (self.last_t_s - g.at_s).max(0.0),
+            }),
+            fence: s.and_then(|s| s.fence.as_ref()).map(ToString::to_string),
+            distance_to_target_m: match (group.and_then(|g| targets.get(&g)), pos) {
+                (Some(t), Some(p)) => Some((p.xy() - t).norm()),
+                _ => None,
+            },
+            link: LinkHealth {
+                heartbeat_age_s: s.and_then(|s| s.heartbeat_age_s),
+                telemetry_age_s: s.and_then(|s| s.telemetry_age_s),
+                lost: v.lifecycle() == Lifecycle::Lost,
+                stale: v.stale,
+                frames_in: s.map(|s| s.counters.frames_in).unwrap_or(0),
+                frames_out: s.map(|s| s.counters.frames_out).unwrap_or(0),
+            },
+        }
+    }
+
+    /// A group as the status shows it.
+    fn group_status(&self, g: &crate::swarm::GroupSnapshot) -> GroupStatus {
+        GroupStatus {
+            id: g.id,
+            // Ours: another site's members are listed with their site.
+            members: g.members.iter().filter(|&&m| m < REMOTE_UAV_BASE).map(|&m| sysid_of(m)).collect(),
+            remote_members: self.remote_names(&g.members),
+            in_core: self.site.is_some().then(|| g.members.len() - g.joining.len()),
+            core: Some([g.core.x, g.core.y]),
+            target: [g.target.x, g.target.y],
+            cruise_alt_m: g.cruise_alt_m,
+            mu_t: g.mu_t,
+            arrival_spread_m: g.arrival_spread_m,
+            phase: serde_json::to_value(g.phase)
+                .ok()
+                .and_then(|v| v.as_str().map(str::to_string))
+                .unwrap_or_default(),
         }
     }
 
