@@ -4,6 +4,7 @@
 
 pub mod autopilots;
 pub mod commander;
+pub mod fake_vehicles;
 pub mod process;
 pub mod python;
 pub mod src_tree;

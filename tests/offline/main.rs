@@ -1,13 +1,15 @@
 //! The tests that need nothing but the crate: the controller, the world,
 //! the offline simulator and the paper's experiments, the link's codec and
 //! sans-I/O session, the built-in autopilot model, and the source tree's own
-//! rules. No socket, no process beyond the `swarmcore` binary. One binary so
+//! rules; the mission driven over a fake `Vehicles`. No socket, no process
+//! beyond the `swarmcore` binary. One binary so
 //! the suite links once (`cargo test --release --test offline -- world_grid::`
 //! runs one file's tests).
 
 #[path = "../common/mod.rs"]
 mod common;
 
+mod commander_commands;
 mod controller_bits;
 mod controller_forces;
 mod controller_scale;

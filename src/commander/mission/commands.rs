@@ -11,7 +11,76 @@ pub(super) fn swarm_err(e: SwarmError) -> CommandError {
     }
 }
 
+/// The operator's commands on vehicles that apply only in some roles
+/// (`join` decides per role itself, with the reason for each).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) enum Verb {
+    Release,
+    Hold,
+    Resume,
+    Dispatch,
+}
+
+impl Verb {
+    fn name(self) -> &'static str {
+        match self {
+            Verb::Release => "release",
+            Verb::Hold => "hold",
+            Verb::Resume => "resume",
+            Verb::Dispatch => "dispatch",
+        }
+    }
+
+    /// What the command applies to, when `v` is not one of them. Only a
+    /// vehicle flying for us, its position known, can be held, released or
+    /// dispatched under our setpoints: one not ours (uncontrolled,
+    /// preempted), with its estimate gone, refused, lost, killed, on the
+    /// ground or landing would be streamed a target it never held.
+    fn refusal(self, v: &Vehicle) -> Option<&'static str> {
+        let known = v.pos().is_some();
+        let under_control =
+            known && matches!(v.role, Role::Swarm | Role::Hold { .. } | Role::Ready | Role::Released { .. });
+        let applies = match self {
+            Verb::Release | Verb::Dispatch => under_control,
+            // An RTL's climb or a descent not yet sent stops where it is.
+            Verb::Hold => known && v.controlled_airborne(),
+            // Flying in its group already: nothing to do.
+            Verb::Resume => v.role == Role::Swarm || (matches!(v.role, Role::Hold { .. }) && !v.stale),
+        };
+        (!applies).then_some(match self {
+            Verb::Resume => "a vehicle held with fresh telemetry (or flying in its group)",
+            _ => "a vehicle flying under our control",
+        })
+    }
+}
+
 impl Mission {
+    /// The vehicles `sel` names that `verb` applies to: all or nothing (one
+    /// it does not apply to refuses the command, named with its state), or
+    /// with an empty selection every vehicle it applies to.
+    pub(super) fn applicable(&self, sel: &Selection, verb: Verb) -> Result<Vec<u8>, CommandError> {
+        if sel.uavs.is_empty() {
+            return Ok(self
+                .vehicles
+                .values()
+                .filter(|v| verb.refusal(v).is_none())
+                .map(|v| v.sysid)
+                .collect());
+        }
+        let ids = self.select(sel)?;
+        for id in &ids {
+            let Some(v) = self.vehicles.get(id) else { continue };
+            if let Some(applies_to) = verb.refusal(v) {
+                return Err(CommandError::conflict(format!(
+                    "UAV {id} is {}: {} applies to {applies_to}",
+                    self.state_name(v),
+                    verb.name()
+                )));
+            }
+        }
+        Ok(ids)
+    }
+
     /// The vehicles a selection names (all controlled ones when empty), or
     /// the error naming the unknown or lost one.
     pub(super) fn select(&self, sel: &Selection) -> Result<Vec<u8>, CommandError> {
@@ -85,24 +154,7 @@ impl Mission {
             Command::SetTarget { group, target } => self.set_target(*group, *target, out),
             Command::Join { uavs, group } => self.join(uavs, *group),
             Command::Release(sel) => {
-                let ids = self.select(sel)?;
-                // Only a vehicle flying for us can hold under our setpoints:
-                // one not ours (uncontrolled, preempted), with its estimate
-                // gone, refused, on the ground or landing would be streamed a
-                // hold at a position it never held. All or nothing.
-                for id in &ids {
-                    let Some(v) = self.vehicles.get(id) else { continue };
-                    let flying_for_us = matches!(
-                        v.role,
-                        Role::Swarm | Role::Hold { .. } | Role::Ready | Role::Released { .. }
-                    );
-                    if !flying_for_us || v.pos().is_none() {
-                        return Err(CommandError::conflict(format!(
-                            "UAV {id} is {}: release applies to a vehicle flying under our control",
-                            self.state_name(v)
-                        )));
-                    }
-                }
+                let ids = self.applicable(sel, Verb::Release)?;
                 for id in &ids {
                     let v = self
                         .vehicles
@@ -115,14 +167,12 @@ impl Mission {
                 Ok(json!({"released": ids}))
             }
             Command::Hold(sel) => {
-                let ids = self.select(sel)?;
+                let ids = self.applicable(sel, Verb::Hold)?;
                 for id in &ids {
                     let Some(v) = self.vehicles.get_mut(id) else { continue };
                     if let Some(p) = v.pos() {
-                        if v.controlled_airborne() {
-                            v.operator_hold = true;
-                            v.role = Role::Hold { pos: p };
-                        }
+                        v.operator_hold = true;
+                        v.role = Role::Hold { pos: p };
                     }
                 }
                 out.record_events.push(Event::Other { name: "hold".into(), data: json!({"uavs": ids}) });
@@ -192,16 +242,12 @@ impl Mission {
     ) -> Result<serde_json::Value, CommandError> {
         use serde_json::json;
         let t = self.check_target(target)?;
-        let ids = self.select(&Selection { uavs: uavs.to_vec(), site: None })?;
+        let sel = Selection { uavs: uavs.to_vec(), site: None };
+        // Unknown or lost ones first, then the mission's phase, then roles.
+        self.select(&sel)?;
         self.require_flying()?;
-        let mut uav_ids = Vec::new();
-        for id in &ids {
-            let v = &self.vehicles[id];
-            if !matches!(v.role, Role::Swarm | Role::Hold { .. } | Role::Released { .. } | Role::Ready) {
-                return Err(CommandError::conflict(format!("UAV {id} is not flying under control")));
-            }
-            uav_ids.push(v.uav());
-        }
+        let ids = self.applicable(&sel, Verb::Dispatch)?;
+        let uav_ids: Vec<UavId> = ids.iter().map(|id| self.vehicles[id].uav()).collect();
         let gid = self.swarm.dispatch(&uav_ids, t).map_err(swarm_err)?;
         for id in &ids {
             if let Some(v) = self.vehicles.get_mut(id) {
@@ -322,10 +368,10 @@ impl Mission {
         out: &mut TickOutput,
     ) -> Result<serde_json::Value, CommandError> {
         use serde_json::json;
-        let ids = self.select(sel)?;
+        let ids = self.applicable(sel, Verb::Resume)?;
         for id in &ids {
             let Some(v) = self.vehicles.get_mut(id) else { continue };
-            if matches!(v.role, Role::Hold { .. }) && !v.stale {
+            if matches!(v.role, Role::Hold { .. }) {
                 v.operator_hold = false;
                 v.role = if self.swarm.group_of(v.uav()).is_some() { Role::Swarm } else { Role::Ready };
             }

@@ -1,0 +1,131 @@
+//! The operator's commands refuse the vehicles they do not apply to, sans-I/O
+//! (a [`Mission`] over the fake `Vehicles`): `release`, `hold`, `resume`,
+//! `dispatch` and `join` of a vehicle lost, preempted, killed, not ours,
+//! refused at pre-flight or landing are a conflict (HTTP 409) that names the
+//! vehicle and its state, and nothing is sent to it; `resume` also refuses
+//! a released one (it rejoins with `join`).
+
+use crate::common::fake_vehicles::*;
+use swarmcore::api::status::{Command, CommandError, Selection};
+use swarmcore::commander::mission::{Mission, Phase};
+use swarmcore::frame::Vec3;
+use swarmcore::link::session::{Lifecycle, SessionEvent};
+
+/// What the fake was asked to do to `id` so far, as counts (launch, take,
+/// hold mode, setpoints, land, RTL, kill).
+fn asked_of(f: &Fleet, id: u8) -> [usize; 7] {
+    let n = |v: &Vec<u8>| v.iter().filter(|&&x| x == id).count();
+    [n(&f.launched), n(&f.taken), n(&f.held), n(&f.setpoints), n(&f.landed), n(&f.rtl), n(&f.killed)]
+}
+
+fn state(m: &Mission, id: u8) -> String {
+    m.status().vehicles.iter().find(|v| v.sysid == id).map(|v| v.state.clone()).unwrap_or_default()
+}
+
+/// The command of a case, for the vehicle named.
+type MakeCommand = fn(u8) -> Command;
+
+fn sel(id: u8) -> Selection {
+    Selection { uavs: vec![u32::from(id)], site: None }
+}
+
+#[test]
+fn commands_refuse_every_role_they_do_not_apply_to_and_send_it_nothing() {
+    // 1-7 on the ground at 6 m spacing, 7 found armed 12 m up (not ours),
+    // 8 outside the fence (refused at pre-flight), 9 on the ground.
+    let mut f = Fleet::new(zurich());
+    for id in 1..=7u8 {
+        f.add_at(id, 0.0, 6.0 * f64::from(id - 1));
+    }
+    f.add_at(8, 300.0, 0.0);
+    f.add_at(9, 0.0, 48.0);
+    if let Some(v) = f.v.get_mut(&7) {
+        v.armed = true;
+        v.lifecycle = Lifecycle::Armed;
+        v.local = Vec3::new(0.0, 0.0, -12.0);
+    }
+    let mut m = mission(config(9, Some(7), true));
+    run(&mut m, &mut f, 200.0, |m| m.phase() == Phase::Flying);
+    assert_eq!(m.phase(), Phase::Flying);
+    let mut t = m.status().mission.t_s;
+    let mut next = || {
+        t += 0.1;
+        t
+    };
+    // Each vehicle into the role it is to be refused in.
+    command(&mut m, &mut f, Command::Hold(sel(2)), next()).expect("hold 2");
+    command(&mut m, &mut f, Command::Release(sel(3)), next()).expect("release 3");
+    f.v.get_mut(&4).expect("4").lifecycle = Lifecycle::Lost;
+    f.events.push((4, SessionEvent::Lost));
+    f.events.push((5, SessionEvent::Preempted { mode: "LOITER".into() }));
+    command(&mut m, &mut f, Command::Kill { uavs: vec![6], confirm: "6".into() }, next()).expect("kill 6");
+    command(&mut m, &mut f, Command::Land(sel(9)), next()).expect("land 9");
+    for _ in 0..10 {
+        m.tick(&mut f, Vec::new(), next());
+    }
+    // The link's side of each, as a real session would say it.
+    for (id, l) in
+        [(1, Lifecycle::InSwarm), (2, Lifecycle::InSwarm), (5, Lifecycle::Preempted), (9, Lifecycle::Landing)]
+    {
+        f.v.get_mut(&id).expect("vehicle").lifecycle = l;
+    }
+    m.tick(&mut f, Vec::new(), next());
+    let states: Vec<(u8, String)> = (1..=9).map(|id| (id, state(&m, id))).collect();
+    let want = [
+        "in_swarm",
+        "holding",
+        "released",
+        "lost",
+        "preempted",
+        "killed",
+        "uncontrolled",
+        "refused",
+        "landing",
+    ];
+    let want: Vec<(u8, String)> = (1..=9).zip(want.iter().map(|s| s.to_string())).collect();
+    assert_eq!(states, want, "the roles to refuse in");
+
+    let before: Vec<[usize; 7]> = (0..=9).map(|id| asked_of(&f, id)).collect();
+    let not_ours = [4u8, 5, 6, 7, 8, 9];
+    let cases: Vec<(&str, Vec<u8>, MakeCommand)> = vec![
+        ("release", not_ours.to_vec(), |id| Command::Release(sel(id))),
+        ("hold", not_ours.to_vec(), |id| Command::Hold(sel(id))),
+        ("resume", [3].iter().chain(&not_ours).copied().collect(), |id| Command::Resume(sel(id))),
+        ("dispatch", not_ours.to_vec(), |id| Command::Dispatch {
+            uavs: vec![u32::from(id)],
+            target: [60.0, 0.0],
+        }),
+        // 7, armed in the air and not ours, is one `join` takes.
+        ("join", vec![4, 5, 6, 8, 9], |id| Command::Join { uavs: vec![u32::from(id)], group: None }),
+    ];
+    let mut refusals = 0;
+    for (verb, ids, make) in &cases {
+        for &id in ids {
+            let was = state(&m, id);
+            let r = command(&mut m, &mut f, make(id), next());
+            let e = r.expect_err(&format!("{verb} of UAV {id} ({was}) was accepted"));
+            assert!(matches!(e, CommandError::Conflict(_)), "{verb} {id} ({was}): {e:?}");
+            assert!(e.message().contains(&format!("UAV {id}")), "{verb} {id} ({was}): {e}");
+            assert_eq!(state(&m, id), was, "{verb} of UAV {id} changed its state");
+            refusals += 1;
+        }
+    }
+    assert_eq!(refusals, 6 + 6 + 7 + 6 + 5, "every case was tried");
+    for _ in 0..30 {
+        m.tick(&mut f, Vec::new(), next());
+    }
+    for id in 3..=9u8 {
+        let now = asked_of(&f, id);
+        let mut then = before[usize::from(id)];
+        // The released one is held under our setpoints all along.
+        if id == 3 {
+            then[3] = now[3];
+        }
+        assert_eq!(now, then, "UAV {id} ({}) was sent something after its refusals", state(&m, id));
+    }
+    // The commands themselves work where they apply.
+    command(&mut m, &mut f, Command::Resume(sel(2)), next()).expect("resume of the held one");
+    command(&mut m, &mut f, Command::Hold(sel(1)), next()).expect("hold of one in the swarm");
+    command(&mut m, &mut f, Command::Release(sel(1)), next()).expect("release of a held one");
+    assert_eq!(state(&m, 1), "released");
+}
