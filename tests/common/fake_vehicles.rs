@@ -33,8 +33,9 @@ pub struct Fake {
     pub reported_done: bool,
     /// Its battery's remaining charge, percent (`None`: not reported).
     pub battery_pct: Option<u8>,
-    /// Its last STATUSTEXT.
+    /// Its last STATUSTEXT, and how long ago it came.
     pub statustext: Option<String>,
+    pub statustext_age_s: f64,
     /// Its GPS_RAW_INT.
     pub gps: Option<swarmcore::link::session::Gps>,
     /// Its GCS-loss failsafe parameter's value, once read.
@@ -96,6 +97,7 @@ impl Fleet {
             reported_done: false,
             battery_pct: Some(90),
             statustext: None,
+            statustext_age_s: 0.0,
             gps: Some(swarmcore::link::session::Gps { fix_type: 3, satellites: Some(10), at_s: 0.0 }),
             gcs_failsafe: Some(1.0),
             fence: None,
@@ -160,6 +162,7 @@ impl Vehicles for Fleet {
             origin_source: None,
             height_m: f.armed.then_some(-f.local.z),
             last_statustext: f.statustext.clone(),
+            last_statustext_age_s: f.statustext.as_ref().map(|_| f.statustext_age_s),
             operation: f.launch.filter(|_| !f.reported_done).map(|_| Operation::Launch),
             estimate: None,
             gps: f.gps,

@@ -513,6 +513,9 @@ fn battery_limits_are_checked_with_the_key_named() {
 fn a_mode_change_by_the_vehicles_own_battery_failsafe_is_named_so() {
     let (mut m, mut f, _) = fly_with_batteries(&[], 1.0);
     f.v.get_mut(&3).expect("3").statustext = Some("Battery 1 is critical 10.10V used 3100 mAh".into());
+    // A fence breach of half a minute ago does not explain a mode change now.
+    let v1 = f.v.get_mut(&1).expect("1");
+    (v1.statustext, v1.statustext_age_s) = (Some("Polygon fence breached".into()), 30.0);
     // Mission time goes on from where the flight left it.
     let t0 = m.status().mission.t_s;
     let mut events = Vec::new();
@@ -520,17 +523,19 @@ fn a_mode_change_by_the_vehicles_own_battery_failsafe_is_named_so() {
         if k == 3 {
             f.events.push((3, SessionEvent::Preempted { mode: "LAND".into() }));
             f.events.push((2, SessionEvent::Preempted { mode: "LOITER".into() }));
+            f.events.push((1, SessionEvent::Preempted { mode: "RTL".into() }));
         }
         events.extend(m.tick(&mut f, Vec::new(), t0 + f64::from(k) * 0.1).events);
     }
     let mut p: Vec<_> = events.iter().filter(|e| e.kind == MissionEventKind::Preempted).collect();
     p.sort_by_key(|e| e.uav);
-    assert_eq!(p.len(), 2, "{p:?}");
-    assert_eq!(p[0].uav, Some(2));
-    assert_eq!(p[0].detail, "mode changed to LOITER by someone else");
-    assert_eq!(p[1].uav, Some(3));
+    assert_eq!(p.len(), 3, "{p:?}");
+    assert_eq!((p[0].uav, p[0].detail.as_str()), (Some(1), "mode changed to RTL by someone else"));
+    assert_eq!(p[1].uav, Some(2));
+    assert_eq!(p[1].detail, "mode changed to LOITER by someone else");
+    assert_eq!(p[2].uav, Some(3));
     assert_eq!(
-        p[1].detail,
+        p[2].detail,
         "mode changed to LAND by its own battery failsafe (\"Battery 1 is critical 10.10V used 3100 mAh\")"
     );
 }

@@ -224,7 +224,7 @@ fn signing(v: &mut Vehicle, e: &SessionEvent, now_s: f64, out: &mut TickOutput) 
 /// level!"), or its charge is at or below `low_pct`. Named so, with what
 /// showed it.
 fn battery_failsafe(v: &Vehicle, low_pct: f64) -> Option<String> {
-    let text = v.state.as_ref()?.last_statustext.as_deref().filter(|t| t.to_lowercase().contains("batt"));
+    let text = recent_statustext(v).filter(|t| t.to_lowercase().contains("batt"));
     let pct = v.battery_pct().filter(|p| *p <= low_pct);
     let why = match (text, pct) {
         (None, None) => return None,
@@ -238,6 +238,16 @@ fn battery_failsafe(v: &Vehicle, low_pct: f64) -> Option<String> {
 /// When a mode change that was not ours is the vehicle's own fence acting
 /// (ArduPilot "Fence Breached", PX4 "Geofence exceeded"): named so.
 fn fence_breach(v: &Vehicle) -> Option<String> {
-    let text = v.state.as_ref()?.last_statustext.as_deref()?;
+    let text = recent_statustext(v)?;
     text.to_lowercase().contains("fence").then(|| format!("its own fence (\"{text}\")"))
+}
+
+/// How recent a STATUSTEXT must be to explain a mode change: the vehicle
+/// says why as it acts (a fence breach of minutes ago is not this one).
+const REASON_WINDOW_S: f64 = 5.0;
+
+/// The vehicle's last STATUSTEXT, if it came within `REASON_WINDOW_S`.
+fn recent_statustext(v: &Vehicle) -> Option<&str> {
+    let s = v.state.as_ref()?;
+    s.last_statustext.as_deref().filter(|_| s.last_statustext_age_s.is_some_and(|a| a <= REASON_WINDOW_S))
 }

@@ -201,7 +201,10 @@ pub struct Mission {
     /// Overruns reported by the service, shown in the status.
     pub overruns: u64,
     rate_hz: f64,
+    /// "still waiting for" the missing vehicles said (once, while connecting).
     missing_reported: bool,
+    /// "waiting for ... to take the mission's fence" said (once, at start).
+    fence_wait_reported: bool,
     /// This site's name and mission hash (`[cluster]`).
     site: Option<String>,
     hash: MissionHash,
@@ -275,6 +278,7 @@ impl Mission {
             overruns: 0,
             rate_hz,
             missing_reported: false,
+            fence_wait_reported: false,
             site,
             hash,
             sites: BTreeMap::new(),

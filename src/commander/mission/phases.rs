@@ -180,8 +180,8 @@ impl Mission {
             // Each vehicle ends its fence upload itself, in seconds.
             let taking = self.taking_fence();
             if !taking.is_empty() {
-                if !self.missing_reported {
-                    self.missing_reported = true;
+                if !self.fence_wait_reported {
+                    self.fence_wait_reported = true;
                     let detail = format!("waiting for {} to take the mission's fence", taking.join(", "));
                     out.events.push(ev(now_s, K::Waiting, None, detail));
                 }

@@ -250,6 +250,8 @@ pub struct VehicleState {
     pub origin_source: Option<OriginSource>,
     /// The last STATUSTEXT.
     pub last_statustext: Option<String>,
+    /// How long ago it came, seconds.
+    pub last_statustext_age_s: Option<f64>,
     /// Operation in progress.
     pub operation: Option<Operation>,
     /// The estimator's last health report, if the vehicle sends one.
@@ -524,7 +526,7 @@ impl Session {
                 op.last_reason = Some(text.clone());
             }
         }
-        self.vehicle.last_statustext = Some(text.clone());
+        self.vehicle.last_statustext = Some((text.clone(), self.last_now_s));
         self.events.push_back(SessionEvent::StatusText { severity, text });
     }
 
@@ -1243,7 +1245,8 @@ impl Session {
             height_m: v.height_m(),
             origin: self.origin.origin,
             origin_source: self.origin.source,
-            last_statustext: v.last_statustext.clone(),
+            last_statustext: v.last_statustext.as_ref().map(|(t, _)| t.clone()),
+            last_statustext_age_s: v.last_statustext.as_ref().map(|(_, at)| now_s - at),
             operation: self.op.as_ref().map(|o| o.op),
             estimate: self.vehicle.estimate,
             battery: self.vehicle.battery,

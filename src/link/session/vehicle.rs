@@ -149,7 +149,8 @@ pub(super) struct VehicleFacts {
     pub(super) local: Option<LocalFix>,
     pub(super) global: Option<GlobalFix>,
     last_boot_ms: Option<u32>,
-    pub(super) last_statustext: Option<String>,
+    /// The last STATUSTEXT and when it came (session time).
+    pub(super) last_statustext: Option<(String, f64)>,
     /// The estimator's last health report (EKF_STATUS_REPORT / ESTIMATOR_STATUS).
     pub(super) estimate: Option<EstimateReport>,
     /// When the estimator last began to vouch for the position after
