@@ -106,6 +106,16 @@ impl Fleet {
         self.v.insert(sysid, f);
     }
 
+    /// Vehicle `sysid` armed and `height_m` up before the mission starts (on
+    /// its own failsafe, or a pilot's): not ours.
+    pub fn already_flying(&mut self, sysid: u8, height_m: f64) {
+        if let Some(v) = self.v.get_mut(&sysid) {
+            v.armed = true;
+            v.lifecycle = Lifecycle::Armed;
+            v.local = Vec3::new(0.0, 0.0, -height_m);
+        }
+    }
+
     /// A vehicle whose EKF origin is `north, east` metres from the mission origin.
     pub fn add_at(&mut self, sysid: u8, north: f64, east: f64) {
         let o = self.mission.to_geodetic(Vec3::new(north, east, 0.0));
@@ -291,11 +301,7 @@ pub fn two_on_the_ground_one_flying() -> Fleet {
     f.add_at(1, 0.0, 0.0);
     f.add_at(2, 0.0, 6.0);
     f.add_at(3, 0.0, 12.0);
-    if let Some(v3) = f.v.get_mut(&3) {
-        v3.armed = true;
-        v3.lifecycle = Lifecycle::Armed;
-        v3.local = Vec3::new(0.0, 0.0, -12.0);
-    }
+    f.already_flying(3, 12.0);
     f
 }
 

@@ -8,7 +8,6 @@
 use crate::common::fake_vehicles::*;
 use swarmcore::api::status::{Command, CommandError, Selection};
 use swarmcore::commander::mission::{Mission, Phase};
-use swarmcore::frame::Vec3;
 use swarmcore::link::session::{Lifecycle, SessionEvent};
 
 /// What the fake was asked to do to `id` so far, as counts (launch, take,
@@ -39,11 +38,7 @@ fn commands_refuse_every_role_they_do_not_apply_to_and_send_it_nothing() {
     }
     f.add_at(8, 300.0, 0.0);
     f.add_at(9, 0.0, 48.0);
-    if let Some(v) = f.v.get_mut(&7) {
-        v.armed = true;
-        v.lifecycle = Lifecycle::Armed;
-        v.local = Vec3::new(0.0, 0.0, -12.0);
-    }
+    f.already_flying(7, 12.0);
     let mut m = mission(config(9, Some(7), true));
     run(&mut m, &mut f, 200.0, |m| m.phase() == Phase::Flying);
     assert_eq!(m.phase(), Phase::Flying);
