@@ -233,7 +233,7 @@ fn notable(rep: &DemoReport) -> String {
             use MissionEventKind as K;
             !matches!(e.kind, K::Discovered | K::Command | K::Statustext | K::Fresh | K::Airborne)
         })
-        .take(12)
+        .take(40)
         .map(|e| format!("[{:.1} {} {:?} {}]", e.t_s, e.kind, e.uav, e.detail))
         .collect::<Vec<_>>()
         .join(" ")
