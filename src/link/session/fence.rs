@@ -23,6 +23,10 @@ const RETRY_S: f64 = 1.5;
 /// in a row failed one vehicle's upload in the 60 of a lossy chaos run;
 /// ten in a row is about one in 28 000.
 const ATTEMPTS: u32 = 10;
+/// At most this many fresh starts of an upload the vehicle cancelled on
+/// its own timeout (ArduPilot's `upload_timeout_ms`: 8 s without an item,
+/// which a lossy radio can cause); a cancel past them refuses the fence.
+const UPLOAD_STARTS: u32 = 3;
 const FENCE: MavMissionType = MavMissionType::MAV_MISSION_TYPE_FENCE;
 const VERTEX: MavCmd = MavCmd::MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION;
 
@@ -150,11 +154,13 @@ pub(super) struct FenceUpload {
     step: Step,
     asked: u32,
     last_s: f64,
+    /// Uploads begun since the fence was set or the vehicle restarted.
+    starts: u32,
 }
 
 impl Default for FenceUpload {
     fn default() -> Self {
-        Self { spec: None, autopilot: None, step: Step::Idle, asked: 0, last_s: 0.0 }
+        Self { spec: None, autopilot: None, step: Step::Idle, asked: 0, last_s: 0.0, starts: 0 }
     }
 }
 
@@ -196,6 +202,7 @@ impl FenceUpload {
     pub(super) fn begin(&mut self, autopilot: Autopilot, to: Target, now_s: f64, out: &mut Vec<MavMessage>) {
         if self.spec.is_some() && self.step == Step::Idle {
             self.autopilot = Some(autopilot);
+            self.starts = 1;
             self.enter(Step::Upload, to, now_s, out);
         }
     }
@@ -303,6 +310,16 @@ impl FenceUpload {
             (MavMessage::MISSION_ACK(a), Step::Upload) if a.mission_type == FENCE => {
                 if a.mavtype == MavMissionResult::MAV_MISSION_ACCEPTED {
                     self.enter(Step::ReadCount, to, now_s, out);
+                } else if a.mavtype == MavMissionResult::MAV_MISSION_OPERATION_CANCELLED
+                    && self.starts < UPLOAD_STARTS
+                {
+                    // Its own timeout, not a verdict on the polygon: start again.
+                    self.starts += 1;
+                    self.enter(Step::Upload, to, now_s, out);
+                } else if a.mavtype == MavMissionResult::MAV_MISSION_OPERATION_CANCELLED {
+                    self.step = Step::Done(Err(format!(
+                        "it cancelled the fence upload {UPLOAD_STARTS} times (its timeout for the next item: a lossy link?)"
+                    )));
                 } else {
                     self.step = Step::Done(Err(format!("it refused the fence polygon ({:?})", a.mavtype)));
                 }
@@ -528,6 +545,38 @@ mod tests {
             Some(FenceState::Refused { reason }) => assert!(reason.contains("MISSION_COUNT"), "{reason}"),
             s => panic!("{s:?}"),
         }
+    }
+
+    #[test]
+    fn an_upload_the_vehicle_cancels_on_its_timeout_starts_again_a_few_times_then_is_refused() {
+        let (mut f, mut out) = begun();
+        let cancel = MavMessage::MISSION_ACK(MISSION_ACK_DATA {
+            mavtype: MavMissionResult::MAV_MISSION_OPERATION_CANCELLED,
+            mission_type: FENCE,
+            ..Default::default()
+        });
+        for start in 2..=UPLOAD_STARTS {
+            out.clear();
+            f.on_message(&cancel, TO, 10.0 * f64::from(start), &mut out);
+            assert!(matches!(out[..], [MavMessage::MISSION_COUNT(_)]), "start {start}: {out:?}");
+            assert!(matches!(f.state(), Some(FenceState::Uploading { .. })), "start {start}");
+        }
+        out.clear();
+        f.on_message(&cancel, TO, 100.0, &mut out);
+        assert!(out.is_empty(), "{out:?}");
+        match f.state() {
+            Some(FenceState::Refused { reason }) => assert!(reason.contains("cancelled"), "{reason}"),
+            s => panic!("{s:?}"),
+        }
+        // Any other answer refuses at once.
+        let (mut f, mut out) = begun();
+        let denied = MavMessage::MISSION_ACK(MISSION_ACK_DATA {
+            mavtype: MavMissionResult::MAV_MISSION_DENIED,
+            mission_type: FENCE,
+            ..Default::default()
+        });
+        f.on_message(&denied, TO, 1.0, &mut out);
+        assert!(matches!(f.state(), Some(FenceState::Refused { .. })));
     }
 
     #[test]
