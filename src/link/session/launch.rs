@@ -370,6 +370,15 @@ impl Session {
                 let why = reason.or(op.last_reason).unwrap_or_else(|| format!("{outcome:?}"));
                 self.finish_op(Err(OperationError::TakeoffRefused(why)));
             }
+            // Every attempt unanswered (a lossy link), which is no refusal:
+            // asked again while the operation has time; its own wait decides.
+            (_, MavCmd::MAV_CMD_DO_SET_MODE)
+                if outcome == CommandOutcome::TimedOut && at_s < self.mode_deadline_s(&op) =>
+            {
+                if let Some(m) = op.want_mode {
+                    self.request_mode(at_s, m);
+                }
+            }
             (_, MavCmd::MAV_CMD_DO_SET_MODE) if refused => {
                 let why = reason.or(op.last_reason).unwrap_or_else(|| format!("{outcome:?}"));
                 self.requested_mode = None;
@@ -389,6 +398,17 @@ impl Session {
             }
             _ => {}
         }
+    }
+
+    /// Until when an operation's mode may still be asked for: its stage's
+    /// own wait for the mode, from the operation's start.
+    fn mode_deadline_s(&self, op: &OpState) -> f64 {
+        let wait = match op.launch {
+            _ if op.take_over => take_over_wait_s(&self.cfg),
+            Some(LaunchStage::SetOffboard) => self.cfg.arm_give_up_s,
+            _ => mode_wait_s(&self.cfg),
+        };
+        op.started_s + wait
     }
 
     pub(super) fn send_takeoff(&mut self, alt_m: f64) {
@@ -686,6 +706,34 @@ mod tests {
         let times = walk(&mut s, 14);
         assert!(again.is_some_and(|t| times.contains(&t)), "OFFBOARD asked again at {again:?}: {times:?}");
         assert_eq!(s.op.as_ref().and_then(|o| o.launch), Some(LaunchStage::SetOffboard));
+    }
+
+    #[test]
+    fn a_mode_request_unanswered_on_every_attempt_is_asked_again_while_the_launch_has_time() {
+        let mut s = discovered(false);
+        s.launch(0.0, 10.0).expect("heard");
+        let mut t = 0.0;
+        let (mut asked, mut failed) = (0, false);
+        while t < 7.0 {
+            t += 0.1;
+            // Its heartbeats arrive (still STABILIZE); every DO_SET_MODE is lost.
+            s.handle_message(t, 1, &heartbeat(false, copter::STABILIZE, false));
+            s.poll(t);
+            asked += s
+                .drain_transmit()
+                .iter()
+                .flat_map(|d| Decoder::new().decode(d))
+                .filter(|f| {
+                    matches!(&f.message, MavMessage::COMMAND_LONG(c) if c.command == MavCmd::MAV_CMD_DO_SET_MODE)
+                })
+                .count();
+            failed |= s.drain_events().into_iter().any(|e| matches!(e, SessionEvent::OperationFinished { .. }));
+        }
+        assert!(!failed, "the launch ended while it had time for its mode");
+        assert!(asked > s.cfg.command_attempts as usize, "asked again after its attempts: {asked}");
+        s.handle_message(t, 1, &heartbeat(false, copter::GUIDED, false));
+        s.poll(t);
+        assert_eq!(s.op.as_ref().and_then(|o| o.launch), Some(LaunchStage::Arm { retry_s: None }));
     }
 
     #[test]
