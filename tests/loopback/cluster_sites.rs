@@ -293,18 +293,25 @@ struct Sites {
     gcs_b: u16,
 }
 
+/// Two sites' first GCS ports, each with the `n - 1` after it free too
+/// (vehicle i on `gcs + i - 1`), so no other test's socket sits on one.
+fn gcs_ports(n: u16) -> (u16, u16) {
+    let free = |p: u16| (1..n).all(|i| UdpSocket::bind(("127.0.0.1", p + i)).is_ok());
+    for _ in 0..1000 {
+        let (a, b) = (free_udp_port(), free_udp_port());
+        if a != b && a.abs_diff(b) >= n && free(a) && free(b) {
+            return (a, b);
+        }
+    }
+    panic!("no two runs of {n} free UDP ports on loopback in 1000 tries");
+}
+
 /// Two sites, each with its fleet: two vehicles each, or with `shared`
 /// three each (sysid 1 of both in the shared group 2).
 fn start_sites(shared: bool) -> Sites {
     let dir = tempfile::tempdir().expect("tmp");
     let n: u16 = if shared { 3 } else { 2 };
-    let (gcs_a, gcs_b) = loop {
-        let (a, b) = (free_udp_port(), free_udp_port());
-        let free = |p: u16| (1..n).all(|i| UdpSocket::bind(("127.0.0.1", p + i)).is_ok());
-        if a != b && a.abs_diff(b) >= n && free(a) && free(b) {
-            break (a, b);
-        }
-    };
+    let (gcs_a, gcs_b) = gcs_ports(n);
     let zenoh_a = free_tcp_port();
     let zenoh_b = free_tcp_port();
     let fa = mission("A", gcs_a, 0, shared, &format!("listen = [\"tcp/127.0.0.1:{zenoh_a}\"]"));
@@ -721,10 +728,13 @@ fn the_two_site_example_files_fly_one_mission() {
 #[test]
 fn a_site_flying_another_mission_is_refused_by_section_and_a_strict_site_aborts() {
     let dir = tempfile::tempdir().expect("tmp");
-    let (gcs_a, gcs_b) = (free_udp_port(), free_udp_port());
+    let (gcs_a, gcs_b) = gcs_ports(2);
     let zenoh_a = free_tcp_port();
-    let fa =
-        mission("A", gcs_a, 0, false, &format!("listen = [\"tcp/127.0.0.1:{zenoh_a}\"]\nstrict = false"));
+    // A waits for its vehicles (none come) longer than the test's bounds,
+    // so a slow machine cannot make it give up before it is checked.
+    let fa = mission("A", gcs_a, 0, false, &format!("listen = [\"tcp/127.0.0.1:{zenoh_a}\"]\nstrict = false"))
+        .replace("connect_timeout_s = 30.0", "connect_timeout_s = 300.0");
+    assert!(fa.contains("connect_timeout_s = 300.0"), "the test lengthens A's wait");
     let fb =
         mission("B", gcs_b, 1, false, &format!("connect = [\"tcp/127.0.0.1:{zenoh_a}\"]\nstrict = true"));
     let fb_changed = fb.replace("speed_cap_mps = 5.0", "speed_cap_mps = 4.0");
@@ -735,8 +745,9 @@ fn a_site_flying_another_mission_is_refused_by_section_and_a_strict_site_aborts(
     let mut run_a = run_site("site A", &pa, &dir.path().join("run-a"));
     let _api_a = run_a.api(Duration::from_secs(20));
     let mut run_b = run_site("site B", &pb, &dir.path().join("run-b"));
-    // B aborts once it hears A (well before its 30 s connect timeout).
-    let deadline = Instant::now() + Duration::from_secs(25);
+    // B aborts once it hears A (its 30 s connect timeout would end it
+    // too, with another message: the assertions tell them apart).
+    let deadline = Instant::now() + Duration::from_secs(60);
     let mut status_b = None;
     while Instant::now() < deadline {
         run_b.pump();
@@ -747,7 +758,7 @@ fn a_site_flying_another_mission_is_refused_by_section_and_a_strict_site_aborts(
         std::thread::sleep(Duration::from_millis(100));
     }
     let tail_b = run_b.tail();
-    let st = status_b.unwrap_or_else(|| panic!("site B did not stop within 25 s:\n{tail_b}"));
+    let st = status_b.unwrap_or_else(|| panic!("site B did not stop within 60 s:\n{tail_b}"));
     assert!(!st.success(), "a strict site refusing the mission exits with an error: {st:?}\n{tail_b}");
     assert!(
         tail_b.contains("strict") && tail_b.contains("safety") && !tail_b.contains("world"),
@@ -755,7 +766,7 @@ fn a_site_flying_another_mission_is_refused_by_section_and_a_strict_site_aborts(
     );
     // A (not strict) keeps waiting for its vehicles, and has refused B
     // (a `site_refused` alarm in its log).
-    let deadline = Instant::now() + Duration::from_secs(10);
+    let deadline = Instant::now() + Duration::from_secs(30);
     let mut refused = String::new();
     while Instant::now() < deadline && refused.is_empty() {
         run_a.pump();
