@@ -732,8 +732,9 @@ fn a_site_flying_another_mission_is_refused_by_section_and_a_strict_site_aborts(
     let zenoh_a = free_tcp_port();
     // A waits for its vehicles (none come) longer than the test's bounds,
     // so a slow machine cannot make it give up before it is checked.
-    let fa = mission("A", gcs_a, 0, false, &format!("listen = [\"tcp/127.0.0.1:{zenoh_a}\"]\nstrict = false"))
-        .replace("connect_timeout_s = 30.0", "connect_timeout_s = 300.0");
+    let fa =
+        mission("A", gcs_a, 0, false, &format!("listen = [\"tcp/127.0.0.1:{zenoh_a}\"]\nstrict = false"))
+            .replace("connect_timeout_s = 30.0", "connect_timeout_s = 300.0");
     assert!(fa.contains("connect_timeout_s = 300.0"), "the test lengthens A's wait");
     let fb =
         mission("B", gcs_b, 1, false, &format!("connect = [\"tcp/127.0.0.1:{zenoh_a}\"]\nstrict = true"));

@@ -156,11 +156,22 @@ pub(super) struct FenceUpload {
     last_s: f64,
     /// Uploads begun since the fence was set or the vehicle restarted.
     starts: u32,
+    /// The fence parameters for this autopilot, in the order they are set
+    /// (built when the upload begins).
+    params: Vec<ParamSet>,
 }
 
 impl Default for FenceUpload {
     fn default() -> Self {
-        Self { spec: None, autopilot: None, step: Step::Idle, asked: 0, last_s: 0.0, starts: 0 }
+        Self {
+            spec: None,
+            autopilot: None,
+            step: Step::Idle,
+            asked: 0,
+            last_s: 0.0,
+            starts: 0,
+            params: Vec::new(),
+        }
     }
 }
 
@@ -200,7 +211,8 @@ impl FenceUpload {
     /// Begins the upload to a vehicle of `autopilot` on the ground, if a
     /// fence is asked for and not yet begun.
     pub(super) fn begin(&mut self, autopilot: Autopilot, to: Target, now_s: f64, out: &mut Vec<MavMessage>) {
-        if self.spec.is_some() && self.step == Step::Idle {
+        if let (Some(spec), Step::Idle) = (&self.spec, &self.step) {
+            self.params = fence_params(autopilot, spec);
             self.autopilot = Some(autopilot);
             self.starts = 1;
             self.enter(Step::Upload, to, now_s, out);
@@ -236,7 +248,7 @@ impl FenceUpload {
                 mission_type: FENCE,
             }),
             Step::Param(i) => {
-                let p = fence_params(ap, spec)[i];
+                let Some(&p) = self.params.get(i) else { return };
                 let (param_value, param_type) = encode_param(ap, p.value, p.integer);
                 MavMessage::PARAM_SET(PARAM_SET_DATA {
                     param_value,
@@ -274,19 +286,12 @@ impl FenceUpload {
             Step::Upload => "the fence upload (MISSION_COUNT)".to_string(),
             Step::ReadCount | Step::ReadItem(_) => "the fence read-back".to_string(),
             Step::Param(i) => {
-                let name = self.params().get(*i).map_or("?", |p| p.name);
+                let name = self.params.get(*i).map_or("?", |p| p.name);
                 format!("PARAM_SET {name}")
             }
             Step::Idle | Step::Done(_) => return,
         };
         self.step = Step::Done(Err(format!("no answer to {what} after {ATTEMPTS} tries")));
-    }
-
-    fn params(&self) -> Vec<ParamSet> {
-        match (&self.spec, self.autopilot) {
-            (Some(s), Some(a)) => fence_params(a, s),
-            _ => Vec::new(),
-        }
     }
 
     fn vertex(&self, seq: u16) -> Option<(i32, i32)> {
@@ -343,7 +348,7 @@ impl FenceUpload {
                 self.check_item(item, to, now_s, out)
             }
             (MavMessage::PARAM_VALUE(p), Step::Param(i)) => {
-                let Some(want) = self.params().get(i).copied() else { return };
+                let Some(want) = self.params.get(i).copied() else { return };
                 if p.param_id.to_str().unwrap_or_default() != want.name {
                     return;
                 }
@@ -353,7 +358,7 @@ impl FenceUpload {
                         "{} reads {got} after it was set to {}",
                         want.name, want.value
                     )));
-                } else if i + 1 < self.params().len() {
+                } else if i + 1 < self.params.len() {
                     self.enter(Step::Param(i + 1), to, now_s, out);
                 } else {
                     self.step = Step::Done(Ok(()));

@@ -727,7 +727,8 @@ mod tests {
                     matches!(&f.message, MavMessage::COMMAND_LONG(c) if c.command == MavCmd::MAV_CMD_DO_SET_MODE)
                 })
                 .count();
-            failed |= s.drain_events().into_iter().any(|e| matches!(e, SessionEvent::OperationFinished { .. }));
+            failed |=
+                s.drain_events().into_iter().any(|e| matches!(e, SessionEvent::OperationFinished { .. }));
         }
         assert!(!failed, "the launch ended while it had time for its mode");
         assert!(asked > s.cfg.command_attempts as usize, "asked again after its attempts: {asked}");
