@@ -44,6 +44,8 @@ pub struct Fake {
     pub fence: Option<FenceState>,
     /// It refuses the fence, with this reason.
     pub refuses_fence: Option<&'static str>,
+    /// How old its position report is, seconds.
+    pub telemetry_age_s: f64,
 }
 
 pub struct Fleet {
@@ -102,6 +104,7 @@ impl Fleet {
             gcs_failsafe: Some(1.0),
             fence: None,
             refuses_fence: None,
+            telemetry_age_s: 0.0,
         };
         self.v.insert(sysid, f);
     }
@@ -166,7 +169,7 @@ impl Vehicles for Fleet {
             armed: f.armed,
             position_m: Some([p.x, p.y, p.z]),
             velocity_mps: Some([0.0; 3]),
-            telemetry_age_s: Some(0.0),
+            telemetry_age_s: Some(f.telemetry_age_s),
             heartbeat_age_s: Some(0.0),
             origin: Some(f.origin),
             origin_source: None,

@@ -124,3 +124,52 @@ fn commands_refuse_every_role_they_do_not_apply_to_and_send_it_nothing() {
     command(&mut m, &mut f, Command::Release(sel(1)), next()).expect("release of a held one");
     assert_eq!(state(&m, 1), "released");
 }
+
+#[test]
+fn a_new_target_or_fresh_telemetry_flies_on_what_the_mission_held_never_what_the_operator_held() {
+    let mut f = Fleet::new(zurich());
+    for id in 1..=3u8 {
+        f.add_at(id, 0.0, 4.0 * f64::from(id - 1));
+    }
+    let mut m = mission(config(3, None, true));
+    run(&mut m, &mut f, 200.0, |m| m.phase() == Phase::Flying);
+    assert_eq!(m.phase(), Phase::Flying);
+    for id in 1..=3u8 {
+        f.v.get_mut(&id).expect("vehicle").lifecycle = Lifecycle::InSwarm;
+    }
+    let mut t = m.status().mission.t_s;
+    let mut next = || {
+        t += 0.1;
+        t
+    };
+    let states = |m: &Mission| (1..=3u8).map(|id| state(m, id)).collect::<Vec<_>>();
+    let group = m.status().groups.first().map(|g| g.id).expect("the group flies");
+    command(&mut m, &mut f, Command::Hold(sel(2)), next()).expect("hold 2");
+    // The group's target where it stands: it arrives, and the mission holds 1 and 3.
+    let here = Command::SetTarget { group, target: [0.0, 4.0] };
+    command(&mut m, &mut f, here, next()).expect("target here");
+    for _ in 0..20 {
+        m.tick(&mut f, Vec::new(), next());
+    }
+    assert_eq!(states(&m), ["holding"; 3], "arrived: the mission holds 1 and 3, the operator 2");
+    // A new target flies on the mission's holds only.
+    let away = Command::SetTarget { group, target: [40.0, 40.0] };
+    command(&mut m, &mut f, away, next()).expect("target away");
+    m.tick(&mut f, Vec::new(), next());
+    assert_eq!(states(&m), ["in_swarm", "holding", "in_swarm"], "a new target");
+    // Stale telemetry holds 3 out of the core; fresh again it flies on; 2 stays held.
+    f.v.get_mut(&3).expect("3").telemetry_age_s = 5.0;
+    m.tick(&mut f, Vec::new(), next());
+    let stale = m.status().vehicles.iter().find(|v| v.sysid == 3).is_some_and(|v| v.link.stale);
+    assert!(stale, "3's telemetry is stale");
+    assert_eq!(states(&m), ["in_swarm", "holding", "holding"], "3 stale");
+    f.v.get_mut(&3).expect("3").telemetry_age_s = 0.0;
+    for _ in 0..3 {
+        m.tick(&mut f, Vec::new(), next());
+    }
+    assert_eq!(states(&m), ["in_swarm", "holding", "in_swarm"], "3 fresh again");
+    command(&mut m, &mut f, Command::Resume(sel(2)), next()).expect("resume 2");
+    m.tick(&mut f, Vec::new(), next());
+    assert_eq!(states(&m), ["in_swarm"; 3], "the operator's resume");
+    assert_eq!(m.phase(), Phase::Flying);
+}

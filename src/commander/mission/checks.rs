@@ -92,7 +92,6 @@ impl Mission {
             });
             v.role = Role::EstimateLost;
             v.join_group = None;
-            v.operator_hold = false;
             v.plan_at_good_fix(now_s);
         }
     }
@@ -208,7 +207,7 @@ impl Mission {
                 let _ = self.swarm.release(v.uav());
                 v.join_group = Some(group);
                 let pos = v.pos().unwrap_or_default();
-                v.role = Role::Hold { pos };
+                v.role = Role::Hold { pos, by: HeldBy::Mission };
                 out.record_events.push(Event::Other {
                     name: "stale".into(),
                     data: serde_json::json!({"uav": v.sysid, "telemetry_age_s": age}),
@@ -224,7 +223,7 @@ impl Mission {
                 out.events.push(ev(now_s, K::Fresh, Some(v.sysid), "telemetry fresh again"));
                 out.record_events
                     .push(Event::Other { name: "fresh".into(), data: serde_json::json!({"uav": v.sysid}) });
-                if matches!(v.role, Role::Hold { .. }) && !v.operator_hold {
+                if matches!(v.role, Role::Hold { by: HeldBy::Mission, .. }) {
                     v.role = Role::Ready;
                 }
             }

@@ -170,9 +170,8 @@ impl Mission {
                 let ids = self.applicable(sel, Verb::Hold)?;
                 for id in &ids {
                     let Some(v) = self.vehicles.get_mut(id) else { continue };
-                    if let Some(p) = v.pos() {
-                        v.operator_hold = true;
-                        v.role = Role::Hold { pos: p };
+                    if let Some(pos) = v.pos() {
+                        v.role = Role::Hold { pos, by: HeldBy::Operator };
                     }
                 }
                 out.record_events.push(Event::Other { name: "hold".into(), data: json!({"uavs": ids}) });
@@ -225,7 +224,6 @@ impl Mission {
             }
             v.role = Role::Killed { sent: false, unsent_told: false };
             v.join_group = None;
-            v.operator_hold = false;
             out.events.push(ev(now_s, K::Killed, Some(*id), "kill: force-disarm requested by the operator"));
         }
         out.record_events.push(Event::Other { name: "kill".into(), data: serde_json::json!({"uavs": ids}) });
@@ -252,7 +250,6 @@ impl Mission {
         for id in &ids {
             if let Some(v) = self.vehicles.get_mut(id) {
                 v.role = Role::Swarm;
-                v.operator_hold = false;
             }
         }
         if self.phase != Phase::Flying {
@@ -280,8 +277,7 @@ impl Mission {
         out.record_events.push(Event::SetTarget { group, target: t });
         for v in self.vehicles.values_mut() {
             if self.swarm.group_of(v.uav()) == Some(group)
-                && matches!(v.role, Role::Hold { .. })
-                && !v.operator_hold
+                && matches!(v.role, Role::Hold { by: HeldBy::Mission, .. })
             {
                 v.role = Role::Swarm;
             }
@@ -352,7 +348,6 @@ impl Mission {
                 }
                 Role::Ready | Role::Hold { .. } | Role::Released { .. } => {
                     v.role = Role::Ready;
-                    v.operator_hold = false;
                     v.join_group = Some(group);
                 }
                 _ => return Err(CommandError::conflict(format!("UAV {id} cannot join now"))),
@@ -372,7 +367,6 @@ impl Mission {
         for id in &ids {
             let Some(v) = self.vehicles.get_mut(id) else { continue };
             if matches!(v.role, Role::Hold { .. }) {
-                v.operator_hold = false;
                 v.role = if self.swarm.group_of(v.uav()).is_some() { Role::Swarm } else { Role::Ready };
             }
         }

@@ -36,7 +36,7 @@ fn wanted_setpoint(
     let hold_at = |p: Vec3| Setpoint { id: uav_id, pos: p, vel: Vec3::zeros(), forces: Default::default() };
     match v.role {
         Role::Swarm => sp_by.get(&uav_id).copied().or_else(|| cur.map(hold_at)),
-        Role::Hold { pos } | Role::Released { pos } => Some(hold_at(pos)),
+        Role::Hold { pos, .. } | Role::Released { pos } => Some(hold_at(pos)),
         Role::Ready => cur.map(|p| hold_at(Vec3::new(p.x, p.y, -cruise_alt.max(-p.z)))),
         Role::RtlClimb { pos } => {
             let reached = cur.is_some_and(|c| (c.z - pos.z).abs() < 1.0);

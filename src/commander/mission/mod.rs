@@ -238,7 +238,6 @@ impl Mission {
                         role: Role::Idle,
                         join_group: None,
                         stale: false,
-                        operator_hold: false,
                         state: None,
                         last_sp: None,
                         expected_autopilot: v.autopilot,

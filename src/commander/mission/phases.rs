@@ -215,7 +215,7 @@ impl Mission {
                 ));
                 for v in self.vehicles.values_mut() {
                     if v.role == Role::Ready {
-                        v.role = Role::Hold { pos: v.pos().unwrap_or_default() };
+                        v.role = Role::Hold { pos: v.pos().unwrap_or_default(), by: HeldBy::Mission };
                     }
                 }
                 self.phase = Phase::Aborted;
@@ -245,8 +245,7 @@ impl Mission {
         // after END_SETTLE_MAX_S.
         let settling = self.end_started_s.is_some_and(|t| now_s - t < END_SETTLE_MAX_S)
             && self.vehicles.values().any(|v| {
-                matches!(v.role, Role::Hold { .. })
-                    && !v.operator_hold
+                matches!(v.role, Role::Hold { by: HeldBy::Mission, .. })
                     && !v.stale
                     && v.vel().xy().norm() > SETTLED_MPS
             });
@@ -334,7 +333,6 @@ impl Mission {
             match self.swarm.join(uav, g) {
                 Ok(gid) => {
                     v.role = Role::Swarm;
-                    v.operator_hold = false;
                     out.events.push(ev(now_s, K::Join, Some(id), format!("joined group {gid}")));
                     out.record_events.push(Event::Join { uav: id.into(), group: gid });
                     if self.phase != Phase::Flying {
@@ -413,7 +411,7 @@ impl Mission {
             }
             let pos = v.pos().unwrap_or_default();
             match self.cfg.mission.on_arrival {
-                EndAction::Hold => v.role = Role::Hold { pos },
+                EndAction::Hold => v.role = Role::Hold { pos, by: HeldBy::Mission },
                 EndAction::Land => {
                     v.role = Role::Descending { rtl: false, t_s: now_s + k * stagger, sent: false };
                     k += 1.0;

@@ -16,8 +16,8 @@ pub(super) enum Role {
     Ready,
     /// Flying in the swarm.
     Swarm,
-    /// Holding at a point (operator hold, stale telemetry, end hold).
-    Hold { pos: Vec3 },
+    /// Holding at a point, held `by` the operator or by the mission.
+    Hold { pos: Vec3, by: HeldBy },
     /// Lost link: failed for the swarm.
     Lost,
     /// Link back; waits for the rejoin policy or an operator's join.
@@ -57,6 +57,17 @@ pub(super) enum Role {
     TakingOver { asked: bool },
 }
 
+/// Who holds a vehicle, which decides what flies it on again.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum HeldBy {
+    /// The operator's `hold`: only the operator flies it on (`resume`,
+    /// `join`, `dispatch`).
+    Operator,
+    /// The mission: stale telemetry, its group's arrival, a launch below
+    /// the quorum. Fresh telemetry or its group's new target flies it on.
+    Mission,
+}
+
 /// A killed vehicle below this height above home is on the ground (no
 /// longer an obstacle in the air), metres.
 pub(super) const KILLED_DOWN_M: f64 = 1.0;
@@ -81,8 +92,6 @@ pub(super) struct Vehicle {
     pub(super) join_group: Option<Option<GroupId>>,
     /// Stale telemetry: held, out of the core.
     pub(super) stale: bool,
-    /// Held by the operator (resume flies on).
-    pub(super) operator_hold: bool,
     /// Last state snapshot.
     pub(super) state: Option<VehicleState>,
     /// Last setpoint sent (mission frame), for the state log.
