@@ -18,7 +18,7 @@ impl Mission {
     pub(super) fn check_uncontrolled(&mut self, now_s: f64, out: &mut TickOutput) {
         for v in self.vehicles.values_mut() {
             let Some(s) = v.state.as_ref() else { continue };
-            if v.role != Role::Idle || v.launched || !s.armed || v.lifecycle() == Lifecycle::Lost {
+            if *v.role() != Role::Idle || v.launched || !s.armed || v.lifecycle() == Lifecycle::Lost {
                 continue;
             }
             let height = s.height_m.map_or("an unknown height".to_string(), |h| format!("{h:.1} m"));
@@ -32,7 +32,7 @@ impl Mission {
                 name: "uncontrolled".into(),
                 data: serde_json::json!({"uav": v.sysid, "mode": s.mode, "height_m": s.height_m}),
             });
-            v.role = Role::Uncontrolled;
+            v.go(Role::Uncontrolled);
             v.join_group = None;
         }
     }
@@ -49,7 +49,7 @@ impl Mission {
     /// same fault first) is marked too, so it is planned the same way.
     pub(super) fn check_estimates(&mut self, now_s: f64, out: &mut TickOutput) {
         for v in self.vehicles.values_mut() {
-            if v.role == Role::EstimateLost {
+            if *v.role() == Role::EstimateLost {
                 v.plan_at_good_fix(now_s);
                 continue;
             }
@@ -64,7 +64,7 @@ impl Mission {
             };
             let since = *v.estimate_bad_since.get_or_insert(now_s);
             let watched = matches!(
-                v.role,
+                v.role(),
                 Role::Swarm
                     | Role::Ready
                     | Role::Hold { .. }
@@ -90,7 +90,7 @@ impl Mission {
                 name: "estimate_lost".into(),
                 data: serde_json::json!({"uav": v.sysid, "why": why, "mode": mode, "bad_for_s": now_s - since}),
             });
-            v.role = Role::EstimateLost;
+            v.go(Role::EstimateLost);
             v.join_group = None;
             v.plan_at_good_fix(now_s);
         }
@@ -110,8 +110,8 @@ impl Mission {
         let mut down = Vec::new();
         for v in self.vehicles.values() {
             let Some(pct) = v.battery_pct() else { continue };
-            let landing = matches!(v.role, Role::Descending { rtl: false, .. });
-            let going_home = matches!(v.role, Role::RtlClimb { .. } | Role::Descending { rtl: true, .. });
+            let landing = matches!(v.role(), Role::Descending { rtl: false, .. });
+            let going_home = matches!(v.role(), Role::RtlClimb { .. } | Role::Descending { rtl: true, .. });
             let ours = v.controlled_airborne() || going_home;
             if pct <= critical && ours && !landing {
                 down.push((v.sysid, pct, true));
@@ -151,7 +151,7 @@ impl Mission {
     pub(super) fn check_climbs(&mut self, vehicles: &mut dyn Vehicles, now_s: f64, out: &mut TickOutput) {
         let timeout_s = self.cfg.mission.takeoff_timeout_s;
         for v in self.vehicles.values_mut() {
-            let Role::Launching { alt_m, reported: true } = v.role else { continue };
+            let Role::Launching { alt_m, reported: true } = v.role().clone() else { continue };
             let h = v.state.as_ref().and_then(|s| s.height_m);
             if h.is_some_and(|h| crate::link::session::reached_takeoff_altitude(h, alt_m)) {
                 let h = h.unwrap_or(alt_m);
@@ -161,7 +161,7 @@ impl Mission {
                     Some(v.sysid),
                     format!("took off: {h:.1} m of {alt_m} m"),
                 ));
-                v.role = Role::Ready;
+                v.go(Role::Ready);
             } else if now_s - v.launch_s > timeout_s {
                 let h = h.map_or("an unknown height".to_string(), |h| format!("{h:.1} m"));
                 out.events.push(ev(
@@ -171,10 +171,10 @@ impl Mission {
                     format!("still at {h} of {alt_m} m {timeout_s:.0} s after its launch: landing it"),
                 ));
                 match vehicles.land(v.sysid, now_s) {
-                    Ok(()) => v.role = Role::Descending { rtl: false, t_s: now_s, sent: true },
+                    Ok(()) => v.go(Role::Descending { rtl: false, t_s: now_s, sent: true }),
                     Err(e) => {
                         out.events.push(ev(now_s, K::DescendFailed, Some(v.sysid), e.to_string()));
-                        v.role = Role::Descending { rtl: false, t_s: now_s, sent: false };
+                        v.go(Role::Descending { rtl: false, t_s: now_s, sent: false });
                     }
                 }
             } else if let (Some(h), false) = (h, v.climb_wait_reported) {
@@ -201,13 +201,13 @@ impl Mission {
         for v in self.vehicles.values_mut() {
             let age = v.state.as_ref().and_then(|s| s.telemetry_age_s).unwrap_or(f64::INFINITY);
             let lost = v.lifecycle() == Lifecycle::Lost;
-            if !v.stale && v.role == Role::Swarm && age > limit && !lost {
+            if !v.stale && *v.role() == Role::Swarm && age > limit && !lost {
                 v.stale = true;
                 let group = self.swarm.group_of(v.uav());
                 let _ = self.swarm.release(v.uav());
                 v.join_group = Some(group);
                 let pos = v.pos().unwrap_or_default();
-                v.role = Role::Hold { pos, by: HeldBy::Mission };
+                v.go(Role::Hold { pos, by: HeldBy::Mission });
                 out.record_events.push(Event::Other {
                     name: "stale".into(),
                     data: serde_json::json!({"uav": v.sysid, "telemetry_age_s": age}),
@@ -223,8 +223,8 @@ impl Mission {
                 out.events.push(ev(now_s, K::Fresh, Some(v.sysid), "telemetry fresh again"));
                 out.record_events
                     .push(Event::Other { name: "fresh".into(), data: serde_json::json!({"uav": v.sysid}) });
-                if matches!(v.role, Role::Hold { by: HeldBy::Mission, .. }) {
-                    v.role = Role::Ready;
+                if matches!(v.role(), Role::Hold { by: HeldBy::Mission, .. }) {
+                    v.go(Role::Ready);
                 }
             }
         }

@@ -38,14 +38,14 @@ impl Verb {
     /// ground or landing would be streamed a target it never held.
     fn refusal(self, v: &Vehicle) -> Option<&'static str> {
         let known = v.pos().is_some();
-        let under_control =
-            known && matches!(v.role, Role::Swarm | Role::Hold { .. } | Role::Ready | Role::Released { .. });
+        let under_control = known
+            && matches!(v.role(), Role::Swarm | Role::Hold { .. } | Role::Ready | Role::Released { .. });
         let applies = match self {
             Verb::Release | Verb::Dispatch => under_control,
             // An RTL's climb or a descent not yet sent stops where it is.
             Verb::Hold => known && v.controlled_airborne(),
             // Flying in its group already: nothing to do.
-            Verb::Resume => v.role == Role::Swarm || (matches!(v.role, Role::Hold { .. }) && !v.stale),
+            Verb::Resume => *v.role() == Role::Swarm || (matches!(v.role(), Role::Hold { .. }) && !v.stale),
         };
         (!applies).then_some(match self {
             Verb::Resume => "a vehicle held with fresh telemetry (or flying in its group)",
@@ -88,7 +88,7 @@ impl Mission {
             return Ok(self
                 .vehicles
                 .values()
-                .filter(|v| v.controlled_airborne() || matches!(v.role, Role::Hold { .. }))
+                .filter(|v| v.controlled_airborne() || matches!(v.role(), Role::Hold { .. }))
                 .map(|v| v.sysid)
                 .collect());
         }
@@ -97,7 +97,7 @@ impl Mission {
             let id = u8::try_from(u).map_err(|_| CommandError::unknown(format!("unknown UAV {u}")))?;
             let v =
                 self.vehicles.get(&id).ok_or_else(|| CommandError::unknown(format!("unknown UAV {u}")))?;
-            match v.role {
+            match v.role().clone() {
                 Role::Lost => return Err(CommandError::conflict(format!("UAV {u} is lost (no link)"))),
                 Role::Preempted => {
                     return Err(CommandError::conflict(format!(
@@ -162,7 +162,7 @@ impl Mission {
                         .ok_or_else(|| CommandError::unknown(format!("unknown UAV {id}")))?;
                     let _ = self.swarm.release(v.uav());
                     out.record_events.push(Event::Release { uav: (*id).into() });
-                    v.role = Role::Released { pos: v.pos().unwrap_or_default() };
+                    v.go(Role::Released { pos: v.pos().unwrap_or_default() });
                 }
                 Ok(json!({"released": ids}))
             }
@@ -171,7 +171,7 @@ impl Mission {
                 for id in &ids {
                     let Some(v) = self.vehicles.get_mut(id) else { continue };
                     if let Some(pos) = v.pos() {
-                        v.role = Role::Hold { pos, by: HeldBy::Operator };
+                        v.go(Role::Hold { pos, by: HeldBy::Operator });
                     }
                 }
                 out.record_events.push(Event::Other { name: "hold".into(), data: json!({"uavs": ids}) });
@@ -201,7 +201,7 @@ impl Mission {
             let v =
                 self.vehicles.get(&id).ok_or_else(|| CommandError::unknown(format!("unknown UAV {u}")))?;
             let armed = v.state.as_ref().is_some_and(|s| s.armed);
-            match v.role {
+            match v.role().clone() {
                 Role::Lost => {
                     return Err(CommandError::conflict(format!(
                         "UAV {u} is lost (no link): a kill cannot reach it"
@@ -222,7 +222,7 @@ impl Mission {
             if self.swarm.fail(v.uav()).is_ok() {
                 out.record_events.push(Event::Fail { uav: (*id).into() });
             }
-            v.role = Role::Killed { sent: false, unsent_told: false };
+            v.go(Role::Killed { sent: false, unsent_told: false });
             v.join_group = None;
             out.events.push(ev(now_s, K::Killed, Some(*id), "kill: force-disarm requested by the operator"));
         }
@@ -249,7 +249,7 @@ impl Mission {
         let gid = self.swarm.dispatch(&uav_ids, t).map_err(swarm_err)?;
         for id in &ids {
             if let Some(v) = self.vehicles.get_mut(id) {
-                v.role = Role::Swarm;
+                v.go(Role::Swarm);
             }
         }
         if self.phase != Phase::Flying {
@@ -277,9 +277,9 @@ impl Mission {
         out.record_events.push(Event::SetTarget { group, target: t });
         for v in self.vehicles.values_mut() {
             if self.swarm.group_of(v.uav()) == Some(group)
-                && matches!(v.role, Role::Hold { by: HeldBy::Mission, .. })
+                && matches!(v.role(), Role::Hold { by: HeldBy::Mission, .. })
             {
-                v.role = Role::Swarm;
+                v.go(Role::Swarm);
             }
         }
         self.phase = Phase::Flying;
@@ -298,7 +298,7 @@ impl Mission {
         // Taking an uncontrolled vehicle in the air is not bound to the
         // mission flying: a restarted commander finds every vehicle so.
         let all_uncontrolled =
-            ids.iter().all(|id| self.vehicles.get(id).is_some_and(|v| v.role == Role::Uncontrolled));
+            ids.iter().all(|id| self.vehicles.get(id).is_some_and(|v| *v.role() == Role::Uncontrolled));
         if !all_uncontrolled || matches!(self.phase, Phase::Aborted | Phase::Shutdown { .. }) {
             self.require_flying()?;
         }
@@ -312,7 +312,7 @@ impl Mission {
                 .vehicles
                 .get_mut(id)
                 .ok_or_else(|| CommandError::unknown(format!("unknown UAV {id}")))?;
-            match v.role {
+            match v.role().clone() {
                 Role::Swarm => {}
                 Role::Idle if v.lifecycle() == Lifecycle::Ready => v.join_group = Some(group),
                 Role::Idle => {
@@ -338,7 +338,7 @@ impl Mission {
                              takes off"
                         )));
                     }
-                    v.role = Role::TakingOver { asked: false };
+                    v.go(Role::TakingOver { asked: false });
                     v.join_group = Some(group);
                 }
                 Role::EstimateLost => {
@@ -347,7 +347,7 @@ impl Mission {
                     )))
                 }
                 Role::Ready | Role::Hold { .. } | Role::Released { .. } => {
-                    v.role = Role::Ready;
+                    v.go(Role::Ready);
                     v.join_group = Some(group);
                 }
                 _ => return Err(CommandError::conflict(format!("UAV {id} cannot join now"))),
@@ -366,8 +366,8 @@ impl Mission {
         let ids = self.applicable(sel, Verb::Resume)?;
         for id in &ids {
             let Some(v) = self.vehicles.get_mut(id) else { continue };
-            if matches!(v.role, Role::Hold { .. }) {
-                v.role = if self.swarm.group_of(v.uav()).is_some() { Role::Swarm } else { Role::Ready };
+            if matches!(v.role(), Role::Hold { .. }) {
+                v.go(if self.swarm.group_of(v.uav()).is_some() { Role::Swarm } else { Role::Ready });
             }
         }
         if self.phase == Phase::Done || self.phase == Phase::Ending {
@@ -387,11 +387,11 @@ impl Mission {
         let Some(v) = self.vehicles.get_mut(&id) else { return };
         let _ = self.swarm.release(v.uav());
         let pos = v.pos().unwrap_or_default();
-        v.role = if rtl {
+        v.go(if rtl {
             Role::RtlClimb { pos: Vec3::new(pos.x, pos.y, pos.z - k as f64 * self.cfg.mission.rtl_stagger_m) }
         } else {
             Role::Descending { rtl: false, t_s: now_s + k as f64 * stagger, sent: false }
-        };
+        });
     }
 
     pub(super) fn descend(

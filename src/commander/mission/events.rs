@@ -5,7 +5,7 @@ use super::*;
 /// Taking an uncontrolled vehicle failed (`why`): it stays uncontrolled.
 pub(super) fn take_over_failed(v: &mut Vehicle, why: &str, now_s: f64, out: &mut TickOutput) {
     out.events.push(ev(now_s, K::LaunchFailed, Some(v.sysid), format!("taking control failed: {why}")));
-    v.role = Role::Uncontrolled;
+    v.go(Role::Uncontrolled);
     v.join_group = None;
 }
 
@@ -14,11 +14,11 @@ impl Mission {
     /// (see [`Role::TakingOver`]); a refusal leaves it uncontrolled.
     pub(super) fn take_over(&mut self, vehicles: &mut dyn Vehicles, now_s: f64, out: &mut TickOutput) {
         for v in self.vehicles.values_mut() {
-            if v.role != (Role::TakingOver { asked: false }) {
+            if *v.role() != (Role::TakingOver { asked: false }) {
                 continue;
             }
             match vehicles.take_control(v.sysid, now_s) {
-                Ok(()) => v.role = Role::TakingOver { asked: true },
+                Ok(()) => v.go(Role::TakingOver { asked: true }),
                 Err(e) => take_over_failed(v, &e.to_string(), now_s, out),
             }
         }
@@ -43,8 +43,8 @@ impl Mission {
             SessionEvent::Recovered => {
                 out.events.push(ev(now_s, K::Recovered, Some(sysid), "heartbeat back"));
                 out.record_events.push(Event::LinkRecovered { uav: sysid.into() });
-                if v.role == Role::Lost {
-                    v.role = Role::Recovered;
+                if *v.role() == Role::Lost {
+                    v.go(Role::Recovered);
                     if self.cfg.safety.rejoin == crate::commander::safety::RejoinPolicy::Auto
                         && matches!(self.phase, Phase::Flying | Phase::Ending | Phase::Done)
                     {
@@ -65,8 +65,8 @@ impl Mission {
                 out.events.push(ev(now_s, K::Fence, Some(sysid), detail));
             }
             SessionEvent::Lifecycle { to: Lifecycle::Landed, .. } => {
-                if matches!(v.role, Role::Descending { .. }) {
-                    v.role = Role::Landed;
+                if matches!(v.role(), Role::Descending { .. }) {
+                    v.go(Role::Landed);
                     out.events.push(ev(now_s, K::Landed, Some(sysid), "landed and disarmed"));
                 }
             }
@@ -78,7 +78,7 @@ impl Mission {
     /// doing (the controller refuses ids it never knew).
     fn on_lost(&mut self, sysid: u8, now_s: f64, out: &mut TickOutput) {
         let Some(v) = self.vehicles.get_mut(&sysid) else { return };
-        let was = v.role.clone();
+        let was = v.role().clone();
         out.events.push(ev(
             now_s,
             K::Lost,
@@ -94,14 +94,14 @@ impl Mission {
             was,
             Role::Idle | Role::Landed | Role::Preempted | Role::EstimateLost | Role::Killed { .. }
         ) {
-            v.role = Role::Lost;
+            v.go(Role::Lost);
         }
         // A failure ends any pending (re)join, e.g. from stale telemetry
         // just before: only the rejoin policy or an operator brings it back.
         v.join_group = None;
         v.stale = false;
         if matches!(was, Role::HoldMode { confirmed: None }) {
-            v.role = Role::HoldMode { confirmed: Some(false) };
+            v.go(Role::HoldMode { confirmed: Some(false) });
         }
     }
 
@@ -117,8 +117,8 @@ impl Mission {
         let _ = self.swarm.release(v.uav());
         // Its autopilot's failsafe on the estimate we already took it
         // out for (LAND, ALT_HOLD): it stays planned at its good fix.
-        if !matches!(v.role, Role::EstimateLost | Role::Killed { .. }) {
-            v.role = Role::Preempted;
+        if !matches!(v.role(), Role::EstimateLost | Role::Killed { .. }) {
+            v.go(Role::Preempted);
         }
         v.join_group = None;
     }
@@ -133,7 +133,7 @@ fn operation_finished(
     out: &mut TickOutput,
 ) {
     let sysid = v.sysid;
-    match (op, &result, v.role.clone()) {
+    match (op, &result, v.role().clone()) {
         (Operation::Launch, Ok(()), Role::TakingOver { .. }) => {
             let h = v.state.as_ref().and_then(|s| s.height_m).unwrap_or(f64::NAN);
             out.events.push(ev(
@@ -146,7 +146,7 @@ fn operation_finished(
                 name: "taken_over".into(),
                 data: serde_json::json!({"uav": sysid, "height_m": h}),
             });
-            v.role = Role::Ready;
+            v.go(Role::Ready);
         }
         (Operation::Launch, Err(e), Role::TakingOver { .. }) => {
             take_over_failed(v, &e.to_string(), now_s, out)
@@ -155,11 +155,11 @@ fn operation_finished(
             // The vehicle's own height decides, here or in a later tick
             // (`check_climbs`): a launch the link calls done while the
             // vehicle sits near the ground is not a takeoff.
-            v.role = Role::Launching { alt_m, reported: true };
+            v.go(Role::Launching { alt_m, reported: true });
         }
         (Operation::Launch, Err(e), Role::Launching { .. }) => {
             out.events.push(ev(now_s, K::LaunchFailed, Some(sysid), e.to_string()));
-            v.role = Role::Idle;
+            v.go(Role::Idle);
             v.join_group = None;
         }
         (Operation::Hold, r, Role::HoldMode { .. }) => {
@@ -176,7 +176,7 @@ fn operation_finished(
                 name: "hold_mode".into(),
                 data: serde_json::json!({"uav": sysid, "confirmed": ok}),
             });
-            v.role = Role::HoldMode { confirmed: Some(ok) };
+            v.go(Role::HoldMode { confirmed: Some(ok) });
         }
         (Operation::Land | Operation::Rtl, Err(e), _) => {
             out.events.push(ev(now_s, K::DescendFailed, Some(sysid), e.to_string()));
@@ -187,7 +187,7 @@ fn operation_finished(
                 Err(e) => format!("force-disarm not confirmed ({e}): sending it again"),
             };
             if r.is_err() {
-                v.role = Role::Killed { sent: false, unsent_told: false };
+                v.go(Role::Killed { sent: false, unsent_told: false });
             }
             out.events.push(ev(now_s, K::Killed, Some(sysid), detail));
         }

@@ -7,12 +7,12 @@ use super::*;
 pub(super) fn send_kill(v: &mut Vehicle, vehicles: &mut dyn Vehicles, now_s: f64, out: &mut TickOutput) {
     match vehicles.kill(v.sysid, now_s) {
         Ok(()) => {
-            v.role = Role::Killed { sent: true, unsent_told: false };
+            v.go(Role::Killed { sent: true, unsent_told: false });
             out.events.push(ev(now_s, K::Killed, Some(v.sysid), "force-disarm sent"));
         }
-        Err(_) if v.role == (Role::Killed { sent: false, unsent_told: true }) => {}
+        Err(_) if *v.role() == (Role::Killed { sent: false, unsent_told: true }) => {}
         Err(e) => {
-            v.role = Role::Killed { sent: false, unsent_told: true };
+            v.go(Role::Killed { sent: false, unsent_told: true });
             out.events.push(ev(
                 now_s,
                 K::Killed,
@@ -34,14 +34,14 @@ fn wanted_setpoint(
     let cur = v.pos();
     let uav_id = v.uav();
     let hold_at = |p: Vec3| Setpoint { id: uav_id, pos: p, vel: Vec3::zeros(), forces: Default::default() };
-    match v.role {
+    match v.role().clone() {
         Role::Swarm => sp_by.get(&uav_id).copied().or_else(|| cur.map(hold_at)),
         Role::Hold { pos, .. } | Role::Released { pos } => Some(hold_at(pos)),
         Role::Ready => cur.map(|p| hold_at(Vec3::new(p.x, p.y, -cruise_alt.max(-p.z)))),
         Role::RtlClimb { pos } => {
             let reached = cur.is_some_and(|c| (c.z - pos.z).abs() < 1.0);
             if reached {
-                v.role = Role::Descending { rtl: true, t_s: now_s, sent: false };
+                v.go(Role::Descending { rtl: true, t_s: now_s, sent: false });
             }
             Some(hold_at(pos))
         }
@@ -59,19 +59,19 @@ fn descent_due(
     stagger_s: f64,
     out: &mut TickOutput,
 ) -> bool {
-    let Role::Descending { rtl, t_s, sent: false } = v.role else { return false };
+    let Role::Descending { rtl, t_s, sent: false } = v.role().clone() else { return false };
     if now_s < t_s {
         return false;
     }
     let r = if rtl { vehicles.rtl(v.sysid, now_s) } else { vehicles.land(v.sysid, now_s) };
     match r {
         Ok(()) => {
-            v.role = Role::Descending { rtl, t_s, sent: true };
+            v.go(Role::Descending { rtl, t_s, sent: true });
             out.events.push(ev(now_s, if rtl { K::Rtl } else { K::Land }, Some(v.sysid), "requested"));
         }
         Err(e) => {
             out.events.push(ev(now_s, K::DescendFailed, Some(v.sysid), e.to_string()));
-            v.role = Role::Descending { rtl, t_s: now_s + stagger_s, sent: false };
+            v.go(Role::Descending { rtl, t_s: now_s + stagger_s, sent: false });
         }
     }
     true
@@ -100,7 +100,7 @@ impl Mission {
         for v in self.vehicles.values_mut() {
             let cruise_alt = self.cruise.get(&v.group).copied().unwrap_or(10.0);
             let want = wanted_setpoint(v, &sp_by, cruise_alt, now_s);
-            if matches!(v.role, Role::Killed { sent: false, .. }) {
+            if matches!(v.role(), Role::Killed { sent: false, .. }) {
                 send_kill(v, vehicles, now_s, out);
                 continue;
             }
@@ -132,9 +132,9 @@ impl Mission {
     /// The launches whose time has come.
     fn launches_due(&mut self, vehicles: &mut dyn Vehicles, now_s: f64, out: &mut TickOutput) {
         for v in self.vehicles.values_mut() {
-            if let Role::LaunchAt { t_s, alt_m } = v.role {
+            if let Role::LaunchAt { t_s, alt_m } = v.role().clone() {
                 if now_s >= t_s && !launch(v, vehicles, now_s, alt_m, false, out) {
-                    v.role = Role::Idle;
+                    v.go(Role::Idle);
                 }
             }
         }

@@ -230,26 +230,14 @@ impl Mission {
             .map(|v| {
                 (
                     v.sysid,
-                    Vehicle {
-                        id: ControllerId::new(v.sysid, 0),
-                        sysid: v.sysid,
-                        group: v.group,
-                        late: v.late,
-                        role: Role::Idle,
-                        join_group: None,
-                        stale: false,
-                        state: None,
-                        last_sp: None,
-                        expected_autopilot: v.autopilot,
-                        dead_reckon_s: dead_reckon_s(v.autopilot, cfg.safety.stale_telemetry_s),
-                        brake_mps2: cfg.controller.a_max_mps2,
-                        signing_confirmed: None,
-                        climb_wait_reported: false,
-                        launch_s: 0.0,
-                        launched: false,
-                        good_fix: None,
-                        estimate_bad_since: None,
-                    },
+                    Vehicle::new(
+                        v.sysid,
+                        v.group,
+                        v.late,
+                        v.autopilot,
+                        dead_reckon_s(v.autopilot, cfg.safety.stale_telemetry_s),
+                        cfg.controller.a_max_mps2,
+                    ),
                 )
             })
             .collect();

@@ -24,14 +24,14 @@ impl Mission {
     }
 
     pub(super) fn shutdown_complete(&self) -> bool {
-        self.vehicles.values().all(|v| !matches!(v.role, Role::HoldMode { confirmed: None }))
+        self.vehicles.values().all(|v| !matches!(v.role(), Role::HoldMode { confirmed: None }))
     }
 
     /// Per-vehicle result of the shutdown hold: (sysid, confirmed, detail).
     pub fn shutdown_report(&self) -> Vec<(u8, bool, String)> {
         self.vehicles
             .values()
-            .filter_map(|v| match v.role {
+            .filter_map(|v| match v.role().clone() {
                 Role::HoldMode { confirmed } => Some((
                     v.sysid,
                     confirmed == Some(true),
@@ -63,15 +63,15 @@ impl Mission {
             // last setpoint left a real PX4 lost during its takeoff sinking in
             // POSCTL after the commander exited).
             let airborne = v.controlled_airborne()
-                || matches!(v.role, Role::Launching { .. })
-                || (v.role == Role::Recovered && v.launched);
+                || matches!(v.role(), Role::Launching { .. })
+                || (*v.role() == Role::Recovered && v.launched);
             let flying_state = v.state.as_ref().is_some_and(|s| s.armed);
             if airborne && flying_state {
                 match vehicles.hold_mode(v.sysid, now_s) {
-                    Ok(()) => v.role = Role::HoldMode { confirmed: None },
+                    Ok(()) => v.go(Role::HoldMode { confirmed: None }),
                     Err(e) => {
                         out.push(ev(now_s, K::HoldFailed, Some(v.sysid), e.to_string()));
-                        v.role = Role::HoldMode { confirmed: Some(false) };
+                        v.go(Role::HoldMode { confirmed: Some(false) });
                     }
                 }
             }
@@ -82,8 +82,8 @@ impl Mission {
     /// Gives up waiting for shutdown confirmations (time limit reached).
     pub fn shutdown_timeout(&mut self) {
         for v in self.vehicles.values_mut() {
-            if v.role == (Role::HoldMode { confirmed: None }) {
-                v.role = Role::HoldMode { confirmed: Some(false) };
+            if *v.role() == (Role::HoldMode { confirmed: None }) {
+                v.go(Role::HoldMode { confirmed: Some(false) });
             }
         }
     }
@@ -120,7 +120,7 @@ impl Mission {
         let ready: Vec<u8> = self
             .vehicles
             .values()
-            .filter(|v| !v.late && (matches!(v.lifecycle(), Lifecycle::Ready) || v.role == Role::Ready))
+            .filter(|v| !v.late && (matches!(v.lifecycle(), Lifecycle::Ready) || *v.role() == Role::Ready))
             .map(|v| v.sysid)
             .collect();
         let expected = self.expected();
@@ -170,7 +170,7 @@ impl Mission {
     /// The vehicles the mission waits for: on time, and ours (not found
     /// in the air uncontrolled).
     pub(super) fn expected(&self) -> usize {
-        self.vehicles.values().filter(|v| !v.late && v.role != Role::Uncontrolled).count()
+        self.vehicles.values().filter(|v| !v.late && *v.role() != Role::Uncontrolled).count()
     }
 
     /// Waiting for start: on `start` (or at once in auto mode) the
@@ -200,12 +200,14 @@ impl Mission {
     /// Taking off: once no launch is pending (or at the timeout) the groups
     /// form and the swarm flies, or the mission aborts below the quorum.
     pub(super) fn advance_taking_off(&mut self, since_s: f64, now_s: f64, out: &mut TickOutput) {
-        let pending =
-            self.vehicles.values().any(|v| matches!(v.role, Role::Launching { .. } | Role::LaunchAt { .. }));
+        let pending = self
+            .vehicles
+            .values()
+            .any(|v| matches!(v.role(), Role::Launching { .. } | Role::LaunchAt { .. }));
         let timed_out = now_s - since_s > self.cfg.mission.takeoff_timeout_s;
         if !pending || timed_out {
             let ready: Vec<u8> =
-                self.vehicles.values().filter(|v| v.role == Role::Ready).map(|v| v.sysid).collect();
+                self.vehicles.values().filter(|v| *v.role() == Role::Ready).map(|v| v.sysid).collect();
             if ready.len() < self.cfg.quorum().min(self.expected()) {
                 out.events.push(ev(
                     now_s,
@@ -214,8 +216,8 @@ impl Mission {
                     format!("only {} vehicles airborne, below the quorum {}", ready.len(), self.cfg.quorum()),
                 ));
                 for v in self.vehicles.values_mut() {
-                    if v.role == Role::Ready {
-                        v.role = Role::Hold { pos: v.pos().unwrap_or_default(), by: HeldBy::Mission };
+                    if *v.role() == Role::Ready {
+                        v.go(Role::Hold { pos: v.pos().unwrap_or_default(), by: HeldBy::Mission });
                     }
                 }
                 self.phase = Phase::Aborted;
@@ -229,7 +231,7 @@ impl Mission {
 
     /// Flying: every group arrived starts the end action.
     pub(super) fn advance_flying(&mut self, now_s: f64, out: &mut TickOutput) {
-        let any_active = self.vehicles.values().any(|v| v.role == Role::Swarm);
+        let any_active = self.vehicles.values().any(|v| *v.role() == Role::Swarm);
         if any_active && self.swarm.all_arrived() {
             out.events.push(ev(now_s, K::Arrived, None, "every group has arrived"));
             self.begin_end_action(now_s);
@@ -245,14 +247,14 @@ impl Mission {
         // after END_SETTLE_MAX_S.
         let settling = self.end_started_s.is_some_and(|t| now_s - t < END_SETTLE_MAX_S)
             && self.vehicles.values().any(|v| {
-                matches!(v.role, Role::Hold { by: HeldBy::Mission, .. })
+                matches!(v.role(), Role::Hold { by: HeldBy::Mission, .. })
                     && !v.stale
                     && v.vel().xy().norm() > SETTLED_MPS
             });
         let busy = settling
             || self.vehicles.values().any(|v| {
-                matches!(v.role, Role::RtlClimb { .. })
-                    || matches!(v.role, Role::Descending { .. }) && v.lifecycle() != Lifecycle::Landed
+                matches!(v.role(), Role::RtlClimb { .. })
+                    || matches!(v.role(), Role::Descending { .. }) && v.lifecycle() != Lifecycle::Landed
             });
         if !busy {
             self.phase = Phase::Done;
@@ -265,10 +267,10 @@ impl Mission {
     pub(super) fn launch_joining(&mut self, vehicles: &mut dyn Vehicles, now_s: f64, out: &mut TickOutput) {
         let flying = self.phase == Phase::Flying;
         for v in self.vehicles.values_mut() {
-            if v.late && v.role == Role::Idle && v.lifecycle() == Lifecycle::Ready && flying {
+            if v.late && *v.role() == Role::Idle && v.lifecycle() == Lifecycle::Ready && flying {
                 v.join_group = Some(self.group_map.get(&v.group).copied());
             }
-            if v.join_group.is_some() && v.role == Role::Idle && v.lifecycle() == Lifecycle::Ready {
+            if v.join_group.is_some() && *v.role() == Role::Idle && v.lifecycle() == Lifecycle::Ready {
                 if fence_pending(v) && self.cfg.safety.vehicle_fence {
                     continue;
                 }
@@ -285,7 +287,7 @@ impl Mission {
                     v.join_group = None;
                 }
             }
-            if v.role == Role::Recovered {
+            if *v.role() == Role::Recovered {
                 if let Some(g) = v.join_group {
                     vehicles.rejoin(v.sysid);
                     v.id = v.id.next_generation();
@@ -300,7 +302,7 @@ impl Mission {
                         name: "rejoin".into(),
                         data: serde_json::json!({"uav": v.sysid, "generation": generation}),
                     });
-                    v.role = Role::Ready;
+                    v.go(Role::Ready);
                     v.join_group = Some(g);
                 }
             }
@@ -312,7 +314,7 @@ impl Mission {
         let ids: Vec<u8> = self
             .vehicles
             .values()
-            .filter(|v| v.role == Role::Ready && v.join_group.is_some() && !v.stale)
+            .filter(|v| *v.role() == Role::Ready && v.join_group.is_some() && !v.stale)
             .map(|v| v.sysid)
             .collect();
         for id in ids {
@@ -332,7 +334,7 @@ impl Mission {
             self.swarm.register(uav);
             match self.swarm.join(uav, g) {
                 Ok(gid) => {
-                    v.role = Role::Swarm;
+                    v.go(Role::Swarm);
                     out.events.push(ev(now_s, K::Join, Some(id), format!("joined group {gid}")));
                     out.record_events.push(Event::Join { uav: id.into(), group: gid });
                     if self.phase != Phase::Flying {
@@ -354,7 +356,7 @@ impl Mission {
         for v in self.vehicles.values_mut() {
             if v.late
                 || v.lifecycle() != Lifecycle::Ready
-                || matches!(v.role, Role::Refused { .. } | Role::Uncontrolled)
+                || matches!(v.role(), Role::Refused { .. } | Role::Uncontrolled)
             {
                 continue;
             }
@@ -362,7 +364,7 @@ impl Mission {
             let ahead = placed.iter().filter(|q| (*q - p).norm() < share).count();
             placed.push(p);
             let alt_m = self.cruise.get(&v.group).copied().unwrap_or(10.0);
-            v.role = Role::LaunchAt { t_s: now_s + ahead as f64 * stagger, alt_m };
+            v.go(Role::LaunchAt { t_s: now_s + ahead as f64 * stagger, alt_m });
         }
     }
 
@@ -371,7 +373,7 @@ impl Mission {
             let members: Vec<UavId> = self
                 .vehicles
                 .values()
-                .filter(|v| v.group == g.id && v.role == Role::Ready)
+                .filter(|v| v.group == g.id && *v.role() == Role::Ready)
                 .map(|v| v.uav())
                 .collect();
             if members.is_empty() {
@@ -395,8 +397,8 @@ impl Mission {
             }
         }
         for v in self.vehicles.values_mut() {
-            if v.role == Role::Ready && self.swarm.group_of(v.uav()).is_some() {
-                v.role = Role::Swarm;
+            if *v.role() == Role::Ready && self.swarm.group_of(v.uav()).is_some() {
+                v.go(Role::Swarm);
             }
         }
     }
@@ -406,19 +408,19 @@ impl Mission {
         let stagger = self.cfg.mission.takeoff_stagger_s.max(0.5);
         let mut k = 0.0;
         for v in self.vehicles.values_mut() {
-            if v.role != Role::Swarm {
+            if *v.role() != Role::Swarm {
                 continue;
             }
             let pos = v.pos().unwrap_or_default();
             match self.cfg.mission.on_arrival {
-                EndAction::Hold => v.role = Role::Hold { pos, by: HeldBy::Mission },
+                EndAction::Hold => v.go(Role::Hold { pos, by: HeldBy::Mission }),
                 EndAction::Land => {
-                    v.role = Role::Descending { rtl: false, t_s: now_s + k * stagger, sent: false };
+                    v.go(Role::Descending { rtl: false, t_s: now_s + k * stagger, sent: false });
                     k += 1.0;
                 }
                 EndAction::Rtl => {
                     let climb = Vec3::new(pos.x, pos.y, pos.z - k * self.cfg.mission.rtl_stagger_m);
-                    v.role = Role::RtlClimb { pos: climb };
+                    v.go(Role::RtlClimb { pos: climb });
                     k += 1.0;
                 }
             }

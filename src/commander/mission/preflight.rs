@@ -19,7 +19,7 @@ pub(super) fn launch(
             v.climb_wait_reported = false;
             v.launch_s = now_s;
             v.launched = true;
-            v.role = Role::Launching { alt_m, reported: false };
+            v.go(Role::Launching { alt_m, reported: false });
             let why = if joining { " to join" } else { "" };
             out.events.push(ev(
                 now_s,
@@ -237,7 +237,7 @@ pub(super) fn unit_hint(
 /// Marks a vehicle refused by the pre-flight check: never armed in this
 /// mission, named in the events, the run log and the status.
 pub(super) fn refuse(v: &mut Vehicle, why: String, now_s: f64, out: &mut TickOutput) {
-    v.role = Role::Refused { why: why.clone() };
+    v.go(Role::Refused { why: why.clone() });
     v.join_group = None;
     out.record_events.push(Event::Other {
         name: "preflight_refused".into(),
@@ -320,7 +320,7 @@ impl Mission {
     pub(super) fn taking_fence(&self) -> Vec<String> {
         self.vehicles
             .values()
-            .filter(|v| self.cfg.safety.vehicle_fence && v.role == Role::Idle && fence_pending(v))
+            .filter(|v| self.cfg.safety.vehicle_fence && *v.role() == Role::Idle && fence_pending(v))
             .map(|v| format!("sysid {}", v.sysid))
             .collect()
     }
@@ -332,10 +332,10 @@ impl Mission {
         let Some(frame) = self.frame else { return true };
         let origin_configured = self.cfg.mission.origin.is_some();
         // One taken over in the air needs no pre-flight check: it flies.
-        let taken = self.vehicles.values().filter(|v| !v.late && v.role == Role::Ready).count();
+        let taken = self.vehicles.values().filter(|v| !v.late && *v.role() == Role::Ready).count();
         let (mut passed, mut refused) = (taken, Vec::new());
         for v in self.vehicles.values_mut() {
-            if v.late || v.lifecycle() != Lifecycle::Ready || v.role != Role::Idle {
+            if v.late || v.lifecycle() != Lifecycle::Ready || *v.role() != Role::Idle {
                 continue;
             }
             match preflight(v, &frame, origin_configured, &self.envelope) {

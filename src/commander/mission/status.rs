@@ -30,7 +30,7 @@ impl Mission {
         let mut uavs = Vec::new();
         for v in self.vehicles.values() {
             let Some(p) = v.pos() else { continue };
-            if !live.contains_key(&v.uav()) && !matches!(v.role, Role::Lost) {
+            if !live.contains_key(&v.uav()) && !matches!(v.role(), Role::Lost) {
                 continue;
             }
             let st = UavState { id: v.sysid as UavId, pos: p, vel: v.vel() };
@@ -42,10 +42,13 @@ impl Mission {
             // group on its way down or released (battery, operator), unlike
             // a group landing or returning at the mission's end.
             let taken_out = group.is_none()
-                && matches!(v.role, Role::RtlClimb { .. } | Role::Descending { .. } | Role::Released { .. });
+                && matches!(
+                    v.role(),
+                    Role::RtlClimb { .. } | Role::Descending { .. } | Role::Released { .. }
+                );
             rec.live = !taken_out
                 && !matches!(
-                    v.role,
+                    v.role(),
                     Role::Lost
                         | Role::Preempted
                         | Role::Uncontrolled
@@ -127,7 +130,7 @@ impl Mission {
             pos: pos.map(|p| [p.x, p.y, p.z]),
             vel: s.and_then(|s| s.velocity_mps),
             group,
-            preflight: match &v.role {
+            preflight: match &v.role() {
                 Role::Refused { why } => Some(why.clone()),
                 _ => None,
             },
@@ -189,7 +192,7 @@ impl Mission {
 
     /// A vehicle's state name in the status (and in this site's messages).
     pub(super) fn state_name(&self, v: &Vehicle) -> String {
-        match v.role {
+        match v.role().clone() {
             Role::Released { .. } => "released".to_string(),
             Role::Refused { .. } => "refused".to_string(),
             Role::Uncontrolled => "uncontrolled".to_string(),

@@ -68,6 +68,65 @@ pub(super) enum HeldBy {
     Mission,
 }
 
+impl Role {
+    /// Not ours to command: killed, taken by someone else, found flying
+    /// on its own, its estimate gone, or refused at pre-flight.
+    pub(super) fn is_foreign(&self) -> bool {
+        matches!(
+            self,
+            Role::Killed { .. }
+                | Role::Preempted
+                | Role::Uncontrolled
+                | Role::EstimateLost
+                | Role::Refused { .. }
+        )
+    }
+
+    /// We command it: setpoints, a mode, a launch or a take-over.
+    pub(super) fn commands(&self) -> bool {
+        !self.is_foreign() && !matches!(self, Role::Idle | Role::Lost | Role::Recovered | Role::Landed)
+    }
+
+    /// Its name in a refused transition.
+    fn name(&self) -> &'static str {
+        match self {
+            Role::Idle => "idle",
+            Role::Launching { .. } => "launching",
+            Role::LaunchAt { .. } => "launch scheduled",
+            Role::Ready => "ready",
+            Role::Swarm => "in the swarm",
+            Role::Hold { .. } => "holding",
+            Role::Lost => "lost",
+            Role::Recovered => "recovered",
+            Role::Preempted => "preempted",
+            Role::Released { .. } => "released",
+            Role::RtlClimb { .. } => "climbing for RTL",
+            Role::Descending { .. } => "descending",
+            Role::HoldMode { .. } => "in its hold mode",
+            Role::Landed => "landed",
+            Role::Refused { .. } => "refused",
+            Role::Uncontrolled => "uncontrolled",
+            Role::EstimateLost => "estimate lost",
+            Role::Killed { .. } => "killed",
+            Role::TakingOver { .. } => "taking over",
+        }
+    }
+}
+
+/// A role change [`Vehicle::transition`] refused.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(super) struct TransitionRefused {
+    pub(super) sysid: u8,
+    pub(super) from: &'static str,
+    pub(super) to: &'static str,
+}
+
+impl std::fmt::Display for TransitionRefused {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "sysid {}: {} -> {} refused: not ours to command", self.sysid, self.from, self.to)
+    }
+}
+
 /// A killed vehicle below this height above home is on the ground (no
 /// longer an obstacle in the air), metres.
 pub(super) const KILLED_DOWN_M: f64 = 1.0;
@@ -87,7 +146,8 @@ pub(super) struct Vehicle {
     pub(super) sysid: u8,
     pub(super) group: u32,
     pub(super) late: bool,
-    pub(super) role: Role,
+    /// What we do with it; changed only by [`Vehicle::transition`].
+    role: Role,
     /// Group to (re)join once airborne / fresh.
     pub(super) join_group: Option<Option<GroupId>>,
     /// Stale telemetry: held, out of the core.
@@ -120,6 +180,63 @@ pub(super) struct Vehicle {
 }
 
 impl Vehicle {
+    /// A vehicle of the mission file, not yet heard of.
+    pub(super) fn new(
+        sysid: u8,
+        group: u32,
+        late: bool,
+        expected_autopilot: Option<Autopilot>,
+        dead_reckon_s: f64,
+        brake_mps2: f64,
+    ) -> Self {
+        Self {
+            id: ControllerId::new(sysid, 0),
+            sysid,
+            group,
+            late,
+            role: Role::Idle,
+            join_group: None,
+            stale: false,
+            state: None,
+            last_sp: None,
+            expected_autopilot,
+            dead_reckon_s,
+            brake_mps2,
+            signing_confirmed: None,
+            climb_wait_reported: false,
+            launch_s: 0.0,
+            launched: false,
+            good_fix: None,
+            estimate_bad_since: None,
+        }
+    }
+
+    /// What we do with it now.
+    pub(super) fn role(&self) -> &Role {
+        &self.role
+    }
+
+    /// The one place its role changes. A vehicle not ours to command
+    /// (killed, preempted, uncontrolled, its estimate lost, refused at
+    /// pre-flight) is never put back in a role we command it in, but for
+    /// the operator's take-over of an uncontrolled one (`join`).
+    pub(super) fn transition(&mut self, to: Role) -> Result<(), TransitionRefused> {
+        let taking_over = self.role == Role::Uncontrolled && matches!(to, Role::TakingOver { .. });
+        if self.role.is_foreign() && to.commands() && !taking_over {
+            return Err(TransitionRefused { sysid: self.sysid, from: self.role.name(), to: to.name() });
+        }
+        self.role = to;
+        Ok(())
+    }
+
+    /// [`Self::transition`] where the mission's own logic asks it: a
+    /// refusal is a defect of that logic, logged, and the role stays.
+    pub(super) fn go(&mut self, to: Role) {
+        if let Err(e) = self.transition(to) {
+            tracing::error!(%e, "role change refused");
+        }
+    }
+
     /// Its battery's remaining charge, percent, when its autopilot
     /// estimates it.
     pub(super) fn battery_pct(&self) -> Option<f64> {
@@ -157,23 +274,23 @@ impl Vehicle {
     /// Whether it is in the air beside the others, so the controller and
     /// the separation check must see it (ours or not).
     pub(super) fn occupies_air(&self) -> bool {
-        matches!(self.role, Role::Swarm | Role::Hold { .. } | Role::Ready | Role::Released { .. })
-            || matches!(self.role, Role::RtlClimb { .. } | Role::Descending { .. } | Role::Recovered)
-            || matches!(self.role, Role::TakingOver { .. })
+        matches!(self.role(), Role::Swarm | Role::Hold { .. } | Role::Ready | Role::Released { .. })
+            || matches!(self.role(), Role::RtlClimb { .. } | Role::Descending { .. } | Role::Recovered)
+            || matches!(self.role(), Role::TakingOver { .. })
             // A lost vehicle still occupies the air at its last known
             // position: the others keep avoiding it (safety knows no groups).
-            || self.role == Role::Lost
+            || *self.role() == Role::Lost
             // So does one a pilot took over, until it is seen disarmed on
             // the ground: it gets no setpoints from us, but it is in the air
             // beside its old group (and its estimate stops where its
             // telemetry does, as a lost one's).
-            || (self.role == Role::Preempted && self.lifecycle() != Lifecycle::Landed)
+            || (*self.role() == Role::Preempted && self.lifecycle() != Lifecycle::Landed)
             // And one found in the air that is not ours, or whose position
             // estimate failed, while armed.
-            || (matches!(self.role, Role::Uncontrolled | Role::EstimateLost)
+            || (matches!(self.role(), Role::Uncontrolled | Role::EstimateLost)
                 && self.state.as_ref().is_some_and(|s| s.armed))
             // A killed one falls: in the air until its height says down.
-            || (matches!(self.role, Role::Killed { .. })
+            || (matches!(self.role(), Role::Killed { .. })
                 && !self.state.as_ref().and_then(|s| s.height_m).is_some_and(|h| h < KILLED_DOWN_M))
     }
     pub(super) fn lifecycle(&self) -> Lifecycle {
@@ -192,9 +309,9 @@ impl Vehicle {
     /// Under our control and in the air: gets setpoints from us.
     pub(super) fn controlled_airborne(&self) -> bool {
         matches!(
-            self.role,
+            self.role(),
             Role::Ready | Role::Swarm | Role::Hold { .. } | Role::Released { .. } | Role::RtlClimb { .. }
-        ) || matches!(self.role, Role::Descending { sent: false, .. })
+        ) || matches!(self.role(), Role::Descending { sent: false, .. })
     }
 }
 
@@ -236,5 +353,99 @@ pub(super) fn dead_reckon_s(autopilot: Option<Autopilot>, stale_telemetry_s: f64
     match autopilot {
         Some(Autopilot::Px4) => stale_telemetry_s,
         _ => stale_telemetry_s.max(ARDUPILOT_GUID_TIMEOUT_S),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn vehicle_in(role: Role) -> Vehicle {
+        let mut v = Vehicle::new(4, 0, false, None, 1.5, 3.0);
+        v.role = role;
+        v
+    }
+
+    /// One of each role, with placeholder data.
+    fn every_role() -> Vec<Role> {
+        let pos = Vec3::new(1.0, 2.0, -10.0);
+        vec![
+            Role::Idle,
+            Role::Launching { alt_m: 10.0, reported: false },
+            Role::LaunchAt { t_s: 3.0, alt_m: 10.0 },
+            Role::Ready,
+            Role::Swarm,
+            Role::Hold { pos, by: HeldBy::Operator },
+            Role::Hold { pos, by: HeldBy::Mission },
+            Role::Lost,
+            Role::Recovered,
+            Role::Preempted,
+            Role::Released { pos },
+            Role::RtlClimb { pos },
+            Role::Descending { rtl: true, t_s: 0.0, sent: false },
+            Role::HoldMode { confirmed: None },
+            Role::Landed,
+            Role::Refused { why: "outside the fence".into() },
+            Role::Uncontrolled,
+            Role::EstimateLost,
+            Role::Killed { sent: false, unsent_told: false },
+            Role::TakingOver { asked: false },
+        ]
+    }
+
+    #[test]
+    fn a_vehicle_not_ours_to_command_is_never_put_back_in_a_commanded_role() {
+        let pos = Vec3::new(1.0, 2.0, -10.0);
+        let killed = Role::Killed { sent: true, unsent_told: false };
+        let refused = Role::Refused { why: "outside the fence".into() };
+        let cases = [
+            (killed.clone(), Role::Swarm, false),
+            (killed.clone(), Role::HoldMode { confirmed: None }, false),
+            (killed.clone(), Role::Landed, true),
+            (Role::Preempted, Role::Hold { pos, by: HeldBy::Mission }, false),
+            (Role::Preempted, Role::Lost, true),
+            (Role::EstimateLost, Role::Released { pos }, false),
+            (Role::EstimateLost, killed.clone(), true),
+            (refused.clone(), Role::Launching { alt_m: 10.0, reported: false }, false),
+            (Role::Uncontrolled, Role::Swarm, false),
+            (Role::Uncontrolled, Role::TakingOver { asked: false }, true),
+            (Role::Lost, Role::Recovered, true),
+            (Role::Recovered, Role::Ready, true),
+            (Role::Swarm, killed.clone(), true),
+            (Role::Hold { pos, by: HeldBy::Operator }, Role::Swarm, true),
+        ];
+        for (from, to, allowed) in cases {
+            let mut v = vehicle_in(from.clone());
+            let r = v.transition(to.clone());
+            assert_eq!(r.is_ok(), allowed, "{from:?} -> {to:?}: {r:?}");
+            assert_eq!(*v.role(), if allowed { to } else { from }, "a refusal leaves the role");
+        }
+        // Every pair: a refused change names the vehicle and leaves the role.
+        for from in every_role() {
+            for to in every_role() {
+                let mut v = vehicle_in(from.clone());
+                if let Err(e) = v.transition(to) {
+                    assert!(e.to_string().contains("sysid 4"), "{e}");
+                    assert_eq!(*v.role(), from);
+                }
+            }
+        }
+        let commanded: Vec<&str> = every_role().iter().filter(|r| r.commands()).map(Role::name).collect();
+        assert_eq!(
+            commanded,
+            [
+                "launching",
+                "launch scheduled",
+                "ready",
+                "in the swarm",
+                "holding",
+                "holding",
+                "released",
+                "climbing for RTL",
+                "descending",
+                "in its hold mode",
+                "taking over"
+            ]
+        );
     }
 }
