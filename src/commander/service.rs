@@ -491,7 +491,14 @@ impl Loop {
         // Duplicate / unexpected sysids are logged (once each) by the transport.
         let _ = self.transport.receive(&mut self.sessions, now_s);
         if let Some(c) = &self.cluster {
-            self.mission.receive_sites(c.drain().into_iter().map(|r| r.message));
+            // Each message's age from its send time, by the two sites' wall
+            // clocks, in mission seconds (a sped-up clock runs faster).
+            let now_us = super::cluster::unix_us();
+            let speedup = self.opts.clock.speedup();
+            self.mission.receive_sites(c.drain().into_iter().map(|r| {
+                let age_s = now_us.saturating_sub(r.message.sent_unix_us) as f64 / 1e6 * speedup;
+                (r.message, age_s)
+            }));
         }
         let mut cmds = Vec::new();
         while let Ok(c) = self.cmd_rx.try_recv() {

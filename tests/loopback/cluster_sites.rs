@@ -49,17 +49,18 @@ const MAX_SAMPLE_SKEW_S: f64 = 0.1;
 /// How far the two sites' cores of the shared group may be apart. Both
 /// average the same two members (each in formation as its owner says),
 /// each site its own from its telemetry and the other's from its owner's
-/// last message, so what is left is time: the other's member is as old as
-/// the time from its owner's tick to the tick here that applies it (up to
-/// one period: the message waits for our next tick, and only the time
-/// since then is dead-reckoned), each status shows the core of that
-/// site's last tick (up to one more period apart), and the two statuses
-/// are read up to MAX_SAMPLE_SKEW_S apart. A member moves at most v_max,
-/// so the cores (the mean of two) differ by at most
-/// v_max x (2 / rate + skew) = 3 x 0.3 = 0.9 m. (Measured: a steady
-/// 0.15 m while A/1 and B/1 close on each other, the two sites' tick
-/// phase times their closing speed.)
+/// last message, run forward from its send time, so what is left is time:
+/// each status shows the core of that site's last tick (up to one period
+/// apart), and the two statuses are read up to MAX_SAMPLE_SKEW_S apart. A
+/// member moves at most v_max, so the cores (the mean of two) differ by at
+/// most v_max x (2 / rate + skew) = 3 x 0.3 = 0.9 m, one period kept
+/// spare for the transit. (Measured: a median 0.005 m, 0.29 m at most;
+/// a steady 0.15 m while a message was run forward only from the tick
+/// that applied it, which CORE_MEDIAN_M now rules out.)
 const CORE_AGREEMENT_M: f64 = V_MAX_MPS * (2.0 / RATE_HZ + MAX_SAMPLE_SKEW_S);
+/// The median of the two cores' distance: ten times the 0.005 m measured,
+/// a third of the 0.15 m the apply-tick delay gave.
+const CORE_MEDIAN_M: f64 = 0.05;
 
 fn free_tcp_port() -> u16 {
     TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map(|a| a.port()).unwrap_or(0)
@@ -516,6 +517,11 @@ fn two_sites_keep_their_separation_where_their_paths_cross_and_both_arrive() {
     assert!(
         max_apart <= CORE_AGREEMENT_M,
         "the shared group's core at A and at B {max_apart:.2} m apart (at {apart_at}) > {CORE_AGREEMENT_M:.2} m\n{tails}"
+    );
+    assert!(
+        med_apart <= CORE_MEDIAN_M,
+        "the shared group's cores at A and B a median {med_apart:.3} m apart > {CORE_MEDIAN_M} m: \
+         is a remote member run forward from its message's send time?\n{tails}"
     );
     assert!(
         shared_arrival.as_deref().is_some_and(|r| r.starts_with("ok")),

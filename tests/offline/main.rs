@@ -10,6 +10,7 @@
 mod common;
 
 mod commander_commands;
+mod commander_sites;
 mod controller_bits;
 mod controller_forces;
 mod controller_scale;

@@ -211,7 +211,7 @@ pub struct Mission {
     /// The other sites, by name.
     sites: BTreeMap<String, RemoteSite>,
     /// Their state messages received since the last tick.
-    inbox: Vec<SiteMessage>,
+    inbox: Vec<(SiteMessage, f64)>,
 }
 
 fn ev(t_s: f64, kind: K, uav: Option<u8>, detail: impl Into<String>) -> MissionEvent {

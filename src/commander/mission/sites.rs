@@ -32,9 +32,16 @@ pub(super) struct RemoteSite {
 #[derive(Debug, Clone)]
 pub(super) struct RemoteVehicle {
     pub(super) msg: SiteVehicle,
-    /// When that word arrived, mission seconds.
-    pub(super) received_s: f64,
+    /// When that word was sent, mission seconds here: the tick that
+    /// applied it less the message's age (see [`MAX_MESSAGE_AGE_S`]).
+    pub(super) sent_s: f64,
 }
+
+/// The most of a state message's age (from its send time, by the two
+/// sites' wall clocks) that is counted: a larger one is a clock skew
+/// between the sites more likely than a message that long on the way, and
+/// counting it would run the vehicle's estimate that much too far.
+pub(super) const MAX_MESSAGE_AGE_S: f64 = 1.0;
 
 impl RemoteVehicle {
     /// How much longer than its message's age it may be dead-reckoned: the
@@ -51,8 +58,9 @@ impl RemoteSite {
 }
 
 impl Mission {
-    /// Other sites' state messages, applied at the next tick.
-    pub fn receive_sites(&mut self, messages: impl IntoIterator<Item = SiteMessage>) {
+    /// Other sites' state messages, each with its age now (mission
+    /// seconds since its sender sent it), applied at the next tick.
+    pub fn receive_sites(&mut self, messages: impl IntoIterator<Item = (SiteMessage, f64)>) {
         self.inbox.extend(messages);
     }
 
@@ -112,8 +120,9 @@ impl Mission {
     /// stay obstacles), and keeps each remote vehicle's group membership as
     /// its owner says (in formation: a member of its group's core here too).
     pub(super) fn update_sites(&mut self, now_s: f64, out: &mut TickOutput) {
-        for m in std::mem::take(&mut self.inbox) {
-            self.receive_site(m, now_s, out);
+        for (m, age_s) in std::mem::take(&mut self.inbox) {
+            let sent_s = now_s - age_s.clamp(0.0, MAX_MESSAGE_AGE_S);
+            self.receive_site(m, sent_s, now_s, out);
         }
         let stale = self.cfg.safety.stale_telemetry_s;
         for (name, site) in self.sites.iter_mut() {
@@ -165,7 +174,7 @@ impl Mission {
     }
 
     /// One message from another site (see [`Mission::update_sites`]).
-    pub(super) fn receive_site(&mut self, m: SiteMessage, now_s: f64, out: &mut TickOutput) {
+    pub(super) fn receive_site(&mut self, m: SiteMessage, sent_s: f64, now_s: f64, out: &mut TickOutput) {
         if self.site.as_deref() == Some(m.site.as_str()) {
             return;
         }
@@ -240,7 +249,7 @@ impl Mission {
         }
         site.heard_s = now_s;
         for v in m.vehicles {
-            site.vehicles.insert(v.sysid, RemoteVehicle { msg: v, received_s: now_s });
+            site.vehicles.insert(v.sysid, RemoteVehicle { msg: v, sent_s });
         }
     }
 
@@ -258,7 +267,7 @@ impl Mission {
                 let p = Vec3::new(rv.msg.pos[0], rv.msg.pos[1], rv.msg.pos[2]);
                 let v = Vec3::new(rv.msg.vel[0], rv.msg.vel[1], rv.msg.vel[2]);
                 let horizon = rv.horizon_s();
-                let age_s = (now_s - rv.received_s).max(0.0);
+                let age_s = (now_s - rv.sent_s).max(0.0);
                 let (pos, vel) = dead_reckon(p, v, age_s, horizon, self.cfg.controller.a_max_mps2);
                 out.push(UavState { id: s.uav(*sysid), pos, vel });
             }
@@ -290,7 +299,7 @@ impl Mission {
                 group: self.swarm.group_of(uav),
                 in_formation: self.swarm.in_formation(uav),
                 state: if s.silent { "silent".to_string() } else { rv.msg.state.clone() },
-                standing: s.silent || now_s - rv.received_s >= horizon,
+                standing: s.silent || now_s - rv.sent_s >= horizon,
             });
         }
         out
@@ -324,7 +333,7 @@ impl Mission {
             let uav = s.uav(sysid);
             let group = self.swarm.group_of(uav);
             let pos = here.map(|u| u.pos);
-            let age = rv.msg.telemetry_age_s + (now_s - rv.received_s).max(0.0);
+            let age = rv.msg.telemetry_age_s + (now_s - rv.sent_s).max(0.0);
             let state = if s.refused.is_some() {
                 "refused_site".to_string()
             } else if s.silent {
