@@ -97,7 +97,7 @@ impl Mission {
             let id = u8::try_from(u).map_err(|_| CommandError::unknown(format!("unknown UAV {u}")))?;
             let v =
                 self.vehicles.get(&id).ok_or_else(|| CommandError::unknown(format!("unknown UAV {u}")))?;
-            match v.role().clone() {
+            match v.role() {
                 Role::Lost => return Err(CommandError::conflict(format!("UAV {u} is lost (no link)"))),
                 Role::Preempted => {
                     return Err(CommandError::conflict(format!(
@@ -201,7 +201,7 @@ impl Mission {
             let v =
                 self.vehicles.get(&id).ok_or_else(|| CommandError::unknown(format!("unknown UAV {u}")))?;
             let armed = v.state.as_ref().is_some_and(|s| s.armed);
-            match v.role().clone() {
+            match v.role() {
                 Role::Lost => {
                     return Err(CommandError::conflict(format!(
                         "UAV {u} is lost (no link): a kill cannot reach it"

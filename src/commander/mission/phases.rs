@@ -31,8 +31,8 @@ impl Mission {
     pub fn shutdown_report(&self) -> Vec<(u8, bool, String)> {
         self.vehicles
             .values()
-            .filter_map(|v| match v.role().clone() {
-                Role::HoldMode { confirmed } => Some((
+            .filter_map(|v| match v.role() {
+                &Role::HoldMode { confirmed } => Some((
                     v.sysid,
                     confirmed == Some(true),
                     match confirmed {

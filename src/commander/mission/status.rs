@@ -192,7 +192,7 @@ impl Mission {
 
     /// A vehicle's state name in the status (and in this site's messages).
     pub(super) fn state_name(&self, v: &Vehicle) -> String {
-        match v.role().clone() {
+        match v.role() {
             Role::Released { .. } => "released".to_string(),
             Role::Refused { .. } => "refused".to_string(),
             Role::Uncontrolled => "uncontrolled".to_string(),
