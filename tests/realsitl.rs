@@ -1842,11 +1842,11 @@ fn check_signing(
         // The run folder: the setup confirmed for this sysid, no signed
         // frame of it refused.
         let confirmed = records.iter().any(|r| {
-            r["name"] == "signing_setup"
+            r["name"] == "signing"
                 && r["data"]["uav"] == u64::from(id)
-                && r["data"]["state"] == "confirmed"
+                && r["data"]["signing"]["state"] == "confirmed"
         });
-        m.check(confirmed, format!("#{id} events.jsonl: signing_setup confirmed"));
+        m.check(confirmed, format!("#{id} events.jsonl: signing confirmed"));
         match records.iter().find(|r| r["name"] == "signing_counters" && r["data"]["uav"] == u64::from(id)) {
             Some(r) => {
                 let d = &r["data"];

@@ -685,8 +685,8 @@ impl std::fmt::Display for MissionEventKind {
     }
 }
 
-/// One mission event, streamed by `GET /v1/events` and written to
-/// `events.jsonl`'s neighbour log.
+/// One mission event, said once: the log line, `GET /v1/events`, the live
+/// view and the run's `events.jsonl` all derive from it.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct MissionEvent {
     /// Mission time, seconds.
@@ -697,6 +697,164 @@ pub struct MissionEvent {
     pub uav: Option<u32>,
     /// Human-readable detail.
     pub detail: String,
+    /// What it carries beyond the words, typed (serialized beside them).
+    #[serde(flatten)]
+    pub facts: EventFacts,
+}
+
+impl MissionEvent {
+    /// An event with no facts beyond its words.
+    pub fn new(t_s: f64, kind: MissionEventKind, uav: Option<u8>, detail: impl Into<String>) -> Self {
+        MissionEvent {
+            t_s,
+            kind,
+            uav: uav.map(u32::from),
+            detail: detail.into(),
+            facts: EventFacts::default(),
+        }
+    }
+
+    /// The same event with `facts`.
+    pub fn with(mut self, facts: EventFacts) -> Self {
+        self.facts = facts;
+        self
+    }
+}
+
+/// The typed facts of a [`MissionEvent`]: each kind sets those it has,
+/// the others stay absent (and are not serialized).
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct EventFacts {
+    /// A breach's pair, by name (`3`, or `site/3` with `[cluster]`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pair: Option<[String; 2]>,
+    /// The group joined (`join`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub group: Option<u32>,
+    /// The flight mode, as the autopilot names it (`preempted`,
+    /// `uncontrolled`, `estimate_lost`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mode: Option<String>,
+    /// The vehicle's own height, metres (`uncontrolled`, taken over).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub height_m: Option<f64>,
+    /// A breach's distance, metres.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub distance_m: Option<f64>,
+    /// The battery's charge, percent (`battery_low`, `battery_critical`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub remaining_pct: Option<f64>,
+    /// The `[safety]` limit it is at or below, percent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub limit_pct: Option<f64>,
+    /// How old its telemetry is, seconds (`stale`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub telemetry_age_s: Option<f64>,
+    /// How long its estimate has been bad, seconds (`estimate_lost`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bad_for_s: Option<f64>,
+    /// Its controller generation (`rejoin`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub generation: Option<u32>,
+    /// The signing handshake's step (`sent`, `confirmed`, `failed`) and the
+    /// SETUP_SIGNING messages sent so far.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub signing: Option<SigningStep>,
+    /// It left its group as a failure (`lost`, `killed`): the controller
+    /// reconfigured around it.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub failed: bool,
+    /// What an applied command did (`command`): its reply.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub applied: Option<CommandReply>,
+}
+
+/// A step of the signing handshake with one vehicle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SigningStep {
+    /// What happened.
+    pub state: SigningState,
+    /// SETUP_SIGNING messages sent so far.
+    pub attempts: u32,
+}
+
+/// Where the signing handshake with one vehicle stands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SigningState {
+    /// Our key sent (SETUP_SIGNING).
+    Sent,
+    /// Its frames are signed with our key.
+    Confirmed,
+    /// It never signed with our key.
+    Failed,
+}
+
+/// What an applied operator command did: the API's answer, in the same
+/// shape a field script reads (`{"holding": [1, 2]}`, `{"group": 3, ...}`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged, deny_unknown_fields)]
+pub enum CommandReply {
+    /// `start`: the phase it was asked in.
+    Started {
+        /// Always true.
+        ok: bool,
+        /// The mission's phase.
+        phase: String,
+    },
+    /// `dispatch`: the new group, its members and target.
+    Dispatched {
+        /// The new group.
+        group: u32,
+        /// Its members.
+        uavs: Vec<u8>,
+        /// Its target, `[north, east]`.
+        target: [f64; 2],
+    },
+    /// `target`: the group and its new target.
+    Retargeted {
+        /// The group.
+        group: u32,
+        /// The new target, `[north, east]`.
+        target: [f64; 2],
+    },
+    /// `join`: the vehicles and the group (nearest when absent).
+    Joining {
+        /// The vehicles.
+        uavs: Vec<u8>,
+        /// The group.
+        group: Option<u32>,
+    },
+    /// `release`: the vehicles out of the swarm.
+    Released {
+        /// The vehicles.
+        released: Vec<u8>,
+    },
+    /// `hold`: the vehicles braking in place.
+    Holding {
+        /// The vehicles.
+        holding: Vec<u8>,
+    },
+    /// `resume`: the vehicles flying on.
+    Resumed {
+        /// The vehicles.
+        resumed: Vec<u8>,
+    },
+    /// `land`: the vehicles sent down.
+    Landing {
+        /// The vehicles.
+        landing: Vec<u8>,
+    },
+    /// `rtl`: the vehicles sent home.
+    Rtl {
+        /// The vehicles.
+        rtl: Vec<u8>,
+    },
+    /// `kill`: the vehicles force-disarmed.
+    Killed {
+        /// The vehicles.
+        killed: Vec<u8>,
+    },
 }
 
 #[cfg(test)]
@@ -716,5 +874,50 @@ mod tests {
         names.dedup();
         assert_eq!(names.len(), MissionEventKind::ALL.len());
         assert_eq!(format!("[{:<8}]", MissionEventKind::Lost), "[lost    ]");
+    }
+
+    #[test]
+    fn a_command_reply_keeps_the_shape_field_scripts_read_and_parses_back() {
+        let cases = [
+            (
+                CommandReply::Started { ok: true, phase: "connecting".into() },
+                r#"{"ok":true,"phase":"connecting"}"#,
+            ),
+            (
+                CommandReply::Dispatched { group: 4, uavs: vec![2, 3], target: [10.0, -5.0] },
+                r#"{"group":4,"uavs":[2,3],"target":[10.0,-5.0]}"#,
+            ),
+            (CommandReply::Retargeted { group: 0, target: [1.0, 2.0] }, r#"{"group":0,"target":[1.0,2.0]}"#),
+            (CommandReply::Joining { uavs: vec![5], group: None }, r#"{"uavs":[5],"group":null}"#),
+            (CommandReply::Joining { uavs: vec![5], group: Some(1) }, r#"{"uavs":[5],"group":1}"#),
+            (CommandReply::Released { released: vec![1] }, r#"{"released":[1]}"#),
+            (CommandReply::Holding { holding: vec![1, 2] }, r#"{"holding":[1,2]}"#),
+            (CommandReply::Resumed { resumed: vec![] }, r#"{"resumed":[]}"#),
+            (CommandReply::Landing { landing: vec![3] }, r#"{"landing":[3]}"#),
+            (CommandReply::Rtl { rtl: vec![3] }, r#"{"rtl":[3]}"#),
+            (CommandReply::Killed { killed: vec![7] }, r#"{"killed":[7]}"#),
+        ];
+        for (reply, json) in cases {
+            assert_eq!(serde_json::to_string(&reply).expect("serializes"), json);
+            let back: CommandReply = serde_json::from_str(json).expect(json);
+            assert_eq!(back, reply, "{json}");
+        }
+    }
+
+    #[test]
+    fn an_event_carries_its_facts_beside_its_words_and_only_those_it_has() {
+        let e = MissionEvent::new(12.5, MissionEventKind::BatteryLow, Some(3), "battery 20 %")
+            .with(EventFacts { remaining_pct: Some(20.0), limit_pct: Some(25.0), ..Default::default() });
+        let v = serde_json::to_value(&e).expect("serializes");
+        assert_eq!(
+            v,
+            serde_json::json!({"t_s": 12.5, "kind": "battery_low", "uav": 3, "detail": "battery 20 %",
+                "remaining_pct": 20.0, "limit_pct": 25.0})
+        );
+        let back: MissionEvent = serde_json::from_value(v).expect("parses");
+        assert_eq!(back, e);
+        let plain = MissionEvent::new(1.0, MissionEventKind::Phase, None, "flying");
+        let keys = serde_json::to_value(&plain).expect("serializes").as_object().map(|m| m.len());
+        assert_eq!(keys, Some(4), "an event without facts is its four fields");
     }
 }

@@ -518,7 +518,7 @@ impl Loop {
                 tracing::warn!(error = %e, "state log write failed");
             }
         }
-        self.publish(out.events, out.record_events, now_s);
+        self.publish(out.events, out.swarm_events, now_s);
     }
 
     /// After the last tick: the last frames and logs flushed, the sites
@@ -649,7 +649,10 @@ impl Loop {
         });
     }
 
-    fn publish(&mut self, events: Vec<MissionEvent>, record: Vec<crate::report::Event>, now_s: f64) {
+    /// Says each mission event once, everywhere it goes (the log, the quiet
+    /// terminal, the API and the live view, `events.jsonl`), then records
+    /// the controller's own events and sends the status.
+    fn publish(&mut self, events: Vec<MissionEvent>, swarm_events: Vec<crate::report::Event>, now_s: f64) {
         for e in events {
             match e.kind.importance() {
                 Importance::Alarm => tracing::warn!(uav = e.uav, kind = %e.kind, "{}", e.detail),
@@ -663,11 +666,18 @@ impl Loop {
                 let uav = e.uav.map(|u| format!(" UAV {u}")).unwrap_or_default();
                 eprintln!("\r\x1b[K{:>7.1} s  {}{uav}: {}", e.t_s, e.kind, e.detail);
             }
+            if let Some(rec) = self.recorder.as_mut() {
+                for r in super::mission::records(&e) {
+                    if let Err(err) = rec.record_event(e.t_s, r) {
+                        tracing::warn!(error = %err, "event log write failed");
+                    }
+                }
+            }
             let _ = self.events_tx.send(e.clone());
             self.events.push(e);
         }
         if let Some(rec) = self.recorder.as_mut() {
-            for r in record {
+            for r in swarm_events {
                 if let Err(e) = rec.record_event(now_s, r) {
                     tracing::warn!(error = %e, "event log write failed");
                 }

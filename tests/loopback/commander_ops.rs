@@ -246,7 +246,11 @@ async fn recovered_vehicle_rejoins_only_when_the_operator_says_so() {
     assert!(of("join").iter().any(|e| e["uav"] == 3), "no join of sysid 3: {text}");
     let rejoin = of("rejoin");
     assert_eq!(rejoin.len(), 1, "{text}");
-    assert_eq!(rejoin[0]["data"], json!({"uav": 3, "generation": 1}), "{text}");
+    assert_eq!(
+        (&rejoin[0]["data"]["uav"], &rejoin[0]["data"]["generation"]),
+        (&json!(3), &json!(1)),
+        "{text}"
+    );
     assert!(lines.iter().all(|e| e["uav"].as_u64().is_none_or(|u| u <= 255)), "a controller id: {text}");
     let ev =
         rep.run.events.iter().find(|e| e.kind == MissionEventKind::Rejoin).expect("a rejoin mission event");

@@ -72,7 +72,7 @@ fn sigint_mid_flight_holds_every_vehicle_then_exits() {
     let tlog = std::fs::metadata(dir.path().join("mission.tlog")).expect("tlog").len();
     assert!(tlog > 1000, "tlog not flushed: {tlog} bytes");
     let events = std::fs::read_to_string(dir.path().join("events.jsonl")).expect("events.jsonl");
-    assert_eq!(events.matches("\"hold_mode\"").count(), 3, "{events}");
+    assert_eq!(events.matches(r#""name":"hold_confirmed""#).count(), 3, "{events}");
 }
 
 #[test]

@@ -27,11 +27,11 @@ impl Mission {
                  never armed, launched or switched by us",
                 if s.mode.is_empty() { "an unknown mode" } else { s.mode.as_str() }
             );
-            out.events.push(ev(now_s, K::Uncontrolled, Some(v.sysid), why));
-            out.record_events.push(Event::Other {
-                name: "uncontrolled".into(),
-                data: serde_json::json!({"uav": v.sysid, "mode": s.mode, "height_m": s.height_m}),
-            });
+            out.events.push(ev(now_s, K::Uncontrolled, Some(v.sysid), why).with(EventFacts {
+                mode: Some(s.mode.clone()),
+                height_m: s.height_m,
+                ..Default::default()
+            }));
             v.go(Role::Uncontrolled);
             v.join_group = None;
         }
@@ -77,19 +77,15 @@ impl Mission {
             }
             let _ = self.swarm.release(v.uav());
             let mode = s.mode.clone();
-            out.events.push(ev(
-                now_s,
-                K::EstimateLost,
-                Some(v.sysid),
-                format!(
-                    "position estimate bad for {:.1} s: {why}; out of the swarm, no longer steered (in {mode}), avoided at its last good position",
-                    now_s - since
-                ),
-            ));
-            out.record_events.push(Event::Other {
-                name: "estimate_lost".into(),
-                data: serde_json::json!({"uav": v.sysid, "why": why, "mode": mode, "bad_for_s": now_s - since}),
-            });
+            let detail = format!(
+                "position estimate bad for {:.1} s: {why}; out of the swarm, no longer steered (in {mode}), avoided at its last good position",
+                now_s - since
+            );
+            out.events.push(ev(now_s, K::EstimateLost, Some(v.sysid), detail).with(EventFacts {
+                mode: Some(mode),
+                bad_for_s: Some(now_s - since),
+                ..Default::default()
+            }));
             v.go(Role::EstimateLost);
             v.join_group = None;
             v.plan_at_good_fix(now_s);
@@ -128,18 +124,14 @@ impl Mission {
                 (K::BatteryLow, "battery_low_pct", low, "landing")
             };
             self.send_down(id, rtl && !is_critical, 0, now_s);
-            out.events.push(ev(
-                now_s,
-                kind,
-                Some(id),
-                format!(
-                    "battery {pct:.0} %, at or below [safety] {key} = {limit} %: out of the swarm, {what}"
-                ),
-            ));
-            out.record_events.push(Event::Other {
-                name: kind.as_str().into(),
-                data: serde_json::json!({"uav": id, "remaining_pct": pct, "limit_pct": limit}),
-            });
+            let detail = format!(
+                "battery {pct:.0} %, at or below [safety] {key} = {limit} %: out of the swarm, {what}"
+            );
+            out.events.push(ev(now_s, kind, Some(id), detail).with(EventFacts {
+                remaining_pct: Some(pct),
+                limit_pct: Some(limit),
+                ..Default::default()
+            }));
         }
     }
 
@@ -208,21 +200,18 @@ impl Mission {
                 v.join_group = Some(group);
                 let pos = v.pos().unwrap_or_default();
                 v.go(Role::Hold { pos, by: HeldBy::Mission });
-                out.record_events.push(Event::Other {
-                    name: "stale".into(),
-                    data: serde_json::json!({"uav": v.sysid, "telemetry_age_s": age}),
-                });
-                out.events.push(ev(
-                    now_s,
-                    K::Stale,
-                    Some(v.sysid),
-                    format!("telemetry {age:.1} s old: holding, out of the core"),
-                ));
+                out.events.push(
+                    ev(
+                        now_s,
+                        K::Stale,
+                        Some(v.sysid),
+                        format!("telemetry {age:.1} s old: holding, out of the core"),
+                    )
+                    .with(EventFacts { telemetry_age_s: Some(age), ..Default::default() }),
+                );
             } else if v.stale && age <= limit {
                 v.stale = false;
                 out.events.push(ev(now_s, K::Fresh, Some(v.sysid), "telemetry fresh again"));
-                out.record_events
-                    .push(Event::Other { name: "fresh".into(), data: serde_json::json!({"uav": v.sysid}) });
                 if matches!(v.role(), Role::Hold { by: HeldBy::Mission, .. }) {
                     v.go(Role::Ready);
                 }

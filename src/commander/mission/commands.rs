@@ -140,18 +140,17 @@ impl Mission {
         cmd: &Command,
         now_s: f64,
         out: &mut TickOutput,
-    ) -> Result<serde_json::Value, CommandError> {
-        use serde_json::json;
+    ) -> Result<CommandReply, CommandError> {
         match cmd {
             Command::Start => match self.phase {
                 Phase::Connecting { .. } | Phase::WaitingStart => {
                     self.start_requested = true;
-                    Ok(json!({"ok": true, "phase": self.phase.name()}))
+                    Ok(CommandReply::Started { ok: true, phase: self.phase.name().into() })
                 }
                 p => Err(CommandError::conflict(format!("the mission has already started ({})", p.name()))),
             },
-            Command::Dispatch { uavs, target } => self.dispatch(uavs, *target, out),
-            Command::SetTarget { group, target } => self.set_target(*group, *target, out),
+            Command::Dispatch { uavs, target } => self.dispatch(uavs, *target),
+            Command::SetTarget { group, target } => self.set_target(*group, *target),
             Command::Join { uavs, group } => self.join(uavs, *group),
             Command::Release(sel) => {
                 let ids = self.applicable(sel, Verb::Release)?;
@@ -161,10 +160,9 @@ impl Mission {
                         .get_mut(id)
                         .ok_or_else(|| CommandError::unknown(format!("unknown UAV {id}")))?;
                     let _ = self.swarm.release(v.uav());
-                    out.record_events.push(Event::Release { uav: (*id).into() });
                     v.go(Role::Released { pos: v.pos().unwrap_or_default() });
                 }
-                Ok(json!({"released": ids}))
+                Ok(CommandReply::Released { released: ids })
             }
             Command::Hold(sel) => {
                 let ids = self.applicable(sel, Verb::Hold)?;
@@ -174,12 +172,11 @@ impl Mission {
                         v.go(Role::Hold { pos, by: HeldBy::Operator });
                     }
                 }
-                out.record_events.push(Event::Other { name: "hold".into(), data: json!({"uavs": ids}) });
-                Ok(json!({"holding": ids}))
+                Ok(CommandReply::Holding { holding: ids })
             }
-            Command::Resume(sel) => self.resume(sel, out),
-            Command::Land(sel) => self.descend(sel, false, now_s, out),
-            Command::Rtl(sel) => self.descend(sel, true, now_s, out),
+            Command::Resume(sel) => self.resume(sel),
+            Command::Land(sel) => self.descend(sel, false, now_s),
+            Command::Rtl(sel) => self.descend(sel, true, now_s),
             Command::Kill { uavs, confirm } => self.kill(uavs, confirm, now_s, out),
         }
     }
@@ -193,7 +190,7 @@ impl Mission {
         confirm: &str,
         now_s: f64,
         out: &mut TickOutput,
-    ) -> Result<serde_json::Value, CommandError> {
+    ) -> Result<CommandReply, CommandError> {
         Command::check_kill(uavs, confirm)?;
         let mut ids = Vec::new();
         for &u in uavs {
@@ -219,26 +216,20 @@ impl Mission {
         for id in &ids {
             let Some(v) = self.vehicles.get_mut(id) else { continue };
             // The controller refuses ids it never knew (one never launched).
-            if self.swarm.fail(v.uav()).is_ok() {
-                out.record_events.push(Event::Fail { uav: (*id).into() });
-            }
+            let failed = self.swarm.fail(v.uav()).is_ok();
             v.go(Role::Killed { sent: false, unsent_told: false });
             v.join_group = None;
-            out.events.push(ev(now_s, K::Killed, Some(*id), "kill: force-disarm requested by the operator"));
+            out.events.push(
+                ev(now_s, K::Killed, Some(*id), "kill: force-disarm requested by the operator")
+                    .with(EventFacts { failed, ..Default::default() }),
+            );
         }
-        out.record_events.push(Event::Other { name: "kill".into(), data: serde_json::json!({"uavs": ids}) });
-        Ok(serde_json::json!({ "killed": ids }))
+        Ok(CommandReply::Killed { killed: ids })
     }
 
     /// `dispatch`: the named vehicles, flying under control, leave their groups
     /// for `target` as a new group.
-    pub(super) fn dispatch(
-        &mut self,
-        uavs: &[u32],
-        target: [f64; 2],
-        out: &mut TickOutput,
-    ) -> Result<serde_json::Value, CommandError> {
-        use serde_json::json;
+    pub(super) fn dispatch(&mut self, uavs: &[u32], target: [f64; 2]) -> Result<CommandReply, CommandError> {
         let t = self.check_target(target)?;
         let sel = Selection { uavs: uavs.to_vec(), site: None };
         // Unknown or lost ones first, then the mission's phase, then roles.
@@ -255,9 +246,7 @@ impl Mission {
         if self.phase != Phase::Flying {
             self.phase = Phase::Flying;
         }
-        let uavs = ids.iter().map(|&id| UavId::from(id)).collect();
-        out.record_events.push(Event::Dispatch { uavs, group: gid, target: t });
-        Ok(json!({"group": gid, "uavs": ids, "target": target}))
+        Ok(CommandReply::Dispatched { group: gid, uavs: ids, target })
     }
 
     /// `target`: a group's new target; its members held by the safety logic
@@ -266,15 +255,12 @@ impl Mission {
         &mut self,
         group: GroupId,
         target: [f64; 2],
-        out: &mut TickOutput,
-    ) -> Result<serde_json::Value, CommandError> {
-        use serde_json::json;
+    ) -> Result<CommandReply, CommandError> {
         let t = self.check_target(target)?;
         if !self.swarm.group_ids().contains(&group) {
             return Err(CommandError::unknown(format!("unknown group {group}")));
         }
         self.swarm.set_target(group, t).map_err(swarm_err)?;
-        out.record_events.push(Event::SetTarget { group, target: t });
         for v in self.vehicles.values_mut() {
             if self.swarm.group_of(v.uav()) == Some(group)
                 && matches!(v.role(), Role::Hold { by: HeldBy::Mission, .. })
@@ -283,7 +269,7 @@ impl Mission {
             }
         }
         self.phase = Phase::Flying;
-        Ok(json!({"group": group, "target": target}))
+        Ok(CommandReply::Retargeted { group, target })
     }
 
     /// `join`: the named vehicles (re)join `group` (nearest when `None`):
@@ -292,8 +278,7 @@ impl Mission {
         &mut self,
         uavs: &[u32],
         group: Option<GroupId>,
-    ) -> Result<serde_json::Value, CommandError> {
-        use serde_json::json;
+    ) -> Result<CommandReply, CommandError> {
         let ids = self.select(&Selection { uavs: uavs.to_vec(), site: None })?;
         // Taking an uncontrolled vehicle in the air is not bound to the
         // mission flying: a restarted commander finds every vehicle so.
@@ -353,16 +338,11 @@ impl Mission {
                 _ => return Err(CommandError::conflict(format!("UAV {id} cannot join now"))),
             }
         }
-        Ok(json!({"uavs": ids, "group": group}))
+        Ok(CommandReply::Joining { uavs: ids, group })
     }
 
     /// `resume`: vehicles the operator held fly on (in the swarm if they are in a group).
-    pub(super) fn resume(
-        &mut self,
-        sel: &Selection,
-        out: &mut TickOutput,
-    ) -> Result<serde_json::Value, CommandError> {
-        use serde_json::json;
+    pub(super) fn resume(&mut self, sel: &Selection) -> Result<CommandReply, CommandError> {
         let ids = self.applicable(sel, Verb::Resume)?;
         for id in &ids {
             let Some(v) = self.vehicles.get_mut(id) else { continue };
@@ -373,8 +353,7 @@ impl Mission {
         if self.phase == Phase::Done || self.phase == Phase::Ending {
             self.phase = Phase::Flying;
         }
-        out.record_events.push(Event::Other { name: "resume".into(), data: json!({"uavs": ids}) });
-        Ok(json!({"resumed": ids}))
+        Ok(CommandReply::Resumed { resumed: ids })
     }
 
     /// `land` / `rtl` (`rtl`): staggered, the selected vehicles leave the swarm;
@@ -399,17 +378,13 @@ impl Mission {
         sel: &Selection,
         rtl: bool,
         now_s: f64,
-        out: &mut TickOutput,
-    ) -> Result<serde_json::Value, CommandError> {
-        use serde_json::json;
+    ) -> Result<CommandReply, CommandError> {
         let ids = self.select(sel)?;
         for (k, id) in ids.iter().enumerate() {
             if self.vehicles.get(id).is_some_and(|v| v.controlled_airborne()) {
                 self.send_down(*id, rtl, k, now_s);
             }
         }
-        out.record_events
-            .push(Event::Other { name: if rtl { "rtl" } else { "land" }.into(), data: json!({"uavs": ids}) });
-        Ok(json!({ if rtl { "rtl" } else { "landing" }: ids }))
+        Ok(if rtl { CommandReply::Rtl { rtl: ids } } else { CommandReply::Landing { landing: ids } })
     }
 }

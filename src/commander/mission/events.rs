@@ -42,7 +42,6 @@ impl Mission {
             SessionEvent::Lost => self.on_lost(sysid, now_s, out),
             SessionEvent::Recovered => {
                 out.events.push(ev(now_s, K::Recovered, Some(sysid), "heartbeat back"));
-                out.record_events.push(Event::LinkRecovered { uav: sysid.into() });
                 if *v.role() == Role::Lost {
                     v.go(Role::Recovered);
                     if self.cfg.safety.rejoin == crate::commander::safety::RejoinPolicy::Auto
@@ -79,16 +78,11 @@ impl Mission {
     fn on_lost(&mut self, sysid: u8, now_s: f64, out: &mut TickOutput) {
         let Some(v) = self.vehicles.get_mut(&sysid) else { return };
         let was = v.role().clone();
-        out.events.push(ev(
-            now_s,
-            K::Lost,
-            Some(sysid),
-            "link lost (no valid frame within the link timeout)",
-        ));
-        out.record_events.push(Event::LinkLost { uav: sysid.into() });
-        if self.swarm.fail(v.uav()).is_ok() {
-            out.record_events.push(Event::Fail { uav: sysid.into() });
-        }
+        let failed = self.swarm.fail(v.uav()).is_ok();
+        out.events.push(
+            ev(now_s, K::Lost, Some(sysid), "link lost (no valid frame within the link timeout)")
+                .with(EventFacts { failed, ..Default::default() }),
+        );
         // One whose estimate failed stays planned at its last good fix.
         if !matches!(
             was,
@@ -112,8 +106,10 @@ impl Mission {
         let by = battery_failsafe(v, self.envelope.config().battery_low_pct)
             .or_else(|| fence_breach(v))
             .unwrap_or_else(|| "someone else".to_string());
-        out.events.push(ev(now_s, K::Preempted, Some(sysid), format!("mode changed to {mode} by {by}")));
-        out.record_events.push(Event::Preempted { uav: sysid.into(), mode });
+        out.events.push(
+            ev(now_s, K::Preempted, Some(sysid), format!("mode changed to {mode} by {by}"))
+                .with(EventFacts { mode: Some(mode), ..Default::default() }),
+        );
         let _ = self.swarm.release(v.uav());
         // Its autopilot's failsafe on the estimate we already took it
         // out for (LAND, ALT_HOLD): it stays planned at its good fix.
@@ -136,16 +132,12 @@ fn operation_finished(
     match (op, &result, v.role().clone()) {
         (Operation::Launch, Ok(()), Role::TakingOver { .. }) => {
             let h = v.state.as_ref().and_then(|s| s.height_m).unwrap_or(f64::NAN);
-            out.events.push(ev(
-                now_s,
-                K::Airborne,
-                Some(sysid),
-                format!("taken under control where it is, at {h:.1} m (never armed or launched by us)"),
-            ));
-            out.record_events.push(Event::Other {
-                name: "taken_over".into(),
-                data: serde_json::json!({"uav": sysid, "height_m": h}),
-            });
+            let detail =
+                format!("taken under control where it is, at {h:.1} m (never armed or launched by us)");
+            out.events.push(
+                ev(now_s, K::Airborne, Some(sysid), detail)
+                    .with(EventFacts { height_m: Some(h), ..Default::default() }),
+            );
             v.go(Role::Ready);
         }
         (Operation::Launch, Err(e), Role::TakingOver { .. }) => {
@@ -172,10 +164,6 @@ fn operation_finished(
                     .err()
                     .map_or_else(|| "hold mode confirmed by heartbeat".into(), ToString::to_string),
             ));
-            out.record_events.push(Event::Other {
-                name: "hold_mode".into(),
-                data: serde_json::json!({"uav": sysid, "confirmed": ok}),
-            });
             v.go(Role::HoldMode { confirmed: Some(ok) });
         }
         (Operation::Land | Operation::Rtl, Err(e), _) => {
@@ -202,17 +190,17 @@ fn signing(v: &mut Vehicle, e: &SessionEvent, now_s: f64, out: &mut TickOutput) 
         SessionEvent::SigningSetupSent { attempt } => {
             v.signing_confirmed = Some(false);
             let detail = format!("SETUP_SIGNING sent to sysid {sysid} (attempt {attempt}; the key in clear)");
-            signing_event(out, now_s, sysid, K::Signing, detail, "sent", attempt);
+            signing_event(out, now_s, sysid, K::Signing, detail, SigningState::Sent, attempt);
         }
         SessionEvent::SigningConfirmed { attempts } => {
             v.signing_confirmed = Some(true);
             let detail =
                 format!("sysid {sysid} signs its frames with our key ({attempts} SETUP_SIGNING sent)");
-            signing_event(out, now_s, sysid, K::Signing, detail, "confirmed", attempts);
+            signing_event(out, now_s, sysid, K::Signing, detail, SigningState::Confirmed, attempts);
         }
         SessionEvent::SigningSetupFailed { attempts } => {
             let detail = format!("sysid {sysid} never signed with our key after {attempts} SETUP_SIGNING");
-            signing_event(out, now_s, sysid, K::SigningFailed, detail, "failed", attempts);
+            signing_event(out, now_s, sysid, K::SigningFailed, detail, SigningState::Failed, attempts);
         }
         _ => {}
     }

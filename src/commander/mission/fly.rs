@@ -91,7 +91,7 @@ impl Mission {
             if flying && !states.is_empty() { self.swarm.tick(&states, now_s) } else { Vec::new() };
         // What the controller did (stalls, fills, ...), recorded as the
         // offline simulator records it.
-        out.record_events.extend(report::swarm_events(&mut self.swarm));
+        out.swarm_events.extend(report::swarm_events(&mut self.swarm));
         if flying {
             self.report_breaches(&states, now_s, out);
         }
@@ -168,29 +168,20 @@ impl Mission {
             }
             // Named `site/sysid` with sites (strings), by sysid without
             // (numbers, as before).
-            let (a, c, ja, jc) = if self.site.is_some() {
-                let (a, c) = (self.uav_name(b.pair.0), self.uav_name(b.pair.1));
-                tracing::warn!(uav_a = %a, uav_b = %c, distance_m = b.min_distance_m, "separation breach");
-                let (ja, jc) = (serde_json::json!(a), serde_json::json!(c));
-                (a, c, ja, jc)
+            let (a, c) = if self.site.is_some() {
+                (self.uav_name(b.pair.0), self.uav_name(b.pair.1))
             } else {
-                let (a, c) = (sysid_of(b.pair.0), sysid_of(b.pair.1));
-                tracing::warn!(uav_a = a, uav_b = c, distance_m = b.min_distance_m, "separation breach");
-                (a.to_string(), c.to_string(), serde_json::json!(a), serde_json::json!(c))
+                (sysid_of(b.pair.0).to_string(), sysid_of(b.pair.1).to_string())
             };
-            out.events.push(ev(
-                now_s,
-                K::Breach,
-                None,
-                format!(
-                    "separation breach: UAVs {a} and {c} at {:.2} m (minimum {} m)",
-                    b.min_distance_m, self.cfg.safety.min_separation_m
-                ),
-            ));
-            out.record_events.push(Event::Other {
-                name: "separation_breach".into(),
-                data: serde_json::json!({"uavs": [ja, jc], "distance_m": b.min_distance_m}),
-            });
+            let detail = format!(
+                "separation breach: UAVs {a} and {c} at {:.2} m (minimum {} m)",
+                b.min_distance_m, self.cfg.safety.min_separation_m
+            );
+            out.events.push(ev(now_s, K::Breach, None, detail).with(EventFacts {
+                pair: Some([a, c]),
+                distance_m: Some(b.min_distance_m),
+                ..Default::default()
+            }));
         }
     }
 }

@@ -36,8 +36,9 @@ use super::config::{EndAction, MissionConfig, MissionHash, StartMode};
 use super::safety::{SafetyEnvelope, SeparationMonitor};
 use super::vehicles::Vehicles;
 use crate::api::status::{
-    BatteryStatus, Command, CommandError, CommandRequest, GpsStatus, GroupStatus, LinkHealth, MissionEvent,
-    MissionEventKind as K, MissionStatus, Selection, Status, VehicleStatus,
+    BatteryStatus, Command, CommandError, CommandReply, CommandRequest, EventFacts, GpsStatus, GroupStatus,
+    LinkHealth, MissionEvent, MissionEventKind as K, MissionStatus, Selection, SigningState, SigningStep,
+    Status, VehicleStatus,
 };
 use crate::autopilot::Autopilot;
 use crate::frame::{Geodetic, NedFrame, Vec2, Vec3};
@@ -58,6 +59,7 @@ mod vehicle;
 
 use self::preflight::*;
 use self::sites::*;
+pub use self::status::records;
 use self::status::*;
 use self::vehicle::*;
 
@@ -173,8 +175,9 @@ impl Phase {
 pub struct TickOutput {
     /// Events that happened in this tick.
     pub events: Vec<MissionEvent>,
-    /// Recorder events (reconfigurations, link loss, ...).
-    pub record_events: Vec<Event>,
+    /// The controller's own events (stalls, fills, re-clustering) for the
+    /// recorder; the mission's are derived from `events`.
+    pub swarm_events: Vec<Event>,
     /// The state log line (once flying).
     pub record: Option<TickRecord>,
 }
@@ -215,7 +218,7 @@ pub struct Mission {
 }
 
 fn ev(t_s: f64, kind: K, uav: Option<u8>, detail: impl Into<String>) -> MissionEvent {
-    MissionEvent { t_s, kind, uav: uav.map(u32::from), detail: detail.into() }
+    MissionEvent::new(t_s, kind, uav, detail)
 }
 
 impl Mission {
@@ -333,12 +336,15 @@ impl Mission {
         for req in commands {
             let r = self.apply_command(&req.command, now_s, &mut out);
             match &r {
-                Ok(_) => out.events.push(ev(now_s, K::Command, None, format!("{:?}", req.command))),
+                Ok(reply) => out.events.push(
+                    ev(now_s, K::Command, None, format!("{:?}", req.command))
+                        .with(EventFacts { applied: Some(reply.clone()), ..Default::default() }),
+                ),
                 Err(e) => {
                     out.events.push(ev(now_s, K::CommandRefused, None, format!("{:?}: {e}", req.command)))
                 }
             }
-            let _ = req.reply.send(r);
+            let _ = req.reply.send(r.map(|reply| serde_json::to_value(reply).unwrap_or_default()));
         }
         self.take_over(vehicles, now_s, &mut out);
         self.advance_phase(vehicles, now_s, &mut out);

@@ -292,16 +292,11 @@ impl Mission {
                     vehicles.rejoin(v.sysid);
                     v.id = v.id.next_generation();
                     let generation = v.id.generation;
-                    out.events.push(ev(
-                        now_s,
-                        K::Rejoin,
-                        Some(v.sysid),
-                        format!("rejoining the swarm under controller generation {generation}"),
-                    ));
-                    out.record_events.push(Event::Other {
-                        name: "rejoin".into(),
-                        data: serde_json::json!({"uav": v.sysid, "generation": generation}),
-                    });
+                    let detail = format!("rejoining the swarm under controller generation {generation}");
+                    out.events.push(
+                        ev(now_s, K::Rejoin, Some(v.sysid), detail)
+                            .with(EventFacts { generation: Some(generation), ..Default::default() }),
+                    );
                     v.go(Role::Ready);
                     v.join_group = Some(g);
                 }
@@ -335,8 +330,10 @@ impl Mission {
             match self.swarm.join(uav, g) {
                 Ok(gid) => {
                     v.go(Role::Swarm);
-                    out.events.push(ev(now_s, K::Join, Some(id), format!("joined group {gid}")));
-                    out.record_events.push(Event::Join { uav: id.into(), group: gid });
+                    out.events.push(
+                        ev(now_s, K::Join, Some(id), format!("joined group {gid}"))
+                            .with(EventFacts { group: Some(gid), ..Default::default() }),
+                    );
                     if self.phase != Phase::Flying {
                         self.phase = Phase::Flying;
                     }

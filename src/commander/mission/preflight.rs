@@ -37,22 +37,18 @@ pub(super) fn launch(
 }
 
 /// A step of setting our signing key on `sysid`: the mission event and its
-/// `signing_setup` record in `events.jsonl` (`state`: sent, confirmed,
-/// failed; `attempts` so far).
+/// A step of the signing handshake, its state and the attempts so far.
 pub(super) fn signing_event(
     out: &mut TickOutput,
     now_s: f64,
     sysid: u8,
     kind: K,
     detail: String,
-    state: &str,
+    state: SigningState,
     attempts: u32,
 ) {
-    out.events.push(ev(now_s, kind, Some(sysid), detail));
-    out.record_events.push(Event::Other {
-        name: "signing_setup".into(),
-        data: serde_json::json!({"uav": sysid, "state": state, "attempts": attempts}),
-    });
+    let signing = Some(SigningStep { state, attempts });
+    out.events.push(ev(now_s, kind, Some(sysid), detail).with(EventFacts { signing, ..Default::default() }));
 }
 
 /// The pre-flight check of one vehicle on the ground, before it is armed:
@@ -239,10 +235,6 @@ pub(super) fn unit_hint(
 pub(super) fn refuse(v: &mut Vehicle, why: String, now_s: f64, out: &mut TickOutput) {
     v.go(Role::Refused { why: why.clone() });
     v.join_group = None;
-    out.record_events.push(Event::Other {
-        name: "preflight_refused".into(),
-        data: serde_json::json!({"uav": v.sysid, "reason": why}),
-    });
     out.events.push(ev(now_s, K::PreflightRefused, Some(v.sysid), why));
 }
 

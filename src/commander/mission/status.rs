@@ -209,3 +209,102 @@ impl Mission {
         self.swarm.snapshot().uavs.iter().find(|u| u.id == v.uav()).map(|u| u.status)
     }
 }
+
+/// The run record's lines (`events.jsonl`) for a mission event, derived
+/// from it: the swarm's reconfigurations and link events in the kinds the
+/// offline simulator records too (one analysis reads both), a failure
+/// (`facts.failed`) as `fail` after its cause, and every other event under
+/// its own name with its vehicle, words and facts.
+pub fn records(e: &MissionEvent) -> Vec<Event> {
+    let f = &e.facts;
+    let target = |t: &[f64; 2]| Vec2::new(t[0], t[1]);
+    let mut out = match (e.kind, e.uav, &f.applied) {
+        (K::Lost, Some(uav), _) => vec![Event::LinkLost { uav }],
+        (K::Recovered, Some(uav), _) => vec![Event::LinkRecovered { uav }],
+        (K::Preempted, Some(uav), _) => {
+            vec![Event::Preempted { uav, mode: f.mode.clone().unwrap_or_default() }]
+        }
+        (K::Join, Some(uav), _) if f.group.is_some() => {
+            vec![Event::Join { uav, group: f.group.unwrap_or_default() }]
+        }
+        (K::Command, _, Some(CommandReply::Released { released })) => {
+            released.iter().map(|&u| Event::Release { uav: u.into() }).collect()
+        }
+        (K::Command, _, Some(CommandReply::Dispatched { group, uavs, target: t })) => vec![Event::Dispatch {
+            uavs: uavs.iter().map(|&u| u.into()).collect(),
+            group: *group,
+            target: target(t),
+        }],
+        (K::Command, _, Some(CommandReply::Retargeted { group, target: t })) => {
+            vec![Event::SetTarget { group: *group, target: target(t) }]
+        }
+        _ => vec![other_record(e)],
+    };
+    if let (true, Some(uav)) = (f.failed, e.uav) {
+        out.push(Event::Fail { uav });
+    }
+    out
+}
+
+/// `{"kind":"other","name":<the event's kind>,"data":{"uav":..,"detail":..,<facts>}}`.
+fn other_record(e: &MissionEvent) -> Event {
+    let mut data = serde_json::to_value(e).unwrap_or_default();
+    if let Some(m) = data.as_object_mut() {
+        m.remove("t_s");
+        m.remove("kind");
+    }
+    Event::Other { name: e.kind.as_str().into(), data }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn facts(f: impl FnOnce(&mut EventFacts)) -> EventFacts {
+        let mut x = EventFacts::default();
+        f(&mut x);
+        x
+    }
+
+    #[test]
+    fn each_mission_event_is_recorded_once_in_the_kinds_the_analysis_reads() {
+        let lost = ev(5.0, K::Lost, Some(3), "link lost").with(facts(|f| f.failed = true));
+        assert_eq!(records(&lost), [Event::LinkLost { uav: 3 }, Event::Fail { uav: 3 }]);
+        let lost_idle = ev(5.0, K::Lost, Some(3), "link lost");
+        assert_eq!(records(&lost_idle), [Event::LinkLost { uav: 3 }], "never in the swarm: no failure");
+        assert_eq!(records(&ev(6.0, K::Recovered, Some(3), "back")), [Event::LinkRecovered { uav: 3 }]);
+        let preempted =
+            ev(7.0, K::Preempted, Some(2), "by RC").with(facts(|f| f.mode = Some("LOITER".into())));
+        assert_eq!(records(&preempted), [Event::Preempted { uav: 2, mode: "LOITER".into() }]);
+        let join = ev(8.0, K::Join, Some(4), "joined group 1").with(facts(|f| f.group = Some(1)));
+        assert_eq!(records(&join), [Event::Join { uav: 4, group: 1 }]);
+        let command = |reply| ev(9.0, K::Command, None, "command").with(facts(|f| f.applied = Some(reply)));
+        let released = command(CommandReply::Released { released: vec![1, 2] });
+        assert_eq!(records(&released), [Event::Release { uav: 1 }, Event::Release { uav: 2 }]);
+        let dispatched =
+            command(CommandReply::Dispatched { group: 5, uavs: vec![1, 2], target: [30.0, -4.0] });
+        assert_eq!(
+            records(&dispatched),
+            [Event::Dispatch { uavs: vec![1, 2], group: 5, target: Vec2::new(30.0, -4.0) }]
+        );
+        let retargeted = command(CommandReply::Retargeted { group: 0, target: [1.0, 2.0] });
+        assert_eq!(records(&retargeted), [Event::SetTarget { group: 0, target: Vec2::new(1.0, 2.0) }]);
+
+        let killed = ev(10.0, K::Killed, Some(6), "kill requested").with(facts(|f| f.failed = true));
+        let r = records(&killed);
+        let [Event::Other { name, data }, Event::Fail { uav: 6 }] = r.as_slice() else { panic!("{r:?}") };
+        assert_eq!(name, "killed");
+        assert_eq!(data, &serde_json::json!({"uav": 6, "detail": "kill requested", "failed": true}));
+        let held = command(CommandReply::Holding { holding: vec![1] });
+        let r = records(&held);
+        let [Event::Other { name, data }] = r.as_slice() else { panic!("{r:?}") };
+        assert_eq!((name.as_str(), &data["applied"]), ("command", &serde_json::json!({"holding": [1]})));
+        let stale = ev(11.0, K::Stale, Some(1), "old").with(facts(|f| f.telemetry_age_s = Some(2.5)));
+        let r = records(&stale);
+        let [Event::Other { name, data }] = r.as_slice() else { panic!("{r:?}") };
+        assert_eq!(
+            (name.as_str(), &data["telemetry_age_s"], &data["uav"]),
+            ("stale", &serde_json::json!(2.5), &serde_json::json!(1))
+        );
+    }
+}
