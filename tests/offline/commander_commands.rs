@@ -6,7 +6,7 @@
 //! a released one (it rejoins with `join`).
 
 use crate::common::fake_vehicles::*;
-use swarmcore::api::status::{Command, CommandError, Selection};
+use swarmcore::api::status::{Command, CommandError, CommandRequest, Selection};
 use swarmcore::commander::mission::{Mission, Phase};
 use swarmcore::link::session::{Lifecycle, SessionEvent};
 
@@ -172,4 +172,70 @@ fn a_new_target_or_fresh_telemetry_flies_on_what_the_mission_held_never_what_the
     m.tick(&mut f, Vec::new(), next());
     assert_eq!(states(&m), ["in_swarm"; 3], "the operator's resume");
     assert_eq!(m.phase(), Phase::Flying);
+}
+
+#[test]
+fn a_pending_join_waits_out_a_stale_hold_and_a_failure_ends_it_until_the_operator_joins() {
+    let mut f = Fleet::new(zurich());
+    for id in 1..=3u8 {
+        f.add_at(id, 0.0, 4.0 * f64::from(id - 1));
+    }
+    let mut m = mission(config(3, None, true));
+    run(&mut m, &mut f, 200.0, |m| m.phase() == Phase::Flying);
+    assert_eq!(m.phase(), Phase::Flying);
+    for id in 1..=3u8 {
+        f.v.get_mut(&id).expect("vehicle").lifecycle = Lifecycle::InSwarm;
+    }
+    let mut t = m.status().mission.t_s;
+    let mut next = || {
+        t += 0.1;
+        t
+    };
+    let states = |m: &Mission| (1..=3u8).map(|id| state(m, id)).collect::<Vec<_>>();
+    let group = m.status().groups.first().map(|g| g.id).expect("the group flies");
+    let joins = |events: &[swarmcore::api::status::MissionEvent]| -> Vec<(u32, Option<u32>)> {
+        events
+            .iter()
+            .filter(|e| e.kind == swarmcore::api::status::MissionEventKind::Join)
+            .filter_map(|e| Some((e.uav?, e.facts.group)))
+            .collect()
+    };
+    // Stale, 3 holds out of the core with its join pending; fresh, it
+    // makes it, into the group it left.
+    f.v.get_mut(&3).expect("3").telemetry_age_s = 5.0;
+    m.tick(&mut f, Vec::new(), next());
+    assert_eq!(states(&m), ["in_swarm", "in_swarm", "holding"], "3 stale");
+    f.v.get_mut(&3).expect("3").telemetry_age_s = 0.0;
+    let mut events = Vec::new();
+    for _ in 0..3 {
+        events.extend(m.tick(&mut f, Vec::new(), next()).events);
+    }
+    assert_eq!(states(&m), ["in_swarm"; 3], "3 fresh again");
+    assert_eq!(joins(&events), [(3, Some(group))], "{events:?}");
+    // Stale again, then its link lost: the failure ends the pending join.
+    // Its heartbeat back and its telemetry fresh, it waits for the operator
+    // (rejoin = "operator", the default).
+    f.v.get_mut(&3).expect("3").telemetry_age_s = 5.0;
+    m.tick(&mut f, Vec::new(), next());
+    f.v.get_mut(&3).expect("3").lifecycle = Lifecycle::Lost;
+    f.events.push((3, SessionEvent::Lost));
+    m.tick(&mut f, Vec::new(), next());
+    assert_eq!(state(&m, 3), "lost");
+    f.v.get_mut(&3).expect("3").telemetry_age_s = 0.0;
+    f.v.get_mut(&3).expect("3").lifecycle = Lifecycle::Recovered;
+    f.events.push((3, SessionEvent::Recovered));
+    let mut events = Vec::new();
+    for _ in 0..5 {
+        events.extend(m.tick(&mut f, Vec::new(), next()).events);
+    }
+    assert_eq!(joins(&events), [], "no join without the operator: {events:?}");
+    assert_ne!(state(&m, 3), "in_swarm");
+    // The operator's join names the group: 3 rejoins it, under its next generation.
+    let (reply, mut rx) = tokio::sync::oneshot::channel();
+    let join = CommandRequest { command: Command::Join { uavs: vec![3], group: Some(group) }, reply };
+    let events = m.tick(&mut f, vec![join], next()).events;
+    assert!(rx.try_recv().is_ok_and(|r| r.is_ok()), "join 3");
+    assert_eq!(joins(&events), [(3, Some(group))], "{events:?}");
+    let v3 = m.status().vehicles.into_iter().find(|v| v.sysid == 3).expect("3");
+    assert_eq!(v3.generation, 1, "a rejoin after a failure is under the next generation");
 }

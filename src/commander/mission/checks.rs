@@ -18,7 +18,11 @@ impl Mission {
     pub(super) fn check_uncontrolled(&mut self, now_s: f64, out: &mut TickOutput) {
         for v in self.vehicles.values_mut() {
             let Some(s) = v.state.as_ref() else { continue };
-            if *v.role() != Role::Idle || v.launched || !s.armed || v.lifecycle() == Lifecycle::Lost {
+            if !matches!(v.role(), Role::Idle { .. })
+                || v.launched
+                || !s.armed
+                || v.lifecycle() == Lifecycle::Lost
+            {
                 continue;
             }
             let height = s.height_m.map_or("an unknown height".to_string(), |h| format!("{h:.1} m"));
@@ -33,7 +37,6 @@ impl Mission {
                 ..Default::default()
             }));
             v.go(Role::Uncontrolled);
-            v.join_group = None;
         }
     }
 
@@ -66,7 +69,7 @@ impl Mission {
             let watched = matches!(
                 v.role(),
                 Role::Swarm
-                    | Role::Ready
+                    | Role::Ready { .. }
                     | Role::Hold { .. }
                     | Role::Released { .. }
                     | Role::RtlClimb { .. }
@@ -87,7 +90,6 @@ impl Mission {
                 ..Default::default()
             }));
             v.go(Role::EstimateLost);
-            v.join_group = None;
             v.plan_at_good_fix(now_s);
         }
     }
@@ -143,7 +145,7 @@ impl Mission {
     pub(super) fn check_climbs(&mut self, vehicles: &mut dyn Vehicles, now_s: f64, out: &mut TickOutput) {
         let timeout_s = self.cfg.mission.takeoff_timeout_s;
         for v in self.vehicles.values_mut() {
-            let Role::Launching { alt_m, reported: true } = v.role().clone() else { continue };
+            let Role::Launching { alt_m, reported: true, join } = *v.role() else { continue };
             let h = v.state.as_ref().and_then(|s| s.height_m);
             if h.is_some_and(|h| crate::link::session::reached_takeoff_altitude(h, alt_m)) {
                 let h = h.unwrap_or(alt_m);
@@ -153,7 +155,7 @@ impl Mission {
                     Some(v.sysid),
                     format!("took off: {h:.1} m of {alt_m} m"),
                 ));
-                v.go(Role::Ready);
+                v.go(Role::Ready { join });
             } else if now_s - v.launch_s > timeout_s {
                 let h = h.map_or("an unknown height".to_string(), |h| format!("{h:.1} m"));
                 out.events.push(ev(
@@ -197,9 +199,8 @@ impl Mission {
                 v.stale = true;
                 let group = self.swarm.group_of(v.uav());
                 let _ = self.swarm.release(v.uav());
-                v.join_group = Some(group);
                 let pos = v.pos().unwrap_or_default();
-                v.go(Role::Hold { pos, by: HeldBy::Mission });
+                v.go(Role::Hold { pos, by: HeldBy::Mission, join: Some(Join::named(group)) });
                 out.events.push(
                     ev(
                         now_s,
@@ -212,8 +213,8 @@ impl Mission {
             } else if v.stale && age <= limit {
                 v.stale = false;
                 out.events.push(ev(now_s, K::Fresh, Some(v.sysid), "telemetry fresh again"));
-                if matches!(v.role(), Role::Hold { by: HeldBy::Mission, .. }) {
-                    v.go(Role::Ready);
+                if let Role::Hold { by: HeldBy::Mission, join, .. } = *v.role() {
+                    v.go(Role::Ready { join });
                 }
             }
         }

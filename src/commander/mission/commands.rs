@@ -39,7 +39,10 @@ impl Verb {
     fn refusal(self, v: &Vehicle) -> Option<&'static str> {
         let known = v.pos().is_some();
         let under_control = known
-            && matches!(v.role(), Role::Swarm | Role::Hold { .. } | Role::Ready | Role::Released { .. });
+            && matches!(
+                v.role(),
+                Role::Swarm | Role::Hold { .. } | Role::Ready { .. } | Role::Released { .. }
+            );
         let applies = match self {
             Verb::Release | Verb::Dispatch => under_control,
             // An RTL's climb or a descent not yet sent stops where it is.
@@ -169,7 +172,8 @@ impl Mission {
                 for id in &ids {
                     let Some(v) = self.vehicles.get_mut(id) else { continue };
                     if let Some(pos) = v.pos() {
-                        v.go(Role::Hold { pos, by: HeldBy::Operator });
+                        let join = v.role().join();
+                        v.go(Role::Hold { pos, by: HeldBy::Operator, join });
                     }
                 }
                 Ok(CommandReply::Holding { holding: ids })
@@ -218,7 +222,6 @@ impl Mission {
             // The controller refuses ids it never knew (one never launched).
             let failed = self.swarm.fail(v.uav()).is_ok();
             v.go(Role::Killed { sent: false, unsent_told: false });
-            v.join_group = None;
             out.events.push(
                 ev(now_s, K::Killed, Some(*id), "kill: force-disarm requested by the operator")
                     .with(EventFacts { failed, ..Default::default() }),
@@ -299,14 +302,16 @@ impl Mission {
                 .ok_or_else(|| CommandError::unknown(format!("unknown UAV {id}")))?;
             match v.role().clone() {
                 Role::Swarm => {}
-                Role::Idle if v.lifecycle() == Lifecycle::Ready => v.join_group = Some(group),
-                Role::Idle => {
+                Role::Idle { .. } if v.lifecycle() == Lifecycle::Ready => {
+                    v.go(Role::Idle { join: Some(Join::named(group)) })
+                }
+                Role::Idle { .. } => {
                     return Err(CommandError::conflict(format!(
                         "UAV {id} is not ready to take off ({})",
                         lifecycle_name(v.lifecycle())
                     )))
                 }
-                Role::Recovered => v.join_group = Some(group),
+                Role::Recovered { .. } => v.go(Role::Recovered { join: Some(Join::named(group)) }),
                 Role::Refused { ref why } => {
                     return Err(CommandError::conflict(format!(
                         "UAV {id} failed its pre-flight check: {why}"
@@ -323,17 +328,15 @@ impl Mission {
                              takes off"
                         )));
                     }
-                    v.go(Role::TakingOver { asked: false });
-                    v.join_group = Some(group);
+                    v.go(Role::TakingOver { asked: false, join: Some(Join::named(group)) });
                 }
                 Role::EstimateLost => {
                     return Err(CommandError::conflict(format!(
                         "UAV {id} lost its position estimate: its autopilot's failsafe has it"
                     )))
                 }
-                Role::Ready | Role::Hold { .. } | Role::Released { .. } => {
-                    v.go(Role::Ready);
-                    v.join_group = Some(group);
+                Role::Ready { .. } | Role::Hold { .. } | Role::Released { .. } => {
+                    v.go(Role::Ready { join: Some(Join::named(group)) })
                 }
                 _ => return Err(CommandError::conflict(format!("UAV {id} cannot join now"))),
             }
@@ -346,8 +349,8 @@ impl Mission {
         let ids = self.applicable(sel, Verb::Resume)?;
         for id in &ids {
             let Some(v) = self.vehicles.get_mut(id) else { continue };
-            if matches!(v.role(), Role::Hold { .. }) {
-                v.go(if self.swarm.group_of(v.uav()).is_some() { Role::Swarm } else { Role::Ready });
+            if let Role::Hold { join, .. } = *v.role() {
+                v.go(if self.swarm.group_of(v.uav()).is_some() { Role::Swarm } else { Role::Ready { join } });
             }
         }
         if self.phase == Phase::Done || self.phase == Phase::Ending {

@@ -6,7 +6,6 @@ use super::*;
 pub(super) fn take_over_failed(v: &mut Vehicle, why: &str, now_s: f64, out: &mut TickOutput) {
     out.events.push(ev(now_s, K::LaunchFailed, Some(v.sysid), format!("taking control failed: {why}")));
     v.go(Role::Uncontrolled);
-    v.join_group = None;
 }
 
 impl Mission {
@@ -14,11 +13,9 @@ impl Mission {
     /// (see [`Role::TakingOver`]); a refusal leaves it uncontrolled.
     pub(super) fn take_over(&mut self, vehicles: &mut dyn Vehicles, now_s: f64, out: &mut TickOutput) {
         for v in self.vehicles.values_mut() {
-            if *v.role() != (Role::TakingOver { asked: false }) {
-                continue;
-            }
+            let Role::TakingOver { asked: false, join } = *v.role() else { continue };
             match vehicles.take_control(v.sysid, now_s) {
-                Ok(()) => v.go(Role::TakingOver { asked: true }),
+                Ok(()) => v.go(Role::TakingOver { asked: true, join }),
                 Err(e) => take_over_failed(v, &e.to_string(), now_s, out),
             }
         }
@@ -43,12 +40,9 @@ impl Mission {
             SessionEvent::Recovered => {
                 out.events.push(ev(now_s, K::Recovered, Some(sysid), "heartbeat back"));
                 if *v.role() == Role::Lost {
-                    v.go(Role::Recovered);
-                    if self.cfg.safety.rejoin == crate::commander::safety::RejoinPolicy::Auto
-                        && matches!(self.phase, Phase::Flying | Phase::Ending | Phase::Done)
-                    {
-                        v.join_group = Some(None);
-                    }
+                    let auto = self.cfg.safety.rejoin == crate::commander::safety::RejoinPolicy::Auto
+                        && matches!(self.phase, Phase::Flying | Phase::Ending | Phase::Done);
+                    v.go(Role::Recovered { join: auto.then_some(Join::Nearest) });
                 }
             }
             SessionEvent::Preempted { mode } => self.on_preempted(sysid, mode, now_s, out),
@@ -83,16 +77,14 @@ impl Mission {
             ev(now_s, K::Lost, Some(sysid), "link lost (no valid frame within the link timeout)")
                 .with(EventFacts { failed, ..Default::default() }),
         );
-        // One whose estimate failed stays planned at its last good fix.
-        if !matches!(
-            was,
-            Role::Idle | Role::Landed | Role::Preempted | Role::EstimateLost | Role::Killed { .. }
-        ) {
-            v.go(Role::Lost);
-        }
         // A failure ends any pending (re)join, e.g. from stale telemetry
         // just before: only the rejoin policy or an operator brings it back.
-        v.join_group = None;
+        // One whose estimate failed stays planned at its last good fix.
+        match was {
+            Role::Idle { .. } => v.go(Role::Idle { join: None }),
+            Role::Landed | Role::Preempted | Role::EstimateLost | Role::Killed { .. } => {}
+            _ => v.go(Role::Lost),
+        }
         v.stale = false;
         if matches!(was, Role::HoldMode { confirmed: None }) {
             v.go(Role::HoldMode { confirmed: Some(false) });
@@ -116,7 +108,6 @@ impl Mission {
         if !matches!(v.role(), Role::EstimateLost | Role::Killed { .. }) {
             v.go(Role::Preempted);
         }
-        v.join_group = None;
     }
 }
 
@@ -130,7 +121,7 @@ fn operation_finished(
 ) {
     let sysid = v.sysid;
     match (op, &result, v.role().clone()) {
-        (Operation::Launch, Ok(()), Role::TakingOver { .. }) => {
+        (Operation::Launch, Ok(()), Role::TakingOver { join, .. }) => {
             let h = v.state.as_ref().and_then(|s| s.height_m).unwrap_or(f64::NAN);
             let detail =
                 format!("taken under control where it is, at {h:.1} m (never armed or launched by us)");
@@ -138,21 +129,20 @@ fn operation_finished(
                 ev(now_s, K::Airborne, Some(sysid), detail)
                     .with(EventFacts { height_m: Some(h), ..Default::default() }),
             );
-            v.go(Role::Ready);
+            v.go(Role::Ready { join });
         }
         (Operation::Launch, Err(e), Role::TakingOver { .. }) => {
             take_over_failed(v, &e.to_string(), now_s, out)
         }
-        (Operation::Launch, Ok(()), Role::Launching { alt_m, .. }) => {
+        (Operation::Launch, Ok(()), Role::Launching { alt_m, join, .. }) => {
             // The vehicle's own height decides, here or in a later tick
             // (`check_climbs`): a launch the link calls done while the
             // vehicle sits near the ground is not a takeoff.
-            v.go(Role::Launching { alt_m, reported: true });
+            v.go(Role::Launching { alt_m, reported: true, join });
         }
         (Operation::Launch, Err(e), Role::Launching { .. }) => {
             out.events.push(ev(now_s, K::LaunchFailed, Some(sysid), e.to_string()));
-            v.go(Role::Idle);
-            v.join_group = None;
+            v.go(Role::Idle { join: None });
         }
         (Operation::Hold, r, Role::HoldMode { .. }) => {
             let ok = r.is_ok();

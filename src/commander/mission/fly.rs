@@ -37,7 +37,7 @@ fn wanted_setpoint(
     match v.role().clone() {
         Role::Swarm => sp_by.get(&uav_id).copied().or_else(|| cur.map(hold_at)),
         Role::Hold { pos, .. } | Role::Released { pos } => Some(hold_at(pos)),
-        Role::Ready => cur.map(|p| hold_at(Vec3::new(p.x, p.y, -cruise_alt.max(-p.z)))),
+        Role::Ready { .. } => cur.map(|p| hold_at(Vec3::new(p.x, p.y, -cruise_alt.max(-p.z)))),
         Role::RtlClimb { pos } => {
             let reached = cur.is_some_and(|c| (c.z - pos.z).abs() < 1.0);
             if reached {
@@ -134,7 +134,7 @@ impl Mission {
         for v in self.vehicles.values_mut() {
             if let Role::LaunchAt { t_s, alt_m } = v.role().clone() {
                 if now_s >= t_s && !launch(v, vehicles, now_s, alt_m, false, out) {
-                    v.go(Role::Idle);
+                    v.go(Role::Idle { join: None });
                 }
             }
         }

@@ -64,7 +64,7 @@ impl Mission {
             // POSCTL after the commander exited).
             let airborne = v.controlled_airborne()
                 || matches!(v.role(), Role::Launching { .. })
-                || (*v.role() == Role::Recovered && v.launched);
+                || (matches!(v.role(), Role::Recovered { .. }) && v.launched);
             let flying_state = v.state.as_ref().is_some_and(|s| s.armed);
             if airborne && flying_state {
                 match vehicles.hold_mode(v.sysid, now_s) {
@@ -120,7 +120,10 @@ impl Mission {
         let ready: Vec<u8> = self
             .vehicles
             .values()
-            .filter(|v| !v.late && (matches!(v.lifecycle(), Lifecycle::Ready) || *v.role() == Role::Ready))
+            .filter(|v| {
+                !v.late
+                    && (matches!(v.lifecycle(), Lifecycle::Ready) || matches!(v.role(), Role::Ready { .. }))
+            })
             .map(|v| v.sysid)
             .collect();
         let expected = self.expected();
@@ -206,8 +209,12 @@ impl Mission {
             .any(|v| matches!(v.role(), Role::Launching { .. } | Role::LaunchAt { .. }));
         let timed_out = now_s - since_s > self.cfg.mission.takeoff_timeout_s;
         if !pending || timed_out {
-            let ready: Vec<u8> =
-                self.vehicles.values().filter(|v| *v.role() == Role::Ready).map(|v| v.sysid).collect();
+            let ready: Vec<u8> = self
+                .vehicles
+                .values()
+                .filter(|v| matches!(v.role(), Role::Ready { .. }))
+                .map(|v| v.sysid)
+                .collect();
             if ready.len() < self.cfg.quorum().min(self.expected()) {
                 out.events.push(ev(
                     now_s,
@@ -216,8 +223,8 @@ impl Mission {
                     format!("only {} vehicles airborne, below the quorum {}", ready.len(), self.cfg.quorum()),
                 ));
                 for v in self.vehicles.values_mut() {
-                    if *v.role() == Role::Ready {
-                        v.go(Role::Hold { pos: v.pos().unwrap_or_default(), by: HeldBy::Mission });
+                    if let Role::Ready { join } = *v.role() {
+                        v.go(Role::Hold { pos: v.pos().unwrap_or_default(), by: HeldBy::Mission, join });
                     }
                 }
                 self.phase = Phase::Aborted;
@@ -267,10 +274,11 @@ impl Mission {
     pub(super) fn launch_joining(&mut self, vehicles: &mut dyn Vehicles, now_s: f64, out: &mut TickOutput) {
         let flying = self.phase == Phase::Flying;
         for v in self.vehicles.values_mut() {
-            if v.late && *v.role() == Role::Idle && v.lifecycle() == Lifecycle::Ready && flying {
-                v.join_group = Some(self.group_map.get(&v.group).copied());
+            if v.late && matches!(v.role(), Role::Idle { .. }) && v.lifecycle() == Lifecycle::Ready && flying
+            {
+                v.go(Role::Idle { join: Some(Join::named(self.group_map.get(&v.group).copied())) });
             }
-            if v.join_group.is_some() && *v.role() == Role::Idle && v.lifecycle() == Lifecycle::Ready {
+            if matches!(v.role(), Role::Idle { join: Some(_) }) && v.lifecycle() == Lifecycle::Ready {
                 if fence_pending(v) && self.cfg.safety.vehicle_fence {
                     continue;
                 }
@@ -284,22 +292,19 @@ impl Mission {
                 }
                 let alt_m = self.cruise.get(&v.group).copied().unwrap_or(10.0);
                 if !launch(v, vehicles, now_s, alt_m, true, out) {
-                    v.join_group = None;
+                    v.go(Role::Idle { join: None });
                 }
             }
-            if *v.role() == Role::Recovered {
-                if let Some(g) = v.join_group {
-                    vehicles.rejoin(v.sysid);
-                    v.id = v.id.next_generation();
-                    let generation = v.id.generation;
-                    let detail = format!("rejoining the swarm under controller generation {generation}");
-                    out.events.push(
-                        ev(now_s, K::Rejoin, Some(v.sysid), detail)
-                            .with(EventFacts { generation: Some(generation), ..Default::default() }),
-                    );
-                    v.go(Role::Ready);
-                    v.join_group = Some(g);
-                }
+            if let Role::Recovered { join: Some(join) } = *v.role() {
+                vehicles.rejoin(v.sysid);
+                v.id = v.id.next_generation();
+                let generation = v.id.generation;
+                let detail = format!("rejoining the swarm under controller generation {generation}");
+                out.events.push(
+                    ev(now_s, K::Rejoin, Some(v.sysid), detail)
+                        .with(EventFacts { generation: Some(generation), ..Default::default() }),
+                );
+                v.go(Role::Ready { join: Some(join) });
             }
         }
     }
@@ -309,15 +314,18 @@ impl Mission {
         let ids: Vec<u8> = self
             .vehicles
             .values()
-            .filter(|v| *v.role() == Role::Ready && v.join_group.is_some() && !v.stale)
+            .filter(|v| matches!(v.role(), Role::Ready { join: Some(_) }) && !v.stale)
             .map(|v| v.sysid)
             .collect();
         for id in ids {
             let Some(v) = self.vehicles.get_mut(&id) else { continue };
             let uav = v.uav();
+            let named = v.role().join().and_then(Join::group);
+            // The join is made now, or not at all.
+            v.go(Role::Ready { join: None });
             // No group named: the nearest core (a fresh controller id has
             // no position in the controller yet to pick one itself).
-            let g = v.join_group.take().flatten().or_else(|| {
+            let g = named.or_else(|| {
                 let p = v.pos()?.xy();
                 self.swarm
                     .snapshot()
@@ -370,7 +378,7 @@ impl Mission {
             let members: Vec<UavId> = self
                 .vehicles
                 .values()
-                .filter(|v| v.group == g.id && *v.role() == Role::Ready)
+                .filter(|v| v.group == g.id && matches!(v.role(), Role::Ready { .. }))
                 .map(|v| v.uav())
                 .collect();
             if members.is_empty() {
@@ -394,7 +402,7 @@ impl Mission {
             }
         }
         for v in self.vehicles.values_mut() {
-            if *v.role() == Role::Ready && self.swarm.group_of(v.uav()).is_some() {
+            if matches!(v.role(), Role::Ready { .. }) && self.swarm.group_of(v.uav()).is_some() {
                 v.go(Role::Swarm);
             }
         }
@@ -410,7 +418,7 @@ impl Mission {
             }
             let pos = v.pos().unwrap_or_default();
             match self.cfg.mission.on_arrival {
-                EndAction::Hold => v.go(Role::Hold { pos, by: HeldBy::Mission }),
+                EndAction::Hold => v.go(Role::Hold { pos, by: HeldBy::Mission, join: None }),
                 EndAction::Land => {
                     v.go(Role::Descending { rtl: false, t_s: now_s + k * stagger, sent: false });
                     k += 1.0;

@@ -19,7 +19,8 @@ pub(super) fn launch(
             v.climb_wait_reported = false;
             v.launch_s = now_s;
             v.launched = true;
-            v.go(Role::Launching { alt_m, reported: false });
+            let join = v.role().join();
+            v.go(Role::Launching { alt_m, reported: false, join });
             let why = if joining { " to join" } else { "" };
             out.events.push(ev(
                 now_s,
@@ -234,7 +235,6 @@ pub(super) fn unit_hint(
 /// mission, named in the events, the run log and the status.
 pub(super) fn refuse(v: &mut Vehicle, why: String, now_s: f64, out: &mut TickOutput) {
     v.go(Role::Refused { why: why.clone() });
-    v.join_group = None;
     out.events.push(ev(now_s, K::PreflightRefused, Some(v.sysid), why));
 }
 
@@ -312,7 +312,9 @@ impl Mission {
     pub(super) fn taking_fence(&self) -> Vec<String> {
         self.vehicles
             .values()
-            .filter(|v| self.cfg.safety.vehicle_fence && *v.role() == Role::Idle && fence_pending(v))
+            .filter(|v| {
+                self.cfg.safety.vehicle_fence && matches!(v.role(), Role::Idle { .. }) && fence_pending(v)
+            })
             .map(|v| format!("sysid {}", v.sysid))
             .collect()
     }
@@ -324,10 +326,11 @@ impl Mission {
         let Some(frame) = self.frame else { return true };
         let origin_configured = self.cfg.mission.origin.is_some();
         // One taken over in the air needs no pre-flight check: it flies.
-        let taken = self.vehicles.values().filter(|v| !v.late && *v.role() == Role::Ready).count();
+        let taken =
+            self.vehicles.values().filter(|v| !v.late && matches!(v.role(), Role::Ready { .. })).count();
         let (mut passed, mut refused) = (taken, Vec::new());
         for v in self.vehicles.values_mut() {
-            if v.late || v.lifecycle() != Lifecycle::Ready || *v.role() != Role::Idle {
+            if v.late || v.lifecycle() != Lifecycle::Ready || !matches!(v.role(), Role::Idle { .. }) {
                 continue;
             }
             match preflight(v, &frame, origin_configured, &self.envelope) {

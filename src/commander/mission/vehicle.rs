@@ -5,23 +5,27 @@ use super::*;
 /// What the commander is doing with one vehicle, with what that role needs.
 #[derive(Debug, Clone, PartialEq)]
 pub(super) enum Role {
-    /// Not flying for us (yet): on the ground, or not connected.
-    Idle,
+    /// Not flying for us (yet): on the ground, or not connected; `join`:
+    /// launched this tick to join.
+    Idle { join: Option<Join> },
     /// Launch requested; waiting for the vehicle's own height to reach
     /// `alt_m` (`reported`: the link already said the launch is done).
-    Launching { alt_m: f64, reported: bool },
+    Launching { alt_m: f64, reported: bool, join: Option<Join> },
     /// Launch scheduled for later (staggered takeoff).
     LaunchAt { t_s: f64, alt_m: f64 },
-    /// Airborne, holding, waiting to be given to the swarm.
-    Ready,
+    /// Airborne, holding, waiting to be given to the swarm (`join`: to
+    /// join it once its telemetry is fresh).
+    Ready { join: Option<Join> },
     /// Flying in the swarm.
     Swarm,
-    /// Holding at a point, held `by` the operator or by the mission.
-    Hold { pos: Vec3, by: HeldBy },
+    /// Holding at a point, held `by` the operator or by the mission
+    /// (`join`: the group it rejoins once flown on).
+    Hold { pos: Vec3, by: HeldBy, join: Option<Join> },
     /// Lost link: failed for the swarm.
     Lost,
-    /// Link back; waits for the rejoin policy or an operator's join.
-    Recovered,
+    /// Link back; waits for the rejoin policy or an operator's join
+    /// (`join`: it was given).
+    Recovered { join: Option<Join> },
     /// Someone else took it; never switched back.
     Preempted,
     /// Operator released it: it holds under our setpoints, out of the swarm.
@@ -53,8 +57,34 @@ pub(super) enum Role {
     Killed { sent: bool, unsent_told: bool },
     /// An uncontrolled vehicle the operator told us to take (`join`): we
     /// switch it to GUIDED / OFFBOARD where it is (`asked`: the link was
-    /// asked to), never arming or launching it; then it joins `join_group`.
-    TakingOver { asked: bool },
+    /// asked to), never arming or launching it; then it joins `join`.
+    TakingOver { asked: bool, join: Option<Join> },
+}
+
+/// A join a vehicle waits to make (once airborne, with fresh telemetry):
+/// into a named group, or the nearest core.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Join {
+    /// The group nearest to it when it joins.
+    Nearest,
+    /// This group.
+    Group(GroupId),
+}
+
+impl Join {
+    /// The join an operator's `join` or the mission file names: a group,
+    /// or the nearest when none.
+    pub(super) fn named(group: Option<GroupId>) -> Self {
+        group.map_or(Join::Nearest, Join::Group)
+    }
+
+    /// The group named, if one.
+    pub(super) fn group(self) -> Option<GroupId> {
+        match self {
+            Join::Nearest => None,
+            Join::Group(g) => Some(g),
+        }
+    }
 }
 
 /// Who holds a vehicle, which decides what flies it on again.
@@ -84,20 +114,34 @@ impl Role {
 
     /// We command it: setpoints, a mode, a launch or a take-over.
     pub(super) fn commands(&self) -> bool {
-        !self.is_foreign() && !matches!(self, Role::Idle | Role::Lost | Role::Recovered | Role::Landed)
+        !self.is_foreign()
+            && !matches!(self, Role::Idle { .. } | Role::Lost | Role::Recovered { .. } | Role::Landed)
+    }
+
+    /// The join it waits to make, in the roles that carry one.
+    pub(super) fn join(&self) -> Option<Join> {
+        match self {
+            Role::Idle { join }
+            | Role::Launching { join, .. }
+            | Role::Ready { join }
+            | Role::Hold { join, .. }
+            | Role::Recovered { join }
+            | Role::TakingOver { join, .. } => *join,
+            _ => None,
+        }
     }
 
     /// Its name in a refused transition.
     fn name(&self) -> &'static str {
         match self {
-            Role::Idle => "idle",
+            Role::Idle { .. } => "idle",
             Role::Launching { .. } => "launching",
             Role::LaunchAt { .. } => "launch scheduled",
-            Role::Ready => "ready",
+            Role::Ready { .. } => "ready",
             Role::Swarm => "in the swarm",
             Role::Hold { .. } => "holding",
             Role::Lost => "lost",
-            Role::Recovered => "recovered",
+            Role::Recovered { .. } => "recovered",
             Role::Preempted => "preempted",
             Role::Released { .. } => "released",
             Role::RtlClimb { .. } => "climbing for RTL",
@@ -148,8 +192,6 @@ pub(super) struct Vehicle {
     pub(super) late: bool,
     /// What we do with it; changed only by [`Vehicle::transition`].
     role: Role,
-    /// Group to (re)join once airborne / fresh.
-    pub(super) join_group: Option<Option<GroupId>>,
     /// Stale telemetry: held, out of the core.
     pub(super) stale: bool,
     /// Last state snapshot.
@@ -194,8 +236,7 @@ impl Vehicle {
             sysid,
             group,
             late,
-            role: Role::Idle,
-            join_group: None,
+            role: Role::Idle { join: None },
             stale: false,
             state: None,
             last_sp: None,
@@ -274,8 +315,8 @@ impl Vehicle {
     /// Whether it is in the air beside the others, so the controller and
     /// the separation check must see it (ours or not).
     pub(super) fn occupies_air(&self) -> bool {
-        matches!(self.role(), Role::Swarm | Role::Hold { .. } | Role::Ready | Role::Released { .. })
-            || matches!(self.role(), Role::RtlClimb { .. } | Role::Descending { .. } | Role::Recovered)
+        matches!(self.role(), Role::Swarm | Role::Hold { .. } | Role::Ready { .. } | Role::Released { .. })
+            || matches!(self.role(), Role::RtlClimb { .. } | Role::Descending { .. } | Role::Recovered { .. })
             || matches!(self.role(), Role::TakingOver { .. })
             // A lost vehicle still occupies the air at its last known
             // position: the others keep avoiding it (safety knows no groups).
@@ -310,7 +351,11 @@ impl Vehicle {
     pub(super) fn controlled_airborne(&self) -> bool {
         matches!(
             self.role(),
-            Role::Ready | Role::Swarm | Role::Hold { .. } | Role::Released { .. } | Role::RtlClimb { .. }
+            Role::Ready { .. }
+                | Role::Swarm
+                | Role::Hold { .. }
+                | Role::Released { .. }
+                | Role::RtlClimb { .. }
         ) || matches!(self.role(), Role::Descending { sent: false, .. })
     }
 }
@@ -370,15 +415,15 @@ mod tests {
     fn every_role() -> Vec<Role> {
         let pos = Vec3::new(1.0, 2.0, -10.0);
         vec![
-            Role::Idle,
-            Role::Launching { alt_m: 10.0, reported: false },
+            Role::Idle { join: None },
+            Role::Launching { alt_m: 10.0, reported: false, join: None },
             Role::LaunchAt { t_s: 3.0, alt_m: 10.0 },
-            Role::Ready,
+            Role::Ready { join: Some(Join::Nearest) },
             Role::Swarm,
-            Role::Hold { pos, by: HeldBy::Operator },
-            Role::Hold { pos, by: HeldBy::Mission },
+            Role::Hold { pos, by: HeldBy::Operator, join: None },
+            Role::Hold { pos, by: HeldBy::Mission, join: Some(Join::Group(2)) },
             Role::Lost,
-            Role::Recovered,
+            Role::Recovered { join: None },
             Role::Preempted,
             Role::Released { pos },
             Role::RtlClimb { pos },
@@ -389,7 +434,7 @@ mod tests {
             Role::Uncontrolled,
             Role::EstimateLost,
             Role::Killed { sent: false, unsent_told: false },
-            Role::TakingOver { asked: false },
+            Role::TakingOver { asked: false, join: Some(Join::Group(0)) },
         ]
     }
 
@@ -402,17 +447,17 @@ mod tests {
             (killed.clone(), Role::Swarm, false),
             (killed.clone(), Role::HoldMode { confirmed: None }, false),
             (killed.clone(), Role::Landed, true),
-            (Role::Preempted, Role::Hold { pos, by: HeldBy::Mission }, false),
+            (Role::Preempted, Role::Hold { pos, by: HeldBy::Mission, join: None }, false),
             (Role::Preempted, Role::Lost, true),
             (Role::EstimateLost, Role::Released { pos }, false),
             (Role::EstimateLost, killed.clone(), true),
-            (refused.clone(), Role::Launching { alt_m: 10.0, reported: false }, false),
+            (refused.clone(), Role::Launching { alt_m: 10.0, reported: false, join: None }, false),
             (Role::Uncontrolled, Role::Swarm, false),
-            (Role::Uncontrolled, Role::TakingOver { asked: false }, true),
-            (Role::Lost, Role::Recovered, true),
-            (Role::Recovered, Role::Ready, true),
+            (Role::Uncontrolled, Role::TakingOver { asked: false, join: None }, true),
+            (Role::Lost, Role::Recovered { join: None }, true),
+            (Role::Recovered { join: Some(Join::Nearest) }, Role::Ready { join: Some(Join::Nearest) }, true),
             (Role::Swarm, killed.clone(), true),
-            (Role::Hold { pos, by: HeldBy::Operator }, Role::Swarm, true),
+            (Role::Hold { pos, by: HeldBy::Operator, join: None }, Role::Swarm, true),
         ];
         for (from, to, allowed) in cases {
             let mut v = vehicle_in(from.clone());
