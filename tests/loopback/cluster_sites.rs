@@ -292,6 +292,8 @@ struct Sites {
     api_a: String,
     api_b: String,
     gcs_b: u16,
+    /// Site A's Zenoh listener, which site B connects to.
+    zenoh_a: u16,
 }
 
 /// Two sites' first GCS ports, each with the `n - 1` after it free too
@@ -310,6 +312,11 @@ fn gcs_ports(n: u16) -> (u16, u16) {
 /// Two sites, each with its fleet: two vehicles each, or with `shared`
 /// three each (sysid 1 of both in the shared group 2).
 fn start_sites(shared: bool) -> Sites {
+    start_sites_with(shared, |t| t)
+}
+
+/// [`start_sites`] with each site's mission file passed through `edit`.
+fn start_sites_with(shared: bool, edit: fn(String) -> String) -> Sites {
     let dir = tempfile::tempdir().expect("tmp");
     let n: u16 = if shared { 3 } else { 2 };
     let (gcs_a, gcs_b) = gcs_ports(n);
@@ -324,15 +331,15 @@ fn start_sites(shared: bool) -> Sites {
         &format!("listen = [\"tcp/127.0.0.1:{zenoh_b}\"]\nconnect = [\"tcp/127.0.0.1:{zenoh_a}\"]"),
     );
     let (pa, pb) = (dir.path().join("a.toml"), dir.path().join("b.toml"));
-    std::fs::write(&pa, fa).expect("a.toml");
-    std::fs::write(&pb, fb).expect("b.toml");
+    std::fs::write(&pa, edit(fa)).expect("a.toml");
+    std::fs::write(&pb, edit(fb)).expect("b.toml");
     let fleet_a = fleet("fleet A", gcs_a, 0.0, n as usize);
     let fleet_b = fleet("fleet B", gcs_b, HOME_B_EAST_M, n as usize);
     let mut run_a = run_site("site A", &pa, &dir.path().join("run-a"));
     let mut run_b = run_site("site B", &pb, &dir.path().join("run-b"));
     let api_a = run_a.api(Duration::from_secs(20));
     let api_b = run_b.api(Duration::from_secs(20));
-    Sites { _dir: dir, fleet_a, fleet_b, run_a, run_b, api_a, api_b, gcs_b }
+    Sites { _dir: dir, fleet_a, fleet_b, run_a, run_b, api_a, api_b, gcs_b, zenoh_a }
 }
 
 /// The group flying to `target` in a site's status (group ids are each
@@ -792,4 +799,142 @@ fn a_site_flying_another_mission_is_refused_by_section_and_a_strict_site_aborts(
     );
     assert!(run_a.alive(), "a site that is not strict does not abort:\n{tail_a}");
     run_a.kill();
+}
+
+/// The missions of the silent-site flight: both sites stay up after their
+/// groups arrive (site B comes back after that) and fly up to 400 s.
+fn stays_up(t: String) -> String {
+    t.replace("exit_when_done = true", "exit_when_done = false")
+        .replace("max_duration_s = 120.0", "max_duration_s = 400.0")
+}
+
+/// The other site's vehicles in the shared group's core on site A.
+fn shared_remotes(a: &Status) -> Vec<String> {
+    group_to(a, TARGET_SHARED).map(|g| g.remote_members.clone()).unwrap_or_default()
+}
+
+/// Site B's commander killed while the shared group (A/1 and B/1) flies:
+/// site A takes B's vehicles out of every core once B is silent for
+/// `stale_telemetry_s`, keeps clear of them where they hover (truth: their
+/// own position reports) and the shared group arrives with A/1, the member
+/// A still hears. B's restarted commander (a new run) finds its vehicles in
+/// the air, not its own: site A keeps them out of the shared core until B's
+/// operator takes B/1 (`join`), and then both sites count it in again.
+#[test]
+fn a_silent_site_leaves_the_shared_core_and_its_vehicles_rejoin_only_by_the_operator() {
+    let mut s = start_sites_with(true, stays_up);
+    let frame = NedFrame::new(Geodetic::new(ORIGIN[0], ORIGIN[1], ORIGIN[2]));
+    let t0 = Instant::now();
+    let mut killed = false;
+    while t0.elapsed() < Duration::from_secs(90) && !killed {
+        if let Some(a) = status(&s.api_a) {
+            let mid_flight = own_pos(&a, "A", 1).is_some_and(|p| to_target(p, TARGET_SHARED) > 20.0);
+            if flying(&a) && mid_flight && shared_remotes(&a).iter().any(|r| r == "B/1") {
+                s.run_b.kill();
+                killed = true;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let tails = format!("site A:\n{}\nsite B:\n{}", s.run_a.tail(), s.run_b.tail());
+    assert!(killed, "the shared group never flew with B/1 in A's core\n{tails}");
+    let killed_at = Instant::now();
+    let truths: Vec<Truth> = (0..3u16)
+        .map(|i| {
+            let sock = UdpSocket::bind(("127.0.0.1", s.gcs_b + i)).expect("B's vehicle port");
+            // So the reader stops when dropped, whatever comes.
+            sock.set_read_timeout(Some(Duration::from_millis(200))).expect("read timeout");
+            Truth::udp(sock, 1 + i as u8)
+        })
+        .collect();
+    // Until A/1 is at the shared target and A/2, A/3 at A's.
+    let (mut out_of_core_s, mut in_core_while_silent) = (None, Vec::new());
+    let (mut closest, mut closest_at) = (f64::INFINITY, String::new());
+    let mut arrived = false;
+    while killed_at.elapsed() < Duration::from_secs(120) && !arrived && s.run_a.alive() {
+        if let Some(a) = status(&s.api_a) {
+            let silent = a.vehicles.iter().any(|v| v.site.as_deref() == Some("B") && v.state == "silent");
+            let remotes = shared_remotes(&a);
+            if silent && out_of_core_s.is_none() && !remotes.iter().any(|r| r.starts_with("B/")) {
+                out_of_core_s = Some(killed_at.elapsed().as_secs_f64());
+            }
+            if silent && !remotes.is_empty() {
+                in_core_while_silent.push(format!("{:.1} s: {remotes:?}", killed_at.elapsed().as_secs_f64()));
+            }
+            let mine: Vec<_> = own(&a).into_iter().filter(|v| v.0 == "A").collect();
+            for (i, t) in truths.iter().enumerate() {
+                let Some(f) = t.seen().fix.filter(|f| f.at.elapsed() < Duration::from_millis(500)) else {
+                    continue;
+                };
+                for (_, ia, pa) in &mine {
+                    let d = dist2(*pa, ned(&frame, &f));
+                    if d < closest {
+                        closest = d;
+                        closest_at = format!("A/{ia} and B/{} at {:.1} s", i + 1, t0.elapsed().as_secs_f64());
+                    }
+                }
+            }
+            let at = |id: u8, t: [f64; 2]| own_pos(&a, "A", id).is_some_and(|p| to_target(p, t) < 6.0);
+            arrived = at(1, TARGET_SHARED) && at(2, TARGET_A) && at(3, TARGET_A);
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let tail_a = s.run_a.tail();
+    eprintln!(
+        "silent site: B out of A's shared core {out_of_core_s:?} s after its commander was killed \
+         (stale_telemetry_s 1.5); A to B's vehicles closest {closest:.2} m ({closest_at})"
+    );
+    assert!(out_of_core_s.is_some(), "A never took silent B's vehicles out of the shared core\n{tail_a}");
+    assert!(
+        in_core_while_silent.is_empty(),
+        "B's vehicles in A's core while B was silent: {in_core_while_silent:?}"
+    );
+    assert!(closest.is_finite(), "no truth of B's vehicles after the kill\n{tail_a}");
+    assert!(closest >= MIN_SEPARATION_M, "A came {closest:.2} m ({closest_at}) from B's vehicles\n{tail_a}");
+    assert!(arrived, "site A's groups did not arrive with B silent\n{tail_a}");
+
+    // B's commander again, a new run: its vehicles' ports are its own again.
+    drop(truths);
+    let zenoh_b = free_tcp_port();
+    let cluster =
+        format!("listen = [\"tcp/127.0.0.1:{zenoh_b}\"]\nconnect = [\"tcp/127.0.0.1:{}\"]", s.zenoh_a);
+    let pb = s._dir.path().join("b-again.toml");
+    std::fs::write(&pb, stays_up(mission("B", s.gcs_b, 1, true, &cluster))).expect("b-again.toml");
+    let mut run_b = run_site("site B again", &pb, &s._dir.path().join("run-b-again"));
+    let api_b = run_b.api(Duration::from_secs(20));
+    let t1 = Instant::now();
+    let (mut uncontrolled, mut heard) = (false, false);
+    while t1.elapsed() < Duration::from_secs(30) && !(uncontrolled && heard) {
+        let b = status(&api_b);
+        uncontrolled = b.is_some_and(|b| {
+            let mine: Vec<_> = b.vehicles.iter().filter(|v| v.site.as_deref() == Some("B")).collect();
+            mine.len() == 3 && mine.iter().all(|v| v.state == "uncontrolled")
+        });
+        heard = status(&s.api_a).is_some_and(|a| {
+            a.vehicles.iter().any(|v| v.site.as_deref() == Some("B") && v.state == "uncontrolled")
+        });
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let tails = format!("site A:\n{}\nsite B again:\n{}", s.run_a.tail(), run_b.tail());
+    assert!(uncontrolled && heard, "B again: uncontrolled {uncontrolled}, heard by A {heard}\n{tails}");
+    // Heard again, not joined: out of A's core while nobody takes them.
+    for _ in 0..30 {
+        let remotes = status(&s.api_a).map(|a| shared_remotes(&a)).unwrap_or_default();
+        assert!(remotes.is_empty(), "B's vehicles back in A's core without B's operator: {remotes:?}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let (code, body) = post(&api_b, "/v1/join", serde_json::json!({"uavs": [1]}));
+    assert_eq!(code, 200, "join B/1 on B: {body}");
+    let t2 = Instant::now();
+    let mut rejoined = None;
+    while t2.elapsed() < Duration::from_secs(30) && rejoined.is_none() {
+        if status(&s.api_a).is_some_and(|a| shared_remotes(&a) == ["B/1"]) {
+            rejoined = Some(t2.elapsed().as_secs_f64());
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let tails = format!("site A:\n{}\nsite B again:\n{}", s.run_a.tail(), run_b.tail());
+    eprintln!("silent site: B/1 in A's shared core {rejoined:?} s after B's operator took it");
+    assert!(rejoined.is_some(), "B/1 taken by B's operator never rejoined A's shared core\n{tails}");
+    let _ = (&mut s.fleet_a, &mut s.fleet_b);
 }
