@@ -38,6 +38,8 @@ enum Command {
     Demo(swarmcore::demo::cli::DemoArgs),
     /// Talk to a running commander's API.
     Ctl(swarmcore::api::cli::CtlArgs),
+    /// Route the sites of a mission (`[cluster] mode = "client"`): a Zenoh router.
+    Relay(swarmcore::commander::cli::RelayArgs),
 }
 
 /// A failed command prints its error chain on one line and exits 1; never a
@@ -89,5 +91,6 @@ fn run(command: Command) -> anyhow::Result<()> {
         Command::Run(a) => swarmcore::commander::cli::run(a),
         Command::Demo(a) => swarmcore::demo::cli::demo(a),
         Command::Ctl(a) => swarmcore::api::cli::ctl(a),
+        Command::Relay(a) => swarmcore::commander::cli::relay(a),
     }
 }

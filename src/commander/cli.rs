@@ -30,6 +30,37 @@ pub struct RunArgs {
     pub no_status: bool,
 }
 
+/// Arguments of `swarmcore relay`.
+#[derive(Debug, clap::Args)]
+pub struct RelayArgs {
+    /// A Zenoh endpoint to listen on for the sites (`tcp/ADDR:PORT`);
+    /// give it again for several.
+    #[arg(long, default_value = "tcp/0.0.0.0:7447", value_parser = parse_endpoint)]
+    pub listen: Vec<String>,
+    /// Another relay to connect to (`tcp/ADDR:PORT`), e.g. the one of
+    /// another network; give it again for several.
+    #[arg(long, value_parser = parse_endpoint)]
+    pub connect: Vec<String>,
+}
+
+fn parse_endpoint(s: &str) -> Result<String, String> {
+    super::config::check_zenoh_endpoint(s).map(|()| s.to_string())
+}
+
+/// Entry point of `swarmcore relay`: the router until SIGINT / SIGTERM.
+pub fn relay(args: RelayArgs) -> anyhow::Result<()> {
+    runtime()?.block_on(async move {
+        let cancel = CancellationToken::new();
+        let stop = cancel.clone();
+        tokio::spawn(async move {
+            wait_signal().await;
+            stop.cancel();
+        });
+        super::cluster::relay(&args.listen, &args.connect, cancel).await
+    })?;
+    Ok(())
+}
+
 /// The multi-threaded tokio runtime the commands run on.
 pub fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
     Ok(tokio::runtime::Builder::new_multi_thread().enable_all().build()?)

@@ -165,15 +165,26 @@ pub use crate::link::udp::unix_us;
 /// so a site talks only to the endpoints in its file (tests stay on
 /// loopback).
 pub fn zenoh_config(c: &ClusterSection) -> Result<zenoh::Config, ClusterError> {
+    config_of(c.mode.as_str(), &c.listen, &c.connect, c.scouting)
+}
+
+/// A Zenoh configuration in `mode` (`peer`, `client`, `router`) on these
+/// endpoints only.
+fn config_of(
+    mode: &str,
+    listen: &[String],
+    connect: &[String],
+    scouting: bool,
+) -> Result<zenoh::Config, ClusterError> {
     let mut z = zenoh::Config::default();
     let json = |v: &[String]| serde_json::to_string(v).unwrap_or_else(|_| "[]".into());
     let set = |z: &mut zenoh::Config, k: &str, v: &str| {
         z.insert_json5(k, v).map_err(|e| ClusterError::Config(format!("{k} = {v}: {e}")))
     };
-    set(&mut z, "mode", &format!("\"{}\"", c.mode.as_str()))?;
-    set(&mut z, "listen/endpoints", &json(&c.listen))?;
-    set(&mut z, "connect/endpoints", &json(&c.connect))?;
-    set(&mut z, "scouting/multicast/enabled", if c.scouting { "true" } else { "false" })?;
+    set(&mut z, "mode", &format!("\"{mode}\""))?;
+    set(&mut z, "listen/endpoints", &json(listen))?;
+    set(&mut z, "connect/endpoints", &json(connect))?;
+    set(&mut z, "scouting/multicast/enabled", if scouting { "true" } else { "false" })?;
     set(&mut z, "scouting/gossip/enabled", "false")?;
     // The admin space and its plugins are for routers, not for us.
     set(&mut z, "adminspace/enabled", "false")?;
@@ -327,6 +338,88 @@ impl Cluster {
             tracing::debug!(error = %e, "cluster session close");
         }
     }
+}
+
+/// A relay counts a site silent after this long without its state, seconds.
+pub const RELAY_SILENT_S: f64 = 3.0;
+
+/// What the relay reads of a state message passing through it.
+#[derive(serde::Deserialize)]
+struct Header {
+    site: String,
+    boot_us: u64,
+    #[serde(default)]
+    vehicles: Vec<serde::de::IgnoredAny>,
+}
+
+/// One site as the relay has heard it.
+struct Heard {
+    boot_us: u64,
+    at: std::time::Instant,
+    silent: bool,
+}
+
+/// `swarmcore relay`: a Zenoh router on `listen` for sites in `mode =
+/// "client"` (a deployment across networks: one relay for all, or one per
+/// network connected to the others' through `connect`). It routes the
+/// sites' states and forwarded commands, and says each site it hears, each
+/// that falls silent for [`RELAY_SILENT_S`] and each heard again or
+/// restarted, until `cancel`.
+pub async fn relay(
+    listen: &[String],
+    connect: &[String],
+    cancel: CancellationToken,
+) -> Result<(), ClusterError> {
+    let session = zenoh::open(config_of("router", listen, connect, false)?)
+        .await
+        .map_err(|e| ClusterError::Open(e.to_string()))?;
+    let heard: Arc<Mutex<std::collections::BTreeMap<String, Heard>>> = Arc::default();
+    let sink = heard.clone();
+    let subscriber = session
+        .declare_subscriber(ALL_STATES)
+        .callback(move |sample| {
+            let Ok(h) = serde_json::from_slice::<Header>(&sample.payload().to_bytes()) else { return };
+            let Ok(mut sites) = sink.lock() else { return };
+            let now = std::time::Instant::now();
+            match sites.get_mut(&h.site) {
+                None => tracing::info!(site = %h.site, "relay: site {} heard ({} vehicles)", h.site, h.vehicles.len()),
+                Some(s) if s.boot_us != h.boot_us => {
+                    tracing::info!(site = %h.site, "relay: site {} restarted (a new run)", h.site)
+                }
+                Some(s) if s.silent => tracing::info!(
+                    site = %h.site,
+                    "relay: site {} heard again after {:.1} s silent",
+                    h.site,
+                    now.duration_since(s.at).as_secs_f64()
+                ),
+                Some(_) => {}
+            }
+            sites.insert(h.site, Heard { boot_us: h.boot_us, at: now, silent: false });
+        })
+        .await
+        .map_err(|e| ClusterError::Declare(format!("subscriber: {e}")))?;
+    tracing::info!(listen = ?listen, "relay: Zenoh router listening on {}", listen.join(", "));
+    let mut every = tokio::time::interval(Duration::from_secs(1));
+    loop {
+        tokio::select! {
+            _ = cancel.cancelled() => break,
+            _ = every.tick() => {}
+        }
+        if let Ok(mut sites) = heard.lock() {
+            for (name, s) in sites.iter_mut() {
+                let quiet = s.at.elapsed().as_secs_f64();
+                if !s.silent && quiet > RELAY_SILENT_S {
+                    s.silent = true;
+                    tracing::warn!(site = %name, "relay: site {name} silent for {quiet:.1} s");
+                }
+            }
+        }
+    }
+    drop(subscriber);
+    if let Err(e) = session.close().await {
+        tracing::debug!(error = %e, "relay session close");
+    }
+    Ok(())
 }
 
 /// One forwarded command as a Zenoh query, its reply decoded.

@@ -752,23 +752,7 @@ fn check_cluster(c: &ClusterSection, at: &Locator) -> Result<(), ConfigError> {
     }
     for (k, list) in [("cluster.listen", &c.listen), ("cluster.connect", &c.connect)] {
         for e in list.iter() {
-            let Some((proto, addr)) = e.split_once('/') else {
-                return Err(at.invalid(
-                    None,
-                    k,
-                    format!("`{e}`: expected PROTO/ADDR:PORT, e.g. tcp/127.0.0.1:7447"),
-                ));
-            };
-            if proto != "tcp" {
-                return Err(at.invalid(None, k, format!("`{e}`: only tcp is built in")));
-            }
-            if addr.parse::<SocketAddr>().is_err() {
-                return Err(at.invalid(
-                    None,
-                    k,
-                    format!("`{e}`: `{addr}` is not an ADDR:PORT (write the IP)"),
-                ));
-            }
+            check_zenoh_endpoint(e).map_err(|why| at.invalid(None, k, why))?;
         }
     }
     if c.mode == ClusterMode::Client && c.connect.is_empty() {
@@ -776,6 +760,21 @@ fn check_cluster(c: &ClusterSection, at: &Locator) -> Result<(), ConfigError> {
     }
     if !(c.command_timeout_s > 0.0 && c.command_timeout_s.is_finite()) {
         return Err(at.invalid(None, "cluster.command_timeout_s", "must be a positive number"));
+    }
+    Ok(())
+}
+
+/// A Zenoh endpoint swarmcore can use: `tcp/ADDR:PORT` with an IP address
+/// (the `[cluster]` endpoints, `swarmcore relay --listen`).
+pub fn check_zenoh_endpoint(e: &str) -> Result<(), String> {
+    let Some((proto, addr)) = e.split_once('/') else {
+        return Err(format!("`{e}`: expected PROTO/ADDR:PORT, e.g. tcp/127.0.0.1:7447"));
+    };
+    if proto != "tcp" {
+        return Err(format!("`{e}`: only tcp is built in"));
+    }
+    if addr.parse::<SocketAddr>().is_err() {
+        return Err(format!("`{e}`: `{addr}` is not an ADDR:PORT (write the IP)"));
     }
     Ok(())
 }

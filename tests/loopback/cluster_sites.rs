@@ -113,6 +113,26 @@ impl Proc {
         panic!("{}: no API address within {limit:?}:\n{tail}", self.name);
     }
 
+    /// Whether a line containing `needle` comes within `limit`.
+    fn wait_line(&mut self, needle: &str, limit: Duration) -> bool {
+        let deadline = Instant::now() + limit;
+        while Instant::now() < deadline {
+            if let Ok(l) = self.lines.recv_timeout(Duration::from_millis(200)) {
+                self.log.push(l.text.clone());
+                if l.text.contains(needle) {
+                    return true;
+                }
+            }
+        }
+        false
+    }
+
+    /// Whether a line so far contains `needle`.
+    fn said(&mut self, needle: &str) -> bool {
+        self.pump();
+        self.log.iter().any(|l| l.contains(needle))
+    }
+
     fn tail(&mut self) -> String {
         self.pump();
         let n = self.log.len();
@@ -296,17 +316,24 @@ struct Sites {
     zenoh_a: u16,
 }
 
-/// Two sites' first GCS ports, each with the `n - 1` after it free too
-/// (vehicle i on `gcs + i - 1`), so no other test's socket sits on one.
+/// Two sites' first GCS ports (see [`gcs_port_runs`]).
 fn gcs_ports(n: u16) -> (u16, u16) {
+    let p = gcs_port_runs(n, 2);
+    (p[0], p[1])
+}
+
+/// `k` sites' first GCS ports, each with the `n - 1` after it free too
+/// (vehicle i on `gcs + i - 1`), so no other test's socket sits on one.
+fn gcs_port_runs(n: u16, k: usize) -> Vec<u16> {
     let free = |p: u16| (1..n).all(|i| UdpSocket::bind(("127.0.0.1", p + i)).is_ok());
     for _ in 0..1000 {
-        let (a, b) = (free_udp_port(), free_udp_port());
-        if a != b && a.abs_diff(b) >= n && free(a) && free(b) {
-            return (a, b);
+        let ports: Vec<u16> = (0..k).map(|_| free_udp_port()).collect();
+        let apart = ports.iter().enumerate().all(|(i, a)| ports[i + 1..].iter().all(|b| a.abs_diff(*b) >= n));
+        if apart && ports.iter().all(|&p| free(p)) {
+            return ports;
         }
     }
-    panic!("no two runs of {n} free UDP ports on loopback in 1000 tries");
+    panic!("no {k} runs of {n} free UDP ports on loopback in 1000 tries");
 }
 
 /// Two sites, each with its fleet: two vehicles each, or with `shared`
@@ -937,4 +964,128 @@ fn a_silent_site_leaves_the_shared_core_and_its_vehicles_rejoin_only_by_the_oper
     eprintln!("silent site: B/1 in A's shared core {rejoined:?} s after B's operator took it");
     assert!(rejoined.is_some(), "B/1 taken by B's operator never rejoined A's shared core\n{tails}");
     let _ = (&mut s.fleet_a, &mut s.fleet_b);
+}
+
+/// `swarmcore relay` on `port` (loopback), once it listens.
+fn relay(port: u16) -> Proc {
+    let mut r = Proc::spawn("relay", &["relay".into(), "--listen".into(), format!("tcp/127.0.0.1:{port}")]);
+    assert!(r.wait_line("Zenoh router listening", Duration::from_secs(20)), "relay:\n{}", r.tail());
+    r
+}
+
+/// Three sites, each a client of one relay: A and B as in the crossing
+/// flight, C (30 m east of A) with C/1 in the shared group too and C/2,
+/// C/3 in A's group 0. Paths: B's group crosses A's and C's on its way.
+#[test]
+fn three_sites_through_a_relay_fly_the_crossing_and_ride_out_a_relay_restart() {
+    const HOME_C_EAST_M: f64 = 30.0;
+    let dir = tempfile::tempdir().expect("tmp");
+    let relay_port = free_tcp_port();
+    let mut router = relay(relay_port);
+    let ports = gcs_port_runs(3, 3);
+    let client = format!("mode = \"client\"\nconnect = [\"tcp/127.0.0.1:{relay_port}\"]");
+    let mut fleets = Vec::new();
+    let mut runs = Vec::new();
+    let mut apis = Vec::new();
+    for (k, (site, east, group)) in
+        [("A", 0.0, 0), ("B", HOME_B_EAST_M, 1), ("C", HOME_C_EAST_M, 0)].into_iter().enumerate()
+    {
+        let cfg = dir.path().join(format!("{site}.toml"));
+        std::fs::write(&cfg, stays_up(mission(site, ports[k], group, true, &client))).expect("mission file");
+        fleets.push(fleet(["fleet A", "fleet B", "fleet C"][k], ports[k], east, 3));
+        let mut run =
+            run_site(["site A", "site B", "site C"][k], &cfg, &dir.path().join(format!("run-{site}")));
+        apis.push(run.api(Duration::from_secs(20)));
+        runs.push(run);
+    }
+    let targets = |site: &str, sysid: u8| match (site, sysid) {
+        (_, 1) => TARGET_SHARED,
+        ("B", _) => TARGET_B,
+        _ => TARGET_A,
+    };
+    let t0 = Instant::now();
+    let (mut closest, mut closest_at) = (f64::INFINITY, String::new());
+    let (mut flying_since, mut killed_at, mut restarted_at, mut reconnected) = (None, None, None, None);
+    let mut arrived = false;
+    let mut shared_again = false;
+    while t0.elapsed() < Duration::from_secs(180) && !arrived {
+        let st: Vec<Option<Status>> = apis.iter().map(|a| status(a)).collect();
+        let all: Vec<(String, u8, [f64; 3])> = st.iter().flatten().flat_map(own).collect();
+        // Each site's own vehicles; a pair of two sites is the pair that matters here.
+        for (i, a) in all.iter().enumerate() {
+            for b in &all[i + 1..] {
+                let d = dist2(a.2, b.2);
+                if a.0 != b.0 && d < closest {
+                    closest = d;
+                    closest_at =
+                        format!("{}/{} and {}/{} at {:.1} s", a.0, a.1, b.0, b.1, t0.elapsed().as_secs_f64());
+                }
+            }
+        }
+        // The relay restarted 3 s into the flight, down 2.5 s: more than
+        // stale_telemetry_s, so every site calls the others silent.
+        if flying_since.is_none() && st.iter().all(|s| s.as_ref().is_some_and(flying)) {
+            flying_since = Some(Instant::now());
+        }
+        match (flying_since, killed_at) {
+            (Some(f), None) if f.elapsed() > Duration::from_secs(3) => {
+                router.kill();
+                killed_at = Some(Instant::now());
+            }
+            (_, Some(k)) if restarted_at.is_none() && k.elapsed() > Duration::from_millis(2500) => {
+                router = relay(relay_port);
+                restarted_at = Some(t0.elapsed().as_secs_f64());
+            }
+            _ => {}
+        }
+        let Some(a) = st[0].as_ref() else { continue };
+        let remotes_heard = a
+            .vehicles
+            .iter()
+            .filter(|v| v.site.as_deref().is_some_and(|s| s != "A"))
+            .all(|v| v.state != "silent");
+        if restarted_at.is_some() && reconnected.is_none() && remotes_heard {
+            reconnected = Some(t0.elapsed().as_secs_f64());
+        }
+        let mut remotes = shared_remotes(a);
+        remotes.sort();
+        shared_again |= reconnected.is_some() && remotes == ["B/1", "C/1"];
+        arrived = all.len() == 9 && all.iter().all(|(site, id, p)| to_target(*p, targets(site, *id)) < 6.0);
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let tails: String = runs
+        .iter_mut()
+        .map(|r| {
+            let tail = r.tail();
+            format!("{}:\n{tail}\n", r.name)
+        })
+        .collect();
+    eprintln!(
+        "relay: restarted at {restarted_at:?} s (down 2.5 s), every site heard again on A at {reconnected:?} s; \
+         closest cross-site pair {closest:.2} m ({closest_at}); arrived {arrived} at {:.1} s",
+        t0.elapsed().as_secs_f64()
+    );
+    let outage: Vec<String> =
+        runs[0].log.iter().filter(|l| l.contains("heard again after")).cloned().collect();
+    eprintln!("relay: site A reported {outage:?}");
+    assert!(restarted_at.is_some(), "the three sites never all flew\n{tails}");
+    assert!(reconnected.is_some(), "site A never heard B and C again after the relay restart\n{tails}");
+    // The outage, as each site reported it.
+    for (k, site) in ["A", "B", "C"].iter().enumerate() {
+        for other in ["A", "B", "C"].iter().filter(|o| *o != site) {
+            assert!(
+                runs[k].said(&format!("site {other} silent")),
+                "{site} never called {other} silent\n{tails}"
+            );
+            assert!(
+                runs[k].said(&format!("site {other} heard again after")),
+                "{site} never heard {other} again\n{tails}"
+            );
+        }
+    }
+    assert!(router.said("relay: site A heard"), "the restarted relay never heard site A:\n{}", router.tail());
+    assert!(shared_again, "the shared core on A never counted B/1 and C/1 again\n{tails}");
+    assert!(closest >= MIN_SEPARATION_M, "cross-site pair {closest:.2} m ({closest_at})\n{tails}");
+    assert!(arrived, "not every vehicle of the three sites arrived\n{tails}");
+    drop(fleets);
 }

@@ -222,6 +222,7 @@ impl Mission {
             return;
         }
         let first = site.boot_us == 0 || site.refused.is_some();
+        let same_run = m.boot_us == site.boot_us;
         site.refused = None;
         if m.boot_us != site.boot_us {
             site.boot_us = m.boot_us;
@@ -233,7 +234,13 @@ impl Mission {
         if site.silent {
             site.silent = false;
             site.generation += 1;
-            out.events.push(ev(now_s, K::SiteJoined, None, format!("site {} heard again", m.site)));
+            let restarted = if same_run { "" } else { " (restarted: a new run)" };
+            out.events.push(ev(
+                now_s,
+                K::SiteJoined,
+                None,
+                format!("site {} heard again after {:.1} s silent{restarted}", m.site, now_s - site.heard_s),
+            ));
         } else if first {
             let names: Vec<String> = m.vehicles.iter().map(|v| format!("{}/{}", m.site, v.sysid)).collect();
             out.events.push(ev(
