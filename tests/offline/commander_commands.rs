@@ -125,8 +125,9 @@ fn commands_refuse_every_role_they_do_not_apply_to_and_send_it_nothing() {
     assert_eq!(state(&m, 1), "released");
 }
 
-#[test]
-fn a_new_target_or_fresh_telemetry_flies_on_what_the_mission_held_never_what_the_operator_held() {
+/// Three vehicles 4 m apart flying as one group (the link says so too):
+/// the mission, the fleet, the group and the mission time.
+fn three_flying() -> (Mission, Fleet, u32, f64) {
     let mut f = Fleet::new(zurich());
     for id in 1..=3u8 {
         f.add_at(id, 0.0, 4.0 * f64::from(id - 1));
@@ -137,13 +138,19 @@ fn a_new_target_or_fresh_telemetry_flies_on_what_the_mission_held_never_what_the
     for id in 1..=3u8 {
         f.v.get_mut(&id).expect("vehicle").lifecycle = Lifecycle::InSwarm;
     }
-    let mut t = m.status().mission.t_s;
+    let group = m.status().groups.first().map(|g| g.id).expect("the group flies");
+    let t = m.status().mission.t_s;
+    (m, f, group, t)
+}
+
+#[test]
+fn a_new_target_or_fresh_telemetry_flies_on_what_the_mission_held_never_what_the_operator_held() {
+    let (mut m, mut f, group, mut t) = three_flying();
     let mut next = || {
         t += 0.1;
         t
     };
     let states = |m: &Mission| (1..=3u8).map(|id| state(m, id)).collect::<Vec<_>>();
-    let group = m.status().groups.first().map(|g| g.id).expect("the group flies");
     command(&mut m, &mut f, Command::Hold(sel(2)), next()).expect("hold 2");
     // The group's target where it stands: it arrives, and the mission holds 1 and 3.
     let here = Command::SetTarget { group, target: [0.0, 4.0] };
@@ -176,23 +183,12 @@ fn a_new_target_or_fresh_telemetry_flies_on_what_the_mission_held_never_what_the
 
 #[test]
 fn a_pending_join_waits_out_a_stale_hold_and_a_failure_ends_it_until_the_operator_joins() {
-    let mut f = Fleet::new(zurich());
-    for id in 1..=3u8 {
-        f.add_at(id, 0.0, 4.0 * f64::from(id - 1));
-    }
-    let mut m = mission(config(3, None, true));
-    run(&mut m, &mut f, 200.0, |m| m.phase() == Phase::Flying);
-    assert_eq!(m.phase(), Phase::Flying);
-    for id in 1..=3u8 {
-        f.v.get_mut(&id).expect("vehicle").lifecycle = Lifecycle::InSwarm;
-    }
-    let mut t = m.status().mission.t_s;
+    let (mut m, mut f, group, mut t) = three_flying();
     let mut next = || {
         t += 0.1;
         t
     };
     let states = |m: &Mission| (1..=3u8).map(|id| state(m, id)).collect::<Vec<_>>();
-    let group = m.status().groups.first().map(|g| g.id).expect("the group flies");
     let joins = |events: &[swarmcore::api::status::MissionEvent]| -> Vec<(u32, Option<u32>)> {
         events
             .iter()

@@ -231,28 +231,16 @@ impl Mission {
             return;
         }
         site.last_seq = Some(m.seq);
-        if site.silent {
+        let joined = if site.silent {
             site.silent = false;
             site.generation += 1;
             let restarted = if same_run { "" } else { " (restarted: a new run)" };
-            out.events.push(ev(
-                now_s,
-                K::SiteJoined,
-                None,
-                format!("site {} heard again after {:.1} s silent{restarted}", m.site, now_s - site.heard_s),
-            ));
-        } else if first {
-            let names: Vec<String> = m.vehicles.iter().map(|v| format!("{}/{}", m.site, v.sysid)).collect();
-            out.events.push(ev(
-                now_s,
-                K::SiteJoined,
-                None,
-                format!(
-                    "site {} joined with {}",
-                    m.site,
-                    if names.is_empty() { "no vehicles yet".into() } else { names.join(", ") }
-                ),
-            ));
+            Some(format!("site {} heard again after {:.1} s silent{restarted}", m.site, now_s - site.heard_s))
+        } else {
+            first.then(|| joined_with(&m))
+        };
+        if let Some(detail) = joined {
+            out.events.push(ev(now_s, K::SiteJoined, None, detail));
         }
         site.heard_s = now_s;
         for v in m.vehicles {
@@ -381,4 +369,11 @@ impl Mission {
         }
         out
     }
+}
+
+/// "site B joined with B/1, B/2": a site's first message, as the operator reads it.
+fn joined_with(m: &SiteMessage) -> String {
+    let names: Vec<String> = m.vehicles.iter().map(|v| format!("{}/{}", m.site, v.sysid)).collect();
+    let names = if names.is_empty() { "no vehicles yet".into() } else { names.join(", ") };
+    format!("site {} joined with {names}", m.site)
 }
