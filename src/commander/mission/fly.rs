@@ -163,7 +163,7 @@ impl Mission {
     pub(super) fn report_breaches(&mut self, states: &[UavState], now_s: f64, out: &mut TickOutput) {
         for b in self.separation.check(states, now_s) {
             // Two of another site's vehicles: that site's to report.
-            if b.pair.0 >= REMOTE_UAV_BASE && b.pair.1 >= REMOTE_UAV_BASE {
+            if RemoteId::is_remote(b.pair.0) && RemoteId::is_remote(b.pair.1) {
                 continue;
             }
             // Named `site/sysid` with sites (strings), by sysid without

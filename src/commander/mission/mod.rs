@@ -280,14 +280,11 @@ impl Mission {
     /// sysid (with its generation after a rejoin) for ours, `site/sysid`
     /// for another site's.
     fn uav_name(&self, id: UavId) -> String {
-        if id >= REMOTE_UAV_BASE {
-            for (name, s) in &self.sites {
-                if let Some(v) = s.vehicles.values().find(|v| s.uav(v.msg.sysid) == id) {
-                    return format!("{name}/{}", v.msg.sysid);
-                }
-            }
+        let Some(r) = RemoteId::from_uav_id(id) else { return uav_text(id) };
+        match self.sites.iter().find(|(_, s)| s.ix == r.site_ix && s.vehicles.contains_key(&r.sysid)) {
+            Some((name, _)) => format!("{name}/{}", r.sysid),
+            None => uav_text(id),
         }
-        uav_text(id)
     }
 
     /// The phase now.

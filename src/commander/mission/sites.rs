@@ -4,7 +4,48 @@ use super::*;
 
 /// Controller ids of other sites' vehicles start here (ours are below
 /// 1000 x generation + 256, far under it).
-pub(super) const REMOTE_UAV_BASE: UavId = 1_000_000;
+const REMOTE_UAV_BASE: UavId = 1_000_000;
+
+/// Another site's vehicle as the controller knows it: its site (numbered
+/// here in the order sites were first heard), that site's generation here
+/// (bumped when it is heard again after a silence: the swarm never lets a
+/// failed id back in) and its sysid on its site. The one place its
+/// controller id is made and read.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) struct RemoteId {
+    pub(super) site_ix: u32,
+    pub(super) generation: u32,
+    pub(super) sysid: u8,
+}
+
+impl RemoteId {
+    /// Ids per site; a site's generations (up to 99) each take 1000.
+    const PER_SITE: UavId = 100_000;
+    const PER_GENERATION: UavId = 1000;
+
+    /// Its controller id, at or above [`REMOTE_UAV_BASE`].
+    pub(super) fn uav_id(self) -> UavId {
+        REMOTE_UAV_BASE
+            + self.site_ix * Self::PER_SITE
+            + self.generation.min(99) * Self::PER_GENERATION
+            + UavId::from(self.sysid)
+    }
+
+    /// The other site's vehicle a controller id names, or `None` for one of ours.
+    pub(super) fn from_uav_id(id: UavId) -> Option<Self> {
+        let r = id.checked_sub(REMOTE_UAV_BASE)?;
+        Some(Self {
+            site_ix: r / Self::PER_SITE,
+            generation: (r % Self::PER_SITE) / Self::PER_GENERATION,
+            sysid: u8::try_from(r % Self::PER_GENERATION).ok()?,
+        })
+    }
+
+    /// Whether a controller id is another site's vehicle.
+    pub(super) fn is_remote(id: UavId) -> bool {
+        id >= REMOTE_UAV_BASE
+    }
+}
 
 /// Another site of the mission (`[cluster]`), as its state messages say.
 #[derive(Debug, Clone)]
@@ -52,8 +93,9 @@ impl RemoteVehicle {
 }
 
 impl RemoteSite {
+    /// The controller id of its vehicle `sysid` now.
     pub(super) fn uav(&self, sysid: u8) -> UavId {
-        REMOTE_UAV_BASE + self.ix * 100_000 + self.generation.min(99) * 1000 + UavId::from(sysid)
+        RemoteId { site_ix: self.ix, generation: self.generation, sysid }.uav_id()
     }
 }
 
@@ -272,7 +314,7 @@ impl Mission {
 
     /// `site/sysid` of the other sites' vehicles among `members`.
     pub(super) fn remote_names(&self, members: &[UavId]) -> Vec<String> {
-        members.iter().filter(|&&m| m >= REMOTE_UAV_BASE).map(|&m| self.uav_name(m)).collect()
+        members.iter().filter(|&&m| RemoteId::is_remote(m)).map(|&m| self.uav_name(m)).collect()
     }
 
     /// Other sites' vehicles in the air as the controller planned them this
@@ -376,4 +418,23 @@ fn joined_with(m: &SiteMessage) -> String {
     let names: Vec<String> = m.vehicles.iter().map(|v| format!("{}/{}", m.site, v.sysid)).collect();
     let names = if names.is_empty() { "no vehicles yet".into() } else { names.join(", ") };
     format!("site {} joined with {names}", m.site)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_remote_id_decodes_back_and_never_meets_one_of_ours() {
+        for (site_ix, generation, sysid) in [(0, 0, 1), (3, 7, 255), (9, 99, 0)] {
+            let r = RemoteId { site_ix, generation, sysid };
+            assert_eq!(RemoteId::from_uav_id(r.uav_id()), Some(r));
+        }
+        // Ours: every sysid in 999 generations stays below.
+        let ours = ControllerId::new(255, 999).uav_id();
+        assert!(!RemoteId::is_remote(ours) && RemoteId::is_remote(REMOTE_UAV_BASE));
+        let a = RemoteId { site_ix: 1, generation: 0, sysid: 4 };
+        let again = RemoteId { generation: 1, ..a };
+        assert_ne!(a.uav_id(), again.uav_id(), "heard again: new ids");
+    }
 }
