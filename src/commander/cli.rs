@@ -182,6 +182,12 @@ pub fn print_report(r: &RunReport, fault: Option<&str>, final_modes: Option<&str
         if let Some(m) = &s.min_separation {
             println!("closest pair: UAVs {:?} at {:.2} m (t = {:.1} s)", m.uavs, m.distance_m, m.t_s);
         }
+        if let Some(m) = &s.min_separation_cross_site {
+            println!(
+                "closest cross-site pair: UAV {} and {} at {:.2} m (t = {:.1} s, as planned here)",
+                m.uav, m.remote, m.distance_m, m.t_s
+            );
+        }
         if let Some(c) = &s.min_obstacle_clearance {
             println!("closest obstacle approach: UAV {} at {:.2} m", c.uav, c.distance_m);
         }

@@ -21,6 +21,21 @@ pub struct MinSeparation {
     pub t_s: f64,
 }
 
+/// The closest one of this site's live UAVs came to another site's vehicle
+/// (`[cluster]`), by this site's plan of it: the remote vehicle's position
+/// is its owner's last report, dead-reckoned to the tick.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CrossSiteSeparation {
+    /// Horizontal distance, metres.
+    pub distance_m: f64,
+    /// This site's UAV.
+    pub uav: UavId,
+    /// The other site's vehicle, `site/sysid`.
+    pub remote: String,
+    /// When, seconds.
+    pub t_s: f64,
+}
+
 /// The closest a live UAV came to an obstacle.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MinClearance {
@@ -129,6 +144,10 @@ pub struct Summary {
     pub min_separation: Option<MinSeparation>,
     /// Closest pair after `settle_s`.
     pub min_separation_settled: Option<MinSeparation>,
+    /// Closest pair of one of ours and another site's vehicle over the
+    /// whole run; absent without sites.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min_separation_cross_site: Option<CrossSiteSeparation>,
     /// Pairwise distance within groups (formation members), after
     /// `settle_s`, while the group is en route.
     pub spacing: Option<SpacingStats>,
@@ -211,6 +230,7 @@ pub(super) struct Accumulator {
     t_last: f64,
     min_sep: Option<MinSeparation>,
     min_sep_settled: Option<MinSeparation>,
+    min_sep_cross_site: Option<CrossSiteSeparation>,
     min_clear: Option<MinClearance>,
     spacing: Running,
     core_dist: Running,
@@ -237,6 +257,7 @@ impl Accumulator {
             t_last: 0.0,
             min_sep: None,
             min_sep_settled: None,
+            min_sep_cross_site: None,
             min_clear: None,
             spacing: Running::default(),
             core_dist: Running::default(),
@@ -293,6 +314,7 @@ impl Accumulator {
         self.track_groups(tick);
         self.track_uavs(tick);
         self.closest_pairs(tick, settled);
+        self.closest_cross_site(tick);
         let arrivals = self.formations(tick, settled);
         self.sample(tick);
         arrivals
@@ -403,6 +425,21 @@ impl Accumulator {
             }
         }
         self.scratch_by_x = by_x;
+    }
+
+    /// The closest pair of one of our live UAVs and another site's vehicle:
+    /// every such pair (a site hears tens of remote vehicles, not thousands).
+    fn closest_cross_site(&mut self, tick: &TickRecord) {
+        for r in &tick.remote {
+            for u in tick.uavs.iter().filter(|u| u.live) {
+                let d = (u.pos.xy() - r.pos.xy()).norm();
+                if self.min_sep_cross_site.as_ref().is_none_or(|m| d < m.distance_m) {
+                    let remote = r.name();
+                    self.min_sep_cross_site =
+                        Some(CrossSiteSeparation { distance_m: d, uav: u.id, remote, t_s: tick.t_s });
+                }
+            }
+        }
     }
 
     /// Per group: spacing, core distance, arrival, core progress; then
@@ -533,7 +570,8 @@ impl Accumulator {
                 }
             })
             .collect();
-        let sep_collision = self.min_sep.as_ref().is_some_and(|m| m.distance_m < self.opts.collision_m);
+        let sep_collision = self.min_sep.as_ref().is_some_and(|m| m.distance_m < self.opts.collision_m)
+            || self.min_sep_cross_site.as_ref().is_some_and(|m| m.distance_m < self.opts.collision_m);
         let obstacle_collision = self.min_clear.as_ref().is_some_and(|m| m.distance_m < 0.0);
         let collision = sep_collision || obstacle_collision;
         let all_live_arrived =
@@ -554,6 +592,7 @@ impl Accumulator {
             settle_s: self.opts.settle_s,
             min_separation: self.min_sep.clone(),
             min_separation_settled: self.min_sep_settled.clone(),
+            min_separation_cross_site: self.min_sep_cross_site.clone(),
             spacing: self.spacing.stats(),
             final_spacing_mean_m: self.final_spacing,
             core_distance: self.core_dist.stats(),
@@ -664,5 +703,53 @@ mod tests {
                 assert_eq!(key(&acc.min_sep_settled), key(&brute_settled), "run {run} tick {k} (settled)");
             }
         }
+    }
+
+    /// The cross-site figure: ours against the other sites' vehicles only
+    /// (a pair of ours or of theirs, closer, does not count), a dead UAV of
+    /// ours left out, named `site/sysid`; and under the collision distance
+    /// it fails the run.
+    #[test]
+    fn the_closest_cross_site_pair_is_one_of_ours_and_one_of_theirs() {
+        let opts = RecorderOptions { collision_m: 1.0, ..RecorderOptions::default() };
+        let mut acc = Accumulator::new(&opts);
+        let ours = |id: UavId, x: f64, live: bool| {
+            let s = UavState { id, pos: Vec3::new(x, 0.0, -10.0), vel: Vec3::zeros() };
+            let mut u = UavRecord::new(&s, None, None);
+            u.live = live;
+            u
+        };
+        let theirs = |sysid: u8, x: f64, y: f64| crate::report::RemoteRecord {
+            site: "B".into(),
+            sysid,
+            pos: Vec3::new(x, y, -10.0),
+            vel: Vec3::zeros(),
+            group: None,
+            in_formation: false,
+            state: "in_swarm".into(),
+            standing: false,
+        };
+        let tick = |acc: &mut Accumulator, t_s: f64, uavs: Vec<UavRecord>, remote| {
+            acc.tick(&TickRecord { t_s, uavs, groups: vec![], remote });
+        };
+        // Ours 1 m apart, theirs 1 m apart; 5 m across (3 north, 4 east).
+        let (near, far) = (theirs(7, 4.0, 4.0), theirs(8, 5.0, 4.0));
+        tick(&mut acc, 0.0, vec![ours(1, 0.0, true), ours(2, 1.0, true)], vec![near, far]);
+        // A dead one of ours on top of theirs; a live one further off.
+        tick(&mut acc, 1.0, vec![ours(1, 6.0, false), ours(2, 0.0, true)], vec![theirs(7, 6.0, 0.0)]);
+        let m = acc.min_sep_cross_site.clone().unwrap();
+        assert_eq!((m.uav, m.remote.as_str(), m.t_s), (2, "B/7", 0.0), "{m:?}");
+        assert!((m.distance_m - 5.0).abs() < 1e-9, "{m:?}");
+        let meta = RunMeta {
+            name: "t".into(),
+            options: opts.clone(),
+            bounds: [0.0; 4],
+            raster_alt_m: 10.0,
+            raster: None,
+            shortest_path_m: vec![],
+        };
+        assert!(!acc.summary(&meta).collision);
+        tick(&mut acc, 2.0, vec![ours(2, 5.0, true)], vec![theirs(7, 5.5, 0.0)]);
+        assert!(acc.summary(&meta).collision, "0.5 m from another site's vehicle")
     }
 }

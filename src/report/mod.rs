@@ -21,7 +21,9 @@ mod metrics;
 mod plot;
 mod raster;
 
-pub use metrics::{GroupSummary, MinClearance, MinSeparation, SpacingStats, Summary, UavSummary};
+pub use metrics::{
+    CrossSiteSeparation, GroupSummary, MinClearance, MinSeparation, SpacingStats, Summary, UavSummary,
+};
 pub use plot::FILL_LABEL;
 pub use raster::{wavefront_length_m, Raster};
 

@@ -1,6 +1,8 @@
 //! SVG figures in the style of the paper: trajectories over the obstacles
 //! with each core's track (fig. 7/9/11/19), pairwise distances (fig. 8/10),
-//! distance to core (fig. 12/16), distance to target (fig. 14).
+//! distance to core (fig. 12/16), distance to target (fig. 14). Other
+//! sites' vehicles (`[cluster]`), as this site planned them, are in each:
+//! named `site/sysid`, grey on the time plots.
 //!
 //! Axes follow the paper: x (north) horizontal, y (east) vertical.
 
@@ -70,7 +72,8 @@ pub(super) fn draw_all(
             color(uav_ids.iter().position(|x| *x == id).unwrap_or(0))
         }
     };
-    let series = if many { closest_pairs(&samples) } else { first_pairs(&samples) };
+    let mut series = if many { closest_pairs(&samples) } else { first_pairs(&samples) };
+    series.extend(closest_cross_site(&samples));
     time_plot(
         &dir.join("pairwise.svg"),
         &format!("{}: distance between UAVs", meta.name),
@@ -91,23 +94,27 @@ pub(super) fn draw_all(
             }
         }
     }
-    let to_series = |m: BTreeMap<UavId, Vec<(f64, f64)>>| -> Vec<Series> {
-        m.into_iter()
-            .map(|(id, v)| (if many { String::new() } else { format!("UAV {id}") }, color_of(id), v))
-            .collect()
+    let (remote_core, remote_target) = remote_distances(&samples);
+    let to_series = |m: BTreeMap<UavId, Vec<(f64, f64)>>, remote: BTreeMap<String, Vec<(f64, f64)>>| {
+        let ours = m
+            .into_iter()
+            .map(|(id, v)| (if many { String::new() } else { format!("UAV {id}") }, color_of(id), v));
+        // Another site's in a shade apart, named `site/sysid`.
+        let theirs = remote.into_iter().enumerate().map(|(k, (name, v))| (name, remote_colour(k), v));
+        ours.chain(theirs).collect::<Vec<Series>>()
     };
     time_plot(
         &dir.join("core_distance.svg"),
         &format!("{}: distance from each UAV to its virtual core", meta.name),
         "distance to core, m",
-        &to_series(core),
+        &to_series(core, remote_core),
         None,
     )?;
     time_plot(
         &dir.join("target_distance.svg"),
         &format!("{}: distance from each UAV to its target", meta.name),
         "distance to target, m",
-        &to_series(target),
+        &to_series(target, remote_target),
         Some(meta.options.arrival_radius_m),
     )?;
     Ok(())
@@ -190,6 +197,47 @@ fn closest_pairs(samples: &[&TickRecord]) -> Vec<Series> {
         ("closest pair".to_string(), color(3), closest),
         ("mean nearest neighbour".to_string(), color(0), mean),
     ]
+}
+
+/// The closest pair of one of ours (live) and another site's vehicle,
+/// sample by sample; nothing without sites.
+fn closest_cross_site(samples: &[&TickRecord]) -> Option<Series> {
+    let v: Vec<(f64, f64)> = samples
+        .iter()
+        .filter_map(|s| {
+            let d = s
+                .remote
+                .iter()
+                .flat_map(|r| s.uavs.iter().filter(|u| u.live).map(move |u| (u.pos.xy() - r.pos.xy()).norm()))
+                .fold(f64::INFINITY, f64::min);
+            d.is_finite().then_some((s.t_s, d))
+        })
+        .collect();
+    (!v.is_empty()).then(|| ("closest cross-site pair".to_string(), RGBColor(0, 0, 0), v))
+}
+
+/// Each other site's vehicle's distance to its group's core and target
+/// here, by `site/sysid`, while it is in one of our groups.
+fn remote_distances(samples: &[&TickRecord]) -> (ByName, ByName) {
+    let (mut core, mut target) = (BTreeMap::new(), BTreeMap::new());
+    for s in samples {
+        for r in &s.remote {
+            let Some(g) = r.group.and_then(|g| s.groups.iter().find(|x| x.id == g)) else { continue };
+            let p = r.pos.xy();
+            core.entry(r.name()).or_insert_with(Vec::new).push((s.t_s, (p - g.core).norm()));
+            target.entry(r.name()).or_insert_with(Vec::new).push((s.t_s, (p - g.target).norm()));
+        }
+    }
+    (core, target)
+}
+
+/// Lines by a vehicle's name.
+type ByName = BTreeMap<String, Vec<(f64, f64)>>;
+
+/// Another site's vehicles' lines: greys, darker to lighter.
+fn remote_colour(k: usize) -> RGBColor {
+    let v = 60 + (k % 6) as u8 * 25;
+    RGBColor(v, v, v)
 }
 
 /// The trajectories chart's drawing context (north horizontal, east vertical).

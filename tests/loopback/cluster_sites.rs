@@ -561,15 +561,17 @@ fn two_sites_keep_their_separation_where_their_paths_cross_and_both_arrive() {
         shared_arrival.as_deref().is_some_and(|r| r.starts_with("ok")),
         "the shared group did not arrive as one cluster: {shared_arrival:?}\n{tails}"
     );
-    check_records(&mut s);
+    check_records(&mut s, closest);
     let _ = (&mut s.fleet_a, &mut s.fleet_b);
 }
 
 /// After the flight: each site's `state.jsonl` holds the other's vehicles
-/// as it saw them (`site/sysid`) and the shared group's remote member, and
-/// its trajectory plot names them. Copies the run folders to
+/// as it saw them (`site/sysid`) and the shared group's remote member, its
+/// trajectory plot names them, and its `summary.json` names the closest
+/// cross-site pair as it planned it, near the `closest` the test sampled
+/// from the owners. Copies the run folders to
 /// `$CLUSTER_SITES_KEEP` when set (to look at the plots).
-fn check_records(s: &mut Sites) {
+fn check_records(s: &mut Sites, closest: f64) {
     // Each site ends on its own (exit_when_done): bounded wait.
     let t0 = Instant::now();
     while (s.run_a.alive() || s.run_b.alive()) && t0.elapsed() < Duration::from_secs(20) {
@@ -610,6 +612,27 @@ fn check_records(s: &mut Sites) {
             })
         });
         assert!(shared_remote, "site {site}'s record never has {other}/1 in a group");
+        let summary: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap_or_default())
+                .unwrap_or_default();
+        let cross = &summary["min_separation_cross_site"];
+        let (d, remote) = (cross["distance_m"].as_f64(), cross["remote"].as_str().unwrap_or("?"));
+        // As planned here (dead-reckoned, every tick) against sampled at
+        // 10 Hz from the owners: within a tick's travel each way and more.
+        assert!(
+            remote.starts_with(&format!("{other}/"))
+                && d.is_some_and(|d| d >= MIN_SEPARATION_M - 0.5 && d <= closest + 1.0),
+            "site {site}'s summary: closest cross-site pair {cross}, the owners' {closest:.2} m"
+        );
+        for plot in ["core_distance.svg", "target_distance.svg"] {
+            let svg = std::fs::read_to_string(dir.join(plot)).unwrap_or_default();
+            assert!(
+                svg.lines().any(|l| l.trim() == format!("{other}/1")),
+                "site {site}'s {plot} does not name {other}/1"
+            );
+        }
+        let svg = std::fs::read_to_string(dir.join("pairwise.svg")).unwrap_or_default();
+        assert!(svg.contains("closest cross-site pair"), "site {site}'s pairwise.svg has no cross-site pair");
         let svg = std::fs::read_to_string(dir.join("trajectories.svg")).unwrap_or_default();
         assert!(
             // A legend entry is a text line of its own.
