@@ -17,6 +17,7 @@
 
 use super::config::{ClusterSection, MissionHash};
 use crate::api::status::{Command, CommandError, CommandRequest, Selection};
+use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use tokio::sync::{mpsc, oneshot, watch};
@@ -157,6 +158,53 @@ pub struct Received {
     pub received_unix_us: u64,
 }
 
+/// The wire latency of one other site's state messages: publication at
+/// its owner to this site's callback, by the two sites' wall clocks (on
+/// one machine, the transport's; across machines, that plus their skew).
+/// Bounded: 0.1 ms buckets up to 1 s, and a count beyond.
+#[derive(Debug, Clone)]
+pub struct Latency {
+    buckets: Vec<u32>,
+    beyond: u64,
+    messages: u64,
+}
+
+impl Latency {
+    const BUCKET_US: u64 = 100;
+    const BUCKETS: usize = 10_000;
+
+    fn new() -> Self {
+        Self { buckets: vec![0; Self::BUCKETS], beyond: 0, messages: 0 }
+    }
+
+    fn push(&mut self, us: u64) {
+        self.messages += 1;
+        match self.buckets.get_mut((us / Self::BUCKET_US) as usize) {
+            Some(b) => *b = b.saturating_add(1),
+            None => self.beyond += 1,
+        }
+    }
+
+    /// Messages counted.
+    pub fn messages(&self) -> u64 {
+        self.messages
+    }
+
+    /// The `q` quantile, milliseconds (a bucket's upper edge); `None`
+    /// without messages or when it lies beyond 1 s.
+    pub fn quantile_ms(&self, q: f64) -> Option<f64> {
+        let rank = (q.clamp(0.0, 1.0) * self.messages as f64).ceil().max(1.0) as u64;
+        let mut seen = 0u64;
+        for (k, &n) in self.buckets.iter().enumerate() {
+            seen += u64::from(n);
+            if seen >= rank {
+                return Some(((k as u64 + 1) * Self::BUCKET_US) as f64 / 1000.0);
+            }
+        }
+        None
+    }
+}
+
 /// Wall clock now, Unix microseconds (the link's clock for tlogs too).
 pub use crate::link::udp::unix_us;
 
@@ -200,6 +248,7 @@ pub struct Cluster {
     outbox: watch::Sender<Option<Vec<u8>>>,
     inbox: Arc<Mutex<Vec<Received>>>,
     command_timeout: Duration,
+    latency: BTreeMap<String, Latency>,
 }
 
 /// Another site's state message into the inbox (this site's own echo and
@@ -290,6 +339,7 @@ impl Cluster {
             outbox,
             inbox,
             command_timeout: Duration::from_secs_f64(c.command_timeout_s),
+            latency: BTreeMap::new(),
         })
     }
 
@@ -309,9 +359,20 @@ impl Cluster {
         }
     }
 
-    /// Every state message received since the last call, in arrival order.
-    pub fn drain(&self) -> Vec<Received> {
-        self.inbox.lock().map(|mut q| std::mem::take(&mut *q)).unwrap_or_default()
+    /// Every state message received since the last call, in arrival order
+    /// (each counted in its site's [`Latency`]).
+    pub fn drain(&mut self) -> Vec<Received> {
+        let got = self.inbox.lock().map(|mut q| std::mem::take(&mut *q)).unwrap_or_default();
+        for r in &got {
+            let l = self.latency.entry(r.message.site.clone()).or_insert_with(Latency::new);
+            l.push(r.received_unix_us.saturating_sub(r.message.sent_unix_us));
+        }
+        got
+    }
+
+    /// The wire latency of each other site's state messages so far.
+    pub fn latency(&self) -> &BTreeMap<String, Latency> {
+        &self.latency
     }
 
     /// Forwards `cmd` to `site`'s owner and answers `reply` with the
@@ -485,6 +546,20 @@ async fn answer(payload: Option<Vec<u8>>, commands: &mpsc::Sender<CommandRequest
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn latency_quantiles_are_bucket_edges_and_beyond_a_second_is_none() {
+        let mut l = Latency::new();
+        assert_eq!(l.quantile_ms(0.5), None);
+        // 98 at 0.25 ms, one at 7.05 ms, one at 2 s.
+        (0..98).for_each(|_| l.push(250));
+        l.push(7050);
+        l.push(2_000_000);
+        assert_eq!(l.messages(), 100);
+        assert_eq!(l.quantile_ms(0.5), Some(0.3));
+        assert_eq!(l.quantile_ms(0.99), Some(7.1));
+        assert_eq!(l.quantile_ms(1.0), None);
+    }
 
     #[test]
     fn selection_commands_with_a_site_forward_and_come_back_the_same() {

@@ -490,7 +490,7 @@ impl Loop {
     fn control_tick(&mut self, now_s: f64, last_hb_s: &mut f64) {
         // Duplicate / unexpected sysids are logged (once each) by the transport.
         let _ = self.transport.receive(&mut self.sessions, now_s);
-        if let Some(c) = &self.cluster {
+        if let Some(c) = &mut self.cluster {
             // Each message's age from its send time, by the two sites' wall
             // clocks, in mission seconds (a sped-up clock runs faster).
             let now_us = super::cluster::unix_us();
@@ -536,6 +536,17 @@ impl Loop {
         }
         self.io_cancel.cancel();
         if let Some(c) = self.cluster.take() {
+            for (site, l) in c.latency() {
+                let ms = |q| l.quantile_ms(q).map_or_else(|| "> 1000".to_string(), |v| format!("{v:.1}"));
+                tracing::info!(
+                    site = %site,
+                    messages = l.messages(),
+                    "site {site}'s state: {} messages, latency p50 {} ms, p99 {} ms",
+                    l.messages(),
+                    ms(0.5),
+                    ms(0.99)
+                );
+            }
             c.close().await;
         }
         let shutdown = self.mission.shutdown_report();
