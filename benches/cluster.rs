@@ -7,6 +7,10 @@
 //! system from /proc/self/stat, over a fixed wall time) per 1000 remote
 //! vehicles at 10 Hz, less the same site receiving nothing.
 //!
+//! Then four sites of 50 vehicles each flying crossing groups
+//! (`sites.rs`); `cargo bench --bench cluster -- messages` or `-- sites`
+//! runs one part.
+//!
 //! A plain main, not criterion: it measures a steady rate over seconds,
 //! not a function's time.
 
@@ -15,6 +19,9 @@ use swarmcore::commander::cluster::{unix_us, Cluster, SiteMessage, SiteVehicle};
 use swarmcore::commander::config::{ClusterMode, ClusterSection};
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
+
+#[path = "cluster/sites.rs"]
+mod sites;
 
 const CHILD_ENV: &str = "SWARMCORE_BENCH_CLUSTER_PUBLISH";
 const WINDOW_S: f64 = 10.0;
@@ -112,7 +119,7 @@ fn run(n: usize) -> Option<Run> {
         let tracker = TaskTracker::new();
         let cancel = CancellationToken::new();
         let c = section("rx", vec![format!("tcp/127.0.0.1:{port}")], vec![]);
-        let cluster = Cluster::open(&c, tx, cancel.clone(), &tracker).await.ok()?;
+        let mut cluster = Cluster::open(&c, tx, cancel.clone(), &tracker).await.ok()?;
         let exe = std::env::current_exe().ok()?;
         let warm_s = 3.0;
         let mut child = std::process::Command::new(exe)
@@ -151,7 +158,19 @@ fn main() {
         publish_child(&spec);
         return;
     }
-    // `cargo bench` passes `--bench`; any other argument filters nothing.
+    // `cargo bench` passes `--bench`; `messages` or `sites` runs only that part.
+    let args: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with("--")).collect();
+    let wants = |part: &str| args.is_empty() || args.iter().any(|a| a == part);
+    if wants("messages") {
+        messages();
+    }
+    if wants("sites") {
+        sites::run();
+    }
+}
+
+/// One site receiving another's state, at 0, 10 and 1000 vehicles.
+fn messages() {
     println!("cluster: one site receiving another's state at 10 Hz over loopback TCP ({WINDOW_S} s windows)");
     let mut idle = None;
     for n in [0usize, 10, 1000] {

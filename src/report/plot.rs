@@ -399,6 +399,47 @@ fn draw_uav_tracks(
     Ok(())
 }
 
+/// Other sites' vehicles' tracks, dotted with a ring at their start: a
+/// colour and legend line each, or above `MANY_UAVS` thin in their site's
+/// colour with a legend line per site (`site B (50 vehicles)`).
+fn draw_remote_tracks(
+    chart: &mut Chart<'_, '_>,
+    remote: &ByName,
+    ours: usize,
+    path: &Path,
+) -> Result<(), ReportError> {
+    let e = plot_err(path);
+    let many = remote.len() > MANY_UAVS;
+    let site_of = |name: &str| name.rsplit_once('/').map_or(name, |(site, _)| site).to_string();
+    let mut sites: Vec<String> = remote.keys().map(|n| site_of(n)).collect();
+    sites.dedup();
+    let mut labelled: Vec<String> = Vec::new();
+    for (k, (name, pts)) in remote.iter().enumerate() {
+        let site = site_of(name);
+        let ix = sites.iter().position(|s| *s == site).unwrap_or(0);
+        let (c, width, ring) = if many { (color(ours + ix), 1, 2) } else { (color(ours + k), 2, 4) };
+        let s = chart
+            .draw_series(DashedLineSeries::new(pts.iter().copied(), 2, 3, c.mix(0.8).stroke_width(width)))
+            .map_err(&e)?;
+        let label = if !many {
+            Some(name.clone())
+        } else if !labelled.contains(&site) {
+            let n = remote.keys().filter(|r| site_of(r) == site).count();
+            labelled.push(site.clone());
+            Some(format!("site {site} ({n} vehicles)"))
+        } else {
+            None
+        };
+        if let Some(l) = label {
+            s.label(l).legend(move |(x, y)| Circle::new((x + 10, y), 4, c.stroke_width(2)));
+        }
+        if let Some(&p0) = pts.first() {
+            chart.draw_series(std::iter::once(Circle::new(p0, ring, c.stroke_width(width)))).map_err(&e)?;
+        }
+    }
+    Ok(())
+}
+
 /// Each live UAV's track (a dot at its start), other sites' vehicles as
 /// this site saw them (dotted, a ring at their start, named `site/sysid`),
 /// each core's track, dashed, and the targets.
@@ -424,17 +465,9 @@ fn draw_tracks(chart: &mut Chart<'_, '_>, samples: &[&TickRecord], path: &Path) 
         }
     }
     draw_uav_tracks(chart, samples, &tracks, path)?;
-    for (k, (name, pts)) in remote.iter().enumerate() {
-        let c = color(tracks.len() + k);
-        chart
-            .draw_series(DashedLineSeries::new(pts.iter().copied(), 2, 3, c.stroke_width(2)))
-            .map_err(&e)?
-            .label(name.clone())
-            .legend(move |(x, y)| Circle::new((x + 10, y), 4, c.stroke_width(2)));
-        if let Some(&p0) = pts.first() {
-            chart.draw_series(std::iter::once(Circle::new(p0, 4, c.stroke_width(2)))).map_err(&e)?;
-        }
-    }
+    // Other sites' colours after ours (a group's each, or a UAV's each).
+    let ours = if tracks.len() > MANY_UAVS { group_colours(samples).groups.len() } else { tracks.len() };
+    draw_remote_tracks(chart, &remote, ours, path)?;
     for (k, pts) in cores.values().enumerate() {
         let style = BLACK.stroke_width(1);
         let s = chart.draw_series(DashedLineSeries::new(pts.iter().copied(), 6, 4, style)).map_err(&e)?;
