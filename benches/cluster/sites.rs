@@ -28,7 +28,7 @@ const SIDE_M: f64 = 200.0;
 /// A fleet's block of homes: 8 columns east, 7 rows north, 8 m apart.
 const BLOCK_M: [f64; 2] = [48.0, 56.0];
 /// The whole flight, bounded.
-const LIMIT_S: f64 = 420.0;
+const LIMIT_S: f64 = 780.0;
 
 /// Each site's home corner (the block's south-west vehicle, north/east).
 fn home(k: usize) -> [f64; 2] {
