@@ -77,8 +77,9 @@ pub struct CtlArgs {
     #[arg(long)]
     pub token: Option<String>,
     /// The site that owns the vehicles (`[cluster]`): the commander
-    /// forwards the command to it. For hold, resume, release, land and rtl
-    /// (the commands a site forwards); `ctl --site B hold 3` holds B/3.
+    /// forwards the command to it. For hold, resume, release, land, rtl and
+    /// dispatch (the commands a site forwards); `ctl --site B hold 3` holds
+    /// B/3.
     #[arg(long)]
     pub site: Option<String>,
     /// What to do.
@@ -172,9 +173,12 @@ pub fn ctl(args: CtlArgs) -> anyhow::Result<()> {
             | CtlCommand::Resume { .. }
             | CtlCommand::Land { .. }
             | CtlCommand::Rtl { .. }
+            | CtlCommand::Dispatch { .. }
     );
     if args.site.is_some() && !forwardable {
-        anyhow::bail!("--site applies to hold, resume, release, land and rtl (the commands a site forwards)");
+        anyhow::bail!(
+            "--site applies to hold, resume, release, land, rtl and dispatch (the commands a site forwards)"
+        );
     }
     let site = args.site;
     let sel = |uavs: Vec<u32>| match &site {
@@ -184,7 +188,11 @@ pub fn ctl(args: CtlArgs) -> anyhow::Result<()> {
     let (status, body) = match args.command {
         CtlCommand::Status => c.get("/v1/status")?,
         CtlCommand::Start => c.post("/v1/start", &json!({}))?,
-        CtlCommand::Dispatch { uavs, to } => c.post("/v1/dispatch", &json!({"uavs": uavs, "target": to}))?,
+        CtlCommand::Dispatch { uavs, to } => {
+            let mut body = sel(uavs);
+            body["target"] = json!(to);
+            c.post("/v1/dispatch", &body)?
+        }
         CtlCommand::Target { group, to } => {
             c.post(&format!("/v1/groups/{group}/target"), &json!({"target": to}))?
         }

@@ -351,6 +351,8 @@ async fn send(s: &ApiState, headers: &HeaderMap, command: Command) -> Response {
 struct DispatchBody {
     uavs: Vec<u32>,
     target: [f64; 2],
+    #[serde(default)]
+    site: Option<String>,
 }
 
 async fn dispatch(State(s): State<ApiState>, h: HeaderMap, b: Bytes) -> Response {
@@ -364,7 +366,7 @@ async fn dispatch(State(s): State<ApiState>, h: HeaderMap, b: Bytes) -> Response
     if d.uavs.is_empty() {
         return error(400, "dispatch needs at least one UAV in \"uavs\"");
     }
-    send(&s, &h, Command::Dispatch { uavs: d.uavs, target: d.target }).await
+    send(&s, &h, Command::Dispatch { uavs: d.uavs, target: d.target, site: d.site }).await
 }
 
 #[derive(Deserialize)]

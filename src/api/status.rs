@@ -261,6 +261,9 @@ pub enum Command {
         uavs: Vec<u32>,
         /// Target, `[north, east]`.
         target: [f64; 2],
+        /// The site that owns them (`[cluster]`): another site's name
+        /// forwards the dispatch to it, which makes the group.
+        site: Option<String>,
     },
     /// Give a group a new target.
     SetTarget {

@@ -92,10 +92,13 @@ pub struct SiteMessage {
 /// A command forwarded to the owner of the vehicles it names.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ForwardedCommand {
-    /// `hold`, `resume`, `release`, `land` or `rtl`.
+    /// `hold`, `resume`, `release`, `land`, `rtl` or `dispatch`.
     pub op: String,
     /// The owner's sysids.
     pub uavs: Vec<u32>,
+    /// A dispatch's target, `[north, east]`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub target: Option<[f64; 2]>,
 }
 
 /// The owner's answer to a forwarded command.
@@ -109,6 +112,10 @@ impl ForwardedCommand {
     /// The forwardable form of `command` (selection commands only), with
     /// the site it names; `None` for a command that names no site.
     pub fn of(command: &Command) -> Option<(String, ForwardedCommand)> {
+        if let Command::Dispatch { uavs, target, site: Some(site) } = command {
+            let f = ForwardedCommand { op: "dispatch".into(), uavs: uavs.clone(), target: Some(*target) };
+            return Some((site.clone(), f));
+        }
         let (op, sel) = match command {
             Command::Hold(s) => ("hold", s),
             Command::Resume(s) => ("resume", s),
@@ -118,7 +125,7 @@ impl ForwardedCommand {
             _ => return None,
         };
         let site = sel.site.clone()?;
-        Some((site, ForwardedCommand { op: op.into(), uavs: sel.uavs.clone() }))
+        Some((site, ForwardedCommand { op: op.into(), uavs: sel.uavs.clone(), target: None }))
     }
 
     /// The command it is on the owner (its own site, so not forwarded again).
@@ -130,6 +137,13 @@ impl ForwardedCommand {
             "release" => Command::Release(sel),
             "land" => Command::Land(sel),
             "rtl" => Command::Rtl(sel),
+            "dispatch" => Command::Dispatch {
+                uavs: self.uavs.clone(),
+                target: self
+                    .target
+                    .ok_or_else(|| CommandError::bad("a forwarded dispatch needs its target"))?,
+                site: None,
+            },
             other => return Err(CommandError::bad(format!("`{other}` cannot be forwarded"))),
         })
     }
@@ -517,7 +531,11 @@ async fn forward_get(
     })?;
     let r: ForwardedReply = serde_json::from_slice(&sample.payload().to_bytes())
         .map_err(|e| CommandError::Forwarding(format!("site {site}'s reply is unreadable: {e}")))?;
-    r.result.map_err(|e| e.prefixed(&format!("site {site}: ")))
+    let mut done = r.result.map_err(|e| e.prefixed(&format!("site {site}: ")))?;
+    if let Some(o) = done.as_object_mut() {
+        o.insert("site".into(), serde_json::Value::String(site.to_string()));
+    }
+    Ok(done)
 }
 
 /// The owner's side: a forwarded command applied by its control loop, as
@@ -569,7 +587,15 @@ mod tests {
         assert_eq!(f.command().unwrap(), Command::Hold(Selection { uavs: vec![1, 2], site: None }));
         assert!(ForwardedCommand::of(&Command::Hold(Selection::default())).is_none());
         assert!(ForwardedCommand::of(&Command::Start).is_none());
-        let bad = ForwardedCommand { op: "dispatch".into(), uavs: vec![] };
+        let bad = ForwardedCommand { op: "takeoff".into(), uavs: vec![], target: None };
         assert!(matches!(bad.command().unwrap_err(), CommandError::Invalid(_)));
+        // A dispatch carries its target, and one without is refused.
+        let d = Command::Dispatch { uavs: vec![2], target: [10.0, -5.0], site: Some("B".into()) };
+        let (site, f) = ForwardedCommand::of(&d).expect("forwardable");
+        assert_eq!(site, "B");
+        let back = Command::Dispatch { uavs: vec![2], target: [10.0, -5.0], site: None };
+        assert_eq!(f.command().unwrap(), back);
+        let no_target = ForwardedCommand { target: None, ..f };
+        assert!(matches!(no_target.command().unwrap_err(), CommandError::Invalid(_)));
     }
 }

@@ -679,7 +679,11 @@ fn site_b_killed_mid_flight_site_a_keeps_clear_of_its_vehicles_and_arrives() {
                 // to a vehicle flying in its group).
                 let (code, body) =
                     post(&s.api_a, "/v1/resume", serde_json::json!({"uavs": [1], "site": "B"}));
-                assert_eq!((code, body.clone()), (200, serde_json::json!({"resumed": [1]})), "{body}");
+                assert_eq!(
+                    (code, body.clone()),
+                    (200, serde_json::json!({"resumed": [1], "site": "B"})),
+                    "{body}"
+                );
                 let (code, body) =
                     post(&s.api_a, "/v1/resume", serde_json::json!({"uavs": [9], "site": "B"}));
                 assert_eq!(code, 404, "{body}");
@@ -699,7 +703,7 @@ fn site_b_killed_mid_flight_site_a_keeps_clear_of_its_vehicles_and_arrives() {
                     String::from_utf8_lossy(&out.stderr)
                 );
                 let body: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap_or_default();
-                assert_eq!(body, serde_json::json!({"resumed": [2]}), "ctl --site B resume 2");
+                assert_eq!(body, serde_json::json!({"resumed": [2], "site": "B"}), "ctl --site B resume 2");
                 let out = ctl(&s.api_a, &["--site", "C", "hold", "1"]);
                 assert!(!out.status.success(), "ctl --site C hold 1 succeeded");
                 assert!(String::from_utf8_lossy(&out.stderr).contains("no site C"), "ctl --site C hold 1");
@@ -767,6 +771,63 @@ fn site_b_killed_mid_flight_site_a_keeps_clear_of_its_vehicles_and_arrives() {
     let _ = (&mut s.fleet_a, &mut s.fleet_b);
 }
 
+/// A dispatch given to site A for a vehicle of site B is made by B: B's
+/// reply (naming B and B's new group) comes back through A, B's status
+/// shows the new group with B/2 in it, A's shows B/2 in B's state, and
+/// B/2 flies to the new target. `ctl --site B dispatch` forwards too.
+#[test]
+fn a_dispatch_given_to_site_a_for_a_vehicle_of_site_b_is_made_by_b() {
+    const NEW_TARGET: [f64; 2] = [60.0, 30.0];
+    let mut s = start_sites(false);
+    let t0 = Instant::now();
+    let mut group = None;
+    // Bounded: 60 s for B to fly, then 60 s for B/2 to arrive.
+    while group.is_none() && t0.elapsed() < Duration::from_secs(60) {
+        let b_flying = status(&s.api_b).is_some_and(|b| {
+            flying(&b) && b.groups.iter().any(|g| g.members.contains(&2) && g.target == TARGET_B)
+        });
+        if b_flying {
+            let body = serde_json::json!({"uavs": [2], "target": NEW_TARGET, "site": "B"});
+            let (code, reply) = post(&s.api_a, "/v1/dispatch", body);
+            assert_eq!(code, 200, "{reply}");
+            assert_eq!(
+                (&reply["site"], &reply["uavs"]),
+                (&serde_json::json!("B"), &serde_json::json!([2])),
+                "{reply}"
+            );
+            group = Some(reply["group"].as_u64().expect("B's new group id") as u32);
+        } else {
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+    let tails = format!("site A:\n{}\nsite B:\n{}", s.run_a.tail(), s.run_b.tail());
+    let group = group.unwrap_or_else(|| panic!("site B never flew its group\n{tails}"));
+    let out = ctl(&s.api_a, &["--site", "B", "dispatch", "9", "--to", "0,0"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("site B: unknown UAV 9"), "ctl --site B dispatch 9: {err}");
+    let mut arrived = None;
+    let mut seen_at_a = false;
+    while arrived.is_none() && t0.elapsed() < Duration::from_secs(120) {
+        if let (Some(a), Some(b)) = (status(&s.api_a), status(&s.api_b)) {
+            let g = b.groups.iter().find(|g| g.id == group);
+            assert!(
+                g.is_none_or(|g| g.members == vec![2] && g.target == NEW_TARGET),
+                "B's group {group}: {g:?}"
+            );
+            seen_at_a |= a.vehicles.iter().any(|v| v.site.as_deref() == Some("B") && v.sysid == 2);
+            if own_pos(&b, "B", 2).is_some_and(|p| to_target(p, NEW_TARGET) < 6.0) {
+                arrived = Some(t0.elapsed().as_secs_f64());
+            }
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let tails = format!("site A:\n{}\nsite B:\n{}", s.run_a.tail(), s.run_b.tail());
+    eprintln!("B/2 dispatched from site A into B's group {group}; arrived at {arrived:?} s");
+    assert!(seen_at_a, "site A never listed B/2\n{tails}");
+    assert!(arrived.is_some(), "B/2 never reached the target it was dispatched to\n{tails}");
+    assert!(s.run_b.said("Dispatch"), "site B's log does not say the dispatch\n{tails}");
+}
+
 #[test]
 fn the_two_site_example_files_fly_one_mission() {
     use swarmcore::commander::config::MissionConfig;
@@ -779,7 +840,7 @@ fn the_two_site_example_files_fly_one_mission() {
     let help =
         Command::new(env!("CARGO_BIN_EXE_swarmcore")).args(["ctl", "--help"]).output().expect("ctl --help");
     assert!(String::from_utf8_lossy(&help.stdout).contains("--site <SITE>"), "ctl --help names --site");
-    let out = ctl("127.0.0.1:9", &["--site", "B", "dispatch", "1", "--to", "0,0"]);
+    let out = ctl("127.0.0.1:9", &["--site", "B", "join", "1"]);
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--site applies to"));
 }
 

@@ -89,6 +89,7 @@ fn commands_refuse_every_role_they_do_not_apply_to_and_send_it_nothing() {
         ("dispatch", not_ours.to_vec(), |id| Command::Dispatch {
             uavs: vec![u32::from(id)],
             target: [60.0, 0.0],
+            site: None,
         }),
         // 7, armed in the air and not ours, is one `join` takes.
         ("join", vec![4, 5, 6, 8, 9], |id| Command::Join { uavs: vec![u32::from(id)], group: None }),

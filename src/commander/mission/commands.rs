@@ -152,7 +152,7 @@ impl Mission {
                 }
                 p => Err(CommandError::conflict(format!("the mission has already started ({})", p.name()))),
             },
-            Command::Dispatch { uavs, target } => self.dispatch(uavs, *target),
+            Command::Dispatch { uavs, target, .. } => self.dispatch(uavs, *target),
             Command::SetTarget { group, target } => self.set_target(*group, *target),
             Command::Join { uavs, group } => self.join(uavs, *group),
             Command::Release(sel) => {
