@@ -77,9 +77,9 @@ pub struct CtlArgs {
     #[arg(long)]
     pub token: Option<String>,
     /// The site that owns the vehicles (`[cluster]`): the commander
-    /// forwards the command to it. For hold, resume, release, land, rtl and
-    /// dispatch (the commands a site forwards); `ctl --site B hold 3` holds
-    /// B/3.
+    /// forwards the command to it. For hold, resume, release, land, rtl,
+    /// dispatch and join (the commands a site forwards); `ctl --site B hold
+    /// 3` holds B/3.
     #[arg(long)]
     pub site: Option<String>,
     /// What to do.
@@ -174,10 +174,11 @@ pub fn ctl(args: CtlArgs) -> anyhow::Result<()> {
             | CtlCommand::Land { .. }
             | CtlCommand::Rtl { .. }
             | CtlCommand::Dispatch { .. }
+            | CtlCommand::Join { .. }
     );
     if args.site.is_some() && !forwardable {
         anyhow::bail!(
-            "--site applies to hold, resume, release, land, rtl and dispatch (the commands a site forwards)"
+            "--site applies to hold, resume, release, land, rtl, dispatch and join (the commands a site forwards)"
         );
     }
     let site = args.site;
@@ -196,7 +197,11 @@ pub fn ctl(args: CtlArgs) -> anyhow::Result<()> {
         CtlCommand::Target { group, to } => {
             c.post(&format!("/v1/groups/{group}/target"), &json!({"target": to}))?
         }
-        CtlCommand::Join { uavs, group } => c.post("/v1/join", &json!({"uavs": uavs, "group": group}))?,
+        CtlCommand::Join { uavs, group } => {
+            let mut body = sel(uavs);
+            body["group"] = json!(group);
+            c.post("/v1/join", &body)?
+        }
         CtlCommand::Release { uavs } => c.post("/v1/release", &sel(uavs))?,
         CtlCommand::Hold { uavs } => c.post("/v1/hold", &sel(uavs))?,
         CtlCommand::Resume { uavs } => c.post("/v1/resume", &sel(uavs))?,

@@ -393,6 +393,8 @@ struct JoinBody {
     uavs: Vec<u32>,
     #[serde(default)]
     group: Option<u32>,
+    #[serde(default)]
+    site: Option<String>,
 }
 
 async fn join(State(s): State<ApiState>, h: HeaderMap, b: Bytes) -> Response {
@@ -406,7 +408,7 @@ async fn join(State(s): State<ApiState>, h: HeaderMap, b: Bytes) -> Response {
     if j.uavs.is_empty() {
         return error(400, "join needs at least one UAV in \"uavs\"");
     }
-    send(&s, &h, Command::Join { uavs: j.uavs, group: j.group }).await
+    send(&s, &h, Command::Join { uavs: j.uavs, group: j.group, site: j.site }).await
 }
 
 #[derive(Deserialize)]

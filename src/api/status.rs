@@ -278,6 +278,10 @@ pub enum Command {
         uavs: Vec<u32>,
         /// Group (nearest when absent).
         group: Option<u32>,
+        /// The site that owns them (`[cluster]`): another site's name
+        /// forwards the join to it (a group id of the mission file is the
+        /// same on every site).
+        site: Option<String>,
     },
     /// Take vehicles out of the swarm; they hold where they are.
     Release(Selection),

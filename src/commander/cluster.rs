@@ -92,13 +92,16 @@ pub struct SiteMessage {
 /// A command forwarded to the owner of the vehicles it names.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ForwardedCommand {
-    /// `hold`, `resume`, `release`, `land`, `rtl` or `dispatch`.
+    /// `hold`, `resume`, `release`, `land`, `rtl`, `dispatch` or `join`.
     pub op: String,
     /// The owner's sysids.
     pub uavs: Vec<u32>,
     /// A dispatch's target, `[north, east]`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub target: Option<[f64; 2]>,
+    /// A join's group (a mission-file id; the nearest when absent).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub group: Option<u32>,
 }
 
 /// The owner's answer to a forwarded command.
@@ -112,9 +115,23 @@ impl ForwardedCommand {
     /// The forwardable form of `command` (selection commands only), with
     /// the site it names; `None` for a command that names no site.
     pub fn of(command: &Command) -> Option<(String, ForwardedCommand)> {
-        if let Command::Dispatch { uavs, target, site: Some(site) } = command {
-            let f = ForwardedCommand { op: "dispatch".into(), uavs: uavs.clone(), target: Some(*target) };
-            return Some((site.clone(), f));
+        let carried = |op: &str, uavs: &[u32]| ForwardedCommand {
+            op: op.into(),
+            uavs: uavs.to_vec(),
+            target: None,
+            group: None,
+        };
+        match command {
+            Command::Dispatch { uavs, target, site: Some(site) } => {
+                return Some((
+                    site.clone(),
+                    ForwardedCommand { target: Some(*target), ..carried("dispatch", uavs) },
+                ));
+            }
+            Command::Join { uavs, group, site: Some(site) } => {
+                return Some((site.clone(), ForwardedCommand { group: *group, ..carried("join", uavs) }));
+            }
+            _ => {}
         }
         let (op, sel) = match command {
             Command::Hold(s) => ("hold", s),
@@ -125,7 +142,7 @@ impl ForwardedCommand {
             _ => return None,
         };
         let site = sel.site.clone()?;
-        Some((site, ForwardedCommand { op: op.into(), uavs: sel.uavs.clone(), target: None }))
+        Some((site, carried(op, &sel.uavs)))
     }
 
     /// The command it is on the owner (its own site, so not forwarded again).
@@ -144,6 +161,7 @@ impl ForwardedCommand {
                     .ok_or_else(|| CommandError::bad("a forwarded dispatch needs its target"))?,
                 site: None,
             },
+            "join" => Command::Join { uavs: self.uavs.clone(), group: self.group, site: None },
             other => return Err(CommandError::bad(format!("`{other}` cannot be forwarded"))),
         })
     }
@@ -587,7 +605,7 @@ mod tests {
         assert_eq!(f.command().unwrap(), Command::Hold(Selection { uavs: vec![1, 2], site: None }));
         assert!(ForwardedCommand::of(&Command::Hold(Selection::default())).is_none());
         assert!(ForwardedCommand::of(&Command::Start).is_none());
-        let bad = ForwardedCommand { op: "takeoff".into(), uavs: vec![], target: None };
+        let bad = ForwardedCommand { op: "takeoff".into(), uavs: vec![], target: None, group: None };
         assert!(matches!(bad.command().unwrap_err(), CommandError::Invalid(_)));
         // A dispatch carries its target, and one without is refused.
         let d = Command::Dispatch { uavs: vec![2], target: [10.0, -5.0], site: Some("B".into()) };
@@ -597,5 +615,8 @@ mod tests {
         assert_eq!(f.command().unwrap(), back);
         let no_target = ForwardedCommand { target: None, ..f };
         assert!(matches!(no_target.command().unwrap_err(), CommandError::Invalid(_)));
+        let j = Command::Join { uavs: vec![3], group: Some(1), site: Some("B".into()) };
+        let (_, f) = ForwardedCommand::of(&j).expect("forwardable");
+        assert_eq!(f.command().unwrap(), Command::Join { uavs: vec![3], group: Some(1), site: None });
     }
 }

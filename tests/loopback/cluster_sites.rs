@@ -774,7 +774,9 @@ fn site_b_killed_mid_flight_site_a_keeps_clear_of_its_vehicles_and_arrives() {
 /// A dispatch given to site A for a vehicle of site B is made by B: B's
 /// reply (naming B and B's new group) comes back through A, B's status
 /// shows the new group with B/2 in it, A's shows B/2 in B's state, and
-/// B/2 flies to the new target. `ctl --site B dispatch` forwards too.
+/// B/2 flies toward the new target. `ctl --site B dispatch` forwards too;
+/// and a release and a join given to A send B/2 back into B's group 1, as
+/// B's status shows.
 #[test]
 fn a_dispatch_given_to_site_a_for_a_vehicle_of_site_b_is_made_by_b() {
     const NEW_TARGET: [f64; 2] = [60.0, 30.0];
@@ -805,9 +807,14 @@ fn a_dispatch_given_to_site_a_for_a_vehicle_of_site_b_is_made_by_b() {
     let out = ctl(&s.api_a, &["--site", "B", "dispatch", "9", "--to", "0,0"]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("site B: unknown UAV 9"), "ctl --site B dispatch 9: {err}");
-    let mut arrived = None;
+    // B/2 heads for its new target: 5 m closer than when dispatched (before
+    // its group arrives and the mission ends, so the join below has a
+    // group to go back to).
+    let mut start = None;
+    let mut closer = None;
     let mut seen_at_a = false;
-    while arrived.is_none() && t0.elapsed() < Duration::from_secs(120) {
+    let t1 = Instant::now();
+    while closer.is_none() && t1.elapsed() < Duration::from_secs(30) {
         if let (Some(a), Some(b)) = (status(&s.api_a), status(&s.api_b)) {
             let g = b.groups.iter().find(|g| g.id == group);
             assert!(
@@ -815,17 +822,38 @@ fn a_dispatch_given_to_site_a_for_a_vehicle_of_site_b_is_made_by_b() {
                 "B's group {group}: {g:?}"
             );
             seen_at_a |= a.vehicles.iter().any(|v| v.site.as_deref() == Some("B") && v.sysid == 2);
-            if own_pos(&b, "B", 2).is_some_and(|p| to_target(p, NEW_TARGET) < 6.0) {
-                arrived = Some(t0.elapsed().as_secs_f64());
+            if let Some(d) = own_pos(&b, "B", 2).map(|p| to_target(p, NEW_TARGET)) {
+                let d0 = *start.get_or_insert(d);
+                if g.is_some() && d < d0 - 5.0 {
+                    closer = Some((d0, d, t1.elapsed().as_secs_f64()));
+                }
             }
         }
         std::thread::sleep(Duration::from_millis(200));
     }
     let tails = format!("site A:\n{}\nsite B:\n{}", s.run_a.tail(), s.run_b.tail());
-    eprintln!("B/2 dispatched from site A into B's group {group}; arrived at {arrived:?} s");
+    eprintln!("B/2 dispatched from site A into B's group {group}: (from m, to m, after s) {closer:?}");
     assert!(seen_at_a, "site A never listed B/2\n{tails}");
-    assert!(arrived.is_some(), "B/2 never reached the target it was dispatched to\n{tails}");
+    assert!(closer.is_some(), "B/2 never flew toward the target it was dispatched to\n{tails}");
     assert!(s.run_b.said("Dispatch"), "site B's log does not say the dispatch\n{tails}");
+    // A vehicle flying in a group joins another only once out of it:
+    // released (it holds), then joined, both given to A.
+    let (code, reply) = post(&s.api_a, "/v1/release", serde_json::json!({"uavs": [2], "site": "B"}));
+    assert_eq!((code, reply.clone()), (200, serde_json::json!({"released": [2], "site": "B"})), "{reply}");
+    let (code, reply) = post(&s.api_a, "/v1/join", serde_json::json!({"uavs": [2], "group": 1, "site": "B"}));
+    assert_eq!(
+        (code, reply.clone()),
+        (200, serde_json::json!({"uavs": [2], "group": 1, "site": "B"})),
+        "{reply}"
+    );
+    let t1 = Instant::now();
+    let mut back = false;
+    // Bounded: 20 s.
+    while !back && t1.elapsed() < Duration::from_secs(20) {
+        back = status(&s.api_b).is_some_and(|b| b.groups.iter().any(|g| g.id == 1 && g.members.contains(&2)));
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    assert!(back, "B/2 not back in B's group 1 after the forwarded join\n{}", s.run_b.tail());
 }
 
 #[test]
@@ -840,7 +868,7 @@ fn the_two_site_example_files_fly_one_mission() {
     let help =
         Command::new(env!("CARGO_BIN_EXE_swarmcore")).args(["ctl", "--help"]).output().expect("ctl --help");
     assert!(String::from_utf8_lossy(&help.stdout).contains("--site <SITE>"), "ctl --help names --site");
-    let out = ctl("127.0.0.1:9", &["--site", "B", "join", "1"]);
+    let out = ctl("127.0.0.1:9", &["--site", "B", "target", "0", "--to", "0,0"]);
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--site applies to"));
 }
 

@@ -315,7 +315,8 @@ fn join_takes_an_uncontrolled_vehicle_in_the_air_and_never_arms_it() {
     f.v.get_mut(&2).expect("vehicle").local.z = 0.0;
     let join = |m: &mut Mission, f: &mut Fleet, id: u32, t: f64| {
         let (tx, mut rx) = tokio::sync::oneshot::channel();
-        let req = CommandRequest { command: Command::Join { uavs: vec![id], group: None }, reply: tx };
+        let req =
+            CommandRequest { command: Command::Join { uavs: vec![id], group: None, site: None }, reply: tx };
         let out = m.tick(f, vec![req], t);
         (rx.try_recv().expect("a reply"), out.events)
     };

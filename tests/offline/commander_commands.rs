@@ -92,7 +92,11 @@ fn commands_refuse_every_role_they_do_not_apply_to_and_send_it_nothing() {
             site: None,
         }),
         // 7, armed in the air and not ours, is one `join` takes.
-        ("join", vec![4, 5, 6, 8, 9], |id| Command::Join { uavs: vec![u32::from(id)], group: None }),
+        ("join", vec![4, 5, 6, 8, 9], |id| Command::Join {
+            uavs: vec![u32::from(id)],
+            group: None,
+            site: None,
+        }),
     ];
     let mut refusals = 0;
     for (verb, ids, make) in &cases {
@@ -229,7 +233,8 @@ fn a_pending_join_waits_out_a_stale_hold_and_a_failure_ends_it_until_the_operato
     assert_ne!(state(&m, 3), "in_swarm");
     // The operator's join names the group: 3 rejoins it, under its next generation.
     let (reply, mut rx) = tokio::sync::oneshot::channel();
-    let join = CommandRequest { command: Command::Join { uavs: vec![3], group: Some(group) }, reply };
+    let join =
+        CommandRequest { command: Command::Join { uavs: vec![3], group: Some(group), site: None }, reply };
     let events = m.tick(&mut f, vec![join], next()).events;
     assert!(rx.try_recv().is_ok_and(|r| r.is_ok()), "join 3");
     assert_eq!(joins(&events), [(3, Some(group))], "{events:?}");

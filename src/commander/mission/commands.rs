@@ -154,7 +154,7 @@ impl Mission {
             },
             Command::Dispatch { uavs, target, .. } => self.dispatch(uavs, *target),
             Command::SetTarget { group, target } => self.set_target(*group, *target),
-            Command::Join { uavs, group } => self.join(uavs, *group),
+            Command::Join { uavs, group, .. } => self.join(uavs, *group),
             Command::Release(sel) => {
                 let ids = self.applicable(sel, Verb::Release)?;
                 for id in &ids {
