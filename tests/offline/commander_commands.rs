@@ -148,6 +148,37 @@ fn three_flying() -> (Mission, Fleet, u32, f64) {
     (m, f, group, t)
 }
 
+/// `join` of a vehicle flying in a group: into its own group (or none
+/// named) it is already in; into another, refused (409) with nothing
+/// changed, and released first it goes.
+#[test]
+fn a_vehicle_in_a_group_joins_another_only_once_released() {
+    let (mut m, mut f, group, mut t) = three_flying();
+    let mut next = || {
+        t += 0.1;
+        t
+    };
+    let to = [40.0, 0.0];
+    let reply = command(&mut m, &mut f, Command::Dispatch { uavs: vec![3], target: to, site: None }, next());
+    let other =
+        reply.as_ref().ok().and_then(|r| r["group"].as_u64()).expect("dispatch 3: its new group") as u32;
+    let join = |g| Command::Join { uavs: vec![3], group: g, site: None };
+    command(&mut m, &mut f, join(Some(other)), next()).expect("join of its own group");
+    command(&mut m, &mut f, join(None), next()).expect("join of no group named");
+    let e = command(&mut m, &mut f, join(Some(group)), next()).expect_err("join of another group");
+    assert_eq!(swarmcore::api::http_status(&e), 409, "{e}");
+    assert!(e.to_string().contains(&format!("UAV 3 flies in group {other}")), "{e}");
+    let group_of_3 =
+        |m: &Mission| m.status().vehicles.into_iter().find(|v| v.sysid == 3).and_then(|v| v.group);
+    assert_eq!(group_of_3(&m), Some(other), "a refused join changes nothing");
+    command(&mut m, &mut f, Command::Release(sel(3)), next()).expect("release 3");
+    command(&mut m, &mut f, join(Some(group)), next()).expect("join once released");
+    for _ in 0..10 {
+        m.tick(&mut f, Vec::new(), next());
+    }
+    assert_eq!(group_of_3(&m), Some(group), "released, then joined: back in group {group}");
+}
+
 #[test]
 fn a_new_target_or_fresh_telemetry_flies_on_what_the_mission_held_never_what_the_operator_held() {
     let (mut m, mut f, group, mut t) = three_flying();

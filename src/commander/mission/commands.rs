@@ -301,7 +301,16 @@ impl Mission {
                 .get_mut(id)
                 .ok_or_else(|| CommandError::unknown(format!("unknown UAV {id}")))?;
             match v.role().clone() {
-                Role::Swarm => {}
+                // Already in: in its group, or (no group named) in one.
+                Role::Swarm => {
+                    let now = self.swarm.group_of(v.uav());
+                    if let Some(g) = group.filter(|g| now.is_some_and(|n| n != *g)) {
+                        return Err(CommandError::conflict(format!(
+                            "UAV {id} flies in group {}: release it before it joins group {g}",
+                            now.unwrap_or_default()
+                        )));
+                    }
+                }
                 Role::Idle { .. } if v.lifecycle() == Lifecycle::Ready => {
                     v.go(Role::Idle { join: Some(Join::named(group)) })
                 }
