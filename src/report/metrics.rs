@@ -427,18 +427,15 @@ impl Accumulator {
         self.scratch_by_x = by_x;
     }
 
-    /// The closest pair of one of our live UAVs and another site's vehicle:
-    /// every such pair (a site hears tens of remote vehicles, not thousands).
+    /// Keeps the run's closest pair of one of our live UAVs and another
+    /// site's vehicle ([`TickRecord::closest_cross_site`]: every such pair;
+    /// a site hears tens of remote vehicles, not thousands).
     fn closest_cross_site(&mut self, tick: &TickRecord) {
-        for r in &tick.remote {
-            for u in tick.uavs.iter().filter(|u| u.live) {
-                let d = (u.pos.xy() - r.pos.xy()).norm();
-                if self.min_sep_cross_site.as_ref().is_none_or(|m| d < m.distance_m) {
-                    let remote = r.name();
-                    self.min_sep_cross_site =
-                        Some(CrossSiteSeparation { distance_m: d, uav: u.id, remote, t_s: tick.t_s });
-                }
-            }
+        let Some((d, u, r)) = tick.closest_cross_site() else { return };
+        if self.min_sep_cross_site.as_ref().is_none_or(|m| d < m.distance_m) {
+            let remote = r.name();
+            self.min_sep_cross_site =
+                Some(CrossSiteSeparation { distance_m: d, uav: u.id, remote, t_s: tick.t_s });
         }
     }
 

@@ -228,6 +228,21 @@ impl From<&GroupSnapshot> for GroupRecord {
 }
 
 impl TickRecord {
+    /// The closest pair of one of our live UAVs and another site's vehicle
+    /// (the first of equals, theirs outer): its distance and the two.
+    pub fn closest_cross_site(&self) -> Option<(f64, &UavRecord, &RemoteRecord)> {
+        let mut best: Option<(f64, &UavRecord, &RemoteRecord)> = None;
+        for r in &self.remote {
+            for u in self.uavs.iter().filter(|u| u.live) {
+                let d = (u.pos.xy() - r.pos.xy()).norm();
+                if best.is_none_or(|(b, _, _)| d < b) {
+                    best = Some((d, u, r));
+                }
+            }
+        }
+        best
+    }
+
     /// Refills this record (reusing its buffers) from one control tick:
     /// `states` holds every vehicle the driver knows (failed ones too, at
     /// their last position), `setpoints` what the controller returned, and

@@ -202,17 +202,8 @@ fn closest_pairs(samples: &[&TickRecord]) -> Vec<Series> {
 /// The closest pair of one of ours (live) and another site's vehicle,
 /// sample by sample; nothing without sites.
 fn closest_cross_site(samples: &[&TickRecord]) -> Option<Series> {
-    let v: Vec<(f64, f64)> = samples
-        .iter()
-        .filter_map(|s| {
-            let d = s
-                .remote
-                .iter()
-                .flat_map(|r| s.uavs.iter().filter(|u| u.live).map(move |u| (u.pos.xy() - r.pos.xy()).norm()))
-                .fold(f64::INFINITY, f64::min);
-            d.is_finite().then_some((s.t_s, d))
-        })
-        .collect();
+    let v: Vec<(f64, f64)> =
+        samples.iter().filter_map(|s| s.closest_cross_site().map(|(d, _, _)| (s.t_s, d))).collect();
     (!v.is_empty()).then(|| ("closest cross-site pair".to_string(), RGBColor(0, 0, 0), v))
 }
 

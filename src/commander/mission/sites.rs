@@ -47,6 +47,12 @@ impl RemoteId {
     }
 }
 
+/// The sysids of our own vehicles among `ids` (another site's are named
+/// apart, by [`Mission::remote_names`]).
+pub(super) fn own_sysids(ids: &[UavId]) -> Vec<UavId> {
+    ids.iter().filter(|&&m| !RemoteId::is_remote(m)).map(|&m| sysid_of(m)).collect()
+}
+
 /// Another site of the mission (`[cluster]`), as its state messages say.
 #[derive(Debug, Clone)]
 pub(super) struct RemoteSite {
@@ -312,7 +318,8 @@ impl Mission {
         out
     }
 
-    /// `site/sysid` of the other sites' vehicles among `members`.
+    /// `site/sysid` of the other sites' vehicles among `members` (ours are
+    /// [`own_sysids`]).
     pub(super) fn remote_names(&self, members: &[UavId]) -> Vec<String> {
         members.iter().filter(|&&m| RemoteId::is_remote(m)).map(|&m| self.uav_name(m)).collect()
     }

@@ -67,18 +67,8 @@ impl Mission {
                 alt_m: g.cruise_alt_m,
                 // Our members by sysid (as without sites); another site's
                 // by `site/sysid`, apart (empty, so absent, without sites).
-                members: g
-                    .members
-                    .iter()
-                    .filter(|&&m| !RemoteId::is_remote(m))
-                    .map(|&m| sysid_of(m))
-                    .collect(),
-                joining: g
-                    .joining
-                    .iter()
-                    .filter(|&&m| !RemoteId::is_remote(m))
-                    .map(|&m| sysid_of(m))
-                    .collect(),
+                members: own_sysids(&g.members),
+                joining: own_sysids(&g.joining),
                 remote_members: self.remote_names(&g.members),
                 arrival_spread_m: g.arrival_spread_m,
             })
@@ -172,7 +162,7 @@ impl Mission {
         GroupStatus {
             id: g.id,
             // Ours: another site's members are listed with their site.
-            members: g.members.iter().filter(|&&m| !RemoteId::is_remote(m)).map(|&m| sysid_of(m)).collect(),
+            members: own_sysids(&g.members),
             remote_members: self.remote_names(&g.members),
             in_core: self.site.is_some().then(|| g.members.len() - g.joining.len()),
             core: Some([g.core.x, g.core.y]),
