@@ -566,7 +566,7 @@ mod tests {
                     .map(|i| if round == 0 { 1 + (i % 200) as u8 } else { rand::Rng::random(&mut rng) })
                     .collect();
                 let Ok(message) = MavMessage::parse(MavlinkVersion::V2, msgid, &payload) else { continue };
-                let seq = round as u8 * 37;
+                let seq = (round as u8).wrapping_mul(37);
                 assert_eq!(encode_v2(7, 190, seq, &message), rust_mavlink_v2(seq, &message), "msgid {msgid}");
                 checked += 1;
             }
