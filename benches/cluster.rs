@@ -61,6 +61,7 @@ fn message(n: usize, seq: u64) -> SiteMessage {
         sent_unix_us: unix_us(),
         hash: vec![("groups".into(), "0123456789abcdef".into())],
         vehicles,
+        groups: Vec::new(),
     }
 }
 

@@ -77,9 +77,9 @@ pub struct CtlArgs {
     #[arg(long)]
     pub token: Option<String>,
     /// The site that owns the vehicles (`[cluster]`): the commander
-    /// forwards the command to it. For hold, resume, release, land, rtl,
-    /// dispatch and join (the commands a site forwards); `ctl --site B hold
-    /// 3` holds B/3.
+    /// forwards the command to it (`ctl --site B hold 3` holds B/3). Every
+    /// command that names vehicles takes it; a group's new target needs
+    /// none, it reaches every site.
     #[arg(long)]
     pub site: Option<String>,
     /// What to do.
@@ -166,19 +166,12 @@ fn parse_point(s: &str) -> Result<[f64; 2], String> {
 /// Entry point of `swarmcore ctl`.
 pub fn ctl(args: CtlArgs) -> anyhow::Result<()> {
     let c = Client::new(&args.api, args.token);
-    let forwardable = matches!(
-        args.command,
-        CtlCommand::Release { .. }
-            | CtlCommand::Hold { .. }
-            | CtlCommand::Resume { .. }
-            | CtlCommand::Land { .. }
-            | CtlCommand::Rtl { .. }
-            | CtlCommand::Dispatch { .. }
-            | CtlCommand::Join { .. }
-    );
-    if args.site.is_some() && !forwardable {
+    let names_vehicles =
+        !matches!(args.command, CtlCommand::Status | CtlCommand::Start | CtlCommand::Target { .. });
+    if args.site.is_some() && !names_vehicles {
         anyhow::bail!(
-            "--site applies to hold, resume, release, land, rtl, dispatch and join (the commands a site forwards)"
+            "--site names the site that owns the vehicles: status, start and target take none (a group's new \
+             target given on any site reaches every site)"
         );
     }
     let site = args.site;
@@ -208,7 +201,9 @@ pub fn ctl(args: CtlArgs) -> anyhow::Result<()> {
         CtlCommand::Land { uavs } => c.post("/v1/land", &sel(uavs))?,
         CtlCommand::Rtl { uavs } => c.post("/v1/rtl", &sel(uavs))?,
         CtlCommand::Kill { uavs, confirm } => {
-            c.post("/v1/kill", &json!({"uavs": uavs, "confirm": confirm}))?
+            let mut body = sel(uavs);
+            body["confirm"] = json!(confirm);
+            c.post("/v1/kill", &body)?
         }
     };
     println!("{}", serde_json::to_string_pretty(&body)?);

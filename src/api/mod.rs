@@ -417,6 +417,8 @@ struct KillBody {
     uavs: Vec<u32>,
     #[serde(default)]
     confirm: String,
+    #[serde(default)]
+    site: Option<String>,
 }
 
 /// `POST /v1/kill`: refused here, before the control loop hears of it,
@@ -432,7 +434,7 @@ async fn kill(State(s): State<ApiState>, h: HeaderMap, b: Bytes) -> Response {
     if let Err(e) = Command::check_kill(&k.uavs, &k.confirm) {
         return e.into_response();
     }
-    send(&s, &h, Command::Kill { uavs: k.uavs, confirm: k.confirm }).await
+    send(&s, &h, Command::Kill { uavs: k.uavs, confirm: k.confirm, site: k.site }).await
 }
 
 async fn selection(

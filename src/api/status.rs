@@ -301,6 +301,9 @@ pub enum Command {
         uavs: Vec<u32>,
         /// The sysids again, comma-separated: the operator's second word.
         confirm: String,
+        /// The site that owns them (`[cluster]`): another site's name
+        /// forwards the kill to it, confirmation and all.
+        site: Option<String>,
     },
 }
 
@@ -499,11 +502,13 @@ pub enum MissionEventKind {
     /// Another site flies a different mission (`detail` names the sections):
     /// its states are ignored.
     SiteRefused,
+    /// A group's new target, given at another site, taken here (`facts.group`).
+    GroupTarget,
 }
 
 impl MissionEventKind {
     /// Every kind, in declaration order.
-    pub const ALL: [MissionEventKind; 44] = [
+    pub const ALL: [MissionEventKind; 45] = [
         MissionEventKind::Phase,
         MissionEventKind::Discovered,
         MissionEventKind::Waiting,
@@ -548,6 +553,7 @@ impl MissionEventKind {
         MissionEventKind::SiteJoined,
         MissionEventKind::SiteSilent,
         MissionEventKind::SiteRefused,
+        MissionEventKind::GroupTarget,
     ];
 
     /// How much it matters to the operator watching the flight: the one
@@ -574,7 +580,9 @@ impl MissionEventKind {
             | K::Landed
             | K::Signing
             | K::Fence => Importance::Progress,
-            K::Recovered | K::Arrived | K::HoldConfirmed | K::SiteJoined => Importance::Notable,
+            K::Recovered | K::Arrived | K::HoldConfirmed | K::SiteJoined | K::GroupTarget => {
+                Importance::Notable
+            }
             K::Aborted
             | K::PreflightRefused
             | K::PreflightWarning
@@ -646,6 +654,7 @@ impl MissionEventKind {
             MissionEventKind::SiteJoined => "site_joined",
             MissionEventKind::SiteSilent => "site_silent",
             MissionEventKind::SiteRefused => "site_refused",
+            MissionEventKind::GroupTarget => "group_target",
         }
     }
 }

@@ -87,21 +87,45 @@ pub struct SiteMessage {
     pub hash: MissionHash,
     /// Every vehicle it owns that has a position.
     pub vehicles: Vec<SiteVehicle>,
+    /// Every group of the mission it knows, with its target's version
+    /// (absent from a site of an older swarmcore).
+    #[serde(default)]
+    pub groups: Vec<SiteGroup>,
+}
+
+/// One group of the mission in a site's state message: its target as
+/// that site has it. Every site takes the highest version (a tie to the
+/// greater `by`), so a new target given on any site reaches them all.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SiteGroup {
+    /// The mission's id for it (the mission file's, or minted in flight).
+    pub id: u32,
+    /// Its target, `[north, east]`.
+    pub target: [f64; 2],
+    /// 0 as made, one up per new target.
+    pub version: u64,
+    /// The site that gave this version (empty: the mission file).
+    pub by: String,
+    /// Its cruise altitude, metres up.
+    pub cruise_alt_m: f64,
 }
 
 /// A command forwarded to the owner of the vehicles it names.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ForwardedCommand {
-    /// `hold`, `resume`, `release`, `land`, `rtl`, `dispatch` or `join`.
+    /// `hold`, `resume`, `release`, `land`, `rtl`, `dispatch`, `join` or `kill`.
     pub op: String,
     /// The owner's sysids.
     pub uavs: Vec<u32>,
     /// A dispatch's target, `[north, east]`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub target: Option<[f64; 2]>,
-    /// A join's group (a mission-file id; the nearest when absent).
+    /// A join's group (the mission's id; the nearest when absent).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub group: Option<u32>,
+    /// A kill's confirmation, as the operator gave it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub confirm: Option<String>,
 }
 
 /// The owner's answer to a forwarded command.
@@ -120,6 +144,7 @@ impl ForwardedCommand {
             uavs: uavs.to_vec(),
             target: None,
             group: None,
+            confirm: None,
         };
         match command {
             Command::Dispatch { uavs, target, site: Some(site) } => {
@@ -130,6 +155,10 @@ impl ForwardedCommand {
             }
             Command::Join { uavs, group, site: Some(site) } => {
                 return Some((site.clone(), ForwardedCommand { group: *group, ..carried("join", uavs) }));
+            }
+            Command::Kill { uavs, confirm, site: Some(site) } => {
+                let confirm = Some(confirm.clone());
+                return Some((site.clone(), ForwardedCommand { confirm, ..carried("kill", uavs) }));
             }
             _ => {}
         }
@@ -162,6 +191,11 @@ impl ForwardedCommand {
                 site: None,
             },
             "join" => Command::Join { uavs: self.uavs.clone(), group: self.group, site: None },
+            "kill" => Command::Kill {
+                uavs: self.uavs.clone(),
+                confirm: self.confirm.clone().unwrap_or_default(),
+                site: None,
+            },
             other => return Err(CommandError::bad(format!("`{other}` cannot be forwarded"))),
         })
     }
@@ -605,7 +639,8 @@ mod tests {
         assert_eq!(f.command().unwrap(), Command::Hold(Selection { uavs: vec![1, 2], site: None }));
         assert!(ForwardedCommand::of(&Command::Hold(Selection::default())).is_none());
         assert!(ForwardedCommand::of(&Command::Start).is_none());
-        let bad = ForwardedCommand { op: "takeoff".into(), uavs: vec![], target: None, group: None };
+        let bad =
+            ForwardedCommand { op: "takeoff".into(), uavs: vec![], target: None, group: None, confirm: None };
         assert!(matches!(bad.command().unwrap_err(), CommandError::Invalid(_)));
         // A dispatch carries its target, and one without is refused.
         let d = Command::Dispatch { uavs: vec![2], target: [10.0, -5.0], site: Some("B".into()) };
@@ -618,5 +653,14 @@ mod tests {
         let j = Command::Join { uavs: vec![3], group: Some(1), site: Some("B".into()) };
         let (_, f) = ForwardedCommand::of(&j).expect("forwardable");
         assert_eq!(f.command().unwrap(), Command::Join { uavs: vec![3], group: Some(1), site: None });
+        // A kill carries its confirmation, to be checked by the owner.
+        let k = Command::Kill { uavs: vec![3, 4], confirm: "3,4".into(), site: Some("B".into()) };
+        let (_, f) = ForwardedCommand::of(&k).expect("forwardable");
+        assert_eq!(
+            f.command().unwrap(),
+            Command::Kill { uavs: vec![3, 4], confirm: "3,4".into(), site: None }
+        );
+        // A new group target names no site: every site takes it from the broadcast.
+        assert!(ForwardedCommand::of(&Command::SetTarget { group: 1, target: [1.0, 2.0] }).is_none());
     }
 }

@@ -586,6 +586,10 @@ fn check_safety(s: &SafetyConfig, at: &Locator) -> Result<(), ConfigError> {
     Ok(())
 }
 
+/// Group ids from here up are minted in flight (`dispatch`, each site
+/// from a block of its own); the mission file's are below.
+pub const MINTED_BASE: u32 = 1000;
+
 /// `[[group]]`: unique ids, targets inside the geofence, cruise altitudes
 /// between the floor and the ceiling; at least one group.
 fn parse_groups(raw: &RawConfig, at: &Locator) -> Result<Vec<GroupConfig>, ConfigError> {
@@ -596,6 +600,13 @@ fn parse_groups(raw: &RawConfig, at: &Locator) -> Result<Vec<GroupConfig>, Confi
         let span = Some(g.target.span());
         if groups.iter().any(|x| x.id == g.id) {
             return Err(at.invalid(span, format!("group[{i}].id"), format!("group {} twice", g.id)));
+        }
+        if g.id >= MINTED_BASE {
+            return Err(at.invalid(
+                span,
+                format!("group[{i}].id"),
+                format!("group {}: ids from {} up are for groups made in flight", g.id, MINTED_BASE),
+            ));
         }
         let t = Vec2::new(g.target.get_ref()[0], g.target.get_ref()[1]);
         if !envelope.contains(t) {

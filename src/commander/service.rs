@@ -657,6 +657,7 @@ impl Loop {
             sent_unix_us: super::cluster::unix_us(),
             hash: self.hash.clone(),
             vehicles: self.mission.site_vehicles(),
+            groups: self.mission.site_groups(),
         });
     }
 

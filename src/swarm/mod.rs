@@ -123,6 +123,11 @@ impl Swarm {
         self.groups.keys().copied().collect()
     }
 
+    /// Whether group `id` exists.
+    pub fn has_group(&self, id: GroupId) -> bool {
+        self.groups.contains_key(&id)
+    }
+
     /// The group a UAV is in, if any.
     pub fn group_of(&self, uav: UavId) -> Option<GroupId> {
         self.uavs.get(&uav).and_then(|u| u.group)

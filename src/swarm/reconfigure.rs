@@ -20,6 +20,15 @@ impl Swarm {
     /// Creates a group; its members leave any group they were in (a failed
     /// UAV is refused).
     pub fn add_group(&mut self, spec: GroupSpec) -> Result<GroupId, SwarmError> {
+        self.add_group_as(self.next_group, spec)
+    }
+
+    /// [`Swarm::add_group`] under the id `id` (the mission's own id for
+    /// it, the same on every site); refused when a group has it already.
+    pub fn add_group_as(&mut self, id: GroupId, spec: GroupSpec) -> Result<GroupId, SwarmError> {
+        if self.groups.contains_key(&id) {
+            return Err(SwarmError::Invalid(format!("group {id} exists already")));
+        }
         check_target(spec.target)?;
         if !(spec.cruise_alt_m.is_finite() && spec.cruise_alt_m > 0.0) {
             return Err(SwarmError::Invalid(format!(
@@ -37,8 +46,7 @@ impl Swarm {
                 }
             }
         }
-        let id = self.next_group;
-        self.next_group += 1;
+        self.next_group = self.next_group.max(id.saturating_add(1));
         let mut members = spec.members.clone();
         members.sort_unstable();
         members.dedup();
@@ -351,6 +359,11 @@ impl Swarm {
     /// Sends `uavs` to `target`: they leave their groups and form a new group
     /// with its own core.
     pub fn dispatch(&mut self, uavs: &[UavId], target: Vec2) -> Result<GroupId, SwarmError> {
+        self.dispatch_as(self.next_group, uavs, target)
+    }
+
+    /// [`Swarm::dispatch`] into a new group of id `id` (see [`Swarm::add_group_as`]).
+    pub fn dispatch_as(&mut self, id: GroupId, uavs: &[UavId], target: Vec2) -> Result<GroupId, SwarmError> {
         check_target(target)?;
         if uavs.is_empty() {
             return Err(SwarmError::Invalid("dispatch needs at least one UAV".into()));
@@ -366,7 +379,7 @@ impl Swarm {
             }
         }
         let cruise_alt_m = alt.unwrap_or(self.params.default_cruise_alt_m);
-        self.add_group(GroupSpec { members: uavs.to_vec(), target, cruise_alt_m })
+        self.add_group_as(id, GroupSpec { members: uavs.to_vec(), target, cruise_alt_m })
     }
 
     /// A UAV leaves the swarm under control (operator release, preemption).

@@ -772,15 +772,18 @@ fn site_b_killed_mid_flight_site_a_keeps_clear_of_its_vehicles_and_arrives() {
 }
 
 /// A dispatch given to site A for a vehicle of site B is made by B: B's
-/// reply (naming B and B's new group) comes back through A, B's status
-/// shows the new group with B/2 in it, A's shows B/2 in B's state, and
-/// B/2 flies toward the new target. `ctl --site B dispatch` forwards too;
-/// and a release and a join given to A send B/2 back into B's group 1, as
-/// B's status shows.
+/// reply (naming B and B's new group, an id of B's own block) comes back
+/// through A, B's status shows the new group with B/2 in it, A's shows
+/// B/2 in B's state, and B/2 flies toward the new target. `ctl --site B
+/// dispatch` forwards too. The shared group 2 (A/1, B/1), given a new
+/// target at site B, flies to it at both sites (A's status and A/1 show
+/// it). A release and a join given to A send B/2 back into B's group 1,
+/// as B's status shows; a kill given to A force-disarms B/3, at B.
 #[test]
 fn a_dispatch_given_to_site_a_for_a_vehicle_of_site_b_is_made_by_b() {
     const NEW_TARGET: [f64; 2] = [60.0, 30.0];
-    let mut s = start_sites(false);
+    const NEW_SHARED: [f64; 2] = [-20.0, 0.0];
+    let mut s = start_sites(true);
     let t0 = Instant::now();
     let mut group = None;
     // Bounded: 60 s for B to fly, then 60 s for B/2 to arrive.
@@ -804,6 +807,17 @@ fn a_dispatch_given_to_site_a_for_a_vehicle_of_site_b_is_made_by_b() {
     }
     let tails = format!("site A:\n{}\nsite B:\n{}", s.run_a.tail(), s.run_b.tail());
     let group = group.unwrap_or_else(|| panic!("site B never flew its group\n{tails}"));
+    assert!(
+        group >= swarmcore::commander::config::MINTED_BASE,
+        "B minted group {group} below the file's ids"
+    );
+    // The shared group's new target, given at B: every site flies it.
+    let (code, reply) = post(&s.api_b, "/v1/groups/2/target", serde_json::json!({"target": NEW_SHARED}));
+    assert_eq!(
+        (code, reply.clone()),
+        (200, serde_json::json!({"group": 2, "target": NEW_SHARED})),
+        "{reply}"
+    );
     let out = ctl(&s.api_a, &["--site", "B", "dispatch", "9", "--to", "0,0"]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("site B: unknown UAV 9"), "ctl --site B dispatch 9: {err}");
@@ -813,9 +827,20 @@ fn a_dispatch_given_to_site_a_for_a_vehicle_of_site_b_is_made_by_b() {
     let mut start = None;
     let mut closer = None;
     let mut seen_at_a = false;
+    // A/1 (the shared group's, at A) heading for the target given at B.
+    let (mut shared_start, mut shared_closer) = (None, None);
     let t1 = Instant::now();
-    while closer.is_none() && t1.elapsed() < Duration::from_secs(30) {
+    while (closer.is_none() || shared_closer.is_none()) && t1.elapsed() < Duration::from_secs(30) {
         if let (Some(a), Some(b)) = (status(&s.api_a), status(&s.api_b)) {
+            let shared_at = |s: &Status| s.groups.iter().find(|g| g.id == 2).map(|g| g.target);
+            if shared_at(&a) == Some(NEW_SHARED) && shared_at(&b) == Some(NEW_SHARED) {
+                if let Some(d) = own_pos(&a, "A", 1).map(|p| to_target(p, NEW_SHARED)) {
+                    let d0 = *shared_start.get_or_insert(d);
+                    if d < d0 - 5.0 {
+                        shared_closer = Some((d0, d, t1.elapsed().as_secs_f64()));
+                    }
+                }
+            }
             let g = b.groups.iter().find(|g| g.id == group);
             assert!(
                 g.is_none_or(|g| g.members == vec![2] && g.target == NEW_TARGET),
@@ -833,9 +858,12 @@ fn a_dispatch_given_to_site_a_for_a_vehicle_of_site_b_is_made_by_b() {
     }
     let tails = format!("site A:\n{}\nsite B:\n{}", s.run_a.tail(), s.run_b.tail());
     eprintln!("B/2 dispatched from site A into B's group {group}: (from m, to m, after s) {closer:?}");
+    eprintln!("shared group 2 retargeted at site B: A/1 (from m, to m, after s) {shared_closer:?}");
     assert!(seen_at_a, "site A never listed B/2\n{tails}");
     assert!(closer.is_some(), "B/2 never flew toward the target it was dispatched to\n{tails}");
     assert!(s.run_b.said("Dispatch"), "site B's log does not say the dispatch\n{tails}");
+    assert!(shared_closer.is_some(), "A/1 never flew toward its group's target given at B\n{tails}");
+    assert!(s.run_a.said("set at site B (version 1)"), "site A's log does not say B's new target\n{tails}");
     // A vehicle flying in a group joins another only once out of it:
     // released (it holds), then joined, both given to A.
     let (code, reply) = post(&s.api_a, "/v1/release", serde_json::json!({"uavs": [2], "site": "B"}));
@@ -854,6 +882,23 @@ fn a_dispatch_given_to_site_a_for_a_vehicle_of_site_b_is_made_by_b() {
         std::thread::sleep(Duration::from_millis(200));
     }
     assert!(back, "B/2 not back in B's group 1 after the forwarded join\n{}", s.run_b.tail());
+    // A kill given to A: confirmed there, made by B.
+    let kill = serde_json::json!({"uavs": [3], "confirm": "3", "site": "B"});
+    let (code, reply) = post(&s.api_a, "/v1/kill", kill);
+    assert_eq!((code, reply.clone()), (200, serde_json::json!({"killed": [3], "site": "B"})), "{reply}");
+    let b3 = |b: Status| {
+        b.vehicles
+            .into_iter()
+            .find(|v| v.site.as_deref() == Some("B") && v.sysid == 3 && v.link.frames_in > 0)
+    };
+    let mut state = None;
+    let t1 = Instant::now();
+    // Bounded: 5 s (the status of the tick that applied it).
+    while state.as_deref() != Some("killed") && t1.elapsed() < Duration::from_secs(5) {
+        state = status(&s.api_b).and_then(b3).map(|v| v.state);
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert_eq!(state.as_deref(), Some("killed"), "B/3 at B after the forwarded kill\n{}", s.run_b.tail());
 }
 
 #[test]
@@ -869,7 +914,11 @@ fn the_two_site_example_files_fly_one_mission() {
         Command::new(env!("CARGO_BIN_EXE_swarmcore")).args(["ctl", "--help"]).output().expect("ctl --help");
     assert!(String::from_utf8_lossy(&help.stdout).contains("--site <SITE>"), "ctl --help names --site");
     let out = ctl("127.0.0.1:9", &["--site", "B", "target", "0", "--to", "0,0"]);
-    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--site applies to"));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("a group's new target given on any site reaches every site"),
+        "{err}"
+    );
 }
 
 /// Site B's file differs from A's in one safety limit; B is `strict` (the

@@ -632,7 +632,7 @@ fn a_kill_the_link_cannot_take_yet_is_retried_each_tick_and_said_once() {
     f.kill_refusals = 5;
     let t0 = m.status().mission.t_s;
     let (tx, mut rx) = tokio::sync::oneshot::channel();
-    let kill = Command::Kill { uavs: vec![2], confirm: "2".into() };
+    let kill = Command::Kill { uavs: vec![2], confirm: "2".into(), site: None };
     let mut events = m.tick(&mut f, vec![CommandRequest { command: kill, reply: tx }], t0 + 0.1).events;
     assert!(rx.try_recv().expect("a reply").is_ok());
     for k in 2..=10 {

@@ -53,7 +53,8 @@ fn commands_refuse_every_role_they_do_not_apply_to_and_send_it_nothing() {
     f.v.get_mut(&4).expect("4").lifecycle = Lifecycle::Lost;
     f.events.push((4, SessionEvent::Lost));
     f.events.push((5, SessionEvent::Preempted { mode: "LOITER".into() }));
-    command(&mut m, &mut f, Command::Kill { uavs: vec![6], confirm: "6".into() }, next()).expect("kill 6");
+    command(&mut m, &mut f, Command::Kill { uavs: vec![6], confirm: "6".into(), site: None }, next())
+        .expect("kill 6");
     command(&mut m, &mut f, Command::Land(sel(9)), next()).expect("land 9");
     for _ in 0..10 {
         m.tick(&mut f, Vec::new(), next());

@@ -4,8 +4,10 @@
 
 use crate::common::fake_vehicles::*;
 use std::path::Path;
-use swarmcore::commander::cluster::{SiteMessage, SiteVehicle};
+use swarmcore::api::status::{Command, CommandError, MissionEventKind};
+use swarmcore::commander::cluster::{SiteGroup, SiteMessage, SiteVehicle};
 use swarmcore::commander::config::MissionConfig;
+use swarmcore::commander::mission::Mission;
 
 /// One vehicle of site A (this one), and its `[cluster]`.
 fn site_a() -> MissionConfig {
@@ -41,6 +43,7 @@ fn from_b(cfg: &MissionConfig) -> SiteMessage {
             telemetry_age_s: 0.0,
             dead_reckon_s: 3.0,
         }],
+        groups: Vec::new(),
     }
 }
 
@@ -68,4 +71,52 @@ fn a_remote_vehicle_is_run_forward_from_its_messages_send_time_and_a_skew_is_bou
     assert!((planned_north(5.0) - 12.0).abs() < 1e-9, "{}", planned_north(5.0));
     // A clock behind ours (a negative age) counts as none.
     assert!((planned_north(-2.0) - 10.0).abs() < 1e-9, "{}", planned_north(-2.0));
+}
+
+/// Site B's word on group 0: its target `[n, e]` at `version`, given at site `by`.
+fn b_says_group_0(cfg: &MissionConfig, seq: u64, target: [f64; 2], version: u64, by: &str) -> SiteMessage {
+    SiteMessage {
+        seq,
+        groups: vec![SiteGroup { id: 0, target, version, by: by.into(), cruise_alt_m: 10.0 }],
+        ..from_b(cfg)
+    }
+}
+
+#[test]
+fn a_groups_new_target_given_at_any_site_reaches_every_site_and_the_newest_wins() {
+    let cfg = site_a();
+    let mut f = Fleet::new(zurich());
+    f.add_at(1, 0.0, 0.0);
+    let mut m = mission(cfg.clone());
+    m.tick(&mut f, Vec::new(), 0.0);
+    let group_0 = |m: &Mission| {
+        let g = m.site_groups().into_iter().find(|g| g.id == 0).expect("group 0 known");
+        (g.target, g.version, g.by)
+    };
+    assert_eq!(group_0(&m), ([60.0, 60.0], 0, String::new()), "the mission file's");
+    // B gives it a new target: taken here, said once.
+    m.receive_sites([(b_says_group_0(&cfg, 1, [30.0, 40.0], 1, "B"), 0.0)]);
+    let out = m.tick(&mut f, Vec::new(), 0.1);
+    assert_eq!(group_0(&m), ([30.0, 40.0], 1, "B".to_string()));
+    let said: Vec<_> = out.events.iter().filter(|e| e.kind == MissionEventKind::GroupTarget).collect();
+    assert_eq!(said.len(), 1, "{:?}", out.events);
+    assert_eq!(said[0].facts.group, Some(0));
+    assert!(said[0].detail.contains("set at site B (version 1)"), "{}", said[0].detail);
+    // Given here: the next version, ours.
+    let t = Command::SetTarget { group: 0, target: [50.0, 20.0] };
+    let reply = command(&mut m, &mut f, t, 0.2).expect("retarget");
+    assert_eq!(reply, serde_json::json!({"group": 0, "target": [50.0, 20.0]}));
+    assert_eq!(group_0(&m), ([50.0, 20.0], 2, "A".to_string()));
+    // B's older word changes nothing (and is not said again).
+    m.receive_sites([(b_says_group_0(&cfg, 2, [30.0, 40.0], 1, "B"), 0.0)]);
+    let out = m.tick(&mut f, Vec::new(), 0.3);
+    assert_eq!(group_0(&m).0, [50.0, 20.0]);
+    assert!(out.events.iter().all(|e| e.kind != MissionEventKind::GroupTarget));
+    // Given at both sites at once (the same version): the greater site name wins, on both.
+    m.receive_sites([(b_says_group_0(&cfg, 3, [10.0, 90.0], 2, "B"), 0.0)]);
+    m.tick(&mut f, Vec::new(), 0.4);
+    assert_eq!(group_0(&m), ([10.0, 90.0], 2, "B".to_string()));
+    // A group no site has is refused, named.
+    let unknown = command(&mut m, &mut f, Command::SetTarget { group: 7, target: [1.0, 1.0] }, 0.5);
+    assert!(matches!(unknown, Err(CommandError::Unknown(ref s)) if s.contains("group 7")), "{unknown:?}");
 }

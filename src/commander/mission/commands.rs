@@ -181,7 +181,7 @@ impl Mission {
             Command::Resume(sel) => self.resume(sel),
             Command::Land(sel) => self.descend(sel, false, now_s),
             Command::Rtl(sel) => self.descend(sel, true, now_s),
-            Command::Kill { uavs, confirm } => self.kill(uavs, confirm, now_s, out),
+            Command::Kill { uavs, confirm, .. } => self.kill(uavs, confirm, now_s, out),
         }
     }
 
@@ -240,7 +240,12 @@ impl Mission {
         self.require_flying()?;
         let ids = self.applicable(&sel, Verb::Dispatch)?;
         let uav_ids: Vec<UavId> = ids.iter().map(|id| self.vehicles[id].uav()).collect();
-        let gid = self.swarm.dispatch(&uav_ids, t).map_err(swarm_err)?;
+        let gid = self.mint_group_id()?;
+        let gid = self.swarm.dispatch_as(gid, &uav_ids, t).map_err(swarm_err)?;
+        let by = self.site.clone().unwrap_or_default();
+        let cruise_alt_m =
+            self.swarm.snapshot().groups.iter().find(|g| g.id == gid).map_or(10.0, |g| g.cruise_alt_m);
+        self.groups.insert(gid, GroupTarget { target: t, version: 0, by, cruise_alt_m });
         for id in &ids {
             if let Some(v) = self.vehicles.get_mut(id) {
                 v.go(Role::Swarm);
@@ -250,29 +255,6 @@ impl Mission {
             self.phase = Phase::Flying;
         }
         Ok(CommandReply::Dispatched { group: gid, uavs: ids, target })
-    }
-
-    /// `target`: a group's new target; its members held by the safety logic
-    /// (not by the operator) fly on.
-    pub(super) fn set_target(
-        &mut self,
-        group: GroupId,
-        target: [f64; 2],
-    ) -> Result<CommandReply, CommandError> {
-        let t = self.check_target(target)?;
-        if !self.swarm.group_ids().contains(&group) {
-            return Err(CommandError::unknown(format!("unknown group {group}")));
-        }
-        self.swarm.set_target(group, t).map_err(swarm_err)?;
-        for v in self.vehicles.values_mut() {
-            if self.swarm.group_of(v.uav()) == Some(group)
-                && matches!(v.role(), Role::Hold { by: HeldBy::Mission, .. })
-            {
-                v.go(Role::Swarm);
-            }
-        }
-        self.phase = Phase::Flying;
-        Ok(CommandReply::Retargeted { group, target })
     }
 
     /// `join`: the named vehicles (re)join `group` (nearest when `None`):
@@ -291,7 +273,7 @@ impl Mission {
             self.require_flying()?;
         }
         if let Some(g) = group {
-            if !self.swarm.group_ids().contains(&g) {
+            if !self.swarm.has_group(g) && !self.groups.contains_key(&g) {
                 return Err(CommandError::unknown(format!("unknown group {g}")));
             }
         }

@@ -51,12 +51,14 @@ mod checks;
 mod commands;
 mod events;
 mod fly;
+mod groups;
 mod phases;
 mod preflight;
 mod sites;
 mod status;
 mod vehicle;
 
+use self::groups::*;
 use self::preflight::*;
 use self::sites::*;
 pub use self::status::records;
@@ -193,8 +195,9 @@ pub struct Mission {
     start_mode: StartMode,
     start_requested: bool,
     frame: Option<NedFrame>,
-    /// Mission group id (config) -> controller group id.
-    group_map: BTreeMap<u32, GroupId>,
+    /// Every group of the mission known here (the controller's id is the
+    /// mission's), with its target as the sites agree on it.
+    groups: BTreeMap<GroupId, GroupTarget>,
     /// Cruise altitude per config group.
     cruise: BTreeMap<u32, f64>,
     corrections: u64,
@@ -245,6 +248,7 @@ impl Mission {
             })
             .collect();
         let cruise = cfg.groups.iter().map(|g| (g.id, g.cruise_alt_m)).collect();
+        let groups = Self::file_groups(&cfg);
         let rate_hz = cfg.mission.rate_hz;
         let frame = cfg.mission.origin.map(|o| NedFrame::new(o.geodetic()));
         let site = cfg.site().map(str::to_string);
@@ -259,7 +263,7 @@ impl Mission {
             start_mode,
             start_requested: false,
             frame,
-            group_map: BTreeMap::new(),
+            groups,
             cruise,
             corrections: 0,
             end_started_s: None,

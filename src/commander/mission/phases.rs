@@ -276,7 +276,8 @@ impl Mission {
         for v in self.vehicles.values_mut() {
             if v.late && matches!(v.role(), Role::Idle { .. }) && v.lifecycle() == Lifecycle::Ready && flying
             {
-                v.go(Role::Idle { join: Some(Join::named(self.group_map.get(&v.group).copied())) });
+                let formed = self.swarm.has_group(v.group);
+                v.go(Role::Idle { join: Some(Join::named(formed.then_some(v.group))) });
             }
             if matches!(v.role(), Role::Idle { join: Some(_) }) && v.lifecycle() == Lifecycle::Ready {
                 if fence_pending(v) && self.cfg.safety.vehicle_fence {
@@ -323,10 +324,11 @@ impl Mission {
             let named = v.role().join().and_then(Join::group);
             // The join is made now, or not at all.
             v.go(Role::Ready { join: None });
+            let pos = v.pos();
             // No group named: the nearest core (a fresh controller id has
             // no position in the controller yet to pick one itself).
             let g = named.or_else(|| {
-                let p = v.pos()?.xy();
+                let p = pos?.xy();
                 self.swarm
                     .snapshot()
                     .groups
@@ -335,7 +337,9 @@ impl Mission {
                     .map(|g| g.id)
             });
             self.swarm.register(uav);
-            match self.swarm.join(uav, g) {
+            let joined = self.join_swarm(uav, g);
+            let Some(v) = self.vehicles.get_mut(&id) else { continue };
+            match joined {
                 Ok(gid) => {
                     v.go(Role::Swarm);
                     out.events.push(
@@ -384,13 +388,13 @@ impl Mission {
             if members.is_empty() {
                 continue;
             }
-            match self.swarm.add_group(GroupSpec {
-                members: members.clone(),
-                target: g.target,
-                cruise_alt_m: g.cruise_alt_m,
-            }) {
-                Ok(gid) => {
-                    self.group_map.insert(g.id, gid);
+            // Its target now: another site may have given it a new one.
+            let target = self.groups.get(&g.id).map_or(g.target, |r| r.target);
+            match self.swarm.add_group_as(
+                g.id,
+                GroupSpec { members: members.clone(), target, cruise_alt_m: g.cruise_alt_m },
+            ) {
+                Ok(_) => {
                     out.events.push(ev(
                         now_s,
                         K::Group,

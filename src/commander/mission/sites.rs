@@ -115,13 +115,12 @@ impl Mission {
     /// This site's state message body: every vehicle we own with a
     /// position, as we plan it now.
     pub fn site_vehicles(&self) -> Vec<SiteVehicle> {
-        let config_group: BTreeMap<GroupId, u32> = self.group_map.iter().map(|(c, g)| (*g, *c)).collect();
         self.vehicles
             .values()
             .filter_map(|v| {
                 let p = v.pos()?;
                 let vel = v.vel();
-                let group = self.swarm.group_of(v.uav()).and_then(|g| config_group.get(&g).copied());
+                let group = self.swarm.group_of(v.uav());
                 Some(SiteVehicle {
                     sysid: v.sysid,
                     group,
@@ -199,8 +198,8 @@ impl Mission {
             }
             for (sysid, rv) in &site.vehicles {
                 let uav = site.uav(*sysid);
-                let want =
-                    rv.msg.group.filter(|_| rv.msg.in_core).and_then(|g| self.group_map.get(&g)).copied();
+                // A group none of ours ever flew in is not one here.
+                let want = rv.msg.group.filter(|g| rv.msg.in_core && self.swarm.has_group(*g));
                 let have = self.swarm.group_of(uav);
                 if want != have {
                     self.swarm.set_remote(uav, true);
@@ -222,16 +221,20 @@ impl Mission {
     }
 
     /// One message from another site (see [`Mission::update_sites`]).
-    pub(super) fn receive_site(&mut self, m: SiteMessage, sent_s: f64, now_s: f64, out: &mut TickOutput) {
+    pub(super) fn receive_site(&mut self, mut m: SiteMessage, sent_s: f64, now_s: f64, out: &mut TickOutput) {
         if self.site.as_deref() == Some(m.site.as_str()) {
             return;
         }
-        let differ: Vec<&str> = self
+        let mut differ: Vec<&str> = self
             .hash
             .iter()
             .filter(|(k, h)| m.hash.iter().find(|(k2, _)| k2 == k).map(|(_, h2)| h2) != Some(h))
             .map(|(k, _)| k.as_str())
             .collect();
+        // Two names that hash alike would mint the same group ids.
+        if self.site.as_deref().is_some_and(|s| minted_block(s) == minted_block(&m.site)) {
+            differ.push("site name (it mints the same group ids as ours: rename one of the two sites)");
+        }
         let n = self.sites.len() as u32;
         let site = self.sites.entry(m.site.clone()).or_insert_with(|| RemoteSite {
             ix: n,
@@ -294,6 +297,8 @@ impl Mission {
         for v in m.vehicles {
             site.vehicles.insert(v.sysid, RemoteVehicle { msg: v, sent_s });
         }
+        let groups = std::mem::take(&mut m.groups);
+        self.hear_groups(&m.site, &groups, now_s, out);
     }
 
     /// Other sites' vehicles in the air, as the controller plans them now:

@@ -235,7 +235,7 @@ pub fn records(e: &MissionEvent) -> Vec<Event> {
             group: *group,
             target: target(t),
         }],
-        (K::Command, _, Some(CommandReply::Retargeted { group, target: t })) => {
+        (K::Command | K::GroupTarget, _, Some(CommandReply::Retargeted { group, target: t })) => {
             vec![Event::SetTarget { group: *group, target: target(t) }]
         }
         _ => vec![other_record(e)],
