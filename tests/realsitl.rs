@@ -59,8 +59,11 @@
 //! serialized PX4 flights start early instead of waiting at the end.
 
 mod common;
+#[path = "realsitl/sites.rs"]
+mod sites;
 
 use common::autopilots::*;
+use sites::arducopter_two_sites_two_each_cross_and_all_arrive;
 use std::io::{BufRead, BufReader, Read, Write};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
@@ -1284,7 +1287,8 @@ fn mixed_two_arducopter_two_px4_one_mission() {
 
 // The fault tests use instances 10-29 of each stack (the tests above and
 // hand-flown fleets use 0-9; the signed pair 30-33); the swarm of ten
-// uses 40-49, the operator kill 50-51, the low battery 52-54, the fence 55-56.
+// uses 40-49, the operator kill 50-51, the low battery 52-54, the fence 55-56,
+// the two sites 57-60.
 
 /// A swarm of real copters: ten ArduCopters (homes 8 m apart in a line) fly
 /// as one group past the two obstacles, one is killed in flight, the nine
@@ -2125,6 +2129,7 @@ const FLIGHTS: &[(&str, fn())] = flights![
     px4_three_one_killed_the_others_arrive_in_auto_loiter,
     arducopter_ten_one_group_one_killed_the_others_arrive,
     arducopter_three_one_loses_gps_the_others_arrive,
+    arducopter_two_sites_two_each_cross_and_all_arrive,
     arducopter_two_carry_the_fence_one_sent_past_it_is_turned_back_by_its_own_fence,
     arducopter_three_one_killed_the_others_arrive_in_loiter,
     arducopter_three_in_gusting_wind_one_killed_the_others_arrive,
