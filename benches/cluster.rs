@@ -15,7 +15,7 @@
 //! not a function's time.
 
 use std::time::{Duration, Instant};
-use swarmcore::commander::cluster::{unix_us, Cluster, SiteMessage, SiteVehicle};
+use swarmcore::commander::cluster::{unix_us, Cluster, HoldPoint, SiteMessage, SiteVehicle};
 use swarmcore::commander::config::{ClusterMode, ClusterSection};
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
@@ -51,6 +51,11 @@ fn message(n: usize, seq: u64) -> SiteMessage {
             vel: [2.5, -0.3, 0.0],
             telemetry_age_s: 0.08,
             dead_reckon_s: 3.0,
+            hold: Some(HoldPoint {
+                pos: [i as f64 * 1.37 + 7.5, 0.0, -10.0],
+                vel: [2.5, -0.3, 0.0],
+                in_s: 3.0,
+            }),
         })
         .collect();
     SiteMessage {

@@ -67,6 +67,24 @@ pub struct SiteVehicle {
     /// GUID_TIMEOUT, or `[safety] stale_telemetry_s`), seconds: the others
     /// dead-reckon it as long, counted from that report.
     pub dead_reckon_s: f64,
+    /// Where it holds if its owner's setpoints stop now, when its owner
+    /// knows (an ArduCopter under our setpoints: its last target run
+    /// forward for GUID_TIMEOUT), with the velocity it gets there at: a
+    /// silent site's vehicle is planned to overshoot it and come back.
+    #[serde(default)]
+    pub hold: Option<HoldPoint>,
+}
+
+/// Where a vehicle holds once its setpoints stop, when it gets there and
+/// how fast it is going then (mission frame, NED).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct HoldPoint {
+    /// Position, metres.
+    pub pos: [f64; 3],
+    /// Velocity on arrival, m/s.
+    pub vel: [f64; 3],
+    /// Seconds after the message's send time it gets there.
+    pub in_s: f64,
 }
 
 /// One site's state, once per control tick.

@@ -728,6 +728,10 @@ fn site_b_killed_mid_flight_site_a_keeps_clear_of_its_vehicles_and_arrives() {
     let mut closest_at = String::new();
     let mut arrived = None;
     let mut silent_seen = false;
+    // How far A's plan of each orphan is from where it is (the berth A
+    // keeps is from the plan), by the truth's fresh fixes only (it comes
+    // at 2 Hz: half a second of flight would swamp the figure).
+    let mut plan_off = 0.0f64;
     while t0.elapsed() < Duration::from_secs(110) {
         if let Some(a) = status(&s.api_a) {
             silent_seen |= a.vehicles.iter().any(|v| v.site.as_deref() == Some("B") && v.state == "silent");
@@ -738,6 +742,13 @@ fn site_b_killed_mid_flight_site_a_keeps_clear_of_its_vehicles_and_arrives() {
                     continue;
                 }
                 let pb = ned(&frame, &f);
+                let planned =
+                    a.vehicles.iter().find(|v| v.site.as_deref() == Some("B") && v.sysid == 1 + i as u8);
+                if let Some(pp) =
+                    planned.and_then(|v| v.pos).filter(|_| f.at.elapsed() < Duration::from_millis(100))
+                {
+                    plan_off = plan_off.max(dist2(pp, pb));
+                }
                 for (_, ia, pa) in &mine {
                     let d = dist2(*pa, pb);
                     if d < closest {
@@ -758,7 +769,7 @@ fn site_b_killed_mid_flight_site_a_keeps_clear_of_its_vehicles_and_arrives() {
     }
     let tail_a = s.run_a.tail();
     eprintln!(
-        "site B killed at {killed_at:.1} s; A to B's orphans closest {closest:.2} m ({closest_at}); A arrived at {arrived:?} s"
+        "site B killed at {killed_at:.1} s; A to B's orphans closest {closest:.2} m ({closest_at}); A's plan of them at most {plan_off:.2} m off; A arrived at {arrived:?} s"
     );
     assert!(silent_seen, "site A never called site B silent\n{tail_a}");
     // B is gone: a command for its vehicles gets a clear error, not a hang.

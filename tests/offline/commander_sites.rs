@@ -5,7 +5,7 @@
 use crate::common::fake_vehicles::*;
 use std::path::Path;
 use swarmcore::api::status::{Command, CommandError, MissionEventKind};
-use swarmcore::commander::cluster::{SiteGroup, SiteMessage, SiteVehicle};
+use swarmcore::commander::cluster::{HoldPoint, SiteGroup, SiteMessage, SiteVehicle};
 use swarmcore::commander::config::MissionConfig;
 use swarmcore::commander::mission::Mission;
 
@@ -42,6 +42,7 @@ fn from_b(cfg: &MissionConfig) -> SiteMessage {
             vel: [2.0, 0.0, 0.0],
             telemetry_age_s: 0.0,
             dead_reckon_s: 3.0,
+            hold: None,
         }],
         groups: Vec::new(),
     }
@@ -71,6 +72,45 @@ fn a_remote_vehicle_is_run_forward_from_its_messages_send_time_and_a_skew_is_bou
     assert!((planned_north(5.0) - 12.0).abs() < 1e-9, "{}", planned_north(5.0));
     // A clock behind ours (a negative age) counts as none.
     assert!((planned_north(-2.0) - 10.0).abs() < 1e-9, "{}", planned_north(-2.0));
+}
+
+/// Where site A plans B/1 at each of `at_s`, after one message of B (B/1
+/// at (10, 40) flying north at 2 m/s, its hold point `hold`) and silence.
+fn planned_after_silence(hold: Option<HoldPoint>, at_s: &[f64]) -> Vec<[f64; 3]> {
+    let cfg = site_a();
+    let mut f = Fleet::new(zurich());
+    f.add_at(1, 0.0, 0.0);
+    let mut m = mission(cfg.clone());
+    m.tick(&mut f, Vec::new(), 0.0);
+    let mut msg = from_b(&cfg);
+    msg.vehicles[0].hold = hold;
+    m.receive_sites([(msg, 0.0)]);
+    let mut out = Vec::new();
+    for &t in at_s {
+        m.tick(&mut f, Vec::new(), t);
+        let b1 = m.status().vehicles.into_iter().find(|v| v.site.as_deref() == Some("B") && v.sysid == 1);
+        out.push(b1.and_then(|v| v.pos).expect("B/1 planned"));
+    }
+    out
+}
+
+#[test]
+fn a_silent_sites_arducopter_is_planned_onto_its_hold_point_past_it_and_back() {
+    // B's last setpoint ran on would hold it at (16, 41) (its target a
+    // metre east of its position), reached 3 s after the message (applied
+    // on the 0.1 s tick, so at 3.1 s), 2 m/s north.
+    let hold = HoldPoint { pos: [16.0, 41.0, -10.0], vel: [2.0, 0.0, 0.0], in_s: 3.0 };
+    let times: Vec<f64> = (1..=300).map(|i| i as f64 * 0.1).collect();
+    let plan = planned_after_silence(Some(hold), &times);
+    let near = |p: [f64; 3], q: [f64; 3]| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt();
+    assert!(near(plan[30], hold.pos) < 1e-6, "at 3.1 s: the hold point, not {:?}", plan[30]);
+    let past = plan.iter().map(|p| p[0] - 16.0).fold(f64::MIN, f64::max);
+    assert!(past > 0.8 && past < 3.0, "overshoots it by {past:.2} m");
+    assert!(near(plan[299], hold.pos) < 1e-9, "stands at it at 30 s: {:?}", plan[299]);
+    // Without a hold point (a PX4, an older site): braked to a stand where
+    // its measured velocity ran out, 6 m on plus the brake.
+    let plan = planned_after_silence(None, &[0.1, 30.0]);
+    assert!(plan[1][0] > 16.0 && (plan[1][1] - 40.0).abs() < 1e-9, "{:?}", plan[1]);
 }
 
 /// Site B's word on group 0: its target `[n, e]` at `version`, given at site `by`.

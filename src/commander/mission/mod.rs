@@ -31,7 +31,7 @@
 //! `commands` (the operator's), `fly` (the tick in the air), `sites` (other
 //! sites' vehicles), `status` (the API's status and the state log).
 
-use super::cluster::{SiteMessage, SiteVehicle};
+use super::cluster::{HoldPoint, SiteMessage, SiteVehicle};
 use super::config::{EndAction, MissionConfig, MissionHash, StartMode};
 use super::safety::{SafetyEnvelope, SeparationMonitor};
 use super::vehicles::Vehicles;
@@ -378,6 +378,35 @@ mod tests {
         // Standing still, or no brake given: it stands at the horizon.
         assert_eq!(dead_reckon(p, Vec3::zeros(), 9.0, 3.0, 2.5), (p, Vec3::zeros()));
         assert_eq!(dead_reckon(p, v, 9.0, 3.0, 0.0), (at_horizon, Vec3::zeros()));
+    }
+
+    #[test]
+    fn a_vehicle_with_a_hold_point_is_drawn_onto_it_overshoots_and_comes_back() {
+        // Reported at the origin flying 2 m/s east; its target runs north-east
+        // to a hold point (6, 1) it reaches at 3 s going 2 m/s east.
+        let report = (Vec3::new(0.0, 0.0, -10.0), Vec3::new(2.0, 0.0, 0.0));
+        let hold = (Vec3::new(6.0, 1.0, -10.0), Vec3::new(2.0, 0.0, 0.0));
+        let at = |age: f64| dead_reckon_to_hold(report, age, 3.0, hold, 2.5, 0.5);
+        assert_eq!(at(0.0).0, report.0);
+        assert!((at(1.5).0 - Vec3::new(3.0, 0.5, -10.0)).norm() < 1e-12, "{:?}", at(1.5));
+        assert!((at(3.0).0 - hold.0).norm() < 1e-12, "at the horizon: the hold point");
+        // Past it by 2 x 0.5 + 4 / 5 = 1.8 m, stopped 0.5 + 0.8 s later.
+        let (far, v) = at(4.3);
+        assert!((far - Vec3::new(7.8, 1.0, -10.0)).norm() < 1e-9 && v.norm() < 1e-9, "{far:?} {v:?}");
+        // Back at it 2 x sqrt(1.8 / 2.5) = 1.70 s after that, and standing.
+        let mut last = 1.8;
+        for i in 1..=40 {
+            let (pos, vel) = at(4.3 + 0.05 * i as f64);
+            let x = pos.x - 6.0;
+            assert!(x <= last + 1e-12 && x >= -1e-12 && vel.x <= 0.0, "{i}: {pos:?} {vel:?}");
+            last = x;
+        }
+        assert_eq!(at(6.1), (hold.0, Vec3::zeros()));
+        assert_eq!(at(60.0), (hold.0, Vec3::zeros()));
+        // A hold point it reaches standing still, or no brake: it stands there.
+        let standing = (hold.0, Vec3::zeros());
+        assert_eq!(dead_reckon_to_hold(report, 5.0, 3.0, standing, 2.5, 0.5), standing);
+        assert_eq!(dead_reckon_to_hold(report, 5.0, 3.0, hold, 0.0, 0.5), standing);
     }
 
     #[test]

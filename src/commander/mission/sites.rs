@@ -132,6 +132,7 @@ impl Mission {
                     vel: [vel.x, vel.y, vel.z],
                     telemetry_age_s: v.state.as_ref().and_then(|s| s.telemetry_age_s).unwrap_or(0.0),
                     dead_reckon_s: v.dead_reckon_s,
+                    hold: v.hold_point(),
                 })
             })
             .collect()
@@ -304,7 +305,9 @@ impl Mission {
     /// Other sites' vehicles in the air, as the controller plans them now:
     /// their owner's estimate run forward for the message's age, up to the
     /// owner's dead-reckoning horizon counted from its last report, then
-    /// standing (the rule our own vehicles obey).
+    /// braking to a stand (the rule our own vehicles obey); one whose owner
+    /// says where it holds if its setpoints stop is drawn onto that point,
+    /// overshoots it and comes back ([`dead_reckon_to_hold`]).
     pub(super) fn remote_states(&self, now_s: f64) -> Vec<UavState> {
         let mut out = Vec::new();
         for s in self.sites.values().filter(|s| s.refused.is_none()) {
@@ -316,7 +319,18 @@ impl Mission {
                 let v = Vec3::new(rv.msg.vel[0], rv.msg.vel[1], rv.msg.vel[2]);
                 let horizon = rv.horizon_s();
                 let age_s = (now_s - rv.sent_s).max(0.0);
-                let (pos, vel) = dead_reckon(p, v, age_s, horizon, self.cfg.controller.a_max_mps2);
+                let brake = self.cfg.controller.a_max_mps2;
+                let (pos, vel) = match rv.msg.hold {
+                    Some(h) => dead_reckon_to_hold(
+                        (p, v),
+                        age_s,
+                        h.in_s,
+                        (Vec3::from(h.pos), Vec3::from(h.vel)),
+                        brake,
+                        self.cfg.controller.response_lag_s,
+                    ),
+                    None => dead_reckon(p, v, age_s, horizon, brake),
+                };
                 out.push(UavState { id: s.uav(*sysid), pos, vel });
             }
         }

@@ -347,6 +347,24 @@ impl Vehicle {
             s.telemetry_age_s = Some(now_s - g.at_s);
         }
     }
+    /// Where it holds if our setpoints stop now, and how fast it gets
+    /// there: an ArduCopter flies its last position + velocity target
+    /// forward for GUID_TIMEOUT, then holds where it had got to. `None`
+    /// when it is not under our setpoints, or is a PX4 (it brakes where it
+    /// is after COM_OF_LOSS_T) or of an autopilot not known yet.
+    pub(super) fn hold_point(&self) -> Option<HoldPoint> {
+        let autopilot = self.state.as_ref().and_then(|s| s.autopilot).or(self.expected_autopilot);
+        if autopilot != Some(Autopilot::ArduPilot) || !self.controlled_airborne() {
+            return None;
+        }
+        let sp = self.last_sp.as_ref()?;
+        let at = sp.pos + sp.vel * ARDUPILOT_GUID_TIMEOUT_S;
+        Some(HoldPoint {
+            pos: [at.x, at.y, at.z],
+            vel: [sp.vel.x, sp.vel.y, sp.vel.z],
+            in_s: ARDUPILOT_GUID_TIMEOUT_S,
+        })
+    }
     /// Under our control and in the air: gets setpoints from us.
     pub(super) fn controlled_airborne(&self) -> bool {
         matches!(
@@ -381,6 +399,64 @@ pub(super) fn dead_reckon(p: Vec3, v: Vec3, age_s: f64, horizon_s: f64, brake_mp
     let t = (age_s - horizon_s).min(speed / brake_mps2);
     let moved = speed * t - 0.5 * brake_mps2 * t * t;
     (at_horizon + dir * moved, dir * (speed - brake_mps2 * t).max(0.0))
+}
+
+/// The planning estimate of a vehicle whose owner said where it holds if
+/// its setpoints stop (`hold`, reached at `hold_vel`), `age_s` after its
+/// last report at `p` moving at `v`: until `horizon_s` (when it gets
+/// there) that report run
+/// forward and drawn linearly onto the hold point, which it reaches at the
+/// horizon; then past it, coasting `lag_s` and braking at `brake_mps2`, and
+/// back to it as fast, standing there after. Why: an ArduCopter whose
+/// setpoints stop flies its last target forward, not its measured velocity
+/// (a turning one's differ by 10 degrees or more), and when GUID_TIMEOUT
+/// ends it comes back to where that target had got to. Planned where a
+/// brake from its measured state ended, a silent site's orphan stood 1.0 m
+/// from its plan and a neighbour passed it at 2.56-2.90 m (3 m the limit).
+pub(super) fn dead_reckon_to_hold(
+    (p, v): (Vec3, Vec3),
+    age_s: f64,
+    horizon_s: f64,
+    (hold, hold_vel): (Vec3, Vec3),
+    brake_mps2: f64,
+    lag_s: f64,
+) -> (Vec3, Vec3) {
+    if age_s < horizon_s {
+        let drift = (hold - (p + v * horizon_s)) / horizon_s;
+        return (p + (v + drift) * age_s, v + drift);
+    }
+    let speed = hold_vel.norm();
+    if speed <= 0.0 || brake_mps2 <= 0.0 {
+        return (hold, Vec3::zeros());
+    }
+    let (x, x_dot) = overshoot(speed, age_s - horizon_s, brake_mps2, lag_s.max(0.0));
+    let dir = hold_vel / speed;
+    (hold + dir * x, dir * x_dot)
+}
+
+/// How far past its hold point a vehicle arriving at `speed` is `t_s` later
+/// (and its speed along that line): it coasts `lag_s`, brakes at `a` to a
+/// stop, then comes back at `a`, speeding up halfway and slowing the rest.
+fn overshoot(speed: f64, t_s: f64, a: f64, lag_s: f64) -> (f64, f64) {
+    if t_s < lag_s {
+        return (speed * t_s, speed);
+    }
+    let braking_s = speed / a;
+    let t = t_s - lag_s;
+    if t < braking_s {
+        return (speed * lag_s + speed * t - 0.5 * a * t * t, speed - a * t);
+    }
+    let far = speed * lag_s + speed * speed / (2.0 * a);
+    let back_s = 2.0 * (far / a).sqrt();
+    let t = t - braking_s;
+    if t < back_s / 2.0 {
+        (far - 0.5 * a * t * t, -a * t)
+    } else if t < back_s {
+        let left = back_s - t;
+        (0.5 * a * left * left, -a * left)
+    } else {
+        (0.0, 0.0)
+    }
 }
 
 /// ArduCopter's GUID_TIMEOUT default: how long it flies on a position +
