@@ -98,7 +98,7 @@ impl Mission {
         let sp_by: BTreeMap<UavId, Setpoint> = setpoints.into_iter().map(|s| (s.id, s)).collect();
         let stagger = self.cfg.mission.takeoff_stagger_s.max(0.5);
         for v in self.vehicles.values_mut() {
-            let cruise_alt = self.cruise.get(&v.group).copied().unwrap_or(10.0);
+            let cruise_alt = cruise_alt_m(&self.groups, v.group);
             let want = wanted_setpoint(v, &sp_by, cruise_alt, now_s);
             if matches!(v.role(), Role::Killed { sent: false, .. }) {
                 send_kill(v, vehicles, now_s, out);

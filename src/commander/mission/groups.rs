@@ -32,6 +32,12 @@ pub(super) struct GroupTarget {
     pub(super) cruise_alt_m: f64,
 }
 
+/// The cruise altitude a vehicle of `group` launches and flies at, metres
+/// up (10 m for a group not known here).
+pub(super) fn cruise_alt_m(groups: &BTreeMap<GroupId, GroupTarget>, group: GroupId) -> f64 {
+    groups.get(&group).map_or(10.0, |g| g.cruise_alt_m)
+}
+
 impl GroupTarget {
     fn beats(&self, other: &GroupTarget) -> bool {
         (self.version, &self.by) > (other.version, &other.by)

@@ -198,8 +198,6 @@ pub struct Mission {
     /// Every group of the mission known here (the controller's id is the
     /// mission's), with its target as the sites agree on it.
     groups: BTreeMap<GroupId, GroupTarget>,
-    /// Cruise altitude per config group.
-    cruise: BTreeMap<u32, f64>,
     corrections: u64,
     end_started_s: Option<f64>,
     last_t_s: f64,
@@ -247,7 +245,6 @@ impl Mission {
                 )
             })
             .collect();
-        let cruise = cfg.groups.iter().map(|g| (g.id, g.cruise_alt_m)).collect();
         let groups = Self::file_groups(&cfg);
         let rate_hz = cfg.mission.rate_hz;
         let frame = cfg.mission.origin.map(|o| NedFrame::new(o.geodetic()));
@@ -264,7 +261,6 @@ impl Mission {
             start_requested: false,
             frame,
             groups,
-            cruise,
             corrections: 0,
             end_started_s: None,
             last_t_s: now_s,

@@ -291,7 +291,7 @@ impl Mission {
                         continue;
                     }
                 }
-                let alt_m = self.cruise.get(&v.group).copied().unwrap_or(10.0);
+                let alt_m = cruise_alt_m(&self.groups, v.group);
                 if !launch(v, vehicles, now_s, alt_m, true, out) {
                     v.go(Role::Idle { join: None });
                 }
@@ -372,7 +372,7 @@ impl Mission {
             let p = v.pos().map(|p| p.xy()).unwrap_or_default();
             let ahead = placed.iter().filter(|q| (*q - p).norm() < share).count();
             placed.push(p);
-            let alt_m = self.cruise.get(&v.group).copied().unwrap_or(10.0);
+            let alt_m = cruise_alt_m(&self.groups, v.group);
             v.go(Role::LaunchAt { t_s: now_s + ahead as f64 * stagger, alt_m });
         }
     }
